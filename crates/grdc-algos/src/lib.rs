@@ -1,0 +1,2 @@
+//! Placeholder.
+#![warn(missing_docs)]

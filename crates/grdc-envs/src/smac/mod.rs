@@ -1,0 +1,8 @@
+//! Placeholder module, filled by the smac implementation.
+
+use crate::registry::EnvEntry;
+
+/// The registered presets of this family.
+pub fn entries() -> Vec<EnvEntry> {
+    Vec::new()
+}

@@ -1,0 +1,1 @@
+//! Integration tests: conformance.
