@@ -1,0 +1,193 @@
+//! Generalised advantage estimation (Schulman et al. 2016) over `[T, B, N]` buffers.
+//!
+//! With `d_t` = the episode ended at step `t` (terminated or truncated), `τ_t` = it was
+//! truncated by the time limit and `V^f_t` = the value of its final observation:
+//!
+//! (1) `δ_t = r_t + γ·(1 − d_t)·V_{t+1} + γ·τ_t·V^f_t − V_t`
+//! (2) `A_t = δ_t + γλ·(1 − d_t)·A_{t+1}`,  `A_T = 0`
+//! (3) `R_t = A_t + V_t`
+//!
+//! Setting `τ ≡ 0` gives marlbenchmark/on-policy's default (`use_proper_time_limits = False`),
+//! where the value after a time-limit cut is treated as zero.
+
+/// Inputs of [`compute_gae`].
+///
+/// # Shapes
+/// - `rewards`: `[T, B]` (team reward, shared by all agents)
+/// - `values`: `[T + 1, B, N]` (denormalised; row `T` is the bootstrap value)
+/// - `done`: `[T, B]`, 1 where the episode ended at step `t`
+/// - `truncated`: `[T, B]`, 1 where it ended by the time limit
+/// - `final_values`: `[T, B, N]`, value of the final observation (read only where truncated)
+pub struct GaeInputs<'a> {
+    /// Team rewards `[T, B]`.
+    pub rewards: &'a [f32],
+    /// Values `[T + 1, B, N]`.
+    pub values: &'a [f32],
+    /// Episode-end flags `[T, B]`.
+    pub done: &'a [f32],
+    /// Truncation flags `[T, B]`.
+    pub truncated: &'a [f32],
+    /// Values of final observations `[T, B, N]`.
+    pub final_values: &'a [f32],
+}
+
+/// Advantages and returns, both `[T, B, N]`, written into `advantages` and `returns`.
+///
+/// `bootstrap_truncated = false` ignores `final_values` (on-policy's default).
+#[allow(clippy::too_many_arguments)]
+pub fn compute_gae(
+    x: &GaeInputs<'_>,
+    t_len: usize,
+    num_envs: usize,
+    n_agents: usize,
+    gamma: f32,
+    lambda: f32,
+    bootstrap_truncated: bool,
+    advantages: &mut [f32],
+    returns: &mut [f32],
+) {
+    let (t_max, b_max, n_max) = (t_len, num_envs, n_agents);
+    let bn = b_max * n_max;
+    assert_eq!(x.rewards.len(), t_max * b_max, "rewards must be [T, B]");
+    assert_eq!(x.values.len(), (t_max + 1) * bn, "values must be [T + 1, B, N]");
+    assert_eq!(x.done.len(), t_max * b_max, "done must be [T, B]");
+    assert_eq!(x.truncated.len(), t_max * b_max, "truncated must be [T, B]");
+    assert_eq!(x.final_values.len(), t_max * bn, "final_values must be [T, B, N]");
+    assert_eq!(advantages.len(), t_max * bn, "advantages must be [T, B, N]");
+    assert_eq!(returns.len(), t_max * bn, "returns must be [T, B, N]");
+    for b in 0..b_max {
+        for n in 0..n_max {
+            let mut next_adv = 0.0f32;
+            for t in (0..t_max).rev() {
+                let tb = t * b_max + b;
+                let i = tb * n_max + n;
+                let cont = 1.0 - x.done[tb];
+                let trunc = if bootstrap_truncated { x.truncated[tb] } else { 0.0 };
+                let v = x.values[i];
+                let v_next = x.values[i + bn];
+                // (1)
+                let delta = x.rewards[tb] + gamma * cont * v_next
+                    + gamma * trunc * x.final_values[i]
+                    - v;
+                // (2)
+                next_adv = delta + gamma * lambda * cont * next_adv;
+                advantages[i] = next_adv;
+                // (3)
+                returns[i] = next_adv + v;
+            }
+        }
+    }
+}
+
+/// Normalise `adv` in place to zero mean and unit std over the entries where `active > 0.5`:
+/// (4) `Â ← (A − mean) / (std + 1e-5)` (population std, as `torch.nanstd`-free on-policy does
+/// with `np.nanstd`). Inactive entries are normalised with the same statistics.
+pub fn normalize_advantages(adv: &mut [f32], active: &[f32]) {
+    assert_eq!(adv.len(), active.len(), "advantages and active masks must match");
+    let (mut sum, mut count) = (0.0f64, 0.0f64);
+    for (&a, &m) in adv.iter().zip(active) {
+        if m > 0.5 {
+            sum += f64::from(a);
+            count += 1.0;
+        }
+    }
+    if count == 0.0 {
+        return;
+    }
+    let mean = sum / count;
+    let mut var = 0.0f64;
+    for (&a, &m) in adv.iter().zip(active) {
+        if m > 0.5 {
+            var += (f64::from(a) - mean).powi(2);
+        }
+    }
+    let std = (var / count).sqrt();
+    let (mean, denom) = (mean as f32, (std + 1e-5) as f32);
+    for a in adv.iter_mut() {
+        *a = (*a - mean) / denom;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// T = 3, B = 1, N = 1 by hand: γ = 0.5, λ = 0.5, episode ends (terminated) at t = 1.
+    #[test]
+    fn hand_computed_with_termination() {
+        let rewards = [1.0, 2.0, 3.0];
+        let values = [0.5, 1.0, 2.0, 4.0];
+        let done = [0.0, 1.0, 0.0];
+        let zeros = [0.0; 3];
+        let x = GaeInputs {
+            rewards: &rewards,
+            values: &values,
+            done: &done,
+            truncated: &zeros,
+            final_values: &zeros,
+        };
+        let (mut adv, mut ret) = ([0.0; 3], [0.0; 3]);
+        compute_gae(&x, 3, 1, 1, 0.5, 0.5, true, &mut adv, &mut ret);
+        // t = 2: δ = 3 + 0.5·4 − 2 = 3; A = 3.
+        // t = 1: δ = 2 + 0 − 1 = 1 (done); A = 1.
+        // t = 0: δ = 1 + 0.5·1 − 0.5 = 1; A = 1 + 0.25·1 = 1.25.
+        assert_eq!(adv, [1.25, 1.0, 3.0]);
+        assert_eq!(ret, [1.75, 2.0, 5.0]);
+    }
+
+    #[test]
+    fn truncation_bootstraps_the_final_value_only_when_asked() {
+        let rewards = [1.0];
+        let values = [0.0, 100.0];
+        let done = [1.0];
+        let trunc = [1.0];
+        let finals = [2.0];
+        let x = GaeInputs {
+            rewards: &rewards,
+            values: &values,
+            done: &done,
+            truncated: &trunc,
+            final_values: &finals,
+        };
+        let (mut adv, mut ret) = ([0.0], [0.0]);
+        compute_gae(&x, 1, 1, 1, 0.9, 0.95, true, &mut adv, &mut ret);
+        assert!((adv[0] - (1.0 + 0.9 * 2.0)).abs() < 1e-6);
+        compute_gae(&x, 1, 1, 1, 0.9, 0.95, false, &mut adv, &mut ret);
+        assert_eq!(adv[0], 1.0);
+    }
+
+    #[test]
+    fn lambda_one_gives_discounted_returns_minus_values() {
+        // No episode end: A_t = Σ γ^k r_{t+k} + γ^{T−t} V_T − V_t.
+        let rewards = [1.0, 1.0, 1.0, 1.0];
+        let values = [0.3, -0.2, 0.7, 0.1, 2.0];
+        let zeros = [0.0; 4];
+        let x = GaeInputs {
+            rewards: &rewards,
+            values: &values,
+            done: &zeros,
+            truncated: &zeros,
+            final_values: &zeros,
+        };
+        let (mut adv, mut ret) = ([0.0; 4], [0.0; 4]);
+        let g = 0.9f32;
+        compute_gae(&x, 4, 1, 1, g, 1.0, false, &mut adv, &mut ret);
+        for t in 0..4 {
+            let mut r = 0.0;
+            for k in t..4 {
+                r += g.powi((k - t) as i32);
+            }
+            r += g.powi((4 - t) as i32) * 2.0;
+            assert!((ret[t] - r).abs() < 1e-5, "t={t}: {} vs {r}", ret[t]);
+        }
+    }
+
+    #[test]
+    fn advantage_normalisation_uses_active_entries_only() {
+        let mut adv = [1.0, 3.0, 100.0];
+        normalize_advantages(&mut adv, &[1.0, 1.0, 0.0]);
+        // mean 2, std 1 over the active pair.
+        assert!((adv[0] + 1.0).abs() < 1e-4 && (adv[1] - 1.0).abs() < 1e-4);
+        assert!((adv[2] - 98.0).abs() < 1e-2);
+    }
+}
