@@ -66,9 +66,8 @@ pub fn compute_gae(
                 let v = x.values[i];
                 let v_next = x.values[i + bn];
                 // (1)
-                let delta = x.rewards[tb] + gamma * cont * v_next
-                    + gamma * trunc * x.final_values[i]
-                    - v;
+                let delta =
+                    x.rewards[tb] + gamma * cont * v_next + gamma * trunc * x.final_values[i] - v;
                 // (2)
                 next_adv = delta + gamma * lambda * cont * next_adv;
                 advantages[i] = next_adv;
@@ -108,7 +107,60 @@ pub fn normalize_advantages(adv: &mut [f32], active: &[f32]) {
     }
 }
 
+/// n-step TD targets from a target critic (EPyMARL's `nstep_returns`), per agent:
+///
+/// (5) `y_t = Σ_{k=0}^{K−1} γ^k r_{t+k} + γ^K·V'_{t+K}`, `K = min(n, T − t)`,
+///
+/// cut at the first episode end `t + k` inside the window: the sum stops after `r_{t+k}` and
+/// the bootstrap is `γ^{k+1}·V^f_{t+k}` where that end was a truncation and
+/// `bootstrap_truncated` is set, else 0. `target_values` is `[T + 1, B, N]` (row `T` bootstraps
+/// the window end); the other inputs are as in [`GaeInputs`] with `values` ignored.
+#[allow(clippy::too_many_arguments)]
+pub fn compute_nstep_targets(
+    x: &GaeInputs<'_>,
+    target_values: &[f32],
+    t_len: usize,
+    num_envs: usize,
+    n_agents: usize,
+    gamma: f32,
+    n_step: usize,
+    bootstrap_truncated: bool,
+    targets: &mut [f32],
+) {
+    let bn = num_envs * n_agents;
+    assert_eq!(target_values.len(), (t_len + 1) * bn, "target values must be [T + 1, B, N]");
+    assert_eq!(targets.len(), t_len * bn, "targets must be [T, B, N]");
+    let n_step = n_step.max(1);
+    for b in 0..num_envs {
+        for n in 0..n_agents {
+            for t in 0..t_len {
+                let mut y = 0.0f32;
+                let mut disc = 1.0f32;
+                let mut ended = false;
+                let horizon = n_step.min(t_len - t);
+                for k in 0..horizon {
+                    let tb = (t + k) * num_envs + b;
+                    y += disc * x.rewards[tb];
+                    disc *= gamma;
+                    if x.done[tb] > 0.5 {
+                        if bootstrap_truncated && x.truncated[tb] > 0.5 {
+                            y += disc * x.final_values[tb * n_agents + n];
+                        }
+                        ended = true;
+                        break;
+                    }
+                }
+                if !ended {
+                    y += disc * target_values[((t + horizon) * num_envs + b) * n_agents + n];
+                }
+                targets[(t * num_envs + b) * n_agents + n] = y;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
+#[allow(clippy::needless_range_loop, clippy::useless_vec)]
 mod tests {
     use super::*;
 
@@ -180,6 +232,26 @@ mod tests {
             r += g.powi((4 - t) as i32) * 2.0;
             assert!((ret[t] - r).abs() < 1e-5, "t={t}: {} vs {r}", ret[t]);
         }
+    }
+
+    #[test]
+    fn nstep_targets_by_hand() {
+        // T = 3, n = 2, γ = 0.5, episode ends (terminated) at t = 1.
+        let rewards = [1.0, 2.0, 3.0];
+        let done = [0.0, 1.0, 0.0];
+        let zeros = [0.0; 3];
+        let x = GaeInputs {
+            rewards: &rewards,
+            values: &[0.0; 4],
+            done: &done,
+            truncated: &zeros,
+            final_values: &zeros,
+        };
+        let tv = [10.0, 20.0, 30.0, 40.0];
+        let mut y = [0.0; 3];
+        compute_nstep_targets(&x, &tv, 3, 1, 1, 0.5, 2, false, &mut y);
+        // t0: 1 + 0.5·2 (ends) = 2; t1: 2 (ends); t2: 3 + 0.5·40 = 23.
+        assert_eq!(y, [2.0, 2.0, 23.0]);
     }
 
     #[test]

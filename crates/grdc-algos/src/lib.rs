@@ -1,10 +1,27 @@
 //! Cooperative MARL algorithms on a shared MAPPO chassis.
 //!
+//! - [`policy`]: the [`Policy`] trait every method implements (act on a step of all agents
+//!   of `B` envs; evaluate `[L, C, N, ·]` chunk minibatches on a tape; update hook).
+//! - [`mappo`]: MAPPO's recurrent actor and centralised recurrent critic.
+//! - [`trainer`]: the chassis — rollout, GAE / n-step TD targets, PPO update, checkpoint state.
 //! - [`gae`]: generalised advantage estimation with episode masks and truncation bootstrap.
 //! - [`value_norm`]: MAPPO's debiased running value normaliser.
 //! - [`sampler`]: recurrent chunks `(env, t0..t0+L)` for all agents of an env together.
 #![warn(missing_docs)]
 
 pub mod gae;
+pub mod grdc;
+pub mod mappo;
+pub mod policy;
 pub mod sampler;
+pub mod trainer;
 pub mod value_norm;
+
+pub use mappo::{ActivationKind, MappoPolicy, ModelConfig};
+pub use policy::{
+    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
+};
+pub use trainer::{
+    CriticTarget, IterationStats, PpoConfig, RolloutStats, TrainError, Trainer, TrainerState,
+    UpdateStats, ValueLossKind,
+};

@@ -48,6 +48,7 @@ pub struct Chunk {
 /// Shuffles chunks into minibatches; owns no randomness (the caller passes its stream).
 #[derive(Debug, Clone)]
 pub struct ChunkSampler {
+    canonical: Vec<Chunk>,
     chunks: Vec<Chunk>,
     chunk_len: usize,
     minibatches: usize,
@@ -67,7 +68,7 @@ impl ChunkSampler {
         }
         let per_env = t_len.div_ceil(chunk_len);
         let total = per_env * num_envs;
-        if total % minibatches != 0 {
+        if !total.is_multiple_of(minibatches) {
             return Err(SplitError::Uneven {
                 chunks: total,
                 num_envs,
@@ -83,7 +84,7 @@ impl ChunkSampler {
                 chunks.push(Chunk { env, t0, len: chunk_len.min(t_len - t0) });
             }
         }
-        Ok(Self { chunks, chunk_len, minibatches })
+        Ok(Self { canonical: chunks.clone(), chunks, chunk_len, minibatches })
     }
 
     /// Chunk length `L`.
@@ -101,8 +102,11 @@ impl ChunkSampler {
         self.minibatches
     }
 
-    /// Shuffle for a new epoch (Fisher–Yates on the caller's stream).
+    /// Shuffle for a new epoch (Fisher–Yates on the caller's stream), always starting from
+    /// the canonical `(env, t0)` order so the permutation depends on the stream only (a
+    /// resumed run reproduces it from the saved stream).
     pub fn shuffle(&mut self, rng: &mut ChaCha8Rng) {
+        self.chunks.copy_from_slice(&self.canonical);
         self.chunks.shuffle(rng);
     }
 
@@ -114,6 +118,7 @@ impl ChunkSampler {
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop, clippy::useless_vec)]
 mod tests {
     use super::*;
     use rand::SeedableRng;

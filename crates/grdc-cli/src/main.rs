@@ -2,6 +2,12 @@
 
 mod bench_env;
 mod bench_nn;
+mod bench_train;
+mod eval;
+mod list;
+mod train;
+mod report;
+mod sweep;
 
 use std::process::ExitCode;
 
@@ -17,11 +23,21 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Train a method on an environment (default: MAPPO on pp, a few minutes).
+    Train(train::TrainArgs),
+    /// Evaluate a checkpoint or a reference policy (mean step reward, return, win rate, 95% CI).
+    Eval(eval::EvalArgs),
+    /// List algorithms, environments and presets.
+    List(list::ListArgs),
     /// Measure throughput (environments, engine workloads, end-to-end training).
     Bench {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// Table 1, IQM with bootstrap CIs, marl-eval JSON and learning curves over run directories.
+    Report(report::ReportArgs),
+    /// Expand an experiment file's [sweep] into independent jobs for Slurm, Ray or a shell.
+    Sweep(sweep::SweepArgs),
 }
 
 #[derive(Subcommand)]
@@ -30,6 +46,8 @@ enum BenchCommand {
     Env(bench_env::BenchEnvArgs),
     /// Median time of the engine workloads W1–W3.
     Nn(bench_nn::BenchNnArgs),
+    /// End-to-end training env-steps per second of a preset.
+    Train(bench_train::BenchTrainArgs),
 }
 
 fn main() -> ExitCode {
@@ -38,7 +56,13 @@ fn main() -> ExitCode {
         Command::Bench { what } => match what {
             BenchCommand::Env(args) => bench_env::run(&args),
             BenchCommand::Nn(args) => bench_nn::run(&args),
+            BenchCommand::Train(args) => bench_train::run(&args),
         },
+        Command::Train(args) => train::run(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::List(args) => list::run(&args),
+        Command::Report(args) => report::run(&args),
+        Command::Sweep(args) => sweep::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

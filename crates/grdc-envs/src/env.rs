@@ -123,6 +123,21 @@ pub trait Env: Send + Sync + 'static {
         actions.fill(0);
     }
 
+    /// Suggested smallest number of envs one parallel task of a [`crate::VecEnv`] steps
+    /// (the initial [`crate::VecEnvApi::set_parallel_grain`]): cheap envs want larger grains
+    /// so that a task outweighs the cost of waking a thread.
+    fn parallel_grain(&self) -> usize {
+        crate::vec_env::DEFAULT_GRAIN
+    }
+
+    /// Check that a deserialised `state` fits these parameters (buffer sizes, finite
+    /// values); [`crate::VecEnvApi::restore`] rejects a snapshot that fails it. The default
+    /// accepts everything.
+    fn validate_state(&self, state: &Self::State) -> Result<(), String> {
+        let _ = state;
+        Ok(())
+    }
+
     /// JSON description of `state` for replays (positions, health, orders, …).
     fn replay_frame(&self, state: &Self::State) -> serde_json::Value {
         let _ = state;

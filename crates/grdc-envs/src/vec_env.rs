@@ -118,8 +118,7 @@ struct Chunk<'a> {
     final_state: &'a mut [f32],
 }
 
-/// Default [`VecEnvApi::set_parallel_grain`]: below this many envs per task rayon's overhead
-/// exceeds the work of the particle tasks.
+/// Default of [`Env::parallel_grain`]: the smallest number of envs per parallel task.
 pub const DEFAULT_GRAIN: usize = 16;
 
 /// `B` instances of one [`Env`] with per-env RNG streams derived from one seed.
@@ -184,7 +183,7 @@ impl<E: Env> VecEnv<E> {
             final_state: vec![0.0; num_envs * s],
             finished: Vec::with_capacity(num_envs),
             finished_stats: Vec::with_capacity(num_envs * k),
-            grain: DEFAULT_GRAIN,
+            grain: env.parallel_grain().max(1),
             env,
             spec,
         };
@@ -485,6 +484,24 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
                 ),
             });
         }
+        let k = self.spec.stat_names.len();
+        if let Some(b) = snap.slots.iter().position(|slot| slot.done_stats.len() != k) {
+            return Err(EnvError::Snapshot {
+                env: self.spec.name.clone(),
+                message: format!("env {b} has the wrong number of episode statistics"),
+            });
+        }
+        if let Some((b, message)) = snap
+            .slots
+            .iter()
+            .enumerate()
+            .find_map(|(b, slot)| self.env.validate_state(&slot.state).err().map(|m| (b, m)))
+        {
+            return Err(EnvError::Snapshot {
+                env: self.spec.name.clone(),
+                message: format!("state of env {b} does not fit this configuration: {message}"),
+            });
+        }
         self.slots = snap.slots;
         for (b, slot) in self.slots.iter().enumerate() {
             self.reward[b] = slot.last.reward;
@@ -504,12 +521,16 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
 
 /// Uniform draw over the available actions of one agent (`avail` is `[A]`); action 0 when
 /// nothing is available.
+#[inline]
 pub fn random_available(avail: &[f32], rng: &mut EnvRng) -> u32 {
-    let count = avail.iter().filter(|&&m| m > 0.5).count();
+    let count = avail.iter().map(|&m| u32::from(m > 0.5)).sum::<u32>();
     if count == 0 {
         return 0;
     }
     let mut pick = rng.random_range(0..count);
+    if count as usize == avail.len() {
+        return pick;
+    }
     for (i, &m) in avail.iter().enumerate() {
         if m > 0.5 {
             if pick == 0 {
@@ -519,4 +540,229 @@ pub fn random_available(avail: &[f32], rng: &mut EnvRng) -> u32 {
         }
     }
     0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A toy task: a shared counter that agents push; agent 1 may never take the last action.
+    struct Counter {
+        spec: EnvSpec,
+    }
+
+    #[derive(Clone, Serialize, Deserialize)]
+    struct CounterState {
+        t: u32,
+        x: i64,
+    }
+
+    const N: usize = 2;
+    const A: usize = 3;
+    const LIMIT: usize = 4;
+
+    fn counter() -> Counter {
+        Counter {
+            spec: EnvSpec {
+                name: "counter".into(),
+                n_agents: N,
+                obs_dim: 3,
+                state_dim: 2,
+                n_actions: A,
+                episode_limit: LIMIT,
+                stat_names: vec!["final_x"],
+                has_win: true,
+            },
+        }
+    }
+
+    impl Env for Counter {
+        type State = CounterState;
+        fn spec(&self) -> &EnvSpec {
+            &self.spec
+        }
+        fn blank_state(&self) -> CounterState {
+            CounterState { t: 0, x: 0 }
+        }
+        fn reset(&self, st: &mut CounterState, rng: &mut EnvRng) {
+            st.t = 0;
+            st.x = rng.random_range(0..100);
+        }
+        fn step(&self, st: &mut CounterState, actions: &[u32], rng: &mut EnvRng) -> StepResult {
+            st.x += actions.iter().map(|&a| i64::from(a)).sum::<i64>() + rng.random_range(0..3);
+            st.t += 1;
+            let terminated = st.x > 110;
+            StepResult {
+                reward: st.x as f32,
+                terminated,
+                truncated: st.t as usize >= LIMIT,
+                won: terminated,
+            }
+        }
+        fn observe(&self, st: &CounterState, out: EnvViews<'_>) {
+            for i in 0..N {
+                out.obs[i * 3..(i + 1) * 3].copy_from_slice(&[st.x as f32, st.t as f32, i as f32]);
+            }
+            out.state.copy_from_slice(&[st.x as f32, st.t as f32]);
+            out.avail.fill(1.0);
+            out.avail[A + A - 1] = 0.0;
+            out.visible.copy_from_slice(&[0.0, 1.0, 1.0, 0.0]);
+            out.alive.fill(1.0);
+        }
+        fn episode_stats(&self, st: &CounterState, out: &mut [f64]) {
+            out[0] = st.x as f64;
+        }
+    }
+
+    fn run(v: &mut VecEnv<Counter>, steps: usize, seed: u64) -> Vec<Vec<f32>> {
+        let mut rng = crate::rng::stream(seed, 99, 0);
+        let mut actions = vec![0; v.num_envs() * N];
+        let mut trace = Vec::new();
+        for _ in 0..steps {
+            v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+            v.step(&actions).unwrap();
+            let o = v.outputs();
+            let mut row = o.obs.to_vec();
+            row.extend_from_slice(o.state);
+            row.extend_from_slice(o.reward);
+            row.extend(o.truncated.iter().chain(o.terminated).map(|&b| f32::from(u8::from(b))));
+            for (info, s) in v.finished().iter().zip(v.finished_stats()) {
+                row.extend([info.env_index as f32, info.episode_return as f32, info.length as f32]);
+                row.push(*s as f32);
+            }
+            trace.push(row);
+        }
+        trace
+    }
+
+    #[test]
+    fn auto_reset_keeps_final_observation_and_reports_the_episode() {
+        let mut v = VecEnv::new(counter(), 3, 1, 0);
+        let mut returns = [0.0f64; 3];
+        let mut xs = [0.0f32; 3];
+        for t in 1..=LIMIT {
+            v.step(&[0; 3 * N]).unwrap();
+            let o = v.outputs();
+            for b in 0..3 {
+                returns[b] += f64::from(o.reward[b]);
+                xs[b] = o.final_obs[b * N * 3];
+            }
+            if t < LIMIT {
+                assert!(v.finished().is_empty());
+                assert!(o.truncated.iter().all(|&d| !d));
+                assert_eq!(o.obs[1], t as f32);
+            }
+        }
+        let o = v.outputs();
+        assert!(o.truncated.iter().all(|&d| d));
+        assert_eq!(v.finished().len(), 3);
+        for (b, info) in v.finished().iter().enumerate() {
+            assert_eq!(info.env_index, b);
+            assert_eq!(info.length, LIMIT as u32);
+            assert_eq!(info.episode_return, returns[b]);
+            assert!(info.truncated);
+            // Final observation: the state at the limit; current observation: a fresh episode.
+            assert_eq!(o.final_obs[b * N * 3 + 1], LIMIT as f32);
+            assert_eq!(o.final_state[b * 2 + 1], LIMIT as f32);
+            assert_eq!(o.obs[b * N * 3 + 1], 0.0);
+            assert_eq!(v.finished_stats()[b], f64::from(xs[b]));
+        }
+        v.step(&[0; 3 * N]).unwrap();
+        assert!(v.finished().is_empty());
+    }
+
+    #[test]
+    fn termination_reports_a_win_and_no_truncation() {
+        let mut v = VecEnv::new(counter(), 1, 2, 0);
+        // Push hard: x starts below 100 and rises by ≥ 2 per step, terminating before long.
+        let mut ended = None;
+        for _ in 0..100 {
+            v.step(&[2, 1]).unwrap();
+            if let Some(info) = v.finished().first() {
+                ended = Some(*info);
+                break;
+            }
+        }
+        let info = ended.expect("an episode ends");
+        if v.outputs().terminated[0] {
+            assert!(info.won && !info.truncated);
+        }
+    }
+
+    #[test]
+    fn bad_actions_are_errors_naming_env_agent_and_value() {
+        let mut v = VecEnv::new(counter(), 2, 0, 0);
+        let e = v.step(&[0; 3]).unwrap_err();
+        assert!(matches!(e, EnvError::ActionShape { expected: 4, got: 3, .. }), "{e}");
+        let e = v.step(&[0, 0, 7, 0]).unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, EnvError::ActionOutOfRange { env_index: 1, agent: 0, action: 7, .. }));
+        assert!(
+            msg.contains("counter") && msg.contains("agent 0") && msg.contains("env 1"),
+            "{msg}"
+        );
+        assert!(msg.contains('7'), "{msg}");
+        let e = v.step(&[0, 2, 0, 0]).unwrap_err();
+        assert!(matches!(e, EnvError::ActionUnavailable { env_index: 0, agent: 1, action: 2, .. }));
+        assert!(e.to_string().contains("not available"));
+        // A rejected step changes nothing.
+        assert_eq!(v.outputs().obs[1], 0.0);
+    }
+
+    #[test]
+    fn random_policy_respects_the_mask_and_unknown_policies_are_errors() {
+        let v = VecEnv::new(counter(), 8, 0, 0);
+        let mut rng = crate::rng::stream(0, 1, 0);
+        let mut actions = vec![0; 8 * N];
+        for _ in 0..50 {
+            v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+            assert!(actions.chunks(N).all(|a| a[1] != 2 && a[0] < 3));
+        }
+        let e = v.scripted_actions("oracle", &mut rng, &mut actions).unwrap_err();
+        assert!(e.to_string().contains("oracle") && e.to_string().contains("random"));
+    }
+
+    #[test]
+    fn snapshot_restore_continues_identically() {
+        let mut a = VecEnv::new(counter(), 5, 11, 0);
+        run(&mut a, 7, 1);
+        let snap = a.snapshot().unwrap();
+        let after_a = run(&mut a, 9, 2);
+        let mut b = VecEnv::new(counter(), 5, 999, 0);
+        b.restore(&snap).unwrap();
+        assert_eq!(run(&mut b, 9, 2), after_a);
+        // A snapshot of a differently sized vector is refused.
+        let mut c = VecEnv::new(counter(), 4, 11, 0);
+        let e = c.restore(&snap).unwrap_err();
+        assert!(e.to_string().contains("5 envs"), "{e}");
+        assert!(c.restore(b"not json").is_err());
+    }
+
+    #[test]
+    fn reset_all_clears_episode_counters() {
+        let mut v = VecEnv::new(counter(), 2, 3, 0);
+        v.step(&[0; 2 * N]).unwrap();
+        v.step(&[0; 2 * N]).unwrap();
+        v.reset_all();
+        assert!(v.outputs().obs.chunks(3).all(|r| r[1] == 0.0));
+        for _ in 0..LIMIT - 1 {
+            v.step(&[0; 2 * N]).unwrap();
+            assert!(v.finished().is_empty());
+        }
+        v.step(&[0; 2 * N]).unwrap();
+        assert!(v.finished().iter().all(|i| i.length == LIMIT as u32));
+    }
+
+    #[test]
+    fn one_and_two_threads_are_bit_identical() {
+        let trace = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut v = VecEnv::new(counter(), 64, 5, 0);
+                v.set_parallel_grain(1);
+                run(&mut v, 13, 4)
+            })
+        };
+        assert_eq!(trace(1), trace(2));
+    }
 }

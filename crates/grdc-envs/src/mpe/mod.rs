@@ -1,8 +1,238 @@
-//! Placeholder module, filled by the mpe implementation.
+//! The particle world (MPE2-exact physics) and its two tasks.
+//!
+//! - [`spread`]: Cooperative Navigation, registered as `cn` (5 agents), `cn3` and
+//!   `simple_spread` (MPE2 rules, `N = 3`).
+//! - [`tag`]: Predator-Prey, registered as `pp` (6 predators, 2 heuristic prey), `pp3` and
+//!   `simple_tag` (MPE2 rules, all 4 agents externally controlled).
+//!
+//! Every preset is a typed parameter struct; `rules = "mpe2"` or `"grdc"` selects the
+//! observation, state and reward definitions (see `docs/envs/particle.md`).
 
-use crate::registry::EnvEntry;
+// Index loops mirror the equations over entities and agents.
+#![allow(clippy::needless_range_loop)]
+
+pub mod assign;
+pub mod spread;
+pub mod tag;
+pub mod world;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::EnvError;
+use crate::registry::{EnvEntry, resolve_params};
+use crate::vec_env::{VecEnv, VecEnvApi};
+
+pub use spread::{Spread, SpreadParams, SpreadState};
+pub use tag::{PreyControl, Tag, TagParams, TagState};
+
+/// Which observation, state and reward definitions a particle task uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Rules {
+    /// MPE2 (PettingZoo) definitions: full observability, MPE2 layouts and rewards.
+    Mpe2,
+    /// The GRDC variants: vision radius, zero-filled unseen slots with a visibility bit, team
+    /// rewards of `DESIGN.md` §5, unmasked world as the critic's state.
+    Grdc,
+}
+
+/// `Err(InvalidParams)` naming `key` unless `ok`.
+pub(crate) fn check(env: &str, ok: bool, key: &str, what: &str) -> Result<(), EnvError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(EnvError::InvalidParams { env: env.to_string(), message: format!("`{key}` {what}") })
+    }
+}
+
+/// Sequential writer of one observation row (`f64` values cast to `f32`).
+pub(crate) struct Cursor<'a> {
+    buf: &'a mut [f32],
+    k: usize,
+}
+
+impl<'a> Cursor<'a> {
+    #[inline]
+    pub(crate) fn new(buf: &'a mut [f32]) -> Self {
+        Self { buf, k: 0 }
+    }
+
+    #[inline]
+    fn push(&mut self, x: f64) {
+        self.buf[self.k] = x as f32;
+        self.k += 1;
+    }
+
+    /// `(v₀, v₁)`.
+    #[inline]
+    pub(crate) fn pair(&mut self, v: [f64; 2]) {
+        self.push(v[0]);
+        self.push(v[1]);
+    }
+
+    /// `q − p`.
+    #[inline]
+    pub(crate) fn rel(&mut self, q: [f64; 2], p: [f64; 2]) {
+        self.push(q[0] - p[0]);
+        self.push(q[1] - p[1]);
+    }
+
+    /// `n` zeros.
+    #[inline]
+    pub(crate) fn zeros(&mut self, n: usize) {
+        self.buf[self.k..self.k + n].fill(0.0);
+        self.k += n;
+    }
+
+    /// Zeros up to the end of the row.
+    #[inline]
+    pub(crate) fn fill_rest(&mut self) {
+        self.buf[self.k..].fill(0.0);
+        self.k = self.buf.len();
+    }
+
+    /// `(q − p, 1)` when `‖q − p‖² ≤ r²`, else `(0, 0, 0)`; returns visibility.
+    #[inline]
+    pub(crate) fn seen_rel(&mut self, q: [f64; 2], p: [f64; 2], r2: f64) -> bool {
+        let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+        let seen = dx * dx + dy * dy <= r2;
+        if seen {
+            self.push(dx);
+            self.push(dy);
+            self.push(1.0);
+        } else {
+            self.zeros(3);
+        }
+        seen
+    }
+
+    /// `(q − p, v, 1)` when `‖q − p‖² ≤ r²`, else five zeros.
+    #[inline]
+    pub(crate) fn seen_rel_vel(&mut self, q: [f64; 2], v: [f64; 2], p: [f64; 2], r2: f64) {
+        let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+        if dx * dx + dy * dy <= r2 {
+            self.push(dx);
+            self.push(dy);
+            self.push(v[0]);
+            self.push(v[1]);
+            self.push(1.0);
+        } else {
+            self.zeros(5);
+        }
+    }
+}
+
+/// Grain for [`crate::Env::parallel_grain`] from a rough per-step work estimate `w`
+/// (output floats + contact pairs + heuristic samples): tasks of about 4096 units, at most 64
+/// envs.
+pub(crate) fn grain_for_work(w: usize) -> usize {
+    (4096 / w.max(1)).clamp(1, 64)
+}
+
+fn build_spread(
+    name: &str,
+    preset: SpreadParams,
+    over: &toml::Table,
+    num_envs: usize,
+    seed: u64,
+    domain: u64,
+) -> Result<Box<dyn VecEnvApi>, EnvError> {
+    let params = resolve_params(name, &preset, over)?;
+    check_num_envs(name, num_envs)?;
+    Ok(Box::new(VecEnv::new(Spread::new(name, params)?, num_envs, seed, domain)))
+}
+
+fn build_tag(
+    name: &str,
+    preset: TagParams,
+    over: &toml::Table,
+    num_envs: usize,
+    seed: u64,
+    domain: u64,
+) -> Result<Box<dyn VecEnvApi>, EnvError> {
+    let params = resolve_params(name, &preset, over)?;
+    check_num_envs(name, num_envs)?;
+    Ok(Box::new(VecEnv::new(Tag::new(name, params)?, num_envs, seed, domain)))
+}
+
+fn check_num_envs(name: &str, num_envs: usize) -> Result<(), EnvError> {
+    check(name, num_envs >= 1, "num_envs", "must be at least 1")
+}
+
+fn params_of<P: Serialize + serde::de::DeserializeOwned>(
+    name: &str,
+    preset: P,
+    over: &toml::Table,
+    validate: impl Fn(&P) -> Result<(), EnvError>,
+) -> Result<toml::Table, EnvError> {
+    let p = resolve_params(name, &preset, over)?;
+    validate(&p)?;
+    toml::Table::try_from(&p)
+        .map_err(|e| EnvError::InvalidParams { env: name.to_string(), message: e.to_string() })
+}
 
 /// The registered presets of this family.
 pub fn entries() -> Vec<EnvEntry> {
-    Vec::new()
+    vec![
+        EnvEntry {
+            name: "cn",
+            family: "mpe",
+            description: "Cooperative Navigation, 5 agents / 5 landmarks, vision 0.3 (GRDC rules)",
+            build: |o, b, s, d| build_spread("cn", SpreadParams::cn(), o, b, s, d),
+            params: |o| {
+                params_of("cn", SpreadParams::cn(), o, |p| Spread::new("cn", p.clone()).map(|_| ()))
+            },
+        },
+        EnvEntry {
+            name: "cn3",
+            family: "mpe",
+            description: "Cooperative Navigation, 3 agents / 3 landmarks, vision 0.3 (GRDC rules)",
+            build: |o, b, s, d| build_spread("cn3", SpreadParams::cn3(), o, b, s, d),
+            params: |o| {
+                params_of("cn3", SpreadParams::cn3(), o, |p| {
+                    Spread::new("cn3", p.clone()).map(|_| ())
+                })
+            },
+        },
+        EnvEntry {
+            name: "simple_spread",
+            family: "mpe",
+            description: "MPE2 simple_spread_v3 (N = 3, local_ratio 0.5, full observability)",
+            build: |o, b, s, d| build_spread("simple_spread", SpreadParams::mpe2(), o, b, s, d),
+            params: |o| {
+                params_of("simple_spread", SpreadParams::mpe2(), o, |p| {
+                    Spread::new("simple_spread", p.clone()).map(|_| ())
+                })
+            },
+        },
+        EnvEntry {
+            name: "pp",
+            family: "mpe",
+            description: "Predator-Prey, 6 predators vs 2 heuristic prey, 2 obstacles, vision 0.3 (GRDC rules)",
+            build: |o, b, s, d| build_tag("pp", TagParams::pp(), o, b, s, d),
+            params: |o| {
+                params_of("pp", TagParams::pp(), o, |p| Tag::new("pp", p.clone()).map(|_| ()))
+            },
+        },
+        EnvEntry {
+            name: "pp3",
+            family: "mpe",
+            description: "Predator-Prey, 3 predators vs 1 heuristic prey, 2 obstacles, vision 0.3 (GRDC rules)",
+            build: |o, b, s, d| build_tag("pp3", TagParams::pp3(), o, b, s, d),
+            params: |o| {
+                params_of("pp3", TagParams::pp3(), o, |p| Tag::new("pp3", p.clone()).map(|_| ()))
+            },
+        },
+        EnvEntry {
+            name: "simple_tag",
+            family: "mpe",
+            description: "MPE2 simple_tag_v3 (3 adversaries + 1 good agent, all externally controlled)",
+            build: |o, b, s, d| build_tag("simple_tag", TagParams::mpe2(), o, b, s, d),
+            params: |o| {
+                params_of("simple_tag", TagParams::mpe2(), o, |p| {
+                    Tag::new("simple_tag", p.clone()).map(|_| ())
+                })
+            },
+        },
+    ]
 }

@@ -1,1 +1,311 @@
-//! Integration tests: conformance.
+//! Conformance of every registered environment to the vector-env contract.
+//!
+//! Each check iterates `registry::registered()`, so every new env is covered automatically.
+//! Per-env work is kept small (2–3 envs, a few dozen steps).
+
+use grdc_envs::error::EnvError;
+use grdc_envs::registry::{self, EnvEntry};
+use grdc_envs::rng::{self, EnvRng};
+use grdc_envs::{VecEnvApi, make};
+
+const B: usize = 3;
+
+fn build(e: &EnvEntry, num_envs: usize, seed: u64) -> Box<dyn VecEnvApi> {
+    (e.build)(&toml::Table::new(), num_envs, seed, rng::domain::ENV)
+        .unwrap_or_else(|err| panic!("{}: build failed: {err}", e.name))
+}
+
+/// Steps that cover one auto-reset for short tasks without making long ones slow.
+fn horizon(v: &dyn VecEnvApi) -> usize {
+    (v.spec().episode_limit + 2).min(40)
+}
+
+fn random_step(v: &mut dyn VecEnvApi, rng: &mut EnvRng, actions: &mut [u32]) {
+    v.scripted_actions("random", rng, actions).unwrap();
+    v.step(actions).unwrap_or_else(|e| panic!("{}: random step failed: {e}", v.spec().name));
+}
+
+fn check_outputs(v: &dyn VecEnvApi, when: &str) {
+    let s = v.spec();
+    let (b, n, o, st, a) = (v.num_envs(), s.n_agents, s.obs_dim, s.state_dim, s.n_actions);
+    let out = v.outputs();
+    let name = &s.name;
+    assert_eq!(out.obs.len(), b * n * o, "{name} {when}: obs size");
+    assert_eq!(out.state.len(), b * st, "{name} {when}: state size");
+    assert_eq!(out.avail.len(), b * n * a, "{name} {when}: avail size");
+    assert_eq!(out.visible.len(), b * n * n, "{name} {when}: visible size");
+    assert_eq!(out.alive.len(), b * n, "{name} {when}: alive size");
+    assert_eq!(out.reward.len(), b, "{name} {when}: reward size");
+    assert_eq!(out.final_obs.len(), b * n * o, "{name} {when}: final_obs size");
+    assert_eq!(out.final_state.len(), b * st, "{name} {when}: final_state size");
+    assert!(out.obs.iter().all(|x| x.is_finite()), "{name} {when}: obs finite");
+    assert!(out.state.iter().all(|x| x.is_finite()), "{name} {when}: state finite");
+    assert!(out.reward.iter().all(|x| x.is_finite()), "{name} {when}: reward finite");
+    let binary = |x: &f32| *x == 0.0 || *x == 1.0;
+    assert!(out.avail.iter().all(binary), "{name} {when}: avail is 0/1");
+    assert!(out.visible.iter().all(binary), "{name} {when}: visible is 0/1");
+    assert!(out.alive.iter().all(binary), "{name} {when}: alive is 0/1");
+    for e in 0..b {
+        for i in 0..n {
+            let k = e * n + i;
+            assert_eq!(out.visible[e * n * n + i * n + i], 0.0, "{name} {when}: self-visibility");
+            if out.alive[k] == 1.0 {
+                let any = out.avail[k * a..(k + 1) * a].contains(&1.0);
+                assert!(any, "{name} {when}: live agent {i} of env {e} has no available action");
+            } else {
+                for j in 0..n {
+                    assert_eq!(out.visible[e * n * n + i * n + j], 0.0, "{name}: dead observer");
+                    assert_eq!(out.visible[e * n * n + j * n + i], 0.0, "{name}: dead observed");
+                }
+            }
+        }
+    }
+    for info in v.finished() {
+        assert!(info.length as usize <= s.episode_limit, "{name} {when}: episode too long");
+        assert!(info.length >= 1 && info.episode_return.is_finite());
+    }
+    assert_eq!(v.finished_stats().len(), v.finished().len() * s.stat_names.len());
+    assert!(v.finished_stats().iter().all(|x| x.is_finite()), "{name}: finite stats");
+}
+
+/// Flattened outputs and finished episodes of one step, for exact comparisons.
+fn fingerprint(v: &dyn VecEnvApi) -> Vec<f64> {
+    let o = v.outputs();
+    let mut f: Vec<f64> = o
+        .obs
+        .iter()
+        .chain(o.state)
+        .chain(o.avail)
+        .chain(o.visible)
+        .chain(o.alive)
+        .chain(o.reward)
+        .map(|&x| f64::from(x))
+        .collect();
+    f.extend(o.terminated.iter().chain(o.truncated).map(|&d| f64::from(u8::from(d))));
+    for info in v.finished() {
+        f.extend([info.env_index as f64, info.episode_return, f64::from(info.length)]);
+    }
+    f.extend_from_slice(v.finished_stats());
+    f
+}
+
+fn trajectory(v: &mut dyn VecEnvApi, steps: usize, action_seed: u64) -> Vec<Vec<f64>> {
+    let mut rng = rng::stream(action_seed, rng::domain::ACTION, 0);
+    let mut actions = vec![0; v.num_envs() * v.spec().n_agents];
+    (0..steps)
+        .map(|_| {
+            random_step(v, &mut rng, &mut actions);
+            fingerprint(v)
+        })
+        .collect()
+}
+
+#[test]
+fn registry_names_are_unique_and_include_the_particle_tasks() {
+    let all = registry::registered();
+    let mut names: Vec<_> = all.iter().map(|e| e.name).collect();
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), all.len(), "duplicate names");
+    for n in ["cn", "cn3", "pp", "pp3", "simple_spread", "simple_tag"] {
+        assert!(names.contains(&n), "{n} is registered");
+    }
+    let e = make("no_such_env", &toml::Table::new(), 1, 0, 0).err().expect("unknown env");
+    assert!(matches!(e, EnvError::UnknownEnv { .. }) && e.to_string().contains("cn3"));
+}
+
+#[test]
+fn outputs_are_well_formed_through_episodes() {
+    for e in registry::registered() {
+        let mut v = build(&e, B, 1);
+        assert_eq!(v.num_envs(), B);
+        assert_eq!(v.spec().name, e.name, "spec name equals the registered name");
+        check_outputs(v.as_ref(), "after reset");
+        let mut rng = rng::stream(7, rng::domain::ACTION, 0);
+        let mut actions = vec![0; B * v.spec().n_agents];
+        for t in 0..horizon(v.as_ref()) {
+            random_step(v.as_mut(), &mut rng, &mut actions);
+            check_outputs(v.as_ref(), &format!("step {t}"));
+        }
+        assert!(!v.replay_frame(0).is_null() || e.family != "mpe", "{}: replay frame", e.name);
+    }
+}
+
+#[test]
+fn scripted_policies_give_valid_actions() {
+    for e in registry::registered() {
+        let mut v = build(&e, 2, 2);
+        let n = v.spec().n_agents;
+        let a = v.spec().n_actions;
+        let mut rng = rng::stream(3, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 2 * n];
+        for policy in v.scripted_policies().to_vec() {
+            for _ in 0..3 {
+                v.scripted_actions(policy, &mut rng, &mut actions).unwrap();
+                let avail = v.outputs().avail;
+                for (k, &act) in actions.iter().enumerate() {
+                    assert!((act as usize) < a, "{} {policy}: action range", e.name);
+                    assert_eq!(avail[k * a + act as usize], 1.0, "{} {policy}: available", e.name);
+                }
+                v.step(&actions).unwrap();
+            }
+        }
+    }
+}
+
+#[test]
+fn same_seed_same_trajectory_other_seed_differs() {
+    for e in registry::registered() {
+        let mut a = build(&e, 2, 42);
+        let mut b = build(&e, 2, 42);
+        let steps = horizon(a.as_ref()).min(12);
+        let ta = trajectory(a.as_mut(), steps, 5);
+        assert_eq!(ta, trajectory(b.as_mut(), steps, 5), "{}: same seed", e.name);
+        let mut c = build(&e, 2, 43);
+        assert_ne!(ta, trajectory(c.as_mut(), steps, 5), "{}: other seed", e.name);
+    }
+}
+
+#[test]
+fn reset_mid_episode_starts_fresh_episodes() {
+    for e in registry::registered() {
+        let mut v = build(&e, 2, 9);
+        trajectory(v.as_mut(), 3, 1);
+        v.reset_all();
+        assert!(v.finished().is_empty(), "{}", e.name);
+        assert!(v.outputs().reward.iter().all(|&r| r == 0.0), "{}", e.name);
+        check_outputs(v.as_ref(), "after reset_all");
+        // Episode counters restarted: no episode can now run past the limit.
+        let limit = v.spec().episode_limit;
+        let mut rng = rng::stream(2, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 2 * v.spec().n_agents];
+        for _ in 0..limit.min(40) {
+            random_step(v.as_mut(), &mut rng, &mut actions);
+            assert!(v.finished().iter().all(|i| i.length as usize <= limit), "{}", e.name);
+        }
+    }
+}
+
+#[test]
+fn snapshot_restore_round_trip() {
+    for e in registry::registered() {
+        let mut a = build(&e, 2, 17);
+        trajectory(a.as_mut(), 5, 1);
+        let snap = a.snapshot().unwrap();
+        let expected = trajectory(a.as_mut(), 8, 2);
+        let mut b = build(&e, 2, 1234);
+        b.restore(&snap).unwrap_or_else(|err| panic!("{}: restore: {err}", e.name));
+        assert_eq!(trajectory(b.as_mut(), 8, 2), expected, "{}: continuation", e.name);
+        let mut c = build(&e, 3, 17);
+        assert!(c.restore(&snap).is_err(), "{}: size mismatch accepted", e.name);
+    }
+}
+
+#[test]
+fn bad_actions_are_rejected_with_named_errors() {
+    for e in registry::registered() {
+        let mut v = build(&e, 2, 4);
+        let (n, a) = (v.spec().n_agents, v.spec().n_actions);
+        let before = fingerprint(v.as_ref());
+        let err = v.step(&vec![0; 2 * n + 1]).unwrap_err();
+        assert!(matches!(err, EnvError::ActionShape { .. }), "{}: {err}", e.name);
+        let mut rng = rng::stream(0, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 2 * n];
+        v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+        let k = 2 * n - 1;
+        actions[k] = a as u32;
+        let err = v.step(&actions).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            matches!(err, EnvError::ActionOutOfRange { env_index: 1, .. }),
+            "{}: {msg}",
+            e.name
+        );
+        assert!(msg.contains(e.name) && msg.contains(&format!("agent {}", n - 1)), "{msg}");
+        assert!(msg.contains(&a.to_string()), "{msg}");
+        // An action masked out (if any agent has one) is rejected too.
+        let avail = v.outputs().avail.to_vec();
+        if let Some(pos) = avail.iter().position(|&m| m == 0.0) {
+            v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+            actions[pos / a] = (pos % a) as u32;
+            let err = v.step(&actions).unwrap_err();
+            assert!(matches!(err, EnvError::ActionUnavailable { .. }), "{}: {err}", e.name);
+        }
+        assert_eq!(fingerprint(v.as_ref()), before, "{}: rejected steps change nothing", e.name);
+    }
+}
+
+#[test]
+fn parameters_resolve_and_reject_unknown_keys() {
+    for e in registry::registered() {
+        let resolved = (e.params)(&toml::Table::new())
+            .unwrap_or_else(|err| panic!("{}: params: {err}", e.name));
+        // The resolved table is a complete override set that rebuilds the same env.
+        let v = (e.build)(&resolved, 1, 0, 0).unwrap();
+        assert_eq!(v.spec(), build(&e, 1, 0).spec(), "{}", e.name);
+        let mut bad = toml::Table::new();
+        bad.insert("no_such_key".into(), toml::Value::Integer(1));
+        let err = (e.params)(&bad).err().unwrap_or_else(|| panic!("{}: accepted", e.name));
+        assert!(err.to_string().contains("no_such_key"), "{}: {err}", e.name);
+        assert!((e.build)(&bad, 1, 0, 0).is_err(), "{}", e.name);
+    }
+}
+
+/// Counts the allocations made by the current thread.
+mod alloc_count {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    struct Counting;
+
+    // SAFETY: every call is forwarded unchanged to the system allocator.
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: same contract as the caller's.
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            // SAFETY: same contract as the caller's.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: same contract as the caller's.
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+
+    /// Allocations made by this thread so far.
+    pub fn count() -> u64 {
+        COUNT.with(Cell::get)
+    }
+}
+
+#[test]
+fn steps_allocate_nothing() {
+    for e in registry::registered() {
+        // Serial stepping keeps everything on this thread, where allocations are counted.
+        let mut v = build(&e, 2, 8);
+        v.set_parallel_grain(1 << 20);
+        let n = v.spec().n_agents;
+        let mut rng = rng::stream(1, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 2 * n];
+        let mut allocations = 0;
+        // Long enough to cross an auto-reset of the particle tasks; capped for long episodes.
+        for _ in 0..(2 * v.spec().episode_limit + 3).min(80) {
+            v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+            let before = alloc_count::count();
+            v.step(&actions).unwrap();
+            allocations += alloc_count::count() - before;
+        }
+        assert_eq!(allocations, 0, "{}: steps (including auto-resets) allocated", e.name);
+    }
+}

@@ -1,1 +1,648 @@
-//! Integration tests: mpe.
+//! Particle tasks: MPE2 golden parity, layouts, rewards, prey control, reference policies,
+//! thread-count independence and scale.
+
+use std::path::PathBuf;
+
+use grdc_envs::env::{Env, EnvViews};
+use grdc_envs::mpe::{
+    PreyControl, Rules, Spread, SpreadParams, SpreadState, Tag, TagParams, TagState,
+};
+use grdc_envs::rng::{self, EnvRng};
+use grdc_envs::{VecEnv, VecEnvApi, registry};
+use serde_json::Value;
+
+const TOL: f64 = 1e-5;
+
+fn reference_dir() -> PathBuf {
+    std::env::var("GRDC_REFERENCE_DIR").map(PathBuf::from).unwrap_or_else(|_| {
+        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/reference"))
+    })
+}
+
+fn load(name: &str) -> Value {
+    let path = reference_dir().join("mpe").join(name);
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("cannot read golden file {}: {e}", path.display()));
+    serde_json::from_str(&text).expect("golden file is JSON")
+}
+
+fn pairs(v: &Value) -> Vec<[f64; 2]> {
+    v.as_array()
+        .expect("array of pairs")
+        .iter()
+        .map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()])
+        .collect()
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    v.as_array().expect("array").iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
+thread_local! {
+    /// Largest absolute deviation seen by `assert_close` on this thread.
+    static MAX_ERR: std::cell::Cell<f64> = const { std::cell::Cell::new(0.0) };
+}
+
+fn assert_close(what: &str, got: &[f64], want: &[f64]) {
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    for (k, (g, w)) in got.iter().zip(want).enumerate() {
+        let err = (g - w).abs();
+        assert!(err <= TOL, "{what}[{k}]: got {g}, want {w}");
+        MAX_ERR.with(|m| m.set(m.get().max(err)));
+    }
+}
+
+fn flat(p: &[[f64; 2]]) -> Vec<f64> {
+    p.iter().flatten().copied().collect()
+}
+
+/// Buffers for one env's outputs.
+struct Out {
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    avail: Vec<f32>,
+    visible: Vec<f32>,
+    alive: Vec<f32>,
+}
+
+impl Out {
+    fn new<E: Env>(env: &E) -> Self {
+        let s = env.spec();
+        let n = s.n_agents;
+        Self {
+            obs: vec![0.0; n * s.obs_dim],
+            state: vec![0.0; s.state_dim],
+            avail: vec![0.0; n * s.n_actions],
+            visible: vec![0.0; n * n],
+            alive: vec![0.0; n],
+        }
+    }
+
+    fn observe<E: Env>(&mut self, env: &E, st: &E::State) {
+        env.observe(
+            st,
+            EnvViews {
+                obs: &mut self.obs,
+                state: &mut self.state,
+                avail: &mut self.avail,
+                visible: &mut self.visible,
+                alive: &mut self.alive,
+            },
+        );
+    }
+
+    /// Observation row `i`, first `len` entries, as f64.
+    fn row(&self, i: usize, o: usize, len: usize) -> Vec<f64> {
+        self.obs[i * o..i * o + len].iter().map(|&x| f64::from(x)).collect()
+    }
+}
+
+fn compare_obs(what: &str, out: &Out, o: usize, want: &Value) {
+    for (i, w) in want.as_array().unwrap().iter().enumerate() {
+        let w = floats(w);
+        assert_close(&format!("{what} obs agent {i}"), &out.row(i, o, w.len()), &w);
+        assert!(out.obs[i * o + w.len()..(i + 1) * o].iter().all(|&x| x == 0.0), "{what}: padding");
+    }
+}
+
+#[test]
+fn golden_simple_spread() {
+    let data = load("simple_spread.json");
+    let env = Spread::new("simple_spread", SpreadParams::mpe2()).unwrap();
+    let spec = env.spec().clone();
+    assert_eq!((spec.n_agents, spec.obs_dim, spec.state_dim), (3, 18, 54));
+    let n = spec.n_agents;
+    let mut rng: EnvRng = rng::stream(0, 0, 0);
+    let mut out = Out::new(&env);
+    let mut rewards = vec![0.0; n];
+    let episodes = data["episodes"].as_array().unwrap();
+    assert!(!episodes.is_empty());
+    for (e, ep) in episodes.iter().enumerate() {
+        let mut st: SpreadState = env.blank_state();
+        let mut pos = pairs(&ep["initial"]["agent_pos"]);
+        pos.extend(pairs(&ep["initial"]["landmark_pos"]));
+        st.world.pos = pos;
+        st.world.vel = pairs(&ep["initial"]["agent_vel"]);
+        out.observe(&env, &st);
+        compare_obs(&format!("ep {e} initial"), &out, spec.obs_dim, &ep["initial_obs"]);
+        let steps = ep["steps"].as_array().unwrap();
+        for (t, s) in steps.iter().enumerate() {
+            let what = format!("ep {e} step {t}");
+            let actions: Vec<u32> = s["actions"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|a| a.as_u64().unwrap() as u32)
+                .collect();
+            let r = env.step(&mut st, &actions, &mut rng);
+            assert_close(
+                &format!("{what} agent_pos"),
+                &flat(&st.world.pos[..n]),
+                &flat(&pairs(&s["agent_pos"])),
+            );
+            assert_close(
+                &format!("{what} landmark_pos"),
+                &flat(&st.world.pos[n..]),
+                &flat(&pairs(&s["landmark_pos"])),
+            );
+            assert_close(
+                &format!("{what} agent_vel"),
+                &flat(&st.world.vel),
+                &flat(&pairs(&s["agent_vel"])),
+            );
+            env.agent_rewards(&st, &mut rewards);
+            assert_close(&format!("{what} rewards"), &rewards, &floats(&s["rewards"]));
+            let team: f64 = rewards.iter().sum();
+            assert!((f64::from(r.reward) - team).abs() < 1e-4, "{what}: team reward");
+            out.observe(&env, &st);
+            compare_obs(&what, &out, spec.obs_dim, &s["obs"]);
+            assert_eq!(out.state, out.obs, "{what}: state = concatenated observations");
+            assert_eq!(r.truncated, t + 1 == steps.len(), "{what}: truncation");
+        }
+    }
+    eprintln!("simple_spread golden: max abs error {:e}", MAX_ERR.with(|m| m.get()));
+}
+
+#[test]
+fn golden_simple_tag() {
+    let data = load("simple_tag.json");
+    let env = Tag::new("simple_tag", TagParams::mpe2()).unwrap();
+    let spec = env.spec().clone();
+    assert_eq!((spec.n_agents, spec.obs_dim, spec.state_dim), (4, 16, 64));
+    let n = spec.n_agents;
+    let mut rng: EnvRng = rng::stream(0, 0, 0);
+    let mut out = Out::new(&env);
+    let mut rewards = vec![0.0; n];
+    let mut touched_steps = 0;
+    for (e, ep) in data["episodes"].as_array().unwrap().iter().enumerate() {
+        let mut st: TagState = env.blank_state();
+        let mut pos = pairs(&ep["initial"]["agent_pos"]);
+        pos.extend(pairs(&ep["initial"]["landmark_pos"]));
+        st.world.pos = pos;
+        st.world.vel = pairs(&ep["initial"]["agent_vel"]);
+        out.observe(&env, &st);
+        compare_obs(&format!("ep {e} initial"), &out, spec.obs_dim, &ep["initial_obs"]);
+        for (t, s) in ep["steps"].as_array().unwrap().iter().enumerate() {
+            let what = format!("ep {e} step {t}");
+            let actions: Vec<u32> = s["actions"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|a| a.as_u64().unwrap() as u32)
+                .collect();
+            let r = env.step(&mut st, &actions, &mut rng);
+            assert_close(
+                &format!("{what} agent_pos"),
+                &flat(&st.world.pos[..n]),
+                &flat(&pairs(&s["agent_pos"])),
+            );
+            assert_close(
+                &format!("{what} landmark_pos"),
+                &flat(&st.world.pos[n..]),
+                &flat(&pairs(&s["landmark_pos"])),
+            );
+            assert_close(
+                &format!("{what} agent_vel"),
+                &flat(&st.world.vel),
+                &flat(&pairs(&s["agent_vel"])),
+            );
+            env.agent_rewards(&st, &mut rewards);
+            let want = floats(&s["rewards"]);
+            assert_close(&format!("{what} rewards"), &rewards, &want);
+            // The team reward is the adversaries' shared reward.
+            assert_eq!(f64::from(r.reward), want[0], "{what}: team reward");
+            touched_steps += usize::from(want[0] > 0.0);
+            out.observe(&env, &st);
+            compare_obs(&what, &out, spec.obs_dim, &s["obs"]);
+        }
+    }
+    assert!(touched_steps > 0, "the golden episodes exercise the contact reward");
+    eprintln!("simple_tag golden: max abs error {:e}", MAX_ERR.with(|m| m.get()));
+}
+
+/// Golden replay through the vector API: recorded actions, `set_env_state`, auto-reset with
+/// the final observation kept in `final_obs`.
+#[test]
+fn golden_simple_spread_through_vec_env() {
+    let data = load("simple_spread.json");
+    let env = Spread::new("simple_spread", SpreadParams::mpe2()).unwrap();
+    let o = env.spec().obs_dim;
+    let mut v = VecEnv::new(env, 1, 3, rng::domain::ENV);
+    let ep = &data["episodes"][0];
+    let mut st = v.env_state(0).clone();
+    let mut pos = pairs(&ep["initial"]["agent_pos"]);
+    pos.extend(pairs(&ep["initial"]["landmark_pos"]));
+    st.world.pos = pos;
+    st.world.vel = pairs(&ep["initial"]["agent_vel"]);
+    st.t = 0;
+    v.set_env_state(0, st);
+    let steps = ep["steps"].as_array().unwrap();
+    for (t, s) in steps.iter().enumerate() {
+        let actions: Vec<u32> =
+            s["actions"].as_array().unwrap().iter().map(|a| a.as_u64().unwrap() as u32).collect();
+        v.step(&actions).unwrap();
+        let outp = v.outputs();
+        let last = t + 1 == steps.len();
+        let obs = if last { outp.final_obs } else { outp.obs };
+        for (i, w) in s["obs"].as_array().unwrap().iter().enumerate() {
+            let got: Vec<f64> = obs[i * o..(i + 1) * o].iter().map(|&x| f64::from(x)).collect();
+            assert_close(&format!("step {t} agent {i}"), &got, &floats(w));
+        }
+        let team: f64 = floats(&s["rewards"]).iter().sum();
+        assert!((f64::from(outp.reward[0]) - team).abs() < 1e-4);
+        assert_eq!(outp.truncated[0], last);
+        assert_eq!(v.finished().len(), usize::from(last));
+    }
+    assert_eq!(v.finished()[0].length, 25);
+    assert_eq!(v.env_state(0).t, 0, "auto-reset started a new episode");
+}
+
+fn make(name: &str, set: &[(&str, toml::Value)], b: usize, seed: u64) -> Box<dyn VecEnvApi> {
+    let over: toml::Table = set.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
+    registry::make(name, &over, b, seed, rng::domain::ENV).unwrap()
+}
+
+#[test]
+fn preset_sizes() {
+    // (name, N, O, S)
+    for (name, n, o, s) in [
+        ("cn", 5, 4 + 3 * 5 + 3 * 4, 4 * 5 + 2 * 5),
+        ("cn3", 3, 19, 18),
+        ("simple_spread", 3, 18, 54),
+        ("pp", 6, 4 + 3 * 2 + 3 * 5 + 5 * 2, 4 * 8 + 2 * 2),
+        ("pp3", 3, 4 + 6 + 6 + 5, 4 * 4 + 4),
+        ("simple_tag", 4, 16, 64),
+    ] {
+        let v = make(name, &[], 1, 0);
+        let sp = v.spec();
+        assert_eq!((sp.n_agents, sp.obs_dim, sp.state_dim, sp.n_actions), (n, o, s, 5), "{name}");
+        assert_eq!(sp.episode_limit, 25, "{name}");
+    }
+    // The mpe2 rules on cn3 are simple_spread.
+    let v = make("cn3", &[("rules", "mpe2".into())], 1, 0);
+    assert_eq!(v.spec().obs_dim, 18);
+    // Heuristic prey under mpe2 rules: only the 3 adversaries learn.
+    let v = make("simple_tag", &[("prey", "heuristic".into())], 1, 0);
+    assert_eq!((v.spec().n_agents, v.spec().obs_dim), (3, 16));
+}
+
+#[test]
+fn invalid_parameters_name_the_key() {
+    let over: toml::Table =
+        [("n_agnets".to_string(), toml::Value::Integer(4))].into_iter().collect();
+    let e = registry::make("cn", &over, 1, 0, 0).err().unwrap().to_string();
+    assert!(e.contains("n_agnets") && e.contains("cn"), "{e}");
+    let over: toml::Table =
+        [("vision_radius".to_string(), toml::Value::Float(-1.0))].into_iter().collect();
+    let e = registry::make("pp", &over, 1, 0, 0).err().unwrap().to_string();
+    assert!(e.contains("vision_radius"), "{e}");
+    let over: toml::Table = [("prey".to_string(), "smart".into())].into_iter().collect();
+    let e = registry::make("pp", &over, 1, 0, 0).err().unwrap().to_string();
+    assert!(e.contains("smart") || e.contains("prey"), "{e}");
+    let over: toml::Table =
+        [("n_agents".to_string(), toml::Value::Integer(0))].into_iter().collect();
+    assert!(registry::make("cn3", &over, 1, 0, 0).err().unwrap().to_string().contains("n_agents"));
+}
+
+fn spread_at(env: &Spread, agents: &[[f64; 2]], landmarks: &[[f64; 2]]) -> SpreadState {
+    let mut st = env.blank_state();
+    st.world.pos = agents.iter().chain(landmarks).copied().collect();
+    st
+}
+
+#[test]
+fn cn_vision_masks_unseen_slots_and_sets_visibility_bits() {
+    let env = Spread::new("cn3", SpreadParams::cn3()).unwrap();
+    let o = env.spec().obs_dim;
+    // Agent 1 is 0.25 from agent 0 (seen), agent 2 is far; landmark 0 within 0.3 of agent 0.
+    let st = spread_at(
+        &env,
+        &[[0.0, 0.0], [0.25, 0.0], [0.9, 0.9]],
+        &[[0.0, 0.2], [-0.8, 0.0], [0.5, -0.5]],
+    );
+    let mut out = Out::new(&env);
+    out.observe(&env, &st);
+    let row = out.row(0, o, o);
+    assert_eq!(&row[4..7], &[0.0, f64::from(0.2f32), 1.0], "landmark 0 seen");
+    assert_eq!(&row[7..13], &[0.0; 6], "landmarks 1 and 2 unseen");
+    assert_eq!(&row[13..16], &[0.25, 0.0, 1.0], "agent 1 seen");
+    assert_eq!(&row[16..19], &[0.0; 3], "agent 2 unseen");
+    assert_eq!(&out.visible, &[0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    // The critic's state is the unmasked world: positions and velocities of all agents, then
+    // landmark positions.
+    assert_eq!(out.state[8], 0.9f32);
+    assert_eq!(out.state[16], 0.5f32);
+}
+
+#[test]
+fn cn_team_reward_counts_pairs_once() {
+    let env = Spread::new("cn3", SpreadParams::cn3()).unwrap();
+    // Agents 0 and 1 overlap (0.1 < 0.3); each landmark sits on an agent.
+    let agents = [[0.0, 0.0], [0.1, 0.0], [0.8, 0.8]];
+    let mut st = spread_at(&env, &agents, &agents);
+    let mut rng = rng::stream(0, 0, 0);
+    let r = env.step(&mut st, &[0, 0, 0], &mut rng);
+    let d: f64 = (0..3)
+        .map(|l| {
+            (0..3)
+                .map(|i| {
+                    let (a, b) = (st.world.pos[i], st.world.pos[3 + l]);
+                    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+                })
+                .fold(f64::INFINITY, f64::min)
+        })
+        .sum();
+    assert!((f64::from(r.reward) - (-d - 1.0)).abs() < 1e-6, "{} vs {}", r.reward, -d - 1.0);
+    // Explicit integration: positions move with the old (zero) velocity, the contact force
+    // only changed the velocities.
+    assert_eq!(d, 0.0);
+    assert!(st.world.vel[0][0] < 0.0 && st.world.vel[1][0] > 0.0, "pushed apart");
+    // MPE2 rules on the same state: Σ_i r_i = 3·(1−ρ)·(−D) − 2ρ·pairs.
+    let mpe2 =
+        Spread::new("cn3", SpreadParams { rules: Rules::Mpe2, ..SpreadParams::cn3() }).unwrap();
+    let mut st2 = spread_at(&mpe2, &agents, &agents);
+    let r2 = mpe2.step(&mut st2, &[0, 0, 0], &mut rng);
+    assert!((f64::from(r2.reward) - (-1.5 * d - 1.0)).abs() < 1e-6);
+}
+
+#[test]
+fn pp_reward_distance_and_catch_bonus() {
+    let params = TagParams { catch_bonus: 2.0, prey: PreyControl::Noop, ..TagParams::pp3() };
+    let env = Tag::new("pp3", params).unwrap();
+    let mut st = env.blank_state();
+    // Predator 0 touches the prey (0.1 < 0.125); obstacles far away.
+    st.world.pos = vec![[0.0, 0.0], [0.9, 0.9], [-0.9, 0.9], [0.1, 0.0], [5.0, 5.0], [-5.0, 5.0]];
+    let mut rng = rng::stream(0, 0, 0);
+    let r = env.step(&mut st, &[0, 0, 0], &mut rng);
+    let d = {
+        let (a, b) = (st.world.pos[0], st.world.pos[3]);
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+    };
+    assert!(d < 0.125);
+    assert!((f64::from(r.reward) - (2.0 - d)).abs() < 1e-6, "{}", r.reward);
+    let mut stats = [0.0; 4];
+    env.episode_stats(&st, &mut stats);
+    assert_eq!(&stats[..2], &[1.0, 1.0]);
+}
+
+#[test]
+fn heuristic_prey_escapes_from_the_nearest_predator() {
+    let env = Tag::new("pp3", TagParams::pp3()).unwrap();
+    let mut rng = rng::stream(0, 0, 0);
+    let mut total_gain = 0.0;
+    for trial in 0..20 {
+        let mut st = env.blank_state();
+        let off = trial as f64 * 0.01;
+        st.world.pos =
+            vec![[0.3 + off, 0.0], [-0.9, 0.9], [0.9, -0.9], [0.0, 0.0], [5.0, 5.0], [-5.0, 5.0]];
+        let before = 0.3 + off;
+        env.step(&mut st, &[0, 0, 0], &mut rng);
+        // The heuristic's force has norm < 1: speed ≤ 0.1 after one step from rest.
+        let v = st.world.vel[3];
+        assert!((v[0] * v[0] + v[1] * v[1]).sqrt() < 0.1 + 1e-12);
+        assert!(v[0] < 0.0, "flees away from the predator at +x: {v:?}");
+        for _ in 0..5 {
+            env.step(&mut st, &[0, 0, 0], &mut rng);
+        }
+        let (a, b) = (st.world.pos[0], st.world.pos[3]);
+        total_gain += ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt() - before;
+    }
+    assert!(total_gain > 20.0 * 0.05, "prey gains distance: {total_gain}");
+}
+
+#[test]
+fn noop_and_random_prey() {
+    let noop = Tag::new("pp3", TagParams { prey: PreyControl::Noop, ..TagParams::pp3() }).unwrap();
+    let mut rng = rng::stream(0, 0, 0);
+    let mut st = noop.blank_state();
+    st.world.pos = vec![[0.5, 0.5], [0.9, 0.9], [-0.9, 0.9], [-0.5, -0.5], [5.0, 5.0], [-5.0, 5.0]];
+    for _ in 0..10 {
+        noop.step(&mut st, &[0, 0, 0], &mut rng);
+    }
+    assert_eq!(st.world.pos[3], [-0.5, -0.5], "a no-op prey out of contact stays put");
+    let random =
+        Tag::new("pp3", TagParams { prey: PreyControl::Random, ..TagParams::pp3() }).unwrap();
+    let mut st2 = random.blank_state();
+    st2.world.pos = st.world.pos.clone();
+    st2.world.pos[3] = [-0.5, -0.5];
+    for _ in 0..10 {
+        random.step(&mut st2, &[0, 0, 0], &mut rng);
+    }
+    assert_ne!(st2.world.pos[3], [-0.5, -0.5], "a random prey moves");
+}
+
+fn mean_step_reward(name: &str, policy: &str, episodes: usize) -> f64 {
+    let mut v = make(name, &[], 16, 123);
+    let n = v.spec().n_agents;
+    let mut rng = rng::stream(1, rng::domain::ACTION, 0);
+    let mut actions = vec![0; 16 * n];
+    let (mut sum, mut count) = (0.0, 0);
+    while count < episodes {
+        v.scripted_actions(policy, &mut rng, &mut actions).unwrap();
+        v.step(&actions).unwrap();
+        for info in v.finished() {
+            sum += info.episode_return / f64::from(info.length);
+            count += 1;
+        }
+    }
+    sum / count as f64
+}
+
+#[test]
+fn reference_policies_beat_random() {
+    for (name, policy) in
+        [("cn3", "greedy_assignment"), ("cn", "greedy_assignment"), ("pp", "chase_nearest")]
+    {
+        let random = mean_step_reward(name, "random", 64);
+        let scripted = mean_step_reward(name, policy, 64);
+        assert!(scripted > random + 0.3, "{name}: {policy} {scripted} vs random {random}");
+    }
+}
+
+#[test]
+fn greedy_assignment_covers_landmarks() {
+    let mut v = make("cn3", &[], 32, 5);
+    let mut rng = rng::stream(1, rng::domain::ACTION, 0);
+    let mut actions = vec![0; 32 * 3];
+    for _ in 0..25 {
+        v.scripted_actions("greedy_assignment", &mut rng, &mut actions).unwrap();
+        v.step(&actions).unwrap();
+    }
+    let stats = v.finished_stats();
+    assert_eq!(v.finished().len(), 32);
+    // stat order: collisions, mean_min_dist, final_min_dist, final_occupied
+    let occupied: f64 = stats.chunks(4).map(|s| s[3]).sum::<f64>() / 32.0;
+    let final_d: f64 = stats.chunks(4).map(|s| s[2]).sum::<f64>() / 32.0;
+    assert!(occupied > 1.5, "mean occupied landmarks {occupied}");
+    assert!(final_d < 0.15, "mean final distance {final_d}");
+}
+
+#[test]
+fn one_and_two_threads_give_identical_particle_trajectories() {
+    for name in ["cn", "pp", "simple_tag"] {
+        let trace = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut v = make(name, &[], 48, 77);
+                v.set_parallel_grain(2);
+                let n = v.spec().n_agents;
+                let mut rng = rng::stream(3, rng::domain::ACTION, 0);
+                let mut actions = vec![0; 48 * n];
+                let mut out = Vec::new();
+                for _ in 0..30 {
+                    v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+                    v.step(&actions).unwrap();
+                    let o = v.outputs();
+                    out.extend(o.obs.iter().chain(o.state).chain(o.reward).map(|x| x.to_bits()));
+                    out.extend(v.finished_stats().iter().map(|x| x.to_bits() as u32));
+                }
+                out
+            })
+        };
+        assert_eq!(trace(1), trace(2), "{name}");
+    }
+}
+
+#[test]
+fn scale_256_agents() {
+    for (name, key) in [("cn", "n_agents"), ("pp", "n_predators")] {
+        let mut set = vec![(key, toml::Value::Integer(256))];
+        if name == "cn" {
+            set.push(("n_landmarks", toml::Value::Integer(256)));
+        }
+        let mut v = make(name, &set, 2, 0);
+        assert_eq!(v.spec().n_agents, 256);
+        let mut rng = rng::stream(0, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 2 * 256];
+        for _ in 0..3 {
+            v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+            v.step(&actions).unwrap();
+        }
+        let o = v.outputs();
+        assert!(o.obs.iter().all(|x| x.is_finite()) && o.reward.iter().all(|x| x.is_finite()));
+        // With 256 agents in [−1, 1]², some agent sees another.
+        assert!(o.visible.contains(&1.0), "{name}");
+    }
+}
+
+#[test]
+fn replay_frames_describe_entities() {
+    let v = make("pp", &[], 1, 0);
+    let f = v.replay_frame(0);
+    assert_eq!(f["vision_radius"], 0.3);
+    let ents = f["entities"].as_array().unwrap();
+    assert_eq!(ents.len(), 6 + 2 + 2);
+    let kinds: Vec<&str> = ents.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    assert_eq!(kinds.iter().filter(|k| **k == "predator").count(), 6);
+    assert_eq!(kinds.iter().filter(|k| **k == "prey").count(), 2);
+    assert_eq!(kinds.iter().filter(|k| **k == "obstacle").count(), 2);
+    assert_eq!(ents[7]["size"], 0.05);
+    assert!(ents[0]["x"].is_f64() && ents[0]["vx"].is_f64());
+    let f = make("simple_spread", &[], 1, 0).replay_frame(0);
+    assert!(f["vision_radius"].is_null());
+    assert_eq!(f["entities"].as_array().unwrap().len(), 6);
+}
+
+#[test]
+fn cn_episode_statistics() {
+    let mut v = make("cn", &[], 4, 1);
+    let mut rng = rng::stream(0, rng::domain::ACTION, 0);
+    let mut actions = vec![0; 4 * 5];
+    let mut collisions_seen = 0.0;
+    for _ in 0..25 {
+        v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+        v.step(&actions).unwrap();
+    }
+    assert_eq!(
+        v.spec().stat_names,
+        vec!["collisions", "mean_min_dist", "final_min_dist", "final_occupied"]
+    );
+    for (info, s) in v.finished().iter().zip(v.finished_stats().chunks(4)) {
+        collisions_seen += s[0];
+        assert!(s[1] > 0.0 && s[2] > 0.0 && (0.0..=5.0).contains(&s[3]));
+        // return = −Σ_t (Σ_l min d) − collisions ⇒ return ≈ −25·5·mean_min_dist − collisions.
+        let predicted = -25.0 * 5.0 * s[1] - s[0];
+        assert!(
+            (info.episode_return - predicted).abs() < 1e-3,
+            "{} vs {predicted}",
+            info.episode_return
+        );
+    }
+    assert!(collisions_seen >= 0.0);
+}
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        /// Under `grdc` rules every agent slot's visibility bit equals `visible[i, k]`, unseen
+        /// slots are all zero, and the team reward is eq. (1) recomputed from the state.
+        #[test]
+        fn cn_visibility_and_reward_invariants(
+            n in 1usize..7, l in 1usize..6, radius in 0.0f64..1.5, seed in 0u64..1000,
+            steps in 1usize..6,
+        ) {
+            let params = SpreadParams { n_agents: n, n_landmarks: l, vision_radius: radius, ..SpreadParams::cn() };
+            let env = Spread::new("cn", params).unwrap();
+            let o = env.spec().obs_dim;
+            let mut rng = rng::stream(seed, 0, 0);
+            let mut st = env.blank_state();
+            env.reset(&mut st, &mut rng);
+            let mut out = Out::new(&env);
+            let mut r = 0.0f32;
+            for t in 0..steps {
+                let actions: Vec<u32> = (0..n).map(|i| ((seed as usize + i + t) % 5) as u32).collect();
+                r = env.step(&mut st, &actions, &mut rng).reward;
+            }
+            out.observe(&env, &st);
+            let pos = &st.world.pos;
+            for i in 0..n {
+                let row = &out.obs[i * o..(i + 1) * o];
+                let mut m = 0;
+                for k in 0..n {
+                    if k == i {
+                        continue;
+                    }
+                    let slot = &row[4 + 3 * l + 3 * m..4 + 3 * l + 3 * m + 3];
+                    prop_assert_eq!(slot[2], out.visible[i * n + k]);
+                    if slot[2] == 0.0 {
+                        prop_assert_eq!(slot, &[0.0, 0.0, 0.0][..]);
+                    }
+                    m += 1;
+                }
+            }
+            let d = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+            let cover: f64 = (0..l).map(|k| (0..n).map(|i| d(pos[i], pos[n + k])).fold(f64::INFINITY, f64::min)).sum();
+            let pairs = (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j))).filter(|&(i, j)| d(pos[i], pos[j]) < 0.3).count();
+            prop_assert!((f64::from(r) - (-cover - pairs as f64)).abs() < 1e-4);
+        }
+
+        /// Contact forces are internal: with no action force, no obstacles and no speed caps the
+        /// total momentum of the predators and prey stays zero.
+        #[test]
+        fn contact_forces_conserve_momentum(seed in 0u64..1000, p in 1usize..6) {
+            let params = TagParams {
+                n_predators: p,
+                n_obstacles: 0,
+                prey: PreyControl::Noop,
+                agent_range: 0.3,
+                // Speed caps would break the symmetry; lift them.
+                predator_max_speed: 1e6,
+                prey_max_speed: 1e6,
+                ..TagParams::pp()
+            };
+            let env = Tag::new("pp", params).unwrap();
+            let mut rng = rng::stream(seed, 0, 0);
+            let mut st = env.blank_state();
+            env.reset(&mut st, &mut rng);
+            for _ in 0..5 {
+                env.step(&mut st, &vec![0; p], &mut rng);
+            }
+            let (sx, sy) = st.world.vel.iter().fold((0.0, 0.0), |(x, y), v| (x + v[0], y + v[1]));
+            prop_assert!(sx.abs() < 1e-9 && sy.abs() < 1e-9, "{} {}", sx, sy);
+        }
+    }
+}

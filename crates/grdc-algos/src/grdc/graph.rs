@@ -1,0 +1,235 @@
+//! Edge lists of GRDC's two graphs over the rows `r = g·N + i` of `G` teams of `N` agents
+//! (a team is one env at one time step), and the keyed Gumbel noise.
+//!
+//! - Interaction graph (spec §1.2): `j ∈ G_i` iff `i ≠ j`, both alive, and `i` sees `j` or
+//!   `j` sees `i`.
+//! - Communication edges (spec §1.5): every living pair `i ≠ j` (dense path) or only the
+//!   living pairs with the same hard role (sparse path, built by bucketing agents by role in
+//!   `O(N + Σ_ρ b_ρ²)` per team).
+
+use grdc_nn::ops::grdc_ops::EdgeList;
+
+/// Build the interaction graph `G_i` from `visible [G, N, N]` and `alive [G, N]`.
+pub fn neighbour_edges(
+    groups: usize,
+    n: usize,
+    visible: &[f32],
+    alive: &[f32],
+    out: &mut EdgeList,
+) {
+    assert_eq!(
+        visible.len(),
+        groups * n * n,
+        "neighbour_edges: visible has {} values for [{groups}, {n}, {n}]",
+        visible.len()
+    );
+    assert_eq!(
+        alive.len(),
+        groups * n,
+        "neighbour_edges: alive has {} values for [{groups}, {n}]",
+        alive.len()
+    );
+    out.clear();
+    for g in 0..groups {
+        let vis = &visible[g * n * n..(g + 1) * n * n];
+        let al = &alive[g * n..(g + 1) * n];
+        for i in 0..n {
+            if al[i] > 0.5 {
+                for j in 0..n {
+                    if j != i && al[j] > 0.5 && (vis[i * n + j] > 0.5 || vis[j * n + i] > 0.5) {
+                        out.push((g * n + j) as u32);
+                    }
+                }
+            }
+            out.end_row();
+        }
+    }
+}
+
+/// Every living pair `i ≠ j` of each team (the dense communication path).
+pub fn living_pair_edges(groups: usize, n: usize, alive: &[f32], out: &mut EdgeList) {
+    assert_eq!(
+        alive.len(),
+        groups * n,
+        "living_pair_edges: alive has {} values for [{groups}, {n}]",
+        alive.len()
+    );
+    out.clear();
+    for g in 0..groups {
+        let al = &alive[g * n..(g + 1) * n];
+        for i in 0..n {
+            if al[i] > 0.5 {
+                for (j, &aj) in al.iter().enumerate() {
+                    if j != i && aj > 0.5 {
+                        out.push((g * n + j) as u32);
+                    }
+                }
+            }
+            out.end_row();
+        }
+    }
+}
+
+/// Reused buckets of [`same_role_edges`].
+#[derive(Debug, Default, Clone)]
+pub struct RoleBuckets {
+    start: Vec<u32>,
+    members: Vec<u32>,
+}
+
+/// Same-role living pairs `i ≠ j` of each team (the sparse communication path), from hard
+/// `roles [G, N]` in `0..k`.
+pub fn same_role_edges(
+    groups: usize,
+    n: usize,
+    k: usize,
+    roles: &[u32],
+    alive: &[f32],
+    buckets: &mut RoleBuckets,
+    out: &mut EdgeList,
+) {
+    assert_eq!(
+        roles.len(),
+        groups * n,
+        "same_role_edges: roles has {} values for [{groups}, {n}]",
+        roles.len()
+    );
+    out.clear();
+    buckets.start.resize(k + 1, 0);
+    buckets.members.resize(n, 0);
+    for g in 0..groups {
+        let (ro, al) = (&roles[g * n..(g + 1) * n], &alive[g * n..(g + 1) * n]);
+        // Counting sort of the living agents by role.
+        buckets.start.fill(0);
+        for i in 0..n {
+            if al[i] > 0.5 {
+                buckets.start[ro[i] as usize + 1] += 1;
+            }
+        }
+        for r in 0..k {
+            buckets.start[r + 1] += buckets.start[r];
+        }
+        let mut fill = buckets.start.clone();
+        for i in 0..n {
+            if al[i] > 0.5 {
+                let r = ro[i] as usize;
+                buckets.members[fill[r] as usize] = i as u32;
+                fill[r] += 1;
+            }
+        }
+        for i in 0..n {
+            if al[i] > 0.5 {
+                let r = ro[i] as usize;
+                for &j in &buckets.members[buckets.start[r] as usize..buckets.start[r + 1] as usize]
+                {
+                    if j as usize != i {
+                        out.push((g * n) as u32 + j);
+                    }
+                }
+            }
+            out.end_row();
+        }
+    }
+}
+
+/// SplitMix64 finaliser.
+#[inline]
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The salt of the keyed noise of update `update` under `seed`.
+pub fn noise_salt(seed: u64, update: u64) -> u64 {
+    mix(mix(seed ^ 0x4752_4443) ^ update.wrapping_mul(0x9e37_79b9_7f4a_7c15))
+}
+
+/// Keyed standard Gumbel noise `[rows, k]`: row `r` (agent `r mod n`) gets
+/// `−ln(−ln u)` with `u` a counter-based hash of `(salt, agent, bits of obs row r, j)`.
+/// The same stored observation always yields the same noise, so a re-evaluation reproduces
+/// the rollout's role samples.
+pub fn keyed_gumbel(
+    salt: u64,
+    obs: &[f32],
+    obs_dim: usize,
+    n: usize,
+    k: usize,
+    out: &mut Vec<f32>,
+) {
+    let rows = obs.len() / obs_dim.max(1);
+    out.clear();
+    out.reserve(rows * k);
+    for r in 0..rows {
+        let mut h = mix(salt ^ ((r % n) as u64).wrapping_mul(0xd6e8_feb8_6659_fd93));
+        for &x in &obs[r * obs_dim..(r + 1) * obs_dim] {
+            h = mix(h ^ u64::from(x.to_bits()));
+        }
+        for j in 0..k {
+            let bits = mix(h.wrapping_add(j as u64 + 1)) >> 40;
+            let u = (bits as f32 + 0.5) / (1u64 << 24) as f32;
+            out.push(-(-u.ln()).ln());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn neighbours_are_symmetric_exclude_self_and_the_dead() {
+        // 3 agents: 0 sees 1 (one-sided), 2 is dead but "seen" by 0.
+        let mut vis = vec![0.0; 9];
+        vis[1] = 1.0; // 0 → 1
+        vis[2] = 1.0; // 0 → 2
+        vis[0] = 1.0; // self entry must be ignored
+        let alive = [1.0, 1.0, 0.0];
+        let mut el = EdgeList::new();
+        neighbour_edges(1, 3, &vis, &alive, &mut el);
+        assert_eq!(el.row(0), &[1]);
+        assert_eq!(el.row(1), &[0], "j sees i makes i a neighbour of j too");
+        assert!(el.row(2).is_empty());
+    }
+
+    #[test]
+    fn same_role_edges_group_living_agents_of_equal_role() {
+        let roles = [0, 1, 0, 0, 1, 2];
+        let alive = [1.0, 1.0, 1.0, 0.0, 1.0, 1.0];
+        let mut el = EdgeList::new();
+        same_role_edges(1, 6, 3, &roles, &alive, &mut RoleBuckets::default(), &mut el);
+        assert_eq!(el.row(0), &[2]);
+        assert_eq!(el.row(1), &[4]);
+        assert_eq!(el.row(2), &[0]);
+        assert!(el.row(3).is_empty(), "dead agents receive nothing");
+        assert!(el.row(5).is_empty(), "alone in its role");
+        // A second team is offset by N.
+        let mut el2 = EdgeList::new();
+        same_role_edges(
+            2,
+            3,
+            2,
+            &[0, 0, 1, 1, 1, 0],
+            &[1.0; 6],
+            &mut RoleBuckets::default(),
+            &mut el2,
+        );
+        assert_eq!(el2.row(3), &[4]);
+        assert_eq!(el2.row(4), &[3]);
+        assert!(el2.row(5).is_empty());
+    }
+
+    #[test]
+    fn keyed_noise_is_reproducible_and_input_dependent() {
+        let obs = [0.1f32, 0.2, 0.1, 0.2];
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        keyed_gumbel(7, &obs, 2, 2, 3, &mut a);
+        keyed_gumbel(7, &obs, 2, 2, 3, &mut b);
+        assert_eq!(a, b);
+        assert_ne!(a[..3], a[3..], "equal observations of different agents get different noise");
+        keyed_gumbel(noise_salt(7, 1), &obs, 2, 2, 3, &mut b);
+        assert_ne!(a, b);
+        assert!(a.iter().all(|x| x.is_finite()));
+    }
+}

@@ -1,0 +1,336 @@
+//! GRDC's decentralised actor: the per-step forward of spec §1 for all agents of `G` teams
+//! over `L` steps (rows `r = (l·G + g)·N + i`).
+//!
+//! ```text
+//! (1) h_i = LN(GRU(MLP(LN(o_i)), h_i^{t−1}))                        trajectory encoder f_en
+//! (2) ω_ij = softmax_{j ∈ G_i}(q_i·k_j · s),  x_i = Σ_j ω_ij v_j    eq. (1); x_i = 0 if G_i = ∅
+//! (3) z_i = [h_i ‖ x_i]                                              (z_i = h_i without the graph)
+//! (4) l_ik = z_i · P_k (active k),  r_i = GumbelSoftmax_hard(l_i, τ)  eq. (2); argmax l_i greedy
+//! (5) m_ij = r_i · r_j (j ≠ i, both alive)                           same-role indicator
+//! (6) ω^ρ_ij = m_ij e^{q^ρ_i·k^ρ_j s} / Σ_l m_il e^{q^ρ_i·k^ρ_l s},  β_i = Σ_j ω^ρ_ij h_j   eq. (3)
+//! (7) logits_i = W_2 LN(ReLU(W_1 [h_i ‖ β_i]))                       (β_i = r_i P without comm)
+//! ```
+//! `s = 1` (unscaled, as the paper) or `1/√H` with `scaled_attention`.
+
+use std::sync::Arc;
+
+use grdc_nn::ops::grdc_ops::EdgeList;
+use grdc_nn::{Activation, LayerNorm, Linear, ParamId, ParamStore, Tape, Tensor, Var};
+use rand_chacha::ChaCha8Rng;
+
+use super::config::{CommKind, GrdcConfig};
+use super::graph::{RoleBuckets, living_pair_edges, neighbour_edges, same_role_edges};
+use crate::mappo::{ModelConfig, RecurrentBody};
+
+/// The actor's parameters (registered under `actor.*`).
+#[derive(Debug, Clone)]
+pub struct GrdcActor {
+    /// Trajectory encoder `f_en`, eq. (1).
+    pub body: RecurrentBody,
+    /// `W_Q, W_K, W_V` of the interaction attention, eq. (2) (absent without the graph).
+    pub graph: Option<[Linear; 3]>,
+    /// Prototype matrix `P [K, D]`, `D = 2H` (or `H` without the graph).
+    pub prototypes: ParamId,
+    /// `W_Q^ρ, W_K^ρ` of the intra-role attention, eq. (6).
+    pub comm: [Linear; 2],
+    /// Policy MLP, eq. (7).
+    pub pi_fc: Linear,
+    /// LayerNorm of the policy MLP.
+    pub pi_ln: LayerNorm,
+    /// Policy head (gain `policy_gain`).
+    pub pi_head: Linear,
+    /// Hidden size `H`.
+    pub hidden: usize,
+    /// Prototype dimension `D`.
+    pub proto_dim: usize,
+    /// Number of prototypes `K`.
+    pub k: usize,
+    /// Actor input size (observation plus optional agent id).
+    pub input: usize,
+    /// Actions `A`.
+    pub n_actions: usize,
+    cfg: GrdcConfig,
+    activation: Activation,
+}
+
+/// Per-step inputs of [`GrdcActor::forward`] for `L` steps of `G` teams of `N` agents.
+///
+/// # Shapes
+/// `x [L, G, N, In]` (actor inputs), `visible [L, G, N, N]`, `alive [L, G, N]`, `masks [L, G]`
+/// (0 where a step starts an episode), `h0 [G, N, H]`, `noise [L·G·N, K]` (standard Gumbel;
+/// `None` = greedy roles).
+#[derive(Debug, Clone, Copy)]
+pub struct ActorInput<'a> {
+    /// Steps `L`.
+    pub steps: usize,
+    /// Teams `G`.
+    pub groups: usize,
+    /// Agents per team `N`.
+    pub n: usize,
+    /// Actor inputs.
+    pub x: &'a [f32],
+    /// Visibility (`i` observes `j`).
+    pub visible: &'a [f32],
+    /// Alive flags.
+    pub alive: &'a [f32],
+    /// Episode-continuation masks.
+    pub masks: &'a [f32],
+    /// Initial GRU states.
+    pub h0: &'a [f32],
+    /// Gumbel noise, or `None` for greedy roles.
+    pub noise: Option<&'a [f32]>,
+    /// Active prototypes `[K]` (1 = active).
+    pub active: &'a [f32],
+    /// Use the sparse (same-role) communication edges.
+    pub sparse: bool,
+}
+
+/// Values of one forward (vars on the caller's tape; `R = L·G·N`).
+#[derive(Debug, Clone)]
+pub struct ActorOutput {
+    /// `h [R, H]`, eq. (1).
+    pub h: Var,
+    /// Raw GRU states `[L, G·N, H]` (the recurrent state to store).
+    pub hs: Var,
+    /// Interaction-attention weights per edge of `graph_edges` (absent without the graph).
+    pub graph_weights: Option<Var>,
+    /// `z [R, D]`, eq. (3).
+    pub z: Var,
+    /// Role logits `[R, K]` (inactive entries are ignored by the masked ops).
+    pub role_logits: Var,
+    /// The soft Gumbel sample `[R, K]` (absent when greedy).
+    pub soft: Option<Var>,
+    /// Straight-through one-hot roles `[R, K]`, eq. (4).
+    pub roles: Var,
+    /// Hard role index per row.
+    pub role_index: Vec<u32>,
+    /// `β [R, H]` (or `[R, D]` without comm), eq. (6).
+    pub beta: Var,
+    /// Intra-role weights per edge of `comm_edges` (absent without comm).
+    pub comm_weights: Option<Var>,
+    /// Action logits `[R, A]`, eq. (7).
+    pub logits: Var,
+    /// The interaction graph.
+    pub graph_edges: Arc<EdgeList>,
+    /// The communication edges.
+    pub comm_edges: Arc<EdgeList>,
+}
+
+impl GrdcActor {
+    /// Register the actor under `actor.*` in `store`.
+    pub fn new(
+        store: &mut ParamStore,
+        input: usize,
+        n_actions: usize,
+        model: &ModelConfig,
+        cfg: &GrdcConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        let h = model.hidden;
+        let body = RecurrentBody::new(store, "actor", input, model, rng);
+        let lin = |store: &mut ParamStore, name: &str, rng: &mut ChaCha8Rng| {
+            Linear::with_bias(store, name, h, h, 1.0, false, rng)
+        };
+        let graph = cfg.graph.then(|| {
+            [
+                lin(store, "actor.graph.q", rng),
+                lin(store, "actor.graph.k", rng),
+                lin(store, "actor.graph.v", rng),
+            ]
+        });
+        let proto_dim = if cfg.graph { 2 * h } else { h };
+        let k = cfg.prototypes;
+        let prototypes =
+            store.add("actor.prototypes", grdc_nn::params::orthogonal(k, proto_dim, 1.0, rng));
+        let comm = [lin(store, "actor.comm.q", rng), lin(store, "actor.comm.k", rng)];
+        let beta_dim = match cfg.comm {
+            CommKind::Message => h,
+            CommKind::Prototype => proto_dim,
+        };
+        let pi_fc =
+            Linear::new(store, "actor.policy.fc", h + beta_dim, h, model.activation.gain(), rng);
+        let pi_ln = LayerNorm::new(store, "actor.policy.ln", h);
+        let pi_head = Linear::new(store, "actor.policy.head", h, n_actions, model.policy_gain, rng);
+        Self {
+            body,
+            graph,
+            prototypes,
+            comm,
+            pi_fc,
+            pi_ln,
+            pi_head,
+            hidden: h,
+            proto_dim,
+            k,
+            input,
+            n_actions,
+            cfg: cfg.clone(),
+            activation: model.activation.activation(),
+        }
+    }
+
+    fn scale(&self) -> f32 {
+        if self.cfg.scaled_attention { 1.0 / (self.hidden as f32).sqrt() } else { 1.0 }
+    }
+
+    /// Neighbourhood context `x_i` of eq. (2) over the interaction graph (`None` without the
+    /// graph). Returns `(x, weights per edge)`.
+    ///
+    /// # Shapes
+    /// `h [R, H]` → `x [R, H]`, `weights [E]`.
+    pub fn interaction_context(
+        &self,
+        tape: &mut Tape<'_>,
+        h: Var,
+        edges: &Arc<EdgeList>,
+    ) -> Option<(Var, Var)> {
+        let [wq, wk, wv] = self.graph.as_ref()?;
+        let q = wq.forward(tape, h);
+        let kk = wk.forward(tape, h);
+        let v = wv.forward(tape, h);
+        Some(tape.edge_attention(q, kk, v, edges, None, self.scale()))
+    }
+
+    /// Intra-role message `β_i` of eqs. (5)–(6) over communication `edges`, with coefficients
+    /// `m_ij = r_i · r_j`. Returns `(β, weights per edge)`.
+    ///
+    /// # Shapes
+    /// `h [R, H]`, `roles [R, K]` → `β [R, H]`, `weights [E]`.
+    pub fn intra_role_message(
+        &self,
+        tape: &mut Tape<'_>,
+        h: Var,
+        roles: Var,
+        edges: &Arc<EdgeList>,
+    ) -> (Var, Var) {
+        let c = tape.edge_dot(roles, roles, edges);
+        let q = self.comm[0].forward(tape, h);
+        let kk = self.comm[1].forward(tape, h);
+        tape.edge_attention(q, kk, h, edges, Some(c), self.scale())
+    }
+
+    /// The full forward, eqs. (1)–(7).
+    ///
+    /// # Shapes
+    /// See [`ActorInput`] and [`ActorOutput`]; `R = L·G·N`.
+    pub fn forward(&self, tape: &mut Tape<'_>, inp: &ActorInput<'_>) -> ActorOutput {
+        let (l, g, n) = (inp.steps, inp.groups, inp.n);
+        let (h_dim, k) = (self.hidden, self.k);
+        let rows = l * g * n;
+        let teams = l * g;
+        assert_eq!(
+            inp.x.len(),
+            rows * self.input,
+            "GrdcActor: x has {} values for [{l}, {g}, {n}, {}]",
+            inp.x.len(),
+            self.input
+        );
+        assert_eq!(
+            inp.active.len(),
+            k,
+            "GrdcActor: {} active flags for {k} prototypes",
+            inp.active.len()
+        );
+        // (1) trajectory encoder.
+        let x = tape.constant_slice([l, g * n, self.input], inp.x);
+        let h0 = tape.constant_slice([g * n, h_dim], inp.h0);
+        let masks: Vec<f32> = inp.masks.iter().flat_map(|&m| std::iter::repeat_n(m, n)).collect();
+        let m = tape.constant_owned(Tensor::from_vec([l, g * n], masks));
+        let (y, hs) = self.body.forward(tape, x, h0, m);
+        let h = tape.reshape(y, [rows, h_dim]);
+        // (2)–(3) interaction attention over G_i.
+        let mut graph_edges = EdgeList::new();
+        neighbour_edges(teams, n, inp.visible, inp.alive, &mut graph_edges);
+        let graph_edges = Arc::new(graph_edges);
+        let (z, graph_weights) = match self.interaction_context(tape, h, &graph_edges) {
+            Some((xi, w)) => (tape.concat(&[h, xi], 1), Some(w)),
+            None => (h, None),
+        };
+        // (4) prototype matching.
+        let p = tape.param(self.prototypes);
+        let role_logits = tape.linear(z, p, None);
+        let mask_rows: Vec<f32> = (0..rows).flat_map(|_| inp.active.iter().copied()).collect();
+        let mask = tape.constant_owned(Tensor::from_vec([rows, k], mask_rows));
+        let (roles, soft) = match inp.noise {
+            Some(noise) => {
+                assert_eq!(
+                    noise.len(),
+                    rows * k,
+                    "GrdcActor: noise has {} values for [{rows}, {k}]",
+                    noise.len()
+                );
+                let nv = tape.constant_slice([rows, k], noise);
+                let roles = tape.gumbel_softmax(role_logits, nv, self.cfg.tau, true, Some(mask));
+                let noisy = tape.add(role_logits, nv);
+                let noisy = tape.scale(noisy, 1.0 / self.cfg.tau);
+                let soft = tape.softmax(noisy, Some(mask));
+                (roles, Some(soft))
+            }
+            None => (greedy_roles(tape, role_logits, inp.active), None),
+        };
+        let role_index: Vec<u32> =
+            tape.data(roles).chunks_exact(k).map(|r| grdc_nn::ops::argmax(r) as u32).collect();
+        // (5)–(6) intra-role communication.
+        let mut comm_edges = EdgeList::new();
+        if inp.sparse {
+            same_role_edges(
+                teams,
+                n,
+                k,
+                &role_index,
+                inp.alive,
+                &mut RoleBuckets::default(),
+                &mut comm_edges,
+            );
+        } else {
+            living_pair_edges(teams, n, inp.alive, &mut comm_edges);
+        }
+        let comm_edges = Arc::new(comm_edges);
+        let (beta, comm_weights) = match self.cfg.comm {
+            CommKind::Message => {
+                let (b, w) = self.intra_role_message(tape, h, roles, &comm_edges);
+                (b, Some(w))
+            }
+            CommKind::Prototype => (tape.matmul(roles, p), None),
+        };
+        // (7) policy.
+        let pin = tape.concat(&[h, beta], 1);
+        let f = self.pi_fc.forward_act(tape, pin, self.activation);
+        let f = self.pi_ln.forward(tape, f);
+        let logits = self.pi_head.forward(tape, f);
+        ActorOutput {
+            h,
+            hs,
+            graph_weights,
+            z,
+            role_logits,
+            soft,
+            roles,
+            role_index,
+            beta,
+            comm_weights,
+            logits,
+            graph_edges,
+            comm_edges,
+        }
+    }
+}
+
+/// One-hot of the argmax of the active logits (no gradient): greedy roles.
+fn greedy_roles(tape: &mut Tape<'_>, logits: Var, active: &[f32]) -> Var {
+    let k = active.len();
+    let data = tape.data(logits).to_vec();
+    let mut out = vec![0.0f32; data.len()];
+    for (row, o) in data.chunks_exact(k).zip(out.chunks_exact_mut(k)) {
+        let mut best = usize::MAX;
+        for j in 0..k {
+            if active[j] > 0.5 && (best == usize::MAX || row[j] > row[best]) {
+                best = j;
+            }
+        }
+        if best != usize::MAX {
+            o[best] = 1.0;
+        }
+    }
+    tape.constant_owned(Tensor::from_vec([data.len() / k, k], out))
+}

@@ -1,0 +1,489 @@
+//! [`GrdcPolicy`]: GRDC on the MAPPO chassis — the actor of [`super::model`], MAPPO's
+//! centralised recurrent critic, the regularisers as the auxiliary actor loss and pruning
+//! in the update hook.
+//!
+//! Actor loss (spec §2, sign fixed), minimised per shard:
+//!
+//! ```text
+//! (L1) L_actor = L_ppo − c_ent·H(π) − λ_re·H(q̄) + λ_pd·L_pd
+//! ```
+//! `L_ppo` and `c_ent·H(π)` are the chassis'; `aux = λ_pd·L_pd − λ_re·H(q̄)` comes from
+//! [`Policy::evaluate_actor`]. The critic target (`gae` or `td_target`) is the chassis'
+//! `ppo.critic_target` (`configs/algo/grdc.toml` selects the target critic).
+
+use grdc_nn::ops::nn::sample_categorical;
+use grdc_nn::{Adam, Mode, ParamStore, Tape, Var};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::config::{GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution};
+use super::graph::{keyed_gumbel, noise_salt};
+use super::model::{ActorInput, ActorOutput, GrdcActor};
+use super::pruning::{PruneRule, PruneState, UsageAccumulator};
+use super::regularisers::{prototype_decorrelation, role_entropy};
+use super::telemetry::RoleStep;
+use crate::mappo::{MappoPolicy, ModelConfig};
+use crate::policy::{
+    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
+};
+
+/// The GRDC policy.
+pub struct GrdcPolicy {
+    dims: PolicyDims,
+    model: ModelConfig,
+    cfg: GrdcConfig,
+    actor_store: ParamStore,
+    actor: GrdcActor,
+    /// MAPPO's critic (its actor half is unused).
+    critic: MappoPolicy,
+    prune: PruneState,
+    usage: UsageAccumulator,
+    updates: u64,
+    seed: u64,
+    last: Vec<RoleStep>,
+    scratch: Scratch,
+}
+
+#[derive(Default)]
+struct Scratch {
+    x: Vec<f32>,
+    noise: Vec<f32>,
+    arena: Option<grdc_nn::Arena>,
+}
+
+/// Checkpointed state besides the parameters.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Extra {
+    prune: PruneState,
+    updates: u64,
+}
+
+impl GrdcPolicy {
+    /// Build with parameters initialised from `rng`; `seed` keys the role noise.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        n_agents: usize,
+        obs_dim: usize,
+        state_dim: usize,
+        n_actions: usize,
+        model: ModelConfig,
+        cfg: GrdcConfig,
+        seed: u64,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self, GrdcConfigError> {
+        cfg.validate()?;
+        let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
+        let mut actor_store = ParamStore::new();
+        let actor = GrdcActor::new(&mut actor_store, input, n_actions, &model, &cfg, rng);
+        let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
+        let dims = PolicyDims {
+            n_agents,
+            obs_dim,
+            state_dim,
+            n_actions,
+            actor_hidden: model.hidden,
+            critic_hidden: critic.dims().critic_hidden,
+        };
+        let prune = PruneState::new(cfg.prototypes);
+        Ok(Self {
+            dims,
+            model,
+            cfg,
+            actor_store,
+            actor,
+            critic,
+            prune,
+            usage: UsageAccumulator::default(),
+            updates: 0,
+            seed,
+            last: Vec::new(),
+            scratch: Scratch::default(),
+        })
+    }
+
+    /// The GRDC options.
+    pub fn config(&self) -> &GrdcConfig {
+        &self.cfg
+    }
+
+    /// The actor network.
+    pub fn actor(&self) -> &GrdcActor {
+        &self.actor
+    }
+
+    /// The active set and pruning history.
+    pub fn prune_state(&self) -> &PruneState {
+        &self.prune
+    }
+
+    /// Role data of every env at the last greedy step.
+    pub fn last_roles(&self) -> &[RoleStep] {
+        &self.last
+    }
+
+    #[cfg(test)]
+    pub(crate) fn usage_for_tests(&self) -> &UsageAccumulator {
+        &self.usage
+    }
+
+    fn fill_input(&self, obs: &[f32], out: &mut Vec<f32>) {
+        let (n, o) = (self.dims.n_agents, self.dims.obs_dim);
+        out.clear();
+        if !self.model.actor_agent_id {
+            out.extend_from_slice(obs);
+            return;
+        }
+        let rows = obs.len() / o;
+        let d = o + n;
+        out.resize(rows * d, 0.0);
+        for r in 0..rows {
+            out[r * d..r * d + o].copy_from_slice(&obs[r * o..(r + 1) * o]);
+            out[r * d + o + r % n] = 1.0;
+        }
+    }
+
+    /// Gumbel noise `[rows, K]` for the stored `obs` rows.
+    fn noise(&self, obs: &[f32], rng: Option<&mut ChaCha8Rng>, out: &mut Vec<f32>) {
+        let (n, o, k) = (self.dims.n_agents, self.dims.obs_dim, self.cfg.prototypes);
+        match (self.cfg.noise, rng) {
+            (NoiseKind::Stream, Some(rng)) => {
+                let rows = obs.len() / o;
+                *out = grdc_nn::params::gumbel([rows, k], rng).into_vec();
+            }
+            _ => keyed_gumbel(noise_salt(self.seed, self.updates), obs, o, n, k, out),
+        }
+    }
+
+    /// Run the actor on `tape`.
+    #[allow(clippy::too_many_arguments)]
+    fn run_actor(
+        &self,
+        tape: &mut Tape<'_>,
+        steps: usize,
+        groups: usize,
+        x: &[f32],
+        visible: &[f32],
+        alive: &[f32],
+        masks: &[f32],
+        h0: &[f32],
+        noise: Option<&[f32]>,
+        active: &[f32],
+    ) -> ActorOutput {
+        let n = self.dims.n_agents;
+        let inp = ActorInput {
+            steps,
+            groups,
+            n,
+            x,
+            visible,
+            alive,
+            masks,
+            h0,
+            noise,
+            active,
+            sparse: self.cfg.sparse_for(n),
+        };
+        self.actor.forward(tape, &inp)
+    }
+
+    fn record_roles(&mut self, out: &ActorOutput, b: usize, alive: &[f32]) {
+        let n = self.dims.n_agents;
+        self.last = (0..b)
+            .map(|e| {
+                let roles = &out.role_index[e * n..(e + 1) * n];
+                RoleStep::new(roles, &alive[e * n..(e + 1) * n], &self.prune.active, |i| {
+                    out.graph_edges.row(e * n + i).iter().map(|&t| t - (e * n) as u32).collect()
+                })
+            })
+            .collect();
+    }
+}
+
+impl Policy for GrdcPolicy {
+    fn name(&self) -> &str {
+        "grdc"
+    }
+
+    fn dims(&self) -> PolicyDims {
+        self.dims
+    }
+
+    fn actor_params(&self) -> &ParamStore {
+        &self.actor_store
+    }
+
+    fn actor_params_mut(&mut self) -> &mut ParamStore {
+        &mut self.actor_store
+    }
+
+    fn critic_params(&self) -> &ParamStore {
+        self.critic.critic_params()
+    }
+
+    fn critic_params_mut(&mut self) -> &mut ParamStore {
+        self.critic.critic_params_mut()
+    }
+
+    fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
+        let PolicyDims { n_agents: n, n_actions: a, .. } = self.dims;
+        let b = input.num_envs;
+        let rows = b * n;
+        let mut s = std::mem::take(&mut self.scratch);
+        self.fill_input(input.obs, &mut s.x);
+        let (greedy, mut rng) = match mode {
+            ActMode::Sample(r) => (false, Some(r)),
+            ActMode::Greedy => (true, None),
+        };
+        if !greedy {
+            let stream =
+                if self.cfg.noise == NoiseKind::Stream { rng.as_deref_mut() } else { None };
+            self.noise(input.obs, stream, &mut s.noise);
+        }
+        let active = self.prune.mask();
+        let store = &self.actor_store;
+        let mut tape = Tape::with_arena(store, s.arena.take().unwrap_or_default(), Mode::Inference);
+        let fwd = self.run_actor(
+            &mut tape,
+            1,
+            b,
+            &s.x,
+            input.visible,
+            input.alive,
+            input.masks,
+            input.h_actor,
+            (!greedy).then_some(&s.noise[..]),
+            &active,
+        );
+        out.h_actor.copy_from_slice(tape.data(fwd.hs));
+        let avail = tape.constant_slice([rows, a], input.avail);
+        let logp = tape.log_softmax(fwd.logits, Some(avail));
+        match rng {
+            Some(rng) => {
+                sample_categorical(
+                    tape.data(fwd.logits),
+                    Some(input.avail),
+                    a,
+                    rng,
+                    out.actions,
+                    out.log_probs,
+                );
+            }
+            None => {
+                let lp = tape.data(logp);
+                for r in 0..rows {
+                    let row = &lp[r * a..(r + 1) * a];
+                    let av = &input.avail[r * a..(r + 1) * a];
+                    let mut best = usize::MAX;
+                    for j in 0..a {
+                        if av[j] > 0.5 && (best == usize::MAX || row[j] > row[best]) {
+                            best = j;
+                        }
+                    }
+                    let best = best.min(a - 1);
+                    out.actions[r] = best as u32;
+                    out.log_probs[r] = row[best];
+                }
+            }
+        }
+        s.arena = Some(tape.into_arena());
+        if greedy {
+            self.record_roles(&fwd, b, input.alive);
+        }
+        self.scratch = s;
+        self.critic.critic_values(None, input, out.values, out.h_critic);
+    }
+
+    fn critic_values(
+        &mut self,
+        critic: Option<&ParamStore>,
+        input: &StepInput<'_>,
+        values: &mut [f32],
+        h_critic: &mut [f32],
+    ) {
+        self.critic.critic_values(critic, input, values, h_critic);
+    }
+
+    fn evaluate_actor(
+        &self,
+        tape: &mut Tape<'_>,
+        batch: &ChunkBatch,
+        rng: &mut ChaCha8Rng,
+    ) -> ActorEval {
+        let PolicyDims { n_agents: n, n_actions: a, .. } = self.dims;
+        let (l, c) = (batch.len, batch.chunks);
+        let rows = l * c * n;
+        let k = self.cfg.prototypes;
+        let mut x = Vec::new();
+        self.fill_input(&batch.obs, &mut x);
+        let mut noise = Vec::new();
+        self.noise(&batch.obs, Some(rng), &mut noise);
+        let active = self.prune.mask();
+        let fwd = self.run_actor(
+            tape,
+            l,
+            c,
+            &x,
+            &batch.visible,
+            &batch.alive,
+            &batch.masks,
+            &batch.h_actor0,
+            Some(&noise),
+            &active,
+        );
+        let logits = tape.reshape(fwd.logits, [rows, a]);
+        let avail = tape.constant_slice([rows, a], &batch.avail);
+        let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);
+        // Regularisers (R1)–(R4) over this shard's agent-steps, weighted like the PPO loss.
+        let q = match (self.cfg.role_distribution, fwd.soft) {
+            (RoleDistribution::GumbelSoft, Some(soft)) => soft,
+            _ => {
+                let mask_rows: Vec<f32> = (0..rows).flat_map(|_| active.iter().copied()).collect();
+                let mask = tape.constant_slice([rows, k], &mask_rows);
+                tape.softmax(fwd.role_logits, Some(mask))
+            }
+        };
+        let weights = &batch.active;
+        let h_re = role_entropy(tape, q, weights, &active);
+        let p = tape.param(self.actor.prototypes);
+        let l_pd = prototype_decorrelation(tape, p, &active);
+        let (h_val, pd_val) = (tape.item(h_re), tape.item(l_pd));
+        let aux: Option<Var> = if self.cfg.lambda_re > 0.0 || self.cfg.lambda_pd > 0.0 {
+            let a1 = tape.scale(h_re, -self.cfg.lambda_re);
+            let a2 = tape.scale(l_pd, self.cfg.lambda_pd);
+            Some(tape.add(a1, a2))
+        } else {
+            None
+        };
+        // Usage (P1) for the pruning pass after this update.
+        let qd = tape.data(q);
+        let mut usage = vec![0.0f64; k];
+        let mut count = 0.0f64;
+        for (r, &w) in weights.iter().enumerate() {
+            if w > 0.0 {
+                count += f64::from(w);
+                for j in 0..k {
+                    usage[j] += f64::from(w * qd[r * k + j]);
+                }
+            }
+        }
+        self.usage.add(&usage, count);
+        let distinct = distinct_roles(&fwd.role_index, weights, n, k);
+        ActorEval {
+            log_probs: dist.logp,
+            entropy: dist.entropy,
+            aux_loss: aux,
+            stats: vec![
+                ("roles/entropy", h_val),
+                ("roles/decorrelation", pd_val),
+                ("roles/distinct_per_team", distinct),
+            ],
+        }
+    }
+
+    fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {
+        self.critic.evaluate_critic(tape, batch)
+    }
+
+    fn after_update(&mut self, info: &UpdateInfo, actor_optim: &mut Adam) -> Vec<(String, f64)> {
+        self.updates = info.iteration;
+        let k = self.cfg.prototypes;
+        let (usage, count) = self.usage.take(k);
+        let mut pruned = 0usize;
+        if self.cfg.pruning {
+            let rule = PruneRule {
+                kappa: f64::from(self.cfg.kappa),
+                start: self.cfg.prune_start,
+                every: self.cfg.prune_every,
+                min_roles: self.cfg.min_roles,
+            };
+            if let Some(ev) = self.prune.pass(info.iteration, &usage, count, rule) {
+                pruned = ev.pruned.len();
+                if self.cfg.reset_whole_matrix {
+                    actor_optim.reset(self.actor.prototypes);
+                } else {
+                    actor_optim.reset_rows(self.actor.prototypes, &ev.pruned);
+                }
+                if self.cfg.log_prunes {
+                    let usages: Vec<String> =
+                        ev.pruned.iter().map(|&j| format!("{j}:{:.4}", ev.usage[j])).collect();
+                    eprintln!(
+                        "grdc: update {} env step {}: pruned prototypes [{}] (usage fraction < {}), active {:?}",
+                        ev.update,
+                        info.env_step,
+                        usages.join(", "),
+                        self.cfg.kappa,
+                        ev.active
+                    );
+                }
+            }
+        }
+        let mut out = vec![
+            ("roles/active".to_string(), self.prune.num_active() as f64),
+            ("roles/pruned".to_string(), pruned as f64),
+        ];
+        if count > 0.0 {
+            let max = usage.iter().cloned().fold(0.0f64, f64::max) / count;
+            out.push(("roles/max_usage".to_string(), max));
+        }
+        out
+    }
+
+    fn metric_keys(&self) -> Vec<String> {
+        [
+            "roles/active",
+            "roles/pruned",
+            "roles/max_usage",
+            "roles/entropy",
+            "roles/decorrelation",
+            "roles/distinct_per_team",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    }
+
+    fn extra_state(&self) -> serde_json::Value {
+        serde_json::to_value(Extra { prune: self.prune.clone(), updates: self.updates })
+            .expect("serialisable")
+    }
+
+    fn load_extra_state(&mut self, value: &serde_json::Value) -> Result<(), String> {
+        let e: Extra =
+            serde_json::from_value(value.clone()).map_err(|e| format!("grdc state: {e}"))?;
+        if e.prune.active.len() != self.cfg.prototypes {
+            return Err(format!(
+                "grdc state: {} prototypes in the checkpoint, {} configured",
+                e.prune.active.len(),
+                self.cfg.prototypes
+            ));
+        }
+        self.prune = e.prune;
+        self.updates = e.updates;
+        Ok(())
+    }
+
+    fn step_telemetry(&self, env: usize) -> Option<serde_json::Value> {
+        self.last.get(env).map(|s| serde_json::to_value(s).expect("serialisable"))
+    }
+}
+
+/// Mean number of distinct roles among the weighted agents of a team-step.
+fn distinct_roles(roles: &[u32], weights: &[f32], n: usize, k: usize) -> f32 {
+    let mut seen = vec![false; k];
+    let (mut total, mut teams) = (0usize, 0usize);
+    for (team, w) in roles.chunks_exact(n).zip(weights.chunks_exact(n)) {
+        seen.fill(false);
+        let mut any = false;
+        for (&r, &wi) in team.iter().zip(w) {
+            if wi > 0.0 {
+                seen[r as usize] = true;
+                any = true;
+            }
+        }
+        if any {
+            total += seen.iter().filter(|&&s| s).count();
+            teams += 1;
+        }
+    }
+    if teams == 0 { 0.0 } else { total as f32 / teams as f32 }
+}

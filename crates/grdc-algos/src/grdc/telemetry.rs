@@ -1,0 +1,181 @@
+//! Role telemetry (spec §5): per evaluation episode, step and env, each agent's role, the
+//! active prototype set, the interaction graph and the same-role groups.
+//!
+//! # Format: JSON lines (`roles.jsonl`)
+//!
+//! One object per line and env step, keys in this order:
+//!
+//! ```text
+//! {"episode": 3, "step": 0, "env": 1,
+//!  "roles": [4, 4, 1, null, 9],          // role per agent, null when dead
+//!  "active": [1, 4, 6, 9],               // active prototypes at this step
+//!  "graph": [[0, 1], [1, 0], [2, 4]],    // interaction edges i → j (j ∈ G_i)
+//!  "groups": [{"role": 1, "members": [2]}, {"role": 4, "members": [0, 1]}]}
+//! ```
+//! `episode` counts evaluation episodes from 0 in the order the evaluator finishes them,
+//! `step` is the step within the episode (0 = the first action), `env` the evaluation env.
+//! A policy exposes the data of its last greedy step through
+//! [`crate::policy::Policy::step_telemetry`]; [`RoleTelemetryWriter`] adds the three
+//! indices and writes the file atomically (a temporary sibling renamed on
+//! [`RoleTelemetryWriter::finish`]).
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Agents sharing a role.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RoleGroup {
+    /// Prototype index.
+    pub role: u32,
+    /// Living agents with that role, ascending.
+    pub members: Vec<u32>,
+}
+
+/// The role data of one env at one step.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct RoleStep {
+    /// Role per agent (`None` when dead).
+    pub roles: Vec<Option<u32>>,
+    /// Active prototypes.
+    pub active: Vec<u32>,
+    /// Interaction edges `[i, j]`, `j ∈ G_i`.
+    pub graph: Vec<[u32; 2]>,
+    /// Same-role groups, by ascending role.
+    pub groups: Vec<RoleGroup>,
+}
+
+impl RoleStep {
+    /// Build from hard `roles [N]`, `alive [N]`, the active flags and the edges of this env
+    /// (`targets` of agent `i`, local indices).
+    pub fn new(
+        roles: &[u32],
+        alive: &[f32],
+        active: &[bool],
+        neighbours: impl Fn(usize) -> Vec<u32>,
+    ) -> Self {
+        let n = roles.len();
+        let roles_opt: Vec<Option<u32>> =
+            (0..n).map(|i| (alive[i] > 0.5).then_some(roles[i])).collect();
+        let mut groups: Vec<RoleGroup> = Vec::new();
+        let mut order: Vec<usize> = (0..n).filter(|&i| alive[i] > 0.5).collect();
+        order.sort_by_key(|&i| (roles[i], i));
+        for i in order {
+            match groups.last_mut() {
+                Some(g) if g.role == roles[i] => g.members.push(i as u32),
+                _ => groups.push(RoleGroup { role: roles[i], members: vec![i as u32] }),
+            }
+        }
+        let graph =
+            (0..n).flat_map(|i| neighbours(i).into_iter().map(move |j| [i as u32, j])).collect();
+        let active = (0..active.len()).filter(|&k| active[k]).map(|k| k as u32).collect();
+        Self { roles: roles_opt, active, graph, groups }
+    }
+}
+
+/// One line of `roles.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoleRecord {
+    /// Evaluation episode.
+    pub episode: u64,
+    /// Step within the episode.
+    pub step: u32,
+    /// Evaluation env.
+    pub env: u32,
+    /// The data.
+    #[serde(flatten)]
+    pub data: RoleStep,
+}
+
+/// Writes `roles.jsonl` atomically.
+#[derive(Debug)]
+pub struct RoleTelemetryWriter {
+    tmp: PathBuf,
+    path: PathBuf,
+    out: BufWriter<File>,
+}
+
+impl RoleTelemetryWriter {
+    /// Start writing to a temporary sibling of `path`.
+    pub fn create(path: impl AsRef<Path>) -> std::io::Result<Self> {
+        let path = path.as_ref().to_path_buf();
+        let mut name = path.file_name().map(|s| s.to_os_string()).unwrap_or_default();
+        name.push(".tmp");
+        let tmp = path.with_file_name(name);
+        let out = BufWriter::new(File::create(&tmp)?);
+        Ok(Self { tmp, path, out })
+    }
+
+    /// Write one step of one env (`data` as returned by `Policy::step_telemetry`).
+    pub fn write(
+        &mut self,
+        episode: u64,
+        step: u32,
+        env: u32,
+        data: &serde_json::Value,
+    ) -> std::io::Result<()> {
+        let data: RoleStep = serde_json::from_value(data.clone()).map_err(std::io::Error::other)?;
+        serde_json::to_writer(&mut self.out, &RoleRecord { episode, step, env, data })?;
+        self.out.write_all(b"\n")
+    }
+
+    /// Flush, sync and rename into place.
+    pub fn finish(mut self) -> std::io::Result<PathBuf> {
+        self.out.flush()?;
+        self.out.get_ref().sync_all()?;
+        std::fs::rename(&self.tmp, &self.path)?;
+        Ok(self.path)
+    }
+}
+
+/// Read a `roles.jsonl` file back.
+pub fn read_role_records(path: impl AsRef<Path>) -> std::io::Result<Vec<RoleRecord>> {
+    let text = std::fs::read_to_string(path)?;
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).map_err(std::io::Error::other))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn groups_and_round_trip() {
+        let step = RoleStep::new(
+            &[4, 4, 1, 9, 1],
+            &[1.0, 1.0, 1.0, 0.0, 1.0],
+            &[false, true, false, false, true],
+            |i| {
+                if i == 0 { vec![1] } else { vec![] }
+            },
+        );
+        assert_eq!(step.roles, vec![Some(4), Some(4), Some(1), None, Some(1)]);
+        assert_eq!(
+            step.groups,
+            vec![
+                RoleGroup { role: 1, members: vec![2, 4] },
+                RoleGroup { role: 4, members: vec![0, 1] }
+            ]
+        );
+        assert_eq!(step.active, vec![1, 4]);
+        let dir = std::env::temp_dir().join(format!("grdc-telemetry-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("roles.jsonl");
+        let mut w = RoleTelemetryWriter::create(&path).unwrap();
+        w.write(3, 7, 1, &serde_json::to_value(&step).unwrap()).unwrap();
+        assert!(!path.exists(), "written atomically");
+        w.finish().unwrap();
+        let recs = read_role_records(&path).unwrap();
+        assert_eq!(recs, vec![RoleRecord { episode: 3, step: 7, env: 1, data: step }]);
+        let line = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            line.starts_with("{\"episode\":3,\"step\":7,\"env\":1,\"roles\":[4,4,1,null,1]"),
+            "{line}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,245 @@
+//! The policy interface every method implements on the MAPPO chassis.
+//!
+//! A policy owns two parameter stores — the decentralised actor and the centralised critic —
+//! which the [`crate::trainer::Trainer`] updates with separate Adam optimisers. It acts on a
+//! step of all agents of `B` envs at once ([`Policy::act`]) and re-evaluates recurrent chunks
+//! on a tape ([`Policy::evaluate_actor`], [`Policy::evaluate_critic`]).
+//!
+//! # Chunk layout
+//!
+//! A training minibatch is a set of `C` chunks `(env, t0 .. t0 + L)`, each holding **all `N`
+//! agents of its env**, laid out time-major `[L, C, N, ·]` (see [`ChunkBatch`]). Methods that
+//! couple agents (attention over the visibility graph, role-based communication) therefore
+//! see a whole team at every `(l, c)`, and recurrent states start from the hidden states
+//! stored at each chunk's first step.
+
+use grdc_nn::{Adam, ParamStore, Tape, Var};
+use rand_chacha::ChaCha8Rng;
+
+/// Static sizes a policy works with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PolicyDims {
+    /// Agents per env `N`.
+    pub n_agents: usize,
+    /// Observation size `O`.
+    pub obs_dim: usize,
+    /// Global state size `S`.
+    pub state_dim: usize,
+    /// Discrete actions `A`.
+    pub n_actions: usize,
+    /// Per-agent recurrent state of the actor `Ha`.
+    pub actor_hidden: usize,
+    /// Per-agent recurrent state of the critic `Hc`.
+    pub critic_hidden: usize,
+}
+
+/// Inputs of one joint step of `B` envs.
+///
+/// # Shapes
+/// `obs [B,N,O]`, `state [B,S]`, `avail [B,N,A]`, `visible [B,N,N]`, `alive [B,N]`,
+/// `masks [B]` (0 where the step starts a new episode: recurrent states are reset),
+/// `h_actor [B,N,Ha]`, `h_critic [B,N,Hc]` (the states *before* the mask is applied).
+#[derive(Debug, Clone, Copy)]
+pub struct StepInput<'a> {
+    /// Number of envs `B`.
+    pub num_envs: usize,
+    /// Observations.
+    pub obs: &'a [f32],
+    /// Global states.
+    pub state: &'a [f32],
+    /// Available actions (1 = available).
+    pub avail: &'a [f32],
+    /// Visibility graphs.
+    pub visible: &'a [f32],
+    /// Alive masks.
+    pub alive: &'a [f32],
+    /// Episode-continuation masks.
+    pub masks: &'a [f32],
+    /// Actor recurrent states.
+    pub h_actor: &'a [f32],
+    /// Critic recurrent states.
+    pub h_critic: &'a [f32],
+}
+
+/// Outputs of [`Policy::act`], written into caller-owned buffers.
+///
+/// # Shapes
+/// `actions [B,N]`, `log_probs [B,N]`, `values [B,N]` (in the critic's output space, i.e.
+/// normalised when value normalisation is on), `h_actor [B,N,Ha]`, `h_critic [B,N,Hc]`.
+#[derive(Debug)]
+pub struct StepOutput<'a> {
+    /// Chosen actions.
+    pub actions: &'a mut [u32],
+    /// Log-probabilities of the chosen actions.
+    pub log_probs: &'a mut [f32],
+    /// Critic outputs.
+    pub values: &'a mut [f32],
+    /// New actor recurrent states.
+    pub h_actor: &'a mut [f32],
+    /// New critic recurrent states.
+    pub h_critic: &'a mut [f32],
+}
+
+/// How actions are chosen.
+#[derive(Debug)]
+pub enum ActMode<'a> {
+    /// Sample from the policy with this stream (training rollouts).
+    Sample(&'a mut ChaCha8Rng),
+    /// Arg-max of the policy (evaluation); model-internal noise is off too.
+    Greedy,
+}
+
+/// A minibatch shard of `C` chunks of length `L`, time-major, all agents of each env.
+///
+/// # Shapes
+/// - `obs [L,C,N,O]`, `state [L,C,S]`, `avail [L,C,N,A]`, `visible [L,C,N,N]`, `alive [L,C,N]`
+/// - `masks [L,C]`: 0 where step `l` starts a new episode (recurrent states reset before it)
+/// - `valid [L,C]`: 1 on real steps, 0 on the padding of a short last chunk
+/// - `active [L,C,N]`: `valid × alive` (the weight of an agent-step in every loss)
+/// - `actions`, `old_log_probs`, `advantages`, `old_values`, `returns`: `[L,C,N]`
+///   (`old_values`, `returns` in the critic's output space)
+/// - `h_actor0 [C,N,Ha]`, `h_critic0 [C,N,Hc]`: states stored at each chunk's first step
+#[derive(Debug, Clone, Default)]
+pub struct ChunkBatch {
+    /// Chunk length `L`.
+    pub len: usize,
+    /// Number of chunks `C`.
+    pub chunks: usize,
+    /// Observations.
+    pub obs: Vec<f32>,
+    /// Global states.
+    pub state: Vec<f32>,
+    /// Available actions.
+    pub avail: Vec<f32>,
+    /// Visibility graphs.
+    pub visible: Vec<f32>,
+    /// Alive masks.
+    pub alive: Vec<f32>,
+    /// Episode-continuation masks.
+    pub masks: Vec<f32>,
+    /// Real-step masks.
+    pub valid: Vec<f32>,
+    /// Loss weights.
+    pub active: Vec<f32>,
+    /// Actions taken.
+    pub actions: Vec<u32>,
+    /// Log-probabilities at collection time.
+    pub old_log_probs: Vec<f32>,
+    /// Normalised advantages.
+    pub advantages: Vec<f32>,
+    /// Critic outputs at collection time.
+    pub old_values: Vec<f32>,
+    /// Value targets (normalised by the trainer when value normalisation is on).
+    pub returns: Vec<f32>,
+    /// Initial actor states.
+    pub h_actor0: Vec<f32>,
+    /// Initial critic states.
+    pub h_critic0: Vec<f32>,
+}
+
+impl ChunkBatch {
+    /// Number of agent-steps `L·C·N` for `n_agents`.
+    pub fn rows(&self, n_agents: usize) -> usize {
+        self.len * self.chunks * n_agents
+    }
+}
+
+/// What [`Policy::evaluate_actor`] returns.
+#[derive(Debug, Clone)]
+pub struct ActorEval {
+    /// `log π(a|·)` of the stored actions, `[L·C·N]`.
+    pub log_probs: Var,
+    /// Policy entropies, `[L·C·N]`.
+    pub entropy: Var,
+    /// An auxiliary loss already weighted by its coefficient (added to the actor loss as a
+    /// mean over this shard), if the method has one.
+    pub aux_loss: Option<Var>,
+    /// Named diagnostics (averaged over shards and minibatches by the trainer).
+    pub stats: Vec<(&'static str, f32)>,
+}
+
+/// What the trainer tells [`Policy::after_update`].
+#[derive(Debug, Clone, Copy)]
+pub struct UpdateInfo {
+    /// Updates (iterations) completed so far, this one included.
+    pub iteration: u64,
+    /// Env steps so far.
+    pub env_step: u64,
+}
+
+/// A cooperative MARL policy (actor + centralised critic) trained by the MAPPO chassis.
+pub trait Policy: Send + Sync {
+    /// Algorithm name (`mappo`, `grdc`, …).
+    fn name(&self) -> &str;
+
+    /// Sizes.
+    fn dims(&self) -> PolicyDims;
+
+    /// Actor parameters.
+    fn actor_params(&self) -> &ParamStore;
+    /// Actor parameters, mutable (optimiser steps, checkpoint loads).
+    fn actor_params_mut(&mut self) -> &mut ParamStore;
+    /// Critic parameters.
+    fn critic_params(&self) -> &ParamStore;
+    /// Critic parameters, mutable.
+    fn critic_params_mut(&mut self) -> &mut ParamStore;
+
+    /// Act on one joint step of all agents of `B` envs.
+    fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>);
+
+    /// Critic outputs for `input` with the critic parameters `critic` (a target copy, or the
+    /// policy's own for `None`) — bootstrap values and target-critic values. Writes
+    /// `values [B,N]` and the new critic states `h_critic [B,N,Hc]`.
+    fn critic_values(
+        &mut self,
+        critic: Option<&ParamStore>,
+        input: &StepInput<'_>,
+        values: &mut [f32],
+        h_critic: &mut [f32],
+    );
+
+    /// Re-evaluate the stored actions of a shard on `tape` (a tape over
+    /// [`Policy::actor_params`]). `rng` is the shard's own stream for model-internal noise.
+    fn evaluate_actor(
+        &self,
+        tape: &mut Tape<'_>,
+        batch: &ChunkBatch,
+        rng: &mut ChaCha8Rng,
+    ) -> ActorEval;
+
+    /// Critic outputs `[L·C·N]` of a shard on `tape` (a tape over a critic store).
+    fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var;
+
+    /// Hook after each update (e.g. prototype pruning, which may reset rows of the actor's
+    /// optimiser state). Returns named values to log.
+    fn after_update(&mut self, info: &UpdateInfo, actor_optim: &mut Adam) -> Vec<(String, f64)> {
+        let _ = (info, actor_optim);
+        Vec::new()
+    }
+
+    /// Names of the extra metric keys [`Policy::after_update`] and
+    /// [`ActorEval::stats`] produce (registered with the metrics logger).
+    fn metric_keys(&self) -> Vec<String> {
+        Vec::new()
+    }
+
+    /// Method-specific state besides the parameters (e.g. the active prototype set), for
+    /// checkpoints.
+    fn extra_state(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+
+    /// Restore [`Policy::extra_state`].
+    fn load_extra_state(&mut self, value: &serde_json::Value) -> Result<(), String> {
+        let _ = value;
+        Ok(())
+    }
+
+    /// Method-specific data of env `env` at the last greedy [`Policy::act`] (evaluation
+    /// telemetry; GRDC: roles, active prototypes, interaction graph, same-role groups, see
+    /// `grdc::telemetry`). `None` when the method records none.
+    fn step_telemetry(&self, env: usize) -> Option<serde_json::Value> {
+        let _ = env;
+        None
+    }
+}

@@ -1,0 +1,1050 @@
+//! The MAPPO chassis: rollout of `B` envs × `T` steps, GAE or n-step TD targets, and the
+//! PPO update of any [`Policy`] (marlbenchmark/on-policy `r_mappo.py`, `shared_buffer.py`).
+//!
+//! One iteration ([`Trainer::iterate`]):
+//! 1. collect `T` steps from every env, storing per-step recurrent states `[T+1, B, N, H]`;
+//! 2. bootstrap `V_T`, compute advantages (GAE, eqs. (1)–(3) of [`crate::gae`]) and value
+//!    targets (GAE returns or n-step TD targets of a target critic, eq. (5));
+//! 3. normalise advantages over active entries, eq. (4);
+//! 4. for each of `epochs` epochs, shuffle the chunks `(env, t0..t0+L)` into `minibatches`
+//!    minibatches; per minibatch: actor loss (PPO clip − c_ent·H + aux), clip grads, Adam;
+//!    then ValueNorm update with the minibatch returns, critic loss (clipped Huber),
+//!    clip grads, Adam (design note 12);
+//! 5. update the target critic (Polyak or hard copy), call [`Policy::after_update`], copy
+//!    the last slot of the buffer to slot 0.
+//!
+//! Each minibatch is split into a fixed number of shards (`shards`) run by
+//! [`grdc_nn::DataParallel`]; losses are weighted so the sum over shards equals the masked
+//! mean over the minibatch. Results depend on the shard count only, not on the thread count.
+
+use grdc_envs::{EnvError, VecEnvApi, rng};
+use grdc_nn::{
+    Adam, AdamConfig, DataParallel, Grads, ParamGroup, ParamStore, TensorFile, ValueLossConfig,
+};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::gae::{GaeInputs, compute_gae, compute_nstep_targets, normalize_advantages};
+use crate::policy::{ActMode, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo};
+use crate::sampler::{Chunk, ChunkSampler, SplitError};
+use crate::value_norm::ValueNorm;
+
+/// How the critic's regression targets are built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CriticTarget {
+    /// GAE λ-returns of the rollout-time critic (MAPPO).
+    Gae,
+    /// n-step TD targets bootstrapped from a target critic (EPyMARL, the GRDC paper).
+    TdTarget,
+}
+
+/// Value loss shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ValueLossKind {
+    /// Huber with threshold `huber_delta`.
+    Huber,
+    /// `e²/2`.
+    Mse,
+}
+
+/// PPO / chassis options (`[ppo]` in a run configuration). Defaults are on-policy's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Parallel training envs `B` (default 32).
+    pub num_envs: usize,
+    /// Steps per env per iteration `T` (default 200).
+    pub rollout_len: usize,
+    /// PPO epochs per iteration (default 15).
+    pub epochs: usize,
+    /// Minibatches per epoch (default 1).
+    pub minibatches: usize,
+    /// Recurrent chunk length `L` (default 10).
+    pub chunk_len: usize,
+    /// PPO clip `ε` (also the value clip) (default 0.2).
+    pub clip: f32,
+    /// Entropy coefficient (default 0.01).
+    pub entropy_coef: f32,
+    /// Value loss coefficient (default 1).
+    pub value_loss_coef: f32,
+    /// Global grad-norm clip of each network; 0 disables (default 10).
+    pub max_grad_norm: f32,
+    /// Actor learning rate (default 5e-4).
+    pub lr: f32,
+    /// Critic learning rate (default 5e-4).
+    pub critic_lr: f32,
+    /// Anneal both learning rates linearly to 0 over the run (default false).
+    pub lr_anneal: bool,
+    /// Adam `eps` (default 1e-5).
+    pub adam_eps: f32,
+    /// Discount `γ` (default 0.99).
+    pub gamma: f32,
+    /// GAE `λ` (default 0.95).
+    pub gae_lambda: f32,
+    /// Value loss shape (default `huber`).
+    pub value_loss: ValueLossKind,
+    /// Huber threshold `δ` (default 10).
+    pub huber_delta: f32,
+    /// Clip value predictions around the old ones (default true).
+    pub value_clip: bool,
+    /// ValueNorm on the value targets (default true).
+    pub value_norm: bool,
+    /// Normalise advantages over active entries (default true).
+    pub advantage_norm: bool,
+    /// Bootstrap the value of the final state where an episode was truncated (default false,
+    /// on-policy's `use_proper_time_limits = False`).
+    pub bootstrap_truncated: bool,
+    /// Exclude dead agents from the policy loss and entropy (default true).
+    pub policy_active_masks: bool,
+    /// Exclude dead agents from the value loss (default true).
+    pub value_active_masks: bool,
+    /// Critic targets (default `gae`).
+    pub critic_target: CriticTarget,
+    /// `n` of the n-step TD target (default 5).
+    pub td_n: usize,
+    /// Polyak rate of the target critic per iteration (default 0.01); used when
+    /// `target_interval = 0`.
+    pub target_tau: f32,
+    /// Hard copy of the critic into the target every this many iterations; 0 = Polyak.
+    pub target_interval: u64,
+    /// Fixed number of data-parallel shards per minibatch (default 4). Results depend on it,
+    /// not on the thread count.
+    pub shards: usize,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            num_envs: 32,
+            rollout_len: 200,
+            epochs: 15,
+            minibatches: 1,
+            chunk_len: 10,
+            clip: 0.2,
+            entropy_coef: 0.01,
+            value_loss_coef: 1.0,
+            max_grad_norm: 10.0,
+            lr: 5e-4,
+            critic_lr: 5e-4,
+            lr_anneal: false,
+            adam_eps: 1e-5,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            value_loss: ValueLossKind::Huber,
+            huber_delta: 10.0,
+            value_clip: true,
+            value_norm: true,
+            advantage_norm: true,
+            bootstrap_truncated: false,
+            policy_active_masks: true,
+            value_active_masks: true,
+            critic_target: CriticTarget::Gae,
+            td_n: 5,
+            target_tau: 0.01,
+            target_interval: 0,
+            shards: 4,
+        }
+    }
+}
+
+/// Errors of building or running a trainer.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The batch cannot be split as configured.
+    #[error("ppo.minibatches / ppo.chunk_len: {0}")]
+    Split(#[from] SplitError),
+    /// An option is out of range.
+    #[error("ppo.{key}: {message}")]
+    Invalid {
+        /// The key.
+        key: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// The env failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// A checkpoint does not fit this trainer.
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+}
+
+/// Rollout storage `[T(+1), B, N, ·]`, allocated once.
+#[derive(Debug, Clone)]
+struct Buffer {
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    avail: Vec<f32>,
+    visible: Vec<f32>,
+    alive: Vec<f32>,
+    masks: Vec<f32>,
+    h_actor: Vec<f32>,
+    h_critic: Vec<f32>,
+    actions: Vec<u32>,
+    log_probs: Vec<f32>,
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    done: Vec<f32>,
+    truncated: Vec<f32>,
+    final_values: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    active: Vec<f32>,
+    scratch_values: Vec<f32>,
+    scratch_h: Vec<f32>,
+    target_values: Vec<f32>,
+}
+
+/// Per-agent-step sizes of the buffer.
+#[derive(Debug, Clone, Copy)]
+struct Sizes {
+    t: usize,
+    b: usize,
+    d: PolicyDims,
+}
+
+impl Sizes {
+    fn n(&self) -> usize {
+        self.d.n_agents
+    }
+}
+
+impl Buffer {
+    fn new(z: Sizes) -> Self {
+        let (t, b, n) = (z.t, z.b, z.n());
+        let d = z.d;
+        let bn = b * n;
+        Self {
+            obs: vec![0.0; (t + 1) * bn * d.obs_dim],
+            state: vec![0.0; (t + 1) * b * d.state_dim],
+            avail: vec![0.0; (t + 1) * bn * d.n_actions],
+            visible: vec![0.0; (t + 1) * bn * n],
+            alive: vec![0.0; (t + 1) * bn],
+            masks: vec![0.0; (t + 1) * b],
+            h_actor: vec![0.0; (t + 1) * bn * d.actor_hidden],
+            h_critic: vec![0.0; (t + 1) * bn * d.critic_hidden],
+            actions: vec![0; t * bn],
+            log_probs: vec![0.0; t * bn],
+            values: vec![0.0; (t + 1) * bn],
+            rewards: vec![0.0; t * b],
+            done: vec![0.0; t * b],
+            truncated: vec![0.0; t * b],
+            final_values: vec![0.0; t * bn],
+            advantages: vec![0.0; t * bn],
+            returns: vec![0.0; t * bn],
+            active: vec![0.0; t * bn],
+            scratch_values: vec![0.0; bn],
+            scratch_h: vec![0.0; bn * d.critic_hidden],
+            target_values: vec![0.0; (t + 1) * bn],
+        }
+    }
+
+    /// Write the env's current outputs into slot `t`.
+    fn store_obs(&mut self, z: Sizes, t: usize, env: &dyn VecEnvApi) {
+        let o = env.outputs();
+        let (b, n, d) = (z.b, z.n(), z.d);
+        let bn = b * n;
+        copy_slot(&mut self.obs, t, bn * d.obs_dim, o.obs);
+        copy_slot(&mut self.state, t, b * d.state_dim, o.state);
+        copy_slot(&mut self.avail, t, bn * d.n_actions, o.avail);
+        copy_slot(&mut self.visible, t, bn * n, o.visible);
+        copy_slot(&mut self.alive, t, bn, o.alive);
+    }
+
+    /// Step input of slot `t`.
+    fn input(&self, z: Sizes, t: usize) -> StepInput<'_> {
+        let (b, n, d) = (z.b, z.n(), z.d);
+        let bn = b * n;
+        StepInput {
+            num_envs: b,
+            obs: slot(&self.obs, t, bn * d.obs_dim),
+            state: slot(&self.state, t, b * d.state_dim),
+            avail: slot(&self.avail, t, bn * d.n_actions),
+            visible: slot(&self.visible, t, bn * n),
+            alive: slot(&self.alive, t, bn),
+            masks: slot(&self.masks, t, b),
+            h_actor: slot(&self.h_actor, t, bn * d.actor_hidden),
+            h_critic: slot(&self.h_critic, t, bn * d.critic_hidden),
+        }
+    }
+
+    /// Copy slot `T` to slot 0 (`shared_buffer.after_update`).
+    fn roll_over(&mut self, z: Sizes) {
+        let (t, b, n, d) = (z.t, z.b, z.n(), z.d);
+        let bn = b * n;
+        roll(&mut self.obs, t, bn * d.obs_dim);
+        roll(&mut self.state, t, b * d.state_dim);
+        roll(&mut self.avail, t, bn * d.n_actions);
+        roll(&mut self.visible, t, bn * n);
+        roll(&mut self.alive, t, bn);
+        roll(&mut self.masks, t, b);
+        roll(&mut self.h_actor, t, bn * d.actor_hidden);
+        roll(&mut self.h_critic, t, bn * d.critic_hidden);
+    }
+}
+
+fn slot<T>(v: &[T], t: usize, len: usize) -> &[T] {
+    &v[t * len..(t + 1) * len]
+}
+
+fn copy_slot(v: &mut [f32], t: usize, len: usize, src: &[f32]) {
+    v[t * len..(t + 1) * len].copy_from_slice(src);
+}
+
+fn roll(v: &mut [f32], t: usize, len: usize) {
+    v.copy_within(t * len..(t + 1) * len, 0);
+}
+
+/// Slot 0 of the buffer and the counters: what a checkpoint needs besides parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainerState {
+    /// Iterations completed.
+    pub iteration: u64,
+    /// Env steps collected.
+    pub env_step: u64,
+    /// Value normaliser.
+    pub value_norm: Option<ValueNorm>,
+    /// Action-sampling stream.
+    pub action_rng: ChaCha8Rng,
+    /// Minibatch-shuffling stream.
+    pub sampler_rng: ChaCha8Rng,
+    /// Model-noise draws so far (index of the next stream of [`rng::domain::MODEL`]).
+    pub model_draws: u64,
+    /// Observations, state, masks and recurrent states of the next step (slot 0).
+    pub obs: Vec<f32>,
+    /// Global states of slot 0.
+    pub state: Vec<f32>,
+    /// Available actions of slot 0.
+    pub avail: Vec<f32>,
+    /// Visibility of slot 0.
+    pub visible: Vec<f32>,
+    /// Alive masks of slot 0.
+    pub alive: Vec<f32>,
+    /// Episode-continuation masks of slot 0.
+    pub masks: Vec<f32>,
+    /// Actor states of slot 0.
+    pub h_actor: Vec<f32>,
+    /// Critic states of slot 0.
+    pub h_critic: Vec<f32>,
+    /// The policy's own state ([`Policy::extra_state`]).
+    pub policy: serde_json::Value,
+}
+
+/// Training episodes that finished during one rollout.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RolloutStats {
+    /// Returns of the finished episodes.
+    pub returns: Vec<f64>,
+    /// Their lengths.
+    pub lengths: Vec<u32>,
+    /// Their win flags.
+    pub wins: Vec<bool>,
+}
+
+/// Means over the minibatch updates of one iteration.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct UpdateStats {
+    /// PPO surrogate loss.
+    pub policy_loss: f64,
+    /// Value loss.
+    pub value_loss: f64,
+    /// Masked mean entropy.
+    pub entropy: f64,
+    /// k1 KL estimate.
+    pub approx_kl: f64,
+    /// Clipped fraction.
+    pub clip_frac: f64,
+    /// Actor grad norm before clipping.
+    pub actor_grad_norm: f64,
+    /// Critic grad norm before clipping.
+    pub critic_grad_norm: f64,
+    /// Policy-specific values (stats of [`crate::policy::ActorEval`] and of the update hook).
+    pub extra: Vec<(String, f64)>,
+}
+
+/// Everything one [`Trainer::iterate`] produced.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct IterationStats {
+    /// Training episodes.
+    pub rollout: RolloutStats,
+    /// Losses.
+    pub update: UpdateStats,
+}
+
+/// Looks up a named tensor file of a checkpoint: `(file, its path)`.
+pub type TensorSource<'a> =
+    dyn FnMut(&str) -> Result<(TensorFile, std::path::PathBuf), TrainError> + 'a;
+
+/// Rollout + PPO update of a [`Policy`] on a vector of envs.
+pub struct Trainer {
+    /// Options.
+    pub cfg: PpoConfig,
+    /// The policy being trained.
+    pub policy: Box<dyn Policy>,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    target_critic: Option<ParamStore>,
+    value_norm: Option<ValueNorm>,
+    buf: Buffer,
+    z: Sizes,
+    sampler: ChunkSampler,
+    seed: u64,
+    action_rng: ChaCha8Rng,
+    sampler_rng: ChaCha8Rng,
+    model_draws: u64,
+    dp: DataParallel,
+    grads: Grads,
+    batches: Vec<ChunkBatch>,
+    total_iterations: u64,
+    /// Iterations completed.
+    pub iteration: u64,
+    /// Env steps collected.
+    pub env_step: u64,
+}
+
+fn optimiser(store: &ParamStore, lr: f32, eps: f32) -> Adam {
+    let cfg = AdamConfig { lr, eps, ..AdamConfig::default() };
+    Adam::with_groups(cfg, vec![ParamGroup { ids: store.ids().collect(), lr }])
+}
+
+impl Trainer {
+    /// A trainer for `policy` on `env` (whose current outputs become the first step), with
+    /// streams derived from `seed` and a budget of `total_steps` env steps (for LR annealing).
+    pub fn new(
+        cfg: PpoConfig,
+        policy: Box<dyn Policy>,
+        env: &dyn VecEnvApi,
+        seed: u64,
+        total_steps: u64,
+    ) -> Result<Self, TrainError> {
+        let positive = |key: &'static str, v: usize| {
+            if v == 0 {
+                Err(TrainError::Invalid { key, message: "must be at least 1".into() })
+            } else {
+                Ok(())
+            }
+        };
+        positive("num_envs", cfg.num_envs)?;
+        positive("rollout_len", cfg.rollout_len)?;
+        positive("epochs", cfg.epochs)?;
+        positive("shards", cfg.shards)?;
+        positive("td_n", cfg.td_n)?;
+        if env.num_envs() != cfg.num_envs {
+            return Err(TrainError::Invalid {
+                key: "num_envs",
+                message: format!(
+                    "the env vector has {} envs, the config {}",
+                    env.num_envs(),
+                    cfg.num_envs
+                ),
+            });
+        }
+        let in_range = cfg.clip > 0.0
+            && cfg.gamma > 0.0
+            && cfg.gamma <= 1.0
+            && (0.0..=1.0).contains(&cfg.gae_lambda);
+        if !in_range {
+            return Err(TrainError::Invalid {
+                key: "clip/gamma/gae_lambda",
+                message: "out of range".into(),
+            });
+        }
+        let sampler =
+            ChunkSampler::new(cfg.rollout_len, cfg.num_envs, cfg.chunk_len, cfg.minibatches)?;
+        if sampler.chunks_per_minibatch() < cfg.shards {
+            return Err(TrainError::Invalid {
+                key: "shards",
+                message: format!(
+                    "{} shards but only {} chunks per minibatch ({} envs × ⌈{} / {}⌉ / {} minibatches)",
+                    cfg.shards,
+                    sampler.chunks_per_minibatch(),
+                    cfg.num_envs,
+                    cfg.rollout_len,
+                    cfg.chunk_len,
+                    cfg.minibatches
+                ),
+            });
+        }
+        let d = policy.dims();
+        let spec = env.spec();
+        if (d.n_agents, d.obs_dim, d.state_dim, d.n_actions)
+            != (spec.n_agents, spec.obs_dim, spec.state_dim, spec.n_actions)
+        {
+            return Err(TrainError::Invalid {
+                key: "policy",
+                message: "policy sizes do not match the env".into(),
+            });
+        }
+        let z = Sizes { t: cfg.rollout_len, b: cfg.num_envs, d };
+        let mut buf = Buffer::new(z);
+        buf.store_obs(z, 0, env);
+        let actor_opt = optimiser(policy.actor_params(), cfg.lr, cfg.adam_eps);
+        let critic_opt = optimiser(policy.critic_params(), cfg.critic_lr, cfg.adam_eps);
+        let target_critic =
+            (cfg.critic_target == CriticTarget::TdTarget).then(|| policy.critic_params().clone());
+        let value_norm = cfg.value_norm.then(ValueNorm::default);
+        let per_iter = (cfg.num_envs * cfg.rollout_len) as u64;
+        let batches = vec![ChunkBatch::default(); cfg.shards];
+        Ok(Self {
+            total_iterations: total_steps.div_ceil(per_iter).max(1),
+            cfg,
+            policy,
+            actor_opt,
+            critic_opt,
+            target_critic,
+            value_norm,
+            buf,
+            z,
+            sampler,
+            seed,
+            action_rng: rng::stream(seed, rng::domain::ACTION, 0),
+            sampler_rng: rng::stream(seed, rng::domain::SAMPLER, 0),
+            model_draws: 0,
+            dp: DataParallel::new(),
+            grads: Grads::new(),
+            batches,
+            iteration: 0,
+            env_step: 0,
+        })
+    }
+
+    /// Env steps per iteration (`B·T`).
+    pub fn steps_per_iteration(&self) -> u64 {
+        (self.cfg.num_envs * self.cfg.rollout_len) as u64
+    }
+
+    /// The value normaliser, if enabled.
+    pub fn value_norm(&self) -> Option<&ValueNorm> {
+        self.value_norm.as_ref()
+    }
+
+    /// One rollout + update.
+    pub fn iterate(&mut self, env: &mut dyn VecEnvApi) -> Result<IterationStats, TrainError> {
+        let rollout = self.collect(env)?;
+        self.compute_targets();
+        let mut update = self.update();
+        if let Some(target) = &mut self.target_critic {
+            let critic = self.policy.critic_params();
+            if self.cfg.target_interval > 0 {
+                if (self.iteration + 1).is_multiple_of(self.cfg.target_interval) {
+                    target.copy_values_from(critic);
+                }
+            } else {
+                target.soft_update_from(critic, self.cfg.target_tau);
+            }
+        }
+        self.iteration += 1;
+        let info = UpdateInfo { iteration: self.iteration, env_step: self.env_step };
+        update.extra.extend(self.policy.after_update(&info, &mut self.actor_opt));
+        self.buf.roll_over(self.z);
+        Ok(IterationStats { rollout, update })
+    }
+
+    /// Collect `T` steps from every env (sampled actions).
+    fn collect(&mut self, env: &mut dyn VecEnvApi) -> Result<RolloutStats, TrainError> {
+        let z = self.z;
+        let (t_len, b, n, d) = (z.t, z.b, z.n(), z.d);
+        let bn = b * n;
+        let mut stats = RolloutStats::default();
+        for t in 0..t_len {
+            {
+                let buf = &mut self.buf;
+                let (h_a_cur, h_a_next) = buf.h_actor.split_at_mut((t + 1) * bn * d.actor_hidden);
+                let (h_c_cur, h_c_next) = buf.h_critic.split_at_mut((t + 1) * bn * d.critic_hidden);
+                let input = StepInput {
+                    num_envs: b,
+                    obs: slot(&buf.obs, t, bn * d.obs_dim),
+                    state: slot(&buf.state, t, b * d.state_dim),
+                    avail: slot(&buf.avail, t, bn * d.n_actions),
+                    visible: slot(&buf.visible, t, bn * n),
+                    alive: slot(&buf.alive, t, bn),
+                    masks: slot(&buf.masks, t, b),
+                    h_actor: &h_a_cur[t * bn * d.actor_hidden..],
+                    h_critic: &h_c_cur[t * bn * d.critic_hidden..],
+                };
+                let mut out = StepOutput {
+                    actions: &mut buf.actions[t * bn..(t + 1) * bn],
+                    log_probs: &mut buf.log_probs[t * bn..(t + 1) * bn],
+                    values: &mut buf.values[t * bn..(t + 1) * bn],
+                    h_actor: &mut h_a_next[..bn * d.actor_hidden],
+                    h_critic: &mut h_c_next[..bn * d.critic_hidden],
+                };
+                self.policy.act(&input, ActMode::Sample(&mut self.action_rng), &mut out);
+            }
+            env.step(&self.buf.actions[t * bn..(t + 1) * bn])?;
+            self.record_step(t, env);
+            for e in env.finished() {
+                stats.returns.push(e.episode_return);
+                stats.lengths.push(e.length);
+                stats.wins.push(e.won);
+            }
+        }
+        self.env_step += (t_len * b) as u64;
+        Ok(stats)
+    }
+
+    /// Store the results of step `t` and the observations of step `t + 1`.
+    fn record_step(&mut self, t: usize, env: &dyn VecEnvApi) {
+        let z = self.z;
+        let (b, n, d) = (z.b, z.n(), z.d);
+        let bn = b * n;
+        let buf = &mut self.buf;
+        {
+            let o = env.outputs();
+            for e in 0..b {
+                let tb = t * b + e;
+                buf.rewards[tb] = o.reward[e];
+                let done = o.terminated[e] || o.truncated[e];
+                buf.done[tb] = f32::from(u8::from(done));
+                buf.truncated[tb] = f32::from(u8::from(o.truncated[e] && !o.terminated[e]));
+                buf.masks[(t + 1) * b + e] = f32::from(u8::from(!done));
+            }
+            let alive = slot(&buf.alive, t, bn).to_vec();
+            buf.active[t * bn..(t + 1) * bn].copy_from_slice(&alive);
+        }
+        buf.store_obs(z, t + 1, env);
+        buf.final_values[t * bn..(t + 1) * bn].fill(0.0);
+        let any_trunc = buf.truncated[t * b..(t + 1) * b].iter().any(|&x| x > 0.5);
+        if self.cfg.bootstrap_truncated && any_trunc {
+            let o = env.outputs();
+            let ones_m = vec![1.0; b];
+            let ones_alive = vec![1.0; bn];
+            let input = StepInput {
+                num_envs: b,
+                obs: o.final_obs,
+                state: o.final_state,
+                avail: slot(&buf.avail, t + 1, bn * d.n_actions),
+                visible: slot(&buf.visible, t + 1, bn * n),
+                alive: &ones_alive,
+                masks: &ones_m,
+                h_actor: slot(&buf.h_actor, t + 1, bn * d.actor_hidden),
+                h_critic: slot(&buf.h_critic, t + 1, bn * d.critic_hidden),
+            };
+            self.policy.critic_values(None, &input, &mut buf.scratch_values, &mut buf.scratch_h);
+            if let Some(vn) = &self.value_norm {
+                vn.denormalize(&mut buf.scratch_values);
+            }
+            buf.final_values[t * bn..(t + 1) * bn].copy_from_slice(&buf.scratch_values);
+        }
+    }
+
+    /// Bootstrap value, advantages and targets of the buffer.
+    fn compute_targets(&mut self) {
+        let z = self.z;
+        let (t_len, b, n) = (z.t, z.b, z.n());
+        let bn = b * n;
+        // Bootstrap V_T with the current critic.
+        {
+            let buf = &mut self.buf;
+            let mut values = std::mem::take(&mut buf.scratch_values);
+            let mut h = std::mem::take(&mut buf.scratch_h);
+            let input = buf.input(z, t_len);
+            self.policy.critic_values(None, &input, &mut values, &mut h);
+            buf.values[t_len * bn..].copy_from_slice(&values);
+            buf.scratch_values = values;
+            buf.scratch_h = h;
+        }
+        let mut denorm = self.buf.values.clone();
+        if let Some(vn) = &self.value_norm {
+            vn.denormalize(&mut denorm);
+        }
+        let buf = &mut self.buf;
+        let x = GaeInputs {
+            rewards: &buf.rewards,
+            values: &denorm,
+            done: &buf.done,
+            truncated: &buf.truncated,
+            final_values: &buf.final_values,
+        };
+        compute_gae(
+            &x,
+            t_len,
+            b,
+            n,
+            self.cfg.gamma,
+            self.cfg.gae_lambda,
+            self.cfg.bootstrap_truncated,
+            &mut buf.advantages,
+            &mut buf.returns,
+        );
+        if let Some(target) = &self.target_critic {
+            // Target-critic values along the rollout from the stored initial critic state.
+            let d = z.d;
+            let mut h = slot(&buf.h_critic, 0, bn * d.critic_hidden).to_vec();
+            let mut h_next = vec![0.0; h.len()];
+            let mut v = vec![0.0; bn];
+            for t in 0..=t_len {
+                let mut input = buf.input(z, t);
+                input.h_critic = &h;
+                self.policy.critic_values(Some(target), &input, &mut v, &mut h_next);
+                std::mem::swap(&mut h, &mut h_next);
+                buf.target_values[t * bn..(t + 1) * bn].copy_from_slice(&v);
+            }
+            if let Some(vn) = &self.value_norm {
+                vn.denormalize(&mut buf.target_values);
+            }
+            compute_nstep_targets(
+                &x,
+                &buf.target_values,
+                t_len,
+                b,
+                n,
+                self.cfg.gamma,
+                self.cfg.td_n,
+                self.cfg.bootstrap_truncated,
+                &mut buf.returns,
+            );
+        }
+        if self.cfg.advantage_norm {
+            normalize_advantages(&mut buf.advantages, &buf.active);
+        }
+    }
+
+    /// `epochs × minibatches` PPO updates.
+    fn update(&mut self) -> UpdateStats {
+        if self.cfg.lr_anneal {
+            let frac = 1.0 - self.iteration as f32 / self.total_iterations as f32;
+            self.actor_opt.set_lr(self.cfg.lr * frac.max(0.0));
+            self.critic_opt.set_lr(self.cfg.critic_lr * frac.max(0.0));
+        }
+        let mut acc = UpdateStats::default();
+        let mut extra: Vec<(String, f64)> = Vec::new();
+        let mut count = 0.0f64;
+        for _ in 0..self.cfg.epochs {
+            self.sampler.shuffle(&mut self.sampler_rng);
+            for m in 0..self.sampler.minibatches() {
+                let chunks: Vec<Chunk> = self.sampler.minibatch(m).to_vec();
+                self.minibatch_update(&chunks, &mut acc, &mut extra);
+                count += 1.0;
+            }
+        }
+        for v in [
+            &mut acc.policy_loss,
+            &mut acc.value_loss,
+            &mut acc.entropy,
+            &mut acc.approx_kl,
+            &mut acc.clip_frac,
+            &mut acc.actor_grad_norm,
+            &mut acc.critic_grad_norm,
+        ] {
+            *v /= count;
+        }
+        acc.extra = extra.into_iter().map(|(k, v)| (k, v / count)).collect();
+        acc
+    }
+
+    fn minibatch_update(
+        &mut self,
+        chunks: &[Chunk],
+        acc: &mut UpdateStats,
+        extra: &mut Vec<(String, f64)>,
+    ) {
+        let cfg = self.cfg.clone();
+        let shards = grdc_nn::shards(chunks.len(), cfg.shards);
+        for (s, batch) in shards.iter().zip(self.batches.iter_mut()) {
+            fill_batch(&self.buf, self.z, &chunks[s.range.clone()], cfg.chunk_len, batch);
+        }
+        let n = self.z.n();
+        let policy_weight = |b: &ChunkBatch| {
+            if cfg.policy_active_masks { b.active.clone() } else { valid_rows(b, n) }
+        };
+        let pw: Vec<Vec<f32>> = self.batches.iter().map(policy_weight).collect();
+        let pw_total: f32 = pw.iter().map(|w| w.iter().sum::<f32>()).sum();
+        let base = self.model_draws;
+        self.model_draws += cfg.shards as u64;
+        let seed = self.seed;
+        // ----- actor -----
+        let policy = &*self.policy;
+        let batches = &self.batches;
+        let (_, stats) = self.dp.run(
+            policy.actor_params(),
+            chunks.len(),
+            cfg.shards,
+            &mut self.grads,
+            |tape, shard| {
+                let b = &batches[shard.index];
+                let w = &pw[shard.index];
+                let mut rng = rng::stream(seed, rng::domain::MODEL, base + shard.index as u64);
+                let ev = policy.evaluate_actor(tape, b, &mut rng);
+                let w_s: f32 = w.iter().sum();
+                let share = if pw_total > 0.0 { w_s / pw_total } else { 0.0 };
+                let scale = if shard.weight() > 0.0 { share / shard.weight() } else { 0.0 };
+                let old = tape.constant_slice([b.old_log_probs.len()], &b.old_log_probs);
+                let adv = tape.constant_slice([b.advantages.len()], &b.advantages);
+                let mask = tape.constant_slice([w.len()], w);
+                let (pg, ppo) = tape.ppo_clip_loss(ev.log_probs, old, adv, cfg.clip, Some(mask));
+                let ent_w = tape.mul(ev.entropy, mask);
+                let ent_sum = tape.sum(ent_w);
+                let ent_mean = if w_s > 0.0 {
+                    tape.scale(ent_sum, 1.0 / w_s)
+                } else {
+                    tape.scale(ent_sum, 0.0)
+                };
+                let ent_value = tape.item(ent_mean);
+                let pg_value = tape.item(pg);
+                let obj = tape.scale(ent_mean, -cfg.entropy_coef);
+                let loss = tape.add(pg, obj);
+                let mut loss = tape.scale(loss, scale);
+                if let Some(aux) = ev.aux_loss {
+                    loss = tape.add(loss, aux);
+                }
+                (loss, (share, pg_value, ent_value, ppo, ev.stats))
+            },
+        );
+        let mut shard_extra: Vec<(String, f64)> = Vec::new();
+        for (share, pg, ent, ppo, st) in &stats {
+            let share = f64::from(*share);
+            acc.policy_loss += share * f64::from(*pg);
+            acc.entropy += share * f64::from(*ent);
+            acc.approx_kl += share * f64::from(ppo.approx_kl);
+            acc.clip_frac += share * f64::from(ppo.clipfrac);
+            for (k, v) in st {
+                add_named(&mut shard_extra, k, f64::from(*v) / stats.len() as f64);
+            }
+        }
+        for (k, v) in shard_extra {
+            add_named(extra, &k, v);
+        }
+        let norm = clip(&mut self.grads, cfg.max_grad_norm);
+        acc.actor_grad_norm += f64::from(norm);
+        self.actor_opt.step(self.policy.actor_params_mut(), &self.grads);
+        // ----- value targets -----
+        if let Some(vn) = &mut self.value_norm {
+            let mut all = Vec::new();
+            let mut valid = Vec::new();
+            for b in &self.batches {
+                all.extend_from_slice(&b.returns);
+                valid.extend(valid_rows(b, n));
+            }
+            vn.update(&all, Some(&valid));
+            for b in &mut self.batches {
+                vn.normalize(&mut b.returns);
+            }
+        }
+        // ----- critic -----
+        let value_weight = |b: &ChunkBatch| {
+            if cfg.value_active_masks { b.active.clone() } else { valid_rows(b, n) }
+        };
+        let vw: Vec<Vec<f32>> = self.batches.iter().map(value_weight).collect();
+        let vw_total: f32 = vw.iter().map(|w| w.iter().sum::<f32>()).sum();
+        let vcfg = ValueLossConfig {
+            clip: cfg.value_clip.then_some(cfg.clip),
+            huber_delta: (cfg.value_loss == ValueLossKind::Huber).then_some(cfg.huber_delta),
+        };
+        let policy = &*self.policy;
+        let batches = &self.batches;
+        let (_, vstats) = self.dp.run(
+            policy.critic_params(),
+            chunks.len(),
+            cfg.shards,
+            &mut self.grads,
+            |tape, shard| {
+                let b = &batches[shard.index];
+                let w = &vw[shard.index];
+                let values = policy.evaluate_critic(tape, b);
+                let w_s: f32 = w.iter().sum();
+                let share = if vw_total > 0.0 { w_s / vw_total } else { 0.0 };
+                let scale = if shard.weight() > 0.0 { share / shard.weight() } else { 0.0 };
+                let old = tape.constant_slice([b.old_values.len()], &b.old_values);
+                let ret = tape.constant_slice([b.returns.len()], &b.returns);
+                let mask = tape.constant_slice([w.len()], w);
+                let vl = tape.value_loss(values, Some(old), ret, vcfg, Some(mask));
+                let value = tape.item(vl);
+                let loss = tape.scale(vl, scale * cfg.value_loss_coef);
+                (loss, (share, value))
+            },
+        );
+        for (share, v) in vstats {
+            acc.value_loss += f64::from(share) * f64::from(v);
+        }
+        let norm = clip(&mut self.grads, cfg.max_grad_norm);
+        acc.critic_grad_norm += f64::from(norm);
+        self.critic_opt.step(self.policy.critic_params_mut(), &self.grads);
+    }
+
+    /// Counters, streams and slot 0 of the buffer.
+    pub fn state(&self) -> TrainerState {
+        let z = self.z;
+        let (b, n, d) = (z.b, z.n(), z.d);
+        let bn = b * n;
+        let buf = &self.buf;
+        TrainerState {
+            iteration: self.iteration,
+            env_step: self.env_step,
+            value_norm: self.value_norm.clone(),
+            action_rng: self.action_rng.clone(),
+            sampler_rng: self.sampler_rng.clone(),
+            model_draws: self.model_draws,
+            obs: slot(&buf.obs, 0, bn * d.obs_dim).to_vec(),
+            state: slot(&buf.state, 0, b * d.state_dim).to_vec(),
+            avail: slot(&buf.avail, 0, bn * d.n_actions).to_vec(),
+            visible: slot(&buf.visible, 0, bn * n).to_vec(),
+            alive: slot(&buf.alive, 0, bn).to_vec(),
+            masks: slot(&buf.masks, 0, b).to_vec(),
+            h_actor: slot(&buf.h_actor, 0, bn * d.actor_hidden).to_vec(),
+            h_critic: slot(&buf.h_critic, 0, bn * d.critic_hidden).to_vec(),
+            policy: self.policy.extra_state(),
+        }
+    }
+
+    /// Restore [`Trainer::state`].
+    pub fn load_state(&mut self, s: &TrainerState) -> Result<(), TrainError> {
+        let z = self.z;
+        let (b, n, d) = (z.b, z.n(), z.d);
+        let bn = b * n;
+        let buf = &mut self.buf;
+        let check = |name: &str, got: usize, want: usize| {
+            if got == want {
+                Ok(())
+            } else {
+                Err(TrainError::Checkpoint(format!(
+                    "{name} has {got} values, this run needs {want}"
+                )))
+            }
+        };
+        check("obs", s.obs.len(), bn * d.obs_dim)?;
+        check("state", s.state.len(), b * d.state_dim)?;
+        check("avail", s.avail.len(), bn * d.n_actions)?;
+        check("visible", s.visible.len(), bn * n)?;
+        check("alive", s.alive.len(), bn)?;
+        check("masks", s.masks.len(), b)?;
+        check("h_actor", s.h_actor.len(), bn * d.actor_hidden)?;
+        check("h_critic", s.h_critic.len(), bn * d.critic_hidden)?;
+        if s.value_norm.is_some() != self.value_norm.is_some() {
+            return Err(TrainError::Checkpoint(
+                "value normalisation differs from the run's".into(),
+            ));
+        }
+        copy_slot(&mut buf.obs, 0, bn * d.obs_dim, &s.obs);
+        copy_slot(&mut buf.state, 0, b * d.state_dim, &s.state);
+        copy_slot(&mut buf.avail, 0, bn * d.n_actions, &s.avail);
+        copy_slot(&mut buf.visible, 0, bn * n, &s.visible);
+        copy_slot(&mut buf.alive, 0, bn, &s.alive);
+        copy_slot(&mut buf.masks, 0, b, &s.masks);
+        copy_slot(&mut buf.h_actor, 0, bn * d.actor_hidden, &s.h_actor);
+        copy_slot(&mut buf.h_critic, 0, bn * d.critic_hidden, &s.h_critic);
+        self.iteration = s.iteration;
+        self.env_step = s.env_step;
+        self.value_norm.clone_from(&s.value_norm);
+        self.action_rng = s.action_rng.clone();
+        self.sampler_rng = s.sampler_rng.clone();
+        self.model_draws = s.model_draws;
+        self.policy.load_extra_state(&s.policy).map_err(TrainError::Checkpoint)?;
+        Ok(())
+    }
+
+    /// Parameters and optimiser states as named tensor files (`actor`, `critic`,
+    /// `actor_optim`, `critic_optim`, and `target_critic` when present).
+    pub fn tensor_files(&self) -> Vec<(&'static str, TensorFile)> {
+        let a = self.policy.actor_params();
+        let c = self.policy.critic_params();
+        let mut v = vec![
+            ("actor", a.to_tensor_file()),
+            ("critic", c.to_tensor_file()),
+            ("actor_optim", self.actor_opt.to_tensor_file(a)),
+            ("critic_optim", self.critic_opt.to_tensor_file(c)),
+        ];
+        if let Some(t) = &self.target_critic {
+            v.push(("target_critic", t.to_tensor_file()));
+        }
+        v
+    }
+
+    /// Restore [`Trainer::tensor_files`] (`get(name)` returns the file and its path).
+    pub fn load_tensor_files(&mut self, get: &mut TensorSource<'_>) -> Result<(), TrainError> {
+        let nn = |e: grdc_nn::NnError| TrainError::Checkpoint(e.to_string());
+        let (f, p) = get("actor")?;
+        self.policy.actor_params_mut().load_tensor_file(&f, &p).map_err(nn)?;
+        let (f, p) = get("critic")?;
+        self.policy.critic_params_mut().load_tensor_file(&f, &p).map_err(nn)?;
+        let (f, p) = get("actor_optim")?;
+        self.actor_opt.load_tensor_file(self.policy.actor_params(), &f, &p).map_err(nn)?;
+        let (f, p) = get("critic_optim")?;
+        self.critic_opt.load_tensor_file(self.policy.critic_params(), &f, &p).map_err(nn)?;
+        if let Some(t) = &mut self.target_critic {
+            let (f, p) = get("target_critic")?;
+            t.load_tensor_file(&f, &p).map_err(nn)?;
+        }
+        Ok(())
+    }
+}
+
+/// `valid [L,C]` broadcast to `[L,C,N]`.
+fn valid_rows(b: &ChunkBatch, n: usize) -> Vec<f32> {
+    b.valid.iter().flat_map(|&v| std::iter::repeat_n(v, n)).collect()
+}
+
+fn add_named(v: &mut Vec<(String, f64)>, k: &str, x: f64) {
+    match v.iter_mut().find(|(name, _)| name == k) {
+        Some((_, y)) => *y += x,
+        None => v.push((k.to_string(), x)),
+    }
+}
+
+fn clip(grads: &mut Grads, max_norm: f32) -> f32 {
+    if max_norm > 0.0 { grads.clip_global_norm(max_norm) } else { grads.global_norm() }
+}
+
+/// Copy the chunks `(env, t0..t0+len)` of the buffer into a time-major `[L, C, N, ·]` batch;
+/// steps past a chunk's length are padding (`valid = 0`, zero weights).
+fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut ChunkBatch) {
+    let (b, n, d) = (z.b, z.n(), z.d);
+    let c = chunks.len();
+    out.len = l;
+    out.chunks = c;
+    let reset = |v: &mut Vec<f32>, len: usize| {
+        v.clear();
+        v.resize(len, 0.0);
+    };
+    let rows = l * c * n;
+    reset(&mut out.obs, rows * d.obs_dim);
+    reset(&mut out.state, l * c * d.state_dim);
+    reset(&mut out.avail, rows * d.n_actions);
+    reset(&mut out.visible, rows * n);
+    reset(&mut out.alive, rows);
+    reset(&mut out.masks, l * c);
+    reset(&mut out.valid, l * c);
+    reset(&mut out.active, rows);
+    out.actions.clear();
+    out.actions.resize(rows, 0);
+    reset(&mut out.old_log_probs, rows);
+    reset(&mut out.advantages, rows);
+    reset(&mut out.old_values, rows);
+    reset(&mut out.returns, rows);
+    reset(&mut out.h_actor0, c * n * d.actor_hidden);
+    reset(&mut out.h_critic0, c * n * d.critic_hidden);
+    let copy = |dst: &mut [f32], src: &[f32], di: usize, si: usize, w: usize| {
+        dst[di * w..(di + 1) * w].copy_from_slice(&src[si * w..(si + 1) * w]);
+    };
+    for (ci, ch) in chunks.iter().enumerate() {
+        let e = ch.env;
+        copy(&mut out.h_actor0, &buf.h_actor, ci, ch.t0 * b + e, n * d.actor_hidden);
+        copy(&mut out.h_critic0, &buf.h_critic, ci, ch.t0 * b + e, n * d.critic_hidden);
+        for k in 0..l {
+            let lc = k * c + ci;
+            if k >= ch.len {
+                // Padding: avail all ones keeps the log-softmax finite; weights are zero.
+                out.avail[lc * n * d.n_actions..(lc + 1) * n * d.n_actions].fill(1.0);
+                out.masks[lc] = 1.0;
+                continue;
+            }
+            let t = ch.t0 + k;
+            let te = t * b + e;
+            copy(&mut out.obs, &buf.obs, lc, te, n * d.obs_dim);
+            copy(&mut out.state, &buf.state, lc, te, d.state_dim);
+            copy(&mut out.avail, &buf.avail, lc, te, n * d.n_actions);
+            copy(&mut out.visible, &buf.visible, lc, te, n * n);
+            copy(&mut out.alive, &buf.alive, lc, te, n);
+            out.masks[lc] = buf.masks[te];
+            out.valid[lc] = 1.0;
+            copy(&mut out.active, &buf.active, lc, te, n);
+            out.actions[lc * n..(lc + 1) * n].copy_from_slice(&buf.actions[te * n..(te + 1) * n]);
+            copy(&mut out.old_log_probs, &buf.log_probs, lc, te, n);
+            copy(&mut out.advantages, &buf.advantages, lc, te, n);
+            copy(&mut out.old_values, &buf.values, lc, te, n);
+            copy(&mut out.returns, &buf.returns, lc, te, n);
+        }
+    }
+}

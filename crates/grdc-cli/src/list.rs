@@ -1,0 +1,40 @@
+//! `grdc list`: algorithms, environments and presets.
+
+use anyhow::Result;
+use clap::Args;
+use grdc_run::config::{PresetKind, Presets};
+
+/// Options of `grdc list` (none).
+#[derive(Args, Debug)]
+pub struct ListArgs {}
+
+/// Run `grdc list`.
+pub fn run(_args: &ListArgs) -> Result<()> {
+    println!("algorithms (--algo presets set `algo`):");
+    for (name, desc) in grdc_run::train::algorithms() {
+        println!("  {name:<18} {desc}");
+    }
+    println!("\nenvironments (--env):");
+    for e in grdc_envs::registered() {
+        println!("  {:<18} [{}] {}", e.name, e.family, e.description);
+    }
+    let presets = match crate::train::presets_dir() {
+        Some(d) => Presets::with_dir(d),
+        None => Presets::embedded(),
+    };
+    for (kind, title) in [
+        (PresetKind::Algo, "algorithm presets (--algo)"),
+        (PresetKind::Env, "env presets (--env)"),
+        (PresetKind::Experiment, "experiment files (-c configs/experiment/NAME.toml)"),
+    ] {
+        let names = presets.names(kind);
+        println!("\n{title}:");
+        if names.is_empty() {
+            println!("  (none)");
+        }
+        for n in names {
+            println!("  {n}");
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,150 @@
+//! End-to-end tests of the `grdc` binary.
+
+#[path = "cli/train.rs"]
+mod train;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use grdc_run::evalfile::{Episode, EvalFile, EvalKind};
+use grdc_run::metrics::{MetricsLogger, keys};
+use grdc_run::rundir::{OpenMode, RunDir, RunManifest, run_path};
+
+fn grdc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_grdc")).args(args).output().expect("run grdc")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// `algo` on `pp`, seed `seed`, final mean step reward ≈ `level`; without `eval/final.json`
+/// when `finished` is false.
+fn write_run(root: &Path, algo: &str, seed: u64, level: f64, finished: bool) {
+    let exp = format!("{algo}_pp");
+    let dir = run_path(root, &exp, seed);
+    let mut rd =
+        RunDir::open(&dir, RunManifest::new(&exp, algo, "pp", "mpe", seed, 3000), OpenMode::New)
+            .unwrap();
+    let mut log = MetricsLogger::create(&rd.logger_paths(), &[], 0.0).unwrap();
+    let episodes = |l: f64| -> Vec<Episode> {
+        (0..8)
+            .map(|i| Episode {
+                episode_return: 25.0 * (l + 0.01 * i as f64),
+                length: 25,
+                won: None,
+            })
+            .collect()
+    };
+    for k in 1..=3u64 {
+        let e = EvalFile::from_episodes(
+            EvalKind::Final,
+            k * 1000,
+            k * 1000,
+            true,
+            0,
+            &episodes(level - 1.0 / k as f64),
+        )
+        .unwrap();
+        let mut row = e.metric_row();
+        row.set(keys::ITERATION, k as f64);
+        log.log(&row, 0.0).unwrap();
+    }
+    if finished {
+        EvalFile::from_episodes(EvalKind::Final, 3000, 3000, true, 1, &episodes(level))
+            .unwrap()
+            .write(&rd.eval_dir())
+            .unwrap();
+        rd.mark_completed(3000).unwrap();
+    }
+}
+
+#[test]
+fn report_writes_tables_and_names_missing_seeds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runs = tmp.path().join("runs");
+    for seed in 0..2 {
+        write_run(&runs, "grdc", seed, -1.3 - 0.1 * seed as f64, true);
+        write_run(&runs, "mappo", seed, -2.0, seed == 0);
+    }
+    let out = tmp.path().join("rep");
+    let runs_s = runs.to_str().unwrap();
+    let out_s = out.to_str().unwrap();
+    let common = ["report", runs_s, "--out", out_s, "--bootstrap-reps", "200", "--poi-reps", "50"];
+    let mut args = common.to_vec();
+    args.push("--paper");
+    let o = grdc(&args);
+    let stdout = text(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", text(&o.stderr));
+    assert!(stdout.contains("| GRDC | **"), "{stdout}");
+    assert!(stdout.contains("GRDC (paper)"), "{stdout}");
+    assert!(stdout.contains("MAPPO on pp: no score for seed(s) 1"), "{stdout}");
+    for f in [
+        "report.md",
+        "table.csv",
+        "table.tex",
+        "marl_eval.json",
+        "aggregates.csv",
+        "curves/pp.png",
+        "curves/pp.svg",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+
+    let mut strict = common.to_vec();
+    strict.push("--strict");
+    let o = grdc(&strict);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("incomplete"), "{}", text(&o.stderr));
+
+    let o = grdc(&[
+        "report",
+        tmp.path().join("nothing").to_str().unwrap(),
+        "--out",
+        out_s,
+        "--no-plots",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stdout).contains("does not exist"));
+}
+
+#[test]
+fn sweep_emits_scheduler_scripts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("cell.toml");
+    std::fs::write(
+        &file,
+        "[ppo]\nlr = 5e-4\n\n[sweep]\nalgos = [\"grdc\", \"mappo\"]\nenvs = [\"pp\"]\nseeds = \"0..1\"\n",
+    )
+    .unwrap();
+    let f = file.to_str().unwrap();
+    let o = grdc(&["sweep", f, "--emit", "slurm"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    assert!(s.contains("#SBATCH --array=0-3\n"), "{s}");
+    assert!(s.contains("--algo mappo --env pp --seed 1 --out runs/cell --resume-if-exists"), "{s}");
+
+    let script = tmp.path().join("jobs.sh");
+    let o = grdc(&[
+        "sweep",
+        f,
+        "--emit",
+        "shell",
+        "--out",
+        script.to_str().unwrap(),
+        "--grdc",
+        "./grdc",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let body = std::fs::read_to_string(&script).unwrap();
+    assert_eq!(body.lines().filter(|l| l.starts_with("./grdc train")).count(), 4);
+
+    let o = grdc(&["sweep", f, "--emit", "ray"]);
+    assert!(text(&o.stdout).contains("JobSubmissionClient"));
+
+    std::fs::write(&file, "[sweep]\nalgos = [\"grdc\"]\nenvs = [\"pp\"]\nseeds = \"4..0\"\n")
+        .unwrap();
+    let o = grdc(&["sweep", f, "--emit", "shell"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("4..0"), "{}", text(&o.stderr));
+}

@@ -1,0 +1,258 @@
+//! `grdc train` / `eval` / `list` / `bench train` end to end: tiny runs of every preset,
+//! bit-exact resume, thread-count independence, configuration errors.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn grdc_in(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_grdc")).current_dir(dir).args(args).output().expect("run grdc")
+}
+
+fn ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "grdc failed ({:?})\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// Tiny-run overrides: 4 envs × 10 steps, 2 epochs, 2 evaluation episodes.
+const TINY: &[&str] = &[
+    "-q",
+    "--set",
+    "ppo.num_envs=4",
+    "--set",
+    "ppo.rollout_len=10",
+    "--set",
+    "ppo.epochs=2",
+    "--set",
+    "ppo.minibatches=1",
+    "--set",
+    "ppo.chunk_len=5",
+    "--set",
+    "eval.episodes=2",
+    "--set",
+    "eval.num_envs=2",
+    "--set",
+    "eval.interval=80",
+    "--set",
+    "checkpoint.interval=40",
+];
+
+fn tiny(dir: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["train"];
+    args.extend_from_slice(TINY);
+    args.extend_from_slice(extra);
+    grdc_in(dir, &args)
+}
+
+/// Metrics rows without the timing columns.
+fn rows(path: &Path) -> Vec<serde_json::Map<String, serde_json::Value>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut m: serde_json::Map<String, serde_json::Value> =
+                serde_json::from_str(l).unwrap();
+            m.remove("wall_s");
+            m.remove("sps");
+            m
+        })
+        .collect()
+}
+
+#[test]
+fn every_preset_trains_a_few_iterations() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (algo, env) in [
+        ("mappo", "pp"),
+        ("mappo", "cn"),
+        ("onpolicy_mpe", "cn3"),
+        ("jaxmarl_mpe", "simple_spread"),
+        ("onpolicy_smac", "protoss_5_vs_5"),
+    ] {
+        let out = tmp.path().join(algo);
+        let o = tiny(
+            tmp.path(),
+            &[
+                "--algo",
+                algo,
+                "--env",
+                env,
+                "--steps",
+                "80",
+                "--set",
+                "ppo.shards=2",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        ok(&o);
+        let run = out.join(format!("{env}_mappo")).join("0");
+        let r = rows(&run.join("metrics.jsonl"));
+        assert_eq!(r.len(), 2, "{algo}/{env}: 2 iterations of 40 steps");
+        assert!(r[1]["loss/value"].as_f64().unwrap().is_finite());
+        assert!(run.join("eval/final.json").is_file());
+        assert!(run.join("checkpoints/80/actor_optim.safetensors").is_file());
+    }
+}
+
+#[test]
+fn td_target_critic_trains() {
+    let tmp = tempfile::tempdir().unwrap();
+    let o = tiny(
+        tmp.path(),
+        &[
+            "--env",
+            "cn3",
+            "--steps",
+            "80",
+            "--set",
+            "ppo.critic_target=\"td_target\"",
+            "--set",
+            "ppo.target_interval=1",
+        ],
+    );
+    ok(&o);
+    assert!(tmp.path().join("runs/cn3_mappo/0/checkpoints/80/target_critic.safetensors").is_file());
+}
+
+#[test]
+fn resume_equals_an_uninterrupted_run_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let common = ["--env", "cn3", "--steps", "160", "--set", "checkpoint.keep_last=10"];
+    let mut args: Vec<&str> = common.to_vec();
+    args.extend(["--out", a.to_str().unwrap()]);
+    ok(&tiny(tmp.path(), &args));
+    let mut args: Vec<&str> = common.to_vec();
+    args.extend(["--out", b.to_str().unwrap(), "--stop-at", "80"]);
+    ok(&tiny(tmp.path(), &args));
+    let run_b = b.join("cn3_mappo/0");
+    assert_eq!(rows(&run_b.join("metrics.jsonl")).len(), 2);
+    assert!(!run_b.join("eval/final.json").exists(), "a stopped run is not complete");
+    ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
+    let run_a = a.join("cn3_mappo/0");
+    assert_eq!(rows(&run_a.join("metrics.jsonl")), rows(&run_b.join("metrics.jsonl")));
+    for f in ["actor.safetensors", "critic.safetensors", "buffer.safetensors", "env.bin"] {
+        let pa = std::fs::read(run_a.join("checkpoints/160").join(f)).unwrap();
+        let pb = std::fs::read(run_b.join("checkpoints/160").join(f)).unwrap();
+        assert!(pa == pb, "{f} differs after resume");
+    }
+    let ea: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run_a.join("eval/final.json")).unwrap()).unwrap();
+    let eb: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run_b.join("eval/final.json")).unwrap()).unwrap();
+    assert_eq!(ea, eb);
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut runs = Vec::new();
+    for threads in ["1", "2"] {
+        let out = tmp.path().join(format!("t{threads}"));
+        let set = format!("threads={threads}");
+        ok(&tiny(
+            tmp.path(),
+            &[
+                "--env",
+                "pp3",
+                "--steps",
+                "80",
+                "--set",
+                "ppo.num_envs=8",
+                "--set",
+                &set,
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        ));
+        runs.push(out.join("pp3_mappo/0"));
+    }
+    assert_eq!(rows(&runs[0].join("metrics.jsonl")), rows(&runs[1].join("metrics.jsonl")));
+    let p0 = std::fs::read(runs[0].join("checkpoints/80/actor.safetensors")).unwrap();
+    let p1 = std::fs::read(runs[1].join("checkpoints/80/actor.safetensors")).unwrap();
+    assert!(p0 == p1, "parameters differ between 1 and 2 threads");
+}
+
+#[test]
+fn configuration_errors_exit_2_and_name_the_key_or_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(tmp.path().join("bad.toml"), "[ppo]\nepochz = 3\n").unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (&["--set", "ppo.lrr=0.1"], "ppo.lrr"),
+        (&["--set", "ppo.lr=\"fast\""], "ppo.lr"),
+        (&["--set", "ppo.minibatches=7"], "minibatches"),
+        (&["-c", "missing.toml"], "missing.toml"),
+        (&["-c", "bad.toml"], "bad.toml"),
+        (&["--env", "no_such_env"], "no_such_env"),
+        (&["--algo", "no_such_algo"], "no_such_algo"),
+    ];
+    for (args, needle) in cases {
+        let mut all = vec!["train", "-q", "--steps", "40"];
+        all.extend_from_slice(args);
+        let o = grdc_in(tmp.path(), &all);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: error does not name `{needle}`: {err}");
+    }
+    assert!(!tmp.path().join("runs").join("pp_mappo").join("0").join("metrics.jsonl").exists());
+}
+
+#[test]
+fn eval_list_and_bench() {
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
+    let run = tmp.path().join("runs/cn3_mappo/0");
+    let o = grdc_in(tmp.path(), &["eval", run.to_str().unwrap(), "--episodes", "4"]);
+    ok(&o);
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.contains("mean step reward") && s.contains("95% CI"), "{s}");
+    let o = grdc_in(
+        tmp.path(),
+        &["eval", "--env", "cn3", "--policy", "heuristic", "--episodes", "4", "--json"],
+    );
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["episodes"], 4);
+    let o = grdc_in(
+        tmp.path(),
+        &["eval", "--env", "protoss_5_vs_5", "--policy", "random", "--episodes", "2"],
+    );
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("win rate"));
+    let o = grdc_in(tmp.path(), &["list"]);
+    ok(&o);
+    let s = String::from_utf8_lossy(&o.stdout);
+    for name in ["mappo", "onpolicy_mpe", "onpolicy_smac", "jaxmarl_mpe", "protoss_5_vs_5", "pp"] {
+        assert!(s.contains(name), "list lacks {name}");
+    }
+    let o = grdc_in(
+        tmp.path(),
+        &[
+            "bench",
+            "train",
+            "--preset",
+            "mappo",
+            "--env",
+            "cn3",
+            "--steps",
+            "40",
+            "--json",
+            "--set",
+            "ppo.num_envs=4",
+            "--set",
+            "ppo.rollout_len=10",
+            "--set",
+            "ppo.epochs=1",
+        ],
+    );
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["preset"], "mappo");
+    assert!(v["env_steps"].as_u64().unwrap() >= 40);
+    assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
+}

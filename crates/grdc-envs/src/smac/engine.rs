@@ -1,0 +1,626 @@
+//! The per-game-loop combat engine: orders, movement, weapons, regeneration, collisions.
+//!
+//! One agent step is `step_mul` (8) game loops. In every loop the opponent may issue orders,
+//! then every living unit is updated once, in a fresh random order (sequential resolution:
+//! a unit killed earlier in the loop does not act), and finally overlapping units of the same
+//! collision class are pushed apart and clamped to the map.
+
+use rand::{Rng, RngCore};
+
+use super::Smac;
+use super::state::{Event, EventKind, NO_UNIT, Order, SmacState};
+use super::units::{
+    ACQUIRE_RANGE, BANELING_BURST_RADIUS, BIOLOGICAL, ENERGY_REGEN_PER_LOOP, HEAL_PER_ENERGY,
+    HEAL_PER_LOOP, LANCE_HALF_LENGTH, LANCE_HALF_WIDTH, LOOPS_PER_SECOND, MEDIVAC_MAX_ENERGY,
+    MIN_HIT_DAMAGE, SHIELD_REGEN_DELAY_LOOPS, SHIELD_REGEN_PER_LOOP, UnitStats, WeaponKind,
+};
+use crate::rng::EnvRng;
+
+/// Side length of the square map, cells.
+pub const MAP_SIZE: f32 = 32.0;
+/// Tolerance of the in-range test after a unit closed in exactly to its range.
+const RANGE_EPS: f32 = 1e-4;
+
+/// Uniform integer in `0..n` (multiply-shift; `n ≥ 1`).
+#[inline]
+pub(crate) fn below(rng: &mut EnvRng, n: usize) -> usize {
+    ((u64::from(rng.next_u32()) * n as u64) >> 32) as usize
+}
+
+/// Centre distance of units `a` and `b`.
+#[inline]
+pub(crate) fn dist(st: &SmacState, a: usize, b: usize) -> f32 {
+    let dx = st.x[b] - st.x[a];
+    let dy = st.y[b] - st.y[a];
+    (dx * dx + dy * dy).sqrt()
+}
+
+impl Smac {
+    /// Static data of unit `u`.
+    #[inline]
+    pub(crate) fn unit(&self, st: &SmacState, u: usize) -> &UnitStats {
+        &self.table[usize::from(u >= self.n)][st.kind[u] as usize]
+    }
+
+    /// Index range of the units opposing `u`.
+    #[inline]
+    pub(crate) fn foes(&self, u: usize) -> std::ops::Range<usize> {
+        if u < self.n { self.n..self.n + self.m } else { 0..self.n }
+    }
+
+    /// Index range of `u`'s own side.
+    #[inline]
+    pub(crate) fn friends(&self, u: usize) -> std::ops::Range<usize> {
+        if u < self.n { 0..self.n } else { self.n..self.n + self.m }
+    }
+
+    /// Edge-to-edge gap of `a` and `b`: (2) `g = |p_a − p_b| − r_a − r_b`.
+    #[inline]
+    pub(crate) fn gap(&self, st: &SmacState, a: usize, b: usize) -> f32 {
+        dist(st, a, b) - self.unit(st, a).radius - self.unit(st, b).radius
+    }
+
+    /// Translate the agents' actions into orders (SMACv2 `get_agent_action`).
+    pub(crate) fn apply_actions(&self, st: &mut SmacState, actions: &[u32]) {
+        let amount = self.params.move_amount;
+        for (a, &act) in actions.iter().enumerate().take(self.n) {
+            st.last_action[a] = act;
+            if !st.alive[a] {
+                continue;
+            }
+            let (x, y) = (st.x[a], st.y[a]);
+            st.order[a] = match act {
+                0 => st.order[a],
+                1 => Order::Idle,
+                2 => Order::Move { x, y: y + amount },
+                3 => Order::Move { x, y: y - amount },
+                4 => Order::Move { x: x + amount, y },
+                5 => Order::Move { x: x - amount, y },
+                _ => self.target_order(st, a, act as usize - 6),
+            };
+        }
+    }
+
+    /// The order produced by "attack enemy j" (medivac: "heal ally j").
+    fn target_order(&self, st: &SmacState, a: usize, j: usize) -> Order {
+        let s = self.unit(st, a);
+        if s.weapon == WeaponKind::Heal {
+            if j >= self.n || !st.alive[j] || self.unit(st, j).weapon == WeaponKind::Heal {
+                return st.order[a];
+            }
+            if !self.params.action_mask && dist(st, a, j) > s.range {
+                return st.order[a];
+            }
+            return Order::Heal { target: j as u16 };
+        }
+        let t = self.n + j;
+        if j >= self.m || !st.alive[t] {
+            return st.order[a];
+        }
+        if !self.params.action_mask && dist(st, a, t) > self.shoot_range(st, a) {
+            // EPO: out of range, nothing is sent; the previous order continues.
+            return st.order[a];
+        }
+        if !s.can_target(self.unit(st, t)) {
+            // SC2 rejects the command (e.g. a ground-only weapon on a medivac): the unit idles.
+            return Order::Idle;
+        }
+        Order::Attack { target: t as u16 }
+    }
+
+    /// SMACv2 shoot range of unit `u` (mask and attackable feature).
+    #[inline]
+    pub(crate) fn shoot_range(&self, st: &SmacState, u: usize) -> f32 {
+        let s = self.unit(st, u);
+        if s.weapon == WeaponKind::Heal {
+            s.range
+        } else {
+            s.range.max(self.params.min_attack_range)
+        }
+    }
+
+    /// Simulate one engine tick of `tick_loops` game loops (1 by default); `loop_in_step` is
+    /// the index of its first loop inside the agent step.
+    pub(crate) fn game_loop(&self, st: &mut SmacState, loop_in_step: u32, rng: &mut EnvRng) {
+        self.opponent.issue_orders(self, st, loop_in_step, rng);
+        let mut count = 0;
+        for u in 0..st.n_units_total() {
+            if st.alive[u] {
+                st.update_order[count] = u as u16;
+                count += 1;
+            }
+        }
+        for i in (1..count).rev() {
+            let j = below(rng, i + 1);
+            st.update_order.swap(i, j);
+        }
+        for k in 0..count {
+            let u = usize::from(st.update_order[k]);
+            if st.alive[u] {
+                self.update_unit(st, u, rng);
+            }
+        }
+        // Exact skip: with nobody moved and no push left over, the pass would change nothing.
+        if st.moved || st.pushed {
+            self.separate(st);
+        }
+        st.moved = false;
+        st.game_loop += self.params.tick_loops;
+    }
+
+    /// Regeneration, cooldown and the current order of one unit for one loop.
+    fn update_unit(&self, st: &mut SmacState, u: usize, rng: &mut EnvRng) {
+        self.regenerate(st, u);
+        if st.cooldown[u] > 0.0 {
+            st.cooldown[u] = (st.cooldown[u] - self.dt).max(0.0);
+        }
+        if st.order[u] == Order::Idle && u >= self.n && self.opponent.auto_acquire() {
+            st.order[u] = self.acquire(st, u);
+        }
+        match st.order[u] {
+            Order::Idle => {}
+            Order::Move { x, y } => {
+                if self.walk_to(st, u, x, y, f32::INFINITY) {
+                    st.order[u] = Order::Idle;
+                }
+            }
+            Order::Attack { target } => self.attack(st, u, usize::from(target), rng),
+            Order::Heal { target } => self.heal(st, u, usize::from(target)),
+        }
+    }
+
+    /// Shield regeneration after the delay (3), zerg regeneration (4), medivac energy (5):
+    /// (3) `s ← min(s + 2/16, s_max)` once 160 loops passed without damage;
+    /// (4) `h ← min(h + 0.2734/16, h_max)`; (5) `e ← min(e + 0.5625/16, 200)`.
+    pub(crate) fn regenerate(&self, st: &mut SmacState, u: usize) {
+        let s = self.unit(st, u);
+        if s.shield > 0.0 {
+            if st.shield_delay[u] > 0.0 {
+                st.shield_delay[u] = (st.shield_delay[u] - self.dt).max(0.0);
+            } else if st.shield[u] < s.shield {
+                st.shield[u] = (st.shield[u] + SHIELD_REGEN_PER_LOOP * self.dt).min(s.shield);
+            }
+        }
+        if s.regen > 0.0 && st.health[u] < s.health {
+            st.health[u] = (st.health[u] + s.regen / LOOPS_PER_SECOND * self.dt).min(s.health);
+        }
+        if s.weapon == WeaponKind::Heal && st.energy[u] < MEDIVAC_MAX_ENERGY {
+            st.energy[u] = (st.energy[u] + ENERGY_REGEN_PER_LOOP * self.dt).min(MEDIVAC_MAX_ENERGY);
+        }
+    }
+
+    /// Move `u` toward `(x, y)` by at most one loop of speed and at most `max_len`;
+    /// returns whether the point was reached.
+    fn walk_to(&self, st: &mut SmacState, u: usize, x: f32, y: f32, max_len: f32) -> bool {
+        let step = (self.unit(st, u).speed_per_loop() * self.dt).min(max_len);
+        let dx = x - st.x[u];
+        let dy = y - st.y[u];
+        let d = (dx * dx + dy * dy).sqrt();
+        st.moved |= d > 0.0 && step > 0.0;
+        if d <= step {
+            st.x[u] = x;
+            st.y[u] = y;
+            true
+        } else {
+            st.x[u] += dx / d * step;
+            st.y[u] += dy / d * step;
+            false
+        }
+    }
+
+    /// Attack order: fire when the gap is within range and the weapon is ready, else chase.
+    fn attack(&self, st: &mut SmacState, u: usize, t: usize, rng: &mut EnvRng) {
+        if !st.alive[t] {
+            st.order[u] = Order::Idle;
+            return;
+        }
+        let range = self.unit(st, u).range;
+        let reach = range + st.radius[u] + st.radius[t];
+        let (dx, dy) = (st.x[t] - st.x[u], st.y[t] - st.y[u]);
+        let d2 = dx * dx + dy * dy;
+        let lim = reach + RANGE_EPS;
+        if d2 <= lim * lim {
+            if st.cooldown[u] <= 0.0 {
+                self.fire(st, u, t, rng);
+            }
+        } else {
+            let (tx, ty) = (st.x[t], st.y[t]);
+            self.walk_to(st, u, tx, ty, d2.sqrt() - reach);
+        }
+    }
+
+    /// Heal order (6): `Δh = min(9/16, h_max − h, 3·energy)`, energy `−= Δh/3`; ends at full
+    /// health.
+    fn heal(&self, st: &mut SmacState, u: usize, t: usize) {
+        let max = self.unit(st, t).health;
+        if !st.alive[t] || st.health[t] >= max {
+            st.order[u] = Order::Idle;
+            return;
+        }
+        let range = self.unit(st, u).range;
+        let g = self.gap(st, u, t);
+        if g <= range + RANGE_EPS {
+            let amount = (HEAL_PER_LOOP * self.dt)
+                .min(max - st.health[t])
+                .min(st.energy[u] * HEAL_PER_ENERGY);
+            if amount > 0.0 {
+                st.health[t] += amount;
+                st.energy[u] -= amount / HEAL_PER_ENERGY;
+                let e = Event {
+                    game_loop: st.game_loop,
+                    kind: EventKind::Heal,
+                    src: u as u16,
+                    dst: t as u16,
+                    amount,
+                };
+                st.push_event(e);
+            }
+        } else {
+            let (tx, ty) = (st.x[t], st.y[t]);
+            self.walk_to(st, u, tx, ty, g - range);
+        }
+    }
+
+    /// Fire `u`'s weapon at `t` and restart the cooldown with SC2's −1…+2 loop jitter (7):
+    /// `c ← T + U[−1, 2)`.
+    fn fire(&self, st: &mut SmacState, u: usize, t: usize, rng: &mut EnvRng) {
+        let s = *self.unit(st, u);
+        match s.weapon {
+            WeaponKind::Single => {
+                let d = s.hit_damage(self.unit(st, t));
+                for _ in 0..s.hits {
+                    self.hit(st, u, t, d, EventKind::Shot);
+                }
+            }
+            WeaponKind::Lance => self.fire_lance(st, u, t, &s),
+            WeaponKind::Burst => {
+                self.burst(st, u, &s);
+                return;
+            }
+            WeaponKind::Heal => return,
+        }
+        st.cooldown[u] = s.cooldown_loops() + rng.random::<f32>() * 3.0 - 1.0;
+    }
+
+    /// Colossus Thermal Lances: every hit lands on the target and on the foes' ground units
+    /// whose edge is within the segment of half length 1.4 through the target,
+    /// perpendicular to the firing direction (8).
+    fn fire_lance(&self, st: &mut SmacState, u: usize, t: usize, s: &UnitStats) {
+        let (fx, fy) = {
+            let dx = st.x[t] - st.x[u];
+            let dy = st.y[t] - st.y[u];
+            let d = (dx * dx + dy * dy).sqrt().max(1e-6);
+            (dx / d, dy / d)
+        };
+        let (tx, ty) = (st.x[t], st.y[t]);
+        for v in self.foes(u) {
+            if !st.alive[v] {
+                continue;
+            }
+            let vs = *self.unit(st, v);
+            let kind = if v == t {
+                EventKind::Shot
+            } else {
+                if vs.air {
+                    continue;
+                }
+                let (rx, ry) = (st.x[v] - tx, st.y[v] - ty);
+                let along = -rx * fy + ry * fx;
+                let across = rx * fx + ry * fy;
+                let off = along - along.clamp(-LANCE_HALF_LENGTH, LANCE_HALF_LENGTH);
+                if (off * off + across * across).sqrt() > vs.radius + LANCE_HALF_WIDTH {
+                    continue;
+                }
+                EventKind::Splash
+            };
+            let d = s.hit_damage(&vs);
+            for _ in 0..s.hits {
+                self.hit(st, u, v, d, kind);
+            }
+        }
+    }
+
+    /// Baneling burst: every foe ground unit whose edge is within 2.2 of the baneling
+    /// takes one hit; the baneling dies.
+    fn burst(&self, st: &mut SmacState, u: usize, s: &UnitStats) {
+        for v in self.foes(u) {
+            if !st.alive[v] {
+                continue;
+            }
+            let vs = *self.unit(st, v);
+            if vs.air || dist(st, u, v) > BANELING_BURST_RADIUS + vs.radius {
+                continue;
+            }
+            self.hit(st, u, v, s.hit_damage(&vs), EventKind::Burst);
+        }
+        self.kill(st, u);
+    }
+
+    /// One hit of `damage` from `src` on `dst` (9): shields absorb first; the overflow is
+    /// reduced by armour and taken from health (a hit that meets no shield does at least
+    /// 0.5). Restarts the shield delay.
+    pub(crate) fn hit(
+        &self,
+        st: &mut SmacState,
+        src: usize,
+        dst: usize,
+        damage: f32,
+        kind: EventKind,
+    ) {
+        if !st.alive[dst] {
+            return;
+        }
+        let s = self.unit(st, dst);
+        let (armor, max_shield) = (s.armor, s.shield);
+        if max_shield > 0.0 {
+            st.shield_delay[dst] = SHIELD_REGEN_DELAY_LOOPS;
+        }
+        let dealt = if st.shield[dst] >= damage {
+            st.shield[dst] -= damage;
+            damage
+        } else {
+            let absorbed = st.shield[dst];
+            st.shield[dst] = 0.0;
+            // The 0.5 floor applies to hits on life; an overflow is only reduced by armour.
+            let floor = if absorbed > 0.0 { 0.0 } else { MIN_HIT_DAMAGE };
+            let life = (damage - absorbed - armor).max(floor).min(st.health[dst]);
+            st.health[dst] -= life;
+            absorbed + life
+        };
+        if src < self.n {
+            st.damage_dealt += dealt;
+        } else if dst < self.n {
+            st.damage_taken += dealt;
+        }
+        st.push_event(Event {
+            game_loop: st.game_loop,
+            kind,
+            src: src as u16,
+            dst: dst as u16,
+            amount: dealt,
+        });
+        if st.health[dst] <= 0.0 {
+            self.kill(st, dst);
+        }
+    }
+
+    /// Remove a unit: health and shield 0, position frozen, order cleared.
+    pub(crate) fn kill(&self, st: &mut SmacState, u: usize) {
+        st.alive[u] = false;
+        st.class[u] = -1.0;
+        st.health[u] = 0.0;
+        st.shield[u] = 0.0;
+        st.order[u] = Order::Idle;
+    }
+
+    /// SC2 behaviour of an idle enemy: a weapon unit attacks the nearest targetable ally whose
+    /// edge is within `max(range, 5)`; a medivac heals the nearest damaged biological ground
+    /// friend within sight.
+    pub(crate) fn acquire(&self, st: &SmacState, u: usize) -> Order {
+        let s = self.unit(st, u);
+        let mut best = NO_UNIT;
+        let mut best_d = f32::INFINITY;
+        if s.weapon == WeaponKind::Heal {
+            for v in self.friends(u) {
+                let vs = self.unit(st, v);
+                if v == u || !st.alive[v] || vs.air || vs.attributes & BIOLOGICAL == 0 {
+                    continue;
+                }
+                if st.health[v] >= vs.health {
+                    continue;
+                }
+                let d = dist(st, u, v);
+                if d < s.sight && d < best_d {
+                    best_d = d;
+                    best = v as u16;
+                }
+            }
+            return if best == NO_UNIT { Order::Idle } else { Order::Heal { target: best } };
+        }
+        let reach = s.range.max(ACQUIRE_RANGE);
+        for v in self.foes(u) {
+            if !st.alive[v] || !s.can_target(self.unit(st, v)) {
+                continue;
+            }
+            let g = self.gap(st, u, v);
+            if g <= reach && g < best_d {
+                best_d = g;
+                best = v as u16;
+            }
+        }
+        if best == NO_UNIT { Order::Idle } else { Order::Attack { target: best } }
+    }
+
+    /// Push apart overlapping living units of the same collision class, then clamp everyone
+    /// to the map (14): every overlapping pair moves apart by half its overlap each, along
+    /// the line of centres, all pairs evaluated on the same positions (as SMAX does):
+    /// `Δp_i = −Σ_j ½ (r_i + r_j − d_ij)⁺ (p_j − p_i)/d_ij`.
+    ///
+    /// The units are copied into contiguous x-sorted arrays (insertion sort, linear when the
+    /// order changes little between loops); each unit scans only the x-window that can touch
+    /// it (see [`collide`]).
+    pub(crate) fn separate(&self, st: &mut SmacState) {
+        let u_total = st.n_units_total();
+        sort_by_x(&mut st.sweep[..u_total], &st.x[..u_total]);
+        // Dead units stay in the arrays with class −1, which never collides.
+        let count = u_total;
+        let sorted = st.sweep[..count].iter().map(|&u| usize::from(u));
+        let scratch = st.sc_x.iter_mut().zip(st.sc_y.iter_mut()).zip(st.sc_r.iter_mut());
+        for ((u, ((sx, sy), sr)), sm) in sorted.zip(scratch).zip(st.sc_m.iter_mut()) {
+            (*sx, *sy, *sr, *sm) = (st.x[u], st.y[u], st.radius[u], st.class[u]);
+        }
+        // Sentinels after the units let every window be a whole number of lanes.
+        for k in count..count + LANES {
+            (st.sc_x[k], st.sc_y[k], st.sc_r[k], st.sc_m[k]) = (1e6, 1e6, 0.0, -1.0);
+        }
+        let padded = count + LANES;
+        st.sc_px[..padded].fill(0.0);
+        st.sc_py[..padded].fill(0.0);
+        collide(
+            &st.sc_x[..padded],
+            &st.sc_y[..padded],
+            &st.sc_r[..padded],
+            &st.sc_m[..padded],
+            &mut st.sc_px[..padded],
+            &mut st.sc_py[..padded],
+            count,
+            st.r_max,
+        );
+        let mut pushed = false;
+        for k in 0..count {
+            let u = usize::from(st.sweep[k]);
+            if st.alive[u] {
+                let (px, py) = (st.sc_px[k], st.sc_py[k]);
+                pushed |= px != 0.0 || py != 0.0;
+                st.x[u] = (st.sc_x[k] + px).clamp(0.0, MAP_SIZE);
+                st.y[u] = (st.sc_y[k] + py).clamp(0.0, MAP_SIZE);
+            }
+        }
+        st.pushed = pushed;
+    }
+}
+
+/// Stable insertion sort of the unit indices `order` by `x` (ties keep their previous order;
+/// linear when the order changed little since the last call).
+fn sort_by_x(order: &mut [u16], x: &[f32]) {
+    for i in 1..order.len() {
+        let key = order[i];
+        let kx = x[usize::from(key)];
+        let mut k = i;
+        while k > 0 && x[usize::from(order[k - 1])] > kx {
+            order[k] = order[k - 1];
+            k -= 1;
+        }
+        order[k] = key;
+    }
+}
+
+/// Lanes of the pair-term accumulators (the summation order of (14)).
+pub(crate) const LANES: usize = 8;
+
+/// `1 + 2⁻²⁰`: margin of the squared-distance pre-test of [`collide`].
+const PRETEST_MARGIN: f32 = 1.0 + 1.0 / 1_048_576.0;
+
+/// Pair pushes of the first `count` entries of x-sorted arrays (sentinel-padded by
+/// [`LANES`]) added into `px`/`py` (14). Dispatches to an AVX2 build when the CPU has it;
+/// both builds evaluate the same IEEE operations in the same order, so results are identical.
+#[allow(clippy::too_many_arguments)]
+fn collide(
+    xs: &[f32],
+    ys: &[f32],
+    rr: &[f32],
+    ms: &[f32],
+    px: &mut [f32],
+    py: &mut [f32],
+    count: usize,
+    r_max: f32,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { collide_avx2(xs, ys, rr, ms, px, py, count, r_max) };
+            return;
+        }
+    }
+    collide_body(xs, ys, rr, ms, px, py, count, r_max);
+}
+
+/// [`collide_body`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn collide_avx2(
+    xs: &[f32],
+    ys: &[f32],
+    rr: &[f32],
+    ms: &[f32],
+    px: &mut [f32],
+    py: &mut [f32],
+    count: usize,
+    r_max: f32,
+) {
+    collide_body(xs, ys, rr, ms, px, py, count, r_max);
+}
+
+/// Every unit `i` against the forward window `j ∈ (i, i + w)` of units that can touch it
+/// (`x_j < x_i + r_i + r_max`, padded to whole [`LANES`]): the pair term
+/// `t_ij = ½ (r_i + r_j − d)⁺ (p_j − p_i)/d` (same class, `d > 0`) is subtracted from unit
+/// `i` and added to unit `j`. Unit `i`'s own terms are summed in `LANES` accumulators (window
+/// slot `k` into lane `k mod LANES`, lanes added by [`tree_sum`]).
+///
+/// Each chunk of `LANES` slots is first screened branch-free into a bit mask of possible
+/// contacts; only those get the exact term. A screened-out pair's term is `±0`, and adding
+/// `±0` to a sum that starts at `+0` never changes it, so the result is bitwise that of
+/// summing every slot. The screen `d² ≤ (r_i + r_j)² (1 + 2⁻²⁰)` only drops pairs with
+/// `d ≥ r_i + r_j` even after rounding (the margin exceeds the two roundings of its right
+/// side), which have no overlap.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn collide_body(
+    xs: &[f32],
+    ys: &[f32],
+    rr: &[f32],
+    ms: &[f32],
+    px: &mut [f32],
+    py: &mut [f32],
+    count: usize,
+    r_max: f32,
+) {
+    let mut hi = 0;
+    for i in 0..count {
+        let (xi, yi, ri, mi) = (xs[i], ys[i], rr[i], ms[i]);
+        if mi < 0.0 {
+            continue;
+        }
+        let reach = xi + ri + r_max;
+        hi = hi.max(i + 1);
+        while hi < count && xs[hi] < reach {
+            hi += 1;
+        }
+        let lo = i + 1;
+        let len = (hi - lo).div_ceil(LANES) * LANES;
+        let mut ax = [0.0f32; LANES];
+        let mut ay = [0.0f32; LANES];
+        for c in (lo..lo + len).step_by(LANES) {
+            let (x, y) = (&xs[c..c + LANES], &ys[c..c + LANES]);
+            let (r, m) = (&rr[c..c + LANES], &ms[c..c + LANES]);
+            let mut mask = 0u32;
+            for l in 0..LANES {
+                let dx = x[l] - xi;
+                let dy = y[l] - yi;
+                let d2 = dx * dx + dy * dy;
+                let s = ri + r[l];
+                let near = (m[l] == mi) & (d2 <= s * s * PRETEST_MARGIN) & (d2 > 1e-12);
+                mask |= u32::from(near) << l;
+            }
+            while mask != 0 {
+                let l = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let dx = x[l] - xi;
+                let dy = y[l] - yi;
+                let d2 = dx * dx + dy * dy;
+                let d = d2.sqrt() + 1e-12;
+                let overlap = ri + r[l] - d;
+                if overlap > 0.0 {
+                    let f = 0.5 * overlap / d;
+                    let (tx, ty) = (dx * f, dy * f);
+                    ax[l] += tx;
+                    ay[l] += ty;
+                    px[c + l] += tx;
+                    py[c + l] += ty;
+                }
+            }
+        }
+        px[i] -= tree_sum(&ax);
+        py[i] -= tree_sum(&ay);
+    }
+}
+
+/// Pairwise sum of the lanes, `((a0 + a4) + (a2 + a6)) + ((a1 + a5) + (a3 + a7))`: three
+/// dependent additions instead of seven, in a fixed order.
+#[inline(always)]
+fn tree_sum(a: &[f32; LANES]) -> f32 {
+    let h = [a[0] + a[4], a[1] + a[5], a[2] + a[6], a[3] + a[7]];
+    (h[0] + h[2]) + (h[1] + h[3])
+}

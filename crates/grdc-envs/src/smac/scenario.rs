@@ -1,0 +1,237 @@
+//! Episode generation: weighted teams, `surrounded_and_reflect` start positions, spawn
+//! de-overlap and SMACv2's agent ordering (SMACv2 `distributions.py`, `init_units`).
+
+use rand::Rng;
+
+use super::Smac;
+use super::engine::{MAP_SIZE, below};
+use super::state::{NO_UNIT, Order, Outcome, SmacState};
+use super::units::{MEDIVAC_START_ENERGY, UnitKind, WeaponKind};
+use crate::rng::EnvRng;
+
+/// Corners `C_k` of the four diagonals of the surrounded layout.
+const CORNERS: [(f32, f32); 4] = [(0.0, 0.0), (0.0, 32.0), (32.0, 32.0), (32.0, 0.0)];
+/// Inner points `D_k` of the four diagonals (offset 2 from the centre).
+const INNER: [(f32, f32); 4] = [(14.0, 14.0), (14.0, 18.0), (18.0, 18.0), (18.0, 14.0)];
+/// Half side of the uniform jitter that separates units requested at one point.
+const SPAWN_JITTER: f32 = 0.25;
+/// Push iterations of the spawn de-overlap pass.
+const SPAWN_PUSH_ITERS: usize = 40;
+
+impl Smac {
+    /// One unit type drawn with the configured weights.
+    fn draw_kind(&self, rng: &mut EnvRng) -> UnitKind {
+        let p = &self.params;
+        let mut u = rng.random::<f64>() * self.weight_sum;
+        for (k, w) in p.unit_types.iter().zip(&p.weights) {
+            if u < *w {
+                return *k;
+            }
+            u -= w;
+        }
+        // Rounding at the top end: the last type with a positive weight.
+        let last = p.weights.iter().rposition(|w| *w > 0.0).unwrap_or(0);
+        p.unit_types[last]
+    }
+
+    /// Draw `kinds.len()` types i.i.d.; redraw the whole group while it consists of
+    /// exception types only (SMACv2 `WeightedTeamsDistribution`).
+    pub(crate) fn draw_group(&self, kinds: &mut [UnitKind], rng: &mut EnvRng) {
+        loop {
+            for k in kinds.iter_mut() {
+                *k = self.draw_kind(rng);
+            }
+            let ex = &self.params.exception_unit_types;
+            if ex.is_empty() || !kinds.iter().all(|k| ex.contains(k)) {
+                return;
+            }
+        }
+    }
+
+    /// Start a new episode in place (allocation-free).
+    pub(crate) fn reset_state(&self, st: &mut SmacState, rng: &mut EnvRng) {
+        let (n, m) = (self.n, self.m);
+        // Teams: allies, enemy = copy (+ extra group, or truncated).
+        self.draw_group(&mut st.kind[..n], rng);
+        let common = n.min(m);
+        for i in 0..common {
+            st.kind[n + i] = st.kind[i];
+        }
+        if m > n {
+            self.draw_group(&mut st.kind[n + n..n + m], rng);
+        }
+        self.place(st, rng);
+        self.init_units(st);
+        self.deoverlap_spawn(st, rng);
+        self.sort_allies(st);
+        self.init_units(st);
+        self.init_episode(st, rng);
+    }
+
+    /// `surrounded_and_reflect`: `u ~ U[0,1)`, surrounded if `u > p`, else reflect.
+    fn place(&self, st: &mut SmacState, rng: &mut EnvRng) {
+        let u: f64 = rng.random();
+        if u > self.params.start_positions_p {
+            self.place_surrounded(st, rng);
+        } else {
+            self.place_reflect(st, rng);
+        }
+    }
+
+    /// Reflect: ally `(x, y)`, `x ~ U[0,15)`, `y ~ U[0,32)`; enemy `i` at `(32 − x_i, y_i)`;
+    /// extra enemies uniform on `[16,32) × [0,32)`.
+    fn place_reflect(&self, st: &mut SmacState, rng: &mut EnvRng) {
+        let (n, m) = (self.n, self.m);
+        for i in 0..n {
+            st.x[i] = rng.random::<f32>() * (MAP_SIZE / 2.0 - 1.0);
+            st.y[i] = rng.random::<f32>() * MAP_SIZE;
+        }
+        for i in 0..m {
+            if i < n {
+                st.x[n + i] = MAP_SIZE - st.x[i];
+                st.y[n + i] = st.y[i];
+            } else {
+                st.x[n + i] = MAP_SIZE / 2.0 + rng.random::<f32>() * (MAP_SIZE / 2.0);
+                st.y[n + i] = rng.random::<f32>() * MAP_SIZE;
+            }
+        }
+    }
+
+    /// Surrounded: allies at the centre; `G ~ U{1..4}` enemy groups on `G` distinct
+    /// diagonals, sizes multinomial; each group at `t·D_k + (1−t)·C_k`, `t ~ U[0,1)`.
+    fn place_surrounded(&self, st: &mut SmacState, rng: &mut EnvRng) {
+        let (n, m) = (self.n, self.m);
+        for i in 0..n {
+            st.x[i] = MAP_SIZE / 2.0;
+            st.y[i] = MAP_SIZE / 2.0;
+        }
+        let groups = 1 + below(rng, 4);
+        let mut diag = [0usize, 1, 2, 3];
+        for i in 0..groups {
+            let j = i + below(rng, 4 - i);
+            diag.swap(i, j);
+        }
+        let mut sizes = [0usize; 4];
+        for _ in 0..m {
+            sizes[below(rng, groups)] += 1;
+        }
+        let mut e = n;
+        for g in 0..groups {
+            let t: f32 = rng.random();
+            let (c, d) = (CORNERS[diag[g]], INNER[diag[g]]);
+            let (px, py) = (t * d.0 + (1.0 - t) * c.0, t * d.1 + (1.0 - t) * c.1);
+            for _ in 0..sizes[g] {
+                st.x[e] = px;
+                st.y[e] = py;
+                e += 1;
+            }
+        }
+    }
+
+    /// Full health, shields and energy; no orders.
+    pub(crate) fn init_units(&self, st: &mut SmacState) {
+        st.r_max = 0.0;
+        for u in 0..self.n + self.m {
+            let s = self.unit(st, u);
+            st.radius[u] = s.radius;
+            st.class[u] = f32::from(s.mover as u8);
+            st.r_max = st.r_max.max(s.radius);
+            st.health[u] = s.health;
+            st.shield[u] = s.shield;
+            st.energy[u] = if s.weapon == WeaponKind::Heal { MEDIVAC_START_ENERGY } else { 0.0 };
+            st.cooldown[u] = 0.0;
+            st.shield_delay[u] = 0.0;
+            st.alive[u] = true;
+            st.order[u] = Order::Idle;
+        }
+    }
+
+    /// Stand-in for SC2's placement of co-located units: a small uniform jitter, then push
+    /// iterations until no units of one collision class overlap.
+    fn deoverlap_spawn(&self, st: &mut SmacState, rng: &mut EnvRng) {
+        for u in 0..self.n + self.m {
+            st.x[u] += (rng.random::<f32>() * 2.0 - 1.0) * SPAWN_JITTER;
+            st.y[u] += (rng.random::<f32>() * 2.0 - 1.0) * SPAWN_JITTER;
+        }
+        for _ in 0..SPAWN_PUSH_ITERS {
+            self.separate(st);
+            if !self.any_overlap(st) {
+                break;
+            }
+        }
+        st.moved = true;
+    }
+
+    /// Whether two living units of the same collision class overlap (by more than 1 mm).
+    fn any_overlap(&self, st: &SmacState) -> bool {
+        let u_total = self.n + self.m;
+        for i in 0..u_total {
+            let si = self.unit(st, i);
+            for j in i + 1..u_total {
+                let sj = self.unit(st, j);
+                if si.mover != sj.mover {
+                    continue;
+                }
+                let rs = si.radius + sj.radius - 1e-3;
+                let dx = st.x[j] - st.x[i];
+                let dy = st.y[j] - st.y[i];
+                if dx * dx + dy * dy < rs * rs {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    /// Agent ids: allies sorted by (alphabetical `_RL` type id, x, y).
+    fn sort_allies(&self, st: &mut SmacState) {
+        st.spawn_scratch.clear();
+        for a in 0..self.n {
+            st.spawn_scratch.push((st.kind[a].sort_rank(), st.x[a], st.y[a], st.kind[a]));
+        }
+        st.spawn_scratch.sort_unstable_by(|p, q| {
+            p.0.cmp(&q.0).then(p.1.total_cmp(&q.1)).then(p.2.total_cmp(&q.2))
+        });
+        for a in 0..self.n {
+            let (_, x, y, k) = st.spawn_scratch[a];
+            st.kind[a] = k;
+            st.x[a] = x;
+            st.y[a] = y;
+        }
+    }
+
+    /// Counters, reward normaliser, spotting.
+    fn init_episode(&self, st: &mut SmacState, rng: &mut EnvRng) {
+        st.step = 0;
+        st.game_loop = 0;
+        st.outcome = Outcome::Running;
+        st.damage_dealt = 0.0;
+        st.damage_taken = 0.0;
+        st.events.clear();
+        st.events_dropped = 0;
+        st.last_action.fill(u32::MAX);
+        for u in 0..self.n + self.m {
+            st.prev_hs[u] = st.health[u] + st.shield[u];
+            st.prev_alive[u] = true;
+        }
+        if !(self.params.faithful_quirks && st.max_reward_frozen) {
+            st.max_reward = self.max_reward(st);
+            st.max_reward_frozen = true;
+        }
+        st.spot_flags.fill(0);
+        st.spot_tag.fill(NO_UNIT);
+        self.spot_pass(st, rng);
+    }
+
+    /// `max_reward = death_value·M + win + Σ_enemies (h_max + s_max)` (10).
+    pub(crate) fn max_reward(&self, st: &SmacState) -> f32 {
+        let p = &self.params;
+        let hp: f32 = (self.n..self.n + self.m)
+            .map(|e| {
+                let s = self.unit(st, e);
+                s.health + s.shield
+            })
+            .sum();
+        p.reward_death_value * self.m as f32 + p.reward_win + hp
+    }
+}

@@ -1,0 +1,644 @@
+//! Mechanics tests with hand-computed expectations.
+
+use super::*;
+use crate::rng::stream;
+
+type Spawn = (UnitKind, f32, f32);
+
+/// An env with the given units placed by hand (allies first), full health, no orders.
+fn arena(race: Race, allies: &[Spawn], enemies: &[Spawn], opp: OpponentKind) -> (Smac, SmacState) {
+    let mut p = SmacParams::preset(race, allies.len(), enemies.len());
+    p.opponent = opp;
+    arena_with(p, allies, enemies)
+}
+
+fn arena_with(p: SmacParams, allies: &[Spawn], enemies: &[Spawn]) -> (Smac, SmacState) {
+    let env = Smac::new("test", p).unwrap();
+    let mut st = env.blank_state();
+    for (i, (k, x, y)) in allies.iter().chain(enemies).enumerate() {
+        st.kind[i] = *k;
+        st.x[i] = *x;
+        st.y[i] = *y;
+    }
+    env.init_units(&mut st);
+    st.max_reward = env.max_reward(&st);
+    st.spot_flags.fill(1);
+    (env, st)
+}
+
+fn rng() -> EnvRng {
+    stream(11, 0, 0)
+}
+
+fn close(a: f32, b: f32) -> bool {
+    (a - b).abs() < 1e-4
+}
+
+const P: OpponentKind = OpponentKind::Passive;
+const TRIGGER: OpponentKind = OpponentKind::Sc2Trigger;
+use UnitKind::*;
+
+#[test]
+fn marine_hit_and_cooldown_with_jitter() {
+    // Marine vs marine 4 apart: gap 3.25 ≤ 5 → fires in loop 0: 45 − 6 = 39.
+    let (env, mut st) = arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marine, 14.0, 10.0)], P);
+    let mut r = rng();
+    env.step(&mut st, &[6], &mut r);
+    assert!(close(st.health[1], 39.0), "{}", st.health[1]);
+    // Cooldown set to 13.77 + U[-1, 2) at loop 0, then 7 ticks: [5.77, 8.77).
+    assert!(st.cooldown[0] >= 5.77 && st.cooldown[0] < 8.78, "{}", st.cooldown[0]);
+    // Over 100 steps (800 loops) the period is ceil(13.77 + j) ∈ {13, 14, 15, 16} loops.
+    let mut s2 = st.clone();
+    s2.health[1] = 1e6;
+    let mut shots = 0;
+    for _ in 0..100 {
+        env.step(&mut s2, &[6], &mut r);
+        shots += s2.events.iter().filter(|e| e.kind == EventKind::Shot).count();
+    }
+    assert!((800 / 16..=800 / 13 + 1).contains(&shots), "{shots}");
+}
+
+#[test]
+fn armour_reduces_each_hit_and_min_damage_is_half() {
+    // Marine 6 vs marauder armour 1 → 5.
+    let (env, mut st) = arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marauder, 14.0, 10.0)], P);
+    env.step(&mut st, &[6], &mut rng());
+    assert!(close(st.health[1], 120.0));
+    // A hit of 1 against armour 1 still does 0.5.
+    env.hit(&mut st, 0, 1, 1.0, EventKind::Shot);
+    assert!(close(st.health[1], 119.5));
+}
+
+#[test]
+fn bonus_damage_shields_first_then_armour_on_overflow() {
+    // Stalker 13 (+5 armored) vs stalker: 18 to shields, no armour on shields: 80 → 62.
+    let (env, mut st) = arena(Race::Protoss, &[(Stalker, 10.0, 10.0)], &[(Stalker, 15.0, 10.0)], P);
+    env.step(&mut st, &[6], &mut rng());
+    assert!(close(st.shield[1], 62.0) && close(st.health[1], 80.0));
+    // Shield 5 left: 18 − 5 = 13 overflow, − armour 1 = 12 → health 68.
+    st.shield[1] = 5.0;
+    env.hit(&mut st, 0, 1, 18.0, EventKind::Shot);
+    assert!(close(st.shield[1], 0.0) && close(st.health[1], 68.0), "{}", st.health[1]);
+}
+
+#[test]
+fn zealot_two_hits_each_through_shield_and_armour() {
+    // Zealot vs zealot (touching): shield 4 left. Hit 1: 4 absorbed, 8 − 4 − 1 = 3 → 97.
+    // Hit 2: 8 − 1 = 7 → 90.
+    let (env, mut st) = arena(Race::Protoss, &[(Zealot, 10.0, 10.0)], &[(Zealot, 11.05, 10.0)], P);
+    st.shield[1] = 4.0;
+    env.step(&mut st, &[6], &mut rng());
+    assert!(close(st.shield[1], 0.0) && close(st.health[1], 90.0), "{}", st.health[1]);
+}
+
+#[test]
+fn melee_chases_into_range_then_hits() {
+    // Zealot 2 apart: gap 1.0, range 0.1 → must close 0.9 at 2.25/16 per loop: 7 loops,
+    // then fires in loop 8: shield 50 − 16 = 34.
+    let (env, mut st) = arena(Race::Protoss, &[(Zealot, 10.0, 10.0)], &[(Zealot, 12.0, 10.0)], P);
+    env.step(&mut st, &[6], &mut rng());
+    assert!(close(st.x[0], 10.9), "{}", st.x[0]);
+    assert!(close(st.shield[1], 34.0), "{}", st.shield[1]);
+    // The order persists: the target walks away and is chased.
+    st.x[1] = 15.0;
+    st.cooldown[0] = 100.0;
+    env.step(&mut st, &[0], &mut rng());
+    assert!(close(st.x[0], 10.9 + 1.125), "{}", st.x[0]);
+}
+
+#[test]
+fn firing_is_edge_to_edge_and_masks_are_centre_distance() {
+    // Stalkers 7.2 apart: gap 5.95 ≤ 6 → can fire, but the mask (centre 7.2 > 6) says no.
+    let (env, mut st) = arena(Race::Protoss, &[(Stalker, 10.0, 10.0)], &[(Stalker, 17.2, 10.0)], P);
+    let mut avail = vec![0.0; env.layout().n_actions];
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(avail[6], 0.0);
+    st.order[0] = Order::Attack { target: 1 };
+    env.step(&mut st, &[0], &mut rng());
+    assert!(close(st.shield[1], 62.0));
+    assert!(close(st.x[0], 10.0), "did not move");
+    st.x[1] = 16.0;
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(avail[6], 1.0);
+    // Melee units get permission at centre distance 2 (min_attack_range).
+    let (env, st) = arena(Race::Zerg, &[(Zergling, 10.0, 10.0)], &[(Zergling, 12.0, 10.0)], P);
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(avail[6], 1.0);
+}
+
+#[test]
+fn move_orders_stop_and_dead_noop() {
+    let (env, mut st) = arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marine, 30.0, 30.0)], P);
+    env.step(&mut st, &[2], &mut rng());
+    // North = +y, 2.25 cells/s · 0.5 s.
+    assert!(close(st.y[0], 11.125) && close(st.x[0], 10.0));
+    assert_eq!(st.order[0], Order::Move { x: 10.0, y: 12.0 });
+    env.step(&mut st, &[5], &mut rng());
+    assert!(close(st.x[0], 8.875));
+    env.step(&mut st, &[1], &mut rng());
+    assert_eq!(st.order[0], Order::Idle);
+    assert!(close(st.x[0], 8.875));
+    // A move order ends when the point is reached.
+    st.order[0] = Order::Move { x: 8.875, y: 11.5 };
+    env.step(&mut st, &[0], &mut rng());
+    assert_eq!(st.order[0], Order::Idle);
+    assert!(close(st.y[0], 11.5));
+    // Dead agents only have no-op.
+    env.kill(&mut st, 0);
+    let mut avail = vec![9.0; env.layout().n_actions];
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(avail[0], 1.0);
+    assert_eq!(avail.iter().sum::<f32>(), 1.0);
+}
+
+#[test]
+fn move_mask_probes_one_cell_truncated() {
+    let (env, mut st) = arena(Race::Terran, &[(Marine, 0.4, 31.2)], &[(Marine, 30.0, 30.0)], P);
+    let mut avail = vec![0.0; env.layout().n_actions];
+    env.write_avail(&st, 0, &mut avail);
+    // N: int(32.2) = 32 out; S ok; E ok; W: int(-0.6) = 0 → allowed.
+    assert_eq!(&avail[1..6], &[1.0, 0.0, 1.0, 1.0, 1.0]);
+    st.x[0] = 0.0;
+    st.y[0] = 30.0;
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(avail[5], 0.0, "int(-1) = -1 is off the map");
+}
+
+#[test]
+fn allies_never_auto_attack_enemies_do() {
+    let (env, mut st) =
+        arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marine, 13.0, 10.0)], TRIGGER);
+    env.step(&mut st, &[1], &mut rng());
+    assert!(close(st.health[1], 45.0), "the passive ally did not shoot");
+    assert!(close(st.health[0], 39.0), "the enemy attacked the nearest ally");
+    assert_eq!(st.order[1], Order::Attack { target: 0 });
+}
+
+#[test]
+fn enemy_trigger_targets_nearest_and_retargets_on_death() {
+    let allies = [(Marine, 10.0, 10.0), (Marine, 20.0, 10.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &[(Marine, 22.0, 16.0)], TRIGGER);
+    st.health[1] = 1000.0;
+    env.step(&mut st, &[1, 1], &mut rng());
+    assert_eq!(st.order[2], Order::Attack { target: 1 }, "nearest over the map");
+    // Chasing: marine 2 walks toward ally 1 until in range (gap ≤ 5).
+    env.kill(&mut st, 1);
+    env.step(&mut st, &[1, 0], &mut rng());
+    env.step(&mut st, &[1, 0], &mut rng());
+    assert_eq!(st.order[2], Order::Attack { target: 0 });
+}
+
+#[test]
+fn idle_enemy_auto_acquires_within_scan_range() {
+    let (env, mut st) =
+        arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marine, 15.0, 10.0)], TRIGGER);
+    // Gap 4.25 ≤ 5: acquired by the engine in any loop, not only by the trigger.
+    assert_eq!(env.acquire(&st, 1), Order::Attack { target: 0 });
+    st.x[1] = 16.0; // gap 5.25 > 5
+    assert_eq!(env.acquire(&st, 1), Order::Idle);
+}
+
+#[test]
+fn ground_weapons_cannot_target_air() {
+    let allies = [(Marauder, 10.0, 10.0), (Marine, 10.0, 12.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &[(Medivac, 13.0, 10.0)], P);
+    env.apply_actions(&mut st, &[6, 6]);
+    assert_eq!(st.order[0], Order::Idle, "marauder cannot shoot the medivac");
+    assert_eq!(st.order[1], Order::Attack { target: 2 });
+    // An enemy zergling's trigger order on a nearest medivac fails too.
+    let (env, mut st) = arena(
+        Race::Terran,
+        &[(Medivac, 10.0, 10.0), (Marine, 20.0, 20.0)],
+        &[(Marauder, 12.0, 10.0)],
+        TRIGGER,
+    );
+    env.step(&mut st, &[1, 1], &mut rng());
+    assert_ne!(st.order[2], Order::Attack { target: 0 });
+}
+
+#[test]
+fn medivac_heals_with_energy_and_stops_when_full() {
+    let allies = [(Marine, 10.0, 10.0), (Medivac, 11.0, 11.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &[(Marine, 30.0, 30.0)], P);
+    st.health[0] = 20.0;
+    // Heal action of the medivac on ally 0 = 6 + 0.
+    env.step(&mut st, &[1, 6], &mut rng());
+    // 8 loops × 9/16 = 4.5 HP; energy 50 + 8·0.5625/16 − 4.5/3.
+    assert!(close(st.health[0], 24.5), "{}", st.health[0]);
+    assert!(close(st.energy[1], 50.0 + 0.28125 - 1.5), "{}", st.energy[1]);
+    st.health[0] = 44.0;
+    env.step(&mut st, &[1, 0], &mut rng());
+    assert!(close(st.health[0], 45.0));
+    assert_eq!(st.order[1], Order::Idle);
+    // Without energy only the trickle of regenerated energy heals: 3 · 8 · 0.5625/16.
+    st.health[0] = 20.0;
+    st.energy[1] = 0.0;
+    env.step(&mut st, &[1, 6], &mut rng());
+    assert!(close(st.health[0], 20.84375), "{}", st.health[0]);
+    // Medivacs cannot heal medivacs (or themselves): heal slots of medivacs are masked.
+    let mut avail = vec![0.0; env.layout().n_actions];
+    env.write_avail(&st, 1, &mut avail);
+    assert_eq!(avail[6], 1.0);
+    assert_eq!(avail[7], 0.0);
+}
+
+#[test]
+fn shields_regenerate_after_ten_seconds() {
+    let (env, mut st) = arena(Race::Protoss, &[(Stalker, 10.0, 10.0)], &[(Stalker, 30.0, 30.0)], P);
+    st.shield[0] = 50.0;
+    st.shield_delay[0] = 160.0;
+    for _ in 0..20 {
+        env.step(&mut st, &[1], &mut rng());
+    }
+    assert!(close(st.shield[0], 50.0), "no regeneration during the delay");
+    env.step(&mut st, &[1], &mut rng());
+    assert!(close(st.shield[0], 51.0), "2 per game second: 8 loops = +1");
+    // A hit restarts the delay.
+    env.hit(&mut st, 1, 0, 1.0, EventKind::Shot);
+    env.step(&mut st, &[1], &mut rng());
+    assert!(close(st.shield[0], 50.0));
+}
+
+#[test]
+fn zerg_regenerate_continuously() {
+    let (env, mut st) = arena(Race::Zerg, &[(Zergling, 10.0, 10.0)], &[(Zergling, 30.0, 30.0)], P);
+    st.health[0] = 20.0;
+    env.step(&mut st, &[1], &mut rng());
+    env.step(&mut st, &[1], &mut rng());
+    assert!(close(st.health[0], 20.2734), "{}", st.health[0]);
+}
+
+#[test]
+fn colossus_lance_splashes_along_a_perpendicular_segment() {
+    let enemies = [
+        (Zealot, 16.0, 10.0), // target
+        (Zealot, 16.0, 11.1), // on the segment (offset 1.1 ≤ 1.4)
+        (Zealot, 16.0, 13.0), // beyond the end: 3 − 1.4 > 0.5 + 0.15
+        (Zealot, 17.5, 10.0), // behind the target: 1.5 > 0.65
+    ];
+    let (env, mut st) = arena(Race::Protoss, &[(Colossus, 10.0, 10.0)], &enemies, P);
+    env.step(&mut st, &[6], &mut rng());
+    // Two hits of 10 + 5 (light) on shields: 50 − 30 = 20.
+    assert!(close(st.shield[1], 20.0), "{}", st.shield[1]);
+    assert!(close(st.shield[2], 20.0), "{}", st.shield[2]);
+    assert!(close(st.shield[3], 50.0));
+    assert!(close(st.shield[4], 50.0));
+}
+
+#[test]
+fn baneling_bursts_and_dies() {
+    let allies = [(Baneling, 10.0, 10.0), (Zergling, 9.0, 9.0)];
+    let enemies = [
+        (Zergling, 10.8, 10.0),  // target, gap 0.05 ≤ 0.25
+        (Zergling, 12.0, 10.0),  // 2.0 ≤ 2.2 + 0.375
+        (Zergling, 13.0, 10.0),  // 3.0 > 2.575
+        (Hydralisk, 10.0, 12.0), // 2.0 ≤ 2.2 + 0.625
+    ];
+    let (env, mut st) = arena(Race::Zerg, &allies, &enemies, P);
+    env.step(&mut st, &[6, 1], &mut rng());
+    assert!(!st.alive[0], "the baneling died");
+    assert!(close(st.health[1], 35.0), "no friendly fire");
+    assert!(!st.alive[2] && !st.alive[3], "16 + 19 light kills zerglings");
+    assert!(st.alive[4] && st.health[4] > 30.0);
+    // Hydralisk (enemy, 90 HP) takes 35 (then regenerates in the remaining loops).
+    let burst = st.events.iter().find(|e| e.dst == 5).unwrap();
+    assert_eq!((burst.kind, burst.amount), (EventKind::Burst, 35.0));
+    assert!(st.health[5] >= 55.0 && st.health[5] <= 55.0 + 0.2734 / 2.0);
+}
+
+#[test]
+fn collisions_separate_ground_units_but_not_walkers_or_flyers() {
+    let allies = [(Marine, 10.0, 10.0), (Marine, 10.3, 10.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &[(Medivac, 10.1, 10.0)], P);
+    env.separate(&mut st);
+    assert!(close(st.x[1] - st.x[0], 0.75), "{}", st.x[1] - st.x[0]);
+    assert!(close(st.x[0], 10.15 - 0.375));
+    assert!(close(st.x[2], 10.1), "the medivac flies over");
+    let (env, mut st) = arena(Race::Protoss, &[(Colossus, 10.0, 10.0)], &[(Zealot, 10.2, 10.0)], P);
+    env.separate(&mut st);
+    assert!(close(st.x[0], 10.0) && close(st.x[1], 10.2), "colossi walk over ground units");
+    // The map edge clamps (no wall deaths).
+    st.x[1] = -3.0;
+    env.separate(&mut st);
+    assert!(close(st.x[1], 0.0) && st.alive[1]);
+}
+
+#[test]
+fn outcomes_win_loss_draw_and_terran_medivac_rule() {
+    let (env, mut st) = arena(Race::Protoss, &[(Stalker, 1.0, 1.0)], &[(Stalker, 9.0, 9.0)], P);
+    assert_eq!(env.battle_outcome(&st), Outcome::Running);
+    env.kill(&mut st, 1);
+    assert_eq!(env.battle_outcome(&st), Outcome::Won);
+    env.kill(&mut st, 0);
+    assert_eq!(env.battle_outcome(&st), Outcome::Draw);
+    let allies = [(Marine, 1.0, 1.0), (Medivac, 2.0, 2.0)];
+    let enemies = [(Marine, 20.0, 1.0), (Medivac, 20.0, 3.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &enemies, P);
+    env.kill(&mut st, 2);
+    assert_eq!(env.battle_outcome(&st), Outcome::Won, "only an enemy medivac left");
+    env.kill(&mut st, 0);
+    assert_eq!(env.battle_outcome(&st), Outcome::Lost, "the loss rule fires first");
+}
+
+#[test]
+fn reward_kill_win_and_scaling() {
+    // One marine each; max_reward = 10 + 200 + 45 = 255.
+    let (env, mut st) = arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marine, 14.0, 10.0)], P);
+    assert!(close(st.max_reward, 255.0));
+    st.health[1] = 5.0;
+    let r = env.step(&mut st, &[6], &mut rng());
+    // 5 HP + 10 kill + 200 win, scaled by 20/255.
+    assert!(close(r.reward, 215.0 * 20.0 / 255.0), "{}", r.reward);
+    assert!(r.terminated && r.won && !r.truncated);
+    assert_eq!(st.outcome, Outcome::Won);
+}
+
+#[test]
+fn reward_is_clipped_at_zero_by_regeneration() {
+    let (env, mut st) = arena(Race::Zerg, &[(Zergling, 10.0, 10.0)], &[(Zergling, 30.0, 30.0)], P);
+    st.health[1] = 20.0;
+    let r = env.step(&mut st, &[1], &mut rng());
+    assert_eq!(r.reward, 0.0);
+    let mut p = SmacParams::preset(Race::Zerg, 1, 1);
+    p.opponent = P;
+    p.reward_only_positive = false;
+    p.reward_scale = false;
+    let (env, mut st) = arena_with(p, &[(Zergling, 10.0, 10.0)], &[(Zergling, 30.0, 30.0)]);
+    st.health[1] = 20.0;
+    let r = env.step(&mut st, &[1], &mut rng());
+    assert!(close(r.reward, -0.2734 / 2.0), "{}", r.reward);
+}
+
+#[test]
+fn time_limit_truncates() {
+    let (env, mut st) = arena(Race::Terran, &[(Marine, 1.0, 1.0)], &[(Marine, 30.0, 30.0)], P);
+    let mut r = rng();
+    for k in 1..=200 {
+        let res = env.step(&mut st, &[1], &mut r);
+        assert_eq!(res.truncated, k == 200);
+        assert!(!res.terminated);
+    }
+    assert_eq!(st.outcome, Outcome::Timeout);
+}
+
+#[test]
+fn observation_rows_hand_computed() {
+    let allies = [(Stalker, 10.0, 10.0), (Zealot, 13.0, 14.0)];
+    let enemies = [(Colossus, 16.0, 10.0), (Stalker, 25.0, 10.0)];
+    let (env, mut st) = arena(Race::Protoss, &allies, &enemies, P);
+    st.shield[2] = 75.0;
+    let lay = env.layout();
+    assert_eq!((lay.obs_enemy, lay.obs_ally, lay.obs_own), (9, 9, 7));
+    let mut obs = vec![0.0; lay.obs_dim];
+    env.write_obs(&st, 0, &mut obs);
+    assert_eq!(&obs[0..4], &[1.0, 1.0, 1.0, 1.0]);
+    // Enemy 0: distance 6 ≤ 6 → attackable; 6/10; Δ (0.6, 0); health 1; shield 0.5; colossus.
+    assert_eq!(&obs[4..13], &[1.0, 0.6, 0.6, 0.0, 1.0, 0.5, 0.0, 0.0, 1.0]);
+    // Enemy 1 at 15 > sight 10: zeros.
+    assert!(obs[13..22].iter().all(|&v| v == 0.0));
+    // Ally 1: distance 5, Δ (0.3, 0.4), zealot.
+    assert_eq!(&obs[22..31], &[1.0, 0.5, 0.3, 0.4, 1.0, 1.0, 0.0, 1.0, 0.0]);
+    // Own: health, shield, x/32, y/32, stalker.
+    assert_eq!(&obs[31..38], &[1.0, 1.0, 10.0 / 32.0, 10.0 / 32.0, 1.0, 0.0, 0.0]);
+    let mut state = vec![0.0; lay.state_dim];
+    st.cooldown[0] = 17.5;
+    st.last_action[1] = 3;
+    env.write_state(&st, &mut state);
+    // Ally row: health, cooldown/35, (x−16)/32, (y−16)/32, shield, one-hot.
+    assert_eq!(&state[0..8], &[1.0, 0.5, -6.0 / 32.0, -6.0 / 32.0, 1.0, 1.0, 0.0, 0.0]);
+    // Enemy row: health, (x−16)/32, (y−16)/32, shield, one-hot.
+    assert_eq!(&state[16..23], &[1.0, 0.0, -6.0 / 32.0, 0.5, 0.0, 0.0, 1.0]);
+    let last = 16 + 14;
+    assert_eq!(state[last + lay.n_actions + 3], 1.0);
+    assert_eq!(state[last..].iter().sum::<f32>(), 1.0);
+}
+
+#[test]
+fn medivac_attackable_flag_is_the_heal_mask_of_that_ally_index() {
+    let allies = [(Marine, 10.0, 10.0), (Medivac, 12.0, 10.0)];
+    let enemies = [(Marine, 17.0, 10.0), (Marine, 19.0, 10.0)];
+    let (env, st) = arena(Race::Terran, &allies, &enemies, P);
+    let lay = env.layout();
+    let mut obs = vec![0.0; lay.obs_dim];
+    env.write_obs(&st, 1, &mut obs);
+    // Enemy row 0 (visible, 5 < 11): flag = "ally 0 healable within 4" = 1.
+    assert_eq!(obs[4], 1.0);
+    // Enemy row 1: flag = "ally 1 (the medivac itself) healable" = 0.
+    assert_eq!(obs[4 + lay.obs_enemy], 0.0);
+    assert!(obs[4 + lay.obs_enemy + 1] > 0.0, "row 1 is still filled");
+}
+
+#[test]
+fn visibility_graph_uses_each_agents_sight() {
+    // Zergling sight 8, hydralisk sight 9: at distance 8.5 only the hydralisk sees.
+    let allies = [(Hydralisk, 10.0, 10.0), (Zergling, 18.5, 10.0)];
+    let (env, st) = arena(Race::Zerg, &allies, &[(Zergling, 30.0, 30.0)], P);
+    let lay = env.layout();
+    let mut obs = vec![0.0; 2 * lay.obs_dim];
+    let mut state = vec![0.0; lay.state_dim];
+    let mut avail = vec![0.0; 2 * lay.n_actions];
+    let mut vis = vec![0.0; 4];
+    let mut alive = vec![0.0; 2];
+    let views = EnvViews {
+        obs: &mut obs,
+        state: &mut state,
+        avail: &mut avail,
+        visible: &mut vis,
+        alive: &mut alive,
+    };
+    env.write_views(&st, views);
+    assert_eq!(vis, vec![0.0, 1.0, 0.0, 0.0]);
+    assert_eq!(alive, vec![1.0, 1.0]);
+}
+
+#[test]
+fn faithful_quirk_blanks_enemy_rows_below_an_unspotted_enemy() {
+    let enemies = [(Marine, 14.0, 10.0), (Marine, 30.0, 30.0)];
+    for quirks in [false, true] {
+        let mut p = SmacParams::preset(Race::Terran, 1, 2);
+        p.opponent = P;
+        p.faithful_quirks = quirks;
+        let (env, mut st) = arena_with(p, &[(Marine, 10.0, 10.0)], &enemies);
+        st.spot_flags.fill(0);
+        env.spot_pass(&mut st, &mut rng());
+        let mut obs = vec![0.0; env.layout().obs_dim];
+        env.write_obs(&st, 0, &mut obs);
+        // Enemy 1 is never spotted, so with the quirk row 0 is zeroed too.
+        assert_eq!(obs[4] == 0.0, quirks, "quirks = {quirks}");
+        if quirks {
+            assert_eq!(st.spot_tag[0], 0, "agent 0 spotted enemy 0");
+            assert_eq!(st.spot_tag[1], state::NO_UNIT);
+        }
+    }
+}
+
+#[test]
+fn faithful_quirk_freezes_the_first_reward_scale() {
+    for quirks in [false, true] {
+        let mut p = SmacParams::preset(Race::Protoss, 5, 5);
+        p.faithful_quirks = quirks;
+        let env = Smac::new("protoss_5_vs_5", p).unwrap();
+        let mut st = env.blank_state();
+        let mut r = rng();
+        env.reset(&mut st, &mut r);
+        let first = st.max_reward;
+        let mut changed = false;
+        for _ in 0..20 {
+            env.reset(&mut st, &mut r);
+            changed |= st.max_reward != first;
+            if !quirks {
+                assert_eq!(st.max_reward, env.max_reward(&st));
+            }
+        }
+        assert_eq!(changed, !quirks);
+    }
+}
+
+#[test]
+fn team_generation_rejects_all_exception_teams_and_copies_allies() {
+    // A single terran unit with medivac weight 0.99 must still be a marine.
+    let mut p = SmacParams::preset(Race::Terran, 1, 1);
+    p.weights = vec![0.01, 0.0, 0.99];
+    let env = Smac::new("t", p).unwrap();
+    let mut st = env.blank_state();
+    let mut r = rng();
+    for _ in 0..50 {
+        env.reset(&mut st, &mut r);
+        assert_eq!(st.kind[0], Marine);
+        assert_eq!(st.kind[1], Marine);
+    }
+    // 20 vs 23: the first 20 enemies have the allies' composition.
+    let env = Smac::new("z", SmacParams::preset(Race::Zerg, 20, 23)).unwrap();
+    let mut st = env.blank_state();
+    for _ in 0..20 {
+        env.reset(&mut st, &mut r);
+        let count = |r: std::ops::Range<usize>, k| r.filter(|&u| st.kind[u] == k).count();
+        for k in Race::Zerg.kinds() {
+            assert_eq!(count(0..20, k), count(20..40, k));
+        }
+        // Agent order: by alphabetical type rank, then x.
+        for a in 1..20 {
+            let (p, q) = (st.kind[a - 1].sort_rank(), st.kind[a].sort_rank());
+            assert!(p < q || (p == q && st.x[a - 1] <= st.x[a]));
+        }
+    }
+}
+
+#[test]
+fn start_layouts_reflect_and_surrounded() {
+    let mut p = SmacParams::preset(Race::Protoss, 10, 10);
+    p.start_positions_p = 1.0; // u > 1 never: reflect
+    let env = Smac::new("p", p.clone()).unwrap();
+    let mut st = env.blank_state();
+    let mut r = rng();
+    for _ in 0..20 {
+        env.reset(&mut st, &mut r);
+        assert!((0..10).all(|a| st.x[a] < 16.0), "allies on the left");
+        assert!((10..20).all(|e| st.x[e] > 16.0), "enemies on the right");
+    }
+    p.start_positions_p = 0.0; // surrounded (u > 0 almost surely)
+    let env = Smac::new("p", p).unwrap();
+    for _ in 0..20 {
+        env.reset(&mut st, &mut r);
+        assert!((0..10).all(|a| (st.x[a] - 16.0).hypot(st.y[a] - 16.0) < 4.0), "allies centred");
+        // Enemies lie near the diagonals |x − 16| = |y − 16|.
+        for e in 10..20 {
+            let (dx, dy) = ((st.x[e] - 16.0).abs(), (st.y[e] - 16.0).abs());
+            assert!((dx - dy).abs() < 6.0, "({}, {})", st.x[e], st.y[e]);
+        }
+        // No overlapping units of one class after the spawn pass.
+        for i in 0..20 {
+            for j in i + 1..20 {
+                let (a, b) = (env.unit(&st, i), env.unit(&st, j));
+                if a.mover == b.mover {
+                    let d = (st.x[i] - st.x[j]).hypot(st.y[i] - st.y[j]);
+                    assert!(d > a.radius + b.radius - 0.05, "{i} {j} {d}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn focus_fire_attacks_the_weakest_in_range() {
+    let allies = [(Marine, 10.0, 10.0), (Marine, 10.0, 11.0)];
+    let enemies = [(Marine, 14.0, 10.0), (Marine, 14.0, 11.0), (Marine, 28.0, 28.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &enemies, P);
+    st.health[3] = 10.0;
+    let mut acts = [0u32; 2];
+    env.focus_fire(&st, &mut acts);
+    assert_eq!(acts, [7, 7]);
+    // With no enemy seen, walk toward the enemy centroid (east/north here).
+    let (env, st) = arena(Race::Terran, &[(Marine, 2.0, 2.0)], &[(Marine, 28.0, 3.0)], P);
+    let mut acts = [0u32; 1];
+    env.focus_fire(&st, &mut acts);
+    assert_eq!(acts, [4]);
+}
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// A hit removes exactly what it reports, never more than the hit's damage (or the
+        /// 0.5 floor), never makes health or shield negative.
+        #[test]
+        fn hit_conserves_health_and_shield(
+            damage in 0.0f32..60.0,
+            shield in 0.0f32..80.0,
+            health in 0.1f32..80.0,
+        ) {
+            let (env, mut st) = arena(Race::Protoss, &[(Stalker, 1.0, 1.0)], &[(Stalker, 9.0, 9.0)], P);
+            st.shield[1] = shield;
+            st.health[1] = health;
+            env.hit(&mut st, 0, 1, damage, EventKind::Shot);
+            let dealt = st.events.last().unwrap().amount;
+            prop_assert!(st.health[1] >= 0.0 && st.shield[1] >= 0.0);
+            prop_assert!((shield + health - st.shield[1] - st.health[1] - dealt).abs() < 1e-3);
+            prop_assert!(dealt <= damage.max(0.5) + 1e-4);
+            if shield == 0.0 {
+                prop_assert!(dealt >= 0.5f32.min(health) - 1e-4);
+            }
+            prop_assert_eq!(st.alive[1], st.health[1] > 0.0);
+        }
+    }
+}
+
+#[test]
+fn steps_do_not_reallocate_buffers() {
+    let env = Smac::new("zerg_20_vs_23", SmacParams::preset(Race::Zerg, 20, 23)).unwrap();
+    let mut st = env.blank_state();
+    let mut r = rng();
+    env.reset(&mut st, &mut r);
+    let before =
+        (st.events.as_ptr(), st.events.capacity(), st.x.as_ptr(), st.spawn_scratch.as_ptr());
+    let mut acts = vec![1u32; 20];
+    for _ in 0..600 {
+        env.focus_fire(&st, &mut acts);
+        if env.step(&mut st, &acts, &mut r).done() {
+            env.reset(&mut st, &mut r);
+        }
+    }
+    let after =
+        (st.events.as_ptr(), st.events.capacity(), st.x.as_ptr(), st.spawn_scratch.as_ptr());
+    assert_eq!(before, after);
+    assert_eq!(st.events_dropped, 0);
+}
+
+#[test]
+fn coarser_ticks_keep_rates_per_game_second() {
+    // With 2-loop ticks a marine still walks 1.125 cells per step and zerg regenerate the same.
+    let mut p = SmacParams::preset(Race::Zerg, 1, 1);
+    p.opponent = P;
+    p.tick_loops = 2;
+    let (env, mut st) = arena_with(p, &[(Zergling, 10.0, 10.0)], &[(Zergling, 30.0, 30.0)]);
+    st.health[0] = 20.0;
+    env.step(&mut st, &[2], &mut rng());
+    env.step(&mut st, &[0], &mut rng());
+    assert!(close(st.health[0], 20.2734), "{}", st.health[0]);
+    assert!(close(st.y[0], 12.0), "reached the first move point: {}", st.y[0]);
+    assert_eq!(st.game_loop, 16);
+    let mut p = SmacParams::preset(Race::Zerg, 1, 1);
+    p.tick_loops = 3;
+    assert!(p.validate("z").unwrap_err().to_string().contains("tick_loops"));
+}

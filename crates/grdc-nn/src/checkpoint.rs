@@ -1,0 +1,238 @@
+//! `safetensors` save/load of parameters and Adam state (F32, named tensors, loadable with
+//! `safetensors.torch.load_file`). Writes are atomic (temporary file + rename).
+//!
+//! Layout: parameters under their names (`actor.gru.weight_ih`); Adam moments under
+//! `{name}.exp_avg` / `{name}.exp_avg_sq` and step counts in the metadata as
+//! `step.{name}` (decimal). Values round-trip bit for bit.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+
+use crate::error::NnError;
+use crate::optim::{Adam, AdamState};
+use crate::params::ParamStore;
+use crate::tensor::Tensor;
+
+/// Named tensors plus string metadata, as stored in one safetensors file.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TensorFile {
+    /// Tensors by name.
+    pub tensors: Vec<(String, Tensor)>,
+    /// The `__metadata__` map.
+    pub metadata: HashMap<String, String>,
+}
+
+impl TensorFile {
+    /// The tensor called `name`.
+    pub fn get(&self, name: &str) -> Option<&Tensor> {
+        self.tensors.iter().find(|(n, _)| n == name).map(|(_, t)| t)
+    }
+
+    /// Serialise to bytes.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self
+            .tensors
+            .iter()
+            .map(|(n, t)| {
+                (
+                    n.clone(),
+                    t.data().iter().flat_map(|x| x.to_le_bytes()).collect(),
+                    t.dims().to_vec(),
+                )
+            })
+            .collect();
+        let views: Vec<(String, TensorView<'_>)> = bytes
+            .iter()
+            .map(|(n, b, s)| {
+                (
+                    n.clone(),
+                    TensorView::new(Dtype::F32, s.clone(), b)
+                        .expect("sizes computed from the tensor"),
+                )
+            })
+            .collect();
+        let meta = if self.metadata.is_empty() { None } else { Some(self.metadata.clone()) };
+        safetensors::serialize(views, meta).expect("serialising in-memory F32 tensors cannot fail")
+    }
+
+    /// Parse bytes; `path` names the source in errors.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, NnError> {
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|source| NnError::Format { path: path.to_path_buf(), source })?;
+        let (_, meta) = SafeTensors::read_metadata(bytes)
+            .map_err(|source| NnError::Format { path: path.to_path_buf(), source })?;
+        let mut tensors = Vec::new();
+        let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
+        names.sort();
+        for name in names {
+            let view = st
+                .tensor(&name)
+                .map_err(|source| NnError::Format { path: path.to_path_buf(), source })?;
+            if view.dtype() != Dtype::F32 {
+                return Err(NnError::Dtype {
+                    path: path.to_path_buf(),
+                    name,
+                    dtype: format!("{:?}", view.dtype()),
+                });
+            }
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            tensors.push((name, Tensor::from_vec(view.shape(), data)));
+        }
+        Ok(Self { tensors, metadata: meta.metadata().clone().unwrap_or_default() })
+    }
+
+    /// Write atomically to `path`.
+    pub fn save(&self, path: &Path) -> Result<(), NnError> {
+        write_atomic(path, &self.to_bytes())
+    }
+
+    /// Read from `path`.
+    pub fn load(path: &Path) -> Result<Self, NnError> {
+        let bytes = std::fs::read(path)
+            .map_err(|source| NnError::Io { path: path.to_path_buf(), source })?;
+        Self::from_bytes(&bytes, path)
+    }
+}
+
+/// Write `bytes` to `path` via a temporary file in the same directory and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
+    let io = |source| NnError::Io { path: path.to_path_buf(), source };
+    let mut tmp = PathBuf::from(path);
+    let fname = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
+    tmp.set_file_name(format!(".{fname}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+impl ParamStore {
+    /// All parameters as named tensors.
+    pub fn to_tensor_file(&self) -> TensorFile {
+        TensorFile {
+            tensors: self
+                .ids()
+                .map(|id| (self.name(id).to_string(), self.get(id).clone()))
+                .collect(),
+            metadata: HashMap::new(),
+        }
+    }
+
+    /// Set every parameter from `file` by name; every parameter must be present with its shape
+    /// (extra tensors in the file are ignored).
+    pub fn load_tensor_file(&mut self, file: &TensorFile, path: &Path) -> Result<(), NnError> {
+        let map: HashMap<&str, &Tensor> =
+            file.tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+        let ids: Vec<_> = self.ids().collect();
+        // Check everything before changing anything.
+        for &id in &ids {
+            let name = self.name(id);
+            let t = map.get(name).ok_or_else(|| NnError::Missing {
+                path: path.to_path_buf(),
+                name: name.to_string(),
+            })?;
+            if t.shape() != self.get(id).shape() {
+                return Err(NnError::Shape {
+                    path: path.to_path_buf(),
+                    name: name.to_string(),
+                    expected: self.get(id).dims().to_vec(),
+                    actual: t.dims().to_vec(),
+                });
+            }
+        }
+        for id in ids {
+            let t = map[self.name(id)];
+            self.get_mut(id).data_mut().copy_from_slice(t.data());
+        }
+        Ok(())
+    }
+
+    /// Save all parameters to a safetensors file (atomic).
+    pub fn save_safetensors(&self, path: &Path) -> Result<(), NnError> {
+        self.to_tensor_file().save(path)
+    }
+
+    /// Load all parameters from a safetensors file by name.
+    pub fn load_safetensors(&mut self, path: &Path) -> Result<(), NnError> {
+        let f = TensorFile::load(path)?;
+        self.load_tensor_file(&f, path)
+    }
+}
+
+impl Adam {
+    /// The optimiser state as named tensors (`{name}.exp_avg`, `{name}.exp_avg_sq`) and
+    /// metadata (`step.{name}`, and `lr.{group}`).
+    pub fn to_tensor_file(&self, store: &ParamStore) -> TensorFile {
+        let mut f = TensorFile::default();
+        for id in self.param_ids() {
+            if let Some(st) = self.state(id) {
+                let name = store.name(id);
+                f.tensors.push((format!("{name}.exp_avg"), st.exp_avg.clone()));
+                f.tensors.push((format!("{name}.exp_avg_sq"), st.exp_avg_sq.clone()));
+                f.metadata.insert(format!("step.{name}"), st.step.to_string());
+            }
+        }
+        for (i, g) in self.groups().iter().enumerate() {
+            f.metadata.insert(format!("lr.{i}"), format!("{:08x}", g.lr.to_bits()));
+        }
+        f
+    }
+
+    /// Restore the state written by [`Adam::to_tensor_file`] (parameters absent from the file
+    /// get no state, as before their first step).
+    pub fn load_tensor_file(
+        &mut self,
+        store: &ParamStore,
+        file: &TensorFile,
+        path: &Path,
+    ) -> Result<(), NnError> {
+        let ids: Vec<_> = self.param_ids().collect();
+        for id in ids {
+            let name = store.name(id);
+            let key = format!("step.{name}");
+            let Some(step) = file.metadata.get(&key) else {
+                self.reset(id);
+                continue;
+            };
+            let step: u64 = step.parse().map_err(|_| NnError::Metadata {
+                path: path.to_path_buf(),
+                key: key.clone(),
+                reason: format!("{step:?} is not a step count"),
+            })?;
+            let get = |suffix: &str| -> Result<Tensor, NnError> {
+                let n = format!("{name}.{suffix}");
+                let t = file.get(&n).ok_or_else(|| NnError::Missing {
+                    path: path.to_path_buf(),
+                    name: n.clone(),
+                })?;
+                if t.shape() != store.get(id).shape() {
+                    return Err(NnError::Shape {
+                        path: path.to_path_buf(),
+                        name: n,
+                        expected: store.get(id).dims().to_vec(),
+                        actual: t.dims().to_vec(),
+                    });
+                }
+                Ok(t.clone())
+            };
+            let st = AdamState { exp_avg: get("exp_avg")?, exp_avg_sq: get("exp_avg_sq")?, step };
+            self.set_state(id, st);
+        }
+        for i in 0..self.groups().len() {
+            let key = format!("lr.{i}");
+            if let Some(v) = file.metadata.get(&key) {
+                let bits = u32::from_str_radix(v, 16).map_err(|_| NnError::Metadata {
+                    path: path.to_path_buf(),
+                    key: key.clone(),
+                    reason: format!("{v:?} is not an f32 bit pattern"),
+                })?;
+                self.set_group_lr(i, f32::from_bits(bits));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,548 @@
+//! The narrow kernel layer: GEMM and vectorised element-wise maths.
+//!
+//! Every op of the engine is written on top of these functions, so a second implementation
+//! (another GEMM, another instruction set) plugs in here. Element-wise kernels are plain
+//! loops compiled three times (AVX-512, AVX2+FMA, baseline) and picked at run time.
+
+use std::sync::atomic::{AtomicU8, Ordering};
+
+/// Instruction-set level detected once: 0 baseline, 1 AVX2+FMA, 2 AVX-512F (+AVX2+FMA).
+static LEVEL: AtomicU8 = AtomicU8::new(u8::MAX);
+
+#[inline]
+pub(crate) fn level() -> u8 {
+    let l = LEVEL.load(Ordering::Relaxed);
+    if l != u8::MAX {
+        return l;
+    }
+    let l = detect();
+    LEVEL.store(l, Ordering::Relaxed);
+    l
+}
+
+fn detect() -> u8 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+        if avx2 && std::is_x86_feature_detected!("avx512f") {
+            return 2;
+        }
+        if avx2 {
+            return 1;
+        }
+    }
+    0
+}
+
+/// Defines a function whose body is compiled for AVX-512, AVX2+FMA and the baseline, and
+/// dispatched at run time. The body must be safe code.
+macro_rules! simd_fn {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        $(#[$m])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                fn v512($($arg: $ty),*) $(-> $ret)? { body($($arg),*) }
+                #[target_feature(enable = "avx2,fma")]
+                fn v256($($arg: $ty),*) $(-> $ret)? { body($($arg),*) }
+                match $crate::kernels::level() {
+                    // SAFETY: the level says the CPU has these features.
+                    2 => return unsafe { v512($($arg),*) },
+                    // SAFETY: as above.
+                    1 => return unsafe { v256($($arg),*) },
+                    _ => {}
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+pub(crate) use simd_fn;
+
+// ---------------------------------------------------------------------------------------
+// GEMM
+// ---------------------------------------------------------------------------------------
+
+/// `C = alpha · op(A) · op(B) + beta · C` with row-major `C [m, n]`.
+///
+/// `op(A)` is `[m, k]`: `A` is stored `[m, k]`, or `[k, m]` when `ta`. `op(B)` is `[k, n]`:
+/// `B` is stored `[k, n]`, or `[n, k]` when `tb`. With `beta == 0` the old contents of `C`
+/// are not read (they may be anything, NaN included).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    ta: bool,
+    b: &[f32],
+    tb: bool,
+    beta: f32,
+    c: &mut [f32],
+) {
+    assert!(a.len() >= m * k, "gemm: A has {} elements, needs {m}x{k}", a.len());
+    assert!(b.len() >= k * n, "gemm: B has {} elements, needs {k}x{n}", b.len());
+    assert!(c.len() >= m * n, "gemm: C has {} elements, needs {m}x{n}", c.len());
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        scale_or_zero(&mut c[..m * n], beta);
+        return;
+    }
+    let skinny = (n <= SKINNY && tb && !ta) || (m <= SKINNY && ta && !tb);
+    if (m * n * k <= SMALL_GEMM || skinny) && !(ta && tb) {
+        small_gemm(m, k, n, alpha, a, ta, b, tb, beta, c);
+        return;
+    }
+    // matrixmultiply does not read C when beta == 0.
+    let (rsa, csa) = if ta { (1, m) } else { (k, 1) };
+    let (rsb, csb) = if tb { (1, k) } else { (n, 1) };
+    let (mb, kb) = gemm_blocks(m, k, n);
+    let mut p0 = 0;
+    while p0 < k {
+        let p1 = (p0 + kb).min(k);
+        let beta_p = if p0 == 0 { beta } else { 1.0 };
+        let mut i0 = 0;
+        while i0 < m {
+            let i1 = (i0 + mb).min(m);
+            // SAFETY: the block [i0, i1) x [p0, p1) of A, [p0, p1) x [0, n) of B and
+            // [i0, i1) x [0, n) of C lie inside the slices (their lengths were checked above).
+            unsafe {
+                matrixmultiply::sgemm(
+                    i1 - i0,
+                    p1 - p0,
+                    n,
+                    alpha,
+                    a.as_ptr().add(i0 * rsa + p0 * csa),
+                    rsa as isize,
+                    csa as isize,
+                    b.as_ptr().add(p0 * rsb),
+                    rsb as isize,
+                    csb as isize,
+                    beta_p,
+                    c.as_mut_ptr().add(i0 * n),
+                    n as isize,
+                    1,
+                );
+            }
+            i0 = i1;
+        }
+        p0 = p1;
+    }
+}
+
+/// matrixmultiply (with its `threading` feature) spreads one product over its own threads
+/// when `m·k + k·n ≥ 2^15`. The engine parallelises at a coarser grain, so products are cut
+/// into blocks below that size (unless `MATMUL_NUM_THREADS=1` already forbids threads).
+/// Returns `(rows, depth)` of a block.
+fn gemm_blocks(m: usize, k: usize, n: usize) -> (usize, usize) {
+    const LIMIT: usize = 1 << 15;
+    static SINGLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let single =
+        *SINGLE.get_or_init(|| std::env::var("MATMUL_NUM_THREADS").is_ok_and(|v| v.trim() == "1"));
+    if single || m * k + k * n < LIMIT {
+        return (m, k);
+    }
+    // Prefer splitting the depth with all rows (no re-packing of B), else split rows too.
+    let kb_full_rows = (LIMIT - 1) / (m + n);
+    if kb_full_rows >= 32 {
+        return (m, kb_full_rows.min(k));
+    }
+    let kb = if k * n < LIMIT / 2 { k } else { ((LIMIT / 2) / n.max(1)).max(1) };
+    let mb = ((LIMIT - 1 - kb * n) / kb).max(1);
+    let mb = if mb >= 16 { mb / 8 * 8 } else { mb };
+    (mb.min(m), kb.min(k))
+}
+
+/// Products up to this many multiply-adds use the direct loops of [`small_gemm`].
+const SMALL_GEMM: usize = 8192;
+/// Outputs this narrow (value heads, action logits) use the direct loops too.
+const SKINNY: usize = 8;
+
+simd_fn! {
+    /// Direct-loop GEMM for tiny products (attention over a handful of agents), same contract
+    /// as [`gemm`] except that `ta && tb` is not supported.
+    #[allow(clippy::too_many_arguments)]
+    fn small_gemm(m: usize, k: usize, n: usize, alpha: f32, a: &[f32], ta: bool, b: &[f32], tb: bool, beta: f32, c: &mut [f32]) {
+        let c = &mut c[..m * n];
+        if beta == 0.0 { c.fill(0.0); } else if beta != 1.0 { c.iter_mut().for_each(|v| *v *= beta); }
+        if !tb {
+            for i in 0..m {
+                let ci = &mut c[i * n..(i + 1) * n];
+                for p in 0..k {
+                    let av = alpha * if ta { a[p * m + i] } else { a[i * k + p] };
+                    let bp = &b[p * n..(p + 1) * n];
+                    for j in 0..n { ci[j] = av.mul_add(bp[j], ci[j]); }
+                }
+            }
+        } else {
+            for i in 0..m {
+                let ai = &a[i * k..(i + 1) * k];
+                for j in 0..n {
+                    let bj = &b[j * k..(j + 1) * k];
+                    c[i * n + j] += alpha * dot16(ai, bj);
+                }
+            }
+        }
+    }
+}
+
+fn scale_or_zero(c: &mut [f32], beta: f32) {
+    if beta == 0.0 {
+        c.fill(0.0);
+    } else {
+        c.iter_mut().for_each(|x| *x *= beta);
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Scalar maths written to vectorise
+// ---------------------------------------------------------------------------------------
+
+/// `exp(x)` by range reduction `x = n·ln2 + r` and a degree-6 polynomial on
+/// `|r| ≤ ln2/2` (relative error < 2e-7 on `[-87, 88]`; 0 below, +inf above).
+#[inline(always)]
+pub fn exp_approx(x: f32) -> f32 {
+    #[inline(always)]
+    fn fma(a: f32, b: f32, c: f32) -> f32 {
+        a * b + c
+    }
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const SHIFT: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer
+    let xc = x.clamp(-87.0, 88.0);
+    let t = fma(xc, LOG2E, SHIFT);
+    let nf = t - SHIFT;
+    let r = fma(nf, -LN2_HI, xc);
+    let r = fma(nf, -LN2_LO, r);
+    let mut p: f32 = 1.0 / 720.0;
+    p = fma(p, r, 1.0 / 120.0);
+    p = fma(p, r, 1.0 / 24.0);
+    p = fma(p, r, 1.0 / 6.0);
+    p = fma(p, r, 0.5);
+    p = fma(p, r, 1.0);
+    p = fma(p, r, 1.0);
+    let n = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
+    let scale = f32::from_bits(((n + 127) << 23) as u32);
+    let y = p * scale;
+    if x < -87.0 {
+        0.0
+    } else if x > 88.0 {
+        f32::INFINITY
+    } else {
+        y
+    }
+}
+
+/// `tanh(x)` as a 13/6 rational approximation on `|x| ≤ 7.9` (error a few ulp), ±1 beyond.
+#[inline(always)]
+#[allow(clippy::excessive_precision)] // minimax coefficients as published
+pub fn tanh_approx(x: f32) -> f32 {
+    #[inline(always)]
+    fn fma(a: f32, b: f32, c: f32) -> f32 {
+        a * b + c
+    }
+    let xc = x.clamp(-7.905_311, 7.905_311);
+    let x2 = xc * xc;
+    let mut p = -2.760_768_5e-16f32;
+    p = fma(p, x2, 2.000_187_9e-13);
+    p = fma(p, x2, -8.604_671_5e-11);
+    p = fma(p, x2, 5.122_297e-8);
+    p = fma(p, x2, 1.485_722_4e-5);
+    p = fma(p, x2, 6.372_619_3e-4);
+    p = fma(p, x2, 4.893_524_6e-3);
+    let p = p * xc;
+    let mut q = 1.198_258_4e-6f32;
+    q = fma(q, x2, 1.185_347_1e-4);
+    q = fma(q, x2, 2.268_434_6e-3);
+    q = fma(q, x2, 4.893_525e-3);
+    let y = p / q;
+    if x.abs() < 4e-4 { x } else { y }
+}
+
+/// The logistic function `1 / (1 + exp(-x))`.
+#[inline(always)]
+pub fn sigmoid_approx(x: f32) -> f32 {
+    1.0 / (1.0 + exp_approx(-x))
+}
+
+/// `ln(x)` for `x > 0` by exponent extraction and a polynomial in `(m-1)/(m+1)`
+/// (relative error ~1e-7); `-inf` at 0, NaN below.
+#[inline(always)]
+pub fn ln_approx(x: f32) -> f32 {
+    #[inline(always)]
+    fn fma(a: f32, b: f32, c: f32) -> f32 {
+        a * b + c
+    }
+    let bits = x.to_bits() as i32;
+    // Normalise the mantissa to [sqrt(1/2), sqrt(2)).
+    let off = 0x3f35_04f3i32; // bits of sqrt(1/2)
+    let e = (bits.wrapping_sub(off)) >> 23;
+    let mbits = bits.wrapping_sub(e << 23);
+    let m = f32::from_bits(mbits as u32);
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    // atanh series: ln(m) = 2 (s + s^3/3 + s^5/5 + s^7/7 + s^9/9)
+    let mut p: f32 = 1.0 / 9.0;
+    p = fma(p, s2, 1.0 / 7.0);
+    p = fma(p, s2, 1.0 / 5.0);
+    p = fma(p, s2, 1.0 / 3.0);
+    p = fma(p, s2, 1.0);
+    let lnm = 2.0 * s * p;
+    let y = fma(e as f32, std::f32::consts::LN_2, lnm);
+    if x > 0.0 && x < f32::INFINITY {
+        y
+    } else if x == 0.0 {
+        f32::NEG_INFINITY
+    } else if x == f32::INFINITY {
+        x
+    } else {
+        f32::NAN
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Slice kernels
+// ---------------------------------------------------------------------------------------
+
+simd_fn! {
+    /// `y = exp(x)`.
+    pub fn exp_slice(x: &[f32], y: &mut [f32]) {
+        for (y, &x) in y.iter_mut().zip(x) { *y = exp_approx(x); }
+    }
+}
+
+simd_fn! {
+    /// `y = tanh(x)`.
+    pub fn tanh_slice(x: &[f32], y: &mut [f32]) {
+        for (y, &x) in y.iter_mut().zip(x) { *y = tanh_approx(x); }
+    }
+}
+
+simd_fn! {
+    /// `y = sigmoid(x)`.
+    pub fn sigmoid_slice(x: &[f32], y: &mut [f32]) {
+        for (y, &x) in y.iter_mut().zip(x) { *y = sigmoid_approx(x); }
+    }
+}
+
+simd_fn! {
+    /// `y = ln(x)`.
+    pub fn ln_slice(x: &[f32], y: &mut [f32]) {
+        for (y, &x) in y.iter_mut().zip(x) { *y = ln_approx(x); }
+    }
+}
+
+simd_fn! {
+    /// `x += y`.
+    pub fn add_assign(x: &mut [f32], y: &[f32]) {
+        for (x, &y) in x.iter_mut().zip(y) { *x += y; }
+    }
+}
+
+simd_fn! {
+    /// `x += a · y`.
+    pub fn axpy(x: &mut [f32], a: f32, y: &[f32]) {
+        for (x, &y) in x.iter_mut().zip(y) { *x = a.mul_add(y, *x); }
+    }
+}
+
+simd_fn! {
+    /// Column sums of `x [rows, cols]` written (`acc == false`) or added (`acc == true`) to `out [cols]`.
+    pub fn col_sum(x: &[f32], cols: usize, out: &mut [f32], acc: bool) {
+        if !acc { out[..cols].fill(0.0); }
+        for row in x.chunks_exact(cols) {
+            for (o, &v) in out[..cols].iter_mut().zip(row) { *o += v; }
+        }
+    }
+}
+
+simd_fn! {
+    /// `y[r, :] = x[r, :] + b` for every row; `b` has `cols` elements.
+    pub fn add_row_bias(y: &mut [f32], b: &[f32], cols: usize) {
+        for row in y.chunks_exact_mut(cols) {
+            for (v, &b) in row.iter_mut().zip(b) { *v += b; }
+        }
+    }
+}
+
+/// Dot product with 16 partial sums (vectorisable, fixed order); inline it into a
+/// [`simd_fn`] body.
+#[inline(always)]
+pub fn dot16(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let n = a.len().min(b.len());
+    let chunks = n / 16;
+    for c in 0..chunks {
+        let a = &a[c * 16..c * 16 + 16];
+        let b = &b[c * 16..c * 16 + 16];
+        for i in 0..16 {
+            acc[i] = a[i].mul_add(b[i], acc[i]);
+        }
+    }
+    let mut s = 0.0f32;
+    for i in chunks * 16..n {
+        s = a[i].mul_add(b[i], s);
+    }
+    reduce16(acc) + s
+}
+
+/// Tree sum of 16 lanes (log depth, fixed order).
+#[inline(always)]
+pub fn reduce16(mut acc: [f32; 16]) -> f32 {
+    for w in [8, 4, 2, 1] {
+        for i in 0..w {
+            acc[i] += acc[i + w];
+        }
+    }
+    acc[0]
+}
+
+simd_fn! {
+    /// Sum of the elements: 16 partial sums over 16-element chunks, then their sum (fixed
+    /// order, so the result does not depend on the instruction set).
+    pub fn sum(x: &[f32]) -> f32 {
+        let mut acc = [0.0f32; 16];
+        let chunks = x.chunks_exact(16);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for i in 0..16 { acc[i] += c[i]; }
+        }
+        let mut t = reduce16(acc);
+        for &v in rest { t += v; }
+        t
+    }
+}
+
+simd_fn! {
+    /// Dot product.
+    pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+        dot16(a, b)
+    }
+}
+
+simd_fn! {
+    /// `y = act(y + b)` row by row (`b` has `cols` elements; no bias if empty);
+    /// `act`: 0 identity, 1 ReLU, 2 tanh.
+    pub fn bias_act(y: &mut [f32], b: &[f32], cols: usize, act: u8) {
+        for row in y.chunks_exact_mut(cols) {
+            if !b.is_empty() {
+                for (v, &bb) in row.iter_mut().zip(b) { *v += bb; }
+            }
+            match act {
+                1 => for v in row.iter_mut() { *v = v.max(0.0); },
+                2 => for v in row.iter_mut() { *v = tanh_approx(*v); },
+                _ => {}
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_is_accurate() {
+        let mut worst = 0.0f64;
+        let mut x = -80.0f32;
+        while x < 80.0 {
+            let r = (exp_approx(x) as f64 - (x as f64).exp()).abs() / (x as f64).exp();
+            worst = worst.max(r);
+            x += 0.0137;
+        }
+        assert!(worst < 5e-7, "exp relative error {worst}");
+        assert_eq!(exp_approx(-100.0), 0.0);
+        assert_eq!(exp_approx(0.0), 1.0);
+    }
+
+    #[test]
+    fn tanh_sigmoid_ln_are_accurate() {
+        let mut worst = [0.0f64; 3];
+        let mut x = -12.0f32;
+        while x < 12.0 {
+            let xd = x as f64;
+            let t = (tanh_approx(x) as f64 - xd.tanh()).abs() / xd.tanh().abs().max(1e-30);
+            let s = 1.0 / (1.0 + (-xd).exp());
+            let sg = (sigmoid_approx(x) as f64 - s).abs() / s;
+            worst[0] = worst[0].max(t);
+            worst[1] = worst[1].max(sg);
+            let y = xd.abs() + 1e-3;
+            let l = (ln_approx(y as f32) as f64 - (y as f32 as f64).ln()).abs()
+                / (y as f32 as f64).ln().abs().max(1e-3);
+            worst[2] = worst[2].max(l);
+            x += 0.00731;
+        }
+        assert!(worst[0] < 2e-6, "tanh relative error {}", worst[0]);
+        assert!(worst[1] < 1e-6, "sigmoid relative error {}", worst[1]);
+        assert!(worst[2] < 2e-6, "ln error {}", worst[2]);
+        assert_eq!(ln_approx(0.0), f32::NEG_INFINITY);
+        assert!(ln_approx(-1.0).is_nan());
+    }
+
+    #[test]
+    fn slice_kernels_match_scalar() {
+        let x: Vec<f32> = (0..100).map(|i| (i as f32 - 50.0) * 0.1).collect();
+        let mut y = vec![0.0; 100];
+        exp_slice(&x, &mut y);
+        for (a, b) in x.iter().zip(&y) {
+            assert!((a.exp() - b).abs() <= 1e-6 * a.exp());
+        }
+        let d = dot(&x, &x);
+        let e: f32 = x.iter().map(|v| v * v).sum();
+        assert!((d - e).abs() < 1e-3);
+    }
+
+    #[test]
+    fn blocked_gemm_matches_naive() {
+        for &(m, k, n) in &[(300, 70, 190), (190, 1300, 64), (37, 5, 3), (1000, 200, 64)] {
+            for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
+                let a: Vec<f32> =
+                    (0..m * k).map(|i| ((i * 7919) % 13) as f32 * 0.1 - 0.6).collect();
+                let b: Vec<f32> =
+                    (0..k * n).map(|i| ((i * 104729) % 11) as f32 * 0.1 - 0.5).collect();
+                let mut c = vec![1.0f32; m * n];
+                gemm(m, k, n, 0.5, &a, ta, &b, tb, 2.0, &mut c);
+                for i in (0..m).step_by(7) {
+                    for j in (0..n).step_by(5) {
+                        let mut s = 0.0f64;
+                        for p in 0..k {
+                            let av = if ta { a[p * m + i] } else { a[i * k + p] };
+                            let bv = if tb { b[j * k + p] } else { b[p * n + j] };
+                            s += av as f64 * bv as f64;
+                        }
+                        let want = 0.5 * s + 2.0;
+                        let got = c[i * n + j] as f64;
+                        assert!(
+                            (got - want).abs() < 1e-3 * (1.0 + want.abs()),
+                            "{m}x{k}x{n} ta={ta} tb={tb} ({i},{j}): {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gemm_transposes() {
+        // A = [[1,2],[3,4]] (2x2), B = [[1,0,1],[0,1,1]] (2x3)
+        let a = [1.0, 2.0, 3.0, 4.0];
+        let at = [1.0, 3.0, 2.0, 4.0];
+        let b = [1.0, 0.0, 1.0, 0.0, 1.0, 1.0];
+        let bt = [1.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+        let want = [1.0, 2.0, 3.0, 3.0, 4.0, 7.0];
+        for (ta, aa) in [(false, &a), (true, &at)] {
+            for (tb, bb) in [(false, &b[..]), (true, &bt[..])] {
+                let mut c = [f32::NAN; 6];
+                gemm(2, 2, 3, 1.0, aa, ta, bb, tb, 0.0, &mut c);
+                assert_eq!(c, want, "ta={ta} tb={tb}");
+            }
+        }
+    }
+}

@@ -1,0 +1,585 @@
+//! The define-by-run tape: values, recorded ops, and the reverse sweep.
+
+use std::collections::HashMap;
+
+use crate::params::{Grads, ParamId, ParamStore};
+use crate::tensor::{Shape, Tensor};
+
+/// A handle to a value recorded on a [`Tape`] (cheap to copy; only valid on its tape).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Var(pub(crate) u32);
+
+impl Var {
+    pub(crate) fn idx(self) -> usize {
+        self.0 as usize
+    }
+}
+
+/// A pool of `f32` buffers keyed by length, reused across tapes so that a training loop
+/// allocates nothing after its first iteration.
+#[derive(Default, Debug)]
+pub struct Arena {
+    free: HashMap<usize, Vec<Vec<f32>>>,
+}
+
+impl Arena {
+    /// An empty arena.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A buffer of length `n` whose contents are unspecified.
+    pub fn take(&mut self, n: usize) -> Vec<f32> {
+        if let Some(v) = self.free.get_mut(&n).and_then(Vec::pop) {
+            return v;
+        }
+        vec![0.0; n]
+    }
+
+    /// A buffer of length `n` filled with zeros.
+    pub fn take_zeroed(&mut self, n: usize) -> Vec<f32> {
+        let mut v = self.take(n);
+        v.fill(0.0);
+        v
+    }
+
+    /// Give a buffer back.
+    pub fn give(&mut self, v: Vec<f32>) {
+        if v.capacity() > 0 {
+            self.free.entry(v.len()).or_default().push(v);
+        }
+    }
+
+    /// Number of pooled buffers.
+    pub fn pooled(&self) -> usize {
+        self.free.values().map(Vec::len).sum()
+    }
+}
+
+/// The hand-written backward of a recorded op.
+///
+/// `g` is the gradient of the loss w.r.t. the op's output (same number of elements);
+/// the op adds its inputs' gradients through `sink`.
+pub trait Backward: Send + Sync {
+    /// Propagate `g` to the inputs.
+    fn backward(&self, g: &[f32], vals: &Values<'_>, sink: &mut GradSink<'_>);
+}
+
+pub(crate) enum Value {
+    Buf(Tensor),
+    Param(ParamId),
+    View { root: u32, offset: usize, shape: Shape },
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Kind {
+    /// A value with no gradient (constants, inference, hidden saved buffers).
+    Const,
+    /// An input whose gradient the caller asked for.
+    Input,
+    /// A parameter leaf.
+    Param(ParamId),
+    /// The output of a recorded op.
+    Op,
+}
+
+pub(crate) struct Node {
+    pub(crate) value: Value,
+    pub(crate) kind: Kind,
+    pub(crate) needs_grad: bool,
+}
+
+/// Read access to the values of a tape (what a [`Backward`] sees).
+pub struct Values<'t> {
+    pub(crate) nodes: &'t [Node],
+    pub(crate) store: &'t ParamStore,
+}
+
+impl<'t> Values<'t> {
+    /// The data of `v`.
+    pub fn data(&self, v: Var) -> &'t [f32] {
+        match &self.nodes[v.idx()].value {
+            Value::Buf(t) => t.data(),
+            Value::Param(id) => self.store.get(*id).data(),
+            Value::View { root, offset, shape } => {
+                &self.data(Var(*root))[*offset..*offset + shape.numel()]
+            }
+        }
+    }
+
+    /// The shape of `v`.
+    pub fn shape(&self, v: Var) -> Shape {
+        match &self.nodes[v.idx()].value {
+            Value::Buf(t) => t.shape(),
+            Value::Param(id) => self.store.get(*id).shape(),
+            Value::View { shape, .. } => *shape,
+        }
+    }
+
+    /// Whether `v` wants a gradient.
+    pub fn needs_grad(&self, v: Var) -> bool {
+        self.nodes[v.idx()].needs_grad
+    }
+}
+
+/// Write access to gradient slots during the reverse sweep.
+pub struct GradSink<'t> {
+    pub(crate) node_grads: &'t mut [Option<Vec<f32>>],
+    pub(crate) grads: &'t mut Grads,
+    pub(crate) arena: &'t mut Arena,
+    pub(crate) nodes: &'t [Node],
+    pub(crate) store: &'t ParamStore,
+}
+
+impl GradSink<'_> {
+    /// The gradient slot of `v` and whether it is fresh: when `first` the contents are
+    /// unspecified and the caller must overwrite every element; otherwise it must add.
+    /// Returns `None` if `v` needs no gradient.
+    pub fn slot(&mut self, v: Var) -> Option<(&mut [f32], bool)> {
+        let node = &self.nodes[v.idx()];
+        if !node.needs_grad {
+            return None;
+        }
+        match (&node.kind, &node.value) {
+            (Kind::Param(id), _) => Some(self.grads.slot(*id, self.store.get(*id).shape())),
+            _ => {
+                let n = Values { nodes: self.nodes, store: self.store }.shape(v).numel();
+                let slot = &mut self.node_grads[v.idx()];
+                let first = slot.is_none();
+                if first {
+                    *slot = Some(self.arena.take(n));
+                }
+                Some((slot.as_mut().expect("filled").as_mut_slice(), first))
+            }
+        }
+    }
+
+    /// A buffer for the whole gradient of `v` if `v` is a non-parameter node that needs a
+    /// gradient and has none yet: the caller fills every element and hands it back with
+    /// [`GradSink::put_fresh`]. Saves a copy for ops that build a gradient in place.
+    pub(crate) fn take_fresh(&mut self, v: Var) -> Option<Vec<f32>> {
+        let node = &self.nodes[v.idx()];
+        if !node.needs_grad
+            || matches!(node.kind, Kind::Param(_))
+            || self.node_grads[v.idx()].is_some()
+        {
+            return None;
+        }
+        let n = Values { nodes: self.nodes, store: self.store }.shape(v).numel();
+        Some(self.arena.take(n))
+    }
+
+    /// Install the gradient built in a buffer from [`GradSink::take_fresh`].
+    pub(crate) fn put_fresh(&mut self, v: Var, g: Vec<f32>) {
+        debug_assert!(self.node_grads[v.idx()].is_none());
+        self.node_grads[v.idx()] = Some(g);
+    }
+
+    /// The gradient slot of `v`, zero-filled when fresh (for ops that write part of it).
+    pub fn slot_zeroed(&mut self, v: Var) -> Option<&mut [f32]> {
+        let (s, first) = self.slot(v)?;
+        if first {
+            s.fill(0.0);
+        }
+        Some(s)
+    }
+
+    /// Write (`first`) or add `src` into the slot of `v`.
+    pub fn accumulate(&mut self, v: Var, src: &[f32]) {
+        if let Some((dst, first)) = self.slot(v) {
+            if first {
+                dst.copy_from_slice(src);
+            } else {
+                crate::kernels::add_assign(dst, src);
+            }
+        }
+    }
+
+    /// A scratch buffer of length `n` (unspecified contents); give it back with [`GradSink::give`].
+    pub fn scratch(&mut self, n: usize) -> Vec<f32> {
+        self.arena.take(n)
+    }
+
+    /// Return a scratch buffer.
+    pub fn give(&mut self, v: Vec<f32>) {
+        self.arena.give(v)
+    }
+}
+
+/// Write `f(i)` (when `first`) or add it to `dst[i]` for every `i`.
+#[inline(always)]
+pub(crate) fn put(dst: &mut [f32], first: bool, f: impl Fn(usize) -> f32) {
+    if first {
+        for (i, d) in dst.iter_mut().enumerate() {
+            *d = f(i);
+        }
+    } else {
+        for (i, d) in dst.iter_mut().enumerate() {
+            *d += f(i);
+        }
+    }
+}
+
+/// Whether a tape records ops for a backward pass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Record ops; [`Tape::backward`] is available.
+    Train,
+    /// Record nothing: values only (rollouts, evaluation).
+    Inference,
+}
+
+/// A define-by-run tape over the parameters of one [`ParamStore`].
+///
+/// Every op is a method returning a [`Var`]; in [`Mode::Train`] each op whose inputs need
+/// a gradient records its [`Backward`]. Buffers come from an [`Arena`] that can be moved
+/// from tape to tape ([`Tape::with_arena`], [`Tape::into_arena`]).
+pub struct Tape<'s> {
+    pub(crate) store: &'s ParamStore,
+    pub(crate) nodes: Vec<Node>,
+    pub(crate) ops: Vec<(u32, Box<dyn Backward>)>,
+    pub(crate) arena: Arena,
+    pub(crate) mode: Mode,
+    param_vars: Vec<Option<Var>>,
+    input_grads: HashMap<u32, Vec<f32>>,
+}
+
+impl<'s> Tape<'s> {
+    /// A recording tape with a fresh arena.
+    pub fn new(store: &'s ParamStore) -> Self {
+        Self::with_arena(store, Arena::new(), Mode::Train)
+    }
+
+    /// A tape that records nothing (no gradients, no saved buffers).
+    pub fn inference(store: &'s ParamStore) -> Self {
+        Self::with_arena(store, Arena::new(), Mode::Inference)
+    }
+
+    /// A tape reusing the buffers of `arena`.
+    pub fn with_arena(store: &'s ParamStore, arena: Arena, mode: Mode) -> Self {
+        Self {
+            store,
+            nodes: Vec::with_capacity(256),
+            ops: Vec::with_capacity(128),
+            arena,
+            mode,
+            param_vars: Vec::new(),
+            input_grads: HashMap::new(),
+        }
+    }
+
+    /// Consume the tape, returning all its buffers to the arena.
+    pub fn into_arena(mut self) -> Arena {
+        self.release();
+        std::mem::take(&mut self.arena)
+    }
+
+    fn release(&mut self) {
+        for node in self.nodes.drain(..) {
+            if let Value::Buf(t) = node.value {
+                self.arena.give(t.into_vec());
+            }
+        }
+        for (_, g) in self.input_grads.drain() {
+            self.arena.give(g);
+        }
+        self.ops.clear();
+        self.param_vars.clear();
+    }
+
+    /// The parameter store this tape reads.
+    pub fn store(&self) -> &'s ParamStore {
+        self.store
+    }
+
+    /// The recording mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Whether ops are being recorded.
+    pub fn is_recording(&self) -> bool {
+        self.mode == Mode::Train
+    }
+
+    /// Number of nodes (values) on the tape.
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// True if nothing was recorded.
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    // ----- leaves -------------------------------------------------------------------------
+
+    /// A constant input (no gradient), copied into an arena buffer.
+    pub fn constant(&mut self, t: &Tensor) -> Var {
+        self.constant_slice(t.shape(), t.data())
+    }
+
+    /// A constant input from a shape and a slice.
+    pub fn constant_slice(&mut self, shape: impl Into<Shape>, data: &[f32]) -> Var {
+        let shape = shape.into();
+        assert_eq!(
+            shape.numel(),
+            data.len(),
+            "constant: shape {shape:?} needs {} elements, got {}",
+            shape.numel(),
+            data.len()
+        );
+        let mut buf = self.arena.take(data.len());
+        buf.copy_from_slice(data);
+        self.push_node(Value::Buf(Tensor::from_parts(shape, buf)), Kind::Const, false)
+    }
+
+    /// A constant input taking ownership of a tensor.
+    pub fn constant_owned(&mut self, t: Tensor) -> Var {
+        self.push_node(Value::Buf(t), Kind::Const, false)
+    }
+
+    /// A constant `[..]` slab of `t` along `axis`: elements `start..start+len` of that axis.
+    pub fn constant_narrow(&mut self, t: &Tensor, axis: usize, start: usize, len: usize) -> Var {
+        let shape = t.shape();
+        let (outer, size, inner) = shape.split_at_axis(axis);
+        assert!(start + len <= size, "narrow: {start}+{len} exceeds axis {axis} of {shape:?}");
+        let mut buf = self.arena.take(outer * len * inner);
+        for o in 0..outer {
+            let src = &t.data()[(o * size + start) * inner..(o * size + start + len) * inner];
+            buf[o * len * inner..(o + 1) * len * inner].copy_from_slice(src);
+        }
+        self.push_node(
+            Value::Buf(Tensor::from_parts(shape.with_dim(axis, len), buf)),
+            Kind::Const,
+            false,
+        )
+    }
+
+    /// An input whose gradient is wanted: read it with [`Tape::grad`] after `backward`.
+    pub fn input_with_grad(&mut self, t: &Tensor) -> Var {
+        let mut buf = self.arena.take(t.numel());
+        buf.copy_from_slice(t.data());
+        let rec = self.is_recording();
+        self.push_node(
+            Value::Buf(Tensor::from_parts(t.shape(), buf)),
+            if rec { Kind::Input } else { Kind::Const },
+            rec,
+        )
+    }
+
+    /// The parameter `id` (one node per parameter per tape; not copied).
+    pub fn param(&mut self, id: ParamId) -> Var {
+        let i = id.index();
+        assert!(i < self.store.len(), "parameter id {i} is not in this store");
+        if self.param_vars.len() <= i {
+            self.param_vars.resize(self.store.len(), None);
+        }
+        if let Some(v) = self.param_vars[i] {
+            return v;
+        }
+        let needs = self.is_recording() && self.store.is_trainable(id);
+        let v = self.push_node(Value::Param(id), Kind::Param(id), needs);
+        self.param_vars[i] = Some(v);
+        v
+    }
+
+    // ----- reading values -----------------------------------------------------------------
+
+    /// Read access to the values.
+    pub fn values(&self) -> Values<'_> {
+        Values { nodes: &self.nodes, store: self.store }
+    }
+
+    /// The data of `v`.
+    pub fn data(&self, v: Var) -> &[f32] {
+        self.values().data(v)
+    }
+
+    /// The shape of `v`.
+    pub fn shape(&self, v: Var) -> Shape {
+        self.values().shape(v)
+    }
+
+    /// A copy of the value of `v`.
+    pub fn to_tensor(&self, v: Var) -> Tensor {
+        Tensor::from_slice(self.shape(v), self.data(v))
+    }
+
+    /// The single element of a one-element value.
+    pub fn item(&self, v: Var) -> f32 {
+        let d = self.data(v);
+        assert_eq!(d.len(), 1, "item() on a value of shape {:?}", self.shape(v));
+        d[0]
+    }
+
+    /// Whether `v` needs a gradient.
+    pub fn needs_grad(&self, v: Var) -> bool {
+        self.nodes[v.idx()].needs_grad
+    }
+
+    /// The gradient of an [`Tape::input_with_grad`] input after [`Tape::backward`].
+    pub fn grad(&self, v: Var) -> Option<Tensor> {
+        self.input_grads.get(&v.0).map(|g| Tensor::from_slice(self.shape(v), g))
+    }
+
+    // ----- recording (for op implementations) ---------------------------------------------
+
+    pub(crate) fn push_node(&mut self, value: Value, kind: Kind, needs_grad: bool) -> Var {
+        let v = Var(self.nodes.len() as u32);
+        self.nodes.push(Node { value, kind, needs_grad });
+        v
+    }
+
+    /// A buffer of `shape.numel()` elements with unspecified contents.
+    pub fn alloc(&mut self, shape: Shape) -> Tensor {
+        Tensor::from_parts(shape, self.arena.take(shape.numel()))
+    }
+
+    /// Whether any of `inputs` needs a gradient (and the tape records).
+    pub fn any_needs_grad(&self, inputs: &[Var]) -> bool {
+        self.is_recording() && inputs.iter().any(|v| self.nodes[v.idx()].needs_grad)
+    }
+
+    /// Record `out` as the output of an op over `inputs`; `backward` is built only if some
+    /// input needs a gradient.
+    /// The closure receives the output's `Var`.
+    pub fn record<B: Backward + 'static>(
+        &mut self,
+        out: Tensor,
+        inputs: &[Var],
+        backward: impl FnOnce(Var) -> B,
+    ) -> Var {
+        if self.any_needs_grad(inputs) {
+            let v = self.push_node(Value::Buf(out), Kind::Op, true);
+            self.ops.push((v.0, Box::new(backward(v))));
+            v
+        } else {
+            self.push_node(Value::Buf(out), Kind::Const, false)
+        }
+    }
+
+    /// Keep a buffer on the tape for a backward (no gradient flows to it).
+    pub fn save(&mut self, t: Tensor) -> Var {
+        self.push_node(Value::Buf(t), Kind::Const, false)
+    }
+
+    /// A zero-copy view of the contiguous elements `offset..offset+shape.numel()` of `src`.
+    pub(crate) fn view(&mut self, src: Var, offset: usize, shape: Shape) -> Var {
+        let n = self.shape(src).numel();
+        assert!(
+            offset + shape.numel() <= n,
+            "view of {shape:?} at {offset} exceeds {n} elements of {:?}",
+            self.shape(src)
+        );
+        let (root, base) = match &self.nodes[src.idx()].value {
+            Value::View { root, offset, .. } => (*root, *offset),
+            _ => (src.0, 0),
+        };
+        let needs = self.nodes[src.idx()].needs_grad && self.is_recording();
+        let v = self.push_node(Value::View { root, offset: base + offset, shape }, Kind::Op, needs);
+        if needs {
+            self.ops.push((v.0, Box::new(ViewBackward { src, offset })));
+        } else {
+            self.nodes[v.idx()].kind = Kind::Const;
+        }
+        v
+    }
+
+    // ----- backward -----------------------------------------------------------------------
+
+    /// Reverse sweep from the scalar `loss`, seeding its gradient with `seed` (1.0 for a
+    /// plain loss), adding parameter gradients into `grads`.
+    pub fn backward(&mut self, loss: Var, seed: f32, grads: &mut Grads) {
+        assert!(self.is_recording(), "backward on an inference tape");
+        let n = self.shape(loss).numel();
+        assert_eq!(n, 1, "backward: the loss must have one element, got {:?}", self.shape(loss));
+        let mut seed_buf = self.arena.take(1);
+        seed_buf[0] = seed;
+        self.backward_from(loss, seed_buf, grads);
+    }
+
+    /// Reverse sweep from `out` with an explicit output gradient.
+    pub fn backward_with(&mut self, out: Var, grad: &Tensor, grads: &mut Grads) {
+        assert!(self.is_recording(), "backward on an inference tape");
+        assert_eq!(
+            self.shape(out).numel(),
+            grad.numel(),
+            "backward_with: output {:?} vs gradient {:?}",
+            self.shape(out),
+            grad.shape()
+        );
+        let mut g = self.arena.take(grad.numel());
+        g.copy_from_slice(grad.data());
+        self.backward_from(out, g, grads);
+    }
+
+    fn backward_from(&mut self, out: Var, seed: Vec<f32>, grads: &mut Grads) {
+        if !self.nodes[out.idx()].needs_grad {
+            self.arena.give(seed);
+            return;
+        }
+        let mut node_grads: Vec<Option<Vec<f32>>> = Vec::new();
+        node_grads.resize_with(self.nodes.len(), || None);
+        // Seed: a parameter output goes straight to `grads`.
+        {
+            let mut sink = GradSink {
+                node_grads: &mut node_grads,
+                grads,
+                arena: &mut self.arena,
+                nodes: &self.nodes,
+                store: self.store,
+            };
+            sink.accumulate(out, &seed);
+        }
+        self.arena.give(seed);
+        let ops = std::mem::take(&mut self.ops);
+        for (idx, op) in ops.iter().rev() {
+            let i = *idx as usize;
+            if i > out.idx() {
+                continue;
+            }
+            let Some(g) = node_grads[i].take() else { continue };
+            {
+                let vals = Values { nodes: &self.nodes, store: self.store };
+                let mut sink = GradSink {
+                    node_grads: &mut node_grads,
+                    grads,
+                    arena: &mut self.arena,
+                    nodes: &self.nodes,
+                    store: self.store,
+                };
+                op.backward(&g, &vals, &mut sink);
+            }
+            self.arena.give(g);
+        }
+        self.ops = ops;
+        for (i, g) in node_grads.into_iter().enumerate() {
+            if let Some(g) = g {
+                if self.nodes[i].kind == Kind::Input {
+                    if let Some(old) = self.input_grads.get_mut(&(i as u32)) {
+                        crate::kernels::add_assign(old, &g);
+                        self.arena.give(g);
+                    } else {
+                        self.input_grads.insert(i as u32, g);
+                    }
+                } else {
+                    self.arena.give(g);
+                }
+            }
+        }
+    }
+}
+
+struct ViewBackward {
+    src: Var,
+    offset: usize,
+}
+
+impl Backward for ViewBackward {
+    fn backward(&self, g: &[f32], _vals: &Values<'_>, sink: &mut GradSink<'_>) {
+        if let Some(dst) = sink.slot_zeroed(self.src) {
+            crate::kernels::add_assign(&mut dst[self.offset..self.offset + g.len()], g);
+        }
+    }
+}

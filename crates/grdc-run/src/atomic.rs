@@ -1,0 +1,347 @@
+//! Crash-safe file and directory publication.
+//!
+//! Every file a run directory holds is written either by [`atomic_write`] (whole-file
+//! replacement: a temporary file in the same directory, `fsync`, `rename`, `fsync` of the
+//! directory) or appended line by line by the metrics logger. Checkpoints are whole
+//! directories published by [`CheckpointStore`]: they are written into
+//! `checkpoints/<step>.tmp/` and renamed to `checkpoints/<step>/` once complete, so a reader
+//! never sees a half-written checkpoint and a crash leaves at most a stale `.tmp` directory,
+//! which the next writer removes.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Errors of atomic writes and checkpoint handling.
+#[derive(Debug, thiserror::Error)]
+pub enum AtomicError {
+    /// An I/O operation on `path` failed.
+    #[error("{op} {path}: {source}")]
+    Io {
+        /// What was attempted (`write`, `rename`, …).
+        op: &'static str,
+        /// The path concerned.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// `checkpoints/<step>/` already exists.
+    #[error("checkpoint {path} already exists")]
+    CheckpointExists {
+        /// The existing directory.
+        path: PathBuf,
+    },
+    /// A file name inside a checkpoint is not a plain relative name.
+    #[error("invalid file name {name:?} inside checkpoint {dir}")]
+    BadName {
+        /// The checkpoint directory.
+        dir: PathBuf,
+        /// The rejected name.
+        name: String,
+    },
+    /// `checkpoints/best.json` is not valid.
+    #[error("{path}: {message}")]
+    BadBestMarker {
+        /// The marker file.
+        path: PathBuf,
+        /// The parse error.
+        message: String,
+    },
+}
+
+fn io(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> AtomicError + use<> {
+    let path = path.to_path_buf();
+    move |source| AtomicError::Io { op, path, source }
+}
+
+/// Replace `path` by `bytes` atomically: a reader sees either the old or the new content,
+/// never a mixture, and after return the new content survives a power loss.
+///
+/// Writes `.<name>.tmp-<pid>` in the same directory, `fsync`s it, renames it over `path`
+/// and `fsync`s the directory. The parent directory must exist.
+pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), AtomicError> {
+    let dir = parent_dir(path);
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    {
+        let mut f = File::create(&tmp).map_err(io("create", &tmp))?;
+        f.write_all(bytes).map_err(io("write", &tmp))?;
+        f.sync_all().map_err(io("fsync", &tmp))?;
+    }
+    fs::rename(&tmp, path).map_err(io("rename", path))?;
+    sync_dir(&dir)
+}
+
+/// `fsync` a directory so that renames and creations inside it are durable.
+pub fn sync_dir(dir: &Path) -> Result<(), AtomicError> {
+    // Opening a directory read-only and calling fsync is the POSIX way; on platforms where
+    // directories cannot be opened this is a no-op.
+    match File::open(dir) {
+        Ok(f) => match f.sync_all() {
+            Ok(()) => Ok(()),
+            // Some file systems refuse fsync on directories; durability then rests on them.
+            Err(e) if e.kind() == std::io::ErrorKind::InvalidInput => Ok(()),
+            Err(e) if e.raw_os_error() == Some(21) => Ok(()),
+            Err(source) => Err(AtomicError::Io { op: "fsync", path: dir.to_path_buf(), source }),
+        },
+        Err(_) => Ok(()),
+    }
+}
+
+fn parent_dir(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// The best checkpoint so far, recorded in `checkpoints/best.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BestMarker {
+    /// Env step of the best checkpoint.
+    pub env_step: u64,
+    /// Its score (the evaluation metric that selected it; higher is better).
+    pub score: f64,
+}
+
+/// Retention policy of [`CheckpointStore::retain`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Retention {
+    /// Keep the `keep_last` newest checkpoints (at least one is always kept).
+    pub keep_last: usize,
+    /// Also keep the checkpoint named in `best.json`.
+    pub keep_best: bool,
+}
+
+impl Default for Retention {
+    fn default() -> Self {
+        Self { keep_last: 3, keep_best: true }
+    }
+}
+
+/// The `checkpoints/` directory of a run: one sub-directory per env step.
+#[derive(Debug, Clone)]
+pub struct CheckpointStore {
+    dir: PathBuf,
+}
+
+const TMP_SUFFIX: &str = ".tmp";
+const BEST_FILE: &str = "best.json";
+
+impl CheckpointStore {
+    /// The store rooted at `dir` (created if missing).
+    pub fn open(dir: impl Into<PathBuf>) -> Result<Self, AtomicError> {
+        let dir = dir.into();
+        fs::create_dir_all(&dir).map_err(io("create_dir", &dir))?;
+        Ok(Self { dir })
+    }
+
+    /// The root directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Path of the published checkpoint of `env_step`.
+    pub fn path(&self, env_step: u64) -> PathBuf {
+        self.dir.join(env_step.to_string())
+    }
+
+    /// Start writing the checkpoint of `env_step` into `<step>.tmp/`; a stale temporary
+    /// directory of an earlier crash is removed first.
+    pub fn begin(&self, env_step: u64) -> Result<CheckpointWriter, AtomicError> {
+        let final_dir = self.path(env_step);
+        if final_dir.exists() {
+            return Err(AtomicError::CheckpointExists { path: final_dir });
+        }
+        let tmp = self.dir.join(format!("{env_step}{TMP_SUFFIX}"));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).map_err(io("remove stale", &tmp))?;
+        }
+        fs::create_dir(&tmp).map_err(io("create_dir", &tmp))?;
+        Ok(CheckpointWriter { tmp, final_dir, root: self.dir.clone() })
+    }
+
+    /// Published checkpoint steps, ascending (temporary and foreign entries are ignored).
+    pub fn list(&self) -> Result<Vec<u64>, AtomicError> {
+        let mut steps = Vec::new();
+        for entry in fs::read_dir(&self.dir).map_err(io("read_dir", &self.dir))? {
+            let entry = entry.map_err(io("read_dir", &self.dir))?;
+            let name = entry.file_name();
+            let Some(name) = name.to_str() else { continue };
+            if let Ok(step) = name.parse::<u64>()
+                && entry.path().is_dir()
+            {
+                steps.push(step);
+            }
+        }
+        steps.sort_unstable();
+        Ok(steps)
+    }
+
+    /// The newest published checkpoint.
+    pub fn latest(&self) -> Result<Option<u64>, AtomicError> {
+        Ok(self.list()?.last().copied())
+    }
+
+    /// Remove temporary directories left by a crash.
+    pub fn clean_stale(&self) -> Result<(), AtomicError> {
+        for entry in fs::read_dir(&self.dir).map_err(io("read_dir", &self.dir))? {
+            let entry = entry.map_err(io("read_dir", &self.dir))?;
+            let path = entry.path();
+            if path.is_dir() && path.to_string_lossy().ends_with(TMP_SUFFIX) {
+                fs::remove_dir_all(&path).map_err(io("remove stale", &path))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Record `marker` as the best checkpoint (atomically).
+    pub fn set_best(&self, marker: BestMarker) -> Result<(), AtomicError> {
+        let path = self.dir.join(BEST_FILE);
+        let text = serde_json::to_string_pretty(&marker).map_err(|e| {
+            AtomicError::BadBestMarker { path: path.clone(), message: e.to_string() }
+        })?;
+        atomic_write(&path, text.as_bytes())
+    }
+
+    /// The best checkpoint recorded so far, if any.
+    pub fn best(&self) -> Result<Option<BestMarker>, AtomicError> {
+        let path = self.dir.join(BEST_FILE);
+        match fs::read_to_string(&path) {
+            Ok(text) => serde_json::from_str(&text)
+                .map(Some)
+                .map_err(|e| AtomicError::BadBestMarker { path, message: e.to_string() }),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(source) => Err(AtomicError::Io { op: "read", path, source }),
+        }
+    }
+
+    /// Delete every published checkpoint except the `keep_last` newest and, if asked, the
+    /// best one. Returns the deleted steps.
+    pub fn retain(&self, policy: Retention) -> Result<Vec<u64>, AtomicError> {
+        let steps = self.list()?;
+        let best = if policy.keep_best { self.best()?.map(|b| b.env_step) } else { None };
+        let keep_from = steps.len().saturating_sub(policy.keep_last.max(1));
+        let mut removed = Vec::new();
+        for (i, &step) in steps.iter().enumerate() {
+            if i >= keep_from || Some(step) == best {
+                continue;
+            }
+            let path = self.path(step);
+            fs::remove_dir_all(&path).map_err(io("remove", &path))?;
+            removed.push(step);
+        }
+        if !removed.is_empty() {
+            sync_dir(&self.dir)?;
+        }
+        Ok(removed)
+    }
+}
+
+/// A checkpoint being written; invisible to readers until [`CheckpointWriter::commit`].
+#[derive(Debug)]
+pub struct CheckpointWriter {
+    tmp: PathBuf,
+    final_dir: PathBuf,
+    root: PathBuf,
+}
+
+impl CheckpointWriter {
+    /// The temporary directory (for writers that need a path, e.g. safetensors).
+    pub fn tmp_dir(&self) -> &Path {
+        &self.tmp
+    }
+
+    /// Write one file of the checkpoint (`name` is a plain file name) and `fsync` it.
+    pub fn write_file(&self, name: &str, bytes: &[u8]) -> Result<(), AtomicError> {
+        if name.is_empty() || name.contains('/') || name.contains('\\') || name.starts_with('.') {
+            return Err(AtomicError::BadName { dir: self.tmp.clone(), name: name.to_string() });
+        }
+        let path = self.tmp.join(name);
+        let mut f = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&path)
+            .map_err(io("create", &path))?;
+        f.write_all(bytes).map_err(io("write", &path))?;
+        f.sync_all().map_err(io("fsync", &path))
+    }
+
+    /// Publish: `fsync` the temporary directory, rename it to `<step>/`, `fsync` the root.
+    pub fn commit(self) -> Result<PathBuf, AtomicError> {
+        sync_dir(&self.tmp)?;
+        fs::rename(&self.tmp, &self.final_dir).map_err(io("rename", &self.final_dir))?;
+        sync_dir(&self.root)?;
+        Ok(self.final_dir)
+    }
+
+    /// Give up: remove the temporary directory.
+    pub fn abort(self) -> Result<(), AtomicError> {
+        fs::remove_dir_all(&self.tmp).map_err(io("remove", &self.tmp))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_write_replaces_and_leaves_no_temp() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.json");
+        atomic_write(&p, b"one").unwrap();
+        atomic_write(&p, b"two").unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"two");
+        let names: Vec<_> =
+            fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+    }
+
+    #[test]
+    fn uncommitted_checkpoint_is_invisible_and_cleaned() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = CheckpointStore::open(dir.path().join("checkpoints")).unwrap();
+        let w = store.begin(100).unwrap();
+        w.write_file("weights.bin", b"x").unwrap();
+        assert_eq!(store.list().unwrap(), Vec::<u64>::new());
+        drop(w); // simulated crash
+        // a new writer for the same step replaces the stale temporary directory
+        let w = store.begin(100).unwrap();
+        w.write_file("weights.bin", b"y").unwrap();
+        let p = w.commit().unwrap();
+        assert_eq!(fs::read(p.join("weights.bin")).unwrap(), b"y");
+        assert_eq!(store.list().unwrap(), vec![100]);
+        assert!(matches!(store.begin(100), Err(AtomicError::CheckpointExists { .. })));
+    }
+
+    #[test]
+    fn bad_names_are_rejected() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = CheckpointStore::open(dir.path()).unwrap();
+        let w = store.begin(1).unwrap();
+        assert!(w.write_file("../x", b"").is_err());
+        assert!(w.write_file("", b"").is_err());
+        w.abort().unwrap();
+        assert!(store.list().unwrap().is_empty());
+    }
+
+    #[test]
+    fn retention_keeps_last_and_best() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = CheckpointStore::open(dir.path()).unwrap();
+        for s in [10, 20, 30, 40, 50] {
+            store.begin(s).unwrap().commit().unwrap();
+        }
+        store.set_best(BestMarker { env_step: 20, score: 0.9 }).unwrap();
+        let removed = store.retain(Retention { keep_last: 2, keep_best: true }).unwrap();
+        assert_eq!(removed, vec![10, 30]);
+        assert_eq!(store.list().unwrap(), vec![20, 40, 50]);
+        let removed = store.retain(Retention { keep_last: 0, keep_best: false }).unwrap();
+        assert_eq!(removed, vec![20, 40]);
+        assert_eq!(store.latest().unwrap(), Some(50));
+        assert_eq!(store.best().unwrap().unwrap().env_step, 20);
+    }
+}

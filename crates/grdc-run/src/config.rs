@@ -1,0 +1,611 @@
+//! Layered TOML configuration.
+//!
+//! A run's configuration is built from layers, later ones overriding earlier ones:
+//!
+//! 1. defaults (usually `T::default()` serialised, [`Layers::push_serialized`]),
+//! 2. the env preset `configs/env/<name>.toml`,
+//! 3. the algorithm preset `configs/algo/<name>.toml`,
+//! 4. the experiment file (`-c FILE`; its `[sweep]` table is removed, see
+//!    [`Layers::push_experiment_file`]),
+//! 5. `--set key.path=value` overrides, in command-line order.
+//!
+//! Layers merge recursively ([`merge_tables`]): tables merge key by key; any other value
+//! (including arrays) is replaced whole. The merged table is then deserialised strictly into
+//! the caller's type (which uses `#[serde(deny_unknown_fields)]`); an error names the full
+//! dotted key and the layer that last set it (file path, preset or `--set` argument).
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+/// The top-level table of an experiment file that describes a sweep rather than a run.
+pub const SWEEP_TABLE: &str = "sweep";
+
+/// Where a layer came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Source {
+    /// Built-in defaults.
+    Defaults,
+    /// A file on disk.
+    File(PathBuf),
+    /// A named preset (embedded or from a configs directory).
+    Preset {
+        /// `env`, `algo` or `experiment`.
+        kind: PresetKind,
+        /// Preset name (file stem).
+        name: String,
+    },
+    /// A `--set key=value` argument (the whole argument).
+    Set(String),
+}
+
+impl fmt::Display for Source {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Source::Defaults => write!(f, "defaults"),
+            Source::File(p) => write!(f, "{}", p.display()),
+            Source::Preset { kind, name } => {
+                write!(f, "{kind} preset `{name}` (configs/{kind}/{name}.toml)")
+            }
+            Source::Set(arg) => write!(f, "--set {arg}"),
+        }
+    }
+}
+
+/// Errors of configuration loading.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// A config file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A layer is not valid TOML.
+    #[error("{source_name}: invalid TOML: {message}")]
+    Parse {
+        /// The layer.
+        source_name: String,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// A `--set` argument is malformed.
+    #[error("--set {arg}: {reason}")]
+    BadSet {
+        /// The argument.
+        arg: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The merged configuration does not match the expected structure.
+    #[error("{source_name}: key `{key}`: {message}")]
+    Invalid {
+        /// Full dotted key path (`ppo.lr`).
+        key: String,
+        /// The layer that provided the offending key (or `defaults`).
+        source_name: String,
+        /// What is wrong (unknown field, wrong type, …).
+        message: String,
+    },
+    /// A preset name is unknown.
+    #[error("no {kind} preset named `{name}` (known: {known})")]
+    PresetNotFound {
+        /// Preset kind.
+        kind: PresetKind,
+        /// The requested name.
+        name: String,
+        /// Comma-separated known names.
+        known: String,
+    },
+    /// Serialising a value to TOML failed.
+    #[error("cannot serialise config: {0}")]
+    Serialize(String),
+}
+
+/// The three preset directories.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum PresetKind {
+    /// `configs/env/`.
+    Env,
+    /// `configs/algo/`.
+    Algo,
+    /// `configs/experiment/`.
+    Experiment,
+}
+
+impl PresetKind {
+    /// Directory name under `configs/`.
+    pub fn dir_name(self) -> &'static str {
+        match self {
+            PresetKind::Env => "env",
+            PresetKind::Algo => "algo",
+            PresetKind::Experiment => "experiment",
+        }
+    }
+
+    fn from_dir_name(s: &str) -> Option<Self> {
+        match s {
+            "env" => Some(PresetKind::Env),
+            "algo" => Some(PresetKind::Algo),
+            "experiment" => Some(PresetKind::Experiment),
+            _ => None,
+        }
+    }
+}
+
+impl fmt::Display for PresetKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.dir_name())
+    }
+}
+
+mod embedded {
+    include!(concat!(env!("OUT_DIR"), "/presets.rs"));
+}
+
+/// Finds presets by name: first in an optional configs directory on disk (so users can add
+/// their own), then among the presets embedded into the binary at build time from the
+/// workspace's `configs/` directory.
+#[derive(Debug, Clone, Default)]
+pub struct Presets {
+    dir: Option<PathBuf>,
+}
+
+impl Presets {
+    /// Only the embedded presets.
+    pub fn embedded() -> Self {
+        Self { dir: None }
+    }
+
+    /// Presets from `dir` (`dir/<kind>/<name>.toml`), falling back to the embedded ones.
+    pub fn with_dir(dir: impl Into<PathBuf>) -> Self {
+        Self { dir: Some(dir.into()) }
+    }
+
+    /// The TOML text of preset `name` of `kind`, with its source.
+    pub fn find(&self, kind: PresetKind, name: &str) -> Result<(Source, String), ConfigError> {
+        if let Some(dir) = &self.dir {
+            let path = dir.join(kind.dir_name()).join(format!("{name}.toml"));
+            if path.is_file() {
+                let text = std::fs::read_to_string(&path)
+                    .map_err(|source| ConfigError::Io { path: path.clone(), source })?;
+                return Ok((Source::File(path), text));
+            }
+        }
+        embedded::EMBEDDED
+            .iter()
+            .find(|(k, n, _)| PresetKind::from_dir_name(k) == Some(kind) && *n == name)
+            .map(|(_, n, text)| {
+                (Source::Preset { kind, name: (*n).to_string() }, (*text).to_string())
+            })
+            .ok_or_else(|| ConfigError::PresetNotFound {
+                kind,
+                name: name.to_string(),
+                known: self.names(kind).join(", "),
+            })
+    }
+
+    /// Names of all presets of `kind` (disk and embedded), sorted, without duplicates.
+    pub fn names(&self, kind: PresetKind) -> Vec<String> {
+        let mut names: Vec<String> = embedded::EMBEDDED
+            .iter()
+            .filter(|(k, _, _)| PresetKind::from_dir_name(k) == Some(kind))
+            .map(|(_, n, _)| (*n).to_string())
+            .collect();
+        if let Some(dir) = &self.dir
+            && let Ok(entries) = std::fs::read_dir(dir.join(kind.dir_name()))
+        {
+            for e in entries.filter_map(Result::ok) {
+                let p = e.path();
+                if p.extension().is_some_and(|x| x == "toml")
+                    && let Some(stem) = p.file_stem().and_then(|s| s.to_str())
+                {
+                    names.push(stem.to_string());
+                }
+            }
+        }
+        names.sort();
+        names.dedup();
+        names
+    }
+}
+
+/// An ordered stack of configuration layers.
+#[derive(Debug, Clone, Default)]
+pub struct Layers {
+    merged: toml::Table,
+    /// Dotted key → the layer that last set it.
+    provenance: BTreeMap<String, String>,
+}
+
+impl Layers {
+    /// An empty stack.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Add a layer given as a table.
+    pub fn push_table(&mut self, source: &Source, table: &toml::Table) -> &mut Self {
+        record_provenance(&mut self.provenance, "", table, &source.to_string());
+        merge_tables(&mut self.merged, table);
+        self
+    }
+
+    /// Add a layer given as TOML text.
+    pub fn push_str(&mut self, source: &Source, text: &str) -> Result<&mut Self, ConfigError> {
+        let table = parse_table(source, text)?;
+        Ok(self.push_table(source, &table))
+    }
+
+    /// Add a serialisable value (e.g. `T::default()`) as a layer.
+    pub fn push_serialized<S: Serialize>(
+        &mut self,
+        source: &Source,
+        value: &S,
+    ) -> Result<&mut Self, ConfigError> {
+        let table =
+            toml::Table::try_from(value).map_err(|e| ConfigError::Serialize(e.to_string()))?;
+        Ok(self.push_table(source, &table))
+    }
+
+    /// Add a file as a layer; a missing file is an error naming its path.
+    pub fn push_file(&mut self, path: &Path) -> Result<&mut Self, ConfigError> {
+        let table = read_file(path)?;
+        Ok(self.push_table(&Source::File(path.to_path_buf()), &table))
+    }
+
+    /// Add an experiment file as a layer, without its `[sweep]` table.
+    pub fn push_experiment_file(&mut self, path: &Path) -> Result<&mut Self, ConfigError> {
+        let mut table = read_file(path)?;
+        table.remove(SWEEP_TABLE);
+        Ok(self.push_table(&Source::File(path.to_path_buf()), &table))
+    }
+
+    /// Add a preset found by name.
+    pub fn push_preset(
+        &mut self,
+        presets: &Presets,
+        kind: PresetKind,
+        name: &str,
+    ) -> Result<&mut Self, ConfigError> {
+        let (source, text) = presets.find(kind, name)?;
+        let mut table = parse_table(&source, &text)?;
+        if kind == PresetKind::Experiment {
+            table.remove(SWEEP_TABLE);
+        }
+        Ok(self.push_table(&source, &table))
+    }
+
+    /// Add one `--set key.path=value` override (see [`parse_set`]).
+    pub fn push_set(&mut self, arg: &str) -> Result<&mut Self, ConfigError> {
+        let (key, value) = parse_set(arg)?;
+        let table = nest(&key, value);
+        // An override below a scalar would silently replace the scalar by a table.
+        check_path_is_table(&self.merged, &key, arg)?;
+        Ok(self.push_table(&Source::Set(arg.to_string()), &table))
+    }
+
+    /// The merged table so far.
+    pub fn merged(&self) -> &toml::Table {
+        &self.merged
+    }
+
+    /// The layer that last set dotted `key` (or an enclosing table), if any.
+    pub fn source_of(&self, key: &str) -> Option<&str> {
+        let mut k = key;
+        loop {
+            if let Some(s) = self.provenance.get(k) {
+                return Some(s);
+            }
+            match k.rfind('.') {
+                Some(i) => k = &k[..i],
+                None => return None,
+            }
+        }
+    }
+
+    /// Deserialise the merged configuration strictly into `T`.
+    pub fn build<T: DeserializeOwned>(&self) -> Result<T, ConfigError> {
+        let value = toml::Value::Table(self.merged.clone());
+        serde_path_to_error::deserialize::<_, T>(value).map_err(|err| {
+            let mut key = err.path().to_string();
+            // The deserialiser's message may name the enclosing table on further lines.
+            let full = err.inner().to_string();
+            let message = full.lines().next().unwrap_or_default().trim().to_string();
+            if let Some(field) = unknown_field(&message)
+                && key.rsplit('.').next() != Some(field.as_str())
+            {
+                key = if key == "." || key.is_empty() { field } else { format!("{key}.{field}") };
+            }
+            if key == "." {
+                key = String::from("<root>");
+            }
+            let source_name = self.source_of(&key).unwrap_or("defaults").to_string();
+            ConfigError::Invalid { key, source_name, message }
+        })
+    }
+}
+
+/// The name inside "unknown field `x`, expected …".
+fn unknown_field(message: &str) -> Option<String> {
+    let rest = message.strip_prefix("unknown field `")?;
+    let end = rest.find('`')?;
+    Some(rest[..end].to_string())
+}
+
+fn read_file(path: &Path) -> Result<toml::Table, ConfigError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
+    parse_table(&Source::File(path.to_path_buf()), &text)
+}
+
+fn parse_table(source: &Source, text: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>()
+        .map_err(|e| ConfigError::Parse { source_name: source.to_string(), message: e.to_string() })
+}
+
+fn record_provenance(
+    map: &mut BTreeMap<String, String>,
+    prefix: &str,
+    table: &toml::Table,
+    source: &str,
+) {
+    for (k, v) in table {
+        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        if let toml::Value::Table(t) = v {
+            record_provenance(map, &key, t, source);
+        }
+        map.insert(key, source.to_string());
+    }
+}
+
+fn check_path_is_table(merged: &toml::Table, key: &[String], arg: &str) -> Result<(), ConfigError> {
+    let mut t = merged;
+    for (i, part) in key[..key.len() - 1].iter().enumerate() {
+        match t.get(part) {
+            None => return Ok(()),
+            Some(toml::Value::Table(sub)) => t = sub,
+            Some(_) => {
+                return Err(ConfigError::BadSet {
+                    arg: arg.to_string(),
+                    reason: format!("`{}` is not a table", key[..=i].join(".")),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Recursive merge of `over` into `base`: tables merge key by key; every other value
+/// (scalars, arrays, a table replacing a scalar or vice versa) is replaced whole.
+pub fn merge_tables(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+/// Parse `key.path=value`.
+///
+/// The key is dotted; each segment is a TOML bare key (`A–Z a–z 0–9 _ -`). The value is
+/// parsed as a TOML literal (`3`, `1e-4`, `true`, `"text"`, `[1, 2]`, `{ a = 1 }`); if it is
+/// not one, it is taken as a string (`--set env=pp` means `env = "pp"`).
+pub fn parse_set(arg: &str) -> Result<(Vec<String>, toml::Value), ConfigError> {
+    let bad =
+        |reason: &str| ConfigError::BadSet { arg: arg.to_string(), reason: reason.to_string() };
+    let (key, value) = arg.split_once('=').ok_or_else(|| bad("expected key=value"))?;
+    let key = key.trim();
+    if key.is_empty() {
+        return Err(bad("empty key"));
+    }
+    let parts: Vec<String> = key.split('.').map(str::to_string).collect();
+    for p in &parts {
+        if p.is_empty() || !p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+            return Err(bad(&format!(
+                "invalid key segment {p:?} (allowed: letters, digits, _ and -)"
+            )));
+        }
+    }
+    Ok((parts, parse_value(value)))
+}
+
+/// A `--set` value: a TOML literal, or else the raw text as a string.
+pub fn parse_value(text: &str) -> toml::Value {
+    let trimmed = text.trim();
+    if !trimmed.is_empty()
+        && let Ok(mut t) = format!("v = {trimmed}").parse::<toml::Table>()
+        && t.len() == 1
+        && let Some(v) = t.remove("v")
+    {
+        return v;
+    }
+    toml::Value::String(text.to_string())
+}
+
+/// Format a `--set` argument that [`parse_set`] reads back as exactly `(key, value)`.
+pub fn format_set(key: &[String], value: &toml::Value) -> String {
+    format!("{}={}", key.join("."), format_value(value))
+}
+
+/// A value as a TOML literal (strings quoted), as written on a `--set` line.
+pub fn format_value(value: &toml::Value) -> String {
+    value.to_string()
+}
+
+fn nest(key: &[String], value: toml::Value) -> toml::Table {
+    let mut v = value;
+    for part in key.iter().skip(1).rev() {
+        let mut t = toml::Table::new();
+        t.insert(part.clone(), v);
+        v = toml::Value::Table(t);
+    }
+    let mut root = toml::Table::new();
+    root.insert(key[0].clone(), v);
+    root
+}
+
+/// Flatten a table into `(dotted key, leaf value)` pairs (tables recurse, everything else
+/// is a leaf), in key order.
+pub fn flatten(table: &toml::Table) -> Vec<(Vec<String>, toml::Value)> {
+    fn walk(prefix: &mut Vec<String>, t: &toml::Table, out: &mut Vec<(Vec<String>, toml::Value)>) {
+        for (k, v) in t {
+            prefix.push(k.clone());
+            match v {
+                toml::Value::Table(sub) if !sub.is_empty() => walk(prefix, sub, out),
+                _ => out.push((prefix.clone(), v.clone())),
+            }
+            prefix.pop();
+        }
+    }
+    let mut out = Vec::new();
+    walk(&mut Vec::new(), table, &mut out);
+    out
+}
+
+/// The resolved configuration as TOML text, as written to `config.toml` of a run.
+pub fn resolved_toml<T: Serialize>(config: &T) -> Result<String, ConfigError> {
+    toml::to_string_pretty(config).map_err(|e| ConfigError::Serialize(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+
+    #[derive(Debug, Deserialize, Serialize, PartialEq, Default)]
+    #[serde(deny_unknown_fields)]
+    struct Ppo {
+        lr: f64,
+        epochs: u32,
+    }
+
+    #[derive(Debug, Deserialize, Serialize, PartialEq, Default)]
+    #[serde(deny_unknown_fields)]
+    struct Cfg {
+        env: String,
+        ppo: Ppo,
+    }
+
+    fn defaults() -> Layers {
+        let mut l = Layers::new();
+        l.push_serialized(
+            &Source::Defaults,
+            &Cfg { env: "pp".into(), ppo: Ppo { lr: 5e-4, epochs: 5 } },
+        )
+        .unwrap();
+        l
+    }
+
+    #[test]
+    fn layers_override_in_order() {
+        let mut l = defaults();
+        let f = Source::File("exp.toml".into());
+        l.push_str(&f, "[ppo]\nepochs = 10\n").unwrap();
+        l.push_set("ppo.lr=1e-3").unwrap();
+        l.push_set("env=cn").unwrap();
+        let c: Cfg = l.build().unwrap();
+        assert_eq!(c, Cfg { env: "cn".into(), ppo: Ppo { lr: 1e-3, epochs: 10 } });
+        assert_eq!(l.source_of("ppo.epochs"), Some("exp.toml"));
+        assert_eq!(l.source_of("ppo.lr"), Some("--set ppo.lr=1e-3"));
+    }
+
+    #[test]
+    fn misspelt_key_names_file_and_path() {
+        let mut l = defaults();
+        l.push_str(&Source::File("cells/a.toml".into()), "[ppo]\nlrr = 1.0\n").unwrap();
+        let err = l.build::<Cfg>().unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.starts_with("cells/a.toml: key `ppo.lrr`: unknown field `lrr`"), "{msg}");
+        let mut top = defaults();
+        top.push_set("nmae=1").unwrap();
+        let msg = top.build::<Cfg>().unwrap_err().to_string();
+        assert!(msg.starts_with("--set nmae=1: key `nmae`: unknown field"), "{msg}");
+    }
+
+    #[test]
+    fn wrong_type_names_set_argument() {
+        let mut l = defaults();
+        l.push_set("ppo.epochs=many").unwrap();
+        let msg = l.build::<Cfg>().unwrap_err().to_string();
+        assert!(msg.starts_with("--set ppo.epochs=many: key `ppo.epochs`: invalid type"), "{msg}");
+    }
+
+    #[test]
+    fn missing_file_names_path() {
+        let msg =
+            Layers::new().push_file(Path::new("/nonexistent/x.toml")).unwrap_err().to_string();
+        assert!(msg.contains("/nonexistent/x.toml"), "{msg}");
+    }
+
+    #[test]
+    fn set_below_scalar_is_rejected() {
+        let mut l = defaults();
+        let msg = l.push_set("env.name=x").unwrap_err().to_string();
+        assert!(msg.contains("`env` is not a table"), "{msg}");
+    }
+
+    #[test]
+    fn set_values_parse_as_toml_or_string() {
+        assert_eq!(parse_value("3"), toml::Value::Integer(3));
+        assert_eq!(parse_value("true"), toml::Value::Boolean(true));
+        assert_eq!(parse_value("pp"), toml::Value::String("pp".into()));
+        assert_eq!(parse_value("\"3\""), toml::Value::String("3".into()));
+        assert!(matches!(parse_value("[1, 2]"), toml::Value::Array(a) if a.len() == 2));
+        assert!(parse_set("noequals").is_err());
+        assert!(parse_set("a..b=1").is_err());
+        assert!(parse_set("=1").is_err());
+    }
+
+    #[test]
+    fn sweep_table_is_dropped_from_experiment_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("e.toml");
+        std::fs::write(&p, "env = \"cn\"\n[sweep]\nseeds = \"0..4\"\n").unwrap();
+        let mut l = defaults();
+        l.push_experiment_file(&p).unwrap();
+        let c: Cfg = l.build().unwrap();
+        assert_eq!(c.env, "cn");
+    }
+
+    #[test]
+    fn presets_from_dir_then_embedded() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("algo")).unwrap();
+        std::fs::write(dir.path().join("algo/fast.toml"), "[ppo]\nepochs = 1\n").unwrap();
+        let presets = Presets::with_dir(dir.path());
+        let mut l = defaults();
+        l.push_preset(&presets, PresetKind::Algo, "fast").unwrap();
+        assert_eq!(l.build::<Cfg>().unwrap().ppo.epochs, 1);
+        let err = presets.find(PresetKind::Algo, "nope").unwrap_err().to_string();
+        assert!(err.contains("fast"), "{err}");
+    }
+
+    #[test]
+    fn every_embedded_preset_is_valid_toml() {
+        for (kind, name, text) in embedded::EMBEDDED {
+            assert!(PresetKind::from_dir_name(kind).is_some(), "{kind}");
+            if let Err(e) = text.parse::<toml::Table>() {
+                panic!("configs/{kind}/{name}.toml: {e}");
+            }
+        }
+    }
+
+    #[test]
+    fn resolved_round_trips() {
+        let c = Cfg { env: "cn".into(), ppo: Ppo { lr: 0.1, epochs: 2 } };
+        let text = resolved_toml(&c).unwrap();
+        let mut l = Layers::new();
+        l.push_str(&Source::File("config.toml".into()), &text).unwrap();
+        assert_eq!(l.build::<Cfg>().unwrap(), c);
+    }
+}

@@ -1,0 +1,210 @@
+//! Evaluation result files: `eval/final.json` and `eval/absolute.json`.
+//!
+//! `final.json` holds the greedy evaluation of the policy at the end of training (the
+//! per-seed score of Table 1). `absolute.json` holds the "absolute metric" of Gorsane et
+//! al. (2022): the best checkpoint seen during training (by the periodic evaluation score)
+//! re-evaluated on 10× the evaluation episodes. Both share the schema [`EvalFile`],
+//! documented in `docs/run-directory.md`.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::atomic::{AtomicError, atomic_write};
+use crate::metrics::{Row, keys};
+use crate::stats::Summary;
+
+/// Schema tag of evaluation files.
+pub const EVAL_SCHEMA: &str = "grdc.eval.v1";
+/// File name of the final evaluation.
+pub const FINAL_JSON: &str = "final.json";
+/// File name of the absolute-metric evaluation.
+pub const ABSOLUTE_JSON: &str = "absolute.json";
+
+/// Which evaluation a file holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EvalKind {
+    /// The final policy (`final.json`).
+    Final,
+    /// The best checkpoint on 10× episodes (`absolute.json`).
+    Absolute,
+}
+
+impl EvalKind {
+    /// The file name inside `eval/`.
+    pub fn file_name(self) -> &'static str {
+        match self {
+            EvalKind::Final => FINAL_JSON,
+            EvalKind::Absolute => ABSOLUTE_JSON,
+        }
+    }
+}
+
+/// The outcome of one evaluation episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Episode {
+    /// Team return (sum of team rewards).
+    pub episode_return: f64,
+    /// Length in steps (≥ 1).
+    pub length: u32,
+    /// Whether the episode was won (combat tasks); `None` where winning is undefined.
+    pub won: Option<bool>,
+}
+
+impl Episode {
+    /// Return / length, the per-episode "mean step reward".
+    pub fn mean_step_reward(&self) -> f64 {
+        self.episode_return / f64::from(self.length.max(1))
+    }
+}
+
+/// Errors of evaluation files.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalFileError {
+    /// No episodes were given.
+    #[error("an evaluation needs at least one episode")]
+    NoEpisodes,
+    /// Some episodes carry a win flag and others do not.
+    #[error("episodes disagree on whether winning is defined")]
+    MixedWinFlags,
+    /// Reading failed.
+    #[error("{path}: {message}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// Writing failed.
+    #[error(transparent)]
+    Atomic(#[from] AtomicError),
+}
+
+/// `eval/final.json` or `eval/absolute.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalFile {
+    /// Always [`EVAL_SCHEMA`].
+    pub schema: String,
+    /// Which evaluation.
+    pub kind: EvalKind,
+    /// Env steps of training when the evaluation ran.
+    pub env_step: u64,
+    /// Env step of the checkpoint evaluated (the best one for `absolute`).
+    pub checkpoint_step: u64,
+    /// Whether actions were greedy (arg-max); the protocol evaluates greedily.
+    pub greedy: bool,
+    /// Seed of the evaluation environments.
+    pub eval_seed: u64,
+    /// Number of episodes.
+    pub episodes: usize,
+    /// Team return over episodes.
+    pub episode_return: Summary,
+    /// Mean step reward over episodes (particle-task metric).
+    pub mean_step_reward: Summary,
+    /// Episode length over episodes.
+    pub episode_length: Summary,
+    /// Win rate in `[0, 1]` with its CI over episodes (combat tasks), else `None`.
+    pub win_rate: Option<Summary>,
+    /// The per-episode values, in episode order.
+    pub per_episode: Vec<Episode>,
+}
+
+impl EvalFile {
+    /// Summarise `episodes`.
+    pub fn from_episodes(
+        kind: EvalKind,
+        env_step: u64,
+        checkpoint_step: u64,
+        greedy: bool,
+        eval_seed: u64,
+        episodes: &[Episode],
+    ) -> Result<Self, EvalFileError> {
+        if episodes.is_empty() {
+            return Err(EvalFileError::NoEpisodes);
+        }
+        let with_flag = episodes.iter().filter(|e| e.won.is_some()).count();
+        if with_flag != 0 && with_flag != episodes.len() {
+            return Err(EvalFileError::MixedWinFlags);
+        }
+        let col = |f: fn(&Episode) -> f64| Summary::of(&episodes.iter().map(f).collect::<Vec<_>>());
+        let win_rate =
+            (with_flag != 0).then(|| col(|e| if e.won == Some(true) { 1.0 } else { 0.0 }));
+        Ok(Self {
+            schema: EVAL_SCHEMA.into(),
+            kind,
+            env_step,
+            checkpoint_step,
+            greedy,
+            eval_seed,
+            episodes: episodes.len(),
+            episode_return: col(|e| e.episode_return),
+            mean_step_reward: col(Episode::mean_step_reward),
+            episode_length: col(|e| f64::from(e.length)),
+            win_rate,
+            per_episode: episodes.to_vec(),
+        })
+    }
+
+    /// Write to `<run>/eval/<kind>.json` atomically; returns the path.
+    pub fn write(&self, eval_dir: &Path) -> Result<PathBuf, EvalFileError> {
+        let path = eval_dir.join(self.kind.file_name());
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| EvalFileError::Read { path: path.clone(), message: e.to_string() })?;
+        atomic_write(&path, format!("{text}\n").as_bytes())?;
+        Ok(path)
+    }
+
+    /// Read an evaluation file.
+    pub fn read(path: &Path) -> Result<Self, EvalFileError> {
+        let text = std::fs::read_to_string(path).map_err(|e| EvalFileError::Read {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        serde_json::from_str(&text)
+            .map_err(|e| EvalFileError::Read { path: path.to_path_buf(), message: e.to_string() })
+    }
+
+    /// The `eval/*` metric values of this evaluation, for a [`Row`] of the metrics log.
+    pub fn metric_row(&self) -> Row {
+        let mut row = Row::new(self.env_step)
+            .with(keys::EVAL_EPISODE_RETURN, self.episode_return.mean)
+            .with(keys::EVAL_MEAN_STEP_REWARD, self.mean_step_reward.mean)
+            .with(keys::EVAL_MEAN_STEP_REWARD_CI95, self.mean_step_reward.ci95)
+            .with(keys::EVAL_EPISODE_LENGTH, self.episode_length.mean);
+        if let Some(w) = &self.win_rate {
+            row.set(keys::EVAL_WIN_RATE, w.mean);
+            row.set(keys::EVAL_WIN_RATE_CI95, w.ci95);
+        }
+        row
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summaries_and_round_trip() {
+        let eps = [
+            Episode { episode_return: -50.0, length: 25, won: Some(true) },
+            Episode { episode_return: -25.0, length: 25, won: Some(false) },
+        ];
+        let f = EvalFile::from_episodes(EvalKind::Final, 1000, 1000, true, 9, &eps).unwrap();
+        assert_eq!(f.mean_step_reward.mean, -1.5);
+        assert_eq!(f.win_rate.unwrap().mean, 0.5);
+        let dir = tempfile::tempdir().unwrap();
+        let p = f.write(dir.path()).unwrap();
+        assert!(p.ends_with("final.json"));
+        assert_eq!(EvalFile::read(&p).unwrap(), f);
+        let row = f.metric_row();
+        assert_eq!(row.get(keys::EVAL_WIN_RATE), Some(0.5));
+        assert!(EvalFile::from_episodes(EvalKind::Final, 0, 0, true, 0, &[]).is_err());
+        let mixed = [eps[0], Episode { won: None, ..eps[1] }];
+        assert!(matches!(
+            EvalFile::from_episodes(EvalKind::Final, 0, 0, true, 0, &mixed),
+            Err(EvalFileError::MixedWinFlags)
+        ));
+    }
+}

@@ -1,0 +1,412 @@
+//! Episode replays: record one episode of an env (scripted or learned policy) as a
+//! self-contained JSON document, and render it as a self-contained HTML page.
+//!
+//! # Episode file (`replays/<name>.json`, schema `grdc.replay.v1`)
+//!
+//! ```text
+//! {"schema": "grdc.replay.v1", "env": "cn", "policy": "greedy_assignment", "seed": 1,
+//!  "episode": 0,
+//!  "spec": {"n_agents": 3, "n_actions": 5, "episode_limit": 25, "has_win": false},
+//!  "frames":  [<replay_frame of step 0>, <step 1>, …],   // T frames, required
+//!  "visible": [[[0, 1], [1, 0]], …],                      // optional: edges i → j per frame
+//!  "roles":   [[4, 4, null], …],                          // optional: role per agent per frame
+//!  "graph":   [[[0, 1]], …],                              // optional: interaction edges
+//!  "actions": [[1, 0, 3], …],                             // optional: joint action per frame
+//!  "reward":  [0.12, …],                                  // optional: team reward per frame
+//!  "episode_return": 3.1, "won": null}
+//! ```
+//!
+//! Frame `t` is the state in which the joint action `actions[t]` was taken; `reward[t]` is
+//! the team reward that action earned. Every optional per-frame array, when present, has
+//! exactly `frames.len()` entries. Frames are [`grdc_envs::VecEnvApi::replay_frame`]
+//! objects: particle tasks give `entities` (kind, id, x, y, size) and `vision_radius`,
+//! SMAC tasks give `units` (side, position, health, shield, …) and combat `events`.
+
+mod html;
+
+use std::path::{Path, PathBuf};
+
+use grdc_algos::{ActMode, Policy, StepInput, StepOutput};
+use grdc_envs::{EnvError, VecEnvApi, rng};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::atomic::{AtomicError, atomic_write};
+
+pub use html::{replay_html, write_replay_html};
+
+/// Schema tag of an episode file.
+pub const REPLAY_SCHEMA: &str = "grdc.replay.v1";
+
+/// Errors of recording, reading and writing replays.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The env failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Writing a file failed.
+    #[error(transparent)]
+    Atomic(#[from] AtomicError),
+    /// Reading a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// An episode file is malformed.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The episode did not end within the step budget.
+    #[error("episode {episode} of `{env}` did not end within {steps} steps")]
+    NoEpisode {
+        /// Env name.
+        env: String,
+        /// Requested episode.
+        episode: usize,
+        /// Steps run.
+        steps: usize,
+    },
+}
+
+/// Sizes of the env an episode comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplaySpec {
+    /// Agents `N`.
+    pub n_agents: usize,
+    /// Actions per agent `A`.
+    pub n_actions: usize,
+    /// Time limit.
+    pub episode_limit: usize,
+    /// Whether the task has a win condition.
+    pub has_win: bool,
+}
+
+/// One recorded episode (see the module documentation for the file format).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplayEpisode {
+    /// Always [`REPLAY_SCHEMA`].
+    pub schema: String,
+    /// Registered env name.
+    pub env: String,
+    /// Who acted (`random`, a scripted policy's name, or `<algo> (greedy)`).
+    pub policy: String,
+    /// Seed of the env and action streams.
+    pub seed: u64,
+    /// Index of the episode in the recorded sequence (0 = the first).
+    pub episode: usize,
+    /// Env sizes.
+    pub spec: ReplaySpec,
+    /// `replay_frame` per step.
+    pub frames: Vec<Value>,
+    /// Visibility edges `[i, j]` (agent `i` sees `j`) per frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub visible: Option<Vec<Vec<[u32; 2]>>>,
+    /// Role per agent per frame (`null` when dead).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub roles: Option<Vec<Vec<Option<u32>>>>,
+    /// Interaction (communication) edges `[i, j]` per frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub graph: Option<Vec<Vec<[u32; 2]>>>,
+    /// Joint action per frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actions: Option<Vec<Vec<u32>>>,
+    /// Team reward per frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward: Option<Vec<f32>>,
+    /// Undiscounted return.
+    pub episode_return: f64,
+    /// Win flag (tasks with a win condition).
+    pub won: Option<bool>,
+}
+
+impl ReplayEpisode {
+    /// Check the schema tag, that there is at least one frame and that every per-frame
+    /// array has one entry per frame.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.schema != REPLAY_SCHEMA {
+            return Err(format!("schema is `{}`, expected `{REPLAY_SCHEMA}`", self.schema));
+        }
+        let t = self.frames.len();
+        if t == 0 {
+            return Err("`frames` is empty".into());
+        }
+        let lens = [
+            ("visible", self.visible.as_ref().map(Vec::len)),
+            ("roles", self.roles.as_ref().map(Vec::len)),
+            ("graph", self.graph.as_ref().map(Vec::len)),
+            ("actions", self.actions.as_ref().map(Vec::len)),
+            ("reward", self.reward.as_ref().map(Vec::len)),
+        ];
+        for (key, len) in lens {
+            if let Some(len) = len.filter(|&l| l != t) {
+                return Err(format!("`{key}` has {len} entries, `frames` has {t}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Read and validate an episode file.
+    pub fn load(path: &Path) -> Result<Self, ReplayError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ReplayError::Io { path: path.to_path_buf(), source })?;
+        let invalid = |message: String| ReplayError::Invalid { path: path.to_path_buf(), message };
+        let ep: Self = serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+        ep.validate().map_err(invalid)?;
+        Ok(ep)
+    }
+
+    /// Write the episode file atomically (pretty-printed is not needed: one line).
+    pub fn save(&self, path: &Path) -> Result<(), ReplayError> {
+        let bytes = serde_json::to_vec(self).map_err(|e| ReplayError::Invalid {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        atomic_write(path, &bytes)?;
+        Ok(())
+    }
+}
+
+/// The episode files (`*.json`) of a run's `replays/` directory, sorted by name.
+pub fn list_episode_files(replays_dir: &Path) -> Result<Vec<PathBuf>, ReplayError> {
+    let rd = std::fs::read_dir(replays_dir)
+        .map_err(|source| ReplayError::Io { path: replays_dir.to_path_buf(), source })?;
+    let mut files: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+/// Who acts while recording.
+pub enum RecordActor<'a> {
+    /// A reference policy of the env: `random` or one of its scripted policies.
+    Scripted(&'a str),
+    /// A learned policy, greedy; its `step_telemetry` (roles, interaction graph) is recorded.
+    Greedy {
+        /// The policy.
+        policy: &'a mut dyn Policy,
+        /// Label (e.g. `grdc (greedy)`).
+        label: String,
+    },
+}
+
+/// Per-step recording buffers of env 0.
+#[derive(Default)]
+struct Track {
+    frames: Vec<Value>,
+    visible: Vec<Vec<[u32; 2]>>,
+    roles: Vec<Vec<Option<u32>>>,
+    graph: Vec<Vec<[u32; 2]>>,
+    actions: Vec<Vec<u32>>,
+    reward: Vec<f32>,
+    has_roles: bool,
+}
+
+impl Track {
+    fn clear(&mut self) {
+        *self = Self::default();
+    }
+}
+
+/// Edges `[i, j]` where `visible[i, j] > 0.5` of one env's `[N, N]` block.
+fn visible_edges(block: &[f32], n: usize) -> Vec<[u32; 2]> {
+    (0..n * n)
+        .filter(|&k| block[k] > 0.5)
+        .map(|k| [(k / n) as u32, (k % n) as u32])
+        .collect()
+}
+
+/// Parse a `step_telemetry` object (`roles`, `graph`) of the role-telemetry format.
+fn telemetry_roles(t: &Value, n: usize) -> (Vec<Option<u32>>, Vec<[u32; 2]>) {
+    let roles = t
+        .get("roles")
+        .and_then(|r| serde_json::from_value::<Vec<Option<u32>>>(r.clone()).ok())
+        .unwrap_or_else(|| vec![None; n]);
+    let graph = t
+        .get("graph")
+        .and_then(|g| serde_json::from_value::<Vec<[u32; 2]>>(g.clone()).ok())
+        .unwrap_or_default();
+    (roles, graph)
+}
+
+/// Record episode number `episode` (0 = the first) of env 0 of `env`, a freshly built or
+/// reset vector whose current outputs start the first episode. Other envs of the vector
+/// step along but are not recorded (build the vector with one env). `seed` seeds the
+/// action stream of scripted actors; learned actors act greedily.
+pub fn record_episode(
+    env: &mut dyn VecEnvApi,
+    actor: RecordActor<'_>,
+    episode: usize,
+    seed: u64,
+) -> Result<ReplayEpisode, ReplayError> {
+    let spec = env.spec().clone();
+    let (b, n) = (env.num_envs(), spec.n_agents);
+    let mut actions = vec![0u32; b * n];
+    let mut rng = rng::stream(seed, rng::domain::EVAL_ENV, u64::MAX);
+    let (mut lp, mut values) = (vec![0.0f32; b * n], vec![0.0f32; b * n]);
+    let mut masks = vec![0.0f32; b];
+    let (mut ha, mut hc, mut ha2, mut hc2) = match &actor {
+        RecordActor::Greedy { policy, .. } => {
+            let d = policy.dims();
+            let (a, c) = (b * n * d.actor_hidden, b * n * d.critic_hidden);
+            (vec![0.0; a], vec![0.0; c], vec![0.0; a], vec![0.0; c])
+        }
+        RecordActor::Scripted(_) => Default::default(),
+    };
+    let label = match &actor {
+        RecordActor::Scripted(name) => name.to_string(),
+        RecordActor::Greedy { label, .. } => label.clone(),
+    };
+    let mut actor = actor;
+    let mut track = Track::default();
+    let mut done = 0usize;
+    let max_steps = (episode + 1) * spec.episode_limit.max(1) * 4 + 16;
+    for _ in 0..max_steps {
+        if done == episode {
+            let o = env.outputs();
+            track.frames.push(env.replay_frame(0));
+            track.visible.push(visible_edges(&o.visible[..n * n], n));
+        }
+        match &mut actor {
+            RecordActor::Scripted(name) => env.scripted_actions(name, &mut rng, &mut actions)?,
+            RecordActor::Greedy { policy, .. } => {
+                let o = env.outputs();
+                let input = StepInput {
+                    num_envs: b,
+                    obs: o.obs,
+                    state: o.state,
+                    avail: o.avail,
+                    visible: o.visible,
+                    alive: o.alive,
+                    masks: &masks,
+                    h_actor: &ha,
+                    h_critic: &hc,
+                };
+                let mut so = StepOutput {
+                    actions: &mut actions,
+                    log_probs: &mut lp,
+                    values: &mut values,
+                    h_actor: &mut ha2,
+                    h_critic: &mut hc2,
+                };
+                policy.act(&input, ActMode::Greedy, &mut so);
+                std::mem::swap(&mut ha, &mut ha2);
+                std::mem::swap(&mut hc, &mut hc2);
+                if done == episode {
+                    let t = policy.step_telemetry(0);
+                    track.has_roles |= t.is_some();
+                    let (r, g) = t.map(|t| telemetry_roles(&t, n)).unwrap_or((vec![None; n], vec![]));
+                    track.roles.push(r);
+                    track.graph.push(g);
+                }
+            }
+        }
+        env.step(&actions)?;
+        let o = env.outputs();
+        if done == episode {
+            track.actions.push(actions[..n].to_vec());
+            track.reward.push(o.reward[0]);
+        }
+        for (e, m) in masks.iter_mut().enumerate() {
+            *m = if o.terminated[e] || o.truncated[e] { 0.0 } else { 1.0 };
+        }
+        if let Some(info) = env.finished().iter().find(|i| i.env_index == 0).copied() {
+            if done == episode {
+                return Ok(finish(track, &spec, label, seed, episode, info));
+            }
+            done += 1;
+            track.clear();
+        }
+    }
+    Err(ReplayError::NoEpisode { env: spec.name.clone(), episode, steps: max_steps })
+}
+
+fn finish(
+    track: Track,
+    spec: &grdc_envs::EnvSpec,
+    policy: String,
+    seed: u64,
+    episode: usize,
+    info: grdc_envs::EpisodeInfo,
+) -> ReplayEpisode {
+    let has_roles = track.has_roles;
+    ReplayEpisode {
+        schema: REPLAY_SCHEMA.into(),
+        env: spec.name.clone(),
+        policy,
+        seed,
+        episode,
+        spec: ReplaySpec {
+            n_agents: spec.n_agents,
+            n_actions: spec.n_actions,
+            episode_limit: spec.episode_limit,
+            has_win: spec.has_win,
+        },
+        frames: track.frames,
+        visible: Some(track.visible),
+        roles: has_roles.then_some(track.roles),
+        graph: has_roles.then_some(track.graph),
+        actions: Some(track.actions),
+        reward: Some(track.reward),
+        episode_return: info.episode_return,
+        won: spec.has_win.then_some(info.won),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cn() -> Box<dyn VecEnvApi> {
+        grdc_envs::make("cn", &toml::Table::new(), 1, 7, rng::domain::EVAL_ENV).unwrap()
+    }
+
+    #[test]
+    fn records_a_full_episode_with_consistent_arrays() {
+        let mut env = cn();
+        let ep = record_episode(env.as_mut(), RecordActor::Scripted("random"), 1, 3).unwrap();
+        ep.validate().unwrap();
+        assert_eq!(ep.episode, 1);
+        assert_eq!(ep.frames.len(), ep.spec.episode_limit, "cn ends by its time limit");
+        assert!(ep.frames[0].get("entities").is_some(), "{}", ep.frames[0]);
+        let sum: f64 = ep.reward.as_ref().unwrap().iter().map(|&r| f64::from(r)).sum();
+        assert!((sum - ep.episode_return).abs() < 1e-3 * (1.0 + sum.abs()));
+        assert!(ep.roles.is_none());
+    }
+
+    #[test]
+    fn recording_is_deterministic_and_round_trips() {
+        let a = record_episode(cn().as_mut(), RecordActor::Scripted("random"), 0, 5).unwrap();
+        let b = record_episode(cn().as_mut(), RecordActor::Scripted("random"), 0, 5).unwrap();
+        assert_eq!(a, b);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("ep.json");
+        a.save(&p).unwrap();
+        assert_eq!(ReplayEpisode::load(&p).unwrap(), a);
+        assert_eq!(list_episode_files(dir.path()).unwrap(), vec![p]);
+    }
+
+    #[test]
+    fn validate_rejects_mismatched_lengths() {
+        let mut ep = record_episode(cn().as_mut(), RecordActor::Scripted("random"), 0, 1).unwrap();
+        ep.reward.as_mut().unwrap().pop();
+        let e = ep.validate().unwrap_err();
+        assert!(e.contains("`reward`"), "{e}");
+        ep.frames.clear();
+        assert!(ep.validate().is_err());
+    }
+
+    #[test]
+    fn visible_edges_reads_the_block() {
+        let block = [0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0];
+        assert_eq!(visible_edges(&block, 3), vec![[0, 1], [1, 2], [2, 0]]);
+    }
+}

@@ -1,0 +1,917 @@
+//! `grdc report`: tables, aggregate statistics, marl-eval JSON and learning curves over
+//! many runs.
+//!
+//! Runs are found by their `run.json` anywhere below the given directories and grouped by
+//! (algorithm, task). The per-seed score of a run is its final evaluation
+//! (`eval/final.json`) or, with [`ScoreSource::Absolute`], its absolute metric
+//! (`eval/absolute.json`). The task metric is the mean step reward for particle tasks and
+//! the win rate (shown in %) for combat tasks.
+//!
+//! Nothing missing is silently averaged away: every run that is unfinished, failed, lacks
+//! its evaluation file or has corrupt metric lines is listed in [`Report::problems`], and a
+//! table cell with fewer seeds than its task's seed set shows `(n/N)` with the missing
+//! seeds listed.
+
+pub mod marl_eval;
+pub mod paper;
+pub mod plot;
+pub mod scan;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use crate::atomic::{AtomicError, atomic_write};
+use crate::metrics::keys;
+use crate::stats::{self, Bootstrap, Interval};
+
+pub use paper::PaperTable;
+pub use scan::{Problem, RunRecord};
+
+/// Errors of report writing.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// Writing an output failed.
+    #[error(transparent)]
+    Atomic(#[from] AtomicError),
+    /// Creating a directory failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Plotting failed.
+    #[error("plot {path}: {message}")]
+    Plot {
+        /// The output file.
+        path: PathBuf,
+        /// The backend's message.
+        message: String,
+    },
+}
+
+/// The metric of a task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum MetricKind {
+    /// Team return / episode length (particle tasks).
+    MeanStepReward,
+    /// Fraction of episodes won (combat tasks), displayed in %.
+    WinRate,
+}
+
+impl MetricKind {
+    /// The metric of env `env` of family `family`: win rate for `smac`/`smacv2` and for
+    /// the SMACv2 map names, else mean step reward.
+    pub fn of(family: &str, env: &str) -> Self {
+        let f = family.to_lowercase();
+        let e = env.to_lowercase();
+        if f.starts_with("smac") || ["protoss", "terran", "zerg"].iter().any(|r| e.starts_with(r)) {
+            MetricKind::WinRate
+        } else {
+            MetricKind::MeanStepReward
+        }
+    }
+
+    /// The `eval/*` metric key of learning curves.
+    pub fn eval_key(self) -> &'static str {
+        match self {
+            MetricKind::MeanStepReward => keys::EVAL_MEAN_STEP_REWARD,
+            MetricKind::WinRate => keys::EVAL_WIN_RATE,
+        }
+    }
+
+    /// Name in marl-eval JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            MetricKind::MeanStepReward => "mean_step_reward",
+            MetricKind::WinRate => "win_rate",
+        }
+    }
+
+    /// Scale from stored to displayed values (win rate in %).
+    pub fn display_scale(self) -> f64 {
+        match self {
+            MetricKind::MeanStepReward => 1.0,
+            MetricKind::WinRate => 100.0,
+        }
+    }
+
+    /// Axis / column label.
+    pub fn label(self) -> &'static str {
+        match self {
+            MetricKind::MeanStepReward => "mean step reward",
+            MetricKind::WinRate => "win rate (%)",
+        }
+    }
+
+    fn of_eval(self, e: &crate::evalfile::EvalFile) -> Option<f64> {
+        match self {
+            MetricKind::MeanStepReward => Some(e.mean_step_reward.mean),
+            MetricKind::WinRate => e.win_rate.map(|w| w.mean),
+        }
+    }
+}
+
+/// A task: env family and env name.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct TaskId {
+    /// Family (`mpe`, `smac`).
+    pub family: String,
+    /// Env name as registered.
+    pub env: String,
+}
+
+impl TaskId {
+    /// Its metric.
+    pub fn kind(&self) -> MetricKind {
+        MetricKind::of(&self.family, &self.env)
+    }
+}
+
+/// Which per-seed score the tables use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ScoreSource {
+    /// `eval/final.json`.
+    Final,
+    /// `eval/absolute.json`.
+    Absolute,
+}
+
+/// Report settings.
+#[derive(Debug, Clone)]
+pub struct ReportOptions {
+    /// Per-seed score.
+    pub score: ScoreSource,
+    /// Bootstrap of the aggregate CIs.
+    pub bootstrap: Bootstrap,
+    /// Replicates for the probability of improvement (marl-eval: 2,000).
+    pub poi_reps: usize,
+    /// Show the paper's Table 1 beside ours.
+    pub paper: bool,
+    /// The seeds every cell should have; default: the union of the seeds found per task.
+    pub expected_seeds: Option<Vec<u64>>,
+}
+
+impl Default for ReportOptions {
+    fn default() -> Self {
+        Self {
+            score: ScoreSource::Final,
+            bootstrap: Bootstrap::default(),
+            poi_reps: 2000,
+            paper: false,
+            expected_seeds: None,
+        }
+    }
+}
+
+/// One (algorithm, task) cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    /// Seeds that have a score, ascending.
+    pub seeds: Vec<u64>,
+    /// Their scores (stored scale: win rate in `[0, 1]`).
+    pub scores: Vec<f64>,
+    /// Seeds of the task's seed set without a score.
+    pub missing: Vec<u64>,
+}
+
+impl Cell {
+    /// Mean ± std summary of the scores.
+    pub fn summary(&self) -> stats::Summary {
+        stats::Summary::of(&self.scores)
+    }
+}
+
+/// Aggregate scores of one algorithm across tasks (normalised, see [`Report::normalised`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Aggregate {
+    /// Algorithm.
+    pub algo: String,
+    /// Tasks with at least one score.
+    pub tasks: usize,
+    /// Runs (scores) used.
+    pub runs: usize,
+    /// Interquartile mean.
+    pub iqm: Interval,
+    /// Median.
+    pub median: Interval,
+    /// Mean.
+    pub mean: Interval,
+    /// Optimality gap (target 1).
+    pub optimality_gap: Interval,
+}
+
+/// A learning curve of one algorithm on one task.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Curve {
+    /// Algorithm.
+    pub algo: String,
+    /// Env steps (x).
+    pub steps: Vec<u64>,
+    /// Mean over seeds (display scale).
+    pub mean: Vec<f64>,
+    /// Lower end of the 95% CI band.
+    pub lo: Vec<f64>,
+    /// Upper end.
+    pub hi: Vec<f64>,
+    /// Seeds contributing.
+    pub seeds: usize,
+}
+
+/// Everything `grdc report` shows.
+#[derive(Debug, Clone)]
+pub struct Report {
+    /// Tasks, in display order.
+    pub tasks: Vec<TaskId>,
+    /// Algorithms, in display order.
+    pub algos: Vec<String>,
+    /// Cells by (algorithm, task).
+    pub cells: BTreeMap<(String, TaskId), Cell>,
+    /// Seed set per task.
+    pub expected_seeds: BTreeMap<TaskId, Vec<u64>>,
+    /// Aggregates per algorithm.
+    pub aggregates: Vec<Aggregate>,
+    /// `(x, y, P(x > y))` for every ordered pair of algorithms sharing tasks.
+    pub improvement: Vec<(String, String, Interval)>,
+    /// Everything missing or wrong.
+    pub problems: Vec<Problem>,
+    /// The runs used (one per algorithm, task and seed).
+    pub runs: Vec<RunRecord>,
+    /// The paper's table, when asked for.
+    pub paper: Option<PaperTable>,
+    /// The score source used.
+    pub score: ScoreSource,
+}
+
+const ALGO_ORDER: [&str; 7] = ["grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "mappo"];
+const TASK_ORDER: [&str; 11] = [
+    "cn",
+    "pp",
+    "protoss_5v5",
+    "protoss_10v10",
+    "protoss_20v23",
+    "terran_5v5",
+    "terran_10v10",
+    "terran_20v23",
+    "zerg_5v5",
+    "zerg_10v10",
+    "zerg_20v23",
+];
+
+/// How an algorithm is printed (`sr_marl` → `SR-MARL`); unknown names as they are.
+pub fn display_algo(algo: &str) -> String {
+    match paper::normalise_method(algo).as_str() {
+        "grdc" => "GRDC".into(),
+        "tgcnet" => "TGCNet".into(),
+        "t2mac" => "T2MAC".into(),
+        "masia" => "MASIA".into(),
+        "srmarl" => "SR-MARL".into(),
+        "rode" => "RODE".into(),
+        "mappo" => "MAPPO".into(),
+        _ => algo.to_string(),
+    }
+}
+
+fn rank(order: &[&str], key: &str) -> usize {
+    order.iter().position(|o| *o == key).unwrap_or(order.len())
+}
+
+/// Scan `dirs` and compute the report.
+pub fn build_report(dirs: &[PathBuf], opts: &ReportOptions) -> Report {
+    let mut problems = Vec::new();
+    let found = scan::find_runs(dirs, &mut problems);
+    if found.is_empty() {
+        problems.push(Problem {
+            path: dirs.first().cloned().unwrap_or_default(),
+            message: "no run directories (with run.json) found".into(),
+        });
+    }
+    let mut by_key: BTreeMap<(String, TaskId, u64), RunRecord> = BTreeMap::new();
+    for dir in &found {
+        let Some(run) = scan::load_run(dir, &mut problems) else { continue };
+        let m = &run.manifest;
+        let key =
+            (m.algo.clone(), TaskId { family: m.env_family.clone(), env: m.env.clone() }, m.seed);
+        if let Some(first) = by_key.get(&key) {
+            problems.push(Problem {
+                path: dir.clone(),
+                message: format!(
+                    "duplicate run of {} on {} seed {} (also {}); this one is ignored",
+                    key.0,
+                    key.1.env,
+                    key.2,
+                    first.dir.display()
+                ),
+            });
+            continue;
+        }
+        by_key.insert(key, run);
+    }
+    let runs: Vec<RunRecord> = by_key.into_values().collect();
+    Report::from_runs(runs, problems, opts)
+}
+
+impl Report {
+    /// Compute the report from loaded runs (`problems` found while loading are kept).
+    pub fn from_runs(
+        runs: Vec<RunRecord>,
+        mut problems: Vec<Problem>,
+        opts: &ReportOptions,
+    ) -> Self {
+        let task_of = |r: &RunRecord| TaskId {
+            family: r.manifest.env_family.clone(),
+            env: r.manifest.env.clone(),
+        };
+        let mut tasks: Vec<TaskId> =
+            runs.iter().map(task_of).collect::<BTreeSet<_>>().into_iter().collect();
+        tasks.sort_by_key(|t| {
+            (rank(&TASK_ORDER, &paper::normalise_task(&t.env)), t.family.clone(), t.env.clone())
+        });
+        let mut algos: Vec<String> = runs
+            .iter()
+            .map(|r| r.manifest.algo.clone())
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        algos.sort_by_key(|a| (rank(&ALGO_ORDER, &paper::normalise_method(a)), a.clone()));
+
+        let mut expected_seeds = BTreeMap::new();
+        for t in &tasks {
+            let seeds: Vec<u64> = match &opts.expected_seeds {
+                Some(s) => s.clone(),
+                None => runs
+                    .iter()
+                    .filter(|r| task_of(r) == *t)
+                    .map(|r| r.manifest.seed)
+                    .collect::<BTreeSet<_>>()
+                    .into_iter()
+                    .collect(),
+            };
+            expected_seeds.insert(t.clone(), seeds);
+        }
+
+        let mut cells = BTreeMap::new();
+        for a in &algos {
+            for t in &tasks {
+                let mut seeds = Vec::new();
+                let mut scores = Vec::new();
+                for r in runs.iter().filter(|r| r.manifest.algo == *a && task_of(r) == *t) {
+                    let eval = match opts.score {
+                        ScoreSource::Final => r.final_eval.as_ref(),
+                        ScoreSource::Absolute => r.absolute_eval.as_ref(),
+                    };
+                    let Some(e) = eval else {
+                        if opts.score == ScoreSource::Absolute {
+                            problems.push(Problem {
+                                path: r.dir.join("eval/absolute.json"),
+                                message: "missing (needed for --score absolute)".into(),
+                            });
+                        }
+                        continue;
+                    };
+                    match t.kind().of_eval(e) {
+                        Some(v) if v.is_finite() => {
+                            seeds.push(r.manifest.seed);
+                            scores.push(v);
+                        }
+                        _ => problems.push(Problem {
+                            path: r.dir.join("eval"),
+                            message: format!("evaluation has no finite {}", t.kind().name()),
+                        }),
+                    }
+                }
+                let have: BTreeSet<u64> = seeds.iter().copied().collect();
+                let missing: Vec<u64> =
+                    expected_seeds[t].iter().copied().filter(|s| !have.contains(s)).collect();
+                cells.insert((a.clone(), t.clone()), Cell { seeds, scores, missing });
+            }
+        }
+        problems.sort();
+        problems.dedup();
+        let mut report = Self {
+            tasks,
+            algos,
+            cells,
+            expected_seeds,
+            aggregates: Vec::new(),
+            improvement: Vec::new(),
+            problems,
+            runs,
+            paper: opts.paper.then(PaperTable::load),
+            score: opts.score,
+        };
+        report.compute_aggregates(opts);
+        report
+    }
+
+    /// Per-task normalised scores `[algo][task] → runs`: win rates as they are (already in
+    /// `[0, 1]`); other metrics min–max normalised per task over every run of every
+    /// algorithm in the report, `(x − min) / (max − min)` (0.5 when all are equal).
+    pub fn normalised(&self) -> BTreeMap<String, Vec<Vec<f64>>> {
+        let mut out: BTreeMap<String, Vec<Vec<f64>>> = BTreeMap::new();
+        for t in &self.tasks {
+            let all: Vec<f64> = self
+                .algos
+                .iter()
+                .flat_map(|a| self.cells[&(a.clone(), t.clone())].scores.clone())
+                .collect();
+            let (lo, hi) = all
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+            for a in &self.algos {
+                let s = &self.cells[&(a.clone(), t.clone())].scores;
+                let norm: Vec<f64> = match t.kind() {
+                    MetricKind::WinRate => s.clone(),
+                    MetricKind::MeanStepReward if hi > lo => {
+                        s.iter().map(|v| (v - lo) / (hi - lo)).collect()
+                    }
+                    MetricKind::MeanStepReward => s.iter().map(|_| 0.5).collect(),
+                };
+                out.entry(a.clone()).or_default().push(norm);
+            }
+        }
+        out
+    }
+
+    fn compute_aggregates(&mut self, opts: &ReportOptions) {
+        let norm = self.normalised();
+        for a in &self.algos {
+            let scores = &norm[a];
+            let tasks = scores.iter().filter(|s| !s.is_empty()).count();
+            let runs = scores.iter().map(Vec::len).sum();
+            if runs == 0 {
+                continue;
+            }
+            let og: fn(&[f64]) -> f64 = |x| stats::optimality_gap(x, 1.0);
+            let iv = stats::stratified_bootstrap_all(
+                scores,
+                &[stats::iqm, stats::median, stats::mean, og],
+                opts.bootstrap,
+            );
+            self.aggregates.push(Aggregate {
+                algo: a.clone(),
+                tasks,
+                runs,
+                iqm: iv[0],
+                median: iv[1],
+                mean: iv[2],
+                optimality_gap: iv[3],
+            });
+            if tasks < self.tasks.len() {
+                let lacking: Vec<&str> = self
+                    .tasks
+                    .iter()
+                    .zip(scores)
+                    .filter(|(_, s)| s.is_empty())
+                    .map(|(t, _)| t.env.as_str())
+                    .collect();
+                self.problems.push(Problem {
+                    path: PathBuf::from(a),
+                    message: format!(
+                        "no scores on {}: its aggregates cover {tasks} of {} tasks and are not comparable",
+                        lacking.join(", "),
+                        self.tasks.len()
+                    ),
+                });
+            }
+        }
+        let poi_cfg = Bootstrap { reps: opts.poi_reps, seed: opts.bootstrap.seed };
+        for x in &self.algos {
+            for y in &self.algos {
+                if x == y {
+                    continue;
+                }
+                let iv = stats::probability_of_improvement(&norm[x], &norm[y], poi_cfg);
+                if !iv.point.is_nan() {
+                    self.improvement.push((x.clone(), y.clone(), iv));
+                }
+            }
+        }
+    }
+
+    /// The cell of (`algo`, `task`).
+    pub fn cell(&self, algo: &str, task: &TaskId) -> &Cell {
+        &self.cells[&(algo.to_string(), task.clone())]
+    }
+
+    fn best_per_task(&self) -> BTreeMap<TaskId, String> {
+        let mut best = BTreeMap::new();
+        for t in &self.tasks {
+            let mut top: Option<(f64, &String)> = None;
+            for a in &self.algos {
+                let c = self.cell(a, t);
+                if c.scores.is_empty() {
+                    continue;
+                }
+                let m = stats::mean(&c.scores);
+                if top.is_none_or(|(v, _)| m > v) {
+                    top = Some((m, a));
+                }
+            }
+            if let Some((_, a)) = top {
+                best.insert(t.clone(), a.clone());
+            }
+        }
+        best
+    }
+
+    fn task_header(t: &TaskId) -> String {
+        match t.kind() {
+            MetricKind::WinRate => format!("{} (%)", t.env),
+            MetricKind::MeanStepReward => t.env.clone(),
+        }
+    }
+
+    fn cell_text(&self, a: &str, t: &TaskId) -> (String, bool) {
+        let c = self.cell(a, t);
+        if c.scores.is_empty() {
+            return ("—".into(), false);
+        }
+        let s = c.summary();
+        let k = t.kind().display_scale();
+        let mut text = format!("{:.2} ± {:.2}", s.mean * k, s.std * k);
+        let expected = self.expected_seeds[t].len();
+        if c.scores.len() < expected {
+            text.push_str(&format!(" ({}/{})", c.scores.len(), expected));
+        }
+        (text, !c.missing.is_empty())
+    }
+
+    fn paper_tasks(&self) -> Vec<String> {
+        match &self.paper {
+            None => Vec::new(),
+            Some(_) if !self.tasks.is_empty() => self.tasks.iter().map(|t| t.env.clone()).collect(),
+            Some(p) => p.tasks.clone(),
+        }
+    }
+
+    /// Table 1 as Markdown: methods × tasks, mean ± std over seeds, best in bold.
+    pub fn table_markdown(&self) -> String {
+        let mut s = String::new();
+        let best = self.best_per_task();
+        let task_names: Vec<String> = if self.tasks.is_empty() {
+            self.paper_tasks()
+        } else {
+            self.tasks.iter().map(Self::task_header).collect()
+        };
+        let _ = writeln!(s, "| Method | {} |", task_names.join(" | "));
+        let _ = writeln!(s, "|---|{}", "---|".repeat(task_names.len()));
+        for a in &self.algos {
+            let cells: Vec<String> = self
+                .tasks
+                .iter()
+                .map(|t| {
+                    let (text, _) = self.cell_text(a, t);
+                    if best.get(t) == Some(a) { format!("**{text}**") } else { text }
+                })
+                .collect();
+            let _ = writeln!(s, "| {} | {} |", display_algo(a), cells.join(" | "));
+        }
+        if let Some(p) = &self.paper {
+            let tasks = self.paper_tasks();
+            for (m, _) in &p.rows {
+                let cells: Vec<String> = tasks
+                    .iter()
+                    .map(|t| {
+                        p.value(m, t)
+                            .map_or_else(|| "—".into(), |v| format!("{:.2} ({:.2})", v.mean, v.std))
+                    })
+                    .collect();
+                let _ = writeln!(s, "| {m} (paper) | {} |", cells.join(" | "));
+            }
+        }
+        let _ = writeln!(s);
+        let _ = writeln!(
+            s,
+            "Mean ± standard deviation over seeds of the {} evaluation; particle tasks: mean step reward, \
+             combat tasks: win rate in %. Bold: best of our methods per task. `(n/N)`: only n of the task's N seeds \
+             have a score (see Missing data).",
+            match self.score {
+                ScoreSource::Final => "final (`eval/final.json`)",
+                ScoreSource::Absolute => "absolute-metric (`eval/absolute.json`)",
+            }
+        );
+        if let Some(p) = &self.paper {
+            let _ = writeln!(
+                s,
+                "Rows marked (paper) are the published values of {}: mean (std) over {} seeds, not our runs.",
+                p.source, p.seeds
+            );
+        }
+        s
+    }
+
+    /// Table 1 as CSV, one line per (method, task): `method,task,family,metric,n,expected,
+    /// mean,std,ci95,missing_seeds,source` (win rates in %; `source` is `ours` or `paper`).
+    pub fn table_csv(&self) -> String {
+        let mut s = String::from(
+            "method,task,family,metric,n,expected,mean,std,ci95,missing_seeds,source\n",
+        );
+        for a in &self.algos {
+            for t in &self.tasks {
+                let c = self.cell(a, t);
+                let sm = c.summary();
+                let k = t.kind().display_scale();
+                let f = |v: f64| if v.is_finite() { format!("{}", v * k) } else { String::new() };
+                let missing: Vec<String> = c.missing.iter().map(u64::to_string).collect();
+                let _ = writeln!(
+                    s,
+                    "{},{},{},{},{},{},{},{},{},{},ours",
+                    a,
+                    t.env,
+                    t.family,
+                    t.kind().name(),
+                    c.scores.len(),
+                    self.expected_seeds[t].len(),
+                    f(sm.mean),
+                    f(sm.std),
+                    f(sm.ci95),
+                    missing.join(" ")
+                );
+            }
+        }
+        if let Some(p) = &self.paper {
+            for (m, _) in &p.rows {
+                for t in self.paper_tasks() {
+                    if let Some(v) = p.value(m, &t) {
+                        let kind = MetricKind::of("", &t);
+                        let _ = writeln!(
+                            s,
+                            "{m},{t},,{},{},,{},{},,,paper",
+                            kind.name(),
+                            p.seeds,
+                            v.mean,
+                            v.std
+                        );
+                    }
+                }
+            }
+        }
+        s
+    }
+
+    /// Table 1 as a LaTeX `tabular` (booktabs), best in bold.
+    pub fn table_latex(&self) -> String {
+        let best = self.best_per_task();
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "\\begin{{tabular}}{{l{}}}",
+            "r".repeat(self.tasks.len().max(self.paper_tasks().len()))
+        );
+        s.push_str("\\toprule\n");
+        let heads: Vec<String> = if self.tasks.is_empty() {
+            self.paper_tasks().iter().map(|t| latex_escape(t)).collect()
+        } else {
+            self.tasks.iter().map(|t| latex_escape(&Self::task_header(t))).collect()
+        };
+        let _ = writeln!(s, "Method & {} \\\\", heads.join(" & "));
+        s.push_str("\\midrule\n");
+        for a in &self.algos {
+            let cells: Vec<String> = self
+                .tasks
+                .iter()
+                .map(|t| {
+                    let (text, _) = self.cell_text(a, t);
+                    let text = latex_escape(&text).replace('±', "$\\pm$").replace('—', "--");
+                    if best.get(t) == Some(a) { format!("\\textbf{{{text}}}") } else { text }
+                })
+                .collect();
+            let _ = writeln!(s, "{} & {} \\\\", latex_escape(&display_algo(a)), cells.join(" & "));
+        }
+        if let Some(p) = &self.paper {
+            s.push_str("\\midrule\n");
+            for (m, _) in &p.rows {
+                let cells: Vec<String> = self
+                    .paper_tasks()
+                    .iter()
+                    .map(|t| {
+                        p.value(m, t).map_or_else(
+                            || "--".into(),
+                            |v| format!("{:.2} ({:.2})", v.mean, v.std),
+                        )
+                    })
+                    .collect();
+                let _ = writeln!(s, "{} (paper) & {} \\\\", latex_escape(m), cells.join(" & "));
+            }
+        }
+        s.push_str("\\bottomrule\n\\end{tabular}\n");
+        s
+    }
+
+    /// Aggregates as Markdown.
+    pub fn aggregates_markdown(&self) -> String {
+        let mut s = String::new();
+        let f = |iv: &Interval| format!("{:.3} [{:.3}, {:.3}]", iv.point, iv.lo, iv.hi);
+        s.push_str("| Method | tasks | runs | IQM | median | mean | optimality gap |\n|---|---|---|---|---|---|---|\n");
+        for g in &self.aggregates {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} |",
+                display_algo(&g.algo),
+                g.tasks,
+                g.runs,
+                f(&g.iqm),
+                f(&g.median),
+                f(&g.mean),
+                f(&g.optimality_gap)
+            );
+        }
+        s.push_str(
+            "\nScores normalised per task (win rates as they are, in [0, 1]; mean step rewards min–max over all \
+             runs of all methods in this report). Point estimate [95% stratified-bootstrap CI].\n",
+        );
+        if !self.improvement.is_empty() {
+            s.push_str("\nProbability of improvement P(X > Y) [95% CI]:\n\n| X | Y | P(X > Y) |\n|---|---|---|\n");
+            for (x, y, iv) in &self.improvement {
+                let _ = writeln!(s, "| {} | {} | {} |", display_algo(x), display_algo(y), f(iv));
+            }
+        }
+        s
+    }
+
+    /// Aggregates as CSV: `method,statistic,point,lo,hi,tasks,runs`.
+    pub fn aggregates_csv(&self) -> String {
+        let mut s = String::from("method,statistic,point,lo,hi,tasks,runs\n");
+        for g in &self.aggregates {
+            for (name, iv) in [
+                ("iqm", g.iqm),
+                ("median", g.median),
+                ("mean", g.mean),
+                ("optimality_gap", g.optimality_gap),
+            ] {
+                let _ = writeln!(
+                    s,
+                    "{},{name},{},{},{},{},{}",
+                    g.algo, iv.point, iv.lo, iv.hi, g.tasks, g.runs
+                );
+            }
+        }
+        for (x, y, iv) in &self.improvement {
+            let _ = writeln!(s, "{x},p_improvement_over_{y},{},{},{},,", iv.point, iv.lo, iv.hi);
+        }
+        s
+    }
+
+    /// Missing data as Markdown (or a line saying nothing is missing).
+    pub fn problems_markdown(&self) -> String {
+        let mut s = String::new();
+        let mut any = false;
+        for a in &self.algos {
+            for t in &self.tasks {
+                let c = self.cell(a, t);
+                if !c.missing.is_empty() {
+                    any = true;
+                    let seeds: Vec<String> = c.missing.iter().map(u64::to_string).collect();
+                    let _ = writeln!(
+                        s,
+                        "- {} on {}: no score for seed(s) {} ({} of {} seeds present)",
+                        display_algo(a),
+                        t.env,
+                        seeds.join(", "),
+                        c.scores.len(),
+                        self.expected_seeds[t].len()
+                    );
+                }
+            }
+        }
+        for p in &self.problems {
+            any = true;
+            let _ = writeln!(s, "- {}: {}", p.path.display(), p.message);
+        }
+        if !any {
+            s.push_str("Nothing missing: every cell has every seed and every run completed.\n");
+        }
+        s
+    }
+
+    /// Learning curves of `task`: per algorithm, mean and 95% Student-t CI over seeds of the
+    /// task's `eval/*` metric, at the env steps every contributing seed evaluated.
+    pub fn curves(&self, task: &TaskId) -> Vec<Curve> {
+        let key = task.kind().eval_key();
+        let k = task.kind().display_scale();
+        let mut out = Vec::new();
+        for a in &self.algos {
+            let per_seed: Vec<BTreeMap<u64, f64>> = self
+                .runs
+                .iter()
+                .filter(|r| {
+                    r.manifest.algo == *a
+                        && r.manifest.env == task.env
+                        && r.manifest.env_family == task.family
+                })
+                .map(|r| {
+                    r.rows
+                        .iter()
+                        .filter_map(|row| {
+                            row.get(key).filter(|v| v.is_finite()).map(|v| (row.env_step, v * k))
+                        })
+                        .collect::<BTreeMap<_, _>>()
+                })
+                .filter(|m| !m.is_empty())
+                .collect();
+            if per_seed.is_empty() {
+                continue;
+            }
+            let common: Vec<u64> = per_seed[0]
+                .keys()
+                .copied()
+                .filter(|s| per_seed.iter().all(|m| m.contains_key(s)))
+                .collect();
+            let mut c = Curve {
+                algo: a.clone(),
+                steps: vec![],
+                mean: vec![],
+                lo: vec![],
+                hi: vec![],
+                seeds: per_seed.len(),
+            };
+            for s in common {
+                let v: Vec<f64> = per_seed.iter().map(|m| m[&s]).collect();
+                let (m, h) = (stats::mean(&v), stats::ci95_half_width(&v));
+                c.steps.push(s);
+                c.mean.push(m);
+                c.lo.push(m - h);
+                c.hi.push(m + h);
+            }
+            out.push(c);
+        }
+        out
+    }
+
+    /// The whole report as one Markdown document.
+    pub fn to_markdown(&self) -> String {
+        let mut s = String::from("# grdc report\n\n## Table 1\n\n");
+        s.push_str(&self.table_markdown());
+        s.push_str("\n## Aggregate scores\n\n");
+        if self.aggregates.is_empty() {
+            s.push_str("No scores to aggregate.\n");
+        } else {
+            s.push_str(&self.aggregates_markdown());
+        }
+        s.push_str("\n## Missing data\n\n");
+        s.push_str(&self.problems_markdown());
+        s
+    }
+
+    /// Write every output into `out`: `report.md`, `table.md`, `table.csv`, `table.tex`,
+    /// `aggregates.csv`, `marl_eval.json` and, if `plots`, `curves/<task>.svg|png`.
+    /// Returns the files written.
+    pub fn write_all(&self, out: &Path, plots: bool) -> Result<Vec<PathBuf>, ReportError> {
+        std::fs::create_dir_all(out)
+            .map_err(|source| ReportError::Io { path: out.to_path_buf(), source })?;
+        let mut written = Vec::new();
+        let mut put = |name: &str, text: String| -> Result<(), ReportError> {
+            let p = out.join(name);
+            atomic_write(&p, text.as_bytes())?;
+            written.push(p);
+            Ok(())
+        };
+        put("report.md", self.to_markdown())?;
+        put("table.md", self.table_markdown())?;
+        put("table.csv", self.table_csv())?;
+        put("table.tex", self.table_latex())?;
+        put("aggregates.csv", self.aggregates_csv())?;
+        let json =
+            serde_json::to_string_pretty(&marl_eval::export(self)).unwrap_or_else(|_| "{}".into());
+        put("marl_eval.json", json + "\n")?;
+        if plots {
+            let dir = out.join("curves");
+            std::fs::create_dir_all(&dir)
+                .map_err(|source| ReportError::Io { path: dir.clone(), source })?;
+            for t in &self.tasks {
+                let curves = self.curves(t);
+                if curves.is_empty() {
+                    continue;
+                }
+                let stem = t.env.replace('/', "-");
+                let title = format!("{} ({})", t.env, t.family);
+                let svg = dir.join(format!("{stem}.svg"));
+                plot::write_svg(&svg, &title, t.kind().label(), &curves)?;
+                written.push(svg);
+                let png = dir.join(format!("{stem}.png"));
+                plot::write_png(&png, &title, t.kind().label(), &curves)?;
+                written.push(png);
+            }
+        }
+        Ok(written)
+    }
+}
+
+/// Escape LaTeX special characters.
+pub fn latex_escape(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '_' | '%' | '&' | '#' | '$' | '{' | '}' => {
+                out.push('\\');
+                out.push(c);
+            }
+            _ => out.push(c),
+        }
+    }
+    out
+}

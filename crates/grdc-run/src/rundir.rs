@@ -1,0 +1,428 @@
+//! The run directory: `runs/<experiment>/<seed>/`.
+//!
+//! ```text
+//! runs/<experiment>/<seed>/
+//!   run.json                      manifest: status, algo, env, seed, budget, times, version
+//!   config.toml                   the resolved configuration
+//!   metrics.jsonl  metrics.csv    scalar rows (see `metrics`)
+//!   events.out.tfevents.<unix>.<host>   TensorBoard scalars (one file per start/resume)
+//!   checkpoints/<env_step>/       complete checkpoints, published atomically
+//!   checkpoints/best.json         the best checkpoint so far
+//!   eval/final.json               final greedy evaluation      (see `evalfile`)
+//!   eval/absolute.json            best checkpoint on 10× episodes
+//!   replays/                      episode replays
+//! ```
+//!
+//! Every whole-file write goes through [`crate::atomic::atomic_write`]. Creating a run
+//! where a `run.json` already exists is refused unless the caller resumes.
+
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+
+use crate::atomic::{AtomicError, CheckpointStore, atomic_write};
+use crate::metrics::LoggerPaths;
+
+/// Manifest file name.
+pub const RUN_JSON: &str = "run.json";
+/// Resolved configuration file name.
+pub const CONFIG_TOML: &str = "config.toml";
+/// Checkpoints directory name.
+pub const CHECKPOINTS_DIR: &str = "checkpoints";
+/// Evaluation results directory name.
+pub const EVAL_DIR: &str = "eval";
+/// Replays directory name.
+pub const REPLAYS_DIR: &str = "replays";
+/// The schema tag of `run.json`.
+pub const RUN_SCHEMA: &str = "grdc.run.v1";
+
+/// Errors of run-directory handling.
+#[derive(Debug, thiserror::Error)]
+pub enum RunDirError {
+    /// The run exists and the caller did not ask to resume.
+    #[error(
+        "run directory {path} already exists (resume it with --resume, or choose another --out)"
+    )]
+    AlreadyExists {
+        /// The run directory.
+        path: PathBuf,
+    },
+    /// Resume was asked for a run that does not exist.
+    #[error("no run to resume at {path} (missing run.json)")]
+    NotFound {
+        /// The run directory.
+        path: PathBuf,
+    },
+    /// The manifest is not valid.
+    #[error("{path}: invalid run.json: {message}")]
+    BadManifest {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// I/O failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An atomic write failed.
+    #[error(transparent)]
+    Atomic(#[from] AtomicError),
+}
+
+/// State of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RunStatus {
+    /// Started and not finished (or killed without a chance to say so).
+    Running,
+    /// Reached its budget and wrote its final evaluation.
+    Completed,
+    /// Stopped by an error (see `error`).
+    Failed,
+}
+
+/// `run.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunManifest {
+    /// Always [`RUN_SCHEMA`].
+    pub schema: String,
+    /// Status.
+    pub status: RunStatus,
+    /// Experiment name (the directory above the seed).
+    pub experiment: String,
+    /// Algorithm name (`grdc`, `mappo`, …).
+    pub algo: String,
+    /// Registered env name (`cn`, `pp`, `protoss_5_vs_5`, …).
+    pub env: String,
+    /// Env family (`mpe`, `smac`), as registered.
+    pub env_family: String,
+    /// Master seed.
+    pub seed: u64,
+    /// Training budget in env steps.
+    pub total_steps: u64,
+    /// Env steps reached (updated at each checkpoint and at the end).
+    #[serde(default)]
+    pub env_step: u64,
+    /// Start time (RFC 3339, UTC) of the first start.
+    pub started: String,
+    /// End time (RFC 3339, UTC) when completed or failed.
+    #[serde(default)]
+    pub finished: Option<String>,
+    /// Times the run was resumed.
+    #[serde(default)]
+    pub resumes: u32,
+    /// `grdc` version that wrote the run.
+    pub grdc_version: String,
+    /// Host name.
+    #[serde(default)]
+    pub host: String,
+    /// The command line that started the run.
+    #[serde(default)]
+    pub command: Vec<String>,
+    /// The error message of a failed run.
+    #[serde(default)]
+    pub error: Option<String>,
+}
+
+impl RunManifest {
+    /// A manifest for a new run, status `running`, started now.
+    pub fn new(
+        experiment: &str,
+        algo: &str,
+        env: &str,
+        env_family: &str,
+        seed: u64,
+        total_steps: u64,
+    ) -> Self {
+        Self {
+            schema: RUN_SCHEMA.into(),
+            status: RunStatus::Running,
+            experiment: experiment.into(),
+            algo: algo.into(),
+            env: env.into(),
+            env_family: env_family.into(),
+            seed,
+            total_steps,
+            env_step: 0,
+            started: now_rfc3339(),
+            finished: None,
+            resumes: 0,
+            grdc_version: env!("CARGO_PKG_VERSION").into(),
+            host: hostname(),
+            command: std::env::args().collect(),
+            error: None,
+        }
+    }
+
+    /// Read a manifest file.
+    pub fn read(path: &Path) -> Result<Self, RunDirError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| RunDirError::Io { path: path.to_path_buf(), source })?;
+        serde_json::from_str(&text).map_err(|e| RunDirError::BadManifest {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+    }
+}
+
+/// How to open a run directory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OpenMode {
+    /// Create a new run; an existing `run.json` is an error.
+    New,
+    /// Resume an existing run; a missing `run.json` is an error.
+    Resume,
+    /// Resume if `run.json` exists, else create (what sweep jobs use).
+    ResumeIfExists,
+}
+
+/// An open run directory.
+#[derive(Debug)]
+pub struct RunDir {
+    root: PathBuf,
+    manifest: RunManifest,
+    resumed: bool,
+    /// Unix time the directory was opened (names the new event file).
+    opened_at: f64,
+}
+
+/// `<root>/<experiment>/<seed>`.
+pub fn run_path(root: &Path, experiment: &str, seed: u64) -> PathBuf {
+    root.join(experiment).join(seed.to_string())
+}
+
+impl RunDir {
+    /// Open `dir` in `mode`. For a new run, `manifest` is written; for a resumed run the
+    /// stored manifest is kept (its `resumes` count incremented, status back to `running`)
+    /// and `manifest` only checked for the same algo, env and seed.
+    pub fn open(dir: &Path, manifest: RunManifest, mode: OpenMode) -> Result<Self, RunDirError> {
+        let manifest_path = dir.join(RUN_JSON);
+        let exists = manifest_path.exists();
+        let resume = match (mode, exists) {
+            (OpenMode::New, true) => {
+                return Err(RunDirError::AlreadyExists { path: dir.to_path_buf() });
+            }
+            (OpenMode::Resume, false) => {
+                return Err(RunDirError::NotFound { path: dir.to_path_buf() });
+            }
+            (OpenMode::New, false) | (OpenMode::ResumeIfExists, false) => false,
+            (_, true) => true,
+        };
+        let manifest = if resume {
+            let mut stored = RunManifest::read(&manifest_path)?;
+            for (what, a, b) in [
+                ("algo", &stored.algo, &manifest.algo),
+                ("env", &stored.env, &manifest.env),
+                ("seed", &stored.seed.to_string(), &manifest.seed.to_string()),
+            ] {
+                if a != b {
+                    return Err(RunDirError::BadManifest {
+                        path: manifest_path.clone(),
+                        message: format!("resuming with {what} `{b}` but the run has `{a}`"),
+                    });
+                }
+            }
+            stored.resumes += 1;
+            stored.status = RunStatus::Running;
+            stored.finished = None;
+            stored.error = None;
+            stored
+        } else {
+            manifest
+        };
+        for sub in [CHECKPOINTS_DIR, EVAL_DIR, REPLAYS_DIR] {
+            let p = dir.join(sub);
+            std::fs::create_dir_all(&p)
+                .map_err(|source| RunDirError::Io { path: p.clone(), source })?;
+        }
+        let rd = Self { root: dir.to_path_buf(), manifest, resumed: resume, opened_at: unix_now() };
+        rd.write_manifest()?;
+        Ok(rd)
+    }
+
+    /// Open an existing run read-only (e.g. for `grdc eval`); nothing is written.
+    pub fn load(dir: &Path) -> Result<Self, RunDirError> {
+        let path = dir.join(RUN_JSON);
+        if !path.exists() {
+            return Err(RunDirError::NotFound { path: dir.to_path_buf() });
+        }
+        Ok(Self {
+            root: dir.to_path_buf(),
+            manifest: RunManifest::read(&path)?,
+            resumed: false,
+            opened_at: unix_now(),
+        })
+    }
+
+    /// The directory.
+    pub fn path(&self) -> &Path {
+        &self.root
+    }
+
+    /// Whether this open resumed an existing run.
+    pub fn resumed(&self) -> bool {
+        self.resumed
+    }
+
+    /// The manifest.
+    pub fn manifest(&self) -> &RunManifest {
+        &self.manifest
+    }
+
+    /// `config.toml`.
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join(CONFIG_TOML)
+    }
+
+    /// `eval/`.
+    pub fn eval_dir(&self) -> PathBuf {
+        self.root.join(EVAL_DIR)
+    }
+
+    /// `replays/`.
+    pub fn replays_dir(&self) -> PathBuf {
+        self.root.join(REPLAYS_DIR)
+    }
+
+    /// The checkpoint store `checkpoints/`.
+    pub fn checkpoints(&self) -> Result<CheckpointStore, RunDirError> {
+        Ok(CheckpointStore::open(self.root.join(CHECKPOINTS_DIR))?)
+    }
+
+    /// Paths for [`crate::metrics::MetricsLogger`], with a new event file
+    /// `events.out.tfevents.<unix seconds>.<host>` named after the time this was opened.
+    pub fn logger_paths(&self) -> LoggerPaths {
+        let name =
+            format!("events.out.tfevents.{}.{}", self.opened_at as u64, sanitize(&hostname()));
+        LoggerPaths { dir: self.root.clone(), tfevents: Some(self.root.join(name)) }
+    }
+
+    /// Unix time (seconds) at which the directory was opened.
+    pub fn opened_at(&self) -> f64 {
+        self.opened_at
+    }
+
+    /// Write the resolved configuration (atomically).
+    pub fn write_config(&self, toml_text: &str) -> Result<(), RunDirError> {
+        Ok(atomic_write(&self.config_path(), toml_text.as_bytes())?)
+    }
+
+    /// Record progress (`env_step`) in the manifest.
+    pub fn set_env_step(&mut self, env_step: u64) -> Result<(), RunDirError> {
+        self.manifest.env_step = env_step;
+        self.write_manifest()
+    }
+
+    /// Mark the run completed at `env_step`.
+    pub fn mark_completed(&mut self, env_step: u64) -> Result<(), RunDirError> {
+        self.manifest.env_step = env_step;
+        self.manifest.status = RunStatus::Completed;
+        self.manifest.finished = Some(now_rfc3339());
+        self.write_manifest()
+    }
+
+    /// Mark the run failed with `error`.
+    pub fn mark_failed(&mut self, error: &str) -> Result<(), RunDirError> {
+        self.manifest.status = RunStatus::Failed;
+        self.manifest.finished = Some(now_rfc3339());
+        self.manifest.error = Some(error.to_string());
+        self.write_manifest()
+    }
+
+    fn write_manifest(&self) -> Result<(), RunDirError> {
+        let text = serde_json::to_string_pretty(&self.manifest).map_err(|e| {
+            RunDirError::BadManifest { path: self.root.join(RUN_JSON), message: e.to_string() }
+        })?;
+        Ok(atomic_write(&self.root.join(RUN_JSON), format!("{text}\n").as_bytes())?)
+    }
+}
+
+/// Seconds since the Unix epoch.
+pub fn unix_now() -> f64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+}
+
+/// The current time as RFC 3339 UTC (`2026-12-14T00:23:55Z`).
+pub fn now_rfc3339() -> String {
+    rfc3339(SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0))
+}
+
+/// Unix seconds as RFC 3339 UTC (civil-from-days, proleptic Gregorian).
+pub fn rfc3339(unix_secs: u64) -> String {
+    let days = (unix_secs / 86_400) as i64;
+    let secs = unix_secs % 86_400;
+    // Howard Hinnant's civil_from_days.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z", secs / 3600, secs / 60 % 60, secs % 60)
+}
+
+/// The host name (`/proc/sys/kernel/hostname`, `/etc/hostname`, `$HOSTNAME`, else
+/// `localhost`).
+pub fn hostname() -> String {
+    for p in ["/proc/sys/kernel/hostname", "/etc/hostname"] {
+        if let Ok(s) = std::fs::read_to_string(p) {
+            let s = s.trim();
+            if !s.is_empty() {
+                return s.to_string();
+            }
+        }
+    }
+    std::env::var("HOSTNAME").ok().filter(|s| !s.is_empty()).unwrap_or_else(|| "localhost".into())
+}
+
+fn sanitize(s: &str) -> String {
+    s.chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '.' { c } else { '_' })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rfc3339_known_dates() {
+        assert_eq!(rfc3339(0), "1970-01-01T00:00:00Z");
+        assert_eq!(rfc3339(951_782_400), "2000-02-29T00:00:00Z");
+        assert_eq!(rfc3339(1_797_207_835), "2026-12-14T00:23:55Z");
+    }
+
+    #[test]
+    fn refuses_to_overwrite_and_resumes() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = run_path(tmp.path(), "grdc_pp", 3);
+        let m = RunManifest::new("grdc_pp", "grdc", "pp", "mpe", 3, 1000);
+        assert!(matches!(
+            RunDir::open(&dir, m.clone(), OpenMode::Resume),
+            Err(RunDirError::NotFound { .. })
+        ));
+        let mut rd = RunDir::open(&dir, m.clone(), OpenMode::New).unwrap();
+        rd.mark_completed(1000).unwrap();
+        let err = RunDir::open(&dir, m.clone(), OpenMode::New).unwrap_err();
+        assert!(err.to_string().contains(&dir.display().to_string()));
+        let rd = RunDir::open(&dir, m.clone(), OpenMode::ResumeIfExists).unwrap();
+        assert!(rd.resumed());
+        assert_eq!(rd.manifest().resumes, 1);
+        assert_eq!(rd.manifest().status, RunStatus::Running);
+        let mut other = m;
+        other.seed = 4;
+        assert!(RunDir::open(&dir, other, OpenMode::Resume).is_err());
+        assert_eq!(RunDir::load(&dir).unwrap().manifest().env, "pp");
+    }
+}

@@ -1,0 +1,388 @@
+//! Statistics for evaluation and reporting.
+//!
+//! Per-cell summaries use the sample mean, the sample standard deviation (1) and a Student-t
+//! 95% confidence interval (2). Aggregates across tasks follow Agarwal et al. (2021,
+//! "Deep RL at the edge of the statistical precipice") as used by marl-eval: the
+//! interquartile mean (3), median, mean and optimality gap (4), with percentile confidence
+//! intervals from a stratified bootstrap (5), and the probability of improvement (6).
+//!
+//! ```text
+//! s = sqrt( Σ (x_i − x̄)² / (n − 1) )                                     (1)
+//! CI95 = x̄ ± t_{0.975, n−1} · s / sqrt(n)                                  (2)
+//! IQM = mean of the sorted scores x_(k+1..n−k),  k = floor(n / 4)          (3)
+//! OG  = mean of max(γ − x_i, 0),  γ = 1 on normalised scores               (4)
+//! bootstrap: for every task resample its runs with replacement (keeping each task's run
+//!            count), recompute the aggregate over all resampled scores; the CI is the
+//!            2.5th and 97.5th percentile (linear interpolation) of R replicates     (5)
+//! P(X > Y) = 1/T Σ_t 1/(n_t m_t) Σ_i Σ_j [x_ti > y_tj] + ½ [x_ti = y_tj]     (6)
+//! ```
+//!
+//! The bootstrap is seeded (ChaCha8) and therefore deterministic.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Arithmetic mean (NaN for no values).
+pub fn mean(x: &[f64]) -> f64 {
+    if x.is_empty() { f64::NAN } else { x.iter().sum::<f64>() / x.len() as f64 }
+}
+
+/// Sample standard deviation, equation (1); 0 for a single value, NaN for none.
+pub fn std(x: &[f64]) -> f64 {
+    match x.len() {
+        0 => f64::NAN,
+        1 => 0.0,
+        n => {
+            let m = mean(x);
+            (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (n - 1) as f64).sqrt()
+        }
+    }
+}
+
+/// Two-sided 97.5% quantile of Student's t with `df` degrees of freedom.
+///
+/// Exact (to 9 digits) for `df ≤ 30` from a table; above, the Cornish–Fisher expansion in
+/// `1/df` around the normal quantile (error < 1e-6).
+pub fn t975(df: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.706_204_736,
+        4.302_652_730,
+        3.182_446_305,
+        2.776_445_105,
+        2.570_581_836,
+        2.446_911_851,
+        2.364_624_252,
+        2.306_004_135,
+        2.262_157_163,
+        2.228_138_852,
+        2.200_985_160,
+        2.178_812_830,
+        2.160_368_656,
+        2.144_786_688,
+        2.131_449_546,
+        2.119_905_299,
+        2.109_815_578,
+        2.100_922_040,
+        2.093_024_054,
+        2.085_963_447,
+        2.079_613_845,
+        2.073_873_068,
+        2.068_657_610,
+        2.063_898_562,
+        2.059_538_553,
+        2.055_529_439,
+        2.051_830_516,
+        2.048_407_142,
+        2.045_229_642,
+        2.042_272_456,
+    ];
+    if df == 0 {
+        return f64::NAN;
+    }
+    if df <= 30 {
+        return TABLE[df - 1];
+    }
+    let z: f64 = 1.959_963_984_540;
+    let n = df as f64;
+    let (z3, z5, z7) = (z.powi(3), z.powi(5), z.powi(7));
+    z + (z3 + z) / (4.0 * n)
+        + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * n * n)
+        + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * n * n * n)
+}
+
+/// Half-width of the 95% Student-t CI of the mean, equation (2); 0 for one value.
+pub fn ci95_half_width(x: &[f64]) -> f64 {
+    match x.len() {
+        0 => f64::NAN,
+        1 => 0.0,
+        n => t975(n - 1) * std(x) / (n as f64).sqrt(),
+    }
+}
+
+/// Mean, standard deviation and 95% CI half-width of a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Number of values.
+    pub n: usize,
+    /// Mean.
+    pub mean: f64,
+    /// Sample standard deviation.
+    pub std: f64,
+    /// Half-width of the 95% Student-t CI.
+    pub ci95: f64,
+}
+
+impl Summary {
+    /// Summarise `x`.
+    pub fn of(x: &[f64]) -> Self {
+        Self { n: x.len(), mean: mean(x), std: std(x), ci95: ci95_half_width(x) }
+    }
+}
+
+/// Quantile `q ∈ [0, 1]` of **sorted** data with linear interpolation (NumPy's default).
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+fn sorted(x: &[f64]) -> Vec<f64> {
+    let mut v = x.to_vec();
+    if !v.is_sorted_by(|a, b| a.total_cmp(b).is_le()) {
+        v.sort_by(f64::total_cmp);
+    }
+    v
+}
+
+/// Median.
+pub fn median(x: &[f64]) -> f64 {
+    quantile_sorted(&sorted(x), 0.5)
+}
+
+/// Interquartile mean, equation (3) (as `scipy.stats.trim_mean(x, 0.25)`).
+pub fn iqm(x: &[f64]) -> f64 {
+    let s = sorted(x);
+    let k = s.len() / 4;
+    mean(&s[k..s.len() - k])
+}
+
+/// Optimality gap with target `gamma`, equation (4).
+pub fn optimality_gap(x: &[f64], gamma: f64) -> f64 {
+    mean(&x.iter().map(|v| (gamma - v).max(0.0)).collect::<Vec<_>>())
+}
+
+/// A point estimate with a confidence interval.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Interval {
+    /// Estimate on the original data.
+    pub point: f64,
+    /// Lower bound.
+    pub lo: f64,
+    /// Upper bound.
+    pub hi: f64,
+}
+
+/// Settings of the stratified bootstrap.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Bootstrap {
+    /// Number of replicates `R`.
+    pub reps: usize,
+    /// RNG seed.
+    pub seed: u64,
+}
+
+impl Default for Bootstrap {
+    /// marl-eval's 50,000 replicates, seed 0.
+    fn default() -> Self {
+        Self { reps: 50_000, seed: 0 }
+    }
+}
+
+fn resample_into(rng: &mut ChaCha8Rng, tasks: &[Vec<f64>], out: &mut Vec<f64>) {
+    out.clear();
+    for runs in tasks {
+        for _ in 0..runs.len() {
+            out.push(runs[rng.random_range(0..runs.len())]);
+        }
+    }
+}
+
+fn percentile_interval(point: f64, mut reps: Vec<f64>) -> Interval {
+    reps.retain(|v| !v.is_nan());
+    reps.sort_by(f64::total_cmp);
+    Interval { point, lo: quantile_sorted(&reps, 0.025), hi: quantile_sorted(&reps, 0.975) }
+}
+
+/// Stratified-bootstrap 95% CI of `aggregate` over `scores[task][run]`, equation (5).
+/// Tasks without runs are ignored.
+pub fn stratified_bootstrap(
+    scores: &[Vec<f64>],
+    aggregate: fn(&[f64]) -> f64,
+    cfg: Bootstrap,
+) -> Interval {
+    stratified_bootstrap_all(scores, &[aggregate], cfg)[0]
+}
+
+/// Stratified-bootstrap 95% CIs of several aggregates at once: every replicate resample is
+/// shared by all of them (as rliable does), so the cost is one resampling per replicate.
+/// The result of `aggregates[i]` is element `i`; the intervals of a given aggregate do not
+/// depend on which others are computed alongside it.
+pub fn stratified_bootstrap_all(
+    scores: &[Vec<f64>],
+    aggregates: &[fn(&[f64]) -> f64],
+    cfg: Bootstrap,
+) -> Vec<Interval> {
+    let tasks: Vec<Vec<f64>> = scores.iter().filter(|t| !t.is_empty()).cloned().collect();
+    let all: Vec<f64> = tasks.iter().flatten().copied().collect();
+    let points: Vec<f64> = aggregates.iter().map(|f| f(&all)).collect();
+    if all.is_empty() {
+        return points
+            .into_iter()
+            .map(|point| Interval { point, lo: f64::NAN, hi: f64::NAN })
+            .collect();
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut buf = Vec::with_capacity(all.len());
+    let mut reps: Vec<Vec<f64>> = aggregates.iter().map(|_| Vec::with_capacity(cfg.reps)).collect();
+    for _ in 0..cfg.reps {
+        resample_into(&mut rng, &tasks, &mut buf);
+        // Sorting once lets order statistics (IQM, median) skip their own sort cheaply.
+        buf.sort_unstable_by(f64::total_cmp);
+        for (f, r) in aggregates.iter().zip(&mut reps) {
+            r.push(f(&buf));
+        }
+    }
+    points.into_iter().zip(reps).map(|(p, r)| percentile_interval(p, r)).collect()
+}
+
+/// `P(X > Y)` for one task with ties counted half (the Mann–Whitney U statistic / (n m)).
+pub fn prob_greater(x: &[f64], y: &[f64]) -> f64 {
+    if x.is_empty() || y.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = 0.0;
+    for a in x {
+        for b in y {
+            s += if a > b {
+                1.0
+            } else if a == b {
+                0.5
+            } else {
+                0.0
+            };
+        }
+    }
+    s / (x.len() * y.len()) as f64
+}
+
+/// Probability of improvement of X over Y averaged over tasks, equation (6), with a
+/// stratified-bootstrap CI (each task's runs of X and of Y resampled independently).
+/// `x[t]` and `y[t]` are the runs of task `t`; tasks where either is empty are skipped.
+pub fn probability_of_improvement(x: &[Vec<f64>], y: &[Vec<f64>], cfg: Bootstrap) -> Interval {
+    let pairs: Vec<(&Vec<f64>, &Vec<f64>)> =
+        x.iter().zip(y).filter(|(a, b)| !a.is_empty() && !b.is_empty()).collect();
+    let estimate = |pairs: &[(&Vec<f64>, &Vec<f64>)]| {
+        mean(&pairs.iter().map(|(a, b)| prob_greater(a, b)).collect::<Vec<_>>())
+    };
+    let point = estimate(&pairs);
+    if pairs.is_empty() {
+        return Interval { point, lo: f64::NAN, hi: f64::NAN };
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let (mut ra, mut rb) = (Vec::new(), Vec::new());
+    let reps = (0..cfg.reps)
+        .map(|_| {
+            let mut acc = 0.0;
+            for (a, b) in &pairs {
+                ra.clear();
+                ra.extend((0..a.len()).map(|_| a[rng.random_range(0..a.len())]));
+                rb.clear();
+                rb.extend((0..b.len()).map(|_| b[rng.random_range(0..b.len())]));
+                acc += prob_greater(&ra, &rb);
+            }
+            acc / pairs.len() as f64
+        })
+        .collect();
+    percentile_interval(point, reps)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f64, b: f64, tol: f64) {
+        assert!((a - b).abs() <= tol, "{a} vs {b}");
+    }
+
+    #[test]
+    fn mean_std_ci_by_hand() {
+        let x = [1.0, 2.0, 3.0, 4.0];
+        close(mean(&x), 2.5, 1e-15);
+        // Σ(x−2.5)² = 5, /3 → 1.6667, sqrt = 1.2909944487
+        close(std(&x), 1.290_994_448_7, 1e-10);
+        // 3.182446305 · 1.2909944487 / 2 = 2.0542603
+        close(ci95_half_width(&x), 3.182_446_305 * 1.290_994_448_7 / 2.0, 1e-9);
+        close(ci95_half_width(&x), 2.054_260_3, 1e-6);
+        assert_eq!(ci95_half_width(&[5.0]), 0.0);
+        assert!(mean(&[]).is_nan());
+    }
+
+    #[test]
+    fn t_quantiles() {
+        close(t975(1), 12.706_204_736, 1e-9);
+        close(t975(30), 2.042_272_456, 1e-9);
+        // Reference values: t_{0.975}(40) = 2.021075, (60) = 2.000298, (120) = 1.979930.
+        close(t975(40), 2.021_075_390, 2e-6);
+        close(t975(60), 2.000_297_822, 1e-6);
+        close(t975(120), 1.979_930_405, 1e-6);
+        assert!(t975(31) < t975(30));
+    }
+
+    #[test]
+    fn robust_aggregates_by_hand() {
+        let x: Vec<f64> = (1..=8).map(f64::from).collect();
+        close(iqm(&x), 4.5, 1e-15); // mean of 3, 4, 5, 6
+        close(iqm(&[1.0, 2.0, 3.0, 4.0, 100.0]), 3.0, 1e-15); // k = 1: mean of 2, 3, 4
+        close(median(&[3.0, 1.0, 2.0]), 2.0, 1e-15);
+        close(median(&[4.0, 1.0, 2.0, 3.0]), 2.5, 1e-15);
+        close(optimality_gap(&[0.5, 1.2, 0.9], 1.0), (0.5 + 0.0 + 0.1) / 3.0, 1e-15);
+        close(quantile_sorted(&[0.0, 10.0], 0.25), 2.5, 1e-15);
+    }
+
+    #[test]
+    fn probability_of_improvement_by_hand() {
+        close(prob_greater(&[3.0, 4.0], &[1.0, 2.0]), 1.0, 0.0);
+        // (1,1)=½ (1,2)=0 (2,1)=1 (2,2)=½ → 2/4
+        close(prob_greater(&[1.0, 2.0], &[1.0, 2.0]), 0.5, 0.0);
+        let cfg = Bootstrap { reps: 200, seed: 1 };
+        let p = probability_of_improvement(
+            &[vec![3.0, 4.0], vec![1.0, 2.0]],
+            &[vec![1.0, 2.0], vec![1.0, 2.0]],
+            cfg,
+        );
+        close(p.point, 0.75, 1e-15);
+        assert!(p.lo <= p.point && p.point <= p.hi);
+    }
+
+    #[test]
+    fn bootstrap_is_deterministic_and_brackets() {
+        let scores = vec![vec![0.1, 0.4, 0.3, 0.9], vec![0.5, 0.6, 0.7, 0.2], vec![1.0, 0.8]];
+        let cfg = Bootstrap { reps: 2000, seed: 7 };
+        let a = stratified_bootstrap(&scores, iqm, cfg);
+        let b = stratified_bootstrap(&scores, iqm, cfg);
+        assert_eq!(a, b);
+        assert!(a.lo <= a.point && a.point <= a.hi && a.lo < a.hi, "{a:?}");
+        let c = stratified_bootstrap(&scores, iqm, Bootstrap { reps: 2000, seed: 8 });
+        assert_ne!(a, c);
+        // constant data: degenerate interval
+        let k = stratified_bootstrap(&[vec![2.0; 3], vec![2.0; 2]], mean, cfg);
+        assert_eq!((k.point, k.lo, k.hi), (2.0, 2.0, 2.0));
+    }
+
+    #[test]
+    fn shared_resamples_give_the_same_intervals() {
+        let scores = vec![vec![0.1, 0.4, 0.3, 0.9], vec![0.5, 0.6, 0.7, 0.2]];
+        let cfg = Bootstrap { reps: 500, seed: 4 };
+        let all = stratified_bootstrap_all(&scores, &[iqm, mean, median], cfg);
+        assert_eq!(all[0], stratified_bootstrap(&scores, iqm, cfg));
+        assert_eq!(all[1], stratified_bootstrap(&scores, mean, cfg));
+        assert_eq!(all[2], stratified_bootstrap(&scores, median, cfg));
+    }
+
+    #[test]
+    fn stratification_keeps_task_counts() {
+        // Task 0 always 0, task 1 always 1, with 3 and 1 runs: every stratified replicate has
+        // exactly three zeros and one one, so the mean is always 0.25.
+        let iv = stratified_bootstrap(
+            &[vec![0.0; 3], vec![1.0]],
+            mean,
+            Bootstrap { reps: 500, seed: 3 },
+        );
+        assert_eq!((iv.lo, iv.hi), (0.25, 0.25));
+    }
+}

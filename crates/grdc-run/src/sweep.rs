@@ -1,0 +1,562 @@
+//! Sweeps: an experiment file naming several methods × tasks × seeds, expanded into
+//! independent `grdc train` jobs for an existing scheduler (Slurm job array, Ray jobs, or a
+//! plain shell list). There is no scheduler here.
+//!
+//! The `[sweep]` table of an experiment file (the rest of the file is the shared
+//! configuration layer of every job, and `grdc train` ignores `[sweep]`):
+//!
+//! ```toml
+//! [sweep]
+//! name = "table1"              # optional; default: the file stem
+//! algos = ["grdc", "mappo"]
+//! envs = ["cn", "pp"]
+//! seeds = "0..4"               # inclusive range, list "0,2,5", or an array [0, 1]
+//! runs_root = "runs"           # optional; runs go to <runs_root>/<name>/<env>_<algo>/<seed>
+//! set = { "ppo.lr" = 5e-4 }    # optional: `--set` overrides for every job
+//!
+//! [sweep.slurm]                # optional, all keys optional
+//! time = "24:00:00"
+//! cpus_per_task = 2
+//! mem = "4G"
+//! partition = "cpu"
+//! max_parallel = 16
+//! extra = ["--account=marl"]
+//!
+//! [sweep.ray]                  # optional
+//! num_cpus = 2
+//! ```
+//!
+//! Every job is the command (1)
+//!
+//! ```text
+//! grdc train -c FILE --algo A --env E --seed S --out RUNS/NAME --resume-if-exists [--set K=V]…   (1)
+//! ```
+//!
+//! `--out` is the output root: `grdc train` puts the run into `RUNS/NAME/<env>_<algo>/<seed>/`
+//! (its default experiment name), so a sweep file must not set the top-level `experiment`
+//! key (every cell would share one directory).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::config::{SWEEP_TABLE, flatten, format_set};
+
+/// Errors of seed-range parsing and sweep expansion.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    /// A seed specification is malformed.
+    #[error(
+        "invalid seeds {spec:?}: {reason} (use e.g. \"0..4\" for seeds 0 to 4 inclusive, or \"0,2,5\")"
+    )]
+    BadSeeds {
+        /// The specification.
+        spec: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The file cannot be read.
+    #[error("cannot read sweep file {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or its `[sweep]` table is invalid.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong (with the key path).
+        message: String,
+    },
+}
+
+/// Parse a seed specification: `"S"`, an **inclusive** range `"A..B"` (seeds A, A+1, …, B;
+/// `"0..4"` is five seeds), or a comma-separated list of those (`"0..2,10"`). Duplicates
+/// and empty ranges are errors. The order of the specification is kept.
+pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, SweepError> {
+    let bad = |reason: String| SweepError::BadSeeds { spec: spec.to_string(), reason };
+    let mut out = Vec::new();
+    for part in spec.split(',') {
+        let part = part.trim();
+        if part.is_empty() {
+            return Err(bad("empty element".into()));
+        }
+        let num = |s: &str| {
+            s.trim().parse::<u64>().map_err(|_| bad(format!("`{s}` is not a non-negative integer")))
+        };
+        if let Some((a, b)) = part.split_once("..") {
+            let b = b.strip_prefix('=').unwrap_or(b);
+            let (a, b) = (num(a)?, num(b)?);
+            if b < a {
+                return Err(bad(format!(
+                    "range {a}..{b} is empty (ranges are inclusive: A..B with A ≤ B)"
+                )));
+            }
+            if b - a >= 1_000_000 {
+                return Err(bad("range too long".into()));
+            }
+            out.extend(a..=b);
+        } else {
+            out.push(num(part)?);
+        }
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for s in &out {
+        if !seen.insert(*s) {
+            return Err(bad(format!("seed {s} appears twice")));
+        }
+    }
+    Ok(out)
+}
+
+/// Format seeds compactly (`0..4`, `0..2,7`), the inverse of [`parse_seeds`].
+pub fn format_seeds(seeds: &[u64]) -> String {
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < seeds.len() {
+        let mut j = i;
+        while j + 1 < seeds.len() && seeds[j + 1] == seeds[j] + 1 {
+            j += 1;
+        }
+        parts.push(if j > i {
+            format!("{}..{}", seeds[i], seeds[j])
+        } else {
+            seeds[i].to_string()
+        });
+        i = j + 1;
+    }
+    parts.join(",")
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+enum SeedSpec {
+    Text(String),
+    List(Vec<u64>),
+}
+
+/// Slurm options of `[sweep.slurm]`.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SlurmOptions {
+    /// `--time`.
+    pub time: Option<String>,
+    /// `--cpus-per-task` (default 2).
+    pub cpus_per_task: Option<u32>,
+    /// `--mem`.
+    pub mem: Option<String>,
+    /// `--partition`.
+    pub partition: Option<String>,
+    /// Array throttle (`--array=0-N%K`).
+    pub max_parallel: Option<u32>,
+    /// Further `#SBATCH` arguments, verbatim.
+    #[serde(default)]
+    pub extra: Vec<String>,
+}
+
+/// Ray options of `[sweep.ray]`.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RayOptions {
+    /// CPUs reserved per job (default 2).
+    pub num_cpus: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepTable {
+    name: Option<String>,
+    algos: Vec<String>,
+    envs: Vec<String>,
+    seeds: SeedSpec,
+    runs_root: Option<String>,
+    #[serde(default)]
+    set: toml::Table,
+    #[serde(default)]
+    slurm: SlurmOptions,
+    #[serde(default)]
+    ray: RayOptions,
+}
+
+/// One independent training job.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job {
+    /// Index in the sweep (the Slurm array index).
+    pub index: usize,
+    /// Algorithm.
+    pub algo: String,
+    /// Env.
+    pub env: String,
+    /// Seed.
+    pub seed: u64,
+    /// The run directory the job creates (or resumes).
+    pub out: PathBuf,
+    /// The command, program first.
+    pub argv: Vec<String>,
+}
+
+/// An expanded sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepPlan {
+    /// Sweep name.
+    pub name: String,
+    /// The experiment file.
+    pub file: PathBuf,
+    /// Jobs in (algo, env, seed) order.
+    pub jobs: Vec<Job>,
+    /// Slurm options.
+    pub slurm: SlurmOptions,
+    /// Ray options.
+    pub ray: RayOptions,
+}
+
+/// The experiment name of one (algo, env) cell, as `grdc train` names it by default:
+/// `<env>_<algo>`.
+pub fn cell_name(algo: &str, env: &str) -> String {
+    format!("{env}_{algo}")
+}
+
+fn validate_name(what: &str, s: &str, path: &Path) -> Result<(), SweepError> {
+    // Only the sweep name may have `/` (sub-directories); algos and envs name one directory.
+    let allowed = if what == "name" { "_-./" } else { "_-." };
+    if s.is_empty()
+        || !s.chars().all(|c| c.is_ascii_alphanumeric() || allowed.contains(c))
+        || s.contains("..")
+    {
+        return Err(SweepError::Invalid {
+            path: path.to_path_buf(),
+            message: format!("sweep.{what}: invalid name {s:?} (letters, digits, {allowed})"),
+        });
+    }
+    Ok(())
+}
+
+impl SweepPlan {
+    /// Read an experiment file and expand its `[sweep]` table; `program` is the `grdc`
+    /// executable named in the commands.
+    pub fn from_file(path: &Path, program: &str) -> Result<Self, SweepError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| SweepError::Io { path: path.to_path_buf(), source })?;
+        Self::from_str(path, &text, program)
+    }
+
+    /// Like [`SweepPlan::from_file`] with the text given.
+    pub fn from_str(path: &Path, text: &str, program: &str) -> Result<Self, SweepError> {
+        let invalid = |message: String| SweepError::Invalid { path: path.to_path_buf(), message };
+        let mut table: toml::Table =
+            text.parse().map_err(|e: toml::de::Error| invalid(e.to_string()))?;
+        if table.contains_key("experiment") {
+            return Err(invalid(
+                "a sweep file must not set `experiment`: each (algo, env) cell is its own \
+                 experiment `<env>_<algo>` under the sweep's directory"
+                    .into(),
+            ));
+        }
+        let sweep = table
+            .remove(SWEEP_TABLE)
+            .ok_or_else(|| invalid("no [sweep] table (it names algos, envs and seeds)".into()))?;
+        let spec: SweepTable = serde_path_to_error::deserialize(sweep)
+            .map_err(|e| invalid(format!("sweep.{}: {}", e.path(), e.inner())))?;
+        let seeds = match spec.seeds {
+            SeedSpec::Text(s) => parse_seeds(&s)?,
+            SeedSpec::List(v) => parse_seeds(&format_seeds(&v)).map(|_| v)?,
+        };
+        if spec.algos.is_empty() || spec.envs.is_empty() || seeds.is_empty() {
+            return Err(invalid("sweep: algos, envs and seeds must each name at least one".into()));
+        }
+        let name = spec.name.unwrap_or_else(|| {
+            path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+        });
+        validate_name("name", &name, path)?;
+        for a in &spec.algos {
+            validate_name("algos", a, path)?;
+        }
+        for e in &spec.envs {
+            validate_name("envs", e, path)?;
+        }
+        let root = PathBuf::from(spec.runs_root.unwrap_or_else(|| "runs".into())).join(&name);
+        let sets: Vec<String> = flatten(&spec.set).iter().map(|(k, v)| format_set(k, v)).collect();
+        let mut jobs = Vec::new();
+        for algo in &spec.algos {
+            for env in &spec.envs {
+                for &seed in &seeds {
+                    let out = crate::rundir::run_path(&root, &cell_name(algo, env), seed);
+                    let mut argv: Vec<String> = vec![
+                        program.into(),
+                        "train".into(),
+                        "-c".into(),
+                        path.display().to_string(),
+                        "--algo".into(),
+                        algo.clone(),
+                        "--env".into(),
+                        env.clone(),
+                        "--seed".into(),
+                        seed.to_string(),
+                        "--out".into(),
+                        root.display().to_string(),
+                        "--resume-if-exists".into(),
+                    ];
+                    for s in &sets {
+                        argv.push("--set".into());
+                        argv.push(s.clone());
+                    }
+                    jobs.push(Job {
+                        index: jobs.len(),
+                        algo: algo.clone(),
+                        env: env.clone(),
+                        seed,
+                        out,
+                        argv,
+                    });
+                }
+            }
+        }
+        Ok(Self { name, file: path.to_path_buf(), jobs, slurm: spec.slurm, ray: spec.ray })
+    }
+}
+
+/// Quote `s` for a POSIX shell (unchanged when it has only safe characters).
+pub fn shell_quote(s: &str) -> String {
+    if !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || "_-./:=,+@%".contains(c)) {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', r"'\''"))
+    }
+}
+
+/// A job as one shell command line.
+pub fn command_line(job: &Job) -> String {
+    job.argv.iter().map(|a| shell_quote(a)).collect::<Vec<_>>().join(" ")
+}
+
+/// Output format of `grdc sweep`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Emit {
+    /// A bash script with one command per line.
+    Shell,
+    /// A Slurm job-array script.
+    Slurm,
+    /// A Python script submitting Ray jobs.
+    Ray,
+}
+
+impl std::str::FromStr for Emit {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "shell" => Ok(Emit::Shell),
+            "slurm" => Ok(Emit::Slurm),
+            "ray" => Ok(Emit::Ray),
+            _ => Err(format!("unknown --emit {s:?} (slurm, ray, shell)")),
+        }
+    }
+}
+
+/// Render `plan` in format `emit`.
+pub fn emit(plan: &SweepPlan, emit: Emit) -> String {
+    match emit {
+        Emit::Shell => emit_shell(plan),
+        Emit::Slurm => emit_slurm(plan),
+        Emit::Ray => emit_ray(plan),
+    }
+}
+
+fn header(plan: &SweepPlan, prefix: &str) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{prefix} grdc sweep `{}` from {}: {} jobs",
+        plan.name,
+        plan.file.display(),
+        plan.jobs.len()
+    );
+    let _ = writeln!(
+        s,
+        "{prefix} Run from the directory `grdc sweep` was run in; jobs resume if their run exists."
+    );
+    s
+}
+
+/// A bash script: one independent command per line (feed the lines to `xargs -P`, GNU
+/// parallel, or run the script as is for sequential execution).
+pub fn emit_shell(plan: &SweepPlan) -> String {
+    let mut s = String::from("#!/usr/bin/env bash\n");
+    s.push_str(&header(plan, "#"));
+    s.push_str(
+        "# In parallel: grep -v '^#' THIS_FILE | grep -v '^set ' | xargs -P 4 -I{} sh -c '{}'\n",
+    );
+    s.push_str("set -euo pipefail\n");
+    for job in &plan.jobs {
+        s.push_str(&command_line(job));
+        s.push('\n');
+    }
+    s
+}
+
+/// A Slurm job-array script: array task `i` runs job `i` (`sbatch FILE`).
+pub fn emit_slurm(plan: &SweepPlan) -> String {
+    let o = &plan.slurm;
+    let mut s = String::from("#!/bin/bash\n");
+    let _ = writeln!(s, "#SBATCH --job-name={}", shell_quote(&plan.name.replace('/', "-")));
+    let throttle = o.max_parallel.map(|k| format!("%{k}")).unwrap_or_default();
+    let _ = writeln!(s, "#SBATCH --array=0-{}{throttle}", plan.jobs.len().saturating_sub(1));
+    let _ = writeln!(s, "#SBATCH --cpus-per-task={}", o.cpus_per_task.unwrap_or(2));
+    if let Some(t) = &o.time {
+        let _ = writeln!(s, "#SBATCH --time={t}");
+    }
+    if let Some(m) = &o.mem {
+        let _ = writeln!(s, "#SBATCH --mem={m}");
+    }
+    if let Some(p) = &o.partition {
+        let _ = writeln!(s, "#SBATCH --partition={p}");
+    }
+    for e in &o.extra {
+        let _ = writeln!(s, "#SBATCH {e}");
+    }
+    let _ = writeln!(s, "#SBATCH --output=slurm-%x-%A_%a.out");
+    s.push_str(&header(plan, "#"));
+    s.push_str("set -euo pipefail\n");
+    s.push_str("export RAYON_NUM_THREADS=\"${SLURM_CPUS_PER_TASK:-2}\"\n");
+    s.push_str(
+        "case \"${SLURM_ARRAY_TASK_ID:?run this script with sbatch (it is a job array)}\" in\n",
+    );
+    for job in &plan.jobs {
+        let _ = writeln!(s, "  {}) exec {} ;;", job.index, command_line(job));
+    }
+    s.push_str("  *) echo \"no job with index $SLURM_ARRAY_TASK_ID\" >&2; exit 2 ;;\nesac\n");
+    s
+}
+
+fn py_str(s: &str) -> String {
+    serde_json::Value::from(s).to_string()
+}
+
+/// A Python script submitting one Ray job per run (`python FILE`, with `RAY_ADDRESS` set
+/// to the cluster as usual for the Ray job SDK).
+pub fn emit_ray(plan: &SweepPlan) -> String {
+    let mut s = String::from("#!/usr/bin/env python3\n");
+    s.push_str(&header(plan, "#"));
+    s.push_str(
+        "# Submits every job to a running Ray cluster with the job-submission SDK; the working\n",
+    );
+    s.push_str(
+        "# directory (with the grdc binary and the experiment file) is shipped to the cluster.\n",
+    );
+    s.push_str("from ray.job_submission import JobSubmissionClient\n\n");
+    let _ = writeln!(s, "NUM_CPUS = {}", plan.ray.num_cpus.unwrap_or(2.0));
+    s.push_str("JOBS = [\n");
+    for job in &plan.jobs {
+        let id = format!(
+            "{}-{}-{}-{}",
+            plan.name.replace('/', "-"),
+            job.algo,
+            job.env.replace('/', "-"),
+            job.seed
+        );
+        let _ = writeln!(s, "    ({}, {}),", py_str(&id), py_str(&command_line(job)));
+    }
+    s.push_str("]\n\n");
+    s.push_str(
+        "def main():\n    client = JobSubmissionClient()\n    for job_id, entrypoint in JOBS:\n        \
+         submitted = client.submit_job(\n            entrypoint=entrypoint,\n            \
+         runtime_env={\"working_dir\": \".\", \"env_vars\": {\"RAYON_NUM_THREADS\": str(int(NUM_CPUS))}},\n            \
+         entrypoint_num_cpus=NUM_CPUS,\n            metadata={\"grdc_job\": job_id},\n        )\n        \
+         print(submitted, entrypoint)\n\n\nif __name__ == \"__main__\":\n    main()\n",
+    );
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeds_inclusive_ranges_and_lists() {
+        assert_eq!(parse_seeds("0..4").unwrap(), vec![0, 1, 2, 3, 4]);
+        assert_eq!(parse_seeds("0..=2").unwrap(), vec![0, 1, 2]);
+        assert_eq!(parse_seeds("7").unwrap(), vec![7]);
+        assert_eq!(parse_seeds("0..1, 5").unwrap(), vec![0, 1, 5]);
+        for bad in ["", "4..0", "a", "1,1", "0..2,2", "-1", "1,,2"] {
+            assert!(parse_seeds(bad).is_err(), "{bad}");
+        }
+        assert_eq!(format_seeds(&[0, 1, 2, 7, 9, 10]), "0..2,7,9..10");
+    }
+
+    #[test]
+    fn quoting() {
+        assert_eq!(shell_quote("runs/a_b/0"), "runs/a_b/0");
+        assert_eq!(shell_quote("ppo.name=\"x y\""), "'ppo.name=\"x y\"'");
+        assert_eq!(shell_quote("it's"), r"'it'\''s'");
+        assert_eq!(shell_quote(""), "''");
+    }
+
+    const FILE: &str = r#"
+[ppo]
+lr = 5e-4
+[sweep]
+algos = ["grdc", "mappo"]
+envs = ["pp"]
+seeds = "0..1"
+set = { ppo = { epochs = 5 }, "note" = "a b" }
+[sweep.slurm]
+max_parallel = 3
+"#;
+
+    #[test]
+    fn expansion_and_emitters() {
+        let plan =
+            SweepPlan::from_str(Path::new("configs/experiment/t1.toml"), FILE, "grdc").unwrap();
+        assert_eq!(plan.name, "t1");
+        assert_eq!(plan.jobs.len(), 4);
+        let j = &plan.jobs[3];
+        assert_eq!((j.algo.as_str(), j.seed), ("mappo", 1));
+        assert_eq!(j.out, Path::new("runs/t1/pp_mappo/1"));
+        assert_eq!(
+            command_line(j),
+            "grdc train -c configs/experiment/t1.toml --algo mappo --env pp --seed 1 \
+             --out runs/t1 --resume-if-exists --set 'note=\"a b\"' --set ppo.epochs=5"
+        );
+        let slurm = emit_slurm(&plan);
+        assert!(slurm.contains("#SBATCH --array=0-3%3"));
+        assert!(slurm.contains("  3) exec grdc train"));
+        let sh = emit_shell(&plan);
+        assert_eq!(sh.lines().filter(|l| l.starts_with("grdc ")).count(), 4);
+        let ray = emit_ray(&plan);
+        assert!(ray.contains("\"t1-mappo-pp-1\""));
+        assert!(ray.contains("submit_job"));
+    }
+
+    #[test]
+    fn invalid_sweeps_name_the_key() {
+        let p = Path::new("e.toml");
+        let e = SweepPlan::from_str(
+            p,
+            "[sweep]\nalgos=[\"a\"]\nenvs=[\"b\"]\nseeds=\"0\"\nsede=1\n",
+            "grdc",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("sede") && e.contains("e.toml"), "{e}");
+        let e = SweepPlan::from_str(p, "x = 1\n", "grdc").unwrap_err().to_string();
+        assert!(e.contains("no [sweep]"), "{e}");
+        let e = SweepPlan::from_str(
+            p,
+            "[sweep]\nalgos=[\"a\"]\nenvs=[\"b\"]\nseeds=\"3..1\"\n",
+            "grdc",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("3..1"), "{e}");
+        let text = "experiment = \"x\"\n[sweep]\nalgos=[\"a\"]\nenvs=[\"b\"]\nseeds=\"0\"\n";
+        let e = SweepPlan::from_str(p, text, "grdc").unwrap_err().to_string();
+        assert!(e.contains("must not set `experiment`"), "{e}");
+        let text = "[sweep]\nalgos=[\"a/b\"]\nenvs=[\"b\"]\nseeds=\"0\"\n";
+        let e = SweepPlan::from_str(p, text, "grdc").unwrap_err().to_string();
+        assert!(e.contains("sweep.algos"), "{e}");
+    }
+}

@@ -1,0 +1,137 @@
+//! Evaluation episodes: a learned policy (greedy or sampled) or a reference policy
+//! (`random`, or the env's scripted heuristic) on evaluation envs with their own streams
+//! ([`grdc_envs::rng::domain::EVAL_ENV`]).
+
+use grdc_algos::{ActMode, Policy, StepInput, StepOutput};
+use grdc_envs::{EnvError, VecEnvApi, rng};
+
+use crate::evalfile::Episode;
+
+/// Who acts in an evaluation.
+pub enum Actor<'a> {
+    /// A learned policy; `greedy` = arg-max actions.
+    Learned {
+        /// The policy.
+        policy: &'a mut dyn Policy,
+        /// Arg-max (true) or sampled actions.
+        greedy: bool,
+    },
+    /// A reference policy of the env: `random` or a scripted one.
+    Scripted(&'a str),
+}
+
+/// Per-env episode quotas: `episodes` split as evenly as possible over `num_envs` envs, so
+/// the result does not favour short episodes.
+fn quotas(episodes: usize, num_envs: usize) -> Vec<usize> {
+    (0..num_envs).map(|e| episodes / num_envs + usize::from(e < episodes % num_envs)).collect()
+}
+
+/// Run `episodes` episodes on `env` (a freshly built vector: its current outputs start the
+/// first episodes) and return them in (step, env) order. `seed` seeds the action stream of
+/// sampled and scripted actors.
+pub fn run_episodes(
+    env: &mut dyn VecEnvApi,
+    actor: Actor<'_>,
+    episodes: usize,
+    seed: u64,
+) -> Result<Vec<Episode>, EnvError> {
+    let spec = env.spec().clone();
+    let b = env.num_envs();
+    let n = spec.n_agents;
+    let quota = quotas(episodes, b);
+    let mut done_count = vec![0usize; b];
+    let mut out = Vec::with_capacity(episodes);
+    let mut actions = vec![0u32; b * n];
+    let mut rng = rng::stream(seed, rng::domain::EVAL_ENV, u64::MAX);
+    let (mut lp, mut values) = (vec![0.0f32; b * n], vec![0.0f32; b * n]);
+    let mut masks = vec![0.0f32; b];
+    let mut policy_bufs = match &actor {
+        Actor::Learned { policy, .. } => {
+            let d = policy.dims();
+            Some((
+                vec![0.0f32; b * n * d.actor_hidden],
+                vec![0.0f32; b * n * d.critic_hidden],
+                vec![0.0f32; b * n * d.actor_hidden],
+                vec![0.0f32; b * n * d.critic_hidden],
+            ))
+        }
+        Actor::Scripted(_) => None,
+    };
+    let mut actor = actor;
+    let max_steps = (episodes.div_ceil(b) + 1) * spec.episode_limit.max(1) * 4 + 16;
+    let mut steps = 0usize;
+    while out.len() < episodes {
+        match &mut actor {
+            Actor::Learned { policy, greedy } => {
+                let (ha, hc, ha2, hc2) = policy_bufs.as_mut().expect("learned actor buffers");
+                let o = env.outputs();
+                let input = StepInput {
+                    num_envs: b,
+                    obs: o.obs,
+                    state: o.state,
+                    avail: o.avail,
+                    visible: o.visible,
+                    alive: o.alive,
+                    masks: &masks,
+                    h_actor: ha,
+                    h_critic: hc,
+                };
+                let mut so = StepOutput {
+                    actions: &mut actions,
+                    log_probs: &mut lp,
+                    values: &mut values,
+                    h_actor: ha2,
+                    h_critic: hc2,
+                };
+                let mode = if *greedy { ActMode::Greedy } else { ActMode::Sample(&mut rng) };
+                policy.act(&input, mode, &mut so);
+                std::mem::swap(ha, ha2);
+                std::mem::swap(hc, hc2);
+            }
+            Actor::Scripted(name) => env.scripted_actions(name, &mut rng, &mut actions)?,
+        }
+        env.step(&actions)?;
+        let o = env.outputs();
+        for ((m, &term), &trunc) in masks.iter_mut().zip(o.terminated).zip(o.truncated) {
+            *m = if term || trunc { 0.0 } else { 1.0 };
+        }
+        for info in env.finished() {
+            let e = info.env_index;
+            if done_count[e] < quota[e] {
+                done_count[e] += 1;
+                out.push(Episode {
+                    episode_return: info.episode_return,
+                    length: info.length,
+                    won: spec.has_win.then_some(info.won),
+                });
+            }
+        }
+        steps += 1;
+        if steps > max_steps {
+            break;
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quotas_sum_to_episodes() {
+        assert_eq!(quotas(32, 5), vec![7, 7, 6, 6, 6]);
+        assert_eq!(quotas(3, 8).iter().sum::<usize>(), 3);
+    }
+
+    #[test]
+    fn random_episodes_are_reproducible() {
+        let make =
+            || grdc_envs::make("cn3", &toml::Table::new(), 4, 3, rng::domain::EVAL_ENV).unwrap();
+        let a = run_episodes(make().as_mut(), Actor::Scripted("random"), 6, 1).unwrap();
+        let b = run_episodes(make().as_mut(), Actor::Scripted("random"), 6, 1).unwrap();
+        assert_eq!(a.len(), 6);
+        assert_eq!(a, b);
+        assert!(a.iter().all(|e| e.length == 25));
+    }
+}

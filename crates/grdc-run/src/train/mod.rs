@@ -1,0 +1,576 @@
+//! `grdc train`: the training runner on the MAPPO chassis.
+//!
+//! [`train`] builds the env vector, the policy and the [`Trainer`] from a [`TrainConfig`],
+//! opens the run directory (`runs/<experiment>/<seed>/`), and loops rollout + update until
+//! the budget is spent, logging one metrics row per iteration, evaluating greedily every
+//! `eval.interval` env steps on separate evaluation envs, and writing complete checkpoints
+//! every `checkpoint.interval` env steps (and at the end). [`TrainOptions::resume`]
+//! continues a run from its newest checkpoint; the continued run equals an uninterrupted
+//! one bit for bit (metrics rows except the timing columns, parameters, checkpoints).
+//!
+//! Checkpoint files (`checkpoints/<env_step>/`): `actor.safetensors`, `critic.safetensors`,
+//! `actor_optim.safetensors`, `critic_optim.safetensors` (Adam moments and steps),
+//! `target_critic.safetensors` (with `critic_target = "td_target"`), `trainer.json`
+//! (counters, ValueNorm, random streams, method state), `buffer.safetensors` (the last
+//! observations, masks and recurrent states) and `env.bin` (the env vector's snapshot).
+
+pub mod config;
+pub mod eval;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
+use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
+use grdc_nn::TensorFile;
+use serde::{Deserialize, Serialize};
+
+use crate::atomic::{AtomicError, Retention};
+use crate::config::ConfigError;
+use crate::evalfile::{EvalFile, EvalFileError, EvalKind};
+use crate::metrics::{MetricsError, MetricsLogger, Row, keys};
+use crate::progress::{Progress, ProgressMode, ProgressStats};
+use crate::rundir::{OpenMode, RunDir, RunDirError, RunManifest, run_path};
+use crate::stats::mean;
+
+pub use config::{ConfigSources, TrainConfig};
+
+/// The algorithms `grdc train --algo` accepts (by their `algo` key), with a description.
+pub fn algorithms() -> Vec<(&'static str, &'static str)> {
+    vec![(
+        "mappo",
+        "MAPPO: shared recurrent actor, centralised recurrent critic, PPO (marlbenchmark/on-policy)",
+    )]
+}
+
+/// Errors of a training run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Configuration.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Run directory.
+    #[error(transparent)]
+    RunDir(#[from] RunDirError),
+    /// Metrics files.
+    #[error(transparent)]
+    Metrics(#[from] MetricsError),
+    /// Environment.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Trainer.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// Atomic file operations.
+    #[error(transparent)]
+    Atomic(#[from] AtomicError),
+    /// Evaluation file.
+    #[error(transparent)]
+    EvalFile(#[from] EvalFileError),
+    /// Unknown algorithm.
+    #[error("unknown algorithm `{name}` (key `algo`); known: {known}")]
+    UnknownAlgo {
+        /// Requested name.
+        name: String,
+        /// Known names.
+        known: String,
+    },
+    /// A checkpoint is missing or unreadable.
+    #[error("{path}: {message}")]
+    Checkpoint {
+        /// File or directory.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A configuration value is unusable.
+    #[error("{key}: {message}")]
+    Invalid {
+        /// Dotted key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Build the policy named by `cfg.algo` for `spec`, initialised from stream
+/// `(seed, INIT, 0)`.
+pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>, RunError> {
+    let mut init = rng::stream(cfg.seed, rng::domain::INIT, 0);
+    match cfg.algo.as_str() {
+        "mappo" => Ok(Box::new(MappoPolicy::new(
+            spec.n_agents,
+            spec.obs_dim,
+            spec.state_dim,
+            spec.n_actions,
+            cfg.model.clone(),
+            &mut init,
+        ))),
+        other => Err(RunError::UnknownAlgo {
+            name: other.to_string(),
+            known: algorithms().iter().map(|a| a.0).collect::<Vec<_>>().join(", "),
+        }),
+    }
+}
+
+/// Options of [`train`] that are not part of the configuration.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// Output root (`runs`); the run goes to `<root>/<experiment>/<seed>/`.
+    pub out_root: PathBuf,
+    /// Continue the run in this directory from its newest checkpoint.
+    pub resume: Option<PathBuf>,
+    /// Stop (with a checkpoint, without completing the run) once this many env steps are
+    /// reached.
+    pub stop_at: Option<u64>,
+    /// Progress display.
+    pub progress: ProgressMode,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            out_root: PathBuf::from("runs"),
+            resume: None,
+            stop_at: None,
+            progress: ProgressMode::Auto,
+        }
+    }
+}
+
+/// What a finished (or stopped) run reports.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Env steps reached.
+    pub env_step: u64,
+    /// Whether the budget was reached.
+    pub completed: bool,
+    /// The final evaluation, when the run completed.
+    pub final_eval: Option<EvalFile>,
+    /// Env steps per second over this invocation.
+    pub sps: f64,
+}
+
+/// `trainer.json` of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CheckpointMeta {
+    schema: String,
+    algo: String,
+    env: String,
+    trainer: TrainerState,
+    /// Wall-clock seconds of training before this checkpoint.
+    wall_s: f64,
+}
+
+const CKPT_SCHEMA: &str = "grdc.checkpoint.v1";
+const TRAINER_JSON: &str = "trainer.json";
+const ENV_BIN: &str = "env.bin";
+const BUFFER_FILE: &str = "buffer.safetensors";
+
+/// Move the `f32` arrays of `s` (last observations, masks, recurrent states) into a tensor
+/// file, so they are stored bit for bit.
+fn split_state(mut s: TrainerState) -> (TrainerState, TensorFile) {
+    let mut f = TensorFile::default();
+    for (name, v) in state_arrays(&mut s) {
+        let data = std::mem::take(v);
+        f.tensors.push((name.to_string(), grdc_nn::Tensor::from_vec([data.len()], data)));
+    }
+    (s, f)
+}
+
+/// Inverse of [`split_state`].
+fn join_state(s: &mut TrainerState, f: &TensorFile, path: &Path) -> Result<(), RunError> {
+    for (name, v) in state_arrays(s) {
+        let t = f.get(name).ok_or_else(|| RunError::Checkpoint {
+            path: path.to_path_buf(),
+            message: format!("missing tensor `{name}`"),
+        })?;
+        *v = t.data().to_vec();
+    }
+    Ok(())
+}
+
+fn state_arrays(s: &mut TrainerState) -> [(&'static str, &mut Vec<f32>); 8] {
+    [
+        ("obs", &mut s.obs),
+        ("state", &mut s.state),
+        ("avail", &mut s.avail),
+        ("visible", &mut s.visible),
+        ("alive", &mut s.alive),
+        ("masks", &mut s.masks),
+        ("h_actor", &mut s.h_actor),
+        ("h_critic", &mut s.h_critic),
+    ]
+}
+
+/// Resolve a run directory for `grdc train --resume DIR` and read its configuration.
+pub fn resume_config(dir: &Path) -> Result<(TrainConfig, String), RunError> {
+    let path = dir.join(crate::rundir::CONFIG_TOML);
+    let cfg = config::parse_resolved(&path)?;
+    let text = crate::config::resolved_toml(&cfg)?;
+    Ok((cfg, text))
+}
+
+/// Train (or resume) a run. Runs inside a pool of `cfg.threads` threads when set.
+pub fn train(
+    cfg: &TrainConfig,
+    config_text: &str,
+    opts: &TrainOptions,
+) -> Result<TrainOutcome, RunError> {
+    if cfg.threads > 0 {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.threads)
+            .build()
+            .map_err(|e| RunError::Invalid { key: "threads".into(), message: e.to_string() })?;
+        pool.install(|| train_inner(cfg, config_text, opts))
+    } else {
+        train_inner(cfg, config_text, opts)
+    }
+}
+
+/// Crossed a multiple of `interval` going from `prev` to `now`.
+fn crossed(prev: u64, now: u64, interval: u64) -> bool {
+    interval > 0 && now / interval > prev / interval
+}
+
+fn train_inner(
+    cfg: &TrainConfig,
+    config_text: &str,
+    opts: &TrainOptions,
+) -> Result<TrainOutcome, RunError> {
+    let entry = registry::entry(&cfg.env)?;
+    let mut env =
+        registry::make(&cfg.env, &cfg.env_params, cfg.ppo.num_envs, cfg.seed, rng::domain::ENV)?;
+    let spec = env.spec().clone();
+    let policy = build_policy(cfg, &spec)?;
+    let mut trainer =
+        Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
+    let dir = match &opts.resume {
+        Some(d) => d.clone(),
+        None => run_path(&opts.out_root, &cfg.experiment_name(), cfg.seed),
+    };
+    let manifest = RunManifest::new(
+        &cfg.experiment_name(),
+        &cfg.algo,
+        &cfg.env,
+        entry.family,
+        cfg.seed,
+        cfg.total_steps,
+    );
+    let mode = if opts.resume.is_some() { OpenMode::Resume } else { OpenMode::New };
+    let mut run = RunDir::open(&dir, manifest, mode)?;
+    let store = run.checkpoints()?;
+    let extra_keys = trainer.policy.metric_keys();
+    let extra_refs: Vec<&str> = extra_keys.iter().map(String::as_str).collect();
+    let mut wall_before = 0.0f64;
+    let mut logger = if opts.resume.is_some() {
+        store.clean_stale()?;
+        let step = store.latest()?.ok_or_else(|| RunError::Checkpoint {
+            path: store.dir().to_path_buf(),
+            message: "no checkpoint to resume from".into(),
+        })?;
+        wall_before = load_checkpoint(&store.path(step), &mut trainer, env.as_mut())?;
+        MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?
+    } else {
+        run.write_config(config_text)?;
+        MetricsLogger::create(&run.logger_paths(), &extra_refs, run.opened_at())?
+    };
+    let start = Instant::now();
+    let start_step = trainer.env_step;
+    let mut progress =
+        Progress::new(cfg.total_steps, start_step, opts.progress, Duration::from_secs(2));
+    let mut pstats = ProgressStats { env_step: start_step, ..Default::default() };
+    let mut final_eval = None;
+    let stop_at = opts.stop_at.unwrap_or(u64::MAX);
+    while trainer.env_step < cfg.total_steps && trainer.env_step < stop_at {
+        let prev = trainer.env_step;
+        let t0 = Instant::now();
+        let stats = trainer.iterate(env.as_mut())?;
+        let secs = t0.elapsed().as_secs_f64();
+        let now = trainer.env_step;
+        let last = now >= cfg.total_steps;
+        let stopping = last || now >= stop_at;
+        let wall = wall_before + start.elapsed().as_secs_f64();
+        let mut row = iteration_row(
+            &trainer,
+            &stats,
+            wall,
+            (now - prev) as f64 / secs.max(1e-9),
+            &extra_keys,
+            &spec,
+        );
+        if crossed(prev, now, cfg.eval.interval) || (last && cfg.eval.episodes > 0) {
+            let ev = evaluate(cfg, trainer.policy.as_mut(), now)?;
+            for (k, v) in ev.metric_row().values {
+                row.set(&k, v);
+            }
+            if last {
+                final_eval = Some(ev);
+            }
+        }
+        logger.log(&row, crate::rundir::unix_now())?;
+        pstats = ProgressStats {
+            env_step: now,
+            sps: row.get(keys::SPS).unwrap_or(0.0),
+            episode_return: row.get(keys::TRAIN_EPISODE_RETURN).or(pstats.episode_return),
+            win_rate: row.get(keys::TRAIN_WIN_RATE).or(pstats.win_rate),
+        };
+        progress.update(&pstats);
+        if crossed(prev, now, cfg.checkpoint.interval) || stopping {
+            logger.sync()?;
+            write_checkpoint(&store, &trainer, env.as_ref(), cfg, wall)?;
+            store.retain(Retention {
+                keep_last: cfg.checkpoint.keep_last.max(1),
+                keep_best: false,
+            })?;
+            run.set_env_step(now)?;
+        }
+    }
+    progress.finish(&pstats);
+    logger.sync()?;
+    let completed = trainer.env_step >= cfg.total_steps;
+    if completed {
+        if final_eval.is_none() && cfg.eval.episodes > 0 {
+            final_eval = Some(evaluate(cfg, trainer.policy.as_mut(), trainer.env_step)?);
+        }
+        if let Some(ev) = &final_eval {
+            ev.write(&run.eval_dir())?;
+        }
+        run.mark_completed(trainer.env_step)?;
+    }
+    let done = trainer.env_step - start_step;
+    Ok(TrainOutcome {
+        run_dir: dir,
+        env_step: trainer.env_step,
+        completed,
+        final_eval,
+        sps: done as f64 / start.elapsed().as_secs_f64().max(1e-9),
+    })
+}
+
+/// The metrics row of one iteration.
+fn iteration_row(
+    trainer: &Trainer,
+    stats: &IterationStats,
+    wall: f64,
+    sps: f64,
+    extra_keys: &[String],
+    spec: &EnvSpec,
+) -> Row {
+    let u = &stats.update;
+    let mut row = Row::new(trainer.env_step)
+        .with(keys::ITERATION, trainer.iteration as f64)
+        .with(keys::WALL_S, wall)
+        .with(keys::SPS, sps)
+        .with(keys::LOSS_POLICY, u.policy_loss)
+        .with(keys::LOSS_VALUE, u.value_loss)
+        .with(keys::LOSS_ENTROPY, u.entropy)
+        .with(keys::LOSS_APPROX_KL, u.approx_kl)
+        .with(keys::LOSS_CLIP_FRAC, u.clip_frac)
+        .with(keys::GRAD_ACTOR_NORM, u.actor_grad_norm)
+        .with(keys::GRAD_CRITIC_NORM, u.critic_grad_norm);
+    let r = &stats.rollout;
+    if !r.returns.is_empty() {
+        let msr: Vec<f64> =
+            r.returns.iter().zip(&r.lengths).map(|(&g, &l)| g / f64::from(l.max(1))).collect();
+        let lens: Vec<f64> = r.lengths.iter().map(|&l| f64::from(l)).collect();
+        row.set(keys::TRAIN_EPISODE_RETURN, mean(&r.returns));
+        row.set(keys::TRAIN_MEAN_STEP_REWARD, mean(&msr));
+        row.set(keys::TRAIN_EPISODE_LENGTH, mean(&lens));
+        if spec.has_win {
+            let w: Vec<f64> = r.wins.iter().map(|&w| f64::from(u8::from(w))).collect();
+            row.set(keys::TRAIN_WIN_RATE, mean(&w));
+        }
+    }
+    for (k, v) in &u.extra {
+        if extra_keys.iter().any(|e| e == k) {
+            row.set(k, *v);
+        }
+    }
+    row
+}
+
+/// Greedy evaluation of `policy` per `cfg.eval` on fresh evaluation envs.
+pub fn evaluate(
+    cfg: &TrainConfig,
+    policy: &mut dyn Policy,
+    env_step: u64,
+) -> Result<EvalFile, RunError> {
+    let episodes = cfg.eval.episodes.max(1);
+    let ne = cfg.eval.num_envs.clamp(1, episodes);
+    let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
+    let eps = eval::run_episodes(
+        env.as_mut(),
+        eval::Actor::Learned { policy, greedy: true },
+        episodes,
+        cfg.seed,
+    )?;
+    Ok(EvalFile::from_episodes(EvalKind::Final, env_step, env_step, true, cfg.seed, &eps)?)
+}
+
+fn write_checkpoint(
+    store: &crate::atomic::CheckpointStore,
+    trainer: &Trainer,
+    env: &dyn VecEnvApi,
+    cfg: &TrainConfig,
+    wall_s: f64,
+) -> Result<(), RunError> {
+    let step = trainer.env_step;
+    if store.path(step).exists() {
+        return Ok(());
+    }
+    let w = store.begin(step)?;
+    for (name, file) in trainer.tensor_files() {
+        w.write_file(&format!("{name}.safetensors"), &file.to_bytes())?;
+    }
+    let (state, buffers) = split_state(trainer.state());
+    w.write_file(BUFFER_FILE, &buffers.to_bytes())?;
+    let meta = CheckpointMeta {
+        schema: CKPT_SCHEMA.into(),
+        algo: cfg.algo.clone(),
+        env: cfg.env.clone(),
+        trainer: state,
+        wall_s,
+    };
+    let json = serde_json::to_vec(&meta).map_err(|e| RunError::Checkpoint {
+        path: w.tmp_dir().join(TRAINER_JSON),
+        message: e.to_string(),
+    })?;
+    w.write_file(TRAINER_JSON, &json)?;
+    w.write_file(ENV_BIN, &env.snapshot()?)?;
+    w.commit()?;
+    Ok(())
+}
+
+fn read_tensor_file(path: &Path) -> Result<TensorFile, RunError> {
+    TensorFile::load(path)
+        .map_err(|e| RunError::Checkpoint { path: path.to_path_buf(), message: e.to_string() })
+}
+
+/// Load parameters only (for evaluation) from checkpoint directory `dir` into `policy`.
+pub fn load_policy_params(dir: &Path, policy: &mut dyn Policy) -> Result<(), RunError> {
+    let bad = |p: &Path, e: grdc_nn::NnError| RunError::Checkpoint {
+        path: p.to_path_buf(),
+        message: e.to_string(),
+    };
+    let p = dir.join("actor.safetensors");
+    policy
+        .actor_params_mut()
+        .load_tensor_file(&read_tensor_file(&p)?, &p)
+        .map_err(|e| bad(&p, e))?;
+    let p = dir.join("critic.safetensors");
+    policy
+        .critic_params_mut()
+        .load_tensor_file(&read_tensor_file(&p)?, &p)
+        .map_err(|e| bad(&p, e))?;
+    let meta = read_meta(dir)?;
+    policy
+        .load_extra_state(&meta.trainer.policy)
+        .map_err(|message| RunError::Checkpoint { path: dir.join(TRAINER_JSON), message })
+}
+
+fn read_meta(dir: &Path) -> Result<CheckpointMeta, RunError> {
+    let p = dir.join(TRAINER_JSON);
+    let text = std::fs::read(&p)
+        .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
+    serde_json::from_slice(&text)
+        .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })
+}
+
+/// Restore everything from checkpoint `dir`; returns the wall seconds before it.
+fn load_checkpoint(
+    dir: &Path,
+    trainer: &mut Trainer,
+    env: &mut dyn VecEnvApi,
+) -> Result<f64, RunError> {
+    let mut get = |name: &str| -> Result<(TensorFile, PathBuf), TrainError> {
+        let p = dir.join(format!("{name}.safetensors"));
+        let f = TensorFile::load(&p)
+            .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", p.display())))?;
+        Ok((f, p))
+    };
+    trainer.load_tensor_files(&mut get)?;
+    let mut meta = read_meta(dir)?;
+    let p = dir.join(BUFFER_FILE);
+    join_state(&mut meta.trainer, &read_tensor_file(&p)?, &p)?;
+    trainer.load_state(&meta.trainer)?;
+    let p = dir.join(ENV_BIN);
+    let bytes = std::fs::read(&p)
+        .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
+    env.restore(&bytes)?;
+    Ok(meta.wall_s)
+}
+
+/// Find the checkpoint directory and run configuration for `grdc eval PATH`: `PATH` is a
+/// checkpoint directory (`…/checkpoints/<step>`) or a run directory (its newest checkpoint).
+pub fn locate_checkpoint(path: &Path) -> Result<(PathBuf, PathBuf), RunError> {
+    let not = |m: &str| RunError::Checkpoint { path: path.to_path_buf(), message: m.to_string() };
+    if path.join(TRAINER_JSON).is_file() {
+        let run = path
+            .parent()
+            .and_then(Path::parent)
+            .ok_or_else(|| not("checkpoint has no run directory"))?;
+        return Ok((path.to_path_buf(), run.join(crate::rundir::CONFIG_TOML)));
+    }
+    if path.join(crate::rundir::CONFIG_TOML).is_file() {
+        let store =
+            crate::atomic::CheckpointStore::open(path.join(crate::rundir::CHECKPOINTS_DIR))?;
+        let step = store.latest()?.ok_or_else(|| not("the run has no checkpoint"))?;
+        return Ok((store.path(step), path.join(crate::rundir::CONFIG_TOML)));
+    }
+    Err(not("neither a checkpoint directory (trainer.json) nor a run directory (config.toml)"))
+}
+
+/// Result of [`bench`].
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// Preset name.
+    pub preset: String,
+    /// Env name.
+    pub env: String,
+    /// Env steps timed (after one warm-up iteration).
+    pub env_steps: u64,
+    /// Seconds.
+    pub seconds: f64,
+    /// Steady-state training env-steps per second (rollout + update).
+    pub env_steps_per_s: f64,
+    /// Iterations timed.
+    pub iterations: u64,
+    /// Envs × rollout length.
+    pub batch: String,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+/// End-to-end training throughput of `cfg` for about `steps` env steps (one warm-up
+/// iteration excluded), no run directory.
+pub fn bench(cfg: &TrainConfig, preset: &str, steps: u64) -> Result<BenchReport, RunError> {
+    let mut env =
+        registry::make(&cfg.env, &cfg.env_params, cfg.ppo.num_envs, cfg.seed, rng::domain::ENV)?;
+    let spec = env.spec().clone();
+    let policy = build_policy(cfg, &spec)?;
+    let mut trainer = Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, steps.max(1))?;
+    trainer.iterate(env.as_mut())?;
+    let t0 = Instant::now();
+    let s0 = trainer.env_step;
+    let mut iterations = 0;
+    while trainer.env_step - s0 < steps || iterations == 0 {
+        trainer.iterate(env.as_mut())?;
+        iterations += 1;
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let done = trainer.env_step - s0;
+    Ok(BenchReport {
+        preset: preset.to_string(),
+        env: cfg.env.clone(),
+        env_steps: done,
+        seconds: secs,
+        env_steps_per_s: done as f64 / secs.max(1e-9),
+        iterations,
+        batch: format!("{} x {}", cfg.ppo.num_envs, cfg.ppo.rollout_len),
+        threads: rayon::current_num_threads(),
+    })
+}

@@ -1,0 +1,126 @@
+//! `report` over a synthetic tree with missing and corrupt parts.
+
+use grdc_run::report::{MetricKind, ReportOptions, ScoreSource, TaskId, build_report};
+use grdc_run::stats::Bootstrap;
+
+use crate::synth;
+
+fn opts() -> ReportOptions {
+    ReportOptions {
+        bootstrap: Bootstrap { reps: 300, seed: 0 },
+        poi_reps: 100,
+        ..ReportOptions::default()
+    }
+}
+
+#[test]
+fn table_groups_and_flags_missing_seeds() {
+    let tmp = tempfile::tempdir().unwrap();
+    synth::table_tree(tmp.path());
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    assert_eq!(r.algos, vec!["grdc", "mappo"]);
+    let envs: Vec<&str> = r.tasks.iter().map(|t| t.env.as_str()).collect();
+    assert_eq!(envs, vec!["pp", "protoss_5_vs_5"]);
+    let pp = TaskId { family: "mpe".into(), env: "pp".into() };
+    assert_eq!(pp.kind(), MetricKind::MeanStepReward);
+    let c = r.cell("mappo", &pp);
+    assert_eq!(c.seeds, vec![0, 1]);
+    assert_eq!(c.missing, vec![2]);
+
+    let md = r.table_markdown();
+    assert!(md.contains("| GRDC | **"), "{md}");
+    assert!(md.contains("(2/3)"), "{md}");
+    assert!(md.contains("protoss_5_vs_5 (%)"), "{md}");
+
+    let problems = r.problems_markdown();
+    assert!(problems.contains("MAPPO on pp: no score for seed(s) 2"), "{problems}");
+    assert!(problems.contains("final.json: missing"), "{problems}");
+    assert!(problems.contains("status running"), "{problems}");
+    // The corrupt line is named by file and line number.
+    assert!(problems.contains("grdc_protoss_5_vs_5/1/metrics.jsonl: line 1:"), "{problems}");
+
+    // GRDC is better everywhere in the synthetic data.
+    let g = r.aggregates.iter().find(|a| a.algo == "grdc").unwrap();
+    let m = r.aggregates.iter().find(|a| a.algo == "mappo").unwrap();
+    assert!(g.iqm.point > m.iqm.point);
+    let poi = r.improvement.iter().find(|(x, y, _)| x == "grdc" && y == "mappo").unwrap();
+    assert_eq!(poi.2.point, 1.0);
+
+    let tex = r.table_latex();
+    assert!(tex.contains("\\textbf{"), "{tex}");
+    assert!(tex.contains("protoss\\_5\\_vs\\_5"), "{tex}");
+    let csv = r.table_csv();
+    assert!(
+        csv.lines()
+            .any(|l| l.starts_with("mappo,pp,mpe,mean_step_reward,2,3,") && l.ends_with(",2,ours")),
+        "{csv}"
+    );
+}
+
+#[test]
+fn curves_and_outputs_are_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    synth::table_tree(tmp.path());
+    let mut o = opts();
+    o.paper = true;
+    let r = build_report(&[tmp.path().join("grdc_pp"), tmp.path().join("mappo_pp")], &o);
+    let pp = &r.tasks[0];
+    let curves = r.curves(pp);
+    assert_eq!(curves.len(), 2);
+    assert_eq!(curves[0].steps, vec![1000, 2000, 3000, 4000]);
+    assert_eq!(curves[0].seeds, 3);
+    assert!(curves[0].lo.iter().zip(&curves[0].hi).all(|(l, h)| l <= h));
+    let md = r.table_markdown();
+    assert!(md.contains("| GRDC (paper) | -1.33 (0.06) |"), "{md}");
+    assert!(md.contains("published values"), "{md}");
+
+    let out = tmp.path().join("report");
+    let files = r.write_all(&out, true).unwrap();
+    for name in
+        ["report.md", "table.md", "table.csv", "table.tex", "aggregates.csv", "marl_eval.json"]
+    {
+        assert!(out.join(name).is_file(), "{name}");
+    }
+    let png = std::fs::read(out.join("curves/pp.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let svg = std::fs::read_to_string(out.join("curves/pp.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("env steps") && svg.contains("GRDC (3 seeds)"));
+    assert!(files.len() >= 8);
+}
+
+#[test]
+fn marl_eval_export_has_the_expected_shape() {
+    let tmp = tempfile::tempdir().unwrap();
+    synth::table_tree(tmp.path());
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let j = grdc_run::report::marl_eval::export(&r);
+    let run = &j["smac"]["protoss_5_vs_5"]["grdc"]["seed_0"];
+    assert_eq!(run["step_0"]["step_count"], 1000);
+    assert_eq!(run["step_0"]["win_rate"].as_array().unwrap().len(), 1);
+    // The final evaluation (same env step as the last periodic one) carries 32 episodes.
+    assert_eq!(run["step_3"]["step_count"], 4000);
+    assert_eq!(run["step_3"]["win_rate"].as_array().unwrap().len(), 32);
+    assert_eq!(run["absolute_metrics"]["win_rate"].as_array().unwrap().len(), 320);
+    let pp = &j["mpe"]["pp"]["mappo"];
+    assert_eq!(pp.as_object().unwrap().len(), 3);
+    assert!(pp["seed_0"]["step_0"]["mean_step_reward"].is_array());
+}
+
+#[test]
+fn absolute_scores_and_empty_dirs() {
+    let tmp = tempfile::tempdir().unwrap();
+    synth::table_tree(tmp.path());
+    let mut o = opts();
+    o.score = ScoreSource::Absolute;
+    let r = build_report(&[tmp.path().to_path_buf()], &o);
+    // MAPPO seed 2 on pp has an absolute.json even without final.json.
+    let pp = &r.tasks[0];
+    assert_eq!(r.cell("mappo", pp).seeds.len(), 3);
+    assert!(r.table_markdown().contains("absolute-metric"));
+
+    let empty = tempfile::tempdir().unwrap();
+    let r = build_report(&[empty.path().to_path_buf(), empty.path().join("nope")], &opts());
+    let text = r.to_markdown();
+    assert!(text.contains("no run directories"), "{text}");
+    assert!(text.contains("does not exist"), "{text}");
+}
