@@ -1048,3 +1048,109 @@ fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut Chun
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mappo::{MappoPolicy, ModelConfig};
+    use rand::SeedableRng;
+
+    fn trainer(shards: usize, critic_target: CriticTarget) -> (Trainer, Box<dyn VecEnvApi>) {
+        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
+        let s = env.spec().clone();
+        let mut init = ChaCha8Rng::seed_from_u64(3);
+        let policy = MappoPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            &mut init,
+        );
+        let cfg = PpoConfig {
+            num_envs: 4,
+            rollout_len: 20,
+            epochs: 2,
+            chunk_len: 8,
+            shards,
+            critic_target,
+            bootstrap_truncated: true,
+            ..PpoConfig::default()
+        };
+        (Trainer::new(cfg, Box::new(policy), env.as_ref(), 7, 1000).unwrap(), env)
+    }
+
+    fn max_diff(a: &ParamStore, b: &ParamStore) -> f32 {
+        a.ids().map(|id| a.get(id).max_abs_diff(b.get(id))).fold(0.0, f32::max)
+    }
+
+    /// The shard weighting makes the summed gradient the masked minibatch mean, so the shard
+    /// count changes results only by rounding.
+    #[test]
+    fn shard_count_changes_only_rounding() {
+        let (mut a, mut ea) = trainer(1, CriticTarget::Gae);
+        let (mut b, mut eb) = trainer(4, CriticTarget::Gae);
+        let sa = a.iterate(ea.as_mut()).unwrap();
+        let sb = b.iterate(eb.as_mut()).unwrap();
+        assert_eq!(sa.rollout, sb.rollout);
+        assert!((sa.update.policy_loss - sb.update.policy_loss).abs() < 1e-5);
+        assert!(
+            (sa.update.value_loss - sb.update.value_loss).abs()
+                < 1e-4 * (1.0 + sa.update.value_loss.abs())
+        );
+        assert!(max_diff(a.policy.actor_params(), b.policy.actor_params()) < 1e-5);
+        assert!(max_diff(a.policy.critic_params(), b.policy.critic_params()) < 1e-5);
+        // And the update did move the parameters.
+        let (fresh, _) = trainer(1, CriticTarget::Gae);
+        assert!(max_diff(a.policy.actor_params(), fresh.policy.actor_params()) > 1e-6);
+    }
+
+    #[test]
+    fn state_round_trip_and_td_target() {
+        let (mut a, mut env) = trainer(2, CriticTarget::TdTarget);
+        a.iterate(env.as_mut()).unwrap();
+        let st = a.state();
+        let (mut b, _) = trainer(2, CriticTarget::TdTarget);
+        b.load_state(&st).unwrap();
+        assert_eq!(b.state(), st);
+        assert_eq!(b.iteration, 1);
+        assert_eq!(b.env_step, 80);
+        let files = a.tensor_files();
+        assert!(files.iter().any(|(n, _)| *n == "target_critic"));
+    }
+
+    #[test]
+    fn impossible_splits_are_errors() {
+        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
+        let s = env.spec().clone();
+        let mut init = ChaCha8Rng::seed_from_u64(3);
+        let mk = |init: &mut ChaCha8Rng| {
+            Box::new(MappoPolicy::new(
+                s.n_agents,
+                s.obs_dim,
+                s.state_dim,
+                s.n_actions,
+                ModelConfig::default(),
+                init,
+            ))
+        };
+        let cfg = PpoConfig {
+            num_envs: 4,
+            rollout_len: 20,
+            chunk_len: 8,
+            minibatches: 5,
+            ..PpoConfig::default()
+        };
+        let e = Trainer::new(cfg, mk(&mut init), env.as_ref(), 0, 100).err().unwrap();
+        assert!(e.to_string().contains("minibatches"), "{e}");
+        let cfg = PpoConfig {
+            num_envs: 4,
+            rollout_len: 20,
+            chunk_len: 8,
+            shards: 13,
+            ..PpoConfig::default()
+        };
+        let e = Trainer::new(cfg, mk(&mut init), env.as_ref(), 0, 100).err().unwrap();
+        assert!(e.to_string().contains("shards"), "{e}");
+    }
+}

@@ -1,13 +1,15 @@
 //! `grdc`: train, evaluate, report, analyse, replay and benchmark cooperative MARL methods.
 
+mod analyse;
 mod bench_env;
 mod bench_nn;
 mod bench_train;
 mod eval;
 mod list;
-mod train;
+mod replay;
 mod report;
 mod sweep;
+mod train;
 
 use std::process::ExitCode;
 
@@ -38,6 +40,10 @@ enum Command {
     Report(report::ReportArgs),
     /// Expand an experiment file's [sweep] into independent jobs for Slurm, Ray or a shell.
     Sweep(sweep::SweepArgs),
+    /// A self-contained HTML page animating an episode (recorded, or recorded on the fly).
+    Replay(replay::ReplayArgs),
+    /// Role figures of a run: role heat map, prototype PCA, per-role action distributions.
+    Analyse(analyse::AnalyseArgs),
 }
 
 #[derive(Subcommand)]
@@ -63,6 +69,8 @@ fn main() -> ExitCode {
         Command::List(args) => list::run(&args),
         Command::Report(args) => report::run(&args),
         Command::Sweep(args) => sweep::run(&args),
+        Command::Replay(args) => replay::run(&args),
+        Command::Analyse(args) => analyse::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

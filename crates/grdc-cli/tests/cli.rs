@@ -148,3 +148,51 @@ fn sweep_emits_scheduler_scripts() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("4..0"), "{}", text(&o.stderr));
 }
+
+#[test]
+fn replay_records_an_episode_and_reads_it_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let page = dir.path().join("cn.html");
+    let json = dir.path().join("cn.json");
+    let (p, j) = (page.to_str().unwrap(), json.to_str().unwrap());
+    let o = grdc(&["replay", "--env", "cn", "--policy", "heuristic", "--out", p, "--json", j]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let html = std::fs::read_to_string(&page).unwrap();
+    assert!(
+        html.contains("\"schema\":\"grdc.replay.v1\"") && html.contains("data-frames-rendered")
+    );
+    let again = dir.path().join("again.html");
+    let o = grdc(&["replay", j, "--out", again.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert_eq!(std::fs::read_to_string(&again).unwrap(), html, "same episode, same page");
+    let o = grdc(&["replay", dir.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("no recorded episodes"), "{}", text(&o.stderr));
+}
+
+#[test]
+fn analyse_of_a_run_without_role_data_fails_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = grdc(&["analyse", dir.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("roles.jsonl"), "{}", text(&o.stderr));
+}
+
+#[test]
+fn replay_records_a_greedy_episode_from_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().to_str().unwrap();
+    let o = grdc(&["train", "--env", "cn", "--steps", "200", "--seed", "0", "--out", root, "-q"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let run = dir.path().join("cn_mappo/0");
+    let json = run.join("replays/ep0.json");
+    let r = run.to_str().unwrap();
+    let o = grdc(&["replay", r, "--policy", "checkpoint", "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stdout).contains("greedy, checkpoint"), "{}", text(&o.stdout));
+    let ep = grdc_run::replay::ReplayEpisode::load(&json).unwrap();
+    assert_eq!((ep.env.as_str(), ep.frames.len()), ("cn", ep.spec.episode_limit));
+    let o = grdc(&["replay", r]);
+    assert!(o.status.success(), "reads replays/ep0.json: {}", text(&o.stderr));
+    assert!(run.join("replays/ep0.html").is_file());
+}

@@ -94,6 +94,7 @@ pub fn gemm(
         scale_or_zero(&mut c[..m * n], beta);
         return;
     }
+    // A narrow output (action logits, value heads): packing would cost more than the arithmetic.
     let skinny = (n <= SKINNY && tb && !ta) || (m <= SKINNY && ta && !tb);
     if (m * n * k <= SMALL_GEMM || skinny) && !(ta && tb) {
         small_gemm(m, k, n, alpha, a, ta, b, tb, beta, c);
@@ -379,11 +380,9 @@ pub fn dot16(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 16];
     let n = a.len().min(b.len());
     let chunks = n / 16;
-    for c in 0..chunks {
-        let a = &a[c * 16..c * 16 + 16];
-        let b = &b[c * 16..c * 16 + 16];
+    for (ca, cb) in a[..chunks * 16].chunks_exact(16).zip(b[..chunks * 16].chunks_exact(16)) {
         for i in 0..16 {
-            acc[i] = a[i].mul_add(b[i], acc[i]);
+            acc[i] = ca[i].mul_add(cb[i], acc[i]);
         }
     }
     let mut s = 0.0f32;
@@ -395,13 +394,11 @@ pub fn dot16(a: &[f32], b: &[f32]) -> f32 {
 
 /// Tree sum of 16 lanes (log depth, fixed order).
 #[inline(always)]
-pub fn reduce16(mut acc: [f32; 16]) -> f32 {
-    for w in [8, 4, 2, 1] {
-        for i in 0..w {
-            acc[i] += acc[i + w];
-        }
-    }
-    acc[0]
+pub fn reduce16(acc: [f32; 16]) -> f32 {
+    let s8: [f32; 8] = std::array::from_fn(|i| acc[i] + acc[i + 8]);
+    let s4: [f32; 4] = std::array::from_fn(|i| s8[i] + s8[i + 4]);
+    let s2: [f32; 2] = [s4[0] + s4[2], s4[1] + s4[3]];
+    s2[0] + s2[1]
 }
 
 simd_fn! {
@@ -501,7 +498,14 @@ mod tests {
 
     #[test]
     fn blocked_gemm_matches_naive() {
-        for &(m, k, n) in &[(300, 70, 190), (190, 1300, 64), (37, 5, 3), (1000, 200, 64)] {
+        for &(m, k, n) in &[
+            (300, 70, 190),
+            (190, 1300, 64),
+            (37, 5, 3),
+            (1000, 200, 64),
+            (12, 64, 192),
+            (5, 192, 64),
+        ] {
             for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
                 let a: Vec<f32> =
                     (0..m * k).map(|i| ((i * 7919) % 13) as f32 * 0.1 - 0.6).collect();

@@ -1,5 +1,6 @@
 //! Experiment infrastructure of grdc, independent of any particular algorithm.
 //!
+//! - [`analyse`]: role figures from telemetry, checkpoints and replays (`grdc analyse`).
 //! - [`atomic`]: crash-safe file writes, atomically published checkpoint directories and
 //!   their retention.
 //! - [`config`]: layered TOML configuration (defaults → env preset → algo preset →
@@ -18,6 +19,7 @@
 //! The layout and every metric key are documented in `docs/run-directory.md`; report and
 //! sweep usage in `docs/reporting.md`.
 
+pub mod analyse;
 pub mod atomic;
 pub mod config;
 pub mod evalfile;

@@ -146,6 +146,14 @@ pub fn noise_salt(seed: u64, update: u64) -> u64 {
     mix(mix(seed ^ 0x4752_4443) ^ update.wrapping_mul(0x9e37_79b9_7f4a_7c15))
 }
 
+/// A standard Gumbel draw `−ln(−ln u)` from 24 random bits, `u = (bits + ½) / 2^24`
+/// computed in `f64` so that `u < 1` strictly (in `f32` the top value rounds to 1 and the
+/// draw to `+∞`).
+pub fn gumbel_from_bits(bits: u64) -> f32 {
+    let u = ((bits & 0xff_ffff) as f64 + 0.5) / (1u64 << 24) as f64;
+    (-(-u.ln()).ln()) as f32
+}
+
 /// Keyed standard Gumbel noise `[rows, k]`: row `r` (agent `r mod n`) gets
 /// `−ln(−ln u)` with `u` a counter-based hash of `(salt, agent, bits of obs row r, j)`.
 /// The same stored observation always yields the same noise, so a re-evaluation reproduces
@@ -167,9 +175,7 @@ pub fn keyed_gumbel(
             h = mix(h ^ u64::from(x.to_bits()));
         }
         for j in 0..k {
-            let bits = mix(h.wrapping_add(j as u64 + 1)) >> 40;
-            let u = (bits as f32 + 0.5) / (1u64 << 24) as f32;
-            out.push(-(-u.ln()).ln());
+            out.push(gumbel_from_bits(mix(h.wrapping_add(j as u64 + 1)) >> 40));
         }
     }
 }
@@ -231,5 +237,8 @@ mod tests {
         keyed_gumbel(noise_salt(7, 1), &obs, 2, 2, 3, &mut b);
         assert_ne!(a, b);
         assert!(a.iter().all(|x| x.is_finite()));
+        // The extreme draws stay finite (the top one once rounded to u = 1 and gave +∞).
+        let (lo, hi) = (gumbel_from_bits(0), gumbel_from_bits((1 << 24) - 1));
+        assert!(lo.is_finite() && hi.is_finite() && lo < -2.0 && hi > 16.0, "{lo} {hi}");
     }
 }

@@ -256,3 +256,71 @@ fn eval_list_and_bench() {
     assert!(v["env_steps"].as_u64().unwrap() >= 40);
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn every_grdc_preset_trains_a_few_iterations() {
+    let tmp = tempfile::tempdir().unwrap();
+    for preset in [
+        "grdc",
+        "grdc_no_graph",
+        "grdc_no_comm",
+        "grdc_no_entropy",
+        "grdc_no_decorrelation",
+        "grdc_no_pruning",
+        "grdc_no_regularisers",
+    ] {
+        let out = tmp.path().join(preset);
+        let o = tiny(
+            tmp.path(),
+            &["--algo", preset, "--env", "pp3", "--steps", "80", "--out", out.to_str().unwrap()],
+        );
+        ok(&o);
+        let run = out.join("pp3_grdc/0");
+        let r = rows(&run.join("metrics.jsonl"));
+        assert_eq!(r.len(), 2, "{preset}: 2 iterations of 40 steps");
+        assert!(r[1]["loss/policy"].as_f64().unwrap().is_finite(), "{preset}");
+        assert!(r[1]["roles/active"].as_f64().unwrap() >= 2.0, "{preset}");
+        assert!(run.join("eval/final.json").is_file());
+    }
+}
+
+/// GRDC's prune state travels in the checkpoint: with aggressive pruning between the stop
+/// and the end, a resumed run still equals the uninterrupted one.
+#[test]
+fn grdc_resume_with_pruning_equals_an_uninterrupted_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let common = [
+        "--algo",
+        "grdc",
+        "--env",
+        "pp3",
+        "--steps",
+        "160",
+        "--set",
+        "grdc.prune_start=1",
+        "--set",
+        "grdc.prune_every=1",
+        "--set",
+        "grdc.kappa=0.3",
+    ];
+    let mut args: Vec<&str> = common.to_vec();
+    args.extend(["--out", a.to_str().unwrap()]);
+    ok(&tiny(tmp.path(), &args));
+    let mut args: Vec<&str> = common.to_vec();
+    args.extend(["--out", b.to_str().unwrap(), "--stop-at", "80"]);
+    ok(&tiny(tmp.path(), &args));
+    let run_b = b.join("pp3_grdc/0");
+    ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
+    let run_a = a.join("pp3_grdc/0");
+    let (ra, rb) = (rows(&run_a.join("metrics.jsonl")), rows(&run_b.join("metrics.jsonl")));
+    assert_eq!(ra, rb);
+    assert!(ra.last().unwrap()["roles/active"].as_f64().unwrap() < 10.0, "pruning happened");
+    // (Optimiser files are compared by the engine's own resume tests: their safetensors
+    // metadata map is written in hash order, so equal states need not give equal bytes.)
+    for f in ["actor.safetensors", "critic.safetensors", "target_critic.safetensors"] {
+        let pa = std::fs::read(run_a.join("checkpoints/160").join(f)).unwrap();
+        let pb = std::fs::read(run_b.join("checkpoints/160").join(f)).unwrap();
+        assert!(pa == pb, "{f} differs after resume");
+    }
+}

@@ -523,7 +523,7 @@ fn collide(
             return;
         }
     }
-    collide_body(xs, ys, rr, ms, px, py, count, r_max);
+    collide_body(xs, ys, rr, ms, px, py, count, r_max, screen);
 }
 
 /// [`collide_body`] compiled for AVX2.
@@ -540,7 +540,60 @@ fn collide_avx2(
     count: usize,
     r_max: f32,
 ) {
-    collide_body(xs, ys, rr, ms, px, py, count, r_max);
+    // The closure inherits this function's AVX2 feature.
+    let simd =
+        |x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4]| screen_avx2(x, y, r, m, me);
+    collide_body(xs, ys, rr, ms, px, py, count, r_max, simd);
+}
+
+/// One chunk of [`LANES`] window slots.
+type Chunk = [f32; LANES];
+
+/// Bit `l` set when slot `l` may touch unit `me = [x, y, r, class]`: same class,
+/// `d² ≤ (r + r_l)² (1 + 2⁻²⁰)` and `d² > 10⁻¹²`.
+#[inline(always)]
+fn screen(x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4]) -> u32 {
+    let [xi, yi, ri, mi] = me;
+    let mut mask = 0u32;
+    for l in 0..LANES {
+        let dx = x[l] - xi;
+        let dy = y[l] - yi;
+        let d2 = dx * dx + dy * dy;
+        let s = ri + r[l];
+        let near = (m[l] == mi) & (d2 <= s * s * PRETEST_MARGIN) & (d2 > 1e-12);
+        mask |= u32::from(near) << l;
+    }
+    mask
+}
+
+/// [`screen`] with AVX2 vectors (the same IEEE operations, lane by lane).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn screen_avx2(x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4]) -> u32 {
+    use std::arch::x86_64::{
+        _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LE_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_cmp_ps,
+        _mm256_loadu_ps, _mm256_movemask_ps, _mm256_mul_ps, _mm256_set1_ps, _mm256_sub_ps,
+    };
+    let [xi, yi, ri, mi] = me;
+    // SAFETY: every chunk holds exactly 8 contiguous f32 (unaligned loads).
+    let (vx, vy, vr, vm) = unsafe {
+        (
+            _mm256_loadu_ps(x.as_ptr()),
+            _mm256_loadu_ps(y.as_ptr()),
+            _mm256_loadu_ps(r.as_ptr()),
+            _mm256_loadu_ps(m.as_ptr()),
+        )
+    };
+    let dx = _mm256_sub_ps(vx, _mm256_set1_ps(xi));
+    let dy = _mm256_sub_ps(vy, _mm256_set1_ps(yi));
+    let d2 = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
+    let s = _mm256_add_ps(_mm256_set1_ps(ri), vr);
+    let lim = _mm256_mul_ps(_mm256_mul_ps(s, s), _mm256_set1_ps(PRETEST_MARGIN));
+    let same = _mm256_cmp_ps::<_CMP_EQ_OQ>(vm, _mm256_set1_ps(mi));
+    let close = _mm256_cmp_ps::<_CMP_LE_OQ>(d2, lim);
+    let apart = _mm256_cmp_ps::<_CMP_GT_OQ>(d2, _mm256_set1_ps(1e-12));
+    _mm256_movemask_ps(_mm256_and_ps(_mm256_and_ps(same, close), apart)) as u32
 }
 
 /// Every unit `i` against the forward window `j ∈ (i, i + w)` of units that can touch it
@@ -566,6 +619,7 @@ fn collide_body(
     py: &mut [f32],
     count: usize,
     r_max: f32,
+    screen: impl Fn(&Chunk, &Chunk, &Chunk, &Chunk, [f32; 4]) -> u32,
 ) {
     let mut hi = 0;
     for i in 0..count {
@@ -582,18 +636,11 @@ fn collide_body(
         let len = (hi - lo).div_ceil(LANES) * LANES;
         let mut ax = [0.0f32; LANES];
         let mut ay = [0.0f32; LANES];
+        let mut touched = false;
         for c in (lo..lo + len).step_by(LANES) {
-            let (x, y) = (&xs[c..c + LANES], &ys[c..c + LANES]);
-            let (r, m) = (&rr[c..c + LANES], &ms[c..c + LANES]);
-            let mut mask = 0u32;
-            for l in 0..LANES {
-                let dx = x[l] - xi;
-                let dy = y[l] - yi;
-                let d2 = dx * dx + dy * dy;
-                let s = ri + r[l];
-                let near = (m[l] == mi) & (d2 <= s * s * PRETEST_MARGIN) & (d2 > 1e-12);
-                mask |= u32::from(near) << l;
-            }
+            let chunk = |v: &[f32]| -> Chunk { v[c..c + LANES].try_into().expect("whole chunk") };
+            let (x, y, r, m) = (chunk(xs), chunk(ys), chunk(rr), chunk(ms));
+            let mut mask = screen(&x, &y, &r, &m, [xi, yi, ri, mi]);
             while mask != 0 {
                 let l = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
@@ -605,6 +652,7 @@ fn collide_body(
                 if overlap > 0.0 {
                     let f = 0.5 * overlap / d;
                     let (tx, ty) = (dx * f, dy * f);
+                    touched = true;
                     ax[l] += tx;
                     ay[l] += ty;
                     px[c + l] += tx;
@@ -612,8 +660,11 @@ fn collide_body(
                 }
             }
         }
-        px[i] -= tree_sum(&ax);
-        py[i] -= tree_sum(&ay);
+        // Without a contact every lane is +0 and subtracting +0 changes nothing.
+        if touched {
+            px[i] -= tree_sum(&ax);
+            py[i] -= tree_sum(&ay);
+        }
     }
 }
 
@@ -623,4 +674,54 @@ fn collide_body(
 fn tree_sum(a: &[f32; LANES]) -> f32 {
     let h = [a[0] + a[4], a[1] + a[5], a[2] + a[6], a[3] + a[7]];
     (h[0] + h[2]) + (h[1] + h[3])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::{domain, stream};
+
+    /// The kernel's exact contact test of slot `l` (the `overlap > 0` branch of (14)).
+    fn contact(x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4], l: usize) -> bool {
+        let [xi, yi, ri, mi] = me;
+        let (dx, dy) = (x[l] - xi, y[l] - yi);
+        let d2 = dx * dx + dy * dy;
+        let d = d2.sqrt() + 1e-12;
+        m[l] == mi && d2 > 1e-12 && ri + r[l] - d > 0.0
+    }
+
+    #[test]
+    fn screen_keeps_every_contact_and_simd_agrees() {
+        let mut rng = stream(3, domain::ENV, 0);
+        let mut kept = 0;
+        for case in 0..4000 {
+            let me = [rng.random::<f32>() * 32.0, rng.random::<f32>() * 32.0, 0.375, 0.0];
+            let (mut x, mut y, mut r, mut m) =
+                ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+            for l in 0..LANES {
+                r[l] = 0.375 + rng.random::<f32>() * 0.625;
+                m[l] = f32::from(u8::from(rng.random::<f32>() < 0.2));
+                let a = rng.random::<f32>() * std::f32::consts::TAU;
+                // Mostly near the touching distance, where rounding decides.
+                let d =
+                    (me[2] + r[l]) * (1.0 + (rng.random::<f32>() - 0.5) * 1e-5 * (case % 7) as f32);
+                x[l] = me[0] + d * a.cos();
+                y[l] = me[1] + d * a.sin();
+            }
+            let mask = screen(&x, &y, &r, &m, me);
+            for l in 0..LANES {
+                if contact(&x, &y, &r, &m, me, l) {
+                    assert!(mask & (1 << l) != 0, "case {case} lane {l}: contact screened out");
+                    kept += 1;
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                let simd = unsafe { screen_avx2(&x, &y, &r, &m, me) };
+                assert_eq!(simd, mask, "case {case}");
+            }
+        }
+        assert!(kept > 1000, "too few contacts exercised: {kept}");
+    }
 }

@@ -5,7 +5,12 @@ use proptest::prelude::*;
 
 fn rows_and_mask() -> impl Strategy<Value = (usize, usize, Vec<f32>, Vec<bool>)> {
     (1usize..6, 1usize..7).prop_flat_map(|(r, c)| {
-        (Just(r), Just(c), prop::collection::vec(-20.0f32..20.0, r * c), prop::collection::vec(any::<bool>(), r * c))
+        (
+            Just(r),
+            Just(c),
+            prop::collection::vec(-20.0f32..20.0, r * c),
+            prop::collection::vec(any::<bool>(), r * c),
+        )
     })
 }
 

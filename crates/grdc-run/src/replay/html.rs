@@ -50,8 +50,9 @@ mod tests {
 
     #[test]
     fn page_embeds_the_episode_without_breaking_the_script() {
-        let mut env = grdc_envs::make("cn", &toml::Table::new(), 1, 2, grdc_envs::rng::domain::EVAL_ENV)
-            .unwrap();
+        let mut env =
+            grdc_envs::make("cn", &toml::Table::new(), 1, 2, grdc_envs::rng::domain::EVAL_ENV)
+                .unwrap();
         let mut ep = record_episode(env.as_mut(), RecordActor::Scripted("random"), 0, 2).unwrap();
         ep.policy = "x</script><b>".into();
         let page = replay_html(&ep);

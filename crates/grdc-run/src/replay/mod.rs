@@ -218,10 +218,7 @@ impl Track {
 
 /// Edges `[i, j]` where `visible[i, j] > 0.5` of one env's `[N, N]` block.
 fn visible_edges(block: &[f32], n: usize) -> Vec<[u32; 2]> {
-    (0..n * n)
-        .filter(|&k| block[k] > 0.5)
-        .map(|k| [(k / n) as u32, (k % n) as u32])
-        .collect()
+    (0..n * n).filter(|&k| block[k] > 0.5).map(|k| [(k / n) as u32, (k % n) as u32]).collect()
 }
 
 /// Parse a `step_telemetry` object (`roles`, `graph`) of the role-telemetry format.
@@ -303,7 +300,8 @@ pub fn record_episode(
                 if done == episode {
                     let t = policy.step_telemetry(0);
                     track.has_roles |= t.is_some();
-                    let (r, g) = t.map(|t| telemetry_roles(&t, n)).unwrap_or((vec![None; n], vec![]));
+                    let (r, g) =
+                        t.map(|t| telemetry_roles(&t, n)).unwrap_or((vec![None; n], vec![]));
                     track.roles.push(r);
                     track.graph.push(g);
                 }

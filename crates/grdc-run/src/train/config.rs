@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use grdc_algos::grdc::GrdcConfig;
 use grdc_algos::{ModelConfig, PpoConfig};
 use serde::{Deserialize, Serialize};
 
@@ -52,7 +53,7 @@ impl Default for CheckpointConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Algorithm (`mappo`).
+    /// Algorithm (`mappo`, `grdc`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -70,6 +71,8 @@ pub struct TrainConfig {
     pub ppo: PpoConfig,
     /// Network options.
     pub model: ModelConfig,
+    /// GRDC options (read when `algo = "grdc"`; see docs/algorithms/grdc.md).
+    pub grdc: GrdcConfig,
     /// Evaluation.
     pub eval: EvalConfig,
     /// Checkpoints.
@@ -88,6 +91,7 @@ impl Default for TrainConfig {
             env_params: toml::Table::new(),
             ppo: PpoConfig::default(),
             model: ModelConfig::default(),
+            grdc: GrdcConfig::default(),
             eval: EvalConfig::default(),
             checkpoint: CheckpointConfig::default(),
         }

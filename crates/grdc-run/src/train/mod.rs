@@ -20,6 +20,7 @@ pub mod eval;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use grdc_algos::grdc::GrdcPolicy;
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
 use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
 use grdc_nn::TensorFile;
@@ -37,10 +38,16 @@ pub use config::{ConfigSources, TrainConfig};
 
 /// The algorithms `grdc train --algo` accepts (by their `algo` key), with a description.
 pub fn algorithms() -> Vec<(&'static str, &'static str)> {
-    vec![(
-        "mappo",
-        "MAPPO: shared recurrent actor, centralised recurrent critic, PPO (marlbenchmark/on-policy)",
-    )]
+    vec![
+        (
+            "mappo",
+            "MAPPO: shared recurrent actor, centralised recurrent critic, PPO (marlbenchmark/on-policy)",
+        ),
+        (
+            "grdc",
+            "GRDC: graph-driven role discovery and intra-role communication on the MAPPO chassis",
+        ),
+    ]
 }
 
 /// Errors of a training run.
@@ -106,6 +113,23 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
             cfg.model.clone(),
             &mut init,
         ))),
+        "grdc" => {
+            let policy = GrdcPolicy::new(
+                spec.n_agents,
+                spec.obs_dim,
+                spec.state_dim,
+                spec.n_actions,
+                cfg.model.clone(),
+                cfg.grdc.clone(),
+                cfg.seed,
+                &mut init,
+            )
+            .map_err(|e| RunError::Invalid {
+                key: format!("grdc.{}", e.key),
+                message: e.message,
+            })?;
+            Ok(Box::new(policy))
+        }
         other => Err(RunError::UnknownAlgo {
             name: other.to_string(),
             known: algorithms().iter().map(|a| a.0).collect::<Vec<_>>().join(", "),
@@ -263,7 +287,13 @@ fn train_inner(
     let mode = if opts.resume.is_some() { OpenMode::Resume } else { OpenMode::New };
     let mut run = RunDir::open(&dir, manifest, mode)?;
     let store = run.checkpoints()?;
-    let extra_keys = trainer.policy.metric_keys();
+    // A policy may report standard keys too (`roles/active`); only the others are extra.
+    let extra_keys: Vec<String> = trainer
+        .policy
+        .metric_keys()
+        .into_iter()
+        .filter(|k| !keys::STANDARD.contains(&k.as_str()))
+        .collect();
     let extra_refs: Vec<&str> = extra_keys.iter().map(String::as_str).collect();
     let mut wall_before = 0.0f64;
     let mut logger = if opts.resume.is_some() {
@@ -386,7 +416,7 @@ fn iteration_row(
         }
     }
     for (k, v) in &u.extra {
-        if extra_keys.iter().any(|e| e == k) {
+        if extra_keys.iter().any(|e| e == k) || keys::STANDARD.contains(&k.as_str()) {
             row.set(k, *v);
         }
     }

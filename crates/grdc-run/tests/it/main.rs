@@ -1,6 +1,8 @@
 //! Integration tests of grdc-run: whole-run flows through the public API.
 
+mod analyse_flow;
 mod config_props;
+mod replay_page;
 mod report_flow;
 mod resume;
 mod sweep_file;

@@ -1,0 +1,257 @@
+//! `grdc analyse`: figures of learned roles from a run's role telemetry, checkpoint and
+//! replays.
+//!
+//! - Role dynamics: an agent × step heat map of the roles of one evaluation episode
+//!   (from `roles.jsonl`, the format of `grdc_algos::grdc::telemetry`).
+//! - Prototype PCA: the first three principal components of the prototype matrix
+//!   `prototypes [K, D]` of the newest checkpoint's `actor.safetensors`, active prototypes
+//!   (`trainer.policy.prune.active` of `trainer.json`) filled, pruned ones hollow.
+//! - Per-role action distributions: the actions each role took, from the replay episodes
+//!   (`replays/*.json`) that carry both `roles` and `actions`; for SMAC tasks actions
+//!   `6 + j` are attacks on enemy `j` (the attack-target histograms of the paper's Fig. 8).
+
+mod pca;
+mod plot;
+
+use std::path::{Path, PathBuf};
+
+use grdc_algos::grdc::{RoleRecord, read_role_records};
+
+pub use pca::{Pca, principal_components};
+pub use plot::{write_action_histograms, write_pca, write_role_heatmap};
+
+/// Errors of `grdc analyse`.
+#[derive(Debug, thiserror::Error)]
+pub enum AnalyseError {
+    /// A file could not be read.
+    #[error("{path}: {message}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        message: String,
+    },
+    /// A figure could not be drawn.
+    #[error("{path}: {message}")]
+    Plot {
+        /// The figure.
+        path: PathBuf,
+        /// The cause.
+        message: String,
+    },
+    /// Nothing to analyse.
+    #[error("{0}")]
+    NoData(String),
+}
+
+/// Roles of one episode of one env: `roles[i * steps + t]` for agent `i`, step `t`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoleMatrix {
+    /// Evaluation episode.
+    pub episode: u64,
+    /// Evaluation env.
+    pub env: u32,
+    /// Agents `N`.
+    pub n_agents: usize,
+    /// Steps `T`.
+    pub steps: usize,
+    /// `[N, T]`, `None` when the agent is dead (or the step is missing).
+    pub roles: Vec<Option<u32>>,
+}
+
+/// The `roles.jsonl` of `run`: `run` itself when it is a file, else `run/eval/roles.jsonl`
+/// or `run/roles.jsonl`.
+pub fn find_role_telemetry(run: &Path) -> Option<PathBuf> {
+    if run.is_file() {
+        return Some(run.to_path_buf());
+    }
+    [run.join("eval").join("roles.jsonl"), run.join("roles.jsonl")]
+        .into_iter()
+        .find(|p| p.is_file())
+}
+
+/// Read a `roles.jsonl` file.
+pub fn read_roles(path: &Path) -> Result<Vec<RoleRecord>, AnalyseError> {
+    read_role_records(path)
+        .map_err(|e| AnalyseError::Read { path: path.to_path_buf(), message: e.to_string() })
+}
+
+/// The roles of the first recorded (episode, env) pair, ordered by step.
+pub fn first_episode_roles(records: &[RoleRecord]) -> Option<RoleMatrix> {
+    let first = records.iter().min_by_key(|r| (r.episode, r.env))?;
+    let (episode, env) = (first.episode, first.env);
+    let rows: Vec<&RoleRecord> =
+        records.iter().filter(|r| r.episode == episode && r.env == env).collect();
+    let n = rows.iter().map(|r| r.data.roles.len()).max().unwrap_or(0);
+    let steps = rows.iter().map(|r| r.step as usize + 1).max().unwrap_or(0);
+    let mut roles = vec![None; n * steps];
+    for r in rows {
+        for (i, role) in r.data.roles.iter().enumerate() {
+            roles[i * steps + r.step as usize] = *role;
+        }
+    }
+    Some(RoleMatrix { episode, env, n_agents: n, steps, roles })
+}
+
+/// The prototype matrix `[K, D]` of a checkpoint and its active flags `[K]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prototypes {
+    /// Rows `K`.
+    pub k: usize,
+    /// Columns `D`.
+    pub d: usize,
+    /// `[K, D]` row-major.
+    pub data: Vec<f32>,
+    /// Active flags `[K]`.
+    pub active: Vec<bool>,
+}
+
+/// Read the prototypes of checkpoint directory `dir` (`actor.safetensors`: the tensor
+/// whose name ends in `prototypes`; `trainer.json`: `trainer.policy.prune.active`, every
+/// prototype active when absent). `Ok(None)` when the actor has no prototypes (not GRDC).
+pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
+    let p = dir.join("actor.safetensors");
+    let read = |path: &Path, e: String| AnalyseError::Read { path: path.to_path_buf(), message: e };
+    let file = grdc_nn::TensorFile::load(&p).map_err(|e| read(&p, e.to_string()))?;
+    let Some((_, t)) = file.tensors.iter().find(|(n, _)| n.ends_with("prototypes")) else {
+        return Ok(None);
+    };
+    let dims = t.shape().dims().to_vec();
+    if dims.len() != 2 {
+        return Err(read(&p, format!("prototypes have shape {dims:?}, expected [K, D]")));
+    }
+    let (k, d) = (dims[0], dims[1]);
+    let meta = dir.join("trainer.json");
+    let active = std::fs::read(&meta)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|v| v.pointer("/trainer/policy/prune/active").cloned())
+        .and_then(|a| serde_json::from_value::<Vec<bool>>(a).ok())
+        .filter(|a| a.len() == k)
+        .unwrap_or_else(|| vec![true; k]);
+    Ok(Some(Prototypes { k, d, data: t.data().to_vec(), active }))
+}
+
+/// Action counts per role: `counts[r][a]` over every living agent-step with role `r`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RoleActions {
+    /// Roles present, ascending.
+    pub roles: Vec<u32>,
+    /// Actions `A`.
+    pub n_actions: usize,
+    /// `[roles.len(), A]`.
+    pub counts: Vec<Vec<u64>>,
+}
+
+/// Count the actions per role over the episodes that carry `roles` and `actions`.
+pub fn role_actions(episodes: &[crate::replay::ReplayEpisode]) -> RoleActions {
+    let n_actions = episodes.iter().map(|e| e.spec.n_actions).max().unwrap_or(0);
+    let mut map: std::collections::BTreeMap<u32, Vec<u64>> = Default::default();
+    for ep in episodes {
+        let (Some(roles), Some(actions)) = (&ep.roles, &ep.actions) else { continue };
+        for (rs, acts) in roles.iter().zip(actions) {
+            for (r, &a) in rs.iter().zip(acts) {
+                if let Some(r) = r.filter(|_| (a as usize) < n_actions) {
+                    map.entry(r).or_insert_with(|| vec![0; n_actions])[a as usize] += 1;
+                }
+            }
+        }
+    }
+    RoleActions {
+        roles: map.keys().copied().collect(),
+        n_actions,
+        counts: map.into_values().collect(),
+    }
+}
+
+/// Write every figure the data of `run` allows into `out` (created), as SVG and PNG:
+/// `roles_heatmap` (role telemetry), `prototypes_pca` (newest checkpoint with prototypes),
+/// `role_actions` (replays with roles and actions). Returns the files written.
+pub fn analyse_run(run: &Path, out: &Path) -> Result<Vec<PathBuf>, AnalyseError> {
+    std::fs::create_dir_all(out)
+        .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
+    let mut written = Vec::new();
+    let mut both = |stem: &str, f: &dyn Fn(&Path) -> Result<(), AnalyseError>| {
+        for ext in ["svg", "png"] {
+            let p = out.join(format!("{stem}.{ext}"));
+            f(&p)?;
+            written.push(p);
+        }
+        Ok::<(), AnalyseError>(())
+    };
+    if let Some(path) = find_role_telemetry(run)
+        && let Some(m) = first_episode_roles(&read_roles(&path)?)
+    {
+        both("roles_heatmap", &|p| write_role_heatmap(p, &m))?;
+    }
+    if let Some(dir) = newest_checkpoint(run)
+        && let Some(protos) = read_prototypes(&dir)?
+    {
+        let pca = principal_components(&protos.data, protos.k, protos.d, 3);
+        both("prototypes_pca", &|p| write_pca(p, &pca, &protos.active))?;
+    }
+    let episodes = replay_episodes(run)?;
+    let ra = role_actions(&episodes);
+    if !ra.roles.is_empty() {
+        let env = episodes[0].env.clone();
+        both("role_actions", &|p| write_action_histograms(p, &ra, &env))?;
+    }
+    if written.is_empty() {
+        return Err(AnalyseError::NoData(format!(
+            "{}: no role telemetry (eval/roles.jsonl), no checkpoint with prototypes and no \
+             replays with roles and actions (replays/*.json)",
+            run.display()
+        )));
+    }
+    Ok(written)
+}
+
+/// The newest checkpoint directory of run `run`, if any.
+fn newest_checkpoint(run: &Path) -> Option<PathBuf> {
+    let dir = run.join(crate::rundir::CHECKPOINTS_DIR);
+    if !dir.is_dir() {
+        return None;
+    }
+    let store = crate::atomic::CheckpointStore::open(dir).ok()?;
+    store.latest().ok().flatten().map(|s| store.path(s))
+}
+
+/// The readable episodes of `run/replays/*.json`.
+fn replay_episodes(run: &Path) -> Result<Vec<crate::replay::ReplayEpisode>, AnalyseError> {
+    let dir = run.join(crate::rundir::REPLAYS_DIR);
+    if !dir.is_dir() {
+        return Ok(Vec::new());
+    }
+    let files = crate::replay::list_episode_files(&dir)
+        .map_err(|e| AnalyseError::Read { path: dir.clone(), message: e.to_string() })?;
+    files
+        .iter()
+        .map(|f| {
+            crate::replay::ReplayEpisode::load(f)
+                .map_err(|e| AnalyseError::Read { path: f.clone(), message: e.to_string() })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use grdc_algos::grdc::RoleStep;
+
+    fn rec(episode: u64, step: u32, env: u32, roles: Vec<Option<u32>>) -> RoleRecord {
+        RoleRecord { episode, step, env, data: RoleStep { roles, ..Default::default() } }
+    }
+
+    #[test]
+    fn first_episode_matrix_is_agent_major() {
+        let recs = vec![
+            rec(1, 0, 0, vec![Some(9), Some(9)]),
+            rec(0, 1, 0, vec![Some(2), None]),
+            rec(0, 0, 0, vec![Some(1), Some(3)]),
+        ];
+        let m = first_episode_roles(&recs).unwrap();
+        assert_eq!((m.episode, m.n_agents, m.steps), (0, 2, 2));
+        assert_eq!(m.roles, vec![Some(1), Some(2), Some(3), None]);
+        assert!(first_episode_roles(&[]).is_none());
+    }
+}

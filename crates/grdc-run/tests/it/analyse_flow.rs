@@ -1,0 +1,71 @@
+//! `analyse_run` on a synthetic run directory: role telemetry, a checkpoint with a
+//! prototype matrix and a replay with roles and actions give the three figures.
+
+use grdc_algos::grdc::{RoleStep, RoleTelemetryWriter};
+use grdc_envs::rng;
+use grdc_nn::{Tensor, TensorFile};
+use grdc_run::analyse::{AnalyseError, analyse_run, read_prototypes};
+use grdc_run::replay::{RecordActor, record_episode};
+
+fn synthetic_run(root: &std::path::Path) {
+    std::fs::create_dir_all(root.join("eval")).unwrap();
+    let mut w = RoleTelemetryWriter::create(root.join("eval/roles.jsonl")).unwrap();
+    for step in 0..20u32 {
+        let roles: Vec<u32> = (0..5).map(|i| (i + step / 7) % 3).collect();
+        let alive: Vec<f32> = (0..5).map(|i| if i == 4 && step > 12 { 0.0 } else { 1.0 }).collect();
+        let s = RoleStep::new(&roles, &alive, &[true, true, true, false], |i| {
+            vec![((i + 1) % 5) as u32]
+        });
+        w.write(0, step, 0, &serde_json::to_value(&s).unwrap()).unwrap();
+    }
+    w.finish().unwrap();
+    let ck = root.join("checkpoints/1000");
+    std::fs::create_dir_all(&ck).unwrap();
+    let data: Vec<f32> = (0..4 * 6).map(|i| ((i * 37 % 11) as f32) * 0.1).collect();
+    let file = TensorFile {
+        tensors: vec![("prototypes".into(), Tensor::from_vec(&[4usize, 6][..], data))],
+        metadata: Default::default(),
+    };
+    file.save(&ck.join("actor.safetensors")).unwrap();
+    let meta = serde_json::json!({"trainer": {"policy": {"prune": {"active": [true, true, true, false]}}}});
+    std::fs::write(ck.join("trainer.json"), meta.to_string()).unwrap();
+    std::fs::create_dir_all(root.join("replays")).unwrap();
+    let mut env =
+        grdc_envs::make("protoss_5_vs_5", &toml::Table::new(), 1, 3, rng::domain::EVAL_ENV)
+            .unwrap();
+    let h = env.scripted_policies()[0];
+    let mut ep = record_episode(env.as_mut(), RecordActor::Scripted(h), 0, 3).unwrap();
+    let t = ep.frames.len();
+    ep.roles = Some((0..t).map(|_| (0..5).map(|i| Some(i % 2)).collect()).collect());
+    ep.save(&root.join("replays/ep0.json")).unwrap();
+}
+
+#[test]
+fn analyse_writes_the_three_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    synthetic_run(dir.path());
+    let p = read_prototypes(&dir.path().join("checkpoints/1000")).unwrap().unwrap();
+    assert_eq!((p.k, p.d), (4, 6));
+    assert_eq!(p.active, vec![true, true, true, false]);
+    let out = dir.path().join("analysis");
+    let files = analyse_run(dir.path(), &out).unwrap();
+    let names: Vec<String> =
+        files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    for stem in ["roles_heatmap", "prototypes_pca", "role_actions"] {
+        for ext in ["svg", "png"] {
+            let name = format!("{stem}.{ext}");
+            assert!(names.contains(&name), "{name} missing from {names:?}");
+            assert!(std::fs::metadata(out.join(&name)).unwrap().len() > 1000, "{name} is tiny");
+        }
+    }
+    let svg = std::fs::read_to_string(out.join("role_actions.svg")).unwrap();
+    assert!(svg.contains("role 0") && svg.contains("role 1"), "per-role panels");
+}
+
+#[test]
+fn analyse_of_an_empty_run_names_what_it_looked_for() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = analyse_run(dir.path(), &dir.path().join("a")).unwrap_err();
+    assert!(matches!(e, AnalyseError::NoData(_)));
+    assert!(e.to_string().contains("roles.jsonl"), "{e}");
+}
