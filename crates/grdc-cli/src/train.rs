@@ -6,6 +6,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use grdc_run::progress::ProgressMode;
+use grdc_run::rundir::{RunDir, RunStatus, run_path};
+use grdc_run::sweep::parse_seeds;
 use grdc_run::train::{self, ConfigSources, TrainOptions};
 
 /// Options of `grdc train`.
@@ -27,8 +29,19 @@ pub struct TrainArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Master seed.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "seeds")]
     pub seed: Option<u64>,
+    /// Several seeds, e.g. `0..4` (inclusive: five seeds) or `0,2,5`: each runs as its own
+    /// process in its own run directory, at most `--jobs` at a time.
+    #[arg(long, value_name = "SPEC", conflicts_with = "resume")]
+    pub seeds: Option<String>,
+    /// Parallel processes for `--seeds` (default: the number of cores).
+    #[arg(long, value_name = "N", requires = "seeds")]
+    pub jobs: Option<usize>,
+    /// Continue the run if its directory already holds one (a completed run is left as it
+    /// is), else start it: what scheduler jobs use so that preemption is harmless.
+    #[arg(long, conflicts_with = "resume")]
+    pub resume_if_exists: bool,
     /// Output root; the run goes to OUT/<experiment>/<seed>/.
     #[arg(long, value_name = "DIR", default_value = "runs")]
     pub out: PathBuf,
@@ -54,7 +67,10 @@ pub fn presets_dir() -> Option<PathBuf> {
 
 /// Run `grdc train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
-    let (mut cfg, text) = match &args.resume {
+    if let Some(spec) = &args.seeds {
+        return run_seeds(spec, args.jobs);
+    }
+    let (mut cfg, mut text) = match &args.resume {
         Some(dir) => {
             train::resume_config(dir).with_context(|| format!("cannot resume {}", dir.display()))?
         }
@@ -80,9 +96,35 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     } else {
         ProgressMode::Auto
     };
+    let mut resume = args.resume.clone();
+    if args.resume_if_exists {
+        let dir = run_path(&args.out, &cfg.experiment_name(), cfg.seed);
+        if dir.join("run.json").is_file() {
+            let existing = RunDir::load(&dir)
+                .with_context(|| format!("cannot read the existing run {}", dir.display()))?;
+            if existing.manifest().status == RunStatus::Completed {
+                if !args.quiet {
+                    println!("{}: already completed; nothing to do", dir.display());
+                }
+                return Ok(());
+            }
+            let (resumed, resumed_text) = train::resume_config(&dir)
+                .with_context(|| format!("cannot resume {}", dir.display()))?;
+            if resumed != cfg {
+                anyhow::bail!(
+                    "{}: the existing run was configured differently than this command; \
+                     resume it with `grdc train --resume {}` or choose another --out",
+                    dir.display(),
+                    dir.display()
+                );
+            }
+            (cfg, text) = (resumed, resumed_text);
+            resume = Some(dir);
+        }
+    }
     let opts = TrainOptions {
         out_root: args.out.clone(),
-        resume: args.resume.clone(),
+        resume: resume.clone(),
         stop_at: args.stop_at,
         progress,
     };
@@ -118,4 +160,78 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// `--seeds`: run this same command once per seed as child processes (`--seed S`, quiet,
+/// one worker thread each), at most `jobs` at a time, and report every seed that failed.
+fn run_seeds(spec: &str, jobs: Option<usize>) -> Result<()> {
+    let seeds = parse_seeds(spec).context("--seeds")?;
+    let jobs =
+        jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    let exe = std::env::current_exe().context("cannot find the grdc executable")?;
+    let base = child_args(std::env::args().skip(1));
+    println!("grdc train: {} seeds ({spec}), {jobs} at a time", seeds.len());
+    let mut pending = seeds.iter().copied();
+    let mut running: Vec<(u64, std::process::Child)> = Vec::new();
+    let mut failed = Vec::new();
+    loop {
+        while running.len() < jobs {
+            let Some(seed) = pending.next() else { break };
+            let child = std::process::Command::new(&exe)
+                .args(&base)
+                .args(["--seed", &seed.to_string(), "-q", "--set", "threads=1"])
+                .spawn()
+                .with_context(|| format!("cannot start the run of seed {seed}"))?;
+            running.push((seed, child));
+        }
+        if running.is_empty() {
+            break;
+        }
+        let (seed, mut child) = running.remove(0);
+        let status = child.wait().with_context(|| format!("seed {seed}"))?;
+        println!("seed {seed}: {}", if status.success() { "done" } else { "FAILED" });
+        if !status.success() {
+            failed.push(seed);
+        }
+    }
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        anyhow::bail!("{} of {} seeds failed: {failed:?}", failed.len(), seeds.len())
+    }
+}
+
+/// The arguments after `train` without `--seeds`/`--jobs` (and their values) and without
+/// `-q` (every child is quiet).
+fn child_args(args: impl Iterator<Item = String>) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut skip_value = false;
+    for a in args {
+        if skip_value {
+            skip_value = false;
+        } else if a == "--seeds" || a == "--jobs" {
+            skip_value = true;
+        } else if !(a.starts_with("--seeds=")
+            || a.starts_with("--jobs=")
+            || a == "-q"
+            || a == "--quiet")
+        {
+            out.push(a);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::child_args;
+
+    #[test]
+    fn child_args_drop_the_seed_spec_and_job_count() {
+        let args = ["train", "--seeds", "0..4", "-q", "--env", "cn", "--jobs=2", "--steps", "80"];
+        assert_eq!(
+            child_args(args.iter().map(|s| s.to_string())),
+            ["train", "--env", "cn", "--steps", "80"]
+        );
+    }
 }

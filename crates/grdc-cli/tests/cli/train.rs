@@ -324,3 +324,35 @@ fn grdc_resume_with_pruning_equals_an_uninterrupted_run() {
         assert!(pa == pb, "{f} differs after resume");
     }
 }
+
+#[test]
+fn seeds_run_as_separate_processes_and_resume_if_exists_skips_completed_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let mut args = vec!["train"];
+    args.extend_from_slice(TINY);
+    args.extend(["--env", "cn3", "--steps", "40", "--seeds", "0..2", "--jobs", "2", "--out"]);
+    args.push(out.to_str().unwrap());
+    ok(&grdc_in(tmp.path(), &args));
+    for seed in 0..=2 {
+        let run = out.join(format!("cn3_mappo/{seed}"));
+        assert!(run.join("eval/final.json").is_file(), "seed {seed} completed");
+    }
+    let r0 = rows(&out.join("cn3_mappo/0/metrics.jsonl"));
+    let r1 = rows(&out.join("cn3_mappo/1/metrics.jsonl"));
+    assert_ne!(r0, r1, "seeds differ");
+    // A second, identical job is a no-op; a stopped run is continued to its budget.
+    let common = ["--env", "cn3", "--steps", "80", "--seed", "7", "--resume-if-exists"];
+    let mut first: Vec<&str> = common.to_vec();
+    first.extend(["--out", out.to_str().unwrap(), "--stop-at", "40"]);
+    ok(&tiny(tmp.path(), &first));
+    let run = out.join("cn3_mappo/7");
+    assert_eq!(rows(&run.join("metrics.jsonl")).len(), 1);
+    let mut again: Vec<&str> = common.to_vec();
+    again.extend(["--out", out.to_str().unwrap()]);
+    ok(&tiny(tmp.path(), &again));
+    assert_eq!(rows(&run.join("metrics.jsonl")).len(), 2);
+    assert!(run.join("eval/final.json").is_file());
+    ok(&tiny(tmp.path(), &again));
+    assert_eq!(rows(&run.join("metrics.jsonl")).len(), 2, "completed run left as it is");
+}

@@ -2,12 +2,12 @@
 //! embedded DejaVu Sans font.
 
 use std::path::Path;
-use std::sync::Once;
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::{AnalyseError, Pca, RoleActions, RoleMatrix};
+use crate::report::plot::register_fonts;
 
 const PALETTE: [(u8, u8, u8); 12] = [
     (31, 119, 180),
@@ -27,18 +27,6 @@ const PALETTE: [(u8, u8, u8); 12] = [
 fn role_colour(role: u32) -> RGBColor {
     let (r, g, b) = PALETTE[role as usize % PALETTE.len()];
     RGBColor(r, g, b)
-}
-
-fn register_fonts() {
-    static ONCE: Once = Once::new();
-    ONCE.call_once(|| {
-        // Registration only fails for an invalid font file; the embedded one is valid.
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            dejavu::sans::regular(),
-        );
-    });
 }
 
 type DrawResult = Result<(), Box<dyn std::error::Error>>;

@@ -27,7 +27,8 @@ const PALETTE: [(u8, u8, u8); 10] = [
     (23, 190, 207),
 ];
 
-fn register_fonts() {
+/// Register the embedded DejaVu Sans (regular and bold) as plotters' `sans-serif`, once.
+pub(crate) fn register_fonts() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // Registration only fails for an invalid font file; the embedded one is valid.
