@@ -146,6 +146,18 @@ fn resume_equals_an_uninterrupted_run_bit_for_bit() {
     let eb: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run_b.join("eval/final.json")).unwrap()).unwrap();
     assert_eq!(ea, eb);
+    // The absolute metric: the best checkpoint re-evaluated on 10× the episodes.
+    let read = |run: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(run.join("eval/absolute.json")).unwrap()).unwrap()
+    };
+    let (aa, ab) = (read(&run_a), read(&run_b));
+    assert_eq!(aa, ab);
+    let best: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run_a.join("checkpoints/best.json")).unwrap())
+            .unwrap();
+    let best_step = best["env_step"].as_u64().unwrap();
+    assert!(run_a.join(format!("checkpoints/{best_step}/trainer.json")).is_file());
+    assert_eq!(aa["episodes"].as_u64(), Some(20), "10 × eval.episodes = 2");
 }
 
 #[test]

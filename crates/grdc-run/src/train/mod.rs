@@ -26,7 +26,7 @@ use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
 use grdc_nn::TensorFile;
 use serde::{Deserialize, Serialize};
 
-use crate::atomic::{AtomicError, Retention};
+use crate::atomic::{AtomicError, BestMarker, Retention};
 use crate::config::ConfigError;
 use crate::evalfile::{EvalFile, EvalFileError, EvalKind};
 use crate::metrics::{MetricsError, MetricsLogger, Row, keys};
@@ -314,6 +314,7 @@ fn train_inner(
         Progress::new(cfg.total_steps, start_step, opts.progress, Duration::from_secs(2));
     let mut pstats = ProgressStats { env_step: start_step, ..Default::default() };
     let mut final_eval = None;
+    let mut best = store.best()?;
     let stop_at = opts.stop_at.unwrap_or(u64::MAX);
     while trainer.env_step < cfg.total_steps && trainer.env_step < stop_at {
         let prev = trainer.env_step;
@@ -332,10 +333,16 @@ fn train_inner(
             &extra_keys,
             &spec,
         );
+        let mut new_best = false;
         if crossed(prev, now, cfg.eval.interval) || (last && cfg.eval.episodes > 0) {
             let ev = evaluate(cfg, trainer.policy.as_mut(), now)?;
             for (k, v) in ev.metric_row().values {
                 row.set(&k, v);
+            }
+            let score = selection_score(&ev);
+            if best.is_none_or(|b| score > b.score) {
+                best = Some(BestMarker { env_step: now, score });
+                new_best = true;
             }
             if last {
                 final_eval = Some(ev);
@@ -349,12 +356,15 @@ fn train_inner(
             win_rate: row.get(keys::TRAIN_WIN_RATE).or(pstats.win_rate),
         };
         progress.update(&pstats);
-        if crossed(prev, now, cfg.checkpoint.interval) || stopping {
+        if crossed(prev, now, cfg.checkpoint.interval) || stopping || new_best {
             logger.sync()?;
             write_checkpoint(&store, &trainer, env.as_ref(), cfg, wall)?;
+            if let (true, Some(b)) = (new_best, best) {
+                store.set_best(b)?;
+            }
             store.retain(Retention {
                 keep_last: cfg.checkpoint.keep_last.max(1),
-                keep_best: false,
+                keep_best: true,
             })?;
             run.set_env_step(now)?;
         }
@@ -368,6 +378,10 @@ fn train_inner(
         }
         if let Some(ev) = &final_eval {
             ev.write(&run.eval_dir())?;
+        }
+        if let Some(b) = best.filter(|_| cfg.eval.episodes > 0) {
+            absolute_metric(cfg, &store.path(b.env_step), trainer.env_step)?
+                .write(&run.eval_dir())?;
         }
         run.mark_completed(trainer.env_step)?;
     }
@@ -423,22 +437,55 @@ fn iteration_row(
     row
 }
 
+/// The score that selects the best checkpoint (higher is better): the win rate where the
+/// task has one, else the mean step reward.
+fn selection_score(ev: &EvalFile) -> f64 {
+    ev.win_rate.as_ref().map_or(ev.mean_step_reward.mean, |w| w.mean)
+}
+
+/// The "absolute metric" (Gorsane et al. 2022): the best checkpoint (by periodic greedy
+/// evaluation) re-evaluated greedily on 10× the evaluation episodes.
+pub fn absolute_metric(
+    cfg: &TrainConfig,
+    checkpoint: &Path,
+    env_step: u64,
+) -> Result<EvalFile, RunError> {
+    let mut env =
+        registry::make(&cfg.env, &cfg.env_params, cfg.ppo.num_envs, cfg.seed, rng::domain::ENV)?;
+    let policy = build_policy(cfg, env.spec())?;
+    let mut trainer =
+        Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
+    load_checkpoint(checkpoint, &mut trainer, env.as_mut())?;
+    let best_step = trainer.env_step;
+    let episodes = cfg.eval.episodes.max(1) * 10;
+    let eps = run_eval_episodes(cfg, trainer.policy.as_mut(), episodes)?;
+    Ok(EvalFile::from_episodes(EvalKind::Absolute, env_step, best_step, true, cfg.seed, &eps)?)
+}
+
 /// Greedy evaluation of `policy` per `cfg.eval` on fresh evaluation envs.
 pub fn evaluate(
     cfg: &TrainConfig,
     policy: &mut dyn Policy,
     env_step: u64,
 ) -> Result<EvalFile, RunError> {
-    let episodes = cfg.eval.episodes.max(1);
+    let eps = run_eval_episodes(cfg, policy, cfg.eval.episodes.max(1))?;
+    Ok(EvalFile::from_episodes(EvalKind::Final, env_step, env_step, true, cfg.seed, &eps)?)
+}
+
+/// `episodes` greedy episodes of `policy` on evaluation envs (stream domain `EVAL_ENV`).
+fn run_eval_episodes(
+    cfg: &TrainConfig,
+    policy: &mut dyn Policy,
+    episodes: usize,
+) -> Result<Vec<crate::evalfile::Episode>, RunError> {
     let ne = cfg.eval.num_envs.clamp(1, episodes);
     let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
-    let eps = eval::run_episodes(
+    Ok(eval::run_episodes(
         env.as_mut(),
         eval::Actor::Learned { policy, greedy: true },
         episodes,
         cfg.seed,
-    )?;
-    Ok(EvalFile::from_episodes(EvalKind::Final, env_step, env_step, true, cfg.seed, &eps)?)
+    )?)
 }
 
 fn write_checkpoint(
