@@ -293,6 +293,16 @@ fn every_grdc_preset_trains_a_few_iterations() {
         assert!(r[1]["loss/policy"].as_f64().unwrap().is_finite(), "{preset}");
         assert!(r[1]["roles/active"].as_f64().unwrap() >= 2.0, "{preset}");
         assert!(run.join("eval/final.json").is_file());
+        let roles = std::fs::read_to_string(run.join("eval/roles.jsonl")).unwrap();
+        assert!(roles.lines().count() >= 25, "{preset}: role telemetry of the final evaluation");
+        if preset == "grdc" {
+            let figs = run.join("analysis");
+            ok(&grdc_in(
+                tmp.path(),
+                &["analyse", run.to_str().unwrap(), "--out", figs.to_str().unwrap()],
+            ));
+            assert!(figs.join("roles_heatmap.svg").is_file());
+        }
     }
 }
 

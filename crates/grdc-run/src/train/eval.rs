@@ -35,6 +35,31 @@ pub fn run_episodes(
     episodes: usize,
     seed: u64,
 ) -> Result<Vec<Episode>, EnvError> {
+    run_episodes_observed(env, actor, episodes, seed, &mut |_| {})
+}
+
+/// One step of one env of an evaluation, handed to the observer of
+/// [`run_episodes_observed`] right after the policy acted.
+pub struct StepTelemetry {
+    /// Episode id, unique within the evaluation (`per-env episode number × B + env`).
+    pub episode: u64,
+    /// Step within the episode.
+    pub step: u32,
+    /// Env index.
+    pub env: u32,
+    /// [`Policy::step_telemetry`] of that env.
+    pub data: serde_json::Value,
+}
+
+/// [`run_episodes`] that also hands every counted step's policy telemetry (when the policy
+/// records any) to `observe`.
+pub fn run_episodes_observed(
+    env: &mut dyn VecEnvApi,
+    actor: Actor<'_>,
+    episodes: usize,
+    seed: u64,
+    observe: &mut dyn FnMut(StepTelemetry),
+) -> Result<Vec<Episode>, EnvError> {
     let spec = env.spec().clone();
     let b = env.num_envs();
     let n = spec.n_agents;
@@ -60,6 +85,7 @@ pub fn run_episodes(
     let mut actor = actor;
     let max_steps = (episodes.div_ceil(b) + 1) * spec.episode_limit.max(1) * 4 + 16;
     let mut steps = 0usize;
+    let mut ep_step = vec![0u32; b];
     while out.len() < episodes {
         match &mut actor {
             Actor::Learned { policy, greedy } => {
@@ -85,6 +111,18 @@ pub fn run_episodes(
                 };
                 let mode = if *greedy { ActMode::Greedy } else { ActMode::Sample(&mut rng) };
                 policy.act(&input, mode, &mut so);
+                for e in 0..b {
+                    if done_count[e] < quota[e]
+                        && let Some(data) = policy.step_telemetry(e)
+                    {
+                        observe(StepTelemetry {
+                            episode: (done_count[e] * b + e) as u64,
+                            step: ep_step[e],
+                            env: e as u32,
+                            data,
+                        });
+                    }
+                }
                 std::mem::swap(ha, ha2);
                 std::mem::swap(hc, hc2);
             }
@@ -92,8 +130,11 @@ pub fn run_episodes(
         }
         env.step(&actions)?;
         let o = env.outputs();
-        for ((m, &term), &trunc) in masks.iter_mut().zip(o.terminated).zip(o.truncated) {
+        for (e, ((m, &term), &trunc)) in
+            masks.iter_mut().zip(o.terminated).zip(o.truncated).enumerate()
+        {
             *m = if term || trunc { 0.0 } else { 1.0 };
+            ep_step[e] = if term || trunc { 0 } else { ep_step[e] + 1 };
         }
         for info in env.finished() {
             let e = info.env_index;

@@ -20,7 +20,7 @@ pub mod eval;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use grdc_algos::grdc::GrdcPolicy;
+use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
 use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
 use grdc_nn::TensorFile;
@@ -335,7 +335,8 @@ fn train_inner(
         );
         let mut new_best = false;
         if crossed(prev, now, cfg.eval.interval) || (last && cfg.eval.episodes > 0) {
-            let ev = evaluate(cfg, trainer.policy.as_mut(), now)?;
+            let roles = last.then(|| run.eval_dir().join(ROLES_FILE));
+            let ev = evaluate_recording(cfg, trainer.policy.as_mut(), now, roles.as_deref())?;
             for (k, v) in ev.metric_row().values {
                 row.set(&k, v);
             }
@@ -462,13 +463,64 @@ pub fn absolute_metric(
     Ok(EvalFile::from_episodes(EvalKind::Absolute, env_step, best_step, true, cfg.seed, &eps)?)
 }
 
+/// Role telemetry of the final evaluation, in the run's `eval/` folder (GRDC).
+pub const ROLES_FILE: &str = "roles.jsonl";
+
 /// Greedy evaluation of `policy` per `cfg.eval` on fresh evaluation envs.
 pub fn evaluate(
     cfg: &TrainConfig,
     policy: &mut dyn Policy,
     env_step: u64,
 ) -> Result<EvalFile, RunError> {
-    let eps = run_eval_episodes(cfg, policy, cfg.eval.episodes.max(1))?;
+    evaluate_recording(cfg, policy, env_step, None)
+}
+
+/// [`evaluate`], also writing the policy's per-step telemetry (GRDC's roles, interaction
+/// graph and same-role groups) to `roles` as JSON lines when the policy records any.
+fn evaluate_recording(
+    cfg: &TrainConfig,
+    policy: &mut dyn Policy,
+    env_step: u64,
+    roles: Option<&Path>,
+) -> Result<EvalFile, RunError> {
+    let episodes = cfg.eval.episodes.max(1);
+    let ne = cfg.eval.num_envs.clamp(1, episodes);
+    let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
+    let mut writer = None;
+    let mut failure = None;
+    let eps = eval::run_episodes_observed(
+        env.as_mut(),
+        eval::Actor::Learned { policy, greedy: true },
+        episodes,
+        cfg.seed,
+        &mut |t| {
+            let Some(path) = roles else { return };
+            if failure.is_some() {
+                return;
+            }
+            if writer.is_none() {
+                match RoleTelemetryWriter::create(path) {
+                    Ok(w) => writer = Some(w),
+                    Err(e) => {
+                        failure = Some((path.to_path_buf(), e));
+                        return;
+                    }
+                }
+            }
+            if let Some(w) = writer.as_mut()
+                && let Err(e) = w.write(t.episode, t.step, t.env, &t.data)
+            {
+                failure = Some((path.to_path_buf(), e));
+            }
+        },
+    )?;
+    if let Some((path, e)) = failure {
+        return Err(RunError::Checkpoint { path, message: e.to_string() });
+    }
+    if let Some(w) = writer {
+        let path = roles.map(Path::to_path_buf).unwrap_or_default();
+        w.finish().map_err(|e| RunError::Checkpoint { path, message: e.to_string() })?;
+    }
     Ok(EvalFile::from_episodes(EvalKind::Final, env_step, env_step, true, cfg.seed, &eps)?)
 }
 
