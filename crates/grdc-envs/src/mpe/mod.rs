@@ -171,68 +171,64 @@ fn params_of<P: Serialize + serde::de::DeserializeOwned>(
         .map_err(|e| EnvError::InvalidParams { env: name.to_string(), message: e.to_string() })
 }
 
+/// One registry entry: env `$name` built by `$build` from preset `$preset()` of task `$task`
+/// (`EnvEntry` holds plain `fn` pointers, so each entry needs its own non-capturing closures).
+macro_rules! mpe_entry {
+    ($name:literal, $desc:literal, $build:ident, $preset:expr, $task:ident) => {
+        EnvEntry {
+            name: $name,
+            family: "mpe",
+            description: $desc,
+            build: |o, b, s, d| $build($name, $preset, o, b, s, d),
+            params: |o| params_of($name, $preset, o, |p| $task::new($name, p.clone()).map(|_| ())),
+        }
+    };
+}
+
 /// The registered presets of this family.
 pub fn entries() -> Vec<EnvEntry> {
     vec![
-        EnvEntry {
-            name: "cn",
-            family: "mpe",
-            description: "Cooperative Navigation, 5 agents / 5 landmarks, vision 0.3 (GRDC rules)",
-            build: |o, b, s, d| build_spread("cn", SpreadParams::cn(), o, b, s, d),
-            params: |o| {
-                params_of("cn", SpreadParams::cn(), o, |p| Spread::new("cn", p.clone()).map(|_| ()))
-            },
-        },
-        EnvEntry {
-            name: "cn3",
-            family: "mpe",
-            description: "Cooperative Navigation, 3 agents / 3 landmarks, vision 0.3 (GRDC rules)",
-            build: |o, b, s, d| build_spread("cn3", SpreadParams::cn3(), o, b, s, d),
-            params: |o| {
-                params_of("cn3", SpreadParams::cn3(), o, |p| {
-                    Spread::new("cn3", p.clone()).map(|_| ())
-                })
-            },
-        },
-        EnvEntry {
-            name: "simple_spread",
-            family: "mpe",
-            description: "MPE2 simple_spread_v3 (N = 3, local_ratio 0.5, full observability)",
-            build: |o, b, s, d| build_spread("simple_spread", SpreadParams::mpe2(), o, b, s, d),
-            params: |o| {
-                params_of("simple_spread", SpreadParams::mpe2(), o, |p| {
-                    Spread::new("simple_spread", p.clone()).map(|_| ())
-                })
-            },
-        },
-        EnvEntry {
-            name: "pp",
-            family: "mpe",
-            description: "Predator-Prey, 6 predators vs 2 heuristic prey, 2 obstacles, vision 0.3 (GRDC rules)",
-            build: |o, b, s, d| build_tag("pp", TagParams::pp(), o, b, s, d),
-            params: |o| {
-                params_of("pp", TagParams::pp(), o, |p| Tag::new("pp", p.clone()).map(|_| ()))
-            },
-        },
-        EnvEntry {
-            name: "pp3",
-            family: "mpe",
-            description: "Predator-Prey, 3 predators vs 1 heuristic prey, 2 obstacles, vision 0.3 (GRDC rules)",
-            build: |o, b, s, d| build_tag("pp3", TagParams::pp3(), o, b, s, d),
-            params: |o| {
-                params_of("pp3", TagParams::pp3(), o, |p| Tag::new("pp3", p.clone()).map(|_| ()))
-            },
-        },
-        EnvEntry {
-            name: "simple_tag",
-            family: "mpe",
-            description: "MPE2 simple_tag_v3 (3 adversaries + 1 good agent, all externally controlled)",
-            build: |o, b, s, d| build_tag("simple_tag", TagParams::mpe2(), o, b, s, d),
-            params: |o| {
-                params_of("simple_tag", TagParams::mpe2(), o, |p| {
-                    Tag::new("simple_tag", p.clone()).map(|_| ())
-                })
-            },
-        },
+        mpe_entry!(
+            "cn",
+            "Cooperative Navigation, 5 agents / 5 landmarks, vision 0.3 (GRDC rules)",
+            build_spread,
+            SpreadParams::cn(),
+            Spread
+        ),
+        mpe_entry!(
+            "cn3",
+            "Cooperative Navigation, 3 agents / 3 landmarks, vision 0.3 (GRDC rules)",
+            build_spread,
+            SpreadParams::cn3(),
+            Spread
+        ),
+        mpe_entry!(
+            "simple_spread",
+            "MPE2 simple_spread_v3 (N = 3, local_ratio 0.5, full observability)",
+            build_spread,
+            SpreadParams::mpe2(),
+            Spread
+        ),
+        mpe_entry!(
+            "pp",
+            "Predator-Prey, 6 predators vs 2 heuristic prey, 2 obstacles, vision 0.3 (GRDC rules)",
+            build_tag,
+            TagParams::pp(),
+            Tag
+        ),
+        mpe_entry!(
+            "pp3",
+            "Predator-Prey, 3 predators vs 1 heuristic prey, 2 obstacles, vision 0.3 (GRDC rules)",
+            build_tag,
+            TagParams::pp3(),
+            Tag
+        ),
+        mpe_entry!(
+            "simple_tag",
+            "MPE2 simple_tag_v3 (3 adversaries + 1 good agent, all externally controlled)",
+            build_tag,
+            TagParams::mpe2(),
+            Tag
+        ),
     ]
 }
