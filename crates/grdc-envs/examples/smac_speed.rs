@@ -6,7 +6,8 @@
 //!
 //! `SECONDS` may also be `steps=K`: exactly `K` rounds of 64 steps (for instruction counts,
 //! e.g. under `valgrind --tool=callgrind`); it also prints an FNV-1a digest of every step's
-//! outputs so two builds can be checked for bitwise-equal results.
+//! outputs (obs, state, avail, visible, alive, reward, final obs/state, terminated and
+//! truncated flags) so two builds can be checked for bitwise-equal results.
 
 use std::time::Instant;
 
@@ -35,9 +36,14 @@ fn main() {
             env.step(&acts).unwrap();
             if rounds.is_some() {
                 let o = env.outputs();
-                for v in [o.obs, o.state, o.avail, o.visible, o.reward] {
+                for v in [o.obs, o.state, o.avail, o.visible, o.alive, o.reward] {
                     digest = fnv(digest, v.iter().flat_map(|x| x.to_bits().to_le_bytes()));
                 }
+                for v in [o.final_obs, o.final_state] {
+                    digest = fnv(digest, v.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+                }
+                let flags = o.terminated.iter().chain(o.truncated).map(|&f| u8::from(f));
+                digest = fnv(digest, flags);
             }
         }
         steps += 64 * b as u64;

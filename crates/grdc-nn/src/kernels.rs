@@ -193,6 +193,149 @@ simd_fn! {
     }
 }
 
+/// Columns per panel of a [`PackedB`] (one AVX-512 or two AVX2 registers).
+const NR: usize = 16;
+/// Rows of `A` per micro-kernel call of [`gemm_packed`].
+const MR: usize = 4;
+
+/// A right-hand operand `op(B) [k, n]` rearranged once into column panels
+/// `[⌈n/16⌉][k][16]` (the last panel zero-padded).
+///
+/// Products that reuse the same `B` many times with few rows of `A` — the recurrent weight
+/// of a GRU over the steps of a sequence — then skip the per-call packing of [`gemm`], which
+/// costs as much as the arithmetic when `A` has a handful of rows.
+#[derive(Debug, Clone, Default)]
+pub struct PackedB {
+    k: usize,
+    n: usize,
+    data: Vec<f32>,
+}
+
+impl PackedB {
+    /// Pack `op(B)`: `B` stored `[k, n]`, or `[n, k]` when `tb`.
+    pub fn new(k: usize, n: usize, b: &[f32], tb: bool) -> Self {
+        let mut p = Self::default();
+        p.pack(k, n, b, tb);
+        p
+    }
+
+    /// Re-pack into this buffer (no allocation once it is large enough).
+    pub fn pack(&mut self, k: usize, n: usize, b: &[f32], tb: bool) {
+        assert!(b.len() >= k * n, "PackedB: B has {} elements, needs {k}x{n}", b.len());
+        let panels = n.div_ceil(NR);
+        self.k = k;
+        self.n = n;
+        self.data.clear();
+        self.data.resize(panels * k * NR, 0.0);
+        for (p, panel) in self.data.chunks_exact_mut(k * NR).enumerate() {
+            let j0 = p * NR;
+            let w = NR.min(n - j0);
+            for (kk, dst) in panel.chunks_exact_mut(NR).enumerate() {
+                for (jj, d) in dst[..w].iter_mut().enumerate() {
+                    let j = j0 + jj;
+                    *d = if tb { b[j * k + kk] } else { b[kk * n + j] };
+                }
+            }
+        }
+    }
+
+    /// Length of the packed buffer for `op(B) [k, n]`.
+    pub fn packed_len(k: usize, n: usize) -> usize {
+        n.div_ceil(NR) * k * NR
+    }
+
+    /// An empty packing that will reuse `buf` (of [`PackedB::packed_len`] elements, as from
+    /// a buffer pool) for its panels.
+    pub fn from_buffer(buf: Vec<f32>) -> Self {
+        Self { k: 0, n: 0, data: buf }
+    }
+
+    /// The panel buffer, to give back to a pool.
+    pub fn into_buffer(self) -> Vec<f32> {
+        self.data
+    }
+
+    /// `(k, n)` of `op(B)`.
+    pub fn dims(&self) -> (usize, usize) {
+        (self.k, self.n)
+    }
+}
+
+/// `C = A · op(B) + beta · C` with row-major `A [m, k]`, `C [m, n]` and a packed `op(B)`.
+/// Each output element is one sequential sum over `p = 0..k` of `a[i,p]·b[p,j]` (fused
+/// multiply-adds), so results do not depend on `m` or on the row's position in `A`.
+pub fn gemm_packed(m: usize, a: &[f32], b: &PackedB, beta: f32, c: &mut [f32]) {
+    let (k, n) = b.dims();
+    assert!(a.len() >= m * k, "gemm_packed: A has {} elements, needs {m}x{k}", a.len());
+    assert!(c.len() >= m * n, "gemm_packed: C has {} elements, needs {m}x{n}", c.len());
+    if m == 0 || n == 0 {
+        return;
+    }
+    packed_kernel(m, k, n, a, &b.data, beta, c);
+}
+
+simd_fn! {
+    /// Body of [`gemm_packed`]: `MR × NR` register blocks over the panels.
+    fn packed_kernel(m: usize, k: usize, n: usize, a: &[f32], panels: &[f32], beta: f32, c: &mut [f32]) {
+        for (p, panel) in panels.chunks_exact(k * NR).enumerate() {
+            let j0 = p * NR;
+            let w = NR.min(n - j0);
+            let mut i0 = 0;
+            while i0 + MR <= m {
+                packed_block::<MR>(i0, k, n, j0, w, a, panel, beta, c);
+                i0 += MR;
+            }
+            match m - i0 {
+                3 => packed_block::<3>(i0, k, n, j0, w, a, panel, beta, c),
+                2 => packed_block::<2>(i0, k, n, j0, w, a, panel, beta, c),
+                1 => packed_block::<1>(i0, k, n, j0, w, a, panel, beta, c),
+                _ => {}
+            }
+        }
+    }
+}
+
+/// Rows `i0..i0+R` of `C` in the columns `j0..j0+w` of one panel.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn packed_block<const R: usize>(
+    i0: usize,
+    k: usize,
+    n: usize,
+    j0: usize,
+    w: usize,
+    a: &[f32],
+    panel: &[f32],
+    beta: f32,
+    c: &mut [f32],
+) {
+    let mut acc = [[0.0f32; NR]; R];
+    let rows: [&[f32]; R] = std::array::from_fn(|r| &a[(i0 + r) * k..(i0 + r + 1) * k]);
+    for (kk, bp) in panel.chunks_exact(NR).enumerate() {
+        let bp: &[f32; NR] = bp.try_into().expect("panel row");
+        for r in 0..R {
+            let av = rows[r][kk];
+            for j in 0..NR {
+                acc[r][j] = av.mul_add(bp[j], acc[r][j]);
+            }
+        }
+    }
+    for (r, acc) in acc.iter().enumerate() {
+        let dst = &mut c[(i0 + r) * n + j0..(i0 + r) * n + j0 + w];
+        if beta == 0.0 {
+            dst.copy_from_slice(&acc[..w]);
+        } else if beta == 1.0 {
+            for (d, v) in dst.iter_mut().zip(acc) {
+                *d += v;
+            }
+        } else {
+            for (d, v) in dst.iter_mut().zip(acc) {
+                *d = beta.mul_add(*d, *v);
+            }
+        }
+    }
+}
+
 fn scale_or_zero(c: &mut [f32], beta: f32) {
     if beta == 0.0 {
         c.fill(0.0);
@@ -444,6 +587,50 @@ simd_fn! {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gemm_packed_matches_gemm_for_every_shape_and_beta() {
+        let mut seed = 1u32;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        for &(m, k, n) in
+            &[(1, 1, 1), (3, 5, 17), (4, 16, 16), (7, 33, 40), (12, 128, 384), (5, 9, 3)]
+        {
+            for tb in [false, true] {
+                for beta in [0.0f32, 1.0, 0.5] {
+                    let a: Vec<f32> = (0..m * k).map(|_| rnd()).collect();
+                    let b: Vec<f32> = (0..k * n).map(|_| rnd()).collect();
+                    let c0: Vec<f32> = (0..m * n).map(|_| rnd()).collect();
+                    let mut want = c0.clone();
+                    gemm(m, k, n, 1.0, &a, false, &b, tb, beta, &mut want);
+                    let mut got = c0.clone();
+                    gemm_packed(m, &a, &PackedB::new(k, n, &b, tb), beta, &mut got);
+                    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                        assert!(
+                            (g - w).abs() < 1e-5,
+                            "m{m} k{k} n{n} tb{tb} beta{beta} [{i}]: {g} vs {w}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gemm_packed_rows_do_not_depend_on_their_batch() {
+        // The same row alone and as row 5 of 7 gives bitwise the same output.
+        let (k, n) = (37, 21);
+        let b: Vec<f32> = (0..k * n).map(|i| ((i * 7919) % 101) as f32 / 50.0 - 1.0).collect();
+        let a: Vec<f32> = (0..7 * k).map(|i| ((i * 104_729) % 97) as f32 / 48.0 - 1.0).collect();
+        let pb = PackedB::new(k, n, &b, false);
+        let mut all = vec![0.0; 7 * n];
+        gemm_packed(7, &a, &pb, 0.0, &mut all);
+        let mut one = vec![0.0; n];
+        gemm_packed(1, &a[5 * k..6 * k], &pb, 0.0, &mut one);
+        assert_eq!(&all[5 * n..6 * n], &one[..]);
+    }
 
     #[test]
     fn exp_is_accurate() {

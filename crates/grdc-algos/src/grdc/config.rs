@@ -37,6 +37,17 @@ pub enum RoleDistribution {
     Softmax,
 }
 
+/// The direction of the role-entropy term `λ_re·H(q̄)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EntropyDirection {
+    /// Maximise `H(q̄)` (the paper's text: balanced role usage); the loss carries `−λ_re·H`.
+    Maximise,
+    /// Minimise `H(q̄)` (the sign of the paper's printed eq. (4)); the loss carries `+λ_re·H`,
+    /// which concentrates usage on few prototypes and lets pruning remove the rest.
+    Minimise,
+}
+
 /// Where the Gumbel noise of role sampling comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -57,6 +68,10 @@ pub struct GrdcConfig {
     pub prototypes: usize,
     /// Gumbel-softmax temperature `τ` (default 1.0).
     pub tau: f32,
+    /// Row norm of the orthogonal prototype initialisation (default 4.0). With unit rows the
+    /// logits `z·P_k` start with a spread (≈ 1) below the Gumbel noise's (≈ 1.28) and the hard
+    /// roles are close to uniform noise; 4 lets the encoder decide the role from the start.
+    pub prototype_gain: f32,
     /// Divide attention scores by `√H` (default false: unscaled, as eq. (1)).
     pub scaled_attention: bool,
     /// Interaction attention of eq. (1); false is the ablation `no_graph` (`z_i = h_i`).
@@ -69,6 +84,8 @@ pub struct GrdcConfig {
     pub sparse_above: usize,
     /// Role-entropy weight `λ_re` (default 0.01; 0 is `no_entropy`).
     pub lambda_re: f32,
+    /// Direction of the role-entropy term (default `maximise`).
+    pub role_entropy: EntropyDirection,
     /// Prototype-decorrelation weight `λ_pd` (default 0.01; 0 is `no_decorrelation`).
     pub lambda_pd: f32,
     /// Distribution `q` of the entropy regulariser and of the usage `u_k` (default `gumbel_soft`).
@@ -97,12 +114,14 @@ impl Default for GrdcConfig {
         Self {
             prototypes: 10,
             tau: 1.0,
+            prototype_gain: 4.0,
             scaled_attention: false,
             graph: true,
             comm: CommKind::Message,
             comm_path: CommPath::Auto,
             sparse_above: 32,
             lambda_re: 0.01,
+            role_entropy: EntropyDirection::Maximise,
             lambda_pd: 0.01,
             role_distribution: RoleDistribution::GumbelSoft,
             noise: NoiseKind::Keyed,
@@ -163,6 +182,12 @@ impl GrdcConfig {
         }
         if !(self.tau > 0.0 && self.tau.is_finite()) {
             return bad("tau", format!("{} must be positive", self.tau));
+        }
+        if !(self.prototype_gain > 0.0 && self.prototype_gain.is_finite()) {
+            return bad(
+                "prototype_gain",
+                format!("{} must be a finite positive number", self.prototype_gain),
+            );
         }
         if !(0.0..1.0).contains(&self.kappa) {
             return bad("kappa", format!("{} must be in [0, 1)", self.kappa));

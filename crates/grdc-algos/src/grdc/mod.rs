@@ -24,7 +24,9 @@ pub mod telemetry;
 #[cfg(test)]
 mod tests;
 
-pub use config::{CommKind, CommPath, GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution};
+pub use config::{
+    CommKind, CommPath, EntropyDirection, GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution,
+};
 pub use model::{ActorInput, ActorOutput, GrdcActor};
 pub use policy::GrdcPolicy;
 pub use pruning::{PruneEvent, PruneState};

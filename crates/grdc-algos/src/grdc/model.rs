@@ -140,8 +140,10 @@ impl GrdcActor {
         });
         let proto_dim = if cfg.graph { 2 * h } else { h };
         let k = cfg.prototypes;
-        let prototypes =
-            store.add("actor.prototypes", grdc_nn::params::orthogonal(k, proto_dim, 1.0, rng));
+        let prototypes = store.add(
+            "actor.prototypes",
+            grdc_nn::params::orthogonal(k, proto_dim, cfg.prototype_gain, rng),
+        );
         let comm = [lin(store, "actor.comm.q", rng), lin(store, "actor.comm.k", rng)];
         let beta_dim = match cfg.comm {
             CommKind::Message => h,

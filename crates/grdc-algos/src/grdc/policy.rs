@@ -16,7 +16,7 @@ use grdc_nn::{Adam, Mode, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::config::{GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution};
+use super::config::{EntropyDirection, GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution};
 use super::graph::{keyed_gumbel, noise_salt};
 use super::model::{ActorInput, ActorOutput, GrdcActor};
 use super::pruning::{PruneRule, PruneState, UsageAccumulator};
@@ -348,7 +348,11 @@ impl Policy for GrdcPolicy {
         let l_pd = prototype_decorrelation(tape, p, &active);
         let (h_val, pd_val) = (tape.item(h_re), tape.item(l_pd));
         let aux: Option<Var> = if self.cfg.lambda_re > 0.0 || self.cfg.lambda_pd > 0.0 {
-            let a1 = tape.scale(h_re, -self.cfg.lambda_re);
+            let sign = match self.cfg.role_entropy {
+                EntropyDirection::Maximise => -1.0,
+                EntropyDirection::Minimise => 1.0,
+            };
+            let a1 = tape.scale(h_re, sign * self.cfg.lambda_re);
             let a2 = tape.scale(l_pd, self.cfg.lambda_pd);
             Some(tape.add(a1, a2))
         } else {
@@ -368,6 +372,8 @@ impl Policy for GrdcPolicy {
         }
         self.usage.add(&usage, count);
         let distinct = distinct_roles(&fwd.role_index, weights, n, k);
+        let agreement =
+            greedy_agreement(tape.data(fwd.role_logits), &fwd.role_index, weights, &active);
         ActorEval {
             log_probs: dist.logp,
             entropy: dist.entropy,
@@ -376,6 +382,7 @@ impl Policy for GrdcPolicy {
                 ("roles/entropy", h_val),
                 ("roles/decorrelation", pd_val),
                 ("roles/distinct_per_team", distinct),
+                ("roles/greedy_agreement", agreement),
             ],
         }
     }
@@ -436,6 +443,7 @@ impl Policy for GrdcPolicy {
             "roles/entropy",
             "roles/decorrelation",
             "roles/distinct_per_team",
+            "roles/greedy_agreement",
         ]
         .iter()
         .map(|s| s.to_string())
@@ -468,6 +476,35 @@ impl Policy for GrdcPolicy {
 }
 
 /// Mean number of distinct roles among the weighted agents of a team-step.
+/// Weighted fraction of agent-steps whose sampled role equals the greedy (noise-free) one,
+/// `argmax_k l_k` over the active prototypes: 1 means the Gumbel noise never changes a role,
+/// `1/K` means the roles of the rollout are noise.
+pub(crate) fn greedy_agreement(
+    logits: &[f32],
+    sampled: &[u32],
+    weights: &[f32],
+    active: &[f32],
+) -> f32 {
+    let k = active.len();
+    let (mut hit, mut total) = (0.0f32, 0.0f32);
+    for ((row, &s), &w) in logits.chunks_exact(k).zip(sampled).zip(weights) {
+        if w <= 0.0 {
+            continue;
+        }
+        let mut best = (f32::NEG_INFINITY, 0usize);
+        for (j, (&l, &a)) in row.iter().zip(active).enumerate() {
+            if a > 0.0 && l > best.0 {
+                best = (l, j);
+            }
+        }
+        total += w;
+        if best.1 == s as usize {
+            hit += w;
+        }
+    }
+    if total == 0.0 { 0.0 } else { hit / total }
+}
+
 fn distinct_roles(roles: &[u32], weights: &[f32], n: usize, k: usize) -> f32 {
     let mut seen = vec![false; k];
     let (mut total, mut teams) = (0usize, 0usize);

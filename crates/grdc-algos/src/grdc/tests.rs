@@ -563,3 +563,18 @@ fn training_is_finite_and_identical_for_any_thread_count() {
     assert_eq!(s1, s2);
     assert!(s1.num_active() >= 2);
 }
+
+#[test]
+fn greedy_agreement_counts_weighted_matches_over_active_prototypes() {
+    use super::policy::greedy_agreement;
+    // Rows: argmax 1; argmax 0 among active (2 is inactive); weight 0 (ignored); argmax 2.
+    let logits = [0.0, 3.0, 1.0, 2.0, 1.0, 9.0, 5.0, 0.0, 0.0, 0.0, 0.0, 4.0];
+    let active = [1.0, 1.0, 1.0];
+    let sampled = [1, 0, 0, 2];
+    let w = [1.0, 1.0, 0.0, 2.0];
+    // Row 1 has greedy role 2 (9.0) while sampled 0: a miss. Hits: rows 0 and 3 (weights 1 + 2).
+    assert!((greedy_agreement(&logits, &sampled, &w, &active) - 0.75).abs() < 1e-6);
+    // With prototype 2 pruned, row 1's greedy role is 0 (2.0 > 1.0) and row 3's is 0 too.
+    let active = [1.0, 1.0, 0.0];
+    assert!((greedy_agreement(&logits, &sampled, &w, &active) - 0.5).abs() < 1e-6);
+}

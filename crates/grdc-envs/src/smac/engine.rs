@@ -123,16 +123,19 @@ impl Smac {
     /// the index of its first loop inside the agent step.
     pub(crate) fn game_loop(&self, st: &mut SmacState, loop_in_step: u32, rng: &mut EnvRng) {
         self.opponent.issue_orders(self, st, loop_in_step, rng);
+        let total = st.n_units_total();
+        let order = &mut st.update_order[..total];
         let mut count = 0;
-        for u in 0..st.n_units_total() {
-            if st.alive[u] {
-                st.update_order[count] = u as u16;
+        for (u, &alive) in st.alive[..total].iter().enumerate() {
+            if alive {
+                order[count] = u as u16;
                 count += 1;
             }
         }
+        let order = &mut order[..count];
         for i in (1..count).rev() {
             let j = below(rng, i + 1);
-            st.update_order.swap(i, j);
+            order.swap(i, j);
         }
         for k in 0..count {
             let u = usize::from(st.update_order[k]);
@@ -150,21 +153,25 @@ impl Smac {
 
     /// Regeneration, cooldown and the current order of one unit for one loop.
     fn update_unit(&self, st: &mut SmacState, u: usize, rng: &mut EnvRng) {
-        self.regenerate(st, u);
-        if st.cooldown[u] > 0.0 {
-            st.cooldown[u] = (st.cooldown[u] - self.dt).max(0.0);
+        let s = self.unit(st, u);
+        self.regenerate(st, u, s);
+        let cooldown = st.cooldown[u];
+        if cooldown > 0.0 {
+            st.cooldown[u] = (cooldown - self.dt).max(0.0);
         }
-        if st.order[u] == Order::Idle && u >= self.n && self.opponent.auto_acquire() {
-            st.order[u] = self.acquire(st, u);
+        let mut order = st.order[u];
+        if order == Order::Idle && u >= self.n && self.opponent.auto_acquire() {
+            order = self.acquire(st, u);
+            st.order[u] = order;
         }
-        match st.order[u] {
+        match order {
             Order::Idle => {}
             Order::Move { x, y } => {
-                if self.walk_to(st, u, x, y, f32::INFINITY) {
+                if self.walk_to(st, u, s, x, y, f32::INFINITY) {
                     st.order[u] = Order::Idle;
                 }
             }
-            Order::Attack { target } => self.attack(st, u, usize::from(target), rng),
+            Order::Attack { target } => self.attack(st, u, s, usize::from(target), rng),
             Order::Heal { target } => self.heal(st, u, usize::from(target)),
         }
     }
@@ -172,8 +179,7 @@ impl Smac {
     /// Shield regeneration after the delay (3), zerg regeneration (4), medivac energy (5):
     /// (3) `s ← min(s + 2/16, s_max)` once 160 loops passed without damage;
     /// (4) `h ← min(h + 0.2734/16, h_max)`; (5) `e ← min(e + 0.5625/16, 200)`.
-    pub(crate) fn regenerate(&self, st: &mut SmacState, u: usize) {
-        let s = self.unit(st, u);
+    pub(crate) fn regenerate(&self, st: &mut SmacState, u: usize, s: &UnitStats) {
         if s.shield > 0.0 {
             if st.shield_delay[u] > 0.0 {
                 st.shield_delay[u] = (st.shield_delay[u] - self.dt).max(0.0);
@@ -190,9 +196,18 @@ impl Smac {
     }
 
     /// Move `u` toward `(x, y)` by at most one loop of speed and at most `max_len`;
-    /// returns whether the point was reached.
-    fn walk_to(&self, st: &mut SmacState, u: usize, x: f32, y: f32, max_len: f32) -> bool {
-        let step = (self.unit(st, u).speed_per_loop() * self.dt).min(max_len);
+    /// returns whether the point was reached (`s`: the static data of `u`).
+    #[allow(clippy::too_many_arguments)]
+    fn walk_to(
+        &self,
+        st: &mut SmacState,
+        u: usize,
+        s: &UnitStats,
+        x: f32,
+        y: f32,
+        max_len: f32,
+    ) -> bool {
+        let step = (s.speed_per_loop() * self.dt).min(max_len);
         let dx = x - st.x[u];
         let dy = y - st.y[u];
         let d = (dx * dx + dy * dy).sqrt();
@@ -209,12 +224,12 @@ impl Smac {
     }
 
     /// Attack order: fire when the gap is within range and the weapon is ready, else chase.
-    fn attack(&self, st: &mut SmacState, u: usize, t: usize, rng: &mut EnvRng) {
+    fn attack(&self, st: &mut SmacState, u: usize, s: &UnitStats, t: usize, rng: &mut EnvRng) {
         if !st.alive[t] {
             st.order[u] = Order::Idle;
             return;
         }
-        let range = self.unit(st, u).range;
+        let range = s.range;
         let reach = range + st.radius[u] + st.radius[t];
         let (dx, dy) = (st.x[t] - st.x[u], st.y[t] - st.y[u]);
         let d2 = dx * dx + dy * dy;
@@ -225,7 +240,7 @@ impl Smac {
             }
         } else {
             let (tx, ty) = (st.x[t], st.y[t]);
-            self.walk_to(st, u, tx, ty, d2.sqrt() - reach);
+            self.walk_to(st, u, s, tx, ty, d2.sqrt() - reach);
         }
     }
 
@@ -257,7 +272,7 @@ impl Smac {
             }
         } else {
             let (tx, ty) = (st.x[t], st.y[t]);
-            self.walk_to(st, u, tx, ty, g - range);
+            self.walk_to(st, u, self.unit(st, u), tx, ty, g - range);
         }
     }
 
@@ -441,39 +456,35 @@ impl Smac {
     /// it (see [`collide`]).
     pub(crate) fn separate(&self, st: &mut SmacState) {
         let u_total = st.n_units_total();
-        sort_by_x(&mut st.sweep[..u_total], &st.x[..u_total]);
         // Dead units stay in the arrays with class −1, which never collides.
         let count = u_total;
-        let sorted = st.sweep[..count].iter().map(|&u| usize::from(u));
-        let scratch = st.sc_x.iter_mut().zip(st.sc_y.iter_mut()).zip(st.sc_r.iter_mut());
-        for ((u, ((sx, sy), sr)), sm) in sorted.zip(scratch).zip(st.sc_m.iter_mut()) {
-            (*sx, *sy, *sr, *sm) = (st.x[u], st.y[u], st.radius[u], st.class[u]);
+        let padded = count + LANES;
+        let sweep = &mut st.sweep[..count];
+        let (x, y) = (&mut st.x[..count], &mut st.y[..count]);
+        let (radius, class, alive) = (&st.radius[..count], &st.class[..count], &st.alive[..count]);
+        let (sc_x, sc_y) = (&mut st.sc_x[..padded], &mut st.sc_y[..padded]);
+        let (sc_r, sc_m) = (&mut st.sc_r[..padded], &mut st.sc_m[..padded]);
+        let (sc_px, sc_py) = (&mut st.sc_px[..padded], &mut st.sc_py[..padded]);
+        sort_by_x(sweep, x);
+        for (k, &u) in sweep.iter().enumerate() {
+            let u = usize::from(u);
+            (sc_x[k], sc_y[k], sc_r[k], sc_m[k]) = (x[u], y[u], radius[u], class[u]);
         }
         // Sentinels after the units let every window be a whole number of lanes.
-        for k in count..count + LANES {
-            (st.sc_x[k], st.sc_y[k], st.sc_r[k], st.sc_m[k]) = (1e6, 1e6, 0.0, -1.0);
+        for k in count..padded {
+            (sc_x[k], sc_y[k], sc_r[k], sc_m[k]) = (1e6, 1e6, 0.0, -1.0);
         }
-        let padded = count + LANES;
-        st.sc_px[..padded].fill(0.0);
-        st.sc_py[..padded].fill(0.0);
-        collide(
-            &st.sc_x[..padded],
-            &st.sc_y[..padded],
-            &st.sc_r[..padded],
-            &st.sc_m[..padded],
-            &mut st.sc_px[..padded],
-            &mut st.sc_py[..padded],
-            count,
-            st.r_max,
-        );
+        sc_px.fill(0.0);
+        sc_py.fill(0.0);
+        collide(sc_x, sc_y, sc_r, sc_m, sc_px, sc_py, count, st.r_max);
         let mut pushed = false;
-        for k in 0..count {
-            let u = usize::from(st.sweep[k]);
-            if st.alive[u] {
-                let (px, py) = (st.sc_px[k], st.sc_py[k]);
+        for (k, &u) in sweep.iter().enumerate() {
+            let u = usize::from(u);
+            if alive[u] {
+                let (px, py) = (sc_px[k], sc_py[k]);
                 pushed |= px != 0.0 || py != 0.0;
-                st.x[u] = (st.sc_x[k] + px).clamp(0.0, MAP_SIZE);
-                st.y[u] = (st.sc_y[k] + py).clamp(0.0, MAP_SIZE);
+                x[u] = (sc_x[k] + px).clamp(0.0, MAP_SIZE);
+                y[u] = (sc_y[k] + py).clamp(0.0, MAP_SIZE);
             }
         }
         st.pushed = pushed;
@@ -621,12 +632,18 @@ fn collide_body(
     r_max: f32,
     screen: impl Fn(&Chunk, &Chunk, &Chunk, &Chunk, [f32; 4]) -> u32,
 ) {
+    // Equal, known lengths let the compiler drop the per-access bounds checks.
+    let padded = xs.len();
+    let (ys, rr, ms) = (&ys[..padded], &rr[..padded], &ms[..padded]);
+    let (px, py) = (&mut px[..padded], &mut py[..padded]);
+    let count = count.min(padded.saturating_sub(LANES));
     let mut hi = 0;
     for i in 0..count {
-        let (xi, yi, ri, mi) = (xs[i], ys[i], rr[i], ms[i]);
+        let mi = ms[i];
         if mi < 0.0 {
             continue;
         }
+        let (xi, yi, ri) = (xs[i], ys[i], rr[i]);
         let reach = xi + ri + r_max;
         hi = hi.max(i + 1);
         while hi < count && xs[hi] < reach {
@@ -634,15 +651,25 @@ fn collide_body(
         }
         let lo = i + 1;
         let len = (hi - lo).div_ceil(LANES) * LANES;
+        if len == 0 {
+            continue;
+        }
         let mut ax = [0.0f32; LANES];
         let mut ay = [0.0f32; LANES];
         let mut touched = false;
-        for c in (lo..lo + len).step_by(LANES) {
-            let chunk = |v: &[f32]| -> Chunk { v[c..c + LANES].try_into().expect("whole chunk") };
-            let (x, y, r, m) = (chunk(xs), chunk(ys), chunk(rr), chunk(ms));
-            let mut mask = screen(&x, &y, &r, &m, [xi, yi, ri, mi]);
+        let (pxi, px_win) = px.split_at_mut(lo);
+        let (pyi, py_win) = py.split_at_mut(lo);
+        let window = xs[lo..lo + len]
+            .chunks_exact(LANES)
+            .zip(ys[lo..lo + len].chunks_exact(LANES))
+            .zip(rr[lo..lo + len].chunks_exact(LANES))
+            .zip(ms[lo..lo + len].chunks_exact(LANES))
+            .zip(px_win[..len].chunks_exact_mut(LANES).zip(py_win[..len].chunks_exact_mut(LANES)));
+        for ((((x, y), r), m), (cpx, cpy)) in window {
+            let (x, y, r, m) = (as_chunk(x), as_chunk(y), as_chunk(r), as_chunk(m));
+            let mut mask = screen(x, y, r, m, [xi, yi, ri, mi]);
             while mask != 0 {
-                let l = mask.trailing_zeros() as usize;
+                let l = mask.trailing_zeros() as usize & (LANES - 1);
                 mask &= mask - 1;
                 let dx = x[l] - xi;
                 let dy = y[l] - yi;
@@ -655,17 +682,23 @@ fn collide_body(
                     touched = true;
                     ax[l] += tx;
                     ay[l] += ty;
-                    px[c + l] += tx;
-                    py[c + l] += ty;
+                    cpx[l] += tx;
+                    cpy[l] += ty;
                 }
             }
         }
         // Without a contact every lane is +0 and subtracting +0 changes nothing.
         if touched {
-            px[i] -= tree_sum(&ax);
-            py[i] -= tree_sum(&ay);
+            pxi[i] -= tree_sum(&ax);
+            pyi[i] -= tree_sum(&ay);
         }
     }
+}
+
+/// A slice of exactly [`LANES`] values as a chunk.
+#[inline(always)]
+fn as_chunk(v: &[f32]) -> &Chunk {
+    v.try_into().expect("whole chunk")
 }
 
 /// Pairwise sum of the lanes, `((a0 + a4) + (a2 + a6)) + ((a1 + a5) + (a3 + a7))`: three

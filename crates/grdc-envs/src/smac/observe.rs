@@ -100,7 +100,9 @@ impl Smac {
     pub(crate) fn write_avail(&self, st: &SmacState, a: usize, out: &mut [f32]) {
         let mut obs = vec![0.0; self.layout.obs_dim];
         let mut vis = vec![0.0; self.n];
-        self.write_agent(st, a, &mut obs, out, &mut vis);
+        let mut state = vec![0.0; self.layout.state_dim];
+        self.write_state(st, &mut state);
+        self.write_agent(st, a, &state, &mut obs, out, &mut vis);
     }
 
     /// Observation of agent `a` into `out` (`[O]`); all zeros for a dead agent.
@@ -108,7 +110,9 @@ impl Smac {
     pub(crate) fn write_obs(&self, st: &SmacState, a: usize, out: &mut [f32]) {
         let mut avail = vec![0.0; self.layout.n_actions];
         let mut vis = vec![0.0; self.n];
-        self.write_agent(st, a, out, &mut avail, &mut vis);
+        let mut state = vec![0.0; self.layout.state_dim];
+        self.write_state(st, &mut state);
+        self.write_agent(st, a, &state, out, &mut avail, &mut vis);
     }
 
     /// Type one-hot into `out[..3]`.
@@ -118,40 +122,42 @@ impl Smac {
     }
 
     /// Relative features `[flag, d/sight, Δx/sight, Δy/sight, h/h_max, (s/s_max), one-hot]`
-    /// of unit `v` seen from `(ax, ay)` into `row`.
-    #[inline]
-    #[allow(clippy::too_many_arguments)]
+    /// of a unit seen at offset `(dx, dy)` (squared distance `d2`) into `row`. The unit's own
+    /// features `h/h_max, (s/s_max), one-hot` are copied from its state row `own`
+    /// (`[h/h_max, …]` with `(s/s_max), one-hot` contiguous from `own[rest]`): the state holds
+    /// exactly these quotients, so the copy is bitwise what the division would give.
+    #[inline(always)]
     fn write_row(
-        &self,
-        st: &SmacState,
-        v: usize,
         flag: bool,
         d2: f32,
         dx: f32,
         dy: f32,
-        sight: f32,
+        inv: f32,
+        own: &[f32],
+        rest: usize,
         row: &mut [f32],
     ) {
-        let s = self.unit(st, v);
-        let inv = 1.0 / sight;
         row[0] = f32::from(u8::from(flag));
         row[1] = d2.sqrt() * inv;
         row[2] = dx * inv;
         row[3] = dy * inv;
-        row[4] = st.health[v] / s.health;
-        let sh = self.layout.sh;
+        row[4] = own[0];
+        let sh = row.len() - 8;
         if sh == 1 {
-            row[5] = st.shield[v] / shield_norm(s);
+            row[5] = own[rest];
         }
-        Self::one_hot(s, &mut row[5 + sh..]);
+        let hot: &[f32; 3] = own[rest + sh..rest + sh + 3].try_into().expect("one-hot");
+        row[5 + sh..8 + sh].copy_from_slice(hot);
     }
 
     /// Observation `[O]`, available actions `[A]` and visibility row `[N]` of agent `a`, in
-    /// one pass over the units with squared distances.
+    /// one pass over the units with squared distances; `state` is the global state of `st`
+    /// already written by [`Self::write_state`] (the source of the per-unit features).
     pub(crate) fn write_agent(
         &self,
         st: &SmacState,
         a: usize,
+        state: &[f32],
         obs: &mut [f32],
         avail: &mut [f32],
         vis: &mut [f32],
@@ -164,8 +170,10 @@ impl Smac {
             return;
         }
         let lay = &self.layout;
+        let (n, m) = (self.n, self.m);
         let me = self.unit(st, a);
         let sight = me.sight;
+        let inv = 1.0 / sight;
         let sight2 = sight * sight;
         let medivac = me.weapon == WeaponKind::Heal;
         let shoot = self.shoot_range(st, a);
@@ -180,50 +188,53 @@ impl Smac {
         }
         let (ax, ay) = (st.x[a], st.y[a]);
         let blank = if self.params.faithful_quirks { usize::from(st.blank_upto[a]) } else { 0 };
-        for j in 0..self.m {
-            let e = self.n + j;
-            if !st.alive[e] {
+        let (obs_enemies, rest) = obs[4..].split_at_mut(m * lay.obs_enemy);
+        let (obs_allies, own) = rest.split_at_mut((n - 1) * lay.obs_ally);
+        let (state_allies, rest) = state.split_at(n * lay.state_ally);
+        let state_enemies = &rest[..m * lay.state_enemy];
+        let avail_targets = &mut avail[6..];
+        let units = st.x[n..n + m].iter().zip(&st.y[n..n + m]).zip(&st.alive[n..n + m]);
+        let rows = obs_enemies.chunks_exact_mut(lay.obs_enemy);
+        let feats = state_enemies.chunks_exact(lay.state_enemy);
+        for (j, (((&ex, &ey), &alive), (row, feat))) in units.zip(rows.zip(feats)).enumerate() {
+            if !alive {
                 continue;
             }
-            let (dx, dy) = (st.x[e] - ax, st.y[e] - ay);
+            let (dx, dy) = (ex - ax, ey - ay);
             let d2 = dx * dx + dy * dy;
             let in_range = d2 <= shoot2;
             if !medivac && (in_range || !masked) {
-                avail[6 + j] = 1.0;
+                avail_targets[j] = 1.0;
             }
-            if j < blank || d2 >= sight2 || st.spot_flags[j * self.n + a] == 0 {
+            if j < blank || d2 >= sight2 || st.spot_flags[j * n + a] == 0 {
                 continue;
             }
             let flag = if medivac { self.can_target_slot(st, a, j, false) } else { in_range };
-            let row = &mut obs[4 + j * lay.obs_enemy..4 + (j + 1) * lay.obs_enemy];
-            self.write_row(st, e, flag, d2, dx, dy, sight, row);
+            Self::write_row(flag, d2, dx, dy, inv, feat, 3, row);
         }
-        let base = 4 + self.m * lay.obs_enemy;
-        let mut slot = 0;
-        for b in 0..self.n {
-            if b == a {
+        let units = st.x[..n].iter().zip(&st.y[..n]).zip(&st.alive[..n]);
+        let feats = state_allies.chunks_exact(lay.state_ally);
+        for (b, (((&bx, &by), &alive), feat)) in units.zip(feats).enumerate() {
+            if b == a || !alive {
                 continue;
             }
-            let at = base + slot * lay.obs_ally;
-            slot += 1;
-            if !st.alive[b] {
-                continue;
-            }
-            let (dx, dy) = (st.x[b] - ax, st.y[b] - ay);
+            let slot = b - usize::from(b > a);
+            let (dx, dy) = (bx - ax, by - ay);
             let d2 = dx * dx + dy * dy;
             if medivac && (d2 <= shoot2 || !masked) && self.unit(st, b).weapon != WeaponKind::Heal {
-                avail[6 + b] = 1.0;
+                avail_targets[b] = 1.0;
             }
             if d2 >= sight2 {
                 continue;
             }
             vis[b] = 1.0;
-            self.write_row(st, b, true, d2, dx, dy, sight, &mut obs[at..at + lay.obs_ally]);
+            let row = &mut obs_allies[slot * lay.obs_ally..(slot + 1) * lay.obs_ally];
+            Self::write_row(true, d2, dx, dy, inv, feat, 4, row);
         }
-        let own = &mut obs[lay.obs_dim - lay.obs_own..];
-        own[0] = st.health[a] / me.health;
+        let mine = &state_allies[a * lay.state_ally..(a + 1) * lay.state_ally];
+        own[0] = mine[0];
         if lay.sh == 1 {
-            own[1] = st.shield[a] / shield_norm(me);
+            own[1] = mine[4];
         }
         own[1 + lay.sh] = ax / MAP_SIZE;
         own[2 + lay.sh] = ay / MAP_SIZE;
@@ -282,17 +293,19 @@ impl Smac {
     /// All outputs of the current state.
     pub(crate) fn write_views(&self, st: &SmacState, out: EnvViews<'_>) {
         let (o, na, n) = (self.layout.obs_dim, self.layout.n_actions, self.n);
+        // The state first: the observation rows copy their unit features from it.
+        self.write_state(st, out.state);
         for a in 0..n {
             self.write_agent(
                 st,
                 a,
+                out.state,
                 &mut out.obs[a * o..(a + 1) * o],
                 &mut out.avail[a * na..(a + 1) * na],
                 &mut out.visible[a * n..(a + 1) * n],
             );
             out.alive[a] = f32::from(u8::from(st.alive[a]));
         }
-        self.write_state(st, out.state);
     }
 
     /// Whether the spotting flags can differ from plain visibility (otherwise they are

@@ -11,10 +11,12 @@
 //! ```
 //!
 //! `gi` for all steps is one GEMM done by the caller ([`Tape::linear`]); the op does one
-//! `[B, H] × [H, 3H]` GEMM per step and a fused gate kernel. Its backward does the per-step
-//! `[B, 3H] × [3H, H]` GEMM and accumulates `dW_hh` with a single GEMM over all steps.
+//! `[B, H] × [H, 3H]` product per step against `W_hh` packed once per sequence
+//! ([`PackedB`]) and a fused gate kernel. Its backward does the per-step `[B, 3H] × [3H, H]`
+//! product (again with `W_hh` packed once) and accumulates `dW_hh` with a single GEMM over
+//! all steps.
 
-use crate::kernels::{self, gemm, sigmoid_approx, simd_fn, tanh_approx};
+use crate::kernels::{self, PackedB, gemm, gemm_packed, sigmoid_approx, simd_fn, tanh_approx};
 use crate::ops::linalg::beta;
 use crate::tape::{Backward, GradSink, Tape, Values, Var};
 use crate::tensor::Shape;
@@ -116,6 +118,8 @@ impl Backward for GruSeqBackward {
         let fresh = sink.take_fresh(self.gi);
         let direct = fresh.is_some();
         let mut dgi = fresh.unwrap_or_else(|| sink.scratch(t_len * b3h));
+        let mut pw = PackedB::from_buffer(sink.scratch(PackedB::packed_len(3 * h, h)));
+        pw.pack(3 * h, h, w, false);
         let mut carry = sink.scratch(bh);
         let mut dh = sink.scratch(bh);
         let mut dhm = sink.scratch(bh);
@@ -135,7 +139,7 @@ impl Backward for GruSeqBackward {
                 &mut dhm,
             );
             // dh̃ = dh ⊙ z + dgh W_hh       [B, 3H] x [3H, H]
-            gemm(bsz, 3 * h, h, 1.0, &dgh[t * b3h..(t + 1) * b3h], false, w, false, 1.0, &mut dhm);
+            gemm_packed(bsz, &dgh[t * b3h..(t + 1) * b3h], &pw, 1.0, &mut dhm);
             // (G1): d h_{t−1} = dh̃ ⊙ m_t
             match masks {
                 Some(m) => {
@@ -168,7 +172,7 @@ impl Backward for GruSeqBackward {
         {
             kernels::col_sum(&dgh, 3 * h, db, !first);
         }
-        for v in [dgh, carry, dh, dhm] {
+        for v in [dgh, carry, dh, dhm, pw.into_buffer()] {
             sink.give(v);
         }
     }
@@ -227,11 +231,13 @@ impl Tape<'_> {
         let mut hm = self.alloc(Shape::new(&[t_len * bsz, h]));
         let mut cache = self.alloc(Shape::new(&[t_len * bsz, 4 * h]));
         let mut gh = self.arena.take(b3h);
+        let mut pw = PackedB::from_buffer(self.arena.take(PackedB::packed_len(h, 3 * h)));
         {
             let (gid, h0d, wd) = (self.data(gi), self.data(h0), self.data(w_hh));
             let bd = b_hh.map(|b| self.data(b));
             let md = masks.map(|m| self.data(m));
             let (od, hmd, cd) = (out.data_mut(), hm.data_mut(), cache.data_mut());
+            pw.pack(h, 3 * h, wd, true);
             for t in 0..t_len {
                 // (G1)
                 {
@@ -259,9 +265,9 @@ impl Tape<'_> {
                         for row in gh.chunks_exact_mut(3 * h) {
                             row.copy_from_slice(b);
                         }
-                        gemm(bsz, h, 3 * h, 1.0, hm_t, false, wd, true, 1.0, &mut gh);
+                        gemm_packed(bsz, hm_t, &pw, 1.0, &mut gh);
                     }
-                    None => gemm(bsz, h, 3 * h, 1.0, hm_t, false, wd, true, 0.0, &mut gh),
+                    None => gemm_packed(bsz, hm_t, &pw, 0.0, &mut gh),
                 }
                 gates_forward(
                     &gid[t * b3h..(t + 1) * b3h],
@@ -274,6 +280,7 @@ impl Tape<'_> {
             }
         }
         self.arena.give(gh);
+        self.arena.give(pw.into_buffer());
         let inputs = [gi, h0, w_hh, b_hh.unwrap_or(w_hh)];
         if !self.any_needs_grad(&inputs) {
             self.arena.give(hm.into_vec());
