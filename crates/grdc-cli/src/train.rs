@@ -13,7 +13,9 @@ use grdc_run::train::{self, ConfigSources, TrainOptions};
 /// Options of `grdc train`.
 #[derive(Args, Debug)]
 pub struct TrainArgs {
-    /// Experiment file (TOML) layered over the env and algorithm presets.
+    /// Experiment file (TOML) layered over the env and algorithm presets. A file with a
+    /// `[sweep]` table (algos × envs × seeds) trains every cell of the grid when neither
+    /// `--algo`, `--env` nor `--seed` picks one.
     #[arg(short = 'c', long = "config", value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Algorithm preset (`configs/algo/NAME.toml`): mappo, onpolicy_mpe, onpolicy_smac, jaxmarl_mpe.
@@ -35,16 +37,17 @@ pub struct TrainArgs {
     /// process in its own run directory, at most `--jobs` at a time.
     #[arg(long, value_name = "SPEC", conflicts_with = "resume")]
     pub seeds: Option<String>,
-    /// Parallel processes for `--seeds` (default: the number of cores).
-    #[arg(long, value_name = "N", requires = "seeds")]
+    /// Parallel processes for `--seeds` or a `[sweep]` grid (default: the number of cores).
+    #[arg(long, value_name = "N")]
     pub jobs: Option<usize>,
     /// Continue the run if its directory already holds one (a completed run is left as it
     /// is), else start it: what scheduler jobs use so that preemption is harmless.
     #[arg(long, conflicts_with = "resume")]
     pub resume_if_exists: bool,
-    /// Output root; the run goes to OUT/<experiment>/<seed>/.
-    #[arg(long, value_name = "DIR", default_value = "runs")]
-    pub out: PathBuf,
+    /// Output root; the run goes to OUT/<experiment>/<seed>/ (default `runs`; for an
+    /// experiment file with a `[sweep]` table it replaces `sweep.runs_root`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
     /// Continue the run in DIR from its newest checkpoint (its config.toml is used).
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "env", "set", "seed"])]
     pub resume: Option<PathBuf>,
@@ -67,6 +70,12 @@ pub fn presets_dir() -> Option<PathBuf> {
 
 /// Run `grdc train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
+    if let Some(file) = grid_file(args)? {
+        return run_grid(args, &file);
+    }
+    if args.jobs.is_some() && args.seeds.is_none() {
+        anyhow::bail!("--jobs needs --seeds or an experiment file with a [sweep] table");
+    }
     if let Some(spec) = &args.seeds {
         return run_seeds(spec, args.jobs);
     }
@@ -98,7 +107,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     };
     let mut resume = args.resume.clone();
     if args.resume_if_exists {
-        let dir = run_path(&args.out, &cfg.experiment_name(), cfg.seed);
+        let dir = run_path(&out_root(args), &cfg.experiment_name(), cfg.seed);
         if dir.join("run.json").is_file() {
             let existing = RunDir::load(&dir)
                 .with_context(|| format!("cannot read the existing run {}", dir.display()))?;
@@ -123,7 +132,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         }
     }
     let opts = TrainOptions {
-        out_root: args.out.clone(),
+        out_root: out_root(args),
         resume: resume.clone(),
         stop_at: args.stop_at,
         progress,
@@ -162,42 +171,140 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
+fn out_root(args: &TrainArgs) -> PathBuf {
+    args.out.clone().unwrap_or_else(|| PathBuf::from("runs"))
+}
+
+/// The experiment file when this command trains a whole `[sweep]` grid: `-c FILE` with a
+/// `[sweep]` table and no `--algo`/`--env`/`--seed`/`--resume` naming a single run.
+fn grid_file(args: &TrainArgs) -> Result<Option<PathBuf>> {
+    let Some(file) = &args.config else { return Ok(None) };
+    if args.algo.is_some() || args.env.is_some() || args.seed.is_some() || args.resume.is_some() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(file)
+        .with_context(|| format!("cannot read the experiment file {}", file.display()))?;
+    Ok(grdc_run::sweep::has_sweep_table(&text).then(|| file.clone()))
+}
+
+/// Default parallelism of child runs: the number of cores.
+fn default_jobs(jobs: Option<usize>) -> usize {
+    jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+}
+
+/// A `[sweep]` grid: every (algo, env, seed) cell of the file (seeds from `--seeds` when
+/// given) as its own quiet child `grdc train … --resume-if-exists` with one worker thread —
+/// the same command `grdc sweep` emits — at most `--jobs` at a time. Completed cells are
+/// skipped and interrupted ones continued, so re-running the command finishes a grid.
+fn run_grid(args: &TrainArgs, file: &std::path::Path) -> Result<()> {
+    let exe = std::env::current_exe().context("cannot find the grdc executable")?;
+    let overrides = grdc_run::sweep::SweepOverrides {
+        seeds: args.seeds.as_deref().map(parse_seeds).transpose().context("--seeds")?,
+        runs_root: args.out.clone(),
+    };
+    let plan =
+        grdc_run::sweep::SweepPlan::from_file_with(file, &exe.display().to_string(), &overrides)?;
+    let mut extra: Vec<String> = Vec::new();
+    if let Some(steps) = args.steps {
+        extra.extend(["--steps".into(), steps.to_string()]);
+    }
+    for s in &args.set {
+        extra.extend(["--set".into(), s.clone()]);
+    }
+    if let Some(stop) = args.stop_at {
+        extra.extend(["--stop-at".into(), stop.to_string()]);
+    }
+    extra.extend(["-q".into(), "--set".into(), "threads=1".into()]);
+    let jobs = default_jobs(args.jobs);
+    println!(
+        "grdc train: sweep {} ({} runs: {} algos x {} envs x seeds), {jobs} at a time, under {}",
+        plan.name,
+        plan.jobs.len(),
+        count_distinct(plan.jobs.iter().map(|j| j.algo.as_str())),
+        count_distinct(plan.jobs.iter().map(|j| j.env.as_str())),
+        plan.jobs.first().and_then(|j| j.out.parent()?.parent()).unwrap_or(file).display()
+    );
+    let children: Vec<(String, Vec<String>)> = plan
+        .jobs
+        .iter()
+        .map(|j| {
+            let mut argv: Vec<String> = j.argv[1..].to_vec();
+            argv.extend(extra.iter().cloned());
+            (j.out.display().to_string(), argv)
+        })
+        .collect();
+    run_children(&exe, &children, jobs)
+}
+
+fn count_distinct<'a>(it: impl Iterator<Item = &'a str>) -> usize {
+    it.collect::<std::collections::BTreeSet<_>>().len()
+}
+
 /// `--seeds`: run this same command once per seed as child processes (`--seed S`, quiet,
 /// one worker thread each), at most `jobs` at a time, and report every seed that failed.
 fn run_seeds(spec: &str, jobs: Option<usize>) -> Result<()> {
     let seeds = parse_seeds(spec).context("--seeds")?;
-    let jobs =
-        jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    let jobs = default_jobs(jobs);
     let exe = std::env::current_exe().context("cannot find the grdc executable")?;
     let base = child_args(std::env::args().skip(1));
     println!("grdc train: {} seeds ({spec}), {jobs} at a time", seeds.len());
-    let mut pending = seeds.iter().copied();
-    let mut running: Vec<(u64, std::process::Child)> = Vec::new();
-    let mut failed = Vec::new();
+    let children: Vec<(String, Vec<String>)> = seeds
+        .iter()
+        .map(|seed| {
+            let mut argv = base.clone();
+            argv.extend(["--seed".into(), seed.to_string(), "-q".into()]);
+            argv.extend(["--set".into(), "threads=1".into()]);
+            (format!("seed {seed}"), argv)
+        })
+        .collect();
+    run_children(&exe, &children, jobs)
+}
+
+/// Run `(label, argv)` children of `exe`, at most `jobs` at a time (a finished child's slot
+/// is refilled at once), print one line per finished child and fail naming every child that
+/// failed.
+fn run_children(
+    exe: &std::path::Path,
+    children: &[(String, Vec<String>)],
+    jobs: usize,
+) -> Result<()> {
+    let mut pending = children.iter();
+    let mut running: Vec<(&str, std::process::Child)> = Vec::new();
+    let mut failed: Vec<&str> = Vec::new();
     loop {
         while running.len() < jobs {
-            let Some(seed) = pending.next() else { break };
-            let child = std::process::Command::new(&exe)
-                .args(&base)
-                .args(["--seed", &seed.to_string(), "-q", "--set", "threads=1"])
+            let Some((label, argv)) = pending.next() else { break };
+            let child = std::process::Command::new(exe)
+                .args(argv)
                 .spawn()
-                .with_context(|| format!("cannot start the run of seed {seed}"))?;
-            running.push((seed, child));
+                .with_context(|| format!("cannot start {label}"))?;
+            running.push((label, child));
         }
         if running.is_empty() {
             break;
         }
-        let (seed, mut child) = running.remove(0);
-        let status = child.wait().with_context(|| format!("seed {seed}"))?;
-        println!("seed {seed}: {}", if status.success() { "done" } else { "FAILED" });
-        if !status.success() {
-            failed.push(seed);
+        let mut finished = None;
+        for (i, (label, child)) in running.iter_mut().enumerate() {
+            if let Some(status) = child.try_wait().with_context(|| label.to_string())? {
+                finished = Some((i, status));
+                break;
+            }
+        }
+        match finished {
+            Some((i, status)) => {
+                let (label, _) = running.remove(i);
+                println!("{label}: {}", if status.success() { "done" } else { "FAILED" });
+                if !status.success() {
+                    failed.push(label);
+                }
+            }
+            None => std::thread::sleep(std::time::Duration::from_millis(50)),
         }
     }
     if failed.is_empty() {
         Ok(())
     } else {
-        anyhow::bail!("{} of {} seeds failed: {failed:?}", failed.len(), seeds.len())
+        anyhow::bail!("{} of {} runs failed: {}", failed.len(), children.len(), failed.join(", "))
     }
 }
 

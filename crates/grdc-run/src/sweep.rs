@@ -183,6 +183,21 @@ struct SweepTable {
     ray: RayOptions,
 }
 
+/// Command-line values that replace those of a `[sweep]` table.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SweepOverrides {
+    /// Seeds instead of `sweep.seeds`.
+    pub seeds: Option<Vec<u64>>,
+    /// Root instead of `sweep.runs_root` (runs go to `<root>/<name>/<env>_<algo>/<seed>`).
+    pub runs_root: Option<PathBuf>,
+}
+
+/// Whether the TOML `text` has a `[sweep]` table (an unparsable text has none: the
+/// configuration loader reports its error).
+pub fn has_sweep_table(text: &str) -> bool {
+    text.parse::<toml::Table>().is_ok_and(|t| t.contains_key(SWEEP_TABLE))
+}
+
 /// One independent training job.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Job {
@@ -247,6 +262,28 @@ impl SweepPlan {
 
     /// Like [`SweepPlan::from_file`] with the text given.
     pub fn from_str(path: &Path, text: &str, program: &str) -> Result<Self, SweepError> {
+        Self::from_str_with(path, text, program, &SweepOverrides::default())
+    }
+
+    /// Like [`SweepPlan::from_file`], with the seeds and the runs root of the command line
+    /// taking the place of the file's.
+    pub fn from_file_with(
+        path: &Path,
+        program: &str,
+        overrides: &SweepOverrides,
+    ) -> Result<Self, SweepError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| SweepError::Io { path: path.to_path_buf(), source })?;
+        Self::from_str_with(path, &text, program, overrides)
+    }
+
+    /// Like [`SweepPlan::from_str`] with overrides.
+    pub fn from_str_with(
+        path: &Path,
+        text: &str,
+        program: &str,
+        overrides: &SweepOverrides,
+    ) -> Result<Self, SweepError> {
         let invalid = |message: String| SweepError::Invalid { path: path.to_path_buf(), message };
         let mut table: toml::Table =
             text.parse().map_err(|e: toml::de::Error| invalid(e.to_string()))?;
@@ -262,9 +299,10 @@ impl SweepPlan {
             .ok_or_else(|| invalid("no [sweep] table (it names algos, envs and seeds)".into()))?;
         let spec: SweepTable = serde_path_to_error::deserialize(sweep)
             .map_err(|e| invalid(format!("sweep.{}: {}", e.path(), e.inner())))?;
-        let seeds = match spec.seeds {
-            SeedSpec::Text(s) => parse_seeds(&s)?,
-            SeedSpec::List(v) => parse_seeds(&format_seeds(&v)).map(|_| v)?,
+        let seeds = match (&overrides.seeds, spec.seeds) {
+            (Some(seeds), _) => seeds.clone(),
+            (None, SeedSpec::Text(s)) => parse_seeds(&s)?,
+            (None, SeedSpec::List(v)) => parse_seeds(&format_seeds(&v)).map(|_| v)?,
         };
         if spec.algos.is_empty() || spec.envs.is_empty() || seeds.is_empty() {
             return Err(invalid("sweep: algos, envs and seeds must each name at least one".into()));
@@ -279,7 +317,11 @@ impl SweepPlan {
         for e in &spec.envs {
             validate_name("envs", e, path)?;
         }
-        let root = PathBuf::from(spec.runs_root.unwrap_or_else(|| "runs".into())).join(&name);
+        let runs_root = match &overrides.runs_root {
+            Some(r) => r.clone(),
+            None => PathBuf::from(spec.runs_root.unwrap_or_else(|| "runs".into())),
+        };
+        let root = runs_root.join(&name);
         let sets: Vec<String> = flatten(&spec.set).iter().map(|(k, v)| format_set(k, v)).collect();
         let mut jobs = Vec::new();
         for algo in &spec.algos {

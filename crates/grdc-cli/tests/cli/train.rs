@@ -378,3 +378,54 @@ fn seeds_run_as_separate_processes_and_resume_if_exists_skips_completed_runs() {
     ok(&tiny(tmp.path(), &again));
     assert_eq!(rows(&run.join("metrics.jsonl")).len(), 2, "completed run left as it is");
 }
+
+#[test]
+fn an_experiment_file_with_a_sweep_trains_every_method_and_task_and_reports_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("grid.toml");
+    std::fs::write(
+        &file,
+        "[ppo]\nnum_envs = 4\nrollout_len = 10\nepochs = 2\nminibatches = 1\nchunk_len = 5\n\n\
+         [eval]\nepisodes = 2\nnum_envs = 2\ninterval = 80\n\n[checkpoint]\ninterval = 40\n\n\
+         [sweep]\nname = \"grid\"\nalgos = [\"mappo\", \"grdc\"]\nenvs = [\"cn3\", \"pp3\"]\n\
+         seeds = \"0..3\"\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("runs");
+    let (f, o) = (file.to_str().unwrap(), out.to_str().unwrap());
+    // `--seeds` replaces the file's seeds; `--steps` reaches every cell.
+    let args = ["train", "-c", f, "--seeds", "0..1", "--steps", "40", "--jobs", "2", "--out", o];
+    let first = grdc_in(tmp.path(), &args);
+    ok(&first);
+    let stdout = String::from_utf8_lossy(&first.stdout).to_string();
+    assert!(stdout.contains("8 runs"), "{stdout}");
+    for algo in ["mappo", "grdc"] {
+        for env in ["cn3", "pp3"] {
+            for seed in 0..=1 {
+                let run = out.join(format!("grid/{env}_{algo}/{seed}"));
+                assert!(run.join("eval/final.json").is_file(), "{} completed", run.display());
+                assert_eq!(rows(&run.join("metrics.jsonl")).len(), 1, "{} 40 steps", run.display());
+            }
+        }
+    }
+    assert!(!out.join("grid/cn3_mappo/2").exists(), "the file's seeds 2, 3 were replaced");
+    // Re-running the grid leaves completed cells alone.
+    let before = std::fs::read(out.join("grid/pp3_grdc/1/metrics.jsonl")).unwrap();
+    ok(&grdc_in(tmp.path(), &args));
+    assert_eq!(std::fs::read(out.join("grid/pp3_grdc/1/metrics.jsonl")).unwrap(), before);
+    // The grid is one report: both methods on both tasks.
+    let rep = tmp.path().join("rep");
+    let r = grdc_in(
+        tmp.path(),
+        &["report", &format!("{o}/grid"), "--out", rep.to_str().unwrap(), "--no-plots"],
+    );
+    ok(&r);
+    let table = std::fs::read_to_string(rep.join("table.csv")).unwrap();
+    for needle in ["grdc,cn3", "grdc,pp3", "mappo,cn3", "mappo,pp3"] {
+        assert!(table.contains(needle), "{needle} in\n{table}");
+    }
+    // `--jobs` alone is an error naming what it needs.
+    let bad = grdc_in(tmp.path(), &["train", "--jobs", "2", "--steps", "40"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--jobs needs"));
+}
