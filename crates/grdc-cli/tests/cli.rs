@@ -196,3 +196,32 @@ fn replay_records_a_greedy_episode_from_a_checkpoint() {
     assert!(o.status.success(), "reads replays/ep0.json: {}", text(&o.stderr));
     assert!(run.join("replays/ep0.html").is_file());
 }
+
+#[test]
+fn shipped_experiment_files_expand_and_their_first_cell_configures() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/experiment");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 2, "experiment files in {}", dir.display());
+    for f in files {
+        let fs = f.to_str().unwrap();
+        let o = grdc(&["sweep", fs, "--emit", "shell"]);
+        assert!(o.status.success(), "{fs}: {}", text(&o.stderr));
+        let jobs: Vec<String> = text(&o.stdout)
+            .lines()
+            .filter(|l| l.starts_with("grdc train"))
+            .map(String::from)
+            .collect();
+        assert!(jobs.len() >= 8, "{fs}: {} jobs", jobs.len());
+        // Every algorithm of the grid is a preset `grdc list` knows.
+        let list = text(&grdc(&["list"]).stdout);
+        for job in &jobs {
+            let algo = job.split("--algo ").nth(1).unwrap().split(' ').next().unwrap();
+            assert!(list.contains(&format!("  {algo}\n")), "{fs}: unknown preset {algo}");
+        }
+    }
+}
