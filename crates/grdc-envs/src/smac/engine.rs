@@ -12,7 +12,8 @@ use super::state::{Event, EventKind, NO_UNIT, Order, SmacState};
 use super::units::{
     ACQUIRE_RANGE, BANELING_BURST_RADIUS, BIOLOGICAL, ENERGY_REGEN_PER_LOOP, HEAL_PER_ENERGY,
     HEAL_PER_LOOP, LANCE_HALF_LENGTH, LANCE_HALF_WIDTH, LOOPS_PER_SECOND, MEDIVAC_MAX_ENERGY,
-    MIN_HIT_DAMAGE, SHIELD_REGEN_DELAY_LOOPS, SHIELD_REGEN_PER_LOOP, UnitStats, WeaponKind,
+    MIN_HIT_DAMAGE, SHIELD_REGEN_DELAY_LOOPS, SHIELD_REGEN_PER_LOOP, UnitKind, UnitStats,
+    WeaponKind,
 };
 use crate::rng::EnvRng;
 
@@ -137,10 +138,28 @@ impl Smac {
             let j = below(rng, i + 1);
             order.swap(i, j);
         }
-        for k in 0..count {
-            let u = usize::from(st.update_order[k]);
-            if st.alive[u] {
-                self.update_unit(st, u, rng);
+        // The common part of every update runs on equal-length slices; the rare rest (firing,
+        // healing, acquiring a target) on the whole state, then the slices are taken again.
+        let mut k = 0;
+        while k < count {
+            let rest = {
+                let mut h = Hot::new(st, count);
+                let mut rest = None;
+                while k < count {
+                    let u = usize::from(h.list[k]);
+                    k += 1;
+                    if h.alive[u] {
+                        let r = self.update_common(&mut h, u);
+                        if r != Rest::Done {
+                            rest = Some((u, r));
+                            break;
+                        }
+                    }
+                }
+                rest
+            };
+            if let Some((u, r)) = rest {
+                self.update_rest(st, u, r, rng);
             }
         }
         // Exact skip: with nobody moved and no push left over, the pass would change nothing.
@@ -151,19 +170,78 @@ impl Smac {
         st.game_loop += self.params.tick_loops;
     }
 
-    /// Regeneration, cooldown and the current order of one unit for one loop.
-    fn update_unit(&self, st: &mut SmacState, u: usize, rng: &mut EnvRng) {
-        let s = self.unit(st, u);
-        self.regenerate(st, u, s);
-        let cooldown = st.cooldown[u];
+    /// Static data of unit `u` of kind `kind`.
+    #[inline]
+    fn stats_of(&self, kind: UnitKind, u: usize) -> &UnitStats {
+        &self.table[usize::from(u >= self.n)][kind as usize]
+    }
+
+    /// The common part of one unit's update for one loop: regeneration, cooldown, and the
+    /// current order up to the point where it needs more than [`Hot`] (firing, healing, target
+    /// acquisition), which is returned for [`Self::update_rest`].
+    #[inline]
+    fn update_common(&self, h: &mut Hot<'_>, u: usize) -> Rest {
+        let s = self.stats_of(h.kind[u], u);
+        let (sd, sh, hp, en) =
+            (&mut h.shield_delay[u], &mut h.shield[u], &mut h.health[u], &mut h.energy[u]);
+        self.regenerate(s, sd, sh, hp, en);
+        let cooldown = h.cooldown[u];
         if cooldown > 0.0 {
-            st.cooldown[u] = (cooldown - self.dt).max(0.0);
+            h.cooldown[u] = (cooldown - self.dt).max(0.0);
         }
-        let mut order = st.order[u];
+        let order = h.order[u];
         if order == Order::Idle && u >= self.n && self.opponent.auto_acquire() {
-            order = self.acquire(st, u);
-            st.order[u] = order;
+            return Rest::Acquire;
         }
+        match order {
+            Order::Idle => Rest::Done,
+            Order::Move { x, y } => {
+                let step = (s.speed_per_loop() * self.dt).min(f32::INFINITY);
+                if walk(&mut h.x[u], &mut h.y[u], h.moved, x, y, step) {
+                    h.order[u] = Order::Idle;
+                }
+                Rest::Done
+            }
+            // Attack: fire when the gap is within range and the weapon is ready, else chase.
+            Order::Attack { target } => {
+                let t = usize::from(target);
+                if !h.alive[t] {
+                    h.order[u] = Order::Idle;
+                    return Rest::Done;
+                }
+                let reach = s.range + h.radius[u] + h.radius[t];
+                let (dx, dy) = (h.x[t] - h.x[u], h.y[t] - h.y[u]);
+                let d2 = dx * dx + dy * dy;
+                let lim = reach + RANGE_EPS;
+                if d2 <= lim * lim {
+                    return if h.cooldown[u] <= 0.0 { Rest::Fire(t) } else { Rest::Done };
+                }
+                let (tx, ty) = (h.x[t], h.y[t]);
+                let step = (s.speed_per_loop() * self.dt).min(d2.sqrt() - reach);
+                walk(&mut h.x[u], &mut h.y[u], h.moved, tx, ty, step);
+                Rest::Done
+            }
+            Order::Heal { target } => Rest::Heal(usize::from(target)),
+        }
+    }
+
+    /// The rest of a unit update left by [`Self::update_common`].
+    fn update_rest(&self, st: &mut SmacState, u: usize, rest: Rest, rng: &mut EnvRng) {
+        match rest {
+            Rest::Done => {}
+            Rest::Fire(t) => self.fire(st, u, t, rng),
+            Rest::Heal(t) => self.heal(st, u, t),
+            Rest::Acquire => {
+                let order = self.acquire(st, u);
+                st.order[u] = order;
+                self.follow_order(st, u, order, rng);
+            }
+        }
+    }
+
+    /// Carry out `order` of unit `u` for one loop.
+    fn follow_order(&self, st: &mut SmacState, u: usize, order: Order, rng: &mut EnvRng) {
+        let s = self.unit(st, u);
         match order {
             Order::Idle => {}
             Order::Move { x, y } => {
@@ -179,25 +257,33 @@ impl Smac {
     /// Shield regeneration after the delay (3), zerg regeneration (4), medivac energy (5):
     /// (3) `s ← min(s + 2/16, s_max)` once 160 loops passed without damage;
     /// (4) `h ← min(h + 0.2734/16, h_max)`; (5) `e ← min(e + 0.5625/16, 200)`.
-    pub(crate) fn regenerate(&self, st: &mut SmacState, u: usize, s: &UnitStats) {
+    /// The unit's `shield_delay`, `shield`, `health` and `energy` are passed in.
+    #[inline]
+    pub(crate) fn regenerate(
+        &self,
+        s: &UnitStats,
+        shield_delay: &mut f32,
+        shield: &mut f32,
+        health: &mut f32,
+        energy: &mut f32,
+    ) {
         if s.shield > 0.0 {
-            if st.shield_delay[u] > 0.0 {
-                st.shield_delay[u] = (st.shield_delay[u] - self.dt).max(0.0);
-            } else if st.shield[u] < s.shield {
-                st.shield[u] = (st.shield[u] + SHIELD_REGEN_PER_LOOP * self.dt).min(s.shield);
+            if *shield_delay > 0.0 {
+                *shield_delay = (*shield_delay - self.dt).max(0.0);
+            } else if *shield < s.shield {
+                *shield = (*shield + SHIELD_REGEN_PER_LOOP * self.dt).min(s.shield);
             }
         }
-        if s.regen > 0.0 && st.health[u] < s.health {
-            st.health[u] = (st.health[u] + s.regen / LOOPS_PER_SECOND * self.dt).min(s.health);
+        if s.regen > 0.0 && *health < s.health {
+            *health = (*health + s.regen / LOOPS_PER_SECOND * self.dt).min(s.health);
         }
-        if s.weapon == WeaponKind::Heal && st.energy[u] < MEDIVAC_MAX_ENERGY {
-            st.energy[u] = (st.energy[u] + ENERGY_REGEN_PER_LOOP * self.dt).min(MEDIVAC_MAX_ENERGY);
+        if s.weapon == WeaponKind::Heal && *energy < MEDIVAC_MAX_ENERGY {
+            *energy = (*energy + ENERGY_REGEN_PER_LOOP * self.dt).min(MEDIVAC_MAX_ENERGY);
         }
     }
 
     /// Move `u` toward `(x, y)` by at most one loop of speed and at most `max_len`;
     /// returns whether the point was reached (`s`: the static data of `u`).
-    #[allow(clippy::too_many_arguments)]
     fn walk_to(
         &self,
         st: &mut SmacState,
@@ -208,19 +294,7 @@ impl Smac {
         max_len: f32,
     ) -> bool {
         let step = (s.speed_per_loop() * self.dt).min(max_len);
-        let dx = x - st.x[u];
-        let dy = y - st.y[u];
-        let d = (dx * dx + dy * dy).sqrt();
-        st.moved |= d > 0.0 && step > 0.0;
-        if d <= step {
-            st.x[u] = x;
-            st.y[u] = y;
-            true
-        } else {
-            st.x[u] += dx / d * step;
-            st.y[u] += dy / d * step;
-            false
-        }
+        walk(&mut st.x[u], &mut st.y[u], &mut st.moved, x, y, step)
     }
 
     /// Attack order: fire when the gap is within range and the weapon is ready, else chase.
@@ -465,15 +539,18 @@ impl Smac {
         let (sc_x, sc_y) = (&mut st.sc_x[..padded], &mut st.sc_y[..padded]);
         let (sc_r, sc_m) = (&mut st.sc_r[..padded], &mut st.sc_m[..padded]);
         let (sc_px, sc_py) = (&mut st.sc_px[..padded], &mut st.sc_py[..padded]);
-        sort_by_x(sweep, x);
+        // Gathered in the previous x order, then sorted by x together (contiguous keys).
         for (k, &u) in sweep.iter().enumerate() {
             let u = usize::from(u);
             (sc_x[k], sc_y[k], sc_r[k], sc_m[k]) = (x[u], y[u], radius[u], class[u]);
         }
+        let (kx, ky) = (&mut sc_x[..count], &mut sc_y[..count]);
+        sort_by_x(sweep, kx, ky, &mut sc_r[..count], &mut sc_m[..count]);
         // Sentinels after the units let every window be a whole number of lanes.
-        for k in count..padded {
-            (sc_x[k], sc_y[k], sc_r[k], sc_m[k]) = (1e6, 1e6, 0.0, -1.0);
-        }
+        sc_x[count..].fill(1e6);
+        sc_y[count..].fill(1e6);
+        sc_r[count..].fill(0.0);
+        sc_m[count..].fill(-1.0);
         sc_px.fill(0.0);
         sc_py.fill(0.0);
         collide(sc_x, sc_y, sc_r, sc_m, sc_px, sc_py, count, st.r_max);
@@ -491,18 +568,98 @@ impl Smac {
     }
 }
 
-/// Stable insertion sort of the unit indices `order` by `x` (ties keep their previous order;
-/// linear when the order changed little since the last call).
-fn sort_by_x(order: &mut [u16], x: &[f32]) {
-    for i in 1..order.len() {
-        let key = order[i];
-        let kx = x[usize::from(key)];
-        let mut k = i;
-        while k > 0 && x[usize::from(order[k - 1])] > kx {
-            order[k] = order[k - 1];
-            k -= 1;
+/// Move the point `(px, py)` toward `(x, y)` by at most `step`; returns whether it was
+/// reached; sets `moved` when it moved.
+#[inline]
+fn walk(px: &mut f32, py: &mut f32, moved: &mut bool, x: f32, y: f32, step: f32) -> bool {
+    let dx = x - *px;
+    let dy = y - *py;
+    let d = (dx * dx + dy * dy).sqrt();
+    *moved |= d > 0.0 && step > 0.0;
+    if d <= step {
+        *px = x;
+        *py = y;
+        true
+    } else {
+        *px += dx / d * step;
+        *py += dy / d * step;
+        false
+    }
+}
+
+/// The per-unit arrays that the common part of a unit update reads and writes, as slices of
+/// one length (the compiler then checks a unit index once, not once per array).
+struct Hot<'a> {
+    /// The shuffled update order of this loop.
+    list: &'a [u16],
+    kind: &'a [UnitKind],
+    alive: &'a [bool],
+    radius: &'a [f32],
+    x: &'a mut [f32],
+    y: &'a mut [f32],
+    health: &'a mut [f32],
+    shield: &'a mut [f32],
+    energy: &'a mut [f32],
+    cooldown: &'a mut [f32],
+    shield_delay: &'a mut [f32],
+    order: &'a mut [Order],
+    moved: &'a mut bool,
+}
+
+impl<'a> Hot<'a> {
+    /// The slices of `st`, with the first `count` entries of the update order.
+    fn new(st: &'a mut SmacState, count: usize) -> Self {
+        let u = st.n_units_total();
+        Self {
+            list: &st.update_order[..count],
+            kind: &st.kind[..u],
+            alive: &st.alive[..u],
+            radius: &st.radius[..u],
+            x: &mut st.x[..u],
+            y: &mut st.y[..u],
+            health: &mut st.health[..u],
+            shield: &mut st.shield[..u],
+            energy: &mut st.energy[..u],
+            cooldown: &mut st.cooldown[..u],
+            shield_delay: &mut st.shield_delay[..u],
+            order: &mut st.order[..u],
+            moved: &mut st.moved,
         }
-        order[k] = key;
+    }
+}
+
+/// What is left of a unit update after [`Smac::update_common`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Rest {
+    /// Nothing.
+    Done,
+    /// An idle enemy acquires a target, then follows the new order.
+    Acquire,
+    /// Fire at this unit.
+    Fire(usize),
+    /// Follow the heal order on this unit.
+    Heal(usize),
+}
+
+/// Stable insertion sort of the rows `(order, x, y, r, m)` by `x` (ties keep their previous
+/// order; linear when the order changed little since the last call). The permutation is that
+/// of sorting `order` by the keys `x`, whatever other columns ride along.
+fn sort_by_x(order: &mut [u16], x: &mut [f32], y: &mut [f32], r: &mut [f32], m: &mut [f32]) {
+    let n = order.len();
+    let (x, y, r, m) = (&mut x[..n], &mut y[..n], &mut r[..n], &mut m[..n]);
+    for i in 1..n {
+        let kx = x[i];
+        // Already in place (the usual case): nothing moves.
+        if x[i - 1] > kx {
+            let (key, ky, kr, km) = (order[i], y[i], r[i], m[i]);
+            let mut k = i;
+            while k > 0 && x[k - 1] > kx {
+                (order[k], x[k], y[k]) = (order[k - 1], x[k - 1], y[k - 1]);
+                (r[k], m[k]) = (r[k - 1], m[k - 1]);
+                k -= 1;
+            }
+            (order[k], x[k], y[k], r[k], m[k]) = (key, kx, ky, kr, km);
+        }
     }
 }
 
@@ -618,7 +775,8 @@ fn screen_avx2(x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4]) -> u32 
 /// `±0` to a sum that starts at `+0` never changes it, so the result is bitwise that of
 /// summing every slot. The screen `d² ≤ (r_i + r_j)² (1 + 2⁻²⁰)` only drops pairs with
 /// `d ≥ r_i + r_j` even after rounding (the margin exceeds the two roundings of its right
-/// side), which have no overlap.
+/// side), which have no overlap. A one-chunk window (the usual case) is screened before any
+/// accumulator is set up, and skipped without a possible contact.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn collide_body(
@@ -651,48 +809,85 @@ fn collide_body(
         }
         let lo = i + 1;
         let len = (hi - lo).div_ceil(LANES) * LANES;
+        let me = [xi, yi, ri, mi];
         if len == 0 {
             continue;
         }
         let mut ax = [0.0f32; LANES];
         let mut ay = [0.0f32; LANES];
         let mut touched = false;
-        let (pxi, px_win) = px.split_at_mut(lo);
-        let (pyi, py_win) = py.split_at_mut(lo);
-        let window = xs[lo..lo + len]
-            .chunks_exact(LANES)
-            .zip(ys[lo..lo + len].chunks_exact(LANES))
-            .zip(rr[lo..lo + len].chunks_exact(LANES))
-            .zip(ms[lo..lo + len].chunks_exact(LANES))
-            .zip(px_win[..len].chunks_exact_mut(LANES).zip(py_win[..len].chunks_exact_mut(LANES)));
-        for ((((x, y), r), m), (cpx, cpy)) in window {
-            let (x, y, r, m) = (as_chunk(x), as_chunk(y), as_chunk(r), as_chunk(m));
-            let mut mask = screen(x, y, r, m, [xi, yi, ri, mi]);
-            while mask != 0 {
-                let l = mask.trailing_zeros() as usize & (LANES - 1);
-                mask &= mask - 1;
-                let dx = x[l] - xi;
-                let dy = y[l] - yi;
-                let d2 = dx * dx + dy * dy;
-                let d = d2.sqrt() + 1e-12;
-                let overlap = ri + r[l] - d;
-                if overlap > 0.0 {
-                    let f = 0.5 * overlap / d;
-                    let (tx, ty) = (dx * f, dy * f);
-                    touched = true;
-                    ax[l] += tx;
-                    ay[l] += ty;
-                    cpx[l] += tx;
-                    cpy[l] += ty;
+        if len == LANES {
+            // The common one-chunk window, without the iterator set-up; nothing to do without a
+            // possible contact.
+            let w = lo..lo + LANES;
+            let (x, y) = (as_chunk(&xs[w.clone()]), as_chunk(&ys[w.clone()]));
+            let r = as_chunk(&rr[w.clone()]);
+            let mask = screen(x, y, r, as_chunk(&ms[w.clone()]), me);
+            if mask == 0 {
+                continue;
+            }
+            let (cpx, cpy) = (&mut px[w.clone()], &mut py[w]);
+            touched = chunk_terms(x, y, r, mask, me, (&mut ax, &mut ay), (cpx, cpy));
+        } else {
+            let (px_win, py_win) = (&mut px[lo..lo + len], &mut py[lo..lo + len]);
+            let window = xs[lo..lo + len]
+                .chunks_exact(LANES)
+                .zip(ys[lo..lo + len].chunks_exact(LANES))
+                .zip(rr[lo..lo + len].chunks_exact(LANES))
+                .zip(ms[lo..lo + len].chunks_exact(LANES))
+                .zip(px_win.chunks_exact_mut(LANES).zip(py_win.chunks_exact_mut(LANES)));
+            for ((((x, y), r), m), (cpx, cpy)) in window {
+                let (x, y, r, m) = (as_chunk(x), as_chunk(y), as_chunk(r), as_chunk(m));
+                let mask = screen(x, y, r, m, me);
+                if mask != 0 {
+                    touched |= chunk_terms(x, y, r, mask, me, (&mut ax, &mut ay), (cpx, cpy));
                 }
             }
         }
         // Without a contact every lane is +0 and subtracting +0 changes nothing.
         if touched {
-            pxi[i] -= tree_sum(&ax);
-            pyi[i] -= tree_sum(&ay);
+            px[i] -= tree_sum(&ax);
+            py[i] -= tree_sum(&ay);
         }
     }
+}
+
+/// The exact pair terms (14) of the screened slots `mask` of one chunk against unit
+/// `me = [x, y, r, class]`: `t = ½ (r_i + r_j − d)⁺ (p_j − p_i)/d` added to the lane
+/// accumulators `acc` of unit `i` and to the chunk's pushes `push`, lanes in ascending order;
+/// returns whether any slot touched.
+#[inline(always)]
+fn chunk_terms(
+    x: &Chunk,
+    y: &Chunk,
+    r: &Chunk,
+    mut mask: u32,
+    me: [f32; 4],
+    (ax, ay): (&mut Chunk, &mut Chunk),
+    (px, py): (&mut [f32], &mut [f32]),
+) -> bool {
+    let [xi, yi, ri, _] = me;
+    let (px, py) = (&mut px[..LANES], &mut py[..LANES]);
+    let mut touched = false;
+    while mask != 0 {
+        let l = mask.trailing_zeros() as usize & (LANES - 1);
+        mask &= mask - 1;
+        let dx = x[l] - xi;
+        let dy = y[l] - yi;
+        let d2 = dx * dx + dy * dy;
+        let d = d2.sqrt() + 1e-12;
+        let overlap = ri + r[l] - d;
+        if overlap > 0.0 {
+            let f = 0.5 * overlap / d;
+            let (tx, ty) = (dx * f, dy * f);
+            touched = true;
+            ax[l] += tx;
+            ay[l] += ty;
+            px[l] += tx;
+            py[l] += ty;
+        }
+    }
+    touched
 }
 
 /// A slice of exactly [`LANES`] values as a chunk.

@@ -127,6 +127,7 @@ impl Smac {
     /// (`[h/h_max, …]` with `(s/s_max), one-hot` contiguous from `own[rest]`): the state holds
     /// exactly these quotients, so the copy is bitwise what the division would give.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn write_row(
         flag: bool,
         d2: f32,
@@ -137,17 +138,15 @@ impl Smac {
         rest: usize,
         row: &mut [f32],
     ) {
-        row[0] = f32::from(u8::from(flag));
-        row[1] = d2.sqrt() * inv;
-        row[2] = dx * inv;
-        row[3] = dy * inv;
-        row[4] = own[0];
-        let sh = row.len() - 8;
+        let (head, tail) = row.split_at_mut(5);
+        *<&mut [f32; 5]>::try_from(head).expect("five") =
+            [f32::from(u8::from(flag)), d2.sqrt() * inv, dx * inv, dy * inv, own[0]];
+        let sh = tail.len() - 3;
         if sh == 1 {
-            row[5] = own[rest];
+            tail[0] = own[rest];
         }
         let hot: &[f32; 3] = own[rest + sh..rest + sh + 3].try_into().expect("one-hot");
-        row[5 + sh..8 + sh].copy_from_slice(hot);
+        tail[sh..sh + 3].copy_from_slice(hot);
     }
 
     /// Observation `[O]`, available actions `[A]` and visibility row `[N]` of agent `a`, in
