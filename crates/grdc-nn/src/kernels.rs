@@ -193,13 +193,14 @@ simd_fn! {
     }
 }
 
-/// Columns per panel of a [`PackedB`] (one AVX-512 or two AVX2 registers).
-const NR: usize = 16;
-/// Rows of `A` per micro-kernel call of [`gemm_packed`].
-const MR: usize = 4;
+/// Columns per panel of a [`PackedB`] (two AVX-512 or four AVX2 registers).
+const NR: usize = 32;
+/// Rows of `A` per micro-kernel call of [`gemm_packed`]: `MR × NR` accumulators are 6
+/// AVX-512 or 12 AVX2 registers, enough independent chains to hide the FMA latency.
+const MR: usize = 3;
 
 /// A right-hand operand `op(B) [k, n]` rearranged once into column panels
-/// `[⌈n/16⌉][k][16]` (the last panel zero-padded).
+/// `[⌈n/32⌉][k][32]` (the last panel zero-padded).
 ///
 /// Products that reuse the same `B` many times with few rows of `A` — the recurrent weight
 /// of a GRU over the steps of a sequence — then skip the per-call packing of [`gemm`], which
@@ -286,7 +287,6 @@ simd_fn! {
                 i0 += MR;
             }
             match m - i0 {
-                3 => packed_block::<3>(i0, k, n, j0, w, a, panel, beta, c),
                 2 => packed_block::<2>(i0, k, n, j0, w, a, panel, beta, c),
                 1 => packed_block::<1>(i0, k, n, j0, w, a, panel, beta, c),
                 _ => {}
