@@ -561,6 +561,62 @@ simd_fn! {
 }
 
 simd_fn! {
+    /// Layer normalisation of the rows of `x [rows, c]`: `xhat = (x − μ)·rstd`,
+    /// `rstd = 1/√(σ² + eps)` (biased variance), `y = xhat ⊙ γ + β` (`gamma`/`beta` empty:
+    /// none). Sums use the fixed 16-lane order of [`sum`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn layer_norm_rows(x: &[f32], c: usize, gamma: &[f32], beta: &[f32], eps: f32, y: &mut [f32], xhat: &mut [f32], rstd: &mut [f32]) {
+        let inv_c = 1.0 / c as f32;
+        for (r, ((xr, yr), hr)) in x.chunks_exact(c).zip(y.chunks_exact_mut(c)).zip(xhat.chunks_exact_mut(c)).enumerate() {
+            let mean = sum(xr) * inv_c;
+            for (h, &v) in hr.iter_mut().zip(xr) { *h = v - mean; }
+            let var = dot16(hr, hr) * inv_c;
+            let rs = 1.0 / (var + eps).sqrt();
+            rstd[r] = rs;
+            for h in hr.iter_mut() { *h *= rs; }
+            match (gamma.is_empty(), beta.is_empty()) {
+                (false, false) => for j in 0..c { yr[j] = hr[j].mul_add(gamma[j], beta[j]); },
+                (false, true) => for j in 0..c { yr[j] = hr[j] * gamma[j]; },
+                (true, false) => for j in 0..c { yr[j] = hr[j] + beta[j]; },
+                (true, true) => yr.copy_from_slice(hr),
+            }
+        }
+    }
+}
+
+simd_fn! {
+    /// Backward of [`layer_norm_rows`] with respect to `x`: with `ĝ = g ⊙ γ`,
+    /// `dx = rstd · (ĝ − mean(ĝ) − xhat · mean(ĝ ⊙ xhat))`, written (`first`) or added;
+    /// `gh` is a `c`-element scratch row.
+    #[allow(clippy::too_many_arguments)]
+    pub fn layer_norm_backward_rows(g: &[f32], xhat: &[f32], rstd: &[f32], gamma: &[f32], c: usize, first: bool, gh: &mut [f32], dx: &mut [f32]) {
+        let inv_c = 1.0 / c as f32;
+        for (r, ((gr, xr), dr)) in g.chunks_exact(c).zip(xhat.chunks_exact(c)).zip(dx.chunks_exact_mut(c)).enumerate() {
+            if gamma.is_empty() { gh.copy_from_slice(gr); } else { for j in 0..c { gh[j] = gr[j] * gamma[j]; } }
+            let mean_g = sum(gh) * inv_c;
+            let mean_gx = dot16(gh, xr) * inv_c;
+            let s = rstd[r];
+            if first {
+                for j in 0..c { dr[j] = s * (gh[j] - mean_g - xr[j] * mean_gx); }
+            } else {
+                for j in 0..c { dr[j] += s * (gh[j] - mean_g - xr[j] * mean_gx); }
+            }
+        }
+    }
+}
+
+simd_fn! {
+    /// `acc[j] (+)= Σ_r a[r, j] · b[r, j]` over the rows of `a, b [rows, c]` (written when
+    /// `first`).
+    pub fn col_dot(a: &[f32], b: &[f32], c: usize, first: bool, acc: &mut [f32]) {
+        if first { acc.fill(0.0); }
+        for (ar, br) in a.chunks_exact(c).zip(b.chunks_exact(c)) {
+            for j in 0..c { acc[j] = ar[j].mul_add(br[j], acc[j]); }
+        }
+    }
+}
+
+simd_fn! {
     /// Dot product.
     pub fn dot(a: &[f32], b: &[f32]) -> f32 {
         dot16(a, b)

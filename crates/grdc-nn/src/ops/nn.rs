@@ -130,27 +130,14 @@ impl Backward for LayerNormBackward {
         if let Some(gm) = self.gamma
             && let Some((dg, first)) = sink.slot(gm)
         {
-            if first {
-                dg.fill(0.0);
-            }
-            for (gr, xr) in g.chunks_exact(c).zip(xhat.chunks_exact(c)) {
-                for j in 0..c {
-                    dg[j] += gr[j] * xr[j];
-                }
-            }
+            kernels::col_dot(g, xhat, c, first, dg);
         }
-        let Some((dx, first)) = sink.slot(self.x) else { return };
-        let mut gh = vec![0.0f32; c];
-        for r in 0..rstd.len() {
-            let (gr, xr) = (&g[r * c..(r + 1) * c], &xhat[r * c..(r + 1) * c]);
-            for j in 0..c {
-                gh[j] = gr[j] * gamma.map_or(1.0, |gm| gm[j]);
-            }
-            let mean_g: f32 = gh.iter().sum::<f32>() / c as f32;
-            let mean_gx: f32 = kernels::dot(&gh, xr) / c as f32;
-            let s = rstd[r];
-            put(&mut dx[r * c..(r + 1) * c], first, |j| s * (gh[j] - mean_g - xr[j] * mean_gx));
+        let mut gh = sink.scratch(c);
+        if let Some((dx, first)) = sink.slot(self.x) {
+            let gm = gamma.unwrap_or(&[]);
+            kernels::layer_norm_backward_rows(g, xhat, rstd, gm, c, first, &mut gh, dx);
         }
+        sink.give(gh);
     }
 }
 
@@ -306,22 +293,18 @@ impl Tape<'_> {
         let mut rstd = self.alloc(Shape::new(&[rows]));
         {
             let xd = self.data(x);
-            let gd = gamma.map(|v| self.data(v));
-            let bd = beta.map(|v| self.data(v));
-            let yd = y.data_mut();
-            let xh = xhat.data_mut();
-            for r in 0..rows {
-                let xr = &xd[r * c..(r + 1) * c];
-                let mean = xr.iter().sum::<f32>() / c as f32;
-                let var = xr.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / c as f32;
-                let rs = 1.0 / (var + eps).sqrt();
-                rstd.data_mut()[r] = rs;
-                for j in 0..c {
-                    let h = (xr[j] - mean) * rs;
-                    xh[r * c + j] = h;
-                    yd[r * c + j] = h * gd.map_or(1.0, |g| g[j]) + bd.map_or(0.0, |b| b[j]);
-                }
-            }
+            let gd = gamma.map_or(&[][..], |v| self.data(v));
+            let bd = beta.map_or(&[][..], |v| self.data(v));
+            kernels::layer_norm_rows(
+                xd,
+                c,
+                gd,
+                bd,
+                eps,
+                y.data_mut(),
+                xhat.data_mut(),
+                rstd.data_mut(),
+            );
         }
         if !rec {
             self.arena.give(xhat.into_vec());
