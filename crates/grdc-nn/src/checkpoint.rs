@@ -15,6 +15,26 @@ use crate::optim::{Adam, AdamState};
 use crate::params::ParamStore;
 use crate::tensor::Tensor;
 
+/// Rewrite the JSON header of safetensors bytes with every object's keys sorted (the
+/// metadata map is a `HashMap`, serialised in hash order), padded with spaces to a multiple
+/// of 8 bytes as the format asks: equal contents give equal bytes. The data offsets are
+/// relative to the end of the header, so the data block is kept as it is.
+fn canonical_header(raw: Vec<u8>) -> Vec<u8> {
+    let n = u64::from_le_bytes(raw[..8].try_into().expect("8-byte header length")) as usize;
+    let header: serde_json::Value =
+        serde_json::from_slice(&raw[8..8 + n]).expect("safetensors wrote a JSON header");
+    // serde_json's map is a BTreeMap (no `preserve_order`): keys come out sorted.
+    let mut text = serde_json::to_vec(&header).expect("re-serialising a JSON value");
+    while text.len() % 8 != 0 {
+        text.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + text.len() + raw.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&raw[8 + n..]);
+    out
+}
+
 /// Named tensors plus string metadata, as stored in one safetensors file.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TensorFile {
@@ -54,7 +74,9 @@ impl TensorFile {
             })
             .collect();
         let meta = if self.metadata.is_empty() { None } else { Some(self.metadata.clone()) };
-        safetensors::serialize(views, meta).expect("serialising in-memory F32 tensors cannot fail")
+        let raw = safetensors::serialize(views, meta)
+            .expect("serialising in-memory F32 tensors cannot fail");
+        canonical_header(raw)
     }
 
     /// Parse bytes; `path` names the source in errors.
@@ -234,5 +256,34 @@ impl Adam {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn equal_contents_give_equal_bytes_whatever_the_metadata_order() {
+        let tensors = vec![
+            ("b".to_string(), Tensor::from_vec([2], vec![1.0, 2.0])),
+            ("a".to_string(), Tensor::from_vec([1, 3], vec![3.0, 4.0, 5.0])),
+        ];
+        let file = |keys: &[usize]| {
+            let mut metadata = HashMap::new();
+            for &k in keys {
+                metadata.insert(format!("step.param{k}"), (k * 7).to_string());
+            }
+            TensorFile { tensors: tensors.clone(), metadata }
+        };
+        let one = file(&(0..40).collect::<Vec<_>>()).to_bytes();
+        let other = file(&(0..40).rev().collect::<Vec<_>>()).to_bytes();
+        assert_eq!(one, other);
+        let n = u64::from_le_bytes(one[..8].try_into().unwrap()) as usize;
+        assert_eq!(n % 8, 0, "header padded to 8 bytes");
+        let back = TensorFile::from_bytes(&one, Path::new("mem")).unwrap();
+        assert_eq!(back.metadata.get("step.param39").map(String::as_str), Some("273"));
+        assert_eq!(back.get("a").unwrap().data(), &[3.0, 4.0, 5.0]);
+        assert_eq!(back.get("b").unwrap().data(), &[1.0, 2.0]);
     }
 }

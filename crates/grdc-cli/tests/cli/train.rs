@@ -338,9 +338,16 @@ fn grdc_resume_with_pruning_equals_an_uninterrupted_run() {
     let (ra, rb) = (rows(&run_a.join("metrics.jsonl")), rows(&run_b.join("metrics.jsonl")));
     assert_eq!(ra, rb);
     assert!(ra.last().unwrap()["roles/active"].as_f64().unwrap() < 10.0, "pruning happened");
-    // (Optimiser files are compared by the engine's own resume tests: their safetensors
-    // metadata map is written in hash order, so equal states need not give equal bytes.)
-    for f in ["actor.safetensors", "critic.safetensors", "target_critic.safetensors"] {
+    // Every tensor file, optimiser states (moments, step counts, learning rates) included,
+    // is byte-identical: headers are written with sorted keys.
+    for f in [
+        "actor.safetensors",
+        "critic.safetensors",
+        "target_critic.safetensors",
+        "actor_optim.safetensors",
+        "critic_optim.safetensors",
+        "buffer.safetensors",
+    ] {
         let pa = std::fs::read(run_a.join("checkpoints/160").join(f)).unwrap();
         let pb = std::fs::read(run_b.join("checkpoints/160").join(f)).unwrap();
         assert!(pa == pb, "{f} differs after resume");
