@@ -22,6 +22,6 @@ pub use policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
 };
 pub use trainer::{
-    CriticTarget, IterationStats, PpoConfig, RolloutStats, TrainError, Trainer, TrainerState,
-    UpdateStats, ValueLossKind,
+    AdvantageNormScope, CriticTarget, IterationStats, PpoConfig, RolloutStats, TrainError, Trainer,
+    TrainerState, UpdateStats, ValueLossKind,
 };

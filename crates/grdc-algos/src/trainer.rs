@@ -39,6 +39,16 @@ pub enum CriticTarget {
     TdTarget,
 }
 
+/// Over which samples advantages are normalised, eq. (4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AdvantageNormScope {
+    /// Once over the whole rollout (on-policy).
+    Rollout,
+    /// Over each minibatch, before its loss (JaxMARL's `mappo_rnn_mpe.py`).
+    Minibatch,
+}
+
 /// Value loss shape.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -93,6 +103,8 @@ pub struct PpoConfig {
     pub value_norm: bool,
     /// Normalise advantages over active entries (default true).
     pub advantage_norm: bool,
+    /// Over the whole rollout or per minibatch (default `rollout`).
+    pub advantage_norm_scope: AdvantageNormScope,
     /// Bootstrap the value of the final state where an episode was truncated (default false,
     /// on-policy's `use_proper_time_limits = False`).
     pub bootstrap_truncated: bool,
@@ -137,6 +149,7 @@ impl Default for PpoConfig {
             value_clip: true,
             value_norm: true,
             advantage_norm: true,
+            advantage_norm_scope: AdvantageNormScope::Rollout,
             bootstrap_truncated: false,
             policy_active_masks: true,
             value_active_masks: true,
@@ -697,7 +710,7 @@ impl Trainer {
                 &mut buf.returns,
             );
         }
-        if self.cfg.advantage_norm {
+        if self.cfg.advantage_norm && self.cfg.advantage_norm_scope == AdvantageNormScope::Rollout {
             normalize_advantages(&mut buf.advantages, &buf.active);
         }
     }
@@ -745,6 +758,9 @@ impl Trainer {
         let shards = grdc_nn::shards(chunks.len(), cfg.shards);
         for (s, batch) in shards.iter().zip(self.batches.iter_mut()) {
             fill_batch(&self.buf, self.z, &chunks[s.range.clone()], cfg.chunk_len, batch);
+        }
+        if cfg.advantage_norm && cfg.advantage_norm_scope == AdvantageNormScope::Minibatch {
+            normalize_minibatch_advantages(&mut self.batches[..shards.len()]);
         }
         let n = self.z.n();
         let policy_weight = |b: &ChunkBatch| {
@@ -989,6 +1005,39 @@ fn clip(grads: &mut Grads, max_norm: f32) -> f32 {
 
 /// Copy the chunks `(env, t0..t0+len)` of the buffer into a time-major `[L, C, N, ·]` batch;
 /// steps past a chunk's length are padding (`valid = 0`, zero weights).
+/// Eq. (4) over one minibatch split into shard batches: the mean and standard deviation
+/// of the active entries of all of them (accumulated in shard order, so the result does not
+/// depend on the thread count), applied to every entry.
+pub(crate) fn normalize_minibatch_advantages(batches: &mut [ChunkBatch]) {
+    let (mut sum, mut count) = (0.0f64, 0.0f64);
+    for b in batches.iter() {
+        for (&a, &m) in b.advantages.iter().zip(&b.active) {
+            if m > 0.5 {
+                sum += f64::from(a);
+                count += 1.0;
+            }
+        }
+    }
+    if count == 0.0 {
+        return;
+    }
+    let mean = sum / count;
+    let mut var = 0.0f64;
+    for b in batches.iter() {
+        for (&a, &m) in b.advantages.iter().zip(&b.active) {
+            if m > 0.5 {
+                var += (f64::from(a) - mean).powi(2);
+            }
+        }
+    }
+    let (mean, denom) = (mean as f32, ((var / count).sqrt() + 1e-5) as f32);
+    for b in batches.iter_mut() {
+        for a in b.advantages.iter_mut() {
+            *a = (*a - mean) / denom;
+        }
+    }
+}
+
 fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut ChunkBatch) {
     let (b, n, d) = (z.b, z.n(), z.d);
     let c = chunks.len();
@@ -1054,6 +1103,34 @@ mod tests {
     use super::*;
     use crate::mappo::{MappoPolicy, ModelConfig};
     use rand::SeedableRng;
+
+    #[test]
+    fn minibatch_advantage_normalisation_pools_the_shards_active_entries() {
+        let batch = |adv: &[f32], active: &[f32]| ChunkBatch {
+            advantages: adv.to_vec(),
+            active: active.to_vec(),
+            ..ChunkBatch::default()
+        };
+        // Active values 1, 3 (shard 0) and 5, 7 (shard 1): mean 4, std √5. The inactive 100
+        // does not enter the statistics but is shifted like the rest.
+        let mut b = [batch(&[1.0, 100.0, 3.0], &[1.0, 0.0, 1.0]), batch(&[5.0, 7.0], &[1.0, 1.0])];
+        normalize_minibatch_advantages(&mut b);
+        let d = 5f32.sqrt() + 1e-5;
+        let want = [
+            [(1.0 - 4.0) / d, (100.0 - 4.0) / d, (3.0 - 4.0) / d].to_vec(),
+            vec![1.0 / d, 3.0 / d],
+        ];
+        for (bb, w) in b.iter().zip(&want) {
+            for (g, e) in bb.advantages.iter().zip(w) {
+                assert!((g - e).abs() < 1e-5, "{g} vs {e}");
+            }
+        }
+        // The same numbers in one shard give the same result.
+        let mut one = [batch(&[1.0, 100.0, 3.0, 5.0, 7.0], &[1.0, 0.0, 1.0, 1.0, 1.0])];
+        normalize_minibatch_advantages(&mut one);
+        let joined: Vec<f32> = b.iter().flat_map(|x| x.advantages.clone()).collect();
+        assert_eq!(one[0].advantages, joined);
+    }
 
     fn trainer(shards: usize, critic_target: CriticTarget) -> (Trainer, Box<dyn VecEnvApi>) {
         let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
