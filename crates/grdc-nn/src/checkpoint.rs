@@ -25,7 +25,7 @@ fn canonical_header(raw: Vec<u8>) -> Vec<u8> {
         serde_json::from_slice(&raw[8..8 + n]).expect("safetensors wrote a JSON header");
     // serde_json's map is a BTreeMap (no `preserve_order`): keys come out sorted.
     let mut text = serde_json::to_vec(&header).expect("re-serialising a JSON value");
-    while text.len() % 8 != 0 {
+    while !text.len().is_multiple_of(8) {
         text.push(b' ');
     }
     let mut out = Vec::with_capacity(8 + text.len() + raw.len() - 8 - n);
