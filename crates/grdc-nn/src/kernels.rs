@@ -100,6 +100,18 @@ pub fn gemm(
         small_gemm(m, k, n, alpha, a, ta, b, tb, beta, c);
         return;
     }
+    // Row-major A with up to PACKED_ROWS rows: B packed into this thread's reused panel
+    // buffer and the packed kernel (no allocation once the buffer has grown; matrixmultiply
+    // allocates its packing buffers on every call).
+    if !ta && alpha == 1.0 && m <= packed_rows() {
+        PACK_BUF.with(|cell| {
+            let mut pb = PackedB::from_buffer(cell.take());
+            pb.pack(k, n, b, tb);
+            gemm_packed(m, a, &pb, beta, c);
+            cell.set(pb.into_buffer());
+        });
+        return;
+    }
     // matrixmultiply does not read C when beta == 0.
     let (rsa, csa) = if ta { (1, m) } else { (k, 1) };
     let (rsb, csb) = if tb { (1, k) } else { (n, 1) };
@@ -158,6 +170,21 @@ fn gemm_blocks(m: usize, k: usize, n: usize) -> (usize, usize) {
     let mb = ((LIMIT - 1 - kb * n) / kb).max(1);
     let mb = if mb >= 16 { mb / 8 * 8 } else { mb };
     (mb.min(m), kb.min(k))
+}
+
+thread_local! {
+    /// Panel buffer of the packed path of [`gemm`].
+    static PACK_BUF: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
+}
+
+/// Products whose (row-major) `A` has at most this many rows take the packed path of
+/// [`gemm`]: rollout steps (`B·N` rows) and most update products. `GRDC_PACKED_ROWS`
+/// overrides it (0 sends everything to matrixmultiply).
+fn packed_rows() -> usize {
+    static ROWS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *ROWS.get_or_init(|| {
+        std::env::var("GRDC_PACKED_ROWS").ok().and_then(|v| v.trim().parse().ok()).unwrap_or(1024)
+    })
 }
 
 /// Products up to this many multiply-adds use the direct loops of [`small_gemm`].

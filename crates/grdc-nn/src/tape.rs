@@ -15,11 +15,28 @@ impl Var {
     }
 }
 
-/// A pool of `f32` buffers keyed by length, reused across tapes so that a training loop
-/// allocates nothing after its first iteration.
-#[derive(Default, Debug)]
+/// A pool of `f32` buffers, reused across tapes so that a training loop allocates nothing
+/// after its first iteration.
+///
+/// Buffers are pooled by power-of-two capacity class: a request for `n` elements takes any
+/// buffer of the class `n.next_power_of_two()` (capacity ≥ that class) or, failing that, of
+/// one of the next three classes, so sizes that vary from step to step — edge lists of a
+/// changing visibility graph — reuse the same buffers.
+///
+/// It also keeps the node, op and parameter lists of the last tape (emptied, capacity
+/// kept), so a new tape on a warm arena allocates nothing for its bookkeeping either.
+#[derive(Default)]
 pub struct Arena {
     free: HashMap<usize, Vec<Vec<f32>>>,
+    nodes: Vec<Node>,
+    ops: Vec<(u32, Box<dyn Backward>)>,
+    param_vars: Vec<Option<Var>>,
+}
+
+impl std::fmt::Debug for Arena {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Arena").field("pooled", &self.pooled()).finish()
+    }
 }
 
 impl Arena {
@@ -30,10 +47,25 @@ impl Arena {
 
     /// A buffer of length `n` whose contents are unspecified.
     pub fn take(&mut self, n: usize) -> Vec<f32> {
-        if let Some(v) = self.free.get_mut(&n).and_then(Vec::pop) {
-            return v;
+        self.take_with_capacity(n, 0)
+    }
+
+    /// [`Arena::take`] from the class of `max(n, capacity)`: a caller whose sizes vary up to a
+    /// known bound asks for the bound's class every time.
+    pub fn take_with_capacity(&mut self, n: usize, capacity: usize) -> Vec<f32> {
+        if n == 0 && capacity == 0 {
+            return Vec::new();
         }
-        vec![0.0; n]
+        let class = n.max(capacity).next_power_of_two();
+        // The request's class, else a buffer of one of the next three (at most 8× larger).
+        let pooled = (0..4).find_map(|i| self.free.get_mut(&(class << i)).and_then(Vec::pop));
+        let mut v = pooled.unwrap_or_else(|| Vec::with_capacity(class));
+        if v.len() >= n {
+            v.truncate(n);
+        } else {
+            v.resize(n, 0.0);
+        }
+        v
     }
 
     /// A buffer of length `n` filled with zeros.
@@ -45,8 +77,11 @@ impl Arena {
 
     /// Give a buffer back.
     pub fn give(&mut self, v: Vec<f32>) {
-        if v.capacity() > 0 {
-            self.free.entry(v.len()).or_default().push(v);
+        let cap = v.capacity();
+        if cap > 0 {
+            // The largest power of two not above the capacity.
+            let class = 1usize << (usize::BITS - 1 - cap.leading_zeros());
+            self.free.entry(class).or_default().push(v);
         }
     }
 
@@ -256,22 +291,26 @@ impl<'s> Tape<'s> {
     }
 
     /// A tape reusing the buffers of `arena`.
-    pub fn with_arena(store: &'s ParamStore, arena: Arena, mode: Mode) -> Self {
-        Self {
-            store,
-            nodes: Vec::with_capacity(256),
-            ops: Vec::with_capacity(128),
-            arena,
-            mode,
-            param_vars: Vec::new(),
-            input_grads: HashMap::new(),
-        }
+    pub fn with_arena(store: &'s ParamStore, mut arena: Arena, mode: Mode) -> Self {
+        let mut nodes = std::mem::take(&mut arena.nodes);
+        let mut ops = std::mem::take(&mut arena.ops);
+        let mut param_vars = std::mem::take(&mut arena.param_vars);
+        nodes.clear();
+        ops.clear();
+        param_vars.clear();
+        nodes.reserve(256);
+        ops.reserve(128);
+        Self { store, nodes, ops, arena, mode, param_vars, input_grads: HashMap::new() }
     }
 
     /// Consume the tape, returning all its buffers to the arena.
     pub fn into_arena(mut self) -> Arena {
         self.release();
-        std::mem::take(&mut self.arena)
+        let mut arena = std::mem::take(&mut self.arena);
+        arena.nodes = std::mem::take(&mut self.nodes);
+        arena.ops = std::mem::take(&mut self.ops);
+        arena.param_vars = std::mem::take(&mut self.param_vars);
+        arena
     }
 
     fn release(&mut self) {
@@ -434,6 +473,12 @@ impl<'s> Tape<'s> {
     /// A buffer of `shape.numel()` elements with unspecified contents.
     pub fn alloc(&mut self, shape: Shape) -> Tensor {
         Tensor::from_parts(shape, self.arena.take(shape.numel()))
+    }
+
+    /// [`Tape::alloc`] from the pool class of `max(numel, capacity)`
+    /// ([`Arena::take_with_capacity`]).
+    pub fn alloc_with_capacity(&mut self, shape: Shape, capacity: usize) -> Tensor {
+        Tensor::from_parts(shape, self.arena.take_with_capacity(shape.numel(), capacity))
     }
 
     /// Whether any of `inputs` needs a gradient (and the tape records).

@@ -30,6 +30,7 @@ pub fn neighbour_edges(
         alive.len()
     );
     out.clear();
+    reserve_dense(out, groups, n);
     for g in 0..groups {
         let vis = &visible[g * n * n..(g + 1) * n * n];
         let al = &alive[g * n..(g + 1) * n];
@@ -55,6 +56,7 @@ pub fn living_pair_edges(groups: usize, n: usize, alive: &[f32], out: &mut EdgeL
         alive.len()
     );
     out.clear();
+    reserve_dense(out, groups, n);
     for g in 0..groups {
         let al = &alive[g * n..(g + 1) * n];
         for i in 0..n {
@@ -70,10 +72,21 @@ pub fn living_pair_edges(groups: usize, n: usize, alive: &[f32], out: &mut EdgeL
     }
 }
 
+/// Up to this many agents, edge producers reserve the all-pairs edge count at once, so the
+/// per-edge buffers of the attention ops keep one size class however the graph changes.
+const DENSE_RESERVE_AGENTS: usize = 64;
+
+fn reserve_dense(out: &mut EdgeList, groups: usize, n: usize) {
+    if n <= DENSE_RESERVE_AGENTS {
+        out.reserve_total(groups * n * n.saturating_sub(1));
+    }
+}
+
 /// Reused buckets of [`same_role_edges`].
 #[derive(Debug, Default, Clone)]
 pub struct RoleBuckets {
     start: Vec<u32>,
+    fill: Vec<u32>,
     members: Vec<u32>,
 }
 
@@ -95,7 +108,9 @@ pub fn same_role_edges(
         roles.len()
     );
     out.clear();
+    reserve_dense(out, groups, n);
     buckets.start.resize(k + 1, 0);
+    buckets.fill.resize(k + 1, 0);
     buckets.members.resize(n, 0);
     for g in 0..groups {
         let (ro, al) = (&roles[g * n..(g + 1) * n], &alive[g * n..(g + 1) * n]);
@@ -109,12 +124,12 @@ pub fn same_role_edges(
         for r in 0..k {
             buckets.start[r + 1] += buckets.start[r];
         }
-        let mut fill = buckets.start.clone();
+        buckets.fill.copy_from_slice(&buckets.start);
         for i in 0..n {
             if al[i] > 0.5 {
                 let r = ro[i] as usize;
-                buckets.members[fill[r] as usize] = i as u32;
-                fill[r] += 1;
+                buckets.members[buckets.fill[r] as usize] = i as u32;
+                buckets.fill[r] += 1;
             }
         }
         for i in 0..n {

@@ -27,7 +27,7 @@ mod tests;
 pub use config::{
     CommKind, CommPath, EntropyDirection, GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution,
 };
-pub use model::{ActorInput, ActorOutput, GrdcActor};
+pub use model::{ActorInput, ActorOutput, ActorScratch, GrdcActor};
 pub use policy::GrdcPolicy;
 pub use pruning::{PruneEvent, PruneState};
 pub use telemetry::{RoleGroup, RoleRecord, RoleStep, RoleTelemetryWriter, read_role_records};

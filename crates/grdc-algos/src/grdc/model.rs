@@ -15,7 +15,7 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::{Activation, LayerNorm, Linear, ParamId, ParamStore, Tape, Tensor, Var};
+use grdc_nn::{Activation, LayerNorm, Linear, ParamId, ParamStore, Shape, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::{CommKind, GrdcConfig};
@@ -83,6 +83,38 @@ pub struct ActorInput<'a> {
     pub active: &'a [f32],
     /// Use the sparse (same-role) communication edges.
     pub sparse: bool,
+}
+
+/// Buffers of [`GrdcActor::forward_with`] kept between forwards (role indices, edge lists,
+/// role buckets), so a rollout step allocates nothing once they have grown. Hand the output
+/// back with [`ActorScratch::reclaim`] when done with it.
+#[derive(Debug, Default)]
+pub struct ActorScratch {
+    role_index: Vec<u32>,
+    graph_edges: Option<Arc<EdgeList>>,
+    comm_edges: Option<Arc<EdgeList>>,
+    buckets: RoleBuckets,
+}
+
+impl ActorScratch {
+    /// Take back the buffers of a forward's output.
+    pub fn reclaim(&mut self, out: ActorOutput) {
+        self.role_index = out.role_index;
+        self.graph_edges = Some(out.graph_edges);
+        self.comm_edges = Some(out.comm_edges);
+    }
+
+    /// An emptied edge list: the kept one when nothing else holds it (a tape that recorded
+    /// a backward still may), else a new one.
+    fn edges(slot: &mut Option<Arc<EdgeList>>) -> Arc<EdgeList> {
+        if let Some(mut e) = slot.take()
+            && let Some(list) = Arc::get_mut(&mut e)
+        {
+            list.clear();
+            return e;
+        }
+        Arc::new(EdgeList::new())
+    }
 }
 
 /// Values of one forward (vars on the caller's tape; `R = L·G·N`).
@@ -216,6 +248,19 @@ impl GrdcActor {
     /// # Shapes
     /// See [`ActorInput`] and [`ActorOutput`]; `R = L·G·N`.
     pub fn forward(&self, tape: &mut Tape<'_>, inp: &ActorInput<'_>) -> ActorOutput {
+        self.forward_with(tape, inp, &mut ActorScratch::default())
+    }
+
+    /// [`GrdcActor::forward`] reusing the buffers of `scratch`.
+    ///
+    /// # Shapes
+    /// As [`GrdcActor::forward`].
+    pub fn forward_with(
+        &self,
+        tape: &mut Tape<'_>,
+        inp: &ActorInput<'_>,
+        scratch: &mut ActorScratch,
+    ) -> ActorOutput {
         let (l, g, n) = (inp.steps, inp.groups, inp.n);
         let (h_dim, k) = (self.hidden, self.k);
         let rows = l * g * n;
@@ -236,14 +281,17 @@ impl GrdcActor {
         // (1) trajectory encoder.
         let x = tape.constant_slice([l, g * n, self.input], inp.x);
         let h0 = tape.constant_slice([g * n, h_dim], inp.h0);
-        let masks: Vec<f32> = inp.masks.iter().flat_map(|&m| std::iter::repeat_n(m, n)).collect();
-        let m = tape.constant_owned(Tensor::from_vec([l, g * n], masks));
+        let mut masks = tape.alloc(Shape::new(&[l, g * n]));
+        for (dst, &m) in masks.data_mut().chunks_exact_mut(n).zip(inp.masks) {
+            dst.fill(m);
+        }
+        let m = tape.constant_owned(masks);
         let (y, hs) = self.body.forward(tape, x, h0, m);
         let h = tape.reshape(y, [rows, h_dim]);
         // (2)–(3) interaction attention over G_i.
-        let mut graph_edges = EdgeList::new();
-        neighbour_edges(teams, n, inp.visible, inp.alive, &mut graph_edges);
-        let graph_edges = Arc::new(graph_edges);
+        let mut graph_edges = ActorScratch::edges(&mut scratch.graph_edges);
+        let ge = Arc::get_mut(&mut graph_edges).expect("a fresh edge list");
+        neighbour_edges(teams, n, inp.visible, inp.alive, ge);
         let (z, graph_weights) = match self.interaction_context(tape, h, &graph_edges) {
             Some((xi, w)) => (tape.concat(&[h, xi], 1), Some(w)),
             None => (h, None),
@@ -251,8 +299,11 @@ impl GrdcActor {
         // (4) prototype matching.
         let p = tape.param(self.prototypes);
         let role_logits = tape.linear(z, p, None);
-        let mask_rows: Vec<f32> = (0..rows).flat_map(|_| inp.active.iter().copied()).collect();
-        let mask = tape.constant_owned(Tensor::from_vec([rows, k], mask_rows));
+        let mut mask_rows = tape.alloc(Shape::new(&[rows, k]));
+        for dst in mask_rows.data_mut().chunks_exact_mut(k) {
+            dst.copy_from_slice(inp.active);
+        }
+        let mask = tape.constant_owned(mask_rows);
         let (roles, soft) = match inp.noise {
             Some(noise) => {
                 assert_eq!(
@@ -270,24 +321,17 @@ impl GrdcActor {
             }
             None => (greedy_roles(tape, role_logits, inp.active), None),
         };
-        let role_index: Vec<u32> =
-            tape.data(roles).chunks_exact(k).map(|r| grdc_nn::ops::argmax(r) as u32).collect();
+        let mut role_index = std::mem::take(&mut scratch.role_index);
+        role_index.clear();
+        role_index.extend(tape.data(roles).chunks_exact(k).map(|r| grdc_nn::ops::argmax(r) as u32));
         // (5)–(6) intra-role communication.
-        let mut comm_edges = EdgeList::new();
+        let mut comm_edges = ActorScratch::edges(&mut scratch.comm_edges);
+        let ce = Arc::get_mut(&mut comm_edges).expect("a fresh edge list");
         if inp.sparse {
-            same_role_edges(
-                teams,
-                n,
-                k,
-                &role_index,
-                inp.alive,
-                &mut RoleBuckets::default(),
-                &mut comm_edges,
-            );
+            same_role_edges(teams, n, k, &role_index, inp.alive, &mut scratch.buckets, ce);
         } else {
-            living_pair_edges(teams, n, inp.alive, &mut comm_edges);
+            living_pair_edges(teams, n, inp.alive, ce);
         }
-        let comm_edges = Arc::new(comm_edges);
         let (beta, comm_weights) = match self.cfg.comm {
             CommKind::Message => {
                 let (b, w) = self.intra_role_message(tape, h, roles, &comm_edges);
@@ -321,9 +365,11 @@ impl GrdcActor {
 /// One-hot of the argmax of the active logits (no gradient): greedy roles.
 fn greedy_roles(tape: &mut Tape<'_>, logits: Var, active: &[f32]) -> Var {
     let k = active.len();
-    let data = tape.data(logits).to_vec();
-    let mut out = vec![0.0f32; data.len()];
-    for (row, o) in data.chunks_exact(k).zip(out.chunks_exact_mut(k)) {
+    let shape = Shape::new(&[tape.shape(logits).numel() / k, k]);
+    let mut out = tape.alloc(shape);
+    let data = tape.data(logits);
+    for (row, o) in data.chunks_exact(k).zip(out.data_mut().chunks_exact_mut(k)) {
+        o.fill(0.0);
         let mut best = usize::MAX;
         for j in 0..k {
             if active[j] > 0.5 && (best == usize::MAX || row[j] > row[best]) {
@@ -334,5 +380,5 @@ fn greedy_roles(tape: &mut Tape<'_>, logits: Var, active: &[f32]) -> Var {
             o[best] = 1.0;
         }
     }
-    tape.constant_owned(Tensor::from_vec([data.len() / k, k], out))
+    tape.constant_owned(out)
 }

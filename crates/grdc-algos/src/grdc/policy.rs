@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{EntropyDirection, GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution};
 use super::graph::{keyed_gumbel, noise_salt};
-use super::model::{ActorInput, ActorOutput, GrdcActor};
+use super::model::{ActorInput, ActorOutput, ActorScratch, GrdcActor};
 use super::pruning::{PruneRule, PruneState, UsageAccumulator};
 use super::regularisers::{prototype_decorrelation, role_entropy};
 use super::telemetry::RoleStep;
@@ -48,6 +48,8 @@ pub struct GrdcPolicy {
 struct Scratch {
     x: Vec<f32>,
     noise: Vec<f32>,
+    active: Vec<f32>,
+    actor: ActorScratch,
     arena: Option<grdc_nn::Arena>,
 }
 
@@ -154,36 +156,14 @@ impl GrdcPolicy {
         }
     }
 
-    /// Run the actor on `tape`.
-    #[allow(clippy::too_many_arguments)]
+    /// Run the actor on `tape` with the buffers of `scratch`.
     fn run_actor(
         &self,
         tape: &mut Tape<'_>,
-        steps: usize,
-        groups: usize,
-        x: &[f32],
-        visible: &[f32],
-        alive: &[f32],
-        masks: &[f32],
-        h0: &[f32],
-        noise: Option<&[f32]>,
-        active: &[f32],
+        inp: ActorInput<'_>,
+        scratch: &mut ActorScratch,
     ) -> ActorOutput {
-        let n = self.dims.n_agents;
-        let inp = ActorInput {
-            steps,
-            groups,
-            n,
-            x,
-            visible,
-            alive,
-            masks,
-            h0,
-            noise,
-            active,
-            sparse: self.cfg.sparse_for(n),
-        };
-        self.actor.forward(tape, &inp)
+        self.actor.forward_with(tape, &inp, scratch)
     }
 
     fn record_roles(&mut self, out: &ActorOutput, b: usize, alive: &[f32]) {
@@ -239,20 +219,25 @@ impl Policy for GrdcPolicy {
                 if self.cfg.noise == NoiseKind::Stream { rng.as_deref_mut() } else { None };
             self.noise(input.obs, stream, &mut s.noise);
         }
-        let active = self.prune.mask();
+        self.prune.mask_into(&mut s.active);
         let store = &self.actor_store;
         let mut tape = Tape::with_arena(store, s.arena.take().unwrap_or_default(), Mode::Inference);
         let fwd = self.run_actor(
             &mut tape,
-            1,
-            b,
-            &s.x,
-            input.visible,
-            input.alive,
-            input.masks,
-            input.h_actor,
-            (!greedy).then_some(&s.noise[..]),
-            &active,
+            ActorInput {
+                steps: 1,
+                groups: b,
+                n,
+                x: &s.x,
+                visible: input.visible,
+                alive: input.alive,
+                masks: input.masks,
+                h0: input.h_actor,
+                noise: (!greedy).then_some(&s.noise[..]),
+                active: &s.active,
+                sparse: self.cfg.sparse_for(n),
+            },
+            &mut s.actor,
         );
         out.h_actor.copy_from_slice(tape.data(fwd.hs));
         let avail = tape.constant_slice([rows, a], input.avail);
@@ -289,6 +274,7 @@ impl Policy for GrdcPolicy {
         if greedy {
             self.record_roles(&fwd, b, input.alive);
         }
+        s.actor.reclaim(fwd);
         self.scratch = s;
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }
@@ -318,18 +304,20 @@ impl Policy for GrdcPolicy {
         let mut noise = Vec::new();
         self.noise(&batch.obs, Some(rng), &mut noise);
         let active = self.prune.mask();
-        let fwd = self.run_actor(
-            tape,
-            l,
-            c,
-            &x,
-            &batch.visible,
-            &batch.alive,
-            &batch.masks,
-            &batch.h_actor0,
-            Some(&noise),
-            &active,
-        );
+        let inp = ActorInput {
+            steps: l,
+            groups: c,
+            n,
+            x: &x,
+            visible: &batch.visible,
+            alive: &batch.alive,
+            masks: &batch.masks,
+            h0: &batch.h_actor0,
+            noise: Some(&noise),
+            active: &active,
+            sparse: self.cfg.sparse_for(n),
+        };
+        let fwd = self.run_actor(tape, inp, &mut ActorScratch::default());
         let logits = tape.reshape(fwd.logits, [rows, a]);
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);

@@ -64,7 +64,15 @@ impl PruneState {
 
     /// Active flags as `f32` (1 = active).
     pub fn mask(&self) -> Vec<f32> {
-        self.active.iter().map(|&a| f32::from(u8::from(a))).collect()
+        let mut m = Vec::new();
+        self.mask_into(&mut m);
+        m
+    }
+
+    /// [`PruneState::mask`] into a reused buffer.
+    pub fn mask_into(&self, out: &mut Vec<f32>) {
+        out.clear();
+        out.extend(self.active.iter().map(|&a| f32::from(u8::from(a))));
     }
 
     /// A pruning pass after update `update` with usages `u [K]` over `count = |D|`

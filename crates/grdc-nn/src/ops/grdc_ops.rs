@@ -44,6 +44,17 @@ impl EdgeList {
         Self { offsets: vec![0], targets: Vec::new() }
     }
 
+    /// Capacity of the edge buffer: ops size their per-edge buffers by it, so a producer
+    /// that reserves the most edges it can emit keeps those buffers' sizes stable.
+    pub fn capacity(&self) -> usize {
+        self.targets.capacity()
+    }
+
+    /// Reserve room for `edges` edges in total.
+    pub fn reserve_total(&mut self, edges: usize) {
+        self.targets.reserve(edges.saturating_sub(self.targets.len()));
+    }
+
     /// Remove all rows and edges (keeps the buffers).
     pub fn clear(&mut self) {
         self.offsets.clear();
@@ -247,8 +258,9 @@ impl Tape<'_> {
                 self.shape(c)
             );
         }
-        let mut ez = self.alloc(Shape::new(&[ne]));
-        let mut w = self.alloc(Shape::new(&[ne]));
+        // Edge buffers sized by the list's capacity class, stable while the graph changes.
+        let mut ez = self.alloc_with_capacity(Shape::new(&[ne]), edges.capacity());
+        let mut w = self.alloc_with_capacity(Shape::new(&[ne]), edges.capacity());
         let mut out = self.alloc(Shape::new(&[r, dv]));
         {
             let (qd, kd, vd) = (self.data(q), self.data(k), self.data(v));
@@ -292,9 +304,9 @@ impl Tape<'_> {
                 }
             }
         }
-        let mut inputs = vec![q, k, v];
-        inputs.extend(coef);
-        if !self.any_needs_grad(&inputs) {
+        let all = [q, k, v, coef.unwrap_or(q)];
+        let inputs = &all[..if coef.is_some() { 4 } else { 3 }];
+        if !self.any_needs_grad(inputs) {
             self.arena.give(ez.into_vec());
             let out = self.save(out);
             let w = self.save(w);
@@ -303,7 +315,7 @@ impl Tape<'_> {
         let ezv = self.save(ez);
         let wv = self.save(w);
         let edges = Arc::clone(edges);
-        let out = self.record(out, &inputs, |_| EdgeAttnBackward {
+        let out = self.record(out, inputs, |_| EdgeAttnBackward {
             q,
             k,
             v,
@@ -331,7 +343,7 @@ impl Tape<'_> {
         );
         let (r, k) = (as_.dims()[0], as_.dims()[1]);
         edges.check(r, bs.dims()[0], "edge_dot");
-        let mut out = self.alloc(Shape::new(&[edges.len()]));
+        let mut out = self.alloc_with_capacity(Shape::new(&[edges.len()]), edges.capacity());
         {
             let (ad, bd) = (self.data(a), self.data(b));
             let od = out.data_mut();

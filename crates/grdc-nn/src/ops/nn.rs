@@ -341,10 +341,10 @@ impl Tape<'_> {
         let c = s.last();
         let inv_tau = 1.0 / tau;
         let mut soft = self.alloc(s);
+        let mut z = self.arena.take(c);
         {
             let (ld, nd) = (self.data(logits), self.data(noise));
             let md = mask.map(|m| self.data(m));
-            let mut z = vec![0.0f32; c];
             for (r, yr) in soft.data_mut().chunks_exact_mut(c).enumerate() {
                 for j in 0..c {
                     z[j] = (ld[r * c + j] + nd[r * c + j]) * inv_tau;
@@ -352,6 +352,7 @@ impl Tape<'_> {
                 softmax_row(&z, md.map(|m| &m[r * c..(r + 1) * c]), yr);
             }
         }
+        self.arena.give(z);
         let mut y = self.alloc(s);
         if hard {
             for (yr, sr) in y.data_mut().chunks_exact_mut(c).zip(soft.data().chunks_exact(c)) {
@@ -411,11 +412,19 @@ pub fn sample_categorical(
         "sample_categorical: {} log-prob slots for {rows} rows",
         logp.len()
     );
-    let mut lp = vec![0.0f32; a];
+    // A stack row for the usual action counts, so a rollout step allocates nothing.
+    let mut stack = [0.0f32; 64];
+    let mut heap = Vec::new();
+    let lp: &mut [f32] = if a <= stack.len() {
+        &mut stack[..a]
+    } else {
+        heap.resize(a, 0.0);
+        &mut heap
+    };
     for r in 0..rows {
         let m = avail.map(|m| &m[r * a..(r + 1) * a]);
         let u: f32 = rng.random();
-        if !log_softmax_row(&logits[r * a..(r + 1) * a], m, &mut lp) {
+        if !log_softmax_row(&logits[r * a..(r + 1) * a], m, lp) {
             actions[r] = 0;
             logp[r] = 0.0;
             continue;

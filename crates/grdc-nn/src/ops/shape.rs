@@ -225,7 +225,9 @@ impl Tape<'_> {
         let (outer, _, inner) = out_shape.split_at_axis(axis);
         let mut y = self.alloc(out_shape);
         let mut start = 0;
-        let mut parts = Vec::with_capacity(xs.len());
+        // The part list is kept only for a backward (inference allocates nothing).
+        let rec = self.any_needs_grad(xs);
+        let mut parts = if rec { Vec::with_capacity(xs.len()) } else { Vec::new() };
         for &x in xs {
             let len = self.shape(x).dim(axis);
             let xd = self.data(x);
@@ -235,7 +237,9 @@ impl Tape<'_> {
                 yd[(o * total + start) * inner..(o * total + start) * inner + l]
                     .copy_from_slice(&xd[o * l..(o + 1) * l]);
             }
-            parts.push((x, start, len));
+            if rec {
+                parts.push((x, start, len));
+            }
             start += len;
         }
         self.record(y, xs, |_| ConcatBackward { parts, outer, inner, total })

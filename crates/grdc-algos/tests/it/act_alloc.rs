@@ -1,0 +1,140 @@
+//! A rollout step of every policy allocates nothing once its buffers are warm (the hot
+//! path of training), on the dense and on the sparse communication path of GRDC.
+
+use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
+use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
+use grdc_envs::rng;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// Counts the allocations made by the current thread.
+mod alloc_count {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    struct Counting;
+
+    // SAFETY: every call is forwarded unchanged to the system allocator.
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: same contract as the caller's.
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            // SAFETY: same contract as the caller's.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: same contract as the caller's.
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+
+    /// Allocations made by this thread so far.
+    pub fn count() -> u64 {
+        COUNT.with(Cell::get)
+    }
+}
+
+/// Allocations inside `steps` sampled `act` calls of `policy` on `env` (on this thread),
+/// after `warm` calls that size every buffer.
+fn act_allocations(policy: &mut dyn Policy, env: &str, warm: usize, steps: usize) -> u64 {
+    let b = 3;
+    let mut v = grdc_envs::make(env, &toml::Table::new(), b, 5, rng::domain::ENV).unwrap();
+    v.set_parallel_grain(1 << 20);
+    v.reset_all();
+    let d = policy.dims();
+    let (n, a) = (d.n_agents, d.n_actions);
+    let mut actions = vec![0u32; b * n];
+    let mut log_probs = vec![0.0f32; b * n];
+    let mut values = vec![0.0f32; b * n];
+    let mut h_actor = vec![0.0f32; b * n * d.actor_hidden];
+    let mut h_critic = vec![0.0f32; b * n * d.critic_hidden];
+    let (mut ha_next, mut hc_next) = (h_actor.clone(), h_critic.clone());
+    let masks = vec![1.0f32; b];
+    let mut avail = vec![0.0f32; b * n * a];
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let mut allocations = 0;
+    for t in 0..warm + steps {
+        let o = v.outputs();
+        avail.copy_from_slice(o.avail);
+        let input = StepInput {
+            num_envs: b,
+            obs: o.obs,
+            state: o.state,
+            avail: &avail,
+            visible: o.visible,
+            alive: o.alive,
+            masks: &masks,
+            h_actor: &h_actor,
+            h_critic: &h_critic,
+        };
+        let mut out = StepOutput {
+            actions: &mut actions,
+            log_probs: &mut log_probs,
+            values: &mut values,
+            h_actor: &mut ha_next,
+            h_critic: &mut hc_next,
+        };
+        let before = alloc_count::count();
+        policy.act(&input, ActMode::Sample(&mut rng), &mut out);
+        if t >= warm {
+            allocations += alloc_count::count() - before;
+        }
+        std::mem::swap(&mut h_actor, &mut ha_next);
+        std::mem::swap(&mut h_critic, &mut hc_next);
+        v.step(&actions).unwrap();
+    }
+    allocations
+}
+
+fn dims(env: &str) -> grdc_envs::EnvSpec {
+    grdc_envs::make(env, &toml::Table::new(), 1, 0, rng::domain::ENV).unwrap().spec().clone()
+}
+
+#[test]
+fn mappo_rollout_steps_allocate_nothing() {
+    for env in ["pp", "protoss_5_vs_5"] {
+        let s = dims(env);
+        let mut p = MappoPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            &mut ChaCha8Rng::seed_from_u64(1),
+        );
+        assert_eq!(act_allocations(&mut p, env, 4, 40), 0, "{env}");
+    }
+}
+
+#[test]
+fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
+    for (env, path) in [("pp", CommPath::Dense), ("pp", CommPath::Sparse), ("cn", CommPath::Auto)] {
+        let s = dims(env);
+        let cfg = GrdcConfig { comm_path: path, ..GrdcConfig::default() };
+        let mut p = GrdcPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            cfg,
+            3,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        // Edge lists change size with the visibility graph; their buffers keep one size class
+        // (across the episode boundary at step 25 too).
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {path:?}");
+    }
+}
