@@ -98,7 +98,8 @@ pub struct RunManifest {
     pub status: RunStatus,
     /// Experiment name (the directory above the seed).
     pub experiment: String,
-    /// Algorithm name (`grdc`, `mappo`, …).
+    /// Method name, as reports group runs: the run's `method` (the algorithm preset it was
+    /// started with: `grdc`, `grdc_no_comm`, `mappo`, `onpolicy_mpe`, …).
     pub algo: String,
     /// Registered env name (`cn`, `pp`, `protoss_5_vs_5`, …).
     pub env: String,

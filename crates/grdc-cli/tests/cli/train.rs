@@ -90,7 +90,7 @@ fn every_preset_trains_a_few_iterations() {
             ],
         );
         ok(&o);
-        let run = out.join(format!("{env}_mappo")).join("0");
+        let run = out.join(format!("{env}_{algo}")).join("0");
         let r = rows(&run.join("metrics.jsonl"));
         assert_eq!(r.len(), 2, "{algo}/{env}: 2 iterations of 40 steps");
         assert!(r[1]["loss/value"].as_f64().unwrap().is_finite());
@@ -287,7 +287,7 @@ fn every_grdc_preset_trains_a_few_iterations() {
             &["--algo", preset, "--env", "pp3", "--steps", "80", "--out", out.to_str().unwrap()],
         );
         ok(&o);
-        let run = out.join("pp3_grdc/0");
+        let run = out.join(format!("pp3_{preset}/0"));
         let r = rows(&run.join("metrics.jsonl"));
         assert_eq!(r.len(), 2, "{preset}: 2 iterations of 40 steps");
         assert!(r[1]["loss/policy"].as_f64().unwrap().is_finite(), "{preset}");
@@ -394,7 +394,8 @@ fn an_experiment_file_with_a_sweep_trains_every_method_and_task_and_reports_them
         &file,
         "[ppo]\nnum_envs = 4\nrollout_len = 10\nepochs = 2\nminibatches = 1\nchunk_len = 5\n\n\
          [eval]\nepisodes = 2\nnum_envs = 2\ninterval = 80\n\n[checkpoint]\ninterval = 40\n\n\
-         [sweep]\nname = \"grid\"\nalgos = [\"mappo\", \"grdc\"]\nenvs = [\"cn3\", \"pp3\"]\n\
+         [sweep]\nname = \"grid\"\nalgos = [\"mappo\", \"grdc\", \"grdc_no_comm\"]\n\
+         envs = [\"cn3\", \"pp3\"]\n\
          seeds = \"0..3\"\n",
     )
     .unwrap();
@@ -405,8 +406,10 @@ fn an_experiment_file_with_a_sweep_trains_every_method_and_task_and_reports_them
     let first = grdc_in(tmp.path(), &args);
     ok(&first);
     let stdout = String::from_utf8_lossy(&first.stdout).to_string();
-    assert!(stdout.contains("8 runs"), "{stdout}");
-    for algo in ["mappo", "grdc"] {
+    assert!(stdout.contains("12 runs"), "{stdout}");
+    // Every (method, task, seed) has its own directory: an ablation preset of GRDC is filed
+    // under its preset name, not under `grdc`.
+    for algo in ["mappo", "grdc", "grdc_no_comm"] {
         for env in ["cn3", "pp3"] {
             for seed in 0..=1 {
                 let run = out.join(format!("grid/{env}_{algo}/{seed}"));
@@ -428,7 +431,7 @@ fn an_experiment_file_with_a_sweep_trains_every_method_and_task_and_reports_them
     );
     ok(&r);
     let table = std::fs::read_to_string(rep.join("table.csv")).unwrap();
-    for needle in ["grdc,cn3", "grdc,pp3", "mappo,cn3", "mappo,pp3"] {
+    for needle in ["grdc,cn3", "grdc,pp3", "mappo,cn3", "mappo,pp3", "grdc_no_comm,pp3"] {
         assert!(table.contains(needle), "{needle} in\n{table}");
     }
     // `--jobs` alone is an error naming what it needs.

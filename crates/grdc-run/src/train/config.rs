@@ -57,7 +57,10 @@ pub struct TrainConfig {
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
-    /// Experiment name: the directory under the output root (default `<env>_<algo>`).
+    /// The name the run is filed and reported under (default: the `--algo` preset, e.g.
+    /// `grdc_no_comm` or `onpolicy_mpe`; else `algo`).
+    pub method: String,
+    /// Experiment name: the directory under the output root (default `<env>_<method>`).
     pub experiment: String,
     /// Master seed.
     pub seed: u64,
@@ -84,6 +87,7 @@ impl Default for TrainConfig {
         Self {
             algo: DEFAULT_ALGO.into(),
             env: DEFAULT_ENV.into(),
+            method: String::new(),
             experiment: String::new(),
             seed: 0,
             total_steps: 200_000,
@@ -102,10 +106,15 @@ impl TrainConfig {
     /// The experiment directory name.
     pub fn experiment_name(&self) -> String {
         if self.experiment.is_empty() {
-            format!("{}_{}", self.env, self.algo)
+            format!("{}_{}", self.env, self.method_name())
         } else {
             self.experiment.clone()
         }
+    }
+
+    /// [`TrainConfig::method`], or `algo` when it is empty.
+    pub fn method_name(&self) -> &str {
+        if self.method.is_empty() { &self.algo } else { &self.method }
     }
 }
 
@@ -160,7 +169,10 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     if let Some(steps) = src.steps {
         layers.push_set(&format!("total_steps={steps}"))?;
     }
-    let cfg: TrainConfig = layers.build()?;
+    let mut cfg: TrainConfig = layers.build()?;
+    if cfg.method.is_empty() {
+        cfg.method = src.algo.clone().unwrap_or_else(|| cfg.algo.clone());
+    }
     let text = crate::config::resolved_toml(&cfg)?;
     Ok((cfg, text))
 }

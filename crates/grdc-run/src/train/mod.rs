@@ -278,7 +278,7 @@ fn train_inner(
     };
     let manifest = RunManifest::new(
         &cfg.experiment_name(),
-        &cfg.algo,
+        cfg.method_name(),
         &cfg.env,
         entry.family,
         cfg.seed,
