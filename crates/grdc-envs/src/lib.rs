@@ -10,6 +10,7 @@
 //! - [`smac`]: a SMACv2-faithful combat simulator.
 #![warn(missing_docs)]
 
+pub mod alloc_count;
 pub mod env;
 pub mod error;
 pub mod mpe;

@@ -7,43 +7,8 @@ use grdc_envs::rng;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-/// Counts the allocations made by the current thread.
-mod alloc_count {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    struct Counting;
-
-    // SAFETY: every call is forwarded unchanged to the system allocator.
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            // SAFETY: same contract as the caller's.
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            // SAFETY: same contract as the caller's.
-            unsafe { System.dealloc(ptr, layout) }
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            // SAFETY: same contract as the caller's.
-            unsafe { System.realloc(ptr, layout, new_size) }
-        }
-    }
-
-    #[global_allocator]
-    static GLOBAL: Counting = Counting;
-
-    /// Allocations made by this thread so far.
-    pub fn count() -> u64 {
-        COUNT.with(Cell::get)
-    }
-}
+#[global_allocator]
+static GLOBAL: grdc_envs::alloc_count::Counting = grdc_envs::alloc_count::Counting;
 
 /// Allocations inside `steps` sampled `act` calls of `policy` on `env` (on this thread),
 /// after `warm` calls that size every buffer.
@@ -85,10 +50,10 @@ fn act_allocations(policy: &mut dyn Policy, env: &str, warm: usize, steps: usize
             h_actor: &mut ha_next,
             h_critic: &mut hc_next,
         };
-        let before = alloc_count::count();
+        let before = grdc_envs::alloc_count::count();
         policy.act(&input, ActMode::Sample(&mut rng), &mut out);
         if t >= warm {
-            allocations += alloc_count::count() - before;
+            allocations += grdc_envs::alloc_count::count() - before;
         }
         std::mem::swap(&mut h_actor, &mut ha_next);
         std::mem::swap(&mut h_critic, &mut hc_next);
@@ -137,4 +102,12 @@ fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
         // (across the episode boundary at step 25 too).
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {path:?}");
     }
+}
+
+#[test]
+fn the_allocation_counter_counts() {
+    let before = grdc_envs::alloc_count::count();
+    let v: Vec<u64> = std::hint::black_box(Vec::with_capacity(16));
+    assert!(grdc_envs::alloc_count::count() > before, "an allocation was counted");
+    drop(v);
 }

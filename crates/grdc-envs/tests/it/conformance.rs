@@ -251,43 +251,8 @@ fn parameters_resolve_and_reject_unknown_keys() {
     }
 }
 
-/// Counts the allocations made by the current thread.
-mod alloc_count {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    struct Counting;
-
-    // SAFETY: every call is forwarded unchanged to the system allocator.
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            // SAFETY: same contract as the caller's.
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            // SAFETY: same contract as the caller's.
-            unsafe { System.dealloc(ptr, layout) }
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            // SAFETY: same contract as the caller's.
-            unsafe { System.realloc(ptr, layout, new_size) }
-        }
-    }
-
-    #[global_allocator]
-    static GLOBAL: Counting = Counting;
-
-    /// Allocations made by this thread so far.
-    pub fn count() -> u64 {
-        COUNT.with(Cell::get)
-    }
-}
+#[global_allocator]
+static GLOBAL: grdc_envs::alloc_count::Counting = grdc_envs::alloc_count::Counting;
 
 #[test]
 fn steps_allocate_nothing() {
@@ -302,9 +267,9 @@ fn steps_allocate_nothing() {
         // Long enough to cross an auto-reset of the particle tasks; capped for long episodes.
         for _ in 0..(2 * v.spec().episode_limit + 3).min(80) {
             v.scripted_actions("random", &mut rng, &mut actions).unwrap();
-            let before = alloc_count::count();
+            let before = grdc_envs::alloc_count::count();
             v.step(&actions).unwrap();
-            allocations += alloc_count::count() - before;
+            allocations += grdc_envs::alloc_count::count() - before;
         }
         assert_eq!(allocations, 0, "{}: steps (including auto-resets) allocated", e.name);
     }
