@@ -83,28 +83,29 @@ pub fn compute_gae(
 /// with `np.nanstd`). Inactive entries are normalised with the same statistics.
 pub fn normalize_advantages(adv: &mut [f32], active: &[f32]) {
     assert_eq!(adv.len(), active.len(), "advantages and active masks must match");
-    let (mut sum, mut count) = (0.0f64, 0.0f64);
-    for (&a, &m) in adv.iter().zip(active) {
-        if m > 0.5 {
-            sum += f64::from(a);
-            count += 1.0;
+    if let Some((mean, denom)) = advantage_stats(&[(adv, active)]) {
+        for a in adv.iter_mut() {
+            *a = (*a - mean) / denom;
         }
+    }
+}
+
+/// `(mean, std + 1e-5)` of eq. (4) over the active entries of several `(advantages, active)`
+/// parts taken together (accumulated in `f64`, in part order), `None` without active entries.
+pub fn advantage_stats(parts: &[(&[f32], &[f32])]) -> Option<(f32, f32)> {
+    let active_values =
+        || parts.iter().flat_map(|(a, m)| a.iter().zip(m.iter())).filter(|(_, m)| **m > 0.5);
+    let (mut sum, mut count) = (0.0f64, 0.0f64);
+    for (&a, _) in active_values() {
+        sum += f64::from(a);
+        count += 1.0;
     }
     if count == 0.0 {
-        return;
+        return None;
     }
     let mean = sum / count;
-    let mut var = 0.0f64;
-    for (&a, &m) in adv.iter().zip(active) {
-        if m > 0.5 {
-            var += (f64::from(a) - mean).powi(2);
-        }
-    }
-    let std = (var / count).sqrt();
-    let (mean, denom) = (mean as f32, (std + 1e-5) as f32);
-    for a in adv.iter_mut() {
-        *a = (*a - mean) / denom;
-    }
+    let var: f64 = active_values().map(|(&a, _)| (f64::from(a) - mean).powi(2)).sum();
+    Some((mean as f32, ((var / count).sqrt() + 1e-5) as f32))
 }
 
 /// n-step TD targets from a target critic (EPyMARL's `nstep_returns`), per agent:

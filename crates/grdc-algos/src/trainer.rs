@@ -1009,31 +1009,13 @@ fn clip(grads: &mut Grads, max_norm: f32) -> f32 {
 /// of the active entries of all of them (accumulated in shard order, so the result does not
 /// depend on the thread count), applied to every entry.
 pub(crate) fn normalize_minibatch_advantages(batches: &mut [ChunkBatch]) {
-    let (mut sum, mut count) = (0.0f64, 0.0f64);
-    for b in batches.iter() {
-        for (&a, &m) in b.advantages.iter().zip(&b.active) {
-            if m > 0.5 {
-                sum += f64::from(a);
-                count += 1.0;
+    let parts: Vec<(&[f32], &[f32])> =
+        batches.iter().map(|b| (&b.advantages[..], &b.active[..])).collect();
+    if let Some((mean, denom)) = crate::gae::advantage_stats(&parts) {
+        for b in batches.iter_mut() {
+            for a in b.advantages.iter_mut() {
+                *a = (*a - mean) / denom;
             }
-        }
-    }
-    if count == 0.0 {
-        return;
-    }
-    let mean = sum / count;
-    let mut var = 0.0f64;
-    for b in batches.iter() {
-        for (&a, &m) in b.advantages.iter().zip(&b.active) {
-            if m > 0.5 {
-                var += (f64::from(a) - mean).powi(2);
-            }
-        }
-    }
-    let (mean, denom) = (mean as f32, ((var / count).sqrt() + 1e-5) as f32);
-    for b in batches.iter_mut() {
-        for a in b.advantages.iter_mut() {
-            *a = (*a - mean) / denom;
         }
     }
 }
