@@ -19,7 +19,8 @@ pub mod value_norm;
 
 pub use mappo::{ActivationKind, MappoPolicy, ModelConfig};
 pub use policy::{
-    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
+    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput,
+    UpdateInfo,
 };
 pub use trainer::{
     AdvantageNormScope, CriticTarget, IterationStats, PpoConfig, RolloutStats, TrainError, Trainer,

@@ -499,7 +499,13 @@ impl Policy for MappoPolicy {
         let logits = tape.reshape(logits, [l * rows, a]);
         let avail = tape.constant_slice([l * rows, a], &batch.avail);
         let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);
-        ActorEval { log_probs: dist.logp, entropy: dist.entropy, aux_loss: None, stats: Vec::new() }
+        ActorEval {
+            log_probs: dist.logp,
+            entropy: dist.entropy,
+            aux_loss: None,
+            stats: Vec::new(),
+            pooled: None,
+        }
     }
 
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {

@@ -156,6 +156,23 @@ pub struct ActorEval {
     pub aux_loss: Option<Var>,
     /// Named diagnostics (averaged over shards and minibatches by the trainer).
     pub stats: Vec<(&'static str, f32)>,
+    /// A loss term that needs statistics of the whole minibatch, if the method has one
+    /// (finished by [`Policy::pooled_actor_loss`]).
+    pub pooled: Option<PooledTerm>,
+}
+
+/// One shard's part of an actor loss term that is a function of statistics over the whole
+/// minibatch (all shards), such as GRDC's role entropy `H(q̄)` with `q̄` the mean over every
+/// agent-step of the minibatch. The trainer sums the shards' [`PooledTerm::partial`]s in shard
+/// order, then asks [`Policy::pooled_actor_loss`] for each shard's share of the term.
+#[derive(Debug, Clone)]
+pub struct PooledTerm {
+    /// The shard variable the term depends on (GRDC: role probabilities `[R, K]`).
+    pub input: Var,
+    /// Weights of the rows of `input` (`[R]`).
+    pub weights: Vec<f32>,
+    /// The shard's partial statistics (GRDC: `Σ_r w_r q_{r,k}` for every `k`, then `Σ_r w_r`).
+    pub partial: Vec<f64>,
 }
 
 /// What the trainer tells [`Policy::after_update`].
@@ -206,6 +223,21 @@ pub trait Policy: Send + Sync {
         batch: &ChunkBatch,
         rng: &mut ChaCha8Rng,
     ) -> ActorEval;
+
+    /// The share of one shard in a pooled actor loss term (see [`PooledTerm`]), given `pooled`
+    /// (the shards' partial statistics summed in shard order): a **sum** over the shard's
+    /// rows whose gradients, added over the shards, are those of the minibatch term; plus named
+    /// diagnostics. Called once per shard whose [`ActorEval::pooled`] is set.
+    fn pooled_actor_loss(
+        &self,
+        tape: &mut Tape<'_>,
+        term: &PooledTerm,
+        pooled: &[f64],
+    ) -> (Var, Vec<(&'static str, f32)>) {
+        let _ = pooled;
+        let s = tape.sum(term.input);
+        (tape.scale(s, 0.0), Vec::new())
+    }
 
     /// Critic outputs `[L·C·N]` of a shard on `tape` (a tape over a critic store).
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var;

@@ -25,7 +25,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::gae::{GaeInputs, compute_gae, compute_nstep_targets, normalize_advantages};
-use crate::policy::{ActMode, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo};
+use crate::policy::{
+    ActMode, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput, UpdateInfo,
+};
 use crate::sampler::{Chunk, ChunkSampler, SplitError};
 use crate::value_norm::ValueNorm;
 
@@ -774,7 +776,9 @@ impl Trainer {
         // ----- actor -----
         let policy = &*self.policy;
         let batches = &self.batches;
-        let (_, stats) = self.dp.run(
+        // Two phases: every shard's forward pass first, then the terms that need statistics
+        // of the whole minibatch (e.g. GRDC's role entropy) from the pooled partials.
+        let (_, stats) = self.dp.run_pooled(
             policy.actor_params(),
             chunks.len(),
             cfg.shards,
@@ -806,7 +810,20 @@ impl Trainer {
                 if let Some(aux) = ev.aux_loss {
                     loss = tape.add(loss, aux);
                 }
-                (loss, (share, pg_value, ent_value, ppo, ev.stats))
+                (loss, (share, pg_value, ent_value, ppo, ev.stats), ev.pooled)
+            },
+            pool_partials,
+            |tape, shard, (loss, (share, pg, ent, ppo, mut st), pooled), totals| {
+                let Some(term) = pooled else {
+                    return (loss, (share, pg, ent, ppo, st));
+                };
+                let (part, more) = policy.pooled_actor_loss(tape, &term, totals);
+                st.extend(more);
+                // `part` is a sum over the shard; the shard's loss is back-propagated with
+                // seed `shard.weight()`.
+                let w = shard.weight();
+                let part = tape.scale(part, if w > 0.0 { 1.0 / w } else { 0.0 });
+                (tape.add(loss, part), (share, pg, ent, ppo, st))
             },
         );
         let mut shard_extra: Vec<(String, f64)> = Vec::new();
@@ -1001,6 +1018,21 @@ fn add_named(v: &mut Vec<(String, f64)>, k: &str, x: f64) {
 
 fn clip(grads: &mut Grads, max_norm: f32) -> f32 {
     if max_norm > 0.0 { grads.clip_global_norm(max_norm) } else { grads.global_norm() }
+}
+
+/// Sum of the shards' [`PooledTerm::partial`]s in shard order (empty without any).
+fn pool_partials<T>(parts: &[(grdc_nn::Var, T, Option<PooledTerm>)]) -> Vec<f64> {
+    let mut total: Vec<f64> = Vec::new();
+    for term in parts.iter().filter_map(|p| p.2.as_ref()) {
+        if total.is_empty() {
+            total.resize(term.partial.len(), 0.0);
+        }
+        assert_eq!(total.len(), term.partial.len(), "pooled partials of unequal length");
+        for (t, &v) in total.iter_mut().zip(&term.partial) {
+            *t += v;
+        }
+    }
+    total
 }
 
 /// Copy the chunks `(env, t0..t0+len)` of the buffer into a time-major `[L, C, N, ·]` batch;

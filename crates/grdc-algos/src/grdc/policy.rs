@@ -7,8 +7,9 @@
 //! ```text
 //! (L1) L_actor = L_ppo − c_ent·H(π) − λ_re·H(q̄) + λ_pd·L_pd
 //! ```
-//! `L_ppo` and `c_ent·H(π)` are the chassis'; `aux = λ_pd·L_pd − λ_re·H(q̄)` comes from
-//! [`Policy::evaluate_actor`]. The critic target (`gae` or `td_target`) is the chassis'
+//! `L_ppo` and `c_ent·H(π)` are the chassis'; `aux = λ_pd·L_pd` comes from
+//! [`Policy::evaluate_actor`], and `−λ_re·H(q̄)`, with `q̄` the mean over the whole minibatch
+//! (every shard), from [`Policy::pooled_actor_loss`] (`regularisers` (R5)–(R6)). The critic target (`gae` or `td_target`) is the chassis'
 //! `ppo.critic_target` (`configs/algo/grdc.toml` selects the target critic).
 
 use grdc_nn::ops::nn::sample_categorical;
@@ -20,11 +21,14 @@ use super::config::{EntropyDirection, GrdcConfig, GrdcConfigError, NoiseKind, Ro
 use super::graph::{keyed_gumbel, noise_salt};
 use super::model::{ActorInput, ActorOutput, ActorScratch, GrdcActor};
 use super::pruning::{PruneRule, PruneState, UsageAccumulator};
-use super::regularisers::{prototype_decorrelation, role_entropy};
+use super::regularisers::{
+    pooled_entropy, pooled_entropy_term, prototype_decorrelation, role_usage_partial,
+};
 use super::telemetry::RoleStep;
 use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::policy::{
-    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
+    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput,
+    UpdateInfo,
 };
 
 /// The GRDC policy.
@@ -331,34 +335,13 @@ impl Policy for GrdcPolicy {
             }
         };
         let weights = &batch.active;
-        let h_re = role_entropy(tape, q, weights, &active);
         let p = tape.param(self.actor.prototypes);
         let l_pd = prototype_decorrelation(tape, p, &active);
-        let (h_val, pd_val) = (tape.item(h_re), tape.item(l_pd));
-        let aux: Option<Var> = if self.cfg.lambda_re > 0.0 || self.cfg.lambda_pd > 0.0 {
-            let sign = match self.cfg.role_entropy {
-                EntropyDirection::Maximise => -1.0,
-                EntropyDirection::Minimise => 1.0,
-            };
-            let a1 = tape.scale(h_re, sign * self.cfg.lambda_re);
-            let a2 = tape.scale(l_pd, self.cfg.lambda_pd);
-            Some(tape.add(a1, a2))
-        } else {
-            None
-        };
-        // Usage (P1) for the pruning pass after this update.
-        let qd = tape.data(q);
-        let mut usage = vec![0.0f64; k];
-        let mut count = 0.0f64;
-        for (r, &w) in weights.iter().enumerate() {
-            if w > 0.0 {
-                count += f64::from(w);
-                for j in 0..k {
-                    usage[j] += f64::from(w * qd[r * k + j]);
-                }
-            }
-        }
-        self.usage.add(&usage, count);
+        let pd_val = tape.item(l_pd);
+        let aux = (self.cfg.lambda_pd > 0.0).then(|| tape.scale(l_pd, self.cfg.lambda_pd));
+        // Usage (P1) for the pruning pass after this update; the same sums pool (R1).
+        let partial = role_usage_partial(tape.data(q), weights, k);
+        self.usage.add(&partial[..k], partial[k]);
         let distinct = distinct_roles(&fwd.role_index, weights, n, k);
         let agreement =
             greedy_agreement(tape.data(fwd.role_logits), &fwd.role_index, weights, &active);
@@ -367,12 +350,30 @@ impl Policy for GrdcPolicy {
             entropy: dist.entropy,
             aux_loss: aux,
             stats: vec![
-                ("roles/entropy", h_val),
                 ("roles/decorrelation", pd_val),
                 ("roles/distinct_per_team", distinct),
                 ("roles/greedy_agreement", agreement),
             ],
+            pooled: Some(PooledTerm { input: q, weights: weights.clone(), partial }),
         }
+    }
+
+    /// `−λ_re·H(q̄)` (maximise; `+` to minimise) with `q̄` over the whole minibatch, (R5)–(R6).
+    fn pooled_actor_loss(
+        &self,
+        tape: &mut Tape<'_>,
+        term: &PooledTerm,
+        pooled: &[f64],
+    ) -> (Var, Vec<(&'static str, f32)>) {
+        let active = self.prune.mask();
+        let h = pooled_entropy(pooled, &active) as f32;
+        let sign = match self.cfg.role_entropy {
+            EntropyDirection::Maximise => -1.0,
+            EntropyDirection::Minimise => 1.0,
+        };
+        let coef = sign * self.cfg.lambda_re;
+        let loss = pooled_entropy_term(tape, term.input, &term.weights, pooled, &active, coef);
+        (loss, vec![("roles/entropy", h)])
     }
 
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {

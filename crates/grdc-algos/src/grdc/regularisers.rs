@@ -6,6 +6,15 @@
 //! (R3) P̃_k = P_k / ‖P_k‖,  C = P̃ P̃ᵀ                         (eq. 5)
 //! (R4) L_pd = Σ_{k,l active} (C_kl − δ_kl)²                  (= ‖C − I‖_F² on the active rows)
 //! ```
+//!
+//! With the minibatch split into shards, `q̄` of (R1) is the mean over **all** shards. Each
+//! shard then back-propagates the linear term whose gradient is that of `σ·λ·H(q̄)` with
+//! respect to its own rows (σ = −1 to maximise), with `q̄` and `W = Σ_r w_r` pooled:
+//!
+//! ```text
+//! (R5) ∂H/∂q_{r,k} = −(ln(q̄_k + ε) + q̄_k/(q̄_k + ε)) · w_r / W      (k active, ε = 10⁻¹²)
+//! (R6) L_shard = Σ_{r ∈ shard, k} q_{r,k} · w_r · c_k,   c_k = σ·λ·∂H/∂q_{r,k} · W / w_r
+//! ```
 
 use grdc_nn::{Tape, Tensor, Var};
 
@@ -31,6 +40,78 @@ pub fn role_entropy(tape: &mut Tape<'_>, q: Var, weights: &[f32], active: &[f32]
     let t = tape.mul(t, a);
     let s = tape.sum(t);
     tape.neg(s)
+}
+
+/// The shard's partial statistics of (R1): `[Σ_r w_r q_{r,1}, …, Σ_r w_r q_{r,K}, Σ_r w_r]`.
+///
+/// # Shapes
+/// `q [R·K]` (row-major role probabilities), `weights [R]` → `[K + 1]`.
+pub fn role_usage_partial(q: &[f32], weights: &[f32], k: usize) -> Vec<f64> {
+    assert_eq!(q.len(), weights.len() * k, "role_usage_partial: {} values", q.len());
+    let mut out = vec![0.0f64; k + 1];
+    for (row, &w) in q.chunks_exact(k).zip(weights) {
+        if w > 0.0 {
+            out[k] += f64::from(w);
+            for (o, &v) in out.iter_mut().zip(row) {
+                *o += f64::from(w * v);
+            }
+        }
+    }
+    out
+}
+
+/// `H(q̄)` (R2) of pooled partials of [`role_usage_partial`] (0 without weight).
+pub fn pooled_entropy(pooled: &[f64], active: &[f32]) -> f64 {
+    let k = active.len();
+    let total = pooled[k];
+    if total <= 0.0 {
+        return 0.0;
+    }
+    let mut h = 0.0;
+    for (&u, &a) in pooled[..k].iter().zip(active) {
+        if a > 0.0 {
+            let q = u / total;
+            h -= q * (q + 1e-12).ln();
+        }
+    }
+    h
+}
+
+/// One shard's term (R6) for `coef · H(q̄)` with `q̄` from the pooled partials: its gradient
+/// with respect to the shard's `q` is that of `coef · H(q̄)` (R5), and the sum over shards of
+/// these gradients is the gradient of the minibatch term.
+///
+/// # Shapes
+/// `q [R, K]`, `weights [R]`, `pooled [K + 1]`, `active [K]` → `[]`.
+pub fn pooled_entropy_term(
+    tape: &mut Tape<'_>,
+    q: Var,
+    weights: &[f32],
+    pooled: &[f64],
+    active: &[f32],
+    coef: f32,
+) -> Var {
+    let s = tape.shape(q);
+    let (r, k) = (s.rows(), s.last());
+    assert_eq!(weights.len(), r, "pooled_entropy_term: {} weights for {r} rows", weights.len());
+    assert_eq!(pooled.len(), k + 1, "pooled_entropy_term: {} pooled values", pooled.len());
+    let total = pooled[k];
+    let c: Vec<f32> = (0..k)
+        .map(|j| {
+            if total <= 0.0 || active[j] <= 0.0 {
+                return 0.0;
+            }
+            let qb = pooled[j] / total;
+            let dh = -((qb + 1e-12).ln() + qb / (qb + 1e-12)) / total;
+            (f64::from(coef) * dh) as f32
+        })
+        .collect();
+    let w = tape.constant_slice([1, r], weights);
+    let q2 = tape.reshape(q, [r, k]);
+    let wq = tape.matmul(w, q2);
+    let c = tape.constant_slice([1, k], &c);
+    let t = tape.mul(wq, c);
+    tape.sum(t)
 }
 
 /// Prototype decorrelation `L_pd`, eqs. (R3)–(R4).
@@ -156,5 +237,89 @@ mod tests {
         let q = tape.constant_slice([2, 2], &[1.0, 0.0, 0.0, 1.0]);
         let h = role_entropy(&mut tape, q, &[1.0, 0.0], &[1.0, 1.0]);
         assert!(tape.item(h).abs() < 1e-5);
+    }
+
+    /// Gradients of `coef·H(q̄)` with `q̄` over rows `0..r` of `logits`, as (a) one tape over
+    /// all rows with [`role_entropy`] and (b) shards `0..cut` and `cut..r` each with
+    /// [`pooled_entropy_term`] seeded with its share of the rows, then concatenated.
+    fn entropy_grads(
+        logits: &Tensor,
+        weights: &[f32],
+        active: &[f32],
+        coef: f32,
+        cut: usize,
+    ) -> (Vec<f32>, Vec<f32>, f32, f64) {
+        let (r, k) = (logits.dims()[0], logits.dims()[1]);
+        let store = ParamStore::new();
+        let mut tape = Tape::new(&store);
+        let lv = tape.input_with_grad(logits);
+        let q = tape.softmax(lv, None);
+        let h = role_entropy(&mut tape, q, weights, active);
+        let loss = tape.scale(h, coef);
+        tape.backward(loss, 1.0, &mut Grads::new());
+        let whole = tape.grad(lv).unwrap().data().to_vec();
+        let h_whole = tape.item(h);
+        let rows = [0..cut, cut..r];
+        let parts: Vec<Vec<f64>> = rows
+            .iter()
+            .map(|rr| {
+                let qs: Vec<f32> = {
+                    let mut t = Tape::new(&store);
+                    let l =
+                        t.constant_slice([rr.len(), k], &logits.data()[rr.start * k..rr.end * k]);
+                    let q = t.softmax(l, None);
+                    t.data(q).to_vec()
+                };
+                role_usage_partial(&qs, &weights[rr.clone()], k)
+            })
+            .collect();
+        let pooled: Vec<f64> = (0..=k).map(|j| parts[0][j] + parts[1][j]).collect();
+        let mut sharded = Vec::new();
+        for rr in rows {
+            let mut t = Tape::new(&store);
+            let part =
+                Tensor::from_vec([rr.len(), k], logits.data()[rr.start * k..rr.end * k].to_vec());
+            let lv = t.input_with_grad(&part);
+            let q = t.softmax(lv, None);
+            let term = pooled_entropy_term(&mut t, q, &weights[rr.clone()], &pooled, active, coef);
+            // The trainer seeds a shard with its weight and divides the term by it: net 1.
+            t.backward(term, 1.0, &mut Grads::new());
+            sharded.extend_from_slice(t.grad(lv).unwrap().data());
+        }
+        (whole, sharded, h_whole, pooled_entropy(&pooled, active))
+    }
+
+    #[test]
+    fn pooled_entropy_over_shards_has_the_gradient_of_the_whole_minibatch() {
+        let (r, k) = (12, 5);
+        let logits: Vec<f32> = (0..r * k).map(|i| ((i * 37 % 23) as f32 - 11.0) * 0.21).collect();
+        let logits = Tensor::from_vec([r, k], logits);
+        let weights: Vec<f32> = (0..r).map(|i| if i % 5 == 3 { 0.0 } else { 1.0 }).collect();
+        let active = [1.0, 1.0, 0.0, 1.0, 1.0];
+        for (coef, cut) in [(-0.1, 4), (0.1, 9), (-1.0, 1)] {
+            let (whole, sharded, h, hp) = entropy_grads(&logits, &weights, &active, coef, cut);
+            assert!((f64::from(h) - hp).abs() < 1e-5, "pooled H {hp} vs {h}");
+            let scale = whole.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            assert!(scale > 1e-4, "the term must move the logits");
+            for (i, (a, b)) in whole.iter().zip(&sharded).enumerate() {
+                assert!(
+                    (a - b).abs() < 1e-6 + 1e-4 * scale,
+                    "coef {coef} cut {cut} [{i}]: {a} vs {b}"
+                );
+            }
+        }
+        // Per-shard entropies (the naive split) give a different gradient: the test can fail.
+        let store = ParamStore::new();
+        let mut t = Tape::new(&store);
+        let part = Tensor::from_vec([4, k], logits.data()[..4 * k].to_vec());
+        let lv = t.input_with_grad(&part);
+        let q = t.softmax(lv, None);
+        let h = role_entropy(&mut t, q, &weights[..4], &active);
+        let loss = t.scale(h, -0.1 * 4.0 / 10.0);
+        t.backward(loss, 1.0, &mut Grads::new());
+        let naive = t.grad(lv).unwrap().data().to_vec();
+        let (whole, _, _, _) = entropy_grads(&logits, &weights, &active, -0.1, 4);
+        let diff = naive.iter().zip(&whole).fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(diff > 1e-4, "per-shard entropy should differ: {diff}");
     }
 }

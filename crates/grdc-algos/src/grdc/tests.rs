@@ -11,6 +11,7 @@ use super::config::{CommKind, CommPath, GrdcConfig};
 use super::graph::{living_pair_edges, neighbour_edges, same_role_edges};
 use super::model::{ActorInput, GrdcActor};
 use super::policy::GrdcPolicy;
+use super::regularisers::role_entropy;
 use crate::mappo::ModelConfig;
 use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, StepOutput, UpdateInfo};
 
@@ -370,16 +371,37 @@ fn evaluation_reproduces_rollout_log_probs_and_regularisers_enter_the_loss() {
     for (x, y) in lp.iter().zip(tape.data(ev.log_probs)) {
         assert!((x - y).abs() < 1e-5, "keyed noise: same roles, same log-probs ({x} vs {y})");
     }
-    let stat = |k: &str| ev.stats.iter().find(|(n, _)| *n == k).unwrap().1;
-    let (h, pd) = (stat("roles/entropy"), stat("roles/decorrelation"));
+    let pd = ev.stats.iter().find(|(n, _)| *n == "roles/decorrelation").unwrap().1;
     let aux = tape.item(ev.aux_loss.unwrap());
-    assert!((aux - (0.01 * pd - 0.01 * h)).abs() < 1e-6, "aux = λ_pd L_pd − λ_re H");
+    assert!((aux - 0.01 * pd).abs() < 1e-6, "aux = λ_pd L_pd");
     assert!(pd.abs() < 1e-4, "orthogonal prototypes at init");
+    // One shard: the pooled statistics are the shard's own.
+    let term = ev.pooled.clone().expect("pooled role entropy");
+    let (re, st) = p.pooled_actor_loss(&mut tape, &term, &term.partial);
+    let h = st.iter().find(|(n, _)| *n == "roles/entropy").unwrap().1;
     assert!(h > 0.0 && h <= 10f32.ln() + 1e-5);
-    // The regularisers reach the prototypes.
+    let direct = role_entropy(&mut tape, term.input, &term.weights, &p.prune_state().mask());
+    assert!((tape.item(direct) - h).abs() < 1e-5, "pooled H = H(q̄) of the shard");
+    // The pooled term has the gradient of −λ_re·H(q̄), and the regularisers reach the
+    // prototypes.
+    let loss = tape.add(ev.aux_loss.unwrap(), re);
     let mut g = Grads::new();
-    tape.backward(ev.aux_loss.unwrap(), 1.0, &mut g);
-    assert!(g.get(p.actor().prototypes).is_some_and(|t| t.data().iter().any(|&x| x != 0.0)));
+    tape.backward(loss, 1.0, &mut g);
+    drop(tape);
+    let mut tape = Tape::new(p.actor_params());
+    let ev2 = p.evaluate_actor(&mut tape, &b, &mut ChaCha8Rng::seed_from_u64(9));
+    let q = ev2.pooled.as_ref().unwrap().input;
+    let h2 = role_entropy(&mut tape, q, &b.active, &p.prune_state().mask());
+    let h2 = tape.scale(h2, -0.01);
+    let loss2 = tape.add(ev2.aux_loss.unwrap(), h2);
+    let mut g2 = Grads::new();
+    tape.backward(loss2, 1.0, &mut g2);
+    let (gp, gp2) = (g.get(p.actor().prototypes).unwrap(), g2.get(p.actor().prototypes).unwrap());
+    assert!(gp.data().iter().any(|&x| x != 0.0));
+    let scale = gp2.data().iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    for (x, y) in gp.data().iter().zip(gp2.data()) {
+        assert!((x - y).abs() <= 1e-4 * scale + 1e-9, "pooled vs direct gradient: {x} vs {y}");
+    }
     drop(tape);
     let none = policy(GrdcConfig::ablation("no_regularisers").unwrap());
     let mut tape = Tape::new(none.actor_params());
@@ -415,7 +437,10 @@ fn update_hook_prunes_resets_adam_rows_and_checkpoints_the_state() {
     {
         let mut tape = Tape::new(p.actor_params());
         let ev = p.evaluate_actor(&mut tape, &b, &mut rng);
-        tape.backward(ev.aux_loss.unwrap(), 1.0, &mut grads);
+        let term = ev.pooled.expect("pooled role entropy");
+        let (re, _) = p.pooled_actor_loss(&mut tape, &term, &term.partial);
+        let loss = tape.add(ev.aux_loss.unwrap(), re);
+        tape.backward(loss, 1.0, &mut grads);
     }
     adam.step(p.actor_params_mut(), &grads);
     let pid = p.actor().prototypes;
@@ -496,6 +521,15 @@ fn algo_presets_match_the_ablation_switches() {
             table["grdc"].clone().try_into().unwrap_or_else(|e| panic!("{path}: {e}"));
         assert_eq!(Some(cfg), GrdcConfig::ablation(name), "{path}");
     }
+    // grdc_gae: MAPPO's critic and λ_re = 0.001; every other [grdc] key as grdc.toml.
+    let read = |f: &str| -> toml::Table {
+        toml::from_str(&std::fs::read_to_string(format!("{dir}/{f}")).unwrap()).unwrap()
+    };
+    let (base, gae) = (read("grdc.toml"), read("grdc_gae.toml"));
+    assert_eq!(gae["ppo"]["critic_target"].as_str(), Some("gae"));
+    let cfg: GrdcConfig = gae["grdc"].clone().try_into().unwrap();
+    let want = GrdcConfig { lambda_re: 0.001, ..base["grdc"].clone().try_into().unwrap() };
+    assert_eq!(cfg, want);
 }
 
 /// Two training iterations of GRDC on `pp` (pruning from the first update) under a given

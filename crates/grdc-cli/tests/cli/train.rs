@@ -280,6 +280,7 @@ fn every_grdc_preset_trains_a_few_iterations() {
         "grdc_no_decorrelation",
         "grdc_no_pruning",
         "grdc_no_regularisers",
+        "grdc_gae",
     ] {
         let out = tmp.path().join(preset);
         let o = tiny(
