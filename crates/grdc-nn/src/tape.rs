@@ -28,6 +28,10 @@ impl Var {
 #[derive(Default)]
 pub struct Arena {
     free: HashMap<usize, Vec<Vec<f32>>>,
+    /// Buffers handed out per capacity class since the last [`Arena::end_cycle`].
+    served: HashMap<usize, usize>,
+    /// The most buffers of a class handed out in one cycle: what the pool keeps.
+    keep: HashMap<usize, usize>,
     nodes: Vec<Node>,
     ops: Vec<(u32, Box<dyn Backward>)>,
     param_vars: Vec<Option<Var>>,
@@ -60,6 +64,7 @@ impl Arena {
         // The request's class, else a buffer of one of the next three (at most 8× larger).
         let pooled = (0..4).find_map(|i| self.free.get_mut(&(class << i)).and_then(Vec::pop));
         let mut v = pooled.unwrap_or_else(|| Vec::with_capacity(class));
+        *self.served.entry(class_of(v.capacity())).or_default() += 1;
         if v.len() >= n {
             v.truncate(n);
         } else {
@@ -79,9 +84,23 @@ impl Arena {
     pub fn give(&mut self, v: Vec<f32>) {
         let cap = v.capacity();
         if cap > 0 {
-            // The largest power of two not above the capacity.
-            let class = 1usize << (usize::BITS - 1 - cap.leading_zeros());
-            self.free.entry(class).or_default().push(v);
+            self.free.entry(class_of(cap)).or_default().push(v);
+        }
+    }
+
+    /// End of one use of the arena (a tape's life, see [`Tape::into_arena`]): every class keeps
+    /// at most as many buffers as were ever handed out from it in one cycle, and the rest are
+    /// freed. Buffers that entered from outside (tensors adopted by a tape) would otherwise
+    /// pile up cycle after cycle; the steady state still takes every buffer from the pool.
+    pub fn end_cycle(&mut self) {
+        for (&class, &n) in &self.served {
+            let k = self.keep.entry(class).or_default();
+            *k = (*k).max(n);
+        }
+        self.served.clear();
+        for (class, pool) in &mut self.free {
+            let keep = self.keep.get(class).copied().unwrap_or(0);
+            pool.truncate(keep);
         }
     }
 
@@ -89,6 +108,11 @@ impl Arena {
     pub fn pooled(&self) -> usize {
         self.free.values().map(Vec::len).sum()
     }
+}
+
+/// Capacity class of a buffer: the largest power of two not above its capacity.
+fn class_of(cap: usize) -> usize {
+    1usize << (usize::BITS - 1 - cap.leading_zeros())
 }
 
 /// The hand-written backward of a recorded op.
@@ -306,6 +330,7 @@ impl<'s> Tape<'s> {
     /// Consume the tape, returning all its buffers to the arena.
     pub fn into_arena(mut self) -> Arena {
         self.release();
+        self.arena.end_cycle();
         let mut arena = std::mem::take(&mut self.arena);
         arena.nodes = std::mem::take(&mut self.nodes);
         arena.ops = std::mem::take(&mut self.ops);
@@ -626,5 +651,34 @@ impl Backward for ViewBackward {
         if let Some(dst) = sink.slot_zeroed(self.src) {
             crate::kernels::add_assign(&mut dst[self.offset..self.offset + g.len()], g);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One cycle: a pooled buffer, an op result, and a tensor adopted from outside.
+    fn cycle(store: &ParamStore, arena: Arena) -> Arena {
+        let mut tape = Tape::with_arena(store, arena, Mode::Train);
+        let a = tape.constant_slice([64], &[1.0; 64]);
+        let b = tape.constant_owned(Tensor::from_vec([64], vec![2.0; 64]));
+        let c = tape.mul(a, b);
+        let s = tape.sum(c);
+        assert_eq!(tape.item(s), 128.0);
+        tape.into_arena()
+    }
+
+    #[test]
+    fn adopted_buffers_do_not_pile_up_in_the_arena() {
+        let store = ParamStore::new();
+        let mut arena = cycle(&store, Arena::new());
+        let after_first = arena.pooled();
+        for _ in 0..100 {
+            arena = cycle(&store, arena);
+        }
+        // Without the per-cycle trim every cycle adds the adopted tensor's buffer.
+        assert!(arena.pooled() <= after_first + 1, "{} vs {after_first}", arena.pooled());
+        assert!(after_first > 0, "the pool keeps what a cycle uses");
     }
 }
