@@ -253,15 +253,28 @@ impl PackedB {
         let panels = n.div_ceil(NR);
         self.k = k;
         self.n = n;
-        self.data.clear();
+        // Every element is written below (values or the zero padding of the last panel), so
+        // the buffer is not cleared first.
         self.data.resize(panels * k * NR, 0.0);
         for (p, panel) in self.data.chunks_exact_mut(k * NR).enumerate() {
             let j0 = p * NR;
             let w = NR.min(n - j0);
-            for (kk, dst) in panel.chunks_exact_mut(NR).enumerate() {
-                for (jj, d) in dst[..w].iter_mut().enumerate() {
-                    let j = j0 + jj;
-                    *d = if tb { b[j * k + kk] } else { b[kk * n + j] };
+            if tb {
+                // Row j of the stored B is column j of op(B): read it contiguously.
+                for jj in 0..NR {
+                    if jj < w {
+                        let col = &b[(j0 + jj) * k..(j0 + jj + 1) * k];
+                        for (dst, &v) in panel.chunks_exact_mut(NR).zip(col) {
+                            dst[jj] = v;
+                        }
+                    } else {
+                        panel.chunks_exact_mut(NR).for_each(|dst| dst[jj] = 0.0);
+                    }
+                }
+            } else {
+                for (kk, dst) in panel.chunks_exact_mut(NR).enumerate() {
+                    dst[..w].copy_from_slice(&b[kk * n + j0..kk * n + j0 + w]);
+                    dst[w..].fill(0.0);
                 }
             }
         }
@@ -336,17 +349,7 @@ fn packed_block<const R: usize>(
     beta: f32,
     c: &mut [f32],
 ) {
-    let mut acc = [[0.0f32; NR]; R];
-    let rows: [&[f32]; R] = std::array::from_fn(|r| &a[(i0 + r) * k..(i0 + r + 1) * k]);
-    for (kk, bp) in panel.chunks_exact(NR).enumerate() {
-        let bp: &[f32; NR] = bp.try_into().expect("panel row");
-        for r in 0..R {
-            let av = rows[r][kk];
-            for j in 0..NR {
-                acc[r][j] = av.mul_add(bp[j], acc[r][j]);
-            }
-        }
-    }
+    let acc = packed_dots::<R>(&a[i0 * k..(i0 + R) * k], &panel[..k * NR]);
     for (r, acc) in acc.iter().enumerate() {
         let dst = &mut c[(i0 + r) * n + j0..(i0 + r) * n + j0 + w];
         if beta == 0.0 {
@@ -361,6 +364,84 @@ fn packed_block<const R: usize>(
             }
         }
     }
+}
+
+/// The `R × NR` block `Σ_p a[r, p] · panel[p, j]` of `R` rows `a` (`[R, k]`) against one
+/// panel (`[k, NR]`), each element one sequential chain of fused multiply-adds over `p`
+/// starting from `+0` (so every build below gives the same bits).
+#[inline(always)]
+fn packed_dots<const R: usize>(a: &[f32], panel: &[f32]) -> [[f32; NR]; R] {
+    let k = panel.len() / NR;
+    assert!(a.len() >= R * k, "packed_dots: A has {} elements, needs {R}x{k}", a.len());
+    #[cfg(target_arch = "x86_64")]
+    if level() >= 1 {
+        // SAFETY: the CPU has AVX2 and FMA (level ≥ 1); `a` holds `R·k` and `panel` `k·NR`
+        // values (asserted above and by the definition of `k`).
+        return unsafe { packed_dots_avx2::<R>(a.as_ptr(), panel.as_ptr(), k) };
+    }
+    packed_dots_portable::<R>(a, panel)
+}
+
+/// [`packed_dots`] in portable code (any CPU; the same chains in the same order).
+#[inline(always)]
+fn packed_dots_portable<const R: usize>(a: &[f32], panel: &[f32]) -> [[f32; NR]; R] {
+    let k = panel.len() / NR;
+    let rows: [&[f32]; R] = std::array::from_fn(|r| &a[r * k..(r + 1) * k]);
+    let mut acc = [[0.0f32; NR]; R];
+    for (kk, bp) in panel.chunks_exact(NR).enumerate() {
+        for r in 0..R {
+            let av = rows[r][kk];
+            for j in 0..NR {
+                acc[r][j] = av.mul_add(bp[j], acc[r][j]);
+            }
+        }
+    }
+    acc
+}
+
+/// [`packed_dots`] with AVX2 registers: the `R × 4` accumulators (12 of the 16 registers
+/// at `R = 3`), the broadcast rows and one panel vector at a time stay in registers for the
+/// whole depth. The portable loop above, compiled for AVX2 or AVX-512, stored every
+/// accumulator to the stack on every step of `p` (2× slower: the stores, not the
+/// multiply-adds, set the pace).
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; `a` must point to `R·k` and `panel` to `k·NR`
+/// readable `f32`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn packed_dots_avx2<const R: usize>(
+    a: *const f32,
+    panel: *const f32,
+    k: usize,
+) -> [[f32; NR]; R] {
+    use std::arch::x86_64::{
+        __m256, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_setzero_ps,
+        _mm256_storeu_ps,
+    };
+    const V: usize = NR / 8;
+    let mut acc: [[__m256; V]; R] = [[_mm256_setzero_ps(); V]; R];
+    for kk in 0..k {
+        // SAFETY: `kk < k`, so `a[r·k + kk]` and `panel[kk·NR .. kk·NR + NR]` are in bounds.
+        unsafe {
+            let av: [__m256; R] = std::array::from_fn(|r| _mm256_broadcast_ss(&*a.add(r * k + kk)));
+            let bp = panel.add(kk * NR);
+            for v in 0..V {
+                let b = _mm256_loadu_ps(bp.add(8 * v));
+                for r in 0..R {
+                    acc[r][v] = _mm256_fmadd_ps(av[r], b, acc[r][v]);
+                }
+            }
+        }
+    }
+    let mut out = [[0.0f32; NR]; R];
+    for r in 0..R {
+        for v in 0..V {
+            // SAFETY: `out[r]` has `NR = 8·V` elements.
+            unsafe { _mm256_storeu_ps(out[r].as_mut_ptr().add(8 * v), acc[r][v]) };
+        }
+    }
+    out
 }
 
 fn scale_or_zero(c: &mut [f32], beta: f32) {
@@ -697,6 +778,80 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn gemm_packed_is_bitwise_one_fma_chain_per_element() {
+        // Every element must equal the sequential fused multiply-add chain from +0, whichever
+        // micro-kernel (AVX2 registers or the portable loop) ran and for every row remainder.
+        let mut seed = 7u32;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        for &(m, k, n) in &[(1, 1, 1), (2, 7, 33), (3, 64, 32), (4, 129, 65), (8, 128, 384)] {
+            let a: Vec<f32> = (0..m * k).map(|_| rnd()).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rnd()).collect();
+            let mut got = vec![f32::NAN; m * n];
+            gemm_packed(m, &a, &PackedB::new(k, n, &b, false), 0.0, &mut got);
+            for i in 0..m {
+                for j in 0..n {
+                    let want =
+                        (0..k).fold(0.0f32, |acc, p| a[i * k + p].mul_add(b[p * n + j], acc));
+                    assert_eq!(
+                        got[i * n + j].to_bits(),
+                        want.to_bits(),
+                        "m{m} k{k} n{n} [{i},{j}]"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn packed_micro_kernels_agree_bitwise() {
+        let (k, r) = (77, 3);
+        let a: Vec<f32> = (0..r * k).map(|i| ((i * 7919) % 211) as f32 / 97.0 - 1.0).collect();
+        let panel: Vec<f32> =
+            (0..k * NR).map(|i| ((i * 104_729) % 193) as f32 / 89.0 - 1.0).collect();
+        let portable = packed_dots_portable::<3>(&a, &panel);
+        assert_eq!(packed_dots::<3>(&a, &panel), portable);
+        #[cfg(target_arch = "x86_64")]
+        if level() >= 1 {
+            // SAFETY: AVX2 and FMA are present; `a` holds 3·k and `panel` k·NR values.
+            let simd = unsafe { packed_dots_avx2::<3>(a.as_ptr(), panel.as_ptr(), k) };
+            let bits =
+                |x: &[[f32; NR]; 3]| x.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&simd), bits(&portable));
+        }
+    }
+
+    #[test]
+    fn repacking_a_used_buffer_equals_a_fresh_packing() {
+        // A reused buffer holds old values everywhere; the padding of the last panel must
+        // still come out zero, for both storage orders.
+        let b: Vec<f32> = (0..200 * 70).map(|i| (i % 13) as f32 - 6.0).collect();
+        for tb in [false, true] {
+            let mut reused = PackedB::new(200, 70, &b, tb);
+            reused.data.iter_mut().for_each(|v| *v = f32::NAN);
+            for &(k, n) in &[(5, 40), (200, 70), (3, 1)] {
+                reused.pack(k, n, &b, tb);
+                let fresh = PackedB::new(k, n, &b, tb);
+                assert_eq!(reused.dims(), fresh.dims());
+                assert_eq!(reused.data.len(), PackedB::packed_len(k, n));
+                let same =
+                    reused.data.iter().zip(&fresh.data).all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(same, "k{k} n{n} tb{tb}");
+                // Padding columns of the last panel are zero.
+                let last = &fresh.data[(n.div_ceil(NR) - 1) * k * NR..];
+                let w = n - (n.div_ceil(NR) - 1) * NR;
+                assert!(last.chunks_exact(NR).all(|row| row[w..].iter().all(|&v| v == 0.0)));
+                // Column j of op(B) at depth p.
+                let (p, j) = (k - 1, n - 1);
+                let want = if tb { b[j * k + p] } else { b[p * n + j] };
+                assert_eq!(fresh.data[(j / NR) * k * NR + p * NR + j % NR], want);
             }
         }
     }
