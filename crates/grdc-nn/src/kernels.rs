@@ -752,13 +752,17 @@ simd_fn! {
 mod tests {
     use super::*;
 
-    #[test]
-    fn gemm_packed_matches_gemm_for_every_shape_and_beta() {
-        let mut seed = 1u32;
-        let mut rnd = || {
+    /// Uniform values in `[-0.5, 0.5)` from a linear congruential stream.
+    fn uniform_stream(mut seed: u32) -> impl FnMut() -> f32 {
+        move || {
             seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        };
+        }
+    }
+
+    #[test]
+    fn gemm_packed_matches_gemm_for_every_shape_and_beta() {
+        let mut rnd = uniform_stream(1u32);
         for &(m, k, n) in
             &[(1, 1, 1), (3, 5, 17), (4, 16, 16), (7, 33, 40), (12, 128, 384), (5, 9, 3)]
         {
@@ -786,11 +790,7 @@ mod tests {
     fn gemm_packed_is_bitwise_one_fma_chain_per_element() {
         // Every element must equal the sequential fused multiply-add chain from +0, whichever
         // micro-kernel (AVX2 registers or the portable loop) ran and for every row remainder.
-        let mut seed = 7u32;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        };
+        let mut rnd = uniform_stream(7u32);
         for &(m, k, n) in &[(1, 1, 1), (2, 7, 33), (3, 64, 32), (4, 129, 65), (8, 128, 384)] {
             let a: Vec<f32> = (0..m * k).map(|_| rnd()).collect();
             let b: Vec<f32> = (0..k * n).map(|_| rnd()).collect();
