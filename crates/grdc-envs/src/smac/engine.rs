@@ -1,19 +1,24 @@
 //! The per-game-loop combat engine: orders, movement, weapons, regeneration, collisions.
 //!
-//! One agent step is `step_mul` (8) game loops. In every loop the opponent may issue orders,
-//! then every living unit is updated once, in a fresh random order (sequential resolution:
-//! a unit killed earlier in the loop does not act), and finally overlapping units of the same
-//! collision class are pushed apart and clamped to the map.
+//! One agent step is `step_mul` (8) game loops. In every loop the opponent may issue orders;
+//! timers of all living units tick; every unit plans its order on the loop-start positions;
+//! the units that fire resolve one after another in a fresh random order (sequential
+//! resolution: a unit killed earlier in the loop does not fire); the others walk; and finally
+//! overlapping units of the same collision class are pushed apart and clamped to the map.
+//! The per-unit phases (timers, walking) run branch-free over the unit arrays.
+
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use rand::{Rng, RngCore};
 
 use super::Smac;
-use super::state::{Event, EventKind, NO_UNIT, Order, SmacState};
+use super::state::{
+    Event, EventKind, NO_UNIT, ORDER_ATTACK, ORDER_HEAL, ORDER_IDLE, ORDER_MOVE, Order, SmacState,
+};
 use super::units::{
-    ACQUIRE_RANGE, BANELING_BURST_RADIUS, BIOLOGICAL, ENERGY_REGEN_PER_LOOP, HEAL_PER_ENERGY,
-    HEAL_PER_LOOP, LANCE_HALF_LENGTH, LANCE_HALF_WIDTH, LOOPS_PER_SECOND, MEDIVAC_MAX_ENERGY,
-    MIN_HIT_DAMAGE, SHIELD_REGEN_DELAY_LOOPS, SHIELD_REGEN_PER_LOOP, UnitKind, UnitStats,
-    WeaponKind,
+    ACQUIRE_RANGE, BANELING_BURST_RADIUS, BIOLOGICAL, HEAL_PER_ENERGY, HEAL_PER_LOOP,
+    LANCE_HALF_LENGTH, LANCE_HALF_WIDTH, MEDIVAC_MAX_ENERGY, MIN_HIT_DAMAGE,
+    SHIELD_REGEN_DELAY_LOOPS, SHIELD_REGEN_PER_LOOP, UnitStats, WeaponKind,
 };
 use crate::rng::EnvRng;
 
@@ -21,6 +26,24 @@ use crate::rng::EnvRng;
 pub const MAP_SIZE: f32 = 32.0;
 /// Tolerance of the in-range test after a unit closed in exactly to its range.
 const RANGE_EPS: f32 = 1e-4;
+
+/// Set by tests to run the portable builds of the kernels on an AVX2 CPU.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+static PORTABLE: AtomicBool = AtomicBool::new(false);
+
+/// Whether the AVX2 builds of the per-unit kernels run (the CPU has AVX2). Both builds give
+/// bitwise identical results.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn avx2() -> bool {
+    !PORTABLE.load(Ordering::Relaxed) && std::arch::is_x86_feature_detected!("avx2")
+}
+
+/// Run the portable kernel builds even on AVX2 CPUs (`true`) or not (tests).
+#[cfg(test)]
+pub(crate) fn force_portable(on: bool) {
+    PORTABLE.store(on, Ordering::Relaxed);
+}
 
 /// Uniform integer in `0..n` (multiply-shift; `n ≥ 1`).
 #[inline]
@@ -70,8 +93,8 @@ impl Smac {
                 continue;
             }
             let (x, y) = (st.x[a], st.y[a]);
-            st.order[a] = match act {
-                0 => st.order[a],
+            let order = match act {
+                0 => continue,
                 1 => Order::Idle,
                 2 => Order::Move { x, y: y + amount },
                 3 => Order::Move { x, y: y - amount },
@@ -79,6 +102,7 @@ impl Smac {
                 5 => Order::Move { x: x - amount, y },
                 _ => self.target_order(st, a, act as usize - 6),
             };
+            st.set_order(a, order);
         }
     }
 
@@ -87,20 +111,20 @@ impl Smac {
         let s = self.unit(st, a);
         if s.weapon == WeaponKind::Heal {
             if j >= self.n || !st.alive[j] || self.unit(st, j).weapon == WeaponKind::Heal {
-                return st.order[a];
+                return st.order(a);
             }
             if !self.params.action_mask && dist(st, a, j) > s.range {
-                return st.order[a];
+                return st.order(a);
             }
             return Order::Heal { target: j as u16 };
         }
         let t = self.n + j;
         if j >= self.m || !st.alive[t] {
-            return st.order[a];
+            return st.order(a);
         }
         if !self.params.action_mask && dist(st, a, t) > self.shoot_range(st, a) {
             // EPO: out of range, nothing is sent; the previous order continues.
-            return st.order[a];
+            return st.order(a);
         }
         if !s.can_target(self.unit(st, t)) {
             // SC2 rejects the command (e.g. a ground-only weapon on a medivac): the unit idles.
@@ -122,46 +146,25 @@ impl Smac {
 
     /// Simulate one engine tick of `tick_loops` game loops (1 by default); `loop_in_step` is
     /// the index of its first loop inside the agent step.
+    ///
+    /// A tick runs in phases: (1) the opponent's orders and the target acquisition of idle
+    /// enemies; (2) regeneration and cooldowns of every living unit ([`tick_timers`]);
+    /// (3) every living unit plans its order on the tick-start positions ([`Self::plan`]):
+    /// it fires (or heals), or it walks; (4) the firing units resolve one after another in a
+    /// fresh uniformly random order, a unit killed earlier in the tick does not fire
+    /// ([`Self::combat`]); (5) the surviving walkers move ([`advance`]); (6) collisions.
     pub(crate) fn game_loop(&self, st: &mut SmacState, loop_in_step: u32, rng: &mut EnvRng) {
         self.opponent.issue_orders(self, st, loop_in_step, rng);
-        let total = st.n_units_total();
-        let order = &mut st.update_order[..total];
-        let mut count = 0;
-        for (u, &alive) in st.alive[..total].iter().enumerate() {
-            if alive {
-                order[count] = u as u16;
-                count += 1;
-            }
+        if self.opponent.auto_acquire() {
+            self.acquire_idle(st);
         }
-        let order = &mut order[..count];
-        for i in (1..count).rev() {
-            let j = below(rng, i + 1);
-            order.swap(i, j);
+        tick_timers(st, self.dt);
+        let firing = self.plan(st);
+        self.combat(st, firing, rng);
+        if st.killed {
+            drop_plans_toward_the_dead(st);
         }
-        // The common part of every update runs on equal-length slices; the rare rest (firing,
-        // healing, acquiring a target) on the whole state, then the slices are taken again.
-        let mut k = 0;
-        while k < count {
-            let rest = {
-                let mut h = Hot::new(st, count);
-                let mut rest = None;
-                while k < count {
-                    let u = usize::from(h.list[k]);
-                    k += 1;
-                    if h.alive[u] {
-                        let r = self.update_common(&mut h, u);
-                        if r != Rest::Done {
-                            rest = Some((u, r));
-                            break;
-                        }
-                    }
-                }
-                rest
-            };
-            if let Some((u, r)) = rest {
-                self.update_rest(st, u, r, rng);
-            }
-        }
+        advance(st);
         // Exact skip: with nobody moved and no push left over, the pass would change nothing.
         if st.moved || st.pushed {
             self.separate(st);
@@ -170,183 +173,94 @@ impl Smac {
         st.game_loop += self.params.tick_loops;
     }
 
-    /// Static data of unit `u` of kind `kind`.
-    #[inline]
-    fn stats_of(&self, kind: UnitKind, u: usize) -> &UnitStats {
-        &self.table[usize::from(u >= self.n)][kind as usize]
-    }
-
-    /// The common part of one unit's update for one loop: regeneration, cooldown, and the
-    /// current order up to the point where it needs more than [`Hot`] (firing, healing, target
-    /// acquisition), which is returned for [`Self::update_rest`].
-    #[inline]
-    fn update_common(&self, h: &mut Hot<'_>, u: usize) -> Rest {
-        let s = self.stats_of(h.kind[u], u);
-        let (sd, sh, hp, en) =
-            (&mut h.shield_delay[u], &mut h.shield[u], &mut h.health[u], &mut h.energy[u]);
-        self.regenerate(s, sd, sh, hp, en);
-        let cooldown = h.cooldown[u];
-        if cooldown > 0.0 {
-            h.cooldown[u] = (cooldown - self.dt).max(0.0);
-        }
-        let order = h.order[u];
-        if order == Order::Idle && u >= self.n && self.opponent.auto_acquire() {
-            return Rest::Acquire;
-        }
-        match order {
-            Order::Idle => Rest::Done,
-            Order::Move { x, y } => {
-                let step = (s.speed_per_loop() * self.dt).min(f32::INFINITY);
-                if walk(&mut h.x[u], &mut h.y[u], h.moved, x, y, step) {
-                    h.order[u] = Order::Idle;
-                }
-                Rest::Done
-            }
-            // Attack: fire when the gap is within range and the weapon is ready, else chase.
-            Order::Attack { target } => {
-                let t = usize::from(target);
-                if !h.alive[t] {
-                    h.order[u] = Order::Idle;
-                    return Rest::Done;
-                }
-                let reach = s.range + h.radius[u] + h.radius[t];
-                let (dx, dy) = (h.x[t] - h.x[u], h.y[t] - h.y[u]);
-                let d2 = dx * dx + dy * dy;
-                let lim = reach + RANGE_EPS;
-                if d2 <= lim * lim {
-                    return if h.cooldown[u] <= 0.0 { Rest::Fire(t) } else { Rest::Done };
-                }
-                let (tx, ty) = (h.x[t], h.y[t]);
-                let step = (s.speed_per_loop() * self.dt).min(d2.sqrt() - reach);
-                walk(&mut h.x[u], &mut h.y[u], h.moved, tx, ty, step);
-                Rest::Done
-            }
-            Order::Heal { target } => Rest::Heal(usize::from(target)),
-        }
-    }
-
-    /// The rest of a unit update left by [`Self::update_common`].
-    fn update_rest(&self, st: &mut SmacState, u: usize, rest: Rest, rng: &mut EnvRng) {
-        match rest {
-            Rest::Done => {}
-            Rest::Fire(t) => self.fire(st, u, t, rng),
-            Rest::Heal(t) => self.heal(st, u, t),
-            Rest::Acquire => {
+    /// Idle living enemies acquire a target ([`Self::acquire`]); they only write their own
+    /// orders, so the result does not depend on the order of this pass.
+    fn acquire_idle(&self, st: &mut SmacState) {
+        for u in self.n..self.n + self.m {
+            if st.alive[u] && st.ord_kind[u] == ORDER_IDLE {
                 let order = self.acquire(st, u);
-                st.order[u] = order;
-                self.follow_order(st, u, order, rng);
+                st.set_order(u, order);
             }
         }
     }
 
-    /// Carry out `order` of unit `u` for one loop.
-    fn follow_order(&self, st: &mut SmacState, u: usize, order: Order, rng: &mut EnvRng) {
-        let s = self.unit(st, u);
-        match order {
-            Order::Idle => {}
-            Order::Move { x, y } => {
-                if self.walk_to(st, u, s, x, y, f32::INFINITY) {
-                    st.order[u] = Order::Idle;
+    /// Phase (3): every living unit's order on the tick-start positions. A unit whose target
+    /// is within reach and whose weapon is ready (a medivac within heal range) joins the
+    /// firing list (the first entries of `update_order`, returned: their count); one out of
+    /// reach plans a walk toward it of at most one tick of speed, stopping at the reach; a
+    /// move order plans a walk toward its point. Orders on dead targets (heal: on full health)
+    /// end. Attack reach (2): `|p_u − p_t| ≤ range + r_u + r_t`; heal range: the gap
+    /// `|p_u − p_t| − r_u − r_t ≤ range`. Branch-free over chunks of [`LANES`] units.
+    fn plan(&self, st: &mut SmacState) -> usize {
+        let mut plan = Plan { firing: 0, moved: false };
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = avx2();
+        for b in (0..st.x.len()).step_by(LANES) {
+            #[cfg(target_arch = "x86_64")]
+            let chunk = if avx2 {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                unsafe { plan_chunk_avx2(st, b) }
+            } else {
+                plan_chunk(st, b)
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let chunk = plan_chunk(st, b);
+            plan.add(st, b, chunk);
+        }
+        st.moved |= plan.moved;
+        plan.firing
+    }
+
+    /// Phase (4): the `firing` units of the plan shuffle into a fresh uniformly random order
+    /// (Fisher–Yates) and fire (heal) one after another; a unit killed earlier in the tick
+    /// does not fire, an attack on a target killed earlier in the tick ends.
+    fn combat(&self, st: &mut SmacState, firing: usize, rng: &mut EnvRng) {
+        for i in (1..firing).rev() {
+            let j = below(rng, i + 1);
+            st.update_order.swap(i, j);
+        }
+        st.killed = false;
+        for k in 0..firing {
+            let u = usize::from(st.update_order[k]);
+            if !st.alive[u] {
+                continue;
+            }
+            match st.order(u) {
+                Order::Attack { target } => {
+                    let t = usize::from(target);
+                    if st.alive[t] {
+                        self.fire(st, u, t, rng);
+                    } else {
+                        st.set_order(u, Order::Idle);
+                    }
                 }
-            }
-            Order::Attack { target } => self.attack(st, u, s, usize::from(target), rng),
-            Order::Heal { target } => self.heal(st, u, usize::from(target)),
-        }
-    }
-
-    /// Shield regeneration after the delay (3), zerg regeneration (4), medivac energy (5):
-    /// (3) `s ← min(s + 2/16, s_max)` once 160 loops passed without damage;
-    /// (4) `h ← min(h + 0.2734/16, h_max)`; (5) `e ← min(e + 0.5625/16, 200)`.
-    /// The unit's `shield_delay`, `shield`, `health` and `energy` are passed in.
-    #[inline]
-    pub(crate) fn regenerate(
-        &self,
-        s: &UnitStats,
-        shield_delay: &mut f32,
-        shield: &mut f32,
-        health: &mut f32,
-        energy: &mut f32,
-    ) {
-        if s.shield > 0.0 {
-            if *shield_delay > 0.0 {
-                *shield_delay = (*shield_delay - self.dt).max(0.0);
-            } else if *shield < s.shield {
-                *shield = (*shield + SHIELD_REGEN_PER_LOOP * self.dt).min(s.shield);
+                Order::Heal { target } => self.heal(st, u, usize::from(target)),
+                Order::Idle | Order::Move { .. } => {}
             }
         }
-        if s.regen > 0.0 && *health < s.health {
-            *health = (*health + s.regen / LOOPS_PER_SECOND * self.dt).min(s.health);
-        }
-        if s.weapon == WeaponKind::Heal && *energy < MEDIVAC_MAX_ENERGY {
-            *energy = (*energy + ENERGY_REGEN_PER_LOOP * self.dt).min(MEDIVAC_MAX_ENERGY);
-        }
     }
 
-    /// Move `u` toward `(x, y)` by at most one loop of speed and at most `max_len`;
-    /// returns whether the point was reached (`s`: the static data of `u`).
-    fn walk_to(
-        &self,
-        st: &mut SmacState,
-        u: usize,
-        s: &UnitStats,
-        x: f32,
-        y: f32,
-        max_len: f32,
-    ) -> bool {
-        let step = (s.speed_per_loop() * self.dt).min(max_len);
-        walk(&mut st.x[u], &mut st.y[u], &mut st.moved, x, y, step)
-    }
-
-    /// Attack order: fire when the gap is within range and the weapon is ready, else chase.
-    fn attack(&self, st: &mut SmacState, u: usize, s: &UnitStats, t: usize, rng: &mut EnvRng) {
-        if !st.alive[t] {
-            st.order[u] = Order::Idle;
-            return;
-        }
-        let range = s.range;
-        let reach = range + st.radius[u] + st.radius[t];
-        let (dx, dy) = (st.x[t] - st.x[u], st.y[t] - st.y[u]);
-        let d2 = dx * dx + dy * dy;
-        let lim = reach + RANGE_EPS;
-        if d2 <= lim * lim {
-            if st.cooldown[u] <= 0.0 {
-                self.fire(st, u, t, rng);
-            }
-        } else {
-            let (tx, ty) = (st.x[t], st.y[t]);
-            self.walk_to(st, u, s, tx, ty, d2.sqrt() - reach);
-        }
-    }
-
-    /// Heal order (6): `Δh = min(9/16, h_max − h, 3·energy)`, energy `−= Δh/3`; ends at full
-    /// health.
+    /// Heal order (6), `u` within heal range of `t`: `Δh = min(9/16, h_max − h, 3·energy)`,
+    /// energy `−= Δh/3`; ends at full health or when the target died.
     fn heal(&self, st: &mut SmacState, u: usize, t: usize) {
-        let max = self.unit(st, t).health;
+        let max = st.hp_max[t];
         if !st.alive[t] || st.health[t] >= max {
-            st.order[u] = Order::Idle;
+            st.set_order(u, Order::Idle);
             return;
         }
-        let range = self.unit(st, u).range;
-        let g = self.gap(st, u, t);
-        if g <= range + RANGE_EPS {
-            let amount = (HEAL_PER_LOOP * self.dt)
-                .min(max - st.health[t])
-                .min(st.energy[u] * HEAL_PER_ENERGY);
-            if amount > 0.0 {
-                st.health[t] += amount;
-                st.energy[u] -= amount / HEAL_PER_ENERGY;
-                let e = Event {
-                    game_loop: st.game_loop,
-                    kind: EventKind::Heal,
-                    src: u as u16,
-                    dst: t as u16,
-                    amount,
-                };
-                st.push_event(e);
-            }
-        } else {
-            let (tx, ty) = (st.x[t], st.y[t]);
-            self.walk_to(st, u, self.unit(st, u), tx, ty, g - range);
+        let amount =
+            (HEAL_PER_LOOP * self.dt).min(max - st.health[t]).min(st.energy[u] * HEAL_PER_ENERGY);
+        if amount > 0.0 {
+            st.health[t] += amount;
+            st.energy[u] -= amount / HEAL_PER_ENERGY;
+            let e = Event {
+                game_loop: st.game_loop,
+                kind: EventKind::Heal,
+                src: u as u16,
+                dst: t as u16,
+                amount,
+            };
+            st.push_event(e);
         }
     }
 
@@ -475,11 +389,12 @@ impl Smac {
 
     /// Remove a unit: health and shield 0, position frozen, order cleared.
     pub(crate) fn kill(&self, st: &mut SmacState, u: usize) {
+        st.killed = true;
         st.alive[u] = false;
         st.class[u] = -1.0;
         st.health[u] = 0.0;
         st.shield[u] = 0.0;
-        st.order[u] = Order::Idle;
+        st.set_order(u, Order::Idle);
     }
 
     /// SC2 behaviour of an idle enemy: a weapon unit attacks the nearest targetable ally whose
@@ -525,154 +440,536 @@ impl Smac {
     /// the line of centres, all pairs evaluated on the same positions (as SMAX does):
     /// `Δp_i = −Σ_j ½ (r_i + r_j − d_ij)⁺ (p_j − p_i)/d_ij`.
     ///
-    /// The units are copied into contiguous x-sorted arrays (insertion sort, linear when the
-    /// order changes little between loops); each unit scans only the x-window that can touch
-    /// it (see [`collide`]).
+    /// Every pair `i < j` in index order, branch-free over chunks of [`LANES`] units (see
+    /// [`collide`]); the pushes are applied to the living units and clamped chunk-wise.
     pub(crate) fn separate(&self, st: &mut SmacState) {
-        let u_total = st.n_units_total();
-        // Dead units stay in the arrays with class −1, which never collides.
-        let count = u_total;
-        let padded = count + LANES;
-        let sweep = &mut st.sweep[..count];
-        let (x, y) = (&mut st.x[..count], &mut st.y[..count]);
-        let (radius, class, alive) = (&st.radius[..count], &st.class[..count], &st.alive[..count]);
-        let (sc_x, sc_y) = (&mut st.sc_x[..padded], &mut st.sc_y[..padded]);
-        let (sc_r, sc_m) = (&mut st.sc_r[..padded], &mut st.sc_m[..padded]);
-        let (sc_px, sc_py) = (&mut st.sc_px[..padded], &mut st.sc_py[..padded]);
-        // Gathered in the previous x order, then sorted by x together (contiguous keys).
-        for (k, &u) in sweep.iter().enumerate() {
-            let u = usize::from(u);
-            (sc_x[k], sc_y[k], sc_r[k], sc_m[k]) = (x[u], y[u], radius[u], class[u]);
-        }
-        let (kx, ky) = (&mut sc_x[..count], &mut sc_y[..count]);
-        sort_by_x(sweep, kx, ky, &mut sc_r[..count], &mut sc_m[..count]);
-        // Sentinels after the units let every window be a whole number of lanes.
-        sc_x[count..].fill(1e6);
-        sc_y[count..].fill(1e6);
-        sc_r[count..].fill(0.0);
-        sc_m[count..].fill(-1.0);
-        sc_px.fill(0.0);
-        sc_py.fill(0.0);
-        collide(sc_x, sc_y, sc_r, sc_m, sc_px, sc_py, count, st.r_max);
-        let mut pushed = false;
-        for (k, &u) in sweep.iter().enumerate() {
-            let u = usize::from(u);
-            if alive[u] {
-                let (px, py) = (sc_px[k], sc_py[k]);
-                pushed |= px != 0.0 || py != 0.0;
-                x[u] = (sc_x[k] + px).clamp(0.0, MAP_SIZE);
-                y[u] = (sc_y[k] + py).clamp(0.0, MAP_SIZE);
-            }
-        }
-        st.pushed = pushed;
+        let count = st.n_units_total();
+        let padded = st.x.len();
+        let (px, py) = (&mut st.sc_px[..padded], &mut st.sc_py[..padded]);
+        px.fill(0.0);
+        py.fill(0.0);
+        // Dead and padding units have class −1, which never collides.
+        let (x, y) = (&st.x[..padded], &st.y[..padded]);
+        collide(x, y, &st.radius[..padded], &st.class[..padded], px, py, count);
+        st.pushed = apply_pushes(st);
     }
 }
 
-/// Move the point `(px, py)` toward `(x, y)` by at most `step`; returns whether it was
-/// reached; sets `moved` when it moved.
+/// Add the pushes `sc_px`, `sc_py` to the living units and clamp them to the map:
+/// `p ← clamp(p + Δp, 0, 32)`; returns whether any living unit got a non-zero push.
+fn apply_pushes(st: &mut SmacState) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx2() {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { apply_pushes_avx2(st) };
+        }
+    }
+    apply_pushes_portable(st)
+}
+
+/// [`apply_pushes`] lane by lane.
+fn apply_pushes_portable(st: &mut SmacState) -> bool {
+    let mut pushed = false;
+    for b in (0..st.x.len()).step_by(LANES) {
+        let (mut xs, mut ys) = (chunk(&st.x, b), chunk(&st.y, b));
+        let (px, py, class) = (chunk(&st.sc_px, b), chunk(&st.sc_py, b), chunk(&st.class, b));
+        for l in 0..LANES {
+            if class[l] >= 0.0 {
+                pushed |= (px[l] != 0.0) | (py[l] != 0.0);
+                xs[l] = (xs[l] + px[l]).clamp(0.0, MAP_SIZE);
+                ys[l] = (ys[l] + py[l]).clamp(0.0, MAP_SIZE);
+            }
+        }
+        st.x[b..b + LANES].copy_from_slice(&xs);
+        st.y[b..b + LANES].copy_from_slice(&ys);
+    }
+    pushed
+}
+
+/// [`apply_pushes`] in AVX2 intrinsics (the same IEEE operations, lane by lane).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn apply_pushes_avx2(st: &mut SmacState) -> bool {
+    use std::arch::x86_64::{
+        _CMP_GE_OQ, _CMP_NEQ_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_blendv_ps, _mm256_cmp_ps,
+        _mm256_max_ps, _mm256_min_ps, _mm256_movemask_ps, _mm256_or_ps, _mm256_set1_ps,
+        _mm256_setzero_ps,
+    };
+    let (zero, size) = (_mm256_setzero_ps(), _mm256_set1_ps(MAP_SIZE));
+    let mut pushed = 0;
+    for b in (0..st.x.len()).step_by(LANES) {
+        let live = _mm256_cmp_ps::<_CMP_GE_OQ>(load(&st.class, b), zero);
+        let (x, y) = (load(&st.x, b), load(&st.y, b));
+        let (px, py) = (load(&st.sc_px, b), load(&st.sc_py, b));
+        let moved = _mm256_or_ps(
+            _mm256_cmp_ps::<_CMP_NEQ_OQ>(px, zero),
+            _mm256_cmp_ps::<_CMP_NEQ_OQ>(py, zero),
+        );
+        pushed |= _mm256_movemask_ps(_mm256_and_ps(live, moved));
+        let nx = _mm256_min_ps(_mm256_max_ps(_mm256_add_ps(x, px), zero), size);
+        let ny = _mm256_min_ps(_mm256_max_ps(_mm256_add_ps(y, py), zero), size);
+        store(&mut st.x, b, _mm256_blendv_ps(x, nx, live));
+        store(&mut st.y, b, _mm256_blendv_ps(y, ny, live));
+    }
+    pushed != 0
+}
+
+/// Phase (2) of a tick for every living unit, branch-free over the unit arrays:
+/// (3) shield delay `d ← max(d − Δ, 0)` while `d > 0`, else `s ← min(s + 2Δ/16, s_max)`;
+/// (4) zerg life `h ← min(h + 0.2734Δ/16, h_max)`; (5) medivac energy
+/// `e ← min(e + 0.5625Δ/16, 200)`; cooldown `c ← max(c − Δ, 0)` (`Δ`: loops per tick).
+fn tick_timers(st: &mut SmacState, dt: f32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx2() {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { tick_timers_avx2(st, dt) };
+            return;
+        }
+    }
+    tick_timers_body(st, dt);
+}
+
+/// [`tick_timers_body`] in AVX2 intrinsics: the same IEEE operations lane by lane (`min`,
+/// `max` and selects agree with the scalar ones on the finite values the state holds).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn tick_timers_avx2(st: &mut SmacState, dt: f32) {
+    use std::arch::x86_64::{
+        _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LT_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_andnot_ps,
+        _mm256_blendv_ps, _mm256_cmp_ps, _mm256_max_ps, _mm256_min_ps, _mm256_set1_ps,
+        _mm256_setzero_ps, _mm256_sub_ps,
+    };
+    let zero = _mm256_setzero_ps();
+    let (vdt, step) = (_mm256_set1_ps(dt), _mm256_set1_ps(SHIELD_REGEN_PER_LOOP * dt));
+    let e_max = _mm256_set1_ps(MEDIVAC_MAX_ENERGY);
+    for b in (0..st.alive.len()).step_by(LANES) {
+        let live = _mm256_cmp_ps::<_CMP_GE_OQ>(load(&st.class, b), zero);
+        let (s_max, h_max) = (load(&st.sh_max, b), load(&st.hp_max, b));
+        let (h_step, e_step) = (load(&st.hp_regen, b), load(&st.en_regen, b));
+        let (d, s) = (load(&st.shield_delay, b), load(&st.shield, b));
+        let (h, e, c) = (load(&st.health, b), load(&st.energy, b), load(&st.cooldown, b));
+        let shielded = _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_GT_OQ>(s_max, zero));
+        let waiting = _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero);
+        let d_new = _mm256_max_ps(_mm256_sub_ps(d, vdt), zero);
+        store(
+            &mut st.shield_delay,
+            b,
+            _mm256_blendv_ps(d, d_new, _mm256_and_ps(shielded, waiting)),
+        );
+        let below_max = _mm256_cmp_ps::<_CMP_LT_OQ>(s, s_max);
+        let recharge = _mm256_and_ps(_mm256_andnot_ps(waiting, shielded), below_max);
+        let s_new = _mm256_min_ps(_mm256_add_ps(s, step), s_max);
+        store(&mut st.shield, b, _mm256_blendv_ps(s, s_new, recharge));
+        let heal = _mm256_and_ps(
+            _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_GT_OQ>(h_step, zero)),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(h, h_max),
+        );
+        let h_new = _mm256_min_ps(_mm256_add_ps(h, h_step), h_max);
+        store(&mut st.health, b, _mm256_blendv_ps(h, h_new, heal));
+        let charge = _mm256_and_ps(
+            _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_GT_OQ>(e_step, zero)),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(e, e_max),
+        );
+        let e_new = _mm256_min_ps(_mm256_add_ps(e, e_step), e_max);
+        store(&mut st.energy, b, _mm256_blendv_ps(e, e_new, charge));
+        let tick = _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_GT_OQ>(c, zero));
+        let c_new = _mm256_max_ps(_mm256_sub_ps(c, vdt), zero);
+        store(&mut st.cooldown, b, _mm256_blendv_ps(c, c_new, tick));
+    }
+}
+
+/// The 8 values of `v` from `b` on as one vector.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
 #[inline]
-fn walk(px: &mut f32, py: &mut f32, moved: &mut bool, x: f32, y: f32, step: f32) -> bool {
-    let dx = x - *px;
-    let dy = y - *py;
-    let d = (dx * dx + dy * dy).sqrt();
-    *moved |= d > 0.0 && step > 0.0;
-    if d <= step {
-        *px = x;
-        *py = y;
-        true
-    } else {
-        *px += dx / d * step;
-        *py += dy / d * step;
-        false
+fn load(v: &[f32], b: usize) -> std::arch::x86_64::__m256 {
+    let c = as_chunk(&v[b..b + LANES]);
+    // SAFETY: `c` holds exactly 8 contiguous f32 (unaligned load).
+    unsafe { std::arch::x86_64::_mm256_loadu_ps(c.as_ptr()) }
+}
+
+/// Store the 8 lanes of `x` into `v` from `b` on.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn store(v: &mut [f32], b: usize, x: std::arch::x86_64::__m256) {
+    let c: &mut Chunk = (&mut v[b..b + LANES]).try_into().expect("whole chunk");
+    // SAFETY: `c` holds exactly 8 contiguous f32 (unaligned store).
+    unsafe { std::arch::x86_64::_mm256_storeu_ps(c.as_mut_ptr(), x) }
+}
+
+/// The body of [`tick_timers`]: whole chunks of [`LANES`] units, loaded into local arrays,
+/// updated with selects, stored back (straight-line vector code).
+#[inline(always)]
+fn tick_timers_body(st: &mut SmacState, dt: f32) {
+    let shield_step = SHIELD_REGEN_PER_LOOP * dt;
+    for b in (0..st.alive.len()).step_by(LANES) {
+        let w = b..b + LANES;
+        let class = chunk(&st.class, b);
+        let (sh_max, hp_max) = (chunk(&st.sh_max, b), chunk(&st.hp_max, b));
+        let (hp_regen, en_regen) = (chunk(&st.hp_regen, b), chunk(&st.en_regen, b));
+        let (mut delay, mut shield) = (chunk(&st.shield_delay, b), chunk(&st.shield, b));
+        let (mut health, mut energy) = (chunk(&st.health, b), chunk(&st.energy, b));
+        let mut cooldown = chunk(&st.cooldown, b);
+        for l in 0..LANES {
+            let live = class[l] >= 0.0;
+            let (d, s, s_max) = (delay[l], shield[l], sh_max[l]);
+            let shielded = live & (s_max > 0.0);
+            let waiting = d > 0.0;
+            delay[l] = if shielded & waiting { (d - dt).max(0.0) } else { d };
+            let recharge = shielded & !waiting & (s < s_max);
+            shield[l] = if recharge { (s + shield_step).min(s_max) } else { s };
+            let (h, h_max, h_step) = (health[l], hp_max[l], hp_regen[l]);
+            let heal = live & (h_step > 0.0) & (h < h_max);
+            health[l] = if heal { (h + h_step).min(h_max) } else { h };
+            let (e, e_step) = (energy[l], en_regen[l]);
+            let charge = live & (e_step > 0.0) & (e < MEDIVAC_MAX_ENERGY);
+            energy[l] = if charge { (e + e_step).min(MEDIVAC_MAX_ENERGY) } else { e };
+            let c = cooldown[l];
+            cooldown[l] = if live & (c > 0.0) { (c - dt).max(0.0) } else { c };
+        }
+        st.shield_delay[w.clone()].copy_from_slice(&delay);
+        st.shield[w.clone()].copy_from_slice(&shield);
+        st.health[w.clone()].copy_from_slice(&health);
+        st.energy[w.clone()].copy_from_slice(&energy);
+        st.cooldown[w].copy_from_slice(&cooldown);
     }
 }
 
-/// The per-unit arrays that the common part of a unit update reads and writes, as slices of
-/// one length (the compiler then checks a unit index once, not once per array).
-struct Hot<'a> {
-    /// The shuffled update order of this loop.
-    list: &'a [u16],
-    kind: &'a [UnitKind],
-    alive: &'a [bool],
-    radius: &'a [f32],
-    x: &'a mut [f32],
-    y: &'a mut [f32],
-    health: &'a mut [f32],
-    shield: &'a mut [f32],
-    energy: &'a mut [f32],
-    cooldown: &'a mut [f32],
-    shield_delay: &'a mut [f32],
-    order: &'a mut [Order],
-    moved: &'a mut bool,
+/// The [`LANES`] values of `v` from index `b` on, copied.
+#[inline(always)]
+fn chunk(v: &[f32], b: usize) -> Chunk {
+    *as_chunk(&v[b..b + LANES])
 }
 
-impl<'a> Hot<'a> {
-    /// The slices of `st`, with the first `count` entries of the update order.
-    fn new(st: &'a mut SmacState, count: usize) -> Self {
-        let u = st.n_units_total();
-        Self {
-            list: &st.update_order[..count],
-            kind: &st.kind[..u],
-            alive: &st.alive[..u],
-            radius: &st.radius[..u],
-            x: &mut st.x[..u],
-            y: &mut st.y[..u],
-            health: &mut st.health[..u],
-            shield: &mut st.shield[..u],
-            energy: &mut st.energy[..u],
-            cooldown: &mut st.cooldown[..u],
-            shield_delay: &mut st.shield_delay[..u],
-            order: &mut st.order[..u],
-            moved: &mut st.moved,
+/// The values of `v` at the 8 indices `idx`.
+///
+/// # Safety
+/// Every index must be below `v.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn gather(v: &[f32], idx: std::arch::x86_64::__m256i) -> std::arch::x86_64::__m256 {
+    // SAFETY: the caller guarantees every index is in bounds.
+    unsafe { std::arch::x86_64::_mm256_i32gather_ps::<4>(v.as_ptr(), idx) }
+}
+
+/// Phase (4b): after a kill in the tick, walks of the dead and walks toward the dead are
+/// dropped (a chase of a target killed in this tick ends; the order itself ends in the next
+/// plan).
+fn drop_plans_toward_the_dead(st: &mut SmacState) {
+    for u in 0..st.n_units_total() {
+        if st.mv_step[u] == 0.0 {
+            continue;
+        }
+        let gone = !st.alive[u]
+            || match st.order(u) {
+                Order::Attack { target } | Order::Heal { target } => !st.alive[usize::from(target)],
+                Order::Idle | Order::Move { .. } => false,
+            };
+        if gone {
+            (st.mv_x[u], st.mv_y[u], st.mv_step[u], st.mv_end[u]) = (st.x[u], st.y[u], 0.0, 0.0);
         }
     }
 }
 
-/// What is left of a unit update after [`Smac::update_common`].
+/// Phase (5): every unit walks toward its planned point by at most its planned step,
+/// branch-free over the unit arrays: `d = |q − p|`; `p ← q` when `d ≤ step`, else
+/// `p ← p + (q − p) · step/d`. A move order ends on arrival. Units that stand have
+/// `q = p`, step 0, and stay bitwise where they are.
+fn advance(st: &mut SmacState) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx2() {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { advance_avx2(st) };
+            return;
+        }
+    }
+    advance_body(st);
+}
+
+/// [`advance_body`] in AVX2 intrinsics (the same IEEE operations, lane by lane).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn advance_avx2(st: &mut SmacState) {
+    use std::arch::x86_64::{
+        _CMP_GT_OQ, _CMP_LE_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_blendv_ps, _mm256_cmp_ps,
+        _mm256_div_ps, _mm256_movemask_ps, _mm256_mul_ps, _mm256_setzero_ps, _mm256_sqrt_ps,
+        _mm256_sub_ps,
+    };
+    let total = st.n_units_total();
+    for b in (0..st.x.len()).step_by(LANES) {
+        let (x, y) = (load(&st.x, b), load(&st.y, b));
+        let (tx, ty, step) = (load(&st.mv_x, b), load(&st.mv_y, b), load(&st.mv_step, b));
+        let (dx, dy) = (_mm256_sub_ps(tx, x), _mm256_sub_ps(ty, y));
+        let d = _mm256_sqrt_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)));
+        let arrived = _mm256_cmp_ps::<_CMP_LE_OQ>(d, step);
+        let f = _mm256_div_ps(step, d);
+        let nx = _mm256_add_ps(x, _mm256_mul_ps(dx, f));
+        let ny = _mm256_add_ps(y, _mm256_mul_ps(dy, f));
+        store(&mut st.x, b, _mm256_blendv_ps(nx, tx, arrived));
+        store(&mut st.y, b, _mm256_blendv_ps(ny, ty, arrived));
+        let end = _mm256_cmp_ps::<_CMP_GT_OQ>(load(&st.mv_end, b), _mm256_setzero_ps());
+        let ended = _mm256_movemask_ps(_mm256_and_ps(arrived, end)) as u32;
+        end_moves(&mut st.ord_kind, b, ended, total);
+    }
+}
+
+/// The move orders of the units `b + l` for the set bits `l` of `ended` become idle (a move
+/// order's target is already the unit itself).
+#[inline(always)]
+fn end_moves(kind: &mut [u8], b: usize, mut ended: u32, total: usize) {
+    while ended != 0 {
+        let u = b + ended.trailing_zeros() as usize;
+        ended &= ended - 1;
+        if u < total {
+            kind[u] = ORDER_IDLE;
+        }
+    }
+}
+
+/// The decisions of one chunk of [`Smac::plan`], lane bit masks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Rest {
-    /// Nothing.
-    Done,
-    /// An idle enemy acquires a target, then follows the new order.
-    Acquire,
-    /// Fire at this unit.
-    Fire(usize),
-    /// Follow the heal order on this unit.
-    Heal(usize),
+struct PlanChunk {
+    /// Fires (heals) in this tick.
+    fire: u32,
+    /// Walks in this tick.
+    walk: u32,
+    /// The order ends (its target died; heal: the target is at full health).
+    end: u32,
 }
 
-/// Stable insertion sort of the rows `(order, x, y, r, m)` by `x` (ties keep their previous
-/// order; linear when the order changed little since the last call). The permutation is that
-/// of sorting `order` by the keys `x`, whatever other columns ride along.
-fn sort_by_x(order: &mut [u16], x: &mut [f32], y: &mut [f32], r: &mut [f32], m: &mut [f32]) {
-    let n = order.len();
-    let (x, y, r, m) = (&mut x[..n], &mut y[..n], &mut r[..n], &mut m[..n]);
-    for i in 1..n {
-        let kx = x[i];
-        // Already in place (the usual case): nothing moves.
-        if x[i - 1] > kx {
-            let (key, ky, kr, km) = (order[i], y[i], r[i], m[i]);
-            let mut k = i;
-            while k > 0 && x[k - 1] > kx {
-                (order[k], x[k], y[k]) = (order[k - 1], x[k - 1], y[k - 1]);
-                (r[k], m[k]) = (r[k - 1], m[k - 1]);
-                k -= 1;
+/// The running result of [`Smac::plan`].
+struct Plan {
+    firing: usize,
+    moved: bool,
+}
+
+impl Plan {
+    /// Take one chunk's decisions: firing units join the list in index order, ended orders
+    /// become idle.
+    #[inline(always)]
+    fn add(&mut self, st: &mut SmacState, b: usize, c: PlanChunk) {
+        let total = st.n_units_total();
+        let mut fire = c.fire;
+        while fire != 0 {
+            let u = b + fire.trailing_zeros() as usize;
+            fire &= fire - 1;
+            if u < total {
+                st.update_order[self.firing] = u as u16;
+                self.firing += 1;
             }
-            (order[k], x[k], y[k], r[k], m[k]) = (key, kx, ky, kr, km);
         }
+        let mut end = c.end;
+        while end != 0 {
+            let u = b + end.trailing_zeros() as usize;
+            end &= end - 1;
+            if u < total {
+                st.set_order(u, Order::Idle);
+            }
+        }
+        self.moved |= c.walk != 0;
     }
 }
 
-/// Lanes of the pair-term accumulators (the summation order of (14)).
+/// One chunk of [`Smac::plan`] lane by lane: writes the chunk's movement plan
+/// (`mv_x`, `mv_y`, `mv_step`, `mv_end`) and returns its decisions. A unit lives where its
+/// collision class is ≥ 0; an idle or moving unit targets itself.
+#[inline(always)]
+fn plan_chunk(st: &mut SmacState, b: usize) -> PlanChunk {
+    let w = b..b + LANES;
+    let kind: [u8; LANES] = st.ord_kind[w.clone()].try_into().expect("chunk");
+    let (x, y, r) = (chunk(&st.x, b), chunk(&st.y, b), chunk(&st.radius, b));
+    let (speed, range, cd) = (chunk(&st.speed, b), chunk(&st.range, b), chunk(&st.cooldown, b));
+    let (ox, oy, class) = (chunk(&st.ord_x, b), chunk(&st.ord_y, b), chunk(&st.class, b));
+    let (mut mx, mut my, mut ms, mut me) = ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+    let mut out = PlanChunk { fire: 0, walk: 0, end: 0 };
+    for l in 0..LANES {
+        let t = usize::from(st.ord_target[b + l]);
+        let (tx, ty, tr) = (st.x[t], st.y[t], st.radius[t]);
+        let live = class[l] >= 0.0;
+        let (attack, heal) = (live & (kind[l] == ORDER_ATTACK), live & (kind[l] == ORDER_HEAL));
+        let mv = live & (kind[l] == ORDER_MOVE);
+        let t_alive = st.class[t] >= 0.0;
+        let healable = t_alive & (st.health[t] < st.hp_max[t]);
+        let (att_ok, heal_ok) = (attack & t_alive, heal & healable);
+        let (dx, dy) = (tx - x[l], ty - y[l]);
+        let d2 = dx * dx + dy * dy;
+        let d = d2.sqrt();
+        let reach = range[l] + r[l] + tr;
+        let lim = reach + RANGE_EPS;
+        let in_reach = d2 <= lim * lim;
+        let gap = d - r[l] - tr;
+        let in_heal = gap <= range[l] + RANGE_EPS;
+        let fire = (att_ok & in_reach & (cd[l] <= 0.0)) | (heal_ok & in_heal);
+        let chase = att_ok & !in_reach;
+        let walk = heal_ok & !in_heal;
+        let follow = chase | walk;
+        mx[l] = if mv {
+            ox[l]
+        } else if follow {
+            tx
+        } else {
+            x[l]
+        };
+        my[l] = if mv {
+            oy[l]
+        } else if follow {
+            ty
+        } else {
+            y[l]
+        };
+        ms[l] = if mv {
+            speed[l]
+        } else if chase {
+            speed[l].min(d - reach)
+        } else if walk {
+            speed[l].min(gap - range[l])
+        } else {
+            0.0
+        };
+        me[l] = f32::from(u8::from(mv));
+        out.fire |= u32::from(fire) << l;
+        out.walk |= u32::from(mv | follow) << l;
+        out.end |= u32::from((attack & !t_alive) | (heal & !healable)) << l;
+    }
+    st.mv_x[w.clone()].copy_from_slice(&mx);
+    st.mv_y[w.clone()].copy_from_slice(&my);
+    st.mv_step[w.clone()].copy_from_slice(&ms);
+    st.mv_end[w].copy_from_slice(&me);
+    out
+}
+
+/// [`plan_chunk`] in AVX2 intrinsics (the same IEEE operations, lane by lane); the targets'
+/// values are gathered.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn plan_chunk_avx2(st: &mut SmacState, b: usize) -> PlanChunk {
+    use std::arch::x86_64::{
+        __m128i, _CMP_GE_OQ, _CMP_LE_OQ, _CMP_LT_OQ, _mm_cvtsi64_si128, _mm_loadu_si128,
+        _mm256_add_ps, _mm256_and_ps, _mm256_andnot_ps, _mm256_blendv_ps, _mm256_castsi256_ps,
+        _mm256_cmp_ps, _mm256_cmpeq_epi32, _mm256_cvtepu8_epi32, _mm256_cvtepu16_epi32,
+        _mm256_min_ps, _mm256_movemask_ps, _mm256_mul_ps, _mm256_or_ps, _mm256_set1_epi32,
+        _mm256_set1_ps, _mm256_setzero_ps, _mm256_sqrt_ps, _mm256_sub_ps,
+    };
+    let kinds: [u8; LANES] = st.ord_kind[b..b + LANES].try_into().expect("chunk");
+    let kind = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(i64::from_le_bytes(kinds)));
+    let is_attack = _mm256_cmpeq_epi32(kind, _mm256_set1_epi32(i32::from(ORDER_ATTACK)));
+    let is_heal = _mm256_cmpeq_epi32(kind, _mm256_set1_epi32(i32::from(ORDER_HEAL)));
+    let is_move = _mm256_cmpeq_epi32(kind, _mm256_set1_epi32(i32::from(ORDER_MOVE)));
+    let zero = _mm256_setzero_ps();
+    let live = _mm256_cmp_ps::<_CMP_GE_OQ>(load(&st.class, b), zero);
+    let attack = _mm256_and_ps(live, _mm256_castsi256_ps(is_attack));
+    let heal = _mm256_and_ps(live, _mm256_castsi256_ps(is_heal));
+    let mv = _mm256_and_ps(live, _mm256_castsi256_ps(is_move));
+    let targets: &[u16; LANES] = st.ord_target[b..b + LANES].try_into().expect("chunk");
+    let n = st.x.len();
+    assert!(targets.iter().all(|&t| usize::from(t) < n), "order target out of range");
+    assert!(st.y.len() == n && st.radius.len() == n && st.class.len() == n);
+    assert!(st.health.len() == n && st.hp_max.len() == n);
+    // SAFETY: 8 u16 (16 bytes, unaligned load).
+    let idx = unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(targets.as_ptr().cast::<__m128i>())) };
+    // SAFETY (all gathers): every index is < n (asserted above), each slice's length.
+    let (tx, ty) = unsafe { (gather(&st.x, idx), gather(&st.y, idx)) };
+    let (tr, t_class) = unsafe { (gather(&st.radius, idx), gather(&st.class, idx)) };
+    // The health of the targets only matters to heal orders.
+    let (t_health, t_max) = if _mm256_movemask_ps(heal) != 0 {
+        unsafe { (gather(&st.health, idx), gather(&st.hp_max, idx)) }
+    } else {
+        (zero, zero)
+    };
+    let t_alive = _mm256_cmp_ps::<_CMP_GE_OQ>(t_class, zero);
+    let healable = _mm256_and_ps(t_alive, _mm256_cmp_ps::<_CMP_LT_OQ>(t_health, t_max));
+    let (att_ok, heal_ok) = (_mm256_and_ps(attack, t_alive), _mm256_and_ps(heal, healable));
+    let (x, y, r) = (load(&st.x, b), load(&st.y, b), load(&st.radius, b));
+    let (speed, range) = (load(&st.speed, b), load(&st.range, b));
+    let (dx, dy) = (_mm256_sub_ps(tx, x), _mm256_sub_ps(ty, y));
+    let d2 = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
+    let d = _mm256_sqrt_ps(d2);
+    let reach = _mm256_add_ps(_mm256_add_ps(range, r), tr);
+    let lim = _mm256_add_ps(reach, _mm256_set1_ps(RANGE_EPS));
+    let in_reach = _mm256_cmp_ps::<_CMP_LE_OQ>(d2, _mm256_mul_ps(lim, lim));
+    let gap = _mm256_sub_ps(_mm256_sub_ps(d, r), tr);
+    let in_heal = _mm256_cmp_ps::<_CMP_LE_OQ>(gap, _mm256_add_ps(range, _mm256_set1_ps(RANGE_EPS)));
+    let ready = _mm256_cmp_ps::<_CMP_LE_OQ>(load(&st.cooldown, b), zero);
+    let fire = _mm256_or_ps(
+        _mm256_and_ps(_mm256_and_ps(att_ok, in_reach), ready),
+        _mm256_and_ps(heal_ok, in_heal),
+    );
+    let chase = _mm256_andnot_ps(in_reach, att_ok);
+    let walk = _mm256_andnot_ps(in_heal, heal_ok);
+    let chase_step = _mm256_min_ps(_mm256_sub_ps(d, reach), speed);
+    let walk_step = _mm256_min_ps(_mm256_sub_ps(gap, range), speed);
+    let follow = _mm256_or_ps(chase, walk);
+    let (ox, oy) = (load(&st.ord_x, b), load(&st.ord_y, b));
+    let mx = _mm256_blendv_ps(_mm256_blendv_ps(x, tx, follow), ox, mv);
+    let my = _mm256_blendv_ps(_mm256_blendv_ps(y, ty, follow), oy, mv);
+    let step = _mm256_blendv_ps(
+        _mm256_blendv_ps(_mm256_blendv_ps(zero, walk_step, walk), chase_step, chase),
+        speed,
+        mv,
+    );
+    store(&mut st.mv_x, b, mx);
+    store(&mut st.mv_y, b, my);
+    store(&mut st.mv_step, b, step);
+    store(&mut st.mv_end, b, _mm256_and_ps(mv, _mm256_set1_ps(1.0)));
+    let ended = _mm256_or_ps(_mm256_andnot_ps(t_alive, attack), _mm256_andnot_ps(healable, heal));
+    PlanChunk {
+        fire: _mm256_movemask_ps(fire) as u32,
+        walk: _mm256_movemask_ps(_mm256_or_ps(mv, follow)) as u32,
+        end: _mm256_movemask_ps(ended) as u32,
+    }
+}
+
+/// The body of [`advance`] over whole chunks of [`LANES`] units; a move order that arrived
+/// becomes idle.
+#[inline(always)]
+fn advance_body(st: &mut SmacState) {
+    let total = st.n_units_total();
+    for b in (0..st.x.len()).step_by(LANES) {
+        let w = b..b + LANES;
+        let (mut xs, mut ys) = (chunk(&st.x, b), chunk(&st.y, b));
+        let (to_x, to_y, steps) = (chunk(&st.mv_x, b), chunk(&st.mv_y, b), chunk(&st.mv_step, b));
+        let end = chunk(&st.mv_end, b);
+        let mut ended = 0u32;
+        for l in 0..LANES {
+            let (x, y, tx, ty, step) = (xs[l], ys[l], to_x[l], to_y[l], steps[l]);
+            let (dx, dy) = (tx - x, ty - y);
+            let d = (dx * dx + dy * dy).sqrt();
+            let arrived = d <= step;
+            let f = step / d;
+            xs[l] = if arrived { tx } else { x + dx * f };
+            ys[l] = if arrived { ty } else { y + dy * f };
+            ended |= u32::from(arrived & (end[l] > 0.0)) << l;
+        }
+        st.x[w.clone()].copy_from_slice(&xs);
+        st.y[w].copy_from_slice(&ys);
+        end_moves(&mut st.ord_kind, b, ended, total);
+    }
+}
+
+/// Lanes of the per-unit phases and of the pair-term accumulators (the summation order of
+/// (14)).
 pub(crate) const LANES: usize = 8;
 
 /// `1 + 2⁻²⁰`: margin of the squared-distance pre-test of [`collide`].
 const PRETEST_MARGIN: f32 = 1.0 + 1.0 / 1_048_576.0;
 
-/// Pair pushes of the first `count` entries of x-sorted arrays (sentinel-padded by
-/// [`LANES`]) added into `px`/`py` (14). Dispatches to an AVX2 build when the CPU has it;
-/// both builds evaluate the same IEEE operations in the same order, so results are identical.
-#[allow(clippy::too_many_arguments)]
+/// Pair pushes (14) of the first `count` units of lane-padded arrays, added into `px`/`py`.
+/// Dispatches to an AVX2 build when the CPU has it; both builds evaluate the same IEEE
+/// operations in the same order, so results are identical.
+///
+/// Unit `i` meets the units `j > i` chunk by chunk ([`LANES`] at a time, from the chunk that
+/// holds `i + 1`): a chunk is first screened, `same class ∧ d² ≤ (r_i + r_j)² (1 + 2⁻²⁰) ∧
+/// d² > 10⁻¹² ∧ j > i`; a chunk with a possible contact gets the exact pair terms
+/// `t_ij = ½ (r_i + r_j − d)⁺ (p_j − p_i)/d`, `d = √d² + 10⁻¹²` (0 where screened out or not
+/// overlapping), added to unit `i`'s lane accumulators and to the pushes of the `j`. Unit
+/// `i`'s push is then reduced by the pairwise lane sum [`tree_sum`] of its accumulators (when
+/// any pair touched). The screen only drops pairs with `d ≥ r_i + r_j` even after rounding
+/// (the margin exceeds the two roundings of its right side), which have no overlap.
 fn collide(
     xs: &[f32],
     ys: &[f32],
@@ -681,23 +978,76 @@ fn collide(
     px: &mut [f32],
     py: &mut [f32],
     count: usize,
-    r_max: f32,
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if avx2() {
             // SAFETY: the CPU supports AVX2 (checked just above).
-            unsafe { collide_avx2(xs, ys, rr, ms, px, py, count, r_max) };
+            unsafe { collide_avx2(xs, ys, rr, ms, px, py, count) };
             return;
         }
     }
-    collide_body(xs, ys, rr, ms, px, py, count, r_max, screen);
+    collide_portable(xs, ys, rr, ms, px, py, count);
 }
 
-/// [`collide_body`] compiled for AVX2.
+/// [`collide`] lane by lane in scalar code.
+fn collide_portable(
+    xs: &[f32],
+    ys: &[f32],
+    rr: &[f32],
+    ms: &[f32],
+    px: &mut [f32],
+    py: &mut [f32],
+    count: usize,
+) {
+    let padded = xs.len();
+    let (ys, rr, ms) = (&ys[..padded], &rr[..padded], &ms[..padded]);
+    let (px, py) = (&mut px[..padded], &mut py[..padded]);
+    for i in 0..count.min(padded) {
+        let mi = ms[i];
+        if mi < 0.0 {
+            continue;
+        }
+        let (xi, yi, ri) = (xs[i], ys[i], rr[i]);
+        let (mut ax, mut ay) = ([0.0f32; LANES], [0.0f32; LANES]);
+        let mut touched = false;
+        for b in ((i + 1) / LANES * LANES..padded).step_by(LANES) {
+            let mut near = [false; LANES];
+            for (l, near) in near.iter_mut().enumerate() {
+                let j = b + l;
+                let (dx, dy) = (xs[j] - xi, ys[j] - yi);
+                let d2 = dx * dx + dy * dy;
+                let s = ri + rr[j];
+                *near = (j > i) & (ms[j] == mi) & (d2 <= s * s * PRETEST_MARGIN) & (d2 > 1e-12);
+            }
+            if !near.contains(&true) {
+                continue;
+            }
+            for l in 0..LANES {
+                let j = b + l;
+                let (dx, dy) = (xs[j] - xi, ys[j] - yi);
+                let d = (dx * dx + dy * dy).sqrt() + 1e-12;
+                let overlap = (ri + rr[j]) - d;
+                let f = 0.5 * overlap / d;
+                let hit = near[l] & (overlap > 0.0);
+                touched |= hit;
+                let (tx, ty) = if hit { (dx * f, dy * f) } else { (0.0, 0.0) };
+                ax[l] += tx;
+                ay[l] += ty;
+                px[j] += tx;
+                py[j] += ty;
+            }
+        }
+        if touched {
+            px[i] -= tree_sum(&ax);
+            py[i] -= tree_sum(&ay);
+        }
+    }
+}
+
+/// [`collide`] in AVX2 intrinsics (the same IEEE operations as [`collide_portable`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
 fn collide_avx2(
     xs: &[f32],
     ys: &[f32],
@@ -706,189 +1056,72 @@ fn collide_avx2(
     px: &mut [f32],
     py: &mut [f32],
     count: usize,
-    r_max: f32,
 ) {
-    // The closure inherits this function's AVX2 feature.
-    let simd =
-        |x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4]| screen_avx2(x, y, r, m, me);
-    collide_body(xs, ys, rr, ms, px, py, count, r_max, simd);
-}
-
-/// One chunk of [`LANES`] window slots.
-type Chunk = [f32; LANES];
-
-/// Bit `l` set when slot `l` may touch unit `me = [x, y, r, class]`: same class,
-/// `d² ≤ (r + r_l)² (1 + 2⁻²⁰)` and `d² > 10⁻¹²`.
-#[inline(always)]
-fn screen(x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4]) -> u32 {
-    let [xi, yi, ri, mi] = me;
-    let mut mask = 0u32;
-    for l in 0..LANES {
-        let dx = x[l] - xi;
-        let dy = y[l] - yi;
-        let d2 = dx * dx + dy * dy;
-        let s = ri + r[l];
-        let near = (m[l] == mi) & (d2 <= s * s * PRETEST_MARGIN) & (d2 > 1e-12);
-        mask |= u32::from(near) << l;
-    }
-    mask
-}
-
-/// [`screen`] with AVX2 vectors (the same IEEE operations, lane by lane).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-fn screen_avx2(x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4]) -> u32 {
     use std::arch::x86_64::{
-        _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LE_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_cmp_ps,
-        _mm256_loadu_ps, _mm256_movemask_ps, _mm256_mul_ps, _mm256_set1_ps, _mm256_sub_ps,
+        __m256, _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LE_OQ, _mm256_add_epi32, _mm256_add_ps, _mm256_and_ps,
+        _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_cmpgt_epi32, _mm256_div_ps, _mm256_movemask_ps,
+        _mm256_mul_ps, _mm256_set1_epi32, _mm256_set1_ps, _mm256_setr_epi32, _mm256_setzero_ps,
+        _mm256_sqrt_ps, _mm256_storeu_ps, _mm256_sub_ps,
     };
-    let [xi, yi, ri, mi] = me;
-    // SAFETY: every chunk holds exactly 8 contiguous f32 (unaligned loads).
-    let (vx, vy, vr, vm) = unsafe {
-        (
-            _mm256_loadu_ps(x.as_ptr()),
-            _mm256_loadu_ps(y.as_ptr()),
-            _mm256_loadu_ps(r.as_ptr()),
-            _mm256_loadu_ps(m.as_ptr()),
-        )
-    };
-    let dx = _mm256_sub_ps(vx, _mm256_set1_ps(xi));
-    let dy = _mm256_sub_ps(vy, _mm256_set1_ps(yi));
-    let d2 = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
-    let s = _mm256_add_ps(_mm256_set1_ps(ri), vr);
-    let lim = _mm256_mul_ps(_mm256_mul_ps(s, s), _mm256_set1_ps(PRETEST_MARGIN));
-    let same = _mm256_cmp_ps::<_CMP_EQ_OQ>(vm, _mm256_set1_ps(mi));
-    let close = _mm256_cmp_ps::<_CMP_LE_OQ>(d2, lim);
-    let apart = _mm256_cmp_ps::<_CMP_GT_OQ>(d2, _mm256_set1_ps(1e-12));
-    _mm256_movemask_ps(_mm256_and_ps(_mm256_and_ps(same, close), apart)) as u32
-}
-
-/// Every unit `i` against the forward window `j ∈ (i, i + w)` of units that can touch it
-/// (`x_j < x_i + r_i + r_max`, padded to whole [`LANES`]): the pair term
-/// `t_ij = ½ (r_i + r_j − d)⁺ (p_j − p_i)/d` (same class, `d > 0`) is subtracted from unit
-/// `i` and added to unit `j`. Unit `i`'s own terms are summed in `LANES` accumulators (window
-/// slot `k` into lane `k mod LANES`, lanes added by [`tree_sum`]).
-///
-/// Each chunk of `LANES` slots is first screened branch-free into a bit mask of possible
-/// contacts; only those get the exact term. A screened-out pair's term is `±0`, and adding
-/// `±0` to a sum that starts at `+0` never changes it, so the result is bitwise that of
-/// summing every slot. The screen `d² ≤ (r_i + r_j)² (1 + 2⁻²⁰)` only drops pairs with
-/// `d ≥ r_i + r_j` even after rounding (the margin exceeds the two roundings of its right
-/// side), which have no overlap. A one-chunk window (the usual case) is screened before any
-/// accumulator is set up, and skipped without a possible contact.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn collide_body(
-    xs: &[f32],
-    ys: &[f32],
-    rr: &[f32],
-    ms: &[f32],
-    px: &mut [f32],
-    py: &mut [f32],
-    count: usize,
-    r_max: f32,
-    screen: impl Fn(&Chunk, &Chunk, &Chunk, &Chunk, [f32; 4]) -> u32,
-) {
-    // Equal, known lengths let the compiler drop the per-access bounds checks.
     let padded = xs.len();
     let (ys, rr, ms) = (&ys[..padded], &rr[..padded], &ms[..padded]);
     let (px, py) = (&mut px[..padded], &mut py[..padded]);
-    let count = count.min(padded.saturating_sub(LANES));
-    let mut hi = 0;
-    for i in 0..count {
+    let iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let (margin, tiny, half) =
+        (_mm256_set1_ps(PRETEST_MARGIN), _mm256_set1_ps(1e-12), _mm256_set1_ps(0.5));
+    let zero = _mm256_setzero_ps();
+    for i in 0..count.min(padded) {
         let mi = ms[i];
         if mi < 0.0 {
             continue;
         }
-        let (xi, yi, ri) = (xs[i], ys[i], rr[i]);
-        let reach = xi + ri + r_max;
-        hi = hi.max(i + 1);
-        while hi < count && xs[hi] < reach {
-            hi += 1;
-        }
-        let lo = i + 1;
-        let len = (hi - lo).div_ceil(LANES) * LANES;
-        let me = [xi, yi, ri, mi];
-        if len == 0 {
-            continue;
-        }
-        let mut ax = [0.0f32; LANES];
-        let mut ay = [0.0f32; LANES];
+        let (xi, yi, ri) = (_mm256_set1_ps(xs[i]), _mm256_set1_ps(ys[i]), _mm256_set1_ps(rr[i]));
+        let vm = _mm256_set1_ps(mi);
+        let (mut ax, mut ay) = (zero, zero);
         let mut touched = false;
-        if len == LANES {
-            // The common one-chunk window, without the iterator set-up; nothing to do without a
-            // possible contact.
-            let w = lo..lo + LANES;
-            let (x, y) = (as_chunk(&xs[w.clone()]), as_chunk(&ys[w.clone()]));
-            let r = as_chunk(&rr[w.clone()]);
-            let mask = screen(x, y, r, as_chunk(&ms[w.clone()]), me);
-            if mask == 0 {
+        for b in ((i + 1) / LANES * LANES..padded).step_by(LANES) {
+            let (dx, dy) = (_mm256_sub_ps(load(xs, b), xi), _mm256_sub_ps(load(ys, b), yi));
+            let d2 = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
+            let s = _mm256_add_ps(ri, load(rr, b));
+            let later = _mm256_castsi256_ps(_mm256_cmpgt_epi32(
+                _mm256_add_epi32(iota, _mm256_set1_epi32(b as i32)),
+                _mm256_set1_epi32(i as i32),
+            ));
+            let same = _mm256_cmp_ps::<_CMP_EQ_OQ>(load(ms, b), vm);
+            let lim = _mm256_mul_ps(_mm256_mul_ps(s, s), margin);
+            let close = _mm256_cmp_ps::<_CMP_LE_OQ>(d2, lim);
+            let apart = _mm256_cmp_ps::<_CMP_GT_OQ>(d2, tiny);
+            let near = _mm256_and_ps(_mm256_and_ps(later, same), _mm256_and_ps(close, apart));
+            if _mm256_movemask_ps(near) == 0 {
                 continue;
             }
-            let (cpx, cpy) = (&mut px[w.clone()], &mut py[w]);
-            touched = chunk_terms(x, y, r, mask, me, (&mut ax, &mut ay), (cpx, cpy));
-        } else {
-            let (px_win, py_win) = (&mut px[lo..lo + len], &mut py[lo..lo + len]);
-            let window = xs[lo..lo + len]
-                .chunks_exact(LANES)
-                .zip(ys[lo..lo + len].chunks_exact(LANES))
-                .zip(rr[lo..lo + len].chunks_exact(LANES))
-                .zip(ms[lo..lo + len].chunks_exact(LANES))
-                .zip(px_win.chunks_exact_mut(LANES).zip(py_win.chunks_exact_mut(LANES)));
-            for ((((x, y), r), m), (cpx, cpy)) in window {
-                let (x, y, r, m) = (as_chunk(x), as_chunk(y), as_chunk(r), as_chunk(m));
-                let mask = screen(x, y, r, m, me);
-                if mask != 0 {
-                    touched |= chunk_terms(x, y, r, mask, me, (&mut ax, &mut ay), (cpx, cpy));
-                }
-            }
+            let d = _mm256_add_ps(_mm256_sqrt_ps(d2), tiny);
+            let overlap = _mm256_sub_ps(s, d);
+            let f = _mm256_div_ps(_mm256_mul_ps(half, overlap), d);
+            let hit = _mm256_and_ps(near, _mm256_cmp_ps::<_CMP_GT_OQ>(overlap, zero));
+            touched |= _mm256_movemask_ps(hit) != 0;
+            let tx: __m256 = _mm256_and_ps(hit, _mm256_mul_ps(dx, f));
+            let ty: __m256 = _mm256_and_ps(hit, _mm256_mul_ps(dy, f));
+            ax = _mm256_add_ps(ax, tx);
+            ay = _mm256_add_ps(ay, ty);
+            store(px, b, _mm256_add_ps(load(px, b), tx));
+            store(py, b, _mm256_add_ps(load(py, b), ty));
         }
-        // Without a contact every lane is +0 and subtracting +0 changes nothing.
         if touched {
-            px[i] -= tree_sum(&ax);
-            py[i] -= tree_sum(&ay);
+            let (mut lx, mut ly) = ([0.0f32; LANES], [0.0f32; LANES]);
+            // SAFETY: both arrays hold 8 f32 (unaligned stores).
+            unsafe {
+                _mm256_storeu_ps(lx.as_mut_ptr(), ax);
+                _mm256_storeu_ps(ly.as_mut_ptr(), ay);
+            }
+            px[i] -= tree_sum(&lx);
+            py[i] -= tree_sum(&ly);
         }
     }
 }
 
-/// The exact pair terms (14) of the screened slots `mask` of one chunk against unit
-/// `me = [x, y, r, class]`: `t = ½ (r_i + r_j − d)⁺ (p_j − p_i)/d` added to the lane
-/// accumulators `acc` of unit `i` and to the chunk's pushes `push`, lanes in ascending order;
-/// returns whether any slot touched.
-#[inline(always)]
-fn chunk_terms(
-    x: &Chunk,
-    y: &Chunk,
-    r: &Chunk,
-    mut mask: u32,
-    me: [f32; 4],
-    (ax, ay): (&mut Chunk, &mut Chunk),
-    (px, py): (&mut [f32], &mut [f32]),
-) -> bool {
-    let [xi, yi, ri, _] = me;
-    let (px, py) = (&mut px[..LANES], &mut py[..LANES]);
-    let mut touched = false;
-    while mask != 0 {
-        let l = mask.trailing_zeros() as usize & (LANES - 1);
-        mask &= mask - 1;
-        let dx = x[l] - xi;
-        let dy = y[l] - yi;
-        let d2 = dx * dx + dy * dy;
-        let d = d2.sqrt() + 1e-12;
-        let overlap = ri + r[l] - d;
-        if overlap > 0.0 {
-            let f = 0.5 * overlap / d;
-            let (tx, ty) = (dx * f, dy * f);
-            touched = true;
-            ax[l] += tx;
-            ay[l] += ty;
-            px[l] += tx;
-            py[l] += ty;
-        }
-    }
-    touched
-}
+/// One chunk of [`LANES`] values.
+type Chunk = [f32; LANES];
 
 /// A slice of exactly [`LANES`] values as a chunk.
 #[inline(always)]
@@ -909,47 +1142,71 @@ mod tests {
     use super::*;
     use crate::rng::{domain, stream};
 
-    /// The kernel's exact contact test of slot `l` (the `overlap > 0` branch of (14)).
-    fn contact(x: &Chunk, y: &Chunk, r: &Chunk, m: &Chunk, me: [f32; 4], l: usize) -> bool {
-        let [xi, yi, ri, mi] = me;
-        let (dx, dy) = (x[l] - xi, y[l] - yi);
-        let d2 = dx * dx + dy * dy;
-        let d = d2.sqrt() + 1e-12;
-        m[l] == mi && d2 > 1e-12 && ri + r[l] - d > 0.0
+    /// A random crowd of `u` units (lane-padded): clustered positions, mostly near touching
+    /// distance, classes 0/1 and some dead (−1).
+    fn crowd(rng: &mut EnvRng, u: usize) -> [Vec<f32>; 4] {
+        let padded = u.next_multiple_of(LANES);
+        let (mut x, mut y) = (vec![0.0; padded], vec![0.0; padded]);
+        let (mut r, mut m) = (vec![0.0; padded], vec![-1.0; padded]);
+        for i in 0..u {
+            x[i] = 10.0 + rng.random::<f32>() * 0.4 * u as f32;
+            y[i] = 10.0 + rng.random::<f32>() * 2.0;
+            r[i] = 0.375 + rng.random::<f32>() * 0.625;
+            let c = rng.random::<f32>();
+            m[i] = if c < 0.1 { -1.0 } else { f32::from(u8::from(c < 0.3)) };
+        }
+        [x, y, r, m]
+    }
+
+    /// (14) directly, in `f64`, over all pairs.
+    fn pushes_f64(x: &[f32], y: &[f32], r: &[f32], m: &[f32], u: usize) -> Vec<(f64, f64)> {
+        let mut p = vec![(0.0, 0.0); u];
+        for i in 0..u {
+            for j in 0..u {
+                if i == j || m[i] < 0.0 || m[i] != m[j] {
+                    continue;
+                }
+                let dx = f64::from(x[j]) - f64::from(x[i]);
+                let dy = f64::from(y[j]) - f64::from(y[i]);
+                let d = (dx * dx + dy * dy).sqrt();
+                let overlap = f64::from(r[i]) + f64::from(r[j]) - d;
+                if overlap > 0.0 && d > 1e-6 {
+                    p[i].0 -= 0.5 * overlap * dx / d;
+                    p[i].1 -= 0.5 * overlap * dy / d;
+                }
+            }
+        }
+        p
     }
 
     #[test]
-    fn screen_keeps_every_contact_and_simd_agrees() {
+    fn collision_kernels_agree_bitwise_and_match_the_pair_sum() {
         let mut rng = stream(3, domain::ENV, 0);
-        let mut kept = 0;
-        for case in 0..4000 {
-            let me = [rng.random::<f32>() * 32.0, rng.random::<f32>() * 32.0, 0.375, 0.0];
-            let (mut x, mut y, mut r, mut m) =
-                ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
-            for l in 0..LANES {
-                r[l] = 0.375 + rng.random::<f32>() * 0.625;
-                m[l] = f32::from(u8::from(rng.random::<f32>() < 0.2));
-                let a = rng.random::<f32>() * std::f32::consts::TAU;
-                // Mostly near the touching distance, where rounding decides.
-                let d =
-                    (me[2] + r[l]) * (1.0 + (rng.random::<f32>() - 0.5) * 1e-5 * (case % 7) as f32);
-                x[l] = me[0] + d * a.cos();
-                y[l] = me[1] + d * a.sin();
+        let mut contacts = 0;
+        for case in 0..600 {
+            let u = 2 + case % 45;
+            let [x, y, r, m] = crowd(&mut rng, u);
+            let padded = x.len();
+            let (mut px, mut py) = (vec![0.0; padded], vec![0.0; padded]);
+            collide_portable(&x, &y, &r, &m, &mut px, &mut py, u);
+            let want = pushes_f64(&x, &y, &r, &m, u);
+            for i in 0..u {
+                let (ex, ey) = want[i];
+                assert!((f64::from(px[i]) - ex).abs() < 1e-4, "case {case} unit {i} x");
+                assert!((f64::from(py[i]) - ey).abs() < 1e-4, "case {case} unit {i} y");
+                contacts += usize::from(ex != 0.0);
             }
-            let mask = screen(&x, &y, &r, &m, me);
-            for l in 0..LANES {
-                if contact(&x, &y, &r, &m, me, l) {
-                    assert!(mask & (1 << l) != 0, "case {case} lane {l}: contact screened out");
-                    kept += 1;
-                }
-            }
+            assert!(px[u..].iter().chain(&py[u..]).all(|&v| v == 0.0), "padding pushed");
             #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2") {
+                let (mut qx, mut qy) = (vec![0.0; padded], vec![0.0; padded]);
                 // SAFETY: the CPU supports AVX2 (checked just above).
-                let simd = unsafe { screen_avx2(&x, &y, &r, &m, me) };
-                assert_eq!(simd, mask, "case {case}");
+                unsafe { collide_avx2(&x, &y, &r, &m, &mut qx, &mut qy, u) };
+                let bits = |v: &[f32]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&qx), bits(&px), "case {case}");
+                assert_eq!(bits(&qy), bits(&py), "case {case}");
             }
         }
-        assert!(kept > 1000, "too few contacts exercised: {kept}");
+        assert!(contacts > 2000, "too few contacts exercised: {contacts}");
     }
 }

@@ -7,7 +7,7 @@
 use super::Smac;
 use super::engine::dist;
 use super::params::OpponentKind;
-use super::state::{NO_UNIT, Order, SmacState};
+use super::state::{NO_UNIT, ORDER_IDLE, Order, SmacState};
 use crate::rng::EnvRng;
 
 /// A controller of the enemy units.
@@ -45,7 +45,7 @@ impl Opponent for Sc2Trigger {
             return;
         }
         for e in env.n..env.n + env.m {
-            if !st.alive[e] || st.order[e] != Order::Idle {
+            if !st.alive[e] || st.ord_kind[e] != ORDER_IDLE {
                 continue;
             }
             let mut best = NO_UNIT;
@@ -60,7 +60,7 @@ impl Opponent for Sc2Trigger {
                 }
             }
             if best != NO_UNIT && env.unit(st, e).can_target(env.unit(st, usize::from(best))) {
-                st.order[e] = Order::Attack { target: best };
+                st.set_order(e, Order::Attack { target: best });
             }
         }
     }

@@ -25,7 +25,7 @@ impl Smac {
                     "energy": st.energy[u],
                     "cooldown": st.cooldown[u],
                     "alive": st.alive[u],
-                    "order": st.order[u],
+                    "order": st.order(u),
                     "last_action": if u < self.n && st.last_action[u] != u32::MAX {
                         Some(st.last_action[u])
                     } else {

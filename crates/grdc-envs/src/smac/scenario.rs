@@ -6,7 +6,9 @@ use rand::Rng;
 use super::Smac;
 use super::engine::{MAP_SIZE, below};
 use super::state::{NO_UNIT, Order, Outcome, SmacState};
-use super::units::{MEDIVAC_START_ENERGY, UnitKind, WeaponKind};
+use super::units::{
+    ENERGY_REGEN_PER_LOOP, LOOPS_PER_SECOND, MEDIVAC_START_ENERGY, UnitKind, WeaponKind,
+};
 use crate::rng::EnvRng;
 
 /// Corners `C_k` of the four diagonals of the surrounded layout.
@@ -130,19 +132,24 @@ impl Smac {
 
     /// Full health, shields and energy; no orders.
     pub(crate) fn init_units(&self, st: &mut SmacState) {
-        st.r_max = 0.0;
         for u in 0..self.n + self.m {
             let s = self.unit(st, u);
             st.radius[u] = s.radius;
             st.class[u] = f32::from(s.mover as u8);
-            st.r_max = st.r_max.max(s.radius);
             st.health[u] = s.health;
             st.shield[u] = s.shield;
+            st.hp_max[u] = s.health;
+            st.sh_max[u] = s.shield;
+            st.hp_regen[u] = s.regen / LOOPS_PER_SECOND * self.dt;
+            st.en_regen[u] =
+                if s.weapon == WeaponKind::Heal { ENERGY_REGEN_PER_LOOP * self.dt } else { 0.0 };
             st.energy[u] = if s.weapon == WeaponKind::Heal { MEDIVAC_START_ENERGY } else { 0.0 };
             st.cooldown[u] = 0.0;
             st.shield_delay[u] = 0.0;
             st.alive[u] = true;
-            st.order[u] = Order::Idle;
+            st.set_order(u, Order::Idle);
+            st.speed[u] = s.speed_per_loop() * self.dt;
+            st.range[u] = s.range;
         }
     }
 

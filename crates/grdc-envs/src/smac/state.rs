@@ -2,7 +2,9 @@
 //!
 //! Units are indexed allies first (`0..N`, agent ids), then enemies (`N..N+M`, creation
 //! order). Every vector has its final length from [`super::Smac::blank_state`] on, so steps
-//! and resets never allocate.
+//! and resets never allocate. The vectors that the branch-free per-unit phases of a game
+//! loop work on (positions, health, shields, energy, timers, alive flags, orders, per-unit
+//! constants and the movement plan) are padded with dead units to a whole number of 8-lane chunks.
 
 use serde::{Deserialize, Serialize};
 
@@ -65,6 +67,15 @@ pub struct Event {
     pub amount: f32,
 }
 
+/// [`SmacState::ord_kind`] of [`Order::Idle`].
+pub const ORDER_IDLE: u8 = 0;
+/// [`SmacState::ord_kind`] of [`Order::Move`].
+pub const ORDER_MOVE: u8 = 1;
+/// [`SmacState::ord_kind`] of [`Order::Attack`].
+pub const ORDER_ATTACK: u8 = 2;
+/// [`SmacState::ord_kind`] of [`Order::Heal`].
+pub const ORDER_HEAL: u8 = 3;
+
 /// How the episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -110,42 +121,58 @@ pub struct SmacState {
     pub alive: Vec<bool>,
     /// Radius `[U]` (copied from the unit data at spawn).
     pub radius: Vec<f32>,
-    /// Collision class `[U]` (ground 0, walker 1, air 2; −1 once dead).
+    /// Collision class `[U]` (ground 0, walker 1, air 2); −1 exactly for the dead (and the
+    /// padding), so the per-unit phases read `class ≥ 0` as the alive flag.
     pub class: Vec<f32>,
-    /// Largest radius of the episode's units.
-    pub r_max: f32,
+    /// Maximum health `[U]` (copied from the unit data at spawn).
+    pub hp_max: Vec<f32>,
+    /// Maximum shield `[U]` (0 for non-Protoss).
+    pub sh_max: Vec<f32>,
+    /// Life regenerated per tick `[U]` (zerg; 0 for the others).
+    pub hp_regen: Vec<f32>,
+    /// Energy regenerated per tick `[U]` (medivac; 0 for the others).
+    pub en_regen: Vec<f32>,
     /// Some unit moved in the current loop (collisions must be resolved).
     pub moved: bool,
     /// The last collision pass pushed some unit (another pass is needed).
     pub pushed: bool,
-    /// Current orders `[U]`.
-    pub order: Vec<Order>,
+    /// Kind of every unit's current order `[U]` ([`ORDER_IDLE`], [`ORDER_MOVE`],
+    /// [`ORDER_ATTACK`], [`ORDER_HEAL`]); read and write whole orders with
+    /// [`SmacState::order`] and [`SmacState::set_order`].
+    pub ord_kind: Vec<u8>,
+    /// Target unit of every attack or heal order `[U]` (the unit itself for other orders).
+    pub ord_target: Vec<u16>,
+    /// Point x of every move order `[U]`.
+    pub ord_x: Vec<f32>,
+    /// Point y of every move order `[U]`.
+    pub ord_y: Vec<f32>,
+    /// Walking distance per tick `[U]` (from the unit data at spawn).
+    pub speed: Vec<f32>,
+    /// Weapon (heal) range, edge to edge `[U]` (from the unit data at spawn).
+    pub range: Vec<f32>,
     /// Health + shield at the start of the step `[U]` (reward).
     pub prev_hs: Vec<f32>,
     /// Alive flags at the start of the step `[U]` (reward).
     pub prev_alive: Vec<bool>,
     /// Last action of every agent `[N]` (`u32::MAX` = none yet).
     pub last_action: Vec<u32>,
-    /// Scratch: the random per-loop update order `[U]`.
+    /// Scratch: the units that fire or heal in the current tick, then shuffled into their
+    /// random resolution order; also the random agent order of the spotting pass `[U]`.
     pub update_order: Vec<u16>,
-    /// Unit indices sorted by x for collision sweeps `[U]`.
-    pub sweep: Vec<u16>,
-    /// Collision scratch x `[U]`.
-    pub sc_x: Vec<f32>,
-    /// Collision scratch y `[U]`.
-    pub sc_y: Vec<f32>,
-    /// Collision scratch radius `[U]`.
-    pub sc_r: Vec<f32>,
-    /// Collision scratch class `[U]`.
-    pub sc_m: Vec<f32>,
-    /// Collision scratch: push x `[U]`.
+    /// Scratch: destination x of each unit's movement in the current tick `[U]`.
+    pub mv_x: Vec<f32>,
+    /// Scratch: destination y of each unit's movement in the current tick `[U]`.
+    pub mv_y: Vec<f32>,
+    /// Scratch: longest step of each unit in the current tick (0: it stands) `[U]`.
+    pub mv_step: Vec<f32>,
+    /// Scratch: 1.0 where the movement follows a move order, which ends on arrival `[U]`.
+    pub mv_end: Vec<f32>,
+    /// A unit died in the current tick (movement plans toward it are dropped).
+    pub killed: bool,
+    /// Collision scratch: push x `[U]`, lane-padded.
     pub sc_px: Vec<f32>,
-    /// Collision scratch: push y `[U]`.
+    /// Collision scratch: push y `[U]`, lane-padded.
     pub sc_py: Vec<f32>,
-    /// Collision scratch: pair terms x `[U + 8]`.
-    pub sc_fx: Vec<f32>,
-    /// Collision scratch: pair terms y `[U + 8]`.
-    pub sc_fy: Vec<f32>,
     /// Combat events of the last step (capacity fixed at creation).
     pub events: Vec<Event>,
     /// Events of the last step that did not fit into `events`.
@@ -172,38 +199,47 @@ impl SmacState {
     /// A state for `n` allies and `m` enemies with every buffer allocated.
     pub fn blank(n: usize, m: usize) -> Self {
         let u = n + m;
+        // The arrays of the branch-free per-unit phases hold whole chunks of lanes; the
+        // padding units are dead and stand still.
+        let up = u.next_multiple_of(super::engine::LANES);
         Self {
             step: 0,
             game_loop: 0,
             outcome: Outcome::Running,
             kind: vec![UnitKind::Marine; u],
-            x: vec![0.0; u],
-            y: vec![0.0; u],
-            health: vec![0.0; u],
-            shield: vec![0.0; u],
-            energy: vec![0.0; u],
-            cooldown: vec![0.0; u],
-            shield_delay: vec![0.0; u],
-            alive: vec![false; u],
-            radius: vec![0.0; u],
-            class: vec![-1.0; u],
-            r_max: 0.0,
+            x: vec![0.0; up],
+            y: vec![0.0; up],
+            health: vec![0.0; up],
+            shield: vec![0.0; up],
+            energy: vec![0.0; up],
+            cooldown: vec![0.0; up],
+            shield_delay: vec![0.0; up],
+            alive: vec![false; up],
+            radius: vec![0.0; up],
+            class: vec![-1.0; up],
+            hp_max: vec![0.0; up],
+            sh_max: vec![0.0; up],
+            hp_regen: vec![0.0; up],
+            en_regen: vec![0.0; up],
             moved: true,
             pushed: true,
-            order: vec![Order::Idle; u],
+            ord_kind: vec![ORDER_IDLE; up],
+            ord_target: (0..up as u16).collect(),
+            ord_x: vec![0.0; up],
+            ord_y: vec![0.0; up],
+            speed: vec![0.0; up],
+            range: vec![0.0; up],
             prev_hs: vec![0.0; u],
             prev_alive: vec![false; u],
             last_action: vec![u32::MAX; n],
             update_order: (0..u as u16).collect(),
-            sweep: (0..u as u16).collect(),
-            sc_x: vec![0.0; u + super::engine::LANES],
-            sc_y: vec![0.0; u + super::engine::LANES],
-            sc_r: vec![0.0; u + super::engine::LANES],
-            sc_m: vec![0.0; u + super::engine::LANES],
-            sc_px: vec![0.0; u + super::engine::LANES],
-            sc_py: vec![0.0; u + super::engine::LANES],
-            sc_fx: vec![0.0; u + super::engine::LANES],
-            sc_fy: vec![0.0; u + super::engine::LANES],
+            mv_x: vec![0.0; up],
+            mv_y: vec![0.0; up],
+            mv_step: vec![0.0; up],
+            mv_end: vec![0.0; up],
+            killed: false,
+            sc_px: vec![0.0; up],
+            sc_py: vec![0.0; up],
             events: Vec::with_capacity(event_capacity(u)),
             events_dropped: 0,
             spot_flags: vec![0; m * n],
@@ -219,7 +255,29 @@ impl SmacState {
 
     /// Number of units.
     pub fn n_units_total(&self) -> usize {
-        self.x.len()
+        self.kind.len()
+    }
+
+    /// The current order of unit `u`.
+    pub fn order(&self, u: usize) -> Order {
+        let target = self.ord_target[u];
+        match self.ord_kind[u] {
+            ORDER_MOVE => Order::Move { x: self.ord_x[u], y: self.ord_y[u] },
+            ORDER_ATTACK => Order::Attack { target },
+            ORDER_HEAL => Order::Heal { target },
+            _ => Order::Idle,
+        }
+    }
+
+    /// Give unit `u` the order `o` (it replaces the current one).
+    pub fn set_order(&mut self, u: usize, o: Order) {
+        let (kind, target, x, y) = match o {
+            Order::Idle => (ORDER_IDLE, u as u16, 0.0, 0.0),
+            Order::Move { x, y } => (ORDER_MOVE, u as u16, x, y),
+            Order::Attack { target } => (ORDER_ATTACK, target, 0.0, 0.0),
+            Order::Heal { target } => (ORDER_HEAL, target, 0.0, 0.0),
+        };
+        (self.ord_kind[u], self.ord_target[u], self.ord_x[u], self.ord_y[u]) = (kind, target, x, y);
     }
 
     /// Record an event if there is room (never reallocates).

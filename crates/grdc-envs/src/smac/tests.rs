@@ -59,6 +59,25 @@ fn marine_hit_and_cooldown_with_jitter() {
 }
 
 #[test]
+fn simultaneous_shots_resolve_in_random_order_and_the_dead_do_not_fire() {
+    // Two marines with 1 HP, both in range and ready in loop 0: one shot kills, the victim
+    // does not fire back; which one survives is a fair coin of the per-loop order.
+    let mut survivors = [0; 2];
+    for seed in 0..40 {
+        let (env, mut st) =
+            arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marine, 14.0, 10.0)], P);
+        (st.health[0], st.health[1]) = (1.0, 1.0);
+        st.set_order(1, Order::Attack { target: 0 });
+        env.step(&mut st, &[6], &mut stream(seed, 0, 0));
+        let shots = st.events.iter().filter(|e| e.kind == EventKind::Shot).count();
+        assert_eq!(shots, 1, "seed {seed}: the unit killed first fired");
+        assert_ne!(st.alive[0], st.alive[1], "seed {seed}");
+        survivors[usize::from(st.alive[1])] += 1;
+    }
+    assert!(survivors[0] >= 8 && survivors[1] >= 8, "{survivors:?}");
+}
+
+#[test]
 fn armour_reduces_each_hit_and_min_damage_is_half() {
     // Marine 6 vs marauder armour 1 → 5.
     let (env, mut st) = arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marauder, 14.0, 10.0)], P);
@@ -85,8 +104,10 @@ fn bonus_damage_shields_first_then_armour_on_overflow() {
 fn zealot_two_hits_each_through_shield_and_armour() {
     // Zealot vs zealot (touching): shield 4 left. Hit 1: 4 absorbed, 8 − 4 − 1 = 3 → 97.
     // Hit 2: 8 − 1 = 7 → 90.
+    // (Recently hit: the delay holds the shield at 4 through the loop.)
     let (env, mut st) = arena(Race::Protoss, &[(Zealot, 10.0, 10.0)], &[(Zealot, 11.05, 10.0)], P);
     st.shield[1] = 4.0;
+    st.shield_delay[1] = 100.0;
     env.step(&mut st, &[6], &mut rng());
     assert!(close(st.shield[1], 0.0) && close(st.health[1], 90.0), "{}", st.health[1]);
 }
@@ -113,7 +134,7 @@ fn firing_is_edge_to_edge_and_masks_are_centre_distance() {
     let mut avail = vec![0.0; env.layout().n_actions];
     env.write_avail(&st, 0, &mut avail);
     assert_eq!(avail[6], 0.0);
-    st.order[0] = Order::Attack { target: 1 };
+    st.set_order(0, Order::Attack { target: 1 });
     env.step(&mut st, &[0], &mut rng());
     assert!(close(st.shield[1], 62.0));
     assert!(close(st.x[0], 10.0), "did not move");
@@ -132,16 +153,16 @@ fn move_orders_stop_and_dead_noop() {
     env.step(&mut st, &[2], &mut rng());
     // North = +y, 2.25 cells/s · 0.5 s.
     assert!(close(st.y[0], 11.125) && close(st.x[0], 10.0));
-    assert_eq!(st.order[0], Order::Move { x: 10.0, y: 12.0 });
+    assert_eq!(st.order(0), Order::Move { x: 10.0, y: 12.0 });
     env.step(&mut st, &[5], &mut rng());
     assert!(close(st.x[0], 8.875));
     env.step(&mut st, &[1], &mut rng());
-    assert_eq!(st.order[0], Order::Idle);
+    assert_eq!(st.order(0), Order::Idle);
     assert!(close(st.x[0], 8.875));
     // A move order ends when the point is reached.
-    st.order[0] = Order::Move { x: 8.875, y: 11.5 };
+    st.set_order(0, Order::Move { x: 8.875, y: 11.5 });
     env.step(&mut st, &[0], &mut rng());
-    assert_eq!(st.order[0], Order::Idle);
+    assert_eq!(st.order(0), Order::Idle);
     assert!(close(st.y[0], 11.5));
     // Dead agents only have no-op.
     env.kill(&mut st, 0);
@@ -171,7 +192,7 @@ fn allies_never_auto_attack_enemies_do() {
     env.step(&mut st, &[1], &mut rng());
     assert!(close(st.health[1], 45.0), "the passive ally did not shoot");
     assert!(close(st.health[0], 39.0), "the enemy attacked the nearest ally");
-    assert_eq!(st.order[1], Order::Attack { target: 0 });
+    assert_eq!(st.order(1), Order::Attack { target: 0 });
 }
 
 #[test]
@@ -180,12 +201,12 @@ fn enemy_trigger_targets_nearest_and_retargets_on_death() {
     let (env, mut st) = arena(Race::Terran, &allies, &[(Marine, 22.0, 16.0)], TRIGGER);
     st.health[1] = 1000.0;
     env.step(&mut st, &[1, 1], &mut rng());
-    assert_eq!(st.order[2], Order::Attack { target: 1 }, "nearest over the map");
+    assert_eq!(st.order(2), Order::Attack { target: 1 }, "nearest over the map");
     // Chasing: marine 2 walks toward ally 1 until in range (gap ≤ 5).
     env.kill(&mut st, 1);
     env.step(&mut st, &[1, 0], &mut rng());
     env.step(&mut st, &[1, 0], &mut rng());
-    assert_eq!(st.order[2], Order::Attack { target: 0 });
+    assert_eq!(st.order(2), Order::Attack { target: 0 });
 }
 
 #[test]
@@ -203,8 +224,8 @@ fn ground_weapons_cannot_target_air() {
     let allies = [(Marauder, 10.0, 10.0), (Marine, 10.0, 12.0)];
     let (env, mut st) = arena(Race::Terran, &allies, &[(Medivac, 13.0, 10.0)], P);
     env.apply_actions(&mut st, &[6, 6]);
-    assert_eq!(st.order[0], Order::Idle, "marauder cannot shoot the medivac");
-    assert_eq!(st.order[1], Order::Attack { target: 2 });
+    assert_eq!(st.order(0), Order::Idle, "marauder cannot shoot the medivac");
+    assert_eq!(st.order(1), Order::Attack { target: 2 });
     // An enemy zergling's trigger order on a nearest medivac fails too.
     let (env, mut st) = arena(
         Race::Terran,
@@ -213,7 +234,7 @@ fn ground_weapons_cannot_target_air() {
         TRIGGER,
     );
     env.step(&mut st, &[1, 1], &mut rng());
-    assert_ne!(st.order[2], Order::Attack { target: 0 });
+    assert_ne!(st.order(2), Order::Attack { target: 0 });
 }
 
 #[test]
@@ -229,7 +250,7 @@ fn medivac_heals_with_energy_and_stops_when_full() {
     st.health[0] = 44.0;
     env.step(&mut st, &[1, 0], &mut rng());
     assert!(close(st.health[0], 45.0));
-    assert_eq!(st.order[1], Order::Idle);
+    assert_eq!(st.order(1), Order::Idle);
     // Without energy only the trickle of regenerated energy heals: 3 · 8 · 0.5625/16.
     st.health[0] = 20.0;
     st.energy[1] = 0.0;
@@ -641,4 +662,58 @@ fn coarser_ticks_keep_rates_per_game_second() {
     let mut p = SmacParams::preset(Race::Zerg, 1, 1);
     p.tick_loops = 3;
     assert!(p.validate("z").unwrap_err().to_string().contains("tick_loops"));
+}
+
+/// FNV-1a digest of the dynamic per-unit state of `st`.
+fn state_digest(mut h: u64, st: &SmacState) -> u64 {
+    let u = st.n_units_total();
+    let floats = [&st.x, &st.y, &st.health, &st.shield, &st.energy, &st.cooldown, &st.shield_delay];
+    let bytes = floats
+        .into_iter()
+        .flat_map(|v| v[..u].iter().flat_map(|x| x.to_bits().to_le_bytes()))
+        .chain(st.ord_kind[..u].iter().copied())
+        .chain(st.ord_target[..u].iter().flat_map(|t| t.to_le_bytes()));
+    for b in bytes {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// `steps` steps of random available actions (resets on done); the digest of every state.
+fn random_run(name: &str, steps: usize) -> u64 {
+    let env = make_env(name, &toml::Table::new()).unwrap();
+    let n = env.spec().n_agents;
+    let (mut st, mut r, mut pick) = (env.blank_state(), stream(5, 0, 0), stream(6, 0, 0));
+    env.reset(&mut st, &mut r);
+    let k = env.spec().n_actions;
+    let (mut row, mut acts) = (vec![0.0; k], vec![0u32; n]);
+    let mut h = 0xcbf2_9ce4_8422_2325;
+    for _ in 0..steps {
+        for (a, act) in acts.iter_mut().enumerate() {
+            env.write_avail(&st, a, &mut row);
+            let ok: Vec<u32> = (0..k as u32).filter(|&j| row[j as usize] > 0.0).collect();
+            *act = ok[engine::below(&mut pick, ok.len())];
+        }
+        if env.step(&mut st, &acts, &mut r).done() {
+            env.reset(&mut st, &mut r);
+        }
+        h = state_digest(h, &st);
+    }
+    h
+}
+
+#[test]
+#[cfg(target_arch = "x86_64")]
+fn avx2_and_portable_kernels_give_identical_episodes() {
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        return;
+    }
+    // Shields, splash, medivacs, banelings, 43 units (6 chunks, the last one partly padding).
+    for name in ["protoss_20_vs_23", "terran_10_vs_11", "zerg_10_vs_10", "protoss_5_vs_5"] {
+        let simd = random_run(name, 400);
+        engine::force_portable(true);
+        let portable = random_run(name, 400);
+        engine::force_portable(false);
+        assert_eq!(simd, portable, "{name}");
+    }
 }
