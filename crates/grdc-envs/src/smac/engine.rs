@@ -35,7 +35,7 @@ static PORTABLE: AtomicBool = AtomicBool::new(false);
 /// bitwise identical results.
 #[cfg(target_arch = "x86_64")]
 #[inline]
-fn avx2() -> bool {
+pub(crate) fn avx2() -> bool {
     !PORTABLE.load(Ordering::Relaxed) && std::arch::is_x86_feature_detected!("avx2")
 }
 

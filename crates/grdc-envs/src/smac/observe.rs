@@ -138,9 +138,17 @@ impl Smac {
         rest: usize,
         row: &mut [f32],
     ) {
-        let (head, tail) = row.split_at_mut(5);
-        *<&mut [f32; 5]>::try_from(head).expect("five") =
-            [f32::from(u8::from(flag)), d2.sqrt() * inv, dx * inv, dy * inv, own[0]];
+        let head = [f32::from(u8::from(flag)), d2.sqrt() * inv, dx * inv, dy * inv];
+        Self::write_row_head(head, own, rest, row);
+    }
+
+    /// [`Self::write_row`] with the relative part `[flag, d/sight, Δx/sight, Δy/sight]`
+    /// already computed.
+    #[inline(always)]
+    fn write_row_head(head: [f32; 4], own: &[f32], rest: usize, row: &mut [f32]) {
+        let (front, tail) = row.split_at_mut(5);
+        *<&mut [f32; 5]>::try_from(front).expect("five") =
+            [head[0], head[1], head[2], head[3], own[0]];
         let sh = tail.len() - 3;
         if sh == 1 {
             tail[0] = own[rest];
@@ -192,6 +200,17 @@ impl Smac {
         let (state_allies, rest) = state.split_at(n * lay.state_ally);
         let state_enemies = &rest[..m * lay.state_enemy];
         let avail_targets = &mut avail[6..];
+        #[cfg(target_arch = "x86_64")]
+        if !medivac && super::engine::avx2() {
+            let g = Sight { a, ax, ay, inv, sight2, shoot2, masked, blank };
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe {
+                self.enemy_rows_avx2(st, &g, state_enemies, obs_enemies, avail_targets);
+                self.ally_rows_avx2(st, &g, state_allies, obs_allies, vis);
+            }
+            self.write_own(st, a, state_allies, own);
+            return;
+        }
         let units = st.x[n..n + m].iter().zip(&st.y[n..n + m]).zip(&st.alive[n..n + m]);
         let rows = obs_enemies.chunks_exact_mut(lay.obs_enemy);
         let feats = state_enemies.chunks_exact(lay.state_enemy);
@@ -230,14 +249,131 @@ impl Smac {
             let row = &mut obs_allies[slot * lay.obs_ally..(slot + 1) * lay.obs_ally];
             Self::write_row(true, d2, dx, dy, inv, feat, 4, row);
         }
+        self.write_own(st, a, state_allies, own);
+    }
+
+    /// Own features of agent `a` (`own` zeroed): `h/h_max, (s/s_max), x/32, y/32, one-hot`.
+    fn write_own(&self, st: &SmacState, a: usize, state_allies: &[f32], own: &mut [f32]) {
+        let lay = &self.layout;
         let mine = &state_allies[a * lay.state_ally..(a + 1) * lay.state_ally];
         own[0] = mine[0];
         if lay.sh == 1 {
             own[1] = mine[4];
         }
-        own[1 + lay.sh] = ax / MAP_SIZE;
-        own[2 + lay.sh] = ay / MAP_SIZE;
-        Self::one_hot(me, &mut own[3 + lay.sh..]);
+        own[1 + lay.sh] = st.x[a] / MAP_SIZE;
+        own[2 + lay.sh] = st.y[a] / MAP_SIZE;
+        Self::one_hot(self.unit(st, a), &mut own[3 + lay.sh..]);
+    }
+
+    /// The enemy rows and enemy attack masks of a non-medivac agent (`obs_enemies` zeroed),
+    /// 8 enemies per AVX2 vector: the same IEEE operations as the scalar loop of
+    /// [`Self::write_agent`], so the rows are bitwise the same.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn enemy_rows_avx2(
+        &self,
+        st: &SmacState,
+        g: &Sight,
+        state_enemies: &[f32],
+        obs_enemies: &mut [f32],
+        avail_targets: &mut [f32],
+    ) {
+        let (n, m) = (self.n, self.m);
+        let (row_len, feat_len) = (self.layout.obs_enemy, self.layout.state_enemy);
+        let mut next = 0;
+        while next < m {
+            let j0 = next;
+            next += LANES;
+            let Some(lanes) = lanes_from(st, n + j0, g) else {
+                // A last chunk that would read past the padding: lane by lane.
+                for j in j0..m {
+                    let e = n + j;
+                    if !st.alive[e] {
+                        continue;
+                    }
+                    let (dx, dy) = (st.x[e] - g.ax, st.y[e] - g.ay);
+                    let d2 = dx * dx + dy * dy;
+                    let in_range = d2 <= g.shoot2;
+                    if in_range || !g.masked {
+                        avail_targets[j] = 1.0;
+                    }
+                    if j < g.blank || d2 >= g.sight2 || st.spot_flags[j * n + g.a] == 0 {
+                        continue;
+                    }
+                    let row = &mut obs_enemies[j * row_len..(j + 1) * row_len];
+                    let feat = &state_enemies[j * feat_len..(j + 1) * feat_len];
+                    Self::write_row(in_range, d2, dx, dy, g.inv, feat, 3, row);
+                }
+                continue;
+            };
+            let count = (m - j0).min(LANES);
+            let real = (1u32 << count) - 1;
+            let mut attack = lanes.live & (lanes.in_range | if g.masked { 0 } else { 0xff }) & real;
+            while attack != 0 {
+                avail_targets[j0 + attack.trailing_zeros() as usize] = 1.0;
+                attack &= attack - 1;
+            }
+            // Without quirks and with every enemy shared the flags are all set.
+            let mut spotted = if self.spotting_matters() { 0 } else { real };
+            if self.spotting_matters() {
+                for l in 0..count {
+                    let j = j0 + l;
+                    spotted |= u32::from((j >= g.blank) & (st.spot_flags[j * n + g.a] != 0)) << l;
+                }
+            }
+            let mut seen = lanes.live & lanes.in_sight & spotted & real;
+            while seen != 0 {
+                let l = seen.trailing_zeros() as usize;
+                seen &= seen - 1;
+                let j = j0 + l;
+                let head = [lanes.flag[l], lanes.dist[l], lanes.dx[l], lanes.dy[l]];
+                let row = &mut obs_enemies[j * row_len..(j + 1) * row_len];
+                Self::write_row_head(
+                    head,
+                    &state_enemies[j * feat_len..(j + 1) * feat_len],
+                    3,
+                    row,
+                );
+            }
+        }
+    }
+
+    /// The ally rows and the visibility row of a non-medivac agent (`obs_allies` and `vis`
+    /// zeroed), 8 allies per AVX2 vector (the same IEEE operations as the scalar loop).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn ally_rows_avx2(
+        &self,
+        st: &SmacState,
+        g: &Sight,
+        state_allies: &[f32],
+        obs_allies: &mut [f32],
+        vis: &mut [f32],
+    ) {
+        let n = self.n;
+        let (row_len, feat_len) = (self.layout.obs_ally, self.layout.state_ally);
+        let mut next = 0;
+        while next < n {
+            let b0 = next;
+            next += LANES;
+            let count = (n - b0).min(LANES);
+            // Allies always have enemies (or padding) after them: the 8 lanes are in bounds.
+            let lanes = lanes_from(st, b0, g).expect("allies are followed by enemies");
+            let mut seen = lanes.live & lanes.in_sight & ((1u32 << count) - 1);
+            if (b0..b0 + count).contains(&g.a) {
+                seen &= !(1 << (g.a - b0));
+            }
+            while seen != 0 {
+                let l = seen.trailing_zeros() as usize;
+                seen &= seen - 1;
+                let b = b0 + l;
+                vis[b] = 1.0;
+                let slot = b - usize::from(b > g.a);
+                let head = [1.0, lanes.dist[l], lanes.dx[l], lanes.dy[l]];
+                let row = &mut obs_allies[slot * row_len..(slot + 1) * row_len];
+                Self::write_row_head(head, &state_allies[b * feat_len..(b + 1) * feat_len], 4, row);
+            }
+        }
     }
 
     /// Global state into `out` (`[S]`).
@@ -381,5 +517,82 @@ impl Smac {
                 }
             }
         }
+    }
+}
+
+/// The observer of [`Smac::write_agent`]'s vector paths: agent, position and ranges.
+#[cfg(target_arch = "x86_64")]
+struct Sight {
+    a: usize,
+    ax: f32,
+    ay: f32,
+    /// `1 / sight`.
+    inv: f32,
+    sight2: f32,
+    shoot2: f32,
+    /// The attack masks test the range.
+    masked: bool,
+    /// Enemy rows below this index are blanked (faithful quirk; 0 otherwise).
+    blank: usize,
+}
+
+/// Lanes per vector of the observation paths.
+#[cfg(target_arch = "x86_64")]
+const LANES: usize = 8;
+
+/// Eight units `u0..u0 + 8` seen from [`Sight`]: lane bit masks and the relative features.
+#[cfg(target_arch = "x86_64")]
+struct Lanes {
+    /// Alive (collision class ≥ 0).
+    live: u32,
+    /// `d² ≤ shoot²`.
+    in_range: u32,
+    /// `d² < sight²`.
+    in_sight: u32,
+    /// `in_range` as 1.0 / 0.0.
+    flag: [f32; LANES],
+    /// `√d² / sight`.
+    dist: [f32; LANES],
+    /// `Δx / sight`.
+    dx: [f32; LANES],
+    /// `Δy / sight`.
+    dy: [f32; LANES],
+}
+
+/// [`Lanes`] of units `u0..u0 + 8`, or `None` when they would reach past the padded arrays.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn lanes_from(st: &SmacState, u0: usize, g: &Sight) -> Option<Lanes> {
+    use std::arch::x86_64::{
+        _CMP_GE_OQ, _CMP_LE_OQ, _CMP_LT_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_cmp_ps,
+        _mm256_loadu_ps, _mm256_movemask_ps, _mm256_mul_ps, _mm256_set1_ps, _mm256_setzero_ps,
+        _mm256_sqrt_ps, _mm256_storeu_ps, _mm256_sub_ps,
+    };
+    let w = u0..u0 + LANES;
+    let (x, y, class) = (st.x.get(w.clone())?, st.y.get(w.clone())?, st.class.get(w)?);
+    // SAFETY: each slice holds exactly 8 f32 (unaligned loads and stores below).
+    unsafe {
+        let dx = _mm256_sub_ps(_mm256_loadu_ps(x.as_ptr()), _mm256_set1_ps(g.ax));
+        let dy = _mm256_sub_ps(_mm256_loadu_ps(y.as_ptr()), _mm256_set1_ps(g.ay));
+        let d2 = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
+        let live =
+            _mm256_cmp_ps::<_CMP_GE_OQ>(_mm256_loadu_ps(class.as_ptr()), _mm256_setzero_ps());
+        let in_range = _mm256_cmp_ps::<_CMP_LE_OQ>(d2, _mm256_set1_ps(g.shoot2));
+        let in_sight = _mm256_cmp_ps::<_CMP_LT_OQ>(d2, _mm256_set1_ps(g.sight2));
+        let inv = _mm256_set1_ps(g.inv);
+        let mut out = Lanes {
+            live: _mm256_movemask_ps(live) as u32,
+            in_range: _mm256_movemask_ps(in_range) as u32,
+            in_sight: _mm256_movemask_ps(in_sight) as u32,
+            flag: [0.0; LANES],
+            dist: [0.0; LANES],
+            dx: [0.0; LANES],
+            dy: [0.0; LANES],
+        };
+        _mm256_storeu_ps(out.flag.as_mut_ptr(), _mm256_and_ps(in_range, _mm256_set1_ps(1.0)));
+        _mm256_storeu_ps(out.dist.as_mut_ptr(), _mm256_mul_ps(_mm256_sqrt_ps(d2), inv));
+        _mm256_storeu_ps(out.dx.as_mut_ptr(), _mm256_mul_ps(dx, inv));
+        _mm256_storeu_ps(out.dy.as_mut_ptr(), _mm256_mul_ps(dy, inv));
+        Some(out)
     }
 }

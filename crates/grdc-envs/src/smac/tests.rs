@@ -679,7 +679,8 @@ fn state_digest(mut h: u64, st: &SmacState) -> u64 {
     h
 }
 
-/// `steps` steps of random available actions (resets on done); the digest of every state.
+/// `steps` steps of random available actions (resets on done); the digest of every state and
+/// of every step's observations, global state, masks and visibility.
 fn random_run(name: &str, steps: usize) -> u64 {
     let env = make_env(name, &toml::Table::new()).unwrap();
     let n = env.spec().n_agents;
@@ -687,6 +688,9 @@ fn random_run(name: &str, steps: usize) -> u64 {
     env.reset(&mut st, &mut r);
     let k = env.spec().n_actions;
     let (mut row, mut acts) = (vec![0.0; k], vec![0u32; n]);
+    let (o, sd) = (env.spec().obs_dim, env.spec().state_dim);
+    let (mut obs, mut state, mut avail) = (vec![0.0; n * o], vec![0.0; sd], vec![0.0; n * k]);
+    let (mut visible, mut alive) = (vec![0.0; n * n], vec![0.0; n]);
     let mut h = 0xcbf2_9ce4_8422_2325;
     for _ in 0..steps {
         for (a, act) in acts.iter_mut().enumerate() {
@@ -698,6 +702,19 @@ fn random_run(name: &str, steps: usize) -> u64 {
             env.reset(&mut st, &mut r);
         }
         h = state_digest(h, &st);
+        let views = EnvViews {
+            obs: &mut obs,
+            state: &mut state,
+            avail: &mut avail,
+            visible: &mut visible,
+            alive: &mut alive,
+        };
+        env.observe(&st, views);
+        for v in [&obs, &state, &avail, &visible, &alive] {
+            for b in v.iter().flat_map(|x| x.to_bits().to_le_bytes()) {
+                h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+            }
+        }
     }
     h
 }
@@ -708,7 +725,8 @@ fn avx2_and_portable_kernels_give_identical_episodes() {
     if !std::arch::is_x86_feature_detected!("avx2") {
         return;
     }
-    // Shields, splash, medivacs, banelings, 43 units (6 chunks, the last one partly padding).
+    // Shields, splash, medivacs, banelings, 43 units (6 chunks, the last one partly padding),
+    // an enemy block that ends past the padding (10 v 11).
     for name in ["protoss_20_vs_23", "terran_10_vs_11", "zerg_10_vs_10", "protoss_5_vs_5"] {
         let simd = random_run(name, 400);
         engine::force_portable(true);
