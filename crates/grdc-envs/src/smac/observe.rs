@@ -200,9 +200,9 @@ impl Smac {
         let (state_allies, rest) = state.split_at(n * lay.state_ally);
         let state_enemies = &rest[..m * lay.state_enemy];
         let avail_targets = &mut avail[6..];
+        let g = Sight { a, ax, ay, inv, sight2, shoot2, masked, blank, medivac };
         #[cfg(target_arch = "x86_64")]
         if !medivac && super::engine::avx2() {
-            let g = Sight { a, ax, ay, inv, sight2, shoot2, masked, blank };
             // SAFETY: the CPU supports AVX2 (checked just above).
             unsafe {
                 self.enemy_rows_avx2(st, &g, state_enemies, obs_enemies, avail_targets);
@@ -211,24 +211,8 @@ impl Smac {
             self.write_own(st, a, state_allies, own);
             return;
         }
-        let units = st.x[n..n + m].iter().zip(&st.y[n..n + m]).zip(&st.alive[n..n + m]);
-        let rows = obs_enemies.chunks_exact_mut(lay.obs_enemy);
-        let feats = state_enemies.chunks_exact(lay.state_enemy);
-        for (j, (((&ex, &ey), &alive), (row, feat))) in units.zip(rows.zip(feats)).enumerate() {
-            if !alive {
-                continue;
-            }
-            let (dx, dy) = (ex - ax, ey - ay);
-            let d2 = dx * dx + dy * dy;
-            let in_range = d2 <= shoot2;
-            if !medivac && (in_range || !masked) {
-                avail_targets[j] = 1.0;
-            }
-            if j < blank || d2 >= sight2 || st.spot_flags[j * n + a] == 0 {
-                continue;
-            }
-            let flag = if medivac { self.can_target_slot(st, a, j, false) } else { in_range };
-            Self::write_row(flag, d2, dx, dy, inv, feat, 3, row);
+        for j in 0..m {
+            self.enemy_row(st, &g, j, state_enemies, obs_enemies, avail_targets);
         }
         let units = st.x[..n].iter().zip(&st.y[..n]).zip(&st.alive[..n]);
         let feats = state_allies.chunks_exact(lay.state_ally);
@@ -265,6 +249,38 @@ impl Smac {
         Self::one_hot(self.unit(st, a), &mut own[3 + lay.sh..]);
     }
 
+    /// The row and attack mask of enemy `j` seen by `g` (`obs_enemies` zeroed): the mask
+    /// (not for a medivac) when in shoot range or unmasked; the row when alive, in sight,
+    /// spotted and not blanked, flagged "attackable" (medivac: healable) per SMACv2.
+    fn enemy_row(
+        &self,
+        st: &SmacState,
+        g: &Sight,
+        j: usize,
+        state_enemies: &[f32],
+        obs_enemies: &mut [f32],
+        avail_targets: &mut [f32],
+    ) {
+        let (row_len, feat_len) = (self.layout.obs_enemy, self.layout.state_enemy);
+        let e = self.n + j;
+        if !st.alive[e] {
+            return;
+        }
+        let (dx, dy) = (st.x[e] - g.ax, st.y[e] - g.ay);
+        let d2 = dx * dx + dy * dy;
+        let in_range = d2 <= g.shoot2;
+        if !g.medivac && (in_range || !g.masked) {
+            avail_targets[j] = 1.0;
+        }
+        if j < g.blank || d2 >= g.sight2 || st.spot_flags[j * self.n + g.a] == 0 {
+            return;
+        }
+        let flag = if g.medivac { self.can_target_slot(st, g.a, j, false) } else { in_range };
+        let row = &mut obs_enemies[j * row_len..(j + 1) * row_len];
+        let feat = &state_enemies[j * feat_len..(j + 1) * feat_len];
+        Self::write_row(flag, d2, dx, dy, g.inv, feat, 3, row);
+    }
+
     /// The enemy rows and enemy attack masks of a non-medivac agent (`obs_enemies` zeroed),
     /// 8 enemies per AVX2 vector: the same IEEE operations as the scalar loop of
     /// [`Self::write_agent`], so the rows are bitwise the same.
@@ -285,24 +301,9 @@ impl Smac {
             let j0 = next;
             next += LANES;
             let Some(lanes) = lanes_from(st, n + j0, g) else {
-                // A last chunk that would read past the padding: lane by lane.
+                // A last chunk that would read past the padding: one by one.
                 for j in j0..m {
-                    let e = n + j;
-                    if !st.alive[e] {
-                        continue;
-                    }
-                    let (dx, dy) = (st.x[e] - g.ax, st.y[e] - g.ay);
-                    let d2 = dx * dx + dy * dy;
-                    let in_range = d2 <= g.shoot2;
-                    if in_range || !g.masked {
-                        avail_targets[j] = 1.0;
-                    }
-                    if j < g.blank || d2 >= g.sight2 || st.spot_flags[j * n + g.a] == 0 {
-                        continue;
-                    }
-                    let row = &mut obs_enemies[j * row_len..(j + 1) * row_len];
-                    let feat = &state_enemies[j * feat_len..(j + 1) * feat_len];
-                    Self::write_row(in_range, d2, dx, dy, g.inv, feat, 3, row);
+                    self.enemy_row(st, g, j, state_enemies, obs_enemies, avail_targets);
                 }
                 continue;
             };
@@ -520,8 +521,7 @@ impl Smac {
     }
 }
 
-/// The observer of [`Smac::write_agent`]'s vector paths: agent, position and ranges.
-#[cfg(target_arch = "x86_64")]
+/// The observer of [`Smac::write_agent`]: agent, position and ranges.
 struct Sight {
     a: usize,
     ax: f32,
@@ -534,6 +534,8 @@ struct Sight {
     masked: bool,
     /// Enemy rows below this index are blanked (faithful quirk; 0 otherwise).
     blank: usize,
+    /// The agent is a medivac (targets allies).
+    medivac: bool,
 }
 
 /// Lanes per vector of the observation paths.
