@@ -721,14 +721,22 @@ fn advance_avx2(st: &mut SmacState) {
 /// The move orders of the units `b + l` for the set bits `l` of `ended` become idle (a move
 /// order's target is already the unit itself).
 #[inline(always)]
-fn end_moves(kind: &mut [u8], b: usize, mut ended: u32, total: usize) {
-    while ended != 0 {
-        let u = b + ended.trailing_zeros() as usize;
-        ended &= ended - 1;
-        if u < total {
-            kind[u] = ORDER_IDLE;
-        }
+fn end_moves(kind: &mut [u8], b: usize, ended: u32, total: usize) {
+    for u in set_bits(ended).map(|l| b + l).filter(|&u| u < total) {
+        kind[u] = ORDER_IDLE;
     }
+}
+
+/// The indices of the set bits of `mask`, ascending.
+#[inline(always)]
+pub(crate) fn set_bits(mut mask: u32) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (mask != 0).then(|| {
+            let l = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            l
+        })
+    })
 }
 
 /// The decisions of one chunk of [`Smac::plan`], lane bit masks.
@@ -754,22 +762,12 @@ impl Plan {
     #[inline(always)]
     fn add(&mut self, st: &mut SmacState, b: usize, c: PlanChunk) {
         let total = st.n_units_total();
-        let mut fire = c.fire;
-        while fire != 0 {
-            let u = b + fire.trailing_zeros() as usize;
-            fire &= fire - 1;
-            if u < total {
-                st.update_order[self.firing] = u as u16;
-                self.firing += 1;
-            }
+        for u in set_bits(c.fire).map(|l| b + l).filter(|&u| u < total) {
+            st.update_order[self.firing] = u as u16;
+            self.firing += 1;
         }
-        let mut end = c.end;
-        while end != 0 {
-            let u = b + end.trailing_zeros() as usize;
-            end &= end - 1;
-            if u < total {
-                st.set_order(u, Order::Idle);
-            }
+        for u in set_bits(c.end).map(|l| b + l).filter(|&u| u < total) {
+            st.set_order(u, Order::Idle);
         }
         self.moved |= c.walk != 0;
     }

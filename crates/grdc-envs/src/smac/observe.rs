@@ -4,6 +4,8 @@
 use rand::Rng;
 
 use super::Smac;
+#[cfg(target_arch = "x86_64")]
+use super::engine::{LANES, set_bits};
 use super::engine::{MAP_SIZE, below, dist};
 use super::state::{NO_UNIT, SmacState};
 use super::units::{UnitStats, WeaponKind, shield_norm};
@@ -309,23 +311,20 @@ impl Smac {
             };
             let count = (m - j0).min(LANES);
             let real = (1u32 << count) - 1;
-            let mut attack = lanes.live & (lanes.in_range | if g.masked { 0 } else { 0xff }) & real;
-            while attack != 0 {
-                avail_targets[j0 + attack.trailing_zeros() as usize] = 1.0;
-                attack &= attack - 1;
+            let attack = lanes.live & (lanes.in_range | if g.masked { 0 } else { 0xff }) & real;
+            for l in set_bits(attack) {
+                avail_targets[j0 + l] = 1.0;
             }
             // Without quirks and with every enemy shared the flags are all set.
-            let mut spotted = if self.spotting_matters() { 0 } else { real };
-            if self.spotting_matters() {
-                for l in 0..count {
+            let spotted = if self.spotting_matters() {
+                (0..count).fold(0, |bits, l| {
                     let j = j0 + l;
-                    spotted |= u32::from((j >= g.blank) & (st.spot_flags[j * n + g.a] != 0)) << l;
-                }
-            }
-            let mut seen = lanes.live & lanes.in_sight & spotted & real;
-            while seen != 0 {
-                let l = seen.trailing_zeros() as usize;
-                seen &= seen - 1;
+                    bits | u32::from((j >= g.blank) & (st.spot_flags[j * n + g.a] != 0)) << l
+                })
+            } else {
+                real
+            };
+            for l in set_bits(lanes.live & lanes.in_sight & spotted & real) {
                 let j = j0 + l;
                 let head = [lanes.flag[l], lanes.dist[l], lanes.dx[l], lanes.dy[l]];
                 let row = &mut obs_enemies[j * row_len..(j + 1) * row_len];
@@ -364,9 +363,7 @@ impl Smac {
             if (b0..b0 + count).contains(&g.a) {
                 seen &= !(1 << (g.a - b0));
             }
-            while seen != 0 {
-                let l = seen.trailing_zeros() as usize;
-                seen &= seen - 1;
+            for l in set_bits(seen) {
                 let b = b0 + l;
                 vis[b] = 1.0;
                 let slot = b - usize::from(b > g.a);
@@ -537,10 +534,6 @@ struct Sight {
     /// The agent is a medivac (targets allies).
     medivac: bool,
 }
-
-/// Lanes per vector of the observation paths.
-#[cfg(target_arch = "x86_64")]
-const LANES: usize = 8;
 
 /// Eight units `u0..u0 + 8` seen from [`Sight`]: lane bit masks and the relative features.
 #[cfg(target_arch = "x86_64")]
