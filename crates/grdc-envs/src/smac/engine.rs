@@ -644,16 +644,64 @@ fn chunk(v: &[f32], b: usize) -> Chunk {
     *as_chunk(&v[b..b + LANES])
 }
 
-/// The values of `v` at the 8 indices `idx`.
-///
-/// # Safety
-/// Every index must be below `v.len()`.
+/// Most chunks of the unit arrays for which a [`Picker`] selects by lane permutes; longer
+/// arrays are gathered.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-unsafe fn gather(v: &[f32], idx: std::arch::x86_64::__m256i) -> std::arch::x86_64::__m256 {
-    // SAFETY: the caller guarantees every index is in bounds.
-    unsafe { std::arch::x86_64::_mm256_i32gather_ps::<4>(v.as_ptr(), idx) }
+const PERMUTE_CHUNKS: usize = 4;
+
+/// The values at 8 unit indices of arrays of one length: for arrays of at most
+/// [`PERMUTE_CHUNKS`] chunks, each chunk permuted by the indices and the lanes whose index lies
+/// in that chunk selected (a handful of one-cycle operations where a gather costs tens of
+/// cycles); longer arrays are gathered. Only values are moved, so both ways give the same bits.
+#[cfg(target_arch = "x86_64")]
+struct Picker {
+    /// The indices, one per lane.
+    idx: std::arch::x86_64::__m256i,
+    /// Per chunk `c`: the lanes whose index lies in chunk `c`.
+    select: [std::arch::x86_64::__m256; PERMUTE_CHUNKS],
+    /// Chunks of the arrays picked from.
+    chunks: usize,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Picker {
+    /// A picker of the indices `idx` from arrays of `len` values.
+    ///
+    /// # Safety
+    /// Every index must be below `len`, a multiple of [`LANES`].
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn new(idx: std::arch::x86_64::__m256i, len: usize) -> Self {
+        use std::arch::x86_64::{
+            _mm256_castsi256_ps, _mm256_cmpeq_epi32, _mm256_set1_epi32, _mm256_setzero_ps,
+            _mm256_srli_epi32,
+        };
+        let chunk_of = _mm256_srli_epi32::<3>(idx);
+        let mut select = [_mm256_setzero_ps(); PERMUTE_CHUNKS];
+        for (c, s) in select.iter_mut().enumerate().take(len / LANES) {
+            *s = _mm256_castsi256_ps(_mm256_cmpeq_epi32(chunk_of, _mm256_set1_epi32(c as i32)));
+        }
+        Self { idx, select, chunks: len / LANES }
+    }
+
+    /// `v[idx[l]]` in lane `l`; `v` has the length the picker was made for.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn pick(&self, v: &[f32]) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::{_mm256_blendv_ps, _mm256_i32gather_ps, _mm256_permutevar8x32_ps};
+        assert_eq!(v.len(), self.chunks * LANES, "picked array of another length");
+        if self.chunks > PERMUTE_CHUNKS {
+            // SAFETY: every index is below the length (the contract of `new`, asserted above).
+            return unsafe { _mm256_i32gather_ps::<4>(v.as_ptr(), self.idx) };
+        }
+        // `vpermps` reads the low 3 bits of each index: the lane within the chunk.
+        let mut out = _mm256_permutevar8x32_ps(load(v, 0), self.idx);
+        for c in 1..self.chunks {
+            let lanes = _mm256_permutevar8x32_ps(load(v, c * LANES), self.idx);
+            out = _mm256_blendv_ps(out, lanes, self.select[c]);
+        }
+        out
+    }
 }
 
 /// Phase (4b): after a kill in the tick, walks of the dead and walks toward the dead are
@@ -842,7 +890,7 @@ fn plan_chunk(st: &mut SmacState, b: usize) -> PlanChunk {
 }
 
 /// [`plan_chunk`] in AVX2 intrinsics (the same IEEE operations, lane by lane); the targets'
-/// values are gathered.
+/// values are picked by a [`Picker`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn plan_chunk_avx2(st: &mut SmacState, b: usize) -> PlanChunk {
@@ -870,12 +918,13 @@ fn plan_chunk_avx2(st: &mut SmacState, b: usize) -> PlanChunk {
     assert!(st.health.len() == n && st.hp_max.len() == n);
     // SAFETY: 8 u16 (16 bytes, unaligned load).
     let idx = unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(targets.as_ptr().cast::<__m128i>())) };
-    // SAFETY (all gathers): every index is < n (asserted above), each slice's length.
-    let (tx, ty) = unsafe { (gather(&st.x, idx), gather(&st.y, idx)) };
-    let (tr, t_class) = unsafe { (gather(&st.radius, idx), gather(&st.class, idx)) };
+    // SAFETY: every index is < n (asserted above), a multiple of LANES (the padding).
+    let picker = unsafe { Picker::new(idx, n) };
+    let (tx, ty) = (picker.pick(&st.x), picker.pick(&st.y));
+    let (tr, t_class) = (picker.pick(&st.radius), picker.pick(&st.class));
     // The health of the targets only matters to heal orders.
     let (t_health, t_max) = if _mm256_movemask_ps(heal) != 0 {
-        unsafe { (gather(&st.health, idx), gather(&st.hp_max, idx)) }
+        (picker.pick(&st.health), picker.pick(&st.hp_max))
     } else {
         (zero, zero)
     };
@@ -1043,7 +1092,8 @@ fn collide_portable(
     }
 }
 
-/// [`collide`] in AVX2 intrinsics (the same IEEE operations as [`collide_portable`]).
+/// [`collide`] in AVX2 intrinsics (the same IEEE operations as [`collide_portable`]). The
+/// first chunk of unit `i`'s partners is masked to `j > i`; every later chunk lies past `i`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn collide_avx2(
@@ -1056,66 +1106,109 @@ fn collide_avx2(
     count: usize,
 ) {
     use std::arch::x86_64::{
-        __m256, _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LE_OQ, _mm256_add_epi32, _mm256_add_ps, _mm256_and_ps,
-        _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_cmpgt_epi32, _mm256_div_ps, _mm256_movemask_ps,
-        _mm256_mul_ps, _mm256_set1_epi32, _mm256_set1_ps, _mm256_setr_epi32, _mm256_setzero_ps,
-        _mm256_sqrt_ps, _mm256_storeu_ps, _mm256_sub_ps,
+        _mm256_add_epi32, _mm256_castsi256_ps, _mm256_cmpgt_epi32, _mm256_set1_epi32,
+        _mm256_set1_ps, _mm256_setr_epi32, _mm256_setzero_ps, _mm256_storeu_ps,
     };
     let padded = xs.len();
     let (ys, rr, ms) = (&ys[..padded], &rr[..padded], &ms[..padded]);
     let (px, py) = (&mut px[..padded], &mut py[..padded]);
     let iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    let (margin, tiny, half) =
-        (_mm256_set1_ps(PRETEST_MARGIN), _mm256_set1_ps(1e-12), _mm256_set1_ps(0.5));
-    let zero = _mm256_setzero_ps();
     for i in 0..count.min(padded) {
         let mi = ms[i];
         if mi < 0.0 {
             continue;
         }
-        let (xi, yi, ri) = (_mm256_set1_ps(xs[i]), _mm256_set1_ps(ys[i]), _mm256_set1_ps(rr[i]));
-        let vm = _mm256_set1_ps(mi);
-        let (mut ax, mut ay) = (zero, zero);
-        let mut touched = false;
-        for b in ((i + 1) / LANES * LANES..padded).step_by(LANES) {
-            let (dx, dy) = (_mm256_sub_ps(load(xs, b), xi), _mm256_sub_ps(load(ys, b), yi));
-            let d2 = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
-            let s = _mm256_add_ps(ri, load(rr, b));
+        let unit = PairUnit {
+            x: _mm256_set1_ps(xs[i]),
+            y: _mm256_set1_ps(ys[i]),
+            r: _mm256_set1_ps(rr[i]),
+            m: _mm256_set1_ps(mi),
+        };
+        let mut acc = PairAcc { x: _mm256_setzero_ps(), y: _mm256_setzero_ps(), touched: false };
+        let first = (i + 1) / LANES * LANES;
+        if first < padded {
             let later = _mm256_castsi256_ps(_mm256_cmpgt_epi32(
-                _mm256_add_epi32(iota, _mm256_set1_epi32(b as i32)),
+                _mm256_add_epi32(iota, _mm256_set1_epi32(first as i32)),
                 _mm256_set1_epi32(i as i32),
             ));
-            let same = _mm256_cmp_ps::<_CMP_EQ_OQ>(load(ms, b), vm);
-            let lim = _mm256_mul_ps(_mm256_mul_ps(s, s), margin);
-            let close = _mm256_cmp_ps::<_CMP_LE_OQ>(d2, lim);
-            let apart = _mm256_cmp_ps::<_CMP_GT_OQ>(d2, tiny);
-            let near = _mm256_and_ps(_mm256_and_ps(later, same), _mm256_and_ps(close, apart));
-            if _mm256_movemask_ps(near) == 0 {
-                continue;
-            }
-            let d = _mm256_add_ps(_mm256_sqrt_ps(d2), tiny);
-            let overlap = _mm256_sub_ps(s, d);
-            let f = _mm256_div_ps(_mm256_mul_ps(half, overlap), d);
-            let hit = _mm256_and_ps(near, _mm256_cmp_ps::<_CMP_GT_OQ>(overlap, zero));
-            touched |= _mm256_movemask_ps(hit) != 0;
-            let tx: __m256 = _mm256_and_ps(hit, _mm256_mul_ps(dx, f));
-            let ty: __m256 = _mm256_and_ps(hit, _mm256_mul_ps(dy, f));
-            ax = _mm256_add_ps(ax, tx);
-            ay = _mm256_add_ps(ay, ty);
-            store(px, b, _mm256_add_ps(load(px, b), tx));
-            store(py, b, _mm256_add_ps(load(py, b), ty));
+            pair_chunk_avx2(&unit, later, [xs, ys, rr, ms], px, py, first, &mut acc);
         }
-        if touched {
+        let all = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+        for b in (first + LANES..padded).step_by(LANES) {
+            pair_chunk_avx2(&unit, all, [xs, ys, rr, ms], px, py, b, &mut acc);
+        }
+        if acc.touched {
             let (mut lx, mut ly) = ([0.0f32; LANES], [0.0f32; LANES]);
             // SAFETY: both arrays hold 8 f32 (unaligned stores).
             unsafe {
-                _mm256_storeu_ps(lx.as_mut_ptr(), ax);
-                _mm256_storeu_ps(ly.as_mut_ptr(), ay);
+                _mm256_storeu_ps(lx.as_mut_ptr(), acc.x);
+                _mm256_storeu_ps(ly.as_mut_ptr(), acc.y);
             }
             px[i] -= tree_sum(&lx);
             py[i] -= tree_sum(&ly);
         }
     }
+}
+
+/// Unit `i` of [`collide_avx2`], broadcast: position, radius, collision class.
+#[cfg(target_arch = "x86_64")]
+struct PairUnit {
+    x: std::arch::x86_64::__m256,
+    y: std::arch::x86_64::__m256,
+    r: std::arch::x86_64::__m256,
+    m: std::arch::x86_64::__m256,
+}
+
+/// Unit `i`'s lane accumulators in [`collide_avx2`], and whether any pair touched.
+#[cfg(target_arch = "x86_64")]
+struct PairAcc {
+    x: std::arch::x86_64::__m256,
+    y: std::arch::x86_64::__m256,
+    touched: bool,
+}
+
+/// The pair terms of unit `i` with the chunk of units from `b` on (lanes outside `later`
+/// left out): screen, then the exact terms where a lane passed it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn pair_chunk_avx2(
+    i: &PairUnit,
+    later: std::arch::x86_64::__m256,
+    [xs, ys, rr, ms]: [&[f32]; 4],
+    px: &mut [f32],
+    py: &mut [f32],
+    b: usize,
+    acc: &mut PairAcc,
+) {
+    use std::arch::x86_64::{
+        _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LE_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_cmp_ps,
+        _mm256_div_ps, _mm256_movemask_ps, _mm256_mul_ps, _mm256_set1_ps, _mm256_setzero_ps,
+        _mm256_sqrt_ps, _mm256_sub_ps,
+    };
+    let tiny = _mm256_set1_ps(1e-12);
+    let (dx, dy) = (_mm256_sub_ps(load(xs, b), i.x), _mm256_sub_ps(load(ys, b), i.y));
+    let d2 = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
+    let s = _mm256_add_ps(i.r, load(rr, b));
+    let same = _mm256_cmp_ps::<_CMP_EQ_OQ>(load(ms, b), i.m);
+    let lim = _mm256_mul_ps(_mm256_mul_ps(s, s), _mm256_set1_ps(PRETEST_MARGIN));
+    let close = _mm256_cmp_ps::<_CMP_LE_OQ>(d2, lim);
+    let apart = _mm256_cmp_ps::<_CMP_GT_OQ>(d2, tiny);
+    let near = _mm256_and_ps(_mm256_and_ps(later, same), _mm256_and_ps(close, apart));
+    if _mm256_movemask_ps(near) == 0 {
+        return;
+    }
+    let d = _mm256_add_ps(_mm256_sqrt_ps(d2), tiny);
+    let overlap = _mm256_sub_ps(s, d);
+    let f = _mm256_div_ps(_mm256_mul_ps(_mm256_set1_ps(0.5), overlap), d);
+    let hit = _mm256_and_ps(near, _mm256_cmp_ps::<_CMP_GT_OQ>(overlap, _mm256_setzero_ps()));
+    acc.touched |= _mm256_movemask_ps(hit) != 0;
+    let tx = _mm256_and_ps(hit, _mm256_mul_ps(dx, f));
+    let ty = _mm256_and_ps(hit, _mm256_mul_ps(dy, f));
+    acc.x = _mm256_add_ps(acc.x, tx);
+    acc.y = _mm256_add_ps(acc.y, ty);
+    store(px, b, _mm256_add_ps(load(px, b), tx));
+    store(py, b, _mm256_add_ps(load(py, b), ty));
 }
 
 /// One chunk of [`LANES`] values.
@@ -1206,5 +1299,32 @@ mod tests {
             }
         }
         assert!(contacts > 2000, "too few contacts exercised: {contacts}");
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn picker_returns_the_indexed_values_for_every_array_length() {
+        use std::arch::x86_64::{_mm256_loadu_si256, _mm256_storeu_ps};
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut rng = stream(5, domain::ENV, 0);
+        // Both ways of picking: permutes up to PERMUTE_CHUNKS chunks, gathers beyond.
+        for chunks in 1..=PERMUTE_CHUNKS + 2 {
+            let len = chunks * LANES;
+            let v: Vec<f32> = (0..len).map(|_| rng.random::<f32>() - 0.5).collect();
+            for _ in 0..50 {
+                let idx: [i32; LANES] = std::array::from_fn(|_| below(&mut rng, len) as i32);
+                let mut got = [0.0f32; LANES];
+                // SAFETY: the CPU supports AVX2 (checked above); every index is below `len`
+                // (drawn so); `idx` and `got` hold 8 values each (unaligned load and store).
+                unsafe {
+                    let picker = Picker::new(_mm256_loadu_si256(idx.as_ptr().cast()), len);
+                    _mm256_storeu_ps(got.as_mut_ptr(), picker.pick(&v));
+                }
+                let want: [f32; LANES] = std::array::from_fn(|l| v[idx[l] as usize]);
+                assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits), "{chunks} chunks");
+            }
+        }
     }
 }
