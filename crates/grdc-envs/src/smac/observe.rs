@@ -298,34 +298,30 @@ impl Smac {
     ) {
         let (n, m) = (self.n, self.m);
         let (row_len, feat_len) = (self.layout.obs_enemy, self.layout.state_enemy);
-        let mut next = 0;
-        while next < m {
-            let j0 = next;
-            next += LANES;
-            let Some(lanes) = lanes_from(st, n + j0, g) else {
-                // A last chunk that would read past the padding: one by one.
-                for j in j0..m {
-                    self.enemy_row(st, g, j, state_enemies, obs_enemies, avail_targets);
-                }
-                continue;
-            };
-            let count = (m - j0).min(LANES);
-            let real = (1u32 << count) - 1;
+        let padded = st.x.len();
+        for j0 in (0..m).step_by(LANES) {
+            // A last chunk that would read past the padding is read as the last whole chunk
+            // of the arrays; its lanes before enemy `j0` were done by the previous chunk.
+            let start = (n + j0).min(padded - LANES);
+            let lanes = lanes_from(st, start, g).expect("a whole chunk of the padded arrays");
+            let (first, end) = (n + j0 - start, (n + m - start).min(LANES));
+            let real = ((1u32 << end) - 1) & !((1u32 << first) - 1);
+            let enemy = |l: usize| start + l - n;
             let attack = lanes.live & (lanes.in_range | if g.masked { 0 } else { 0xff }) & real;
             for l in set_bits(attack) {
-                avail_targets[j0 + l] = 1.0;
+                avail_targets[enemy(l)] = 1.0;
             }
             // Without quirks and with every enemy shared the flags are all set.
             let spotted = if self.spotting_matters() {
-                (0..count).fold(0, |bits, l| {
-                    let j = j0 + l;
+                set_bits(real).fold(0, |bits, l| {
+                    let j = enemy(l);
                     bits | u32::from((j >= g.blank) & (st.spot_flags[j * n + g.a] != 0)) << l
                 })
             } else {
                 real
             };
             for l in set_bits(lanes.live & lanes.in_sight & spotted & real) {
-                let j = j0 + l;
+                let j = enemy(l);
                 let head = [lanes.flag[l], lanes.dist[l], lanes.dx[l], lanes.dy[l]];
                 let row = &mut obs_enemies[j * row_len..(j + 1) * row_len];
                 Self::write_row_head(
