@@ -303,7 +303,7 @@ impl Smac {
             // A last chunk that would read past the padding is read as the last whole chunk
             // of the arrays; its lanes before enemy `j0` were done by the previous chunk.
             let start = (n + j0).min(padded - LANES);
-            let lanes = lanes_from(st, start, g).expect("a whole chunk of the padded arrays");
+            let lanes = lanes_from(st, start, g);
             let (first, end) = (n + j0 - start, (n + m - start).min(LANES));
             let real = ((1u32 << end) - 1) & !((1u32 << first) - 1);
             let enemy = |l: usize| start + l - n;
@@ -348,13 +348,10 @@ impl Smac {
     ) {
         let n = self.n;
         let (row_len, feat_len) = (self.layout.obs_ally, self.layout.state_ally);
-        let mut next = 0;
-        while next < n {
-            let b0 = next;
-            next += LANES;
+        for b0 in (0..n).step_by(LANES) {
             let count = (n - b0).min(LANES);
             // Allies always have enemies (or padding) after them: the 8 lanes are in bounds.
-            let lanes = lanes_from(st, b0, g).expect("allies are followed by enemies");
+            let lanes = lanes_from(st, b0, g);
             let mut seen = lanes.live & lanes.in_sight & ((1u32 << count) - 1);
             if (b0..b0 + count).contains(&g.a) {
                 seen &= !(1 << (g.a - b0));
@@ -550,17 +547,17 @@ struct Lanes {
     dy: [f32; LANES],
 }
 
-/// [`Lanes`] of units `u0..u0 + 8`, or `None` when they would reach past the padded arrays.
+/// [`Lanes`] of units `u0..u0 + 8`, which lie within the padded arrays.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn lanes_from(st: &SmacState, u0: usize, g: &Sight) -> Option<Lanes> {
+fn lanes_from(st: &SmacState, u0: usize, g: &Sight) -> Lanes {
     use std::arch::x86_64::{
         _CMP_GE_OQ, _CMP_LE_OQ, _CMP_LT_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_cmp_ps,
         _mm256_loadu_ps, _mm256_movemask_ps, _mm256_mul_ps, _mm256_set1_ps, _mm256_setzero_ps,
         _mm256_sqrt_ps, _mm256_storeu_ps, _mm256_sub_ps,
     };
     let w = u0..u0 + LANES;
-    let (x, y, class) = (st.x.get(w.clone())?, st.y.get(w.clone())?, st.class.get(w)?);
+    let (x, y, class) = (&st.x[w.clone()], &st.y[w.clone()], &st.class[w]);
     // SAFETY: each slice holds exactly 8 f32 (unaligned loads and stores below).
     unsafe {
         let dx = _mm256_sub_ps(_mm256_loadu_ps(x.as_ptr()), _mm256_set1_ps(g.ax));
@@ -584,6 +581,6 @@ fn lanes_from(st: &SmacState, u0: usize, g: &Sight) -> Option<Lanes> {
         _mm256_storeu_ps(out.dist.as_mut_ptr(), _mm256_mul_ps(_mm256_sqrt_ps(d2), inv));
         _mm256_storeu_ps(out.dx.as_mut_ptr(), _mm256_mul_ps(dx, inv));
         _mm256_storeu_ps(out.dy.as_mut_ptr(), _mm256_mul_ps(dy, inv));
-        Some(out)
+        out
     }
 }
