@@ -169,25 +169,22 @@ impl Smac {
         st.moved = true;
     }
 
-    /// Whether two living units of the same collision class overlap (by more than 1 mm).
+    /// Whether two units of the same collision class overlap by more than 1 mm:
+    /// `|p_i − p_j|² < (r_i + r_j − 10⁻³)²` for some pair `i < j`. Runs on the unit arrays
+    /// after [`Self::init_units`] (every unit alive, its class its mover kind), branch-free
+    /// over the partners of each unit so that the compiler vectorises it.
     fn any_overlap(&self, st: &SmacState) -> bool {
-        let u_total = self.n + self.m;
-        for i in 0..u_total {
-            let si = self.unit(st, i);
-            for j in i + 1..u_total {
-                let sj = self.unit(st, j);
-                if si.mover != sj.mover {
-                    continue;
-                }
-                let rs = si.radius + sj.radius - 1e-3;
-                let dx = st.x[j] - st.x[i];
-                let dy = st.y[j] - st.y[i];
-                if dx * dx + dy * dy < rs * rs {
-                    return true;
-                }
-            }
-        }
-        false
+        let u = self.n + self.m;
+        let (x, y, r, class) = (&st.x[..u], &st.y[..u], &st.radius[..u], &st.class[..u]);
+        (0..u).any(|i| {
+            let (xi, yi, ri, ci) = (x[i], y[i], r[i], class[i]);
+            let partners = x[i + 1..].iter().zip(&y[i + 1..]).zip(&r[i + 1..]).zip(&class[i + 1..]);
+            partners.fold(false, |hit, (((&xj, &yj), &rj), &cj)| {
+                let rs = ri + rj - 1e-3;
+                let (dx, dy) = (xj - xi, yj - yi);
+                hit | ((cj == ci) & (dx * dx + dy * dy < rs * rs))
+            })
+        })
     }
 
     /// Agent ids: allies sorted by (alphabetical `_RL` type id, x, y).
@@ -240,5 +237,49 @@ impl Smac {
             })
             .sum();
         p.reward_death_value * self.m as f32 + p.reward_win + hp
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Env;
+    use crate::rng::{domain, stream};
+    use crate::smac::{Race, SmacParams};
+
+    /// The overlap test in plain pair-by-pair form, on the unit table (not the arrays).
+    fn overlap_by_pairs(env: &Smac, st: &SmacState) -> bool {
+        let u = env.n + env.m;
+        (0..u).any(|i| {
+            (i + 1..u).any(|j| {
+                let (a, b) = (env.unit(st, i), env.unit(st, j));
+                let rs = a.radius + b.radius - 1e-3;
+                let (dx, dy) = (st.x[j] - st.x[i], st.y[j] - st.y[i]);
+                a.mover == b.mover && dx * dx + dy * dy < rs * rs
+            })
+        })
+    }
+
+    #[test]
+    fn any_overlap_agrees_with_the_pair_by_pair_test() {
+        // Terran 20 v 23 mixes ground units with air medivacs (two collision classes).
+        let env = Smac::new("t", SmacParams::preset(Race::Terran, 20, 23)).unwrap();
+        let mut st = env.blank_state();
+        let mut rng = stream(11, domain::ENV, 0);
+        let (mut with, mut without) = (0, 0);
+        for case in 0..400 {
+            env.reset(&mut st, &mut rng);
+            // Squeeze the spawn towards its centre by a varying factor: from heavy overlap to
+            // the de-overlapped spawn itself.
+            let f = 1.0 - (case % 8) as f32 / 8.0;
+            for u in 0..env.n + env.m {
+                st.x[u] = 16.0 + (st.x[u] - 16.0) * f;
+                st.y[u] = 16.0 + (st.y[u] - 16.0) * f;
+            }
+            let want = overlap_by_pairs(&env, &st);
+            assert_eq!(env.any_overlap(&st), want, "case {case}");
+            if want { with += 1 } else { without += 1 }
+        }
+        assert!(with > 50 && without > 50, "both outcomes exercised: {with} / {without}");
     }
 }
