@@ -1,10 +1,11 @@
 """JaxMARL SMAX env-steps/s with the work of a step kept or dropped.
 
 The shared peer script (`peer_env_bench.py jax-smax`) draws every agent's action uniformly
-from all actions and returns only the key and the env state from its jitted scan. XLA then
-removes whatever the state does not need: the ally observations, the world state and the
-rewards are never computed. A grdc env-step always writes all of them, and its bench draws
-among the available actions. This script measures SMAX both ways:
+from all actions and returns only the key and the env state from its jitted scan, so XLA may
+remove whatever the state does not need: the ally observations, the world state and the
+rewards (the batched figures in docs/benchmarks.md show that it does). A grdc env-step always
+writes all of them, and its bench draws among the available actions. This script measures
+SMAX with that work dropped and kept:
 
     JAX_PLATFORMS=cpu ~/.cache/grdc-peers/bin/python scripts/smax_workload.py MODE B SCENARIO
 
