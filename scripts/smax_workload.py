@@ -24,8 +24,19 @@ import jax.numpy as jnp
 from jaxmarl import make
 from jaxmarl.environments.smax import map_name_to_scenario
 
-mode, num_envs, scenario = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-assert mode in ("script", "avail", "full"), f"unknown MODE {mode}"
+MODES = ("script", "avail", "full")
+SCENARIOS = ("smacv2_5_units", "smacv2_10_units", "smacv2_20_units")
+USAGE = f"usage: smax_workload.py MODE B SCENARIO (MODE: {', '.join(MODES)}; SCENARIO: {', '.join(SCENARIOS)})"
+if len(sys.argv) != 4:
+    sys.exit(USAGE)
+mode, num_envs, scenario = sys.argv[1], sys.argv[2], sys.argv[3]
+if mode not in MODES:
+    sys.exit(f"unknown MODE `{mode}`\n{USAGE}")
+if not num_envs.isdigit() or int(num_envs) < 1:
+    sys.exit(f"B must be a positive integer, got `{num_envs}`\n{USAGE}")
+if scenario not in SCENARIOS:
+    sys.exit(f"unknown SCENARIO `{scenario}`\n{USAGE}")
+num_envs = int(num_envs)
 env = make("HeuristicEnemySMAX", scenario=map_name_to_scenario(scenario))
 key = jax.random.PRNGKey(0)
 _, state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
