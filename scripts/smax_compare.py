@@ -11,10 +11,13 @@ configuration (units per side, B envs) and round this runs, back to back:
 
 and prints one Markdown table row per configuration and round: the mean of the two grdc runs,
 both SMAX figures and the ratios (see docs/benchmarks.md, "SMAX's workload", for what
-`script` leaves out). Usage, from the repository root after
+`script` leaves out). Each `--variant TOML` (repeatable, e.g. `--variant "tick_loops = 2"`)
+adds a grdc run with those scenario overrides next to each default grdc run, so the variant
+meets the same SMAX figures; it prints a row of its own. Usage, from the repository root after
 `cargo build --release -p grdc-envs --examples`:
 
-    python3 scripts/smax_compare.py [--rounds R] [--seconds S] [--python PY] [N:B ...]
+    python3 scripts/smax_compare.py [--rounds R] [--seconds S] [--python PY]
+                                    [--variant TOML ...] [N:B ...]
 
 N:B defaults to the six configurations of the benchmarks page (5:1 5:512 10:1 10:256 20:1
 20:64). PY is the interpreter that has jaxmarl (default: $GRDC_PEER_PYTHON, else
@@ -63,26 +66,30 @@ def main():
     ap.add_argument("--seconds", type=float, default=3.0, help="seconds per grdc run")
     default_py = os.environ.get("GRDC_PEER_PYTHON", str(Path.home() / ".cache/grdc-peers/bin/python"))
     ap.add_argument("--python", default=default_py)
+    ap.add_argument("--variant", action="append", default=[], metavar="TOML",
+                    help="grdc scenario overrides measured beside the default (repeatable)")
     args = ap.parse_args()
     for path in (GRDC, PEER, WORKLOAD, Path(args.python)):
         if not path.exists():
             sys.exit(f"{path} not found (see the usage at the top of {Path(__file__).name})")
     jax_env = dict(os.environ, JAX_PLATFORMS="cpu")
-    print("| round | units per side, B | grdc (mean of 2 runs) | SMAX `script` | SMAX `full` "
-          "| ratio to `script` | ratio to `full` | UTC |")
-    print("|---|---|---|---|---|---|---|---|")
+    variants = [""] + args.variant
+    print("| round | units per side, B | grdc overrides | grdc (mean of 2 runs) | SMAX `script` "
+          "| SMAX `full` | ratio to `script` | ratio to `full` | UTC |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in range(1, args.rounds + 1):
         for n, b in args.configs:
             grdc = [str(GRDC), f"protoss_{n}_vs_{n}", str(b), str(args.seconds)]
             scenario = f"smacv2_{n}_units"
-            g1 = rate(grdc)
+            first = [rate(grdc + [v]) for v in variants]
             script = rate([args.python, str(PEER), "jax-smax", str(b), scenario], jax_env)
             full = rate([args.python, str(WORKLOAD), "full", str(b), scenario], jax_env)
-            g = (g1 + rate(grdc)) / 2
-            print(f"| {r} | {n}, {b} | {g:,.0f} | {script:,.0f} | {full:,.0f} | "
-                  f"{g / script:.0f}× | {g / full:.0f}× | {time.strftime('%H:%M', time.gmtime())} |",
-                  flush=True)
-
+            second = [rate(grdc + [v]) for v in reversed(variants)][::-1]
+            stamp = time.strftime("%H:%M", time.gmtime())
+            for v, g1, g2 in zip(variants, first, second):
+                g = (g1 + g2) / 2
+                print(f"| {r} | {n}, {b} | `{v or 'default'}` | {g:,.0f} | {script:,.0f} | "
+                      f"{full:,.0f} | {g / script:.0f}× | {g / full:.0f}× | {stamp} |", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -2,8 +2,11 @@
 //! the `random` and `focus_fire` policies (`docs/envs/smac.md`).
 //!
 //! ```text
-//! cargo run --release -p grdc-envs --example smac_reference -- [EPISODES] [SCENARIO ...]
+//! cargo run --release -p grdc-envs --example smac_reference -- [--set TOML] [EPISODES] [SCENARIO ...]
 //! ```
+//!
+//! `--set TOML` applies scenario overrides to every scenario (e.g. `--set "tick_loops = 2"`, to
+//! see what a coarser clock changes in the dynamics).
 
 use grdc_envs::rng::{self, domain};
 use grdc_envs::{VecEnvApi, make};
@@ -20,9 +23,9 @@ struct Row {
     enemies_alive: f64,
 }
 
-fn run(name: &str, policy: &str, episodes: usize, seed: u64) -> Row {
+fn run(name: &str, overrides: &toml::Table, policy: &str, episodes: usize, seed: u64) -> Row {
     let mut env: Box<dyn VecEnvApi> =
-        make(name, &toml::Table::new(), ENVS, seed, domain::EVAL_ENV).expect("registered");
+        make(name, overrides, ENVS, seed, domain::EVAL_ENV).unwrap_or_else(|e| fail(&e));
     let n = env.spec().n_agents;
     let stats = env.spec().stat_names.clone();
     let idx_draw = stats.iter().position(|s| *s == "draw").unwrap();
@@ -50,10 +53,35 @@ fn run(name: &str, policy: &str, episodes: usize, seed: u64) -> Row {
     row
 }
 
+/// Print `e` with the usage line and exit with status 2.
+fn fail(e: &dyn std::fmt::Display) -> ! {
+    eprintln!("smac_reference: {e}\nusage: smac_reference [--set TOML] [EPISODES] [SCENARIO ...]");
+    std::process::exit(2)
+}
+
+/// `[--set TOML] [EPISODES] [SCENARIO ...]`: the overrides, the episode count, the scenarios.
+fn parse_args(args: &[String]) -> Result<(toml::Table, usize, Vec<String>), String> {
+    let mut overrides = toml::Table::new();
+    let mut rest = args;
+    if let Some(flag) = rest.first().filter(|a| *a == "--set") {
+        let text = rest.get(1).ok_or_else(|| format!("`{flag}` needs a TOML argument"))?;
+        overrides = toml::from_str(text).map_err(|e| format!("--set `{text}`: {e}"))?;
+        rest = &rest[2..];
+    }
+    let episodes = match rest.first() {
+        None => 200,
+        Some(a) => match a.parse::<usize>() {
+            Ok(k) if k > 0 => k,
+            _ => return Err(format!("EPISODES = `{a}` is not a positive integer")),
+        },
+    };
+    let names = rest.iter().skip(1).cloned().collect();
+    Ok((overrides, episodes, names))
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let episodes: usize = args.first().and_then(|a| a.parse().ok()).unwrap_or(200);
-    let mut names: Vec<String> = args.iter().skip(1).cloned().collect();
+    let (overrides, episodes, mut names) = parse_args(&args).unwrap_or_else(|e| fail(&e));
     if names.is_empty() {
         names = [
             "protoss_5_vs_5",
@@ -69,13 +97,17 @@ fn main() {
         .map(String::from)
         .to_vec();
     }
+    for name in &names {
+        // Check every scenario and the overrides before the table starts.
+        make(name, &overrides, 1, 0, domain::EVAL_ENV).unwrap_or_else(|e| fail(&e));
+    }
     println!(
         "| scenario | policy | episodes | win % | draw % | mean length | mean return | enemies left |"
     );
     println!("|---|---|---|---|---|---|---|---|");
     for name in &names {
         for policy in ["random", "focus_fire"] {
-            let r = run(name, policy, episodes, 2026);
+            let r = run(name, &overrides, policy, episodes, 2026);
             let e = r.episodes as f64;
             println!(
                 "| {name} | {policy} | {} | {:.1} | {:.1} | {:.1} | {:.2} | {:.2} |",
@@ -86,6 +118,38 @@ fn main() {
                 r.ret / e,
                 r.enemies_alive / e
             );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_args;
+
+    fn args(a: &[&str]) -> Vec<String> {
+        a.iter().map(|s| (*s).to_owned()).collect()
+    }
+
+    #[test]
+    fn defaults_overrides_and_scenarios() {
+        let (o, k, names) = parse_args(&[]).unwrap();
+        assert!(o.is_empty() && k == 200 && names.is_empty());
+        let (o, k, names) =
+            parse_args(&args(&["--set", "tick_loops = 2", "50", "zerg_5_vs_5"])).unwrap();
+        assert_eq!((o["tick_loops"].as_integer(), k), (Some(2), 50));
+        assert_eq!(names, ["zerg_5_vs_5"]);
+    }
+
+    #[test]
+    fn bad_arguments_are_named() {
+        for (bad, names) in [
+            (&["--set"][..], "`--set` needs"),
+            (&["--set", "x"], "--set `x`"),
+            (&["0"], "EPISODES = `0`"),
+            (&["many"], "EPISODES = `many`"),
+        ] {
+            let e = parse_args(&args(bad)).err().unwrap();
+            assert!(e.contains(names), "{bad:?}: {e}");
         }
     }
 }
