@@ -53,16 +53,16 @@ fn parse_args(args: &[String]) -> Result<Args, String> {
     Ok(Args { name, b, rounds, secs, overrides })
 }
 
+/// Print `e` with the usage line and exit with status 2.
+fn fail(e: &dyn std::fmt::Display) -> ! {
+    eprintln!("smac_speed: {e}\nusage: smac_speed SCENARIO B SECONDS|steps=K [TOML]");
+    std::process::exit(2)
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let Args { name, b, rounds, secs, overrides } = parse_args(&args).unwrap_or_else(|e| {
-        eprintln!("smac_speed: {e}\nusage: smac_speed SCENARIO B SECONDS|steps=K [TOML]");
-        std::process::exit(2)
-    });
-    let mut env = make(&name, &overrides, b, 1, domain::ENV).unwrap_or_else(|e| {
-        eprintln!("smac_speed: {e}");
-        std::process::exit(2)
-    });
+    let Args { name, b, rounds, secs, overrides } = parse_args(&args).unwrap_or_else(|e| fail(&e));
+    let mut env = make(&name, &overrides, b, 1, domain::ENV).unwrap_or_else(|e| fail(&e));
     let n = env.spec().n_agents;
     let mut acts = vec![0u32; b * n];
     let mut r = rng::stream(1, domain::ACTION, 0);
