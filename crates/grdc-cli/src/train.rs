@@ -44,7 +44,7 @@ pub struct TrainArgs {
     /// is), else start it: what scheduler jobs use so that preemption is harmless.
     #[arg(long, conflicts_with = "resume")]
     pub resume_if_exists: bool,
-    /// Output root; the run goes to OUT/<experiment>/<seed>/ (default `runs`; for an
+    /// Output root; the run goes to `OUT/<experiment>/<seed>/` (default `runs`; for an
     /// experiment file with a `[sweep]` table it replaces `sweep.runs_root`).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,

@@ -625,7 +625,7 @@ simd_fn! {
 }
 
 /// Dot product with 16 partial sums (vectorisable, fixed order); inline it into a
-/// [`simd_fn`] body.
+/// `simd_fn!` body.
 #[inline(always)]
 pub fn dot16(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 16];

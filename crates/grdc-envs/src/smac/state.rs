@@ -1,7 +1,7 @@
 //! The plain-data state of one episode: structure-of-arrays over all units.
 //!
 //! Units are indexed allies first (`0..N`, agent ids), then enemies (`N..N+M`, creation
-//! order). Every vector has its final length from [`super::Smac::blank_state`] on, so steps
+//! order). Every vector has its final length from `Smac::blank_state` on, so steps
 //! and resets never allocate. The vectors that the branch-free per-unit phases of a game
 //! loop work on (positions, health, shields, energy, timers, alive flags, orders, per-unit
 //! constants and the movement plan) are padded with dead units to a whole number of 8-lane chunks.

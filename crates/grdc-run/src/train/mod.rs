@@ -653,7 +653,7 @@ pub fn locate_checkpoint(path: &Path) -> Result<(PathBuf, PathBuf), RunError> {
     Err(not("neither a checkpoint directory (trainer.json) nor a run directory (config.toml)"))
 }
 
-/// Result of [`bench`].
+/// Result of [`bench()`].
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
     /// Preset name.
