@@ -7,17 +7,20 @@
 //! - [`gae`]: generalised advantage estimation with episode masks and truncation bootstrap.
 //! - [`value_norm`]: MAPPO's debiased running value normaliser.
 //! - [`sampler`]: recurrent chunks `(env, t0..t0+L)` for all agents of an env together.
+//! - [`options`]: range checks of configuration options ([`OptionError`]).
 #![warn(missing_docs)]
 
 pub mod gae;
 pub mod grdc;
 pub mod mappo;
+pub mod options;
 pub mod policy;
 pub mod sampler;
 pub mod trainer;
 pub mod value_norm;
 
 pub use mappo::{ActivationKind, MappoPolicy, ModelConfig};
+pub use options::OptionError;
 pub use policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput,
     UpdateInfo,

@@ -22,6 +22,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::options::{OptionError, Section};
 use crate::policy::{ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput};
 
 /// Hidden activation.
@@ -83,6 +84,16 @@ impl Default for ModelConfig {
             critic_agent_id: false,
             death_mask: false,
         }
+    }
+}
+
+impl ModelConfig {
+    /// Check the ranges (`hidden ≥ 1`, `policy_gain` finite and `≥ 0`); the error names the
+    /// option and its value.
+    pub fn validate(&self) -> Result<(), OptionError> {
+        let s = Section("model");
+        s.at_least_one("hidden", self.hidden as u64)?;
+        s.non_negative("policy_gain", self.policy_gain)
     }
 }
 
@@ -180,6 +191,9 @@ struct Scratch {
 impl MappoPolicy {
     /// Build with parameters initialised from `rng`. `n_agents`, `obs_dim`, `state_dim` and
     /// `n_actions` come from the env.
+    ///
+    /// # Panics
+    /// If `cfg` fails [`ModelConfig::validate`] (callers check user configurations first).
     pub fn new(
         n_agents: usize,
         obs_dim: usize,
@@ -188,6 +202,9 @@ impl MappoPolicy {
         cfg: ModelConfig,
         rng: &mut ChaCha8Rng,
     ) -> Self {
+        if let Err(e) = cfg.validate() {
+            panic!("invalid model configuration: {e}");
+        }
         let h = cfg.hidden;
         let actor_in = obs_dim + if cfg.actor_agent_id { n_agents } else { 0 };
         let critic_in = state_dim + if cfg.critic_agent_id { n_agents } else { 0 };
@@ -541,6 +558,23 @@ mod tests {
 
     fn policy(cfg: ModelConfig) -> MappoPolicy {
         MappoPolicy::new(3, 5, 7, 4, cfg, &mut ChaCha8Rng::seed_from_u64(1))
+    }
+
+    #[test]
+    fn model_options_out_of_range_are_named() {
+        assert_eq!(ModelConfig::default().validate(), Ok(()));
+        let e = ModelConfig { hidden: 0, ..ModelConfig::default() }.validate().unwrap_err();
+        assert_eq!(e.to_string(), "model.hidden: 0 must be at least 1");
+        let e = ModelConfig { policy_gain: f32::NAN, ..ModelConfig::default() }.validate();
+        assert_eq!(e.unwrap_err().path(), "model.policy_gain");
+        assert_eq!(ModelConfig { policy_gain: 0.0, ..ModelConfig::default() }.validate(), Ok(()));
+    }
+
+    #[test]
+    #[should_panic(expected = "model.hidden")]
+    fn a_policy_with_no_hidden_units_is_refused() {
+        let cfg = ModelConfig { hidden: 0, ..ModelConfig::default() };
+        MappoPolicy::new(3, 5, 7, 4, cfg, &mut ChaCha8Rng::seed_from_u64(1));
     }
 
     #[test]

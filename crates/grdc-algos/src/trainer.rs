@@ -25,6 +25,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::gae::{GaeInputs, compute_gae, compute_nstep_targets, normalize_advantages};
+use crate::options::{OptionError, Section};
 use crate::policy::{
     ActMode, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput, UpdateInfo,
 };
@@ -164,13 +165,52 @@ impl Default for PpoConfig {
     }
 }
 
+impl PpoConfig {
+    /// Check every option's range (counts at least 1, rates and coefficients finite and
+    /// non-negative, `γ ∈ (0, 1]`, `λ ∈ [0, 1]`, `τ ∈ (0, 1]`); the error names the option
+    /// and its value. A learning rate of 0 freezes that network; `max_grad_norm = 0` turns
+    /// clipping off.
+    pub fn validate(&self) -> Result<(), OptionError> {
+        let s = Section("ppo");
+        for (key, v) in [
+            ("num_envs", self.num_envs),
+            ("rollout_len", self.rollout_len),
+            ("epochs", self.epochs),
+            ("minibatches", self.minibatches),
+            ("chunk_len", self.chunk_len),
+            ("td_n", self.td_n),
+            ("shards", self.shards),
+        ] {
+            s.at_least_one(key, v as u64)?;
+        }
+        s.positive("clip", self.clip)?;
+        s.positive("adam_eps", self.adam_eps)?;
+        s.positive("huber_delta", self.huber_delta)?;
+        for (key, v) in [
+            ("entropy_coef", self.entropy_coef),
+            ("value_loss_coef", self.value_loss_coef),
+            ("max_grad_norm", self.max_grad_norm),
+            ("lr", self.lr),
+            ("critic_lr", self.critic_lr),
+        ] {
+            s.non_negative(key, v)?;
+        }
+        s.within("gamma", self.gamma, (0.0, 1.0), true)?;
+        s.within("gae_lambda", self.gae_lambda, (0.0, 1.0), false)?;
+        s.within("target_tau", self.target_tau, (0.0, 1.0), true)
+    }
+}
+
 /// Errors of building or running a trainer.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     /// The batch cannot be split as configured.
     #[error("ppo.minibatches / ppo.chunk_len: {0}")]
-    Split(#[from] SplitError),
-    /// An option is out of range.
+    Split(SplitError),
+    /// An option is outside its range.
+    #[error(transparent)]
+    Option(#[from] OptionError),
+    /// The options do not fit the env or the policy.
     #[error("ppo.{key}: {message}")]
     Invalid {
         /// The key.
@@ -184,6 +224,12 @@ pub enum TrainError {
     /// A checkpoint does not fit this trainer.
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+}
+
+impl From<SplitError> for TrainError {
+    fn from(e: SplitError) -> Self {
+        Self::Split(e)
+    }
 }
 
 /// Rollout storage `[T(+1), B, N, ·]`, allocated once.
@@ -434,18 +480,7 @@ impl Trainer {
         seed: u64,
         total_steps: u64,
     ) -> Result<Self, TrainError> {
-        let positive = |key: &'static str, v: usize| {
-            if v == 0 {
-                Err(TrainError::Invalid { key, message: "must be at least 1".into() })
-            } else {
-                Ok(())
-            }
-        };
-        positive("num_envs", cfg.num_envs)?;
-        positive("rollout_len", cfg.rollout_len)?;
-        positive("epochs", cfg.epochs)?;
-        positive("shards", cfg.shards)?;
-        positive("td_n", cfg.td_n)?;
+        cfg.validate()?;
         if env.num_envs() != cfg.num_envs {
             return Err(TrainError::Invalid {
                 key: "num_envs",
@@ -454,16 +489,6 @@ impl Trainer {
                     env.num_envs(),
                     cfg.num_envs
                 ),
-            });
-        }
-        let in_range = cfg.clip > 0.0
-            && cfg.gamma > 0.0
-            && cfg.gamma <= 1.0
-            && (0.0..=1.0).contains(&cfg.gae_lambda);
-        if !in_range {
-            return Err(TrainError::Invalid {
-                key: "clip/gamma/gae_lambda",
-                message: "out of range".into(),
             });
         }
         let sampler =
@@ -1208,6 +1233,68 @@ mod tests {
         assert_eq!(b.env_step, 80);
         let files = a.tensor_files();
         assert!(files.iter().any(|(n, _)| *n == "target_critic"));
+    }
+
+    #[test]
+    fn every_out_of_range_option_is_named_with_its_value() {
+        assert_eq!(PpoConfig::default().validate(), Ok(()));
+        type Break = fn(&mut PpoConfig);
+        let cases: Vec<(&str, Break)> = vec![
+            ("ppo.num_envs", |c| c.num_envs = 0),
+            ("ppo.rollout_len", |c| c.rollout_len = 0),
+            ("ppo.epochs", |c| c.epochs = 0),
+            ("ppo.minibatches", |c| c.minibatches = 0),
+            ("ppo.chunk_len", |c| c.chunk_len = 0),
+            ("ppo.td_n", |c| c.td_n = 0),
+            ("ppo.shards", |c| c.shards = 0),
+            ("ppo.clip", |c| c.clip = 0.0),
+            ("ppo.adam_eps", |c| c.adam_eps = 0.0),
+            ("ppo.huber_delta", |c| c.huber_delta = -1.0),
+            ("ppo.entropy_coef", |c| c.entropy_coef = -0.01),
+            ("ppo.value_loss_coef", |c| c.value_loss_coef = f32::NAN),
+            ("ppo.max_grad_norm", |c| c.max_grad_norm = f32::INFINITY),
+            ("ppo.lr", |c| c.lr = -5e-4),
+            ("ppo.critic_lr", |c| c.critic_lr = f32::NAN),
+            ("ppo.gamma", |c| c.gamma = 0.0),
+            ("ppo.gamma", |c| c.gamma = 1.01),
+            ("ppo.gae_lambda", |c| c.gae_lambda = -0.1),
+            ("ppo.target_tau", |c| c.target_tau = 0.0),
+        ];
+        for (path, break_it) in cases {
+            let mut c = PpoConfig::default();
+            break_it(&mut c);
+            let e = c.validate().unwrap_err();
+            assert_eq!(e.path(), path, "{e}");
+        }
+        // The edges that stay allowed: frozen networks, clipping off, λ = 0, γ = 1.
+        let edges = PpoConfig {
+            lr: 0.0,
+            critic_lr: 0.0,
+            max_grad_norm: 0.0,
+            gae_lambda: 0.0,
+            gamma: 1.0,
+            ..PpoConfig::default()
+        };
+        assert_eq!(edges.validate(), Ok(()));
+        let e = PpoConfig { lr: -1.0, ..PpoConfig::default() }.validate().unwrap_err();
+        assert_eq!(e.to_string(), "ppo.lr: -1 must be a finite number ≥ 0");
+    }
+
+    #[test]
+    fn a_trainer_refuses_an_out_of_range_option() {
+        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
+        let s = env.spec().clone();
+        let policy = Box::new(MappoPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            &mut ChaCha8Rng::seed_from_u64(3),
+        ));
+        let cfg = PpoConfig { num_envs: 4, rollout_len: 20, clip: -0.2, ..PpoConfig::default() };
+        let e = Trainer::new(cfg, policy, env.as_ref(), 0, 100).err().unwrap();
+        assert!(matches!(&e, TrainError::Option(o) if o.path() == "ppo.clip"), "{e}");
     }
 
     #[test]

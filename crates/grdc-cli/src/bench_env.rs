@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use grdc_envs::registry;
 use grdc_envs::rng;
 
@@ -17,19 +17,19 @@ pub struct BenchEnvArgs {
     #[arg(long = "env", value_delimiter = ',', num_args = 1.., required = true)]
     env: Vec<String>,
     /// Numbers of parallel envs B, e.g. `1,64,1024`.
-    #[arg(long = "envs", value_delimiter = ',', num_args = 1.., default_value = "1")]
+    #[arg(long = "envs", value_delimiter = ',', num_args = 1.., default_value = "1", value_parser = crate::count::<usize>)]
     envs: Vec<usize>,
     /// Vector steps per measurement (default: as many as fit in `--seconds`).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::count::<usize>)]
     steps: Option<usize>,
     /// Seconds per measurement when `--steps` is not given.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = crate::seconds, allow_negative_numbers = true)]
     seconds: f64,
     /// Rayon threads, e.g. `1,2` (0 = rayon's default).
     #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "0")]
     threads: Vec<usize>,
     /// Smallest number of envs one parallel task steps.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::count::<usize>)]
     grain: Option<usize>,
     /// Policy that picks the actions: `random` or a scripted policy of the env.
     #[arg(long, default_value = "random")]
@@ -167,9 +167,6 @@ pub fn run(args: &BenchEnvArgs) -> anyhow::Result<()> {
             registry::entry(n)?;
             names.push(n.clone());
         }
-    }
-    if args.envs.contains(&0) {
-        bail!("--envs: every number of envs must be at least 1");
     }
     let over = overrides(&args.set)?;
     for name in &names {

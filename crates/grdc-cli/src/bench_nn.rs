@@ -13,13 +13,13 @@ pub struct BenchNnArgs {
     #[arg(long, value_delimiter = ',', default_value = "all")]
     workload: Vec<String>,
     /// Rayon threads, e.g. `1,2`.
-    #[arg(long, value_delimiter = ',', default_value = "2")]
+    #[arg(long, value_delimiter = ',', default_value = "2", value_parser = crate::count::<usize>)]
     threads: Vec<usize>,
     /// Timed calls per measurement (default: 2000 for W1, 200 for W2, 1000 for W3).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::count::<usize>)]
     iters: Option<usize>,
     /// Repetitions of every measurement (the medians of all are printed).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = crate::count::<usize>)]
     repeat: usize,
     /// Print one JSON object per line instead of a table.
     #[arg(long)]
@@ -43,12 +43,6 @@ fn parse_workloads(names: &[String]) -> anyhow::Result<Vec<Workload>> {
 /// Run the benchmark and print its figures.
 pub fn run(args: &BenchNnArgs) -> anyhow::Result<()> {
     let ws = parse_workloads(&args.workload)?;
-    if let Some(&t) = args.threads.iter().find(|&&t| t == 0) {
-        bail!("--threads: {t} is not a thread count (must be at least 1)");
-    }
-    if args.repeat == 0 {
-        bail!("--repeat must be at least 1");
-    }
     if !args.json {
         println!(
             "{:<8} {:>7} {:>11} {:>9} {:>9} {:>9} {:>7}",

@@ -14,7 +14,7 @@ pub struct BenchTrainArgs {
     #[arg(long, value_name = "NAME")]
     pub env: Option<String>,
     /// Env steps to time (after one warm-up iteration).
-    #[arg(long, default_value_t = 50_000)]
+    #[arg(long, default_value_t = 50_000, value_parser = crate::count::<u64>)]
     pub steps: u64,
     /// Override a configuration key (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]

@@ -28,7 +28,7 @@ pub struct EvalArgs {
     /// (its newest checkpoint). Optional with `--env` for random/heuristic policies.
     pub checkpoint: Option<PathBuf>,
     /// Number of episodes.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32, value_parser = crate::count::<usize>)]
     pub episodes: usize,
     /// Who acts.
     #[arg(long, value_enum, default_value_t = PolicyKind::Learned)]
@@ -43,7 +43,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub seed: Option<u64>,
     /// Parallel evaluation envs.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32, value_parser = crate::count::<usize>)]
     pub envs: usize,
     /// Print the evaluation as JSON.
     #[arg(long)]
@@ -52,9 +52,6 @@ pub struct EvalArgs {
 
 /// Run `grdc eval`.
 pub fn run(args: &EvalArgs) -> Result<()> {
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
     let (ckpt, mut cfg) = match &args.checkpoint {
         Some(path) => {
             let (dir, config) = train::locate_checkpoint(path)?;
@@ -82,7 +79,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    let ne = args.envs.clamp(1, args.episodes);
+    let ne = args.envs.min(args.episodes);
     let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
     let spec = env.spec().clone();
     let heuristic = env.scripted_policies().first().copied();

@@ -56,6 +56,28 @@ enum BenchCommand {
     Train(bench_train::BenchTrainArgs),
 }
 
+/// The value parser of a count flag (`--episodes`, `--jobs`, …): an integer of at least 1,
+/// so that 0 is an error naming the flag rather than a value quietly raised to 1.
+pub(crate) fn count<T>(text: &str) -> Result<T, String>
+where
+    T: std::str::FromStr<Err = std::num::ParseIntError> + PartialEq + From<u8>,
+{
+    match text.parse::<T>() {
+        Ok(v) if v == T::from(0) => Err("0 is not allowed (at least 1)".into()),
+        Ok(v) => Ok(v),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// The value parser of a duration flag in seconds: a finite number `> 0`.
+pub(crate) fn seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("{v} is not a positive number of seconds")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {

@@ -35,10 +35,10 @@ pub struct ReportArgs {
     #[arg(long)]
     pub seeds: Option<String>,
     /// Bootstrap replicates of the aggregate confidence intervals.
-    #[arg(long, default_value_t = 50_000)]
+    #[arg(long, default_value_t = 50_000, value_parser = crate::count::<usize>)]
     pub bootstrap_reps: usize,
     /// Bootstrap replicates of the probability of improvement.
-    #[arg(long, default_value_t = 2_000)]
+    #[arg(long, default_value_t = 2_000, value_parser = crate::count::<usize>)]
     pub poi_reps: usize,
     /// Seed of the bootstrap.
     #[arg(long, default_value_t = 0)]
@@ -53,9 +53,6 @@ pub struct ReportArgs {
 
 /// Build and write the report, print it to stdout.
 pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
-    if args.bootstrap_reps == 0 {
-        bail!("--bootstrap-reps must be at least 1");
-    }
     let expected_seeds =
         args.seeds.as_deref().map(grdc_run::sweep::parse_seeds).transpose().context("--seeds")?;
     let opts = ReportOptions {
@@ -64,7 +61,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
             Score::Absolute => ScoreSource::Absolute,
         },
         bootstrap: Bootstrap { reps: args.bootstrap_reps, seed: args.bootstrap_seed },
-        poi_reps: args.poi_reps.max(1),
+        poi_reps: args.poi_reps,
         paper: args.paper,
         expected_seeds,
     };

@@ -36,6 +36,7 @@ pub struct SweepArgs {
 /// Expand and emit.
 pub fn run(args: &SweepArgs) -> anyhow::Result<()> {
     let plan = SweepPlan::from_file(&args.file, &args.grdc)?;
+    crate::train::check_jobs(plan.jobs.iter().map(|j| (j, &j.argv[2..])))?;
     let kind = match args.emit {
         EmitKind::Slurm => Emit::Slurm,
         EmitKind::Ray => Emit::Ray,

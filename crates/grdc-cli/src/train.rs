@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use grdc_run::progress::ProgressMode;
 use grdc_run::rundir::{RunDir, RunStatus, run_path};
-use grdc_run::sweep::parse_seeds;
+use grdc_run::sweep::{self, parse_seeds};
 use grdc_run::train::{self, ConfigSources, TrainOptions};
 
 /// Options of `grdc train`.
@@ -38,7 +38,7 @@ pub struct TrainArgs {
     #[arg(long, value_name = "SPEC", conflicts_with = "resume")]
     pub seeds: Option<String>,
     /// Parallel processes for `--seeds` or a `[sweep]` grid (default: the number of cores).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::count::<usize>)]
     pub jobs: Option<usize>,
     /// Continue the run if its directory already holds one (a completed run is left as it
     /// is), else start it: what scheduler jobs use so that preemption is harmless.
@@ -68,6 +68,50 @@ pub fn presets_dir() -> Option<PathBuf> {
     p.is_dir().then_some(p)
 }
 
+/// The configuration layers that `args` name.
+fn sources(args: &TrainArgs) -> ConfigSources {
+    ConfigSources {
+        env: args.env.clone(),
+        algo: args.algo.clone(),
+        file: args.config.clone(),
+        sets: args.set.clone(),
+        seed: args.seed,
+        steps: args.steps,
+        presets_dir: presets_dir(),
+    }
+}
+
+/// One `grdc train …` command line of a sweep job, as its arguments.
+#[derive(clap::Parser)]
+#[command(no_binary_name = true)]
+struct JobLine {
+    #[command(flatten)]
+    args: TrainArgs,
+}
+
+/// Load the configuration of every job of a sweep (`argv` without the program and `train`)
+/// and build its env once, before any job starts, so that one cell with a bad key, value or
+/// env stops the whole grid with that cell's error instead of failing inside a scheduler.
+pub fn check_jobs<'a>(
+    jobs: impl IntoIterator<Item = (&'a sweep::Job, &'a [String])>,
+) -> Result<()> {
+    for (job, argv) in jobs {
+        let what =
+            || format!("sweep job {} ({} on {}, seed {})", job.index, job.algo, job.env, job.seed);
+        let line = <JobLine as clap::Parser>::try_parse_from(argv).with_context(what)?;
+        let (cfg, _) = train::config::load(&sources(&line.args)).with_context(what)?;
+        grdc_envs::registry::make(
+            &cfg.env,
+            &cfg.env_params,
+            1,
+            cfg.seed,
+            grdc_envs::rng::domain::ENV,
+        )
+        .with_context(what)?;
+    }
+    Ok(())
+}
+
 /// Run `grdc train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     if let Some(file) = grid_file(args)? {
@@ -83,15 +127,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         Some(dir) => {
             train::resume_config(dir).with_context(|| format!("cannot resume {}", dir.display()))?
         }
-        None => train::config::load(&ConfigSources {
-            env: args.env.clone(),
-            algo: args.algo.clone(),
-            file: args.config.clone(),
-            sets: args.set.clone(),
-            seed: args.seed,
-            steps: args.steps,
-            presets_dir: presets_dir(),
-        })?,
+        None => train::config::load(&sources(args))?,
     };
     if args.resume.is_some()
         && let Some(steps) = args.steps
@@ -189,7 +225,7 @@ fn grid_file(args: &TrainArgs) -> Result<Option<PathBuf>> {
 
 /// Default parallelism of child runs: the number of cores.
 fn default_jobs(jobs: Option<usize>) -> usize {
-    jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+    jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
 /// A `[sweep]` grid: every (algo, env, seed) cell of the file (seeds from `--seeds` when
@@ -233,6 +269,7 @@ fn run_grid(args: &TrainArgs, file: &std::path::Path) -> Result<()> {
             (j.out.display().to_string(), argv)
         })
         .collect();
+    check_jobs(plan.jobs.iter().zip(&children).map(|(j, (_, argv))| (j, &argv[1..])))?;
     run_children(&exe, &children, jobs)
 }
 

@@ -147,6 +147,29 @@ fn sweep_emits_scheduler_scripts() {
     let o = grdc(&["sweep", f, "--emit", "shell"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("4..0"), "{}", text(&o.stderr));
+
+    // Every job's configuration and env are checked before anything is emitted.
+    let bad: &[(&str, &str)] = &[
+        (
+            "[ppo]\nlr = -1.0\n\n[sweep]\nalgos = [\"mappo\"]\nenvs = [\"pp\"]\nseeds = \"0..1\"\n",
+            "sweep job 0 (mappo on pp, seed 0): ",
+        ),
+        (
+            "[sweep]\nalgos = [\"mappo\"]\nenvs = [\"pp\", \"ppp\"]\nseeds = \"0..1\"\n",
+            "sweep job 2 (mappo on ppp, seed 0): unknown environment `ppp`",
+        ),
+        (
+            "[sweep]\nalgos = [\"mappo\"]\nenvs = [\"pp\"]\nseeds = \"0\"\nset = { \"eval.episodes\" = 0 }\n",
+            "key `eval.episodes`",
+        ),
+    ];
+    for (body, needle) in bad {
+        std::fs::write(&file, body).unwrap();
+        let o = grdc(&["sweep", f, "--emit", "slurm"]);
+        assert_eq!(o.status.code(), Some(2), "{body}");
+        assert!(text(&o.stderr).contains(needle), "{body}: {}", text(&o.stderr));
+        assert!(o.stdout.is_empty(), "{body}: a script was emitted");
+    }
 }
 
 #[test]

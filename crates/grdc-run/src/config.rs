@@ -40,6 +40,8 @@ pub enum Source {
     },
     /// A `--set key=value` argument (the whole argument).
     Set(String),
+    /// A command-line flag that sets one key (`--steps 2000`), as typed.
+    Flag(String),
 }
 
 impl fmt::Display for Source {
@@ -51,6 +53,7 @@ impl fmt::Display for Source {
                 write!(f, "{kind} preset `{name}` (configs/{kind}/{name}.toml)")
             }
             Source::Set(arg) => write!(f, "--set {arg}"),
+            Source::Flag(flag) => write!(f, "{flag}"),
         }
     }
 }
@@ -372,10 +375,12 @@ fn check_path_is_table(merged: &toml::Table, key: &[String], arg: &str) -> Resul
             None => return Ok(()),
             Some(toml::Value::Table(sub)) => t = sub,
             Some(_) => {
-                return Err(ConfigError::BadSet {
-                    arg: arg.to_string(),
-                    reason: format!("`{}` is not a table", key[..=i].join(".")),
-                });
+                let mut reason = format!("`{}` is not a table", key[..=i].join("."));
+                if i == 0 && part == "env" {
+                    let rest = key[1..].join(".");
+                    reason += &format!(" (env parameters are set as `env_params.{rest}`)");
+                }
+                return Err(ConfigError::BadSet { arg: arg.to_string(), reason });
             }
         }
     }
@@ -552,6 +557,7 @@ mod tests {
         let mut l = defaults();
         let msg = l.push_set("env.name=x").unwrap_err().to_string();
         assert!(msg.contains("`env` is not a table"), "{msg}");
+        assert!(msg.contains("`env_params.name`"), "{msg}");
     }
 
     #[test]

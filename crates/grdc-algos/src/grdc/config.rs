@@ -1,6 +1,7 @@
 //! GRDC options (`[grdc]` in a run configuration). Every default not stated by the paper is
 //! the project's choice (spec `grdc.md`, marked *ours* there).
 
+use crate::options::{OptionError, Section};
 use serde::{Deserialize, Serialize};
 
 /// What the policy receives besides its own trajectory embedding.
@@ -136,16 +137,6 @@ impl Default for GrdcConfig {
     }
 }
 
-/// An invalid GRDC option.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("grdc.{key}: {message}")]
-pub struct GrdcConfigError {
-    /// The key.
-    pub key: &'static str,
-    /// What is wrong.
-    pub message: String,
-}
-
 impl GrdcConfig {
     /// The named ablation preset of spec §4 (`grdc`, `no_graph`, `no_comm`, `no_entropy`,
     /// `no_decorrelation`, `no_pruning`, `no_regularisers`), `None` for an unknown name.
@@ -169,38 +160,23 @@ impl GrdcConfig {
     }
 
     /// Check ranges; the error names the key and the value.
-    pub fn validate(&self) -> Result<(), GrdcConfigError> {
-        let bad = |key, message: String| Err(GrdcConfigError { key, message });
-        if self.prototypes == 0 {
-            return bad("prototypes", "must be at least 1".into());
-        }
+    pub fn validate(&self) -> Result<(), OptionError> {
+        let s = Section("grdc");
+        s.at_least_one("prototypes", self.prototypes as u64)?;
         if self.min_roles == 0 || self.min_roles > self.prototypes {
-            return bad(
+            return Err(s.error(
                 "min_roles",
                 format!("{} must be in 1..={}", self.min_roles, self.prototypes),
-            );
+            ));
         }
-        if !(self.tau > 0.0 && self.tau.is_finite()) {
-            return bad("tau", format!("{} must be positive", self.tau));
-        }
-        if !(self.prototype_gain > 0.0 && self.prototype_gain.is_finite()) {
-            return bad(
-                "prototype_gain",
-                format!("{} must be a finite positive number", self.prototype_gain),
-            );
-        }
+        s.positive("tau", self.tau)?;
+        s.positive("prototype_gain", self.prototype_gain)?;
         if !(0.0..1.0).contains(&self.kappa) {
-            return bad("kappa", format!("{} must be in [0, 1)", self.kappa));
+            return Err(s.error("kappa", format!("{} must be in [0, 1)", self.kappa)));
         }
-        if self.prune_every == 0 {
-            return bad("prune_every", "must be at least 1".into());
-        }
-        for (key, v) in [("lambda_re", self.lambda_re), ("lambda_pd", self.lambda_pd)] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return bad(key, format!("{v} must be a finite non-negative number"));
-            }
-        }
-        Ok(())
+        s.at_least_one("prune_every", self.prune_every)?;
+        s.non_negative("lambda_re", self.lambda_re)?;
+        s.non_negative("lambda_pd", self.lambda_pd)
     }
 
     /// Whether the sparse communication path is used for `n` agents.

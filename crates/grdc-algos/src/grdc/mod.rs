@@ -24,9 +24,7 @@ pub mod telemetry;
 #[cfg(test)]
 mod tests;
 
-pub use config::{
-    CommKind, CommPath, EntropyDirection, GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution,
-};
+pub use config::{CommKind, CommPath, EntropyDirection, GrdcConfig, NoiseKind, RoleDistribution};
 pub use model::{ActorInput, ActorOutput, ActorScratch, GrdcActor};
 pub use policy::GrdcPolicy;
 pub use pruning::{PruneEvent, PruneState};

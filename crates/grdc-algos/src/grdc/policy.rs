@@ -17,7 +17,7 @@ use grdc_nn::{Adam, Mode, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::config::{EntropyDirection, GrdcConfig, GrdcConfigError, NoiseKind, RoleDistribution};
+use super::config::{EntropyDirection, GrdcConfig, NoiseKind, RoleDistribution};
 use super::graph::{keyed_gumbel, noise_salt};
 use super::model::{ActorInput, ActorOutput, ActorScratch, GrdcActor};
 use super::pruning::{PruneRule, PruneState, UsageAccumulator};
@@ -26,6 +26,7 @@ use super::regularisers::{
 };
 use super::telemetry::RoleStep;
 use crate::mappo::{MappoPolicy, ModelConfig};
+use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput,
     UpdateInfo,
@@ -76,8 +77,9 @@ impl GrdcPolicy {
         cfg: GrdcConfig,
         seed: u64,
         rng: &mut ChaCha8Rng,
-    ) -> Result<Self, GrdcConfigError> {
+    ) -> Result<Self, OptionError> {
         cfg.validate()?;
+        model.validate()?;
         let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
         let mut actor_store = ParamStore::new();
         let actor = GrdcActor::new(&mut actor_store, input, n_actions, &model, &cfg, rng);

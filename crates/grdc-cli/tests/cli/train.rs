@@ -202,9 +202,20 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["-c", "bad.toml"], "bad.toml"),
         (&["--env", "no_such_env"], "no_such_env"),
         (&["--algo", "no_such_algo"], "no_such_algo"),
+        (&["--set", "ppo.lr=-1"], "--set ppo.lr=-1: key `ppo.lr`: -1 must be a finite number ≥ 0"),
+        (&["--set", "ppo.gamma=1.5"], "key `ppo.gamma`: 1.5 must be in (0, 1]"),
+        (&["--set", "model.hidden=0"], "key `model.hidden`: 0 must be at least 1"),
+        (&["--set", "eval.episodes=0"], "key `eval.episodes`"),
+        (&["--set", "checkpoint.keep_last=0"], "key `checkpoint.keep_last`"),
+        (&["--algo", "grdc", "--set", "grdc.tau=0"], "key `grdc.tau`"),
+        (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
+        (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),
     ];
     for (args, needle) in cases {
-        let mut all = vec!["train", "-q", "--steps", "40"];
+        let mut all = vec!["train", "-q"];
+        if !args.contains(&"--steps") {
+            all.extend_from_slice(&["--steps", "40"]);
+        }
         all.extend_from_slice(args);
         let o = grdc_in(tmp.path(), &all);
         let err = String::from_utf8_lossy(&o.stderr);
@@ -212,6 +223,33 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         assert!(err.contains(needle), "{args:?}: error does not name `{needle}`: {err}");
     }
     assert!(!tmp.path().join("runs").join("pp_mappo").join("0").join("metrics.jsonl").exists());
+}
+
+#[test]
+fn count_and_duration_flags_refuse_zero_naming_the_flag() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (&["eval", "--env", "pp", "--policy", "random", "--episodes", "0"], "--episodes"),
+        (&["eval", "--env", "pp", "--policy", "random", "--envs", "0"], "--envs"),
+        (&["bench", "env", "--env", "cn", "--envs", "1,0"], "--envs"),
+        (&["bench", "env", "--env", "cn", "--steps", "0"], "--steps"),
+        (&["bench", "env", "--env", "cn", "--grain", "0"], "--grain"),
+        (&["bench", "env", "--env", "cn", "--seconds", "0"], "--seconds"),
+        (&["bench", "env", "--env", "cn", "--seconds", "-1"], "--seconds"),
+        (&["bench", "nn", "--threads", "0"], "--threads"),
+        (&["bench", "nn", "--repeat", "0"], "--repeat"),
+        (&["bench", "train", "--steps", "0"], "--steps"),
+        (&["report", ".", "--poi-reps", "0"], "--poi-reps"),
+        (&["report", ".", "--bootstrap-reps", "0"], "--bootstrap-reps"),
+        (&["train", "--seeds", "0..1", "--jobs", "0"], "--jobs"),
+    ];
+    for (args, flag) in cases {
+        let o = grdc_in(tmp.path(), args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(&format!("for '{flag} ")), "{args:?}: does not name {flag}: {err}");
+    }
+    assert!(!tmp.path().join("runs").exists());
 }
 
 #[test]

@@ -126,7 +126,8 @@ impl SmacParams {
         }
     }
 
-    /// Check the values; the error names the key.
+    /// Check the values; the error names the key and the value. The reward terms are finite,
+    /// and all but `reward_defeat` (which may be negative) are `≥ 0`.
     pub fn validate(&self, env: &str) -> Result<(), EnvError> {
         let bad = |message: String| Err(EnvError::InvalidParams { env: env.to_string(), message });
         if self.n_units == 0 || self.n_units > 256 {
@@ -199,8 +200,20 @@ impl SmacParams {
         if !(0.0..=1.0).contains(&self.prob_obs_enemy) {
             return bad(format!("prob_obs_enemy = {} must be in [0, 1]", self.prob_obs_enemy));
         }
-        if self.reward_scale && self.reward_scale_rate <= 0.0 {
-            return bad(format!("reward_scale_rate = {} must be positive", self.reward_scale_rate));
+        let rewards = [
+            ("reward_negative_scale", self.reward_negative_scale),
+            ("reward_death_value", self.reward_death_value),
+            ("reward_win", self.reward_win),
+        ];
+        if let Some((key, v)) = rewards.iter().find(|(_, v)| !(*v >= 0.0 && v.is_finite())) {
+            return bad(format!("{key} = {v} must be a finite number ≥ 0"));
+        }
+        if !self.reward_defeat.is_finite() {
+            return bad(format!("reward_defeat = {} must be finite", self.reward_defeat));
+        }
+        let rate = self.reward_scale_rate;
+        if self.reward_scale && !(rate > 0.0 && rate.is_finite()) {
+            return bad(format!("reward_scale_rate = {rate} must be a finite number > 0"));
         }
         Ok(())
     }

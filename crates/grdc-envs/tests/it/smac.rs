@@ -63,6 +63,17 @@ fn parameters_resolve_strictly() {
     assert!(err.contains("episode_limt"), "{err}");
     let err = (entry.params)(&table("prob_obs_enemy = 2.0")).unwrap_err().to_string();
     assert!(err.contains("prob_obs_enemy"), "{err}");
+    for (bad, named) in [
+        ("reward_death_value = nan", "reward_death_value = NaN"),
+        ("reward_win = -200.0", "reward_win = -200"),
+        ("reward_negative_scale = inf", "reward_negative_scale = inf"),
+        ("reward_defeat = -inf", "reward_defeat = -inf"),
+        ("reward_scale_rate = nan", "reward_scale_rate = NaN"),
+    ] {
+        let err = (entry.params)(&table(bad)).unwrap_err().to_string();
+        assert!(err.contains(named), "{bad}: {err}");
+    }
+    assert!((entry.params)(&table("reward_defeat = -200.0")).is_ok());
     let err = (entry.params)(&table("opponent = \"nobody\"")).unwrap_err().to_string();
     assert!(err.contains("nobody") || err.contains("opponent"), "{err}");
     let env = make("zerg_5_vs_5", &table("episode_limit = 50"), 1, 0, domain::ENV).unwrap();

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use grdc_algos::grdc::GrdcConfig;
+use grdc_algos::options::{OptionError, Section};
 use grdc_algos::{ModelConfig, PpoConfig};
 use serde::{Deserialize, Serialize};
 
@@ -20,10 +21,19 @@ pub struct EvalConfig {
     /// Evaluate every this many env steps (at the first iteration boundary past each
     /// multiple); 0 = only at the end (default 100 000).
     pub interval: u64,
-    /// Episodes per evaluation (default 32).
+    /// Episodes per evaluation, at least 1 (default 32).
     pub episodes: usize,
-    /// Parallel evaluation envs (default 32; at most `episodes` are used).
+    /// Parallel evaluation envs, at least 1 (default 32; at most `episodes` are used).
     pub num_envs: usize,
+}
+
+impl EvalConfig {
+    /// Check the ranges (`episodes`, `num_envs` at least 1).
+    pub fn validate(&self) -> Result<(), OptionError> {
+        let s = Section("eval");
+        s.at_least_one("episodes", self.episodes as u64)?;
+        s.at_least_one("num_envs", self.num_envs as u64)
+    }
 }
 
 impl Default for EvalConfig {
@@ -39,8 +49,16 @@ pub struct CheckpointConfig {
     /// Write a checkpoint every this many env steps (at iteration boundaries); 0 = only at
     /// the end (default 100 000).
     pub interval: u64,
-    /// Keep the newest this many checkpoints (default 3).
+    /// Keep the newest this many checkpoints, at least 1 (default 3; the best one is kept
+    /// besides).
     pub keep_last: usize,
+}
+
+impl CheckpointConfig {
+    /// Check the ranges (`keep_last` at least 1).
+    pub fn validate(&self) -> Result<(), OptionError> {
+        Section("checkpoint").at_least_one("keep_last", self.keep_last as u64)
+    }
 }
 
 impl Default for CheckpointConfig {
@@ -116,6 +134,31 @@ impl TrainConfig {
     pub fn method_name(&self) -> &str {
         if self.method.is_empty() { &self.algo } else { &self.method }
     }
+
+    /// Check the range of every option of every section (`total_steps ≥ 1`, then `[ppo]`,
+    /// `[model]`, `[grdc]`, `[eval]`, `[checkpoint]`); the error names the first option
+    /// outside its range and its value. The env's own parameters are checked by the env.
+    pub fn validate(&self) -> Result<(), OptionError> {
+        if self.total_steps == 0 {
+            return Err(Section("").error("total_steps", "0 must be at least 1".into()));
+        }
+        self.ppo.validate()?;
+        self.model.validate()?;
+        self.grdc.validate()?;
+        self.eval.validate()?;
+        self.checkpoint.validate()
+    }
+}
+
+/// [`TrainConfig::validate`] of a configuration built from `layers`, the error naming the
+/// layer that set the option.
+fn validated(cfg: TrainConfig, layers: &Layers) -> Result<TrainConfig, ConfigError> {
+    cfg.validate().map_err(|e| {
+        let key = e.path();
+        let source_name = layers.source_of(&key).unwrap_or("defaults").to_string();
+        ConfigError::Invalid { key, source_name, message: e.message }
+    })?;
+    Ok(cfg)
 }
 
 /// Where the layers of a configuration come from (the `grdc train` flags).
@@ -153,7 +196,7 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     if src.env.is_some() {
         let mut t = toml::Table::new();
         t.insert("env".into(), toml::Value::String(env.clone()));
-        layers.push_table(&Source::Set(format!("env={env}")), &t);
+        layers.push_table(&Source::Flag(format!("--env {env}")), &t);
     }
     let algo = src.algo.clone().unwrap_or_else(|| DEFAULT_ALGO.to_string());
     layers.push_preset(&presets, PresetKind::Algo, &algo)?;
@@ -164,12 +207,12 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
         layers.push_set(s)?;
     }
     if let Some(seed) = src.seed {
-        layers.push_set(&format!("seed={seed}"))?;
+        push_flag(&mut layers, "--seed", "seed", seed);
     }
     if let Some(steps) = src.steps {
-        layers.push_set(&format!("total_steps={steps}"))?;
+        push_flag(&mut layers, "--steps", "total_steps", steps);
     }
-    let mut cfg: TrainConfig = layers.build()?;
+    let mut cfg: TrainConfig = validated(layers.build()?, &layers)?;
     if cfg.method.is_empty() {
         cfg.method = src.algo.clone().unwrap_or_else(|| cfg.algo.clone());
     }
@@ -177,10 +220,80 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     Ok((cfg, text))
 }
 
+/// The layer of a flag that sets the integer `key` (`--steps 2000`).
+fn push_flag(layers: &mut Layers, flag: &str, key: &str, value: u64) {
+    let mut t = toml::Table::new();
+    // TOML integers are i64: a larger value goes in as text, which the typed build rejects
+    // naming this flag.
+    let v = i64::try_from(value)
+        .map_or_else(|_| toml::Value::String(value.to_string()), toml::Value::Integer);
+    t.insert(key.into(), v);
+    layers.push_table(&Source::Flag(format!("{flag} {value}")), &t);
+}
+
 /// Parse the resolved `config.toml` of a run directory strictly.
 pub fn parse_resolved(path: &std::path::Path) -> Result<TrainConfig, ConfigError> {
     let mut layers = Layers::new();
     layers.push_serialized(&Source::Defaults, &TrainConfig::default())?;
     layers.push_file(path)?;
-    layers.build()
+    validated(layers.build()?, &layers)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sources(sets: &[&str]) -> ConfigSources {
+        ConfigSources { sets: sets.iter().map(|s| s.to_string()).collect(), ..Default::default() }
+    }
+
+    fn invalid(err: ConfigError) -> (String, String, String) {
+        match err {
+            ConfigError::Invalid { key, source_name, message } => (key, source_name, message),
+            other => panic!("not a range error: {other}"),
+        }
+    }
+
+    #[test]
+    fn the_defaults_and_every_embedded_preset_are_in_range() {
+        assert_eq!(TrainConfig::default().validate(), Ok(()));
+        let presets = Presets::embedded();
+        for algo in presets.names(PresetKind::Algo) {
+            for env in presets.names(PresetKind::Env) {
+                let src = ConfigSources {
+                    env: Some(env.clone()),
+                    algo: Some(algo.clone()),
+                    ..Default::default()
+                };
+                load(&src).unwrap_or_else(|e| panic!("--env {env} --algo {algo}: {e}"));
+            }
+        }
+    }
+
+    #[test]
+    fn an_out_of_range_option_names_the_layer_that_set_it() {
+        let (key, source, message) = invalid(load(&sources(&["ppo.lr=-1"])).unwrap_err());
+        assert_eq!(
+            (key.as_str(), source.as_str(), message.as_str()),
+            ("ppo.lr", "--set ppo.lr=-1", "-1 must be a finite number ≥ 0")
+        );
+        let (key, source, _) =
+            invalid(load(&sources(&["eval.num_envs=0", "eval.episodes=4"])).unwrap_err());
+        assert_eq!((key.as_str(), source.as_str()), ("eval.num_envs", "--set eval.num_envs=0"));
+        let src = ConfigSources { steps: Some(0), ..Default::default() };
+        let (key, source, _) = invalid(load(&src).unwrap_err());
+        assert_eq!((key.as_str(), source.as_str()), ("total_steps", "--steps 0"));
+    }
+
+    #[test]
+    fn a_run_directory_config_out_of_range_names_its_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        std::fs::write(&path, "[checkpoint]\nkeep_last = 0\n").unwrap();
+        let (key, source, _) = invalid(parse_resolved(&path).unwrap_err());
+        assert_eq!(key, "checkpoint.keep_last");
+        assert_eq!(source, path.display().to_string());
+        std::fs::write(&path, "[ppo]\ngamma = 0.9\n").unwrap();
+        assert_eq!(parse_resolved(&path).unwrap().ppo.gamma, 0.9);
+    }
 }

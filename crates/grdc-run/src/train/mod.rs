@@ -100,9 +100,16 @@ pub enum RunError {
     },
 }
 
+impl From<grdc_algos::OptionError> for RunError {
+    fn from(e: grdc_algos::OptionError) -> Self {
+        Self::Invalid { key: e.path(), message: e.message }
+    }
+}
+
 /// Build the policy named by `cfg.algo` for `spec`, initialised from stream
 /// `(seed, INIT, 0)`.
 pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>, RunError> {
+    cfg.model.validate()?;
     let mut init = rng::stream(cfg.seed, rng::domain::INIT, 0);
     match cfg.algo.as_str() {
         "mappo" => Ok(Box::new(MappoPolicy::new(
@@ -123,11 +130,7 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
                 cfg.grdc.clone(),
                 cfg.seed,
                 &mut init,
-            )
-            .map_err(|e| RunError::Invalid {
-                key: format!("grdc.{}", e.key),
-                message: e.message,
-            })?;
+            )?;
             Ok(Box::new(policy))
         }
         other => Err(RunError::UnknownAlgo {
@@ -244,6 +247,7 @@ pub fn train(
     config_text: &str,
     opts: &TrainOptions,
 ) -> Result<TrainOutcome, RunError> {
+    cfg.validate()?;
     if cfg.threads > 0 {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.threads)
@@ -334,7 +338,7 @@ fn train_inner(
             &spec,
         );
         let mut new_best = false;
-        if crossed(prev, now, cfg.eval.interval) || (last && cfg.eval.episodes > 0) {
+        if crossed(prev, now, cfg.eval.interval) || last {
             let roles = last.then(|| run.eval_dir().join(ROLES_FILE));
             let ev = evaluate_recording(cfg, trainer.policy.as_mut(), now, roles.as_deref())?;
             for (k, v) in ev.metric_row().values {
@@ -363,10 +367,7 @@ fn train_inner(
             if let (true, Some(b)) = (new_best, best) {
                 store.set_best(b)?;
             }
-            store.retain(Retention {
-                keep_last: cfg.checkpoint.keep_last.max(1),
-                keep_best: true,
-            })?;
+            store.retain(Retention { keep_last: cfg.checkpoint.keep_last, keep_best: true })?;
             run.set_env_step(now)?;
         }
     }
@@ -374,13 +375,13 @@ fn train_inner(
     logger.sync()?;
     let completed = trainer.env_step >= cfg.total_steps;
     if completed {
-        if final_eval.is_none() && cfg.eval.episodes > 0 {
+        if final_eval.is_none() {
             final_eval = Some(evaluate(cfg, trainer.policy.as_mut(), trainer.env_step)?);
         }
         if let Some(ev) = &final_eval {
             ev.write(&run.eval_dir())?;
         }
-        if let Some(b) = best.filter(|_| cfg.eval.episodes > 0) {
+        if let Some(b) = best {
             absolute_metric(cfg, &store.path(b.env_step), trainer.env_step)?
                 .write(&run.eval_dir())?;
         }
@@ -458,7 +459,7 @@ pub fn absolute_metric(
         Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
     load_checkpoint(checkpoint, &mut trainer, env.as_mut())?;
     let best_step = trainer.env_step;
-    let episodes = cfg.eval.episodes.max(1) * 10;
+    let episodes = cfg.eval.episodes * 10;
     let eps = run_eval_episodes(cfg, trainer.policy.as_mut(), episodes)?;
     Ok(EvalFile::from_episodes(EvalKind::Absolute, env_step, best_step, true, cfg.seed, &eps)?)
 }
@@ -483,8 +484,8 @@ fn evaluate_recording(
     env_step: u64,
     roles: Option<&Path>,
 ) -> Result<EvalFile, RunError> {
-    let episodes = cfg.eval.episodes.max(1);
-    let ne = cfg.eval.num_envs.clamp(1, episodes);
+    let episodes = cfg.eval.episodes;
+    let ne = cfg.eval.num_envs.min(episodes);
     let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
     let mut writer = None;
     let mut failure = None;
@@ -530,7 +531,7 @@ fn run_eval_episodes(
     policy: &mut dyn Policy,
     episodes: usize,
 ) -> Result<Vec<crate::evalfile::Episode>, RunError> {
-    let ne = cfg.eval.num_envs.clamp(1, episodes);
+    let ne = cfg.eval.num_envs.min(episodes);
     let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
     Ok(eval::run_episodes(
         env.as_mut(),
