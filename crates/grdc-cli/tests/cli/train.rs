@@ -161,6 +161,38 @@ fn resume_equals_an_uninterrupted_run_bit_for_bit() {
 }
 
 #[test]
+fn a_damaged_checkpoint_file_is_named_once_by_eval_and_resume() {
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40", "--stop-at", "40"]));
+    let run = tmp.path().join("runs/cn3_mappo/0");
+    let ckpt = run.join("checkpoints/40");
+    let run_s = run.to_str().unwrap();
+    for (file, says) in [
+        ("actor.safetensors", "invalid safetensors data"),
+        ("env.bin", "snapshot error"),
+        ("buffer.safetensors", "invalid safetensors data"),
+    ] {
+        let path = ckpt.join(file);
+        let whole = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &whole[..whole.len().min(12)]).unwrap();
+        let commands: &[&[&str]] = if file == "actor.safetensors" {
+            &[&["eval", run_s], &["train", "--resume", run_s]]
+        } else {
+            &[&["train", "--resume", run_s]]
+        };
+        for args in commands {
+            let o = grdc_in(tmp.path(), args);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{file} {args:?}: {err}");
+            assert!(err.contains(path.to_str().unwrap()), "{file} {args:?}: {err}");
+            assert_eq!(err.matches(says).count(), 1, "{file} {args:?}: {err}");
+        }
+        std::fs::write(&path, &whole).unwrap();
+    }
+    ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_s, "--steps", "80"]));
+}
+
+#[test]
 fn results_do_not_depend_on_the_thread_count() {
     let tmp = tempfile::tempdir().unwrap();
     let mut runs = Vec::new();

@@ -68,6 +68,9 @@ pub enum RunError {
     /// Trainer.
     #[error(transparent)]
     Train(#[from] TrainError),
+    /// A tensor file could not be read or does not fit (the error names the file).
+    #[error(transparent)]
+    Nn(#[from] grdc_nn::NnError),
     /// Atomic file operations.
     #[error(transparent)]
     Atomic(#[from] AtomicError),
@@ -576,26 +579,15 @@ fn write_checkpoint(
 }
 
 fn read_tensor_file(path: &Path) -> Result<TensorFile, RunError> {
-    TensorFile::load(path)
-        .map_err(|e| RunError::Checkpoint { path: path.to_path_buf(), message: e.to_string() })
+    Ok(TensorFile::load(path)?)
 }
 
 /// Load parameters only (for evaluation) from checkpoint directory `dir` into `policy`.
 pub fn load_policy_params(dir: &Path, policy: &mut dyn Policy) -> Result<(), RunError> {
-    let bad = |p: &Path, e: grdc_nn::NnError| RunError::Checkpoint {
-        path: p.to_path_buf(),
-        message: e.to_string(),
-    };
     let p = dir.join("actor.safetensors");
-    policy
-        .actor_params_mut()
-        .load_tensor_file(&read_tensor_file(&p)?, &p)
-        .map_err(|e| bad(&p, e))?;
+    policy.actor_params_mut().load_tensor_file(&read_tensor_file(&p)?, &p)?;
     let p = dir.join("critic.safetensors");
-    policy
-        .critic_params_mut()
-        .load_tensor_file(&read_tensor_file(&p)?, &p)
-        .map_err(|e| bad(&p, e))?;
+    policy.critic_params_mut().load_tensor_file(&read_tensor_file(&p)?, &p)?;
     let meta = read_meta(dir)?;
     policy
         .load_extra_state(&meta.trainer.policy)
@@ -618,8 +610,8 @@ fn load_checkpoint(
 ) -> Result<f64, RunError> {
     let mut get = |name: &str| -> Result<(TensorFile, PathBuf), TrainError> {
         let p = dir.join(format!("{name}.safetensors"));
-        let f = TensorFile::load(&p)
-            .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", p.display())))?;
+        // The engine's error names the file.
+        let f = TensorFile::load(&p).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
         Ok((f, p))
     };
     trainer.load_tensor_files(&mut get)?;
@@ -630,7 +622,8 @@ fn load_checkpoint(
     let p = dir.join(ENV_BIN);
     let bytes = std::fs::read(&p)
         .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
-    env.restore(&bytes)?;
+    env.restore(&bytes)
+        .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
     Ok(meta.wall_s)
 }
 
