@@ -43,8 +43,8 @@ pub fn entry(name: &str) -> Result<EnvEntry, EnvError> {
     })
 }
 
-/// Build `num_envs` copies of the env called `name` with parameter `overrides`; env `b`
-/// draws from stream `(seed, domain, b)`.
+/// Build `num_envs` (at least 1) copies of the env called `name` with parameter
+/// `overrides`; env `b` draws from stream `(seed, domain, b)`.
 pub fn make(
     name: &str,
     overrides: &toml::Table,
@@ -52,7 +52,14 @@ pub fn make(
     seed: u64,
     domain: u64,
 ) -> Result<Box<dyn VecEnvApi>, EnvError> {
-    (entry(name)?.build)(overrides, num_envs, seed, domain)
+    let entry = entry(name)?;
+    if num_envs == 0 {
+        return Err(EnvError::InvalidParams {
+            env: name.to_string(),
+            message: "the number of envs is 0 (at least 1)".into(),
+        });
+    }
+    (entry.build)(overrides, num_envs, seed, domain)
 }
 
 /// Merge `overrides` into the serialised `preset` and parse the result strictly

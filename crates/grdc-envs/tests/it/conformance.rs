@@ -112,6 +112,10 @@ fn registry_names_are_unique_and_include_the_particle_tasks() {
     }
     let e = make("no_such_env", &toml::Table::new(), 1, 0, 0).err().expect("unknown env");
     assert!(matches!(e, EnvError::UnknownEnv { .. }) && e.to_string().contains("cn3"));
+    for e in &all {
+        let err = make(e.name, &toml::Table::new(), 0, 0, 0).err().expect("0 envs");
+        assert!(err.to_string().contains("number of envs is 0"), "{}: {err}", e.name);
+    }
 }
 
 #[test]
