@@ -51,8 +51,9 @@ pub struct TrainArgs {
     /// Continue the run in DIR from its newest checkpoint (its config.toml is used).
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "env", "set", "seed"])]
     pub resume: Option<PathBuf>,
-    /// Stop with a checkpoint once this many env steps are reached (resume later).
-    #[arg(long, value_name = "N")]
+    /// Stop with a checkpoint once this many env steps are reached (resume later). Resuming
+    /// a run that already has a checkpoint at or past N does nothing.
+    #[arg(long, value_name = "N", value_parser = crate::count::<u64>)]
     pub stop_at: Option<u64>,
     /// Print plain progress lines instead of a bar.
     #[arg(long)]
@@ -133,6 +134,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         && let Some(steps) = args.steps
     {
         cfg.total_steps = steps;
+        text = grdc_run::config::resolved_toml(&cfg)?;
     }
     let progress = if args.quiet {
         ProgressMode::Quiet
@@ -198,8 +200,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             );
         }
         if !out.completed {
+            // A budget given on this command line is not yet in the run's config when the
+            // resume had nothing to do, so the hint repeats it.
+            let budget = args.steps.map(|s| format!(" --steps {s}")).unwrap_or_default();
             println!(
-                "stopped before the budget; continue with: grdc train --resume {}",
+                "stopped at {} env steps, before the budget of {}; continue with: grdc train \
+                 --resume {}{budget}",
+                out.env_step,
+                cfg.total_steps,
                 out.run_dir.display()
             );
         }

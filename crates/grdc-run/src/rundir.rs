@@ -316,6 +316,12 @@ impl RunDir {
         Ok(atomic_write(&self.config_path(), toml_text.as_bytes())?)
     }
 
+    /// Record a new training budget (a resume with a larger `--steps`) in the manifest.
+    pub fn set_total_steps(&mut self, total_steps: u64) -> Result<(), RunDirError> {
+        self.manifest.total_steps = total_steps;
+        self.write_manifest()
+    }
+
     /// Record progress (`env_step`) in the manifest.
     pub fn set_env_step(&mut self, env_step: u64) -> Result<(), RunDirError> {
         self.manifest.env_step = env_step;

@@ -163,7 +163,7 @@ fn resume_equals_an_uninterrupted_run_bit_for_bit() {
 #[test]
 fn a_damaged_checkpoint_file_is_named_once_by_eval_and_resume() {
     let tmp = tempfile::tempdir().unwrap();
-    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40", "--stop-at", "40"]));
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "80", "--stop-at", "40"]));
     let run = tmp.path().join("runs/cn3_mappo/0");
     let ckpt = run.join("checkpoints/40");
     let run_s = run.to_str().unwrap();
@@ -189,7 +189,39 @@ fn a_damaged_checkpoint_file_is_named_once_by_eval_and_resume() {
         }
         std::fs::write(&path, &whole).unwrap();
     }
+    ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_s]));
+}
+
+#[test]
+fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
+    let run = tmp.path().join("runs/cn3_mappo/0");
+    let run_s = run.to_str().unwrap();
+    let refused = |args: &[&str], needle: &str| {
+        let o = grdc_in(tmp.path(), args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    };
+    refused(&["train", "-q", "--resume", run_s], "already complete at 40 env steps");
+    refused(&["train", "-q", "--resume", run_s, "--steps", "20"], "20 is below the 40 env steps");
+    // A stop step the run has already reached changes nothing.
+    let manifest = std::fs::read(run.join("run.json")).unwrap();
+    ok(&grdc_in(
+        tmp.path(),
+        &["train", "-q", "--resume", run_s, "--steps", "80", "--stop-at", "40"],
+    ));
+    assert_eq!(std::fs::read(run.join("run.json")).unwrap(), manifest);
+    // A larger budget is trained and recorded in the manifest and the config.
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_s, "--steps", "80"]));
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("run.json")).unwrap()).unwrap();
+    assert_eq!((m["total_steps"].as_u64(), m["env_step"].as_u64()), (Some(80), Some(80)));
+    assert_eq!(m["status"].as_str(), Some("completed"));
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("total_steps = 80\n"), "{config}");
+    refused(&["train", "-q", "--resume", run_s], "already complete at 80 env steps");
 }
 
 #[test]

@@ -245,6 +245,10 @@ pub fn resume_config(dir: &Path) -> Result<(TrainConfig, String), RunError> {
 }
 
 /// Train (or resume) a run. Runs inside a pool of `cfg.threads` threads when set.
+/// `config_text` is the resolved TOML of `cfg`: a new run's `config.toml`, and a resumed
+/// run's when `cfg.total_steps` changes its budget (which its manifest then records too).
+/// A resume refuses a budget below the newest checkpoint and a completed run at its budget;
+/// with `stop_at` at or below the newest checkpoint it does nothing.
 pub fn train(
     cfg: &TrainConfig,
     config_text: &str,
@@ -260,6 +264,40 @@ pub fn train(
     } else {
         train_inner(cfg, config_text, opts)
     }
+}
+
+/// The newest checkpoint step of the run in `dir` that is being resumed (`None`: it has
+/// none, which the resume reports), after refusing a resume that cannot do what it is asked:
+/// a budget below the steps already done, or a completed run without a larger budget.
+fn check_resume(
+    dir: &Path,
+    cfg: &TrainConfig,
+    stop_at: Option<u64>,
+) -> Result<Option<u64>, RunError> {
+    let existing = RunDir::load(dir)?;
+    let Some(done) = existing.checkpoints()?.latest()? else { return Ok(None) };
+    if cfg.total_steps < done {
+        return Err(RunError::Invalid {
+            key: "total_steps".into(),
+            message: format!(
+                "{} is below the {done} env steps of the newest checkpoint of {}",
+                cfg.total_steps,
+                dir.display()
+            ),
+        });
+    }
+    let complete = existing.manifest().status == crate::rundir::RunStatus::Completed;
+    if complete && cfg.total_steps == done && stop_at.is_none_or(|s| s > done) {
+        return Err(RunError::Invalid {
+            key: "total_steps".into(),
+            message: format!(
+                "{} is already complete at {done} env steps; give a larger budget (--steps) \
+                 to train further",
+                dir.display()
+            ),
+        });
+    }
+    Ok(Some(done))
 }
 
 /// Crossed a multiple of `interval` going from `prev` to `now`.
@@ -291,8 +329,26 @@ fn train_inner(
         cfg.seed,
         cfg.total_steps,
     );
+    if opts.resume.is_some() {
+        let done = check_resume(&dir, cfg, opts.stop_at)?;
+        if let Some(done) = done.filter(|&d| opts.stop_at.is_some_and(|s| s <= d)) {
+            // Nothing to do and nothing touched (a re-run of a grid with `--stop-at`).
+            return Ok(TrainOutcome {
+                run_dir: dir,
+                env_step: done,
+                completed: false,
+                final_eval: None,
+                sps: 0.0,
+            });
+        }
+    }
     let mode = if opts.resume.is_some() { OpenMode::Resume } else { OpenMode::New };
     let mut run = RunDir::open(&dir, manifest, mode)?;
+    if opts.resume.is_some() && run.manifest().total_steps != cfg.total_steps {
+        // A resume with a new budget: the run directory records it.
+        run.write_config(config_text)?;
+        run.set_total_steps(cfg.total_steps)?;
+    }
     let store = run.checkpoints()?;
     // A policy may report standard keys too (`roles/active`); only the others are extra.
     let extra_keys: Vec<String> = trainer
