@@ -11,10 +11,14 @@
 //!   eval/final.json               final greedy evaluation      (see `evalfile`)
 //!   eval/absolute.json            best checkpoint on 10× episodes
 //!   replays/                      episode replays
+//!   .lock                         held by the process that writes the run
 //! ```
 //!
 //! Every whole-file write goes through [`crate::atomic::atomic_write`]. Creating a run
-//! where a `run.json` already exists is refused unless the caller resumes.
+//! where a `run.json` already exists is refused unless the caller resumes. An open
+//! [`RunDir`] holds an exclusive lock on `.lock` (the OS drops it when the process ends, so
+//! a killed run leaves no stale lock): a second process that opens the same run to write it
+//! is refused.
 
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -36,6 +40,8 @@ pub const EVAL_DIR: &str = "eval";
 pub const REPLAYS_DIR: &str = "replays";
 /// The schema tag of `run.json`.
 pub const RUN_SCHEMA: &str = "grdc.run.v1";
+/// The lock file of a run being written.
+pub const LOCK_FILE: &str = ".lock";
 
 /// Errors of run-directory handling.
 #[derive(Debug, thiserror::Error)]
@@ -45,6 +51,15 @@ pub enum RunDirError {
         "run directory {path} already exists (resume it with --resume, or choose another --out)"
     )]
     AlreadyExists {
+        /// The run directory.
+        path: PathBuf,
+    },
+    /// Another process holds the run's lock (it is training or resuming it).
+    #[error(
+        "run directory {path} is in use by another grdc process (its {LOCK_FILE} is locked); \
+         wait for it to finish"
+    )]
+    Busy {
         /// The run directory.
         path: PathBuf,
     },
@@ -193,6 +208,29 @@ pub struct RunDir {
     resumed: bool,
     /// Unix time the directory was opened (names the new event file).
     opened_at: f64,
+    /// The locked `.lock` of a run opened for writing (`None` for [`RunDir::load`]).
+    _lock: Option<std::fs::File>,
+}
+
+/// Create and exclusively lock `dir/.lock` without waiting. `None` where the file system
+/// cannot lock (some cluster file systems mounted without lock support): the run is then
+/// opened without the guard rather than not at all.
+fn lock_run(dir: &Path) -> Result<Option<std::fs::File>, RunDirError> {
+    let path = dir.join(LOCK_FILE);
+    let io = |source| RunDirError::Io { path: path.clone(), source };
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(io)?;
+    match file.try_lock() {
+        Ok(()) => Ok(Some(file)),
+        Err(std::fs::TryLockError::WouldBlock) => {
+            Err(RunDirError::Busy { path: dir.to_path_buf() })
+        }
+        Err(std::fs::TryLockError::Error(_)) => Ok(None),
+    }
 }
 
 /// `<root>/<experiment>/<seed>`.
@@ -206,6 +244,14 @@ impl RunDir {
     /// and `manifest` only checked for the same algo, env and seed.
     pub fn open(dir: &Path, manifest: RunManifest, mode: OpenMode) -> Result<Self, RunDirError> {
         let manifest_path = dir.join(RUN_JSON);
+        if mode == OpenMode::Resume && !manifest_path.exists() {
+            // Refused before anything is created.
+            return Err(RunDirError::NotFound { path: dir.to_path_buf() });
+        }
+        std::fs::create_dir_all(dir)
+            .map_err(|source| RunDirError::Io { path: dir.to_path_buf(), source })?;
+        let lock = lock_run(dir)?;
+        // Decided under the lock, so two processes cannot both create the run.
         let exists = manifest_path.exists();
         let resume = match (mode, exists) {
             (OpenMode::New, true) => {
@@ -244,7 +290,13 @@ impl RunDir {
             std::fs::create_dir_all(&p)
                 .map_err(|source| RunDirError::Io { path: p.clone(), source })?;
         }
-        let rd = Self { root: dir.to_path_buf(), manifest, resumed: resume, opened_at: unix_now() };
+        let rd = Self {
+            root: dir.to_path_buf(),
+            manifest,
+            resumed: resume,
+            opened_at: unix_now(),
+            _lock: lock,
+        };
         rd.write_manifest()?;
         Ok(rd)
     }
@@ -260,6 +312,7 @@ impl RunDir {
             manifest: RunManifest::read(&path)?,
             resumed: false,
             opened_at: unix_now(),
+            _lock: None,
         })
     }
 
@@ -419,14 +472,24 @@ mod tests {
             RunDir::open(&dir, m.clone(), OpenMode::Resume),
             Err(RunDirError::NotFound { .. })
         ));
+        assert!(!dir.exists(), "a refused resume creates nothing");
         let mut rd = RunDir::open(&dir, m.clone(), OpenMode::New).unwrap();
         rd.mark_completed(1000).unwrap();
+        // While it is open for writing, nobody else may open it to write.
+        for mode in [OpenMode::New, OpenMode::Resume, OpenMode::ResumeIfExists] {
+            let err = RunDir::open(&dir, m.clone(), mode).unwrap_err();
+            assert!(matches!(err, RunDirError::Busy { .. }), "{mode:?}: {err}");
+            assert!(err.to_string().contains(&dir.display().to_string()));
+        }
+        assert_eq!(RunDir::load(&dir).unwrap().manifest().status, RunStatus::Completed);
+        drop(rd);
         let err = RunDir::open(&dir, m.clone(), OpenMode::New).unwrap_err();
-        assert!(err.to_string().contains(&dir.display().to_string()));
+        assert!(matches!(err, RunDirError::AlreadyExists { .. }), "{err}");
         let rd = RunDir::open(&dir, m.clone(), OpenMode::ResumeIfExists).unwrap();
         assert!(rd.resumed());
         assert_eq!(rd.manifest().resumes, 1);
         assert_eq!(rd.manifest().status, RunStatus::Running);
+        drop(rd);
         let mut other = m;
         other.seed = 4;
         assert!(RunDir::open(&dir, other, OpenMode::Resume).is_err());

@@ -222,6 +222,15 @@ fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
     let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(config.contains("total_steps = 80\n"), "{config}");
     refused(&["train", "-q", "--resume", run_s], "already complete at 80 env steps");
+    // A run another process is writing (its lock held) is not touched.
+    let lock = std::fs::File::open(run.join(".lock")).unwrap();
+    lock.try_lock().unwrap();
+    refused(
+        &["train", "-q", "--resume", run_s, "--steps", "120"],
+        "in use by another grdc process",
+    );
+    drop(lock);
+    ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_s, "--steps", "120"]));
 }
 
 #[test]
