@@ -224,6 +224,19 @@ pub enum TrainError {
     /// A checkpoint does not fit this trainer.
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    /// An update produced a non-finite loss, gradient norm or parameter.
+    #[error(
+        "iteration {iteration} (env step {env_step}): {what}: the update diverged (a learning \
+         rate or gradient-norm clip too large?); the newest checkpoint is from before it"
+    )]
+    Diverged {
+        /// The iteration whose update diverged (1-based).
+        iteration: u64,
+        /// Env steps when it happened.
+        env_step: u64,
+        /// What is not finite, with its value.
+        what: String,
+    },
 }
 
 impl From<SplitError> for TrainError {
@@ -550,6 +563,38 @@ impl Trainer {
         })
     }
 
+    /// Refuse to go on once an update has produced a non-finite loss, gradient norm or
+    /// parameter: the parameters are then unusable, and a checkpoint of them could not be
+    /// read back. Checked after every update, before anything of it is logged or saved.
+    fn check_finite(&self, u: &UpdateStats) -> Result<(), TrainError> {
+        let diverged = |what: String| TrainError::Diverged {
+            iteration: self.iteration + 1,
+            env_step: self.env_step,
+            what,
+        };
+        let stats = [
+            ("loss/policy", u.policy_loss),
+            ("loss/value", u.value_loss),
+            ("grad/actor_norm", u.actor_grad_norm),
+            ("grad/critic_norm", u.critic_grad_norm),
+        ];
+        if let Some((key, v)) = stats.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(diverged(format!("{key} = {v}")));
+        }
+        for (net, store) in
+            [("actor", self.policy.actor_params()), ("critic", self.policy.critic_params())]
+        {
+            let bad = store.ids().find(|&id| store.get(id).data().iter().any(|x| !x.is_finite()));
+            if let Some(id) = bad {
+                return Err(diverged(format!(
+                    "{net} parameter `{}` is not finite",
+                    store.name(id)
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// Env steps per iteration (`B·T`).
     pub fn steps_per_iteration(&self) -> u64 {
         (self.cfg.num_envs * self.cfg.rollout_len) as u64
@@ -565,6 +610,7 @@ impl Trainer {
         let rollout = self.collect(env)?;
         self.compute_targets();
         let mut update = self.update();
+        self.check_finite(&update)?;
         if let Some(target) = &mut self.target_critic {
             let critic = self.policy.critic_params();
             if self.cfg.target_interval > 0 {
@@ -1278,6 +1324,42 @@ mod tests {
         assert_eq!(edges.validate(), Ok(()));
         let e = PpoConfig { lr: -1.0, ..PpoConfig::default() }.validate().unwrap_err();
         assert_eq!(e.to_string(), "ppo.lr: -1 must be a finite number ≥ 0");
+    }
+
+    #[test]
+    fn a_diverging_update_stops_the_trainer_before_its_state_is_used() {
+        let mut env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
+        let s = env.spec().clone();
+        let policy = Box::new(MappoPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            &mut ChaCha8Rng::seed_from_u64(3),
+        ));
+        let cfg = PpoConfig {
+            num_envs: 4,
+            rollout_len: 10,
+            chunk_len: 5,
+            epochs: 2,
+            lr: 1e6,
+            critic_lr: 1e6,
+            max_grad_norm: 0.0,
+            ..PpoConfig::default()
+        };
+        let mut t = Trainer::new(cfg, policy, env.as_ref(), 0, 10_000).unwrap();
+        let mut finished = 0;
+        let err = loop {
+            match t.iterate(env.as_mut()) {
+                Ok(_) => finished += 1,
+                Err(e) => break e,
+            }
+            assert!(finished < 50, "a learning rate of 1e6 did not diverge");
+        };
+        let TrainError::Diverged { iteration, what, .. } = &err else { panic!("{err}") };
+        assert_eq!(*iteration, finished + 1);
+        assert!(what.contains("NaN") || what.contains("inf") || what.contains("not finite"));
     }
 
     #[test]

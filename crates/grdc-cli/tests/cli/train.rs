@@ -234,6 +234,26 @@ fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
 }
 
 #[test]
+fn a_diverging_run_stops_marked_failed_with_a_readable_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let huge =
+        ["--set", "ppo.lr=1e6", "--set", "ppo.critic_lr=1e6", "--set", "ppo.max_grad_norm=0"];
+    let mut args = vec!["--env", "cn3", "--steps", "400"];
+    args.extend(huge);
+    let o = tiny(tmp.path(), &args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("the update diverged"), "{err}");
+    let run = tmp.path().join("runs/cn3_mappo/0");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("run.json")).unwrap()).unwrap();
+    assert_eq!(m["status"].as_str(), Some("failed"));
+    assert!(m["error"].as_str().unwrap().contains("the update diverged"), "{m}");
+    // Every checkpoint it left is from before the divergence and loads.
+    ok(&grdc_in(tmp.path(), &["eval", run.to_str().unwrap(), "--episodes", "2"]));
+}
+
+#[test]
 fn results_do_not_depend_on_the_thread_count() {
     let tmp = tempfile::tempdir().unwrap();
     let mut runs = Vec::new();

@@ -311,12 +311,11 @@ fn train_inner(
     opts: &TrainOptions,
 ) -> Result<TrainOutcome, RunError> {
     let entry = registry::entry(&cfg.env)?;
-    let mut env =
+    let env =
         registry::make(&cfg.env, &cfg.env_params, cfg.ppo.num_envs, cfg.seed, rng::domain::ENV)?;
     let spec = env.spec().clone();
     let policy = build_policy(cfg, &spec)?;
-    let mut trainer =
-        Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
+    let trainer = Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
     let dir = match &opts.resume {
         Some(d) => d.clone(),
         None => run_path(&opts.out_root, &cfg.experiment_name(), cfg.seed),
@@ -344,6 +343,25 @@ fn train_inner(
     }
     let mode = if opts.resume.is_some() { OpenMode::Resume } else { OpenMode::New };
     let mut run = RunDir::open(&dir, manifest, mode)?;
+    let outcome = train_opened(cfg, config_text, opts, &mut run, trainer, env, &spec);
+    if let Err(e) = &outcome {
+        // The caller reports the error itself; failing to record it must not hide it.
+        let _ = run.mark_failed(&e.to_string());
+    }
+    outcome
+}
+
+/// The training loop of [`train_inner`] on the opened run directory `run`.
+fn train_opened(
+    cfg: &TrainConfig,
+    config_text: &str,
+    opts: &TrainOptions,
+    run: &mut RunDir,
+    mut trainer: Trainer,
+    mut env: Box<dyn VecEnvApi>,
+    spec: &EnvSpec,
+) -> Result<TrainOutcome, RunError> {
+    let dir = run.path().to_path_buf();
     if opts.resume.is_some() && run.manifest().total_steps != cfg.total_steps {
         // A resume with a new budget: the run directory records it.
         run.write_config(config_text)?;
@@ -394,7 +412,7 @@ fn train_inner(
             wall,
             (now - prev) as f64 / secs.max(1e-9),
             &extra_keys,
-            &spec,
+            spec,
         );
         let mut new_best = false;
         if crossed(prev, now, cfg.eval.interval) || last {
