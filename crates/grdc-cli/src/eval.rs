@@ -42,7 +42,8 @@ pub struct EvalArgs {
     /// Seed of the evaluation envs (default: the run's seed).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Parallel evaluation envs.
+    /// Parallel evaluation envs. Env `b` draws its own stream and runs an even share of the
+    /// episodes, so the episodes depend on this number (not on the thread count).
     #[arg(long, default_value_t = 32, value_parser = crate::count::<usize>)]
     pub envs: usize,
     /// Print the evaluation as JSON.

@@ -212,12 +212,32 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     if let Some(steps) = src.steps {
         push_flag(&mut layers, "--steps", "total_steps", steps);
     }
-    let mut cfg: TrainConfig = validated(layers.build()?, &layers)?;
+    let built = layers.build().map_err(|e| env_param_hint(e, &layers))?;
+    let mut cfg: TrainConfig = validated(built, &layers)?;
     if cfg.method.is_empty() {
         cfg.method = src.algo.clone().unwrap_or_else(|| cfg.algo.clone());
     }
     let text = crate::config::resolved_toml(&cfg)?;
     Ok((cfg, text))
+}
+
+/// An unknown top-level key that is a parameter of the configured env: the error gets a hint
+/// naming `env_params.KEY`, where env parameters go.
+fn env_param_hint(e: ConfigError, layers: &Layers) -> ConfigError {
+    let ConfigError::Invalid { key, source_name, message } = e else { return e };
+    let env = layers.merged().get("env").and_then(toml::Value::as_str).unwrap_or_default();
+    let is_param = !key.contains('.')
+        && message.starts_with("unknown field")
+        && grdc_envs::registry::entry(env)
+            .ok()
+            .and_then(|entry| (entry.params)(&toml::Table::new()).ok())
+            .is_some_and(|params| params.contains_key(&key));
+    let message = if is_param {
+        format!("`{key}` is a parameter of env `{env}`: set it as `env_params.{key}` ({message})")
+    } else {
+        message
+    };
+    ConfigError::Invalid { key, source_name, message }
 }
 
 /// The layer of a flag that sets the integer `key` (`--steps 2000`).
@@ -283,6 +303,21 @@ mod tests {
         let src = ConfigSources { steps: Some(0), ..Default::default() };
         let (key, source, _) = invalid(load(&src).unwrap_err());
         assert_eq!((key.as_str(), source.as_str()), ("total_steps", "--steps 0"));
+    }
+
+    #[test]
+    fn an_env_parameter_at_the_top_level_is_pointed_to_env_params() {
+        let src = ConfigSources {
+            env: Some("protoss_5_vs_5".into()),
+            sets: vec!["faithful_quirks=true".into()],
+            ..Default::default()
+        };
+        let (key, _, message) = invalid(load(&src).unwrap_err());
+        assert_eq!(key, "faithful_quirks");
+        assert!(message.starts_with("`faithful_quirks` is a parameter of env `protoss_5_vs_5`: set it as `env_params.faithful_quirks`"), "{message}");
+        // A key that is no env parameter keeps the plain message.
+        let (_, _, message) = invalid(load(&sources(&["nmae=1"])).unwrap_err());
+        assert!(message.starts_with("unknown field `nmae`"), "{message}");
     }
 
     #[test]
