@@ -90,13 +90,18 @@ struct JobLine {
     args: TrainArgs,
 }
 
-/// Load the configuration of every job of a sweep (`argv` without the program and `train`)
+/// Load the configuration of every (algo, env) cell of a sweep from its first job's command
+/// line (`argv` without the program and `train`; the seeds of a cell differ in nothing else)
 /// and build its env once, before any job starts, so that one cell with a bad key, value or
 /// env stops the whole grid with that cell's error instead of failing inside a scheduler.
 pub fn check_jobs<'a>(
     jobs: impl IntoIterator<Item = (&'a sweep::Job, &'a [String])>,
 ) -> Result<()> {
+    let mut seen = std::collections::HashSet::new();
     for (job, argv) in jobs {
+        if !seen.insert((job.algo.as_str(), job.env.as_str())) {
+            continue;
+        }
         let what =
             || format!("sweep job {} ({} on {}, seed {})", job.index, job.algo, job.env, job.seed);
         let line = <JobLine as clap::Parser>::try_parse_from(argv).with_context(what)?;
