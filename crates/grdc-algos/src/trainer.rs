@@ -1217,18 +1217,23 @@ mod tests {
         assert_eq!(one[0].advantages, joined);
     }
 
-    fn trainer(shards: usize, critic_target: CriticTarget) -> (Trainer, Box<dyn VecEnvApi>) {
+    /// Four `cn3` envs and a default MAPPO policy for them, initialised from seed 3.
+    fn cn3_setup() -> (Box<dyn VecEnvApi>, Box<MappoPolicy>) {
         let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
         let s = env.spec().clone();
-        let mut init = ChaCha8Rng::seed_from_u64(3);
-        let policy = MappoPolicy::new(
+        let policy = Box::new(MappoPolicy::new(
             s.n_agents,
             s.obs_dim,
             s.state_dim,
             s.n_actions,
             ModelConfig::default(),
-            &mut init,
-        );
+            &mut ChaCha8Rng::seed_from_u64(3),
+        ));
+        (env, policy)
+    }
+
+    fn trainer(shards: usize, critic_target: CriticTarget) -> (Trainer, Box<dyn VecEnvApi>) {
+        let (env, policy) = cn3_setup();
         let cfg = PpoConfig {
             num_envs: 4,
             rollout_len: 20,
@@ -1239,7 +1244,7 @@ mod tests {
             bootstrap_truncated: true,
             ..PpoConfig::default()
         };
-        (Trainer::new(cfg, Box::new(policy), env.as_ref(), 7, 1000).unwrap(), env)
+        (Trainer::new(cfg, policy, env.as_ref(), 7, 1000).unwrap(), env)
     }
 
     fn max_diff(a: &ParamStore, b: &ParamStore) -> f32 {
@@ -1328,16 +1333,7 @@ mod tests {
 
     #[test]
     fn a_diverging_update_stops_the_trainer_before_its_state_is_used() {
-        let mut env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
-        let s = env.spec().clone();
-        let policy = Box::new(MappoPolicy::new(
-            s.n_agents,
-            s.obs_dim,
-            s.state_dim,
-            s.n_actions,
-            ModelConfig::default(),
-            &mut ChaCha8Rng::seed_from_u64(3),
-        ));
+        let (mut env, policy) = cn3_setup();
         let cfg = PpoConfig {
             num_envs: 4,
             rollout_len: 10,
@@ -1364,16 +1360,7 @@ mod tests {
 
     #[test]
     fn a_trainer_refuses_an_out_of_range_option() {
-        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
-        let s = env.spec().clone();
-        let policy = Box::new(MappoPolicy::new(
-            s.n_agents,
-            s.obs_dim,
-            s.state_dim,
-            s.n_actions,
-            ModelConfig::default(),
-            &mut ChaCha8Rng::seed_from_u64(3),
-        ));
+        let (env, policy) = cn3_setup();
         let cfg = PpoConfig { num_envs: 4, rollout_len: 20, clip: -0.2, ..PpoConfig::default() };
         let e = Trainer::new(cfg, policy, env.as_ref(), 0, 100).err().unwrap();
         assert!(matches!(&e, TrainError::Option(o) if o.path() == "ppo.clip"), "{e}");
@@ -1381,19 +1368,7 @@ mod tests {
 
     #[test]
     fn impossible_splits_are_errors() {
-        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
-        let s = env.spec().clone();
-        let mut init = ChaCha8Rng::seed_from_u64(3);
-        let mk = |init: &mut ChaCha8Rng| {
-            Box::new(MappoPolicy::new(
-                s.n_agents,
-                s.obs_dim,
-                s.state_dim,
-                s.n_actions,
-                ModelConfig::default(),
-                init,
-            ))
-        };
+        let (env, policy) = cn3_setup();
         let cfg = PpoConfig {
             num_envs: 4,
             rollout_len: 20,
@@ -1401,8 +1376,9 @@ mod tests {
             minibatches: 5,
             ..PpoConfig::default()
         };
-        let e = Trainer::new(cfg, mk(&mut init), env.as_ref(), 0, 100).err().unwrap();
+        let e = Trainer::new(cfg, policy, env.as_ref(), 0, 100).err().unwrap();
         assert!(e.to_string().contains("minibatches"), "{e}");
+        let (env, policy) = cn3_setup();
         let cfg = PpoConfig {
             num_envs: 4,
             rollout_len: 20,
@@ -1410,7 +1386,7 @@ mod tests {
             shards: 13,
             ..PpoConfig::default()
         };
-        let e = Trainer::new(cfg, mk(&mut init), env.as_ref(), 0, 100).err().unwrap();
+        let e = Trainer::new(cfg, policy, env.as_ref(), 0, 100).err().unwrap();
         assert!(e.to_string().contains("shards"), "{e}");
     }
 }
