@@ -267,13 +267,14 @@ pub fn train(
 }
 
 /// The newest checkpoint step of the run in `dir` that is being resumed (`None`: it has
-/// none, which the resume reports), after refusing a resume that cannot do what it is asked:
-/// a budget below the steps already done, or a completed run without a larger budget.
+/// none, which the resume reports) and whether the run is complete at it, after refusing a
+/// resume that cannot do what it is asked: a budget below the steps already done, or a
+/// completed run without a larger budget.
 fn check_resume(
     dir: &Path,
     cfg: &TrainConfig,
     stop_at: Option<u64>,
-) -> Result<Option<u64>, RunError> {
+) -> Result<Option<(u64, bool)>, RunError> {
     let existing = RunDir::load(dir)?;
     let Some(done) = existing.checkpoints()?.latest()? else { return Ok(None) };
     if cfg.total_steps < done {
@@ -297,7 +298,7 @@ fn check_resume(
             ),
         });
     }
-    Ok(Some(done))
+    Ok(Some((done, complete && cfg.total_steps == done)))
 }
 
 /// Crossed a multiple of `interval` going from `prev` to `now`.
@@ -330,12 +331,13 @@ fn train_inner(
     );
     if opts.resume.is_some() {
         let done = check_resume(&dir, cfg, opts.stop_at)?;
-        if let Some(done) = done.filter(|&d| opts.stop_at.is_some_and(|s| s <= d)) {
+        if let Some((done, completed)) = done.filter(|&(d, _)| opts.stop_at.is_some_and(|s| s <= d))
+        {
             // Nothing to do and nothing touched (a re-run of a grid with `--stop-at`).
             return Ok(TrainOutcome {
                 run_dir: dir,
                 env_step: done,
-                completed: false,
+                completed,
                 final_eval: None,
                 sps: 0.0,
             });
