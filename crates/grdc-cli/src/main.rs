@@ -63,7 +63,7 @@ where
     T: std::str::FromStr<Err = std::num::ParseIntError> + PartialEq + From<u8>,
 {
     match text.parse::<T>() {
-        Ok(v) if v == T::from(0) => Err("0 is not allowed (at least 1)".into()),
+        Ok(v) if v == T::from(0) => Err("0 must be at least 1".into()),
         Ok(v) => Ok(v),
         Err(e) => Err(e.to_string()),
     }

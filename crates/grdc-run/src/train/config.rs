@@ -139,9 +139,7 @@ impl TrainConfig {
     /// `[model]`, `[grdc]`, `[eval]`, `[checkpoint]`); the error names the first option
     /// outside its range and its value. The env's own parameters are checked by the env.
     pub fn validate(&self) -> Result<(), OptionError> {
-        if self.total_steps == 0 {
-            return Err(Section("").error("total_steps", "0 must be at least 1".into()));
-        }
+        Section("").at_least_one("total_steps", self.total_steps)?;
         self.ppo.validate()?;
         self.model.validate()?;
         self.grdc.validate()?;
