@@ -33,7 +33,8 @@ pub struct EvalArgs {
     /// Who acts.
     #[arg(long, value_enum, default_value_t = PolicyKind::Learned)]
     pub policy: PolicyKind,
-    /// Environment (without a checkpoint), with its preset.
+    /// Environment (without a checkpoint), with its preset. With a checkpoint it may only
+    /// repeat the run's env.
     #[arg(long, value_name = "NAME")]
     pub env: Option<String>,
     /// Override a configuration key (e.g. `--set env_params.rules="mpe2"`).
@@ -76,6 +77,15 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     };
     if args.checkpoint.is_some() && !args.set.is_empty() {
         bail!("--set applies to --env evaluations only");
+    }
+    if let (Some(_), Some(env)) = (&args.checkpoint, &args.env)
+        && *env != cfg.env
+    {
+        bail!(
+            "--env {env}: the checkpoint was trained on `{}` and is evaluated there; \
+             --env names the env of an evaluation without a checkpoint",
+            cfg.env
+        );
     }
     if let Some(s) = args.seed {
         cfg.seed = s;

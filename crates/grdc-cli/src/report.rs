@@ -66,6 +66,19 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
         expected_seeds,
     };
     let report = build_report(&args.dirs, &opts);
+    if report.runs.is_empty() {
+        // Nothing to report: write no empty tables over an earlier report.
+        let why: Vec<String> = report
+            .problems
+            .iter()
+            .map(|p| format!("{}: {}", p.path.display(), p.message))
+            .collect();
+        bail!(
+            "no runs found under {} ({})",
+            args.dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
+            why.join("; ")
+        );
+    }
     let files = report
         .write_all(&args.out, !args.no_plots)
         .with_context(|| format!("writing the report into {}", args.out.display()))?;
@@ -78,12 +91,6 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
         !report.problems.is_empty() || report.cells.values().any(|c| !c.missing.is_empty());
     if args.strict && incomplete {
         bail!("the report is incomplete (see Missing data above) and --strict was given");
-    }
-    if report.runs.is_empty() {
-        bail!(
-            "no runs found under {}",
-            args.dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
-        );
     }
     Ok(())
 }

@@ -185,6 +185,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             "grdc train: algo {} on {} for {} env steps (seed {}, {} envs x {} steps per iteration)",
             cfg.algo, cfg.env, cfg.total_steps, cfg.seed, cfg.ppo.num_envs, cfg.ppo.rollout_len
         );
+        let per_iteration = (cfg.ppo.num_envs * cfg.ppo.rollout_len) as u64;
+        let end = cfg.total_steps.div_ceil(per_iteration) * per_iteration;
+        if end != cfg.total_steps {
+            println!(
+                "note: {} is not a multiple of the {per_iteration} env steps of an iteration; \
+                 the run trains whole iterations and ends at {end} env steps",
+                cfg.total_steps
+            );
+        }
     }
     let out = train::train(&cfg, &text, &opts)?;
     if !args.quiet {

@@ -97,15 +97,19 @@ fn report_writes_tables_and_names_missing_seeds() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("incomplete"), "{}", text(&o.stderr));
 
-    let o = grdc(&[
-        "report",
-        tmp.path().join("nothing").to_str().unwrap(),
-        "--out",
-        out_s,
-        "--no-plots",
-    ]);
+    // Nothing to report: the error names the missing directory and the earlier report stays.
+    let before = std::fs::read(out.join("report.md")).unwrap();
+    let nothing = tmp.path().join("nothing");
+    let o = grdc(&["report", nothing.to_str().unwrap(), "--out", out_s, "--no-plots"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(text(&o.stdout).contains("does not exist"));
+    let e = text(&o.stderr);
+    assert!(e.contains("no runs found") && e.contains("nothing: does not exist"), "{e}");
+    assert_eq!(std::fs::read(out.join("report.md")).unwrap(), before);
+    let again = tmp.path().join("again");
+    let o = grdc(&["report", out_s, "--out", again.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("no run directories"), "{}", text(&o.stderr));
+    assert!(!again.exists());
 }
 
 #[test]

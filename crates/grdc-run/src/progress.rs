@@ -43,7 +43,14 @@ pub enum ProgressMode {
 
 enum Sink {
     Bar(ProgressBar),
-    Plain { out: Box<dyn Write + Send>, interval: Duration, last: Option<Instant> },
+    Plain {
+        out: Box<dyn Write + Send>,
+        interval: Duration,
+        /// When the last line was printed.
+        last: Option<Instant>,
+        /// The last line printed, so that [`Progress::finish`] does not repeat it.
+        printed: Option<String>,
+    },
     Quiet,
 }
 
@@ -88,7 +95,7 @@ impl Progress {
             bar.set_position(start_step);
             Sink::Bar(bar)
         } else {
-            Sink::Plain { out: Box::new(std::io::stdout()), interval, last: None }
+            Sink::Plain { out: Box::new(std::io::stdout()), interval, last: None, printed: None }
         };
         Self { total, start: Instant::now(), start_step, sink }
     }
@@ -104,7 +111,7 @@ impl Progress {
             total,
             start: Instant::now(),
             start_step,
-            sink: Sink::Plain { out, interval, last: None },
+            sink: Sink::Plain { out, interval, last: None, printed: None },
         }
     }
 
@@ -116,12 +123,10 @@ impl Progress {
                 bar.set_position(stats.env_step.min(self.total));
                 bar.set_message(format_stats(stats));
             }
-            Sink::Plain { out, interval, last } => {
+            Sink::Plain { out, interval, last, printed } => {
                 if last.is_none_or(|t| t.elapsed() >= *interval) {
                     *last = Some(Instant::now());
-                    // Progress output is best effort: a closed pipe must not stop training.
-                    let _ = writeln!(out, "{}", format_line(stats, self.total, eta));
-                    let _ = out.flush();
+                    print_plain(out, printed, format_line(stats, self.total, eta));
                 }
             }
             Sink::Quiet => {}
@@ -136,9 +141,11 @@ impl Progress {
                 bar.set_position(stats.env_step.min(self.total));
                 bar.finish_with_message(format_stats(stats));
             }
-            Sink::Plain { out, .. } => {
-                let _ = writeln!(out, "{}", format_line(stats, self.total, eta));
-                let _ = out.flush();
+            Sink::Plain { out, printed, .. } => {
+                let line = format_line(stats, self.total, eta);
+                if printed.as_deref() != Some(line.as_str()) {
+                    print_plain(out, printed, line);
+                }
             }
             Sink::Quiet => {}
         }
@@ -150,6 +157,14 @@ impl Progress {
         let secs = self.start.elapsed().as_secs_f64();
         (done > 0 && secs > 0.0).then(|| Duration::from_secs_f64(left as f64 * secs / done as f64))
     }
+}
+
+/// Print one plain line and remember it. Progress output is best effort: a closed pipe must
+/// not stop training.
+fn print_plain(out: &mut Box<dyn Write + Send>, printed: &mut Option<String>, line: String) {
+    let _ = writeln!(out, "{line}");
+    let _ = out.flush();
+    *printed = Some(line);
 }
 
 fn format_stats(s: &ProgressStats) -> String {
@@ -225,5 +240,17 @@ mod tests {
         let text = String::from_utf8(buf.0.lock().unwrap().clone()).unwrap();
         assert_eq!(text.lines().count(), 2, "{text}");
         assert!(text.lines().last().unwrap().contains("100/100"));
+    }
+
+    #[test]
+    fn plain_finish_does_not_repeat_the_last_line() {
+        let buf = Shared::default();
+        let mut p = Progress::plain_to(100, 0, Box::new(buf.clone()), Duration::ZERO);
+        let done = ProgressStats { env_step: 100, ..Default::default() };
+        p.update(&ProgressStats { env_step: 50, ..Default::default() });
+        p.update(&done);
+        p.finish(&done);
+        let text = String::from_utf8(buf.0.lock().unwrap().clone()).unwrap();
+        assert_eq!(text.lines().count(), 2, "{text}");
     }
 }

@@ -349,11 +349,25 @@ fn count_and_duration_flags_refuse_zero_naming_the_flag() {
 fn eval_list_and_bench() {
     let tmp = tempfile::tempdir().unwrap();
     ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
+    // A budget between iteration boundaries is announced and ends at the next boundary.
+    let mut args = vec!["train", "--env", "cn3", "--steps", "50", "--out", "odd"];
+    args.extend_from_slice(&TINY[1..]);
+    let o = grdc_in(tmp.path(), &args);
+    ok(&o);
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.contains("not a multiple of the 40 env steps") && s.contains("ends at 80"), "{s}");
+    assert!(s.contains("env steps: 80 "), "{s}");
     let run = tmp.path().join("runs/cn3_mappo/0");
     let o = grdc_in(tmp.path(), &["eval", run.to_str().unwrap(), "--episodes", "4"]);
     ok(&o);
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.contains("mean step reward") && s.contains("95% CI"), "{s}");
+    // A checkpoint is evaluated on its own env; naming it again is fine, another is refused.
+    ok(&grdc_in(tmp.path(), &["eval", run.to_str().unwrap(), "--env", "cn3", "--episodes", "2"]));
+    let o = grdc_in(tmp.path(), &["eval", run.to_str().unwrap(), "--env", "pp", "--episodes", "2"]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--env pp") && e.contains("`cn3`"), "{e}");
     let o = grdc_in(
         tmp.path(),
         &["eval", "--env", "cn3", "--policy", "heuristic", "--episodes", "4", "--json"],

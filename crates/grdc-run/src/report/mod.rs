@@ -284,10 +284,13 @@ pub fn build_report(dirs: &[PathBuf], opts: &ReportOptions) -> Report {
     let mut problems = Vec::new();
     let found = scan::find_runs(dirs, &mut problems);
     if found.is_empty() {
-        problems.push(Problem {
-            path: dirs.first().cloned().unwrap_or_default(),
-            message: "no run directories (with run.json) found".into(),
-        });
+        // A missing directory is already reported as such.
+        for dir in dirs.iter().filter(|d| d.exists()) {
+            problems.push(Problem {
+                path: dir.clone(),
+                message: "no run directories (with run.json) found".into(),
+            });
+        }
     }
     let mut by_key: BTreeMap<(String, TaskId, u64), RunRecord> = BTreeMap::new();
     for dir in &found {

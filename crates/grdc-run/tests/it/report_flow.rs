@@ -123,4 +123,7 @@ fn absolute_scores_and_empty_dirs() {
     let text = r.to_markdown();
     assert!(text.contains("no run directories"), "{text}");
     assert!(text.contains("does not exist"), "{text}");
+    // Each directory is named once: the missing one as missing only.
+    assert_eq!(r.problems.len(), 2, "{:?}", r.problems);
+    assert!(r.problems.iter().any(|p| p.path == empty.path() && p.message.contains("no run")));
 }
