@@ -1,10 +1,10 @@
-//! Embeds the TOML presets of `configs/{env,algo,experiment}/` into the library so an
+//! Embeds the TOML presets of `configs/{family,env,algo,experiment}/` into the library so an
 //! installed `grdc` binary finds them without the source tree.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-const KINDS: [&str; 3] = ["env", "algo", "experiment"];
+const KINDS: [&str; 4] = ["family", "env", "algo", "experiment"];
 
 fn main() {
     let manifest = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").expect("CARGO_MANIFEST_DIR"));

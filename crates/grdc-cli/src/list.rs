@@ -24,6 +24,7 @@ pub fn run(_args: &ListArgs) -> Result<()> {
     };
     for (kind, title) in [
         (PresetKind::Algo, "algorithm presets (--algo)"),
+        (PresetKind::Family, "env family presets (every env of the family, before its own preset)"),
         (PresetKind::Env, "env presets (--env)"),
         (PresetKind::Experiment, "experiment files (-c configs/experiment/NAME.toml)"),
     ] {

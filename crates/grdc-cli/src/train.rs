@@ -21,7 +21,8 @@ pub struct TrainArgs {
     /// Algorithm preset (`configs/algo/NAME.toml`): mappo, onpolicy_mpe, onpolicy_smac, jaxmarl_mpe.
     #[arg(long, value_name = "NAME")]
     pub algo: Option<String>,
-    /// Environment (and its preset `configs/env/NAME.toml` when there is one); default pp.
+    /// Environment (with the presets `configs/family/FAMILY.toml` and `configs/env/NAME.toml`
+    /// where they exist); default pp.
     #[arg(long, value_name = "NAME")]
     pub env: Option<String>,
     /// Training budget in env steps (`total_steps`).

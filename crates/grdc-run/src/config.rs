@@ -3,11 +3,12 @@
 //! A run's configuration is built from layers, later ones overriding earlier ones:
 //!
 //! 1. defaults (usually `T::default()` serialised, [`Layers::push_serialized`]),
-//! 2. the env preset `configs/env/<name>.toml`,
-//! 3. the algorithm preset `configs/algo/<name>.toml`,
-//! 4. the experiment file (`-c FILE`; its `[sweep]` table is removed, see
+//! 2. the env family preset `configs/family/<family>.toml` (every env of the family),
+//! 3. the env preset `configs/env/<name>.toml`,
+//! 4. the algorithm preset `configs/algo/<name>.toml`,
+//! 5. the experiment file (`-c FILE`; its `[sweep]` table is removed, see
 //!    [`Layers::push_experiment_file`]),
-//! 5. `--set key.path=value` overrides, in command-line order.
+//! 6. `--set key.path=value` overrides, in command-line order.
 //!
 //! Layers merge recursively ([`merge_tables`]): tables merge key by key; any other value
 //! (including arrays) is replaced whole. The merged table is then deserialised strictly into
@@ -33,7 +34,7 @@ pub enum Source {
     File(PathBuf),
     /// A named preset (embedded or from a configs directory).
     Preset {
-        /// `env`, `algo` or `experiment`.
+        /// `family`, `env`, `algo` or `experiment`.
         kind: PresetKind,
         /// Preset name (file stem).
         name: String,
@@ -111,9 +112,12 @@ pub enum ConfigError {
     Serialize(String),
 }
 
-/// The three preset directories.
+/// The four preset directories.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum PresetKind {
+    /// `configs/family/`: applied to every env of a family (`smac`), before the env's own
+    /// preset.
+    Family,
     /// `configs/env/`.
     Env,
     /// `configs/algo/`.
@@ -126,6 +130,7 @@ impl PresetKind {
     /// Directory name under `configs/`.
     pub fn dir_name(self) -> &'static str {
         match self {
+            PresetKind::Family => "family",
             PresetKind::Env => "env",
             PresetKind::Algo => "algo",
             PresetKind::Experiment => "experiment",
@@ -134,6 +139,7 @@ impl PresetKind {
 
     fn from_dir_name(s: &str) -> Option<Self> {
         match s {
+            "family" => Some(PresetKind::Family),
             "env" => Some(PresetKind::Env),
             "algo" => Some(PresetKind::Algo),
             "experiment" => Some(PresetKind::Experiment),

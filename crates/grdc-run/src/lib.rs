@@ -3,8 +3,8 @@
 //! - [`analyse`]: role figures from telemetry, checkpoints and replays (`grdc analyse`).
 //! - [`atomic`]: crash-safe file writes, atomically published checkpoint directories and
 //!   their retention.
-//! - [`config`]: layered TOML configuration (defaults → env preset → algo preset →
-//!   experiment file → `--set`) with strict, well-located errors; embedded presets.
+//! - [`config`]: layered TOML configuration (defaults → env family preset → env preset →
+//!   algo preset → experiment file → `--set`) with strict, well-located errors; embedded presets.
 //! - [`rundir`]: the run directory `runs/<experiment>/<seed>/` and its manifest `run.json`.
 //! - [`metrics`]: the metrics logger (JSONL, CSV and TensorBoard) and the standard keys.
 //! - [`tfevents`]: a TensorBoard event-file writer and reader.

@@ -162,7 +162,8 @@ fn validated(cfg: TrainConfig, layers: &Layers) -> Result<TrainConfig, ConfigErr
 /// Where the layers of a configuration come from (the `grdc train` flags).
 #[derive(Debug, Clone, Default)]
 pub struct ConfigSources {
-    /// `--env NAME`: env preset `configs/env/NAME.toml` if it exists, else just `env = NAME`.
+    /// `--env NAME`: the preset of its family `configs/family/FAMILY.toml` and its own
+    /// preset `configs/env/NAME.toml` where they exist, then `env = NAME`.
     pub env: Option<String>,
     /// `--algo NAME`: algorithm preset `configs/algo/NAME.toml`.
     pub algo: Option<String>,
@@ -178,38 +179,10 @@ pub struct ConfigSources {
     pub presets_dir: Option<PathBuf>,
 }
 
-/// Build the layered configuration: defaults → env preset → algo preset → experiment file
-/// → `--set` (with `--seed`/`--steps` last). Returns the config and the resolved TOML.
+/// Build the layered configuration: defaults → env family preset → env preset → algo preset
+/// → experiment file → `--set` (with `--seed`/`--steps` last). Returns the config and the resolved TOML.
 pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
-    let presets = match &src.presets_dir {
-        Some(d) => Presets::with_dir(d),
-        None => Presets::embedded(),
-    };
-    let mut layers = Layers::new();
-    layers.push_serialized(&Source::Defaults, &TrainConfig::default())?;
-    let env = src.env.clone().unwrap_or_else(|| DEFAULT_ENV.to_string());
-    if presets.names(PresetKind::Env).contains(&env) {
-        layers.push_preset(&presets, PresetKind::Env, &env)?;
-    }
-    if src.env.is_some() {
-        let mut t = toml::Table::new();
-        t.insert("env".into(), toml::Value::String(env.clone()));
-        layers.push_table(&Source::Flag(format!("--env {env}")), &t);
-    }
-    let algo = src.algo.clone().unwrap_or_else(|| DEFAULT_ALGO.to_string());
-    layers.push_preset(&presets, PresetKind::Algo, &algo)?;
-    if let Some(f) = &src.file {
-        layers.push_experiment_file(f)?;
-    }
-    for s in &src.sets {
-        layers.push_set(s)?;
-    }
-    if let Some(seed) = src.seed {
-        push_flag(&mut layers, "--seed", "seed", seed);
-    }
-    if let Some(steps) = src.steps {
-        push_flag(&mut layers, "--steps", "total_steps", steps);
-    }
+    let layers = layers_of(src)?;
     let built = layers.build().map_err(|e| env_param_hint(e, &layers))?;
     let mut cfg: TrainConfig = validated(built, &layers)?;
     if cfg.method.is_empty() {
@@ -217,6 +190,71 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     }
     let text = crate::config::resolved_toml(&cfg)?;
     Ok((cfg, text))
+}
+
+/// The layers of [`load`], in order.
+fn layers_of(src: &ConfigSources) -> Result<Layers, ConfigError> {
+    let presets = match &src.presets_dir {
+        Some(d) => Presets::with_dir(d),
+        None => Presets::embedded(),
+    };
+    let mut layers = Layers::new();
+    layers.push_serialized(&Source::Defaults, &TrainConfig::default())?;
+    let env = env_of(src)?;
+    // An unknown env gets no family preset; building it names the error later.
+    if let Ok(entry) = grdc_envs::registry::entry(&env)
+        && presets.names(PresetKind::Family).iter().any(|f| f == entry.family)
+    {
+        layers.push_preset(&presets, PresetKind::Family, entry.family)?;
+    }
+    if presets.names(PresetKind::Env).contains(&env) {
+        layers.push_preset(&presets, PresetKind::Env, &env)?;
+    }
+    push_env_flag(&mut layers, src);
+    let algo = src.algo.clone().unwrap_or_else(|| DEFAULT_ALGO.to_string());
+    layers.push_preset(&presets, PresetKind::Algo, &algo)?;
+    push_file_and_sets(&mut layers, src)?;
+    if let Some(seed) = src.seed {
+        push_flag(&mut layers, "--seed", "seed", seed);
+    }
+    if let Some(steps) = src.steps {
+        push_flag(&mut layers, "--steps", "total_steps", steps);
+    }
+    Ok(layers)
+}
+
+/// The env the configuration trains on, which chooses the env presets: the last of `--env`,
+/// the experiment file's `env` and a `--set env=…` to name one (the order of [`load`]'s
+/// layers), else the default env. Algorithm presets name no env.
+fn env_of(src: &ConfigSources) -> Result<String, ConfigError> {
+    let mut probe = Layers::new();
+    push_env_flag(&mut probe, src);
+    push_file_and_sets(&mut probe, src)?;
+    Ok(match probe.merged().get("env") {
+        Some(toml::Value::String(env)) => env.clone(),
+        // Not a string: the typed build names the layer that set it.
+        _ => DEFAULT_ENV.to_string(),
+    })
+}
+
+/// The `--env NAME` layer, when the flag was given.
+fn push_env_flag(layers: &mut Layers, src: &ConfigSources) {
+    if let Some(env) = &src.env {
+        let mut t = toml::Table::new();
+        t.insert("env".into(), toml::Value::String(env.clone()));
+        layers.push_table(&Source::Flag(format!("--env {env}")), &t);
+    }
+}
+
+/// The experiment file's layer and the `--set` layers, in order.
+fn push_file_and_sets(layers: &mut Layers, src: &ConfigSources) -> Result<(), ConfigError> {
+    if let Some(f) = &src.file {
+        layers.push_experiment_file(f)?;
+    }
+    for s in &src.sets {
+        layers.push_set(s)?;
+    }
+    Ok(())
 }
 
 /// An unknown top-level key that is a parameter of the configured env: the error gets a hint
@@ -277,7 +315,7 @@ mod tests {
         assert_eq!(TrainConfig::default().validate(), Ok(()));
         let presets = Presets::embedded();
         for algo in presets.names(PresetKind::Algo) {
-            for env in presets.names(PresetKind::Env) {
+            for env in grdc_envs::registered().iter().map(|e| e.name.to_string()) {
                 let src = ConfigSources {
                     env: Some(env.clone()),
                     algo: Some(algo.clone()),
@@ -286,6 +324,48 @@ mod tests {
                 load(&src).unwrap_or_else(|e| panic!("--env {env} --algo {algo}: {e}"));
             }
         }
+    }
+
+    /// The resolved configuration of `src` and the layer that set `key`.
+    fn resolved(src: &ConfigSources, key: &str) -> (TrainConfig, String) {
+        let (cfg, _) = load(src).unwrap();
+        let layers = layers_of(src).unwrap();
+        (cfg, layers.source_of(key).unwrap_or("none").to_string())
+    }
+
+    #[test]
+    fn every_combat_env_gets_the_smac_family_preset() {
+        for e in grdc_envs::registered().iter().filter(|e| e.family == "smac") {
+            let src = ConfigSources { env: Some(e.name.into()), ..Default::default() };
+            let (cfg, source) = resolved(&src, "ppo.rollout_len");
+            assert_eq!((cfg.ppo.num_envs, cfg.ppo.rollout_len), (8, 100), "{}", e.name);
+            assert!(cfg.model.death_mask && cfg.model.critic_agent_id, "{}", e.name);
+            assert!(source.contains("family preset `smac`"), "{}: {source}", e.name);
+        }
+        // The particle tasks keep their own presets and have no family preset.
+        let (cfg, source) =
+            resolved(&ConfigSources { env: Some("cn".into()), ..Default::default() }, "env");
+        assert_eq!((cfg.ppo.num_envs, cfg.ppo.rollout_len, cfg.model.death_mask), (32, 25, false));
+        assert_eq!(source, "--env cn");
+    }
+
+    #[test]
+    fn the_env_named_by_a_file_or_a_set_chooses_the_presets() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("exp.toml");
+        std::fs::write(&file, "env = \"zerg_5_vs_5\"\n").unwrap();
+        let from_file = ConfigSources { file: Some(file.clone()), ..Default::default() };
+        let (cfg, _) = load(&from_file).unwrap();
+        assert_eq!(
+            (cfg.env.as_str(), cfg.ppo.num_envs, cfg.model.death_mask),
+            ("zerg_5_vs_5", 8, true)
+        );
+        let (cfg, _) = load(&sources(&["env=\"cn3\""])).unwrap();
+        assert_eq!((cfg.env.as_str(), cfg.ppo.num_envs, cfg.ppo.rollout_len), ("cn3", 32, 25));
+        // Layers keep their order: a later `--set env=…` wins over the file, and so do its presets.
+        let both = ConfigSources { sets: vec!["env=\"pp3\"".into()], ..from_file };
+        let (cfg, _) = load(&both).unwrap();
+        assert_eq!((cfg.env.as_str(), cfg.ppo.num_envs, cfg.model.death_mask), ("pp3", 32, false));
     }
 
     #[test]
