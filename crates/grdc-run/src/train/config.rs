@@ -165,7 +165,8 @@ pub struct ConfigSources {
     /// `--env NAME`: the preset of its family `configs/family/FAMILY.toml` and its own
     /// preset `configs/env/NAME.toml` where they exist, then `env = NAME`.
     pub env: Option<String>,
-    /// `--algo NAME`: algorithm preset `configs/algo/NAME.toml`.
+    /// `--algo NAME`: algorithm preset `configs/algo/NAME.toml` (without the flag: the preset
+    /// named like the `algo` of the file or a `--set`, else `mappo`).
     pub algo: Option<String>,
     /// `-c FILE`: experiment file.
     pub file: Option<PathBuf>,
@@ -180,11 +181,15 @@ pub struct ConfigSources {
 }
 
 /// Build the layered configuration: defaults → env family preset → env preset → algo preset
-/// → experiment file → `--set` (with `--seed`/`--steps` last). Returns the config and the resolved TOML.
+/// → experiment file → `--set` (with `--seed`/`--steps` last). The presets are those of
+/// `--env`/`--algo`, else of the env and algorithm the file or a `--set` names, else of the
+/// defaults; a later layer that contradicts `--env` or `--algo` is an error. Returns the
+/// config and the resolved TOML.
 pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     let layers = layers_of(src)?;
     let built = layers.build().map_err(|e| env_param_hint(e, &layers))?;
     let mut cfg: TrainConfig = validated(built, &layers)?;
+    check_flags_hold(&cfg, src, &layers)?;
     if cfg.method.is_empty() {
         cfg.method = src.algo.clone().unwrap_or_else(|| cfg.algo.clone());
     }
@@ -192,15 +197,23 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     Ok((cfg, text))
 }
 
-/// The layers of [`load`], in order.
-fn layers_of(src: &ConfigSources) -> Result<Layers, ConfigError> {
-    let presets = match &src.presets_dir {
+/// The presets: `src.presets_dir` first, then the embedded ones.
+fn presets_of(src: &ConfigSources) -> Presets {
+    match &src.presets_dir {
         Some(d) => Presets::with_dir(d),
         None => Presets::embedded(),
-    };
+    }
+}
+
+/// The layers of [`load`], in order.
+fn layers_of(src: &ConfigSources) -> Result<Layers, ConfigError> {
+    let presets = presets_of(src);
     let mut layers = Layers::new();
     layers.push_serialized(&Source::Defaults, &TrainConfig::default())?;
-    let env = env_of(src)?;
+    let env = match &src.env {
+        Some(env) => env.clone(),
+        None => named_by_file_or_sets(src, "env")?.unwrap_or_else(|| DEFAULT_ENV.to_string()),
+    };
     // An unknown env gets no family preset; building it names the error later.
     if let Ok(entry) = grdc_envs::registry::entry(&env)
         && presets.names(PresetKind::Family).iter().any(|f| f == entry.family)
@@ -211,7 +224,14 @@ fn layers_of(src: &ConfigSources) -> Result<Layers, ConfigError> {
         layers.push_preset(&presets, PresetKind::Env, &env)?;
     }
     push_env_flag(&mut layers, src);
-    let algo = src.algo.clone().unwrap_or_else(|| DEFAULT_ALGO.to_string());
+    let algo = match &src.algo {
+        Some(preset) => preset.clone(),
+        // An algorithm named by the file or a `--set` brings its preset (`algo = "grdc"`
+        // trains as `--algo grdc` does); an unknown one is named by the algorithm lookup.
+        None => named_by_file_or_sets(src, "algo")?
+            .filter(|a| presets.names(PresetKind::Algo).contains(a))
+            .unwrap_or_else(|| DEFAULT_ALGO.to_string()),
+    };
     layers.push_preset(&presets, PresetKind::Algo, &algo)?;
     push_file_and_sets(&mut layers, src)?;
     if let Some(seed) = src.seed {
@@ -223,18 +243,43 @@ fn layers_of(src: &ConfigSources) -> Result<Layers, ConfigError> {
     Ok(layers)
 }
 
-/// The env the configuration trains on, which chooses the env presets: the last of `--env`,
-/// the experiment file's `env` and a `--set env=…` to name one (the order of [`load`]'s
-/// layers), else the default env. Algorithm presets name no env.
-fn env_of(src: &ConfigSources) -> Result<String, ConfigError> {
+/// The string value of top-level `key` after the experiment file and the `--set` layers,
+/// if they set one. It chooses the presets when no flag names them. Not a string: `None`,
+/// and the typed build names the layer that set it.
+fn named_by_file_or_sets(src: &ConfigSources, key: &str) -> Result<Option<String>, ConfigError> {
     let mut probe = Layers::new();
-    push_env_flag(&mut probe, src);
     push_file_and_sets(&mut probe, src)?;
-    Ok(match probe.merged().get("env") {
-        Some(toml::Value::String(env)) => env.clone(),
-        // Not a string: the typed build names the layer that set it.
-        _ => DEFAULT_ENV.to_string(),
-    })
+    Ok(probe.merged().get(key).and_then(toml::Value::as_str).map(str::to_string))
+}
+
+/// `--env` and `--algo` choose the presets, so a later layer (the experiment file or a
+/// `--set`) may not train another env or another algorithm than they name: the run would be
+/// filed and reported under the flags' names.
+fn check_flags_hold(
+    cfg: &TrainConfig,
+    src: &ConfigSources,
+    layers: &Layers,
+) -> Result<(), ConfigError> {
+    let conflict = |key: &str, message: String| ConfigError::Invalid {
+        key: key.into(),
+        source_name: layers.source_of(key).unwrap_or("defaults").to_string(),
+        message,
+    };
+    if let Some(env) = &src.env
+        && cfg.env != *env
+    {
+        return Err(conflict("env", format!("`{}` conflicts with --env {env}", cfg.env)));
+    }
+    if let Some(preset) = &src.algo {
+        let mut probe = Layers::new();
+        probe.push_preset(&presets_of(src), PresetKind::Algo, preset)?;
+        let named = probe.merged().get("algo").and_then(toml::Value::as_str).map(str::to_string);
+        if named.is_some_and(|a| a != cfg.algo) {
+            let message = format!("`{}` conflicts with --algo {preset}", cfg.algo);
+            return Err(conflict("algo", message));
+        }
+    }
+    Ok(())
 }
 
 /// The `--env NAME` layer, when the flag was given.
@@ -366,6 +411,51 @@ mod tests {
         let both = ConfigSources { sets: vec!["env=\"pp3\"".into()], ..from_file };
         let (cfg, _) = load(&both).unwrap();
         assert_eq!((cfg.env.as_str(), cfg.ppo.num_envs, cfg.model.death_mask), ("pp3", 32, false));
+    }
+
+    #[test]
+    fn an_algorithm_named_by_a_file_brings_its_preset() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("exp.toml");
+        std::fs::write(&file, "algo = \"grdc\"\n").unwrap();
+        let (from_file, _) =
+            load(&ConfigSources { file: Some(file), ..Default::default() }).unwrap();
+        let (from_flag, _) =
+            load(&ConfigSources { algo: Some("grdc".into()), ..Default::default() }).unwrap();
+        assert_eq!(from_file, from_flag);
+        assert_eq!(from_file.ppo.critic_target, from_flag.ppo.critic_target);
+        let (set, _) = load(&sources(&["algo=\"grdc\""])).unwrap();
+        assert_eq!(set, from_flag);
+    }
+
+    #[test]
+    fn a_layer_that_contradicts_env_or_algo_is_refused() {
+        let src = ConfigSources {
+            env: Some("cn".into()),
+            sets: vec!["env=\"pp\"".into()],
+            ..Default::default()
+        };
+        let (key, source, message) = invalid(load(&src).unwrap_err());
+        assert_eq!((key.as_str(), source.as_str()), ("env", "--set env=\"pp\""));
+        assert_eq!(message, "`pp` conflicts with --env cn");
+        let src = ConfigSources {
+            algo: Some("grdc_no_comm".into()),
+            sets: vec!["algo=\"mappo\"".into()],
+            ..Default::default()
+        };
+        let (key, _, message) = invalid(load(&src).unwrap_err());
+        assert_eq!(
+            (key.as_str(), message.as_str()),
+            ("algo", "`mappo` conflicts with --algo grdc_no_comm")
+        );
+        // Repeating the flags' values is fine.
+        let src = ConfigSources {
+            env: Some("cn".into()),
+            algo: Some("grdc_no_comm".into()),
+            sets: vec!["env=\"cn\"".into(), "algo=\"grdc\"".into()],
+            ..Default::default()
+        };
+        assert!(load(&src).is_ok());
     }
 
     #[test]
