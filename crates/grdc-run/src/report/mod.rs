@@ -10,8 +10,11 @@
 //! Nothing missing is silently averaged away: every run that is unfinished, failed, lacks
 //! its evaluation file or has corrupt metric lines is listed in [`Report::problems`], and a
 //! table cell with fewer seeds than its task's seed set shows `(n/N)` with the missing
-//! seeds listed.
+//! seeds listed. Nor is anything trained differently averaged silently: a cell whose seeds'
+//! `config.toml`s differ beyond the seed is listed with the differing keys
+//! ([`consistency`]).
 
+pub mod consistency;
 pub mod marl_eval;
 pub mod paper;
 pub mod plot;
@@ -313,8 +316,31 @@ pub fn build_report(dirs: &[PathBuf], opts: &ReportOptions) -> Report {
         }
         by_key.insert(key, run);
     }
+    check_cells_alike(&by_key, &mut problems);
     let runs: Vec<RunRecord> = by_key.into_values().collect();
     Report::from_runs(runs, problems, opts)
+}
+
+/// A problem for every (method, task) whose seeds were trained with different
+/// configurations ([`consistency::differences`]).
+fn check_cells_alike(
+    by_key: &BTreeMap<(String, TaskId, u64), RunRecord>,
+    problems: &mut Vec<Problem>,
+) {
+    let mut cells: BTreeMap<(&str, &TaskId), Vec<&RunRecord>> = BTreeMap::new();
+    for ((algo, task, _), run) in by_key {
+        cells.entry((algo.as_str(), task)).or_default().push(run);
+    }
+    for ((algo, task), runs) in cells {
+        let diffs = consistency::differences(&runs);
+        if !diffs.is_empty() {
+            let first = &runs[0].dir;
+            problems.push(Problem {
+                path: first.parent().unwrap_or(first).to_path_buf(),
+                message: consistency::message(&display_algo(algo), &task.env, &diffs),
+            });
+        }
+    }
 }
 
 impl Report {

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use crate::evalfile::{ABSOLUTE_JSON, EvalFile, FINAL_JSON};
 use crate::metrics::{JSONL_FILE, Row, read_jsonl};
-use crate::rundir::{EVAL_DIR, RUN_JSON, RunManifest, RunStatus};
+use crate::rundir::{CONFIG_TOML, EVAL_DIR, RUN_JSON, RunManifest, RunStatus};
 
 /// Something missing or wrong in the scanned runs; reports list all of them.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
@@ -22,6 +22,8 @@ pub struct RunRecord {
     pub dir: PathBuf,
     /// Its manifest.
     pub manifest: RunManifest,
+    /// Its resolved `config.toml`, if present and readable.
+    pub config: Option<toml::Table>,
     /// `eval/final.json`, if present and valid.
     pub final_eval: Option<EvalFile>,
     /// `eval/absolute.json`, if present and valid.
@@ -124,6 +126,7 @@ pub fn load_run(dir: &Path, problems: &mut Vec<Problem>) -> Option<RunRecord> {
             }
         }
     };
+    let config = load_config(dir, problems);
     let final_eval = load_eval(FINAL_JSON, true, problems);
     let absolute_eval = load_eval(ABSOLUTE_JSON, false, problems);
     let jsonl = dir.join(JSONL_FILE);
@@ -150,5 +153,25 @@ pub fn load_run(dir: &Path, problems: &mut Vec<Problem>) -> Option<RunRecord> {
         });
         Vec::new()
     };
-    Some(RunRecord { dir: dir.to_path_buf(), manifest, final_eval, absolute_eval, rows })
+    Some(RunRecord { dir: dir.to_path_buf(), manifest, config, final_eval, absolute_eval, rows })
+}
+
+/// The run's `config.toml` as a table; missing or unreadable is a problem (its seeds'
+/// configurations are then not compared).
+fn load_config(dir: &Path, problems: &mut Vec<Problem>) -> Option<toml::Table> {
+    let path = dir.join(CONFIG_TOML);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) => {
+            problems.push(Problem { path, message: format!("unreadable ({e}): not compared") });
+            return None;
+        }
+    };
+    match text.parse::<toml::Table>() {
+        Ok(t) => Some(t),
+        Err(e) => {
+            problems.push(Problem { path, message: format!("not TOML ({e}): not compared") });
+            None
+        }
+    }
 }

@@ -127,3 +127,38 @@ fn absolute_scores_and_empty_dirs() {
     assert_eq!(r.problems.len(), 2, "{:?}", r.problems);
     assert!(r.problems.iter().any(|p| p.path == empty.path() && p.message.contains("no run")));
 }
+
+#[test]
+fn seeds_trained_with_different_configurations_are_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    for seed in 0..3 {
+        let spec = synth::Spec {
+            algo: "mappo",
+            env: "pp",
+            family: "mpe",
+            seed,
+            level: -1.0,
+            evals: 2,
+            write_final: true,
+            write_absolute: false,
+            complete: true,
+        };
+        let dir = synth::write_run(tmp.path(), &spec);
+        let lr = if seed == 2 { "0.001" } else { "0.0007" };
+        let config = format!("seed = {seed}\nthreads = {seed}\n[ppo]\nlr = {lr}\n");
+        std::fs::write(dir.join("config.toml"), config).unwrap();
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let problems = r.problems_markdown();
+    assert!(
+        problems.contains(
+            "mappo_pp: MAPPO on pp: its seeds were trained with different configurations \
+             (config.toml): ppo.lr (0.0007: seeds 0, 1; 0.001: seed 2)"
+        ),
+        "{problems}"
+    );
+    // The scores stay in the table; the problem makes `--strict` fail.
+    let pp = TaskId { family: "mpe".into(), env: "pp".into() };
+    assert_eq!(r.cell("mappo", &pp).seeds, vec![0, 1, 2]);
+    assert_eq!(r.problems.len(), 1, "{:?}", r.problems);
+}
