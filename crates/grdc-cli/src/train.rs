@@ -41,8 +41,9 @@ pub struct TrainArgs {
     /// Parallel processes for `--seeds` or a `[sweep]` grid (default: the number of cores).
     #[arg(long, value_name = "N", value_parser = crate::count::<usize>)]
     pub jobs: Option<usize>,
-    /// Continue the run if its directory already holds one (a completed run is left as it
-    /// is), else start it: what scheduler jobs use so that preemption is harmless.
+    /// Continue the run if its directory already holds one configured the same way (a
+    /// completed run is left as it is unless `--steps` is larger), else start it: what
+    /// scheduler jobs use so that preemption is harmless.
     #[arg(long, conflicts_with = "resume")]
     pub resume_if_exists: bool,
     /// Output root; the run goes to `OUT/<experiment>/<seed>/` (default `runs`; for an
@@ -119,6 +120,31 @@ pub fn check_jobs<'a>(
     Ok(())
 }
 
+/// `--resume-if-exists` continues the run in `dir` only if this command configures the
+/// same training: everything but the budget and the thread count must agree, else the
+/// error names each differing key.
+fn check_same_training(
+    dir: &std::path::Path,
+    run: &train::TrainConfig,
+    command: &train::TrainConfig,
+) -> Result<()> {
+    let table = |c: &train::TrainConfig| -> Result<toml::Table> {
+        Ok(grdc_run::config::resolved_toml(c)?.parse()?)
+    };
+    let changed =
+        grdc_run::config::changed_keys(&table(run)?, &table(command)?, &["total_steps", "threads"]);
+    if !changed.is_empty() {
+        anyhow::bail!(
+            "{}: the existing run was configured differently than this command ({}); \
+             resume it with `grdc train --resume {}` or choose another --out",
+            dir.display(),
+            changed.join(", "),
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
 /// Run `grdc train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     if let Some(file) = grid_file(args)? {
@@ -155,23 +181,20 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         if dir.join("run.json").is_file() {
             let existing = RunDir::load(&dir)
                 .with_context(|| format!("cannot read the existing run {}", dir.display()))?;
-            if existing.manifest().status == RunStatus::Completed {
+            let (mut resumed, _) = train::resume_config(&dir)
+                .with_context(|| format!("cannot resume {}", dir.display()))?;
+            check_same_training(&dir, &resumed, &cfg)?;
+            let same_budget = resumed.total_steps == cfg.total_steps;
+            if existing.manifest().status == RunStatus::Completed && same_budget {
                 if !args.quiet {
                     println!("{}: already completed; nothing to do", dir.display());
                 }
                 return Ok(());
             }
-            let (resumed, resumed_text) = train::resume_config(&dir)
-                .with_context(|| format!("cannot resume {}", dir.display()))?;
-            if resumed != cfg {
-                anyhow::bail!(
-                    "{}: the existing run was configured differently than this command; \
-                     resume it with `grdc train --resume {}` or choose another --out",
-                    dir.display(),
-                    dir.display()
-                );
-            }
-            (cfg, text) = (resumed, resumed_text);
+            // The command's budget and thread count apply, as for `--resume DIR --steps`.
+            (resumed.total_steps, resumed.threads) = (cfg.total_steps, cfg.threads);
+            text = grdc_run::config::resolved_toml(&resumed)?;
+            cfg = resumed;
             resume = Some(dir);
         }
     }

@@ -483,6 +483,27 @@ pub fn flatten(table: &toml::Table) -> Vec<(Vec<String>, toml::Value)> {
     out
 }
 
+/// The leaves in which `old` and `new` differ, in key order, as `key: OLD → NEW` (`unset`
+/// for a leaf only one of them has), leaving out the top-level keys in `ignore`.
+pub fn changed_keys(old: &toml::Table, new: &toml::Table, ignore: &[&str]) -> Vec<String> {
+    let leaves = |t: &toml::Table| -> BTreeMap<String, String> {
+        flatten(t)
+            .into_iter()
+            .filter(|(k, _)| !(k.len() == 1 && ignore.contains(&k[0].as_str())))
+            .map(|(k, v)| (k.join("."), format_value(&v)))
+            .collect()
+    };
+    let (a, b) = (leaves(old), leaves(new));
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    let shown = |v: Option<&String>| v.cloned().unwrap_or_else(|| "unset".into());
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| format!("{k}: {} → {}", shown(a.get(k)), shown(b.get(k))))
+        .collect()
+}
+
 /// The resolved configuration as TOML text, as written to `config.toml` of a run.
 pub fn resolved_toml<T: Serialize>(config: &T) -> Result<String, ConfigError> {
     toml::to_string_pretty(config).map_err(|e| ConfigError::Serialize(e.to_string()))
@@ -610,6 +631,19 @@ mod tests {
                 panic!("configs/{kind}/{name}.toml: {e}");
             }
         }
+    }
+
+    #[test]
+    fn changed_keys_name_each_differing_leaf() {
+        let old: toml::Table =
+            "seed = 1\nenv = \"cn\"\n[ppo]\nlr = 0.1\nepochs = 2\n".parse().unwrap();
+        let new: toml::Table =
+            "seed = 2\nenv = \"cn\"\n[ppo]\nlr = 0.2\n[grdc]\nk = 3\n".parse().unwrap();
+        assert_eq!(
+            changed_keys(&old, &new, &["seed"]),
+            vec!["grdc.k: unset → 3", "ppo.epochs: 2 → unset", "ppo.lr: 0.1 → 0.2"]
+        );
+        assert!(changed_keys(&old, &old, &[]).is_empty());
     }
 
     #[test]

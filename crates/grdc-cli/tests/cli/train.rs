@@ -530,6 +530,19 @@ fn seeds_run_as_separate_processes_and_resume_if_exists_skips_completed_runs() {
     assert!(run.join("eval/final.json").is_file());
     ok(&tiny(tmp.path(), &again));
     assert_eq!(rows(&run.join("metrics.jsonl")).len(), 2, "completed run left as it is");
+    // Another configuration is refused naming the key; a larger budget extends the run.
+    let mut other = again.clone();
+    other.extend(["--set", "ppo.lr=0.1"]);
+    let o = tiny(tmp.path(), &other);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("configured differently") && e.contains("ppo.lr: 0.0007 → 0.1"), "{e}");
+    let mut longer: Vec<&str> = again.iter().map(|a| if *a == "80" { "120" } else { a }).collect();
+    longer.extend(["--set", "threads=1"]);
+    ok(&tiny(tmp.path(), &longer));
+    assert_eq!(rows(&run.join("metrics.jsonl")).len(), 3, "extended to the new budget");
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("total_steps = 120"), "{config}");
 }
 
 #[test]
