@@ -15,9 +15,10 @@
 //! the global state (optionally with a one-hot agent id; with `death_mask` a dead agent's
 //! state is zeroed except its id, on-policy's `use_mustalive`). When neither option is on,
 //! every agent of an env has the same critic input, so the critic runs once per env and its
-//! value and state are shared by the agents.
+//! value and state are shared by the agents. Otherwise the per-agent rows are not built: (1)
+//! and the first layer of (2) run factored per env ([`RecurrentBody::forward_agent_rows`]).
 
-use grdc_nn::{Activation, Gru, LayerNorm, Linear, Mode, ParamStore, Tape, Tensor, Var};
+use grdc_nn::{Activation, AgentRows, Gru, LayerNorm, Linear, Mode, ParamStore, Tape, Tensor, Var};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -155,6 +156,39 @@ impl RecurrentBody {
             x = n.forward(tape, x);
         }
         let x = self.fc1.forward_act(tape, x, self.act);
+        self.after_fc1(tape, x, h0, masks)
+    }
+
+    /// [`RecurrentBody::forward`] of the agent-specific critic rows `x_r = [a_r s_e; e_i]`
+    /// (row `r = e·N + i` of each step), with eq. (1) and the first layer of (2) factored
+    /// per env ([`Tape::agent_state_linear`]) instead of over `N` copies of every state.
+    ///
+    /// # Shapes
+    /// `state [T·E, S]`, `alive [T·E, N]`, `h0 [E·N, H]`, `masks [T, E·N]` → `(y, h)
+    /// [T, E·N, H]`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_agent_rows(
+        &self,
+        tape: &mut Tape<'_>,
+        state: Var,
+        alive: Option<Var>,
+        rows: AgentRows,
+        t_len: usize,
+        h0: Var,
+        masks: Var,
+    ) -> (Var, Var) {
+        let norm = self.norm_in.as_ref().map(|n| (tape.param(n.weight), tape.param(n.bias)));
+        let rows = AgentRows { eps: self.norm_in.as_ref().map_or(rows.eps, |n| n.eps), ..rows };
+        let w = tape.param(self.fc1.weight);
+        let b = self.fc1.bias.map(|b| tape.param(b));
+        let x = tape.agent_state_linear(state, alive, rows, norm, w, b, self.act);
+        let r = tape.shape(x).dims()[0] / t_len;
+        let x = tape.reshape(x, [t_len, r, self.hidden]);
+        self.after_fc1(tape, x, h0, masks)
+    }
+
+    /// Eqs. (2)–(3) after the first linear layer and its activation.
+    fn after_fc1(&self, tape: &mut Tape<'_>, x: Var, h0: Var, masks: Var) -> (Var, Var) {
         let x = self.ln1.forward(tape, x);
         let x = self.fc2.forward_act(tape, x, self.act);
         let x = self.ln2.forward(tape, x);
@@ -182,7 +216,6 @@ pub struct MappoPolicy {
 #[derive(Default)]
 struct Scratch {
     actor_in: Vec<f32>,
-    critic_in: Vec<f32>,
     masks: Vec<f32>,
     h_critic: Vec<f32>,
     probs: Vec<f32>,
@@ -250,10 +283,6 @@ impl MappoPolicy {
         self.dims.obs_dim + if self.cfg.actor_agent_id { self.dims.n_agents } else { 0 }
     }
 
-    fn critic_in_dim(&self) -> usize {
-        self.dims.state_dim + if self.cfg.critic_agent_id { self.dims.n_agents } else { 0 }
-    }
-
     /// Actor inputs `[R = G·N, in]` from `obs [G, N, O]`.
     fn fill_actor_input(&self, obs: &[f32], out: &mut Vec<f32>) {
         let (n, o) = (self.dims.n_agents, self.dims.obs_dim);
@@ -272,30 +301,37 @@ impl MappoPolicy {
         }
     }
 
-    /// Critic inputs from `state [G, S]` and `alive [G, N]`: `[G, S]` for a shared critic,
-    /// else `[G·N, S (+N)]` with death masking.
-    fn fill_critic_input(&self, state: &[f32], alive: &[f32], out: &mut Vec<f32>) {
-        let (n, s) = (self.dims.n_agents, self.dims.state_dim);
-        out.clear();
+    /// The critic over `t_len` steps of `envs` envs: the state rows once per env when the
+    /// critic is shared, else the agent rows of [`RecurrentBody::forward_agent_rows`].
+    ///
+    /// # Shapes
+    /// `state [T, E, S]`, `alive [T, E, N]`, `h0 [E·k, H]`, `masks [T, E·k]` → `(y, h)
+    /// [T, E·k, H]` with `k` = [`Self::critic_rows_per_env`].
+    #[allow(clippy::too_many_arguments)]
+    fn critic_forward(
+        &self,
+        tape: &mut Tape<'_>,
+        state: &[f32],
+        alive: &[f32],
+        t_len: usize,
+        envs: usize,
+        h0: Var,
+        masks: Var,
+    ) -> (Var, Var) {
+        let (n, sd) = (self.dims.n_agents, self.dims.state_dim);
         if self.shared_critic() {
-            out.extend_from_slice(state);
-            return;
+            let x = tape.constant_slice([t_len, envs, sd], state);
+            return self.critic.forward(tape, x, h0, masks);
         }
-        let d = self.critic_in_dim();
-        let g = state.len() / s;
-        out.resize(g * n * d, 0.0);
-        for e in 0..g {
-            for i in 0..n {
-                let r = e * n + i;
-                let dead = self.cfg.death_mask && alive[r] <= 0.5;
-                if !dead {
-                    out[r * d..r * d + s].copy_from_slice(&state[e * s..(e + 1) * s]);
-                }
-                if self.cfg.critic_agent_id {
-                    out[r * d + s + i] = 1.0;
-                }
-            }
-        }
+        let sv = tape.constant_slice([t_len * envs, sd], state);
+        let av = self.cfg.death_mask.then(|| tape.constant_slice([t_len * envs, n], alive));
+        let rows = AgentRows {
+            agents: n,
+            agent_id: self.cfg.critic_agent_id,
+            death_mask: self.cfg.death_mask,
+            eps: 1e-5,
+        };
+        self.critic.forward_agent_rows(tape, sv, av, rows, t_len, h0, masks)
     }
 
     /// Critic rows per env (1 when shared, else `N`).
@@ -322,7 +358,7 @@ impl MappoPolicy {
         &self,
         store: &ParamStore,
         arena: grdc_nn::Arena,
-        critic_in: &[f32],
+        input: &StepInput<'_>,
         h_rows: &[f32],
         masks_rows: &[f32],
         values: &mut [f32],
@@ -332,10 +368,9 @@ impl MappoPolicy {
         let rows = masks_rows.len();
         let k = self.critic_rows_per_env();
         let mut tape = Tape::with_arena(store, arena, Mode::Inference);
-        let x = tape.constant_slice([1, rows, self.critic_in_dim()], critic_in);
         let h0 = tape.constant_slice([rows, hd], h_rows);
         let m = tape.constant_slice([1, rows], masks_rows);
-        let (y, hs) = self.critic.forward(&mut tape, x, h0, m);
+        let (y, hs) = self.critic_forward(&mut tape, input.state, input.alive, 1, rows / k, h0, m);
         let v = self.value_head.forward(&mut tape, y);
         let (vd, hsd) = (tape.data(v), tape.data(hs));
         let envs = rows / k;
@@ -444,8 +479,6 @@ impl Policy for MappoPolicy {
         let arena = tape.into_arena();
         // Critic.
         let k = self.critic_rows_per_env();
-        let mut critic_in = std::mem::take(&mut s.critic_in);
-        self.fill_critic_input(input.state, input.alive, &mut critic_in);
         let mut h_rows = std::mem::take(&mut s.h_critic);
         self.critic_rows_hidden(input.h_critic, &mut h_rows);
         s.masks.clear();
@@ -453,13 +486,12 @@ impl Policy for MappoPolicy {
         let arena = self.critic_step(
             &self.critic_store,
             arena,
-            &critic_in,
+            input,
             &h_rows,
             &s.masks,
             out.values,
             out.h_critic,
         );
-        s.critic_in = critic_in;
         s.h_critic = h_rows;
         self.arena = Some(arena);
         self.scratch = s;
@@ -474,8 +506,6 @@ impl Policy for MappoPolicy {
     ) {
         let k = self.critic_rows_per_env();
         let mut s = std::mem::take(&mut self.scratch);
-        let mut critic_in = std::mem::take(&mut s.critic_in);
-        self.fill_critic_input(input.state, input.alive, &mut critic_in);
         let mut h_rows = std::mem::take(&mut s.h_critic);
         self.critic_rows_hidden(input.h_critic, &mut h_rows);
         s.masks.clear();
@@ -484,13 +514,12 @@ impl Policy for MappoPolicy {
         let arena = self.critic_step(
             critic.unwrap_or(&self.critic_store),
             arena,
-            &critic_in,
+            input,
             &h_rows,
             &s.masks,
             values,
             h_critic,
         );
-        s.critic_in = critic_in;
         s.h_critic = h_rows;
         self.arena = Some(arena);
         self.scratch = s;
@@ -530,15 +559,12 @@ impl Policy for MappoPolicy {
         let (l, c) = (batch.len, batch.chunks);
         let k = self.critic_rows_per_env();
         let rows = c * k;
-        let mut xin = Vec::new();
-        self.fill_critic_input(&batch.state, &batch.alive, &mut xin);
         let mut h_rows = Vec::new();
         self.critic_rows_hidden(&batch.h_critic0, &mut h_rows);
         let masks: Vec<f32> = batch.masks.iter().flat_map(|&m| std::iter::repeat_n(m, k)).collect();
-        let x = tape.constant_owned(Tensor::from_vec([l, rows, self.critic_in_dim()], xin));
         let h0 = tape.constant_owned(Tensor::from_vec([rows, hc], h_rows));
         let m = tape.constant_owned(Tensor::from_vec([l, rows], masks));
-        let (y, _) = self.critic.forward(tape, x, h0, m);
+        let (y, _) = self.critic_forward(tape, &batch.state, &batch.alive, l, c, h0, m);
         let v = self.value_head.forward(tape, y);
         let v = tape.reshape(v, [l * rows, 1]);
         let v = if k == 1 {
@@ -709,6 +735,65 @@ mod tests {
                 for (x, y) in v.iter().zip(&v2) {
                     assert!((x - y).abs() < 1e-5, "{x} vs {y}");
                 }
+            }
+        }
+    }
+
+    /// The rows `x_r = [a_r s_e; e_i]` (with the options of `cfg`) built literally.
+    fn built_critic_rows(cfg: &ModelConfig, state: &[f32], alive: &[f32], n: usize) -> Vec<f32> {
+        let s = state.len() / (alive.len() / n);
+        let d = s + if cfg.critic_agent_id { n } else { 0 };
+        let mut x = vec![0.0; alive.len() * d];
+        for r in 0..alive.len() {
+            if !(cfg.death_mask && alive[r] <= 0.5) {
+                x[r * d..r * d + s].copy_from_slice(&state[(r / n) * s..(r / n + 1) * s]);
+            }
+            if cfg.critic_agent_id {
+                x[r * d + s + r % n] = 1.0;
+            }
+        }
+        x
+    }
+
+    #[test]
+    fn the_agent_row_critic_equals_the_critic_over_built_rows() {
+        for (critic_agent_id, death_mask) in [(true, true), (true, false), (false, true)] {
+            let cfg = ModelConfig { critic_agent_id, death_mask, ..Default::default() };
+            let p = policy(cfg.clone());
+            // 2 steps of 2 envs × 3 agents, state width 7, a death and an episode start.
+            let (l, c, n) = (2, 2, 3);
+            let state: Vec<f32> = (0..l * c * 7).map(|i| (i as f32 * 0.13).cos()).collect();
+            let alive = vec![1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0];
+            let masks = vec![1.0, 1.0, 0.0, 1.0];
+            let h0: Vec<f32> = (0..c * n * 64).map(|i| (i as f32 * 0.05).sin() * 0.5).collect();
+            let batch = ChunkBatch {
+                len: l,
+                chunks: c,
+                state: state.clone(),
+                alive: alive.clone(),
+                masks: masks.clone(),
+                h_critic0: h0.clone(),
+                ..ChunkBatch::default()
+            };
+            let mut tape = Tape::new(p.critic_params());
+            let v = p.evaluate_critic(&mut tape, &batch);
+            let factored = tape.data(v).to_vec();
+            drop(tape);
+            let mut tape = Tape::new(p.critic_params());
+            let x = built_critic_rows(&cfg, &state, &alive, n);
+            let x = tape.constant_slice([l, c * n, x.len() / (l * c * n)], &x);
+            let h = tape.constant_slice([c * n, 64], &h0);
+            let m: Vec<f32> = masks.iter().flat_map(|&m| std::iter::repeat_n(m, n)).collect();
+            let m = tape.constant_slice([l, c * n], &m);
+            let (y, _) = p.critic.forward(&mut tape, x, h, m);
+            let v = p.value_head.forward(&mut tape, y);
+            let literal = tape.data(v).to_vec();
+            assert_eq!(factored.len(), literal.len());
+            for (a, b) in factored.iter().zip(&literal) {
+                assert!(
+                    (a - b).abs() < 1e-5,
+                    "id {critic_agent_id}, mask {death_mask}: {a} vs {b}"
+                );
             }
         }
     }

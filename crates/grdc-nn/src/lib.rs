@@ -79,7 +79,7 @@ pub mod workloads;
 pub use checkpoint::TensorFile;
 pub use error::NnError;
 pub use layers::{Gru, LayerNorm, Linear, MaskedAttention, Mlp};
-pub use ops::{Activation, Categorical, MASKED_LOGP, PpoStats, ValueLossConfig};
+pub use ops::{Activation, AgentRows, Categorical, MASKED_LOGP, PpoStats, ValueLossConfig};
 pub use optim::{Adam, AdamConfig, AdamState, ParamGroup};
 pub use parallel::{DataParallel, Shard, shards};
 pub use params::{Grads, ParamId, ParamStore};

@@ -8,9 +8,11 @@ pub mod linalg;
 pub mod loss;
 pub mod nn;
 pub mod recurrent;
+pub mod replicated;
 pub mod shape;
 
 pub use elementwise::{Binary, Unary};
 pub use linalg::Activation;
 pub use loss::{PpoStats, ValueLossConfig};
 pub use nn::{Categorical, MASKED_LOGP, argmax};
+pub use replicated::AgentRows;

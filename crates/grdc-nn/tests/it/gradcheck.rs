@@ -320,6 +320,32 @@ fn layer_norm() {
 }
 
 #[test]
+fn agent_state_linear() {
+    // 2 envs × 3 agents, state width 4, agent ids (D = 7), H = 5; agent 1 of env 0 is dead.
+    let state = sym(&[2, 4], 94);
+    let alive = Tensor::from_vec([2, 3], vec![1.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
+    let opts = grdc_nn::AgentRows { agents: 3, agent_id: true, death_mask: true, eps: 1e-5 };
+    let inputs = [sym(&[5, 7], 95), sym(&[5], 96), pos(&[7], 97), sym(&[7], 98)];
+    check("agent_state_linear", &inputs, |t, v| {
+        let (s, a) = (t.constant(&state), t.constant(&alive));
+        t.agent_state_linear(
+            s,
+            Some(a),
+            opts,
+            Some((v[2], v[3])),
+            v[0],
+            Some(v[1]),
+            Activation::Tanh,
+        )
+    });
+    let plain = grdc_nn::AgentRows { agent_id: false, ..opts };
+    check("agent_state_linear plain", &[sym(&[5, 4], 99), sym(&[5], 96)], |t, v| {
+        let (s, a) = (t.constant(&state), t.constant(&alive));
+        t.agent_state_linear(s, Some(a), plain, None, v[0], Some(v[1]), Activation::Identity)
+    });
+}
+
+#[test]
 fn gru_sequence() {
     let (t_len, b, h) = (3, 2, 4);
     let gi = sym(&[t_len, b, 3 * h], 101);
