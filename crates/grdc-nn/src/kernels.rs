@@ -732,6 +732,27 @@ simd_fn! {
 }
 
 simd_fn! {
+    /// `Σ (x − μ)²` with 16 partial sums (fixed order, as [`dot16`]).
+    pub fn sum_sq_dev(x: &[f32], mu: f32) -> f32 {
+        let mut acc = [0.0f32; 16];
+        let chunks = x.chunks_exact(16);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for i in 0..16 {
+                let d = c[i] - mu;
+                acc[i] = d.mul_add(d, acc[i]);
+            }
+        }
+        let mut s = 0.0f32;
+        for &v in rest {
+            let d = v - mu;
+            s = d.mul_add(d, s);
+        }
+        reduce16(acc) + s
+    }
+}
+
+simd_fn! {
     /// `y = act(y + b)` row by row (`b` has `cols` elements; no bias if empty);
     /// `act`: 0 identity, 1 ReLU, 2 tanh.
     pub fn bias_act(y: &mut [f32], b: &[f32], cols: usize, act: u8) {
@@ -972,6 +993,18 @@ mod tests {
                 gemm(2, 2, 3, 1.0, aa, ta, bb, tb, 0.0, &mut c);
                 assert_eq!(c, want, "ta={ta} tb={tb}");
             }
+        }
+    }
+
+    #[test]
+    fn sum_sq_dev_matches_the_two_pass_sum_in_f64() {
+        let mut rnd = uniform_stream(7);
+        for len in [0usize, 1, 15, 16, 17, 858] {
+            let x: Vec<f32> = (0..len).map(|_| 3.0 * rnd()).collect();
+            let mu = 0.25f32;
+            let want: f64 = x.iter().map(|&v| (f64::from(v) - 0.25).powi(2)).sum();
+            let got = f64::from(sum_sq_dev(&x, mu));
+            assert!((got - want).abs() <= 1e-5 * (1.0 + want), "len {len}: {got} vs {want}");
         }
     }
 }

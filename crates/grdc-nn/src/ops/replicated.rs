@@ -67,7 +67,7 @@ fn row_stats(
     let id = if o.agent_id { 1.0f32 } else { 0.0 };
     for e in 0..envs {
         let se = &state[e * s..(e + 1) * s];
-        let sum: f32 = se.iter().sum();
+        let sum = kernels::sum(se);
         for i in 0..n {
             let r = e * n + i;
             let a = match alive_in {
@@ -81,11 +81,7 @@ fn row_stats(
             }
             let mu = (a * sum + id) / d as f32;
             // Σ_k (x_rk − μ)²: the state part (or S zeros), then the one-hot part.
-            let mut ss = if a > 0.0 {
-                se.iter().map(|&v| (v - mu) * (v - mu)).sum::<f32>()
-            } else {
-                s as f32 * mu * mu
-            };
+            let mut ss = if a > 0.0 { kernels::sum_sq_dev(se, mu) } else { s as f32 * mu * mu };
             if o.agent_id {
                 ss += (1.0 - mu) * (1.0 - mu) + (n - 1) as f32 * mu * mu;
             }
