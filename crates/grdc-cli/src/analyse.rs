@@ -14,13 +14,35 @@ pub struct AnalyseArgs {
     /// Output directory (default: `RUN/analysis`).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Greedy episodes of the newest checkpoint recorded for the per-role action
+    /// distributions when `RUN/replays/` holds no episode with roles (GRDC runs).
+    #[arg(long, value_name = "K", default_value_t = 8, value_parser = crate::count::<usize>)]
+    pub episodes: usize,
+    /// Record no episodes: the per-role action distributions come from `replays/` only.
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 /// Run `grdc analyse`.
 pub fn run(args: &AnalyseArgs) -> Result<()> {
     let out = args.out.clone().unwrap_or_else(|| args.run.join("analysis"));
-    for f in analyse::analyse_run(&args.run, &out)? {
+    let record = if args.no_record { 0 } else { args.episodes };
+    let analysis = analyse::analyse_run(&args.run, &out, record)?;
+    for f in &analysis.written {
         println!("{}", f.display());
+    }
+    match &analysis.actions {
+        analyse::ActionSource::Replays(n) => {
+            println!("per-role actions: {n} episodes of {}", args.run.join("replays").display());
+        }
+        analyse::ActionSource::Recorded(n, dir) => println!(
+            "per-role actions: {n} greedy episodes of {} (recorded, not saved)",
+            dir.display()
+        ),
+        analyse::ActionSource::None => println!(
+            "per-role actions: none (no episode with roles: a GRDC run's checkpoint or \
+             replays recorded with `grdc replay RUN --policy checkpoint --json RUN/replays/ep0.json`)"
+        ),
     }
     Ok(())
 }

@@ -443,11 +443,20 @@ fn every_grdc_preset_trains_a_few_iterations() {
         assert!(roles.lines().count() >= 25, "{preset}: role telemetry of the final evaluation");
         if preset == "grdc" {
             let figs = run.join("analysis");
-            ok(&grdc_in(
+            let o = grdc_in(
                 tmp.path(),
                 &["analyse", run.to_str().unwrap(), "--out", figs.to_str().unwrap()],
-            ));
-            assert!(figs.join("roles_heatmap.svg").is_file());
+            );
+            ok(&o);
+            for f in ["roles_heatmap.svg", "prototypes_pca.svg", "role_actions.svg"] {
+                assert!(figs.join(f).is_file(), "{f}");
+            }
+            // Without replays the action distributions come from recorded checkpoint episodes.
+            let s = String::from_utf8_lossy(&o.stdout);
+            assert!(s.contains("per-role actions: 8 greedy episodes of"), "{s}");
+            let o = grdc_in(tmp.path(), &["analyse", run.to_str().unwrap(), "--no-record"]);
+            ok(&o);
+            assert!(String::from_utf8_lossy(&o.stdout).contains("per-role actions: none"));
         }
     }
 }

@@ -7,8 +7,10 @@
 //!   `prototypes [K, D]` of the newest checkpoint's `actor.safetensors`, active prototypes
 //!   (`trainer.policy.prune.active` of `trainer.json`) filled, pruned ones hollow.
 //! - Per-role action distributions: the actions each role took, from the replay episodes
-//!   (`replays/*.json`) that carry both `roles` and `actions`; for SMAC tasks actions
-//!   `6 + j` are attacks on enemy `j` (the attack-target histograms of the paper's Fig. 8).
+//!   (`replays/*.json`) that carry both `roles` and `actions` or, when there are none, from
+//!   greedy episodes of the newest checkpoint recorded for the purpose (GRDC runs); for SMAC
+//!   tasks actions `6 + j` are attacks on enemy `j` (the attack-target histograms of the
+//!   paper's Fig. 8).
 
 mod pca;
 mod plot;
@@ -164,10 +166,32 @@ pub fn role_actions(episodes: &[crate::replay::ReplayEpisode]) -> RoleActions {
     }
 }
 
+/// Where the per-role action distributions came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ActionSource {
+    /// No episode with roles and actions: no `role_actions` figure.
+    None,
+    /// `replays/*.json` episodes with roles and actions (how many).
+    Replays(usize),
+    /// Greedy episodes of a checkpoint recorded by [`analyse_run`] (how many, the
+    /// checkpoint directory); they are not saved.
+    Recorded(usize, PathBuf),
+}
+
+/// What [`analyse_run`] wrote.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    /// The figure files, SVG and PNG of each.
+    pub written: Vec<PathBuf>,
+    /// The episodes of the `role_actions` figure.
+    pub actions: ActionSource,
+}
+
 /// Write every figure the data of `run` allows into `out` (created), as SVG and PNG:
 /// `roles_heatmap` (role telemetry), `prototypes_pca` (newest checkpoint with prototypes),
-/// `role_actions` (replays with roles and actions). Returns the files written.
-pub fn analyse_run(run: &Path, out: &Path) -> Result<Vec<PathBuf>, AnalyseError> {
+/// `role_actions` (replays with roles and actions; without them, `record` greedy episodes
+/// of the newest checkpoint of a GRDC run: episode 0 of eval envs seeded `seed + k`).
+pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, AnalyseError> {
     std::fs::create_dir_all(out)
         .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
     let mut written = Vec::new();
@@ -190,9 +214,22 @@ pub fn analyse_run(run: &Path, out: &Path) -> Result<Vec<PathBuf>, AnalyseError>
         let pca = principal_components(&protos.data, protos.k, protos.d, 3);
         both("prototypes_pca", &|p| write_pca(p, &pca, &protos.active))?;
     }
-    let episodes = replay_episodes(run)?;
+    let mut episodes = replay_episodes(run)?;
+    episodes.retain(|e| e.roles.is_some() && e.actions.is_some());
+    let mut actions = ActionSource::Replays(episodes.len());
+    if episodes.is_empty() && record > 0 {
+        match record_checkpoint_episodes(run, record)? {
+            Some((eps, dir)) => {
+                actions = ActionSource::Recorded(eps.len(), dir);
+                episodes = eps;
+            }
+            None => actions = ActionSource::None,
+        }
+    }
     let ra = role_actions(&episodes);
-    if !ra.roles.is_empty() {
+    if ra.roles.is_empty() {
+        actions = ActionSource::None;
+    } else {
         let env = episodes[0].env.clone();
         both("role_actions", &|p| write_action_histograms(p, &ra, &env))?;
     }
@@ -203,7 +240,56 @@ pub fn analyse_run(run: &Path, out: &Path) -> Result<Vec<PathBuf>, AnalyseError>
             run.display()
         )));
     }
-    Ok(written)
+    Ok(Analysis { written, actions })
+}
+
+/// `count` greedy episodes of the newest checkpoint of GRDC run `run` (episode 0 of an eval
+/// env seeded `seed + k` for the `k`-th) with their roles; `None` for a run without a
+/// checkpoint or of another algorithm (no roles).
+fn record_checkpoint_episodes(
+    run: &Path,
+    count: usize,
+) -> Result<Option<(Vec<crate::replay::ReplayEpisode>, PathBuf)>, AnalyseError> {
+    use crate::train;
+    if newest_checkpoint(run).is_none() {
+        return Ok(None);
+    }
+    let fail = |e: &dyn std::fmt::Display| AnalyseError::Read {
+        path: run.to_path_buf(),
+        message: format!("recording checkpoint episodes: {e}"),
+    };
+    let (dir, config) = train::locate_checkpoint(run).map_err(|e| fail(&e))?;
+    let cfg = train::config::parse_resolved(&config).map_err(|e| fail(&e))?;
+    if cfg.algo != "grdc" {
+        return Ok(None);
+    }
+    let mut episodes = Vec::with_capacity(count);
+    let mut policy = None;
+    for k in 0..count as u64 {
+        let seed = cfg.seed.wrapping_add(k);
+        let mut env = grdc_envs::registry::make(
+            &cfg.env,
+            &cfg.env_params,
+            1,
+            seed,
+            grdc_envs::rng::domain::EVAL_ENV,
+        )
+        .map_err(|e| fail(&e))?;
+        if policy.is_none() {
+            let mut p = train::build_policy(&cfg, env.spec()).map_err(|e| fail(&e))?;
+            train::load_policy_params(&dir, p.as_mut()).map_err(|e| fail(&e))?;
+            policy = Some(p);
+        }
+        let p = policy.as_mut().expect("built above");
+        let actor = crate::replay::RecordActor::Greedy {
+            policy: p.as_mut(),
+            label: format!("{} (greedy)", cfg.algo),
+        };
+        let ep =
+            crate::replay::record_episode(env.as_mut(), actor, 0, seed).map_err(|e| fail(&e))?;
+        episodes.push(ep);
+    }
+    Ok(Some((episodes, dir)))
 }
 
 /// The newest checkpoint directory of run `run`, if any.

@@ -184,7 +184,11 @@ where
             .caption(format!("role {role} ({total} agent-steps)"), ("sans-serif", 14))
             .x_label_area_size(28)
             .y_label_area_size(44)
-            .build_cartesian_2d((0..ra.n_actions).into_segmented(), 0.0..1.0f64)?;
+            // A segmented `0..m` has `m + 1` segments: `0..n - 1` gives one per action.
+            .build_cartesian_2d(
+                (0..ra.n_actions.saturating_sub(1)).into_segmented(),
+                0.0..1.0f64,
+            )?;
         chart
             .configure_mesh()
             .disable_x_mesh()

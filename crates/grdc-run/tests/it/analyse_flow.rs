@@ -4,7 +4,7 @@
 use grdc_algos::grdc::{RoleStep, RoleTelemetryWriter};
 use grdc_envs::rng;
 use grdc_nn::{Tensor, TensorFile};
-use grdc_run::analyse::{AnalyseError, analyse_run, read_prototypes};
+use grdc_run::analyse::{ActionSource, AnalyseError, analyse_run, read_prototypes};
 use grdc_run::replay::{RecordActor, record_episode};
 
 fn synthetic_run(root: &std::path::Path) {
@@ -48,7 +48,9 @@ fn analyse_writes_the_three_figures() {
     assert_eq!((p.k, p.d), (4, 6));
     assert_eq!(p.active, vec![true, true, true, false]);
     let out = dir.path().join("analysis");
-    let files = analyse_run(dir.path(), &out).unwrap();
+    let analysis = analyse_run(dir.path(), &out, 8).unwrap();
+    assert_eq!(analysis.actions, ActionSource::Replays(1));
+    let files = analysis.written;
     let names: Vec<String> =
         files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
     for stem in ["roles_heatmap", "prototypes_pca", "role_actions"] {
@@ -65,7 +67,7 @@ fn analyse_writes_the_three_figures() {
 #[test]
 fn analyse_of_an_empty_run_names_what_it_looked_for() {
     let dir = tempfile::tempdir().unwrap();
-    let e = analyse_run(dir.path(), &dir.path().join("a")).unwrap_err();
+    let e = analyse_run(dir.path(), &dir.path().join("a"), 8).unwrap_err();
     assert!(matches!(e, AnalyseError::NoData(_)));
     assert!(e.to_string().contains("roles.jsonl"), "{e}");
 }
