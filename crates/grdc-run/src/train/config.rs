@@ -348,6 +348,11 @@ mod tests {
         ConfigSources { sets: sets.iter().map(|s| s.to_string()).collect(), ..Default::default() }
     }
 
+    /// `--env env` and the `--set` overrides `sets`.
+    fn with_env(env: &str, sets: &[&str]) -> ConfigSources {
+        ConfigSources { env: Some(env.into()), ..sources(sets) }
+    }
+
     fn invalid(err: ConfigError) -> (String, String, String) {
         match err {
             ConfigError::Invalid { key, source_name, message } => (key, source_name, message),
@@ -430,11 +435,7 @@ mod tests {
 
     #[test]
     fn a_layer_that_contradicts_env_or_algo_is_refused() {
-        let src = ConfigSources {
-            env: Some("cn".into()),
-            sets: vec!["env=\"pp\"".into()],
-            ..Default::default()
-        };
+        let src = with_env("cn", &["env=\"pp\""]);
         let (key, source, message) = invalid(load(&src).unwrap_err());
         assert_eq!((key.as_str(), source.as_str()), ("env", "--set env=\"pp\""));
         assert_eq!(message, "`pp` conflicts with --env cn");
@@ -475,11 +476,7 @@ mod tests {
 
     #[test]
     fn an_env_parameter_at_the_top_level_is_pointed_to_env_params() {
-        let src = ConfigSources {
-            env: Some("protoss_5_vs_5".into()),
-            sets: vec!["faithful_quirks=true".into()],
-            ..Default::default()
-        };
+        let src = with_env("protoss_5_vs_5", &["faithful_quirks=true"]);
         let (key, _, message) = invalid(load(&src).unwrap_err());
         assert_eq!(key, "faithful_quirks");
         assert!(message.starts_with("`faithful_quirks` is a parameter of env `protoss_5_vs_5`: set it as `env_params.faithful_quirks`"), "{message}");
