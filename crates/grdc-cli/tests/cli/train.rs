@@ -255,32 +255,27 @@ fn a_diverging_run_stops_marked_failed_with_a_readable_checkpoint() {
 
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
-    let tmp = tempfile::tempdir().unwrap();
-    let mut runs = Vec::new();
-    for threads in ["1", "2"] {
-        let out = tmp.path().join(format!("t{threads}"));
-        let set = format!("threads={threads}");
-        ok(&tiny(
-            tmp.path(),
-            &[
-                "--env",
-                "pp3",
-                "--steps",
-                "80",
-                "--set",
-                "ppo.num_envs=8",
-                "--set",
-                &set,
-                "--out",
-                out.to_str().unwrap(),
-            ],
-        ));
-        runs.push(out.join("pp3_mappo/0"));
+    // A particle task (shared critic) and a combat task (agent-specific critic rows, 2 shards).
+    for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc")] {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut runs = Vec::new();
+        for threads in ["1", "2"] {
+            let out = tmp.path().join(format!("t{threads}"));
+            let set = format!("threads={threads}");
+            let mut args = vec!["--env", env, "--algo", algo, "--steps", "80"];
+            args.extend(["--set", "ppo.num_envs=8", "--set", "ppo.shards=2", "--set", &set]);
+            args.extend(["--out", out.to_str().unwrap()]);
+            ok(&tiny(tmp.path(), &args));
+            runs.push(out.join(format!("{env}_{algo}/0")));
+        }
+        let [a, b] = [&runs[0], &runs[1]];
+        assert_eq!(rows(&a.join("metrics.jsonl")), rows(&b.join("metrics.jsonl")), "{env}");
+        for f in ["actor.safetensors", "critic.safetensors"] {
+            let p0 = std::fs::read(a.join("checkpoints/80").join(f)).unwrap();
+            let p1 = std::fs::read(b.join("checkpoints/80").join(f)).unwrap();
+            assert!(p0 == p1, "{env}: {f} differs between 1 and 2 threads");
+        }
     }
-    assert_eq!(rows(&runs[0].join("metrics.jsonl")), rows(&runs[1].join("metrics.jsonl")));
-    let p0 = std::fs::read(runs[0].join("checkpoints/80/actor.safetensors")).unwrap();
-    let p1 = std::fs::read(runs[1].join("checkpoints/80/actor.safetensors")).unwrap();
-    assert!(p0 == p1, "parameters differ between 1 and 2 threads");
 }
 
 #[test]
