@@ -210,9 +210,10 @@ fn layers_of(src: &ConfigSources) -> Result<Layers, ConfigError> {
     let presets = presets_of(src);
     let mut layers = Layers::new();
     layers.push_serialized(&Source::Defaults, &TrainConfig::default())?;
+    let named = named_by_file_or_sets(src)?;
     let env = match &src.env {
         Some(env) => env.clone(),
-        None => named_by_file_or_sets(src, "env")?.unwrap_or_else(|| DEFAULT_ENV.to_string()),
+        None => named("env").unwrap_or_else(|| DEFAULT_ENV.to_string()),
     };
     // An unknown env gets no family preset; building it names the error later.
     if let Ok(entry) = grdc_envs::registry::entry(&env)
@@ -228,7 +229,7 @@ fn layers_of(src: &ConfigSources) -> Result<Layers, ConfigError> {
         Some(preset) => preset.clone(),
         // An algorithm named by the file or a `--set` brings its preset (`algo = "grdc"`
         // trains as `--algo grdc` does); an unknown one is named by the algorithm lookup.
-        None => named_by_file_or_sets(src, "algo")?
+        None => named("algo")
             .filter(|a| presets.names(PresetKind::Algo).contains(a))
             .unwrap_or_else(|| DEFAULT_ALGO.to_string()),
     };
@@ -243,13 +244,16 @@ fn layers_of(src: &ConfigSources) -> Result<Layers, ConfigError> {
     Ok(layers)
 }
 
-/// The string value of top-level `key` after the experiment file and the `--set` layers,
-/// if they set one. It chooses the presets when no flag names them. Not a string: `None`,
+/// The string value of a top-level key after the experiment file and the `--set` layers,
+/// if they set one: what chooses the presets when no flag names them. Not a string: `None`,
 /// and the typed build names the layer that set it.
-fn named_by_file_or_sets(src: &ConfigSources, key: &str) -> Result<Option<String>, ConfigError> {
+fn named_by_file_or_sets(
+    src: &ConfigSources,
+) -> Result<impl Fn(&str) -> Option<String>, ConfigError> {
     let mut probe = Layers::new();
     push_file_and_sets(&mut probe, src)?;
-    Ok(probe.merged().get(key).and_then(toml::Value::as_str).map(str::to_string))
+    let merged = probe.merged().clone();
+    Ok(move |key: &str| merged.get(key).and_then(toml::Value::as_str).map(str::to_string))
 }
 
 /// `--env` and `--algo` choose the presets, so a later layer (the experiment file or a
