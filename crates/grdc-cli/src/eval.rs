@@ -157,8 +157,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         ev.episode_return.mean, ev.episode_return.ci95
     );
     println!("  episode length    {:>10.2}", ev.episode_length.mean);
-    if let Some(w) = &ev.win_rate {
-        println!("  win rate          {:>10.4} ± {:.4}", w.mean, w.ci95);
+    if let Some(w) = &ev.win_interval {
+        println!("  win rate          {:>10.4} [{:.4}, {:.4}] (95% Wilson)", w.point, w.lo, w.hi);
     }
     Ok(())
 }

@@ -18,7 +18,8 @@ pub struct TrainArgs {
     /// `--algo`, `--env` nor `--seed` picks one.
     #[arg(short = 'c', long = "config", value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Algorithm preset (`configs/algo/NAME.toml`): mappo, onpolicy_mpe, onpolicy_smac, jaxmarl_mpe.
+    /// Algorithm preset (`configs/algo/NAME.toml`), e.g. mappo, grdc, grdc_gae, the ablations
+    /// grdc_no_*, onpolicy_smac; `grdc list` names them all.
     #[arg(long, value_name = "NAME")]
     pub algo: Option<String>,
     /// Environment (with the presets `configs/family/FAMILY.toml` and `configs/env/NAME.toml`
@@ -231,9 +232,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 ev.mean_step_reward.ci95,
                 ev.episode_return.mean,
                 ev.episode_return.ci95,
-                ev.win_rate
+                ev.win_interval
                     .as_ref()
-                    .map(|w| format!(", win rate {:.3} ± {:.3}", w.mean, w.ci95))
+                    .map(|w| format!(", win rate {:.3} [{:.3}, {:.3}]", w.point, w.lo, w.hi))
                     .unwrap_or_default()
             );
         }

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::atomic::{AtomicError, atomic_write};
 use crate::metrics::{Row, keys};
-use crate::stats::Summary;
+use crate::stats::{Interval, Summary, wilson95};
 
 /// Schema tag of evaluation files.
 pub const EVAL_SCHEMA: &str = "grdc.eval.v1";
@@ -105,8 +105,12 @@ pub struct EvalFile {
     pub mean_step_reward: Summary,
     /// Episode length over episodes.
     pub episode_length: Summary,
-    /// Win rate in `[0, 1]` with its CI over episodes (combat tasks), else `None`.
+    /// Win rate in `[0, 1]` with its Student-t CI over episodes (combat tasks), else `None`.
     pub win_rate: Option<Summary>,
+    /// The win rate's 95% Wilson score interval (`stats::wilson95`), which stays inside
+    /// `[0, 1]`; `None` where winning is undefined. Files written before it existed lack it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub win_interval: Option<Interval>,
     /// The per-episode values, in episode order.
     pub per_episode: Vec<Episode>,
 }
@@ -131,6 +135,8 @@ impl EvalFile {
         let col = |f: fn(&Episode) -> f64| Summary::of(&episodes.iter().map(f).collect::<Vec<_>>());
         let win_rate =
             (with_flag != 0).then(|| col(|e| if e.won == Some(true) { 1.0 } else { 0.0 }));
+        let wins = episodes.iter().filter(|e| e.won == Some(true)).count();
+        let win_interval = (with_flag != 0).then(|| wilson95(wins, episodes.len()));
         Ok(Self {
             schema: EVAL_SCHEMA.into(),
             kind,
@@ -143,6 +149,7 @@ impl EvalFile {
             mean_step_reward: col(Episode::mean_step_reward),
             episode_length: col(|e| f64::from(e.length)),
             win_rate,
+            win_interval,
             per_episode: episodes.to_vec(),
         })
     }
@@ -177,6 +184,7 @@ impl EvalFile {
             row.set(keys::EVAL_WIN_RATE, w.mean);
             row.set(keys::EVAL_WIN_RATE_CI95, w.ci95);
         }
+
         row
     }
 }
@@ -194,6 +202,10 @@ mod tests {
         let f = EvalFile::from_episodes(EvalKind::Final, 1000, 1000, true, 9, &eps).unwrap();
         assert_eq!(f.mean_step_reward.mean, -1.5);
         assert_eq!(f.win_rate.unwrap().mean, 0.5);
+        // 1 of 2: Wilson [0.0945, 0.9055] where the t interval is 0.5 ± 6.35.
+        let w = f.win_interval.unwrap();
+        assert!((w.lo - 0.094_53).abs() < 1e-4 && (w.hi - 0.905_47).abs() < 1e-4, "{w:?}");
+        assert!(f.win_rate.unwrap().ci95 > 1.0);
         let dir = tempfile::tempdir().unwrap();
         let p = f.write(dir.path()).unwrap();
         assert!(p.ends_with("final.json"));

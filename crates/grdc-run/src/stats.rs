@@ -5,6 +5,10 @@
 //! "Deep RL at the edge of the statistical precipice") as used by marl-eval: the
 //! interquartile mean (3), median, mean and optimality gap (4), with percentile confidence
 //! intervals from a stratified bootstrap (5), and the probability of improvement (6).
+//! A win rate over episodes (0/1 outcomes) gets the Wilson score interval (7), which stays
+//! inside `[0, 1]` and keeps its coverage where the t interval (2) fails: few episodes, or
+//! rates near 0 or 1 (Brown, Cai and DasGupta 2001, "Interval estimation for a binomial
+//! proportion").
 //!
 //! ```text
 //! s = sqrt( Σ (x_i − x̄)² / (n − 1) )                                     (1)
@@ -15,6 +19,8 @@
 //!            count), recompute the aggregate over all resampled scores; the CI is the
 //!            2.5th and 97.5th percentile (linear interpolation) of R replicates     (5)
 //! P(X > Y) = 1/T Σ_t 1/(n_t m_t) Σ_i Σ_j [x_ti > y_tj] + ½ [x_ti = y_tj]     (6)
+//! p̂ = k / n,  z = 1.959964:
+//! Wilson = ( p̂ + z²/(2n) ± z · sqrt( p̂(1 − p̂)/n + z²/(4n²) ) ) / (1 + z²/n)      (7)
 //! ```
 //!
 //! The bootstrap is seeded (ChaCha8) and therefore deterministic.
@@ -167,6 +173,28 @@ pub struct Interval {
     pub hi: f64,
 }
 
+/// The 95% Wilson score interval of a proportion, equation (7): `successes` of `n` trials.
+/// The point is `p̂ = successes / n`; for `n = 0` every field is NaN.
+///
+/// # Panics
+/// If `successes > n`.
+pub fn wilson95(successes: usize, n: usize) -> Interval {
+    assert!(successes <= n, "wilson95: {successes} successes of {n} trials");
+    if n == 0 {
+        return Interval { point: f64::NAN, lo: f64::NAN, hi: f64::NAN };
+    }
+    const Z: f64 = 1.959_963_984_540;
+    let (k, n) = (successes as f64, n as f64);
+    let p = k / n;
+    let z2n = Z * Z / n;
+    let centre = (p + z2n / 2.0) / (1.0 + z2n);
+    let half = Z * (p * (1.0 - p) / n + z2n / (4.0 * n)).sqrt() / (1.0 + z2n);
+    // At k = 0 (k = n) the lower (upper) bound is 0 (1) exactly; rounding would leave ±1e-17.
+    let lo = if successes == 0 { 0.0 } else { (centre - half).max(0.0) };
+    let hi = if k == n { 1.0 } else { (centre + half).min(1.0) };
+    Interval { point: p, lo, hi }
+}
+
 /// Settings of the stratified bootstrap.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Bootstrap {
@@ -310,6 +338,44 @@ mod tests {
         close(ci95_half_width(&x), 2.054_260_3, 1e-6);
         assert_eq!(ci95_half_width(&[5.0]), 0.0);
         assert!(mean(&[]).is_nan());
+    }
+
+    #[test]
+    fn wilson_interval_by_hand() {
+        // k = 1, n = 3: p = 1/3, z²/n = 1.28049, centre = (1/3 + 0.64025) / 2.28049 = 0.42691,
+        // half = 1.95996 · sqrt(0.07407 + 0.32012) / 2.28049 = 0.53948.
+        let w = wilson95(1, 3);
+        close(w.point, 1.0 / 3.0, 1e-15);
+        close(w.lo, 0.061_492, 1e-5);
+        close(w.hi, 0.792_340, 1e-5);
+        // 8 of 10 (the textbook value 0.4902–0.9433).
+        let w = wilson95(8, 10);
+        close(w.lo, 0.490_162, 1e-5);
+        close(w.hi, 0.943_318, 1e-5);
+        // The ends: 0 of 32 is [0, 0.1072], 32 of 32 is [0.8928, 1].
+        let (a, b) = (wilson95(0, 32), wilson95(32, 32));
+        assert_eq!((a.point, a.lo), (0.0, 0.0));
+        close(a.hi, 0.107_18, 1e-4);
+        assert_eq!((b.point, b.hi), (1.0, 1.0));
+        close(b.lo, 1.0 - a.hi, 1e-12);
+        assert!(wilson95(0, 0).lo.is_nan());
+    }
+
+    proptest::proptest! {
+        /// The interval holds the rate, stays in [0, 1], mirrors under k → n − k and moves up
+        /// with k.
+        #[test]
+        fn wilson_interval_invariants(n in 1usize..2000, k_frac in 0.0f64..=1.0) {
+            let k = ((n as f64) * k_frac).round() as usize;
+            let w = wilson95(k, n);
+            proptest::prop_assert!(0.0 <= w.lo && w.lo <= w.point && w.point <= w.hi && w.hi <= 1.0);
+            let m = wilson95(n - k, n);
+            proptest::prop_assert!((w.lo - (1.0 - m.hi)).abs() < 1e-12);
+            if k < n {
+                let up = wilson95(k + 1, n);
+                proptest::prop_assert!(up.lo > w.lo && up.hi > w.hi);
+            }
+        }
     }
 
     #[test]

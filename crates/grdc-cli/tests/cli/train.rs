@@ -375,7 +375,22 @@ fn eval_list_and_bench() {
         &["eval", "--env", "protoss_5_vs_5", "--policy", "random", "--episodes", "2"],
     );
     ok(&o);
-    assert!(String::from_utf8_lossy(&o.stdout).contains("win rate"));
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.contains("win rate") && s.contains("(95% Wilson)"), "{s}");
+    // The interval of a rate over episodes stays in [0, 1]: 0 of 2 is [0, 0.658] and 1 of 2
+    // is [0.095, 0.905], where the t interval would be 0.5 ± 6.35.
+    let o = grdc_in(
+        tmp.path(),
+        &["eval", "--env", "protoss_5_vs_5", "--policy", "heuristic", "--episodes", "2", "--json"],
+    );
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let w = &v["win_interval"];
+    let (p, lo, hi) = (w["point"].as_f64(), w["lo"].as_f64(), w["hi"].as_f64());
+    let (p, lo, hi) = (p.unwrap(), lo.unwrap(), hi.unwrap());
+    assert!(0.0 <= lo && lo <= p && p <= hi && hi <= 1.0, "{w}");
+    assert_eq!(p, v["win_rate"]["mean"].as_f64().unwrap());
+    assert!(hi - lo > 0.5, "two episodes leave a wide interval: {w}");
     let o = grdc_in(tmp.path(), &["list"]);
     ok(&o);
     let s = String::from_utf8_lossy(&o.stdout);
