@@ -173,6 +173,10 @@ pub fn gumbel_from_bits(bits: u64) -> f32 {
 /// `−ln(−ln u)` with `u` a counter-based hash of `(salt, agent, bits of obs row r, j)`.
 /// The same stored observation always yields the same noise, so a re-evaluation reproduces
 /// the rollout's role samples.
+///
+/// A row's hash is one serial chain of [`mix`] calls (one per observation value), bound by
+/// the multiplier's latency; [`ROW_LANES`] rows run their chains interleaved, which gives
+/// the same values as one row after the other.
 pub fn keyed_gumbel(
     salt: u64,
     obs: &[f32],
@@ -183,21 +187,86 @@ pub fn keyed_gumbel(
 ) {
     let rows = obs.len() / obs_dim.max(1);
     out.clear();
-    out.reserve(rows * k);
-    for r in 0..rows {
-        let mut h = mix(salt ^ ((r % n) as u64).wrapping_mul(0xd6e8_feb8_6659_fd93));
-        for &x in &obs[r * obs_dim..(r + 1) * obs_dim] {
-            h = mix(h ^ u64::from(x.to_bits()));
+    out.resize(rows * k, 0.0);
+    let mut r = 0;
+    while r < rows {
+        let lanes = ROW_LANES.min(rows - r);
+        let hashes = row_hashes(salt, obs, obs_dim, n, r, lanes);
+        for (l, &h) in hashes[..lanes].iter().enumerate() {
+            for (j, o) in out[(r + l) * k..(r + l + 1) * k].iter_mut().enumerate() {
+                *o = gumbel_from_bits(mix(h.wrapping_add(j as u64 + 1)) >> 40);
+            }
         }
-        for j in 0..k {
-            out.push(gumbel_from_bits(mix(h.wrapping_add(j as u64 + 1)) >> 40));
+        r += lanes;
+    }
+}
+
+/// Rows whose hash chains [`keyed_gumbel`] runs side by side.
+const ROW_LANES: usize = 4;
+
+/// The hashes of rows `r0 .. r0 + lanes` (`lanes ≤ ROW_LANES`; the other entries are
+/// unused): `h = mix(salt ^ agent · c)`, then `h = mix(h ^ bits(x))` for every value `x` of
+/// the row in order.
+#[inline]
+fn row_hashes(
+    salt: u64,
+    obs: &[f32],
+    obs_dim: usize,
+    n: usize,
+    r0: usize,
+    lanes: usize,
+) -> [u64; ROW_LANES] {
+    let seed = |r: usize| mix(salt ^ ((r % n) as u64).wrapping_mul(0xd6e8_feb8_6659_fd93));
+    let row = |r: usize| &obs[r * obs_dim..(r + 1) * obs_dim];
+    let mut h = [0u64; ROW_LANES];
+    if lanes == ROW_LANES {
+        let [mut h0, mut h1, mut h2, mut h3] = std::array::from_fn(|l| seed(r0 + l));
+        let (a, b, c, d) = (row(r0), row(r0 + 1), row(r0 + 2), row(r0 + 3));
+        let bits = |x: &f32| u64::from(x.to_bits());
+        for (((x0, x1), x2), x3) in a.iter().zip(b).zip(c).zip(d) {
+            h0 = mix(h0 ^ bits(x0));
+            h1 = mix(h1 ^ bits(x1));
+            h2 = mix(h2 ^ bits(x2));
+            h3 = mix(h3 ^ bits(x3));
+        }
+        h = [h0, h1, h2, h3];
+    } else {
+        for (l, hl) in h[..lanes].iter_mut().enumerate() {
+            *hl = row(r0 + l).iter().fold(seed(r0 + l), |h, &x| mix(h ^ u64::from(x.to_bits())));
         }
     }
+    h
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The definition, one row after the other.
+    fn keyed_gumbel_row_by_row(salt: u64, obs: &[f32], o: usize, n: usize, k: usize) -> Vec<f32> {
+        let mut out = Vec::new();
+        for r in 0..obs.len() / o {
+            let mut h = mix(salt ^ ((r % n) as u64).wrapping_mul(0xd6e8_feb8_6659_fd93));
+            for &x in &obs[r * o..(r + 1) * o] {
+                h = mix(h ^ u64::from(x.to_bits()));
+            }
+            out.extend((0..k).map(|j| gumbel_from_bits(mix(h.wrapping_add(j as u64 + 1)) >> 40)));
+        }
+        out
+    }
+
+    #[test]
+    fn interleaved_rows_give_the_row_by_row_noise() {
+        let mut out = Vec::new();
+        for rows in [1, 3, 4, 5, 8, 11] {
+            let o = 7;
+            let obs: Vec<f32> = (0..rows * o).map(|i| (i as f32 * 0.37).sin()).collect();
+            keyed_gumbel(99, &obs, o, 3, 5, &mut out);
+            let want = keyed_gumbel_row_by_row(99, &obs, o, 3, 5);
+            assert_eq!(out.len(), want.len());
+            assert!(out.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()), "rows {rows}");
+        }
+    }
 
     #[test]
     fn neighbours_are_symmetric_exclude_self_and_the_dead() {
