@@ -405,19 +405,17 @@ pub struct Timing {
     pub p90_ms: f64,
     /// Number of timed calls.
     pub iters: usize,
-    /// CPU time of the whole process per timed call (all threads; Linux only): on a loaded
-    /// machine this stays close to the uncontended cost while wall times grow.
+    /// CPU time of the whole process per timed call (all threads; `None` where the platform
+    /// does not report it): on a loaded machine this stays close to the uncontended cost while
+    /// wall times grow.
     pub cpu_ms: Option<f64>,
 }
 
-/// User + system CPU seconds of this process so far (Linux `/proc/self/stat`).
+/// User + system CPU seconds of this process so far, all threads (`clock_gettime` with
+/// `CLOCK_PROCESS_CPUTIME_ID` on Unix, `GetProcessTimes` on Windows: nanosecond resolution,
+/// where `/proc/self/stat` counts 10 ms ticks).
 fn process_cpu_seconds() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
-    let rest = &s[s.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
+    cpu_time::ProcessTime::try_now().ok().map(|t| t.as_duration().as_secs_f64())
 }
 
 /// Run `w` `iters` times after `warmup` calls on a rayon pool of `threads` threads and
@@ -468,4 +466,24 @@ pub fn measure(w: Workload, threads: usize, iters: usize, warmup: usize) -> Timi
             cpu_ms,
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The process clock reads on Unix and grows over about 20 ms of busy work (a serial
+    /// chain of multiplies), less than one tick of the old `/proc/self/stat` reading.
+    #[cfg(unix)]
+    #[test]
+    fn process_cpu_clock_reads_and_grows() {
+        let a = process_cpu_seconds().expect("a process CPU clock");
+        let mut x = 1u64;
+        for i in 0..20_000_000u64 {
+            x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(i);
+        }
+        std::hint::black_box(x);
+        let b = process_cpu_seconds().unwrap();
+        assert!(b > a, "{a} → {b}");
+    }
 }
