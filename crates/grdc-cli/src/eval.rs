@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use grdc_envs::{registry, rng};
-use grdc_run::evalfile::{EvalFile, EvalKind};
+use grdc_run::evalfile::{EvalFile, EvalKind, Paired};
+use grdc_run::train::config::TrainConfig;
 use grdc_run::train::{self, ConfigSources, eval::Actor};
 
 /// Which policy acts.
@@ -43,13 +44,29 @@ pub struct EvalArgs {
     /// Seed of the evaluation envs (default: the run's seed).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Parallel evaluation envs. Env `b` draws its own stream and runs an even share of the
-    /// episodes, so the episodes depend on this number (not on the thread count).
-    #[arg(long, default_value_t = 32, value_parser = crate::count::<usize>)]
-    pub envs: usize,
+    /// Parallel evaluation envs (default 32). Env `b` draws its own stream and runs an even
+    /// share of the episodes, so the episodes depend on this number (not on the thread count).
+    #[arg(long, value_parser = crate::count::<usize>)]
+    pub envs: Option<usize>,
+    /// A second policy evaluated on the same starting states: `random`, `heuristic`, or a
+    /// checkpoint or run directory of the same env (greedy). Every episode runs in an env of
+    /// its own (episode `i` starts from env `i`'s first state under `--seed`), and the paired
+    /// per-episode difference is reported: the win for combat tasks, else return / length.
+    #[arg(long, value_name = "POLICY")]
+    pub against: Option<String>,
     /// Print the evaluation as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Who acts in one evaluation.
+enum Evaluated {
+    /// A checkpoint directory with its configuration, greedy or sampled.
+    Checkpoint { dir: PathBuf, cfg: Box<TrainConfig>, greedy: bool },
+    /// Uniform over available actions.
+    Random,
+    /// The env's scripted heuristic.
+    Heuristic,
 }
 
 /// Run `grdc eval`.
@@ -90,64 +107,146 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    let ne = args.envs.min(args.episodes);
-    let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
-    let spec = env.spec().clone();
-    let heuristic = env.scripted_policies().first().copied();
-    let mut step = 0;
-    let (label, episodes) = match args.policy {
+    let who = match args.policy {
         PolicyKind::Learned | PolicyKind::Sampled => {
-            let Some(dir) = &ckpt else { bail!("--policy learned needs a checkpoint") };
-            let mut policy = train::build_policy(&cfg, &spec)?;
+            let Some(dir) = ckpt else { bail!("--policy learned needs a checkpoint") };
+            let greedy = args.policy == PolicyKind::Learned;
+            Evaluated::Checkpoint { dir, cfg: Box::new(cfg.clone()), greedy }
+        }
+        PolicyKind::Random => Evaluated::Random,
+        PolicyKind::Heuristic => Evaluated::Heuristic,
+    };
+    let Some(against) = &args.against else {
+        let envs = args.envs.unwrap_or(DEFAULT_ENVS).min(args.episodes);
+        let (label, ev) = evaluate(&who, &cfg, args.episodes, envs)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&ev)?);
+        } else {
+            println!(
+                "env {} · policy {} · {} episodes · seed {}",
+                cfg.env, label, ev.episodes, cfg.seed
+            );
+            print_summary(&ev);
+        }
+        return Ok(());
+    };
+    if args.envs.is_some() {
+        bail!(
+            "--envs: --against runs every episode in an env of its own, so that both policies \
+             start each episode from the same state; leave --envs out"
+        );
+    }
+    let other = against_actor(against, &cfg)?;
+    let (label_a, a) = evaluate(&who, &cfg, args.episodes, args.episodes)?;
+    let (label_b, b) = evaluate(&other, &cfg, args.episodes, args.episodes)?;
+    let paired = Paired::of(&a.per_episode, &b.per_episode).context("paired comparison")?;
+    if args.json {
+        let v = serde_json::json!({ "a": a, "b": b, "paired": paired });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "env {} · {} episodes, each from its own starting state, the same for both · seed {}",
+        cfg.env, a.episodes, cfg.seed
+    );
+    println!("a: {label_a}");
+    print_summary(&a);
+    println!("b: {label_b}");
+    print_summary(&b);
+    let d = &paired.difference;
+    println!(
+        "paired {} difference a − b  {:>+10.4} ± {:.4} (95% CI) · a better on {:.1}%, equal {:.1}%, b better {:.1}%",
+        paired.metric,
+        d.mean,
+        d.ci95,
+        100.0 * paired.a_better,
+        100.0 * paired.equal,
+        100.0 * paired.b_better
+    );
+    Ok(())
+}
+
+/// Parallel evaluation envs without `--envs`.
+const DEFAULT_ENVS: usize = 32;
+
+/// The `--against` policy: `random`, `heuristic`, or a checkpoint or run directory trained on
+/// the same env with the same env parameters (evaluated greedily).
+fn against_actor(text: &str, cfg: &TrainConfig) -> Result<Evaluated> {
+    match text {
+        "random" => return Ok(Evaluated::Random),
+        "heuristic" => return Ok(Evaluated::Heuristic),
+        _ => {}
+    }
+    let path = PathBuf::from(text);
+    if !path.exists() {
+        bail!(
+            "--against {text}: not `random`, `heuristic` or an existing checkpoint or run directory"
+        );
+    }
+    let (dir, config) = train::locate_checkpoint(&path)?;
+    let mut other = train::config::parse_resolved(&config)?;
+    if other.env != cfg.env || other.env_params != cfg.env_params {
+        bail!(
+            "--against {text}: trained on `{}` with env_params {}, but this evaluation runs `{}` \
+             with env_params {}; a paired comparison needs the same env",
+            other.env,
+            other.env_params,
+            cfg.env,
+            cfg.env_params
+        );
+    }
+    other.seed = cfg.seed;
+    Ok(Evaluated::Checkpoint { dir, cfg: Box::new(other), greedy: true })
+}
+
+/// Evaluate `who` on `episodes` episodes of `cfg`'s env with `envs` parallel envs (seeded by
+/// `cfg.seed`); returns a label and the summary.
+fn evaluate(
+    who: &Evaluated,
+    cfg: &TrainConfig,
+    episodes: usize,
+    envs: usize,
+) -> Result<(String, EvalFile)> {
+    let mut env = registry::make(&cfg.env, &cfg.env_params, envs, cfg.seed, rng::domain::EVAL_ENV)?;
+    let spec = env.spec().clone();
+    let mut step = 0;
+    let (label, eps) = match who {
+        Evaluated::Checkpoint { dir, cfg: own, greedy } => {
+            let mut policy = train::build_policy(own, &spec)?;
             train::load_policy_params(dir, policy.as_mut())?;
             step =
                 dir.file_name().and_then(|s| s.to_str()).and_then(|s| s.parse().ok()).unwrap_or(0);
-            let greedy = args.policy == PolicyKind::Learned;
+            let actor = Actor::Learned { policy: policy.as_mut(), greedy: *greedy };
+            let eps = train::eval::run_episodes(env.as_mut(), actor, episodes, cfg.seed)?;
+            let mode = if *greedy { "greedy" } else { "sampled" };
+            (format!("{} ({mode}, checkpoint {step})", own.algo), eps)
+        }
+        Evaluated::Random => {
             let eps = train::eval::run_episodes(
                 env.as_mut(),
-                Actor::Learned { policy: policy.as_mut(), greedy },
-                args.episodes,
+                Actor::Scripted("random"),
+                episodes,
                 cfg.seed,
             )?;
-            (
-                if greedy {
-                    format!("{} (greedy)", cfg.algo)
-                } else {
-                    format!("{} (sampled)", cfg.algo)
-                },
-                eps,
-            )
+            ("random".to_string(), eps)
         }
-        PolicyKind::Random => (
-            "random".to_string(),
-            train::eval::run_episodes(
-                env.as_mut(),
-                Actor::Scripted("random"),
-                args.episodes,
-                cfg.seed,
-            )?,
-        ),
-        PolicyKind::Heuristic => {
-            let Some(h) = heuristic else { bail!("env `{}` has no scripted heuristic", cfg.env) };
-            (
-                h.to_string(),
-                train::eval::run_episodes(
-                    env.as_mut(),
-                    Actor::Scripted(h),
-                    args.episodes,
-                    cfg.seed,
-                )?,
-            )
+        Evaluated::Heuristic => {
+            let Some(h) = env.scripted_policies().first().copied() else {
+                bail!("env `{}` has no scripted heuristic", cfg.env)
+            };
+            let eps =
+                train::eval::run_episodes(env.as_mut(), Actor::Scripted(h), episodes, cfg.seed)?;
+            (h.to_string(), eps)
         }
     };
-    let greedy = args.policy == PolicyKind::Learned;
-    let ev = EvalFile::from_episodes(EvalKind::Final, step, step, greedy, cfg.seed, &episodes)
+    let greedy = matches!(who, Evaluated::Checkpoint { greedy: true, .. });
+    let ev = EvalFile::from_episodes(EvalKind::Final, step, step, greedy, cfg.seed, &eps)
         .context("evaluation")?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&ev)?);
-        return Ok(());
-    }
-    println!("env {} · policy {} · {} episodes · seed {}", cfg.env, label, ev.episodes, cfg.seed);
+    Ok((label, ev))
+}
+
+/// The summary lines of one evaluation.
+fn print_summary(ev: &EvalFile) {
     println!(
         "  mean step reward  {:>10.4} ± {:.4} (95% CI)",
         ev.mean_step_reward.mean, ev.mean_step_reward.ci95
@@ -160,5 +259,4 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Some(w) = &ev.win_interval {
         println!("  win rate          {:>10.4} [{:.4}, {:.4}] (95% Wilson)", w.point, w.lo, w.hi);
     }
-    Ok(())
 }

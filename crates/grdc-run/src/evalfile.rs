@@ -65,6 +65,14 @@ pub enum EvalFileError {
     /// No episodes were given.
     #[error("an evaluation needs at least one episode")]
     NoEpisodes,
+    /// A paired comparison got lists of different lengths.
+    #[error("a paired comparison needs as many episodes on both sides ({a} vs {b})")]
+    Unpaired {
+        /// Episodes of the first policy.
+        a: usize,
+        /// Episodes of the second.
+        b: usize,
+    },
     /// Some episodes carry a win flag and others do not.
     #[error("episodes disagree on whether winning is defined")]
     MixedWinFlags,
@@ -184,14 +192,87 @@ impl EvalFile {
             row.set(keys::EVAL_WIN_RATE, w.mean);
             row.set(keys::EVAL_WIN_RATE_CI95, w.ci95);
         }
-
         row
+    }
+}
+
+/// A paired comparison of two policies evaluated on the same starting states: episode `i`
+/// of both lists began in the same state (`grdc eval --against`).
+///
+/// ```text
+/// d_i = m(a_i) − m(b_i),  m = win (0/1) on combat tasks, else return / length      (P1)
+/// mean ± t_{0.975, n−1} · s_d / sqrt(n)  over the n differences                    (P2)
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Paired {
+    /// `win_rate` or `mean_step_reward`: what each episode is scored by.
+    pub metric: String,
+    /// The per-episode differences `d_i` of (P1), summarised as in (P2).
+    pub difference: Summary,
+    /// Fraction of episodes where `a` scored higher.
+    pub a_better: f64,
+    /// Fraction of episodes with equal scores.
+    pub equal: f64,
+    /// Fraction of episodes where `b` scored higher.
+    pub b_better: f64,
+}
+
+impl Paired {
+    /// Compare `a` and `b` episode by episode (combat tasks by the win, others by the mean
+    /// step reward).
+    pub fn of(a: &[Episode], b: &[Episode]) -> Result<Self, EvalFileError> {
+        if a.is_empty() {
+            return Err(EvalFileError::NoEpisodes);
+        }
+        if a.len() != b.len() {
+            return Err(EvalFileError::Unpaired { a: a.len(), b: b.len() });
+        }
+        let flags = a.iter().chain(b).filter(|e| e.won.is_some()).count();
+        if flags != 0 && flags != 2 * a.len() {
+            return Err(EvalFileError::MixedWinFlags);
+        }
+        let win = flags != 0;
+        let score = |e: &Episode| {
+            if win { f64::from(u8::from(e.won == Some(true))) } else { e.mean_step_reward() }
+        };
+        let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| score(x) - score(y)).collect();
+        let frac = |f: fn(f64) -> bool| d.iter().filter(|&&v| f(v)).count() as f64 / d.len() as f64;
+        Ok(Self {
+            metric: if win { "win_rate" } else { "mean_step_reward" }.into(),
+            difference: Summary::of(&d),
+            a_better: frac(|v| v > 0.0),
+            equal: frac(|v| v == 0.0),
+            b_better: frac(|v| v < 0.0),
+        })
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn paired_differences_by_hand() {
+        let ep = |r: f64, won| Episode { episode_return: r, length: 10, won };
+        // Particle task: scores −1, −2, −3 against −2, −2, −1 → d = 1, 0, −2.
+        let a = [ep(-10.0, None), ep(-20.0, None), ep(-30.0, None)];
+        let b = [ep(-20.0, None), ep(-20.0, None), ep(-10.0, None)];
+        let p = Paired::of(&a, &b).unwrap();
+        assert_eq!(p.metric, "mean_step_reward");
+        assert!((p.difference.mean - (-1.0 / 3.0)).abs() < 1e-12);
+        assert_eq!((p.a_better, p.equal, p.b_better), (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0));
+        // Combat: a wins 3 of 4, b 1 of 4, b's win is also a's → d = 1, 1, 0, 0.
+        let w = |x: bool| ep(0.0, Some(x));
+        let a = [w(true), w(true), w(true), w(false)];
+        let b = [w(false), w(false), w(true), w(false)];
+        let p = Paired::of(&a, &b).unwrap();
+        assert_eq!(p.metric, "win_rate");
+        assert_eq!(p.difference.mean, 0.5);
+        assert_eq!((p.a_better, p.equal, p.b_better), (0.5, 0.5, 0.0));
+        assert!(matches!(Paired::of(&a, &b[..3]), Err(EvalFileError::Unpaired { a: 4, b: 3 })));
+        assert!(matches!(Paired::of(&a[..1], &[ep(0.0, None)]), Err(EvalFileError::MixedWinFlags)));
+        assert!(Paired::of(&[], &[]).is_err());
+    }
 
     #[test]
     fn summaries_and_round_trip() {

@@ -341,6 +341,62 @@ fn count_and_duration_flags_refuse_zero_naming_the_flag() {
 }
 
 #[test]
+fn eval_against_pairs_the_starting_states() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = |args: &[&str]| -> serde_json::Value {
+        let o = grdc_in(tmp.path(), args);
+        ok(&o);
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    // A deterministic policy against itself: every episode starts from the same state on both
+    // sides, so every difference is 0 (unpaired episodes would differ).
+    let base = ["eval", "--env", "protoss_5_vs_5", "--policy", "heuristic", "--episodes", "6"];
+    let v = json(&[&base[..], &["--against", "heuristic", "--json"]].concat());
+    assert_eq!(v["paired"]["metric"], "win_rate");
+    assert_eq!(v["paired"]["equal"], 1.0, "{}", v["paired"]);
+    assert_eq!(v["a"]["per_episode"], v["b"]["per_episode"]);
+    // Focus fire against random: b (random) never wins more often than it loses to a here.
+    let v = json(&[&base[..], &["--against", "random", "--json"]].concat());
+    let p = &v["paired"];
+    assert!(p["a_better"].as_f64().unwrap() >= p["b_better"].as_f64().unwrap(), "{p}");
+    // Each side is the evaluation with one env per episode, whose first reset depends on the
+    // seed and the env index only: the same starting states for both.
+    let alone = |policy: &str| {
+        let args = ["eval", "--env", "protoss_5_vs_5", "--policy", policy, "--episodes", "6"];
+        json(&[&args[..], &["--envs", "6", "--json"]].concat())
+    };
+    assert_eq!(v["a"]["per_episode"], alone("heuristic")["per_episode"]);
+    assert_eq!(v["b"]["per_episode"], alone("random")["per_episode"]);
+    let mean = p["difference"]["mean"].as_f64().unwrap();
+    let rate = |k: &str| v[k]["win_rate"]["mean"].as_f64().unwrap();
+    assert!((mean - (rate("a") - rate("b"))).abs() < 1e-12, "{v}");
+    // A checkpoint against the heuristic on a particle task: scored by return / length.
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
+    let run = tmp.path().join("runs/cn3_mappo/0");
+    let run = run.to_str().unwrap();
+    let v = json(&["eval", run, "--episodes", "4", "--against", "heuristic", "--json"]);
+    assert_eq!(v["paired"]["metric"], "mean_step_reward");
+    assert_eq!(v["a"]["episodes"], 4);
+    let o = grdc_in(tmp.path(), &["eval", run, "--episodes", "4", "--against", "heuristic"]);
+    ok(&o);
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        s.contains("paired mean_step_reward difference a − b") && s.contains("b: greedy"),
+        "{s}"
+    );
+    // Refusals name what is wrong.
+    let refused = |args: &[&str], needle: &str| {
+        let o = grdc_in(tmp.path(), args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(needle), "{args:?}: {e}");
+    };
+    refused(&["eval", "--env", "pp", "--policy", "heuristic", "--against", run], "the same env");
+    refused(&["eval", run, "--against", "heuristic", "--envs", "2"], "--envs");
+    refused(&["eval", run, "--against", "nobody"], "--against nobody");
+}
+
+#[test]
 fn eval_list_and_bench() {
     let tmp = tempfile::tempdir().unwrap();
     ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
