@@ -56,6 +56,12 @@ pub fn human_steps(x: f64) -> String {
     }
 }
 
+/// A curve's legend entry: the method and how many seeds its mean is over.
+fn legend_label(algo: &str, seeds: usize) -> String {
+    let plural = if seeds == 1 { "" } else { "s" };
+    format!("{} ({seeds} seed{plural})", display_algo(algo))
+}
+
 fn ranges(curves: &[Curve]) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
     let xs = curves.iter().flat_map(|c| c.steps.iter().map(|&s| s as f64));
     let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
@@ -106,7 +112,7 @@ fn draw<DB: DrawingBackend>(
         let mut band: Vec<(f64, f64)> = xs.iter().copied().zip(c.hi.iter().copied()).collect();
         band.extend(xs.iter().copied().zip(c.lo.iter().copied()).rev());
         chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.18).filled())))?;
-        let label = format!("{} ({} seeds)", display_algo(&c.algo), c.seeds);
+        let label = legend_label(&c.algo, c.seeds);
         let line: Vec<(f64, f64)> = xs.iter().copied().zip(c.mean.iter().copied()).collect();
         chart
             .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))?
@@ -157,6 +163,12 @@ pub fn write_png(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn legend_counts_seeds() {
+        assert_eq!(legend_label("grdc", 1), "GRDC (1 seed)");
+        assert_eq!(legend_label("mappo", 4), "MAPPO (4 seeds)");
+    }
 
     #[test]
     fn step_labels() {
