@@ -561,7 +561,12 @@ impl Report {
         }
         let s = c.summary();
         let k = t.kind().display_scale();
-        let mut text = format!("{:.2} ± {:.2}", s.mean * k, s.std * k);
+        // One seed has no spread: its score stands alone rather than as `± 0.00`.
+        let mut text = if s.n == 1 {
+            format!("{:.2}", s.mean * k)
+        } else {
+            format!("{:.2} ± {:.2}", s.mean * k, s.std * k)
+        };
         let expected = self.expected_seeds[t].len();
         if c.scores.len() < expected {
             text.push_str(&format!(" ({}/{})", c.scores.len(), expected));
@@ -616,8 +621,8 @@ impl Report {
         let _ = writeln!(
             s,
             "Mean ± standard deviation over seeds of the {} evaluation; particle tasks: mean step reward, \
-             combat tasks: win rate in %. Bold: best of our methods per task. `(n/N)`: only n of the task's N seeds \
-             have a score (see Missing data).",
+             combat tasks: win rate in %. Bold: best of our methods per task. A score without `±` comes from a \
+             single seed. `(n/N)`: only n of the task's N seeds have a score (see Missing data).",
             match self.score {
                 ScoreSource::Final => "final (`eval/final.json`)",
                 ScoreSource::Absolute => "absolute-metric (`eval/absolute.json`)",

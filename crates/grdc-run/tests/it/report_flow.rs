@@ -30,6 +30,10 @@ fn table_groups_and_flags_missing_seeds() {
     let md = r.table_markdown();
     assert!(md.contains("| GRDC | **"), "{md}");
     assert!(md.contains("(2/3)"), "{md}");
+    // A single seed's score stands without a spread.
+    let one = build_report(&[tmp.path().join("grdc_pp/0")], &opts()).table_markdown();
+    let row = one.lines().find(|l| l.starts_with("| GRDC |")).unwrap();
+    assert!(!row.contains('±') && row.contains("**-1."), "{one}");
     assert!(md.contains("protoss_5_vs_5 (%)"), "{md}");
 
     let problems = r.problems_markdown();
