@@ -174,9 +174,9 @@ pub fn gumbel_from_bits(bits: u64) -> f32 {
 /// The same stored observation always yields the same noise, so a re-evaluation reproduces
 /// the rollout's role samples.
 ///
-/// A row's hash is one serial chain of [`mix`] calls (one per observation value), bound by
-/// the multiplier's latency; [`ROW_LANES`] rows run their chains interleaved, which gives
-/// the same values as one row after the other.
+/// A row's hash is one serial chain of SplitMix64 steps (one per observation value), bound
+/// by the multiplier's latency; four rows run their chains interleaved, which gives the same
+/// values as one row after the other.
 pub fn keyed_gumbel(
     salt: u64,
     obs: &[f32],
