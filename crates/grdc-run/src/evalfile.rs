@@ -291,6 +291,14 @@ mod tests {
         let p = f.write(dir.path()).unwrap();
         assert!(p.ends_with("final.json"));
         assert_eq!(EvalFile::read(&p).unwrap(), f);
+        // A file written before `win_interval` existed still reads, without one.
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        v.as_object_mut().unwrap().remove("win_interval").unwrap();
+        std::fs::write(&p, v.to_string()).unwrap();
+        let old = EvalFile::read(&p).unwrap();
+        assert_eq!(old.win_interval, None);
+        assert_eq!(old.win_rate, f.win_rate);
         let row = f.metric_row();
         assert_eq!(row.get(keys::EVAL_WIN_RATE), Some(0.5));
         assert!(EvalFile::from_episodes(EvalKind::Final, 0, 0, true, 0, &[]).is_err());
