@@ -221,22 +221,17 @@ fn evaluate(
             let mode = if *greedy { "greedy" } else { "sampled" };
             (format!("{} ({mode}, checkpoint {step})", own.algo), eps)
         }
-        Evaluated::Random => {
-            let eps = train::eval::run_episodes(
-                env.as_mut(),
-                Actor::Scripted("random"),
-                episodes,
-                cfg.seed,
-            )?;
-            ("random".to_string(), eps)
-        }
-        Evaluated::Heuristic => {
-            let Some(h) = env.scripted_policies().first().copied() else {
-                bail!("env `{}` has no scripted heuristic", cfg.env)
+        Evaluated::Random | Evaluated::Heuristic => {
+            let name = match who {
+                Evaluated::Heuristic => match env.scripted_policies().first().copied() {
+                    Some(h) => h,
+                    None => bail!("env `{}` has no scripted heuristic", cfg.env),
+                },
+                _ => "random",
             };
             let eps =
-                train::eval::run_episodes(env.as_mut(), Actor::Scripted(h), episodes, cfg.seed)?;
-            (h.to_string(), eps)
+                train::eval::run_episodes(env.as_mut(), Actor::Scripted(name), episodes, cfg.seed)?;
+            (name.to_string(), eps)
         }
     };
     let greedy = matches!(who, Evaluated::Checkpoint { greedy: true, .. });

@@ -136,15 +136,11 @@ impl EvalFile {
         if episodes.is_empty() {
             return Err(EvalFileError::NoEpisodes);
         }
-        let with_flag = episodes.iter().filter(|e| e.won.is_some()).count();
-        if with_flag != 0 && with_flag != episodes.len() {
-            return Err(EvalFileError::MixedWinFlags);
-        }
+        let has_win = win_defined(episodes.iter())?;
         let col = |f: fn(&Episode) -> f64| Summary::of(&episodes.iter().map(f).collect::<Vec<_>>());
-        let win_rate =
-            (with_flag != 0).then(|| col(|e| if e.won == Some(true) { 1.0 } else { 0.0 }));
+        let win_rate = has_win.then(|| col(|e| if e.won == Some(true) { 1.0 } else { 0.0 }));
         let wins = episodes.iter().filter(|e| e.won == Some(true)).count();
-        let win_interval = (with_flag != 0).then(|| wilson95(wins, episodes.len()));
+        let win_interval = has_win.then(|| wilson95(wins, episodes.len()));
         Ok(Self {
             schema: EVAL_SCHEMA.into(),
             kind,
@@ -196,6 +192,18 @@ impl EvalFile {
     }
 }
 
+/// Whether the episodes carry win flags: all of them (`true`) or none (`false`).
+fn win_defined<'a>(episodes: impl Iterator<Item = &'a Episode>) -> Result<bool, EvalFileError> {
+    let (mut with, mut without) = (0usize, 0usize);
+    for e in episodes {
+        if e.won.is_some() { with += 1 } else { without += 1 }
+    }
+    if with != 0 && without != 0 {
+        return Err(EvalFileError::MixedWinFlags);
+    }
+    Ok(with != 0)
+}
+
 /// A paired comparison of two policies evaluated on the same starting states: episode `i`
 /// of both lists began in the same state (`grdc eval --against`).
 ///
@@ -227,11 +235,7 @@ impl Paired {
         if a.len() != b.len() {
             return Err(EvalFileError::Unpaired { a: a.len(), b: b.len() });
         }
-        let flags = a.iter().chain(b).filter(|e| e.won.is_some()).count();
-        if flags != 0 && flags != 2 * a.len() {
-            return Err(EvalFileError::MixedWinFlags);
-        }
-        let win = flags != 0;
+        let win = win_defined(a.iter().chain(b))?;
         let score = |e: &Episode| {
             if win { f64::from(u8::from(e.won == Some(true))) } else { e.mean_step_reward() }
         };
