@@ -3,6 +3,8 @@
 //! - [`policy`]: the [`Policy`] trait every method implements (act on a step of all agents
 //!   of `B` envs; evaluate `[L, C, N, ·]` chunk minibatches on a tape; update hook).
 //! - [`mappo`]: MAPPO's recurrent actor and centralised recurrent critic.
+//! - [`grdc`]: GRDC (graph-driven role discovery and intra-role communication).
+//! - [`comm`]: the communication baselines CommNet and TarMAC.
 //! - [`trainer`]: the chassis — rollout, GAE / n-step TD targets, PPO update, checkpoint state.
 //! - [`gae`]: generalised advantage estimation with episode masks and truncation bootstrap.
 //! - [`value_norm`]: MAPPO's debiased running value normaliser.
@@ -10,6 +12,7 @@
 //! - [`options`]: range checks of configuration options ([`OptionError`]).
 #![warn(missing_docs)]
 
+pub mod comm;
 pub mod gae;
 pub mod grdc;
 pub mod mappo;

@@ -275,3 +275,48 @@ pub trait Policy: Send + Sync {
         None
     }
 }
+
+/// The actor inputs of observation rows `obs [R, O]` (rows `r = g·N + i`): the rows
+/// themselves, or each followed by the one-hot id of agent `r mod N` (`agent_id`).
+///
+/// # Shapes
+/// `obs [R, O]` → `out [R, O]` or `[R, O + N]`.
+pub(crate) fn actor_inputs(obs: &[f32], o: usize, n: usize, agent_id: bool, out: &mut Vec<f32>) {
+    out.clear();
+    if !agent_id {
+        out.extend_from_slice(obs);
+        return;
+    }
+    let rows = obs.len() / o;
+    let d = o + n;
+    out.resize(rows * d, 0.0);
+    for r in 0..rows {
+        out[r * d..r * d + o].copy_from_slice(&obs[r * o..(r + 1) * o]);
+        out[r * d + o + r % n] = 1.0;
+    }
+}
+
+/// The arg-max of each row of `log_probs [R, A]` among its available actions (the first on
+/// ties; action `A − 1` for a row without one) and its log-probability: greedy actions.
+///
+/// # Shapes
+/// `log_probs [R, A]`, `avail [R, A]` → `actions [R]`, `chosen [R]`.
+pub(crate) fn greedy_actions(
+    log_probs: &[f32],
+    avail: &[f32],
+    a: usize,
+    actions: &mut [u32],
+    chosen: &mut [f32],
+) {
+    for (r, (row, av)) in log_probs.chunks_exact(a).zip(avail.chunks_exact(a)).enumerate() {
+        let mut best = usize::MAX;
+        for j in 0..a {
+            if av[j] > 0.5 && (best == usize::MAX || row[j] > row[best]) {
+                best = j;
+            }
+        }
+        let best = best.min(a - 1);
+        actions[r] = best as u32;
+        chosen[r] = row[best];
+    }
+}

@@ -29,7 +29,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput,
-    UpdateInfo,
+    UpdateInfo, actor_inputs, greedy_actions,
 };
 
 /// The GRDC policy.
@@ -136,18 +136,7 @@ impl GrdcPolicy {
 
     fn fill_input(&self, obs: &[f32], out: &mut Vec<f32>) {
         let (n, o) = (self.dims.n_agents, self.dims.obs_dim);
-        out.clear();
-        if !self.model.actor_agent_id {
-            out.extend_from_slice(obs);
-            return;
-        }
-        let rows = obs.len() / o;
-        let d = o + n;
-        out.resize(rows * d, 0.0);
-        for r in 0..rows {
-            out[r * d..r * d + o].copy_from_slice(&obs[r * o..(r + 1) * o]);
-            out[r * d + o + r % n] = 1.0;
-        }
+        actor_inputs(obs, o, n, self.model.actor_agent_id, out);
     }
 
     /// Gumbel noise `[rows, K]` for the stored `obs` rows.
@@ -260,20 +249,7 @@ impl Policy for GrdcPolicy {
                 );
             }
             None => {
-                let lp = tape.data(logp);
-                for r in 0..rows {
-                    let row = &lp[r * a..(r + 1) * a];
-                    let av = &input.avail[r * a..(r + 1) * a];
-                    let mut best = usize::MAX;
-                    for j in 0..a {
-                        if av[j] > 0.5 && (best == usize::MAX || row[j] > row[best]) {
-                            best = j;
-                        }
-                    }
-                    let best = best.min(a - 1);
-                    out.actions[r] = best as u32;
-                    out.log_probs[r] = row[best];
-                }
+                greedy_actions(tape.data(logp), input.avail, a, out.actions, out.log_probs);
             }
         }
         s.arena = Some(tape.into_arena());

@@ -1,5 +1,5 @@
 //! Attention over explicit edge lists (CSR): the sparse neighbourhood and same-role
-//! communication ops of GRDC.
+//! communication ops of GRDC, and the mean over a row's edges (CommNet's broadcast).
 //!
 //! An [`EdgeList`] holds, for every query row `i`, the key rows `t(e)` of its edges
 //! `e ∈ offsets[i]..offsets[i+1]`. With optional per-edge coefficients `c_e ≥ 0`:
@@ -10,6 +10,7 @@
 //! (E3) out_i = Σ_{e ∈ edges(i)} w_e v_{t(e)}                       (0 for a row without edges
 //!                                                                   or with Σ c = 0)
 //! (E4) c_e = a_i · b_{t(e)}                                        (edge_dot)
+//! (E6) out_i = |edges(i)|⁻¹ Σ_{e ∈ edges(i)} v_{t(e)}              (edge_mean; 0 without edges)
 //! ```
 //! With `c ∈ {0, 1}` (E2) is the masked softmax over the edges with `c_e = 1`; the
 //! coefficients stay differentiable, so a mask built from straight-through one-hots passes
@@ -225,6 +226,32 @@ impl Backward for EdgeDotBackward {
     }
 }
 
+struct EdgeMeanBackward {
+    v: Var,
+    edges: Arc<EdgeList>,
+    dv: usize,
+}
+
+impl Backward for EdgeMeanBackward {
+    fn backward(&self, g: &[f32], _vals: &Values<'_>, sink: &mut GradSink<'_>) {
+        let (el, dv) = (&*self.edges, self.dv);
+        if let Some(dvs) = sink.slot_zeroed(self.v) {
+            for i in 0..el.rows() {
+                let range = el.range(i);
+                if range.is_empty() {
+                    continue;
+                }
+                let w = 1.0 / range.len() as f32;
+                let gi = &g[i * dv..(i + 1) * dv];
+                for e in range {
+                    let t = el.targets[e] as usize;
+                    kernels::axpy(&mut dvs[t * dv..(t + 1) * dv], w, gi);
+                }
+            }
+        }
+    }
+}
+
 impl Tape<'_> {
     /// Attention over explicit edge lists, eqs. (E1)–(E3). Returns `(out, weights)`.
     ///
@@ -328,6 +355,39 @@ impl Tape<'_> {
             scale,
         });
         (out, wv)
+    }
+
+    /// The mean of the edge targets' rows, eq. (E6): uniform weights over a row's edges, 0
+    /// for a row without edges.
+    ///
+    /// # Shapes
+    /// `v [M, Dv]` → `[R, Dv]` (`R = edges.rows()`).
+    pub fn edge_mean(&mut self, v: Var, edges: &Arc<EdgeList>) -> Var {
+        let vs = self.shape(v);
+        assert!(vs.rank() == 2, "edge_mean: v {vs:?}");
+        let (m, dv) = (vs.dims()[0], vs.dims()[1]);
+        let r = edges.rows();
+        edges.check(r, m, "edge_mean");
+        let mut out = self.alloc(Shape::new(&[r, dv]));
+        {
+            let vd = self.data(v);
+            let od = out.data_mut();
+            od.fill(0.0);
+            for i in 0..r {
+                let range = edges.range(i);
+                if range.is_empty() {
+                    continue;
+                }
+                let w = 1.0 / range.len() as f32;
+                let oi = &mut od[i * dv..(i + 1) * dv];
+                for e in range {
+                    let t = edges.targets[e] as usize;
+                    kernels::axpy(oi, w, &vd[t * dv..(t + 1) * dv]);
+                }
+            }
+        }
+        let edges = Arc::clone(edges);
+        self.record(out, &[v], |_| EdgeMeanBackward { v, edges, dv })
     }
 
     /// Per-edge dot products, eq. (E4): `c_e = a_i · b_{t(e)}` (a same-role indicator when `a`
@@ -505,5 +565,45 @@ mod tests {
         let o = tape.data(out);
         assert!((o[0] - 3.0).abs() < 1e-6, "only 0→2 survives: {}", o[0]);
         assert_eq!(o[1], 0.0);
+    }
+
+    #[test]
+    fn edge_mean_averages_the_targets_and_its_gradient_matches_finite_differences() {
+        let el = edges();
+        let v = Tensor::from_vec([4, 2], lcg(8, 7));
+        let probe = Tensor::from_vec([4, 2], lcg(8, 8));
+        let run = |v: &Tensor, grads: Option<&mut Grads>| {
+            let store = ParamStore::new();
+            let mut tape = Tape::new(&store);
+            let vv = tape.input_with_grad(v);
+            let out = tape.edge_mean(vv, &el);
+            let o = tape.data(out).to_vec();
+            let p = tape.constant(&probe);
+            let prod = tape.mul(out, p);
+            let l = tape.sum(prod);
+            let value = tape.item(l);
+            let g = grads.map(|g| {
+                tape.backward(l, 1.0, g);
+                tape.grad(vv).expect("grad")
+            });
+            (value, o, g)
+        };
+        let (_, o, g) = run(&v, Some(&mut Grads::new()));
+        let d = v.data();
+        // Row 0 → {1, 2, 3}, row 1 → {0}, row 2 → {}, row 3 → {0, 1}.
+        assert!((o[0] - (d[2] + d[4] + d[6]) / 3.0).abs() < 1e-6);
+        assert_eq!((o[2], o[3]), (d[0], d[1]));
+        assert_eq!((o[4], o[5]), (0.0, 0.0));
+        assert!((o[7] - (d[1] + d[3]) / 2.0).abs() < 1e-6);
+        let g = g.unwrap();
+        let eps = 1e-2f32;
+        for idx in 0..v.numel() {
+            let (mut plus, mut minus) = (v.clone(), v.clone());
+            plus.data_mut()[idx] += eps;
+            minus.data_mut()[idx] -= eps;
+            let fd = (run(&plus, None).0 - run(&minus, None).0) / (2.0 * eps);
+            let an = g.data()[idx];
+            assert!((fd - an).abs() < 1e-3, "v[{idx}]: fd {fd} vs analytic {an}");
+        }
     }
 }

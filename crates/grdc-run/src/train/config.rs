@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use grdc_algos::comm::CommConfig;
 use grdc_algos::grdc::GrdcConfig;
 use grdc_algos::options::{OptionError, Section};
 use grdc_algos::{ModelConfig, PpoConfig};
@@ -71,7 +72,7 @@ impl Default for CheckpointConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Algorithm (`mappo`, `grdc`).
+    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -94,6 +95,9 @@ pub struct TrainConfig {
     pub model: ModelConfig,
     /// GRDC options (read when `algo = "grdc"`; see docs/algorithms/grdc.md).
     pub grdc: GrdcConfig,
+    /// Communication-baseline options (read when `algo` is `commnet` or `tarmac`; see
+    /// docs/algorithms/commnet.md).
+    pub comm: CommConfig,
     /// Evaluation.
     pub eval: EvalConfig,
     /// Checkpoints.
@@ -114,6 +118,7 @@ impl Default for TrainConfig {
             ppo: PpoConfig::default(),
             model: ModelConfig::default(),
             grdc: GrdcConfig::default(),
+            comm: CommConfig::default(),
             eval: EvalConfig::default(),
             checkpoint: CheckpointConfig::default(),
         }
@@ -136,13 +141,14 @@ impl TrainConfig {
     }
 
     /// Check the range of every option of every section (`total_steps ≥ 1`, then `[ppo]`,
-    /// `[model]`, `[grdc]`, `[eval]`, `[checkpoint]`); the error names the first option
+    /// `[model]`, `[grdc]`, `[comm]`, `[eval]`, `[checkpoint]`); the error names the first option
     /// outside its range and its value. The env's own parameters are checked by the env.
     pub fn validate(&self) -> Result<(), OptionError> {
         Section("").at_least_one("total_steps", self.total_steps)?;
         self.ppo.validate()?;
         self.model.validate()?;
         self.grdc.validate()?;
+        self.comm.validate()?;
         self.eval.validate()?;
         self.checkpoint.validate()
     }

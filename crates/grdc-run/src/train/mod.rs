@@ -20,6 +20,7 @@ pub mod eval;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use grdc_algos::comm::{CommMethod, CommPolicy};
 use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
 use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
@@ -46,6 +47,14 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
         (
             "grdc",
             "GRDC: graph-driven role discovery and intra-role communication on the MAPPO chassis",
+        ),
+        (
+            "commnet",
+            "CommNet: mean messages among living teammates on the MAPPO chassis (Sukhbaatar et al. 2016)",
+        ),
+        (
+            "tarmac",
+            "TarMAC: signature-query attention messages on the MAPPO chassis (Das et al. 2019)",
         ),
     ]
 }
@@ -132,6 +141,20 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
                 cfg.model.clone(),
                 cfg.grdc.clone(),
                 cfg.seed,
+                &mut init,
+            )?;
+            Ok(Box::new(policy))
+        }
+        name @ ("commnet" | "tarmac") => {
+            let method = CommMethod::from_name(name).expect("a communication baseline");
+            let policy = CommPolicy::new(
+                method,
+                spec.n_agents,
+                spec.obs_dim,
+                spec.state_dim,
+                spec.n_actions,
+                cfg.model.clone(),
+                cfg.comm.clone(),
                 &mut init,
             )?;
             Ok(Box::new(policy))

@@ -1,0 +1,69 @@
+//! Options of the communication baselines (`[comm]` in a run configuration, read when
+//! `algo = "commnet"` or `algo = "tarmac"`). The defaults of the presets
+//! `configs/algo/commnet.toml` and `configs/algo/tarmac.toml` follow the reference
+//! configurations named in spec `baselines.md` §4.1 and §4.3.
+
+use crate::options::{OptionError, Section};
+use serde::{Deserialize, Serialize};
+
+/// Who may send to whom.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CommGraph {
+    /// Every living teammate `j ≠ i` (the originals: a broadcast channel).
+    All,
+    /// The living teammates `i` sees or that see `i` (GRDC's interaction graph; with a
+    /// vision radius the channel becomes local).
+    Visible,
+}
+
+/// The `[comm]` options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommConfig {
+    /// Communication rounds per env step `P`, at least 1 (CommNet's `comm_passes`, default
+    /// 1; the TarMAC preset sets 2).
+    pub passes: usize,
+    /// Size of TarMAC's signature (key) and query `d_k`, at least 1 (default 16, the TarMAC
+    /// paper's).
+    pub key_dim: usize,
+    /// The channel (default `all`).
+    pub graph: CommGraph,
+}
+
+impl Default for CommConfig {
+    fn default() -> Self {
+        Self { passes: 1, key_dim: 16, graph: CommGraph::All }
+    }
+}
+
+impl CommConfig {
+    /// Check the ranges (`passes`, `key_dim` at least 1).
+    pub fn validate(&self) -> Result<(), OptionError> {
+        let s = Section("comm");
+        s.at_least_one("passes", self.passes as u64)?;
+        s.at_least_one("key_dim", self.key_dim as u64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_counts_are_refused_by_name() {
+        assert!(CommConfig::default().validate().is_ok());
+        let e = CommConfig { passes: 0, ..CommConfig::default() }.validate().unwrap_err();
+        assert_eq!(e.to_string(), "comm.passes: 0 must be at least 1");
+        let e = CommConfig { key_dim: 0, ..CommConfig::default() }.validate().unwrap_err();
+        assert_eq!(e.path(), "comm.key_dim");
+    }
+
+    #[test]
+    fn the_section_reads_from_toml_and_rejects_unknown_keys() {
+        let c: CommConfig = toml::from_str("passes = 3\ngraph = \"visible\"").unwrap();
+        assert_eq!((c.passes, c.key_dim, c.graph), (3, 16, CommGraph::Visible));
+        assert!(toml::from_str::<CommConfig>("rounds = 2").is_err());
+        assert!(toml::from_str::<CommConfig>("graph = \"local\"").is_err());
+    }
+}

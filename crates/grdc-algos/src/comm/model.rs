@@ -1,0 +1,283 @@
+//! The actor of the communication baselines on the MAPPO chassis, for all agents of `G`
+//! teams over `L` steps (rows `r = (l·G + g)·N + i`).
+//!
+//! ```text
+//! (C1) h_i = LN(GRU(MLP(LN(o_i)), h_i^{t−1}))                     MAPPO's recurrent body
+//! (C2) E_i = {j ≠ i : i, j alive}  (graph = "all"),  or i's interaction graph ("visible")
+//! (C3) CommNet: c_i^p = mean_{j ∈ E_i} u_j^{p−1}                   (c_i^p = 0 if E_i = ∅)
+//! (C4) TarMAC:  α_ij^p = softmax_{j ∈ E_i}(q_i^p · k_j^p / √d_k),  c_i^p = Σ_j α_ij^p v_j^p,
+//!               q^p = W_q^p u^{p−1}, k^p = W_k^p u^{p−1}, v^p = W_v^p u^{p−1}
+//! (C5) u_i^p = tanh(h_i + W_u^p u_i^{p−1} + W_c^p c_i^p),  u^0 = h,  p = 1..P
+//! (C6) logits_i = W_2 LN(act(W_1 [h_i ‖ u_i^P]))
+//! ```
+//! (C5) is CommNet's update with its skip connection (Sukhbaatar et al. 2016, the
+//! `tanh(x + f(h) + c)` of IC3Net's `comm.py`); TarMAC uses the same update, so the two
+//! methods differ only in how the messages are aggregated: CommNet broadcasts the mean,
+//! TarMAC's receivers weight the senders by signature–query attention. Messages are those of
+//! the same step (porting rule C5 of spec `baselines.md`): they read the GRU output of this
+//! step and do not enter the recurrence, as GRDC's messages.
+
+use std::sync::Arc;
+
+use grdc_nn::ops::grdc_ops::EdgeList;
+use grdc_nn::{Activation, LayerNorm, Linear, ParamStore, Shape, Tape, Var};
+use rand_chacha::ChaCha8Rng;
+
+use super::config::{CommConfig, CommGraph};
+use crate::grdc::graph::{living_pair_edges, neighbour_edges};
+use crate::mappo::{ModelConfig, RecurrentBody};
+
+/// How the messages of a round are aggregated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommMethod {
+    /// The mean over the senders, (C3).
+    CommNet,
+    /// Signature–query attention over the senders, (C4).
+    TarMac,
+}
+
+impl CommMethod {
+    /// The algorithm name (`commnet`, `tarmac`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::CommNet => "commnet",
+            Self::TarMac => "tarmac",
+        }
+    }
+
+    /// The method of an algorithm name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "commnet" => Some(Self::CommNet),
+            "tarmac" => Some(Self::TarMac),
+            _ => None,
+        }
+    }
+}
+
+/// The parameters of one communication round `p`.
+#[derive(Debug, Clone)]
+pub struct Round {
+    /// `W_q^p, W_k^p, W_v^p` of (C4) (TarMAC only).
+    pub attention: Option<[Linear; 3]>,
+    /// `W_u^p` of (C5) (with the round's bias).
+    pub update: Linear,
+    /// `W_c^p` of (C5).
+    pub message: Linear,
+}
+
+/// The actor's parameters (registered under `actor.*`).
+#[derive(Debug, Clone)]
+pub struct CommActor {
+    /// The trajectory encoder, (C1).
+    pub body: RecurrentBody,
+    /// The rounds, (C3)–(C5).
+    pub rounds: Vec<Round>,
+    /// Policy MLP, (C6).
+    pub pi_fc: Linear,
+    /// LayerNorm of the policy MLP.
+    pub pi_ln: LayerNorm,
+    /// Policy head (gain `policy_gain`).
+    pub pi_head: Linear,
+    /// The aggregation.
+    pub method: CommMethod,
+    /// Hidden size `H`.
+    pub hidden: usize,
+    /// Actor input size (observation plus optional agent id).
+    pub input: usize,
+    cfg: CommConfig,
+    activation: Activation,
+}
+
+/// Per-step inputs of [`CommActor::forward`] for `L` steps of `G` teams of `N` agents.
+///
+/// # Shapes
+/// `x [L, G, N, In]`, `visible [L, G, N, N]`, `alive [L, G, N]`, `masks [L, G]` (0 where a
+/// step starts an episode), `h0 [G, N, H]`.
+#[derive(Debug, Clone, Copy)]
+pub struct CommInput<'a> {
+    /// Steps `L`.
+    pub steps: usize,
+    /// Teams `G`.
+    pub groups: usize,
+    /// Agents per team `N`.
+    pub n: usize,
+    /// Actor inputs.
+    pub x: &'a [f32],
+    /// Visibility (`i` observes `j`).
+    pub visible: &'a [f32],
+    /// Alive flags.
+    pub alive: &'a [f32],
+    /// Episode-continuation masks.
+    pub masks: &'a [f32],
+    /// Initial GRU states.
+    pub h0: &'a [f32],
+}
+
+/// Values of one forward (vars on the caller's tape; `R = L·G·N`).
+#[derive(Debug, Clone)]
+pub struct CommOutput {
+    /// `h [R, H]`, (C1).
+    pub h: Var,
+    /// Raw GRU states `[L, G·N, H]` (the recurrent state to store).
+    pub hs: Var,
+    /// `u^P [R, H]`, (C5).
+    pub u: Var,
+    /// TarMAC's attention weights of the last round per edge of `edges`.
+    pub weights: Option<Var>,
+    /// Action logits `[R, A]`, (C6).
+    pub logits: Var,
+    /// The senders `E_i` of every row, (C2).
+    pub edges: Arc<EdgeList>,
+}
+
+impl CommActor {
+    /// Register the actor under `actor.*` in `store`.
+    pub fn new(
+        store: &mut ParamStore,
+        method: CommMethod,
+        input: usize,
+        n_actions: usize,
+        model: &ModelConfig,
+        cfg: &CommConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        let h = model.hidden;
+        let body = RecurrentBody::new(store, "actor", input, model, rng);
+        let rounds = (0..cfg.passes)
+            .map(|p| {
+                let name = |what: &str| format!("actor.comm.{p}.{what}");
+                let attention = (method == CommMethod::TarMac).then(|| {
+                    let d = cfg.key_dim;
+                    [
+                        Linear::with_bias(store, &name("q"), h, d, 1.0, false, rng),
+                        Linear::with_bias(store, &name("k"), h, d, 1.0, false, rng),
+                        Linear::with_bias(store, &name("v"), h, h, 1.0, false, rng),
+                    ]
+                });
+                Round {
+                    attention,
+                    update: Linear::new(store, &name("update"), h, h, 1.0, rng),
+                    message: Linear::with_bias(store, &name("message"), h, h, 1.0, false, rng),
+                }
+            })
+            .collect();
+        let pi_fc = Linear::new(store, "actor.policy.fc", 2 * h, h, model.activation.gain(), rng);
+        let pi_ln = LayerNorm::new(store, "actor.policy.ln", h);
+        let pi_head = Linear::new(store, "actor.policy.head", h, n_actions, model.policy_gain, rng);
+        Self {
+            body,
+            rounds,
+            pi_fc,
+            pi_ln,
+            pi_head,
+            method,
+            hidden: h,
+            input,
+            cfg: cfg.clone(),
+            activation: model.activation.activation(),
+        }
+    }
+
+    /// The senders `E_i` of (C2) into `out`.
+    ///
+    /// # Shapes
+    /// `visible [T, N, N]`, `alive [T, N]` for `T = L·G` teams.
+    pub fn senders(
+        &self,
+        teams: usize,
+        n: usize,
+        visible: &[f32],
+        alive: &[f32],
+        out: &mut EdgeList,
+    ) {
+        match self.cfg.graph {
+            CommGraph::All => living_pair_edges(teams, n, alive, out),
+            CommGraph::Visible => neighbour_edges(teams, n, visible, alive, out),
+        }
+    }
+
+    /// The aggregated messages `c^p` of round `round`, (C3)–(C4), and TarMAC's weights.
+    ///
+    /// # Shapes
+    /// `u [R, H]` → `c [R, H]`, `weights [E]`.
+    pub fn aggregate(
+        &self,
+        tape: &mut Tape<'_>,
+        round: &Round,
+        u: Var,
+        edges: &Arc<EdgeList>,
+    ) -> (Var, Option<Var>) {
+        match &round.attention {
+            None => (tape.edge_mean(u, edges), None),
+            Some([wq, wk, wv]) => {
+                let q = wq.forward(tape, u);
+                let k = wk.forward(tape, u);
+                let v = wv.forward(tape, u);
+                let scale = 1.0 / (self.cfg.key_dim as f32).sqrt();
+                let (c, w) = tape.edge_attention(q, k, v, edges, None, scale);
+                (c, Some(w))
+            }
+        }
+    }
+
+    /// The full forward, (C1)–(C6), with the sender lists built into `edges` (a list nothing
+    /// else holds, or a new one is made).
+    ///
+    /// # Shapes
+    /// See [`CommInput`] and [`CommOutput`]; `R = L·G·N`.
+    pub fn forward(
+        &self,
+        tape: &mut Tape<'_>,
+        inp: &CommInput<'_>,
+        mut edges: Arc<EdgeList>,
+    ) -> CommOutput {
+        let (l, g, n) = (inp.steps, inp.groups, inp.n);
+        let h_dim = self.hidden;
+        let rows = l * g * n;
+        assert_eq!(
+            inp.x.len(),
+            rows * self.input,
+            "CommActor: x has {} values for [{l}, {g}, {n}, {}]",
+            inp.x.len(),
+            self.input
+        );
+        // (C1)
+        let x = tape.constant_slice([l, g * n, self.input], inp.x);
+        let h0 = tape.constant_slice([g * n, h_dim], inp.h0);
+        let mut masks = tape.alloc(Shape::new(&[l, g * n]));
+        for (dst, &m) in masks.data_mut().chunks_exact_mut(n).zip(inp.masks) {
+            dst.fill(m);
+        }
+        let m = tape.constant_owned(masks);
+        let (y, hs) = self.body.forward(tape, x, h0, m);
+        let h = tape.reshape(y, [rows, h_dim]);
+        // (C2)
+        match Arc::get_mut(&mut edges) {
+            Some(list) => self.senders(l * g, n, inp.visible, inp.alive, list),
+            None => {
+                let mut list = EdgeList::new();
+                self.senders(l * g, n, inp.visible, inp.alive, &mut list);
+                edges = Arc::new(list);
+            }
+        }
+        // (C3)–(C5)
+        let mut u = h;
+        let mut weights = None;
+        for round in &self.rounds {
+            let (c, w) = self.aggregate(tape, round, u, &edges);
+            weights = w;
+            let self_term = round.update.forward(tape, u);
+            let message = round.message.forward(tape, c);
+            let s = tape.add(h, self_term);
+            let s = tape.add(s, message);
+            u = tape.tanh(s);
+        }
+        // (C6)
+        let pin = tape.concat(&[h, u], 1);
+        let f = self.pi_fc.forward_act(tape, pin, self.activation);
+        let f = self.pi_ln.forward(tape, f);
+        let logits = self.pi_head.forward(tape, f);
+        CommOutput { h, hs, u, weights, logits, edges }
+    }
+}

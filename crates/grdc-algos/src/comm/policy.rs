@@ -1,0 +1,242 @@
+//! [`CommPolicy`]: CommNet or TarMAC on the MAPPO chassis — the actor of [`super::model`]
+//! with MAPPO's centralised recurrent critic and MAPPO's loss (no auxiliary term, porting
+//! rule C4 of spec `baselines.md`: the originals' learners are replaced by the chassis).
+
+use std::sync::Arc;
+
+use grdc_nn::ops::grdc_ops::EdgeList;
+use grdc_nn::ops::nn::sample_categorical;
+use grdc_nn::{Mode, ParamStore, Tape};
+use rand_chacha::ChaCha8Rng;
+
+use super::config::CommConfig;
+use super::model::{CommActor, CommInput, CommMethod};
+use crate::mappo::{MappoPolicy, ModelConfig};
+use crate::options::OptionError;
+use crate::policy::{
+    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, actor_inputs,
+    greedy_actions,
+};
+
+/// A communication baseline.
+pub struct CommPolicy {
+    dims: PolicyDims,
+    model: ModelConfig,
+    actor_store: ParamStore,
+    actor: CommActor,
+    /// MAPPO's critic (its actor half is unused).
+    critic: MappoPolicy,
+    scratch: Scratch,
+}
+
+#[derive(Default)]
+struct Scratch {
+    x: Vec<f32>,
+    edges: Option<Arc<EdgeList>>,
+    arena: Option<grdc_nn::Arena>,
+}
+
+impl CommPolicy {
+    /// Build `method` with parameters initialised from `rng`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        method: CommMethod,
+        n_agents: usize,
+        obs_dim: usize,
+        state_dim: usize,
+        n_actions: usize,
+        model: ModelConfig,
+        cfg: CommConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self, OptionError> {
+        cfg.validate()?;
+        model.validate()?;
+        let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
+        let mut actor_store = ParamStore::new();
+        let actor = CommActor::new(&mut actor_store, method, input, n_actions, &model, &cfg, rng);
+        let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
+        let dims = PolicyDims {
+            n_agents,
+            obs_dim,
+            state_dim,
+            n_actions,
+            actor_hidden: model.hidden,
+            critic_hidden: critic.dims().critic_hidden,
+        };
+        Ok(Self { dims, model, actor_store, actor, critic, scratch: Scratch::default() })
+    }
+
+    /// The actor network.
+    pub fn actor(&self) -> &CommActor {
+        &self.actor
+    }
+
+    fn fill_input(&self, obs: &[f32], out: &mut Vec<f32>) {
+        let (n, o) = (self.dims.n_agents, self.dims.obs_dim);
+        actor_inputs(obs, o, n, self.model.actor_agent_id, out);
+    }
+}
+
+impl Policy for CommPolicy {
+    fn name(&self) -> &str {
+        self.actor.method.name()
+    }
+
+    fn dims(&self) -> PolicyDims {
+        self.dims
+    }
+
+    fn actor_params(&self) -> &ParamStore {
+        &self.actor_store
+    }
+
+    fn actor_params_mut(&mut self) -> &mut ParamStore {
+        &mut self.actor_store
+    }
+
+    fn critic_params(&self) -> &ParamStore {
+        self.critic.critic_params()
+    }
+
+    fn critic_params_mut(&mut self) -> &mut ParamStore {
+        self.critic.critic_params_mut()
+    }
+
+    fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
+        let PolicyDims { n_agents: n, n_actions: a, .. } = self.dims;
+        let b = input.num_envs;
+        let mut s = std::mem::take(&mut self.scratch);
+        self.fill_input(input.obs, &mut s.x);
+        let store = &self.actor_store;
+        let mut tape = Tape::with_arena(store, s.arena.take().unwrap_or_default(), Mode::Inference);
+        let fwd = self.actor.forward(
+            &mut tape,
+            &CommInput {
+                steps: 1,
+                groups: b,
+                n,
+                x: &s.x,
+                visible: input.visible,
+                alive: input.alive,
+                masks: input.masks,
+                h0: input.h_actor,
+            },
+            s.edges.take().unwrap_or_default(),
+        );
+        out.h_actor.copy_from_slice(tape.data(fwd.hs));
+        match mode {
+            ActMode::Sample(rng) => sample_categorical(
+                tape.data(fwd.logits),
+                Some(input.avail),
+                a,
+                rng,
+                out.actions,
+                out.log_probs,
+            ),
+            ActMode::Greedy => {
+                let avail = tape.constant_slice([b * n, a], input.avail);
+                let logp = tape.log_softmax(fwd.logits, Some(avail));
+                greedy_actions(tape.data(logp), input.avail, a, out.actions, out.log_probs);
+            }
+        }
+        s.arena = Some(tape.into_arena());
+        s.edges = Some(fwd.edges);
+        self.scratch = s;
+        self.critic.critic_values(None, input, out.values, out.h_critic);
+    }
+
+    fn critic_values(
+        &mut self,
+        critic: Option<&ParamStore>,
+        input: &StepInput<'_>,
+        values: &mut [f32],
+        h_critic: &mut [f32],
+    ) {
+        self.critic.critic_values(critic, input, values, h_critic);
+    }
+
+    fn evaluate_actor(
+        &self,
+        tape: &mut Tape<'_>,
+        batch: &ChunkBatch,
+        _rng: &mut ChaCha8Rng,
+    ) -> ActorEval {
+        let PolicyDims { n_agents: n, n_actions: a, .. } = self.dims;
+        let (l, c) = (batch.len, batch.chunks);
+        let rows = l * c * n;
+        let mut x = Vec::new();
+        self.fill_input(&batch.obs, &mut x);
+        let inp = CommInput {
+            steps: l,
+            groups: c,
+            n,
+            x: &x,
+            visible: &batch.visible,
+            alive: &batch.alive,
+            masks: &batch.masks,
+            h0: &batch.h_actor0,
+        };
+        let fwd = self.actor.forward(tape, &inp, Arc::default());
+        let avail = tape.constant_slice([rows, a], &batch.avail);
+        let dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
+        let mut stats = vec![("comm/senders", mean_senders(&fwd.edges, &batch.active))];
+        if let Some(w) = fwd.weights {
+            stats.push((
+                "comm/attention_entropy",
+                attention_entropy(&fwd.edges, tape.data(w), &batch.active),
+            ));
+        }
+        ActorEval {
+            log_probs: dist.logp,
+            entropy: dist.entropy,
+            aux_loss: None,
+            stats,
+            pooled: None,
+        }
+    }
+
+    fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> grdc_nn::Var {
+        self.critic.evaluate_critic(tape, batch)
+    }
+
+    fn metric_keys(&self) -> Vec<String> {
+        let mut keys = vec!["comm/senders".to_string()];
+        if self.actor.method == CommMethod::TarMac {
+            keys.push("comm/attention_entropy".to_string());
+        }
+        keys
+    }
+}
+
+/// The mean number of senders `|E_i|` over the rows with weight `> 0`.
+pub(crate) fn mean_senders(edges: &EdgeList, weights: &[f32]) -> f32 {
+    let (mut sum, mut total) = (0.0f64, 0.0f64);
+    for (i, &w) in weights.iter().enumerate() {
+        if w > 0.0 {
+            sum += f64::from(w) * edges.range(i).len() as f64;
+            total += f64::from(w);
+        }
+    }
+    if total == 0.0 { 0.0 } else { (sum / total) as f32 }
+}
+
+/// The attention entropy relative to its maximum, `−Σ_j α_ij ln α_ij / ln |E_i|`, averaged
+/// over the weighted rows with at least two senders: 1 when every receiver weights its
+/// senders equally (CommNet's mean), towards 0 when each listens to one sender.
+pub(crate) fn attention_entropy(edges: &EdgeList, alpha: &[f32], weights: &[f32]) -> f32 {
+    let (mut sum, mut total) = (0.0f64, 0.0f64);
+    for (i, &w) in weights.iter().enumerate() {
+        let range = edges.range(i);
+        if w <= 0.0 || range.len() < 2 {
+            continue;
+        }
+        let h: f64 = alpha[range.clone()]
+            .iter()
+            .filter(|&&x| x > 0.0)
+            .map(|&x| -f64::from(x) * f64::from(x).ln())
+            .sum();
+        sum += f64::from(w) * h / (range.len() as f64).ln();
+        total += f64::from(w);
+    }
+    if total == 0.0 { 0.0 } else { (sum / total) as f32 }
+}

@@ -1,0 +1,385 @@
+//! Behavioural tests of the communication baselines with hand-computed expectations.
+
+use std::sync::Arc;
+
+use grdc_nn::ops::grdc_ops::EdgeList;
+use grdc_nn::{Grads, ParamStore, Tape};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::config::{CommConfig, CommGraph};
+use super::model::{CommActor, CommInput, CommMethod};
+use super::policy::{CommPolicy, attention_entropy, mean_senders};
+use crate::mappo::ModelConfig;
+use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, StepOutput};
+
+const N: usize = 5;
+const O: usize = 6;
+const A: usize = 4;
+const H: usize = 8;
+const S: usize = 7;
+const B: usize = 2;
+const METHODS: [CommMethod; 2] = [CommMethod::CommNet, CommMethod::TarMac];
+
+fn model() -> ModelConfig {
+    ModelConfig { hidden: H, ..Default::default() }
+}
+
+fn actor(method: CommMethod, cfg: &CommConfig) -> (ParamStore, CommActor) {
+    let mut store = ParamStore::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let a = CommActor::new(&mut store, method, O, A, &model(), cfg, &mut rng);
+    (store, a)
+}
+
+fn obs(groups: usize, salt: f32) -> Vec<f32> {
+    (0..groups * N * O).map(|i| ((i as f32 + salt) * 0.731).sin()).collect()
+}
+
+/// Visibility of one team: 0 ↔ 1 and 2 → 3 (one-sided); 4 isolated.
+fn visibility() -> Vec<f32> {
+    let mut v = vec![0.0; N * N];
+    v[1] = 1.0;
+    v[N] = 1.0;
+    v[2 * N + 3] = 1.0;
+    v
+}
+
+struct Run {
+    h: Vec<f32>,
+    u: Vec<f32>,
+    weights: Option<Vec<f32>>,
+    logits: Vec<f32>,
+    edges: Arc<EdgeList>,
+}
+
+fn run(method: CommMethod, cfg: &CommConfig, x: &[f32], vis: &[f32], alive: &[f32]) -> Run {
+    let (store, a) = actor(method, cfg);
+    let mut tape = Tape::inference(&store);
+    let h0 = vec![0.0; N * H];
+    let inp =
+        CommInput { steps: 1, groups: 1, n: N, x, visible: vis, alive, masks: &[0.0], h0: &h0 };
+    let out = a.forward(&mut tape, &inp, Arc::default());
+    Run {
+        h: tape.data(out.h).to_vec(),
+        u: tape.data(out.u).to_vec(),
+        weights: out.weights.map(|w| tape.data(w).to_vec()),
+        logits: tape.data(out.logits).to_vec(),
+        edges: out.edges,
+    }
+}
+
+/// `y = W x (+ b)` with the parameters of `lin` in `store`.
+fn apply(store: &ParamStore, lin: &grdc_nn::Linear, x: &[f32]) -> Vec<f32> {
+    let w = store.get(lin.weight).data();
+    let (i, o) = (lin.in_features, lin.out_features);
+    (0..o)
+        .map(|r| {
+            let b = lin.bias.map_or(0.0, |b| store.get(b).data()[r]);
+            b + (0..i).map(|c| w[r * i + c] * x[c]).sum::<f32>()
+        })
+        .collect()
+}
+
+#[test]
+fn commnet_round_is_the_update_of_the_mean_of_living_teammates() {
+    let cfg = CommConfig::default();
+    let alive = [1.0, 1.0, 0.0, 1.0, 1.0];
+    let r = run(CommMethod::CommNet, &cfg, &obs(1, 0.5), &visibility(), &alive);
+    let (store, a) = actor(CommMethod::CommNet, &cfg);
+    assert_eq!(r.edges.row(0), &[1, 3, 4], "living teammates other than 0");
+    assert!(r.edges.row(2).is_empty(), "the dead receive nothing");
+    let row = |v: &[f32], i: usize| v[i * H..(i + 1) * H].to_vec();
+    for i in 0..N {
+        let senders: Vec<usize> = r.edges.row(i).iter().map(|&t| t as usize).collect();
+        let mut mean = vec![0.0f32; H];
+        for &j in &senders {
+            mean.iter_mut().zip(row(&r.h, j)).for_each(|(m, x)| *m += x / senders.len() as f32);
+        }
+        let round = &a.rounds[0];
+        let hu = apply(&store, &round.update, &row(&r.h, i));
+        let hc = apply(&store, &round.message, &mean);
+        for c in 0..H {
+            let want = (r.h[i * H + c] + hu[c] + hc[c]).tanh();
+            let got = r.u[i * H + c];
+            assert!((got - want).abs() < 1e-5, "agent {i} unit {c}: {got} vs {want}");
+        }
+    }
+}
+
+#[test]
+fn tarmac_weights_are_the_scaled_signature_query_softmax() {
+    let cfg = CommConfig { passes: 1, key_dim: 4, ..CommConfig::default() };
+    let r = run(CommMethod::TarMac, &cfg, &obs(1, 1.5), &visibility(), &[1.0; N]);
+    let (store, a) = actor(CommMethod::TarMac, &cfg);
+    let [wq, wk, _] = a.rounds[0].attention.as_ref().expect("TarMAC has attention");
+    let w = r.weights.expect("TarMAC returns its weights");
+    let row = |i: usize| r.h[i * H..(i + 1) * H].to_vec();
+    for i in 0..N {
+        let q = apply(&store, wq, &row(i));
+        let targets = r.edges.row(i);
+        assert_eq!(targets.len(), N - 1);
+        let scores: Vec<f32> = targets
+            .iter()
+            .map(|&j| {
+                let k = apply(&store, wk, &row(j as usize));
+                q.iter().zip(&k).map(|(a, b)| a * b).sum::<f32>() / 2.0
+            })
+            .collect();
+        let z: f32 = scores.iter().map(|s| s.exp()).sum();
+        let range = r.edges.range(i);
+        assert!((w[range.clone()].iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        for (e, s) in range.zip(&scores) {
+            assert!(
+                (w[e] - s.exp() / z).abs() < 1e-4,
+                "row {i} edge {e}: {} vs {}",
+                w[e],
+                s.exp() / z
+            );
+        }
+    }
+}
+
+/// The change of agent `i`'s logits when agent `j`'s observation moves.
+fn influence(method: CommMethod, cfg: &CommConfig, alive: &[f32], i: usize, j: usize) -> f32 {
+    let base = obs(1, 0.0);
+    let mut moved = base.clone();
+    // Not a constant shift: the input LayerNorm would remove it.
+    moved[j * O..(j + 1) * O].iter_mut().enumerate().for_each(|(c, v)| *v += 0.3 * c as f32);
+    let a = run(method, cfg, &base, &visibility(), alive);
+    let b = run(method, cfg, &moved, &visibility(), alive);
+    (0..A).map(|c| (a.logits[i * A + c] - b.logits[i * A + c]).abs()).sum()
+}
+
+#[test]
+fn only_living_senders_on_the_channel_reach_a_receiver() {
+    for method in METHODS {
+        let all = CommConfig::default();
+        let alive = [1.0, 1.0, 0.0, 1.0, 1.0];
+        assert!(influence(method, &all, &alive, 0, 4) > 0.0, "{method:?}: 4 → 0");
+        assert_eq!(influence(method, &all, &alive, 0, 2), 0.0, "{method:?}: the dead send nothing");
+        let local = CommConfig { graph: CommGraph::Visible, ..CommConfig::default() };
+        assert!(influence(method, &local, &[1.0; N], 0, 1) > 0.0, "{method:?}: 0 sees 1");
+        assert!(influence(method, &local, &[1.0; N], 3, 2) > 0.0, "{method:?}: 2 sees 3");
+        assert_eq!(influence(method, &local, &[1.0; N], 0, 4), 0.0, "{method:?}: 4 is isolated");
+        // Two rounds carry a message two hops: 3 → 2 → … but 2's only neighbour is 3, so
+        // nothing reaches 0 from 3 even then.
+        let two = CommConfig { passes: 2, graph: CommGraph::Visible, ..CommConfig::default() };
+        assert_eq!(influence(method, &two, &[1.0; N], 0, 3), 0.0, "{method:?}");
+    }
+}
+
+#[test]
+fn permuting_agents_permutes_outputs() {
+    for method in METHODS {
+        let cfg = CommConfig { passes: 2, ..CommConfig::default() };
+        let perm = [3usize, 0, 4, 1, 2]; // new agent p takes old agent perm[p]
+        let x = obs(1, 0.3);
+        let alive = [1.0, 0.0, 1.0, 1.0, 1.0];
+        let a = run(method, &cfg, &x, &visibility(), &alive);
+        let mut xp = vec![0.0; N * O];
+        let mut ap = [0.0; N];
+        for p in 0..N {
+            xp[p * O..(p + 1) * O].copy_from_slice(&x[perm[p] * O..(perm[p] + 1) * O]);
+            ap[p] = alive[perm[p]];
+        }
+        let b = run(method, &cfg, &xp, &visibility(), &ap);
+        for (p, &src) in perm.iter().enumerate() {
+            for c in 0..A {
+                let (u, v) = (b.logits[p * A + c], a.logits[src * A + c]);
+                assert!((u - v).abs() < 1e-5, "{method:?} agent {p} action {c}: {u} vs {v}");
+            }
+        }
+    }
+}
+
+fn policy(method: CommMethod) -> CommPolicy {
+    let cfg = CommConfig { passes: 2, ..CommConfig::default() };
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    CommPolicy::new(method, N, O, S, A, model(), cfg, &mut rng).unwrap()
+}
+
+struct StepData {
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    avail: Vec<f32>,
+    visible: Vec<f32>,
+    alive: Vec<f32>,
+    masks: Vec<f32>,
+    h: Vec<f32>,
+}
+
+fn step_data() -> StepData {
+    let mut visible = visibility();
+    visible.extend(visibility());
+    let mut alive = vec![1.0; B * N];
+    alive[N + 2] = 0.0;
+    let mut avail = vec![1.0; B * N * A];
+    avail[3] = 0.0;
+    StepData {
+        obs: obs(B, 0.2),
+        state: (0..B * S).map(|i| (i as f32 * 0.3).cos()).collect(),
+        avail,
+        visible,
+        alive,
+        masks: vec![0.0; B],
+        h: vec![0.0; B * N * H],
+    }
+}
+
+fn act(p: &mut CommPolicy, d: &StepData, mode: ActMode<'_>) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
+    let input = StepInput {
+        num_envs: B,
+        obs: &d.obs,
+        state: &d.state,
+        avail: &d.avail,
+        visible: &d.visible,
+        alive: &d.alive,
+        masks: &d.masks,
+        h_actor: &d.h,
+        h_critic: &d.h,
+    };
+    let (mut a, mut lp, mut v) = (vec![0u32; B * N], vec![0.0; B * N], vec![0.0; B * N]);
+    let (mut ha, mut hc) = (vec![0.0; B * N * H], vec![0.0; B * N * H]);
+    let mut out = StepOutput {
+        actions: &mut a,
+        log_probs: &mut lp,
+        values: &mut v,
+        h_actor: &mut ha,
+        h_critic: &mut hc,
+    };
+    p.act(&input, mode, &mut out);
+    (a, lp, v)
+}
+
+fn batch(d: &StepData, actions: Vec<u32>, lp: Vec<f32>, v: Vec<f32>) -> ChunkBatch {
+    ChunkBatch {
+        len: 1,
+        chunks: B,
+        obs: d.obs.clone(),
+        state: d.state.clone(),
+        avail: d.avail.clone(),
+        visible: d.visible.clone(),
+        alive: d.alive.clone(),
+        masks: d.masks.clone(),
+        valid: vec![1.0; B],
+        active: d.alive.clone(),
+        actions,
+        old_log_probs: lp,
+        advantages: vec![0.0; B * N],
+        old_values: v.clone(),
+        returns: v,
+        h_actor0: d.h.clone(),
+        h_critic0: d.h.clone(),
+    }
+}
+
+#[test]
+fn evaluation_reproduces_rollout_log_probs_and_messages_are_differentiable() {
+    for method in METHODS {
+        let mut p = policy(method);
+        assert_eq!(p.name(), method.name());
+        let d = step_data();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (a, lp, v) = act(&mut p, &d, ActMode::Sample(&mut rng));
+        assert_ne!(a[0], 3, "an unavailable action is never sampled");
+        let b = batch(&d, a, lp.clone(), v);
+        let mut tape = Tape::new(p.actor_params());
+        let ev = p.evaluate_actor(&mut tape, &b, &mut rng);
+        for (x, y) in lp.iter().zip(tape.data(ev.log_probs)) {
+            assert!((x - y).abs() < 1e-5, "{method:?}: {x} vs {y}");
+        }
+        assert!(ev.aux_loss.is_none() && ev.pooled.is_none());
+        let senders = ev.stats.iter().find(|(k, _)| *k == "comm/senders").unwrap().1;
+        // Env 0: 5 living agents with 4 senders; env 1: 4 living agents with 3.
+        assert!((senders - (5.0 * 4.0 + 4.0 * 3.0) / 9.0).abs() < 1e-5, "{senders}");
+        let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
+        assert_eq!(p.metric_keys(), names);
+        // Rule C2: the receivers' loss reaches every round's message and attention weights.
+        let loss = tape.sum(ev.log_probs);
+        let mut g = Grads::new();
+        tape.backward(loss, 1.0, &mut g);
+        for round in &p.actor().rounds {
+            let mut ids = vec![round.message.weight];
+            if let Some(att) = &round.attention {
+                ids.extend(att.iter().map(|l| l.weight));
+            }
+            for id in ids {
+                let gi = g.get(id).expect("a gradient");
+                assert!(gi.data().iter().any(|&x| x != 0.0), "{method:?}: zero gradient");
+            }
+        }
+        // Greedy acting is deterministic and respects availability.
+        let (g1, _, _) = act(&mut p, &d, ActMode::Greedy);
+        let (g2, _, _) = act(&mut p, &d, ActMode::Greedy);
+        assert_eq!(g1, g2);
+        assert_ne!(g1[0], 3);
+    }
+}
+
+#[test]
+fn diagnostics_are_hand_computed() {
+    // Rows: 0 → {1, 2}, 1 → {0}, 2 → {} (weight 0 on row 1).
+    let mut el = EdgeList::new();
+    for row in [&[1u32, 2][..], &[0], &[]] {
+        row.iter().for_each(|&t| el.push(t));
+        el.end_row();
+    }
+    assert!((mean_senders(&el, &[1.0, 0.0, 1.0]) - 1.0).abs() < 1e-6);
+    assert!((mean_senders(&el, &[1.0, 1.0, 1.0]) - 1.0).abs() < 1e-6);
+    assert_eq!(mean_senders(&el, &[0.0; 3]), 0.0);
+    // Uniform weights: 1; (0.9, 0.1): H / ln 2.
+    let alpha = [0.5, 0.5, 1.0];
+    assert!((attention_entropy(&el, &alpha, &[1.0; 3]) - 1.0).abs() < 1e-6);
+    let alpha = [0.9, 0.1, 1.0];
+    let h = -(0.9f64 * 0.9f64.ln() + 0.1 * 0.1f64.ln()) / 2f64.ln();
+    assert!((f64::from(attention_entropy(&el, &alpha, &[1.0; 3])) - h).abs() < 1e-6);
+}
+
+fn train_pp(method: CommMethod, threads: usize) -> Vec<Vec<f32>> {
+    use crate::trainer::{PpoConfig, Trainer};
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let mut env =
+            grdc_envs::make("pp", &toml::Table::new(), 4, 5, grdc_envs::rng::domain::ENV).unwrap();
+        let spec = env.spec().clone();
+        let cfg = CommConfig { passes: 2, ..CommConfig::default() };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let policy = CommPolicy::new(
+            method,
+            spec.n_agents,
+            spec.obs_dim,
+            spec.state_dim,
+            spec.n_actions,
+            model(),
+            cfg,
+            &mut rng,
+        )
+        .unwrap();
+        let ppo = PpoConfig {
+            num_envs: 4,
+            rollout_len: 10,
+            epochs: 2,
+            chunk_len: 5,
+            shards: 2,
+            ..Default::default()
+        };
+        let mut trainer = Trainer::new(ppo, Box::new(policy), &*env, 5, 80).unwrap();
+        for _ in 0..2 {
+            let st = trainer.iterate(&mut *env).unwrap();
+            assert!(st.update.policy_loss.is_finite() && st.update.value_loss.is_finite());
+            assert!(st.update.extra.iter().any(|(k, _)| k == "comm/senders"), "{method:?}");
+        }
+        let store = trainer.policy.actor_params();
+        store.ids().map(|id| store.get(id).data().to_vec()).collect()
+    })
+}
+
+#[test]
+fn training_is_finite_and_identical_for_any_thread_count() {
+    for method in METHODS {
+        let (p1, p2) = (train_pp(method, 1), train_pp(method, 2));
+        assert!(p1.iter().flatten().all(|x| x.is_finite()), "{method:?}");
+        assert_eq!(p1, p2, "{method:?}: parameters depend on the thread count");
+    }
+}
