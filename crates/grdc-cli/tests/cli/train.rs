@@ -72,6 +72,8 @@ fn every_preset_trains_a_few_iterations() {
         ("onpolicy_mpe", "cn3"),
         ("jaxmarl_mpe", "simple_spread"),
         ("onpolicy_smac", "protoss_5_vs_5"),
+        ("commnet", "pp"),
+        ("tarmac", "protoss_5_vs_5"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(
@@ -121,25 +123,32 @@ fn td_target_critic_trains() {
 
 #[test]
 fn resume_equals_an_uninterrupted_run_bit_for_bit() {
+    for algo in ["mappo", "tarmac"] {
+        resume_equals_an_uninterrupted_run(algo);
+    }
+}
+
+fn resume_equals_an_uninterrupted_run(algo: &str) {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    let common = ["--env", "cn3", "--steps", "160", "--set", "checkpoint.keep_last=10"];
+    let common =
+        ["--env", "cn3", "--algo", algo, "--steps", "160", "--set", "checkpoint.keep_last=10"];
     let mut args: Vec<&str> = common.to_vec();
     args.extend(["--out", a.to_str().unwrap()]);
     ok(&tiny(tmp.path(), &args));
     let mut args: Vec<&str> = common.to_vec();
     args.extend(["--out", b.to_str().unwrap(), "--stop-at", "80"]);
     ok(&tiny(tmp.path(), &args));
-    let run_b = b.join("cn3_mappo/0");
+    let run_b = b.join(format!("cn3_{algo}/0"));
     assert_eq!(rows(&run_b.join("metrics.jsonl")).len(), 2);
     assert!(!run_b.join("eval/final.json").exists(), "a stopped run is not complete");
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
-    let run_a = a.join("cn3_mappo/0");
+    let run_a = a.join(format!("cn3_{algo}/0"));
     assert_eq!(rows(&run_a.join("metrics.jsonl")), rows(&run_b.join("metrics.jsonl")));
     for f in ["actor.safetensors", "critic.safetensors", "buffer.safetensors", "env.bin"] {
         let pa = std::fs::read(run_a.join("checkpoints/160").join(f)).unwrap();
         let pb = std::fs::read(run_b.join("checkpoints/160").join(f)).unwrap();
-        assert!(pa == pb, "{f} differs after resume");
+        assert!(pa == pb, "{algo}: {f} differs after resume");
     }
     let ea: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run_a.join("eval/final.json")).unwrap()).unwrap();
@@ -256,7 +265,8 @@ fn a_diverging_run_stops_marked_failed_with_a_readable_checkpoint() {
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
     // A particle task (shared critic) and a combat task (agent-specific critic rows, 2 shards).
-    for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc")] {
+    for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc"), ("protoss_5_vs_5", "tarmac")]
+    {
         let tmp = tempfile::tempdir().unwrap();
         let mut runs = Vec::new();
         for threads in ["1", "2"] {
@@ -296,6 +306,8 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--set", "eval.episodes=0"], "key `eval.episodes`"),
         (&["--set", "checkpoint.keep_last=0"], "key `checkpoint.keep_last`"),
         (&["--algo", "grdc", "--set", "grdc.tau=0"], "key `grdc.tau`"),
+        (&["--algo", "tarmac", "--set", "comm.passes=0"], "key `comm.passes`"),
+        (&["--algo", "commnet", "--set", "comm.graph=\"local\""], "comm.graph"),
         (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
         (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),
     ];

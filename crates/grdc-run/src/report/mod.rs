@@ -249,7 +249,8 @@ pub struct Report {
     pub score: ScoreSource,
 }
 
-const ALGO_ORDER: [&str; 7] = ["grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "mappo"];
+const ALGO_ORDER: [&str; 9] =
+    ["grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "tarmac", "commnet", "mappo"];
 const TASK_ORDER: [&str; 11] = [
     "cn",
     "pp",
@@ -273,6 +274,8 @@ pub fn display_algo(algo: &str) -> String {
         "masia" => "MASIA".into(),
         "srmarl" => "SR-MARL".into(),
         "rode" => "RODE".into(),
+        "tarmac" => "TarMAC".into(),
+        "commnet" => "CommNet".into(),
         "mappo" => "MAPPO".into(),
         _ => algo.to_string(),
     }
@@ -948,4 +951,20 @@ pub fn latex_escape(s: &str) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn methods_print_and_sort_in_the_tables_order() {
+        assert_eq!(display_algo("sr_marl"), "SR-MARL");
+        assert_eq!(display_algo("tarmac"), "TarMAC");
+        assert_eq!(display_algo("commnet"), "CommNet");
+        assert_eq!(display_algo("grdc_no_comm"), "grdc_no_comm");
+        let mut algos = ["mappo", "commnet", "grdc", "tarmac", "other"];
+        algos.sort_by_key(|a| rank(&ALGO_ORDER, &paper::normalise_method(a)));
+        assert_eq!(algos, ["grdc", "tarmac", "commnet", "mappo", "other"]);
+    }
 }

@@ -1,5 +1,6 @@
 //! Integration tests of grdc-run: whole-run flows through the public API.
 
+mod algorithms;
 mod analyse_flow;
 mod config_props;
 mod replay_page;
