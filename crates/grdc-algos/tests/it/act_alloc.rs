@@ -1,6 +1,8 @@
 //! A rollout step of every policy allocates nothing once its buffers are warm (the hot
-//! path of training), on the dense and on the sparse communication path of GRDC.
+//! path of training), on the dense and on the sparse communication path of GRDC, and for
+//! the communication baselines on both channels.
 
+use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
 use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
 use grdc_envs::rng;
@@ -101,6 +103,30 @@ fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
         // Edge lists change size with the visibility graph; their buffers keep one size class
         // (across the episode boundary at step 25 too).
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {path:?}");
+    }
+}
+
+#[test]
+fn communication_baselines_rollout_steps_allocate_nothing() {
+    for (method, env, graph) in [
+        (CommMethod::CommNet, "pp", CommGraph::All),
+        (CommMethod::TarMac, "pp", CommGraph::Visible),
+        (CommMethod::TarMac, "protoss_5_vs_5", CommGraph::All),
+    ] {
+        let s = dims(env);
+        let cfg = CommConfig { passes: 2, graph, ..CommConfig::default() };
+        let mut p = CommPolicy::new(
+            method,
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            cfg,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{method:?} {env} {graph:?}");
     }
 }
 
