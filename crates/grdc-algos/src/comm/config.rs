@@ -1,7 +1,6 @@
 //! Options of the communication baselines (`[comm]` in a run configuration, read when
-//! `algo = "commnet"` or `algo = "tarmac"`). The defaults of the presets
-//! `configs/algo/commnet.toml` and `configs/algo/tarmac.toml` follow the reference
-//! configurations named in spec `baselines.md` §4.1 and §4.3.
+//! `algo` is `commnet`, `tarmac` or `dgn`). The presets `configs/algo/{commnet,tarmac,dgn}.toml`
+//! follow the reference configurations named in spec `baselines.md` §4.1, §4.3 and §4.4.
 
 use crate::options::{OptionError, Section};
 use serde::{Deserialize, Serialize};
@@ -27,22 +26,26 @@ pub struct CommConfig {
     /// Size of TarMAC's signature (key) and query `d_k`, at least 1 (default 16, the TarMAC
     /// paper's).
     pub key_dim: usize,
-    /// The channel (default `all`).
+    /// The channel (default `all`; the DGN preset sets `visible`).
     pub graph: CommGraph,
+    /// DGN's attention heads `M` per relation layer, at least 1 (default 1; the DGN preset
+    /// sets 4). CommNet and TarMAC ignore it.
+    pub heads: usize,
 }
 
 impl Default for CommConfig {
     fn default() -> Self {
-        Self { passes: 1, key_dim: 16, graph: CommGraph::All }
+        Self { passes: 1, key_dim: 16, graph: CommGraph::All, heads: 1 }
     }
 }
 
 impl CommConfig {
-    /// Check the ranges (`passes`, `key_dim` at least 1).
+    /// Check the ranges (`passes`, `key_dim`, `heads` at least 1).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("comm");
         s.at_least_one("passes", self.passes as u64)?;
-        s.at_least_one("key_dim", self.key_dim as u64)
+        s.at_least_one("key_dim", self.key_dim as u64)?;
+        s.at_least_one("heads", self.heads as u64)
     }
 }
 
@@ -57,6 +60,8 @@ mod tests {
         assert_eq!(e.to_string(), "comm.passes: 0 must be at least 1");
         let e = CommConfig { key_dim: 0, ..CommConfig::default() }.validate().unwrap_err();
         assert_eq!(e.path(), "comm.key_dim");
+        let e = CommConfig { heads: 0, ..CommConfig::default() }.validate().unwrap_err();
+        assert_eq!(e.path(), "comm.heads");
     }
 
     #[test]

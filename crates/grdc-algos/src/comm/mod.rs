@@ -1,14 +1,17 @@
 //! Communication baselines on the MAPPO chassis (spec `baselines.md` §4; user guides
-//! `docs/algorithms/commnet.md` and `docs/algorithms/tarmac.md`).
+//! `docs/algorithms/commnet.md`, `docs/algorithms/tarmac.md` and `docs/algorithms/dgn.md`).
 //!
 //! - [`model`]: the actor — MAPPO's recurrent body, `P` rounds of messages among living
 //!   teammates (CommNet's mean or TarMAC's signature–query attention) with CommNet's
 //!   update, and the policy head.
+//! - [`dgn`]: DGN's actor — relation layers of multi-head attention over each agent's
+//!   neighbourhood with a self loop.
 //! - [`policy`]: [`CommPolicy`], the [`crate::Policy`] implementation (MAPPO's critic and
 //!   loss).
 //! - [`config`]: [`CommConfig`] (`[comm]` in a run configuration).
 
 pub mod config;
+pub mod dgn;
 pub mod model;
 pub mod policy;
 
@@ -16,5 +19,6 @@ pub mod policy;
 mod tests;
 
 pub use config::{CommConfig, CommGraph};
+pub use dgn::{DgnActor, DgnBuffers};
 pub use model::{CommActor, CommInput, CommMethod, CommOutput};
-pub use policy::CommPolicy;
+pub use policy::{CommPolicy, TeamActor};

@@ -34,6 +34,8 @@ pub enum CommMethod {
     CommNet,
     /// Signature–query attention over the senders, (C4).
     TarMac,
+    /// DGN's relation layers (module `dgn`).
+    Dgn,
 }
 
 impl CommMethod {
@@ -42,6 +44,7 @@ impl CommMethod {
         match self {
             Self::CommNet => "commnet",
             Self::TarMac => "tarmac",
+            Self::Dgn => "dgn",
         }
     }
 
@@ -50,6 +53,7 @@ impl CommMethod {
         match name {
             "commnet" => Some(Self::CommNet),
             "tarmac" => Some(Self::TarMac),
+            "dgn" => Some(Self::Dgn),
             _ => None,
         }
     }
@@ -123,7 +127,8 @@ pub struct CommOutput {
     pub hs: Var,
     /// `u^P [R, H]`, (C5).
     pub u: Var,
-    /// TarMAC's attention weights of the last round per edge of `edges`.
+    /// The attention weights of the last round per edge of `edges` (TarMAC; DGN: its first
+    /// head).
     pub weights: Option<Var>,
     /// Action logits `[R, A]`, (C6).
     pub logits: Var,
@@ -132,7 +137,8 @@ pub struct CommOutput {
 }
 
 impl CommActor {
-    /// Register the actor under `actor.*` in `store`.
+    /// Register the actor of `method` (CommNet or TarMAC; DGN is `super::dgn::DgnActor`)
+    /// under `actor.*` in `store`.
     pub fn new(
         store: &mut ParamStore,
         method: CommMethod,
@@ -142,6 +148,7 @@ impl CommActor {
         cfg: &CommConfig,
         rng: &mut ChaCha8Rng,
     ) -> Self {
+        assert!(method != CommMethod::Dgn, "CommActor: DGN is DgnActor");
         let h = model.hidden;
         let body = RecurrentBody::new(store, "actor", input, model, rng);
         let rounds = (0..cfg.passes)

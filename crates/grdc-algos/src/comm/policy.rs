@@ -1,6 +1,7 @@
-//! [`CommPolicy`]: CommNet or TarMAC on the MAPPO chassis — the actor of [`super::model`]
-//! with MAPPO's centralised recurrent critic and MAPPO's loss (no auxiliary term, porting
-//! rule C4 of spec `baselines.md`: the originals' learners are replaced by the chassis).
+//! [`CommPolicy`]: CommNet, TarMAC or DGN on the MAPPO chassis — the actors of
+//! [`super::model`] and [`super::dgn`] with MAPPO's centralised recurrent critic and MAPPO's
+//! loss (no auxiliary term, porting rule C4 of spec `baselines.md`: the originals' learners
+//! are replaced by the chassis).
 
 use std::sync::Arc;
 
@@ -10,7 +11,8 @@ use grdc_nn::{Mode, ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::CommConfig;
-use super::model::{CommActor, CommInput, CommMethod};
+use super::dgn::{DgnActor, DgnBuffers};
+use super::model::{CommActor, CommInput, CommMethod, CommOutput};
 use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
@@ -18,12 +20,48 @@ use crate::policy::{
     greedy_actions,
 };
 
+/// The actor of a communication baseline.
+#[derive(Debug, Clone)]
+pub enum TeamActor {
+    /// CommNet or TarMAC: rounds of messages with CommNet's update.
+    Channel(CommActor),
+    /// DGN: relation layers over neighbourhoods with a self loop.
+    Relation(DgnActor),
+}
+
+impl TeamActor {
+    /// The method.
+    pub fn method(&self) -> CommMethod {
+        match self {
+            Self::Channel(a) => a.method,
+            Self::Relation(_) => CommMethod::Dgn,
+        }
+    }
+
+    /// The forward of the actor (`bufs`: DGN's buffers, see [`DgnActor::forward`]).
+    ///
+    /// # Shapes
+    /// See [`CommInput`] and [`CommOutput`].
+    pub fn forward(
+        &self,
+        tape: &mut Tape<'_>,
+        inp: &CommInput<'_>,
+        edges: Arc<EdgeList>,
+        bufs: &mut DgnBuffers,
+    ) -> CommOutput {
+        match self {
+            Self::Channel(a) => a.forward(tape, inp, edges),
+            Self::Relation(a) => a.forward(tape, inp, edges, bufs),
+        }
+    }
+}
+
 /// A communication baseline.
 pub struct CommPolicy {
     dims: PolicyDims,
     model: ModelConfig,
     actor_store: ParamStore,
-    actor: CommActor,
+    actor: TeamActor,
     /// MAPPO's critic (its actor half is unused).
     critic: MappoPolicy,
     scratch: Scratch,
@@ -33,6 +71,7 @@ pub struct CommPolicy {
 struct Scratch {
     x: Vec<f32>,
     edges: Option<Arc<EdgeList>>,
+    bufs: DgnBuffers,
     arena: Option<grdc_nn::Arena>,
 }
 
@@ -53,7 +92,25 @@ impl CommPolicy {
         model.validate()?;
         let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
         let mut actor_store = ParamStore::new();
-        let actor = CommActor::new(&mut actor_store, method, input, n_actions, &model, &cfg, rng);
+        let actor = match method {
+            CommMethod::Dgn => TeamActor::Relation(DgnActor::new(
+                &mut actor_store,
+                input,
+                n_actions,
+                &model,
+                &cfg,
+                rng,
+            )),
+            _ => TeamActor::Channel(CommActor::new(
+                &mut actor_store,
+                method,
+                input,
+                n_actions,
+                &model,
+                &cfg,
+                rng,
+            )),
+        };
         let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
         let dims = PolicyDims {
             n_agents,
@@ -67,7 +124,7 @@ impl CommPolicy {
     }
 
     /// The actor network.
-    pub fn actor(&self) -> &CommActor {
+    pub fn actor(&self) -> &TeamActor {
         &self.actor
     }
 
@@ -79,7 +136,7 @@ impl CommPolicy {
 
 impl Policy for CommPolicy {
     fn name(&self) -> &str {
-        self.actor.method.name()
+        self.actor.method().name()
     }
 
     fn dims(&self) -> PolicyDims {
@@ -122,6 +179,7 @@ impl Policy for CommPolicy {
                 h0: input.h_actor,
             },
             s.edges.take().unwrap_or_default(),
+            &mut s.bufs,
         );
         out.h_actor.copy_from_slice(tape.data(fwd.hs));
         match mode {
@@ -176,10 +234,12 @@ impl Policy for CommPolicy {
             masks: &batch.masks,
             h0: &batch.h_actor0,
         };
-        let fwd = self.actor.forward(tape, &inp, Arc::default());
+        let fwd = self.actor.forward(tape, &inp, Arc::default(), &mut DgnBuffers::default());
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
-        let mut stats = vec![("comm/senders", mean_senders(&fwd.edges, &batch.active))];
+        let self_loops = self.actor.method() == CommMethod::Dgn;
+        let senders = mean_senders(&fwd.edges, &batch.active, self_loops);
+        let mut stats = vec![("comm/senders", senders)];
         if let Some(w) = fwd.weights {
             stats.push((
                 "comm/attention_entropy",
@@ -201,19 +261,21 @@ impl Policy for CommPolicy {
 
     fn metric_keys(&self) -> Vec<String> {
         let mut keys = vec!["comm/senders".to_string()];
-        if self.actor.method == CommMethod::TarMac {
+        if self.actor.method() != CommMethod::CommNet {
             keys.push("comm/attention_entropy".to_string());
         }
         keys
     }
 }
 
-/// The mean number of senders `|E_i|` over the rows with weight `> 0`.
-pub(crate) fn mean_senders(edges: &EdgeList, weights: &[f32]) -> f32 {
+/// The mean number of senders `|E_i|` over the rows with weight `> 0`, not counting the
+/// receiver itself where every row begins with it (`self_loops`, DGN's `B_i`).
+pub(crate) fn mean_senders(edges: &EdgeList, weights: &[f32], self_loops: bool) -> f32 {
     let (mut sum, mut total) = (0.0f64, 0.0f64);
+    let own = usize::from(self_loops);
     for (i, &w) in weights.iter().enumerate() {
         if w > 0.0 {
-            sum += f64::from(w) * edges.range(i).len() as f64;
+            sum += f64::from(w) * edges.range(i).len().saturating_sub(own) as f64;
             total += f64::from(w);
         }
     }

@@ -8,8 +8,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::config::{CommConfig, CommGraph};
-use super::model::{CommActor, CommInput, CommMethod};
-use super::policy::{CommPolicy, attention_entropy, mean_senders};
+use super::dgn::{DgnActor, DgnBuffers, neighbourhoods};
+use super::model::{CommActor, CommInput, CommMethod, CommOutput};
+use super::policy::{CommPolicy, TeamActor, attention_entropy, mean_senders};
 use crate::mappo::ModelConfig;
 use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, StepOutput};
 
@@ -19,7 +20,7 @@ const A: usize = 4;
 const H: usize = 8;
 const S: usize = 7;
 const B: usize = 2;
-const METHODS: [CommMethod; 2] = [CommMethod::CommNet, CommMethod::TarMac];
+const METHODS: [CommMethod; 3] = [CommMethod::CommNet, CommMethod::TarMac, CommMethod::Dgn];
 
 fn model() -> ModelConfig {
     ModelConfig { hidden: H, ..Default::default() }
@@ -30,6 +31,17 @@ fn actor(method: CommMethod, cfg: &CommConfig) -> (ParamStore, CommActor) {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let a = CommActor::new(&mut store, method, O, A, &model(), cfg, &mut rng);
     (store, a)
+}
+
+fn team_actor(method: CommMethod, cfg: &CommConfig) -> (ParamStore, TeamActor) {
+    if method != CommMethod::Dgn {
+        let (store, a) = actor(method, cfg);
+        return (store, TeamActor::Channel(a));
+    }
+    let mut store = ParamStore::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let a = DgnActor::new(&mut store, O, A, &model(), cfg, &mut rng);
+    (store, TeamActor::Relation(a))
 }
 
 fn obs(groups: usize, salt: f32) -> Vec<f32> {
@@ -54,12 +66,12 @@ struct Run {
 }
 
 fn run(method: CommMethod, cfg: &CommConfig, x: &[f32], vis: &[f32], alive: &[f32]) -> Run {
-    let (store, a) = actor(method, cfg);
+    let (store, a) = team_actor(method, cfg);
     let mut tape = Tape::inference(&store);
     let h0 = vec![0.0; N * H];
     let inp =
         CommInput { steps: 1, groups: 1, n: N, x, visible: vis, alive, masks: &[0.0], h0: &h0 };
-    let out = a.forward(&mut tape, &inp, Arc::default());
+    let out: CommOutput = a.forward(&mut tape, &inp, Arc::default(), &mut DgnBuffers::default());
     Run {
         h: tape.data(out.h).to_vec(),
         u: tape.data(out.u).to_vec(),
@@ -172,7 +184,7 @@ fn only_living_senders_on_the_channel_reach_a_receiver() {
 #[test]
 fn permuting_agents_permutes_outputs() {
     for method in METHODS {
-        let cfg = CommConfig { passes: 2, ..CommConfig::default() };
+        let cfg = CommConfig { passes: 2, heads: 2, ..CommConfig::default() };
         let perm = [3usize, 0, 4, 1, 2]; // new agent p takes old agent perm[p]
         let x = obs(1, 0.3);
         let alive = [1.0, 0.0, 1.0, 1.0, 1.0];
@@ -194,7 +206,7 @@ fn permuting_agents_permutes_outputs() {
 }
 
 fn policy(method: CommMethod) -> CommPolicy {
-    let cfg = CommConfig { passes: 2, ..CommConfig::default() };
+    let cfg = CommConfig { passes: 2, heads: 2, ..CommConfig::default() };
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     CommPolicy::new(method, N, O, S, A, model(), cfg, &mut rng).unwrap()
 }
@@ -291,7 +303,8 @@ fn evaluation_reproduces_rollout_log_probs_and_messages_are_differentiable() {
         }
         assert!(ev.aux_loss.is_none() && ev.pooled.is_none());
         let senders = ev.stats.iter().find(|(k, _)| *k == "comm/senders").unwrap().1;
-        // Env 0: 5 living agents with 4 senders; env 1: 4 living agents with 3.
+        // Env 0: 5 living agents with 4 senders; env 1: 4 living agents with 3 (DGN's
+        // neighbourhoods hold the receiver too; it is not counted).
         assert!((senders - (5.0 * 4.0 + 4.0 * 3.0) / 9.0).abs() < 1e-5, "{senders}");
         let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
         assert_eq!(p.metric_keys(), names);
@@ -299,11 +312,22 @@ fn evaluation_reproduces_rollout_log_probs_and_messages_are_differentiable() {
         let loss = tape.sum(ev.log_probs);
         let mut g = Grads::new();
         tape.backward(loss, 1.0, &mut g);
-        for round in &p.actor().rounds {
-            let mut ids = vec![round.message.weight];
-            if let Some(att) = &round.attention {
-                ids.extend(att.iter().map(|l| l.weight));
-            }
+        let ids: Vec<_> = match p.actor() {
+            TeamActor::Channel(a) => a
+                .rounds
+                .iter()
+                .flat_map(|r| {
+                    let att = r.attention.iter().flat_map(|a| a.iter().map(|l| l.weight));
+                    std::iter::once(r.message.weight).chain(att)
+                })
+                .collect(),
+            TeamActor::Relation(a) => a
+                .layers
+                .iter()
+                .flat_map(|l| l.heads.iter().flat_map(|h| h.iter().map(|w| w.weight)))
+                .collect(),
+        };
+        {
             for id in ids {
                 let gi = g.get(id).expect("a gradient");
                 assert!(gi.data().iter().any(|&x| x != 0.0), "{method:?}: zero gradient");
@@ -325,9 +349,11 @@ fn diagnostics_are_hand_computed() {
         row.iter().for_each(|&t| el.push(t));
         el.end_row();
     }
-    assert!((mean_senders(&el, &[1.0, 0.0, 1.0]) - 1.0).abs() < 1e-6);
-    assert!((mean_senders(&el, &[1.0, 1.0, 1.0]) - 1.0).abs() < 1e-6);
-    assert_eq!(mean_senders(&el, &[0.0; 3]), 0.0);
+    assert!((mean_senders(&el, &[1.0, 0.0, 1.0], false) - 1.0).abs() < 1e-6);
+    assert!((mean_senders(&el, &[1.0, 1.0, 1.0], false) - 1.0).abs() < 1e-6);
+    assert_eq!(mean_senders(&el, &[0.0; 3], false), 0.0);
+    // Rows that begin with the receiver itself: 0 → {1, 2} counts 1 sender, 1 → {0} none.
+    assert!((mean_senders(&el, &[1.0, 1.0, 0.0], true) - 0.5).abs() < 1e-6);
     // Uniform weights: 1; (0.9, 0.1): H / ln 2.
     let alpha = [0.5, 0.5, 1.0];
     assert!((attention_entropy(&el, &alpha, &[1.0; 3]) - 1.0).abs() < 1e-6);
@@ -343,7 +369,7 @@ fn train_pp(method: CommMethod, threads: usize) -> Vec<Vec<f32>> {
         let mut env =
             grdc_envs::make("pp", &toml::Table::new(), 4, 5, grdc_envs::rng::domain::ENV).unwrap();
         let spec = env.spec().clone();
-        let cfg = CommConfig { passes: 2, ..CommConfig::default() };
+        let cfg = CommConfig { passes: 2, heads: 2, ..CommConfig::default() };
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let policy = CommPolicy::new(
             method,
@@ -382,4 +408,55 @@ fn training_is_finite_and_identical_for_any_thread_count() {
         assert!(p1.iter().flatten().all(|x| x.is_finite()), "{method:?}");
         assert_eq!(p1, p2, "{method:?}: parameters depend on the thread count");
     }
+}
+
+#[test]
+fn dgn_neighbourhoods_hold_the_agent_first_then_its_living_neighbours() {
+    let mut el = EdgeList::new();
+    let alive = [1.0, 1.0, 1.0, 0.0, 1.0];
+    neighbourhoods(CommGraph::Visible, 1, N, &visibility(), &alive, &mut el);
+    assert_eq!(el.row(0), &[0, 1]);
+    assert_eq!(el.row(1), &[1, 0]);
+    assert_eq!(el.row(2), &[2], "its only neighbour 3 is dead");
+    assert!(el.row(3).is_empty(), "the dead have no neighbourhood");
+    assert_eq!(el.row(4), &[4], "isolated: itself only");
+    neighbourhoods(CommGraph::All, 1, N, &visibility(), &alive, &mut el);
+    assert_eq!(el.row(2), &[2, 0, 1, 4]);
+}
+
+#[test]
+fn dgn_relation_layer_is_the_relu_attention_over_the_neighbourhood() {
+    let cfg = CommConfig { passes: 1, key_dim: 3, heads: 1, graph: CommGraph::Visible };
+    let r = run(CommMethod::Dgn, &cfg, &obs(1, 2.5), &visibility(), &[1.0; N]);
+    let (store, a) = team_actor(CommMethod::Dgn, &cfg);
+    let TeamActor::Relation(a) = a else { unreachable!() };
+    let layer = &a.layers[0];
+    let [wq, wk, wv] = &layer.heads[0];
+    let relu = |v: Vec<f32>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<_>>();
+    let row = |i: usize| r.h[i * H..(i + 1) * H].to_vec();
+    for i in [0usize, 4] {
+        let q = relu(apply(&store, wq, &row(i)));
+        let hood: Vec<usize> = r.edges.row(i).iter().map(|&t| t as usize).collect();
+        let scores: Vec<f32> = hood
+            .iter()
+            .map(|&j| {
+                let k = relu(apply(&store, wk, &row(j)));
+                q.iter().zip(&k).map(|(a, b)| a * b).sum::<f32>() / 3f32.sqrt()
+            })
+            .collect();
+        let z: f32 = scores.iter().map(|s| s.exp()).sum();
+        let mut mix = vec![0.0f32; 3];
+        for (&j, s) in hood.iter().zip(&scores) {
+            let v = relu(apply(&store, wv, &row(j)));
+            mix.iter_mut().zip(v).for_each(|(m, x)| *m += s.exp() / z * x);
+        }
+        let want = relu(apply(&store, &layer.out, &mix));
+        for (c, w) in want.iter().enumerate() {
+            let got = r.u[i * H + c];
+            assert!((got - w).abs() < 1e-4, "agent {i} unit {c}: {got} vs {w}");
+        }
+    }
+    // Agent 4 is alone: its weight on itself is 1.
+    let w = r.weights.unwrap();
+    assert!((w[r.edges.range(4).start] - 1.0).abs() < 1e-6);
 }

@@ -112,9 +112,11 @@ fn communication_baselines_rollout_steps_allocate_nothing() {
         (CommMethod::CommNet, "pp", CommGraph::All),
         (CommMethod::TarMac, "pp", CommGraph::Visible),
         (CommMethod::TarMac, "protoss_5_vs_5", CommGraph::All),
+        (CommMethod::Dgn, "pp", CommGraph::Visible),
+        (CommMethod::Dgn, "protoss_5_vs_5", CommGraph::Visible),
     ] {
         let s = dims(env);
-        let cfg = CommConfig { passes: 2, graph, ..CommConfig::default() };
+        let cfg = CommConfig { passes: 2, graph, heads: 2, ..CommConfig::default() };
         let mut p = CommPolicy::new(
             method,
             s.n_agents,

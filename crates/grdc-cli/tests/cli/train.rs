@@ -74,6 +74,7 @@ fn every_preset_trains_a_few_iterations() {
         ("onpolicy_smac", "protoss_5_vs_5"),
         ("commnet", "pp"),
         ("tarmac", "protoss_5_vs_5"),
+        ("dgn", "cn"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(
@@ -307,6 +308,7 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--set", "checkpoint.keep_last=0"], "key `checkpoint.keep_last`"),
         (&["--algo", "grdc", "--set", "grdc.tau=0"], "key `grdc.tau`"),
         (&["--algo", "tarmac", "--set", "comm.passes=0"], "key `comm.passes`"),
+        (&["--algo", "dgn", "--set", "comm.heads=0"], "key `comm.heads`"),
         (&["--algo", "commnet", "--set", "comm.graph=\"local\""], "comm.graph"),
         (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
         (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),

@@ -249,8 +249,8 @@ pub struct Report {
     pub score: ScoreSource,
 }
 
-const ALGO_ORDER: [&str; 9] =
-    ["grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "tarmac", "commnet", "mappo"];
+const ALGO_ORDER: [&str; 10] =
+    ["grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "dgn", "tarmac", "commnet", "mappo"];
 const TASK_ORDER: [&str; 11] = [
     "cn",
     "pp",
@@ -274,6 +274,7 @@ pub fn display_algo(algo: &str) -> String {
         "masia" => "MASIA".into(),
         "srmarl" => "SR-MARL".into(),
         "rode" => "RODE".into(),
+        "dgn" => "DGN".into(),
         "tarmac" => "TarMAC".into(),
         "commnet" => "CommNet".into(),
         "mappo" => "MAPPO".into(),
@@ -962,9 +963,10 @@ mod tests {
         assert_eq!(display_algo("sr_marl"), "SR-MARL");
         assert_eq!(display_algo("tarmac"), "TarMAC");
         assert_eq!(display_algo("commnet"), "CommNet");
+        assert_eq!(display_algo("dgn"), "DGN");
         assert_eq!(display_algo("grdc_no_comm"), "grdc_no_comm");
-        let mut algos = ["mappo", "commnet", "grdc", "tarmac", "other"];
+        let mut algos = ["mappo", "commnet", "dgn", "grdc", "tarmac", "other"];
         algos.sort_by_key(|a| rank(&ALGO_ORDER, &paper::normalise_method(a)));
-        assert_eq!(algos, ["grdc", "tarmac", "commnet", "mappo", "other"]);
+        assert_eq!(algos, ["grdc", "dgn", "tarmac", "commnet", "mappo", "other"]);
     }
 }

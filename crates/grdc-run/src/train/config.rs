@@ -72,7 +72,7 @@ impl Default for CheckpointConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`).
+    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`, `dgn`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -95,8 +95,8 @@ pub struct TrainConfig {
     pub model: ModelConfig,
     /// GRDC options (read when `algo = "grdc"`; see docs/algorithms/grdc.md).
     pub grdc: GrdcConfig,
-    /// Communication-baseline options (read when `algo` is `commnet` or `tarmac`; see
-    /// docs/algorithms/commnet.md).
+    /// Communication-baseline options (read when `algo` is `commnet`, `tarmac` or `dgn`;
+    /// see docs/algorithms/commnet.md).
     pub comm: CommConfig,
     /// Evaluation.
     pub eval: EvalConfig,

@@ -56,6 +56,10 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
             "tarmac",
             "TarMAC: signature-query attention messages on the MAPPO chassis (Das et al. 2019)",
         ),
+        (
+            "dgn",
+            "DGN: relation layers over the visibility graph on the MAPPO chassis (Jiang et al. 2020)",
+        ),
     ]
 }
 
@@ -145,7 +149,7 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
             )?;
             Ok(Box::new(policy))
         }
-        name @ ("commnet" | "tarmac") => {
+        name @ ("commnet" | "tarmac" | "dgn") => {
             let method = CommMethod::from_name(name).expect("a communication baseline");
             let policy = CommPolicy::new(
                 method,
