@@ -18,7 +18,9 @@
 //! value and state are shared by the agents. Otherwise the per-agent rows are not built: (1)
 //! and the first layer of (2) run factored per env ([`RecurrentBody::forward_agent_rows`]).
 
-use grdc_nn::{Activation, AgentRows, Gru, LayerNorm, Linear, Mode, ParamStore, Tape, Tensor, Var};
+use grdc_nn::{
+    Activation, AgentRows, Gru, LayerNorm, Linear, Mode, ParamStore, Shape, Tape, Tensor, Var,
+};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -157,6 +159,34 @@ impl RecurrentBody {
         }
         let x = self.fc1.forward_act(tape, x, self.act);
         self.after_fc1(tape, x, h0, masks)
+    }
+
+    /// [`RecurrentBody::forward`] over `L` steps of `G` teams of `N` agents from plain slices:
+    /// the team masks are spread over the agents, and `y` comes back as agent rows
+    /// `r = (l·G + g)·N + i` (the trajectory embeddings of the communicating actors).
+    ///
+    /// # Shapes
+    /// `x [L, G, N, in]`, `h0 [G, N, H]`, `masks [L, G]` → `(y [L·G·N, H], h [L, G·N, H] raw GRU
+    /// states)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_teams(
+        &self,
+        tape: &mut Tape<'_>,
+        (l, g, n): (usize, usize, usize),
+        input: usize,
+        x: &[f32],
+        h0: &[f32],
+        masks: &[f32],
+    ) -> (Var, Var) {
+        let x = tape.constant_slice([l, g * n, input], x);
+        let h0 = tape.constant_slice([g * n, self.hidden], h0);
+        let mut spread = tape.alloc(Shape::new(&[l, g * n]));
+        for (dst, &m) in spread.data_mut().chunks_exact_mut(n).zip(masks) {
+            dst.fill(m);
+        }
+        let m = tape.constant_owned(spread);
+        let (y, hs) = self.forward(tape, x, h0, m);
+        (tape.reshape(y, [l * g * n, self.hidden]), hs)
     }
 
     /// [`RecurrentBody::forward`] of the agent-specific critic rows `x_r = [a_r s_e; e_i]`

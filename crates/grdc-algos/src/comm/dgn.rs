@@ -18,7 +18,7 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::{Activation, LayerNorm, Linear, ParamStore, Shape, Tape, Var};
+use grdc_nn::{Activation, LayerNorm, Linear, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::{CommConfig, CommGraph};
@@ -196,7 +196,6 @@ impl DgnActor {
         bufs: &mut DgnBuffers,
     ) -> CommOutput {
         let (l, g, n) = (inp.steps, inp.groups, inp.n);
-        let h_dim = self.hidden;
         let rows = l * g * n;
         assert_eq!(
             inp.x.len(),
@@ -206,15 +205,8 @@ impl DgnActor {
             self.input
         );
         // (D1)
-        let x = tape.constant_slice([l, g * n, self.input], inp.x);
-        let h0 = tape.constant_slice([g * n, h_dim], inp.h0);
-        let mut masks = tape.alloc(Shape::new(&[l, g * n]));
-        for (dst, &m) in masks.data_mut().chunks_exact_mut(n).zip(inp.masks) {
-            dst.fill(m);
-        }
-        let m = tape.constant_owned(masks);
-        let (y, hs) = self.body.forward(tape, x, h0, m);
-        let h = tape.reshape(y, [rows, h_dim]);
+        let (h, hs) =
+            self.body.forward_teams(tape, (l, g, n), self.input, inp.x, inp.h0, inp.masks);
         // (D2)
         let graph = self.cfg.graph;
         match Arc::get_mut(&mut edges) {

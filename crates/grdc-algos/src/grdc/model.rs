@@ -262,7 +262,7 @@ impl GrdcActor {
         scratch: &mut ActorScratch,
     ) -> ActorOutput {
         let (l, g, n) = (inp.steps, inp.groups, inp.n);
-        let (h_dim, k) = (self.hidden, self.k);
+        let k = self.k;
         let rows = l * g * n;
         let teams = l * g;
         assert_eq!(
@@ -279,15 +279,8 @@ impl GrdcActor {
             inp.active.len()
         );
         // (1) trajectory encoder.
-        let x = tape.constant_slice([l, g * n, self.input], inp.x);
-        let h0 = tape.constant_slice([g * n, h_dim], inp.h0);
-        let mut masks = tape.alloc(Shape::new(&[l, g * n]));
-        for (dst, &m) in masks.data_mut().chunks_exact_mut(n).zip(inp.masks) {
-            dst.fill(m);
-        }
-        let m = tape.constant_owned(masks);
-        let (y, hs) = self.body.forward(tape, x, h0, m);
-        let h = tape.reshape(y, [rows, h_dim]);
+        let (h, hs) =
+            self.body.forward_teams(tape, (l, g, n), self.input, inp.x, inp.h0, inp.masks);
         // (2)–(3) interaction attention over G_i.
         let mut graph_edges = ActorScratch::edges(&mut scratch.graph_edges);
         let ge = Arc::get_mut(&mut graph_edges).expect("a fresh edge list");
