@@ -22,6 +22,9 @@ pub mod sampler;
 pub mod trainer;
 pub mod value_norm;
 
+#[cfg(test)]
+mod test_support;
+
 pub use mappo::{ActivationKind, MappoPolicy, ModelConfig};
 pub use options::OptionError;
 pub use policy::{

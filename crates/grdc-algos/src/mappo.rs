@@ -100,6 +100,49 @@ impl ModelConfig {
     }
 }
 
+/// The policy MLP of the communicating actors, registered as `actor.policy.{fc,ln,head}`:
+///
+/// ```text
+/// logits = W_2 LN(act(W_1 x + b_1)) + b_2          (W_2 orthogonal with gain `policy_gain`)
+/// ```
+#[derive(Debug, Clone)]
+pub struct PolicyMlp {
+    /// `W_1, b_1`.
+    pub fc: Linear,
+    /// The LayerNorm.
+    pub ln: LayerNorm,
+    /// `W_2, b_2`.
+    pub head: Linear,
+    act: Activation,
+}
+
+impl PolicyMlp {
+    /// Register the MLP from `input` features to `n_actions` logits through `H` units.
+    pub fn new(
+        store: &mut ParamStore,
+        input: usize,
+        n_actions: usize,
+        cfg: &ModelConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        let h = cfg.hidden;
+        let fc = Linear::new(store, "actor.policy.fc", input, h, cfg.activation.gain(), rng);
+        let ln = LayerNorm::new(store, "actor.policy.ln", h);
+        let head = Linear::new(store, "actor.policy.head", h, n_actions, cfg.policy_gain, rng);
+        Self { fc, ln, head, act: cfg.activation.activation() }
+    }
+
+    /// The logits.
+    ///
+    /// # Shapes
+    /// `x [R, input]` → `[R, A]`.
+    pub fn forward(&self, tape: &mut Tape<'_>, x: Var) -> Var {
+        let f = self.fc.forward_act(tape, x, self.act);
+        let f = self.ln.forward(tape, f);
+        self.head.forward(tape, f)
+    }
+}
+
 /// MLP + GRU + LayerNorm body, eqs. (1)–(3).
 #[derive(Debug, Clone)]
 pub struct RecurrentBody {
@@ -178,6 +221,12 @@ impl RecurrentBody {
         h0: &[f32],
         masks: &[f32],
     ) -> (Var, Var) {
+        assert_eq!(
+            x.len(),
+            l * g * n * input,
+            "forward_teams: x has {} values for [{l}, {g}, {n}, {input}]",
+            x.len()
+        );
         let x = tape.constant_slice([l, g * n, input], x);
         let h0 = tape.constant_slice([g * n, self.hidden], h0);
         let mut spread = tape.alloc(Shape::new(&[l, g * n]));

@@ -18,12 +18,12 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::{Activation, LayerNorm, Linear, ParamStore, Tape, Var};
+use grdc_nn::{Activation, Linear, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::{CommConfig, CommGraph};
-use super::model::{CommInput, CommOutput};
-use crate::mappo::{ActivationKind, ModelConfig, RecurrentBody};
+use super::model::{CommInput, CommOutput, rebuilt};
+use crate::mappo::{ActivationKind, ModelConfig, PolicyMlp, RecurrentBody};
 
 /// One relation layer `p`, (D3)–(D4).
 #[derive(Debug, Clone)]
@@ -50,17 +50,12 @@ pub struct DgnActor {
     /// The relation layers.
     pub layers: Vec<RelationLayer>,
     /// Policy MLP, (D5).
-    pub pi_fc: Linear,
-    /// LayerNorm of the policy MLP.
-    pub pi_ln: LayerNorm,
-    /// Policy head (gain `policy_gain`).
-    pub pi_head: Linear,
+    pub policy: PolicyMlp,
     /// Hidden size `H`.
     pub hidden: usize,
     /// Actor input size (observation plus optional agent id).
     pub input: usize,
     cfg: CommConfig,
-    activation: Activation,
 }
 
 /// The neighbourhoods `B_i` of (D2) from `visible [T, N, N]` and `alive [T, N]` into `out`:
@@ -136,20 +131,8 @@ impl DgnActor {
             })
             .collect();
         let pi_in = h * (1 + cfg.passes);
-        let pi_fc = Linear::new(store, "actor.policy.fc", pi_in, h, model.activation.gain(), rng);
-        let pi_ln = LayerNorm::new(store, "actor.policy.ln", h);
-        let pi_head = Linear::new(store, "actor.policy.head", h, n_actions, model.policy_gain, rng);
-        Self {
-            body,
-            layers,
-            pi_fc,
-            pi_ln,
-            pi_head,
-            hidden: h,
-            input,
-            cfg: cfg.clone(),
-            activation: model.activation.activation(),
-        }
+        let policy = PolicyMlp::new(store, pi_in, n_actions, model, rng);
+        Self { body, layers, policy, hidden: h, input, cfg: cfg.clone() }
     }
 
     /// One relation layer, (D3)–(D4), with the heads' outputs collected in `vars` (emptied
@@ -192,31 +175,17 @@ impl DgnActor {
         &self,
         tape: &mut Tape<'_>,
         inp: &CommInput<'_>,
-        mut edges: Arc<EdgeList>,
+        edges: Arc<EdgeList>,
         bufs: &mut DgnBuffers,
     ) -> CommOutput {
         let (l, g, n) = (inp.steps, inp.groups, inp.n);
-        let rows = l * g * n;
-        assert_eq!(
-            inp.x.len(),
-            rows * self.input,
-            "DgnActor: x has {} values for [{l}, {g}, {n}, {}]",
-            inp.x.len(),
-            self.input
-        );
         // (D1)
         let (h, hs) =
             self.body.forward_teams(tape, (l, g, n), self.input, inp.x, inp.h0, inp.masks);
         // (D2)
         let graph = self.cfg.graph;
-        match Arc::get_mut(&mut edges) {
-            Some(list) => neighbourhoods(graph, l * g, n, inp.visible, inp.alive, list),
-            None => {
-                let mut list = EdgeList::new();
-                neighbourhoods(graph, l * g, n, inp.visible, inp.alive, &mut list);
-                edges = Arc::new(list);
-            }
-        }
+        let edges =
+            rebuilt(edges, |list| neighbourhoods(graph, l * g, n, inp.visible, inp.alive, list));
         // (D3)–(D4)
         let DgnBuffers { features, heads } = bufs;
         features.clear();
@@ -231,9 +200,7 @@ impl DgnActor {
         }
         // (D5)
         let pin = tape.concat(features, 1);
-        let f = self.pi_fc.forward_act(tape, pin, self.activation);
-        let f = self.pi_ln.forward(tape, f);
-        let logits = self.pi_head.forward(tape, f);
+        let logits = self.policy.forward(tape, pin);
         CommOutput { h, hs, u: xp, weights, logits, edges }
     }
 }

@@ -20,12 +20,29 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::{Activation, LayerNorm, Linear, ParamStore, Tape, Var};
+use grdc_nn::{Linear, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::{CommConfig, CommGraph};
 use crate::grdc::graph::{living_pair_edges, neighbour_edges};
-use crate::mappo::{ModelConfig, RecurrentBody};
+use crate::mappo::{ModelConfig, PolicyMlp, RecurrentBody};
+
+/// `edges` emptied and filled by `build`: in place when nothing else holds the list (a
+/// rollout step then allocates nothing), else in a new list.
+pub(crate) fn rebuilt(
+    mut edges: Arc<EdgeList>,
+    build: impl FnOnce(&mut EdgeList),
+) -> Arc<EdgeList> {
+    match Arc::get_mut(&mut edges) {
+        Some(list) => build(list),
+        None => {
+            let mut list = EdgeList::new();
+            build(&mut list);
+            edges = Arc::new(list);
+        }
+    }
+    edges
+}
 
 /// How the messages of a round are aggregated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -78,11 +95,7 @@ pub struct CommActor {
     /// The rounds, (C3)–(C5).
     pub rounds: Vec<Round>,
     /// Policy MLP, (C6).
-    pub pi_fc: Linear,
-    /// LayerNorm of the policy MLP.
-    pub pi_ln: LayerNorm,
-    /// Policy head (gain `policy_gain`).
-    pub pi_head: Linear,
+    pub policy: PolicyMlp,
     /// The aggregation.
     pub method: CommMethod,
     /// Hidden size `H`.
@@ -90,7 +103,6 @@ pub struct CommActor {
     /// Actor input size (observation plus optional agent id).
     pub input: usize,
     cfg: CommConfig,
-    activation: Activation,
 }
 
 /// Per-step inputs of [`CommActor::forward`] for `L` steps of `G` teams of `N` agents.
@@ -169,21 +181,8 @@ impl CommActor {
                 }
             })
             .collect();
-        let pi_fc = Linear::new(store, "actor.policy.fc", 2 * h, h, model.activation.gain(), rng);
-        let pi_ln = LayerNorm::new(store, "actor.policy.ln", h);
-        let pi_head = Linear::new(store, "actor.policy.head", h, n_actions, model.policy_gain, rng);
-        Self {
-            body,
-            rounds,
-            pi_fc,
-            pi_ln,
-            pi_head,
-            method,
-            hidden: h,
-            input,
-            cfg: cfg.clone(),
-            activation: model.activation.activation(),
-        }
+        let policy = PolicyMlp::new(store, 2 * h, n_actions, model, rng);
+        Self { body, rounds, policy, method, hidden: h, input, cfg: cfg.clone() }
     }
 
     /// The senders `E_i` of (C2) into `out`.
@@ -237,29 +236,14 @@ impl CommActor {
         &self,
         tape: &mut Tape<'_>,
         inp: &CommInput<'_>,
-        mut edges: Arc<EdgeList>,
+        edges: Arc<EdgeList>,
     ) -> CommOutput {
         let (l, g, n) = (inp.steps, inp.groups, inp.n);
-        let rows = l * g * n;
-        assert_eq!(
-            inp.x.len(),
-            rows * self.input,
-            "CommActor: x has {} values for [{l}, {g}, {n}, {}]",
-            inp.x.len(),
-            self.input
-        );
         // (C1)
         let (h, hs) =
             self.body.forward_teams(tape, (l, g, n), self.input, inp.x, inp.h0, inp.masks);
         // (C2)
-        match Arc::get_mut(&mut edges) {
-            Some(list) => self.senders(l * g, n, inp.visible, inp.alive, list),
-            None => {
-                let mut list = EdgeList::new();
-                self.senders(l * g, n, inp.visible, inp.alive, &mut list);
-                edges = Arc::new(list);
-            }
-        }
+        let edges = rebuilt(edges, |list| self.senders(l * g, n, inp.visible, inp.alive, list));
         // (C3)–(C5)
         let mut u = h;
         let mut weights = None;
@@ -274,9 +258,7 @@ impl CommActor {
         }
         // (C6)
         let pin = tape.concat(&[h, u], 1);
-        let f = self.pi_fc.forward_act(tape, pin, self.activation);
-        let f = self.pi_ln.forward(tape, f);
-        let logits = self.pi_head.forward(tape, f);
+        let logits = self.policy.forward(tape, pin);
         CommOutput { h, hs, u, weights, logits, edges }
     }
 }

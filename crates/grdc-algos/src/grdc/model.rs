@@ -15,12 +15,12 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::{Activation, LayerNorm, Linear, ParamId, ParamStore, Shape, Tape, Var};
+use grdc_nn::{Linear, ParamId, ParamStore, Shape, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::{CommKind, GrdcConfig};
 use super::graph::{RoleBuckets, living_pair_edges, neighbour_edges, same_role_edges};
-use crate::mappo::{ModelConfig, RecurrentBody};
+use crate::mappo::{ModelConfig, PolicyMlp, RecurrentBody};
 
 /// The actor's parameters (registered under `actor.*`).
 #[derive(Debug, Clone)]
@@ -34,11 +34,7 @@ pub struct GrdcActor {
     /// `W_Q^ρ, W_K^ρ` of the intra-role attention, eq. (6).
     pub comm: [Linear; 2],
     /// Policy MLP, eq. (7).
-    pub pi_fc: Linear,
-    /// LayerNorm of the policy MLP.
-    pub pi_ln: LayerNorm,
-    /// Policy head (gain `policy_gain`).
-    pub pi_head: Linear,
+    pub policy: PolicyMlp,
     /// Hidden size `H`.
     pub hidden: usize,
     /// Prototype dimension `D`.
@@ -50,7 +46,6 @@ pub struct GrdcActor {
     /// Actions `A`.
     pub n_actions: usize,
     cfg: GrdcConfig,
-    activation: Activation,
 }
 
 /// Per-step inputs of [`GrdcActor::forward`] for `L` steps of `G` teams of `N` agents.
@@ -181,25 +176,19 @@ impl GrdcActor {
             CommKind::Message => h,
             CommKind::Prototype => proto_dim,
         };
-        let pi_fc =
-            Linear::new(store, "actor.policy.fc", h + beta_dim, h, model.activation.gain(), rng);
-        let pi_ln = LayerNorm::new(store, "actor.policy.ln", h);
-        let pi_head = Linear::new(store, "actor.policy.head", h, n_actions, model.policy_gain, rng);
+        let policy = PolicyMlp::new(store, h + beta_dim, n_actions, model, rng);
         Self {
             body,
             graph,
             prototypes,
             comm,
-            pi_fc,
-            pi_ln,
-            pi_head,
+            policy,
             hidden: h,
             proto_dim,
             k,
             input,
             n_actions,
             cfg: cfg.clone(),
-            activation: model.activation.activation(),
         }
     }
 
@@ -266,13 +255,6 @@ impl GrdcActor {
         let rows = l * g * n;
         let teams = l * g;
         assert_eq!(
-            inp.x.len(),
-            rows * self.input,
-            "GrdcActor: x has {} values for [{l}, {g}, {n}, {}]",
-            inp.x.len(),
-            self.input
-        );
-        assert_eq!(
             inp.active.len(),
             k,
             "GrdcActor: {} active flags for {k} prototypes",
@@ -334,9 +316,7 @@ impl GrdcActor {
         };
         // (7) policy.
         let pin = tape.concat(&[h, beta], 1);
-        let f = self.pi_fc.forward_act(tape, pin, self.activation);
-        let f = self.pi_ln.forward(tape, f);
-        let logits = self.pi_head.forward(tape, f);
+        let logits = self.policy.forward(tape, pin);
         ActorOutput {
             h,
             hs,

@@ -12,26 +12,13 @@ use super::graph::{living_pair_edges, neighbour_edges, same_role_edges};
 use super::model::{ActorInput, GrdcActor};
 use super::policy::GrdcPolicy;
 use super::regularisers::role_entropy;
-use crate::mappo::ModelConfig;
-use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, StepOutput, UpdateInfo};
-
-const N: usize = 5;
-const O: usize = 6;
-const A: usize = 4;
-const H: usize = 8;
-
-fn model() -> ModelConfig {
-    ModelConfig { hidden: H, ..Default::default() }
-}
+use crate::policy::{ActMode, Policy, UpdateInfo};
+use crate::test_support::{A, B, H, N, O, S, StepData, act, batch, model, obs, visibility};
 
 fn actor(cfg: &GrdcConfig) -> (ParamStore, GrdcActor) {
     let mut store = ParamStore::new();
     let a = GrdcActor::new(&mut store, O, A, &model(), cfg, &mut ChaCha8Rng::seed_from_u64(3));
     (store, a)
-}
-
-fn obs(groups: usize, salt: f32) -> Vec<f32> {
-    (0..groups * N * O).map(|i| ((i as f32 + salt) * 0.731).sin()).collect()
 }
 
 /// Noise that forces agent `i` into role `roles[i]`.
@@ -40,15 +27,6 @@ fn forcing_noise(roles: &[usize], k: usize) -> Vec<f32> {
     for (i, &r) in roles.iter().enumerate() {
         v[i * k + r] = 1e4;
     }
-    v
-}
-
-/// Visibility of one team: 0 ↔ 1 and 2 → 3 (one-sided); 4 isolated.
-fn visibility() -> Vec<f32> {
-    let mut v = vec![0.0; N * N];
-    v[1] = 1.0;
-    v[N] = 1.0;
-    v[2 * N + 3] = 1.0;
     v
 }
 
@@ -281,21 +259,8 @@ fn ablation_switches_remove_their_component() {
 
 // ----- policy -----------------------------------------------------------------------------
 
-const B: usize = 2;
-const S: usize = 7;
-
 fn policy(cfg: GrdcConfig) -> GrdcPolicy {
     GrdcPolicy::new(N, O, S, A, model(), cfg, 11, &mut ChaCha8Rng::seed_from_u64(1)).unwrap()
-}
-
-struct StepData {
-    obs: Vec<f32>,
-    state: Vec<f32>,
-    avail: Vec<f32>,
-    visible: Vec<f32>,
-    alive: Vec<f32>,
-    masks: Vec<f32>,
-    h: Vec<f32>,
 }
 
 fn step_data() -> StepData {
@@ -309,53 +274,6 @@ fn step_data() -> StepData {
         alive: vec![1.0; B * N],
         masks: vec![0.0; B],
         h: vec![0.0; B * N * H],
-    }
-}
-
-fn act(p: &mut GrdcPolicy, d: &StepData, mode: ActMode<'_>) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
-    let input = StepInput {
-        num_envs: B,
-        obs: &d.obs,
-        state: &d.state,
-        avail: &d.avail,
-        visible: &d.visible,
-        alive: &d.alive,
-        masks: &d.masks,
-        h_actor: &d.h,
-        h_critic: &d.h,
-    };
-    let (mut a, mut lp, mut v) = (vec![0u32; B * N], vec![0.0; B * N], vec![0.0; B * N]);
-    let (mut ha, mut hc) = (vec![0.0; B * N * H], vec![0.0; B * N * H]);
-    let mut out = StepOutput {
-        actions: &mut a,
-        log_probs: &mut lp,
-        values: &mut v,
-        h_actor: &mut ha,
-        h_critic: &mut hc,
-    };
-    p.act(&input, mode, &mut out);
-    (a, lp, v)
-}
-
-fn batch(d: &StepData, actions: Vec<u32>, lp: Vec<f32>, v: Vec<f32>) -> ChunkBatch {
-    ChunkBatch {
-        len: 1,
-        chunks: B,
-        obs: d.obs.clone(),
-        state: d.state.clone(),
-        avail: d.avail.clone(),
-        visible: d.visible.clone(),
-        alive: d.alive.clone(),
-        masks: d.masks.clone(),
-        valid: vec![1.0; B],
-        active: d.alive.clone(),
-        actions,
-        old_log_probs: lp,
-        advantages: vec![0.0; B * N],
-        old_values: v.clone(),
-        returns: v,
-        h_actor0: d.h.clone(),
-        h_critic0: d.h.clone(),
     }
 }
 
