@@ -31,21 +31,27 @@ pub struct CommConfig {
     /// DGN's attention heads `M` per relation layer, at least 1 (default 1; the DGN preset
     /// sets 4). CommNet and TarMAC ignore it.
     pub heads: usize,
+    /// DGN+R's weight `λ` of the temporal relation regularisation, finite and `≥ 0` (default
+    /// 0 = plain DGN; the `dgn_r` preset sets 0.1, the original's). CommNet and TarMAC
+    /// ignore it.
+    pub relation_kl: f32,
 }
 
 impl Default for CommConfig {
     fn default() -> Self {
-        Self { passes: 1, key_dim: 16, graph: CommGraph::All, heads: 1 }
+        Self { passes: 1, key_dim: 16, graph: CommGraph::All, heads: 1, relation_kl: 0.0 }
     }
 }
 
 impl CommConfig {
-    /// Check the ranges (`passes`, `key_dim`, `heads` at least 1).
+    /// Check the ranges (`passes`, `key_dim`, `heads` at least 1, `relation_kl` finite and
+    /// `≥ 0`).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("comm");
         s.at_least_one("passes", self.passes as u64)?;
         s.at_least_one("key_dim", self.key_dim as u64)?;
-        s.at_least_one("heads", self.heads as u64)
+        s.at_least_one("heads", self.heads as u64)?;
+        s.non_negative("relation_kl", self.relation_kl)
     }
 }
 
@@ -62,6 +68,8 @@ mod tests {
         assert_eq!(e.path(), "comm.key_dim");
         let e = CommConfig { heads: 0, ..CommConfig::default() }.validate().unwrap_err();
         assert_eq!(e.path(), "comm.heads");
+        let e = CommConfig { relation_kl: -0.1, ..CommConfig::default() }.validate().unwrap_err();
+        assert_eq!(e.path(), "comm.relation_kl");
     }
 
     #[test]

@@ -9,11 +9,18 @@
 //!      α_ij^{pm} = softmax_{j ∈ B_i}(q_i^{pm} · k_j^{pm} / √d_k)      heads m = 1..M
 //! (D4) x_i^p = ReLU(W_o^p [‖_m Σ_{j ∈ B_i} α_ij^{pm} v_j^{pm}] + b_o^p),  x^0 = h,  p = 1..P
 //! (D5) logits_i = W_2 LN(act(W_1 [h_i ‖ x_i^1 ‖ … ‖ x_i^P]))
+//! (D6) L_R = (1/M) Σ_m Σ_r w_r KL(α_i^{1m}(t) ‖ ᾱ_i^{1m}(t+1)) / Σ_r w_r      (DGN+R, `relation_kl` > 0)
+//!      ᾱ_i^{1m}(t+1) = softmax_{j ∈ B_i(t)}(q_i^{1m}(t+1) · k_j^{1m}(t+1) / √d_k), held constant,
+//!      w_r = active_i(t) · active_i(t+1) · [t+1 continues the episode]
 //! ```
 //! (D3) is the relation kernel of `Starcraft/DGN/model.py` (ReLU projections, masked softmax
 //! over the neighbours and the agent itself); the heads, the output layer of (D4) and the
 //! concatenation of every layer's features in (D5) are the paper's. A dead agent's rows get
-//! `x = ReLU(b_o)` (no neighbours) and carry no loss weight.
+//! `x = ReLU(b_o)` (no neighbours) and carry no loss weight. (D6) is the temporal relation
+//! regularisation of DGN+R on the first relation layer: the attention a receiver gives its
+//! neighbourhood of step `t` should change little at `t+1`; the original takes the `t+1`
+//! attention from its target network, the port from the current one without a gradient
+//! (the PPO chassis keeps no target actor).
 
 use std::sync::Arc;
 
@@ -162,6 +169,76 @@ impl DgnActor {
         let cat = if vars.len() == 1 { vars[0] } else { tape.concat(vars, 1) };
         let y = layer.out.forward_act(tape, cat, Activation::Relu);
         (y, first.expect("at least one head"))
+    }
+
+    /// DGN+R's temporal relation term `L_R` of (D6) over the rows `r = (l·G + g)·N + i` of
+    /// `L` steps of `G` teams (`None` when no row has a next step in its episode), averaged
+    /// over the first layer's heads. `edges` are the neighbourhoods of the forward.
+    ///
+    /// # Shapes
+    /// `h [L·G·N, H]`, `masks [L, G]`, `active [L, G, N]` → `[]`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn temporal_kl(
+        &self,
+        tape: &mut Tape<'_>,
+        h: Var,
+        edges: &EdgeList,
+        (l, g, n): (usize, usize, usize),
+        masks: &[f32],
+        active: &[f32],
+    ) -> Option<Var> {
+        let gn = g * n;
+        let first = l.checked_sub(1)? * gn;
+        let layer = self.layers.first()?;
+        let d = self.cfg.key_dim;
+        // The neighbourhoods of step t as a dense [rows, N] mask, and the row weights w_r.
+        let mut mask = vec![0.0f32; first * n];
+        let mut weights = vec![0.0f32; first * n];
+        let mut total = 0.0f64;
+        for r in 0..first {
+            for e in edges.range(r) {
+                mask[r * n + edges.targets[e] as usize % n] = 1.0;
+            }
+            let w = active[r] * active[r + gn] * masks[r / n + g];
+            if w > 0.0 {
+                weights[r * n..(r + 1) * n].fill(w);
+                total += f64::from(w);
+            }
+        }
+        if total == 0.0 {
+            return None;
+        }
+        let norm = (1.0 / (total * layer.heads.len() as f64)) as f32;
+        weights.iter_mut().for_each(|w| *w *= norm);
+        let m = tape.constant_slice([first, n], &mask);
+        let wv = tape.constant_slice([first, n], &weights);
+        let scale = 1.0 / (d as f32).sqrt();
+        let mut sum: Option<Var> = None;
+        for [wq, wk, _] in &layer.heads {
+            let q = wq.forward_act(tape, h, Activation::Relu);
+            let k = wk.forward_act(tape, h, Activation::Relu);
+            let q = tape.reshape(q, [l * g, n, d]);
+            let k = tape.reshape(k, [l * g, n, d]);
+            let scores = tape.bmm_t(q, k, false, true);
+            let scores = tape.reshape(scores, [l * gn, n]);
+            let scores = tape.scale(scores, scale);
+            let now = tape.narrow(scores, 0, 0, first);
+            let next = tape.narrow(scores, 0, gn, first);
+            let lp_next = tape.log_softmax(next, Some(m));
+            let lp_next = tape.data(lp_next).to_vec();
+            let lp_next = tape.constant_slice([first, n], &lp_next);
+            let lp_now = tape.log_softmax(now, Some(m));
+            let p_now = tape.softmax(now, Some(m));
+            let diff = tape.sub(lp_now, lp_next);
+            let kl = tape.mul(p_now, diff);
+            let kl = tape.mul(kl, wv);
+            let kl = tape.sum(kl);
+            sum = Some(match sum {
+                Some(s) => tape.add(s, kl),
+                None => kl,
+            });
+        }
+        sum
     }
 
     /// The full forward, (D1)–(D5), with the neighbourhoods built into `edges` (a list nothing

@@ -60,6 +60,7 @@ impl TeamActor {
 pub struct CommPolicy {
     dims: PolicyDims,
     model: ModelConfig,
+    relation_kl: f32,
     actor_store: ParamStore,
     actor: TeamActor,
     /// MAPPO's critic (its actor half is unused).
@@ -120,7 +121,16 @@ impl CommPolicy {
             actor_hidden: model.hidden,
             critic_hidden: critic.dims().critic_hidden,
         };
-        Ok(Self { dims, model, actor_store, actor, critic, scratch: Scratch::default() })
+        let relation_kl = cfg.relation_kl;
+        Ok(Self {
+            dims,
+            model,
+            relation_kl,
+            actor_store,
+            actor,
+            critic,
+            scratch: Scratch::default(),
+        })
     }
 
     /// The actor network.
@@ -246,13 +256,15 @@ impl Policy for CommPolicy {
                 attention_entropy(&fwd.edges, tape.data(w), &batch.active),
             ));
         }
-        ActorEval {
-            log_probs: dist.logp,
-            entropy: dist.entropy,
-            aux_loss: None,
-            stats,
-            pooled: None,
+        let mut aux_loss = None;
+        if let (TeamActor::Relation(dgn), true) = (&self.actor, self.relation_kl > 0.0) {
+            let dims = (l, c, n);
+            let kl = dgn.temporal_kl(tape, fwd.h, &fwd.edges, dims, &batch.masks, &batch.active);
+            let value = kl.map_or(0.0, |v| tape.item(v));
+            stats.push(("comm/relation_kl", value));
+            aux_loss = kl.map(|v| tape.scale(v, self.relation_kl));
         }
+        ActorEval { log_probs: dist.logp, entropy: dist.entropy, aux_loss, stats, pooled: None }
     }
 
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> grdc_nn::Var {
@@ -263,6 +275,9 @@ impl Policy for CommPolicy {
         let mut keys = vec!["comm/senders".to_string()];
         if self.actor.method() != CommMethod::CommNet {
             keys.push("comm/attention_entropy".to_string());
+        }
+        if self.actor.method() == CommMethod::Dgn && self.relation_kl > 0.0 {
+            keys.push("comm/relation_kl".to_string());
         }
         keys
     }

@@ -346,7 +346,8 @@ fn dgn_neighbourhoods_hold_the_agent_first_then_its_living_neighbours() {
 
 #[test]
 fn dgn_relation_layer_is_the_relu_attention_over_the_neighbourhood() {
-    let cfg = CommConfig { passes: 1, key_dim: 3, heads: 1, graph: CommGraph::Visible };
+    let cfg =
+        CommConfig { passes: 1, key_dim: 3, heads: 1, graph: CommGraph::Visible, relation_kl: 0.0 };
     let r = run(CommMethod::Dgn, &cfg, &obs(1, 2.5), &visibility(), &[1.0; N]);
     let (store, a) = team_actor(CommMethod::Dgn, &cfg);
     let TeamActor::Relation(a) = a else { unreachable!() };
@@ -379,4 +380,99 @@ fn dgn_relation_layer_is_the_relu_attention_over_the_neighbourhood() {
     // Agent 4 is alone: its weight on itself is 1.
     let w = r.weights.unwrap();
     assert!((w[r.edges.range(4).start] - 1.0).abs() < 1e-6);
+}
+
+#[test]
+fn dgn_relation_kl_is_the_hand_computed_divergence_to_the_next_steps_attention() {
+    let cfg =
+        CommConfig { passes: 1, key_dim: 3, heads: 2, graph: CommGraph::Visible, relation_kl: 0.1 };
+    let (store, a) = team_actor(CommMethod::Dgn, &cfg);
+    let TeamActor::Relation(a) = a else { unreachable!() };
+    let mut tape = Tape::new(&store);
+    // Two steps of one team; agent 4 dies at the second step.
+    let x = obs(2, 0.7);
+    let mut vis = visibility();
+    vis.extend(visibility());
+    let alive = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0];
+    let h0 = vec![0.0; N * H];
+    let masks = [0.0, 1.0];
+    let inp = CommInput {
+        steps: 2,
+        groups: 1,
+        n: N,
+        x: &x,
+        visible: &vis,
+        alive: &alive,
+        masks: &masks,
+        h0: &h0,
+    };
+    let out = a.forward(&mut tape, &inp, Arc::default(), &mut DgnBuffers::default());
+    let kl = a.temporal_kl(&mut tape, out.h, &out.edges, (2, 1, N), &masks, &alive).unwrap();
+    let got = tape.item(kl);
+    let h = tape.data(out.h).to_vec();
+    let row = |r: usize| h[r * H..(r + 1) * H].to_vec();
+    let relu = |v: Vec<f32>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<_>>();
+    let softmax = |s: &[f64]| {
+        let z: f64 = s.iter().map(|x| x.exp()).sum();
+        s.iter().map(|x| x.exp() / z).collect::<Vec<_>>()
+    };
+    let mut want = 0.0f64;
+    for [wq, wk, _] in &a.layers[0].heads {
+        let score = |r: usize, j: usize| -> f64 {
+            let q = relu(apply(&store, wq, &row(r)));
+            let k = relu(apply(&store, wk, &row(j)));
+            q.iter().zip(&k).map(|(a, b)| f64::from(a * b)).sum::<f64>() / 3f64.sqrt()
+        };
+        // Rows 0..3 live at both steps (weight 1); agent 4 dies, so its row has weight 0.
+        for i in 0..4 {
+            let hood: Vec<usize> = out.edges.row(i).iter().map(|&t| t as usize).collect();
+            let now = softmax(&hood.iter().map(|&j| score(i, j)).collect::<Vec<_>>());
+            let next = softmax(&hood.iter().map(|&j| score(N + i, N + j)).collect::<Vec<_>>());
+            want += now.iter().zip(&next).map(|(p, q)| p * (p / q).ln()).sum::<f64>() / 4.0 / 2.0;
+        }
+    }
+    assert!(want > 1e-6, "the attention changes between the steps");
+    assert!((f64::from(got) - want).abs() < 1e-4 * want.max(1e-3), "{got} vs {want}");
+    // The gradient reaches the first layer's query weights.
+    let mut g = Grads::new();
+    tape.backward(kl, 1.0, &mut g);
+    let gq = g.get(a.layers[0].heads[0][0].weight).expect("a gradient");
+    assert!(gq.data().iter().any(|&v| v != 0.0));
+    // A new episode at the second step leaves no pair of steps.
+    let mut tape = Tape::new(&store);
+    let fresh = [0.0, 0.0];
+    let inp = CommInput { masks: &fresh, ..inp };
+    let out = a.forward(&mut tape, &inp, Arc::default(), &mut DgnBuffers::default());
+    assert!(a.temporal_kl(&mut tape, out.h, &out.edges, (2, 1, N), &fresh, &alive).is_none());
+}
+
+#[test]
+fn dgn_r_adds_the_weighted_relation_term_to_the_actor_loss() {
+    let d = step_data();
+    for kl in [0.0, 0.1] {
+        let cfg = CommConfig { passes: 2, heads: 2, relation_kl: kl, ..CommConfig::default() };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut p = CommPolicy::new(CommMethod::Dgn, N, O, S, A, model(), cfg, &mut rng).unwrap();
+        let (a, lp, v) = act(&mut p, &d, ActMode::Sample(&mut rng));
+        // Two steps of one env: the second continues the episode of the first.
+        let mut b = batch(&d, a, lp, v);
+        b.len = 2;
+        b.chunks = 1;
+        b.masks = vec![0.0, 1.0];
+        b.valid = vec![1.0, 1.0];
+        b.h_actor0.truncate(N * H);
+        b.h_critic0.truncate(N * H);
+        let mut tape = Tape::new(p.actor_params());
+        let ev = p.evaluate_actor(&mut tape, &b, &mut rng);
+        let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
+        assert_eq!(p.metric_keys(), names);
+        match ev.aux_loss {
+            None => assert_eq!(kl, 0.0),
+            Some(aux) => {
+                let term = ev.stats.iter().find(|s| s.0 == "comm/relation_kl").unwrap().1;
+                assert!(term > 0.0);
+                assert!((tape.item(aux) - 0.1 * term).abs() < 1e-6);
+            }
+        }
+    }
 }

@@ -75,6 +75,7 @@ fn every_preset_trains_a_few_iterations() {
         ("commnet", "pp"),
         ("tarmac", "protoss_5_vs_5"),
         ("dgn", "cn"),
+        ("dgn_r", "pp3"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(

@@ -249,8 +249,10 @@ pub struct Report {
     pub score: ScoreSource,
 }
 
-const ALGO_ORDER: [&str; 10] =
-    ["grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "dgn", "tarmac", "commnet", "mappo"];
+const ALGO_ORDER: [&str; 11] = [
+    "grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "dgnr", "dgn", "tarmac", "commnet",
+    "mappo",
+];
 const TASK_ORDER: [&str; 11] = [
     "cn",
     "pp",
@@ -274,6 +276,7 @@ pub fn display_algo(algo: &str) -> String {
         "masia" => "MASIA".into(),
         "srmarl" => "SR-MARL".into(),
         "rode" => "RODE".into(),
+        "dgnr" => "DGN+R".into(),
         "dgn" => "DGN".into(),
         "tarmac" => "TarMAC".into(),
         "commnet" => "CommNet".into(),
@@ -964,6 +967,7 @@ mod tests {
         assert_eq!(display_algo("tarmac"), "TarMAC");
         assert_eq!(display_algo("commnet"), "CommNet");
         assert_eq!(display_algo("dgn"), "DGN");
+        assert_eq!(display_algo("dgn_r"), "DGN+R");
         assert_eq!(display_algo("grdc_no_comm"), "grdc_no_comm");
         let mut algos = ["mappo", "commnet", "dgn", "grdc", "tarmac", "other"];
         algos.sort_by_key(|a| rank(&ALGO_ORDER, &paper::normalise_method(a)));
