@@ -30,6 +30,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::{CommConfig, CommGraph};
 use super::model::{CommInput, CommOutput, rebuilt};
+use crate::grdc::graph::reserve_dense;
 use crate::mappo::{ActivationKind, ModelConfig, PolicyMlp, RecurrentBody};
 
 /// One relation layer `p`, (D3)–(D4).
@@ -41,12 +42,21 @@ pub struct RelationLayer {
     pub out: Linear,
 }
 
-/// Buffers of [`DgnActor::forward`] kept between forwards: the features of every layer and
-/// the heads' outputs of one layer.
+/// Buffers of [`DgnActor::forward`] kept between forwards: the features of every layer, the
+/// heads' outputs of one layer, and the first layer's queries and keys per head (what
+/// [`DgnActor::temporal_kl`] reads).
 #[derive(Debug, Default)]
 pub struct DgnBuffers {
     features: Vec<Var>,
     heads: Vec<Var>,
+    first: Vec<[Var; 2]>,
+}
+
+impl DgnBuffers {
+    /// `(q, k)` of every head of the first relation layer of the last forward, (D3).
+    pub fn first_layer(&self) -> &[[Var; 2]] {
+        &self.first
+    }
 }
 
 /// The actor's parameters (registered under `actor.*`).
@@ -83,9 +93,7 @@ pub fn neighbourhoods(
         visible.len()
     );
     out.clear();
-    if n <= 64 {
-        out.reserve_total(teams * n * n);
-    }
+    reserve_dense(out, teams, n, n);
     for g in 0..teams {
         let al = &alive[g * n..(g + 1) * n];
         let vis = &visible[g * n * n..(g + 1) * n * n];
@@ -143,7 +151,8 @@ impl DgnActor {
     }
 
     /// One relation layer, (D3)–(D4), with the heads' outputs collected in `vars` (emptied
-    /// first). Returns `x^p` and the first head's weights.
+    /// first) and, with `keep`, each head's `(q, k)` appended to it. Returns `x^p` and the
+    /// first head's weights.
     ///
     /// # Shapes
     /// `x [R, H]` → `[R, H]`, weights `[E]`.
@@ -154,6 +163,7 @@ impl DgnActor {
         x: Var,
         edges: &Arc<EdgeList>,
         vars: &mut Vec<Var>,
+        mut keep: Option<&mut Vec<[Var; 2]>>,
     ) -> (Var, Var) {
         let scale = 1.0 / (self.cfg.key_dim as f32).sqrt();
         vars.clear();
@@ -165,6 +175,9 @@ impl DgnActor {
             let (o, w) = tape.edge_attention(q, k, v, edges, None, scale);
             first.get_or_insert(w);
             vars.push(o);
+            if let Some(keep) = keep.as_deref_mut() {
+                keep.push([q, k]);
+            }
         }
         let cat = if vars.len() == 1 { vars[0] } else { tape.concat(vars, 1) };
         let y = layer.out.forward_act(tape, cat, Activation::Relu);
@@ -173,15 +186,16 @@ impl DgnActor {
 
     /// DGN+R's temporal relation term `L_R` of (D6) over the rows `r = (l·G + g)·N + i` of
     /// `L` steps of `G` teams (`None` when no row has a next step in its episode), averaged
-    /// over the first layer's heads. `edges` are the neighbourhoods of the forward.
+    /// over the first layer's heads. `first` are those heads' `(q, k)` and `edges` the
+    /// neighbourhoods of the forward ([`DgnBuffers::first_layer`], [`CommOutput::edges`]).
     ///
     /// # Shapes
-    /// `h [L·G·N, H]`, `masks [L, G]`, `active [L, G, N]` → `[]`.
+    /// `q, k [L·G·N, d_k]` per head, `masks [L, G]`, `active [L, G, N]` → `[]`.
     #[allow(clippy::too_many_arguments)]
     pub fn temporal_kl(
         &self,
         tape: &mut Tape<'_>,
-        h: Var,
+        first_layer: &[[Var; 2]],
         edges: &EdgeList,
         (l, g, n): (usize, usize, usize),
         masks: &[f32],
@@ -189,7 +203,9 @@ impl DgnActor {
     ) -> Option<Var> {
         let gn = g * n;
         let first = l.checked_sub(1)? * gn;
-        let layer = self.layers.first()?;
+        if first_layer.is_empty() {
+            return None;
+        }
         let d = self.cfg.key_dim;
         // The neighbourhoods of step t as a dense [rows, N] mask, and the row weights w_r.
         let mut mask = vec![0.0f32; first * n];
@@ -208,15 +224,13 @@ impl DgnActor {
         if total == 0.0 {
             return None;
         }
-        let norm = (1.0 / (total * layer.heads.len() as f64)) as f32;
+        let norm = (1.0 / (total * first_layer.len() as f64)) as f32;
         weights.iter_mut().for_each(|w| *w *= norm);
         let m = tape.constant_slice([first, n], &mask);
         let wv = tape.constant_slice([first, n], &weights);
         let scale = 1.0 / (d as f32).sqrt();
         let mut sum: Option<Var> = None;
-        for [wq, wk, _] in &layer.heads {
-            let q = wq.forward_act(tape, h, Activation::Relu);
-            let k = wk.forward_act(tape, h, Activation::Relu);
+        for &[q, k] in first_layer {
             let q = tape.reshape(q, [l * g, n, d]);
             let k = tape.reshape(k, [l * g, n, d]);
             let scores = tape.bmm_t(q, k, false, true);
@@ -264,13 +278,15 @@ impl DgnActor {
         let edges =
             rebuilt(edges, |list| neighbourhoods(graph, l * g, n, inp.visible, inp.alive, list));
         // (D3)–(D4)
-        let DgnBuffers { features, heads } = bufs;
+        let DgnBuffers { features, heads, first } = bufs;
+        first.clear();
         features.clear();
         features.push(h);
         let mut xp = h;
         let mut weights = None;
-        for layer in &self.layers {
-            let (y, w) = self.relation(tape, layer, xp, &edges, heads);
+        for (p, layer) in self.layers.iter().enumerate() {
+            let keep = (p == 0).then_some(&mut *first);
+            let (y, w) = self.relation(tape, layer, xp, &edges, heads, keep);
             features.push(y);
             weights = Some(w);
             xp = y;

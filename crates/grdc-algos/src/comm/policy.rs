@@ -244,7 +244,8 @@ impl Policy for CommPolicy {
             masks: &batch.masks,
             h0: &batch.h_actor0,
         };
-        let fwd = self.actor.forward(tape, &inp, Arc::default(), &mut DgnBuffers::default());
+        let mut bufs = DgnBuffers::default();
+        let fwd = self.actor.forward(tape, &inp, Arc::default(), &mut bufs);
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
         let self_loops = self.actor.method() == CommMethod::Dgn;
@@ -259,7 +260,8 @@ impl Policy for CommPolicy {
         let mut aux_loss = None;
         if let (TeamActor::Relation(dgn), true) = (&self.actor, self.relation_kl > 0.0) {
             let dims = (l, c, n);
-            let kl = dgn.temporal_kl(tape, fwd.h, &fwd.edges, dims, &batch.masks, &batch.active);
+            let first = bufs.first_layer();
+            let kl = dgn.temporal_kl(tape, first, &fwd.edges, dims, &batch.masks, &batch.active);
             let value = kl.map_or(0.0, |v| tape.item(v));
             stats.push(("comm/relation_kl", value));
             aux_loss = kl.map(|v| tape.scale(v, self.relation_kl));

@@ -406,8 +406,10 @@ fn dgn_relation_kl_is_the_hand_computed_divergence_to_the_next_steps_attention()
         masks: &masks,
         h0: &h0,
     };
-    let out = a.forward(&mut tape, &inp, Arc::default(), &mut DgnBuffers::default());
-    let kl = a.temporal_kl(&mut tape, out.h, &out.edges, (2, 1, N), &masks, &alive).unwrap();
+    let mut bufs = DgnBuffers::default();
+    let out = a.forward(&mut tape, &inp, Arc::default(), &mut bufs);
+    let kl = a.temporal_kl(&mut tape, bufs.first_layer(), &out.edges, (2, 1, N), &masks, &alive);
+    let kl = kl.unwrap();
     let got = tape.item(kl);
     let h = tape.data(out.h).to_vec();
     let row = |r: usize| h[r * H..(r + 1) * H].to_vec();
@@ -442,8 +444,9 @@ fn dgn_relation_kl_is_the_hand_computed_divergence_to_the_next_steps_attention()
     let mut tape = Tape::new(&store);
     let fresh = [0.0, 0.0];
     let inp = CommInput { masks: &fresh, ..inp };
-    let out = a.forward(&mut tape, &inp, Arc::default(), &mut DgnBuffers::default());
-    assert!(a.temporal_kl(&mut tape, out.h, &out.edges, (2, 1, N), &fresh, &alive).is_none());
+    let out = a.forward(&mut tape, &inp, Arc::default(), &mut bufs);
+    let first = bufs.first_layer();
+    assert!(a.temporal_kl(&mut tape, first, &out.edges, (2, 1, N), &fresh, &alive).is_none());
 }
 
 #[test]

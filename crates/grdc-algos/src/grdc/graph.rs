@@ -30,7 +30,7 @@ pub fn neighbour_edges(
         alive.len()
     );
     out.clear();
-    reserve_dense(out, groups, n);
+    reserve_dense(out, groups, n, n.saturating_sub(1));
     for g in 0..groups {
         let vis = &visible[g * n * n..(g + 1) * n * n];
         let al = &alive[g * n..(g + 1) * n];
@@ -56,7 +56,7 @@ pub fn living_pair_edges(groups: usize, n: usize, alive: &[f32], out: &mut EdgeL
         alive.len()
     );
     out.clear();
-    reserve_dense(out, groups, n);
+    reserve_dense(out, groups, n, n.saturating_sub(1));
     for g in 0..groups {
         let al = &alive[g * n..(g + 1) * n];
         for i in 0..n {
@@ -76,9 +76,11 @@ pub fn living_pair_edges(groups: usize, n: usize, alive: &[f32], out: &mut EdgeL
 /// per-edge buffers of the attention ops keep one size class however the graph changes.
 const DENSE_RESERVE_AGENTS: usize = 64;
 
-fn reserve_dense(out: &mut EdgeList, groups: usize, n: usize) {
+/// Reserve `per_agent` edges for each of the `n` agents of `groups` teams (the all-pairs
+/// count) up to [`DENSE_RESERVE_AGENTS`] agents.
+pub(crate) fn reserve_dense(out: &mut EdgeList, groups: usize, n: usize, per_agent: usize) {
     if n <= DENSE_RESERVE_AGENTS {
-        out.reserve_total(groups * n * n.saturating_sub(1));
+        out.reserve_total(groups * n * per_agent);
     }
 }
 
@@ -108,7 +110,7 @@ pub fn same_role_edges(
         roles.len()
     );
     out.clear();
-    reserve_dense(out, groups, n);
+    reserve_dense(out, groups, n, n.saturating_sub(1));
     buckets.start.resize(k + 1, 0);
     buckets.fill.resize(k + 1, 0);
     buckets.members.resize(n, 0);
