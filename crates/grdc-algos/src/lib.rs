@@ -4,7 +4,8 @@
 //!   of `B` envs; evaluate `[L, C, N, ·]` chunk minibatches on a tape; update hook).
 //! - [`mappo`]: MAPPO's recurrent actor and centralised recurrent critic.
 //! - [`grdc`]: GRDC (graph-driven role discovery and intra-role communication).
-//! - [`comm`]: the communication baselines CommNet and TarMAC.
+//! - [`comm`]: the communication baselines CommNet, TarMAC and DGN.
+//! - [`masia`]: MASIA (state information aggregation with a self-supervised latent).
 //! - [`trainer`]: the chassis — rollout, GAE / n-step TD targets, PPO update, checkpoint state.
 //! - [`gae`]: generalised advantage estimation with episode masks and truncation bootstrap.
 //! - [`value_norm`]: MAPPO's debiased running value normaliser.
@@ -16,6 +17,7 @@ pub mod comm;
 pub mod gae;
 pub mod grdc;
 pub mod mappo;
+pub mod masia;
 pub mod options;
 pub mod policy;
 pub mod sampler;

@@ -785,6 +785,7 @@ mod tests {
                 alive: alive.clone(),
                 masks: masks.clone(),
                 valid: vec![1.0; b],
+                rewards: vec![0.0; b],
                 active: alive.clone(),
                 actions: act.clone(),
                 old_log_probs: lp.clone(),

@@ -95,6 +95,7 @@ pub enum ActMode<'a> {
 /// - `obs [L,C,N,O]`, `state [L,C,S]`, `avail [L,C,N,A]`, `visible [L,C,N,N]`, `alive [L,C,N]`
 /// - `masks [L,C]`: 0 where step `l` starts a new episode (recurrent states reset before it)
 /// - `valid [L,C]`: 1 on real steps, 0 on the padding of a short last chunk
+/// - `rewards [L,C]`: the team reward of step `l` (received after its actions; 0 on padding)
 /// - `active [L,C,N]`: `valid × alive` (the weight of an agent-step in every loss)
 /// - `actions`, `old_log_probs`, `advantages`, `old_values`, `returns`: `[L,C,N]`
 ///   (`old_values`, `returns` in the critic's output space)
@@ -119,6 +120,8 @@ pub struct ChunkBatch {
     pub masks: Vec<f32>,
     /// Real-step masks.
     pub valid: Vec<f32>,
+    /// Team rewards as the env gave them.
+    pub rewards: Vec<f32>,
     /// Loss weights.
     pub active: Vec<f32>,
     /// Actions taken.
@@ -248,6 +251,10 @@ pub trait Policy: Send + Sync {
         let _ = (info, actor_optim);
         Vec::new()
     }
+
+    /// Hook after the trainer restored the parameters from a checkpoint (e.g. to rebuild a
+    /// copy of them that is not saved).
+    fn after_load(&mut self) {}
 
     /// Names of the extra metric keys [`Policy::after_update`] and
     /// [`ActorEval::stats`] produce (registered with the metrics logger).

@@ -102,6 +102,7 @@ pub(crate) fn batch(d: &StepData, actions: Vec<u32>, lp: Vec<f32>, v: Vec<f32>) 
         alive: d.alive.clone(),
         masks: d.masks.clone(),
         valid: vec![1.0; d.envs()],
+        rewards: vec![0.0; d.envs()],
         active: d.alive.clone(),
         actions,
         old_log_probs: lp,

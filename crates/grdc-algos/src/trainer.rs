@@ -1071,6 +1071,7 @@ impl Trainer {
             let (f, p) = get("target_critic")?;
             t.load_tensor_file(&f, &p).map_err(nn)?;
         }
+        self.policy.after_load();
         Ok(())
     }
 }
@@ -1140,6 +1141,7 @@ fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut Chun
     reset(&mut out.alive, rows);
     reset(&mut out.masks, l * c);
     reset(&mut out.valid, l * c);
+    reset(&mut out.rewards, l * c);
     reset(&mut out.active, rows);
     out.actions.clear();
     out.actions.resize(rows, 0);
@@ -1173,6 +1175,7 @@ fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut Chun
             copy(&mut out.alive, &buf.alive, lc, te, n);
             out.masks[lc] = buf.masks[te];
             out.valid[lc] = 1.0;
+            out.rewards[lc] = buf.rewards[te];
             copy(&mut out.active, &buf.active, lc, te, n);
             out.actions[lc * n..(lc + 1) * n].copy_from_slice(&buf.actions[te * n..(te + 1) * n]);
             copy(&mut out.old_log_probs, &buf.log_probs, lc, te, n);

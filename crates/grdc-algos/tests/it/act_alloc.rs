@@ -1,9 +1,10 @@
 //! A rollout step of every policy allocates nothing once its buffers are warm (the hot
 //! path of training), on the dense and on the sparse communication path of GRDC, and for
-//! the communication baselines on both channels.
+//! the communication baselines on both channels and MASIA.
 
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
+use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
 use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
 use grdc_envs::rng;
 use rand::SeedableRng;
@@ -129,6 +130,25 @@ fn communication_baselines_rollout_steps_allocate_nothing() {
         )
         .unwrap();
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{method:?} {env} {graph:?}");
+    }
+}
+
+#[test]
+fn masia_rollout_steps_allocate_nothing() {
+    // The combat task has deaths: the senders' lists shrink during an episode.
+    for env in ["pp", "protoss_5_vs_5"] {
+        let s = dims(env);
+        let mut p = MasiaPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            MasiaConfig::default(),
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env}");
     }
 }
 

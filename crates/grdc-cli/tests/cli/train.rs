@@ -76,6 +76,7 @@ fn every_preset_trains_a_few_iterations() {
         ("tarmac", "protoss_5_vs_5"),
         ("dgn", "cn"),
         ("dgn_r", "pp3"),
+        ("masia", "protoss_5_vs_5"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(
@@ -125,7 +126,8 @@ fn td_target_critic_trains() {
 
 #[test]
 fn resume_equals_an_uninterrupted_run_bit_for_bit() {
-    for algo in ["mappo", "tarmac"] {
+    // MASIA's momentum copy is not saved: it is rebuilt from the restored parameters.
+    for algo in ["mappo", "tarmac", "masia"] {
         resume_equals_an_uninterrupted_run(algo);
     }
 }
@@ -268,6 +270,8 @@ fn a_diverging_run_stops_marked_failed_with_a_readable_checkpoint() {
 fn results_do_not_depend_on_the_thread_count() {
     // A particle task (shared critic) and a combat task (agent-specific critic rows, 2 shards).
     for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc"), ("protoss_5_vs_5", "tarmac")]
+        .into_iter()
+        .chain([("pp3", "masia")])
     {
         let tmp = tempfile::tempdir().unwrap();
         let mut runs = Vec::new();
@@ -311,6 +315,8 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "tarmac", "--set", "comm.passes=0"], "key `comm.passes`"),
         (&["--algo", "dgn", "--set", "comm.heads=0"], "key `comm.heads`"),
         (&["--algo", "commnet", "--set", "comm.graph=\"local\""], "comm.graph"),
+        (&["--algo", "masia", "--set", "masia.latent_dim=0"], "key `masia.latent_dim`"),
+        (&["--algo", "masia", "--set", "masia.spr_coef=-1"], "key `masia.spr_coef`"),
         (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
         (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),
     ];

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use grdc_algos::comm::CommConfig;
 use grdc_algos::grdc::GrdcConfig;
+use grdc_algos::masia::MasiaConfig;
 use grdc_algos::options::{OptionError, Section};
 use grdc_algos::{ModelConfig, PpoConfig};
 use serde::{Deserialize, Serialize};
@@ -72,7 +73,7 @@ impl Default for CheckpointConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`, `dgn`).
+    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`, `dgn`, `masia`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -98,6 +99,8 @@ pub struct TrainConfig {
     /// Communication-baseline options (read when `algo` is `commnet`, `tarmac` or `dgn`;
     /// see docs/algorithms/commnet.md).
     pub comm: CommConfig,
+    /// MASIA's options (read when `algo = "masia"`; see docs/algorithms/masia.md).
+    pub masia: MasiaConfig,
     /// Evaluation.
     pub eval: EvalConfig,
     /// Checkpoints.
@@ -119,6 +122,7 @@ impl Default for TrainConfig {
             model: ModelConfig::default(),
             grdc: GrdcConfig::default(),
             comm: CommConfig::default(),
+            masia: MasiaConfig::default(),
             eval: EvalConfig::default(),
             checkpoint: CheckpointConfig::default(),
         }
@@ -141,7 +145,7 @@ impl TrainConfig {
     }
 
     /// Check the range of every option of every section (`total_steps ≥ 1`, then `[ppo]`,
-    /// `[model]`, `[grdc]`, `[comm]`, `[eval]`, `[checkpoint]`); the error names the first option
+    /// `[model]`, `[grdc]`, `[comm]`, `[masia]`, `[eval]`, `[checkpoint]`); the error names the first option
     /// outside its range and its value. The env's own parameters are checked by the env.
     pub fn validate(&self) -> Result<(), OptionError> {
         Section("").at_least_one("total_steps", self.total_steps)?;
@@ -149,6 +153,7 @@ impl TrainConfig {
         self.model.validate()?;
         self.grdc.validate()?;
         self.comm.validate()?;
+        self.masia.validate()?;
         self.eval.validate()?;
         self.checkpoint.validate()
     }

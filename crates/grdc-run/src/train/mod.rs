@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 
 use grdc_algos::comm::{CommMethod, CommPolicy};
 use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
+use grdc_algos::masia::MasiaPolicy;
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
 use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
 use grdc_nn::TensorFile;
@@ -59,6 +60,10 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
         (
             "dgn",
             "DGN: relation layers over the visibility graph on the MAPPO chassis (Jiang et al. 2020)",
+        ),
+        (
+            "masia",
+            "MASIA: an aggregated team latent with self-supervised prediction on the MAPPO chassis (Guan et al. 2022)",
         ),
     ]
 }
@@ -159,6 +164,18 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
                 spec.n_actions,
                 cfg.model.clone(),
                 cfg.comm.clone(),
+                &mut init,
+            )?;
+            Ok(Box::new(policy))
+        }
+        "masia" => {
+            let policy = MasiaPolicy::new(
+                spec.n_agents,
+                spec.obs_dim,
+                spec.state_dim,
+                spec.n_actions,
+                cfg.model.clone(),
+                cfg.masia.clone(),
                 &mut init,
             )?;
             Ok(Box::new(policy))

@@ -1,0 +1,455 @@
+//! Behavioural tests of MASIA with hand-computed expectations.
+
+use std::sync::Arc;
+
+use grdc_nn::{Grads, ParamStore, Tape};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::config::MasiaConfig;
+use super::latent::{LatentModel, LossInput};
+use super::model::MasiaActor;
+use super::policy::MasiaPolicy;
+use crate::comm::model::CommInput;
+use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, StepOutput, UpdateInfo};
+use crate::test_support::{A, B, H, N, O, S, model, obs, visibility};
+
+fn cfg() -> MasiaConfig {
+    MasiaConfig {
+        encoder_hidden: 6,
+        latent_dim: 3,
+        ob_embed: 5,
+        model_hidden: 7,
+        spr_dim: 4,
+        ..MasiaConfig::default()
+    }
+}
+
+fn policy(cfg: MasiaConfig) -> MasiaPolicy {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    MasiaPolicy::new(N, O, S, A, model(), cfg, &mut rng).unwrap()
+}
+
+/// `L` steps of `B` envs: observations, states, visibility, a death in env 1 from step 1,
+/// and an episode start of env 0 at step 2.
+struct Steps {
+    l: usize,
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    avail: Vec<f32>,
+    visible: Vec<f32>,
+    alive: Vec<f32>,
+    masks: Vec<f32>,
+}
+
+fn steps(l: usize) -> Steps {
+    let mut alive = vec![1.0; l * B * N];
+    let mut masks = vec![1.0; l * B];
+    for t in 0..l {
+        if t >= 1 {
+            alive[(t * B + 1) * N + 2] = 0.0;
+        }
+        if t == 2 {
+            masks[t * B] = 0.0;
+        }
+    }
+    masks[0] = 0.0;
+    masks[1] = 0.0;
+    Steps {
+        l,
+        obs: (0..l).flat_map(|t| obs(B, t as f32 * 1.7)).collect(),
+        state: (0..l * B * S).map(|i| (i as f32 * 0.3).cos()).collect(),
+        avail: vec![1.0; l * B * N * A],
+        visible: (0..l * B).flat_map(|_| visibility()).collect(),
+        alive,
+        masks,
+    }
+}
+
+/// Act step by step (sampling with `seed`), returning the chunk batch of what was acted
+/// (`C = B` chunks of length `L`) with the team rewards `rewards`.
+fn rollout(p: &mut MasiaPolicy, d: &Steps, seed: u64) -> ChunkBatch {
+    let dims = p.dims();
+    let (ha, hc) = (dims.actor_hidden, dims.critic_hidden);
+    let rows = B * N;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut h_actor, mut h_critic) = (vec![0.0; rows * ha], vec![0.0; rows * hc]);
+    let mut batch = ChunkBatch { len: d.l, chunks: B, ..ChunkBatch::default() };
+    batch.h_actor0 = h_actor.clone();
+    batch.h_critic0 = h_critic.clone();
+    for t in 0..d.l {
+        let sl = |v: &[f32], w: usize| v[t * B * w..(t + 1) * B * w].to_vec();
+        let input = StepInput {
+            num_envs: B,
+            obs: &sl(&d.obs, N * O),
+            state: &sl(&d.state, S),
+            avail: &sl(&d.avail, N * A),
+            visible: &sl(&d.visible, N * N),
+            alive: &sl(&d.alive, N),
+            masks: &sl(&d.masks, 1),
+            h_actor: &h_actor,
+            h_critic: &h_critic,
+        };
+        let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
+        let (mut ha2, mut hc2) = (vec![0.0; rows * ha], vec![0.0; rows * hc]);
+        let mut out = StepOutput {
+            actions: &mut a,
+            log_probs: &mut lp,
+            values: &mut v,
+            h_actor: &mut ha2,
+            h_critic: &mut hc2,
+        };
+        p.act(&input, ActMode::Sample(&mut rng), &mut out);
+        batch.actions.extend(a);
+        batch.old_log_probs.extend(lp);
+        batch.old_values.extend(v);
+        (h_actor, h_critic) = (ha2, hc2);
+    }
+    batch.obs = d.obs.clone();
+    batch.state = d.state.clone();
+    batch.avail = d.avail.clone();
+    batch.visible = d.visible.clone();
+    batch.alive = d.alive.clone();
+    batch.masks = d.masks.clone();
+    batch.valid = vec![1.0; d.l * B];
+    batch.active = d.alive.clone();
+    batch.rewards = (0..d.l * B).map(|i| (i as f32 * 0.9).sin()).collect();
+    batch.advantages = vec![0.0; d.l * B * N];
+    batch.returns = batch.old_values.clone();
+    batch
+}
+
+#[test]
+fn chunk_evaluation_reproduces_the_rollout_through_both_recurrences() {
+    let mut p = policy(cfg());
+    assert_eq!(p.name(), "masia");
+    assert_eq!(p.dims().actor_hidden, H + 6, "the state holds [h ‖ e]");
+    let d = steps(4);
+    let batch = rollout(&mut p, &d, 4);
+    let mut tape = Tape::new(p.actor_params());
+    let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
+    for (i, (x, y)) in batch.old_log_probs.iter().zip(tape.data(ev.log_probs)).enumerate() {
+        assert!((x - y).abs() < 1e-5, "row {i}: rollout {x} vs chunk {y}");
+    }
+    let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
+    assert_eq!(p.metric_keys(), names);
+    let aux = ev.aux_loss.expect("the representation loss");
+    assert!(tape.item(aux).is_finite() && tape.item(aux) > 0.0);
+}
+
+fn actor(cfg: &MasiaConfig) -> (ParamStore, MasiaActor) {
+    let mut store = ParamStore::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let a = MasiaActor::new(&mut store, N, O, A, &model(), cfg, &mut rng);
+    (store, a)
+}
+
+/// `(z [N·D], logits [N, A])` of one team-step.
+fn one_step(store: &ParamStore, a: &MasiaActor, x: &[f32], alive: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let mut tape = Tape::inference(store);
+    let h0 = vec![0.0; N * a.state_size()];
+    let vis = visibility();
+    let inp =
+        CommInput { steps: 1, groups: 1, n: N, x, visible: &vis, alive, masks: &[0.0], h0: &h0 };
+    let out = a.forward(&mut tape, &inp, Arc::default());
+    (tape.data(out.enc.z).to_vec(), tape.data(out.logits).to_vec())
+}
+
+#[test]
+fn dead_agents_neither_send_nor_receive_and_leave_zeros_in_the_latent() {
+    let c = cfg();
+    let (store, a) = actor(&c);
+    let d = c.latent_dim;
+    let mut alive = vec![1.0; N];
+    alive[2] = 0.0;
+    let x = obs(1, 0.4);
+    let (z, logits) = one_step(&store, &a, &x, &alive);
+    assert_eq!(z.len(), N * d);
+    assert!(z[2 * d..3 * d].iter().all(|&v| v == 0.0), "the dead agent's part of z is zero");
+    assert!(z[..2 * d].iter().any(|&v| v != 0.0));
+    // The dead agent's input changes nothing for the living ones.
+    let mut x2 = x.clone();
+    x2[2 * O..3 * O].iter_mut().for_each(|v| *v += 3.0);
+    let (z2, logits2) = one_step(&store, &a, &x2, &alive);
+    assert_eq!(z, z2);
+    for i in (0..N).filter(|&i| i != 2) {
+        assert_eq!(logits[i * A..(i + 1) * A], logits2[i * A..(i + 1) * A], "agent {i}");
+    }
+    // A living agent's input reaches every teammate (the aggregator spans the team, the
+    // visibility graph does not limit it: agent 4 sees nobody).
+    let mut x3 = x.clone();
+    x3[O..2 * O].iter_mut().for_each(|v| *v += 3.0);
+    let (z3, logits3) = one_step(&store, &a, &x3, &alive);
+    assert_ne!(z3[4 * d..5 * d], z[4 * d..5 * d]);
+    assert_ne!(logits3[4 * A..5 * A], logits[4 * A..5 * A]);
+}
+
+#[test]
+fn the_gate_scales_the_team_latent_per_agent() {
+    // (M5): with W_g = 0 and a gate bias of −40 every gate is σ(−40) ≈ 0, so the policy
+    // sees no latent at all, and the logits equal those of a team whose aggregator outputs
+    // zeros.
+    let c = cfg();
+    let (mut store, a) = actor(&c);
+    let x = obs(1, 0.9);
+    let alive = vec![1.0; N];
+    let w = store.get(a.gate.weight).shape();
+    store.set(a.gate.weight, grdc_nn::Tensor::zeros(w));
+    let b = store.get(a.gate.bias.unwrap()).shape();
+    store.set(a.gate.bias.unwrap(), grdc_nn::Tensor::full(b, -40.0));
+    let (_, closed) = one_step(&store, &a, &x, &alive);
+    let zw = store.get(a.aggregator.out.weight).shape();
+    store.set(a.aggregator.out.weight, grdc_nn::Tensor::zeros(zw));
+    let (z0, no_latent) = one_step(&store, &a, &x, &alive);
+    assert!(z0.iter().all(|&v| v == 0.0));
+    for (p, q) in closed.iter().zip(&no_latent) {
+        assert!((p - q).abs() < 1e-6, "{p} vs {q}");
+    }
+}
+
+#[test]
+fn prediction_weights_stop_at_chunk_ends_padding_and_episode_starts() {
+    // L = 4, C = 2: chunk 0 starts an episode at l = 2; chunk 1 is padded at l = 3.
+    let (l, c) = (4, 2);
+    let valid = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0];
+    let masks = [0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0];
+    let d = LossInput {
+        len: l,
+        chunks: c,
+        state: &[],
+        valid: &valid,
+        masks: &masks,
+        rewards: &[],
+        actions: &[],
+        target: &[],
+    };
+    let mut w = valid.to_vec();
+    super::latent::shift_weights(&mut w, &d, 1);
+    // Row l·C + c: (0,0)→(1,0) ok; (1,0)→(2,0) crosses the episode start; (2,0)→(3,0) ok;
+    // (0,1)→(1,1), (1,1)→(2,1) ok; (2,1)→(3,1) is padding; l = 3 leaves the chunk.
+    assert_eq!(w, [1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+    super::latent::shift_weights(&mut w, &d, 2);
+    // k = 2: (0,0)→(2,0) crosses the start; (0,1)→(2,1) ok; (1,1)→(3,1) is padding.
+    assert_eq!(w, [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+}
+
+/// (M8)–(M12) one team-step and one horizon at a time, in `f64`.
+fn literal_loss(
+    m: &LatentModel,
+    store: &ParamStore,
+    z: &[f32],
+    d: &LossInput<'_>,
+    c: &MasiaConfig,
+) -> f64 {
+    let (l, ch) = (d.len, d.chunks);
+    let t = l * ch;
+    let nd = z.len() / t;
+    let s = d.state.len() / t;
+    let denom: f64 = d.valid.iter().map(|&v| f64::from(v)).sum();
+    let mut tape = Tape::inference(store);
+    let (mut rec, mut spr, mut rew) = (0.0f64, 0.0f64, 0.0f64);
+    for row in 0..t {
+        let (li, ci) = (row / ch, row % ch);
+        if d.valid[row] == 0.0 {
+            continue;
+        }
+        let zt = tape.constant_slice([1, nd], &z[row * nd..(row + 1) * nd]);
+        let dec = m.decoder.forward(&mut tape, zt);
+        for (j, &v) in tape.data(dec).iter().enumerate() {
+            rec += f64::from(v - d.state[row * s + j]).powi(2);
+        }
+        let mut zk = zt;
+        for k in 0..=c.pred_len {
+            let at = (li + k) * ch + ci;
+            if k > 0 {
+                let ok = li + k < l
+                    && d.valid[at] > 0.0
+                    && (1..=k).all(|j| d.masks[(li + j) * ch + ci] > 0.0);
+                if !ok {
+                    break;
+                }
+                let prev = (li + k - 1) * ch + ci;
+                let a = m.action_embed.out_features;
+                let n = nd / c.latent_dim;
+                let mut onehot = vec![0.0; n * m.action_embed.in_features];
+                for i in 0..n {
+                    onehot[i * m.action_embed.in_features + d.actions[prev * n + i] as usize] = 1.0;
+                }
+                let x = tape.constant_slice([n, m.action_embed.in_features], &onehot);
+                let e = m.action_embed.forward(&mut tape, x);
+                let e = tape.reshape(e, [1, n * a]);
+                let psi = m.joint_action.forward(&mut tape, e);
+                let phi = m.latent.forward(&mut tape, zk);
+                let f = tape.concat(&[phi, psi], 1);
+                let dz = m.fusion.forward(&mut tape, f);
+                zk = tape.add(zk, dz);
+            }
+            let p = m.projection.forward(&mut tape, zk);
+            let p = m.predictor.forward(&mut tape, p);
+            let sd = c.spr_dim;
+            for (j, &v) in tape.data(p).iter().enumerate() {
+                spr += f64::from(v - d.target[at * sd + j]).powi(2) / sd as f64;
+            }
+            let r = m.reward.forward(&mut tape, zk);
+            rew += f64::from(tape.item(r) - d.rewards[at]).powi(2);
+        }
+    }
+    let (rec, spr, rew) = (rec / (s as f64 * denom), spr / denom, rew / denom);
+    f64::from(c.repr_coef) * (rec + f64::from(c.spr_coef) * spr + f64::from(c.rew_coef) * rew)
+}
+
+#[test]
+fn the_batched_representation_loss_equals_a_step_by_step_evaluation() {
+    let c = MasiaConfig { pred_len: 2, spr_coef: 0.7, rew_coef: 1.3, repr_coef: 0.5, ..cfg() };
+    let mut store = ParamStore::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let m = LatentModel::new(&mut store, N, A, S, &c, &mut rng);
+    let (l, ch) = (4, 2);
+    let t = l * ch;
+    let nd = N * c.latent_dim;
+    let z: Vec<f32> = (0..t * nd).map(|i| (i as f32 * 0.37).sin()).collect();
+    let state: Vec<f32> = (0..t * S).map(|i| (i as f32 * 0.21).cos()).collect();
+    let target: Vec<f32> = (0..t * c.spr_dim).map(|i| (i as f32 * 0.11).sin() * 0.5).collect();
+    let rewards: Vec<f32> = (0..t).map(|i| i as f32 * 0.25 - 1.0).collect();
+    let actions: Vec<u32> = (0..t * N).map(|i| (i * 7 % A) as u32).collect();
+    let valid = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0];
+    let masks = [0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0];
+    let d = LossInput {
+        len: l,
+        chunks: ch,
+        state: &state,
+        valid: &valid,
+        masks: &masks,
+        rewards: &rewards,
+        actions: &actions,
+        target: &target,
+    };
+    let mut tape = Tape::new(&store);
+    let zv = tape.constant_slice([t, nd], &z);
+    let loss = m.loss(&mut tape, zv, &d);
+    let want = literal_loss(&m, &store, &z, &d, &c);
+    let got = f64::from(tape.item(loss.total));
+    assert!((got - want).abs() < 1e-4 * want.abs().max(1.0), "{got} vs {want}");
+    let parts = 0.5
+        * (f64::from(loss.reconstruction)
+            + 0.7 * f64::from(loss.latent_prediction)
+            + 1.3 * f64::from(loss.reward_prediction));
+    assert!((parts - got).abs() < 1e-5 * got.abs().max(1.0));
+}
+
+#[test]
+fn gradients_reach_the_aggregator_from_the_policy_and_the_representation_loss() {
+    let mut p = policy(cfg());
+    let d = steps(3);
+    let batch = rollout(&mut p, &d, 2);
+    let grads = |use_aux: bool| {
+        let mut tape = Tape::new(p.actor_params());
+        let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
+        let loss = if use_aux { ev.aux_loss.unwrap() } else { tape.sum(ev.log_probs) };
+        let mut g = Grads::new();
+        tape.backward(loss, 1.0, &mut g);
+        g
+    };
+    let nonzero = |g: &Grads, id| g.get(id).is_some_and(|t| t.data().iter().any(|&x| x != 0.0));
+    let (a, m) = (p.actor(), p.latent_model());
+    let policy_grads = grads(false);
+    // Rule C2: the receivers' policy loss reaches the aggregator through the gate.
+    for id in [
+        a.aggregator.qkv[0].weight,
+        a.aggregator.gru.weight_ih,
+        a.aggregator.out.weight,
+        a.gate.weight,
+    ] {
+        assert!(nonzero(&policy_grads, id));
+    }
+    assert!(
+        !nonzero(&policy_grads, m.decoder.weight),
+        "the decoder serves the auxiliary loss only"
+    );
+    let aux_grads = grads(true);
+    for id in [
+        a.aggregator.qkv[1].weight,
+        a.aggregator.out.weight,
+        m.decoder.weight,
+        m.predictor.fc2.weight,
+        m.fusion.fc1.weight,
+        m.joint_action.fc1.weight,
+        m.action_embed.weight,
+        m.reward.fc2.weight,
+    ] {
+        assert!(nonzero(&aux_grads, id));
+    }
+    assert!(
+        !nonzero(&aux_grads, a.head.weight),
+        "the representation loss leaves the policy head alone"
+    );
+}
+
+#[test]
+fn the_momentum_copy_is_the_previous_updates_parameters() {
+    let mut p = policy(cfg());
+    let snapshot = |s: &ParamStore| s.ids().map(|id| s.get(id).data().to_vec()).collect::<Vec<_>>();
+    assert_eq!(snapshot(p.target_params()), snapshot(p.actor_params()));
+    let bump = |p: &mut MasiaPolicy| {
+        let s = p.actor_params_mut();
+        let id = s.ids().next().unwrap();
+        s.get_mut(id).data_mut()[0] += 1.0;
+    };
+    bump(&mut p);
+    assert_ne!(snapshot(p.target_params()), snapshot(p.actor_params()));
+    let mut adam = grdc_nn::Adam::new(grdc_nn::AdamConfig::default(), p.actor_params());
+    p.after_update(&UpdateInfo { iteration: 1, env_step: 1 }, &mut adam);
+    assert_eq!(snapshot(p.target_params()), snapshot(p.actor_params()));
+    bump(&mut p);
+    p.after_load();
+    assert_eq!(snapshot(p.target_params()), snapshot(p.actor_params()));
+}
+
+#[test]
+fn without_the_representation_loss_there_is_no_auxiliary_term() {
+    let mut p = policy(MasiaConfig { repr_coef: 0.0, ..cfg() });
+    let d = steps(2);
+    let batch = rollout(&mut p, &d, 1);
+    let mut tape = Tape::new(p.actor_params());
+    let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
+    assert!(ev.aux_loss.is_none());
+    assert_eq!(p.metric_keys(), ["masia/attention_entropy"]);
+    // Only the reconstruction: the transition model is not run.
+    let mut p = policy(MasiaConfig { spr_coef: 0.0, rew_coef: 0.0, ..cfg() });
+    let batch = rollout(&mut p, &d, 1);
+    let mut tape = Tape::new(p.actor_params());
+    let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
+    assert!(ev.aux_loss.is_some());
+    assert_eq!(p.metric_keys(), ["masia/attention_entropy", "masia/reconstruction"]);
+    // Greedy acting is deterministic.
+    let (g1, g2) = (greedy(&mut p, &d), greedy(&mut p, &d));
+    assert_eq!(g1, g2);
+}
+
+fn greedy(p: &mut MasiaPolicy, d: &Steps) -> Vec<u32> {
+    let dims = p.dims();
+    let rows = B * N;
+    let (ha, hc) = (vec![0.0; rows * dims.actor_hidden], vec![0.0; rows * dims.critic_hidden]);
+    let input = StepInput {
+        num_envs: B,
+        obs: &d.obs[..B * N * O],
+        state: &d.state[..B * S],
+        avail: &d.avail[..B * N * A],
+        visible: &d.visible[..B * N * N],
+        alive: &d.alive[..B * N],
+        masks: &d.masks[..B],
+        h_actor: &ha,
+        h_critic: &hc,
+    };
+    let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
+    let (mut ha2, mut hc2) = (ha.clone(), hc.clone());
+    let mut out = StepOutput {
+        actions: &mut a,
+        log_probs: &mut lp,
+        values: &mut v,
+        h_actor: &mut ha2,
+        h_critic: &mut hc2,
+    };
+    p.act(&input, ActMode::Greedy, &mut out);
+    a
+}
