@@ -105,11 +105,13 @@ pub struct CommActor {
     cfg: CommConfig,
 }
 
-/// Per-step inputs of [`CommActor::forward`] for `L` steps of `G` teams of `N` agents.
+/// Per-step inputs of the team actors ([`CommActor::forward`], DGN's and MASIA's) for `L`
+/// steps of `G` teams of `N` agents.
 ///
 /// # Shapes
 /// `x [L, G, N, In]`, `visible [L, G, N, N]`, `alive [L, G, N]`, `masks [L, G]` (0 where a
-/// step starts an episode), `h0 [G, N, H]`.
+/// step starts an episode), `h0 [G, N, Ha]` (the actor's recurrent states: `H` values for
+/// CommNet, TarMAC and DGN, `[h ‖ e]` for MASIA).
 #[derive(Debug, Clone, Copy)]
 pub struct CommInput<'a> {
     /// Steps `L`.
@@ -126,7 +128,7 @@ pub struct CommInput<'a> {
     pub alive: &'a [f32],
     /// Episode-continuation masks.
     pub masks: &'a [f32],
-    /// Initial GRU states.
+    /// Initial recurrent states.
     pub h0: &'a [f32],
 }
 
