@@ -694,3 +694,33 @@ fn an_experiment_file_with_a_sweep_trains_every_method_and_task_and_reports_them
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--jobs needs"));
 }
+
+#[test]
+fn a_sampled_evaluation_is_recorded_as_such_and_named_by_the_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let evals = |sub: &str, set: &[&str]| {
+        let out = tmp.path().join(sub);
+        let mut args = vec!["--env", "cn3", "--steps", "80", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(set);
+        ok(&tiny(tmp.path(), &args));
+        let run = out.join("cn3_mappo/0");
+        let read = |f: &str| -> serde_json::Value {
+            serde_json::from_slice(&std::fs::read(run.join("eval").join(f)).unwrap()).unwrap()
+        };
+        (read("final.json"), read("absolute.json"), out)
+    };
+    let (greedy, _, greedy_root) = evals("g", &[]);
+    let (sampled, absolute, sampled_root) = evals("s", &["--set", "eval.greedy=false"]);
+    assert_eq!(greedy["greedy"], true);
+    assert_eq!(sampled["greedy"], false);
+    assert_eq!(absolute["greedy"], false);
+    // Same checkpoint, same starting states: only the action choice differs.
+    assert_ne!(greedy["episode_return"], sampled["episode_return"]);
+    let report = |root: &Path| {
+        let o = grdc_in(tmp.path(), &["report", root.to_str().unwrap(), "--no-plots"]);
+        ok(&o);
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    assert!(report(&sampled_root).contains("scored by a sampled evaluation"));
+    assert!(!report(&greedy_root).contains("sampled"));
+}

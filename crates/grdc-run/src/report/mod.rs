@@ -408,6 +408,16 @@ impl Report {
                         }
                         continue;
                     };
+                    if !e.greedy {
+                        // Kept in the table, but named: a sampled score is not comparable
+                        // with the protocol's greedy ones.
+                        problems.push(Problem {
+                            path: r.dir.join("eval"),
+                            message: "scored by a sampled evaluation (eval.greedy = false), \
+                                      not the protocol's greedy one"
+                                .into(),
+                        });
+                    }
                     match t.kind().of_eval(e) {
                         Some(v) if v.is_finite() => {
                             seeds.push(r.manifest.seed);

@@ -16,7 +16,7 @@ pub const DEFAULT_ENV: &str = "pp";
 /// Default algorithm preset.
 pub const DEFAULT_ALGO: &str = "mappo";
 
-/// Periodic greedy evaluation (`[eval]`).
+/// Periodic evaluation (`[eval]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {
@@ -27,6 +27,11 @@ pub struct EvalConfig {
     pub episodes: usize,
     /// Parallel evaluation envs, at least 1 (default 32; at most `episodes` are used).
     pub num_envs: usize,
+    /// Arg-max actions (default true, the protocol of the paper and of on-policy's MAPPO);
+    /// false samples from the policy with the evaluation's own stream, for the periodic,
+    /// final and absolute evaluations alike (EPyMARL's `test_greedy`). GRDC's roles follow
+    /// the same choice (arg-max role or a Gumbel draw).
+    pub greedy: bool,
 }
 
 impl EvalConfig {
@@ -40,7 +45,7 @@ impl EvalConfig {
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { interval: 100_000, episodes: 32, num_envs: 32 }
+        Self { interval: 100_000, episodes: 32, num_envs: 32, greedy: true }
     }
 }
 

@@ -568,8 +568,9 @@ fn selection_score(ev: &EvalFile) -> f64 {
     ev.win_rate.as_ref().map_or(ev.mean_step_reward.mean, |w| w.mean)
 }
 
-/// The "absolute metric" (Gorsane et al. 2022): the best checkpoint (by periodic greedy
-/// evaluation) re-evaluated greedily on 10× the evaluation episodes.
+/// The "absolute metric" (Gorsane et al. 2022): the best checkpoint (by periodic
+/// evaluation) re-evaluated on 10× the evaluation episodes (greedy unless `eval.greedy` is
+/// off).
 pub fn absolute_metric(
     cfg: &TrainConfig,
     checkpoint: &Path,
@@ -584,13 +585,14 @@ pub fn absolute_metric(
     let best_step = trainer.env_step;
     let episodes = cfg.eval.episodes * 10;
     let eps = run_eval_episodes(cfg, trainer.policy.as_mut(), episodes)?;
-    Ok(EvalFile::from_episodes(EvalKind::Absolute, env_step, best_step, true, cfg.seed, &eps)?)
+    let greedy = cfg.eval.greedy;
+    Ok(EvalFile::from_episodes(EvalKind::Absolute, env_step, best_step, greedy, cfg.seed, &eps)?)
 }
 
 /// Role telemetry of the final evaluation, in the run's `eval/` folder (GRDC).
 pub const ROLES_FILE: &str = "roles.jsonl";
 
-/// Greedy evaluation of `policy` per `cfg.eval` on fresh evaluation envs.
+/// Evaluation of `policy` per `cfg.eval` (greedy by default) on fresh evaluation envs.
 pub fn evaluate(
     cfg: &TrainConfig,
     policy: &mut dyn Policy,
@@ -614,7 +616,7 @@ fn evaluate_recording(
     let mut failure = None;
     let eps = eval::run_episodes_observed(
         env.as_mut(),
-        eval::Actor::Learned { policy, greedy: true },
+        eval::Actor::Learned { policy, greedy: cfg.eval.greedy },
         episodes,
         cfg.seed,
         &mut |t| {
@@ -645,10 +647,12 @@ fn evaluate_recording(
         let path = roles.map(Path::to_path_buf).unwrap_or_default();
         w.finish().map_err(|e| RunError::Checkpoint { path, message: e.to_string() })?;
     }
-    Ok(EvalFile::from_episodes(EvalKind::Final, env_step, env_step, true, cfg.seed, &eps)?)
+    let greedy = cfg.eval.greedy;
+    Ok(EvalFile::from_episodes(EvalKind::Final, env_step, env_step, greedy, cfg.seed, &eps)?)
 }
 
-/// `episodes` greedy episodes of `policy` on evaluation envs (stream domain `EVAL_ENV`).
+/// `episodes` episodes of `policy` (greedy per `cfg.eval.greedy`) on evaluation envs
+/// (stream domain `EVAL_ENV`).
 fn run_eval_episodes(
     cfg: &TrainConfig,
     policy: &mut dyn Policy,
@@ -658,7 +662,7 @@ fn run_eval_episodes(
     let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
     Ok(eval::run_episodes(
         env.as_mut(),
-        eval::Actor::Learned { policy, greedy: true },
+        eval::Actor::Learned { policy, greedy: cfg.eval.greedy },
         episodes,
         cfg.seed,
     )?)
