@@ -13,6 +13,7 @@
 //! see a whole team at every `(l, c)`, and recurrent states start from the hidden states
 //! stored at each chunk's first step.
 
+use grdc_nn::ops::nn::sample_categorical;
 use grdc_nn::{Adam, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
@@ -300,6 +301,33 @@ pub(crate) fn actor_inputs(obs: &[f32], o: usize, n: usize, agent_id: bool, out:
     for r in 0..rows {
         out[r * d..r * d + o].copy_from_slice(&obs[r * o..(r + 1) * o]);
         out[r * d + o + r % n] = 1.0;
+    }
+}
+
+/// The actions of one joint step from the logits on `tape`, per `mode`: drawn from the
+/// categorical over the available actions with the caller's stream, or the arg-max among
+/// them ([`greedy_actions`]), with their log-probabilities.
+///
+/// # Shapes
+/// `logits [R, A]`, `avail [R·A]` → `actions [R]`, `log_probs [R]`.
+pub(crate) fn choose_actions(
+    tape: &mut Tape<'_>,
+    logits: Var,
+    avail: &[f32],
+    mode: ActMode<'_>,
+    actions: &mut [u32],
+    log_probs: &mut [f32],
+) {
+    let (rows, a) = (actions.len(), avail.len() / actions.len().max(1));
+    match mode {
+        ActMode::Sample(rng) => {
+            sample_categorical(tape.data(logits), Some(avail), a, rng, actions, log_probs)
+        }
+        ActMode::Greedy => {
+            let mask = tape.constant_slice([rows, a], avail);
+            let logp = tape.log_softmax(logits, Some(mask));
+            greedy_actions(tape.data(logp), avail, a, actions, log_probs);
+        }
     }
 }
 

@@ -6,7 +6,6 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::ops::nn::sample_categorical;
 use grdc_nn::{Mode, ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
@@ -17,7 +16,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, actor_inputs,
-    greedy_actions,
+    choose_actions,
 };
 
 /// The actor of a communication baseline.
@@ -170,7 +169,7 @@ impl Policy for CommPolicy {
     }
 
     fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
-        let PolicyDims { n_agents: n, n_actions: a, .. } = self.dims;
+        let n = self.dims.n_agents;
         let b = input.num_envs;
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
@@ -192,21 +191,7 @@ impl Policy for CommPolicy {
             &mut s.bufs,
         );
         out.h_actor.copy_from_slice(tape.data(fwd.hs));
-        match mode {
-            ActMode::Sample(rng) => sample_categorical(
-                tape.data(fwd.logits),
-                Some(input.avail),
-                a,
-                rng,
-                out.actions,
-                out.log_probs,
-            ),
-            ActMode::Greedy => {
-                let avail = tape.constant_slice([b * n, a], input.avail);
-                let logp = tape.log_softmax(fwd.logits, Some(avail));
-                greedy_actions(tape.data(logp), input.avail, a, out.actions, out.log_probs);
-            }
-        }
+        choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
         s.arena = Some(tape.into_arena());
         s.edges = Some(fwd.edges);
         self.scratch = s;

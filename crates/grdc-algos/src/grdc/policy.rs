@@ -12,7 +12,6 @@
 //! (every shard), from [`Policy::pooled_actor_loss`] (`regularisers` (R5)–(R6)). The critic target (`gae` or `td_target`) is the chassis'
 //! `ppo.critic_target` (`configs/algo/grdc.toml` selects the target critic).
 
-use grdc_nn::ops::nn::sample_categorical;
 use grdc_nn::{Adam, Mode, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -29,7 +28,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput,
-    UpdateInfo, actor_inputs, greedy_actions,
+    UpdateInfo, actor_inputs, choose_actions,
 };
 
 /// The GRDC policy.
@@ -200,9 +199,8 @@ impl Policy for GrdcPolicy {
     }
 
     fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
-        let PolicyDims { n_agents: n, n_actions: a, .. } = self.dims;
+        let n = self.dims.n_agents;
         let b = input.num_envs;
-        let rows = b * n;
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
         let (greedy, mut rng) = match mode {
@@ -235,23 +233,11 @@ impl Policy for GrdcPolicy {
             &mut s.actor,
         );
         out.h_actor.copy_from_slice(tape.data(fwd.hs));
-        let avail = tape.constant_slice([rows, a], input.avail);
-        let logp = tape.log_softmax(fwd.logits, Some(avail));
-        match rng {
-            Some(rng) => {
-                sample_categorical(
-                    tape.data(fwd.logits),
-                    Some(input.avail),
-                    a,
-                    rng,
-                    out.actions,
-                    out.log_probs,
-                );
-            }
-            None => {
-                greedy_actions(tape.data(logp), input.avail, a, out.actions, out.log_probs);
-            }
-        }
+        let mode = match rng {
+            Some(rng) => ActMode::Sample(rng),
+            None => ActMode::Greedy,
+        };
+        choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
         s.arena = Some(tape.into_arena());
         if greedy {
             self.record_roles(&fwd, b, input.alive);

@@ -6,7 +6,6 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::ops::nn::sample_categorical;
 use grdc_nn::{Mode, ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
@@ -19,7 +18,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
-    actor_inputs, greedy_actions,
+    actor_inputs, choose_actions,
 };
 
 /// MASIA.
@@ -142,7 +141,7 @@ impl Policy for MasiaPolicy {
     }
 
     fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
-        let PolicyDims { n_agents: n, n_actions: a, .. } = self.dims;
+        let n = self.dims.n_agents;
         let b = input.num_envs;
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
@@ -160,21 +159,7 @@ impl Policy for MasiaPolicy {
         };
         let fwd = self.actor.forward(&mut tape, &inp, s.edges.take().unwrap_or_default());
         out.h_actor.copy_from_slice(tape.data(fwd.hs));
-        match mode {
-            ActMode::Sample(rng) => sample_categorical(
-                tape.data(fwd.logits),
-                Some(input.avail),
-                a,
-                rng,
-                out.actions,
-                out.log_probs,
-            ),
-            ActMode::Greedy => {
-                let avail = tape.constant_slice([b * n, a], input.avail);
-                let logp = tape.log_softmax(fwd.logits, Some(avail));
-                greedy_actions(tape.data(logp), input.avail, a, out.actions, out.log_probs);
-            }
-        }
+        choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
         s.arena = Some(tape.into_arena());
         s.edges = Some(fwd.edges);
         self.scratch = s;

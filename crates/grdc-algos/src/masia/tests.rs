@@ -90,16 +90,7 @@ fn rollout(p: &mut MasiaPolicy, d: &Steps, seed: u64) -> ChunkBatch {
             h_actor: &h_actor,
             h_critic: &h_critic,
         };
-        let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
-        let (mut ha2, mut hc2) = (vec![0.0; rows * ha], vec![0.0; rows * hc]);
-        let mut out = StepOutput {
-            actions: &mut a,
-            log_probs: &mut lp,
-            values: &mut v,
-            h_actor: &mut ha2,
-            h_critic: &mut hc2,
-        };
-        p.act(&input, ActMode::Sample(&mut rng), &mut out);
+        let (a, lp, v, ha2, hc2) = act_on(p, &input, ActMode::Sample(&mut rng));
         batch.actions.extend(a);
         batch.old_log_probs.extend(lp);
         batch.old_values.extend(v);
@@ -441,15 +432,27 @@ fn greedy(p: &mut MasiaPolicy, d: &Steps) -> Vec<u32> {
         h_actor: &ha,
         h_critic: &hc,
     };
+    act_on(p, &input, ActMode::Greedy).0
+}
+
+/// `p.act` on `input`: `(actions, log_probs, values, h_actor, h_critic)`.
+fn act_on(
+    p: &mut MasiaPolicy,
+    input: &StepInput<'_>,
+    mode: ActMode<'_>,
+) -> (Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let dims = p.dims();
+    let rows = input.num_envs * N;
     let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
-    let (mut ha2, mut hc2) = (ha.clone(), hc.clone());
+    let (mut ha, mut hc) =
+        (vec![0.0; rows * dims.actor_hidden], vec![0.0; rows * dims.critic_hidden]);
     let mut out = StepOutput {
         actions: &mut a,
         log_probs: &mut lp,
         values: &mut v,
-        h_actor: &mut ha2,
-        h_critic: &mut hc2,
+        h_actor: &mut ha,
+        h_critic: &mut hc,
     };
-    p.act(&input, ActMode::Greedy, &mut out);
-    a
+    p.act(input, mode, &mut out);
+    (a, lp, v, ha, hc)
 }
