@@ -435,12 +435,11 @@ fn greedy(p: &mut MasiaPolicy, d: &Steps) -> Vec<u32> {
     act_on(p, &input, ActMode::Greedy).0
 }
 
-/// `p.act` on `input`: `(actions, log_probs, values, h_actor, h_critic)`.
-fn act_on(
-    p: &mut MasiaPolicy,
-    input: &StepInput<'_>,
-    mode: ActMode<'_>,
-) -> (Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+/// What one `act` wrote: `(actions, log_probs, values, h_actor, h_critic)`.
+type Acted = (Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+
+/// `p.act` on `input`.
+fn act_on(p: &mut MasiaPolicy, input: &StepInput<'_>, mode: ActMode<'_>) -> Acted {
     let dims = p.dims();
     let rows = input.num_envs * N;
     let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
