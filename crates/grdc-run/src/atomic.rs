@@ -61,8 +61,17 @@ fn io(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> AtomicErr
 /// never a mixture, and after return the new content survives a power loss.
 ///
 /// Writes `.<name>.tmp-<pid>` in the same directory, `fsync`s it, renames it over `path`
-/// and `fsync`s the directory. The parent directory must exist.
+/// and `fsync`s the directory. The parent directory must exist. A `path` that is a device,
+/// FIFO or socket (`--out /dev/stdout`, `/dev/null`) cannot be replaced and is written to
+/// instead; renaming over it would put a plain file in its place.
 pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), AtomicError> {
+    if let Ok(meta) = fs::metadata(path)
+        && !meta.is_file()
+        && !meta.is_dir()
+    {
+        let mut f = OpenOptions::new().write(true).open(path).map_err(io("open", path))?;
+        return f.write_all(bytes).map_err(io("write", path));
+    }
     let dir = parent_dir(path);
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
@@ -287,6 +296,27 @@ impl CheckpointWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(unix)]
+    #[test]
+    fn atomic_write_streams_into_a_fifo_instead_of_replacing_it() {
+        use std::os::unix::fs::FileTypeExt;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("pipe");
+        let made = std::process::Command::new("mkfifo").arg(&p).status().unwrap();
+        assert!(made.success(), "mkfifo");
+        let reader = {
+            let p = p.clone();
+            std::thread::spawn(move || fs::read(p).unwrap())
+        };
+        atomic_write(&p, b"page").unwrap();
+        // Checked before joining: a replaced FIFO would leave the reader waiting forever.
+        assert!(fs::metadata(&p).unwrap().file_type().is_fifo(), "still a FIFO");
+        assert_eq!(reader.join().unwrap(), b"page");
+        let names: Vec<_> =
+            fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("pipe")], "no temporary file");
+    }
 
     #[test]
     fn atomic_write_replaces_and_leaves_no_temp() {
