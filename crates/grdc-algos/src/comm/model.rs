@@ -26,6 +26,7 @@ use rand_chacha::ChaCha8Rng;
 use super::config::{CommConfig, CommGraph};
 use crate::grdc::graph::{living_pair_edges, neighbour_edges};
 use crate::mappo::{ModelConfig, PolicyMlp, RecurrentBody};
+use crate::policy::{ChunkBatch, StepInput};
 
 /// `edges` emptied and filled by `build`: in place when nothing else holds the list (a
 /// rollout step then allocates nothing), else in a new list.
@@ -130,6 +131,37 @@ pub struct CommInput<'a> {
     pub masks: &'a [f32],
     /// Initial recurrent states.
     pub h0: &'a [f32],
+}
+
+impl<'a> CommInput<'a> {
+    /// The inputs of a rollout step of `input.num_envs` teams of `n` agents (`L = 1`), with
+    /// the actor inputs `x`.
+    pub fn of_step(input: &StepInput<'a>, n: usize, x: &'a [f32]) -> Self {
+        Self {
+            steps: 1,
+            groups: input.num_envs,
+            n,
+            x,
+            visible: input.visible,
+            alive: input.alive,
+            masks: input.masks,
+            h0: input.h_actor,
+        }
+    }
+
+    /// The inputs of the chunks of `batch` (teams of `n` agents), with the actor inputs `x`.
+    pub fn of_batch(batch: &'a ChunkBatch, n: usize, x: &'a [f32]) -> Self {
+        Self {
+            steps: batch.len,
+            groups: batch.chunks,
+            n,
+            x,
+            visible: &batch.visible,
+            alive: &batch.alive,
+            masks: &batch.masks,
+            h0: &batch.h_actor0,
+        }
+    }
 }
 
 /// Values of one forward (vars on the caller's tape; `R = L·G·N`).

@@ -142,21 +142,11 @@ impl Policy for MasiaPolicy {
 
     fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
         let n = self.dims.n_agents;
-        let b = input.num_envs;
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
         let store = &self.actor_store;
         let mut tape = Tape::with_arena(store, s.arena.take().unwrap_or_default(), Mode::Inference);
-        let inp = CommInput {
-            steps: 1,
-            groups: b,
-            n,
-            x: &s.x,
-            visible: input.visible,
-            alive: input.alive,
-            masks: input.masks,
-            h0: input.h_actor,
-        };
+        let inp = CommInput::of_step(input, n, &s.x);
         let fwd = self.actor.forward(&mut tape, &inp, s.edges.take().unwrap_or_default());
         out.h_actor.copy_from_slice(tape.data(fwd.hs));
         choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
@@ -187,16 +177,7 @@ impl Policy for MasiaPolicy {
         let rows = l * c * n;
         let mut x = Vec::new();
         self.fill_input(&batch.obs, &mut x);
-        let inp = CommInput {
-            steps: l,
-            groups: c,
-            n,
-            x: &x,
-            visible: &batch.visible,
-            alive: &batch.alive,
-            masks: &batch.masks,
-            h0: &batch.h_actor0,
-        };
+        let inp = CommInput::of_batch(batch, n, &x);
         let fwd = self.actor.forward(tape, &inp, Arc::default());
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
