@@ -2,7 +2,7 @@
 //! `r = (l·G + g)·N + i`, team-steps `l·G + g`).
 //!
 //! ```text
-//! (M1) q_i = W_q x_i,  k_i = W_k x_i,  v_i = W_v x_i            x_i = [o_i ‖ id_i]
+//! (M1) q_i = W_q x_i,  k_i = W_k x_i,  v_i = W_v x_i            x_i = o_i (‖ id_i)
 //! (M2) a_i = Σ_{j ∈ A_i} softmax_j(q_i · k_j / √d_a) v_j          A_i = {i} ∪ living teammates
 //! (M3) e_i^t = GRU_e(a_i^t, e_i^{t−1})                            (reset at an episode start)
 //! (M4) z_i = alive_i · W_z e_i,   z = [z_1 ‖ … ‖ z_N]             the team's latent, N·D values
