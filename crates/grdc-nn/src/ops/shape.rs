@@ -285,9 +285,8 @@ impl Tape<'_> {
         let m: usize = d[a0 + 1..a1].iter().product();
         let b = d[a1];
         let q: usize = d[a1 + 1..].iter().product();
-        let mut od = d.to_vec();
-        od.swap(a0, a1);
-        let mut y = self.alloc(Shape::new(&od));
+        let out_shape = s.with_dim(a0, b).with_dim(a1, a);
+        let mut y = self.alloc(out_shape);
         {
             let xd = self.data(x);
             let yd = y.data_mut();
