@@ -6,6 +6,7 @@
 //! - [`grdc`]: GRDC (graph-driven role discovery and intra-role communication).
 //! - [`comm`]: the communication baselines CommNet, TarMAC and DGN.
 //! - [`masia`]: MASIA (state information aggregation with a self-supervised latent).
+//! - [`tgcnet`]: TGCNet (a trainable hard-attention graph with transformer blocks).
 //! - [`trainer`]: the chassis — rollout, GAE / n-step TD targets, PPO update, checkpoint state.
 //! - [`gae`]: generalised advantage estimation with episode masks and truncation bootstrap.
 //! - [`value_norm`]: MAPPO's debiased running value normaliser.
@@ -21,6 +22,7 @@ pub mod masia;
 pub mod options;
 pub mod policy;
 pub mod sampler;
+pub mod tgcnet;
 pub mod trainer;
 pub mod value_norm;
 

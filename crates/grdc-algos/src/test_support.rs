@@ -1,8 +1,11 @@
 //! Shared helpers of the policies' unit tests: the sizes of a small team, its observations
-//! and visibility, one joint step of `B` envs, acting on it, and the one-step chunk batch of
-//! what was acted.
+//! and visibility, one joint step of `B` envs, acting on it, the one-step chunk batch of
+//! what was acted, and `L`-step episodes acted step by step into a chunk batch.
 
 use crate::mappo::ModelConfig;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
 use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, StepOutput};
 
 /// Agents per team.
@@ -112,4 +115,123 @@ pub(crate) fn batch(d: &StepData, actions: Vec<u32>, lp: Vec<f32>, v: Vec<f32>) 
         h_actor0: d.h.clone(),
         h_critic0: d.h.clone(),
     }
+}
+
+/// `L` steps of `B` envs: observations, states, visibility, a death in env 1 from step 1,
+/// and an episode start of env 0 at step 2.
+pub(crate) struct Steps {
+    pub l: usize,
+    pub obs: Vec<f32>,
+    pub state: Vec<f32>,
+    pub avail: Vec<f32>,
+    pub visible: Vec<f32>,
+    pub alive: Vec<f32>,
+    pub masks: Vec<f32>,
+}
+
+pub(crate) fn steps(l: usize) -> Steps {
+    let mut alive = vec![1.0; l * B * N];
+    let mut masks = vec![1.0; l * B];
+    for t in 0..l {
+        if t >= 1 {
+            alive[(t * B + 1) * N + 2] = 0.0;
+        }
+        if t == 2 {
+            masks[t * B] = 0.0;
+        }
+    }
+    masks[0] = 0.0;
+    masks[1] = 0.0;
+    Steps {
+        l,
+        obs: (0..l).flat_map(|t| obs(B, t as f32 * 1.7)).collect(),
+        state: (0..l * B * S).map(|i| (i as f32 * 0.3).cos()).collect(),
+        avail: vec![1.0; l * B * N * A],
+        visible: (0..l * B).flat_map(|_| visibility()).collect(),
+        alive,
+        masks,
+    }
+}
+
+/// Act step by step (sampling with `seed`), returning the chunk batch of what was acted
+/// (`C = B` chunks of length `L`) with the team rewards `rewards`.
+pub(crate) fn rollout(p: &mut dyn Policy, d: &Steps, seed: u64) -> ChunkBatch {
+    let dims = p.dims();
+    let (ha, hc) = (dims.actor_hidden, dims.critic_hidden);
+    let rows = B * N;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut h_actor, mut h_critic) = (vec![0.0; rows * ha], vec![0.0; rows * hc]);
+    let mut batch = ChunkBatch { len: d.l, chunks: B, ..ChunkBatch::default() };
+    batch.h_actor0 = h_actor.clone();
+    batch.h_critic0 = h_critic.clone();
+    for t in 0..d.l {
+        let sl = |v: &[f32], w: usize| v[t * B * w..(t + 1) * B * w].to_vec();
+        let input = StepInput {
+            num_envs: B,
+            obs: &sl(&d.obs, N * O),
+            state: &sl(&d.state, S),
+            avail: &sl(&d.avail, N * A),
+            visible: &sl(&d.visible, N * N),
+            alive: &sl(&d.alive, N),
+            masks: &sl(&d.masks, 1),
+            h_actor: &h_actor,
+            h_critic: &h_critic,
+        };
+        let (a, lp, v, ha2, hc2) = act_on(p, &input, ActMode::Sample(&mut rng));
+        batch.actions.extend(a);
+        batch.old_log_probs.extend(lp);
+        batch.old_values.extend(v);
+        (h_actor, h_critic) = (ha2, hc2);
+    }
+    batch.obs = d.obs.clone();
+    batch.state = d.state.clone();
+    batch.avail = d.avail.clone();
+    batch.visible = d.visible.clone();
+    batch.alive = d.alive.clone();
+    batch.masks = d.masks.clone();
+    batch.valid = vec![1.0; d.l * B];
+    batch.active = d.alive.clone();
+    batch.rewards = (0..d.l * B).map(|i| (i as f32 * 0.9).sin()).collect();
+    batch.advantages = vec![0.0; d.l * B * N];
+    batch.returns = batch.old_values.clone();
+    batch
+}
+
+pub(crate) fn greedy(p: &mut dyn Policy, d: &Steps) -> Vec<u32> {
+    let dims = p.dims();
+    let rows = B * N;
+    let (ha, hc) = (vec![0.0; rows * dims.actor_hidden], vec![0.0; rows * dims.critic_hidden]);
+    let input = StepInput {
+        num_envs: B,
+        obs: &d.obs[..B * N * O],
+        state: &d.state[..B * S],
+        avail: &d.avail[..B * N * A],
+        visible: &d.visible[..B * N * N],
+        alive: &d.alive[..B * N],
+        masks: &d.masks[..B],
+        h_actor: &ha,
+        h_critic: &hc,
+    };
+    act_on(p, &input, ActMode::Greedy).0
+}
+
+/// What one `act` wrote: `(actions, log_probs, values, h_actor, h_critic)`.
+pub(crate) type Acted = (Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+
+/// `p.act` on `input`.
+pub(crate) fn act_on(p: &mut dyn Policy, input: &StepInput<'_>, mode: ActMode<'_>) -> Acted {
+    let dims = p.dims();
+    let rows = input.num_envs * N;
+    let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
+    let (mut ha, mut hc) =
+        (vec![0.0; rows * dims.actor_hidden], vec![0.0; rows * dims.critic_hidden]);
+    let mut out = StepOutput {
+        actions: &mut a,
+        log_probs: &mut lp,
+        values: &mut v,
+        h_actor: &mut ha,
+        h_critic: &mut hc,
+    };
+    p.act(input, mode, &mut out);
+    (a, lp, v, ha, hc)
 }

@@ -5,6 +5,7 @@
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
 use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
+use grdc_algos::tgcnet::{GraphMode, TgcConfig, TgcPolicy};
 use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
 use grdc_envs::rng;
 use rand::SeedableRng;
@@ -149,6 +150,27 @@ fn masia_rollout_steps_allocate_nothing() {
         )
         .unwrap();
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env}");
+    }
+}
+
+#[test]
+fn tgcnet_rollout_steps_allocate_nothing() {
+    for (env, graph) in
+        [("pp", GraphMode::Paper), ("protoss_5_vs_5", GraphMode::Paper), ("cn", GraphMode::Code)]
+    {
+        let s = dims(env);
+        let mut p = TgcPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            TgcConfig { graph, ..TgcConfig::default() },
+            0,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {graph:?}");
     }
 }
 

@@ -77,6 +77,7 @@ fn every_preset_trains_a_few_iterations() {
         ("dgn", "cn"),
         ("dgn_r", "pp3"),
         ("masia", "protoss_5_vs_5"),
+        ("tgcnet", "protoss_5_vs_5"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(
@@ -126,8 +127,9 @@ fn td_target_critic_trains() {
 
 #[test]
 fn resume_equals_an_uninterrupted_run_bit_for_bit() {
-    // MASIA's momentum copy is not saved: it is rebuilt from the restored parameters.
-    for algo in ["mappo", "tarmac", "masia"] {
+    // MASIA's momentum copy is not saved: it is rebuilt from the restored parameters;
+    // TGCNet's graph noise is keyed by the update count of the checkpoint.
+    for algo in ["mappo", "tarmac", "masia", "tgcnet"] {
         resume_equals_an_uninterrupted_run(algo);
     }
 }
@@ -271,7 +273,7 @@ fn results_do_not_depend_on_the_thread_count() {
     // A particle task (shared critic) and a combat task (agent-specific critic rows, 2 shards).
     for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc"), ("protoss_5_vs_5", "tarmac")]
         .into_iter()
-        .chain([("pp3", "masia")])
+        .chain([("pp3", "masia"), ("pp3", "tgcnet")])
     {
         let tmp = tempfile::tempdir().unwrap();
         let mut runs = Vec::new();
@@ -317,6 +319,8 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "commnet", "--set", "comm.graph=\"local\""], "comm.graph"),
         (&["--algo", "masia", "--set", "masia.latent_dim=0"], "key `masia.latent_dim`"),
         (&["--algo", "masia", "--set", "masia.spr_coef=-1"], "key `masia.spr_coef`"),
+        (&["--algo", "tgcnet", "--set", "tgcnet.tau=0"], "key `tgcnet.tau`"),
+        (&["--algo", "tgcnet", "--set", "tgcnet.graph=\"soft\""], "tgcnet.graph"),
         (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
         (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),
     ];

@@ -6,6 +6,7 @@ use grdc_algos::comm::CommConfig;
 use grdc_algos::grdc::GrdcConfig;
 use grdc_algos::masia::MasiaConfig;
 use grdc_algos::options::{OptionError, Section};
+use grdc_algos::tgcnet::TgcConfig;
 use grdc_algos::{ModelConfig, PpoConfig};
 use serde::{Deserialize, Serialize};
 
@@ -78,7 +79,7 @@ impl Default for CheckpointConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`, `dgn`, `masia`).
+    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`, `dgn`, `masia`, `tgcnet`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -106,6 +107,8 @@ pub struct TrainConfig {
     pub comm: CommConfig,
     /// MASIA's options (read when `algo = "masia"`; see docs/algorithms/masia.md).
     pub masia: MasiaConfig,
+    /// TGCNet's options (read when `algo = "tgcnet"`; see docs/algorithms/tgcnet.md).
+    pub tgcnet: TgcConfig,
     /// Evaluation.
     pub eval: EvalConfig,
     /// Checkpoints.
@@ -128,6 +131,7 @@ impl Default for TrainConfig {
             grdc: GrdcConfig::default(),
             comm: CommConfig::default(),
             masia: MasiaConfig::default(),
+            tgcnet: TgcConfig::default(),
             eval: EvalConfig::default(),
             checkpoint: CheckpointConfig::default(),
         }
@@ -150,8 +154,8 @@ impl TrainConfig {
     }
 
     /// Check the range of every option of every section (`total_steps ≥ 1`, then `[ppo]`,
-    /// `[model]`, `[grdc]`, `[comm]`, `[masia]`, `[eval]`, `[checkpoint]`); the error names the first option
-    /// outside its range and its value. The env's own parameters are checked by the env.
+    /// `[model]`, `[grdc]`, `[comm]`, `[masia]`, `[tgcnet]`, `[eval]`, `[checkpoint]`); the error
+    /// names the first option outside its range and its value. The env's own parameters are checked by the env.
     pub fn validate(&self) -> Result<(), OptionError> {
         Section("").at_least_one("total_steps", self.total_steps)?;
         self.ppo.validate()?;
@@ -159,6 +163,7 @@ impl TrainConfig {
         self.grdc.validate()?;
         self.comm.validate()?;
         self.masia.validate()?;
+        self.tgcnet.validate()?;
         self.eval.validate()?;
         self.checkpoint.validate()
     }

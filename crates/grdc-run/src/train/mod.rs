@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 use grdc_algos::comm::{CommMethod, CommPolicy};
 use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
 use grdc_algos::masia::MasiaPolicy;
+use grdc_algos::tgcnet::TgcPolicy;
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
 use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
 use grdc_nn::TensorFile;
@@ -64,6 +65,10 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
         (
             "masia",
             "MASIA: an aggregated team latent with self-supervised prediction on the MAPPO chassis (Guan et al. 2022)",
+        ),
+        (
+            "tgcnet",
+            "TGCNet: a trainable hard-attention graph and transformer blocks on the MAPPO chassis (Zhang et al. 2025)",
         ),
     ]
 }
@@ -176,6 +181,19 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
                 spec.n_actions,
                 cfg.model.clone(),
                 cfg.masia.clone(),
+                &mut init,
+            )?;
+            Ok(Box::new(policy))
+        }
+        "tgcnet" => {
+            let policy = TgcPolicy::new(
+                spec.n_agents,
+                spec.obs_dim,
+                spec.state_dim,
+                spec.n_actions,
+                cfg.model.clone(),
+                cfg.tgcnet.clone(),
+                cfg.seed,
                 &mut init,
             )?;
             Ok(Box::new(policy))

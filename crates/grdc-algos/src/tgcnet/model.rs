@@ -1,0 +1,405 @@
+//! TGCNet's actor on the MAPPO chassis, for all agents of `T = L·G` teams (rows
+//! `r = (l·G + g)·N + i`; spec `baselines.md` §3.3, the original's `tgcnet.py`).
+//!
+//! ```text
+//! (T1) h_i = LN(GRU(MLP(LN(x_i)), h_i^{t−1}))                       MAPPO's recurrent body
+//! (T2) ℓ_ij^k = W_s^k tanh(W_q^k h_i + W_κ^k h_j) + b_s^k ∈ ℝ²      graph head k = 1..K_e
+//!      (graph = "code": W_q^k c + W_κ^k c with c = [h_1 ‖ … ‖ h_N], the same for every pair)
+//! (T3) y_ij^k = [ℓ_ij,on^k + g_ij,on^k > ℓ_ij,off^k + g_ij,off^k],
+//!      ∂y/∂ℓ = ∂ softmax((ℓ + g)/τ)_on / ∂ℓ            (straight-through; "code": none)
+//! (T4) a_ij = 1 − Π_k (1 − y_ij^k)  for living i ≠ j,   a_ii = 1,   else 0
+//! (T5) m_i = ReLU(W_e [a_i1 h_1 ‖ … ‖ a_iN h_N] + b_e)
+//! (T6) x^0 = m;  z = LN(x + MHA(x)),  x ← LN(z + W_2 ReLU(W_1 z))    L_d blocks,
+//!      MHA: K_d heads of size d over the living teammates and i itself
+//! (T7) logits_i = W_2 LN(act(W_1 [h_i ‖ x_i]))
+//! ```
+//! (T3) is the hard Gumbel-softmax over the two logits (on, off) of an edge; (T4) is the
+//! original's "OR across heads" (the maximum of 0/1 values) written so that its gradient
+//! reaches every head. (T5) is the original's linear layer on the masked concatenation of
+//! all hidden states: one weight block per agent index, so the layer grows with `N`.
+//! Messages are those of the same step and do not enter the recurrence (porting rule C5).
+
+use grdc_nn::ops::Activation;
+use grdc_nn::{LayerNorm, Linear, ParamStore, Tape, Var};
+use rand_chacha::ChaCha8Rng;
+
+use super::config::{GraphMode, TgcConfig};
+use crate::comm::model::CommInput;
+use crate::mappo::{ModelConfig, PolicyMlp, RecurrentBody};
+
+/// One head of the hard-attention graph, (T2).
+#[derive(Debug, Clone)]
+pub struct GraphHead {
+    /// `W_q^k` (receiver query).
+    pub query: Linear,
+    /// `W_κ^k` (sender key).
+    pub key: Linear,
+    /// `W_s^k, b_s^k`: the two logits (off, on).
+    pub score: Linear,
+}
+
+/// One transformer block across agents, (T6).
+#[derive(Debug, Clone)]
+pub struct Block {
+    /// Query, key and value projections (all heads side by side).
+    pub qkv: [Linear; 3],
+    /// The output projection of the heads.
+    pub out: Linear,
+    /// LayerNorm after the attention residual.
+    pub ln_attn: LayerNorm,
+    /// `W_1` (`H → 2H`).
+    pub ffn_in: Linear,
+    /// `W_2` (`2H → H`).
+    pub ffn_out: Linear,
+    /// LayerNorm after the feed-forward residual.
+    pub ln_ffn: LayerNorm,
+}
+
+/// The actor's parameters (registered under `actor.*`).
+#[derive(Debug, Clone)]
+pub struct TgcActor {
+    /// The trajectory encoder, (T1).
+    pub body: RecurrentBody,
+    /// The graph heads, (T2).
+    pub graph: Vec<GraphHead>,
+    /// `W_e, b_e` of (T5) (`N·H → H`).
+    pub encoder: Linear,
+    /// The blocks, (T6).
+    pub blocks: Vec<Block>,
+    /// Policy MLP, (T7).
+    pub policy: PolicyMlp,
+    /// Hidden size `H`.
+    pub hidden: usize,
+    /// Actor input size (observation plus optional agent id).
+    pub input: usize,
+    /// Agents per team `N`.
+    pub n: usize,
+    cfg: TgcConfig,
+}
+
+/// Buffers of a forward, kept between rollout steps so that a step allocates nothing.
+#[derive(Debug, Default)]
+pub struct TgcBuffers {
+    /// `[T, N, N]`: 1 for living pairs `i ≠ j`.
+    pairs: Vec<f32>,
+    /// `[T, N, N]`: the identity of every team.
+    eye: Vec<f32>,
+    /// `[T, N, N]`: the attention mask of (T6), living pairs and `i` itself.
+    attend: Vec<f32>,
+    /// One head's noise `[T·N·N, 2]`, or the hard edges of the `code` graph.
+    head: Vec<f32>,
+    /// The outputs of a block's attention heads.
+    heads: Vec<Var>,
+    /// Row `t·N + i` of every pair `(t, i, j)` in row-major order.
+    receivers: Vec<u32>,
+    /// Row `t·N + j` of every pair `(t, i, j)`.
+    senders: Vec<u32>,
+}
+
+/// Values of one forward (vars on the caller's tape; `R = T·N`).
+#[derive(Debug, Clone, Copy)]
+pub struct TgcOutput {
+    /// `h [R, H]`, (T1).
+    pub h: Var,
+    /// Raw GRU states `[L, G·N, H]` (the recurrent state to store).
+    pub hs: Var,
+    /// The adjacency `a [T, N, N]` of (T4), self loops included.
+    pub adjacency: Var,
+    /// The messages `m [R, H]` of (T5).
+    pub message: Var,
+    /// Action logits `[R, A]`, (T7).
+    pub logits: Var,
+}
+
+impl TgcActor {
+    /// Register the actor under `actor.*` in `store` for teams of `n` agents.
+    pub fn new(
+        store: &mut ParamStore,
+        n: usize,
+        input: usize,
+        n_actions: usize,
+        model: &ModelConfig,
+        cfg: &TgcConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        let h = model.hidden;
+        let body = RecurrentBody::new(store, "actor", input, model, rng);
+        let graph_in = match cfg.graph {
+            GraphMode::Paper => h,
+            GraphMode::Code => n * h,
+        };
+        let d = cfg.graph_dim;
+        let graph = (0..cfg.graph_heads)
+            .map(|k| {
+                let name = |what: &str| format!("actor.tgc.graph.{k}.{what}");
+                GraphHead {
+                    query: Linear::new(store, &name("query"), graph_in, d, 1.0, rng),
+                    key: Linear::with_bias(store, &name("key"), graph_in, d, 1.0, false, rng),
+                    score: Linear::new(store, &name("score"), d, 2, 1.0, rng),
+                }
+            })
+            .collect();
+        let relu = 2f32.sqrt();
+        let encoder = Linear::new(store, "actor.tgc.encoder", n * h, h, relu, rng);
+        let width = cfg.block_heads * cfg.head_dim;
+        let blocks = (0..cfg.blocks)
+            .map(|b| {
+                let name = |what: &str| format!("actor.tgc.block.{b}.{what}");
+                Block {
+                    qkv: [
+                        Linear::new(store, &name("query"), h, width, 1.0, rng),
+                        Linear::new(store, &name("key"), h, width, 1.0, rng),
+                        Linear::new(store, &name("value"), h, width, 1.0, rng),
+                    ],
+                    out: Linear::new(store, &name("out"), width, h, 1.0, rng),
+                    ln_attn: LayerNorm::new(store, &name("ln_attn"), h),
+                    ffn_in: Linear::new(store, &name("ffn_in"), h, 2 * h, relu, rng),
+                    ffn_out: Linear::new(store, &name("ffn_out"), 2 * h, h, 1.0, rng),
+                    ln_ffn: LayerNorm::new(store, &name("ln_ffn"), h),
+                }
+            })
+            .collect();
+        let policy = PolicyMlp::new(store, 2 * h, n_actions, model, rng);
+        Self { body, graph, encoder, blocks, policy, hidden: h, input, n, cfg: cfg.clone() }
+    }
+
+    /// Values of keyed noise per observation row that a forward reads: `K_e · N · 2`, in
+    /// the order (head, sender, off/on).
+    pub fn noise_per_row(&self) -> usize {
+        self.cfg.graph_heads * self.n * 2
+    }
+
+    /// The full forward, (T1)–(T7). `noise [R, K_e·N·2]` (see [`Self::noise_per_row`]) is
+    /// the Gumbel noise of the graph; `None` (greedy acting) takes the arg-max of the edge
+    /// logits.
+    ///
+    /// # Shapes
+    /// See [`CommInput`] (`visible` is not read) and [`TgcOutput`]; `R = L·G·N`.
+    pub fn forward(
+        &self,
+        tape: &mut Tape<'_>,
+        inp: &CommInput<'_>,
+        noise: Option<&[f32]>,
+        bufs: &mut TgcBuffers,
+    ) -> TgcOutput {
+        let (l, g, n, hid) = (inp.steps, inp.groups, inp.n, self.hidden);
+        assert_eq!(n, self.n, "TgcActor: built for {} agents, input has {n}", self.n);
+        let t = l * g;
+        if let Some(z) = noise {
+            assert_eq!(z.len(), t * n * self.noise_per_row(), "TgcActor: noise size");
+        }
+        // (T1)
+        let (h, hs) =
+            self.body.forward_teams(tape, (l, g, n), self.input, inp.x, inp.h0, inp.masks);
+        fill_masks(inp.alive, t, n, bufs);
+        // (T2)–(T4)
+        let edges = self.graph_edges(tape, h, t, noise, bufs);
+        let pairs = tape.constant_slice([t, n, n], &bufs.pairs);
+        let eye = tape.constant_slice([t, n, n], &bufs.eye);
+        let a = tape.mul(edges, pairs);
+        let a = tape.add(a, eye);
+        // (T5) as Σ_j a_ij W_e^{(j)} h_j: the weight blocks `W_e [H, N·H]` → `[N, H, H]`
+        // apply to the agents of their index, then the adjacency sums the senders.
+        let w = tape.param(self.encoder.weight);
+        let w = tape.reshape(w, [hid, n, hid]);
+        let w = tape.transpose(w, 0, 1);
+        let by_slot = tape.reshape(h, [t, n, hid]);
+        let by_slot = tape.transpose(by_slot, 0, 1);
+        let projected = tape.bmm_t(by_slot, w, false, true);
+        let projected = tape.transpose(projected, 0, 1);
+        let summed = tape.bmm(a, projected);
+        let summed = tape.reshape(summed, [t * n, hid]);
+        let bias = tape.param(self.encoder.bias.expect("the encoder has a bias"));
+        let summed = tape.add(summed, bias);
+        let message = tape.relu(summed);
+        let mut x = message;
+        // (T6)
+        let attend = tape.constant_slice([t, n, n], &bufs.attend);
+        for block in &self.blocks {
+            x = self.block(tape, block, x, attend, t, &mut bufs.heads);
+        }
+        // (T7)
+        let pin = tape.concat(&[h, x], 1);
+        let logits = self.policy.forward(tape, pin);
+        TgcOutput { h, hs, adjacency: a, message, logits }
+    }
+
+    /// The edge indicators `[T, N, N]` of (T2)–(T4) before the living-pair mask: the OR
+    /// over the graph heads.
+    fn graph_edges(
+        &self,
+        tape: &mut Tape<'_>,
+        h: Var,
+        t: usize,
+        noise: Option<&[f32]>,
+        bufs: &mut TgcBuffers,
+    ) -> Var {
+        let (n, per_row) = (self.n, self.noise_per_row());
+        let mut none_off: Option<Var> = None;
+        for (k, head) in self.graph.iter().enumerate() {
+            let y = match self.cfg.graph {
+                GraphMode::Paper => {
+                    let logits = pair_logits(tape, head, h, bufs);
+                    head_noise(noise, k, t, n, per_row, &mut bufs.head);
+                    let z = tape.constant_slice([t * n * n, 2], &bufs.head);
+                    let y = tape.gumbel_softmax(logits, z, self.cfg.tau, true, None);
+                    let on = tape.narrow(y, 1, 1, 1);
+                    tape.reshape(on, [t, n, n])
+                }
+                GraphMode::Code => {
+                    let c = tape.reshape(h, [t, n * self.hidden]);
+                    let q = head.query.forward(tape, c);
+                    let kk = head.key.forward(tape, c);
+                    let s = tape.add(q, kk);
+                    let s = tape.tanh(s);
+                    let logits = head.score.forward(tape, s);
+                    code_edges(tape.data(logits), noise, k, t, n, per_row, &mut bufs.head);
+                    tape.constant_slice([t, n, n], &bufs.head)
+                }
+            };
+            // 1 − y, multiplied over the heads.
+            let off = tape.neg(y);
+            let off = tape.add_scalar(off, 1.0);
+            none_off = Some(match none_off {
+                None => off,
+                Some(p) => tape.mul(p, off),
+            });
+        }
+        let p = none_off.expect("at least one graph head");
+        let p = tape.neg(p);
+        tape.add_scalar(p, 1.0)
+    }
+
+    /// One block of (T6) on `x [R, H]`.
+    fn block(
+        &self,
+        tape: &mut Tape<'_>,
+        b: &Block,
+        x: Var,
+        attend: Var,
+        t: usize,
+        heads: &mut Vec<Var>,
+    ) -> Var {
+        let (n, d) = (self.n, self.cfg.head_dim);
+        let [wq, wk, wv] = &b.qkv;
+        let (q, k, v) = (wq.forward(tape, x), wk.forward(tape, x), wv.forward(tape, x));
+        let scale = 1.0 / (d as f32).sqrt();
+        heads.clear();
+        for j in 0..self.cfg.block_heads {
+            let part = |tape: &mut Tape<'_>, m: Var| {
+                let m = tape.narrow(m, 1, j * d, d);
+                tape.reshape(m, [t, n, d])
+            };
+            let (qh, kh, vh) = (part(tape, q), part(tape, k), part(tape, v));
+            heads.push(tape.masked_attention(qh, kh, vh, Some(attend), scale).0);
+        }
+        let cat = tape.concat(heads, 2);
+        let cat = tape.reshape(cat, [t * n, self.cfg.block_heads * d]);
+        let o = b.out.forward(tape, cat);
+        let z = tape.add(x, o);
+        let z = b.ln_attn.forward(tape, z);
+        let f = b.ffn_in.forward_act(tape, z, Activation::Relu);
+        let f = b.ffn_out.forward(tape, f);
+        let y = tape.add(z, f);
+        b.ln_ffn.forward(tape, y)
+    }
+}
+
+/// The edge logits `[T·N·N, 2]` of one graph head in the `paper` mode, (T2): row
+/// `(t, i, j)` scores receiver `i`'s query against sender `j`'s key (the rows of both are
+/// gathered by [`TgcBuffers`]' pair indices).
+fn pair_logits(tape: &mut Tape<'_>, head: &GraphHead, h: Var, bufs: &TgcBuffers) -> Var {
+    let q = head.query.forward(tape, h);
+    let k = head.key.forward(tape, h);
+    let q = tape.index_select(q, &bufs.receivers);
+    let k = tape.index_select(k, &bufs.senders);
+    let s = tape.add(q, k);
+    let s = tape.tanh(s);
+    head.score.forward(tape, s)
+}
+
+/// Head `k`'s noise `[T·N·N, 2]` out of the per-row noise (row `(t, i)` holds, for every
+/// head and sender `j`, the values of (off, on)); zeros when there is none (greedy).
+fn head_noise(
+    noise: Option<&[f32]>,
+    k: usize,
+    t: usize,
+    n: usize,
+    per_row: usize,
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    out.resize(t * n * n * 2, 0.0);
+    if let Some(z) = noise {
+        for r in 0..t * n {
+            let src = &z[r * per_row + k * n * 2..r * per_row + (k + 1) * n * 2];
+            out[r * n * 2..(r + 1) * n * 2].copy_from_slice(src);
+        }
+    }
+}
+
+/// The hard edges `[T, N, N]` of one head in the `code` mode, (T3) without a gradient: the
+/// team's logits `[T, 2]` (the same for every pair) plus each pair's noise.
+fn code_edges(
+    logits: &[f32],
+    noise: Option<&[f32]>,
+    k: usize,
+    t: usize,
+    n: usize,
+    per_row: usize,
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    out.resize(t * n * n, 0.0);
+    for team in 0..t {
+        let (off, on) = (logits[team * 2], logits[team * 2 + 1]);
+        for i in 0..n {
+            for j in 0..n {
+                let (g_off, g_on) = match noise {
+                    Some(z) => {
+                        let at = (team * n + i) * per_row + (k * n + j) * 2;
+                        (z[at], z[at + 1])
+                    }
+                    None => (0.0, 0.0),
+                };
+                out[(team * n + i) * n + j] = f32::from(u8::from(on + g_on > off + g_off));
+            }
+        }
+    }
+}
+
+/// The constant masks of a forward from `alive [T, N]`: living pairs `i ≠ j`, the identity,
+/// the attention mask (living pairs and the diagonal), and the rows of every pair.
+fn fill_masks(alive: &[f32], t: usize, n: usize, bufs: &mut TgcBuffers) {
+    assert_eq!(alive.len(), t * n, "TgcActor: alive has {} values for [{t}, {n}]", alive.len());
+    for v in [&mut bufs.pairs, &mut bufs.eye, &mut bufs.attend] {
+        v.clear();
+        v.resize(t * n * n, 0.0);
+    }
+    bufs.receivers.clear();
+    bufs.senders.clear();
+    for team in 0..t {
+        for i in 0..n {
+            for j in 0..n {
+                bufs.receivers.push((team * n + i) as u32);
+                bufs.senders.push((team * n + j) as u32);
+            }
+        }
+    }
+    for team in 0..t {
+        let al = &alive[team * n..(team + 1) * n];
+        for i in 0..n {
+            for j in 0..n {
+                let at = (team * n + i) * n + j;
+                let living = al[i] > 0.5 && al[j] > 0.5;
+                if i == j {
+                    bufs.eye[at] = 1.0;
+                    bufs.attend[at] = 1.0;
+                } else if living {
+                    bufs.pairs[at] = 1.0;
+                    bufs.attend[at] = 1.0;
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,289 @@
+//! Behavioural tests of TGCNet with hand-computed expectations.
+
+use grdc_nn::{Grads, Linear, ParamStore, Tape};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::config::{GraphMode, TgcConfig};
+use super::model::{TgcActor, TgcBuffers};
+use super::policy::{TgcPolicy, edge_density};
+use crate::comm::model::CommInput;
+use crate::policy::{Policy, UpdateInfo};
+use crate::test_support::{A, H, N, O, S, greedy, model, obs, rollout, steps, visibility};
+
+fn cfg(graph: GraphMode) -> TgcConfig {
+    TgcConfig {
+        graph_heads: 2,
+        graph_dim: 3,
+        tau: 1.0,
+        blocks: 1,
+        block_heads: 2,
+        head_dim: 3,
+        graph,
+    }
+}
+
+fn policy(cfg: TgcConfig) -> TgcPolicy {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    TgcPolicy::new(N, O, S, A, model(), cfg, 5, &mut rng).unwrap()
+}
+
+fn actor(cfg: &TgcConfig) -> (ParamStore, TgcActor) {
+    let mut store = ParamStore::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let a = TgcActor::new(&mut store, N, O, A, &model(), cfg, &mut rng);
+    (store, a)
+}
+
+/// What one team-step forward gives.
+struct Step {
+    /// `[N, H]`.
+    h: Vec<f32>,
+    /// `[N, N]`.
+    adjacency: Vec<f32>,
+    /// `[N, H]`.
+    message: Vec<f32>,
+    /// `[N, A]`.
+    logits: Vec<f32>,
+}
+
+fn one_step(
+    store: &ParamStore,
+    a: &TgcActor,
+    x: &[f32],
+    alive: &[f32],
+    noise: Option<&[f32]>,
+) -> Step {
+    let mut tape = Tape::inference(store);
+    let h0 = vec![0.0; N * H];
+    let vis = visibility();
+    let inp =
+        CommInput { steps: 1, groups: 1, n: N, x, visible: &vis, alive, masks: &[0.0], h0: &h0 };
+    let out = a.forward(&mut tape, &inp, noise, &mut TgcBuffers::default());
+    Step {
+        h: tape.data(out.h).to_vec(),
+        adjacency: tape.data(out.adjacency).to_vec(),
+        message: tape.data(out.message).to_vec(),
+        logits: tape.data(out.logits).to_vec(),
+    }
+}
+
+/// `x Wᵀ + b` of `lin` on one row, from the stored parameters.
+fn apply(store: &ParamStore, lin: &Linear, x: &[f32]) -> Vec<f32> {
+    let w = store.get(lin.weight).data();
+    let b = lin.bias.map(|b| store.get(b).data());
+    (0..lin.out_features)
+        .map(|o| {
+            let dot: f32 = (0..lin.in_features).map(|i| w[o * lin.in_features + i] * x[i]).sum();
+            dot + b.map_or(0.0, |b| b[o])
+        })
+        .collect()
+}
+
+/// Noise `[N, K_e·N·2]` with a clear structure: large enough to flip some edges.
+fn noise(a: &TgcActor) -> Vec<f32> {
+    (0..N * a.noise_per_row()).map(|i| 3.0 * ((i as f32) * 1.37).sin()).collect()
+}
+
+#[test]
+fn the_graph_is_the_or_of_the_hard_heads_over_living_pairs() {
+    // (T2)–(T4) by hand from h and the stored parameters, with and without noise.
+    let c = cfg(GraphMode::Paper);
+    let (store, a) = actor(&c);
+    let mut alive = vec![1.0; N];
+    alive[2] = 0.0;
+    let x = obs(1, 0.4);
+    let z = noise(&a);
+    for noise in [Some(&z[..]), None] {
+        let s = one_step(&store, &a, &x, &alive, noise);
+        let (mut on, mut off) = (0, 0);
+        for i in 0..N {
+            for j in 0..N {
+                let want = if i == j {
+                    1.0
+                } else if alive[i] < 0.5 || alive[j] < 0.5 {
+                    0.0
+                } else {
+                    let any = a.graph.iter().enumerate().any(|(k, head)| {
+                        let q = apply(&store, &head.query, &s.h[i * H..(i + 1) * H]);
+                        let kk = apply(&store, &head.key, &s.h[j * H..(j + 1) * H]);
+                        let t: Vec<f32> = q.iter().zip(&kk).map(|(p, q)| (p + q).tanh()).collect();
+                        let l = apply(&store, &head.score, &t);
+                        let g = |c: usize| {
+                            noise.map_or(0.0, |z| z[i * a.noise_per_row() + (k * N + j) * 2 + c])
+                        };
+                        l[1] + g(1) > l[0] + g(0)
+                    });
+                    if any {
+                        on += 1;
+                    } else {
+                        off += 1;
+                    }
+                    f32::from(u8::from(any))
+                };
+                assert_eq!(
+                    s.adjacency[i * N + j],
+                    want,
+                    "edge {i} → {j}, noise {}",
+                    noise.is_some()
+                );
+            }
+        }
+        if noise.is_some() {
+            assert!(
+                on > 0 && off > 0,
+                "the noise leaves a graph with both kinds: {on} on, {off} off"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_message_is_the_encoder_on_the_masked_concatenation() {
+    // (T5) literally: `ReLU(W_e [a_i1 h_1 ‖ … ‖ a_iN h_N] + b_e)` with the forward's own h
+    // and adjacency, one agent dead.
+    let (store, a) = actor(&cfg(GraphMode::Paper));
+    let mut alive = vec![1.0; N];
+    alive[3] = 0.0;
+    let z = noise(&a);
+    let s = one_step(&store, &a, &obs(1, 0.2), &alive, Some(&z));
+    assert!(s.message.iter().filter(|&&v| v > 0.0).count() > N, "the messages are not all zero");
+    for i in 0..N {
+        let cat: Vec<f32> = (0..N * H).map(|c| s.adjacency[i * N + c / H] * s.h[c]).collect();
+        let want: Vec<f32> = apply(&store, &a.encoder, &cat).iter().map(|v| v.max(0.0)).collect();
+        for (c, (w, got)) in want.iter().zip(&s.message[i * H..(i + 1) * H]).enumerate() {
+            assert!((w - got).abs() < 1e-5, "agent {i} value {c}: {w} vs {got}");
+        }
+    }
+}
+
+#[test]
+fn dead_agents_neither_send_nor_receive() {
+    for mode in [GraphMode::Paper, GraphMode::Code] {
+        let c = cfg(mode);
+        let (store, a) = actor(&c);
+        let mut alive = vec![1.0; N];
+        alive[2] = 0.0;
+        let x = obs(1, 0.4);
+        let z = noise(&a);
+        let s = one_step(&store, &a, &x, &alive, Some(&z));
+        let mut x2 = x.clone();
+        x2[2 * O..3 * O].iter_mut().for_each(|v| *v += 3.0);
+        let s2 = one_step(&store, &a, &x2, &alive, Some(&z));
+        for i in (0..N).filter(|&i| i != 2) {
+            assert_eq!(
+                s.logits[i * A..(i + 1) * A],
+                s2.logits[i * A..(i + 1) * A],
+                "agent {i}, {mode:?}"
+            );
+        }
+        // A living agent's input reaches the others (through the graph or the blocks).
+        let mut x3 = x.clone();
+        x3[O..2 * O].iter_mut().for_each(|v| *v += 3.0);
+        let s3 = one_step(&store, &a, &x3, &alive, Some(&z));
+        assert_ne!(s3.logits[4 * A..5 * A], s.logits[4 * A..5 * A], "{mode:?}");
+    }
+}
+
+#[test]
+fn the_code_graph_scores_every_pair_of_a_team_alike() {
+    // Query and key are the team's concatenated hidden states: without noise every living
+    // pair gets the same edge, and the noise alone tells pairs apart.
+    let c = cfg(GraphMode::Code);
+    let (store, a) = actor(&c);
+    let alive = vec![1.0; N];
+    let x = obs(1, 0.7);
+    let s = one_step(&store, &a, &x, &alive, None);
+    let first = s.adjacency[1];
+    for i in 0..N {
+        for j in (0..N).filter(|&j| j != i) {
+            assert_eq!(s.adjacency[i * N + j], first, "edge {i} → {j}");
+        }
+    }
+    let z = noise(&a);
+    let s = one_step(&store, &a, &x, &alive, Some(&z));
+    let off_diag: Vec<f32> =
+        (0..N * N).filter(|r| r / N != r % N).map(|r| s.adjacency[r]).collect();
+    assert!(off_diag.contains(&0.0) && off_diag.contains(&1.0), "{off_diag:?}");
+}
+
+#[test]
+fn chunk_evaluation_reproduces_the_rollout_with_its_graph() {
+    for mode in [GraphMode::Paper, GraphMode::Code] {
+        let mut p = policy(cfg(mode));
+        assert_eq!(p.name(), "tgcnet");
+        let d = steps(4);
+        let batch = rollout(&mut p, &d, 4);
+        let eval = |p: &TgcPolicy| {
+            let mut tape = Tape::new(p.actor_params());
+            let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
+            let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
+            assert_eq!(p.metric_keys(), names);
+            assert!(ev.aux_loss.is_none());
+            tape.data(ev.log_probs).to_vec()
+        };
+        let lp = eval(&p);
+        for (i, (x, y)) in batch.old_log_probs.iter().zip(&lp).enumerate() {
+            assert!((x - y).abs() < 1e-5, "{mode:?} row {i}: rollout {x} vs chunk {y}");
+        }
+        // The next update draws other graphs for the same observations.
+        let mut adam = grdc_nn::Adam::new(grdc_nn::AdamConfig::default(), p.actor_params());
+        p.after_update(&UpdateInfo { iteration: 1, env_step: 1 }, &mut adam);
+        let moved = lp.iter().zip(eval(&p)).filter(|(x, y)| (*x - y).abs() > 1e-6).count();
+        assert!(moved > 0, "{mode:?}: the noise is keyed by the update");
+    }
+}
+
+#[test]
+fn the_graph_trains_only_in_the_paper_mode() {
+    let grads = |mode: GraphMode| {
+        let mut p = policy(cfg(mode));
+        let batch = rollout(&mut p, &steps(3), 2);
+        let mut tape = Tape::new(p.actor_params());
+        let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
+        let loss = tape.sum(ev.log_probs);
+        let mut g = Grads::new();
+        tape.backward(loss, 1.0, &mut g);
+        (p, g)
+    };
+    let nonzero = |g: &Grads, id| g.get(id).is_some_and(|t| t.data().iter().any(|&x| x != 0.0));
+    for mode in [GraphMode::Paper, GraphMode::Code] {
+        let (p, g) = grads(mode);
+        let a = p.actor();
+        // The policy loss always reaches the encoder of (T5) and the blocks of (T6).
+        for id in [a.encoder.weight, a.blocks[0].qkv[1].weight, a.blocks[0].ffn_in.weight] {
+            assert!(nonzero(&g, id), "{mode:?}");
+        }
+        for head in &a.graph {
+            for id in [head.query.weight, head.key.weight, head.score.weight] {
+                assert_eq!(nonzero(&g, id), mode == GraphMode::Paper, "{mode:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn greedy_acting_is_deterministic_and_the_update_count_is_saved() {
+    let mut p = policy(cfg(GraphMode::Paper));
+    let d = steps(2);
+    assert_eq!(greedy(&mut p, &d), greedy(&mut p, &d));
+    let mut adam = grdc_nn::Adam::new(grdc_nn::AdamConfig::default(), p.actor_params());
+    p.after_update(&UpdateInfo { iteration: 7, env_step: 70 }, &mut adam);
+    let saved = p.extra_state();
+    let mut q = policy(cfg(GraphMode::Paper));
+    q.load_extra_state(&saved).unwrap();
+    assert_eq!(q.extra_state(), saved);
+    let e = q.load_extra_state(&serde_json::json!({"steps": 1})).unwrap_err();
+    assert!(e.starts_with("tgcnet state:"), "{e}");
+}
+
+#[test]
+fn edge_density_counts_living_pairs_of_weighted_rows() {
+    // One team of 3: agent 2 dead; edges 0 → 1 on, 1 → 0 off.
+    let n = 3;
+    let adjacency = [1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    let alive = [1.0, 1.0, 0.0];
+    assert_eq!(edge_density(&adjacency, &alive, &[1.0, 1.0, 0.0], n), 0.5);
+    assert_eq!(edge_density(&adjacency, &alive, &[1.0, 0.0, 0.0], n), 1.0);
+    assert_eq!(edge_density(&adjacency, &alive, &[0.0; 3], n), 0.0);
+}
