@@ -188,6 +188,34 @@ pub struct UpdateInfo {
     pub env_step: u64,
 }
 
+/// The [`Policy`] accessors of a method on the MAPPO chassis: dimensions in `self.dims`,
+/// actor parameters in `self.actor_store`, MAPPO's critic in `self.critic` (a
+/// [`crate::mappo::MappoPolicy`]). Invoked inside `impl Policy for …`.
+macro_rules! chassis_accessors {
+    () => {
+        fn dims(&self) -> $crate::policy::PolicyDims {
+            self.dims
+        }
+
+        fn actor_params(&self) -> &grdc_nn::ParamStore {
+            &self.actor_store
+        }
+
+        fn actor_params_mut(&mut self) -> &mut grdc_nn::ParamStore {
+            &mut self.actor_store
+        }
+
+        fn critic_params(&self) -> &grdc_nn::ParamStore {
+            self.critic.critic_params()
+        }
+
+        fn critic_params_mut(&mut self) -> &mut grdc_nn::ParamStore {
+            self.critic.critic_params_mut()
+        }
+    };
+}
+pub(crate) use chassis_accessors;
+
 /// A cooperative MARL policy (actor + centralised critic) trained by the MAPPO chassis.
 pub trait Policy: Send + Sync {
     /// Algorithm name (`mappo`, `grdc`, …).

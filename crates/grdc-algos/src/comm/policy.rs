@@ -148,25 +148,7 @@ impl Policy for CommPolicy {
         self.actor.method().name()
     }
 
-    fn dims(&self) -> PolicyDims {
-        self.dims
-    }
-
-    fn actor_params(&self) -> &ParamStore {
-        &self.actor_store
-    }
-
-    fn actor_params_mut(&mut self) -> &mut ParamStore {
-        &mut self.actor_store
-    }
-
-    fn critic_params(&self) -> &ParamStore {
-        self.critic.critic_params()
-    }
-
-    fn critic_params_mut(&mut self) -> &mut ParamStore {
-        self.critic.critic_params_mut()
-    }
+    crate::policy::chassis_accessors!();
 
     fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
         let n = self.dims.n_agents;
