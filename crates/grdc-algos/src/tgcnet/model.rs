@@ -90,10 +90,6 @@ pub struct TgcBuffers {
     head: Vec<f32>,
     /// The outputs of a block's attention heads.
     heads: Vec<Var>,
-    /// Row `t·N + i` of every pair `(t, i, j)` in row-major order.
-    receivers: Vec<u32>,
-    /// Row `t·N + j` of every pair `(t, i, j)`.
-    senders: Vec<u32>,
 }
 
 /// Values of one forward (vars on the caller's tape; `R = T·N`).
@@ -239,7 +235,7 @@ impl TgcActor {
         for (k, head) in self.graph.iter().enumerate() {
             let y = match self.cfg.graph {
                 GraphMode::Paper => {
-                    let logits = pair_logits(tape, head, h, bufs);
+                    let logits = pair_logits(tape, head, h, n);
                     head_noise(noise, k, t, n, per_row, &mut bufs.head);
                     let z = tape.constant_slice([t * n * n, 2], &bufs.head);
                     let y = tape.gumbel_softmax(logits, z, self.cfg.tau, true, None);
@@ -306,15 +302,11 @@ impl TgcActor {
 }
 
 /// The edge logits `[T·N·N, 2]` of one graph head in the `paper` mode, (T2): row
-/// `(t, i, j)` scores receiver `i`'s query against sender `j`'s key (the rows of both are
-/// gathered by [`TgcBuffers`]' pair indices).
-fn pair_logits(tape: &mut Tape<'_>, head: &GraphHead, h: Var, bufs: &TgcBuffers) -> Var {
+/// `(t, i, j)` scores receiver `i`'s query against sender `j`'s key.
+fn pair_logits(tape: &mut Tape<'_>, head: &GraphHead, h: Var, n: usize) -> Var {
     let q = head.query.forward(tape, h);
     let k = head.key.forward(tape, h);
-    let q = tape.index_select(q, &bufs.receivers);
-    let k = tape.index_select(k, &bufs.senders);
-    let s = tape.add(q, k);
-    let s = tape.tanh(s);
+    let s = tape.pair_tanh(q, k, n);
     head.score.forward(tape, s)
 }
 
@@ -369,22 +361,12 @@ fn code_edges(
 }
 
 /// The constant masks of a forward from `alive [T, N]`: living pairs `i ≠ j`, the identity,
-/// the attention mask (living pairs and the diagonal), and the rows of every pair.
+/// the attention mask (living pairs and the diagonal).
 fn fill_masks(alive: &[f32], t: usize, n: usize, bufs: &mut TgcBuffers) {
     assert_eq!(alive.len(), t * n, "TgcActor: alive has {} values for [{t}, {n}]", alive.len());
     for v in [&mut bufs.pairs, &mut bufs.eye, &mut bufs.attend] {
         v.clear();
         v.resize(t * n * n, 0.0);
-    }
-    bufs.receivers.clear();
-    bufs.senders.clear();
-    for team in 0..t {
-        for i in 0..n {
-            for j in 0..n {
-                bufs.receivers.push((team * n + i) as u32);
-                bufs.senders.push((team * n + j) as u32);
-            }
-        }
     }
     for team in 0..t {
         let al = &alive[team * n..(team + 1) * n];

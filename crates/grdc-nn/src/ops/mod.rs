@@ -7,6 +7,7 @@ pub mod grdc_ops;
 pub mod linalg;
 pub mod loss;
 pub mod nn;
+pub mod pairs;
 pub mod recurrent;
 pub mod replicated;
 pub mod shape;

@@ -363,6 +363,14 @@ fn gru_sequence() {
 }
 
 #[test]
+fn pair_tanh() {
+    // Two groups of three agents, features of size 4.
+    let q = sym(&[6, 4], 121);
+    let k = sym(&[6, 4], 122);
+    check("pair_tanh", &[q, k], |t, v| t.pair_tanh(v[0], v[1], 3));
+}
+
+#[test]
 fn attention() {
     let q = sym(&[2, 3, 4], 111);
     let k = sym(&[2, 3, 4], 112);
