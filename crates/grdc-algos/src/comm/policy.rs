@@ -170,16 +170,6 @@ impl Policy for CommPolicy {
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }
 
-    fn critic_values(
-        &mut self,
-        critic: Option<&ParamStore>,
-        input: &StepInput<'_>,
-        values: &mut [f32],
-        h_critic: &mut [f32],
-    ) {
-        self.critic.critic_values(critic, input, values, h_critic);
-    }
-
     fn evaluate_actor(
         &self,
         tape: &mut Tape<'_>,
@@ -215,10 +205,6 @@ impl Policy for CommPolicy {
             aux_loss = kl.map(|v| tape.scale(v, self.relation_kl));
         }
         ActorEval { log_probs: dist.logp, entropy: dist.entropy, aux_loss, stats, pooled: None }
-    }
-
-    fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> grdc_nn::Var {
-        self.critic.evaluate_critic(tape, batch)
     }
 
     fn metric_keys(&self) -> Vec<String> {

@@ -229,16 +229,6 @@ impl Policy for GrdcPolicy {
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }
 
-    fn critic_values(
-        &mut self,
-        critic: Option<&ParamStore>,
-        input: &StepInput<'_>,
-        values: &mut [f32],
-        h_critic: &mut [f32],
-    ) {
-        self.critic.critic_values(critic, input, values, h_critic);
-    }
-
     fn evaluate_actor(
         &self,
         tape: &mut Tape<'_>,
@@ -320,10 +310,6 @@ impl Policy for GrdcPolicy {
         let coef = sign * self.cfg.lambda_re;
         let loss = pooled_entropy_term(tape, term.input, &term.weights, pooled, &active, coef);
         (loss, vec![("roles/entropy", h)])
-    }
-
-    fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {
-        self.critic.evaluate_critic(tape, batch)
     }
 
     fn after_update(&mut self, info: &UpdateInfo, actor_optim: &mut Adam) -> Vec<(String, f64)> {

@@ -138,16 +138,6 @@ impl Policy for MasiaPolicy {
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }
 
-    fn critic_values(
-        &mut self,
-        critic: Option<&ParamStore>,
-        input: &StepInput<'_>,
-        values: &mut [f32],
-        h_critic: &mut [f32],
-    ) {
-        self.critic.critic_values(critic, input, values, h_critic);
-    }
-
     fn evaluate_actor(
         &self,
         tape: &mut Tape<'_>,
@@ -191,10 +181,6 @@ impl Policy for MasiaPolicy {
             aux_loss = Some(loss.total);
         }
         ActorEval { log_probs: dist.logp, entropy: dist.entropy, aux_loss, stats, pooled: None }
-    }
-
-    fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> grdc_nn::Var {
-        self.critic.evaluate_critic(tape, batch)
     }
 
     fn after_update(

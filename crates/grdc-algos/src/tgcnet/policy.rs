@@ -137,16 +137,6 @@ impl Policy for TgcPolicy {
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }
 
-    fn critic_values(
-        &mut self,
-        critic: Option<&ParamStore>,
-        input: &StepInput<'_>,
-        values: &mut [f32],
-        h_critic: &mut [f32],
-    ) {
-        self.critic.critic_values(critic, input, values, h_critic);
-    }
-
     fn evaluate_actor(
         &self,
         tape: &mut Tape<'_>,
@@ -172,10 +162,6 @@ impl Policy for TgcPolicy {
             stats,
             pooled: None,
         }
-    }
-
-    fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> grdc_nn::Var {
-        self.critic.evaluate_critic(tape, batch)
     }
 
     fn after_update(
