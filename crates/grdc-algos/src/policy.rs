@@ -350,6 +350,30 @@ pub(crate) fn actor_inputs(obs: &[f32], o: usize, n: usize, agent_id: bool, out:
     }
 }
 
+/// One rollout step of an actor on its own tape: a tape over `store` in inference mode on
+/// the kept `arena` (so that a step allocates nothing), `forward` giving the raw recurrent
+/// states and the action logits, then the actions and log-probabilities chosen per `mode`
+/// ([`choose_actions`]) and the new actor states written into `out`; the arena is kept for
+/// the next step. The critic's half of `out` is left to the caller.
+///
+/// # Shapes
+/// `forward` → `(hs [B·N·Ha], logits [B·N, A])`; `avail [B·N·A]`.
+pub(crate) fn act_on_tape(
+    store: &ParamStore,
+    arena: &mut Option<grdc_nn::Arena>,
+    avail: &[f32],
+    mode: ActMode<'_>,
+    out: &mut StepOutput<'_>,
+    forward: impl FnOnce(&mut Tape<'_>) -> (Var, Var),
+) {
+    let mut tape =
+        Tape::with_arena(store, arena.take().unwrap_or_default(), grdc_nn::Mode::Inference);
+    let (hs, logits) = forward(&mut tape);
+    out.h_actor.copy_from_slice(tape.data(hs));
+    choose_actions(&mut tape, logits, avail, mode, out.actions, out.log_probs);
+    *arena = Some(tape.into_arena());
+}
+
 /// The actions of one joint step from the logits on `tape`, per `mode`: drawn from the
 /// categorical over the available actions with the caller's stream, or the arg-max among
 /// them ([`greedy_actions`]), with their log-probabilities.

@@ -3,6 +3,7 @@
 //! what was acted, and `L`-step episodes acted step by step into a chunk batch.
 
 use crate::mappo::ModelConfig;
+use grdc_nn::{Linear, ParamStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -29,6 +30,24 @@ pub(crate) fn model() -> ModelConfig {
 /// Deterministic observations `[groups, N, O]`.
 pub(crate) fn obs(groups: usize, salt: f32) -> Vec<f32> {
     (0..groups * N * O).map(|i| ((i as f32 + salt) * 0.731).sin()).collect()
+}
+
+/// `x Wᵀ + b` of `lin` on one row, from the parameters in `store`.
+pub(crate) fn apply(store: &ParamStore, lin: &Linear, x: &[f32]) -> Vec<f32> {
+    let w = store.get(lin.weight).data();
+    let b = lin.bias.map(|b| store.get(b).data());
+    (0..lin.out_features)
+        .map(|o| {
+            let dot: f32 = (0..lin.in_features).map(|i| w[o * lin.in_features + i] * x[i]).sum();
+            dot + b.map_or(0.0, |b| b[o])
+        })
+        .collect()
+}
+
+/// Change one agent's observation row in a way its input LayerNorm does not remove (a
+/// constant shift of the row would be).
+pub(crate) fn perturb(row: &mut [f32]) {
+    row.iter_mut().enumerate().for_each(|(c, v)| *v += if c % 2 == 0 { 2.0 } else { -1.5 });
 }
 
 /// Visibility of one team: 0 ↔ 1 and 2 → 3 (one-sided); 4 isolated.

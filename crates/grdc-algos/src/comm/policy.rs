@@ -6,7 +6,7 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::{Mode, ParamStore, Tape};
+use grdc_nn::{ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::CommConfig;
@@ -15,8 +15,8 @@ use super::model::{CommActor, CommInput, CommMethod, CommOutput};
 use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
-    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, actor_inputs,
-    choose_actions,
+    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, act_on_tape,
+    actor_inputs,
 };
 
 /// The actor of a communication baseline.
@@ -154,18 +154,13 @@ impl Policy for CommPolicy {
         let n = self.dims.n_agents;
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
-        let store = &self.actor_store;
-        let mut tape = Tape::with_arena(store, s.arena.take().unwrap_or_default(), Mode::Inference);
-        let fwd = self.actor.forward(
-            &mut tape,
-            &CommInput::of_step(input, n, &s.x),
-            s.edges.take().unwrap_or_default(),
-            &mut s.bufs,
-        );
-        out.h_actor.copy_from_slice(tape.data(fwd.hs));
-        choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
-        s.arena = Some(tape.into_arena());
-        s.edges = Some(fwd.edges);
+        let inp = CommInput::of_step(input, n, &s.x);
+        act_on_tape(&self.actor_store, &mut s.arena, input.avail, mode, out, |tape| {
+            let edges = s.edges.take().unwrap_or_default();
+            let fwd = self.actor.forward(tape, &inp, edges, &mut s.bufs);
+            s.edges = Some(fwd.edges);
+            (fwd.hs, fwd.logits)
+        });
         self.scratch = s;
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }

@@ -12,7 +12,7 @@ use super::dgn::{DgnActor, DgnBuffers, neighbourhoods};
 use super::model::{CommActor, CommInput, CommMethod, CommOutput};
 use super::policy::{CommPolicy, TeamActor, attention_entropy, mean_senders};
 use crate::policy::{ActMode, Policy};
-use crate::test_support::{A, B, H, N, O, S, StepData, act, batch, model, obs, visibility};
+use crate::test_support::{A, B, H, N, O, S, StepData, act, apply, batch, model, obs, visibility};
 
 const METHODS: [CommMethod; 3] = [CommMethod::CommNet, CommMethod::TarMac, CommMethod::Dgn];
 
@@ -56,18 +56,6 @@ fn run(method: CommMethod, cfg: &CommConfig, x: &[f32], vis: &[f32], alive: &[f3
         logits: tape.data(out.logits).to_vec(),
         edges: out.edges,
     }
-}
-
-/// `y = W x (+ b)` with the parameters of `lin` in `store`.
-fn apply(store: &ParamStore, lin: &grdc_nn::Linear, x: &[f32]) -> Vec<f32> {
-    let w = store.get(lin.weight).data();
-    let (i, o) = (lin.in_features, lin.out_features);
-    (0..o)
-        .map(|r| {
-            let b = lin.bias.map_or(0.0, |b| store.get(b).data()[r]);
-            b + (0..i).map(|c| w[r * i + c] * x[c]).sum::<f32>()
-        })
-        .collect()
 }
 
 #[test]

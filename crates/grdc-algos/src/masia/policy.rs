@@ -6,7 +6,7 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::{Mode, ParamStore, Tape};
+use grdc_nn::{ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::MasiaConfig;
@@ -18,7 +18,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
-    actor_inputs, choose_actions,
+    act_on_tape, actor_inputs,
 };
 
 /// MASIA.
@@ -126,14 +126,12 @@ impl Policy for MasiaPolicy {
         let n = self.dims.n_agents;
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
-        let store = &self.actor_store;
-        let mut tape = Tape::with_arena(store, s.arena.take().unwrap_or_default(), Mode::Inference);
         let inp = CommInput::of_step(input, n, &s.x);
-        let fwd = self.actor.forward(&mut tape, &inp, s.edges.take().unwrap_or_default());
-        out.h_actor.copy_from_slice(tape.data(fwd.hs));
-        choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
-        s.arena = Some(tape.into_arena());
-        s.edges = Some(fwd.edges);
+        act_on_tape(&self.actor_store, &mut s.arena, input.avail, mode, out, |tape| {
+            let fwd = self.actor.forward(tape, &inp, s.edges.take().unwrap_or_default());
+            s.edges = Some(fwd.edges);
+            (fwd.hs, fwd.logits)
+        });
         self.scratch = s;
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }

@@ -12,7 +12,7 @@ use super::model::MasiaActor;
 use super::policy::MasiaPolicy;
 use crate::comm::model::CommInput;
 use crate::policy::{Policy, UpdateInfo};
-use crate::test_support::{A, H, N, O, S, greedy, model, obs, rollout, steps, visibility};
+use crate::test_support::{A, H, N, O, S, greedy, model, obs, perturb, rollout, steps, visibility};
 
 fn cfg() -> MasiaConfig {
     MasiaConfig {
@@ -80,7 +80,7 @@ fn dead_agents_neither_send_nor_receive_and_leave_zeros_in_the_latent() {
     assert!(z[..2 * d].iter().any(|&v| v != 0.0));
     // The dead agent's input changes nothing for the living ones.
     let mut x2 = x.clone();
-    x2[2 * O..3 * O].iter_mut().for_each(|v| *v += 3.0);
+    perturb(&mut x2[2 * O..3 * O]);
     let (z2, logits2) = one_step(&store, &a, &x2, &alive);
     assert_eq!(z, z2);
     for i in (0..N).filter(|&i| i != 2) {
@@ -89,7 +89,7 @@ fn dead_agents_neither_send_nor_receive_and_leave_zeros_in_the_latent() {
     // A living agent's input reaches every teammate (the aggregator spans the team, the
     // visibility graph does not limit it: agent 4 sees nobody).
     let mut x3 = x.clone();
-    x3[O..2 * O].iter_mut().for_each(|v| *v += 3.0);
+    perturb(&mut x3[O..2 * O]);
     let (z3, logits3) = one_step(&store, &a, &x3, &alive);
     assert_ne!(z3[4 * d..5 * d], z[4 * d..5 * d]);
     assert_ne!(logits3[4 * A..5 * A], logits[4 * A..5 * A]);

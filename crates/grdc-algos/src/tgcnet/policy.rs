@@ -8,7 +8,7 @@
 //! own salt): the update's re-evaluation of a stored step draws the rollout's graph again,
 //! so the PPO ratio compares the same stochastic network.
 
-use grdc_nn::{Mode, ParamStore, Tape};
+use grdc_nn::{ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -20,7 +20,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
-    actor_inputs, choose_actions,
+    act_on_tape, actor_inputs,
 };
 
 /// Mixed into the seed so that TGCNet's keyed noise is not GRDC's.
@@ -125,14 +125,12 @@ impl Policy for TgcPolicy {
         if !greedy {
             self.noise(input.obs, &mut s.noise);
         }
-        let store = &self.actor_store;
-        let mut tape = Tape::with_arena(store, s.arena.take().unwrap_or_default(), Mode::Inference);
         let noise = (!greedy).then_some(&s.noise[..]);
         let inp = CommInput::of_step(input, n, &s.x);
-        let fwd = self.actor.forward(&mut tape, &inp, noise, &mut s.bufs);
-        out.h_actor.copy_from_slice(tape.data(fwd.hs));
-        choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
-        s.arena = Some(tape.into_arena());
+        act_on_tape(&self.actor_store, &mut s.arena, input.avail, mode, out, |tape| {
+            let fwd = self.actor.forward(tape, &inp, noise, &mut s.bufs);
+            (fwd.hs, fwd.logits)
+        });
         self.scratch = s;
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }

@@ -1,6 +1,6 @@
 //! Behavioural tests of TGCNet with hand-computed expectations.
 
-use grdc_nn::{Grads, Linear, ParamStore, Tape};
+use grdc_nn::{Grads, ParamStore, Tape};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -9,7 +9,9 @@ use super::model::{TgcActor, TgcBuffers};
 use super::policy::{TgcPolicy, edge_density};
 use crate::comm::model::CommInput;
 use crate::policy::{Policy, UpdateInfo};
-use crate::test_support::{A, H, N, O, S, greedy, model, obs, rollout, steps, visibility};
+use crate::test_support::{
+    A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, visibility,
+};
 
 fn cfg(graph: GraphMode) -> TgcConfig {
     TgcConfig {
@@ -66,18 +68,6 @@ fn one_step(
         message: tape.data(out.message).to_vec(),
         logits: tape.data(out.logits).to_vec(),
     }
-}
-
-/// `x Wᵀ + b` of `lin` on one row, from the stored parameters.
-fn apply(store: &ParamStore, lin: &Linear, x: &[f32]) -> Vec<f32> {
-    let w = store.get(lin.weight).data();
-    let b = lin.bias.map(|b| store.get(b).data());
-    (0..lin.out_features)
-        .map(|o| {
-            let dot: f32 = (0..lin.in_features).map(|i| w[o * lin.in_features + i] * x[i]).sum();
-            dot + b.map_or(0.0, |b| b[o])
-        })
-        .collect()
 }
 
 /// Noise `[N, K_e·N·2]` with a clear structure: large enough to flip some edges.
@@ -168,7 +158,7 @@ fn dead_agents_neither_send_nor_receive() {
         let z = noise(&a);
         let s = one_step(&store, &a, &x, &alive, Some(&z));
         let mut x2 = x.clone();
-        x2[2 * O..3 * O].iter_mut().for_each(|v| *v += 3.0);
+        perturb(&mut x2[2 * O..3 * O]);
         let s2 = one_step(&store, &a, &x2, &alive, Some(&z));
         for i in (0..N).filter(|&i| i != 2) {
             assert_eq!(
@@ -179,7 +169,7 @@ fn dead_agents_neither_send_nor_receive() {
         }
         // A living agent's input reaches the others (through the graph or the blocks).
         let mut x3 = x.clone();
-        x3[O..2 * O].iter_mut().for_each(|v| *v += 3.0);
+        perturb(&mut x3[O..2 * O]);
         let s3 = one_step(&store, &a, &x3, &alive, Some(&z));
         assert_ne!(s3.logits[4 * A..5 * A], s.logits[4 * A..5 * A], "{mode:?}");
     }

@@ -5,6 +5,7 @@
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
 use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
+use grdc_algos::t2mac::{T2macConfig, T2macPolicy};
 use grdc_algos::tgcnet::{GraphMode, TgcConfig, TgcPolicy};
 use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
 use grdc_envs::rng;
@@ -171,6 +172,25 @@ fn tgcnet_rollout_steps_allocate_nothing() {
         )
         .unwrap();
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {graph:?}");
+    }
+}
+
+#[test]
+fn t2mac_rollout_steps_allocate_nothing() {
+    // θ = 0 sends along every living pair, so the fold runs on every step.
+    for (env, send_threshold) in [("pp", 0.75), ("protoss_5_vs_5", 0.0), ("cn", 0.0)] {
+        let s = dims(env);
+        let mut p = T2macPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            T2macConfig { send_threshold, ..T2macConfig::default() },
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} θ = {send_threshold}");
     }
 }
 

@@ -78,6 +78,7 @@ fn every_preset_trains_a_few_iterations() {
         ("dgn_r", "pp3"),
         ("masia", "protoss_5_vs_5"),
         ("tgcnet", "protoss_5_vs_5"),
+        ("t2mac", "protoss_5_vs_5"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(
@@ -129,7 +130,7 @@ fn td_target_critic_trains() {
 fn resume_equals_an_uninterrupted_run_bit_for_bit() {
     // MASIA's momentum copy is not saved: it is rebuilt from the restored parameters;
     // TGCNet's graph noise is keyed by the update count of the checkpoint.
-    for algo in ["mappo", "tarmac", "masia", "tgcnet"] {
+    for algo in ["mappo", "tarmac", "masia", "tgcnet", "t2mac"] {
         resume_equals_an_uninterrupted_run(algo);
     }
 }
@@ -273,7 +274,7 @@ fn results_do_not_depend_on_the_thread_count() {
     // A particle task (shared critic) and a combat task (agent-specific critic rows, 2 shards).
     for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc"), ("protoss_5_vs_5", "tarmac")]
         .into_iter()
-        .chain([("pp3", "masia"), ("pp3", "tgcnet")])
+        .chain([("pp3", "masia"), ("pp3", "tgcnet"), ("pp3", "t2mac")])
     {
         let tmp = tempfile::tempdir().unwrap();
         let mut runs = Vec::new();
@@ -321,6 +322,8 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "masia", "--set", "masia.spr_coef=-1"], "key `masia.spr_coef`"),
         (&["--algo", "tgcnet", "--set", "tgcnet.tau=0"], "key `tgcnet.tau`"),
         (&["--algo", "tgcnet", "--set", "tgcnet.graph=\"soft\""], "tgcnet.graph"),
+        (&["--algo", "t2mac", "--set", "t2mac.send_threshold=2"], "key `t2mac.send_threshold`"),
+        (&["--algo", "t2mac", "--set", "t2mac.min_uncer=-0.5"], "key `t2mac.min_uncer`"),
         (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
         (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),
     ];

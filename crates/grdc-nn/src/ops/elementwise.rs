@@ -27,6 +27,9 @@ pub enum Unary {
     AddScalar(f32),
     /// `|x|`.
     Abs,
+    /// `ln(1 + e^x)`, evaluated as `max(x, 0) + ln(1 + e^{−|x|})` (no overflow); its
+    /// derivative is the logistic sigmoid.
+    Softplus,
 }
 
 fn apply_unary(kind: Unary, x: &[f32], y: &mut [f32]) {
@@ -41,7 +44,14 @@ fn apply_unary(kind: Unary, x: &[f32], y: &mut [f32]) {
         Unary::Scale(s) => y.iter_mut().zip(x).for_each(|(y, &x)| *y = s * x),
         Unary::AddScalar(s) => y.iter_mut().zip(x).for_each(|(y, &x)| *y = x + s),
         Unary::Abs => y.iter_mut().zip(x).for_each(|(y, &x)| *y = x.abs()),
+        Unary::Softplus => y.iter_mut().zip(x).for_each(|(y, &x)| *y = softplus(x)),
     }
+}
+
+/// `ln(1 + e^x)` without overflow.
+#[inline]
+fn softplus(x: f32) -> f32 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
 }
 
 struct UnaryBackward {
@@ -74,6 +84,7 @@ impl Backward for UnaryBackward {
                     0.0
                 }
             }),
+            Unary::Softplus => put(dx, first, |i| g[i] / (1.0 + (-x[i]).exp())),
         }
     }
 }
@@ -306,6 +317,11 @@ impl Tape<'_> {
         self.unary(x, Unary::Abs)
     }
 
+    /// `ln(1 + e^x)`. # Shapes `[*]` → `[*]`.
+    pub fn softplus(&mut self, x: Var) -> Var {
+        self.unary(x, Unary::Softplus)
+    }
+
     /// `s·x`. # Shapes `[*]` → `[*]`.
     pub fn scale(&mut self, x: Var, s: f32) -> Var {
         self.unary(x, Unary::Scale(s))
@@ -370,5 +386,20 @@ impl Tape<'_> {
     /// `min(a, b)` (broadcasting).
     pub fn minimum(&mut self, a: Var, b: Var) -> Var {
         self.binary(a, b, Binary::Min)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::softplus;
+
+    #[test]
+    fn softplus_is_exact_in_the_middle_and_finite_at_the_tails() {
+        for x in [-3.0f32, -0.5, 0.0, 0.25, 2.0] {
+            let want = (1.0 + f64::from(x).exp()).ln() as f32;
+            assert!((softplus(x) - want).abs() < 1e-6, "{x}: {} vs {want}", softplus(x));
+        }
+        assert_eq!(softplus(200.0), 200.0, "no overflow of e^x");
+        assert!(softplus(-200.0) >= 0.0 && softplus(-200.0) < 1e-30);
     }
 }

@@ -93,6 +93,7 @@ fn unary_ops() {
         (Unary::Scale(-1.5), sym(&[3, 4], 8)),
         (Unary::AddScalar(0.7), sym(&[3, 4], 9)),
         (Unary::Abs, off_zero(&[3, 4], 10)),
+        (Unary::Softplus, sym(&[3, 4], 11)),
     ] {
         check(&format!("{kind:?}"), &[x], |t, v| t.unary(v[0], kind));
     }

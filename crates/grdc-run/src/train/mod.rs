@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 use grdc_algos::comm::{CommMethod, CommPolicy};
 use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
 use grdc_algos::masia::MasiaPolicy;
+use grdc_algos::t2mac::T2macPolicy;
 use grdc_algos::tgcnet::TgcPolicy;
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
 use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
@@ -69,6 +70,10 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
         (
             "tgcnet",
             "TGCNet: a trainable hard-attention graph and transformer blocks on the MAPPO chassis (Zhang et al. 2025)",
+        ),
+        (
+            "t2mac",
+            "T2MAC: targeted messages fused as Dirichlet evidence by subjective logic on the MAPPO chassis (Sun et al. 2024)",
         ),
     ]
 }
@@ -194,6 +199,18 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
                 cfg.model.clone(),
                 cfg.tgcnet.clone(),
                 cfg.seed,
+                &mut init,
+            )?;
+            Ok(Box::new(policy))
+        }
+        "t2mac" => {
+            let policy = T2macPolicy::new(
+                spec.n_agents,
+                spec.obs_dim,
+                spec.state_dim,
+                spec.n_actions,
+                cfg.model.clone(),
+                cfg.t2mac.clone(),
                 &mut init,
             )?;
             Ok(Box::new(policy))
