@@ -28,7 +28,7 @@ pub struct T2macConfig {
     /// Size of the query, key and value heads `D`, at least 1 (default 64, `n_key`,
     /// `n_query`, `n_value`).
     pub key_dim: usize,
-    /// Scores and training of the target selector (default `pairwise`).
+    /// Scores and training of the target selector (default `softmax`, the original's).
     pub selector: SelectorKind,
     /// Hidden units of the target selector, at least 1 (default 64, the agent's hidden
     /// size; the original's selector is a two-layer net of that width).
@@ -53,7 +53,7 @@ impl Default for T2macConfig {
     fn default() -> Self {
         Self {
             key_dim: 64,
-            selector: SelectorKind::Pairwise,
+            selector: SelectorKind::Softmax,
             selector_hidden: 64,
             send_threshold: 0.75,
             fused_scale: 0.1,

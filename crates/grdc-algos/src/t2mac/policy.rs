@@ -24,8 +24,13 @@ use crate::policy::{
 use crate::tgcnet::policy::edge_density;
 
 /// The metric keys of [`T2macPolicy`].
-const METRICS: [&str; 4] =
-    ["t2mac/send_rate", "t2mac/label_rate", "t2mac/selector_loss", "t2mac/uncertainty"];
+const METRICS: [&str; 5] = [
+    "t2mac/send_rate",
+    "t2mac/label_rate",
+    "t2mac/selector_loss",
+    "t2mac/uncertainty",
+    "t2mac/received_share",
+];
 
 /// T2MAC.
 pub struct T2macPolicy {
@@ -133,7 +138,7 @@ impl Policy for T2macPolicy {
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
         let send_rate = edge_density(&bufs.send, &batch.alive, &batch.active, n);
-        let u = mean_uncertainty(
+        let (u, received) = final_opinions(
             tape.data(fwd.evidence),
             &bufs.fused,
             &batch.active,
@@ -147,6 +152,7 @@ impl Policy for T2macPolicy {
             (METRICS[1], label_rate),
             (METRICS[2], tape.item(ce)),
             (METRICS[3], u),
+            (METRICS[4], received),
         ];
         let aux_loss =
             (self.cfg.selector_coef > 0.0).then(|| tape.scale(ce, self.cfg.selector_coef));
@@ -158,25 +164,30 @@ impl Policy for T2macPolicy {
     }
 }
 
-/// The mean uncertainty `A / (Σ_k E_k + A)` of the final opinions of (E8),
-/// `E = e + β ê`, over the rows weighted by `weights`.
+/// Two means over the rows weighted by `weights` of the final opinions of (E8),
+/// `E = e + β ê`: the uncertainty `A / (Σ_k E_k + A)` and the received share of the
+/// evidence `Σ_k β ê_k / Σ_k E_k`.
 ///
 /// # Shapes
 /// `evidence [R, A]`, `fused [R, A]`, `weights [R]`.
-pub(crate) fn mean_uncertainty(
+pub(crate) fn final_opinions(
     evidence: &[f32],
     fused: &[f32],
     weights: &[f32],
     beta: f32,
     a: usize,
-) -> f32 {
-    let (mut sum, mut total) = (0.0f64, 0.0f64);
+) -> (f32, f32) {
+    let (mut u, mut share, mut total) = (0.0f64, 0.0f64, 0.0f64);
+    let beta = f64::from(beta);
     for (r, &w) in weights.iter().enumerate().filter(|(_, w)| **w > 0.0) {
-        let e: f64 = (r * a..(r + 1) * a)
-            .map(|k| f64::from(evidence[k]) + f64::from(beta) * f64::from(fused[k]))
-            .sum();
-        sum += f64::from(w) * uncertainty(e, a);
-        total += f64::from(w);
+        let own: f64 = evidence[r * a..(r + 1) * a].iter().map(|&e| f64::from(e)).sum();
+        let got: f64 = beta * fused[r * a..(r + 1) * a].iter().map(|&e| f64::from(e)).sum::<f64>();
+        let w = f64::from(w);
+        u += w * uncertainty(own + got, a);
+        if own + got > 0.0 {
+            share += w * got / (own + got);
+        }
+        total += w;
     }
-    if total == 0.0 { 0.0 } else { (sum / total) as f32 }
+    if total == 0.0 { (0.0, 0.0) } else { ((u / total) as f32, (share / total) as f32) }
 }

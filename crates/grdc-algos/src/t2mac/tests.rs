@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use super::config::{SelectorKind, T2macConfig};
 use super::fusion::{FusionScratch, fuse_received, send_mask};
 use super::model::{T2macActor, T2macBuffers};
-use super::policy::{T2macPolicy, mean_uncertainty};
+use super::policy::{T2macPolicy, final_opinions};
 use crate::comm::model::CommInput;
 use crate::policy::Policy;
 use crate::test_support::{
@@ -236,8 +236,8 @@ fn the_selector_loss_falls(c: T2macConfig) {
 
 #[test]
 fn chunk_evaluation_reproduces_the_rollout_and_reports_its_metrics() {
-    let softmax = T2macConfig { selector: SelectorKind::Softmax, ..T2macConfig::default() };
-    for c in [cfg(), T2macConfig::default(), softmax] {
+    let pairwise = T2macConfig { selector: SelectorKind::Pairwise, ..T2macConfig::default() };
+    for c in [cfg(), T2macConfig::default(), pairwise] {
         let mut p = policy(c.clone());
         assert_eq!(p.name(), "t2mac");
         let batch = rollout(&mut p, &steps(4), 4);
@@ -280,12 +280,13 @@ fn greedy_acting_is_deterministic() {
 }
 
 #[test]
-fn mean_uncertainty_weights_rows_and_counts_the_received_evidence() {
-    // A = 2, β = 0.5: row 0 E = 2 → u = 0.5; row 1 E = 0 + 0.5·4 = 2 → 0.5; row 2 E = 6 →
-    // 0.25 (weight 0).
+fn final_opinions_weight_rows_and_count_the_received_evidence() {
+    // A = 2, β = 0.5: row 0 E = 2 (all own) → u = 0.5, share 0; row 1 E = 0 + 0.5·4 = 2 (all
+    // received) → 0.5, share 1; row 2 E = 6 → 0.25, share 0 (weight 0 in the first means).
     let e = [1.0, 1.0, 0.0, 0.0, 3.0, 3.0];
     let f = [0.0, 0.0, 4.0, 0.0, 0.0, 0.0];
-    assert_eq!(mean_uncertainty(&e, &f, &[1.0, 1.0, 0.0], 0.5, 2), 0.5);
-    assert_eq!(mean_uncertainty(&e, &f, &[0.0, 0.0, 1.0], 0.5, 2), 0.25);
-    assert_eq!(mean_uncertainty(&e, &f, &[0.0; 3], 0.5, 2), 0.0);
+    assert_eq!(final_opinions(&e, &f, &[1.0, 1.0, 0.0], 0.5, 2), (0.5, 0.5));
+    assert_eq!(final_opinions(&e, &f, &[0.0, 0.0, 1.0], 0.5, 2), (0.25, 0.0));
+    assert_eq!(final_opinions(&e, &f, &[0.0, 3.0, 1.0], 0.5, 2), (0.4375, 0.75));
+    assert_eq!(final_opinions(&e, &f, &[0.0; 3], 0.5, 2), (0.0, 0.0));
 }

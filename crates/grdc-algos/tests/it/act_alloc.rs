@@ -5,7 +5,7 @@
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
 use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
-use grdc_algos::t2mac::{T2macConfig, T2macPolicy};
+use grdc_algos::t2mac::{SelectorKind, T2macConfig, T2macPolicy};
 use grdc_algos::tgcnet::{GraphMode, TgcConfig, TgcPolicy};
 use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
 use grdc_envs::rng;
@@ -178,7 +178,10 @@ fn tgcnet_rollout_steps_allocate_nothing() {
 #[test]
 fn t2mac_rollout_steps_allocate_nothing() {
     // θ = 0 sends along every living pair, so the fold runs on every step.
-    for (env, send_threshold) in [("pp", 0.75), ("protoss_5_vs_5", 0.0), ("cn", 0.0)] {
+    let (softmax, pairwise) = (SelectorKind::Softmax, SelectorKind::Pairwise);
+    for (env, send_threshold, selector) in
+        [("pp", 0.75, softmax), ("protoss_5_vs_5", 0.0, softmax), ("cn", 0.0, pairwise)]
+    {
         let s = dims(env);
         let mut p = T2macPolicy::new(
             s.n_agents,
@@ -186,7 +189,7 @@ fn t2mac_rollout_steps_allocate_nothing() {
             s.state_dim,
             s.n_actions,
             ModelConfig::default(),
-            T2macConfig { send_threshold, ..T2macConfig::default() },
+            T2macConfig { send_threshold, selector, ..T2macConfig::default() },
             &mut ChaCha8Rng::seed_from_u64(1),
         )
         .unwrap();
