@@ -21,6 +21,18 @@ pub enum SelectorKind {
     Softmax,
 }
 
+/// How the final evidence of (E8) becomes the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyHead {
+    /// The evidence as logits, `π ∝ exp(E)` over the available actions: the policy sharpens
+    /// as fast as MAPPO's.
+    Logits,
+    /// The mean of the Dirichlet `α = E + 1`, `π ∝ E + 1`: a probability of 0.9 among 11
+    /// actions needs an evidence of about 90, so the policy sharpens slowly.
+    DirichletMean,
+}
+
 /// The `[t2mac]` options.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -28,6 +40,8 @@ pub struct T2macConfig {
     /// Size of the query, key and value heads `D`, at least 1 (default 64, `n_key`,
     /// `n_query`, `n_value`).
     pub key_dim: usize,
+    /// The policy of the final evidence (default `logits`).
+    pub policy: PolicyHead,
     /// Scores and training of the target selector (default `softmax`, the original's).
     pub selector: SelectorKind,
     /// Hidden units of the target selector, at least 1 (default 64, the agent's hidden
@@ -53,6 +67,7 @@ impl Default for T2macConfig {
     fn default() -> Self {
         Self {
             key_dim: 64,
+            policy: PolicyHead::Logits,
             selector: SelectorKind::Softmax,
             selector_hidden: 64,
             send_threshold: 0.75,
@@ -104,6 +119,8 @@ mod tests {
         let c: T2macConfig = toml::from_str("key_dim = 8\nselector = \"softmax\"").unwrap();
         assert_eq!((c.key_dim, c.selector, c.selector_hidden), (8, SelectorKind::Softmax, 64));
         assert!(toml::from_str::<T2macConfig>("selector = \"gumbel\"").is_err());
+        let c: T2macConfig = toml::from_str("policy = \"dirichlet_mean\"").unwrap();
+        assert_eq!(c.policy, PolicyHead::DirichletMean);
         assert!(toml::from_str::<T2macConfig>("comm_coef = 0.05").is_err());
         assert!(toml::from_str::<T2macConfig>("key_dim = -1").is_err());
     }

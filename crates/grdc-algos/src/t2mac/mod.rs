@@ -18,6 +18,6 @@ pub mod policy;
 #[cfg(test)]
 mod tests;
 
-pub use config::{SelectorKind, T2macConfig};
+pub use config::{PolicyHead, SelectorKind, T2macConfig};
 pub use model::{T2macActor, T2macBuffers, T2macOutput};
 pub use policy::T2macPolicy;

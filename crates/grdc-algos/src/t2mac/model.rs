@@ -15,7 +15,8 @@
 //! (E7) receiver j folds the opinions (b_i, u_i) of its senders (s_ij = 1, ascending i)
 //!      into the vacuous opinion by the reduced Dempster–Shafer rule
 //! (E8) ê_j = b A / u of the fold (0 without senders),   E_j = e_j + β·sg(ê_j),
-//!      π_j(k) = (E_jk + 1) / Σ_{k' available} (E_jk' + 1)    (logits ln(E_j + 1))
+//!      π_j ∝ exp(E_j) over the available actions                (policy = "logits")
+//!      or π_j(k) = (E_jk + 1) / Σ_{k' available} (E_jk' + 1)   ("dirichlet_mean": logits ln(E_j + 1))
 //! (E9) Δu_ij = u_j − u(ω_j ⊕ ω_i)                         the drop a message would bring
 //!      pairwise: y_ij = [Δu_ij > m],  L_sel = Σ w_i [y_ij ln p_ij + (1 − y_ij) ln(1 − p_ij)]·(−1/Σ w)
 //!      softmax:  τ_i = argmax_{living j ≠ i} Δu_ij if it exceeds m, else i,
@@ -25,8 +26,9 @@
 //! agent's key gives the `N` logits, so the layer grows with `N`; dead agents' keys are
 //! zeroed and their logits masked (porting rule C3). (E4) is the original's shortcut `c_i = ReLU(W [a_i ‖ h_i])`
 //! and output head, written as the chassis' policy MLP. (E5) reads the output as evidence
-//! of a Dirichlet opinion (softplus, so every output has a gradient); (E8)'s policy is the
-//! mean of the fused Dirichlet over the available actions. (E6)'s selector always sees the
+//! of a Dirichlet opinion (softplus, so every output has a gradient); (E8)'s policy takes
+//! the final evidence as logits, or the mean of the fused Dirichlet over the available
+//! actions. (E6)'s selector always sees the
 //! agent's one-hot id `1_i`: without it an agent could not tell itself from its targets,
 //! and staying silent (mass on itself) would be out of its reach. `sg` stops the gradient: the
 //! original adds the fused evidence detached. (E7)–(E9)'s targets are in [`super::fusion`].
@@ -39,7 +41,7 @@ use grdc_nn::ops::Activation;
 use grdc_nn::{Linear, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
-use super::config::{SelectorKind, T2macConfig};
+use super::config::{PolicyHead, SelectorKind, T2macConfig};
 use super::fusion::{
     FusionScratch, fuse_received, pair_labels, selector_targets, send_mask, uncertainty_drops,
 };
@@ -105,7 +107,7 @@ pub struct T2macOutput {
     pub select: Var,
     /// `ln p [T, N, N]` of the softmax selector (`None` for the pairwise one).
     pub select_logp: Option<Var>,
-    /// Action logits `ln(E + 1) [R, A]`, (E8).
+    /// Action logits `E` or `ln(E + 1)` `[R, A]`, (E8).
     pub logits: Var,
 }
 
@@ -208,8 +210,13 @@ impl T2macActor {
         bufs.total.extend(bufs.fused.iter().map(|&f| beta * f));
         let received = tape.constant_slice([t * n, a], &bufs.total);
         let total = tape.add(evidence, received);
-        let alpha = tape.add_scalar(total, 1.0);
-        let logits = tape.log(alpha);
+        let logits = match self.cfg.policy {
+            PolicyHead::Logits => total,
+            PolicyHead::DirichletMean => {
+                let alpha = tape.add_scalar(total, 1.0);
+                tape.log(alpha)
+            }
+        };
         T2macOutput { h, hs, attention, evidence, select_scores, select, select_logp, logits }
     }
 

@@ -4,7 +4,7 @@ use grdc_nn::{Adam, AdamConfig, Grads, ParamId, ParamStore, Tape};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::config::{SelectorKind, T2macConfig};
+use super::config::{PolicyHead, SelectorKind, T2macConfig};
 use super::fusion::{FusionScratch, fuse_received, send_mask};
 use super::model::{T2macActor, T2macBuffers};
 use super::policy::{T2macPolicy, final_opinions};
@@ -115,36 +115,39 @@ fn the_attention_is_one_layer_on_the_query_and_every_key() {
 }
 
 #[test]
-fn the_policy_is_the_dirichlet_mean_of_the_final_evidence() {
+fn the_policy_reads_the_final_evidence() {
     // (E5)–(E8): evidence ≥ 0, sends of every living pair, the fold of the senders' evidence,
-    // logits ln(1 + e + β ê).
-    let c = cfg();
-    let (store, a) = actor(&c);
-    let mut alive = vec![1.0; N];
-    alive[1] = 0.0;
-    let s = one_step(&store, &a, &obs(1, 0.9), &alive);
-    assert!(s.evidence.iter().all(|&e| e > 0.0), "softplus evidence is positive");
-    let mut send = Vec::new();
-    send_mask(&s.select, &alive, N, c.send_threshold, &mut send);
-    assert_eq!(send, s.send);
-    let living_pairs = (0..N * N).filter(|r| r / N != r % N && alive[r / N] * alive[r % N] > 0.5);
-    assert!(living_pairs.clone().all(|r| s.send[r] == 1.0), "θ = 0 sends on every pair");
-    assert_eq!(s.send.iter().sum::<f32>() as usize, living_pairs.count());
-    let (mut scratch, mut fused) = (FusionScratch::default(), Vec::new());
-    fuse_received(&s.evidence, &s.send, N, A, &mut scratch, &mut fused);
-    assert_eq!(fused, s.fused);
-    assert!(s.fused[A..2 * A].iter().all(|&v| v == 0.0), "the dead agent receives nothing");
-    assert!(s.fused[0] > s.evidence[2 * A], "three senders' evidence exceeds one's");
-    for r in 0..N * A {
-        let want = (1.0 + s.evidence[r] + c.fused_scale * s.fused[r]).ln();
-        assert!((want - s.logits[r]).abs() < 1e-6, "logit {r}: {want} vs {}", s.logits[r]);
-    }
-    // Silence (θ = 1): the policy is the mean of the agent's own Dirichlet.
-    let (store, a) = actor(&T2macConfig { send_threshold: 1.0, ..c });
-    let s = one_step(&store, &a, &obs(1, 0.9), &alive);
-    assert!(s.send.iter().chain(&s.fused).all(|&v| v == 0.0));
-    for r in 0..N * A {
-        assert!(((1.0 + s.evidence[r]).ln() - s.logits[r]).abs() < 1e-6);
+    // logits e + β ê (or ln(1 + e + β ê), the Dirichlet mean).
+    for head in [PolicyHead::Logits, PolicyHead::DirichletMean] {
+        let logit = |e: f32| if head == PolicyHead::Logits { e } else { (1.0 + e).ln() };
+        let c = T2macConfig { policy: head, ..cfg() };
+        let (store, a) = actor(&c);
+        let mut alive = vec![1.0; N];
+        alive[1] = 0.0;
+        let s = one_step(&store, &a, &obs(1, 0.9), &alive);
+        assert!(s.evidence.iter().all(|&e| e > 0.0), "softplus evidence is positive");
+        let mut send = Vec::new();
+        send_mask(&s.select, &alive, N, c.send_threshold, &mut send);
+        assert_eq!(send, s.send);
+        let living = (0..N * N).filter(|r| r / N != r % N && alive[r / N] * alive[r % N] > 0.5);
+        assert!(living.clone().all(|r| s.send[r] == 1.0), "θ = 0 sends on every pair");
+        assert_eq!(s.send.iter().sum::<f32>() as usize, living.count());
+        let (mut scratch, mut fused) = (FusionScratch::default(), Vec::new());
+        fuse_received(&s.evidence, &s.send, N, A, &mut scratch, &mut fused);
+        assert_eq!(fused, s.fused);
+        assert!(s.fused[A..2 * A].iter().all(|&v| v == 0.0), "the dead agent receives nothing");
+        assert!(s.fused[0] > s.evidence[2 * A], "three senders' evidence exceeds one's");
+        for r in 0..N * A {
+            let want = logit(s.evidence[r] + c.fused_scale * s.fused[r]);
+            assert!((want - s.logits[r]).abs() < 1e-6, "{head:?} {r}: {want} vs {}", s.logits[r]);
+        }
+        // Silence (θ = 1): the policy reads the agent's own evidence alone.
+        let (store, a) = actor(&T2macConfig { send_threshold: 1.0, ..c });
+        let s = one_step(&store, &a, &obs(1, 0.9), &alive);
+        assert!(s.send.iter().chain(&s.fused).all(|&v| v == 0.0));
+        for r in 0..N * A {
+            assert!((logit(s.evidence[r]) - s.logits[r]).abs() < 1e-6);
+        }
     }
 }
 
