@@ -238,11 +238,10 @@ impl T2macActor {
         let rows = weights.len();
         // The pair weights (living i ≠ j: the sender's weight) and the labels.
         let mut pair_w = vec![0.0f32; rows * n];
-        let mut labels = Vec::new();
+        let (mut labels, mut targets) = (Vec::new(), Vec::new());
         match out.select_logp {
             None => pair_labels(&bufs.drops, m, &mut labels),
             Some(_) => {
-                let mut targets = Vec::new();
                 selector_targets(&bufs.drops, n, m, &mut targets);
                 labels.resize(rows * n, 0.0);
                 for (r, &t) in targets.iter().enumerate().filter(|(r, t)| **t as usize != r % n) {
@@ -278,8 +277,6 @@ impl T2macActor {
             }
             Some(logp) => {
                 // The target's log-probability of every sender; silence is the own slot.
-                let mut targets = Vec::new();
-                selector_targets(&bufs.drops, n, m, &mut targets);
                 let logp = tape.reshape(logp, [rows, n]);
                 let picked = tape.gather_last(logp, &targets);
                 let w = tape.constant_slice([rows], weights);
