@@ -112,14 +112,8 @@ impl CommPolicy {
             )),
         };
         let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
-        let dims = PolicyDims {
-            n_agents,
-            obs_dim,
-            state_dim,
-            n_actions,
-            actor_hidden: model.hidden,
-            critic_hidden: critic.dims().critic_hidden,
-        };
+        // The chassis' sizes: the actor's recurrent state has MAPPO's width.
+        let dims = critic.dims();
         let relation_kl = cfg.relation_kl;
         Ok(Self {
             dims,

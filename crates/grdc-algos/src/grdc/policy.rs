@@ -83,14 +83,8 @@ impl GrdcPolicy {
         let mut actor_store = ParamStore::new();
         let actor = GrdcActor::new(&mut actor_store, input, n_actions, &model, &cfg, rng);
         let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
-        let dims = PolicyDims {
-            n_agents,
-            obs_dim,
-            state_dim,
-            n_actions,
-            actor_hidden: model.hidden,
-            critic_hidden: critic.dims().critic_hidden,
-        };
+        // The chassis' sizes: the actor's recurrent state has MAPPO's width.
+        let dims = critic.dims();
         let prune = PruneState::new(cfg.prototypes);
         Ok(Self {
             dims,

@@ -78,14 +78,8 @@ impl T2macPolicy {
             rng,
         );
         let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
-        let dims = PolicyDims {
-            n_agents,
-            obs_dim,
-            state_dim,
-            n_actions,
-            actor_hidden: model.hidden,
-            critic_hidden: critic.dims().critic_hidden,
-        };
+        // The chassis' sizes: the actor's recurrent state has MAPPO's width.
+        let dims = critic.dims();
         Ok(Self { dims, model, cfg, actor_store, actor, critic, scratch: Scratch::default() })
     }
 
