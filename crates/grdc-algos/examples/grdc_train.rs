@@ -21,6 +21,7 @@ fn evaluate(policy: &mut dyn Policy, env: &mut dyn VecEnvApi, episodes: usize) -
     let (mut ha2, mut hc2) = (ha.clone(), hc.clone());
     let mut masks = vec![0.0f32; b];
     let (mut actions, mut lp, mut v) = (vec![0u32; bn], vec![0.0; bn], vec![0.0; bn]);
+    let mut aux = vec![0u32; bn];
     let mut out = Vec::new();
     while out.len() < episodes {
         {
@@ -38,6 +39,7 @@ fn evaluate(policy: &mut dyn Policy, env: &mut dyn VecEnvApi, episodes: usize) -
             };
             let mut so = StepOutput {
                 actions: &mut actions,
+                aux_actions: &mut aux,
                 log_probs: &mut lp,
                 values: &mut v,
                 h_actor: &mut ha2,

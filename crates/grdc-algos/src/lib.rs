@@ -8,6 +8,7 @@
 //! - [`masia`]: MASIA (state information aggregation with a self-supervised latent).
 //! - [`tgcnet`]: TGCNet (a trainable hard-attention graph with transformer blocks).
 //! - [`t2mac`]: T2MAC (targeted messages fused as evidence by subjective logic).
+//! - [`rode`]: RODE (roles from clustered action effects, a role selector every `c` steps).
 //! - [`trainer`]: the chassis — rollout, GAE / n-step TD targets, PPO update, checkpoint state.
 //! - [`gae`]: generalised advantage estimation with episode masks and truncation bootstrap.
 //! - [`value_norm`]: MAPPO's debiased running value normaliser.
@@ -22,6 +23,7 @@ pub mod mappo;
 pub mod masia;
 pub mod options;
 pub mod policy;
+pub mod rode;
 pub mod sampler;
 pub mod t2mac;
 pub mod tgcnet;

@@ -709,9 +709,11 @@ mod tests {
             h_critic: &h,
         };
         let (mut act, mut lp, mut v) = (vec![0u32; 6], vec![0.0; 6], vec![0.0; 6]);
+        let mut aux = vec![0u32; 6];
         let (mut ha, mut hc) = (vec![0.0; 6 * 64], vec![0.0; 6 * 64]);
         let mut out = StepOutput {
             actions: &mut act,
+            aux_actions: &mut aux,
             log_probs: &mut lp,
             values: &mut v,
             h_actor: &mut ha,
@@ -759,10 +761,12 @@ mod tests {
                 h_critic: &h,
             };
             let (mut act, mut lp, mut v) = (vec![0u32; 6], vec![0.0; 6], vec![0.0; 6]);
+            let mut aux = vec![0u32; 6];
             let (mut ha, mut hc) = (vec![0.0; 6 * 64], vec![0.0; 6 * 64]);
             let mut rng = ChaCha8Rng::seed_from_u64(5);
             let mut out = StepOutput {
                 actions: &mut act,
+                aux_actions: &mut aux,
                 log_probs: &mut lp,
                 values: &mut v,
                 h_actor: &mut ha,
@@ -788,6 +792,7 @@ mod tests {
                 rewards: vec![0.0; b],
                 active: alive.clone(),
                 actions: act.clone(),
+                aux_actions: aux.clone(),
                 old_log_probs: lp.clone(),
                 advantages: vec![0.0; 6],
                 old_values: v.clone(),

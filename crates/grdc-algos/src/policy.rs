@@ -65,12 +65,17 @@ pub struct StepInput<'a> {
 /// Outputs of [`Policy::act`], written into caller-owned buffers.
 ///
 /// # Shapes
-/// `actions [B,N]`, `log_probs [B,N]`, `values [B,N]` (in the critic's output space, i.e.
-/// normalised when value normalisation is on), `h_actor [B,N,Ha]`, `h_critic [B,N,Hc]`.
+/// `actions [B,N]`, `aux_actions [B,N]`, `log_probs [B,N]`, `values [B,N]` (in the critic's
+/// output space, i.e. normalised when value normalisation is on), `h_actor [B,N,Ha]`,
+/// `h_critic [B,N,Hc]`.
 #[derive(Debug)]
 pub struct StepOutput<'a> {
     /// Chosen actions.
     pub actions: &'a mut [u32],
+    /// A second discrete choice of the policy per agent-step that the update must see again
+    /// (RODE: the role in force), stored beside the action; policies without one leave it
+    /// untouched (the trainer's buffer holds 0). `log_probs` covers both choices.
+    pub aux_actions: &'a mut [u32],
     /// Log-probabilities of the chosen actions.
     pub log_probs: &'a mut [f32],
     /// Critic outputs.
@@ -98,7 +103,7 @@ pub enum ActMode<'a> {
 /// - `valid [L,C]`: 1 on real steps, 0 on the padding of a short last chunk
 /// - `rewards [L,C]`: the team reward of step `l` (received after its actions; 0 on padding)
 /// - `active [L,C,N]`: `valid × alive` (the weight of an agent-step in every loss)
-/// - `actions`, `old_log_probs`, `advantages`, `old_values`, `returns`: `[L,C,N]`
+/// - `actions`, `aux_actions`, `old_log_probs`, `advantages`, `old_values`, `returns`: `[L,C,N]`
 ///   (`old_values`, `returns` in the critic's output space)
 /// - `h_actor0 [C,N,Ha]`, `h_critic0 [C,N,Hc]`: states stored at each chunk's first step
 #[derive(Debug, Clone, Default)]
@@ -127,6 +132,8 @@ pub struct ChunkBatch {
     pub active: Vec<f32>,
     /// Actions taken.
     pub actions: Vec<u32>,
+    /// The policy's second choices ([`StepOutput::aux_actions`]).
+    pub aux_actions: Vec<u32>,
     /// Log-probabilities at collection time.
     pub old_log_probs: Vec<f32>,
     /// Normalised advantages.

@@ -98,10 +98,12 @@ pub(crate) fn act(
         h_critic: &d.h,
     };
     let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
+    let mut aux = vec![0u32; rows];
     let mut ha = vec![0.0; rows * dims.actor_hidden];
     let mut hc = vec![0.0; rows * dims.critic_hidden];
     let mut out = StepOutput {
         actions: &mut a,
+        aux_actions: &mut aux,
         log_probs: &mut lp,
         values: &mut v,
         h_actor: &mut ha,
@@ -127,6 +129,7 @@ pub(crate) fn batch(d: &StepData, actions: Vec<u32>, lp: Vec<f32>, v: Vec<f32>) 
         rewards: vec![0.0; d.envs()],
         active: d.alive.clone(),
         actions,
+        aux_actions: vec![0; rows],
         old_log_probs: lp,
         advantages: vec![0.0; rows],
         old_values: v.clone(),
@@ -196,8 +199,9 @@ pub(crate) fn rollout(p: &mut dyn Policy, d: &Steps, seed: u64) -> ChunkBatch {
             h_actor: &h_actor,
             h_critic: &h_critic,
         };
-        let (a, lp, v, ha2, hc2) = act_on(p, &input, ActMode::Sample(&mut rng));
+        let (a, lp, v, ha2, hc2, aux) = act_on(p, &input, ActMode::Sample(&mut rng));
         batch.actions.extend(a);
+        batch.aux_actions.extend(aux);
         batch.old_log_probs.extend(lp);
         batch.old_values.extend(v);
         (h_actor, h_critic) = (ha2, hc2);
@@ -234,8 +238,8 @@ pub(crate) fn greedy(p: &mut dyn Policy, d: &Steps) -> Vec<u32> {
     act_on(p, &input, ActMode::Greedy).0
 }
 
-/// What one `act` wrote: `(actions, log_probs, values, h_actor, h_critic)`.
-pub(crate) type Acted = (Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+/// What one `act` wrote: `(actions, log_probs, values, h_actor, h_critic, aux_actions)`.
+pub(crate) type Acted = (Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<u32>);
 
 /// `p.act` on `input`.
 pub(crate) fn act_on(p: &mut dyn Policy, input: &StepInput<'_>, mode: ActMode<'_>) -> Acted {
@@ -244,13 +248,15 @@ pub(crate) fn act_on(p: &mut dyn Policy, input: &StepInput<'_>, mode: ActMode<'_
     let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
     let (mut ha, mut hc) =
         (vec![0.0; rows * dims.actor_hidden], vec![0.0; rows * dims.critic_hidden]);
+    let mut aux = vec![0u32; rows];
     let mut out = StepOutput {
         actions: &mut a,
+        aux_actions: &mut aux,
         log_probs: &mut lp,
         values: &mut v,
         h_actor: &mut ha,
         h_critic: &mut hc,
     };
     p.act(input, mode, &mut out);
-    (a, lp, v, ha, hc)
+    (a, lp, v, ha, hc, aux)
 }

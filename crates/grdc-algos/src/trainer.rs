@@ -257,6 +257,7 @@ struct Buffer {
     h_actor: Vec<f32>,
     h_critic: Vec<f32>,
     actions: Vec<u32>,
+    aux_actions: Vec<u32>,
     log_probs: Vec<f32>,
     values: Vec<f32>,
     rewards: Vec<f32>,
@@ -300,6 +301,7 @@ impl Buffer {
             h_actor: vec![0.0; (t + 1) * bn * d.actor_hidden],
             h_critic: vec![0.0; (t + 1) * bn * d.critic_hidden],
             actions: vec![0; t * bn],
+            aux_actions: vec![0; t * bn],
             log_probs: vec![0.0; t * bn],
             values: vec![0.0; (t + 1) * bn],
             rewards: vec![0.0; t * b],
@@ -652,6 +654,7 @@ impl Trainer {
                 };
                 let mut out = StepOutput {
                     actions: &mut buf.actions[t * bn..(t + 1) * bn],
+                    aux_actions: &mut buf.aux_actions[t * bn..(t + 1) * bn],
                     log_probs: &mut buf.log_probs[t * bn..(t + 1) * bn],
                     values: &mut buf.values[t * bn..(t + 1) * bn],
                     h_actor: &mut h_a_next[..bn * d.actor_hidden],
@@ -1145,6 +1148,8 @@ fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut Chun
     reset(&mut out.active, rows);
     out.actions.clear();
     out.actions.resize(rows, 0);
+    out.aux_actions.clear();
+    out.aux_actions.resize(rows, 0);
     reset(&mut out.old_log_probs, rows);
     reset(&mut out.advantages, rows);
     reset(&mut out.old_values, rows);
@@ -1178,6 +1183,8 @@ fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut Chun
             out.rewards[lc] = buf.rewards[te];
             copy(&mut out.active, &buf.active, lc, te, n);
             out.actions[lc * n..(lc + 1) * n].copy_from_slice(&buf.actions[te * n..(te + 1) * n]);
+            out.aux_actions[lc * n..(lc + 1) * n]
+                .copy_from_slice(&buf.aux_actions[te * n..(te + 1) * n]);
             copy(&mut out.old_log_probs, &buf.log_probs, lc, te, n);
             copy(&mut out.advantages, &buf.advantages, lc, te, n);
             copy(&mut out.old_values, &buf.values, lc, te, n);

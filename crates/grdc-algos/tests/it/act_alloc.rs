@@ -5,6 +5,7 @@
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
 use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
+use grdc_algos::rode::{RodeConfig, RodePolicy};
 use grdc_algos::t2mac::{SelectorKind, T2macConfig, T2macPolicy};
 use grdc_algos::tgcnet::{GraphMode, TgcConfig, TgcPolicy};
 use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
@@ -25,6 +26,7 @@ fn act_allocations(policy: &mut dyn Policy, env: &str, warm: usize, steps: usize
     let d = policy.dims();
     let (n, a) = (d.n_agents, d.n_actions);
     let mut actions = vec![0u32; b * n];
+    let mut aux = vec![0u32; b * n];
     let mut log_probs = vec![0.0f32; b * n];
     let mut values = vec![0.0f32; b * n];
     let mut h_actor = vec![0.0f32; b * n * d.actor_hidden];
@@ -50,6 +52,7 @@ fn act_allocations(policy: &mut dyn Policy, env: &str, warm: usize, steps: usize
         };
         let mut out = StepOutput {
             actions: &mut actions,
+            aux_actions: &mut aux,
             log_probs: &mut log_probs,
             values: &mut values,
             h_actor: &mut ha_next,
@@ -194,6 +197,32 @@ fn t2mac_rollout_steps_allocate_nothing() {
         )
         .unwrap();
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} θ = {send_threshold}");
+    }
+}
+
+#[test]
+fn rode_rollout_steps_allocate_nothing() {
+    // Before and after the roles are formed; decisions every 5 steps of the 40.
+    for (env, smac, formed) in
+        [("pp", false, false), ("protoss_5_vs_5", true, true), ("cn", false, true)]
+    {
+        let s = dims(env);
+        let mut p = RodePolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            RodeConfig::default(),
+            smac,
+            0,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        if formed {
+            p.form_roles();
+        }
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} formed {formed}");
     }
 }
 

@@ -79,6 +79,8 @@ fn every_preset_trains_a_few_iterations() {
         ("masia", "protoss_5_vs_5"),
         ("tgcnet", "protoss_5_vs_5"),
         ("t2mac", "protoss_5_vs_5"),
+        ("rode", "cn"),
+        ("srmarl", "pp3"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(
@@ -107,6 +109,44 @@ fn every_preset_trains_a_few_iterations() {
 }
 
 #[test]
+fn rode_and_srmarl_form_their_roles_on_a_combat_task_and_stop_training_the_model() {
+    // RODE's k-means makes at most 5 roles, SR-MARL's communities at most one per action.
+    for (algo, most) in [("rode", 5.0), ("srmarl", 11.0)] {
+        rode_forms_its_roles(algo, most);
+    }
+}
+
+fn rode_forms_its_roles(algo: &str, most: f64) {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join(algo);
+    let args = ["--algo", algo, "--env", "protoss_5_vs_5", "--steps", "120"];
+    let mut all = args.to_vec();
+    all.extend(["--set", "rode.role_update_start=39", "--out", out.to_str().unwrap()]);
+    ok(&tiny(tmp.path(), &all));
+    let run = out.join(format!("protoss_5_vs_5_{algo}/0"));
+    let r = rows(&run.join("metrics.jsonl"));
+    assert_eq!(r.len(), 3);
+    assert!(r[0]["rode/encoder_loss"].as_f64().unwrap() > 0.0, "{algo}: the model trains first");
+    assert_eq!(r[1]["rode/encoder_loss"].as_f64(), Some(0.0), "{algo}: then it is frozen");
+    let roles = r[2]["rode/roles"].as_f64().unwrap();
+    assert!((3.0..=most).contains(&roles), "{algo}: {roles} roles");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("checkpoints/120/trainer.json")).unwrap())
+            .unwrap();
+    let state = &meta["trainer"]["policy"];
+    assert_eq!(state["formed"], true);
+    for space in state["spaces"].as_array().unwrap() {
+        assert_eq!(space[0], true, "{algo}: SMAC's rules give every role the no-op");
+    }
+    // The final evaluation records the roles in GRDC's telemetry format.
+    let telemetry = std::fs::read_to_string(run.join("eval/roles.jsonl")).unwrap();
+    let first: serde_json::Value = serde_json::from_str(telemetry.lines().next().unwrap()).unwrap();
+    assert_eq!(first["roles"].as_array().unwrap().len(), 5);
+    // A greedy evaluation of the checkpoint reads the roles back.
+    ok(&grdc_in(tmp.path(), &["eval", run.to_str().unwrap(), "--episodes", "2"]));
+}
+
+#[test]
 fn td_target_critic_trains() {
     let tmp = tempfile::tempdir().unwrap();
     let o = tiny(
@@ -130,16 +170,19 @@ fn td_target_critic_trains() {
 fn resume_equals_an_uninterrupted_run_bit_for_bit() {
     // MASIA's momentum copy is not saved: it is rebuilt from the restored parameters;
     // TGCNet's graph noise is keyed by the update count of the checkpoint.
+    // RODE forms its roles after the first update: the checkpoint at 80 carries them.
     for algo in ["mappo", "tarmac", "masia", "tgcnet", "t2mac"] {
-        resume_equals_an_uninterrupted_run(algo);
+        resume_equals_an_uninterrupted_run(algo, &[]);
     }
+    resume_equals_an_uninterrupted_run("rode", &["--set", "rode.role_update_start=39"]);
 }
 
-fn resume_equals_an_uninterrupted_run(algo: &str) {
+fn resume_equals_an_uninterrupted_run(algo: &str, extra: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    let common =
-        ["--env", "cn3", "--algo", algo, "--steps", "160", "--set", "checkpoint.keep_last=10"];
+    let mut common =
+        vec!["--env", "cn3", "--algo", algo, "--steps", "160", "--set", "checkpoint.keep_last=10"];
+    common.extend_from_slice(extra);
     let mut args: Vec<&str> = common.to_vec();
     args.extend(["--out", a.to_str().unwrap()]);
     ok(&tiny(tmp.path(), &args));
@@ -274,7 +317,7 @@ fn results_do_not_depend_on_the_thread_count() {
     // A particle task (shared critic) and a combat task (agent-specific critic rows, 2 shards).
     for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc"), ("protoss_5_vs_5", "tarmac")]
         .into_iter()
-        .chain([("pp3", "masia"), ("pp3", "tgcnet"), ("pp3", "t2mac")])
+        .chain([("pp3", "masia"), ("pp3", "tgcnet"), ("pp3", "t2mac"), ("protoss_5_vs_5", "rode")])
     {
         let tmp = tempfile::tempdir().unwrap();
         let mut runs = Vec::new();
@@ -324,6 +367,8 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "tgcnet", "--set", "tgcnet.graph=\"soft\""], "tgcnet.graph"),
         (&["--algo", "t2mac", "--set", "t2mac.send_threshold=2"], "key `t2mac.send_threshold`"),
         (&["--algo", "t2mac", "--set", "t2mac.min_uncer=-0.5"], "key `t2mac.min_uncer`"),
+        (&["--algo", "rode", "--set", "rode.role_interval=0"], "key `rode.role_interval`"),
+        (&["--algo", "rode", "--set", "rode.action_rules=\"smac\""], "rode.action_rules"),
         (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
         (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),
     ];

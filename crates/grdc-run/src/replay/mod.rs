@@ -249,6 +249,7 @@ pub fn record_episode(
     let mut actions = vec![0u32; b * n];
     let mut rng = rng::stream(seed, rng::domain::EVAL_ENV, u64::MAX);
     let (mut lp, mut values) = (vec![0.0f32; b * n], vec![0.0f32; b * n]);
+    let mut aux = vec![0u32; b * n];
     let mut masks = vec![0.0f32; b];
     let (mut ha, mut hc, mut ha2, mut hc2) = match &actor {
         RecordActor::Greedy { policy, .. } => {
@@ -289,6 +290,7 @@ pub fn record_episode(
                 };
                 let mut so = StepOutput {
                     actions: &mut actions,
+                    aux_actions: &mut aux,
                     log_probs: &mut lp,
                     values: &mut values,
                     h_actor: &mut ha2,

@@ -6,6 +6,7 @@ use grdc_algos::comm::CommConfig;
 use grdc_algos::grdc::GrdcConfig;
 use grdc_algos::masia::MasiaConfig;
 use grdc_algos::options::{OptionError, Section};
+use grdc_algos::rode::RodeConfig;
 use grdc_algos::t2mac::T2macConfig;
 use grdc_algos::tgcnet::TgcConfig;
 use grdc_algos::{ModelConfig, PpoConfig};
@@ -80,7 +81,8 @@ impl Default for CheckpointConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`, `dgn`, `masia`, `tgcnet`, `t2mac`).
+    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`, `dgn`, `masia`, `tgcnet`, `t2mac`,
+    /// `rode`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -112,6 +114,8 @@ pub struct TrainConfig {
     pub tgcnet: TgcConfig,
     /// T2MAC's options (read when `algo = "t2mac"`; see docs/algorithms/t2mac.md).
     pub t2mac: T2macConfig,
+    /// RODE's options (read when `algo = "rode"`; see docs/algorithms/rode.md).
+    pub rode: RodeConfig,
     /// Evaluation.
     pub eval: EvalConfig,
     /// Checkpoints.
@@ -136,6 +140,7 @@ impl Default for TrainConfig {
             masia: MasiaConfig::default(),
             tgcnet: TgcConfig::default(),
             t2mac: T2macConfig::default(),
+            rode: RodeConfig::default(),
             eval: EvalConfig::default(),
             checkpoint: CheckpointConfig::default(),
         }
@@ -158,7 +163,8 @@ impl TrainConfig {
     }
 
     /// Check the range of every option of every section (`total_steps ≥ 1`, then `[ppo]`,
-    /// `[model]`, `[grdc]`, `[comm]`, `[masia]`, `[tgcnet]`, `[t2mac]`, `[eval]`, `[checkpoint]`); the error
+    /// `[model]`, `[grdc]`, `[comm]`, `[masia]`, `[tgcnet]`, `[t2mac]`, `[rode]`, `[eval]`,
+    /// `[checkpoint]`); the error
     /// names the first option outside its range and its value. The env's own parameters are checked by the env.
     pub fn validate(&self) -> Result<(), OptionError> {
         Section("").at_least_one("total_steps", self.total_steps)?;
@@ -169,6 +175,7 @@ impl TrainConfig {
         self.masia.validate()?;
         self.tgcnet.validate()?;
         self.t2mac.validate()?;
+        self.rode.validate()?;
         self.eval.validate()?;
         self.checkpoint.validate()
     }

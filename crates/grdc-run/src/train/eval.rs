@@ -69,6 +69,7 @@ pub fn run_episodes_observed(
     let mut actions = vec![0u32; b * n];
     let mut rng = rng::stream(seed, rng::domain::EVAL_ENV, u64::MAX);
     let (mut lp, mut values) = (vec![0.0f32; b * n], vec![0.0f32; b * n]);
+    let mut aux = vec![0u32; b * n];
     let mut masks = vec![0.0f32; b];
     let mut policy_bufs = match &actor {
         Actor::Learned { policy, .. } => {
@@ -104,6 +105,7 @@ pub fn run_episodes_observed(
                 };
                 let mut so = StepOutput {
                     actions: &mut actions,
+                    aux_actions: &mut aux,
                     log_probs: &mut lp,
                     values: &mut values,
                     h_actor: ha2,

@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 use grdc_algos::comm::{CommMethod, CommPolicy};
 use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
 use grdc_algos::masia::MasiaPolicy;
+use grdc_algos::rode::RodePolicy;
 use grdc_algos::t2mac::T2macPolicy;
 use grdc_algos::tgcnet::TgcPolicy;
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
@@ -74,6 +75,10 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
         (
             "t2mac",
             "T2MAC: targeted messages fused as Dirichlet evidence by subjective logic on the MAPPO chassis (Sun et al. 2024)",
+        ),
+        (
+            "rode",
+            "RODE: roles from clustered action effects, chosen every 5 steps, on the MAPPO chassis (Wang et al. 2021)",
         ),
     ]
 }
@@ -211,6 +216,23 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
                 spec.n_actions,
                 cfg.model.clone(),
                 cfg.t2mac.clone(),
+                &mut init,
+            )?;
+            Ok(Box::new(policy))
+        }
+        "rode" => {
+            // SMAC's action layout (no-op, stop, moves, attacks) for the `auto` rules.
+            let smac_actions =
+                grdc_envs::registry::entry(&spec.name).is_ok_and(|e| e.family == "smac");
+            let policy = RodePolicy::new(
+                spec.n_agents,
+                spec.obs_dim,
+                spec.state_dim,
+                spec.n_actions,
+                cfg.model.clone(),
+                cfg.rode.clone(),
+                smac_actions,
+                cfg.seed,
                 &mut init,
             )?;
             Ok(Box::new(policy))

@@ -1,0 +1,27 @@
+//! RODE (Wang et al., ICLR 2021), roles from action effects, on the MAPPO chassis (spec
+//! `baselines.md` §3.5; user guide `docs/algorithms/rode.md`).
+//!
+//! - [`model`]: the actor — MAPPO's recurrent body for actions, a second one for roles, the
+//!   role selector every `c` steps, the role policies over the role's action space, and
+//!   the action-representation model that predicts the next observation and the reward.
+//! - [`roles`]: the one-off formation of the roles — k-means over the action
+//!   representations, the clusters' action spaces, the role representations.
+//! - [`sird`]: SR-MARL's alternative to the k-means, communities by structural-entropy
+//!   minimisation (`clustering = "sird"`, the `srmarl` preset).
+//! - [`policy`]: [`RodePolicy`], the [`crate::Policy`] implementation (MAPPO's critic and
+//!   loss, the action-representation loss as the auxiliary loss until formation).
+//! - [`config`]: [`RodeConfig`] (`[rode]` in a run configuration).
+
+pub mod config;
+pub mod model;
+pub mod policy;
+pub mod roles;
+pub mod sird;
+
+#[cfg(test)]
+mod tests;
+
+pub use config::{ActionRules, Clustering, RodeConfig};
+pub use model::RodeActor;
+pub use policy::RodePolicy;
+pub use roles::RoleSet;
