@@ -4,7 +4,7 @@
 //!   of `B` envs; evaluate `[L, C, N, ·]` chunk minibatches on a tape; update hook).
 //! - [`mappo`]: MAPPO's recurrent actor and centralised recurrent critic.
 //! - [`grdc`]: GRDC (graph-driven role discovery and intra-role communication).
-//! - [`comm`]: the communication baselines CommNet, TarMAC and DGN.
+//! - [`comm`]: the communication baselines CommNet, IC3Net, TarMAC and DGN.
 //! - [`masia`]: MASIA (state information aggregation with a self-supervised latent).
 //! - [`tgcnet`]: TGCNet (a trainable hard-attention graph with transformer blocks).
 //! - [`t2mac`]: T2MAC (targeted messages fused as evidence by subjective logic).

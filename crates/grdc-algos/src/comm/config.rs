@@ -1,6 +1,7 @@
 //! Options of the communication baselines (`[comm]` in a run configuration, read when
-//! `algo` is `commnet`, `tarmac` or `dgn`). The presets `configs/algo/{commnet,tarmac,dgn}.toml`
-//! follow the reference configurations named in spec `baselines.md` §4.1, §4.3 and §4.4.
+//! `algo` is `commnet`, `ic3net`, `tarmac` or `dgn`). The presets
+//! `configs/algo/{commnet,ic3net,tarmac,dgn}.toml` follow the reference configurations named
+//! in spec `baselines.md` §4.1–§4.4.
 
 use crate::options::{OptionError, Section};
 use serde::{Deserialize, Serialize};

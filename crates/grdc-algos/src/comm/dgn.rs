@@ -294,6 +294,6 @@ impl DgnActor {
         // (D5)
         let pin = tape.concat(features, 1);
         let logits = self.policy.forward(tape, pin);
-        CommOutput { h, hs, u: xp, weights, logits, edges }
+        CommOutput { h, hs, u: xp, weights, logits, gate_logits: None, edges }
     }
 }

@@ -9,11 +9,16 @@
 //!               q^p = W_q^p u^{p−1}, k^p = W_k^p u^{p−1}, v^p = W_v^p u^{p−1}
 //! (C5) u_i^p = tanh(h_i + W_u^p u_i^{p−1} + W_c^p c_i^p),  u^0 = h,  p = 1..P
 //! (C6) logits_i = W_2 LN(act(W_1 [h_i ‖ u_i^P]))
+//! (C7) IC3Net: γ_i^t ~ softmax(W_γ [h_i ‖ u_i^P] + b_γ) ∈ {0 silent, 1 talk}, and (C3) reads
+//!      γ_j^{t−1} u_j^{p−1}: c_i^p = Σ_{j ∈ E_i} γ_j^{t−1} u_j^{p−1} / |E_i|   (γ^{−1} = 0 at an episode start)
 //! ```
 //! (C5) is CommNet's update with its skip connection (Sukhbaatar et al. 2016, the
 //! `tanh(x + f(h) + c)` of IC3Net's `comm.py`); TarMAC uses the same update, so the two
 //! methods differ only in how the messages are aggregated: CommNet broadcasts the mean,
-//! TarMAC's receivers weight the senders by signature–query attention. Messages are those of
+//! TarMAC's receivers weight the senders by signature–query attention. IC3Net is CommNet
+//! with a talk/silent gate (C7), an action of its own sampled with the env action; the gate
+//! chosen at `t − 1` silences a sender at `t` (IC3Net's `comm_action_mask`; the mean still
+//! divides by every living teammate, as `comm_mode = avg` does). Messages are those of
 //! the same step (porting rule C5 of spec `baselines.md`): they read the GRU output of this
 //! step and do not enter the recurrence, as GRDC's messages.
 
@@ -54,6 +59,8 @@ pub enum CommMethod {
     TarMac,
     /// DGN's relation layers (module `dgn`).
     Dgn,
+    /// CommNet's mean with IC3Net's talk/silent gate, (C7).
+    Ic3Net,
 }
 
 impl CommMethod {
@@ -63,6 +70,7 @@ impl CommMethod {
             Self::CommNet => "commnet",
             Self::TarMac => "tarmac",
             Self::Dgn => "dgn",
+            Self::Ic3Net => "ic3net",
         }
     }
 
@@ -72,6 +80,7 @@ impl CommMethod {
             "commnet" => Some(Self::CommNet),
             "tarmac" => Some(Self::TarMac),
             "dgn" => Some(Self::Dgn),
+            "ic3net" => Some(Self::Ic3Net),
             _ => None,
         }
     }
@@ -97,6 +106,8 @@ pub struct CommActor {
     pub rounds: Vec<Round>,
     /// Policy MLP, (C6).
     pub policy: PolicyMlp,
+    /// `W_γ, b_γ` of IC3Net's gate, (C7) (`2H → 2`).
+    pub gate: Option<Linear>,
     /// The aggregation.
     pub method: CommMethod,
     /// Hidden size `H`.
@@ -178,6 +189,8 @@ pub struct CommOutput {
     pub weights: Option<Var>,
     /// Action logits `[R, A]`, (C6).
     pub logits: Var,
+    /// IC3Net's gate logits `[R, 2]`, (C7).
+    pub gate_logits: Option<Var>,
     /// The senders `E_i` of every row, (C2).
     pub edges: Arc<EdgeList>,
 }
@@ -216,7 +229,9 @@ impl CommActor {
             })
             .collect();
         let policy = PolicyMlp::new(store, 2 * h, n_actions, model, rng);
-        Self { body, rounds, policy, method, hidden: h, input, cfg: cfg.clone() }
+        let gate = (method == CommMethod::Ic3Net)
+            .then(|| Linear::new(store, "actor.comm.gate", 2 * h, 2, model.policy_gain, rng));
+        Self { body, rounds, policy, gate, method, hidden: h, input, cfg: cfg.clone() }
     }
 
     /// The senders `E_i` of (C2) into `out`.
@@ -272,17 +287,35 @@ impl CommActor {
         inp: &CommInput<'_>,
         edges: Arc<EdgeList>,
     ) -> CommOutput {
+        self.forward_with(tape, inp, inp.h0, None, edges)
+    }
+
+    /// [`CommActor::forward`] from the body's states `h0 [G, N, H]` (IC3Net's recurrent
+    /// state also holds the last gate), with the senders' gates `gates [R]` of (C7) where
+    /// given.
+    pub fn forward_with(
+        &self,
+        tape: &mut Tape<'_>,
+        inp: &CommInput<'_>,
+        h0: &[f32],
+        gates: Option<&[f32]>,
+        edges: Arc<EdgeList>,
+    ) -> CommOutput {
         let (l, g, n) = (inp.steps, inp.groups, inp.n);
         // (C1)
-        let (h, hs) =
-            self.body.forward_teams(tape, (l, g, n), self.input, inp.x, inp.h0, inp.masks);
+        let (h, hs) = self.body.forward_teams(tape, (l, g, n), self.input, inp.x, h0, inp.masks);
         // (C2)
         let edges = rebuilt(edges, |list| self.senders(l * g, n, inp.visible, inp.alive, list));
+        let gates = gates.map(|v| tape.constant_slice([l * g * n, 1], v));
         // (C3)–(C5)
         let mut u = h;
         let mut weights = None;
         for round in &self.rounds {
-            let (c, w) = self.aggregate(tape, round, u, &edges);
+            let sent = match gates {
+                Some(gv) => tape.mul(u, gv),
+                None => u,
+            };
+            let (c, w) = self.aggregate(tape, round, sent, &edges);
             weights = w;
             let self_term = round.update.forward(tape, u);
             let message = round.message.forward(tape, c);
@@ -293,6 +326,8 @@ impl CommActor {
         // (C6)
         let pin = tape.concat(&[h, u], 1);
         let logits = self.policy.forward(tape, pin);
-        CommOutput { h, hs, u, weights, logits, edges }
+        // (C7)
+        let gate_logits = self.gate.as_ref().map(|gate| gate.forward(tape, pin));
+        CommOutput { h, hs, u, weights, logits, gate_logits, edges }
     }
 }

@@ -1,11 +1,17 @@
-//! [`CommPolicy`]: CommNet, TarMAC or DGN on the MAPPO chassis — the actors of
+//! [`CommPolicy`]: CommNet, TarMAC, DGN or IC3Net on the MAPPO chassis — the actors of
 //! [`super::model`] and [`super::dgn`] with MAPPO's centralised recurrent critic and MAPPO's
 //! loss (no auxiliary term, porting rule C4 of spec `baselines.md`: the originals' learners
 //! are replaced by the chassis).
+//!
+//! IC3Net's gate is a second action: sampled with the env action, stored beside it
+//! (`aux_actions`), its log-probability added to the action's, so PPO trains both; the last
+//! gate is kept in the recurrent state `[h ‖ γ]`, because the gate of `t − 1` decides who
+//! talks at `t`.
 
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
+use grdc_nn::ops::nn::sample_categorical;
 use grdc_nn::{ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
@@ -16,7 +22,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, act_on_tape,
-    actor_inputs,
+    actor_inputs, choose_actions, greedy_actions,
 };
 
 /// The actor of a communication baseline.
@@ -72,7 +78,58 @@ struct Scratch {
     x: Vec<f32>,
     edges: Option<Arc<EdgeList>>,
     bufs: DgnBuffers,
+    gates: GateScratch,
     arena: Option<grdc_nn::Arena>,
+}
+
+/// IC3Net's per-step buffers.
+#[derive(Default)]
+struct GateScratch {
+    /// `[R, H]` the body's states.
+    h: Vec<f32>,
+    /// `[R]` the senders' gates of the previous step.
+    last: Vec<f32>,
+    /// `[R]` the gates chosen now and their log-probabilities.
+    chosen: Vec<u32>,
+    logp: Vec<f32>,
+    ones: Vec<f32>,
+}
+
+/// Split IC3Net's states `[R, H + 1]` into the body's `[R, H]` and the last gates `[R]`.
+fn split_gated(state: &[f32], hidden: usize, h: &mut Vec<f32>, last: &mut Vec<f32>) {
+    h.clear();
+    last.clear();
+    for row in state.chunks_exact(hidden + 1) {
+        h.extend_from_slice(&row[..hidden]);
+        last.push(row[hidden]);
+    }
+}
+
+/// The senders' gates of (C7) for `L` steps of `G` teams of `N` agents: at step 0 the
+/// stored last gates `last [G·N]`, later the gates chosen the step before (`chosen
+/// [L·G·N]`), 0 at an episode start (`masks [L, G]`).
+pub(crate) fn sender_gates(
+    last: &[f32],
+    chosen: &[u32],
+    masks: &[f32],
+    (l, g, n): (usize, usize, usize),
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    for li in 0..l {
+        for gi in 0..g {
+            let cont = masks[li * g + gi] > 0.5;
+            for i in 0..n {
+                let r = gi * n + i;
+                let v = match (cont, li) {
+                    (false, _) => 0.0,
+                    (true, 0) => last[r],
+                    (true, _) => chosen[((li - 1) * g + gi) * n + i] as f32,
+                };
+                out.push(v);
+            }
+        }
+    }
 }
 
 impl CommPolicy {
@@ -112,8 +169,12 @@ impl CommPolicy {
             )),
         };
         let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
-        // The chassis' sizes: the actor's recurrent state has MAPPO's width.
-        let dims = critic.dims();
+        // The chassis' sizes: the actor's recurrent state has MAPPO's width (IC3Net's one
+        // more value, the last gate).
+        let mut dims = critic.dims();
+        if method == CommMethod::Ic3Net {
+            dims.actor_hidden += 1;
+        }
         let relation_kl = cfg.relation_kl;
         Ok(Self {
             dims,
@@ -145,6 +206,12 @@ impl Policy for CommPolicy {
     crate::policy::chassis_accessors!();
 
     fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
+        if let TeamActor::Channel(actor) = &self.actor
+            && actor.gate.is_some()
+        {
+            self.act_gated(input, mode, out);
+            return;
+        }
         let n = self.dims.n_agents;
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
@@ -172,12 +239,32 @@ impl Policy for CommPolicy {
         self.fill_input(&batch.obs, &mut x);
         let inp = CommInput::of_batch(batch, n, &x);
         let mut bufs = DgnBuffers::default();
-        let fwd = self.actor.forward(tape, &inp, Arc::default(), &mut bufs);
+        let mut talk = None;
+        let fwd = match &self.actor {
+            TeamActor::Channel(actor) if actor.gate.is_some() => {
+                let (mut h, mut last, mut gates) = (Vec::new(), Vec::new(), Vec::new());
+                split_gated(&batch.h_actor0, actor.hidden, &mut h, &mut last);
+                sender_gates(&last, &batch.aux_actions, &batch.masks, (l, c, n), &mut gates);
+                let chosen: Vec<f32> = batch.aux_actions.iter().map(|&g| g as f32).collect();
+                talk = Some(weighted_share(&chosen, &batch.active));
+                actor.forward_with(tape, &inp, &h, Some(&gates), Arc::default())
+            }
+            _ => self.actor.forward(tape, &inp, Arc::default(), &mut bufs),
+        };
         let avail = tape.constant_slice([rows, a], &batch.avail);
-        let dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
+        let mut dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
+        if let Some(gate_logits) = fwd.gate_logits {
+            // The gate is part of the joint action: log-probabilities and entropies add.
+            let gate = tape.masked_categorical(gate_logits, None, &batch.aux_actions);
+            dist.logp = tape.add(dist.logp, gate.logp);
+            dist.entropy = tape.add(dist.entropy, gate.entropy);
+        }
         let self_loops = self.actor.method() == CommMethod::Dgn;
         let senders = mean_senders(&fwd.edges, &batch.active, self_loops);
         let mut stats = vec![("comm/senders", senders)];
+        if let Some(t) = talk {
+            stats.push(("comm/talk_rate", t));
+        }
         if let Some(w) = fwd.weights {
             stats.push((
                 "comm/attention_entropy",
@@ -198,7 +285,10 @@ impl Policy for CommPolicy {
 
     fn metric_keys(&self) -> Vec<String> {
         let mut keys = vec!["comm/senders".to_string()];
-        if self.actor.method() != CommMethod::CommNet {
+        if self.actor.method() == CommMethod::Ic3Net {
+            keys.push("comm/talk_rate".to_string());
+        }
+        if matches!(self.actor.method(), CommMethod::TarMac | CommMethod::Dgn) {
             keys.push("comm/attention_entropy".to_string());
         }
         if self.actor.method() == CommMethod::Dgn && self.relation_kl > 0.0 {
@@ -206,6 +296,68 @@ impl Policy for CommPolicy {
         }
         keys
     }
+}
+
+impl CommPolicy {
+    /// IC3Net's rollout step: the senders' last gates, the forward, a gate and an action
+    /// per agent (gates drawn first), their joint log-probability, the new state `[h ‖ γ]`.
+    fn act_gated(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
+        let TeamActor::Channel(actor) = &self.actor else { unreachable!("a gated channel") };
+        let n = self.dims.n_agents;
+        let (b, hid) = (input.num_envs, actor.hidden);
+        let rows = b * n;
+        let mut s = std::mem::take(&mut self.scratch);
+        self.fill_input(input.obs, &mut s.x);
+        let gs = &mut s.gates;
+        split_gated(input.h_actor, hid, &mut gs.h, &mut gs.ones);
+        sender_gates(&gs.ones, &[], input.masks, (1, b, n), &mut gs.last);
+        let inp = CommInput::of_step(input, n, &s.x);
+        let arena = s.arena.take().unwrap_or_default();
+        let mut tape = Tape::with_arena(&self.actor_store, arena, grdc_nn::Mode::Inference);
+        let edges = s.edges.take().unwrap_or_default();
+        let fwd = actor.forward_with(&mut tape, &inp, &gs.h, Some(&gs.last), edges);
+        let gate_logits = fwd.gate_logits.expect("IC3Net's gate");
+        gs.chosen.resize(rows, 0);
+        gs.logp.resize(rows, 0.0);
+        gs.ones.clear();
+        gs.ones.resize(rows * 2, 1.0);
+        let mode = match mode {
+            ActMode::Sample(rng) => {
+                let logits = tape.data(gate_logits);
+                sample_categorical(logits, None, 2, rng, &mut gs.chosen, &mut gs.logp);
+                ActMode::Sample(rng)
+            }
+            ActMode::Greedy => {
+                let logp = tape.log_softmax(gate_logits, None);
+                greedy_actions(tape.data(logp), &gs.ones, 2, &mut gs.chosen, &mut gs.logp);
+                ActMode::Greedy
+            }
+        };
+        choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
+        for (lp, g) in out.log_probs.iter_mut().zip(&gs.logp) {
+            *lp += g;
+        }
+        out.aux_actions.copy_from_slice(&gs.chosen);
+        let hs = tape.data(fwd.hs);
+        for (r, row) in out.h_actor.chunks_exact_mut(hid + 1).enumerate() {
+            row[..hid].copy_from_slice(&hs[r * hid..(r + 1) * hid]);
+            row[hid] = gs.chosen[r] as f32;
+        }
+        s.edges = Some(fwd.edges);
+        s.arena = Some(tape.into_arena());
+        self.scratch = s;
+        self.critic.critic_values(None, input, out.values, out.h_critic);
+    }
+}
+
+/// The weighted share of rows whose `values` are 1 (the rows with weight `> 0`).
+fn weighted_share(values: &[f32], weights: &[f32]) -> f32 {
+    let (mut on, mut total) = (0.0f64, 0.0f64);
+    for (&v, &w) in values.iter().zip(weights) {
+        on += f64::from(v * w);
+        total += f64::from(w);
+    }
+    if total == 0.0 { 0.0 } else { (on / total) as f32 }
 }
 
 /// The mean number of senders `|E_i|` over the rows with weight `> 0`, not counting the

@@ -467,3 +467,84 @@ fn dgn_r_adds_the_weighted_relation_term_to_the_actor_loss() {
         }
     }
 }
+
+#[test]
+fn ic3net_senders_gates_come_from_the_step_before_and_start_silent() {
+    use super::policy::sender_gates;
+    // Two teams of one agent, three steps; team 0 continues (its last gate 1), team 1 starts.
+    let chosen = [0, 1, 1, 0, 1, 1];
+    let masks = [1.0, 0.0, 1.0, 1.0, 0.0, 1.0];
+    let mut out = Vec::new();
+    sender_gates(&[1.0, 1.0], &chosen, &masks, (3, 2, 1), &mut out);
+    assert_eq!(out, vec![1.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+}
+
+#[test]
+fn ic3net_silent_senders_reach_no_receiver() {
+    let cfg = CommConfig::default();
+    let (store, a) = actor(CommMethod::Ic3Net, &cfg);
+    let h0 = vec![0.0; N * H];
+    let forward = |x: &[f32], gates: &[f32]| -> (Vec<f32>, Vec<f32>) {
+        let mut tape = Tape::inference(&store);
+        let alive = [1.0; N];
+        let vis = visibility();
+        let inp = CommInput {
+            steps: 1,
+            groups: 1,
+            n: N,
+            x,
+            visible: &vis,
+            alive: &alive,
+            masks: &[1.0],
+            h0: &h0,
+        };
+        let out = a.forward_with(&mut tape, &inp, &h0, Some(gates), Arc::default());
+        let g = out.gate_logits.expect("a gate head");
+        (tape.data(out.logits).to_vec(), tape.data(g).to_vec())
+    };
+    let base = obs(1, 0.0);
+    let mut moved = base.clone();
+    moved[4 * O..5 * O].iter_mut().enumerate().for_each(|(c, v)| *v += 0.3 * c as f32);
+    let talk = [1.0; N];
+    let mut quiet = talk;
+    quiet[4] = 0.0;
+    let diff = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(a, b)| (a - b).abs()).sum::<f32>();
+    let (l0, g0) = forward(&base, &talk);
+    assert_eq!(g0.len(), 2 * N, "two gate logits per agent");
+    assert!(diff(&l0[..A], &forward(&moved, &talk).0[..A]) > 0.0, "a talking 4 reaches 0");
+    let (q0, _) = forward(&base, &quiet);
+    assert_eq!(diff(&q0[..A], &forward(&moved, &quiet).0[..A]), 0.0, "a silent 4 does not");
+    // A silent sender's message is zero, but the mean still divides by every teammate.
+    let all_quiet = [0.0; N];
+    let (z, _) = forward(&base, &all_quiet);
+    let (commnet, _) = actor(CommMethod::CommNet, &cfg);
+    assert_eq!(commnet.len() + 2, store.len(), "IC3Net adds the gate's weight and bias");
+    assert!(diff(&z, &l0) > 0.0);
+}
+
+#[test]
+fn ic3net_rollouts_store_the_gates_and_the_update_reproduces_them() {
+    use crate::test_support::{rollout, steps};
+    let mut p = policy(CommMethod::Ic3Net);
+    assert_eq!(p.dims().actor_hidden, H + 1);
+    assert_eq!(p.name(), "ic3net");
+    let batch = rollout(&mut p, &steps(4), 3);
+    assert!(batch.aux_actions.iter().all(|&g| g < 2));
+    assert!(batch.aux_actions.contains(&1) && batch.aux_actions.contains(&0), "both gates");
+    let mut tape = Tape::new(p.actor_params());
+    let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
+    for (i, (x, y)) in batch.old_log_probs.iter().zip(tape.data(ev.log_probs)).enumerate() {
+        assert!((x - y).abs() < 1e-5, "row {i}: rollout {x} vs chunk {y}");
+    }
+    let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
+    assert_eq!(p.metric_keys(), names);
+    let talk = ev.stats.iter().find(|s| s.0 == "comm/talk_rate").unwrap().1;
+    assert!(talk > 0.2 && talk < 0.8, "a fresh gate talks about half the time: {talk}");
+    // The joint log-probability trains the gate head.
+    let loss = tape.sum(ev.log_probs);
+    let mut g = Grads::new();
+    tape.backward(loss, 1.0, &mut g);
+    let TeamActor::Channel(a) = p.actor() else { panic!("a channel") };
+    let gate = a.gate.as_ref().unwrap().weight;
+    assert!(g.get(gate).is_some_and(|t| t.data().iter().any(|&x| x != 0.0)));
+}

@@ -116,6 +116,7 @@ fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
 fn communication_baselines_rollout_steps_allocate_nothing() {
     for (method, env, graph) in [
         (CommMethod::CommNet, "pp", CommGraph::All),
+        (CommMethod::Ic3Net, "protoss_5_vs_5", CommGraph::All),
         (CommMethod::TarMac, "pp", CommGraph::Visible),
         (CommMethod::TarMac, "protoss_5_vs_5", CommGraph::All),
         (CommMethod::Dgn, "pp", CommGraph::Visible),

@@ -81,6 +81,7 @@ fn every_preset_trains_a_few_iterations() {
         ("t2mac", "protoss_5_vs_5"),
         ("rode", "cn"),
         ("srmarl", "pp3"),
+        ("ic3net", "protoss_5_vs_5"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(
@@ -171,7 +172,7 @@ fn resume_equals_an_uninterrupted_run_bit_for_bit() {
     // MASIA's momentum copy is not saved: it is rebuilt from the restored parameters;
     // TGCNet's graph noise is keyed by the update count of the checkpoint.
     // RODE forms its roles after the first update: the checkpoint at 80 carries them.
-    for algo in ["mappo", "tarmac", "masia", "tgcnet", "t2mac"] {
+    for algo in ["mappo", "tarmac", "ic3net", "masia", "tgcnet", "t2mac"] {
         resume_equals_an_uninterrupted_run(algo, &[]);
     }
     resume_equals_an_uninterrupted_run("rode", &["--set", "rode.role_update_start=39"]);
@@ -318,6 +319,7 @@ fn results_do_not_depend_on_the_thread_count() {
     for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc"), ("protoss_5_vs_5", "tarmac")]
         .into_iter()
         .chain([("pp3", "masia"), ("pp3", "tgcnet"), ("pp3", "t2mac"), ("protoss_5_vs_5", "rode")])
+        .chain([("cn3", "ic3net")])
     {
         let tmp = tempfile::tempdir().unwrap();
         let mut runs = Vec::new();

@@ -249,9 +249,9 @@ pub struct Report {
     pub score: ScoreSource,
 }
 
-const ALGO_ORDER: [&str; 11] = [
-    "grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "dgnr", "dgn", "tarmac", "commnet",
-    "mappo",
+const ALGO_ORDER: [&str; 12] = [
+    "grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "dgnr", "dgn", "tarmac", "ic3net",
+    "commnet", "mappo",
 ];
 const TASK_ORDER: [&str; 11] = [
     "cn",
@@ -279,6 +279,7 @@ pub fn display_algo(algo: &str) -> String {
         "dgnr" => "DGN+R".into(),
         "dgn" => "DGN".into(),
         "tarmac" => "TarMAC".into(),
+        "ic3net" => "IC3Net".into(),
         "commnet" => "CommNet".into(),
         "mappo" => "MAPPO".into(),
         _ => algo.to_string(),

@@ -81,8 +81,8 @@ impl Default for CheckpointConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Algorithm (`mappo`, `grdc`, `commnet`, `tarmac`, `dgn`, `masia`, `tgcnet`, `t2mac`,
-    /// `rode`).
+    /// Algorithm (`mappo`, `grdc`, `commnet`, `ic3net`, `tarmac`, `dgn`, `masia`, `tgcnet`,
+    /// `t2mac`, `rode`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -105,8 +105,8 @@ pub struct TrainConfig {
     pub model: ModelConfig,
     /// GRDC options (read when `algo = "grdc"`; see docs/algorithms/grdc.md).
     pub grdc: GrdcConfig,
-    /// Communication-baseline options (read when `algo` is `commnet`, `tarmac` or `dgn`;
-    /// see docs/algorithms/commnet.md).
+    /// Communication-baseline options (read when `algo` is `commnet`, `ic3net`, `tarmac` or
+    /// `dgn`; see docs/algorithms/commnet.md).
     pub comm: CommConfig,
     /// MASIA's options (read when `algo = "masia"`; see docs/algorithms/masia.md).
     pub masia: MasiaConfig,

@@ -57,6 +57,10 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
             "CommNet: mean messages among living teammates on the MAPPO chassis (Sukhbaatar et al. 2016)",
         ),
         (
+            "ic3net",
+            "IC3Net: CommNet with a learned talk/silent gate on the MAPPO chassis (Singh et al. 2019)",
+        ),
+        (
             "tarmac",
             "TarMAC: signature-query attention messages on the MAPPO chassis (Das et al. 2019)",
         ),
@@ -169,7 +173,7 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
             )?;
             Ok(Box::new(policy))
         }
-        name @ ("commnet" | "tarmac" | "dgn") => {
+        name @ ("commnet" | "tarmac" | "dgn" | "ic3net") => {
             let method = CommMethod::from_name(name).expect("a communication baseline");
             let policy = CommPolicy::new(
                 method,
