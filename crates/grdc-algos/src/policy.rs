@@ -408,6 +408,40 @@ pub(crate) fn choose_actions(
     }
 }
 
+/// A choice made before the actions (RODE's role, IC3Net's gate): one of the `k` options
+/// of every row of `logits [R, k]` on `tape`, all available, drawn with `mode`'s stream or
+/// the arg-max, with its log-probability; `mode` is handed back for the actions. `ones` is
+/// scratch space.
+///
+/// # Shapes
+/// `logits [R, k]` → `chosen [R]`, `log_probs [R]`.
+pub(crate) fn choose_first<'a>(
+    tape: &mut Tape<'_>,
+    logits: Var,
+    k: usize,
+    mode: ActMode<'a>,
+    ones: &mut Vec<f32>,
+    chosen: &mut Vec<u32>,
+    log_probs: &mut Vec<f32>,
+) -> ActMode<'a> {
+    let rows = tape.shape(logits).numel() / k;
+    chosen.resize(rows, 0);
+    log_probs.resize(rows, 0.0);
+    match mode {
+        ActMode::Sample(rng) => {
+            sample_categorical(tape.data(logits), None, k, rng, chosen, log_probs);
+            ActMode::Sample(rng)
+        }
+        ActMode::Greedy => {
+            ones.clear();
+            ones.resize(rows * k, 1.0);
+            let logp = tape.log_softmax(logits, None);
+            greedy_actions(tape.data(logp), ones, k, chosen, log_probs);
+            ActMode::Greedy
+        }
+    }
+}
+
 /// The arg-max of each row of `log_probs [R, A]` among its available actions (the first on
 /// ties; action `A − 1` for a row without one) and its log-probability: greedy actions.
 ///

@@ -3,7 +3,7 @@
 //! what was acted, and `L`-step episodes acted step by step into a chunk batch.
 
 use crate::mappo::ModelConfig;
-use grdc_nn::{Linear, ParamStore};
+use grdc_nn::{Adam, AdamConfig, Grads, Linear, ParamStore, Tape};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -259,4 +259,28 @@ pub(crate) fn act_on(p: &mut dyn Policy, input: &StepInput<'_>, mode: ActMode<'_
     };
     p.act(input, mode, &mut out);
     (a, lp, v, ha, hc, aux)
+}
+
+/// `steps` Adam steps (learning rate `lr`) on the auxiliary loss of `p` alone over the fixed
+/// `batch`; the loss before the first and before the last step.
+pub(crate) fn aux_loss_descent(
+    p: &mut dyn Policy,
+    batch: &ChunkBatch,
+    lr: f32,
+    steps: usize,
+) -> (f32, f32) {
+    let mut adam = Adam::new(AdamConfig { lr, ..AdamConfig::default() }, p.actor_params());
+    let (mut first, mut last) = (None, 0.0);
+    for _ in 0..steps {
+        let mut tape = Tape::new(p.actor_params());
+        let ev = p.evaluate_actor(&mut tape, batch, &mut ChaCha8Rng::seed_from_u64(0));
+        let aux = ev.aux_loss.expect("an auxiliary loss");
+        last = tape.item(aux);
+        first.get_or_insert(last);
+        let mut g = Grads::new();
+        tape.backward(aux, 1.0, &mut g);
+        drop(tape);
+        adam.step(p.actor_params_mut(), &g);
+    }
+    (first.expect("at least one step"), last)
 }

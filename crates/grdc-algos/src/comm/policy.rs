@@ -11,7 +11,6 @@
 use std::sync::Arc;
 
 use grdc_nn::ops::grdc_ops::EdgeList;
-use grdc_nn::ops::nn::sample_categorical;
 use grdc_nn::{ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
@@ -22,7 +21,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, act_on_tape,
-    actor_inputs, choose_actions, greedy_actions,
+    actor_inputs, choose_actions, choose_first,
 };
 
 /// The actor of a communication baseline.
@@ -305,7 +304,6 @@ impl CommPolicy {
         let TeamActor::Channel(actor) = &self.actor else { unreachable!("a gated channel") };
         let n = self.dims.n_agents;
         let (b, hid) = (input.num_envs, actor.hidden);
-        let rows = b * n;
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
         let gs = &mut s.gates;
@@ -317,22 +315,8 @@ impl CommPolicy {
         let edges = s.edges.take().unwrap_or_default();
         let fwd = actor.forward_with(&mut tape, &inp, &gs.h, Some(&gs.last), edges);
         let gate_logits = fwd.gate_logits.expect("IC3Net's gate");
-        gs.chosen.resize(rows, 0);
-        gs.logp.resize(rows, 0.0);
-        gs.ones.clear();
-        gs.ones.resize(rows * 2, 1.0);
-        let mode = match mode {
-            ActMode::Sample(rng) => {
-                let logits = tape.data(gate_logits);
-                sample_categorical(logits, None, 2, rng, &mut gs.chosen, &mut gs.logp);
-                ActMode::Sample(rng)
-            }
-            ActMode::Greedy => {
-                let logp = tape.log_softmax(gate_logits, None);
-                greedy_actions(tape.data(logp), &gs.ones, 2, &mut gs.chosen, &mut gs.logp);
-                ActMode::Greedy
-            }
-        };
+        let (ones, chosen, logp) = (&mut gs.ones, &mut gs.chosen, &mut gs.logp);
+        let mode = choose_first(&mut tape, gate_logits, 2, mode, ones, chosen, logp);
         choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
         for (lp, g) in out.log_probs.iter_mut().zip(&gs.logp) {
             *lp += g;

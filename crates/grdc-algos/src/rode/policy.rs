@@ -10,7 +10,6 @@
 //! role in force is stored with every step (`aux_actions`) and the episode step in the
 //! recurrent state, so the update re-evaluates exactly the rollout's choices.
 
-use grdc_nn::ops::nn::sample_categorical;
 use grdc_nn::{ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
@@ -23,7 +22,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
-    actor_inputs, choose_actions, greedy_actions,
+    actor_inputs, choose_actions, choose_first,
 };
 
 /// The metric keys of [`RodePolicy`].
@@ -181,24 +180,9 @@ impl Policy for RodePolicy {
         let bodies = self.actor.bodies(&mut tape, &inp, &s.parts);
         // (O3): a role for every row, kept only at decision steps.
         let role_logits = self.actor.role_logits(&mut tape, bodies.g, &self.roles);
-        s.sampled.resize(rows, 0);
-        s.role_logp.resize(rows, 0.0);
-        s.ones.clear();
-        s.ones.resize(rows * n_roles, 1.0);
         let greedy = matches!(mode, ActMode::Greedy);
-        let mode = match mode {
-            ActMode::Sample(rng) => {
-                let logits = tape.data(role_logits);
-                sample_categorical(logits, None, n_roles, rng, &mut s.sampled, &mut s.role_logp);
-                ActMode::Sample(rng)
-            }
-            ActMode::Greedy => {
-                let logp = tape.log_softmax(role_logits, None);
-                let lp = tape.data(logp);
-                greedy_actions(lp, &s.ones, n_roles, &mut s.sampled, &mut s.role_logp);
-                ActMode::Greedy
-            }
-        };
+        let (ones, sampled, logp) = (&mut s.ones, &mut s.sampled, &mut s.role_logp);
+        let mode = choose_first(&mut tape, role_logits, n_roles, mode, ones, sampled, logp);
         s.role_of.clear();
         for r in 0..rows {
             let keep = (s.parts.roles[r] as usize).min(n_roles - 1) as u32;

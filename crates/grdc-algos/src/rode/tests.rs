@@ -9,7 +9,7 @@ use super::model::{Transitions, episode_steps, role_avail};
 use super::policy::RodePolicy;
 use super::roles::RoleSet;
 use crate::policy::{ChunkBatch, Policy, UpdateInfo};
-use crate::test_support::{A, B, N, O, S, greedy, model, rollout, steps};
+use crate::test_support::{A, B, N, O, S, aux_loss_descent, greedy, model, rollout, steps};
 
 /// Small sizes; the plain rules (the test env has 4 actions).
 fn cfg() -> RodeConfig {
@@ -194,21 +194,7 @@ fn the_representation_loss_trains_the_model_and_ppo_the_policy() {
 fn the_representation_loss_falls() {
     let mut p = policy(cfg());
     let batch = rollout(&mut p, &steps(5), 3);
-    let mut adam = Adam::new(AdamConfig { lr: 0.01, ..AdamConfig::default() }, p.actor_params());
-    let mut first = None;
-    let mut last = 0.0;
-    for _ in 0..60 {
-        let mut tape = Tape::new(p.actor_params());
-        let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
-        let aux = ev.aux_loss.expect("the representation loss");
-        last = tape.item(aux);
-        first.get_or_insert(last);
-        let mut g = Grads::new();
-        tape.backward(aux, 1.0, &mut g);
-        drop(tape);
-        adam.step(p.actor_params_mut(), &g);
-    }
-    let first = first.unwrap();
+    let (first, last) = aux_loss_descent(&mut p, &batch, 0.01, 60);
     assert!(last < 0.5 * first, "loss {first} → {last}");
 }
 

@@ -1,6 +1,6 @@
 //! Behavioural tests of T2MAC with hand-computed expectations.
 
-use grdc_nn::{Adam, AdamConfig, Grads, ParamId, ParamStore, Tape};
+use grdc_nn::{Grads, ParamId, ParamStore, Tape};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -11,7 +11,7 @@ use super::policy::{T2macPolicy, final_opinions};
 use crate::comm::model::CommInput;
 use crate::policy::Policy;
 use crate::test_support::{
-    A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, visibility,
+    A, H, N, O, S, apply, aux_loss_descent, greedy, model, obs, perturb, rollout, steps, visibility,
 };
 
 /// Small sizes; `send_threshold` 0 so that every living pair has a message.
@@ -219,21 +219,7 @@ fn the_selector_learns_its_labels() {
 fn the_selector_loss_falls(c: T2macConfig) {
     let mut p = policy(c.clone());
     let batch = rollout(&mut p, &steps(4), 3);
-    let mut adam = Adam::new(AdamConfig { lr: 0.05, ..AdamConfig::default() }, p.actor_params());
-    let mut first = None;
-    let mut last = 0.0;
-    for _ in 0..40 {
-        let mut tape = Tape::new(p.actor_params());
-        let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
-        let aux = ev.aux_loss.expect("the selector loss");
-        last = tape.item(aux);
-        first.get_or_insert(last);
-        let mut g = Grads::new();
-        tape.backward(aux, 1.0, &mut g);
-        drop(tape);
-        adam.step(p.actor_params_mut(), &g);
-    }
-    let first = first.unwrap();
+    let (first, last) = aux_loss_descent(&mut p, &batch, 0.05, 40);
     assert!(last < 0.5 * first, "{c:?}: cross-entropy {first} → {last}");
 }
 
