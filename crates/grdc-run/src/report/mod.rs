@@ -980,8 +980,14 @@ mod tests {
         assert_eq!(display_algo("dgn"), "DGN");
         assert_eq!(display_algo("dgn_r"), "DGN+R");
         assert_eq!(display_algo("grdc_no_comm"), "grdc_no_comm");
-        let mut algos = ["mappo", "commnet", "dgn", "grdc", "tarmac", "other"];
+        assert_eq!(display_algo("srmarl"), "SR-MARL");
+        assert_eq!(display_algo("rode"), "RODE");
+        assert_eq!(display_algo("ic3net"), "IC3Net");
+        let mut algos = ["mappo", "commnet", "ic3net", "dgn", "grdc", "srmarl", "tarmac", "other"];
         algos.sort_by_key(|a| rank(&ALGO_ORDER, &paper::normalise_method(a)));
-        assert_eq!(algos, ["grdc", "dgn", "tarmac", "commnet", "mappo", "other"]);
+        assert_eq!(
+            algos,
+            ["grdc", "srmarl", "dgn", "tarmac", "ic3net", "commnet", "mappo", "other"]
+        );
     }
 }
