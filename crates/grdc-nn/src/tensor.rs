@@ -66,12 +66,16 @@ impl Shape {
         s
     }
 
-    /// The shape with axis `axis` removed.
+    /// The shape with axis `axis` removed (in place of the inline dimensions: no allocation,
+    /// so reductions along an axis stay allocation-free in a rollout step).
     pub fn without(&self, axis: usize) -> Self {
-        let mut v: Vec<usize> = self.dims().to_vec();
-        assert!(axis < v.len(), "axis {axis} out of range for shape {self:?}");
-        v.remove(axis);
-        Self::new(&v)
+        let r = self.rank();
+        assert!(axis < r, "axis {axis} out of range for shape {self:?}");
+        let mut s = *self;
+        s.dims.copy_within(axis + 1..r, axis);
+        s.dims[r - 1] = 1;
+        s.rank -= 1;
+        s
     }
 
     /// `(outer, size, inner)` around `axis`: the products of the axes before and after it.
@@ -233,6 +237,9 @@ mod tests {
         assert_eq!(s.last(), 4);
         assert_eq!(s.split_at_axis(1), (2, 3, 4));
         assert_eq!(s.without(1).dims(), &[2, 4]);
+        assert_eq!(s.without(1), Shape::new(&[2, 4]), "equal to the shape built directly");
+        assert_eq!(s.without(2), Shape::new(&[2, 3]));
+        assert_eq!(Shape::new(&[5]).without(0), Shape::scalar());
         assert_eq!(Shape::scalar().numel(), 1);
     }
 

@@ -1,6 +1,7 @@
 //! A rollout step of every policy allocates nothing once its buffers are warm (the hot
-//! path of training), on the dense and on the sparse communication path of GRDC, and for
-//! the communication baselines on both channels and MASIA.
+//! path of training), on the dense and on the sparse communication path of GRDC, for the
+//! communication baselines on both channels, MASIA, TGCNet, T2MAC and RODE (before and after
+//! its roles form), and the engine's axis reductions on a warm arena.
 
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
@@ -233,4 +234,32 @@ fn the_allocation_counter_counts() {
     let v: Vec<u64> = std::hint::black_box(Vec::with_capacity(16));
     assert!(grdc_envs::alloc_count::count() > before, "an allocation was counted");
     drop(v);
+}
+
+#[test]
+fn axis_reductions_on_a_warm_arena_allocate_nothing() {
+    // Dropping an axis from a shape is done inline (the shape's own storage).
+    let store = grdc_nn::ParamStore::new();
+    let x: Vec<f32> = (0..4 * 3 * 5).map(|i| (i as f32 * 0.1).sin()).collect();
+    let idx = [0u32, 2, 1, 4];
+    let mut arena = None;
+    let mut counted = 0;
+    for step in 0..4 {
+        let before = grdc_envs::alloc_count::count();
+        let mut tape = grdc_nn::Tape::with_arena(
+            &store,
+            arena.take().unwrap_or_default(),
+            grdc_nn::Mode::Inference,
+        );
+        let v = tape.constant_slice([4, 3, 5], &x);
+        let s = tape.sum_axis(v, 1, false);
+        let m = tape.reshape(s, [4, 5]);
+        let g = tape.gather_last(m, &idx);
+        std::hint::black_box(tape.data(g)[0]);
+        arena = Some(tape.into_arena());
+        if step > 0 {
+            counted += grdc_envs::alloc_count::count() - before;
+        }
+    }
+    assert_eq!(counted, 0);
 }
