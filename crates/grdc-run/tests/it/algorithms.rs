@@ -32,5 +32,5 @@ fn every_listed_algorithm_builds_from_its_preset_and_is_documented() {
         .spec()
         .clone();
     let err = build_policy(&bad, &spec).err().expect("unknown").to_string();
-    assert!(err.contains("`tarmac_x`") && err.contains("commnet, tarmac"), "{err}");
+    assert!(err.contains("`tarmac_x`") && err.contains("commnet, ic3net, tarmac"), "{err}");
 }
