@@ -86,7 +86,9 @@ struct Scratch {
 struct GateScratch {
     /// `[R, H]` the body's states.
     h: Vec<f32>,
-    /// `[R]` the senders' gates of the previous step.
+    /// `[R]` the gates stored in the state.
+    stored: Vec<f32>,
+    /// `[R]` the senders' gates of the previous step (0 at an episode start).
     last: Vec<f32>,
     /// `[R]` the gates chosen now and their log-probabilities.
     chosen: Vec<u32>,
@@ -307,8 +309,8 @@ impl CommPolicy {
         let mut s = std::mem::take(&mut self.scratch);
         self.fill_input(input.obs, &mut s.x);
         let gs = &mut s.gates;
-        split_gated(input.h_actor, hid, &mut gs.h, &mut gs.ones);
-        sender_gates(&gs.ones, &[], input.masks, (1, b, n), &mut gs.last);
+        split_gated(input.h_actor, hid, &mut gs.h, &mut gs.stored);
+        sender_gates(&gs.stored, &[], input.masks, (1, b, n), &mut gs.last);
         let inp = CommInput::of_step(input, n, &s.x);
         let arena = s.arena.take().unwrap_or_default();
         let mut tape = Tape::with_arena(&self.actor_store, arena, grdc_nn::Mode::Inference);
