@@ -408,6 +408,17 @@ pub(crate) fn choose_actions(
     }
 }
 
+/// The mean of `values` weighted by `weights` (0 when every weight is 0), in `f64`: the
+/// diagnostics of the policies (IC3Net's talk rate, RODE's role entropy).
+pub(crate) fn weighted_mean(values: &[f32], weights: &[f32]) -> f32 {
+    let (mut sum, mut total) = (0.0f64, 0.0f64);
+    for (&v, &w) in values.iter().zip(weights) {
+        sum += f64::from(w) * f64::from(v);
+        total += f64::from(w);
+    }
+    if total == 0.0 { 0.0 } else { (sum / total) as f32 }
+}
+
 /// A choice made before the actions (RODE's role, IC3Net's gate): one of the `k` options
 /// of every row of `logits [R, k]` on `tape`, all available, drawn with `mode`'s stream or
 /// the arg-max, with its log-probability; `mode` is handed back for the actions. `ones` is

@@ -21,7 +21,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, act_on_tape,
-    actor_inputs, choose_actions, choose_first,
+    actor_inputs, choose_actions, choose_first, weighted_mean,
 };
 
 /// The actor of a communication baseline.
@@ -247,7 +247,7 @@ impl Policy for CommPolicy {
                 split_gated(&batch.h_actor0, actor.hidden, &mut h, &mut last);
                 sender_gates(&last, &batch.aux_actions, &batch.masks, (l, c, n), &mut gates);
                 let chosen: Vec<f32> = batch.aux_actions.iter().map(|&g| g as f32).collect();
-                talk = Some(weighted_share(&chosen, &batch.active));
+                talk = Some(weighted_mean(&chosen, &batch.active));
                 actor.forward_with(tape, &inp, &h, Some(&gates), Arc::default())
             }
             _ => self.actor.forward(tape, &inp, Arc::default(), &mut bufs),
@@ -334,16 +334,6 @@ impl CommPolicy {
         self.scratch = s;
         self.critic.critic_values(None, input, out.values, out.h_critic);
     }
-}
-
-/// The weighted share of rows whose `values` are 1 (the rows with weight `> 0`).
-fn weighted_share(values: &[f32], weights: &[f32]) -> f32 {
-    let (mut on, mut total) = (0.0f64, 0.0f64);
-    for (&v, &w) in values.iter().zip(weights) {
-        on += f64::from(v * w);
-        total += f64::from(w);
-    }
-    if total == 0.0 { 0.0 } else { (on / total) as f32 }
 }
 
 /// The mean number of senders `|E_i|` over the rows with weight `> 0`, not counting the

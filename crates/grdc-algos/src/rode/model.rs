@@ -197,7 +197,6 @@ impl RodeActor {
     /// Split the stored states `h0 [R0, 2H + 2]` into `parts`.
     pub fn split_state(&self, h0: &[f32], parts: &mut StateParts) {
         let (h, w) = (self.hidden, self.state_size());
-        let rows = h0.len() / w;
         parts.h.clear();
         parts.g.clear();
         parts.roles.clear();
@@ -208,7 +207,6 @@ impl RodeActor {
             parts.roles.push(row[2 * h] as u32);
             parts.tags.push(row[2 * h + 1]);
         }
-        debug_assert_eq!(parts.roles.len(), rows);
     }
 
     /// Write the new states `[R, 2H + 2]` of one step from the raw GRU states `h`, `g`

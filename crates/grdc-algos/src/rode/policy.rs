@@ -22,7 +22,7 @@ use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
-    actor_inputs, choose_actions, choose_first,
+    actor_inputs, choose_actions, choose_first, weighted_mean,
 };
 
 /// The metric keys of [`RodePolicy`].
@@ -242,7 +242,9 @@ impl Policy for RodePolicy {
         let avail = tape.constant_slice([rows, a], &avail);
         let action = tape.masked_categorical(logits, Some(avail), &batch.actions);
         let (log_probs, entropy) = joint(tape, &action, &role, &flags);
-        let role_entropy = weighted_mean(tape.data(role.entropy), &flags, &batch.active);
+        // The role policy's entropy at the living agents' decision steps.
+        let decisions: Vec<f32> = flags.iter().zip(&batch.active).map(|(k, w)| k * w).collect();
+        let role_entropy = weighted_mean(tape.data(role.entropy), &decisions);
         let mut encoder_loss = 0.0;
         let mut aux_loss = None;
         if !self.roles.formed && self.cfg.encoder_coef > 0.0 {
@@ -300,15 +302,4 @@ impl Policy for RodePolicy {
         self.roles = roles;
         Ok(())
     }
-}
-
-/// The mean of `values` over the rows with a decision flag, weighted by `weights`.
-fn weighted_mean(values: &[f32], flags: &[f32], weights: &[f32]) -> f32 {
-    let (mut sum, mut total) = (0.0f64, 0.0f64);
-    for ((&v, &k), &w) in values.iter().zip(flags).zip(weights) {
-        let w = f64::from(k * w);
-        sum += w * f64::from(v);
-        total += w;
-    }
-    if total == 0.0 { 0.0 } else { (sum / total) as f32 }
 }
