@@ -5,6 +5,9 @@
 //! - [`mappo`]: MAPPO's recurrent actor and centralised recurrent critic.
 //! - [`grdc`]: GRDC (graph-driven role discovery and intra-role communication).
 //! - [`comm`]: the communication baselines CommNet, IC3Net, TarMAC and DGN.
+//! - [`g2anet`]: G2ANet (a hard attention by a bidirectional GRU over pairs, times a soft one).
+//! - [`keyed`]: the policy of team actors whose graph is sampled with keyed noise (TGCNet,
+//!   G2ANet).
 //! - [`masia`]: MASIA (state information aggregation with a self-supervised latent).
 //! - [`tgcnet`]: TGCNet (a trainable hard-attention graph with transformer blocks).
 //! - [`t2mac`]: T2MAC (targeted messages fused as evidence by subjective logic).
@@ -17,8 +20,10 @@
 #![warn(missing_docs)]
 
 pub mod comm;
+pub mod g2anet;
 pub mod gae;
 pub mod grdc;
+pub mod keyed;
 pub mod mappo;
 pub mod masia;
 pub mod options;

@@ -15,13 +15,13 @@ use super::config::T2macConfig;
 use super::fusion::uncertainty;
 use super::model::{T2macActor, T2macBuffers};
 use crate::comm::model::CommInput;
+use crate::keyed::edge_density;
 use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, act_on_tape,
     actor_inputs,
 };
-use crate::tgcnet::policy::edge_density;
 
 /// The metric keys of [`T2macPolicy`].
 const METRICS: [&str; 5] = [

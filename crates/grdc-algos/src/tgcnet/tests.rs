@@ -6,8 +6,9 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::{GraphMode, TgcConfig};
 use super::model::{TgcActor, TgcBuffers};
-use super::policy::{TgcPolicy, edge_density};
+use super::policy::TgcPolicy;
 use crate::comm::model::CommInput;
+use crate::keyed::edge_density;
 use crate::policy::{Policy, UpdateInfo};
 use crate::test_support::{
     A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, visibility,

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use grdc_algos::comm::CommConfig;
+use grdc_algos::g2anet::G2aConfig;
 use grdc_algos::grdc::GrdcConfig;
 use grdc_algos::masia::MasiaConfig;
 use grdc_algos::options::{OptionError, Section};
@@ -81,8 +82,8 @@ impl Default for CheckpointConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Algorithm (`mappo`, `grdc`, `commnet`, `ic3net`, `tarmac`, `dgn`, `masia`, `tgcnet`,
-    /// `t2mac`, `rode`).
+    /// Algorithm (`mappo`, `grdc`, `commnet`, `ic3net`, `tarmac`, `dgn`, `g2anet`, `masia`,
+    /// `tgcnet`, `t2mac`, `rode`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -108,6 +109,8 @@ pub struct TrainConfig {
     /// Communication-baseline options (read when `algo` is `commnet`, `ic3net`, `tarmac` or
     /// `dgn`; see docs/algorithms/commnet.md).
     pub comm: CommConfig,
+    /// G2ANet's options (read when `algo = "g2anet"`; see docs/algorithms/g2anet.md).
+    pub g2anet: G2aConfig,
     /// MASIA's options (read when `algo = "masia"`; see docs/algorithms/masia.md).
     pub masia: MasiaConfig,
     /// TGCNet's options (read when `algo = "tgcnet"`; see docs/algorithms/tgcnet.md).
@@ -137,6 +140,7 @@ impl Default for TrainConfig {
             model: ModelConfig::default(),
             grdc: GrdcConfig::default(),
             comm: CommConfig::default(),
+            g2anet: G2aConfig::default(),
             masia: MasiaConfig::default(),
             tgcnet: TgcConfig::default(),
             t2mac: T2macConfig::default(),
@@ -163,7 +167,7 @@ impl TrainConfig {
     }
 
     /// Check the range of every option of every section (`total_steps ≥ 1`, then `[ppo]`,
-    /// `[model]`, `[grdc]`, `[comm]`, `[masia]`, `[tgcnet]`, `[t2mac]`, `[rode]`, `[eval]`,
+    /// `[model]`, `[grdc]`, `[comm]`, `[g2anet]`, `[masia]`, `[tgcnet]`, `[t2mac]`, `[rode]`, `[eval]`,
     /// `[checkpoint]`); the error
     /// names the first option outside its range and its value. The env's own parameters are checked by the env.
     pub fn validate(&self) -> Result<(), OptionError> {
@@ -172,6 +176,7 @@ impl TrainConfig {
         self.model.validate()?;
         self.grdc.validate()?;
         self.comm.validate()?;
+        self.g2anet.validate()?;
         self.masia.validate()?;
         self.tgcnet.validate()?;
         self.t2mac.validate()?;

@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use grdc_algos::comm::{CommMethod, CommPolicy};
+use grdc_algos::g2anet::G2aPolicy;
 use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
 use grdc_algos::masia::MasiaPolicy;
 use grdc_algos::rode::RodePolicy;
@@ -67,6 +68,10 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
         (
             "dgn",
             "DGN: relation layers over the visibility graph on the MAPPO chassis (Jiang et al. 2020)",
+        ),
+        (
+            "g2anet",
+            "G2ANet: a hard (bidirectional GRU over pairs, Gumbel gate) and a soft attention on the MAPPO chassis (Liu et al. 2020)",
         ),
         (
             "masia",
@@ -183,6 +188,19 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
                 spec.n_actions,
                 cfg.model.clone(),
                 cfg.comm.clone(),
+                &mut init,
+            )?;
+            Ok(Box::new(policy))
+        }
+        "g2anet" => {
+            let policy = G2aPolicy::new(
+                spec.n_agents,
+                spec.obs_dim,
+                spec.state_dim,
+                spec.n_actions,
+                cfg.model.clone(),
+                cfg.g2anet.clone(),
+                cfg.seed,
                 &mut init,
             )?;
             Ok(Box::new(policy))

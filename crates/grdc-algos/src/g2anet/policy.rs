@@ -1,0 +1,60 @@
+//! [`G2aPolicy`]: G2ANet on the MAPPO chassis — the actor of [`super::model`] with MAPPO's
+//! centralised recurrent critic and loss ([`crate::keyed::KeyedPolicy`]). The reference
+//! code trains G2ANet with a central value (or REINFORCE); the chassis' PPO replaces that
+//! learner (porting rule C4 of spec `baselines.md`), with no auxiliary loss, as the original.
+//!
+//! The gates' Gumbel noise is keyed by the observation rows (GRDC's keyed noise, with its
+//! own salt): the update's re-evaluation of a stored step draws the rollout's gates again,
+//! so the PPO ratio compares the same stochastic network.
+
+use grdc_nn::{ParamStore, Tape};
+use rand_chacha::ChaCha8Rng;
+
+use super::config::G2aConfig;
+use super::model::{G2aActor, G2aBuffers};
+use crate::comm::model::CommInput;
+use crate::keyed::{KeyedActor, KeyedOutput, KeyedPolicy};
+use crate::mappo::ModelConfig;
+use crate::options::OptionError;
+
+/// G2ANet.
+pub type G2aPolicy = KeyedPolicy<G2aActor>;
+
+impl KeyedActor for G2aActor {
+    type Config = G2aConfig;
+    type Buffers = G2aBuffers;
+    const NAME: &'static str = "g2anet";
+    const NOISE_DOMAIN: u64 = 0x4732_414e_6574;
+    const DENSITY_METRIC: &'static str = "g2anet/gate_rate";
+
+    fn validate(cfg: &G2aConfig) -> Result<(), OptionError> {
+        cfg.validate()
+    }
+
+    fn build(
+        store: &mut ParamStore,
+        n: usize,
+        input: usize,
+        n_actions: usize,
+        model: &ModelConfig,
+        cfg: &G2aConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        G2aActor::new(store, n, input, n_actions, model, cfg, rng)
+    }
+
+    fn noise_per_row(&self) -> usize {
+        G2aActor::noise_per_row(self)
+    }
+
+    fn forward_keyed(
+        &self,
+        tape: &mut Tape<'_>,
+        inp: &CommInput<'_>,
+        noise: Option<&[f32]>,
+        bufs: &mut G2aBuffers,
+    ) -> KeyedOutput {
+        let fwd = self.forward(tape, inp, noise, bufs);
+        KeyedOutput { hs: fwd.hs, logits: fwd.logits, graph: fwd.gates }
+    }
+}

@@ -1,0 +1,252 @@
+//! [`KeyedPolicy`]: a team actor whose communication graph is sampled with keyed Gumbel
+//! noise (TGCNet's hard-attention graph, G2ANet's hard attention), on the MAPPO chassis —
+//! MAPPO's centralised recurrent critic and loss, no auxiliary term.
+//!
+//! The noise is keyed by the stored observation rows (GRDC's keyed noise, with a salt of
+//! the method's own and the update count): the update's re-evaluation of a stored step draws
+//! the rollout's graph again, so the PPO ratio compares the same stochastic network. Greedy
+//! acting draws no noise (the arg-max graph).
+
+use grdc_nn::{ParamStore, Tape, Var};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::comm::model::CommInput;
+use crate::grdc::graph::{keyed_gumbel, noise_salt};
+use crate::mappo::{MappoPolicy, ModelConfig};
+use crate::options::OptionError;
+use crate::policy::{
+    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
+    act_on_tape, actor_inputs,
+};
+
+/// What a keyed forward returns (vars on the caller's tape; `R = L·G·N`).
+#[derive(Debug, Clone, Copy)]
+pub struct KeyedOutput {
+    /// Raw GRU states `[L, G·N, H]` (the recurrent state to store).
+    pub hs: Var,
+    /// Action logits `[R, A]`.
+    pub logits: Var,
+    /// The sampled graph `[L·G, N, N]` (receiver row, sender column) whose share of living
+    /// pairs is the method's density metric.
+    pub graph: Var,
+}
+
+/// A team actor with a graph sampled from keyed noise.
+pub trait KeyedActor: Send + Sync + Sized {
+    /// The method's options.
+    type Config: Clone + Send + Sync;
+    /// Buffers kept between rollout steps so that a step allocates nothing.
+    type Buffers: Default + Send + Sync;
+    /// The algorithm name.
+    const NAME: &'static str;
+    /// Mixed into the seed so that the method's noise is not another's.
+    const NOISE_DOMAIN: u64;
+    /// The metric of the graph's density (share of living pairs switched on).
+    const DENSITY_METRIC: &'static str;
+
+    /// Check the options' ranges.
+    fn validate(cfg: &Self::Config) -> Result<(), OptionError>;
+
+    /// Register the actor under `actor.*` in `store` for teams of `n` agents.
+    fn build(
+        store: &mut ParamStore,
+        n: usize,
+        input: usize,
+        n_actions: usize,
+        model: &ModelConfig,
+        cfg: &Self::Config,
+        rng: &mut ChaCha8Rng,
+    ) -> Self;
+
+    /// Values of keyed noise per observation row that a forward reads.
+    fn noise_per_row(&self) -> usize;
+
+    /// The forward; `noise [R, noise_per_row]`, `None` for the arg-max graph.
+    ///
+    /// # Shapes
+    /// See [`CommInput`] and [`KeyedOutput`].
+    fn forward_keyed(
+        &self,
+        tape: &mut Tape<'_>,
+        inp: &CommInput<'_>,
+        noise: Option<&[f32]>,
+        bufs: &mut Self::Buffers,
+    ) -> KeyedOutput;
+}
+
+/// A [`KeyedActor`] with MAPPO's critic.
+pub struct KeyedPolicy<A: KeyedActor> {
+    dims: PolicyDims,
+    model: ModelConfig,
+    seed: u64,
+    /// Updates completed (the salt of the keyed noise).
+    updates: u64,
+    actor_store: ParamStore,
+    actor: A,
+    /// MAPPO's critic (its actor half is unused).
+    critic: MappoPolicy,
+    scratch: Scratch<A::Buffers>,
+}
+
+#[derive(Default)]
+struct Scratch<B> {
+    x: Vec<f32>,
+    noise: Vec<f32>,
+    bufs: B,
+    arena: Option<grdc_nn::Arena>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Extra {
+    updates: u64,
+}
+
+impl<A: KeyedActor> KeyedPolicy<A> {
+    /// Build the method with parameters initialised from `rng`; `seed` keys the graph's
+    /// noise.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        n_agents: usize,
+        obs_dim: usize,
+        state_dim: usize,
+        n_actions: usize,
+        model: ModelConfig,
+        cfg: A::Config,
+        seed: u64,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self, OptionError> {
+        A::validate(&cfg)?;
+        model.validate()?;
+        let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
+        let mut actor_store = ParamStore::new();
+        let actor = A::build(&mut actor_store, n_agents, input, n_actions, &model, &cfg, rng);
+        let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
+        // The chassis' sizes: the actor's recurrent state has MAPPO's width.
+        let dims = critic.dims();
+        Ok(Self {
+            dims,
+            model,
+            seed,
+            updates: 0,
+            actor_store,
+            actor,
+            critic,
+            scratch: Scratch::default(),
+        })
+    }
+
+    /// The actor network.
+    pub fn actor(&self) -> &A {
+        &self.actor
+    }
+
+    fn fill_input(&self, obs: &[f32], out: &mut Vec<f32>) {
+        let (n, o) = (self.dims.n_agents, self.dims.obs_dim);
+        actor_inputs(obs, o, n, self.model.actor_agent_id, out);
+    }
+
+    /// The graph noise `[rows, noise_per_row]` keyed by the stored `obs` rows.
+    fn noise(&self, obs: &[f32], out: &mut Vec<f32>) {
+        let (n, o) = (self.dims.n_agents, self.dims.obs_dim);
+        let salt = noise_salt(self.seed ^ A::NOISE_DOMAIN, self.updates);
+        keyed_gumbel(salt, obs, o, n, self.actor.noise_per_row(), out);
+    }
+}
+
+impl<A: KeyedActor> Policy for KeyedPolicy<A> {
+    fn name(&self) -> &str {
+        A::NAME
+    }
+
+    crate::policy::chassis_accessors!();
+
+    fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
+        let n = self.dims.n_agents;
+        let mut s = std::mem::take(&mut self.scratch);
+        self.fill_input(input.obs, &mut s.x);
+        let greedy = matches!(mode, ActMode::Greedy);
+        if !greedy {
+            self.noise(input.obs, &mut s.noise);
+        }
+        let noise = (!greedy).then_some(&s.noise[..]);
+        let inp = CommInput::of_step(input, n, &s.x);
+        act_on_tape(&self.actor_store, &mut s.arena, input.avail, mode, out, |tape| {
+            let fwd = self.actor.forward_keyed(tape, &inp, noise, &mut s.bufs);
+            (fwd.hs, fwd.logits)
+        });
+        self.scratch = s;
+        self.critic.critic_values(None, input, out.values, out.h_critic);
+    }
+
+    fn evaluate_actor(
+        &self,
+        tape: &mut Tape<'_>,
+        batch: &ChunkBatch,
+        _rng: &mut ChaCha8Rng,
+    ) -> ActorEval {
+        let PolicyDims { n_agents: n, n_actions: a, .. } = self.dims;
+        let rows = batch.len * batch.chunks * n;
+        let (mut x, mut noise) = (Vec::new(), Vec::new());
+        self.fill_input(&batch.obs, &mut x);
+        self.noise(&batch.obs, &mut noise);
+        let inp = CommInput::of_batch(batch, n, &x);
+        let mut bufs = A::Buffers::default();
+        let fwd = self.actor.forward_keyed(tape, &inp, Some(&noise), &mut bufs);
+        let avail = tape.constant_slice([rows, a], &batch.avail);
+        let dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
+        let density = edge_density(tape.data(fwd.graph), &batch.alive, &batch.active, n);
+        ActorEval {
+            log_probs: dist.logp,
+            entropy: dist.entropy,
+            aux_loss: None,
+            stats: vec![(A::DENSITY_METRIC, density)],
+            pooled: None,
+        }
+    }
+
+    fn after_update(
+        &mut self,
+        info: &UpdateInfo,
+        _actor_optim: &mut grdc_nn::Adam,
+    ) -> Vec<(String, f64)> {
+        self.updates = info.iteration;
+        Vec::new()
+    }
+
+    fn metric_keys(&self) -> Vec<String> {
+        vec![A::DENSITY_METRIC.to_string()]
+    }
+
+    fn extra_state(&self) -> serde_json::Value {
+        serde_json::to_value(Extra { updates: self.updates }).expect("serialisable")
+    }
+
+    fn load_extra_state(&mut self, value: &serde_json::Value) -> Result<(), String> {
+        let e: Extra =
+            serde_json::from_value(value.clone()).map_err(|e| format!("{} state: {e}", A::NAME))?;
+        self.updates = e.updates;
+        Ok(())
+    }
+}
+
+/// The share of possible edges that are on: `Σ a_ij / Σ 1` over the living pairs `i ≠ j`,
+/// each receiver row weighted by its `weights` entry (the loss weight `active`).
+///
+/// # Shapes
+/// `adjacency [T, N, N]`, `alive [T, N]`, `weights [T, N]`.
+pub(crate) fn edge_density(adjacency: &[f32], alive: &[f32], weights: &[f32], n: usize) -> f32 {
+    let (mut on, mut total) = (0.0f64, 0.0f64);
+    for (r, &w) in weights.iter().enumerate() {
+        if w <= 0.0 {
+            continue;
+        }
+        let team = r / n;
+        let i = r % n;
+        for j in (0..n).filter(|&j| j != i && alive[team * n + j] > 0.5) {
+            on += f64::from(w) * f64::from(adjacency[r * n + j]);
+            total += f64::from(w);
+        }
+    }
+    if total == 0.0 { 0.0 } else { (on / total) as f32 }
+}
