@@ -1,18 +1,19 @@
-//! [`KeyedPolicy`]: a team actor whose communication graph is sampled with keyed Gumbel
-//! noise (TGCNet's hard-attention graph, G2ANet's hard attention), on the MAPPO chassis —
-//! MAPPO's centralised recurrent critic and loss, no auxiliary term.
+//! [`KeyedPolicy`]: a team actor with a stochastic part drawn from keyed noise — TGCNet's
+//! hard-attention graph and G2ANet's hard attention (Gumbel), ROMA's roles (Gaussian) — on
+//! the MAPPO chassis: MAPPO's centralised recurrent critic and loss, plus the method's own
+//! auxiliary loss where it has one.
 //!
 //! The noise is keyed by the stored observation rows (GRDC's keyed noise, with a salt of
 //! the method's own and the update count): the update's re-evaluation of a stored step draws
-//! the rollout's graph again, so the PPO ratio compares the same stochastic network. Greedy
-//! acting draws no noise (the arg-max graph).
+//! the rollout's sample again, so the PPO ratio compares the same stochastic network. Greedy
+//! acting draws no noise.
 
 use grdc_nn::{ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::comm::model::CommInput;
-use crate::grdc::graph::{keyed_gumbel, noise_salt};
+use crate::grdc::graph::{keyed_gumbel, keyed_normal, noise_salt};
 use crate::mappo::{MappoPolicy, ModelConfig};
 use crate::options::OptionError;
 use crate::policy::{
@@ -20,30 +21,29 @@ use crate::policy::{
     act_on_tape, actor_inputs,
 };
 
-/// What a keyed forward returns (vars on the caller's tape; `R = L·G·N`).
-#[derive(Debug, Clone, Copy)]
-pub struct KeyedOutput {
-    /// Raw GRU states `[L, G·N, H]` (the recurrent state to store).
-    pub hs: Var,
-    /// Action logits `[R, A]`.
-    pub logits: Var,
-    /// The sampled graph `[L·G, N, N]` (receiver row, sender column) whose share of living
-    /// pairs is the method's density metric.
-    pub graph: Var,
+/// The distribution of the keyed noise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KeyedNoise {
+    /// Standard Gumbel (a graph's Gumbel-softmax).
+    Gumbel,
+    /// Standard normal (a reparameterised Gaussian sample).
+    Normal,
 }
 
-/// A team actor with a graph sampled from keyed noise.
+/// A team actor with a stochastic part drawn from keyed noise.
 pub trait KeyedActor: Send + Sync + Sized {
     /// The method's options.
     type Config: Clone + Send + Sync;
     /// Buffers kept between rollout steps so that a step allocates nothing.
     type Buffers: Default + Send + Sync;
+    /// What a forward returns (vars on the caller's tape).
+    type Output;
     /// The algorithm name.
     const NAME: &'static str;
     /// Mixed into the seed so that the method's noise is not another's.
     const NOISE_DOMAIN: u64;
-    /// The metric of the graph's density (share of living pairs switched on).
-    const DENSITY_METRIC: &'static str;
+    /// The distribution of the noise.
+    const NOISE: KeyedNoise;
 
     /// Check the options' ranges.
     fn validate(cfg: &Self::Config) -> Result<(), OptionError>;
@@ -62,17 +62,33 @@ pub trait KeyedActor: Send + Sync + Sized {
     /// Values of keyed noise per observation row that a forward reads.
     fn noise_per_row(&self) -> usize;
 
-    /// The forward; `noise [R, noise_per_row]`, `None` for the arg-max graph.
+    /// The forward; `noise [R, noise_per_row]`, `None` when acting greedily.
     ///
     /// # Shapes
-    /// See [`CommInput`] and [`KeyedOutput`].
+    /// See [`CommInput`]; `R = L·G·N`.
     fn forward_keyed(
         &self,
         tape: &mut Tape<'_>,
         inp: &CommInput<'_>,
         noise: Option<&[f32]>,
         bufs: &mut Self::Buffers,
-    ) -> KeyedOutput;
+    ) -> Self::Output;
+
+    /// The raw GRU states `[L, G·N, H]` (the recurrent state to store) and the action
+    /// logits `[R, A]` of a forward.
+    fn step_outputs(out: &Self::Output) -> (Var, Var);
+
+    /// The names of the diagnostics of [`KeyedActor::evaluate_terms`].
+    fn metric_keys(&self) -> Vec<String>;
+
+    /// The auxiliary loss (weighted) and the diagnostics of an update's forward of `batch`.
+    fn evaluate_terms(
+        &self,
+        tape: &mut Tape<'_>,
+        out: &Self::Output,
+        inp: &CommInput<'_>,
+        batch: &ChunkBatch,
+    ) -> (Option<Var>, Vec<(&'static str, f32)>);
 }
 
 /// A [`KeyedActor`] with MAPPO's critic.
@@ -150,7 +166,11 @@ impl<A: KeyedActor> KeyedPolicy<A> {
     fn noise(&self, obs: &[f32], out: &mut Vec<f32>) {
         let (n, o) = (self.dims.n_agents, self.dims.obs_dim);
         let salt = noise_salt(self.seed ^ A::NOISE_DOMAIN, self.updates);
-        keyed_gumbel(salt, obs, o, n, self.actor.noise_per_row(), out);
+        let k = self.actor.noise_per_row();
+        match A::NOISE {
+            KeyedNoise::Gumbel => keyed_gumbel(salt, obs, o, n, k, out),
+            KeyedNoise::Normal => keyed_normal(salt, obs, o, n, k, out),
+        }
     }
 }
 
@@ -173,7 +193,7 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
         let inp = CommInput::of_step(input, n, &s.x);
         act_on_tape(&self.actor_store, &mut s.arena, input.avail, mode, out, |tape| {
             let fwd = self.actor.forward_keyed(tape, &inp, noise, &mut s.bufs);
-            (fwd.hs, fwd.logits)
+            A::step_outputs(&fwd)
         });
         self.scratch = s;
         self.critic.critic_values(None, input, out.values, out.h_critic);
@@ -193,16 +213,11 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
         let inp = CommInput::of_batch(batch, n, &x);
         let mut bufs = A::Buffers::default();
         let fwd = self.actor.forward_keyed(tape, &inp, Some(&noise), &mut bufs);
+        let (_, logits) = A::step_outputs(&fwd);
         let avail = tape.constant_slice([rows, a], &batch.avail);
-        let dist = tape.masked_categorical(fwd.logits, Some(avail), &batch.actions);
-        let density = edge_density(tape.data(fwd.graph), &batch.alive, &batch.active, n);
-        ActorEval {
-            log_probs: dist.logp,
-            entropy: dist.entropy,
-            aux_loss: None,
-            stats: vec![(A::DENSITY_METRIC, density)],
-            pooled: None,
-        }
+        let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);
+        let (aux_loss, stats) = self.actor.evaluate_terms(tape, &fwd, &inp, batch);
+        ActorEval { log_probs: dist.logp, entropy: dist.entropy, aux_loss, stats, pooled: None }
     }
 
     fn after_update(
@@ -215,7 +230,7 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
     }
 
     fn metric_keys(&self) -> Vec<String> {
-        vec![A::DENSITY_METRIC.to_string()]
+        self.actor.metric_keys()
     }
 
     fn extra_state(&self) -> serde_json::Value {

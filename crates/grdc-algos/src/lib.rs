@@ -12,6 +12,7 @@
 //! - [`tgcnet`]: TGCNet (a trainable hard-attention graph with transformer blocks).
 //! - [`t2mac`]: T2MAC (targeted messages fused as evidence by subjective logic).
 //! - [`rode`]: RODE (roles from clustered action effects, a role selector every `c` steps).
+//! - [`roma`]: ROMA (Gaussian roles from observations that generate the policy head).
 //! - [`trainer`]: the chassis — rollout, GAE / n-step TD targets, PPO update, checkpoint state.
 //! - [`gae`]: generalised advantage estimation with episode masks and truncation bootstrap.
 //! - [`value_norm`]: MAPPO's debiased running value normaliser.
@@ -29,6 +30,7 @@ pub mod masia;
 pub mod options;
 pub mod policy;
 pub mod rode;
+pub mod roma;
 pub mod sampler;
 pub mod t2mac;
 pub mod tgcnet;

@@ -7,25 +7,27 @@
 //! own salt): the update's re-evaluation of a stored step draws the rollout's gates again,
 //! so the PPO ratio compares the same stochastic network.
 
-use grdc_nn::{ParamStore, Tape};
+use grdc_nn::{ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
 use super::config::G2aConfig;
-use super::model::{G2aActor, G2aBuffers};
+use super::model::{G2aActor, G2aBuffers, G2aOutput};
 use crate::comm::model::CommInput;
-use crate::keyed::{KeyedActor, KeyedOutput, KeyedPolicy};
+use crate::keyed::{KeyedActor, KeyedNoise, KeyedPolicy, edge_density};
 use crate::mappo::ModelConfig;
 use crate::options::OptionError;
+use crate::policy::ChunkBatch;
 
 /// G2ANet.
 pub type G2aPolicy = KeyedPolicy<G2aActor>;
 
 impl KeyedActor for G2aActor {
     type Config = G2aConfig;
+    type Output = G2aOutput;
     type Buffers = G2aBuffers;
     const NAME: &'static str = "g2anet";
     const NOISE_DOMAIN: u64 = 0x4732_414e_6574;
-    const DENSITY_METRIC: &'static str = "g2anet/gate_rate";
+    const NOISE: KeyedNoise = KeyedNoise::Gumbel;
 
     fn validate(cfg: &G2aConfig) -> Result<(), OptionError> {
         cfg.validate()
@@ -53,8 +55,26 @@ impl KeyedActor for G2aActor {
         inp: &CommInput<'_>,
         noise: Option<&[f32]>,
         bufs: &mut G2aBuffers,
-    ) -> KeyedOutput {
-        let fwd = self.forward(tape, inp, noise, bufs);
-        KeyedOutput { hs: fwd.hs, logits: fwd.logits, graph: fwd.gates }
+    ) -> G2aOutput {
+        self.forward(tape, inp, noise, bufs)
+    }
+
+    fn step_outputs(out: &G2aOutput) -> (Var, Var) {
+        (out.hs, out.logits)
+    }
+
+    fn metric_keys(&self) -> Vec<String> {
+        vec!["g2anet/gate_rate".to_string()]
+    }
+
+    fn evaluate_terms(
+        &self,
+        tape: &mut Tape<'_>,
+        out: &G2aOutput,
+        inp: &CommInput<'_>,
+        batch: &ChunkBatch,
+    ) -> (Option<Var>, Vec<(&'static str, f32)>) {
+        let rate = edge_density(tape.data(out.gates), &batch.alive, &batch.active, inp.n);
+        (None, vec![("g2anet/gate_rate", rate)])
     }
 }

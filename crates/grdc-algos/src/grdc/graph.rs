@@ -187,6 +187,39 @@ pub fn keyed_gumbel(
     k: usize,
     out: &mut Vec<f32>,
 ) {
+    keyed_draws(salt, obs, obs_dim, n, k, |bits| gumbel_from_bits(bits >> 40), out);
+}
+
+/// A standard normal draw by Box–Muller from two 24-bit uniforms of one hash,
+/// `√(−2 ln u₁) cos(2π u₂)` with `u = (bits + ½) / 2^24` (in `f64`, so `u₁ > 0`).
+pub fn normal_from_bits(bits: u64) -> f32 {
+    let unit = |b: u64| ((b & 0xff_ffff) as f64 + 0.5) / (1u64 << 24) as f64;
+    let (u1, u2) = (unit(bits >> 40), unit(bits >> 16));
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+/// Keyed standard normal noise `[rows, k]`, as [`keyed_gumbel`] with [`normal_from_bits`].
+pub fn keyed_normal(
+    salt: u64,
+    obs: &[f32],
+    obs_dim: usize,
+    n: usize,
+    k: usize,
+    out: &mut Vec<f32>,
+) {
+    keyed_draws(salt, obs, obs_dim, n, k, normal_from_bits, out);
+}
+
+/// `[rows, k]` draws `draw(mix(h_r + j + 1))` from the row hashes `h_r`.
+fn keyed_draws(
+    salt: u64,
+    obs: &[f32],
+    obs_dim: usize,
+    n: usize,
+    k: usize,
+    draw: impl Fn(u64) -> f32,
+    out: &mut Vec<f32>,
+) {
     let rows = obs.len() / obs_dim.max(1);
     out.clear();
     out.resize(rows * k, 0.0);
@@ -196,7 +229,7 @@ pub fn keyed_gumbel(
         let hashes = row_hashes(salt, obs, obs_dim, n, r, lanes);
         for (l, &h) in hashes[..lanes].iter().enumerate() {
             for (j, o) in out[(r + l) * k..(r + l + 1) * k].iter_mut().enumerate() {
-                *o = gumbel_from_bits(mix(h.wrapping_add(j as u64 + 1)) >> 40);
+                *o = draw(mix(h.wrapping_add(j as u64 + 1)));
             }
         }
         r += lanes;
@@ -267,6 +300,32 @@ mod tests {
             let want = keyed_gumbel_row_by_row(99, &obs, o, 3, 5);
             assert_eq!(out.len(), want.len());
             assert!(out.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()), "rows {rows}");
+        }
+    }
+
+    #[test]
+    fn keyed_normal_noise_is_standard_normal_and_keyed() {
+        let o = 3;
+        let obs: Vec<f32> = (0..4000 * o).map(|i| (i as f32 * 0.113).sin()).collect();
+        let mut z = Vec::new();
+        keyed_normal(7, &obs, o, 5, 4, &mut z);
+        assert_eq!(z.len(), 4000 * 4);
+        let m = z.iter().map(|&v| f64::from(v)).sum::<f64>() / z.len() as f64;
+        let v = z.iter().map(|&x| (f64::from(x) - m).powi(2)).sum::<f64>() / z.len() as f64;
+        let tail = z.iter().filter(|x| x.abs() > 1.96).count() as f64 / z.len() as f64;
+        // 16 000 draws: the mean within 4 standard errors, the variance and the 5 % tails close.
+        assert!(m.abs() < 4.0 / (z.len() as f64).sqrt(), "mean {m}");
+        assert!((v - 1.0).abs() < 0.05, "variance {v}");
+        assert!((tail - 0.05).abs() < 0.01, "tails {tail}");
+        assert!(z.iter().all(|x| x.is_finite()));
+        let mut again = Vec::new();
+        keyed_normal(7, &obs, o, 5, 4, &mut again);
+        assert_eq!(z, again, "the same rows give the same noise");
+        keyed_normal(8, &obs, o, 5, 4, &mut again);
+        assert_ne!(z, again, "another salt gives other noise");
+        // Extreme hashes stay finite.
+        for bits in [0u64, u64::MAX] {
+            assert!(normal_from_bits(bits).is_finite());
         }
     }
 

@@ -1,13 +1,14 @@
 //! A rollout step of every policy allocates nothing once its buffers are warm (the hot
 //! path of training), on the dense and on the sparse communication path of GRDC, for the
-//! communication baselines on both channels, MASIA, TGCNet, G2ANet, T2MAC and RODE (before
-//! and after its roles form), and the engine's axis reductions on a warm arena.
+//! communication baselines on both channels, MASIA, TGCNet, G2ANet, T2MAC, ROMA and RODE
+//! (before and after its roles form), and the engine's axis reductions on a warm arena.
 
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::g2anet::{G2aConfig, G2aPolicy};
 use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
 use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
 use grdc_algos::rode::{RodeConfig, RodePolicy};
+use grdc_algos::roma::{RomaConfig, RomaPolicy};
 use grdc_algos::t2mac::{SelectorKind, T2macConfig, T2macPolicy};
 use grdc_algos::tgcnet::{GraphMode, TgcConfig, TgcPolicy};
 use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
@@ -197,6 +198,25 @@ fn g2anet_rollout_steps_allocate_nothing() {
         )
         .unwrap();
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} hard {hard}");
+    }
+}
+
+#[test]
+fn roma_rollout_steps_allocate_nothing() {
+    for env in ["pp", "protoss_5_vs_5"] {
+        let s = dims(env);
+        let mut p = RomaPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            RomaConfig::default(),
+            0,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env}");
     }
 }
 

@@ -83,6 +83,7 @@ fn every_preset_trains_a_few_iterations() {
         ("srmarl", "pp3"),
         ("ic3net", "protoss_5_vs_5"),
         ("g2anet", "protoss_5_vs_5"),
+        ("roma", "protoss_5_vs_5"),
     ] {
         let out = tmp.path().join(algo);
         let o = tiny(
@@ -173,7 +174,7 @@ fn resume_equals_an_uninterrupted_run_bit_for_bit() {
     // MASIA's momentum copy is not saved: it is rebuilt from the restored parameters;
     // TGCNet's graph noise is keyed by the update count of the checkpoint.
     // RODE forms its roles after the first update: the checkpoint at 80 carries them.
-    for algo in ["mappo", "tarmac", "ic3net", "masia", "tgcnet", "t2mac", "g2anet"] {
+    for algo in ["mappo", "tarmac", "ic3net", "masia", "tgcnet", "t2mac", "g2anet", "roma"] {
         resume_equals_an_uninterrupted_run(algo, &[]);
     }
     resume_equals_an_uninterrupted_run("rode", &["--set", "rode.role_update_start=39"]);
@@ -320,7 +321,7 @@ fn results_do_not_depend_on_the_thread_count() {
     for (env, algo) in [("pp3", "mappo"), ("protoss_5_vs_5", "grdc"), ("protoss_5_vs_5", "tarmac")]
         .into_iter()
         .chain([("pp3", "masia"), ("pp3", "tgcnet"), ("pp3", "t2mac"), ("protoss_5_vs_5", "rode")])
-        .chain([("cn3", "ic3net"), ("cn3", "g2anet")])
+        .chain([("cn3", "ic3net"), ("cn3", "g2anet"), ("pp3", "roma")])
     {
         let tmp = tempfile::tempdir().unwrap();
         let mut runs = Vec::new();
@@ -368,6 +369,7 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "masia", "--set", "masia.spr_coef=-1"], "key `masia.spr_coef`"),
         (&["--algo", "tgcnet", "--set", "tgcnet.tau=0"], "key `tgcnet.tau`"),
         (&["--algo", "g2anet", "--set", "g2anet.attention_dim=0"], "key `g2anet.attention_dim`"),
+        (&["--algo", "roma", "--set", "roma.kl_coef=0"], "key `roma.kl_coef`"),
         (&["--algo", "tgcnet", "--set", "tgcnet.graph=\"soft\""], "tgcnet.graph"),
         (&["--algo", "t2mac", "--set", "t2mac.send_threshold=2"], "key `t2mac.send_threshold`"),
         (&["--algo", "t2mac", "--set", "t2mac.min_uncer=-0.5"], "key `t2mac.min_uncer`"),

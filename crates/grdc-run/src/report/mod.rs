@@ -249,9 +249,9 @@ pub struct Report {
     pub score: ScoreSource,
 }
 
-const ALGO_ORDER: [&str; 13] = [
-    "grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "g2anet", "dgnr", "dgn", "tarmac",
-    "ic3net", "commnet", "mappo",
+const ALGO_ORDER: [&str; 14] = [
+    "grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "roma", "g2anet", "dgnr", "dgn",
+    "tarmac", "ic3net", "commnet", "mappo",
 ];
 const TASK_ORDER: [&str; 11] = [
     "cn",
@@ -276,6 +276,7 @@ pub fn display_algo(algo: &str) -> String {
         "masia" => "MASIA".into(),
         "srmarl" => "SR-MARL".into(),
         "rode" => "RODE".into(),
+        "roma" => "ROMA".into(),
         "g2anet" => "G2ANet".into(),
         "dgnr" => "DGN+R".into(),
         "dgn" => "DGN".into(),
@@ -985,12 +986,18 @@ mod tests {
         assert_eq!(display_algo("rode"), "RODE");
         assert_eq!(display_algo("ic3net"), "IC3Net");
         assert_eq!(display_algo("g2anet"), "G2ANet");
-        let mut algos =
-            ["mappo", "commnet", "ic3net", "dgn", "g2anet", "grdc", "srmarl", "tarmac", "other"];
+        assert_eq!(display_algo("roma"), "ROMA");
+        let mut algos = [
+            "mappo", "commnet", "ic3net", "dgn", "g2anet", "roma", "grdc", "srmarl", "tarmac",
+            "other",
+        ];
         algos.sort_by_key(|a| rank(&ALGO_ORDER, &paper::normalise_method(a)));
         assert_eq!(
             algos,
-            ["grdc", "srmarl", "g2anet", "dgn", "tarmac", "ic3net", "commnet", "mappo", "other"]
+            [
+                "grdc", "srmarl", "roma", "g2anet", "dgn", "tarmac", "ic3net", "commnet", "mappo",
+                "other"
+            ]
         );
     }
 }

@@ -8,6 +8,7 @@ use grdc_algos::grdc::GrdcConfig;
 use grdc_algos::masia::MasiaConfig;
 use grdc_algos::options::{OptionError, Section};
 use grdc_algos::rode::RodeConfig;
+use grdc_algos::roma::RomaConfig;
 use grdc_algos::t2mac::T2macConfig;
 use grdc_algos::tgcnet::TgcConfig;
 use grdc_algos::{ModelConfig, PpoConfig};
@@ -83,7 +84,7 @@ impl Default for CheckpointConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
     /// Algorithm (`mappo`, `grdc`, `commnet`, `ic3net`, `tarmac`, `dgn`, `g2anet`, `masia`,
-    /// `tgcnet`, `t2mac`, `rode`).
+    /// `tgcnet`, `t2mac`, `rode`, `roma`).
     pub algo: String,
     /// Registered env name (`pp`, `cn`, `cn3`, `simple_spread`, `protoss_5_vs_5`, …).
     pub env: String,
@@ -119,6 +120,8 @@ pub struct TrainConfig {
     pub t2mac: T2macConfig,
     /// RODE's options (read when `algo = "rode"`; see docs/algorithms/rode.md).
     pub rode: RodeConfig,
+    /// ROMA's options (read when `algo = "roma"`; see docs/algorithms/roma.md).
+    pub roma: RomaConfig,
     /// Evaluation.
     pub eval: EvalConfig,
     /// Checkpoints.
@@ -145,6 +148,7 @@ impl Default for TrainConfig {
             tgcnet: TgcConfig::default(),
             t2mac: T2macConfig::default(),
             rode: RodeConfig::default(),
+            roma: RomaConfig::default(),
             eval: EvalConfig::default(),
             checkpoint: CheckpointConfig::default(),
         }
@@ -167,7 +171,8 @@ impl TrainConfig {
     }
 
     /// Check the range of every option of every section (`total_steps ≥ 1`, then `[ppo]`,
-    /// `[model]`, `[grdc]`, `[comm]`, `[g2anet]`, `[masia]`, `[tgcnet]`, `[t2mac]`, `[rode]`, `[eval]`,
+    /// `[model]`, `[grdc]`, `[comm]`, `[g2anet]`, `[masia]`, `[tgcnet]`, `[t2mac]`, `[rode]`, `[roma]`,
+    /// `[eval]`,
     /// `[checkpoint]`); the error
     /// names the first option outside its range and its value. The env's own parameters are checked by the env.
     pub fn validate(&self) -> Result<(), OptionError> {
@@ -181,6 +186,7 @@ impl TrainConfig {
         self.tgcnet.validate()?;
         self.t2mac.validate()?;
         self.rode.validate()?;
+        self.roma.validate()?;
         self.eval.validate()?;
         self.checkpoint.validate()
     }

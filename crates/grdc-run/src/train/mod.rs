@@ -25,6 +25,7 @@ use grdc_algos::g2anet::G2aPolicy;
 use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
 use grdc_algos::masia::MasiaPolicy;
 use grdc_algos::rode::RodePolicy;
+use grdc_algos::roma::RomaPolicy;
 use grdc_algos::t2mac::T2macPolicy;
 use grdc_algos::tgcnet::TgcPolicy;
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
@@ -88,6 +89,10 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
         (
             "rode",
             "RODE: roles from clustered action effects, chosen every 5 steps, on the MAPPO chassis (Wang et al. 2021)",
+        ),
+        (
+            "roma",
+            "ROMA: Gaussian roles from observations that generate the policy head, with identifiability and specialisation losses, on the MAPPO chassis (Wang et al. 2020)",
         ),
     ]
 }
@@ -254,6 +259,19 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
                 cfg.model.clone(),
                 cfg.rode.clone(),
                 smac_actions,
+                cfg.seed,
+                &mut init,
+            )?;
+            Ok(Box::new(policy))
+        }
+        "roma" => {
+            let policy = RomaPolicy::new(
+                spec.n_agents,
+                spec.obs_dim,
+                spec.state_dim,
+                spec.n_actions,
+                cfg.model.clone(),
+                cfg.roma.clone(),
                 cfg.seed,
                 &mut init,
             )?;
