@@ -243,17 +243,69 @@ struct BinaryBackward {
     bc: Bcast,
 }
 
+/// `y = a ∘ b` element by element, one loop per kind (so that each loop vectorises).
+fn same_shape_forward(kind: Binary, a: &[f32], b: &[f32], y: &mut [f32]) {
+    let each = |y: &mut [f32], f: fn(f32, f32) -> f32| {
+        for ((y, &a), &b) in y.iter_mut().zip(a).zip(b) {
+            *y = f(a, b);
+        }
+    };
+    match kind {
+        Binary::Add => each(y, |a, b| a + b),
+        Binary::Sub => each(y, |a, b| a - b),
+        Binary::Mul => each(y, |a, b| a * b),
+        Binary::Div => each(y, |a, b| a / b),
+        Binary::Max => each(y, f32::max),
+        Binary::Min => each(y, f32::min),
+    }
+}
+
+/// The gradients of a same-shape binary op: the upstream gradient itself for `+` (and `a`
+/// of `−`), its negation for `b` of `−`, one loop per kind otherwise.
+fn same_shape_backward(
+    kind: Binary,
+    g: &[f32],
+    a: &[f32],
+    b: &[f32],
+    (va, vb): (Var, Var),
+    sink: &mut GradSink<'_>,
+) {
+    match kind {
+        Binary::Add => {
+            sink.accumulate(va, g);
+            sink.accumulate(vb, g);
+        }
+        Binary::Sub => {
+            sink.accumulate(va, g);
+            if let Some((db, first)) = sink.slot(vb) {
+                put(db, first, |i| -g[i]);
+            }
+        }
+        Binary::Mul => {
+            if let Some((da, first)) = sink.slot(va) {
+                put(da, first, |i| g[i] * b[i]);
+            }
+            if let Some((db, first)) = sink.slot(vb) {
+                put(db, first, |i| g[i] * a[i]);
+            }
+        }
+        _ => {
+            if let Some((da, first)) = sink.slot(va) {
+                put(da, first, |i| g[i] * bin_grad(kind, a[i], b[i]).0);
+            }
+            if let Some((db, first)) = sink.slot(vb) {
+                put(db, first, |i| g[i] * bin_grad(kind, a[i], b[i]).1);
+            }
+        }
+    }
+}
+
 impl Backward for BinaryBackward {
     fn backward(&self, g: &[f32], vals: &Values<'_>, sink: &mut GradSink<'_>) {
         let (a, b) = (vals.data(self.a), vals.data(self.b));
         let kind = self.kind;
         if self.bc.same {
-            if let Some((da, first)) = sink.slot(self.a) {
-                put(da, first, |i| g[i] * bin_grad(kind, a[i], b[i]).0);
-            }
-            if let Some((db, first)) = sink.slot(self.b) {
-                put(db, first, |i| g[i] * bin_grad(kind, a[i], b[i]).1);
-            }
+            same_shape_backward(kind, g, a, b, (self.a, self.b), sink);
             return;
         }
         if let Some(da) = sink.slot_zeroed(self.a) {
@@ -348,9 +400,7 @@ impl Tape<'_> {
             let (da, db) = (self.data(a), self.data(b));
             let yd = y.data_mut();
             if bc.same {
-                for ((y, &a), &b) in yd.iter_mut().zip(da).zip(db) {
-                    *y = bin(kind, a, b);
-                }
+                same_shape_forward(kind, da, db, yd);
             } else {
                 bc.for_each(|o, ia, ib| yd[o] = bin(kind, da[ia], db[ib]));
             }

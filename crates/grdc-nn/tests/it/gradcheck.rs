@@ -116,6 +116,12 @@ fn binary_ops_with_broadcasting() {
                 if kind == Binary::Div { pos(sb, 20 + i as u64) } else { sym(sb, 20 + i as u64) };
             check(&format!("{kind:?} {sa:?} {sb:?}"), &[a, b], |t, v| t.binary(v[0], v[1], kind));
         }
+        // One var on both sides: its two gradients accumulate in one slot.
+        let a = if kind == Binary::Div { pos(&[3, 4], 30) } else { sym(&[3, 4], 30) };
+        check(&format!("{kind:?} of a var with itself"), &[a], |t, v| {
+            let y = t.binary(v[0], v[0], kind);
+            t.mul(y, v[0])
+        });
     }
 }
 
