@@ -49,7 +49,7 @@ pub trait KeyedActor: Send + Sync + Sized {
     fn validate(cfg: &Self::Config) -> Result<(), OptionError>;
 
     /// Register the actor under `actor.*` in `store` for teams of `n` agents.
-    fn build(
+    fn new(
         store: &mut ParamStore,
         n: usize,
         input: usize,
@@ -66,7 +66,7 @@ pub trait KeyedActor: Send + Sync + Sized {
     ///
     /// # Shapes
     /// See [`CommInput`]; `R = L·G·N`.
-    fn forward_keyed(
+    fn forward(
         &self,
         tape: &mut Tape<'_>,
         inp: &CommInput<'_>,
@@ -136,7 +136,7 @@ impl<A: KeyedActor> KeyedPolicy<A> {
         model.validate()?;
         let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
         let mut actor_store = ParamStore::new();
-        let actor = A::build(&mut actor_store, n_agents, input, n_actions, &model, &cfg, rng);
+        let actor = A::new(&mut actor_store, n_agents, input, n_actions, &model, &cfg, rng);
         let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
         // The chassis' sizes: the actor's recurrent state has MAPPO's width.
         let dims = critic.dims();
@@ -192,7 +192,7 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
         let noise = (!greedy).then_some(&s.noise[..]);
         let inp = CommInput::of_step(input, n, &s.x);
         act_on_tape(&self.actor_store, &mut s.arena, input.avail, mode, out, |tape| {
-            let fwd = self.actor.forward_keyed(tape, &inp, noise, &mut s.bufs);
+            let fwd = self.actor.forward(tape, &inp, noise, &mut s.bufs);
             A::step_outputs(&fwd)
         });
         self.scratch = s;
@@ -212,7 +212,7 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
         self.noise(&batch.obs, &mut noise);
         let inp = CommInput::of_batch(batch, n, &x);
         let mut bufs = A::Buffers::default();
-        let fwd = self.actor.forward_keyed(tape, &inp, Some(&noise), &mut bufs);
+        let fwd = self.actor.forward(tape, &inp, Some(&noise), &mut bufs);
         let (_, logits) = A::step_outputs(&fwd);
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);

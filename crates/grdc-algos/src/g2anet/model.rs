@@ -29,7 +29,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::G2aConfig;
 use crate::comm::model::CommInput;
+use crate::keyed::{KeyedActor, KeyedNoise, edge_density};
 use crate::mappo::{ModelConfig, PolicyMlp, RecurrentBody};
+use crate::options::OptionError;
+use crate::policy::ChunkBatch;
 
 /// The hard attention's parameters, (G2)–(G3).
 #[derive(Debug, Clone)]
@@ -100,9 +103,20 @@ pub struct G2aOutput {
     pub logits: Var,
 }
 
-impl G2aActor {
+impl KeyedActor for G2aActor {
+    type Config = G2aConfig;
+    type Output = G2aOutput;
+    type Buffers = G2aBuffers;
+    const NAME: &'static str = "g2anet";
+    const NOISE_DOMAIN: u64 = 0x4732_414e_6574;
+    const NOISE: KeyedNoise = KeyedNoise::Gumbel;
+
+    fn validate(cfg: &G2aConfig) -> Result<(), OptionError> {
+        cfg.validate()
+    }
+
     /// Register the actor under `actor.*` in `store` for teams of `n` agents.
-    pub fn new(
+    fn new(
         store: &mut ParamStore,
         n: usize,
         input: usize,
@@ -130,7 +144,7 @@ impl G2aActor {
 
     /// Values of keyed noise per observation row that a forward reads: `N · 2`, in the
     /// order (sender `j`, off/on); 0 without the hard attention.
-    pub fn noise_per_row(&self) -> usize {
+    fn noise_per_row(&self) -> usize {
         if self.hard.is_some() { self.n * 2 } else { 0 }
     }
 
@@ -139,7 +153,7 @@ impl G2aActor {
     ///
     /// # Shapes
     /// See [`CommInput`] (`visible` is not read) and [`G2aOutput`]; `R = L·G·N`.
-    pub fn forward(
+    fn forward(
         &self,
         tape: &mut Tape<'_>,
         inp: &CommInput<'_>,
@@ -184,6 +198,27 @@ impl G2aActor {
         G2aOutput { h, hs, gates, soft, logits }
     }
 
+    fn step_outputs(out: &G2aOutput) -> (Var, Var) {
+        (out.hs, out.logits)
+    }
+
+    fn metric_keys(&self) -> Vec<String> {
+        vec!["g2anet/gate_rate".to_string()]
+    }
+
+    fn evaluate_terms(
+        &self,
+        tape: &mut Tape<'_>,
+        out: &G2aOutput,
+        inp: &CommInput<'_>,
+        batch: &ChunkBatch,
+    ) -> (Option<Var>, Vec<(&'static str, f32)>) {
+        let rate = edge_density(tape.data(out.gates), &batch.alive, &batch.active, inp.n);
+        (None, vec![("g2anet/gate_rate", rate)])
+    }
+}
+
+impl G2aActor {
     /// The gates `w [T, N, N]` of (G2)–(G3) before the living-pair mask (0 on the
     /// diagonal).
     fn hard_gates(

@@ -8,6 +8,7 @@ use super::config::G2aConfig;
 use super::model::{G2aActor, G2aBuffers, position_of, sender_at};
 use super::policy::G2aPolicy;
 use crate::comm::model::CommInput;
+use crate::keyed::KeyedActor;
 use crate::policy::{Policy, UpdateInfo};
 use crate::test_support::{
     A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, visibility,

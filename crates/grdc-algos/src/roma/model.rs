@@ -24,7 +24,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::RomaConfig;
 use crate::comm::model::CommInput;
+use crate::keyed::{KeyedActor, KeyedNoise};
 use crate::mappo::{ModelConfig, RecurrentBody};
+use crate::options::OptionError;
+use crate::policy::{ChunkBatch, weighted_mean};
 
 /// The clamp of the original's log-densities in (M8).
 const LOG_P_FLOOR: f32 = 13.9;
@@ -76,6 +79,9 @@ fn leaky_relu(tape: &mut Tape<'_>, x: Var) -> Var {
     let small = tape.scale(x, LEAKY_SLOPE);
     tape.maximum(x, small)
 }
+
+/// The diagnostics of an update.
+const METRICS: [&str; 4] = ["roma/ce_loss", "roma/dis_loss", "roma/role_std", "roma/dissimilarity"];
 
 /// The actor's parameters (registered under `actor.*`).
 #[derive(Debug, Clone)]
@@ -145,9 +151,20 @@ pub struct RomaLosses {
     pub dissimilarity: f32,
 }
 
-impl RomaActor {
+impl KeyedActor for RomaActor {
+    type Config = RomaConfig;
+    type Output = RomaOutput;
+    type Buffers = RomaBuffers;
+    const NAME: &'static str = "roma";
+    const NOISE_DOMAIN: u64 = 0x524f_4d41;
+    const NOISE: KeyedNoise = KeyedNoise::Normal;
+
+    fn validate(cfg: &RomaConfig) -> Result<(), OptionError> {
+        cfg.validate()
+    }
+
     /// Register the actor under `actor.*` in `store` for teams of `n` agents.
-    pub fn new(
+    fn new(
         store: &mut ParamStore,
         n: usize,
         input: usize,
@@ -186,18 +203,8 @@ impl RomaActor {
     }
 
     /// Values of keyed noise per observation row that a forward reads: `D` (the role's `ε`).
-    pub fn noise_per_row(&self) -> usize {
+    fn noise_per_row(&self) -> usize {
         self.cfg.latent_dim
-    }
-
-    /// `(μ, σ²)` of a Gaussian head's output `[R, 2D]`, (M2) and (M6).
-    fn gaussian(&self, tape: &mut Tape<'_>, y: Var) -> (Var, Var) {
-        let d = self.cfg.latent_dim;
-        let mean = tape.narrow(y, 1, 0, d);
-        let log_var = tape.narrow(y, 1, d, d);
-        let var = tape.exp(log_var);
-        let floor = tape.constant_slice([1], &[self.cfg.var_floor]);
-        (mean, tape.maximum(var, floor))
     }
 
     /// The forward, (M1)–(M5). `noise [R, D]` is the roles' `ε`; `None` (greedy acting)
@@ -206,11 +213,12 @@ impl RomaActor {
     /// # Shapes
     /// See [`CommInput`] (`visible` and `alive` are not read) and [`RomaOutput`];
     /// `R = L·G·N`.
-    pub fn forward(
+    fn forward(
         &self,
         tape: &mut Tape<'_>,
         inp: &CommInput<'_>,
         noise: Option<&[f32]>,
+        _bufs: &mut RomaBuffers,
     ) -> RomaOutput {
         let (l, g, n, hid) = (inp.steps, inp.groups, inp.n, self.hidden);
         assert_eq!(n, self.n, "RomaActor: built for {} agents, input has {n}", self.n);
@@ -246,6 +254,47 @@ impl RomaActor {
         let logits = tape.reshape(logits, [rows, a]);
         let logits = tape.add(logits, b);
         RomaOutput { h, hs, mean, var, role, logits }
+    }
+
+    fn step_outputs(out: &RomaOutput) -> (Var, Var) {
+        (out.hs, out.logits)
+    }
+
+    fn metric_keys(&self) -> Vec<String> {
+        METRICS.iter().map(|m| m.to_string()).collect()
+    }
+
+    fn evaluate_terms(
+        &self,
+        tape: &mut Tape<'_>,
+        out: &RomaOutput,
+        inp: &CommInput<'_>,
+        batch: &ChunkBatch,
+    ) -> (Option<Var>, Vec<(&'static str, f32)>) {
+        let mut bufs = RomaBuffers::default();
+        let losses = self.losses(tape, out, inp, &batch.active, &mut bufs);
+        // The mean role standard deviation over the active rows.
+        let d = self.noise_per_row();
+        let std: Vec<f32> = tape
+            .data(out.var)
+            .chunks(d)
+            .map(|v| v.iter().map(|x| x.sqrt()).sum::<f32>() / d as f32)
+            .collect();
+        let role_std = weighted_mean(&std, &batch.active);
+        let values = [losses.ce, losses.dis, role_std, losses.dissimilarity];
+        (Some(losses.total), METRICS.into_iter().zip(values).collect())
+    }
+}
+
+impl RomaActor {
+    /// `(μ, σ²)` of a Gaussian head's output `[R, 2D]`, (M2) and (M6).
+    fn gaussian(&self, tape: &mut Tape<'_>, y: Var) -> (Var, Var) {
+        let d = self.cfg.latent_dim;
+        let mean = tape.narrow(y, 1, 0, d);
+        let log_var = tape.narrow(y, 1, d, d);
+        let var = tape.exp(log_var);
+        let floor = tape.constant_slice([1], &[self.cfg.var_floor]);
+        (mean, tape.maximum(var, floor))
     }
 
     /// The role losses (M6)–(M8) of a forward `out` of `inp`, the rows weighted by

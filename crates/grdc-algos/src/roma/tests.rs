@@ -8,6 +8,7 @@ use super::config::RomaConfig;
 use super::model::{RoleNet, RomaActor, RomaBuffers, shift_pairs};
 use super::policy::RomaPolicy;
 use crate::comm::model::CommInput;
+use crate::keyed::KeyedActor;
 use crate::policy::{ChunkBatch, Policy, UpdateInfo};
 use crate::test_support::{
     A, H, N, O, S, apply, aux_loss_descent, greedy, model, obs, perturb, rollout, steps, visibility,
@@ -86,7 +87,7 @@ fn the_role_is_a_floored_gaussian_sample_and_generates_the_policy_head() {
     let mut floored = 0;
     for noise in [Some(&eps[..]), None] {
         let mut tape = Tape::inference(&store);
-        let out = a.forward(&mut tape, &inp, noise);
+        let out = a.forward(&mut tape, &inp, noise, &mut RomaBuffers::default());
         let (h, logits) = (tape.data(out.h).to_vec(), tape.data(out.logits).to_vec());
         let (var, role) = (tape.data(out.var).to_vec(), tape.data(out.role).to_vec());
         for i in 0..N {
@@ -135,7 +136,7 @@ fn agents_do_not_communicate() {
             h0: &h0,
         };
         let mut tape = Tape::inference(&store);
-        let out = a.forward(&mut tape, &inp, None);
+        let out = a.forward(&mut tape, &inp, None, &mut RomaBuffers::default());
         tape.data(out.logits).to_vec()
     };
     let mut x2 = x.clone();
@@ -253,7 +254,7 @@ fn the_role_losses_match_the_originals_formulas() {
         let mut tape = Tape::new(p.actor_params());
         let mut rng_noise = Vec::new();
         crate::grdc::graph::keyed_normal(11, &batch.obs, O, N, c.latent_dim, &mut rng_noise);
-        let out = a.forward(&mut tape, &inp, Some(&rng_noise));
+        let out = a.forward(&mut tape, &inp, Some(&rng_noise), &mut RomaBuffers::default());
         let losses = a.losses(&mut tape, &out, &inp, &batch.active, &mut RomaBuffers::default());
         let vals = (
             tape.data(out.mean).to_vec(),

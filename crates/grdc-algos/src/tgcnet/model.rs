@@ -25,7 +25,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::{GraphMode, TgcConfig};
 use crate::comm::model::CommInput;
+use crate::keyed::{KeyedActor, KeyedNoise, edge_density};
 use crate::mappo::{ModelConfig, PolicyMlp, RecurrentBody};
+use crate::options::OptionError;
+use crate::policy::ChunkBatch;
 
 /// One head of the hard-attention graph, (T2).
 #[derive(Debug, Clone)]
@@ -107,9 +110,20 @@ pub struct TgcOutput {
     pub logits: Var,
 }
 
-impl TgcActor {
+impl KeyedActor for TgcActor {
+    type Config = TgcConfig;
+    type Output = TgcOutput;
+    type Buffers = TgcBuffers;
+    const NAME: &'static str = "tgcnet";
+    const NOISE_DOMAIN: u64 = 0x5447_434e_6574;
+    const NOISE: KeyedNoise = KeyedNoise::Gumbel;
+
+    fn validate(cfg: &TgcConfig) -> Result<(), OptionError> {
+        cfg.validate()
+    }
+
     /// Register the actor under `actor.*` in `store` for teams of `n` agents.
-    pub fn new(
+    fn new(
         store: &mut ParamStore,
         n: usize,
         input: usize,
@@ -161,7 +175,7 @@ impl TgcActor {
 
     /// Values of keyed noise per observation row that a forward reads: `K_e · N · 2`, in
     /// the order (head, sender, off/on).
-    pub fn noise_per_row(&self) -> usize {
+    fn noise_per_row(&self) -> usize {
         self.cfg.graph_heads * self.n * 2
     }
 
@@ -171,7 +185,7 @@ impl TgcActor {
     ///
     /// # Shapes
     /// See [`CommInput`] (`visible` is not read) and [`TgcOutput`]; `R = L·G·N`.
-    pub fn forward(
+    fn forward(
         &self,
         tape: &mut Tape<'_>,
         inp: &CommInput<'_>,
@@ -220,6 +234,27 @@ impl TgcActor {
         TgcOutput { h, hs, adjacency: a, message, logits }
     }
 
+    fn step_outputs(out: &TgcOutput) -> (Var, Var) {
+        (out.hs, out.logits)
+    }
+
+    fn metric_keys(&self) -> Vec<String> {
+        vec!["tgcnet/edge_density".to_string()]
+    }
+
+    fn evaluate_terms(
+        &self,
+        tape: &mut Tape<'_>,
+        out: &TgcOutput,
+        inp: &CommInput<'_>,
+        batch: &ChunkBatch,
+    ) -> (Option<Var>, Vec<(&'static str, f32)>) {
+        let density = edge_density(tape.data(out.adjacency), &batch.alive, &batch.active, inp.n);
+        (None, vec![("tgcnet/edge_density", density)])
+    }
+}
+
+impl TgcActor {
     /// The edge indicators `[T, N, N]` of (T2)–(T4) before the living-pair mask: the OR
     /// over the graph heads.
     fn graph_edges(

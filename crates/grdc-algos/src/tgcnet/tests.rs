@@ -8,6 +8,7 @@ use super::config::{GraphMode, TgcConfig};
 use super::model::{TgcActor, TgcBuffers};
 use super::policy::TgcPolicy;
 use crate::comm::model::CommInput;
+use crate::keyed::KeyedActor;
 use crate::keyed::edge_density;
 use crate::policy::{Policy, UpdateInfo};
 use crate::test_support::{
