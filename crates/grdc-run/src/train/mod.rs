@@ -21,13 +21,14 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use grdc_algos::comm::{CommMethod, CommPolicy};
-use grdc_algos::g2anet::G2aPolicy;
+use grdc_algos::g2anet::G2aActor;
 use grdc_algos::grdc::{GrdcPolicy, RoleTelemetryWriter};
+use grdc_algos::keyed::{KeyedActor, KeyedPolicy};
 use grdc_algos::masia::MasiaPolicy;
 use grdc_algos::rode::RodePolicy;
-use grdc_algos::roma::RomaPolicy;
+use grdc_algos::roma::RomaActor;
 use grdc_algos::t2mac::T2macPolicy;
-use grdc_algos::tgcnet::TgcPolicy;
+use grdc_algos::tgcnet::TgcActor;
 use grdc_algos::{IterationStats, MappoPolicy, Policy, TrainError, Trainer, TrainerState};
 use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
 use grdc_nn::TensorFile;
@@ -197,19 +198,7 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
             )?;
             Ok(Box::new(policy))
         }
-        "g2anet" => {
-            let policy = G2aPolicy::new(
-                spec.n_agents,
-                spec.obs_dim,
-                spec.state_dim,
-                spec.n_actions,
-                cfg.model.clone(),
-                cfg.g2anet.clone(),
-                cfg.seed,
-                &mut init,
-            )?;
-            Ok(Box::new(policy))
-        }
+        "g2anet" => keyed::<G2aActor>(cfg, spec, cfg.g2anet.clone(), &mut init),
         "masia" => {
             let policy = MasiaPolicy::new(
                 spec.n_agents,
@@ -222,19 +211,7 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
             )?;
             Ok(Box::new(policy))
         }
-        "tgcnet" => {
-            let policy = TgcPolicy::new(
-                spec.n_agents,
-                spec.obs_dim,
-                spec.state_dim,
-                spec.n_actions,
-                cfg.model.clone(),
-                cfg.tgcnet.clone(),
-                cfg.seed,
-                &mut init,
-            )?;
-            Ok(Box::new(policy))
-        }
+        "tgcnet" => keyed::<TgcActor>(cfg, spec, cfg.tgcnet.clone(), &mut init),
         "t2mac" => {
             let policy = T2macPolicy::new(
                 spec.n_agents,
@@ -264,24 +241,24 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
             )?;
             Ok(Box::new(policy))
         }
-        "roma" => {
-            let policy = RomaPolicy::new(
-                spec.n_agents,
-                spec.obs_dim,
-                spec.state_dim,
-                spec.n_actions,
-                cfg.model.clone(),
-                cfg.roma.clone(),
-                cfg.seed,
-                &mut init,
-            )?;
-            Ok(Box::new(policy))
-        }
+        "roma" => keyed::<RomaActor>(cfg, spec, cfg.roma.clone(), &mut init),
         other => Err(RunError::UnknownAlgo {
             name: other.to_string(),
             known: algorithms().iter().map(|a| a.0).collect::<Vec<_>>().join(", "),
         }),
     }
+}
+
+/// A [`KeyedPolicy`] of actor `A` with its options `options`.
+fn keyed<A: KeyedActor + 'static>(
+    cfg: &TrainConfig,
+    spec: &EnvSpec,
+    options: A::Config,
+    init: &mut rand_chacha::ChaCha8Rng,
+) -> Result<Box<dyn Policy>, RunError> {
+    let (n, o, st, a) = (spec.n_agents, spec.obs_dim, spec.state_dim, spec.n_actions);
+    let policy = KeyedPolicy::<A>::new(n, o, st, a, cfg.model.clone(), options, cfg.seed, init)?;
+    Ok(Box::new(policy))
 }
 
 /// Options of [`train`] that are not part of the configuration.
