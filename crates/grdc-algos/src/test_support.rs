@@ -7,6 +7,7 @@ use grdc_nn::{Adam, AdamConfig, Grads, Linear, ParamStore, Tape};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::comm::model::CommInput;
 use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, StepOutput};
 
 /// Agents per team.
@@ -48,6 +49,19 @@ pub(crate) fn apply(store: &ParamStore, lin: &Linear, x: &[f32]) -> Vec<f32> {
 /// constant shift of the row would be).
 pub(crate) fn perturb(row: &mut [f32]) {
     row.iter_mut().enumerate().for_each(|(c, v)| *v += if c % 2 == 0 { 2.0 } else { -1.5 });
+}
+
+/// `f` on the inputs of one team step of `N` agents at an episode start: actor inputs `x`,
+/// `alive`, zero recurrent states of `state` values per agent, the [`visibility`] below.
+pub(crate) fn with_team_step<R>(
+    x: &[f32],
+    alive: &[f32],
+    state: usize,
+    f: impl FnOnce(&CommInput<'_>) -> R,
+) -> R {
+    let h0 = vec![0.0; N * state];
+    let vis = visibility();
+    f(&CommInput { steps: 1, groups: 1, n: N, x, visible: &vis, alive, masks: &[0.0], h0: &h0 })
 }
 
 /// Visibility of one team: 0 ↔ 1 and 2 → 3 (one-sided); 4 isolated.

@@ -7,11 +7,10 @@ use rand_chacha::ChaCha8Rng;
 use super::config::G2aConfig;
 use super::model::{G2aActor, G2aBuffers, position_of, sender_at};
 use super::policy::G2aPolicy;
-use crate::comm::model::CommInput;
 use crate::keyed::KeyedActor;
 use crate::policy::{Policy, UpdateInfo};
 use crate::test_support::{
-    A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, visibility,
+    A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, with_team_step,
 };
 
 fn cfg(hard: bool) -> G2aConfig {
@@ -50,11 +49,9 @@ fn one_step(
     noise: Option<&[f32]>,
 ) -> Step {
     let mut tape = Tape::inference(store);
-    let h0 = vec![0.0; N * H];
-    let vis = visibility();
-    let inp =
-        CommInput { steps: 1, groups: 1, n: N, x, visible: &vis, alive, masks: &[0.0], h0: &h0 };
-    let out = a.forward(&mut tape, &inp, noise, &mut G2aBuffers::default());
+    let out = with_team_step(x, alive, H, |inp| {
+        a.forward(&mut tape, inp, noise, &mut G2aBuffers::default())
+    });
     Step {
         h: tape.data(out.h).to_vec(),
         gates: tape.data(out.gates).to_vec(),

@@ -10,9 +10,10 @@ use super::config::MasiaConfig;
 use super::latent::{LatentModel, LossInput};
 use super::model::MasiaActor;
 use super::policy::MasiaPolicy;
-use crate::comm::model::CommInput;
 use crate::policy::{Policy, UpdateInfo};
-use crate::test_support::{A, H, N, O, S, greedy, model, obs, perturb, rollout, steps, visibility};
+use crate::test_support::{
+    A, H, N, O, S, greedy, model, obs, perturb, rollout, steps, with_team_step,
+};
 
 fn cfg() -> MasiaConfig {
     MasiaConfig {
@@ -58,11 +59,8 @@ fn actor(cfg: &MasiaConfig) -> (ParamStore, MasiaActor) {
 /// `(z [N·D], logits [N, A])` of one team-step.
 fn one_step(store: &ParamStore, a: &MasiaActor, x: &[f32], alive: &[f32]) -> (Vec<f32>, Vec<f32>) {
     let mut tape = Tape::inference(store);
-    let h0 = vec![0.0; N * a.state_size()];
-    let vis = visibility();
-    let inp =
-        CommInput { steps: 1, groups: 1, n: N, x, visible: &vis, alive, masks: &[0.0], h0: &h0 };
-    let out = a.forward(&mut tape, &inp, Arc::default());
+    let out =
+        with_team_step(x, alive, a.state_size(), |inp| a.forward(&mut tape, inp, Arc::default()));
     (tape.data(out.enc.z).to_vec(), tape.data(out.logits).to_vec())
 }
 

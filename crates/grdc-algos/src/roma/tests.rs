@@ -11,7 +11,8 @@ use crate::comm::model::CommInput;
 use crate::keyed::KeyedActor;
 use crate::policy::{ChunkBatch, Policy, UpdateInfo};
 use crate::test_support::{
-    A, H, N, O, S, apply, aux_loss_descent, greedy, model, obs, perturb, rollout, steps, visibility,
+    A, H, N, O, S, apply, aux_loss_descent, greedy, model, obs, perturb, rollout, steps,
+    with_team_step,
 };
 
 fn cfg() -> RomaConfig {
@@ -71,23 +72,14 @@ fn the_role_is_a_floored_gaussian_sample_and_generates_the_policy_head() {
     let (store, a) = actor(&c);
     let d = c.latent_dim;
     let x = obs(1, 0.3);
-    let h0 = vec![0.0; N * H];
-    let (vis, alive) = (visibility(), vec![1.0; N]);
-    let inp = CommInput {
-        steps: 1,
-        groups: 1,
-        n: N,
-        x: &x,
-        visible: &vis,
-        alive: &alive,
-        masks: &[0.0],
-        h0: &h0,
-    };
+    let alive = vec![1.0; N];
     let eps: Vec<f32> = (0..N * d).map(|i| ((i as f32) * 0.77).sin() * 1.5).collect();
     let mut floored = 0;
     for noise in [Some(&eps[..]), None] {
         let mut tape = Tape::inference(&store);
-        let out = a.forward(&mut tape, &inp, noise, &mut RomaBuffers::default());
+        let out = with_team_step(&x, &alive, H, |inp| {
+            a.forward(&mut tape, inp, noise, &mut RomaBuffers::default())
+        });
         let (h, logits) = (tape.data(out.h).to_vec(), tape.data(out.logits).to_vec());
         let (var, role) = (tape.data(out.var).to_vec(), tape.data(out.role).to_vec());
         for i in 0..N {
@@ -122,21 +114,12 @@ fn the_role_is_a_floored_gaussian_sample_and_generates_the_policy_head() {
 fn agents_do_not_communicate() {
     let (store, a) = actor(&cfg());
     let x = obs(1, 0.4);
-    let h0 = vec![0.0; N * H];
-    let (vis, alive) = (visibility(), vec![1.0; N]);
+    let alive = vec![1.0; N];
     let logits = |x: &[f32]| {
-        let inp = CommInput {
-            steps: 1,
-            groups: 1,
-            n: N,
-            x,
-            visible: &vis,
-            alive: &alive,
-            masks: &[0.0],
-            h0: &h0,
-        };
         let mut tape = Tape::inference(&store);
-        let out = a.forward(&mut tape, &inp, None, &mut RomaBuffers::default());
+        let out = with_team_step(x, &alive, H, |inp| {
+            a.forward(&mut tape, inp, None, &mut RomaBuffers::default())
+        });
         tape.data(out.logits).to_vec()
     };
     let mut x2 = x.clone();

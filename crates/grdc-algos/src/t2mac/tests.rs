@@ -8,10 +8,10 @@ use super::config::{PolicyHead, SelectorKind, T2macConfig};
 use super::fusion::{FusionScratch, fuse_received, send_mask};
 use super::model::{T2macActor, T2macBuffers};
 use super::policy::{T2macPolicy, final_opinions};
-use crate::comm::model::CommInput;
 use crate::policy::Policy;
 use crate::test_support::{
-    A, H, N, O, S, apply, aux_loss_descent, greedy, model, obs, perturb, rollout, steps, visibility,
+    A, H, N, O, S, apply, aux_loss_descent, greedy, model, obs, perturb, rollout, steps,
+    with_team_step,
 };
 
 /// Small sizes; `send_threshold` 0 so that every living pair has a message.
@@ -51,10 +51,6 @@ struct Step {
 
 fn one_step(store: &ParamStore, a: &T2macActor, x: &[f32], alive: &[f32]) -> Step {
     let mut tape = Tape::inference(store);
-    let h0 = vec![0.0; N * H];
-    let vis = visibility();
-    let inp =
-        CommInput { steps: 1, groups: 1, n: N, x, visible: &vis, alive, masks: &[0.0], h0: &h0 };
     let mut bufs = T2macBuffers::default();
     let selector_x: Vec<f32> = (0..N)
         .flat_map(|i| {
@@ -64,7 +60,7 @@ fn one_step(store: &ParamStore, a: &T2macActor, x: &[f32], alive: &[f32]) -> Ste
                 .chain((0..N).map(move |j| f32::from(u8::from(i == j))))
         })
         .collect();
-    let out = a.forward(&mut tape, &inp, &selector_x, &mut bufs);
+    let out = with_team_step(x, alive, H, |inp| a.forward(&mut tape, inp, &selector_x, &mut bufs));
     Step {
         h: tape.data(out.h).to_vec(),
         attention: tape.data(out.attention).to_vec(),

@@ -7,12 +7,11 @@ use rand_chacha::ChaCha8Rng;
 use super::config::{GraphMode, TgcConfig};
 use super::model::{TgcActor, TgcBuffers};
 use super::policy::TgcPolicy;
-use crate::comm::model::CommInput;
 use crate::keyed::KeyedActor;
 use crate::keyed::edge_density;
 use crate::policy::{Policy, UpdateInfo};
 use crate::test_support::{
-    A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, visibility,
+    A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, with_team_step,
 };
 
 fn cfg(graph: GraphMode) -> TgcConfig {
@@ -59,11 +58,9 @@ fn one_step(
     noise: Option<&[f32]>,
 ) -> Step {
     let mut tape = Tape::inference(store);
-    let h0 = vec![0.0; N * H];
-    let vis = visibility();
-    let inp =
-        CommInput { steps: 1, groups: 1, n: N, x, visible: &vis, alive, masks: &[0.0], h0: &h0 };
-    let out = a.forward(&mut tape, &inp, noise, &mut TgcBuffers::default());
+    let out = with_team_step(x, alive, H, |inp| {
+        a.forward(&mut tape, inp, noise, &mut TgcBuffers::default())
+    });
     Step {
         h: tape.data(out.h).to_vec(),
         adjacency: tape.data(out.adjacency).to_vec(),
