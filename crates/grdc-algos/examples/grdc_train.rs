@@ -44,6 +44,7 @@ fn evaluate(policy: &mut dyn Policy, env: &mut dyn VecEnvApi, episodes: usize) -
                 values: &mut v,
                 h_actor: &mut ha2,
                 h_critic: &mut hc2,
+                macro_step: None,
             };
             policy.act(&input, ActMode::Greedy, &mut so);
         }

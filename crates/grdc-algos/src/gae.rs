@@ -9,6 +9,21 @@
 //!
 //! Setting `τ ≡ 0` gives marlbenchmark/on-policy's default (`use_proper_time_limits = False`),
 //! where the value after a time-limit cut is treated as zero.
+//!
+//! A macro choice (RODE's role, made at an env's decision steps `t_k` and held until the
+//! next) has its own team critic `V^m` and GAE over its macro transitions
+//! ([`compute_macro_gae`]), with the original's role target: the interval's rewards summed,
+//! one discount `γ` per macro transition,
+//!
+//! (6) `R_k = Σ_{t_k ≤ t < e_k} r_t`,  `e_k` = the next decision, the episode's end or `T`
+//! (7) `δ_k = R_k + γ·V^m_next − V^m_{t_k}`
+//! (8) `A_k = δ_k + γλ·c_k·A_{k+1}`,  `c_k = 1` when decision `k + 1` follows in the same
+//!     episode inside the rollout
+//! (9) `R^m_k = A_k + V^m_{t_k}`
+//!
+//! with `V^m_next` = `V^m_{t_{k+1}}` (`c_k = 1`), the bootstrap `V^m_T` where the rollout
+//! ends first, `V^{m,f}` of the final state after a truncation (with `bootstrap_truncated`)
+//! and 0 after a termination.
 
 /// Inputs of [`compute_gae`].
 ///
@@ -106,6 +121,79 @@ pub fn advantage_stats(parts: &[(&[f32], &[f32])]) -> Option<(f32, f32)> {
     let mean = sum / count;
     let var: f64 = active_values().map(|(&a, _)| (f64::from(a) - mean).powi(2)).sum();
     Some((mean as f32, ((var / count).sqrt() + 1e-5) as f32))
+}
+
+/// Inputs of [`compute_macro_gae`].
+///
+/// # Shapes
+/// `rewards`, `done`, `truncated`: `[T, B]` as in [`GaeInputs`]; `flags [T, B]` (1 at the
+/// decision steps; every episode's first step must be one); `values [T + 1, B]`
+/// (denormalised `V^m`, read at the decision steps and at row `T`); `final_values [T, B]`
+/// (`V^{m,f}`, read where truncated).
+pub struct MacroGaeInputs<'a> {
+    /// Team rewards `[T, B]`.
+    pub rewards: &'a [f32],
+    /// Episode-end flags `[T, B]`.
+    pub done: &'a [f32],
+    /// Truncation flags `[T, B]`.
+    pub truncated: &'a [f32],
+    /// Decision flags `[T, B]`.
+    pub flags: &'a [f32],
+    /// Macro values `[T + 1, B]`.
+    pub values: &'a [f32],
+    /// Macro values of final states `[T, B]`.
+    pub final_values: &'a [f32],
+}
+
+/// Macro advantages and returns `[T, B]`, eqs. (6)–(9), written at the decision steps
+/// (0 elsewhere).
+#[allow(clippy::too_many_arguments)]
+pub fn compute_macro_gae(
+    x: &MacroGaeInputs<'_>,
+    t_len: usize,
+    num_envs: usize,
+    gamma: f32,
+    lambda: f32,
+    bootstrap_truncated: bool,
+    advantages: &mut [f32],
+    returns: &mut [f32],
+) {
+    let tb_len = t_len * num_envs;
+    for (name, v) in [("rewards", x.rewards), ("done", x.done), ("truncated", x.truncated)] {
+        assert_eq!(v.len(), tb_len, "{name} must be [T, B]");
+    }
+    assert_eq!(x.flags.len(), tb_len, "flags must be [T, B]");
+    assert_eq!(x.final_values.len(), tb_len, "final_values must be [T, B]");
+    assert_eq!(x.values.len(), tb_len + num_envs, "values must be [T + 1, B]");
+    assert_eq!(advantages.len(), tb_len, "advantages must be [T, B]");
+    assert_eq!(returns.len(), tb_len, "returns must be [T, B]");
+    for e in 0..num_envs {
+        // The open macro transition (scanning backwards): its rewards so far, the value
+        // after it and the advantage of the transition that follows it.
+        let (mut sum, mut next_v, mut next_a) = (0.0f32, x.values[tb_len + e], 0.0f32);
+        for t in (0..t_len).rev() {
+            let tb = t * num_envs + e;
+            if x.done[tb] > 0.5 {
+                let trunc = bootstrap_truncated && x.truncated[tb] > 0.5;
+                (sum, next_a) = (0.0, 0.0);
+                next_v = if trunc { x.final_values[tb] } else { 0.0 };
+            }
+            // (6)
+            sum += x.rewards[tb];
+            if x.flags[tb] > 0.5 {
+                let v = x.values[tb];
+                // (7)–(8)
+                let a = sum + gamma * next_v - v + gamma * lambda * next_a;
+                advantages[tb] = a;
+                // (9)
+                returns[tb] = a + v;
+                (sum, next_v, next_a) = (0.0, v, a);
+            } else {
+                advantages[tb] = 0.0;
+                returns[tb] = 0.0;
+            }
+        }
+    }
 }
 
 /// n-step TD targets from a target critic (EPyMARL's `nstep_returns`), per agent:
@@ -253,6 +341,63 @@ mod tests {
         compute_nstep_targets(&x, &tv, 3, 1, 1, 0.5, 2, false, &mut y);
         // t0: 1 + 0.5·2 (ends) = 2; t1: 2 (ends); t2: 3 + 0.5·40 = 23.
         assert_eq!(y, [2.0, 2.0, 23.0]);
+    }
+
+    /// T = 7, B = 1, decisions every 2 steps from t = 0, the episode ends (terminated) after
+    /// t = 4 and a new one starts at t = 5; γ = 0.5, λ = 0.5.
+    #[test]
+    fn macro_gae_by_hand() {
+        let rewards = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0];
+        let done = [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+        let flags = [1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0];
+        let values = [10.0, -1.0, 20.0, -1.0, 30.0, 40.0, -1.0, 50.0];
+        let zeros = [0.0; 7];
+        let x = MacroGaeInputs {
+            rewards: &rewards,
+            done: &done,
+            truncated: &zeros,
+            flags: &flags,
+            values: &values,
+            final_values: &zeros,
+        };
+        let (mut adv, mut ret) = ([9.0; 7], [9.0; 7]);
+        compute_macro_gae(&x, 7, 1, 0.5, 0.5, false, &mut adv, &mut ret);
+        // t = 5 (cut by the rollout's end): δ = 6 + 7 + 0.5·50 − 40 = −2, A = −2.
+        // t = 4 (terminated inside): δ = 5 + 0 − 30 = −25, A = −25 (a new episode follows).
+        // t = 2: δ = 3 + 4 + 0.5·30 − 20 = 2, A = 2 + 0.25·(−25) = −4.25.
+        // t = 0: δ = 1 + 2 + 0.5·20 − 10 = 3, A = 3 + 0.25·(−4.25) = 1.9375.
+        assert_eq!(adv, [1.9375, 0.0, -4.25, 0.0, -25.0, -2.0, 0.0]);
+        assert_eq!(ret, [11.9375, 0.0, 15.75, 0.0, 5.0, 38.0, 0.0]);
+    }
+
+    /// Rewards before the rollout's first decision belong to a choice of the previous
+    /// rollout and count nowhere; a truncation bootstraps the final state's value only when
+    /// asked; B = 2 envs are independent.
+    #[test]
+    fn macro_gae_truncation_and_envs() {
+        // [T = 3, B = 2]: env 0 decides at t = 1 and is truncated after t = 2; env 1 never
+        // decides.
+        let rewards = [100.0, 7.0, 1.0, 7.0, 2.0, 7.0];
+        let done = [0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let trunc = [0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let flags = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+        let values = [0.0, 0.0, 4.0, 0.0, 0.0, 0.0, 99.0, 99.0];
+        let finals = [0.0, 0.0, 0.0, 0.0, 8.0, 0.0];
+        let x = MacroGaeInputs {
+            rewards: &rewards,
+            done: &done,
+            truncated: &trunc,
+            flags: &flags,
+            values: &values,
+            final_values: &finals,
+        };
+        let (mut adv, mut ret) = ([0.0; 6], [0.0; 6]);
+        compute_macro_gae(&x, 3, 2, 0.5, 1.0, true, &mut adv, &mut ret);
+        // env 0, t = 1: (1 + 2) + 0.5·8 − 4 = 3.
+        assert_eq!(adv, [0.0, 0.0, 3.0, 0.0, 0.0, 0.0]);
+        assert_eq!(ret[2], 7.0);
+        compute_macro_gae(&x, 3, 2, 0.5, 1.0, false, &mut adv, &mut ret);
+        assert_eq!(adv[2], -1.0);
     }
 
     #[test]

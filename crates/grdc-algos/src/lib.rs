@@ -43,10 +43,10 @@ mod test_support;
 pub use mappo::{ActivationKind, MappoPolicy, ModelConfig};
 pub use options::OptionError;
 pub use policy::{
-    ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput,
-    UpdateInfo,
+    ActMode, ActorEval, ChunkBatch, MacroStep, Policy, PolicyDims, PooledTerm, StepInput,
+    StepOutput, UpdateInfo,
 };
 pub use trainer::{
-    AdvantageNormScope, CriticTarget, IterationStats, PpoConfig, RolloutStats, TrainError, Trainer,
-    TrainerState, UpdateStats, ValueLossKind,
+    AdvantageNormScope, CriticTarget, IterationStats, MACRO_KEYS, PpoConfig, RolloutStats,
+    TrainError, Trainer, TrainerState, UpdateStats, ValueLossKind,
 };

@@ -630,6 +630,7 @@ impl Policy for MappoPolicy {
             aux_loss: None,
             stats: Vec::new(),
             pooled: None,
+            macro_log_probs: None,
         }
     }
 
@@ -718,6 +719,7 @@ mod tests {
             values: &mut v,
             h_actor: &mut ha,
             h_critic: &mut hc,
+            macro_step: None,
         };
         p.act(&input, ActMode::Greedy, &mut out);
         assert_eq!(act[3], 2);
@@ -771,6 +773,7 @@ mod tests {
                 values: &mut v,
                 h_actor: &mut ha,
                 h_critic: &mut hc,
+                macro_step: None,
             };
             p.act(&input, ActMode::Sample(&mut rng), &mut out);
             let h_critic0 = if p.shared_critic() {
@@ -799,6 +802,7 @@ mod tests {
                 returns: vec![0.0; 6],
                 h_actor0: h.clone(),
                 h_critic0,
+                ..ChunkBatch::default()
             };
             let mut tape = Tape::new(p.actor_params());
             let ev = p.evaluate_actor(&mut tape, &batch, &mut rng);

@@ -84,6 +84,25 @@ pub struct StepOutput<'a> {
     pub h_actor: &'a mut [f32],
     /// New critic recurrent states.
     pub h_critic: &'a mut [f32],
+    /// Where a policy with a macro critic ([`Policy::macro_critic`]) writes its second
+    /// choice's part (then `log_probs` covers the action alone); `None` outside training
+    /// rollouts and for every other policy.
+    pub macro_step: Option<MacroStep<'a>>,
+}
+
+/// The macro choice of one joint step of `B` envs: a second decision on a coarser clock
+/// with its own critic and advantage (RODE's role every `c` steps, spec `baselines.md` §3.5
+/// option (c)), written by [`Policy::act`].
+///
+/// # Shapes
+/// `flags [B]` (1 where the env's agents choose this step), `log_probs [B,N]` (the chosen
+/// options' log-probabilities where `flags` is 1, else 0).
+#[derive(Debug)]
+pub struct MacroStep<'a> {
+    /// Decision flags.
+    pub flags: &'a mut [f32],
+    /// Log-probabilities of the macro choices.
+    pub log_probs: &'a mut [f32],
 }
 
 /// How actions are chosen.
@@ -106,6 +125,10 @@ pub enum ActMode<'a> {
 /// - `actions`, `aux_actions`, `old_log_probs`, `advantages`, `old_values`, `returns`: `[L,C,N]`
 ///   (`old_values`, `returns` in the critic's output space)
 /// - `h_actor0 [C,N,Ha]`, `h_critic0 [C,N,Hc]`: states stored at each chunk's first step
+/// - with a macro critic ([`Policy::macro_critic`], empty otherwise): `macro_flags [L,C]`
+///   (decision steps), `macro_old_log_probs [L,C,N]`, and `macro_advantages`,
+///   `macro_old_values`, `macro_returns [L,C]` (read at decision steps; values and returns
+///   in the macro critic's output space)
 #[derive(Debug, Clone, Default)]
 pub struct ChunkBatch {
     /// Chunk length `L`.
@@ -146,6 +169,16 @@ pub struct ChunkBatch {
     pub h_actor0: Vec<f32>,
     /// Initial critic states.
     pub h_critic0: Vec<f32>,
+    /// Macro decision flags.
+    pub macro_flags: Vec<f32>,
+    /// Macro log-probabilities at collection time.
+    pub macro_old_log_probs: Vec<f32>,
+    /// Normalised macro advantages.
+    pub macro_advantages: Vec<f32>,
+    /// Macro critic outputs at collection time.
+    pub macro_old_values: Vec<f32>,
+    /// Macro value targets.
+    pub macro_returns: Vec<f32>,
 }
 
 impl ChunkBatch {
@@ -170,6 +203,9 @@ pub struct ActorEval {
     /// A loss term that needs statistics of the whole minibatch, if the method has one
     /// (finished by [`Policy::pooled_actor_loss`]).
     pub pooled: Option<PooledTerm>,
+    /// `log π(o|·)` of the stored macro choices, `[L·C·N]` (read at decision steps), for a
+    /// policy with a macro critic; `log_probs` then covers the actions alone.
+    pub macro_log_probs: Option<Var>,
 }
 
 /// One shard's part of an actor loss term that is a function of statistics over the whole
@@ -298,6 +334,29 @@ pub trait Policy: Send + Sync {
 
     /// Critic outputs `[L·C·N]` of a shard on `tape` (a tape over a critic store).
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var;
+
+    /// Whether the policy makes a macro choice ([`MacroStep`]) with its own critic, whose
+    /// parameters live in the critic store. The trainer then estimates macro advantages on
+    /// the decision steps (`gae::compute_macro_gae`), adds a PPO term on the macro
+    /// log-probabilities to the actor loss and a value term to the critic loss.
+    fn macro_critic(&self) -> bool {
+        false
+    }
+
+    /// Macro critic outputs `values [B]` for the global states `state [B,S]`, with the
+    /// critic parameters `critic` (or the policy's own for `None`). Called only when
+    /// [`Policy::macro_critic`] is true.
+    fn macro_values(&mut self, critic: Option<&ParamStore>, state: &[f32], values: &mut [f32]) {
+        let _ = (critic, state);
+        values.fill(0.0);
+    }
+
+    /// Macro critic outputs `[L·C]` of a shard on `tape` (a tape over a critic store), `None`
+    /// without a macro critic.
+    fn evaluate_macro_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Option<Var> {
+        let _ = (tape, batch);
+        None
+    }
 
     /// Hook after each update (e.g. prototype pruning, which may reset rows of the actor's
     /// optimiser state). Returns named values to log.

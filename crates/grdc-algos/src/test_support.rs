@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::comm::model::CommInput;
-use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, StepOutput};
+use crate::policy::{ActMode, ChunkBatch, MacroStep, Policy, StepInput, StepOutput};
 
 /// Agents per team.
 pub(crate) const N: usize = 5;
@@ -122,6 +122,7 @@ pub(crate) fn act(
         values: &mut v,
         h_actor: &mut ha,
         h_critic: &mut hc,
+        macro_step: None,
     };
     policy.act(&input, mode, &mut out);
     (a, lp, v)
@@ -150,6 +151,7 @@ pub(crate) fn batch(d: &StepData, actions: Vec<u32>, lp: Vec<f32>, v: Vec<f32>) 
         returns: v,
         h_actor0: d.h.clone(),
         h_critic0: d.h.clone(),
+        ..ChunkBatch::default()
     }
 }
 
@@ -213,7 +215,13 @@ pub(crate) fn rollout(p: &mut dyn Policy, d: &Steps, seed: u64) -> ChunkBatch {
             h_actor: &h_actor,
             h_critic: &h_critic,
         };
-        let (a, lp, v, ha2, hc2, aux) = act_on(p, &input, ActMode::Sample(&mut rng));
+        let (mut flags, mut macro_lp) = (vec![0.0; B], vec![0.0; rows]);
+        let macro_step = p.macro_critic().then_some((&mut flags[..], &mut macro_lp[..]));
+        let (a, lp, v, ha2, hc2, aux) = act_with(p, &input, ActMode::Sample(&mut rng), macro_step);
+        if p.macro_critic() {
+            batch.macro_flags.extend(flags);
+            batch.macro_old_log_probs.extend(macro_lp);
+        }
         batch.actions.extend(a);
         batch.aux_actions.extend(aux);
         batch.old_log_probs.extend(lp);
@@ -257,6 +265,17 @@ pub(crate) type Acted = (Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<u
 
 /// `p.act` on `input`.
 pub(crate) fn act_on(p: &mut dyn Policy, input: &StepInput<'_>, mode: ActMode<'_>) -> Acted {
+    act_with(p, input, mode, None)
+}
+
+/// `p.act` on `input`, the macro choice written to `macro_step = (flags [B], log_probs
+/// [B·N])` where given.
+fn act_with(
+    p: &mut dyn Policy,
+    input: &StepInput<'_>,
+    mode: ActMode<'_>,
+    macro_step: Option<(&mut [f32], &mut [f32])>,
+) -> Acted {
     let dims = p.dims();
     let rows = input.num_envs * N;
     let (mut a, mut lp, mut v) = (vec![0u32; rows], vec![0.0; rows], vec![0.0; rows]);
@@ -270,6 +289,7 @@ pub(crate) fn act_on(p: &mut dyn Policy, input: &StepInput<'_>, mode: ActMode<'_
         values: &mut v,
         h_actor: &mut ha,
         h_critic: &mut hc,
+        macro_step: macro_step.map(|(flags, log_probs)| MacroStep { flags, log_probs }),
     };
     p.act(input, mode, &mut out);
     (a, lp, v, ha, hc, aux)

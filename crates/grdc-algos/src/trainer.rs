@@ -13,6 +13,12 @@
 //! 5. update the target critic (Polyak or hard copy), call [`Policy::after_update`], copy
 //!    the last slot of the buffer to slot 0.
 //!
+//! A policy with a macro critic ([`Policy::macro_critic`]: RODE's role-level critic) adds,
+//! at its decision steps, macro advantages (eqs. (6)–(9) of [`crate::gae`]), normalised like
+//! the others with their own statistics, a PPO clip term on the macro log-probabilities to
+//! the actor loss (a mean over the decision agent-steps) and a value term for `V^m` with its
+//! own ValueNorm to the critic loss.
+//!
 //! Each minibatch is split into a fixed number of shards (`shards`) run by
 //! [`grdc_nn::DataParallel`]; losses are weighted so the sum over shards equals the masked
 //! mean over the minibatch. Results depend on the shard count only, not on the thread count.
@@ -24,10 +30,14 @@ use grdc_nn::{
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::gae::{GaeInputs, compute_gae, compute_nstep_targets, normalize_advantages};
+use crate::gae::{
+    GaeInputs, MacroGaeInputs, compute_gae, compute_macro_gae, compute_nstep_targets,
+    normalize_advantages,
+};
 use crate::options::{OptionError, Section};
 use crate::policy::{
-    ActMode, ChunkBatch, Policy, PolicyDims, PooledTerm, StepInput, StepOutput, UpdateInfo,
+    ActMode, ChunkBatch, MacroStep, Policy, PolicyDims, PooledTerm, StepInput, StepOutput,
+    UpdateInfo,
 };
 use crate::sampler::{Chunk, ChunkSampler, SplitError};
 use crate::value_norm::ValueNorm;
@@ -270,6 +280,15 @@ struct Buffer {
     scratch_values: Vec<f32>,
     scratch_h: Vec<f32>,
     target_values: Vec<f32>,
+    /// The macro choice's `[T, B]` flags, `[T, B, N]` log-probabilities, `[T + 1, B]`
+    /// values (critic output space), `[T, B]` final-state values (denormalised),
+    /// advantages and returns; empty without a macro critic.
+    macro_flags: Vec<f32>,
+    macro_log_probs: Vec<f32>,
+    macro_values: Vec<f32>,
+    macro_final: Vec<f32>,
+    macro_adv: Vec<f32>,
+    macro_ret: Vec<f32>,
 }
 
 /// Per-agent-step sizes of the buffer.
@@ -278,6 +297,8 @@ struct Sizes {
     t: usize,
     b: usize,
     d: PolicyDims,
+    /// The policy has a macro critic.
+    macro_critic: bool,
 }
 
 impl Sizes {
@@ -314,6 +335,12 @@ impl Buffer {
             scratch_values: vec![0.0; bn],
             scratch_h: vec![0.0; bn * d.critic_hidden],
             target_values: vec![0.0; (t + 1) * bn],
+            macro_flags: vec![0.0; if z.macro_critic { t * b } else { 0 }],
+            macro_log_probs: vec![0.0; if z.macro_critic { t * bn } else { 0 }],
+            macro_values: vec![0.0; if z.macro_critic { (t + 1) * b } else { 0 }],
+            macro_final: vec![0.0; if z.macro_critic { t * b } else { 0 }],
+            macro_adv: vec![0.0; if z.macro_critic { t * b } else { 0 }],
+            macro_ret: vec![0.0; if z.macro_critic { t * b } else { 0 }],
         }
     }
 
@@ -382,6 +409,9 @@ pub struct TrainerState {
     pub env_step: u64,
     /// Value normaliser.
     pub value_norm: Option<ValueNorm>,
+    /// Value normaliser of the macro critic (with value normalisation and a macro critic).
+    #[serde(default)]
+    pub macro_value_norm: Option<ValueNorm>,
     /// Action-sampling stream.
     pub action_rng: ChaCha8Rng,
     /// Minibatch-shuffling stream.
@@ -463,6 +493,7 @@ pub struct Trainer {
     critic_opt: Adam,
     target_critic: Option<ParamStore>,
     value_norm: Option<ValueNorm>,
+    macro_value_norm: Option<ValueNorm>,
     buf: Buffer,
     z: Sizes,
     sampler: ChunkSampler,
@@ -532,7 +563,8 @@ impl Trainer {
                 message: "policy sizes do not match the env".into(),
             });
         }
-        let z = Sizes { t: cfg.rollout_len, b: cfg.num_envs, d };
+        let z =
+            Sizes { t: cfg.rollout_len, b: cfg.num_envs, d, macro_critic: policy.macro_critic() };
         let mut buf = Buffer::new(z);
         buf.store_obs(z, 0, env);
         let actor_opt = optimiser(policy.actor_params(), cfg.lr, cfg.adam_eps);
@@ -540,6 +572,7 @@ impl Trainer {
         let target_critic =
             (cfg.critic_target == CriticTarget::TdTarget).then(|| policy.critic_params().clone());
         let value_norm = cfg.value_norm.then(ValueNorm::default);
+        let macro_value_norm = (cfg.value_norm && z.macro_critic).then(ValueNorm::default);
         let per_iter = (cfg.num_envs * cfg.rollout_len) as u64;
         let batches = vec![ChunkBatch::default(); cfg.shards];
         Ok(Self {
@@ -550,6 +583,7 @@ impl Trainer {
             critic_opt,
             target_critic,
             value_norm,
+            macro_value_norm,
             buf,
             z,
             sampler,
@@ -659,8 +693,16 @@ impl Trainer {
                     values: &mut buf.values[t * bn..(t + 1) * bn],
                     h_actor: &mut h_a_next[..bn * d.actor_hidden],
                     h_critic: &mut h_c_next[..bn * d.critic_hidden],
+                    macro_step: z.macro_critic.then(|| MacroStep {
+                        flags: &mut buf.macro_flags[t * b..(t + 1) * b],
+                        log_probs: &mut buf.macro_log_probs[t * bn..(t + 1) * bn],
+                    }),
                 };
                 self.policy.act(&input, ActMode::Sample(&mut self.action_rng), &mut out);
+                if z.macro_critic {
+                    let values = &mut buf.macro_values[t * b..(t + 1) * b];
+                    self.policy.macro_values(None, input.state, values);
+                }
             }
             env.step(&self.buf.actions[t * bn..(t + 1) * bn])?;
             self.record_step(t, env);
@@ -716,6 +758,13 @@ impl Trainer {
                 vn.denormalize(&mut buf.scratch_values);
             }
             buf.final_values[t * bn..(t + 1) * bn].copy_from_slice(&buf.scratch_values);
+            if z.macro_critic {
+                let finals = &mut buf.macro_final[t * b..(t + 1) * b];
+                self.policy.macro_values(None, o.final_state, finals);
+                if let Some(vn) = &self.macro_value_norm {
+                    vn.denormalize(finals);
+                }
+            }
         }
     }
 
@@ -789,6 +838,35 @@ impl Trainer {
         if self.cfg.advantage_norm && self.cfg.advantage_norm_scope == AdvantageNormScope::Rollout {
             normalize_advantages(&mut buf.advantages, &buf.active);
         }
+        if z.macro_critic {
+            self.compute_macro_targets();
+        }
+    }
+
+    /// Bootstrap `V^m_T`, macro advantages and returns, eqs. (6)–(9).
+    fn compute_macro_targets(&mut self) {
+        let (t_len, b) = (self.z.t, self.z.b);
+        let buf = &mut self.buf;
+        let state_t = slot(&buf.state, t_len, b * self.z.d.state_dim);
+        self.policy.macro_values(None, state_t, &mut buf.macro_values[t_len * b..]);
+        let mut denorm = buf.macro_values.clone();
+        if let Some(vn) = &self.macro_value_norm {
+            vn.denormalize(&mut denorm);
+        }
+        let x = MacroGaeInputs {
+            rewards: &buf.rewards,
+            done: &buf.done,
+            truncated: &buf.truncated,
+            flags: &buf.macro_flags,
+            values: &denorm,
+            final_values: &buf.macro_final,
+        };
+        let (gamma, lambda) = (self.cfg.gamma, self.cfg.gae_lambda);
+        let (adv, ret) = (&mut buf.macro_adv, &mut buf.macro_ret);
+        compute_macro_gae(&x, t_len, b, gamma, lambda, self.cfg.bootstrap_truncated, adv, ret);
+        if self.cfg.advantage_norm && self.cfg.advantage_norm_scope == AdvantageNormScope::Rollout {
+            normalize_advantages(&mut buf.macro_adv, &buf.macro_flags);
+        }
     }
 
     /// `epochs × minibatches` PPO updates.
@@ -837,6 +915,9 @@ impl Trainer {
         }
         if cfg.advantage_norm && cfg.advantage_norm_scope == AdvantageNormScope::Minibatch {
             normalize_minibatch_advantages(&mut self.batches[..shards.len()]);
+            if self.z.macro_critic {
+                normalize_minibatch_macro_advantages(&mut self.batches[..shards.len()]);
+            }
         }
         let n = self.z.n();
         let policy_weight = |b: &ChunkBatch| {
@@ -844,6 +925,14 @@ impl Trainer {
         };
         let pw: Vec<Vec<f32>> = self.batches.iter().map(policy_weight).collect();
         let pw_total: f32 = pw.iter().map(|w| w.iter().sum::<f32>()).sum();
+        // The macro term's weights: the decision steps' rows of `pw`.
+        let mw: Vec<Vec<f32>> = if self.z.macro_critic {
+            self.batches.iter().zip(&pw).map(|(b, w)| macro_rows(b, w, n)).collect()
+        } else {
+            vec![Vec::new(); self.batches.len()]
+        };
+        let mw_total: f32 = mw.iter().map(|w| w.iter().sum::<f32>()).sum();
+        let n_shards = shards.len() as f32;
         let base = self.model_draws;
         self.model_draws += cfg.shards as u64;
         let seed = self.seed;
@@ -884,7 +973,25 @@ impl Trainer {
                 if let Some(aux) = ev.aux_loss {
                     loss = tape.add(loss, aux);
                 }
-                (loss, (share, pg_value, ent_value, ppo, ev.stats), ev.pooled)
+                let mut stats = ev.stats;
+                if let Some(logp) = ev.macro_log_probs {
+                    let w = &mw[shard.index];
+                    let m_share =
+                        if mw_total > 0.0 { w.iter().sum::<f32>() / mw_total } else { 0.0 };
+                    let w_shard = shard.weight();
+                    let m_scale = if w_shard > 0.0 { m_share / w_shard } else { 0.0 };
+                    let old = tape.constant_slice([w.len()], &b.macro_old_log_probs);
+                    let adv = spread_rows(&b.macro_advantages, n);
+                    let adv = tape.constant_slice([w.len()], &adv);
+                    let mask = tape.constant_slice([w.len()], w);
+                    let (mpg, mppo) = tape.ppo_clip_loss(logp, old, adv, cfg.clip, Some(mask));
+                    // Diagnostics are averaged over the shards: each carries its share.
+                    stats.push((MACRO_KEYS[0], tape.item(mpg) * m_share * n_shards));
+                    stats.push((MACRO_KEYS[1], mppo.approx_kl * m_share * n_shards));
+                    let mpg = tape.scale(mpg, m_scale);
+                    loss = tape.add(loss, mpg);
+                }
+                (loss, (share, pg_value, ent_value, ppo, stats), ev.pooled)
             },
             pool_partials,
             |tape, shard, (loss, (share, pg, ent, ppo, mut st), pooled), totals| {
@@ -930,12 +1037,25 @@ impl Trainer {
                 vn.normalize(&mut b.returns);
             }
         }
+        if let Some(vn) = &mut self.macro_value_norm {
+            let mut all = Vec::new();
+            let mut flags = Vec::new();
+            for b in &self.batches {
+                all.extend_from_slice(&b.macro_returns);
+                flags.extend_from_slice(&b.macro_flags);
+            }
+            vn.update(&all, Some(&flags));
+            for b in &mut self.batches {
+                vn.normalize(&mut b.macro_returns);
+            }
+        }
         // ----- critic -----
         let value_weight = |b: &ChunkBatch| {
             if cfg.value_active_masks { b.active.clone() } else { valid_rows(b, n) }
         };
         let vw: Vec<Vec<f32>> = self.batches.iter().map(value_weight).collect();
         let vw_total: f32 = vw.iter().map(|w| w.iter().sum::<f32>()).sum();
+        let mv_total: f32 = self.batches.iter().map(|b| b.macro_flags.iter().sum::<f32>()).sum();
         let vcfg = ValueLossConfig {
             clip: cfg.value_clip.then_some(cfg.clip),
             huber_delta: (cfg.value_loss == ValueLossKind::Huber).then_some(cfg.huber_delta),
@@ -959,12 +1079,32 @@ impl Trainer {
                 let mask = tape.constant_slice([w.len()], w);
                 let vl = tape.value_loss(values, Some(old), ret, vcfg, Some(mask));
                 let value = tape.item(vl);
-                let loss = tape.scale(vl, scale * cfg.value_loss_coef);
-                (loss, (share, value))
+                let mut loss = tape.scale(vl, scale * cfg.value_loss_coef);
+                let mut macro_value = 0.0;
+                if let Some(mv) = policy.evaluate_macro_critic(tape, b) {
+                    let flags = &b.macro_flags;
+                    let m_share =
+                        if mv_total > 0.0 { flags.iter().sum::<f32>() / mv_total } else { 0.0 };
+                    let w_shard = shard.weight();
+                    let m_scale = if w_shard > 0.0 { m_share / w_shard } else { 0.0 };
+                    let old = tape.constant_slice([flags.len()], &b.macro_old_values);
+                    let ret = tape.constant_slice([flags.len()], &b.macro_returns);
+                    let mask = tape.constant_slice([flags.len()], flags);
+                    let ml = tape.value_loss(mv, Some(old), ret, vcfg, Some(mask));
+                    macro_value = f64::from(tape.item(ml) * m_share);
+                    let ml = tape.scale(ml, m_scale * cfg.value_loss_coef);
+                    loss = tape.add(loss, ml);
+                }
+                (loss, (share, value, macro_value))
             },
         );
-        for (share, v) in vstats {
+        let mut macro_value = 0.0;
+        for (share, v, mv) in vstats {
             acc.value_loss += f64::from(share) * f64::from(v);
+            macro_value += mv;
+        }
+        if self.z.macro_critic {
+            add_named(extra, MACRO_KEYS[2], macro_value);
         }
         let norm = clip(&mut self.grads, cfg.max_grad_norm);
         acc.critic_grad_norm += f64::from(norm);
@@ -981,6 +1121,7 @@ impl Trainer {
             iteration: self.iteration,
             env_step: self.env_step,
             value_norm: self.value_norm.clone(),
+            macro_value_norm: self.macro_value_norm.clone(),
             action_rng: self.action_rng.clone(),
             sampler_rng: self.sampler_rng.clone(),
             model_draws: self.model_draws,
@@ -1024,6 +1165,13 @@ impl Trainer {
                 "value normalisation differs from the run's".into(),
             ));
         }
+        if s.macro_value_norm.is_some() != self.macro_value_norm.is_some() {
+            return Err(TrainError::Checkpoint(
+                "the macro critic's value normalisation differs from the run's (the policy's \
+                 macro critic was switched)"
+                    .into(),
+            ));
+        }
         copy_slot(&mut buf.obs, 0, bn * d.obs_dim, &s.obs);
         copy_slot(&mut buf.state, 0, b * d.state_dim, &s.state);
         copy_slot(&mut buf.avail, 0, bn * d.n_actions, &s.avail);
@@ -1035,6 +1183,7 @@ impl Trainer {
         self.iteration = s.iteration;
         self.env_step = s.env_step;
         self.value_norm.clone_from(&s.value_norm);
+        self.macro_value_norm.clone_from(&s.macro_value_norm);
         self.action_rng = s.action_rng.clone();
         self.sampler_rng = s.sampler_rng.clone();
         self.model_draws = s.model_draws;
@@ -1080,6 +1229,33 @@ impl Trainer {
 }
 
 /// `valid [L,C]` broadcast to `[L,C,N]`.
+/// The update metrics of a macro critic: the macro PPO surrogate, its KL estimate and the
+/// macro value loss (means over the minibatches, as the standard losses).
+pub const MACRO_KEYS: [&str; 3] = ["macro/policy_loss", "macro/approx_kl", "macro/value_loss"];
+
+/// The policy-loss weights `w [L,C,N]` kept at the decision steps `macro_flags [L,C]`.
+fn macro_rows(b: &ChunkBatch, w: &[f32], n: usize) -> Vec<f32> {
+    w.iter().enumerate().map(|(r, &x)| x * b.macro_flags[r / n]).collect()
+}
+
+/// `[L,C]` values spread over the `N` agents of each row: `[L,C,N]`.
+fn spread_rows(v: &[f32], n: usize) -> Vec<f32> {
+    v.iter().flat_map(|&x| std::iter::repeat_n(x, n)).collect()
+}
+
+/// Eq. (4) for the macro advantages of one minibatch's shards, over their decision steps.
+fn normalize_minibatch_macro_advantages(batches: &mut [ChunkBatch]) {
+    let parts: Vec<(&[f32], &[f32])> =
+        batches.iter().map(|b| (&b.macro_advantages[..], &b.macro_flags[..])).collect();
+    if let Some((mean, denom)) = crate::gae::advantage_stats(&parts) {
+        for b in batches.iter_mut() {
+            for a in b.macro_advantages.iter_mut() {
+                *a = (*a - mean) / denom;
+            }
+        }
+    }
+}
+
 fn valid_rows(b: &ChunkBatch, n: usize) -> Vec<f32> {
     b.valid.iter().flat_map(|&v| std::iter::repeat_n(v, n)).collect()
 }
@@ -1156,6 +1332,12 @@ fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut Chun
     reset(&mut out.returns, rows);
     reset(&mut out.h_actor0, c * n * d.actor_hidden);
     reset(&mut out.h_critic0, c * n * d.critic_hidden);
+    let m = usize::from(z.macro_critic);
+    reset(&mut out.macro_flags, m * l * c);
+    reset(&mut out.macro_old_log_probs, m * rows);
+    reset(&mut out.macro_advantages, m * l * c);
+    reset(&mut out.macro_old_values, m * l * c);
+    reset(&mut out.macro_returns, m * l * c);
     let copy = |dst: &mut [f32], src: &[f32], di: usize, si: usize, w: usize| {
         dst[di * w..(di + 1) * w].copy_from_slice(&src[si * w..(si + 1) * w]);
     };
@@ -1189,6 +1371,13 @@ fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut Chun
             copy(&mut out.advantages, &buf.advantages, lc, te, n);
             copy(&mut out.old_values, &buf.values, lc, te, n);
             copy(&mut out.returns, &buf.returns, lc, te, n);
+            if z.macro_critic {
+                out.macro_flags[lc] = buf.macro_flags[te];
+                copy(&mut out.macro_old_log_probs, &buf.macro_log_probs, lc, te, n);
+                out.macro_advantages[lc] = buf.macro_adv[te];
+                out.macro_old_values[lc] = buf.macro_values[te];
+                out.macro_returns[lc] = buf.macro_ret[te];
+            }
         }
     }
 }
@@ -1280,6 +1469,140 @@ mod tests {
         // And the update did move the parameters.
         let (fresh, _) = trainer(1, CriticTarget::Gae);
         assert!(max_diff(a.policy.actor_params(), fresh.policy.actor_params()) > 1e-6);
+    }
+
+    /// RODE (its role-level critic is the default macro critic) on four `cn3` envs, roles
+    /// formed after the first update, a role choice every 3 steps.
+    fn rode_trainer(
+        shards: usize,
+        scope: AdvantageNormScope,
+        role_critic: crate::rode::RoleCriticKind,
+    ) -> (Trainer, Box<dyn VecEnvApi>) {
+        rode_trainer_with(shards, scope, rode_cfg(role_critic))
+    }
+
+    fn rode_cfg(role_critic: crate::rode::RoleCriticKind) -> crate::rode::RodeConfig {
+        crate::rode::RodeConfig {
+            role_update_start: 0,
+            role_interval: 3,
+            role_critic,
+            ..Default::default()
+        }
+    }
+
+    fn rode_trainer_with(
+        shards: usize,
+        scope: AdvantageNormScope,
+        rode: crate::rode::RodeConfig,
+    ) -> (Trainer, Box<dyn VecEnvApi>) {
+        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
+        let s = env.spec().clone();
+        let policy = crate::rode::RodePolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            rode,
+            false,
+            5,
+            &mut ChaCha8Rng::seed_from_u64(3),
+        )
+        .unwrap();
+        let cfg = PpoConfig {
+            num_envs: 4,
+            rollout_len: 20,
+            epochs: 2,
+            chunk_len: 8,
+            shards,
+            advantage_norm_scope: scope,
+            bootstrap_truncated: true,
+            ..PpoConfig::default()
+        };
+        (Trainer::new(cfg, Box::new(policy), env.as_ref(), 7, 1000).unwrap(), env)
+    }
+
+    fn extra(u: &UpdateStats, key: &str) -> f64 {
+        u.extra.iter().find(|(k, _)| k == key).map(|(_, v)| *v).expect(key)
+    }
+
+    /// The decision steps of the rollouts are the episodes' steps `0, 3, 6, …` (`cn3`
+    /// episodes last 25 steps), macro advantages sit there only, and both macro terms train:
+    /// the role-level critic's parameters move, and its value loss is reported.
+    #[test]
+    fn a_macro_critic_trains_on_the_decision_steps() {
+        let kind = crate::rode::RoleCriticKind::Macro;
+        let (mut t, mut env) = rode_trainer(1, AdvantageNormScope::Rollout, kind);
+        assert!(t.policy.macro_critic() && t.macro_value_norm.is_some());
+        let before = t.policy.critic_params().clone();
+        for it in 0..2 {
+            let s = t.iterate(env.as_mut()).unwrap();
+            for step in 0..20 {
+                let want = f32::from(u8::from((20 * it + step) % 25 % 3 == 0));
+                for e in 0..4 {
+                    let i = step * 4 + e;
+                    assert_eq!(t.buf.macro_flags[i], want, "iteration {it}, step {step}");
+                    if want == 0.0 {
+                        assert_eq!(t.buf.macro_ret[i], 0.0);
+                        assert!(
+                            t.buf.macro_log_probs[i * 3..(i + 1) * 3].iter().all(|&x| x == 0.0)
+                        );
+                    }
+                }
+            }
+            let (mv, mp) = (extra(&s.update, MACRO_KEYS[2]), extra(&s.update, MACRO_KEYS[0]));
+            assert!(mv.is_finite() && mv > 0.0 && mp.is_finite(), "{mv} {mp}");
+        }
+        // Rollout-scope normalisation over the decision steps.
+        let flagged: Vec<f32> = t
+            .buf
+            .macro_adv
+            .iter()
+            .zip(&t.buf.macro_flags)
+            .filter(|(_, f)| **f > 0.5)
+            .map(|(a, _)| *a)
+            .collect();
+        let mean = flagged.iter().sum::<f32>() / flagged.len() as f32;
+        assert!(mean.abs() < 1e-4, "{mean}");
+        let store = t.policy.critic_params();
+        let id = store.id("critic.role.fc1.weight").unwrap();
+        assert!(store.get(id).max_abs_diff(before.get(id)) > 1e-6, "the role-level critic trains");
+        // A checkpoint keeps the macro normaliser; a run without a macro critic refuses it.
+        let st = t.state();
+        assert!(st.macro_value_norm.is_some());
+        let (mut same, _) = rode_trainer(1, AdvantageNormScope::Rollout, kind);
+        same.load_state(&st).unwrap();
+        assert_eq!(same.state(), st);
+        let step = crate::rode::RoleCriticKind::Step;
+        let (mut other, _) = rode_trainer(1, AdvantageNormScope::Rollout, step);
+        assert!(!other.policy.macro_critic() && other.buf.macro_flags.is_empty());
+        let e = other.load_state(&st).unwrap_err().to_string();
+        assert!(e.contains("macro critic"), "{e}");
+    }
+
+    /// The macro terms are weighted like the others: the shard count changes results only by
+    /// rounding, in both normalisation scopes (without the action-representation loss, a
+    /// mean per shard, so that the roles formed after the first update are the same).
+    #[test]
+    fn macro_terms_do_not_depend_on_the_shard_count() {
+        let rode = crate::rode::RodeConfig {
+            encoder_coef: 0.0,
+            ..rode_cfg(crate::rode::RoleCriticKind::Macro)
+        };
+        for scope in [AdvantageNormScope::Rollout, AdvantageNormScope::Minibatch] {
+            let (mut a, mut ea) = rode_trainer_with(1, scope, rode.clone());
+            let (mut b, mut eb) = rode_trainer_with(4, scope, rode.clone());
+            for _ in 0..2 {
+                let sa = a.iterate(ea.as_mut()).unwrap();
+                let sb = b.iterate(eb.as_mut()).unwrap();
+                for key in MACRO_KEYS {
+                    let (x, y) = (extra(&sa.update, key), extra(&sb.update, key));
+                    assert!((x - y).abs() < 1e-4 * (1.0 + x.abs()), "{scope:?} {key}: {x} vs {y}");
+                }
+            }
+            assert!(max_diff(a.policy.actor_params(), b.policy.actor_params()) < 1e-4);
+            assert!(max_diff(a.policy.critic_params(), b.policy.critic_params()) < 1e-4);
+        }
     }
 
     #[test]

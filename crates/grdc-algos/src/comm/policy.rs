@@ -281,7 +281,14 @@ impl Policy for CommPolicy {
             stats.push(("comm/relation_kl", value));
             aux_loss = kl.map(|v| tape.scale(v, self.relation_kl));
         }
-        ActorEval { log_probs: dist.logp, entropy: dist.entropy, aux_loss, stats, pooled: None }
+        ActorEval {
+            log_probs: dist.logp,
+            entropy: dist.entropy,
+            aux_loss,
+            stats,
+            pooled: None,
+            macro_log_probs: None,
+        }
     }
 
     fn metric_keys(&self) -> Vec<String> {

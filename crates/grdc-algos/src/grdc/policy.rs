@@ -285,6 +285,7 @@ impl Policy for GrdcPolicy {
                 ("roles/greedy_agreement", agreement),
             ],
             pooled: Some(PooledTerm { input: q, weights: weights.clone(), partial }),
+            macro_log_probs: None,
         }
     }
 

@@ -178,7 +178,14 @@ impl Policy for MasiaPolicy {
             }
             aux_loss = Some(loss.total);
         }
-        ActorEval { log_probs: dist.logp, entropy: dist.entropy, aux_loss, stats, pooled: None }
+        ActorEval {
+            log_probs: dist.logp,
+            entropy: dist.entropy,
+            aux_loss,
+            stats,
+            pooled: None,
+            macro_log_probs: None,
+        }
     }
 
     fn after_update(

@@ -34,6 +34,20 @@ pub enum Clustering {
     Sird,
 }
 
+/// Which critic trains the role choice.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RoleCriticKind {
+    /// A role-level critic of its own ([`super::critic`]): the role's log-probability at a
+    /// decision step gets a PPO term of its own with the advantage of the `c`-step macro
+    /// transition, as the original trains its role Q-values on those transitions (spec
+    /// option (c), faithful).
+    Macro,
+    /// No second critic: the role's log-probability joins its step's PPO ratio and gets
+    /// that step's advantage (the spec's simple option).
+    Step,
+}
+
 /// The `[rode]` options.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -64,6 +78,8 @@ pub struct RodeConfig {
     /// Weight of the reward term inside that loss, `≥ 0` (default 10, hard-coded in the
     /// original).
     pub reward_coef: f32,
+    /// The critic of the role choice (default `macro`).
+    pub role_critic: RoleCriticKind,
 }
 
 impl Default for RodeConfig {
@@ -78,6 +94,7 @@ impl Default for RodeConfig {
             clustering: Clustering::Kmeans,
             encoder_coef: 1.0,
             reward_coef: 10.0,
+            role_critic: RoleCriticKind::Macro,
         }
     }
 }
@@ -163,6 +180,10 @@ mod tests {
     fn the_section_reads_from_toml_and_rejects_unknown_keys() {
         let c: RodeConfig = toml::from_str("role_interval = 3\naction_rules = \"none\"").unwrap();
         assert_eq!((c.role_interval, c.action_rules, c.n_role_clusters), (3, ActionRules::None, 5));
+        let c: RodeConfig = toml::from_str("role_critic = \"step\"").unwrap();
+        assert_eq!(c.role_critic, RoleCriticKind::Step);
+        assert_eq!(RodeConfig::default().role_critic, RoleCriticKind::Macro);
+        assert!(toml::from_str::<RodeConfig>("role_critic = \"qmix\"").is_err());
         let c: RodeConfig = toml::from_str("clustering = \"sird\"").unwrap();
         assert_eq!((c.clustering, c.max_roles(11), c.max_roles(2)), (Clustering::Sird, 11, 4));
         assert_eq!(RodeConfig::default().max_roles(11), 5);

@@ -6,13 +6,17 @@
 //!   the action-representation model that predicts the next observation and the reward.
 //! - [`roles`]: the one-off formation of the roles — k-means over the action
 //!   representations, the clusters' action spaces, the role representations.
+//! - [`critic`]: the role-level critic (`role_critic = "macro"`), a team value of the state
+//!   at the decision steps trained on the `c`-step macro transitions.
 //! - [`sird`]: SR-MARL's alternative to the k-means, communities by structural-entropy
 //!   minimisation (`clustering = "sird"`, the `srmarl` preset).
 //! - [`policy`]: [`RodePolicy`], the [`crate::Policy`] implementation (MAPPO's critic and
-//!   loss, the action-representation loss as the auxiliary loss until formation).
+//!   loss, the role-level critic as the chassis' macro critic, the action-representation
+//!   loss as the auxiliary loss until formation).
 //! - [`config`]: [`RodeConfig`] (`[rode]` in a run configuration).
 
 pub mod config;
+pub mod critic;
 pub mod model;
 pub mod policy;
 pub mod roles;
@@ -21,7 +25,8 @@ pub mod sird;
 #[cfg(test)]
 mod tests;
 
-pub use config::{ActionRules, Clustering, RodeConfig};
+pub use config::{ActionRules, Clustering, RodeConfig, RoleCriticKind};
+pub use critic::RoleCritic;
 pub use model::RodeActor;
 pub use policy::RodePolicy;
 pub use roles::RoleSet;

@@ -20,8 +20,10 @@
 //! `z_a` and `z_ρ` are constants of [`RoleSet`]: all ones before formation (every action and
 //! every role then has the same logit, so agents act uniformly), then the frozen (O6) and
 //! their means per space ((R3) of [`super::roles`]). The original's Q-values `z · W h`
-//! become logits (porting rule C4); the role chosen at a decision step enters that step's
-//! log-probability (O5), so PPO's ratio and advantage train the role selector too.
+//! become logits (porting rule C4). With `role_critic = "step"` the role chosen at a
+//! decision step enters that step's log-probability (O5), so PPO's ratio and advantage train
+//! the role selector too; by default the two parts are kept apart and the role's gets the
+//! advantage of the role-level critic ([`super::critic`]).
 
 use grdc_nn::ops::Activation;
 use grdc_nn::ops::nn::Categorical;

@@ -4,16 +4,20 @@
 //! ([`super::roles`]) in the update hook.
 //!
 //! The original's two QMIX mixers (one over primitive actions, one over roles trained on
-//! `c`-step macro transitions) are replaced by the chassis' critic (porting rule C4 of spec
-//! `baselines.md`): the role chosen at a decision step is part of that step's joint action,
-//! and its log-probability joins the step's PPO ratio with the step's advantage (O5). The
-//! role in force is stored with every step (`aux_actions`) and the episode step in the
-//! recurrent state, so the update re-evaluates exactly the rollout's choices.
+//! `c`-step macro transitions) are replaced by critics of the chassis (porting rule C4 of
+//! spec `baselines.md`): MAPPO's critic for the actions and, by default
+//! (`role_critic = "macro"`), the role-level critic of [`super::critic`] as the chassis'
+//! macro critic, whose macro advantage trains the role chosen at a decision step in a PPO
+//! term of its own. With `role_critic = "step"` the role's log-probability joins its step's
+//! PPO ratio with the step's advantage instead (O5). The role in force is stored with every
+//! step (`aux_actions`) and the episode step in the recurrent state, so the update
+//! re-evaluates exactly the rollout's choices.
 
 use grdc_nn::{ParamStore, Tape};
 use rand_chacha::ChaCha8Rng;
 
-use super::config::{ActionRules, RodeConfig};
+use super::config::{ActionRules, RodeConfig, RoleCriticKind};
+use super::critic::RoleCritic;
 use super::model::{RodeActor, StateParts, Transitions, episode_steps, joint, role_avail};
 use super::roles::{RoleSet, kmeans_rng};
 use crate::comm::model::CommInput;
@@ -24,6 +28,7 @@ use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
     actor_inputs, choose_actions, choose_first, weighted_mean,
 };
+use crate::trainer::MACRO_KEYS;
 
 /// The metric keys of [`RodePolicy`].
 const METRICS: [&str; 3] = ["rode/encoder_loss", "rode/role_entropy", "rode/roles"];
@@ -40,6 +45,8 @@ pub struct RodePolicy {
     roles: RoleSet,
     /// MAPPO's critic (its actor half is unused).
     critic: MappoPolicy,
+    /// The role-level critic, in `critic`'s store (`role_critic = "macro"`).
+    role_critic: Option<RoleCritic>,
     /// Role data of every env at the last greedy step (GRDC's telemetry format).
     last: Vec<RoleStep>,
     scratch: Scratch,
@@ -58,6 +65,7 @@ struct Scratch {
     avail: Vec<f32>,
     ones: Vec<f32>,
     arena: Option<grdc_nn::Arena>,
+    critic_arena: Option<grdc_nn::Arena>,
 }
 
 impl RodePolicy {
@@ -91,7 +99,10 @@ impl RodePolicy {
             &cfg,
             rng,
         );
-        let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
+        let mut critic =
+            MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
+        let role_critic = (cfg.role_critic == RoleCriticKind::Macro)
+            .then(|| RoleCritic::new(critic.critic_params_mut(), state_dim, &model, rng));
         let dims = PolicyDims { actor_hidden: actor.state_size(), ..critic.dims() };
         let roles = RoleSet::initial(n_actions, cfg.action_latent_dim);
         Ok(Self {
@@ -104,6 +115,7 @@ impl RodePolicy {
             actor,
             roles,
             critic,
+            role_critic,
             last: Vec::new(),
             scratch: Scratch::default(),
         })
@@ -193,8 +205,18 @@ impl Policy for RodePolicy {
             self.actor.action_logits(&mut tape, bodies.h, &s.role_of, &self.roles, &mut s.pick);
         role_avail(input.avail, &s.role_of, &self.roles, &mut s.avail);
         choose_actions(&mut tape, logits, &s.avail, mode, out.actions, out.log_probs);
-        for r in 0..rows {
-            out.log_probs[r] += s.flags[r] * s.role_logp[r];
+        if let Some(m) = out.macro_step.as_mut() {
+            // The role's part goes to the macro critic's PPO term.
+            for (e, flag) in m.flags.iter_mut().enumerate() {
+                *flag = s.flags[e * n];
+            }
+            for r in 0..rows {
+                m.log_probs[r] = s.flags[r] * s.role_logp[r];
+            }
+        } else if self.role_critic.is_none() {
+            for r in 0..rows {
+                out.log_probs[r] += s.flags[r] * s.role_logp[r];
+            }
         }
         out.aux_actions.copy_from_slice(&s.role_of);
         let (h, g) = (tape.data(bodies.hs), tape.data(bodies.gs));
@@ -241,7 +263,11 @@ impl Policy for RodePolicy {
         role_avail(&batch.avail, &batch.aux_actions, &self.roles, &mut avail);
         let avail = tape.constant_slice([rows, a], &avail);
         let action = tape.masked_categorical(logits, Some(avail), &batch.actions);
-        let (log_probs, entropy) = joint(tape, &action, &role, &flags);
+        let (joint_logp, entropy) = joint(tape, &action, &role, &flags);
+        let (log_probs, macro_log_probs) = match self.role_critic {
+            Some(_) => (action.logp, Some(role.logp)),
+            None => (joint_logp, None),
+        };
         // The role policy's entropy at the living agents' decision steps.
         let decisions: Vec<f32> = flags.iter().zip(&batch.active).map(|(k, w)| k * w).collect();
         let role_entropy = weighted_mean(tape.data(role.entropy), &decisions);
@@ -269,7 +295,7 @@ impl Policy for RodePolicy {
             (METRICS[1], role_entropy),
             (METRICS[2], self.roles.n_roles() as f32),
         ];
-        ActorEval { log_probs, entropy, aux_loss, stats, pooled: None }
+        ActorEval { log_probs, entropy, aux_loss, stats, pooled: None, macro_log_probs }
     }
 
     fn after_update(
@@ -283,8 +309,33 @@ impl Policy for RodePolicy {
         Vec::new()
     }
 
+    fn macro_critic(&self) -> bool {
+        self.role_critic.is_some()
+    }
+
+    fn macro_values(&mut self, critic: Option<&ParamStore>, state: &[f32], values: &mut [f32]) {
+        let Some(rc) = &self.role_critic else {
+            return values.fill(0.0);
+        };
+        let store = critic.unwrap_or(self.critic.critic_params());
+        let arena = self.scratch.critic_arena.take().unwrap_or_default();
+        let mut tape = Tape::with_arena(store, arena, grdc_nn::Mode::Inference);
+        let v = rc.forward_slice(&mut tape, state);
+        values.copy_from_slice(tape.data(v));
+        self.scratch.critic_arena = Some(tape.into_arena());
+    }
+
+    fn evaluate_macro_critic(
+        &self,
+        tape: &mut Tape<'_>,
+        batch: &ChunkBatch,
+    ) -> Option<grdc_nn::Var> {
+        self.role_critic.as_ref().map(|rc| rc.forward_slice(tape, &batch.state))
+    }
+
     fn metric_keys(&self) -> Vec<String> {
-        METRICS.iter().map(|k| k.to_string()).collect()
+        let macro_keys = self.role_critic.as_ref().map_or(&[][..], |_| &MACRO_KEYS[..]);
+        METRICS.iter().chain(macro_keys).map(|k| k.to_string()).collect()
     }
 
     fn step_telemetry(&self, env: usize) -> Option<serde_json::Value> {

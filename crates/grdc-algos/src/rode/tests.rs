@@ -4,12 +4,13 @@ use grdc_nn::{Adam, AdamConfig, Grads, ParamId, Tape};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::config::{ActionRules, Clustering, RodeConfig};
+use super::config::{ActionRules, Clustering, RodeConfig, RoleCriticKind};
 use super::model::{Transitions, episode_steps, role_avail};
 use super::policy::RodePolicy;
 use super::roles::RoleSet;
 use crate::policy::{ChunkBatch, Policy, UpdateInfo};
 use crate::test_support::{A, B, N, O, S, aux_loss_descent, greedy, model, rollout, steps};
+use crate::trainer::MACRO_KEYS;
 
 /// Small sizes; the plain rules (the test env has 4 actions).
 fn cfg() -> RodeConfig {
@@ -53,10 +54,25 @@ fn max_abs(g: &Grads, id: ParamId) -> f32 {
     g.get(id).map_or(0.0, |t| t.data().iter().fold(0.0, |m, x| m.max(x.abs())))
 }
 
-fn evaluate(p: &RodePolicy, batch: &ChunkBatch) -> (Vec<f32>, Vec<(&'static str, f32)>) {
+/// The re-evaluated log-probabilities of the actions and of the roles (empty with
+/// `role_critic = "step"`), and the diagnostics.
+fn evaluate(p: &RodePolicy, batch: &ChunkBatch) -> (Vec<f32>, Vec<f32>, Vec<(&'static str, f32)>) {
     let mut tape = Tape::new(p.actor_params());
     let ev = p.evaluate_actor(&mut tape, batch, &mut ChaCha8Rng::seed_from_u64(0));
-    (tape.data(ev.log_probs).to_vec(), ev.stats)
+    let roles = ev.macro_log_probs.map_or(Vec::new(), |v| tape.data(v).to_vec());
+    (tape.data(ev.log_probs).to_vec(), roles, ev.stats)
+}
+
+/// The rollout's log-probabilities of the roles at the decision steps re-evaluated.
+fn assert_same_roles(batch: &ChunkBatch, roles: &[f32]) {
+    assert_eq!(roles.len(), batch.macro_old_log_probs.len());
+    for (i, (x, y)) in batch.macro_old_log_probs.iter().zip(roles).enumerate() {
+        if batch.macro_flags[i / N] > 0.5 {
+            assert!((x - y).abs() < 1e-5, "row {i}: rollout role {x} vs chunk {y}");
+        } else {
+            assert_eq!(*x, 0.0, "row {i}: no role choice, no log-probability");
+        }
+    }
 }
 
 #[test]
@@ -78,13 +94,17 @@ fn before_formation_agents_act_uniformly_over_roles_and_actions() {
     let d = steps(4);
     let batch = rollout(&mut p, &d, 3);
     let rows = B * N;
-    for (i, &lp) in batch.old_log_probs.iter().enumerate() {
+    for (i, (&lp, &role_lp)) in
+        batch.old_log_probs.iter().zip(&batch.macro_old_log_probs).enumerate()
+    {
         // Every action is available; the roles are drawn at steps 0 and 2, and at the
-        // episode start of env 0 at step 2.
+        // episode start of env 0 at step 2; the role's part goes to the macro critic.
         let t = i / rows;
         let decision = t.is_multiple_of(2);
-        let want = -(A as f32).ln() - if decision { 3f32.ln() } else { 0.0 };
-        assert!((lp - want).abs() < 1e-5, "row {i}: {lp} vs {want}");
+        assert_eq!(batch.macro_flags[i / N], if decision { 1.0 } else { 0.0 }, "row {i}");
+        assert!((lp + (A as f32).ln()).abs() < 1e-5, "row {i}: {lp}");
+        let want = if decision { -3f32.ln() } else { 0.0 };
+        assert!((role_lp - want).abs() < 1e-5, "row {i}: {role_lp} vs {want}");
     }
     assert!(batch.aux_actions.iter().all(|&r| r < 3));
 }
@@ -133,11 +153,13 @@ fn chunk_evaluation_reproduces_the_rollout_before_and_after_formation() {
     for formed in [false, true] {
         let mut p = if formed { with_roles(&formed_roles()) } else { policy(cfg()) };
         let batch = rollout(&mut p, &steps(5), 4);
-        let (lp, stats) = evaluate(&p, &batch);
+        let (lp, roles, stats) = evaluate(&p, &batch);
         for (i, (x, y)) in batch.old_log_probs.iter().zip(&lp).enumerate() {
             assert!((x - y).abs() < 1e-5, "formed {formed}, row {i}: rollout {x} vs chunk {y}");
         }
-        let names: Vec<&str> = stats.iter().map(|s| s.0).collect();
+        assert_same_roles(&batch, &roles);
+        let mut names: Vec<&str> = stats.iter().map(|s| s.0).collect();
+        names.extend(MACRO_KEYS);
         assert_eq!(p.metric_keys(), names);
         let stat = |k: &str| stats.iter().find(|s| s.0 == k).unwrap().1;
         assert_eq!(stat("rode/roles"), 3.0);
@@ -161,7 +183,12 @@ fn the_representation_loss_trains_the_model_and_ppo_the_policy() {
     for use_aux in [false, true] {
         let mut tape = Tape::new(p.actor_params());
         let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
-        let loss = if use_aux { ev.aux_loss.unwrap() } else { tape.sum(ev.log_probs) };
+        let loss = if use_aux {
+            ev.aux_loss.unwrap()
+        } else {
+            let (a, r) = (tape.sum(ev.log_probs), tape.sum(ev.macro_log_probs.unwrap()));
+            tape.add(a, r)
+        };
         let mut g = Grads::new();
         tape.backward(loss, 1.0, &mut g);
         for id in encoder {
@@ -179,15 +206,26 @@ fn the_representation_loss_trains_the_model_and_ppo_the_policy() {
     let mut tape = Tape::new(p.actor_params());
     let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
     assert!(ev.aux_loss.is_none());
-    let loss = tape.sum(ev.log_probs);
-    let mut g = Grads::new();
-    tape.backward(loss, 1.0, &mut g);
-    let a = p.actor();
+    // The actions' term trains the role heads, the roles' term the selector and its body.
     let role_gru = p.actor_params().id("actor.rode.role_body.gru.weight_hh").unwrap();
-    for id in [a.role_heads.weight, a.selector.0[1].weight, role_gru] {
-        assert!(max_abs(&g, id) > 1e-3, "a policy parameter without gradient: {}", max_abs(&g, id));
+    let a = p.actor();
+    let (heads, selector) = (a.role_heads.weight, a.selector.0[1].weight);
+    let (actions, roles) = (ev.log_probs, ev.macro_log_probs.unwrap());
+    for (loss, trained, untouched) in
+        [(actions, [heads], [selector, role_gru]), (roles, [selector], [heads, heads])]
+    {
+        let loss = tape.sum(loss);
+        let mut g = Grads::new();
+        tape.backward(loss, 1.0, &mut g);
+        for id in trained {
+            assert!(max_abs(&g, id) > 1e-3, "a policy parameter without gradient");
+        }
+        for id in untouched {
+            assert!(!nonzero(&g, id), "a gradient from the other choice's term");
+        }
+        assert!(!nonzero(&g, a.encoder.action.0[0].weight));
     }
-    assert!(!nonzero(&g, a.encoder.action.0[0].weight));
+    assert!(max_abs_of(&mut tape, roles, role_gru) > 1e-3, "the role body trains by the roles");
 }
 
 #[test]
@@ -292,8 +330,114 @@ fn sird_roles_carry_their_communities_representations() {
         assert_eq!(latent, &c.reprs[community * 3..(community + 1) * 3]);
     }
     let batch = rollout(&mut p, &steps(4), 8);
-    let (lp, _) = evaluate(&p, &batch);
+    let (lp, roles, _) = evaluate(&p, &batch);
     for (x, y) in batch.old_log_probs.iter().zip(&lp) {
         assert!((x - y).abs() < 1e-5, "rollout {x} vs chunk {y}");
     }
+    assert_same_roles(&batch, &roles);
+}
+
+/// `role_critic = "step"` (same actor parameters: the role-level critic is drawn last) puts
+/// each role's log-probability into its step's, and asks the chassis for no macro critic.
+#[test]
+fn the_step_option_joins_the_roles_log_probability_to_its_step() {
+    let mut macro_p = with_roles(&formed_roles());
+    let mut step_p = policy(RodeConfig { role_critic: RoleCriticKind::Step, ..cfg() });
+    step_p.load_extra_state(&serde_json::to_value(formed_roles()).unwrap()).unwrap();
+    assert!(macro_p.macro_critic() && !step_p.macro_critic());
+    assert_eq!(step_p.metric_keys().len() + MACRO_KEYS.len(), macro_p.metric_keys().len());
+    let (a, b) = (rollout(&mut macro_p, &steps(4), 9), rollout(&mut step_p, &steps(4), 9));
+    assert_eq!((&a.actions, &a.aux_actions), (&b.actions, &b.aux_actions));
+    assert!(b.macro_flags.is_empty() && b.macro_old_log_probs.is_empty());
+    for (i, x) in b.old_log_probs.iter().enumerate() {
+        let want = a.old_log_probs[i] + a.macro_old_log_probs[i];
+        assert!((x - want).abs() < 1e-5, "row {i}: {x} vs {want}");
+    }
+    let (lp, roles, _) = evaluate(&step_p, &b);
+    assert!(roles.is_empty());
+    for (x, y) in b.old_log_probs.iter().zip(&lp) {
+        assert!((x - y).abs() < 1e-5, "rollout {x} vs chunk {y}");
+    }
+    let mut tape = Tape::new(step_p.critic_params());
+    assert!(step_p.evaluate_macro_critic(&mut tape, &b).is_none());
+    assert!(step_p.critic_params().id("critic.role.fc1.weight").is_none());
+}
+
+/// The role-level critic (O10): one value per state, by hand from its parameters, the same
+/// at acting and on a tape, with gradients into its own parameters only.
+#[test]
+fn the_role_critic_values_states_by_hand() {
+    let mut p = with_roles(&formed_roles());
+    // Biases and LayerNorm gains off their initial zeros and ones.
+    let store = p.critic_params_mut();
+    let ids: Vec<ParamId> = store.ids_with_prefix("critic.role.").collect();
+    for (k, id) in ids.into_iter().enumerate() {
+        if store.get(id).shape().dims().len() == 1 {
+            let t = store.get_mut(id);
+            for (i, x) in t.data_mut().iter_mut().enumerate() {
+                *x += 0.3 * ((k * 31 + i) as f32 * 0.77).sin();
+            }
+        }
+    }
+    let d = steps(3);
+    let mut values = vec![0.0; B];
+    p.macro_values(None, &d.state[..B * S], &mut values);
+    let store = p.critic_params();
+    let w = |name: &str| store.get(store.id(name).unwrap()).data().to_vec();
+    for (e, &value) in values.iter().enumerate() {
+        let s = &d.state[e * S..(e + 1) * S];
+        let x = layer_norm(s, &w("critic.role.norm.weight"), &w("critic.role.norm.bias"));
+        let x = dense_relu(&x, &w("critic.role.fc1.weight"), &w("critic.role.fc1.bias"), true);
+        let x = layer_norm(&x, &w("critic.role.ln1.weight"), &w("critic.role.ln1.bias"));
+        let x = dense_relu(&x, &w("critic.role.fc2.weight"), &w("critic.role.fc2.bias"), true);
+        let x = layer_norm(&x, &w("critic.role.ln2.weight"), &w("critic.role.ln2.bias"));
+        let v = dense_relu(
+            &x,
+            &w("critic.role.value_head.weight"),
+            &w("critic.role.value_head.bias"),
+            false,
+        );
+        assert!((value - v[0]).abs() < 1e-4, "env {e}: {value} vs {}", v[0]);
+    }
+    let batch = rollout(&mut p, &d, 2);
+    let mut tape = Tape::new(p.critic_params());
+    let v = p.evaluate_macro_critic(&mut tape, &batch).unwrap();
+    assert_eq!(tape.data(v).len(), 3 * B);
+    for (x, y) in tape.data(v)[..B].iter().zip(&values) {
+        assert!((x - y).abs() < 1e-5);
+    }
+    let loss = tape.sum(v);
+    let mut g = Grads::new();
+    tape.backward(loss, 1.0, &mut g);
+    let store = p.critic_params();
+    assert!(nonzero(&g, store.id("critic.role.fc1.weight").unwrap()));
+    assert!(!nonzero(&g, store.id("critic.gru.weight_hh").unwrap()));
+}
+
+fn max_abs_of(tape: &mut Tape<'_>, v: grdc_nn::Var, id: ParamId) -> f32 {
+    let loss = tape.sum(v);
+    let mut g = Grads::new();
+    tape.backward(loss, 1.0, &mut g);
+    max_abs(&g, id)
+}
+
+fn layer_norm(x: &[f32], g: &[f32], b: &[f32]) -> Vec<f32> {
+    let n = x.len() as f32;
+    let mean = x.iter().sum::<f32>() / n;
+    let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n;
+    x.iter()
+        .zip(g.iter().zip(b))
+        .map(|(v, (g, b))| (v - mean) / (var + 1e-5).sqrt() * g + b)
+        .collect()
+}
+
+/// `W x + b`, ReLU'd when `relu` (`W [out, in]`).
+fn dense_relu(x: &[f32], w: &[f32], b: &[f32], relu: bool) -> Vec<f32> {
+    let out = b.len();
+    (0..out)
+        .map(|o| {
+            let y = b[o] + (0..x.len()).map(|i| w[o * x.len() + i] * x[i]).sum::<f32>();
+            if relu { y.max(0.0) } else { y }
+        })
+        .collect()
 }

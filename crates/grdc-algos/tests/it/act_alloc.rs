@@ -11,7 +11,7 @@ use grdc_algos::rode::{RodeConfig, RodePolicy};
 use grdc_algos::roma::{RomaConfig, RomaPolicy};
 use grdc_algos::t2mac::{SelectorKind, T2macConfig, T2macPolicy};
 use grdc_algos::tgcnet::{GraphMode, TgcConfig, TgcPolicy};
-use grdc_algos::{ActMode, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
+use grdc_algos::{ActMode, MacroStep, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
 use grdc_envs::rng;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -20,7 +20,8 @@ use rand_chacha::ChaCha8Rng;
 static GLOBAL: grdc_envs::alloc_count::Counting = grdc_envs::alloc_count::Counting;
 
 /// Allocations inside `steps` sampled `act` calls of `policy` on `env` (on this thread),
-/// after `warm` calls that size every buffer.
+/// after `warm` calls that size every buffer; with a macro critic, the macro outputs and the
+/// macro critic's values as the trainer asks for them.
 fn act_allocations(policy: &mut dyn Policy, env: &str, warm: usize, steps: usize) -> u64 {
     let b = 3;
     let mut v = grdc_envs::make(env, &toml::Table::new(), b, 5, rng::domain::ENV).unwrap();
@@ -37,6 +38,8 @@ fn act_allocations(policy: &mut dyn Policy, env: &str, warm: usize, steps: usize
     let (mut ha_next, mut hc_next) = (h_actor.clone(), h_critic.clone());
     let masks = vec![1.0f32; b];
     let mut avail = vec![0.0f32; b * n * a];
+    let macro_critic = policy.macro_critic();
+    let (mut flags, mut macro_lp, mut macro_v) = (vec![0.0; b], vec![0.0; b * n], vec![0.0; b]);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let mut allocations = 0;
     for t in 0..warm + steps {
@@ -60,9 +63,14 @@ fn act_allocations(policy: &mut dyn Policy, env: &str, warm: usize, steps: usize
             values: &mut values,
             h_actor: &mut ha_next,
             h_critic: &mut hc_next,
+            macro_step: macro_critic
+                .then_some(MacroStep { flags: &mut flags, log_probs: &mut macro_lp }),
         };
         let before = grdc_envs::alloc_count::count();
         policy.act(&input, ActMode::Sample(&mut rng), &mut out);
+        if macro_critic {
+            policy.macro_values(None, input.state, &mut macro_v);
+        }
         if t >= warm {
             allocations += grdc_envs::alloc_count::count() - before;
         }
@@ -264,6 +272,7 @@ fn rode_rollout_steps_allocate_nothing() {
         if formed {
             p.form_roles();
         }
+        assert!(p.macro_critic(), "the role-level critic is the default");
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} formed {formed}");
     }
 }

@@ -133,6 +133,12 @@ fn rode_forms_its_roles(algo: &str, most: f64) {
     assert_eq!(r[1]["rode/encoder_loss"].as_f64(), Some(0.0), "{algo}: then it is frozen");
     let roles = r[2]["rode/roles"].as_f64().unwrap();
     assert!((3.0..=most).contains(&roles), "{algo}: {roles} roles");
+    // The role-level critic trains and the role term of the actor loss is logged.
+    for row in &r {
+        let v = row["macro/value_loss"].as_f64().unwrap();
+        assert!(v.is_finite() && v > 0.0, "{algo}: macro/value_loss {v}");
+        assert!(row["macro/policy_loss"].as_f64().unwrap().is_finite());
+    }
     let meta: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("checkpoints/120/trainer.json")).unwrap())
             .unwrap();
@@ -375,6 +381,7 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "t2mac", "--set", "t2mac.min_uncer=-0.5"], "key `t2mac.min_uncer`"),
         (&["--algo", "rode", "--set", "rode.role_interval=0"], "key `rode.role_interval`"),
         (&["--algo", "rode", "--set", "rode.action_rules=\"smac\""], "rode.action_rules"),
+        (&["--algo", "rode", "--set", "rode.role_critic=\"qmix\""], "rode.role_critic"),
         (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
         (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),
     ];

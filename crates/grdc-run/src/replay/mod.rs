@@ -295,6 +295,7 @@ pub fn record_episode(
                     values: &mut values,
                     h_actor: &mut ha2,
                     h_critic: &mut hc2,
+                    macro_step: None,
                 };
                 policy.act(&input, ActMode::Greedy, &mut so);
                 std::mem::swap(&mut ha, &mut ha2);

@@ -110,6 +110,7 @@ pub fn run_episodes_observed(
                     values: &mut values,
                     h_actor: ha2,
                     h_critic: hc2,
+                    macro_step: None,
                 };
                 let mode = if *greedy { ActMode::Greedy } else { ActMode::Sample(&mut rng) };
                 policy.act(&input, mode, &mut so);
