@@ -36,11 +36,22 @@ pub struct CommConfig {
     /// 0 = plain DGN; the `dgn_r` preset sets 0.1, the original's). CommNet and TarMAC
     /// ignore it.
     pub relation_kl: f32,
+    /// IC3Net's talk/silent gate on TarMAC's senders (XuanCe's `use_gate`; default false,
+    /// the paper's TarMAC). IC3Net always has it; CommNet (that would be IC3Net) and DGN
+    /// refuse it.
+    pub gate: bool,
 }
 
 impl Default for CommConfig {
     fn default() -> Self {
-        Self { passes: 1, key_dim: 16, graph: CommGraph::All, heads: 1, relation_kl: 0.0 }
+        Self {
+            passes: 1,
+            key_dim: 16,
+            graph: CommGraph::All,
+            heads: 1,
+            relation_kl: 0.0,
+            gate: false,
+        }
     }
 }
 
@@ -76,7 +87,8 @@ mod tests {
     #[test]
     fn the_section_reads_from_toml_and_rejects_unknown_keys() {
         let c: CommConfig = toml::from_str("passes = 3\ngraph = \"visible\"").unwrap();
-        assert_eq!((c.passes, c.key_dim, c.graph), (3, 16, CommGraph::Visible));
+        assert_eq!((c.passes, c.key_dim, c.graph, c.gate), (3, 16, CommGraph::Visible, false));
+        assert!(toml::from_str::<CommConfig>("gate = true").unwrap().gate);
         assert!(toml::from_str::<CommConfig>("rounds = 2").is_err());
         assert!(toml::from_str::<CommConfig>("graph = \"local\"").is_err());
     }

@@ -11,7 +11,13 @@
 //! (C6) logits_i = W_2 LN(act(W_1 [h_i ‖ u_i^P]))
 //! (C7) IC3Net: γ_i^t ~ softmax(W_γ [h_i ‖ u_i^P] + b_γ) ∈ {0 silent, 1 talk}, and (C3) reads
 //!      γ_j^{t−1} u_j^{p−1}: c_i^p = Σ_{j ∈ E_i} γ_j^{t−1} u_j^{p−1} / |E_i|   (γ^{−1} = 0 at an episode start)
+//! (C8) TarMAC with the gate (`gate = true`): (C4) on γ^{t−1} ⊙ u^{p−1}, i.e. q_i, k_j, v_j
+//!      from the gated states
 //! ```
+//! (C8) is XuanCe's `use_gate` (its TarMAC inherits IC3Net's module and multiplies the
+//! messages by the gates before the query, key and value layers, which have no bias here):
+//! a silent sender keeps its share of the softmax with a zero key and sends a zero value,
+//! and a silent receiver's zero query attends uniformly.
 //! (C5) is CommNet's update with its skip connection (Sukhbaatar et al. 2016, the
 //! `tanh(x + f(h) + c)` of IC3Net's `comm.py`); TarMAC uses the same update, so the two
 //! methods differ only in how the messages are aggregated: CommNet broadcasts the mean,
@@ -106,7 +112,7 @@ pub struct CommActor {
     pub rounds: Vec<Round>,
     /// Policy MLP, (C6).
     pub policy: PolicyMlp,
-    /// `W_γ, b_γ` of IC3Net's gate, (C7) (`2H → 2`).
+    /// `W_γ, b_γ` of IC3Net's gate, (C7) (`2H → 2`; TarMAC's with `gate = true`).
     pub gate: Option<Linear>,
     /// The aggregation.
     pub method: CommMethod,
@@ -229,8 +235,9 @@ impl CommActor {
             })
             .collect();
         let policy = PolicyMlp::new(store, 2 * h, n_actions, model, rng);
-        let gate = (method == CommMethod::Ic3Net)
-            .then(|| Linear::new(store, "actor.comm.gate", 2 * h, 2, model.policy_gain, rng));
+        let gated = method == CommMethod::Ic3Net || (method == CommMethod::TarMac && cfg.gate);
+        let gate =
+            gated.then(|| Linear::new(store, "actor.comm.gate", 2 * h, 2, model.policy_gain, rng));
         Self { body, rounds, policy, gate, method, hidden: h, input, cfg: cfg.clone() }
     }
 

@@ -148,6 +148,14 @@ impl CommPolicy {
     ) -> Result<Self, OptionError> {
         cfg.validate()?;
         model.validate()?;
+        if cfg.gate && matches!(method, CommMethod::CommNet | CommMethod::Dgn) {
+            let what = if method == CommMethod::CommNet {
+                "CommNet with the gate is IC3Net: use `--algo ic3net`"
+            } else {
+                "DGN has no talk/silent gate"
+            };
+            return Err(crate::options::Section("comm").error("gate", format!("true: {what}")));
+        }
         let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
         let mut actor_store = ParamStore::new();
         let actor = match method {
@@ -173,7 +181,7 @@ impl CommPolicy {
         // The chassis' sizes: the actor's recurrent state has MAPPO's width (IC3Net's one
         // more value, the last gate).
         let mut dims = critic.dims();
-        if method == CommMethod::Ic3Net {
+        if matches!(&actor, TeamActor::Channel(a) if a.gate.is_some()) {
             dims.actor_hidden += 1;
         }
         let relation_kl = cfg.relation_kl;
@@ -293,7 +301,7 @@ impl Policy for CommPolicy {
 
     fn metric_keys(&self) -> Vec<String> {
         let mut keys = vec!["comm/senders".to_string()];
-        if self.actor.method() == CommMethod::Ic3Net {
+        if matches!(&self.actor, TeamActor::Channel(a) if a.gate.is_some()) {
             keys.push("comm/talk_rate".to_string());
         }
         if matches!(self.actor.method(), CommMethod::TarMac | CommMethod::Dgn) {

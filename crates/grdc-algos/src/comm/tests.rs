@@ -334,8 +334,14 @@ fn dgn_neighbourhoods_hold_the_agent_first_then_its_living_neighbours() {
 
 #[test]
 fn dgn_relation_layer_is_the_relu_attention_over_the_neighbourhood() {
-    let cfg =
-        CommConfig { passes: 1, key_dim: 3, heads: 1, graph: CommGraph::Visible, relation_kl: 0.0 };
+    let cfg = CommConfig {
+        passes: 1,
+        key_dim: 3,
+        heads: 1,
+        graph: CommGraph::Visible,
+        relation_kl: 0.0,
+        gate: false,
+    };
     let r = run(CommMethod::Dgn, &cfg, &obs(1, 2.5), &visibility(), &[1.0; N]);
     let (store, a) = team_actor(CommMethod::Dgn, &cfg);
     let TeamActor::Relation(a) = a else { unreachable!() };
@@ -372,8 +378,14 @@ fn dgn_relation_layer_is_the_relu_attention_over_the_neighbourhood() {
 
 #[test]
 fn dgn_relation_kl_is_the_hand_computed_divergence_to_the_next_steps_attention() {
-    let cfg =
-        CommConfig { passes: 1, key_dim: 3, heads: 2, graph: CommGraph::Visible, relation_kl: 0.1 };
+    let cfg = CommConfig {
+        passes: 1,
+        key_dim: 3,
+        heads: 2,
+        graph: CommGraph::Visible,
+        relation_kl: 0.1,
+        gate: false,
+    };
     let (store, a) = team_actor(CommMethod::Dgn, &cfg);
     let TeamActor::Relation(a) = a else { unreachable!() };
     let mut tape = Tape::new(&store);
@@ -547,4 +559,97 @@ fn ic3net_rollouts_store_the_gates_and_the_update_reproduces_them() {
     let TeamActor::Channel(a) = p.actor() else { panic!("a channel") };
     let gate = a.gate.as_ref().unwrap().weight;
     assert!(g.get(gate).is_some_and(|t| t.data().iter().any(|&x| x != 0.0)));
+}
+
+/// (C8): TarMAC's gate multiplies the senders' states before the attention's layers: with
+/// every gate open it is TarMAC, a silent sender reaches no receiver but keeps its share of
+/// the softmax (a zero key), as XuanCe's `use_gate` does.
+#[test]
+fn tarmac_gate_silences_senders_inside_the_attention() {
+    let plain_cfg = CommConfig { passes: 2, ..CommConfig::default() };
+    let cfg = CommConfig { gate: true, ..plain_cfg.clone() };
+    let (store, a) = actor(CommMethod::TarMac, &cfg);
+    let (plain_store, plain) = actor(CommMethod::TarMac, &plain_cfg);
+    assert_eq!(plain_store.len() + 2, store.len(), "the gate's weight and bias");
+    let h0 = vec![0.0; N * H];
+    let (alive, vis) = ([1.0; N], visibility());
+    let forward = |actor: &CommActor, store: &ParamStore, x: &[f32], gates: Option<&[f32]>| {
+        let mut tape = Tape::inference(store);
+        let inp = CommInput {
+            steps: 1,
+            groups: 1,
+            n: N,
+            x,
+            visible: &vis,
+            alive: &alive,
+            masks: &[1.0],
+            h0: &h0,
+        };
+        let out = actor.forward_with(&mut tape, &inp, &h0, gates, Arc::default());
+        let w = tape.data(out.weights.expect("attention weights")).to_vec();
+        (tape.data(out.logits).to_vec(), w, out.edges)
+    };
+    let base = obs(1, 0.0);
+    let talk = [1.0; N];
+    let (l_open, w_open, _) = forward(&a, &store, &base, Some(&talk));
+    let (l_plain, w_plain, _) = forward(&plain, &plain_store, &base, None);
+    assert_eq!((l_open, w_open), (l_plain, w_plain), "every gate open: TarMAC");
+    let mut moved = base.clone();
+    moved[4 * O..5 * O].iter_mut().enumerate().for_each(|(c, v)| *v += 0.3 * c as f32);
+    let mut quiet = talk;
+    quiet[4] = 0.0;
+    let diff = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(a, b)| (a - b).abs()).sum::<f32>();
+    let (q0, w, edges) = forward(&a, &store, &base, Some(&quiet));
+    assert_eq!(diff(&q0[..A], &forward(&a, &store, &moved, Some(&quiet)).0[..A]), 0.0);
+    assert!(diff(&q0[..A], &forward(&a, &store, &moved, Some(&talk)).0[..A]) > 0.0);
+    // Receiver 0's weight on the silent 4: exp(0) over the softmax's sum, not 0.
+    let k = edges.row(0).iter().position(|&j| j == 4).expect("4 sends to 0");
+    assert!(w[edges.range(0).start + k] > 0.0, "a silent sender keeps its softmax share");
+}
+
+#[test]
+fn tarmac_gated_rollouts_store_the_gates_and_the_update_reproduces_them() {
+    use crate::test_support::{rollout, steps};
+    let cfg = CommConfig { passes: 2, gate: true, ..CommConfig::default() };
+    let mut p = CommPolicy::new(
+        CommMethod::TarMac,
+        N,
+        O,
+        S,
+        A,
+        model(),
+        cfg,
+        &mut ChaCha8Rng::seed_from_u64(1),
+    )
+    .unwrap();
+    assert_eq!((p.dims().actor_hidden, p.name()), (H + 1, "tarmac"));
+    let batch = rollout(&mut p, &steps(4), 3);
+    assert!(batch.aux_actions.contains(&1) && batch.aux_actions.contains(&0), "both gates");
+    let mut tape = Tape::new(p.actor_params());
+    let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
+    for (i, (x, y)) in batch.old_log_probs.iter().zip(tape.data(ev.log_probs)).enumerate() {
+        assert!((x - y).abs() < 1e-5, "row {i}: rollout {x} vs chunk {y}");
+    }
+    let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
+    assert_eq!(names, ["comm/senders", "comm/talk_rate", "comm/attention_entropy"]);
+    assert_eq!(p.metric_keys(), names);
+    let loss = tape.sum(ev.log_probs);
+    let mut g = Grads::new();
+    tape.backward(loss, 1.0, &mut g);
+    let TeamActor::Channel(a) = p.actor() else { panic!("a channel") };
+    let gate = a.gate.as_ref().unwrap().weight;
+    assert!(g.get(gate).is_some_and(|t| t.data().iter().any(|&x| x != 0.0)));
+}
+
+#[test]
+fn the_gate_is_refused_where_it_has_no_meaning() {
+    let cfg = CommConfig { gate: true, ..CommConfig::default() };
+    for (method, says) in [(CommMethod::CommNet, "ic3net"), (CommMethod::Dgn, "DGN")] {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let e = CommPolicy::new(method, N, O, S, A, model(), cfg.clone(), &mut rng).err().unwrap();
+        assert_eq!(e.path(), "comm.gate");
+        assert!(e.to_string().contains(says), "{e}");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    assert!(CommPolicy::new(CommMethod::Ic3Net, N, O, S, A, model(), cfg, &mut rng).is_ok());
 }

@@ -184,6 +184,9 @@ fn resume_equals_an_uninterrupted_run_bit_for_bit() {
         resume_equals_an_uninterrupted_run(algo, &[]);
     }
     resume_equals_an_uninterrupted_run("rode", &["--set", "rode.role_update_start=39"]);
+    let step = ["--set", "rode.role_update_start=39", "--set", "rode.role_critic=\"step\""];
+    resume_equals_an_uninterrupted_run("rode", &step);
+    resume_equals_an_uninterrupted_run("tarmac", &["--set", "comm.gate=true"]);
 }
 
 fn resume_equals_an_uninterrupted_run(algo: &str, extra: &[&str]) {
@@ -371,6 +374,7 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "tarmac", "--set", "comm.passes=0"], "key `comm.passes`"),
         (&["--algo", "dgn", "--set", "comm.heads=0"], "key `comm.heads`"),
         (&["--algo", "commnet", "--set", "comm.graph=\"local\""], "comm.graph"),
+        (&["--algo", "commnet", "--set", "comm.gate=true"], "comm.gate: true: CommNet"),
         (&["--algo", "masia", "--set", "masia.latent_dim=0"], "key `masia.latent_dim`"),
         (&["--algo", "masia", "--set", "masia.spr_coef=-1"], "key `masia.spr_coef`"),
         (&["--algo", "tgcnet", "--set", "tgcnet.tau=0"], "key `tgcnet.tau`"),
