@@ -217,14 +217,7 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);
         let (aux_loss, stats) = self.actor.evaluate_terms(tape, &fwd, &inp, batch);
-        ActorEval {
-            log_probs: dist.logp,
-            entropy: dist.entropy,
-            aux_loss,
-            stats,
-            pooled: None,
-            macro_log_probs: None,
-        }
+        ActorEval::of(dist, aux_loss, stats)
     }
 
     fn after_update(

@@ -624,14 +624,7 @@ impl Policy for MappoPolicy {
         let logits = tape.reshape(logits, [l * rows, a]);
         let avail = tape.constant_slice([l * rows, a], &batch.avail);
         let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);
-        ActorEval {
-            log_probs: dist.logp,
-            entropy: dist.entropy,
-            aux_loss: None,
-            stats: Vec::new(),
-            pooled: None,
-            macro_log_probs: None,
-        }
+        ActorEval::of(dist, None, Vec::new())
     }
 
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {

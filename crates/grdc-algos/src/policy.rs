@@ -208,6 +208,20 @@ pub struct ActorEval {
     pub macro_log_probs: Option<Var>,
 }
 
+impl ActorEval {
+    /// The evaluation of a policy whose log-probabilities and entropies are those of one
+    /// categorical `dist`, with an optional auxiliary loss and diagnostics (no pooled term,
+    /// no macro choice).
+    pub fn of(
+        dist: grdc_nn::ops::nn::Categorical,
+        aux_loss: Option<Var>,
+        stats: Vec<(&'static str, f32)>,
+    ) -> Self {
+        let (log_probs, entropy) = (dist.logp, dist.entropy);
+        Self { log_probs, entropy, aux_loss, stats, pooled: None, macro_log_probs: None }
+    }
+}
+
 /// One shard's part of an actor loss term that is a function of statistics over the whole
 /// minibatch (all shards), such as GRDC's role entropy `H(q̄)` with `q̄` the mean over every
 /// agent-step of the minibatch. The trainer sums the shards' [`PooledTerm::partial`]s in shard

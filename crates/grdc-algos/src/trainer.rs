@@ -1431,18 +1431,22 @@ mod tests {
         (env, policy)
     }
 
-    fn trainer(shards: usize, critic_target: CriticTarget) -> (Trainer, Box<dyn VecEnvApi>) {
-        let (env, policy) = cn3_setup();
-        let cfg = PpoConfig {
+    /// Four envs, rollouts of 20 steps, two epochs over chunks of 8, truncations bootstrapped.
+    fn cn3_cfg(shards: usize) -> PpoConfig {
+        PpoConfig {
             num_envs: 4,
             rollout_len: 20,
             epochs: 2,
             chunk_len: 8,
             shards,
-            critic_target,
             bootstrap_truncated: true,
             ..PpoConfig::default()
-        };
+        }
+    }
+
+    fn trainer(shards: usize, critic_target: CriticTarget) -> (Trainer, Box<dyn VecEnvApi>) {
+        let (env, policy) = cn3_setup();
+        let cfg = PpoConfig { critic_target, ..cn3_cfg(shards) };
         (Trainer::new(cfg, policy, env.as_ref(), 7, 1000).unwrap(), env)
     }
 
@@ -1509,16 +1513,7 @@ mod tests {
             &mut ChaCha8Rng::seed_from_u64(3),
         )
         .unwrap();
-        let cfg = PpoConfig {
-            num_envs: 4,
-            rollout_len: 20,
-            epochs: 2,
-            chunk_len: 8,
-            shards,
-            advantage_norm_scope: scope,
-            bootstrap_truncated: true,
-            ..PpoConfig::default()
-        };
+        let cfg = PpoConfig { advantage_norm_scope: scope, ..cn3_cfg(shards) };
         (Trainer::new(cfg, Box::new(policy), env.as_ref(), 7, 1000).unwrap(), env)
     }
 

@@ -289,14 +289,7 @@ impl Policy for CommPolicy {
             stats.push(("comm/relation_kl", value));
             aux_loss = kl.map(|v| tape.scale(v, self.relation_kl));
         }
-        ActorEval {
-            log_probs: dist.logp,
-            entropy: dist.entropy,
-            aux_loss,
-            stats,
-            pooled: None,
-            macro_log_probs: None,
-        }
+        ActorEval::of(dist, aux_loss, stats)
     }
 
     fn metric_keys(&self) -> Vec<String> {

@@ -42,12 +42,22 @@ struct Run {
     edges: Arc<EdgeList>,
 }
 
+/// One step of one team of `N` agents.
+fn one_team<'a>(
+    x: &'a [f32],
+    visible: &'a [f32],
+    alive: &'a [f32],
+    masks: &'a [f32],
+    h0: &'a [f32],
+) -> CommInput<'a> {
+    CommInput { steps: 1, groups: 1, n: N, x, visible, alive, masks, h0 }
+}
+
 fn run(method: CommMethod, cfg: &CommConfig, x: &[f32], vis: &[f32], alive: &[f32]) -> Run {
     let (store, a) = team_actor(method, cfg);
     let mut tape = Tape::inference(&store);
     let h0 = vec![0.0; N * H];
-    let inp =
-        CommInput { steps: 1, groups: 1, n: N, x, visible: vis, alive, masks: &[0.0], h0: &h0 };
+    let inp = one_team(x, vis, alive, &[0.0], &h0);
     let out: CommOutput = a.forward(&mut tape, &inp, Arc::default(), &mut DgnBuffers::default());
     Run {
         h: tape.data(out.h).to_vec(),
@@ -500,16 +510,7 @@ fn ic3net_silent_senders_reach_no_receiver() {
         let mut tape = Tape::inference(&store);
         let alive = [1.0; N];
         let vis = visibility();
-        let inp = CommInput {
-            steps: 1,
-            groups: 1,
-            n: N,
-            x,
-            visible: &vis,
-            alive: &alive,
-            masks: &[1.0],
-            h0: &h0,
-        };
+        let inp = one_team(x, &vis, &alive, &[1.0], &h0);
         let out = a.forward_with(&mut tape, &inp, &h0, Some(gates), Arc::default());
         let g = out.gate_logits.expect("a gate head");
         (tape.data(out.logits).to_vec(), tape.data(g).to_vec())
@@ -536,11 +537,20 @@ fn ic3net_silent_senders_reach_no_receiver() {
 
 #[test]
 fn ic3net_rollouts_store_the_gates_and_the_update_reproduces_them() {
-    use crate::test_support::{rollout, steps};
     let mut p = policy(CommMethod::Ic3Net);
-    assert_eq!(p.dims().actor_hidden, H + 1);
     assert_eq!(p.name(), "ic3net");
-    let batch = rollout(&mut p, &steps(4), 3);
+    let (names, talk) = gated_rollout_reproduced(&mut p);
+    assert_eq!(p.metric_keys(), names);
+    assert!(talk > 0.2 && talk < 0.8, "a fresh gate talks about half the time: {talk}");
+}
+
+/// A gated policy's rollout (gates stored in `aux_actions`, both chosen) re-evaluated by the
+/// update: the same log-probabilities, and their sum trains the gate head. Returns the
+/// diagnostics' names and the talk rate.
+fn gated_rollout_reproduced(p: &mut CommPolicy) -> (Vec<&'static str>, f32) {
+    use crate::test_support::{rollout, steps};
+    assert_eq!(p.dims().actor_hidden, H + 1, "the last gate in the recurrent state");
+    let batch = rollout(p, &steps(4), 3);
     assert!(batch.aux_actions.iter().all(|&g| g < 2));
     assert!(batch.aux_actions.contains(&1) && batch.aux_actions.contains(&0), "both gates");
     let mut tape = Tape::new(p.actor_params());
@@ -549,9 +559,7 @@ fn ic3net_rollouts_store_the_gates_and_the_update_reproduces_them() {
         assert!((x - y).abs() < 1e-5, "row {i}: rollout {x} vs chunk {y}");
     }
     let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
-    assert_eq!(p.metric_keys(), names);
     let talk = ev.stats.iter().find(|s| s.0 == "comm/talk_rate").unwrap().1;
-    assert!(talk > 0.2 && talk < 0.8, "a fresh gate talks about half the time: {talk}");
     // The joint log-probability trains the gate head.
     let loss = tape.sum(ev.log_probs);
     let mut g = Grads::new();
@@ -559,6 +567,7 @@ fn ic3net_rollouts_store_the_gates_and_the_update_reproduces_them() {
     let TeamActor::Channel(a) = p.actor() else { panic!("a channel") };
     let gate = a.gate.as_ref().unwrap().weight;
     assert!(g.get(gate).is_some_and(|t| t.data().iter().any(|&x| x != 0.0)));
+    (names, talk)
 }
 
 /// (C8): TarMAC's gate multiplies the senders' states before the attention's layers: with
@@ -575,16 +584,7 @@ fn tarmac_gate_silences_senders_inside_the_attention() {
     let (alive, vis) = ([1.0; N], visibility());
     let forward = |actor: &CommActor, store: &ParamStore, x: &[f32], gates: Option<&[f32]>| {
         let mut tape = Tape::inference(store);
-        let inp = CommInput {
-            steps: 1,
-            groups: 1,
-            n: N,
-            x,
-            visible: &vis,
-            alive: &alive,
-            masks: &[1.0],
-            h0: &h0,
-        };
+        let inp = one_team(x, &vis, &alive, &[1.0], &h0);
         let out = actor.forward_with(&mut tape, &inp, &h0, gates, Arc::default());
         let w = tape.data(out.weights.expect("attention weights")).to_vec();
         (tape.data(out.logits).to_vec(), w, out.edges)
@@ -609,36 +609,13 @@ fn tarmac_gate_silences_senders_inside_the_attention() {
 
 #[test]
 fn tarmac_gated_rollouts_store_the_gates_and_the_update_reproduces_them() {
-    use crate::test_support::{rollout, steps};
     let cfg = CommConfig { passes: 2, gate: true, ..CommConfig::default() };
-    let mut p = CommPolicy::new(
-        CommMethod::TarMac,
-        N,
-        O,
-        S,
-        A,
-        model(),
-        cfg,
-        &mut ChaCha8Rng::seed_from_u64(1),
-    )
-    .unwrap();
-    assert_eq!((p.dims().actor_hidden, p.name()), (H + 1, "tarmac"));
-    let batch = rollout(&mut p, &steps(4), 3);
-    assert!(batch.aux_actions.contains(&1) && batch.aux_actions.contains(&0), "both gates");
-    let mut tape = Tape::new(p.actor_params());
-    let ev = p.evaluate_actor(&mut tape, &batch, &mut ChaCha8Rng::seed_from_u64(0));
-    for (i, (x, y)) in batch.old_log_probs.iter().zip(tape.data(ev.log_probs)).enumerate() {
-        assert!((x - y).abs() < 1e-5, "row {i}: rollout {x} vs chunk {y}");
-    }
-    let names: Vec<&str> = ev.stats.iter().map(|s| s.0).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut p = CommPolicy::new(CommMethod::TarMac, N, O, S, A, model(), cfg, &mut rng).unwrap();
+    assert_eq!(p.name(), "tarmac");
+    let (names, _) = gated_rollout_reproduced(&mut p);
     assert_eq!(names, ["comm/senders", "comm/talk_rate", "comm/attention_entropy"]);
     assert_eq!(p.metric_keys(), names);
-    let loss = tape.sum(ev.log_probs);
-    let mut g = Grads::new();
-    tape.backward(loss, 1.0, &mut g);
-    let TeamActor::Channel(a) = p.actor() else { panic!("a channel") };
-    let gate = a.gate.as_ref().unwrap().weight;
-    assert!(g.get(gate).is_some_and(|t| t.data().iter().any(|&x| x != 0.0)));
 }
 
 #[test]

@@ -178,14 +178,7 @@ impl Policy for MasiaPolicy {
             }
             aux_loss = Some(loss.total);
         }
-        ActorEval {
-            log_probs: dist.logp,
-            entropy: dist.entropy,
-            aux_loss,
-            stats,
-            pooled: None,
-            macro_log_probs: None,
-        }
+        ActorEval::of(dist, aux_loss, stats)
     }
 
     fn after_update(

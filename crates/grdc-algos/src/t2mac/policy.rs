@@ -150,14 +150,7 @@ impl Policy for T2macPolicy {
         ];
         let aux_loss =
             (self.cfg.selector_coef > 0.0).then(|| tape.scale(ce, self.cfg.selector_coef));
-        ActorEval {
-            log_probs: dist.logp,
-            entropy: dist.entropy,
-            aux_loss,
-            stats,
-            pooled: None,
-            macro_log_probs: None,
-        }
+        ActorEval::of(dist, aux_loss, stats)
     }
 
     fn metric_keys(&self) -> Vec<String> {
