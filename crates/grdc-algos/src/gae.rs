@@ -400,6 +400,37 @@ mod tests {
         assert_eq!(adv[2], -1.0);
     }
 
+    proptest::proptest! {
+        /// With a decision at every step a macro transition is one step: eqs. (6)–(9) are
+        /// eqs. (1)–(3) of a single agent, whatever the episode ends and truncations.
+        #[test]
+        fn macro_gae_with_a_decision_every_step_is_gae(
+            (t_len, b) in (1usize..12, 1usize..4),
+            seed in proptest::prelude::any::<u64>(),
+            bootstrap in proptest::prelude::any::<bool>(),
+        ) {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let tb = t_len * b;
+            let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-2.0..2.0)).collect() };
+            let (rewards, values, finals) = (draw(tb), draw(tb + b), draw(tb));
+            let done: Vec<f32> = rewards.iter().map(|r| f32::from(u8::from(r.abs() > 1.6))).collect();
+            let truncated: Vec<f32> =
+                done.iter().zip(&values).map(|(d, v)| if *v > 0.0 { *d } else { 0.0 }).collect();
+            let flags = vec![1.0; tb];
+            let x = GaeInputs { rewards: &rewards, values: &values, done: &done, truncated: &truncated, final_values: &finals };
+            let (mut adv, mut ret) = (vec![0.0; tb], vec![0.0; tb]);
+            compute_gae(&x, t_len, b, 1, 0.9, 0.8, bootstrap, &mut adv, &mut ret);
+            let m = MacroGaeInputs { rewards: &rewards, done: &done, truncated: &truncated, flags: &flags, values: &values, final_values: &finals };
+            let (mut madv, mut mret) = (vec![0.0; tb], vec![0.0; tb]);
+            compute_macro_gae(&m, t_len, b, 0.9, 0.8, bootstrap, &mut madv, &mut mret);
+            for i in 0..tb {
+                proptest::prop_assert!((adv[i] - madv[i]).abs() < 1e-4, "{i}: {} vs {}", adv[i], madv[i]);
+                proptest::prop_assert!((ret[i] - mret[i]).abs() < 1e-4);
+            }
+        }
+    }
+
     #[test]
     fn advantage_normalisation_uses_active_entries_only() {
         let mut adv = [1.0, 3.0, 100.0];
