@@ -19,7 +19,7 @@ pub struct TrainArgs {
     #[arg(short = 'c', long = "config", value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Algorithm preset (`configs/algo/NAME.toml`), e.g. mappo, grdc, grdc_gae, the ablations
-    /// grdc_no_*, the baselines commnet, ic3net, tarmac, dgn, dgn_r, g2anet, masia, tgcnet,
+    /// grdc_no_*, the baselines commnet, ic3net, tarmac, tarmac_gate, dgn, dgn_r, g2anet, masia, tgcnet,
     /// t2mac, rode, srmarl, roma, onpolicy_smac; `grdc list` names them all.
     #[arg(long, value_name = "NAME")]
     pub algo: Option<String>,

@@ -74,6 +74,7 @@ fn every_preset_trains_a_few_iterations() {
         ("onpolicy_smac", "protoss_5_vs_5"),
         ("commnet", "pp"),
         ("tarmac", "protoss_5_vs_5"),
+        ("tarmac_gate", "pp3"),
         ("dgn", "cn"),
         ("dgn_r", "pp3"),
         ("masia", "protoss_5_vs_5"),

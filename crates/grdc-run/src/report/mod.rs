@@ -249,9 +249,22 @@ pub struct Report {
     pub score: ScoreSource,
 }
 
-const ALGO_ORDER: [&str; 14] = [
-    "grdc", "tgcnet", "t2mac", "masia", "srmarl", "rode", "roma", "g2anet", "dgnr", "dgn",
-    "tarmac", "ic3net", "commnet", "mappo",
+const ALGO_ORDER: [&str; 15] = [
+    "grdc",
+    "tgcnet",
+    "t2mac",
+    "masia",
+    "srmarl",
+    "rode",
+    "roma",
+    "g2anet",
+    "dgnr",
+    "dgn",
+    "tarmacgate",
+    "tarmac",
+    "ic3net",
+    "commnet",
+    "mappo",
 ];
 const TASK_ORDER: [&str; 11] = [
     "cn",
@@ -280,6 +293,7 @@ pub fn display_algo(algo: &str) -> String {
         "g2anet" => "G2ANet".into(),
         "dgnr" => "DGN+R".into(),
         "dgn" => "DGN".into(),
+        "tarmacgate" => "TarMAC+gate".into(),
         "tarmac" => "TarMAC".into(),
         "ic3net" => "IC3Net".into(),
         "commnet" => "CommNet".into(),
@@ -978,6 +992,7 @@ mod tests {
     fn methods_print_and_sort_in_the_tables_order() {
         assert_eq!(display_algo("sr_marl"), "SR-MARL");
         assert_eq!(display_algo("tarmac"), "TarMAC");
+        assert_eq!(display_algo("tarmac_gate"), "TarMAC+gate");
         assert_eq!(display_algo("commnet"), "CommNet");
         assert_eq!(display_algo("dgn"), "DGN");
         assert_eq!(display_algo("dgn_r"), "DGN+R");
@@ -988,14 +1003,32 @@ mod tests {
         assert_eq!(display_algo("g2anet"), "G2ANet");
         assert_eq!(display_algo("roma"), "ROMA");
         let mut algos = [
-            "mappo", "commnet", "ic3net", "dgn", "g2anet", "roma", "grdc", "srmarl", "tarmac",
+            "mappo",
+            "commnet",
+            "ic3net",
+            "dgn",
+            "g2anet",
+            "roma",
+            "grdc",
+            "srmarl",
+            "tarmac",
+            "tarmac_gate",
             "other",
         ];
         algos.sort_by_key(|a| rank(&ALGO_ORDER, &paper::normalise_method(a)));
         assert_eq!(
             algos,
             [
-                "grdc", "srmarl", "roma", "g2anet", "dgn", "tarmac", "ic3net", "commnet", "mappo",
+                "grdc",
+                "srmarl",
+                "roma",
+                "g2anet",
+                "dgn",
+                "tarmac_gate",
+                "tarmac",
+                "ic3net",
+                "commnet",
+                "mappo",
                 "other"
             ]
         );
