@@ -952,8 +952,7 @@ impl Trainer {
                 let mut rng = rng::stream(seed, rng::domain::MODEL, base + shard.index as u64);
                 let ev = policy.evaluate_actor(tape, b, &mut rng);
                 let w_s: f32 = w.iter().sum();
-                let share = if pw_total > 0.0 { w_s / pw_total } else { 0.0 };
-                let scale = if shard.weight() > 0.0 { share / shard.weight() } else { 0.0 };
+                let (share, scale) = shard_share(w_s, pw_total, shard.weight());
                 let old = tape.constant_slice([b.old_log_probs.len()], &b.old_log_probs);
                 let adv = tape.constant_slice([b.advantages.len()], &b.advantages);
                 let mask = tape.constant_slice([w.len()], w);
@@ -976,10 +975,7 @@ impl Trainer {
                 let mut stats = ev.stats;
                 if let Some(logp) = ev.macro_log_probs {
                     let w = &mw[shard.index];
-                    let m_share =
-                        if mw_total > 0.0 { w.iter().sum::<f32>() / mw_total } else { 0.0 };
-                    let w_shard = shard.weight();
-                    let m_scale = if w_shard > 0.0 { m_share / w_shard } else { 0.0 };
+                    let (m_share, m_scale) = shard_share(w.iter().sum(), mw_total, shard.weight());
                     let old = tape.constant_slice([w.len()], &b.macro_old_log_probs);
                     let adv = spread_rows(&b.macro_advantages, n);
                     let adv = tape.constant_slice([w.len()], &adv);
@@ -1072,8 +1068,7 @@ impl Trainer {
                 let w = &vw[shard.index];
                 let values = policy.evaluate_critic(tape, b);
                 let w_s: f32 = w.iter().sum();
-                let share = if vw_total > 0.0 { w_s / vw_total } else { 0.0 };
-                let scale = if shard.weight() > 0.0 { share / shard.weight() } else { 0.0 };
+                let (share, scale) = shard_share(w_s, vw_total, shard.weight());
                 let old = tape.constant_slice([b.old_values.len()], &b.old_values);
                 let ret = tape.constant_slice([b.returns.len()], &b.returns);
                 let mask = tape.constant_slice([w.len()], w);
@@ -1083,10 +1078,8 @@ impl Trainer {
                 let mut macro_value = 0.0;
                 if let Some(mv) = policy.evaluate_macro_critic(tape, b) {
                     let flags = &b.macro_flags;
-                    let m_share =
-                        if mv_total > 0.0 { flags.iter().sum::<f32>() / mv_total } else { 0.0 };
-                    let w_shard = shard.weight();
-                    let m_scale = if w_shard > 0.0 { m_share / w_shard } else { 0.0 };
+                    let (m_share, m_scale) =
+                        shard_share(flags.iter().sum(), mv_total, shard.weight());
                     let old = tape.constant_slice([flags.len()], &b.macro_old_values);
                     let ret = tape.constant_slice([flags.len()], &b.macro_returns);
                     let mask = tape.constant_slice([flags.len()], flags);
@@ -1229,6 +1222,14 @@ impl Trainer {
 }
 
 /// `valid [L,C]` broadcast to `[L,C,N]`.
+/// A shard's share `part / total` of a minibatch-wide weight, and the factor that turns the
+/// shard's masked mean into its part of the minibatch's masked mean (a shard's loss is
+/// back-propagated with seed `shard_weight`); both 0 for empty weights.
+fn shard_share(part: f32, total: f32, shard_weight: f32) -> (f32, f32) {
+    let share = if total > 0.0 { part / total } else { 0.0 };
+    (share, if shard_weight > 0.0 { share / shard_weight } else { 0.0 })
+}
+
 /// The update metrics of a macro critic: the macro PPO surrogate, its KL estimate and the
 /// macro value loss (means over the minibatches, as the standard losses).
 pub const MACRO_KEYS: [&str; 3] = ["macro/policy_loss", "macro/approx_kl", "macro/value_loss"];
@@ -1245,19 +1246,29 @@ fn spread_rows(v: &[f32], n: usize) -> Vec<f32> {
 
 /// Eq. (4) for the macro advantages of one minibatch's shards, over their decision steps.
 fn normalize_minibatch_macro_advantages(batches: &mut [ChunkBatch]) {
-    let parts: Vec<(&[f32], &[f32])> =
-        batches.iter().map(|b| (&b.macro_advantages[..], &b.macro_flags[..])).collect();
-    if let Some((mean, denom)) = crate::gae::advantage_stats(&parts) {
-        for b in batches.iter_mut() {
-            for a in b.macro_advantages.iter_mut() {
-                *a = (*a - mean) / denom;
-            }
+    normalize_over_shards(batches, |b| (&mut b.macro_advantages, &b.macro_flags));
+}
+
+/// Eq. (4) over one minibatch split into shard batches: the mean and standard deviation of
+/// the entries of `pick`'s values whose weight (`pick`'s second slice) is set, over all the
+/// shards (accumulated in shard order, so the result does not depend on the thread count),
+/// applied to every entry.
+fn normalize_over_shards(
+    batches: &mut [ChunkBatch],
+    pick: fn(&mut ChunkBatch) -> (&mut Vec<f32>, &Vec<f32>),
+) {
+    let mut parts: Vec<(&mut Vec<f32>, &Vec<f32>)> = batches.iter_mut().map(pick).collect();
+    let views: Vec<(&[f32], &[f32])> = parts.iter().map(|(a, w)| (&a[..], &w[..])).collect();
+    let Some((mean, denom)) = crate::gae::advantage_stats(&views) else { return };
+    for (adv, _) in &mut parts {
+        for a in adv.iter_mut() {
+            *a = (*a - mean) / denom;
         }
     }
 }
 
 fn valid_rows(b: &ChunkBatch, n: usize) -> Vec<f32> {
-    b.valid.iter().flat_map(|&v| std::iter::repeat_n(v, n)).collect()
+    spread_rows(&b.valid, n)
 }
 
 fn add_named(v: &mut Vec<(String, f64)>, k: &str, x: f64) {
@@ -1286,23 +1297,14 @@ fn pool_partials<T>(parts: &[(grdc_nn::Var, T, Option<PooledTerm>)]) -> Vec<f64>
     total
 }
 
-/// Copy the chunks `(env, t0..t0+len)` of the buffer into a time-major `[L, C, N, ·]` batch;
-/// steps past a chunk's length are padding (`valid = 0`, zero weights).
-/// Eq. (4) over one minibatch split into shard batches: the mean and standard deviation
-/// of the active entries of all of them (accumulated in shard order, so the result does not
-/// depend on the thread count), applied to every entry.
+/// Eq. (4) for the advantages of one minibatch's shards, over their active entries
+/// ([`normalize_over_shards`]).
 pub(crate) fn normalize_minibatch_advantages(batches: &mut [ChunkBatch]) {
-    let parts: Vec<(&[f32], &[f32])> =
-        batches.iter().map(|b| (&b.advantages[..], &b.active[..])).collect();
-    if let Some((mean, denom)) = crate::gae::advantage_stats(&parts) {
-        for b in batches.iter_mut() {
-            for a in b.advantages.iter_mut() {
-                *a = (*a - mean) / denom;
-            }
-        }
-    }
+    normalize_over_shards(batches, |b| (&mut b.advantages, &b.active));
 }
 
+/// Copy the chunks `(env, t0..t0+len)` of the buffer into a time-major `[L, C, N, ·]` batch;
+/// steps past a chunk's length are padding (`valid = 0`, zero weights).
 fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut ChunkBatch) {
     let (b, n, d) = (z.b, z.n(), z.d);
     let c = chunks.len();
