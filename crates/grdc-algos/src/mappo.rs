@@ -382,15 +382,17 @@ impl MappoPolicy {
 
     /// The critic over `t_len` steps of `envs` envs: the state rows once per env when the
     /// critic is shared, else the agent rows of [`RecurrentBody::forward_agent_rows`].
+    /// `state` is the critic's input, the env's global state or what a method puts in its
+    /// place (TGCNet's coarsened observations).
     ///
     /// # Shapes
-    /// `state [T, E, S]`, `alive [T, E, N]`, `h0 [E·k, H]`, `masks [T, E·k]` → `(y, h)
+    /// `state [T·E, S]`, `alive [T, E, N]`, `h0 [E·k, H]`, `masks [T, E·k]` → `(y, h)
     /// [T, E·k, H]` with `k` = [`Self::critic_rows_per_env`].
     #[allow(clippy::too_many_arguments)]
     fn critic_forward(
         &self,
         tape: &mut Tape<'_>,
-        state: &[f32],
+        sv: Var,
         alive: &[f32],
         t_len: usize,
         envs: usize,
@@ -399,10 +401,9 @@ impl MappoPolicy {
     ) -> (Var, Var) {
         let (n, sd) = (self.dims.n_agents, self.dims.state_dim);
         if self.shared_critic() {
-            let x = tape.constant_slice([t_len, envs, sd], state);
+            let x = tape.reshape(sv, [t_len, envs, sd]);
             return self.critic.forward(tape, x, h0, masks);
         }
-        let sv = tape.constant_slice([t_len * envs, sd], state);
         let av = self.cfg.death_mask.then(|| tape.constant_slice([t_len * envs, n], alive));
         let rows = AgentRows {
             agents: n,
@@ -449,7 +450,8 @@ impl MappoPolicy {
         let mut tape = Tape::with_arena(store, arena, Mode::Inference);
         let h0 = tape.constant_slice([rows, hd], h_rows);
         let m = tape.constant_slice([1, rows], masks_rows);
-        let (y, hs) = self.critic_forward(&mut tape, input.state, input.alive, 1, rows / k, h0, m);
+        let sv = tape.constant_slice([rows / k, self.dims.state_dim], input.state);
+        let (y, hs) = self.critic_forward(&mut tape, sv, input.alive, 1, rows / k, h0, m);
         let v = self.value_head.forward(&mut tape, y);
         let (vd, hsd) = (tape.data(v), tape.data(hs));
         let envs = rows / k;
@@ -628,6 +630,23 @@ impl Policy for MappoPolicy {
     }
 
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {
+        let sv = tape.constant_slice([batch.len * batch.chunks, self.dims.state_dim], &batch.state);
+        self.evaluate_critic_on(tape, batch, sv)
+    }
+}
+
+impl MappoPolicy {
+    /// [`Policy::evaluate_critic`] with the critic's input `state` given as a variable (a
+    /// method's own stand-in for the global state, trained by the critic loss).
+    ///
+    /// # Shapes
+    /// `state [L·C, S]` (`S` = this critic's input size) → `[L·C·N]`.
+    pub(crate) fn evaluate_critic_on(
+        &self,
+        tape: &mut Tape<'_>,
+        batch: &ChunkBatch,
+        sv: Var,
+    ) -> Var {
         let PolicyDims { n_agents: n, critic_hidden: hc, .. } = self.dims;
         let (l, c) = (batch.len, batch.chunks);
         let k = self.critic_rows_per_env();
@@ -637,7 +656,7 @@ impl Policy for MappoPolicy {
         let masks: Vec<f32> = batch.masks.iter().flat_map(|&m| std::iter::repeat_n(m, k)).collect();
         let h0 = tape.constant_owned(Tensor::from_vec([rows, hc], h_rows));
         let m = tape.constant_owned(Tensor::from_vec([l, rows], masks));
-        let (y, _) = self.critic_forward(tape, &batch.state, &batch.alive, l, c, h0, m);
+        let (y, _) = self.critic_forward(tape, sv, &batch.alive, l, c, h0, m);
         let v = self.value_head.forward(tape, y);
         let v = tape.reshape(v, [l * rows, 1]);
         let v = if k == 1 {

@@ -247,9 +247,31 @@ pub struct UpdateInfo {
 
 /// The [`Policy`] accessors of a method on the MAPPO chassis, and its critic's two methods:
 /// dimensions in `self.dims`, actor parameters in `self.actor_store`, MAPPO's critic in
-/// `self.critic` (a [`crate::mappo::MappoPolicy`]). Invoked inside `impl Policy for …`.
+/// `self.critic` (a [`crate::mappo::MappoPolicy`]). Invoked inside `impl Policy for …`;
+/// `chassis_accessors!(stores)` leaves the critic's methods to the method.
 macro_rules! chassis_accessors {
     () => {
+        $crate::policy::chassis_accessors!(stores);
+
+        fn critic_values(
+            &mut self,
+            critic: Option<&grdc_nn::ParamStore>,
+            input: &$crate::policy::StepInput<'_>,
+            values: &mut [f32],
+            h_critic: &mut [f32],
+        ) {
+            self.critic.critic_values(critic, input, values, h_critic);
+        }
+
+        fn evaluate_critic(
+            &self,
+            tape: &mut grdc_nn::Tape<'_>,
+            batch: &$crate::policy::ChunkBatch,
+        ) -> grdc_nn::Var {
+            self.critic.evaluate_critic(tape, batch)
+        }
+    };
+    (stores) => {
         fn dims(&self) -> $crate::policy::PolicyDims {
             self.dims
         }
@@ -268,24 +290,6 @@ macro_rules! chassis_accessors {
 
         fn critic_params_mut(&mut self) -> &mut grdc_nn::ParamStore {
             self.critic.critic_params_mut()
-        }
-
-        fn critic_values(
-            &mut self,
-            critic: Option<&grdc_nn::ParamStore>,
-            input: &$crate::policy::StepInput<'_>,
-            values: &mut [f32],
-            h_critic: &mut [f32],
-        ) {
-            self.critic.critic_values(critic, input, values, h_critic);
-        }
-
-        fn evaluate_critic(
-            &self,
-            tape: &mut grdc_nn::Tape<'_>,
-            batch: &$crate::policy::ChunkBatch,
-        ) -> grdc_nn::Var {
-            self.critic.evaluate_critic(tape, batch)
         }
     };
 }
