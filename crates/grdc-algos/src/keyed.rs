@@ -8,7 +8,7 @@
 //! the rollout's sample again, so the PPO ratio compares the same stochastic network. Greedy
 //! acting draws no noise.
 
-use grdc_nn::{ParamStore, Tape, Var};
+use grdc_nn::{Mode, ParamStore, Tape, Tensor, Var};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -20,6 +20,7 @@ use crate::policy::{
     ActMode, ActorEval, ChunkBatch, Policy, PolicyDims, StepInput, StepOutput, UpdateInfo,
     act_on_tape, actor_inputs,
 };
+use crate::tgcnet::coarsen::{Coarsening, normalize_adjacency};
 
 /// The distribution of the keyed noise.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,6 +82,19 @@ pub trait KeyedActor: Send + Sync + Sized {
     /// The names of the diagnostics of [`KeyedActor::evaluate_terms`].
     fn metric_keys(&self) -> Vec<String>;
 
+    /// The critic's graph coarsening, where the method's options ask for one (TGCNet's
+    /// `critic = "coarsened"`): the critic then reads [`Coarsening`] of the observations over
+    /// the graph of [`KeyedActor::adjacency`] in place of the state.
+    fn graph_critic(&self) -> Option<GraphCritic> {
+        None
+    }
+
+    /// The hard graph `[T, N, N]` (self loops included) of a forward, for a graph critic.
+    fn adjacency(out: &Self::Output) -> Option<Var> {
+        let _ = out;
+        None
+    }
+
     /// The auxiliary loss (weighted) and the diagnostics of an update's forward of `batch`.
     fn evaluate_terms(
         &self,
@@ -89,6 +103,21 @@ pub trait KeyedActor: Send + Sync + Sized {
         inp: &CommInput<'_>,
         batch: &ChunkBatch,
     ) -> (Option<Var>, Vec<(&'static str, f32)>);
+}
+
+/// What a graph critic ([`KeyedActor::graph_critic`]) reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GraphCritic {
+    /// Width `E` of the coarsening's convolutions.
+    pub dim: usize,
+    /// Whether the global state follows the coarsened observations in the critic's input.
+    pub with_state: bool,
+}
+
+/// The coarsening of a graph critic and where its input goes.
+struct CoarsenedCritic {
+    net: Coarsening,
+    with_state: bool,
 }
 
 /// A [`KeyedActor`] with MAPPO's critic.
@@ -100,8 +129,10 @@ pub struct KeyedPolicy<A: KeyedActor> {
     updates: u64,
     actor_store: ParamStore,
     actor: A,
-    /// MAPPO's critic (its actor half is unused).
+    /// MAPPO's critic (its actor half is unused); its input is the state, or the
+    /// coarsening's output with a graph critic.
     critic: MappoPolicy,
+    coarsen: Option<CoarsenedCritic>,
     scratch: Scratch<A::Buffers>,
 }
 
@@ -111,6 +142,13 @@ struct Scratch<B> {
     noise: Vec<f32>,
     bufs: B,
     arena: Option<grdc_nn::Arena>,
+    /// A graph critic's graph `[B, N, N]`, its normalisation, the degrees' `d^{−1/2}`, the
+    /// critic's input rows and the coarsening's arena.
+    adjacency: Vec<f32>,
+    normalized: Vec<f32>,
+    inv_sqrt: Vec<f32>,
+    critic_in: Vec<f32>,
+    critic_arena: Option<grdc_nn::Arena>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -137,9 +175,19 @@ impl<A: KeyedActor> KeyedPolicy<A> {
         let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
         let mut actor_store = ParamStore::new();
         let actor = A::new(&mut actor_store, n_agents, input, n_actions, &model, &cfg, rng);
-        let critic = MappoPolicy::new(n_agents, obs_dim, state_dim, n_actions, model.clone(), rng);
-        // The chassis' sizes: the actor's recurrent state has MAPPO's width.
-        let dims = critic.dims();
+        let graph = actor.graph_critic();
+        let critic_in = match graph {
+            None => state_dim,
+            Some(g) => obs_dim + if g.with_state { state_dim } else { 0 },
+        };
+        let mut critic =
+            MappoPolicy::new(n_agents, obs_dim, critic_in, n_actions, model.clone(), rng);
+        let coarsen = graph.map(|g| CoarsenedCritic {
+            net: Coarsening::new(critic.critic_params_mut(), n_agents, obs_dim, g.dim, rng),
+            with_state: g.with_state,
+        });
+        // The chassis' sizes: the actor's recurrent state has MAPPO's width; the env's state.
+        let dims = PolicyDims { state_dim, ..critic.dims() };
         Ok(Self {
             dims,
             model,
@@ -148,8 +196,14 @@ impl<A: KeyedActor> KeyedPolicy<A> {
             actor_store,
             actor,
             critic,
+            coarsen,
             scratch: Scratch::default(),
         })
+    }
+
+    /// The graph critic's coarsening, if the policy has one.
+    pub fn coarsening(&self) -> Option<&Coarsening> {
+        self.coarsen.as_ref().map(|c| &c.net)
     }
 
     /// The actor network.
@@ -174,12 +228,92 @@ impl<A: KeyedActor> KeyedPolicy<A> {
     }
 }
 
+impl<A: KeyedActor> KeyedPolicy<A> {
+    /// The graph of a training rollout's step `input` (the keyed noise of [`Policy::act`]
+    /// in the sampling mode) into `s.adjacency`, for a graph critic's bootstrap values.
+    fn step_graph(&self, input: &StepInput<'_>, s: &mut Scratch<A::Buffers>) {
+        self.fill_input(input.obs, &mut s.x);
+        self.noise(input.obs, &mut s.noise);
+        let inp = CommInput::of_step(input, self.dims.n_agents, &s.x);
+        let arena = s.arena.take().unwrap_or_default();
+        let mut tape = Tape::with_arena(&self.actor_store, arena, Mode::Inference);
+        let fwd = self.actor.forward(&mut tape, &inp, Some(&s.noise), &mut s.bufs);
+        let a = A::adjacency(&fwd).expect("a graph critic's actor has a graph");
+        s.adjacency.clear();
+        s.adjacency.extend_from_slice(tape.data(a));
+        s.arena = Some(tape.into_arena());
+    }
+
+    /// A graph critic's input rows `[B, S']` of (G4)–(G5) (docs/algorithms/tgcnet.md) into
+    /// `s.critic_in`: the coarsened observations `u` of `obs [B,N,O]` over the graph in
+    /// `s.adjacency`, each followed by its row of `state [B,S]` with `with_state`; with
+    /// the critic parameters `store`.
+    fn coarsened_rows(
+        &self,
+        store: &ParamStore,
+        obs: &[f32],
+        state: &[f32],
+        s: &mut Scratch<A::Buffers>,
+    ) {
+        let c = self.coarsen.as_ref().expect("a graph critic");
+        let PolicyDims { n_agents: n, obs_dim: o, state_dim: sd, .. } = self.dims;
+        let teams = obs.len() / (n * o);
+        normalize_adjacency(&s.adjacency, n, &mut s.normalized, &mut s.inv_sqrt);
+        let arena = s.critic_arena.take().unwrap_or_default();
+        let mut tape = Tape::with_arena(store, arena, Mode::Inference);
+        let x = tape.constant_slice([teams * n, o], obs);
+        let adjacency = tape.constant_slice([teams, n, n], &s.normalized);
+        let u = c.net.forward(&mut tape, x, adjacency, teams);
+        let u = tape.data(u);
+        s.critic_in.clear();
+        if c.with_state {
+            for (row, st) in u.chunks_exact(o).zip(state.chunks_exact(sd)) {
+                s.critic_in.extend_from_slice(row);
+                s.critic_in.extend_from_slice(st);
+            }
+        } else {
+            s.critic_in.extend_from_slice(u);
+        }
+        s.critic_arena = Some(tape.into_arena());
+    }
+
+    /// A graph critic's input variable `[L·C, S']` of a shard on `tape` (a tape over a
+    /// critic store): the graphs of the stored steps from the actor as it is now (the
+    /// original's learner takes them from its forward of the batch), with the rollout's
+    /// keyed noise, and no gradient into the actor.
+    fn coarsened_batch(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {
+        let c = self.coarsen.as_ref().expect("a graph critic");
+        let PolicyDims { n_agents: n, obs_dim: o, state_dim: sd, .. } = self.dims;
+        let teams = batch.len * batch.chunks;
+        let (mut x, mut noise) = (Vec::new(), Vec::new());
+        self.fill_input(&batch.obs, &mut x);
+        self.noise(&batch.obs, &mut noise);
+        let inp = CommInput::of_batch(batch, n, &x);
+        let mut bufs = A::Buffers::default();
+        let (mut normalized, mut inv_sqrt) = (Vec::new(), Vec::new());
+        {
+            let mut actor_tape = Tape::inference(&self.actor_store);
+            let fwd = self.actor.forward(&mut actor_tape, &inp, Some(&noise), &mut bufs);
+            let a = A::adjacency(&fwd).expect("a graph critic's actor has a graph");
+            normalize_adjacency(actor_tape.data(a), n, &mut normalized, &mut inv_sqrt);
+        }
+        let obs = tape.constant_slice([teams * n, o], &batch.obs);
+        let adjacency = tape.constant_owned(Tensor::from_vec([teams, n, n], normalized));
+        let u = c.net.forward(tape, obs, adjacency, teams);
+        if !c.with_state {
+            return u;
+        }
+        let state = tape.constant_slice([teams, sd], &batch.state);
+        tape.concat(&[u, state], 1)
+    }
+}
+
 impl<A: KeyedActor> Policy for KeyedPolicy<A> {
     fn name(&self) -> &str {
         A::NAME
     }
 
-    crate::policy::chassis_accessors!();
+    crate::policy::chassis_accessors!(stores);
 
     fn act(&mut self, input: &StepInput<'_>, mode: ActMode<'_>, out: &mut StepOutput<'_>) {
         let n = self.dims.n_agents;
@@ -191,12 +325,51 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
         }
         let noise = (!greedy).then_some(&s.noise[..]);
         let inp = CommInput::of_step(input, n, &s.x);
+        let graph = self.coarsen.is_some();
         act_on_tape(&self.actor_store, &mut s.arena, input.avail, mode, out, |tape| {
             let fwd = self.actor.forward(tape, &inp, noise, &mut s.bufs);
+            if let Some(a) = A::adjacency(&fwd).filter(|_| graph) {
+                s.adjacency.clear();
+                s.adjacency.extend_from_slice(tape.data(a));
+            }
             A::step_outputs(&fwd)
         });
+        if graph {
+            self.coarsened_rows(self.critic.critic_params(), input.obs, input.state, &mut s);
+            let input = StepInput { state: &s.critic_in, ..*input };
+            self.critic.critic_values(None, &input, out.values, out.h_critic);
+        } else {
+            self.critic.critic_values(None, input, out.values, out.h_critic);
+        }
         self.scratch = s;
-        self.critic.critic_values(None, input, out.values, out.h_critic);
+    }
+
+    fn critic_values(
+        &mut self,
+        critic: Option<&ParamStore>,
+        input: &StepInput<'_>,
+        values: &mut [f32],
+        h_critic: &mut [f32],
+    ) {
+        if self.coarsen.is_none() {
+            self.critic.critic_values(critic, input, values, h_critic);
+            return;
+        }
+        let mut s = std::mem::take(&mut self.scratch);
+        self.step_graph(input, &mut s);
+        let store = critic.unwrap_or(self.critic.critic_params());
+        self.coarsened_rows(store, input.obs, input.state, &mut s);
+        let input = StepInput { state: &s.critic_in, ..*input };
+        self.critic.critic_values(critic, &input, values, h_critic);
+        self.scratch = s;
+    }
+
+    fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {
+        if self.coarsen.is_none() {
+            return self.critic.evaluate_critic(tape, batch);
+        }
+        let input = self.coarsened_batch(tape, batch);
+        self.critic.evaluate_critic_on(tape, batch, input)
     }
 
     fn evaluate_actor(

@@ -19,6 +19,19 @@ pub enum GraphMode {
     Code,
 }
 
+/// What the centralised critic reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TgcCritic {
+    /// The global state, as for every other method on the chassis.
+    State,
+    /// The original's graph coarsening of all observations over the actor's hard graph
+    /// (its mixer's stand-in for the state): `V(u)`, docs/algorithms/tgcnet.md (G1)–(G5).
+    Coarsened,
+    /// The coarsening followed by the global state: `V([u ‖ s])`.
+    CoarsenedState,
+}
+
 /// The `[tgcnet]` options.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -41,6 +54,11 @@ pub struct TgcConfig {
     pub head_dim: usize,
     /// Scoring and training of the graph (default `paper`).
     pub graph: GraphMode,
+    /// The critic's input (default `state`).
+    pub critic: TgcCritic,
+    /// Width of the coarsening's graph convolutions `E`, at least 1 (default 32,
+    /// `coarsening_embed_dim`); read when `critic` is not `state`.
+    pub coarsen_dim: usize,
 }
 
 impl Default for TgcConfig {
@@ -53,6 +71,8 @@ impl Default for TgcConfig {
             block_heads: 4,
             head_dim: 32,
             graph: GraphMode::Paper,
+            critic: TgcCritic::State,
+            coarsen_dim: 32,
         }
     }
 }
@@ -66,7 +86,8 @@ impl TgcConfig {
         s.positive("tau", self.tau)?;
         s.at_least_one("blocks", self.blocks as u64)?;
         s.at_least_one("block_heads", self.block_heads as u64)?;
-        s.at_least_one("head_dim", self.head_dim as u64)
+        s.at_least_one("head_dim", self.head_dim as u64)?;
+        s.at_least_one("coarsen_dim", self.coarsen_dim as u64)
     }
 }
 
@@ -85,6 +106,8 @@ mod tests {
         assert_eq!(e.path(), "tgcnet.tau");
         let e = TgcConfig { head_dim: 0, ..TgcConfig::default() }.validate().unwrap_err();
         assert_eq!(e.path(), "tgcnet.head_dim");
+        let e = TgcConfig { coarsen_dim: 0, ..TgcConfig::default() }.validate().unwrap_err();
+        assert_eq!(e.to_string(), "tgcnet.coarsen_dim: 0 must be at least 1");
     }
 
     #[test]
@@ -93,5 +116,8 @@ mod tests {
         assert_eq!((c.blocks, c.graph, c.graph_heads), (1, GraphMode::Code, 2));
         assert!(toml::from_str::<TgcConfig>("layers = 2").is_err());
         assert!(toml::from_str::<TgcConfig>("graph = \"soft\"").is_err());
+        let c: TgcConfig = toml::from_str("critic = \"coarsened_state\"").unwrap();
+        assert_eq!((c.critic, c.coarsen_dim), (TgcCritic::CoarsenedState, 32));
+        assert!(toml::from_str::<TgcConfig>("critic = \"mixer\"").is_err());
     }
 }

@@ -7,8 +7,11 @@
 //!   concatenation of hidden states, transformer blocks across agents, the policy head.
 //! - [`policy`]: [`TgcPolicy`], the [`crate::Policy`] implementation (MAPPO's critic and
 //!   loss, keyed graph noise).
+//! - [`coarsen`]: the original's graph coarsening of the observations, the critic's input
+//!   with `tgcnet.critic = "coarsened"` or `"coarsened_state"`.
 //! - [`config`]: [`TgcConfig`] (`[tgcnet]` in a run configuration).
 
+pub mod coarsen;
 pub mod config;
 pub mod model;
 pub mod policy;
@@ -16,6 +19,7 @@ pub mod policy;
 #[cfg(test)]
 mod tests;
 
-pub use config::{GraphMode, TgcConfig};
+pub use coarsen::Coarsening;
+pub use config::{GraphMode, TgcConfig, TgcCritic};
 pub use model::{TgcActor, TgcBuffers, TgcOutput};
 pub use policy::TgcPolicy;

@@ -23,9 +23,9 @@ use grdc_nn::ops::Activation;
 use grdc_nn::{LayerNorm, Linear, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 
-use super::config::{GraphMode, TgcConfig};
+use super::config::{GraphMode, TgcConfig, TgcCritic};
 use crate::comm::model::CommInput;
-use crate::keyed::{KeyedActor, KeyedNoise, edge_density};
+use crate::keyed::{GraphCritic, KeyedActor, KeyedNoise, edge_density};
 use crate::mappo::{ModelConfig, PolicyMlp, RecurrentBody};
 use crate::options::OptionError;
 use crate::policy::ChunkBatch;
@@ -240,6 +240,19 @@ impl KeyedActor for TgcActor {
 
     fn metric_keys(&self) -> Vec<String> {
         vec!["tgcnet/edge_density".to_string()]
+    }
+
+    fn graph_critic(&self) -> Option<GraphCritic> {
+        let with_state = match self.cfg.critic {
+            TgcCritic::State => return None,
+            TgcCritic::Coarsened => false,
+            TgcCritic::CoarsenedState => true,
+        };
+        Some(GraphCritic { dim: self.cfg.coarsen_dim, with_state })
+    }
+
+    fn adjacency(out: &TgcOutput) -> Option<Var> {
+        Some(out.adjacency)
     }
 
     fn evaluate_terms(

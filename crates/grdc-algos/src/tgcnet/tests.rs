@@ -4,14 +4,15 @@ use grdc_nn::{Grads, ParamStore, Tape};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::config::{GraphMode, TgcConfig};
+use super::config::{GraphMode, TgcConfig, TgcCritic};
 use super::model::{TgcActor, TgcBuffers};
 use super::policy::TgcPolicy;
 use crate::keyed::KeyedActor;
 use crate::keyed::edge_density;
-use crate::policy::{Policy, UpdateInfo};
+use crate::policy::{ActMode, Policy, StepInput, UpdateInfo};
 use crate::test_support::{
-    A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, with_team_step,
+    A, B, H, N, O, S, Steps, act_on, apply, greedy, model, obs, perturb, rollout, steps,
+    with_team_step,
 };
 
 fn cfg(graph: GraphMode) -> TgcConfig {
@@ -23,7 +24,13 @@ fn cfg(graph: GraphMode) -> TgcConfig {
         block_heads: 2,
         head_dim: 3,
         graph,
+        critic: TgcCritic::State,
+        coarsen_dim: 4,
     }
+}
+
+fn with_critic(critic: TgcCritic) -> TgcConfig {
+    TgcConfig { critic, ..cfg(GraphMode::Paper) }
 }
 
 fn policy(cfg: TgcConfig) -> TgcPolicy {
@@ -275,4 +282,115 @@ fn edge_density_counts_living_pairs_of_weighted_rows() {
     assert_eq!(edge_density(&adjacency, &alive, &[1.0, 1.0, 0.0], n), 0.5);
     assert_eq!(edge_density(&adjacency, &alive, &[1.0, 0.0, 0.0], n), 1.0);
     assert_eq!(edge_density(&adjacency, &alive, &[0.0; 3], n), 0.0);
+}
+
+#[test]
+fn the_coarsened_critics_re_evaluate_the_rollout_values() {
+    for critic in [TgcCritic::Coarsened, TgcCritic::CoarsenedState] {
+        let mut p = policy(with_critic(critic));
+        assert!(p.coarsening().is_some());
+        let batch = rollout(&mut p, &steps(4), 3);
+        let mut tape = Tape::new(p.critic_params());
+        let v = p.evaluate_critic(&mut tape, &batch);
+        let v = tape.data(v).to_vec();
+        assert_eq!(v.len(), batch.old_values.len());
+        for (i, (x, y)) in batch.old_values.iter().zip(&v).enumerate() {
+            assert!((x - y).abs() < 1e-5, "{critic:?} row {i}: rollout {x} vs chunk {y}");
+        }
+    }
+}
+
+/// One team-step input of `B` envs from `d` (step 0) with zero recurrent states.
+fn first_step<R>(d: &Steps, f: impl FnOnce(&StepInput<'_>) -> R) -> R {
+    let (ha, hc) = (vec![0.0; B * N * H], vec![0.0; B * N * H]);
+    f(&StepInput {
+        num_envs: B,
+        obs: &d.obs[..B * N * O],
+        state: &d.state[..B * S],
+        avail: &d.avail[..B * N * A],
+        visible: &d.visible[..B * N * N],
+        alive: &d.alive[..B * N],
+        masks: &d.masks[..B],
+        h_actor: &ha,
+        h_critic: &hc,
+    })
+}
+
+#[test]
+fn bootstrap_values_draw_the_graph_of_a_sampled_step() {
+    // critic_values (bootstrap, target critic) rebuilds the graph a sampling act used.
+    let d = steps(1);
+    for critic in [TgcCritic::State, TgcCritic::Coarsened, TgcCritic::CoarsenedState] {
+        let mut p = policy(with_critic(critic));
+        let acted = first_step(&d, |inp| {
+            act_on(&mut p, inp, ActMode::Sample(&mut ChaCha8Rng::seed_from_u64(4)))
+        });
+        let (mut v, mut h) = (vec![0.0; B * N], vec![0.0; B * N * H]);
+        first_step(&d, |inp| p.critic_values(None, inp, &mut v, &mut h));
+        assert_eq!(v, acted.2, "{critic:?} values");
+        assert_eq!(h, acted.4, "{critic:?} critic states");
+    }
+}
+
+#[test]
+fn only_the_state_variants_read_the_state_and_only_the_coarsened_ones_the_graph() {
+    let d = steps(1);
+    let mut d2 = steps(1);
+    d2.state.iter_mut().for_each(|v| *v = -2.0 * *v + 0.5);
+    let values = |p: &mut TgcPolicy, d| {
+        let (mut v, mut h) = (vec![0.0; B * N], vec![0.0; B * N * H]);
+        first_step(d, |inp| p.critic_values(None, inp, &mut v, &mut h));
+        v
+    };
+    for (critic, reads_state) in
+        [(TgcCritic::State, true), (TgcCritic::Coarsened, false), (TgcCritic::CoarsenedState, true)]
+    {
+        let mut p = policy(with_critic(critic));
+        assert_eq!(values(&mut p, &d) != values(&mut p, &d2), reads_state, "{critic:?}");
+        // Another update's noise draws other graphs: the coarsened critics see them.
+        let before = values(&mut p, &d);
+        let mut adam = grdc_nn::Adam::new(grdc_nn::AdamConfig::default(), p.actor_params());
+        p.after_update(&UpdateInfo { iteration: 3, env_step: 3 }, &mut adam);
+        assert_eq!(values(&mut p, &d) != before, critic != TgcCritic::State, "{critic:?}");
+    }
+}
+
+#[test]
+fn the_critic_loss_trains_the_coarsening_and_the_state_critic_has_none() {
+    let p = policy(with_critic(TgcCritic::State));
+    assert!(p.coarsening().is_none());
+    assert_eq!(p.critic_params().ids_with_prefix("critic.coarsen").count(), 0);
+    let mut p = policy(with_critic(TgcCritic::Coarsened));
+    // Three convolutions, the score and the output layer, each with a bias.
+    assert_eq!(p.critic_params().ids_with_prefix("critic.coarsen.").count(), 10);
+    let batch = rollout(&mut p, &steps(3), 2);
+    let mut tape = Tape::new(p.critic_params());
+    let v = p.evaluate_critic(&mut tape, &batch);
+    let sq = tape.square(v);
+    let loss = tape.sum(sq);
+    let mut g = Grads::new();
+    tape.backward(loss, 1.0, &mut g);
+    let c = p.coarsening().unwrap();
+    for l in c.gcn.iter().chain([&c.score, &c.out]) {
+        let grad = g.get(l.weight).expect("a gradient");
+        assert!(grad.data().iter().any(|&x| x != 0.0));
+    }
+}
+
+#[test]
+fn a_critic_checkpoint_of_another_critic_option_is_refused() {
+    let path = std::path::Path::new("critic.safetensors");
+    let state = policy(with_critic(TgcCritic::State));
+    let coarsened = policy(with_critic(TgcCritic::Coarsened));
+    let mut p = policy(with_critic(TgcCritic::Coarsened));
+    let e = p.critic_params_mut().load_tensor_file(&state.critic_params().to_tensor_file(), path);
+    let e = e.unwrap_err().to_string();
+    assert!(e.contains("critic."), "the error names a parameter: {e}");
+    let mut q = policy(with_critic(TgcCritic::CoarsenedState));
+    let e =
+        q.critic_params_mut().load_tensor_file(&coarsened.critic_params().to_tensor_file(), path);
+    assert!(e.is_err(), "the critic's input sizes differ");
+    p.critic_params_mut()
+        .load_tensor_file(&coarsened.critic_params().to_tensor_file(), path)
+        .unwrap();
 }

@@ -10,7 +10,7 @@ use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
 use grdc_algos::rode::{RodeConfig, RodePolicy};
 use grdc_algos::roma::{RomaConfig, RomaPolicy};
 use grdc_algos::t2mac::{SelectorKind, T2macConfig, T2macPolicy};
-use grdc_algos::tgcnet::{GraphMode, TgcConfig, TgcPolicy};
+use grdc_algos::tgcnet::{GraphMode, TgcConfig, TgcCritic, TgcPolicy};
 use grdc_algos::{ActMode, MacroStep, MappoPolicy, ModelConfig, Policy, StepInput, StepOutput};
 use grdc_envs::rng;
 use rand::SeedableRng;
@@ -171,9 +171,13 @@ fn masia_rollout_steps_allocate_nothing() {
 
 #[test]
 fn tgcnet_rollout_steps_allocate_nothing() {
-    for (env, graph) in
-        [("pp", GraphMode::Paper), ("protoss_5_vs_5", GraphMode::Paper), ("cn", GraphMode::Code)]
-    {
+    for (env, graph, critic) in [
+        ("pp", GraphMode::Paper, TgcCritic::State),
+        ("protoss_5_vs_5", GraphMode::Paper, TgcCritic::State),
+        ("cn", GraphMode::Code, TgcCritic::State),
+        ("pp", GraphMode::Paper, TgcCritic::Coarsened),
+        ("protoss_5_vs_5", GraphMode::Paper, TgcCritic::CoarsenedState),
+    ] {
         let s = dims(env);
         let mut p = TgcPolicy::new(
             s.n_agents,
@@ -181,12 +185,12 @@ fn tgcnet_rollout_steps_allocate_nothing() {
             s.state_dim,
             s.n_actions,
             ModelConfig::default(),
-            TgcConfig { graph, ..TgcConfig::default() },
+            TgcConfig { graph, critic, ..TgcConfig::default() },
             0,
             &mut ChaCha8Rng::seed_from_u64(1),
         )
         .unwrap();
-        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {graph:?}");
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {graph:?} {critic:?}");
     }
 }
 

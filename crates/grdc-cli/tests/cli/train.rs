@@ -188,6 +188,8 @@ fn resume_equals_an_uninterrupted_run_bit_for_bit() {
     let step = ["--set", "rode.role_update_start=39", "--set", "rode.role_critic=\"step\""];
     resume_equals_an_uninterrupted_run("rode", &step);
     resume_equals_an_uninterrupted_run("tarmac", &["--set", "comm.gate=true"]);
+    let coarsened = ["--set", "tgcnet.critic=\"coarsened_state\""];
+    resume_equals_an_uninterrupted_run("tgcnet", &coarsened);
 }
 
 fn resume_equals_an_uninterrupted_run(algo: &str, extra: &[&str]) {
@@ -382,6 +384,8 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "g2anet", "--set", "g2anet.attention_dim=0"], "key `g2anet.attention_dim`"),
         (&["--algo", "roma", "--set", "roma.kl_coef=0"], "key `roma.kl_coef`"),
         (&["--algo", "tgcnet", "--set", "tgcnet.graph=\"soft\""], "tgcnet.graph"),
+        (&["--algo", "tgcnet", "--set", "tgcnet.critic=\"mixer\""], "tgcnet.critic"),
+        (&["--algo", "tgcnet", "--set", "tgcnet.coarsen_dim=0"], "key `tgcnet.coarsen_dim`"),
         (&["--algo", "t2mac", "--set", "t2mac.send_threshold=2"], "key `t2mac.send_threshold`"),
         (&["--algo", "t2mac", "--set", "t2mac.min_uncer=-0.5"], "key `t2mac.min_uncer`"),
         (&["--algo", "rode", "--set", "rode.role_interval=0"], "key `rode.role_interval`"),
