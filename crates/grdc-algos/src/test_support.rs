@@ -242,11 +242,14 @@ pub(crate) fn rollout(p: &mut dyn Policy, d: &Steps, seed: u64) -> ChunkBatch {
     batch
 }
 
-pub(crate) fn greedy(p: &mut dyn Policy, d: &Steps) -> Vec<u32> {
-    let dims = p.dims();
-    let rows = B * N;
-    let (ha, hc) = (vec![0.0; rows * dims.actor_hidden], vec![0.0; rows * dims.critic_hidden]);
-    let input = StepInput {
+/// The team-step input of `B` envs from step 0 of `d`, with recurrent states `h_actor`
+/// and `h_critic`.
+pub(crate) fn first_step_input<'a>(
+    d: &'a Steps,
+    h_actor: &'a [f32],
+    h_critic: &'a [f32],
+) -> StepInput<'a> {
+    StepInput {
         num_envs: B,
         obs: &d.obs[..B * N * O],
         state: &d.state[..B * S],
@@ -254,10 +257,16 @@ pub(crate) fn greedy(p: &mut dyn Policy, d: &Steps) -> Vec<u32> {
         visible: &d.visible[..B * N * N],
         alive: &d.alive[..B * N],
         masks: &d.masks[..B],
-        h_actor: &ha,
-        h_critic: &hc,
-    };
-    act_on(p, &input, ActMode::Greedy).0
+        h_actor,
+        h_critic,
+    }
+}
+
+pub(crate) fn greedy(p: &mut dyn Policy, d: &Steps) -> Vec<u32> {
+    let dims = p.dims();
+    let rows = B * N;
+    let (ha, hc) = (vec![0.0; rows * dims.actor_hidden], vec![0.0; rows * dims.critic_hidden]);
+    act_on(p, &first_step_input(d, &ha, &hc), ActMode::Greedy).0
 }
 
 /// What one `act` wrote: `(actions, log_probs, values, h_actor, h_critic, aux_actions)`.

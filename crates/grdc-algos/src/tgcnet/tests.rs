@@ -11,8 +11,8 @@ use crate::keyed::KeyedActor;
 use crate::keyed::edge_density;
 use crate::policy::{ActMode, Policy, StepInput, UpdateInfo};
 use crate::test_support::{
-    A, B, H, N, O, S, Steps, act_on, apply, greedy, model, obs, perturb, rollout, steps,
-    with_team_step,
+    A, B, H, N, O, S, Steps, act_on, apply, first_step_input, greedy, model, obs, perturb, rollout,
+    steps, with_team_step,
 };
 
 fn cfg(graph: GraphMode) -> TgcConfig {
@@ -303,17 +303,7 @@ fn the_coarsened_critics_re_evaluate_the_rollout_values() {
 /// One team-step input of `B` envs from `d` (step 0) with zero recurrent states.
 fn first_step<R>(d: &Steps, f: impl FnOnce(&StepInput<'_>) -> R) -> R {
     let (ha, hc) = (vec![0.0; B * N * H], vec![0.0; B * N * H]);
-    f(&StepInput {
-        num_envs: B,
-        obs: &d.obs[..B * N * O],
-        state: &d.state[..B * S],
-        avail: &d.avail[..B * N * A],
-        visible: &d.visible[..B * N * N],
-        alive: &d.alive[..B * N],
-        masks: &d.masks[..B],
-        h_actor: &ha,
-        h_critic: &hc,
-    })
+    f(&first_step_input(d, &ha, &hc))
 }
 
 #[test]
