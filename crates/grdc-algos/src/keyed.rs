@@ -277,6 +277,23 @@ impl<A: KeyedActor> KeyedPolicy<A> {
         s.critic_arena = Some(tape.into_arena());
     }
 
+    /// A graph critic's `values [B,N]` and new states `h_critic [B,N,Hc]` of step `input`
+    /// over the graph in `s.adjacency`, with the critic parameters `critic` (the policy's
+    /// own for `None`).
+    fn coarsened_values(
+        &mut self,
+        critic: Option<&ParamStore>,
+        input: &StepInput<'_>,
+        s: &mut Scratch<A::Buffers>,
+        values: &mut [f32],
+        h_critic: &mut [f32],
+    ) {
+        let store = critic.unwrap_or(self.critic.critic_params());
+        self.coarsened_rows(store, input.obs, input.state, s);
+        let input = StepInput { state: &s.critic_in, ..*input };
+        self.critic.critic_values(critic, &input, values, h_critic);
+    }
+
     /// A graph critic's input variable `[L·C, S']` of a shard on `tape` (a tape over a
     /// critic store): the graphs of the stored steps from the actor as it is now (the
     /// original's learner takes them from its forward of the batch), with the rollout's
@@ -335,9 +352,7 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
             A::step_outputs(&fwd)
         });
         if graph {
-            self.coarsened_rows(self.critic.critic_params(), input.obs, input.state, &mut s);
-            let input = StepInput { state: &s.critic_in, ..*input };
-            self.critic.critic_values(None, &input, out.values, out.h_critic);
+            self.coarsened_values(None, input, &mut s, out.values, out.h_critic);
         } else {
             self.critic.critic_values(None, input, out.values, out.h_critic);
         }
@@ -357,10 +372,7 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
         }
         let mut s = std::mem::take(&mut self.scratch);
         self.step_graph(input, &mut s);
-        let store = critic.unwrap_or(self.critic.critic_params());
-        self.coarsened_rows(store, input.obs, input.state, &mut s);
-        let input = StepInput { state: &s.critic_in, ..*input };
-        self.critic.critic_values(critic, &input, values, h_critic);
+        self.coarsened_values(critic, input, &mut s, values, h_critic);
         self.scratch = s;
     }
 
