@@ -294,26 +294,40 @@ impl<A: KeyedActor> KeyedPolicy<A> {
         self.critic.critic_values(critic, &input, values, h_critic);
     }
 
-    /// A graph critic's input variable `[L·C, S']` of a shard on `tape` (a tape over a
-    /// critic store): the graphs of the stored steps from the actor as it is now (the
-    /// original's learner takes them from its forward of the batch), with the rollout's
-    /// keyed noise, and no gradient into the actor.
-    fn coarsened_batch(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {
-        let c = self.coarsen.as_ref().expect("a graph critic");
-        let PolicyDims { n_agents: n, obs_dim: o, state_dim: sd, .. } = self.dims;
-        let teams = batch.len * batch.chunks;
+    /// The graphs `[L·C, N, N]` of a shard's stored steps from the actor as it is now, with
+    /// the rollout's keyed noise: those of the update's actor evaluation while the actor has
+    /// not stepped yet.
+    fn batch_graphs(&self, batch: &ChunkBatch) -> Vec<f32> {
+        let n = self.dims.n_agents;
         let (mut x, mut noise) = (Vec::new(), Vec::new());
         self.fill_input(&batch.obs, &mut x);
         self.noise(&batch.obs, &mut noise);
         let inp = CommInput::of_batch(batch, n, &x);
         let mut bufs = A::Buffers::default();
+        let mut tape = Tape::inference(&self.actor_store);
+        let fwd = self.actor.forward(&mut tape, &inp, Some(&noise), &mut bufs);
+        let a = A::adjacency(&fwd).expect("a graph critic's actor has a graph");
+        tape.data(a).to_vec()
+    }
+
+    /// A graph critic's input variable `[L·C, S']` of a shard on `tape` (a tape over a
+    /// critic store), over the graphs the update's actor evaluation of the shard left in
+    /// `batch.critic_cache`: the original's learner takes them from the one forward of its
+    /// loss, before its step. Without them (a critic evaluated on its own) the actor as it
+    /// is now draws them ([`Self::batch_graphs`]). No gradient reaches the actor.
+    fn coarsened_batch(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var {
+        let c = self.coarsen.as_ref().expect("a graph critic");
+        let PolicyDims { n_agents: n, obs_dim: o, state_dim: sd, .. } = self.dims;
+        let teams = batch.len * batch.chunks;
+        let drawn;
+        let graphs = if batch.critic_cache.is_empty() {
+            drawn = self.batch_graphs(batch);
+            &drawn
+        } else {
+            &batch.critic_cache
+        };
         let (mut normalized, mut inv_sqrt) = (Vec::new(), Vec::new());
-        {
-            let mut actor_tape = Tape::inference(&self.actor_store);
-            let fwd = self.actor.forward(&mut actor_tape, &inp, Some(&noise), &mut bufs);
-            let a = A::adjacency(&fwd).expect("a graph critic's actor has a graph");
-            normalize_adjacency(actor_tape.data(a), n, &mut normalized, &mut inv_sqrt);
-        }
+        normalize_adjacency(graphs, n, &mut normalized, &mut inv_sqrt);
         let obs = tape.constant_slice([teams * n, o], &batch.obs);
         let adjacency = tape.constant_owned(Tensor::from_vec([teams, n, n], normalized));
         let u = c.net.forward(tape, obs, adjacency, teams);
@@ -402,7 +416,12 @@ impl<A: KeyedActor> Policy for KeyedPolicy<A> {
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);
         let (aux_loss, stats) = self.actor.evaluate_terms(tape, &fwd, &inp, batch);
-        ActorEval::of(dist, aux_loss, stats)
+        let mut ev = ActorEval::of(dist, aux_loss, stats);
+        if self.coarsen.is_some() {
+            let a = A::adjacency(&fwd).expect("a graph critic's actor has a graph");
+            ev.critic_cache = Some(tape.data(a).to_vec());
+        }
+        ev
     }
 
     fn after_update(

@@ -129,6 +129,9 @@ pub enum ActMode<'a> {
 ///   (decision steps), `macro_old_log_probs [L,C,N]`, and `macro_advantages`,
 ///   `macro_old_values`, `macro_returns [L,C]` (read at decision steps; values and returns
 ///   in the macro critic's output space)
+/// - `critic_cache`: what the actor's evaluation of this shard left for the critic's
+///   ([`ActorEval::critic_cache`]; TGCNet's graph critic: the graphs `[L,C,N,N]`), empty
+///   until an actor evaluation fills it
 #[derive(Debug, Clone, Default)]
 pub struct ChunkBatch {
     /// Chunk length `L`.
@@ -179,6 +182,8 @@ pub struct ChunkBatch {
     pub macro_old_values: Vec<f32>,
     /// Macro value targets.
     pub macro_returns: Vec<f32>,
+    /// Values the update's actor evaluation of this shard left for its critic evaluation.
+    pub critic_cache: Vec<f32>,
 }
 
 impl ChunkBatch {
@@ -206,6 +211,11 @@ pub struct ActorEval {
     /// `log π(o|·)` of the stored macro choices, `[L·C·N]` (read at decision steps), for a
     /// policy with a macro critic; `log_probs` then covers the actions alone.
     pub macro_log_probs: Option<Var>,
+    /// Values of this forward that the policy's critic reads in the same minibatch
+    /// (TGCNet's graph critic: the graphs, as its original takes them from the one forward
+    /// of its loss); the trainer puts them into [`ChunkBatch::critic_cache`] before the
+    /// critic's evaluation of the shard.
+    pub critic_cache: Option<Vec<f32>>,
 }
 
 impl ActorEval {
@@ -218,7 +228,15 @@ impl ActorEval {
         stats: Vec<(&'static str, f32)>,
     ) -> Self {
         let (log_probs, entropy) = (dist.logp, dist.entropy);
-        Self { log_probs, entropy, aux_loss, stats, pooled: None, macro_log_probs: None }
+        Self {
+            log_probs,
+            entropy,
+            aux_loss,
+            stats,
+            pooled: None,
+            macro_log_probs: None,
+            critic_cache: None,
+        }
     }
 }
 
@@ -350,7 +368,9 @@ pub trait Policy: Send + Sync {
         (tape.scale(s, 0.0), Vec::new())
     }
 
-    /// Critic outputs `[L·C·N]` of a shard on `tape` (a tape over a critic store).
+    /// Critic outputs `[L·C·N]` of a shard on `tape` (a tape over a critic store). In an
+    /// update it follows the actor's evaluation of the same shard, whose
+    /// [`ActorEval::critic_cache`] is then in `batch.critic_cache`.
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var;
 
     /// Whether the policy makes a macro choice ([`MacroStep`]) with its own critic, whose

@@ -987,12 +987,12 @@ impl Trainer {
                     let mpg = tape.scale(mpg, m_scale);
                     loss = tape.add(loss, mpg);
                 }
-                (loss, (share, pg_value, ent_value, ppo, stats), ev.pooled)
+                (loss, (share, pg_value, ent_value, ppo, stats, ev.critic_cache), ev.pooled)
             },
             pool_partials,
-            |tape, shard, (loss, (share, pg, ent, ppo, mut st), pooled), totals| {
+            |tape, shard, (loss, (share, pg, ent, ppo, mut st, cache), pooled), totals| {
                 let Some(term) = pooled else {
-                    return (loss, (share, pg, ent, ppo, st));
+                    return (loss, (share, pg, ent, ppo, st, cache));
                 };
                 let (part, more) = policy.pooled_actor_loss(tape, &term, totals);
                 st.extend(more);
@@ -1000,11 +1000,11 @@ impl Trainer {
                 // seed `shard.weight()`.
                 let w = shard.weight();
                 let part = tape.scale(part, if w > 0.0 { 1.0 / w } else { 0.0 });
-                (tape.add(loss, part), (share, pg, ent, ppo, st))
+                (tape.add(loss, part), (share, pg, ent, ppo, st, cache))
             },
         );
         let mut shard_extra: Vec<(String, f64)> = Vec::new();
-        for (share, pg, ent, ppo, st) in &stats {
+        for (share, pg, ent, ppo, st, _) in &stats {
             let share = f64::from(*share);
             acc.policy_loss += share * f64::from(*pg);
             acc.entropy += share * f64::from(*ent);
@@ -1016,6 +1016,12 @@ impl Trainer {
         }
         for (k, v) in shard_extra {
             add_named(extra, &k, v);
+        }
+        // What the actor's forward of each shard left for the critic's (before the step).
+        for (b, (.., cache)) in self.batches.iter_mut().zip(stats) {
+            if let Some(cache) = cache {
+                b.critic_cache = cache;
+            }
         }
         let norm = clip(&mut self.grads, cfg.max_grad_norm);
         acc.actor_grad_norm += f64::from(norm);
@@ -1340,6 +1346,7 @@ fn fill_batch(buf: &Buffer, z: Sizes, chunks: &[Chunk], l: usize, out: &mut Chun
     reset(&mut out.macro_advantages, m * l * c);
     reset(&mut out.macro_old_values, m * l * c);
     reset(&mut out.macro_returns, m * l * c);
+    out.critic_cache.clear();
     let copy = |dst: &mut [f32], src: &[f32], di: usize, si: usize, w: usize| {
         dst[di * w..(di + 1) * w].copy_from_slice(&src[si * w..(si + 1) * w]);
     };
@@ -1475,6 +1482,49 @@ mod tests {
         // And the update did move the parameters.
         let (fresh, _) = trainer(1, CriticTarget::Gae);
         assert!(max_diff(a.policy.actor_params(), fresh.policy.actor_params()) > 1e-6);
+    }
+
+    /// TGCNet with the coarsened critic on four `cn3` envs, in `shards` shards.
+    fn tgcnet_trainer(shards: usize) -> (Trainer, Box<dyn VecEnvApi>) {
+        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
+        let s = env.spec().clone();
+        let cfg = crate::tgcnet::TgcConfig {
+            critic: crate::tgcnet::TgcCritic::Coarsened,
+            ..Default::default()
+        };
+        let policy = crate::tgcnet::TgcPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            cfg,
+            5,
+            &mut ChaCha8Rng::seed_from_u64(3),
+        )
+        .unwrap();
+        (Trainer::new(cn3_cfg(shards), Box::new(policy), env.as_ref(), 7, 1000).unwrap(), env)
+    }
+
+    /// Every shard's critic reads the graphs its own actor evaluation left: handed to the
+    /// wrong shard, they would change the value loss by more than rounding.
+    #[test]
+    fn the_actor_evaluation_hands_each_shard_its_graphs() {
+        let (mut a, mut ea) = tgcnet_trainer(1);
+        let (mut b, mut eb) = tgcnet_trainer(4);
+        let sa = a.iterate(ea.as_mut()).unwrap();
+        let sb = b.iterate(eb.as_mut()).unwrap();
+        let n = ea.spec().n_agents;
+        for t in [&a, &b] {
+            for batch in &t.batches {
+                assert_eq!(batch.critic_cache.len(), batch.len * batch.chunks * n * n);
+            }
+        }
+        assert!(
+            (sa.update.value_loss - sb.update.value_loss).abs()
+                < 1e-4 * (1.0 + sa.update.value_loss.abs())
+        );
+        assert!(max_diff(a.policy.critic_params(), b.policy.critic_params()) < 1e-5);
     }
 
     /// RODE (its role-level critic is the default macro critic) on four `cn3` envs, roles

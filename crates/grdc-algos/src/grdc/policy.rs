@@ -286,6 +286,7 @@ impl Policy for GrdcPolicy {
             ],
             pooled: Some(PooledTerm { input: q, weights: weights.clone(), partial }),
             macro_log_probs: None,
+            critic_cache: None,
         }
     }
 

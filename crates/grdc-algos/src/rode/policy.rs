@@ -295,7 +295,15 @@ impl Policy for RodePolicy {
             (METRICS[1], role_entropy),
             (METRICS[2], self.roles.n_roles() as f32),
         ];
-        ActorEval { log_probs, entropy, aux_loss, stats, pooled: None, macro_log_probs }
+        ActorEval {
+            log_probs,
+            entropy,
+            aux_loss,
+            stats,
+            pooled: None,
+            macro_log_probs,
+            critic_cache: None,
+        }
     }
 
     fn after_update(

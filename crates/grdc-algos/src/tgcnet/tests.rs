@@ -9,7 +9,7 @@ use super::model::{TgcActor, TgcBuffers};
 use super::policy::TgcPolicy;
 use crate::keyed::KeyedActor;
 use crate::keyed::edge_density;
-use crate::policy::{ActMode, Policy, StepInput, UpdateInfo};
+use crate::policy::{ActMode, ChunkBatch, Policy, StepInput, UpdateInfo};
 use crate::test_support::{
     A, B, H, N, O, S, Steps, act_on, apply, first_step_input, greedy, model, obs, perturb, rollout,
     steps, with_team_step,
@@ -297,6 +297,42 @@ fn the_coarsened_critics_re_evaluate_the_rollout_values() {
         for (i, (x, y)) in batch.old_values.iter().zip(&v).enumerate() {
             assert!((x - y).abs() < 1e-5, "{critic:?} row {i}: rollout {x} vs chunk {y}");
         }
+    }
+}
+
+/// The critic's values `[L·C·N]` of `batch` on a fresh tape.
+fn critic_values_of(p: &TgcPolicy, batch: &ChunkBatch) -> Vec<f32> {
+    let mut tape = Tape::new(p.critic_params());
+    let v = p.evaluate_critic(&mut tape, batch);
+    tape.data(v).to_vec()
+}
+
+#[test]
+fn the_update_critic_reads_the_graphs_of_the_actor_evaluation_before_its_step() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    for critic in [TgcCritic::State, TgcCritic::Coarsened, TgcCritic::CoarsenedState] {
+        let mut p = policy(with_critic(critic));
+        let mut batch = rollout(&mut p, &steps(4), 3);
+        let drawn = critic_values_of(&p, &batch);
+        let mut tape = Tape::new(p.actor_params());
+        let cache = p.evaluate_actor(&mut tape, &batch, &mut rng).critic_cache;
+        drop(tape);
+        let Some(cache) = cache else {
+            assert_eq!(critic, TgcCritic::State, "{critic:?} leaves its graphs");
+            continue;
+        };
+        assert_eq!(cache.len(), batch.len * batch.chunks * N * N);
+        assert!(cache.iter().all(|&a| a == 0.0 || a == 1.0), "hard graphs");
+        batch.critic_cache = cache;
+        assert_eq!(critic_values_of(&p, &batch), drawn, "{critic:?}: the same graphs");
+        // The actor steps: it would draw other graphs, the cached ones stay.
+        let ids: Vec<_> = p.actor_params().ids().collect();
+        for id in ids {
+            perturb(p.actor_params_mut().get_mut(id).data_mut());
+        }
+        assert_eq!(critic_values_of(&p, &batch), drawn, "{critic:?}: the cached graphs");
+        batch.critic_cache.clear();
+        assert_ne!(critic_values_of(&p, &batch), drawn, "{critic:?}: the stepped actor's");
     }
 }
 
