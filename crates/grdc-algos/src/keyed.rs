@@ -295,8 +295,8 @@ impl<A: KeyedActor> KeyedPolicy<A> {
     }
 
     /// The graphs `[L·C, N, N]` of a shard's stored steps from the actor as it is now, with
-    /// the rollout's keyed noise: those of the update's actor evaluation while the actor has
-    /// not stepped yet.
+    /// the rollout's keyed noise (until the actor steps, those of the update's actor
+    /// evaluation).
     fn batch_graphs(&self, batch: &ChunkBatch) -> Vec<f32> {
         let n = self.dims.n_agents;
         let (mut x, mut noise) = (Vec::new(), Vec::new());
@@ -319,13 +319,8 @@ impl<A: KeyedActor> KeyedPolicy<A> {
         let c = self.coarsen.as_ref().expect("a graph critic");
         let PolicyDims { n_agents: n, obs_dim: o, state_dim: sd, .. } = self.dims;
         let teams = batch.len * batch.chunks;
-        let drawn;
-        let graphs = if batch.critic_cache.is_empty() {
-            drawn = self.batch_graphs(batch);
-            &drawn
-        } else {
-            &batch.critic_cache
-        };
+        let drawn = batch.critic_cache.is_empty().then(|| self.batch_graphs(batch));
+        let graphs = drawn.as_deref().unwrap_or(&batch.critic_cache);
         let (mut normalized, mut inv_sqrt) = (Vec::new(), Vec::new());
         normalize_adjacency(graphs, n, &mut normalized, &mut inv_sqrt);
         let obs = tape.constant_slice([teams * n, o], &batch.obs);
