@@ -1453,6 +1453,16 @@ mod tests {
         }
     }
 
+    /// A trainer with `cfg` on four `cn3` envs, for the policy `make` builds from their spec.
+    fn cn3_trainer(
+        cfg: PpoConfig,
+        make: impl FnOnce(&grdc_envs::EnvSpec) -> Box<dyn Policy>,
+    ) -> (Trainer, Box<dyn VecEnvApi>) {
+        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
+        let policy = make(env.spec());
+        (Trainer::new(cfg, policy, env.as_ref(), 7, 1000).unwrap(), env)
+    }
+
     fn trainer(shards: usize, critic_target: CriticTarget) -> (Trainer, Box<dyn VecEnvApi>) {
         let (env, policy) = cn3_setup();
         let cfg = PpoConfig { critic_target, ..cn3_cfg(shards) };
@@ -1486,24 +1496,16 @@ mod tests {
 
     /// TGCNet with the coarsened critic on four `cn3` envs, in `shards` shards.
     fn tgcnet_trainer(shards: usize) -> (Trainer, Box<dyn VecEnvApi>) {
-        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
-        let s = env.spec().clone();
         let cfg = crate::tgcnet::TgcConfig {
             critic: crate::tgcnet::TgcCritic::Coarsened,
             ..Default::default()
         };
-        let policy = crate::tgcnet::TgcPolicy::new(
-            s.n_agents,
-            s.obs_dim,
-            s.state_dim,
-            s.n_actions,
-            ModelConfig::default(),
-            cfg,
-            5,
-            &mut ChaCha8Rng::seed_from_u64(3),
-        )
-        .unwrap();
-        (Trainer::new(cn3_cfg(shards), Box::new(policy), env.as_ref(), 7, 1000).unwrap(), env)
+        cn3_trainer(cn3_cfg(shards), |s| {
+            let rng = &mut ChaCha8Rng::seed_from_u64(3);
+            let (n, o, st, a) = (s.n_agents, s.obs_dim, s.state_dim, s.n_actions);
+            let m = ModelConfig::default();
+            Box::new(crate::tgcnet::TgcPolicy::new(n, o, st, a, m, cfg, 5, rng).unwrap())
+        })
     }
 
     /// Every shard's critic reads the graphs its own actor evaluation left: handed to the
@@ -1551,22 +1553,13 @@ mod tests {
         scope: AdvantageNormScope,
         rode: crate::rode::RodeConfig,
     ) -> (Trainer, Box<dyn VecEnvApi>) {
-        let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
-        let s = env.spec().clone();
-        let policy = crate::rode::RodePolicy::new(
-            s.n_agents,
-            s.obs_dim,
-            s.state_dim,
-            s.n_actions,
-            ModelConfig::default(),
-            rode,
-            false,
-            5,
-            &mut ChaCha8Rng::seed_from_u64(3),
-        )
-        .unwrap();
         let cfg = PpoConfig { advantage_norm_scope: scope, ..cn3_cfg(shards) };
-        (Trainer::new(cfg, Box::new(policy), env.as_ref(), 7, 1000).unwrap(), env)
+        cn3_trainer(cfg, |s| {
+            let rng = &mut ChaCha8Rng::seed_from_u64(3);
+            let (n, o, st, a) = (s.n_agents, s.obs_dim, s.state_dim, s.n_actions);
+            let m = ModelConfig::default();
+            Box::new(crate::rode::RodePolicy::new(n, o, st, a, m, rode, false, 5, rng).unwrap())
+        })
     }
 
     fn extra(u: &UpdateStats, key: &str) -> f64 {
