@@ -156,7 +156,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         anyhow::bail!("--jobs needs --seeds or an experiment file with a [sweep] table");
     }
     if let Some(spec) = &args.seeds {
-        return run_seeds(spec, args.jobs);
+        return run_seeds(args, spec);
     }
     let (mut cfg, mut text) = match &args.resume {
         Some(dir) => {
@@ -200,6 +200,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             resume = Some(dir);
         }
     }
+    train::check_registered(&cfg)?;
     let opts = TrainOptions {
         out_root: out_root(args),
         resume: resume.clone(),
@@ -327,9 +328,11 @@ fn count_distinct<'a>(it: impl Iterator<Item = &'a str>) -> usize {
 
 /// `--seeds`: run this same command once per seed as child processes (`--seed S`, quiet,
 /// one worker thread each), at most `jobs` at a time, and report every seed that failed.
-fn run_seeds(spec: &str, jobs: Option<usize>) -> Result<()> {
+fn run_seeds(args: &TrainArgs, spec: &str) -> Result<()> {
     let seeds = parse_seeds(spec).context("--seeds")?;
-    let jobs = default_jobs(jobs);
+    // Every child would refuse a bad configuration the same way: refuse it once, here.
+    train::check_registered(&train::config::load(&sources(args))?.0)?;
+    let jobs = default_jobs(args.jobs);
     let exe = std::env::current_exe().context("cannot find the grdc executable")?;
     let base = child_args(std::env::args().skip(1));
     println!("grdc train: {} seeds ({spec}), {jobs} at a time", seeds.len());

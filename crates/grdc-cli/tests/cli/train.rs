@@ -409,6 +409,31 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
 }
 
 #[test]
+fn a_configuration_the_registries_refuse_announces_no_run_and_starts_no_seed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (&["--env", "no_such_env"], "unknown environment `no_such_env`"),
+        (&["--set", "algo=\"no_such_algo\""], "unknown algorithm `no_such_algo`"),
+        (&["--env", "cn", "--set", "env_params.local_ratio=2"], "`local_ratio` must lie in [0, 1]"),
+        (&["--env", "cn", "--set", "env_params.radius=2"], "unknown field `radius`"),
+    ];
+    for (args, needle) in cases {
+        for seeds in [&[][..], &["--seeds", "0..1"]] {
+            let mut all = vec!["train", "--steps", "40"];
+            all.extend_from_slice(args);
+            all.extend_from_slice(seeds);
+            let o = grdc_in(tmp.path(), &all);
+            let (out, err) =
+                (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+            assert_eq!(o.status.code(), Some(2), "{all:?}: {err}");
+            assert_eq!(err.matches(needle).count(), 1, "{all:?}: named once? {err}");
+            assert!(out.is_empty(), "{all:?}: announced a run or started a seed: {out}");
+        }
+    }
+    assert!(!tmp.path().join("runs").exists());
+}
+
+#[test]
 fn count_and_duration_flags_refuse_zero_naming_the_flag() {
     let tmp = tempfile::tempdir().unwrap();
     let cases: &[(&[&str], &str)] = &[

@@ -242,11 +242,29 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
             Ok(Box::new(policy))
         }
         "roma" => keyed::<RomaActor>(cfg, spec, cfg.roma.clone(), &mut init),
-        other => Err(RunError::UnknownAlgo {
-            name: other.to_string(),
-            known: algorithms().iter().map(|a| a.0).collect::<Vec<_>>().join(", "),
-        }),
+        other => Err(unknown_algo(other)),
     }
+}
+
+/// The error for an `algo` that [`algorithms`] does not list.
+fn unknown_algo(name: &str) -> RunError {
+    RunError::UnknownAlgo {
+        name: name.to_string(),
+        known: algorithms().iter().map(|a| a.0).collect::<Vec<_>>().join(", "),
+    }
+}
+
+/// The checks of a configuration that need the registries: `env` is a registered env that
+/// accepts `env_params` (names and ranges, as building it would check them) and `algo` is
+/// one of [`algorithms`]. [`train`] makes them before it touches a run directory; a command
+/// calls this to refuse a configuration before it announces the run.
+pub fn check_registered(cfg: &TrainConfig) -> Result<(), RunError> {
+    let entry = registry::entry(&cfg.env)?;
+    (entry.params)(&cfg.env_params)?;
+    if algorithms().iter().all(|a| a.0 != cfg.algo) {
+        return Err(unknown_algo(&cfg.algo));
+    }
+    Ok(())
 }
 
 /// A [`KeyedPolicy`] of actor `A` with its options `options`.
@@ -373,6 +391,7 @@ pub fn train(
     opts: &TrainOptions,
 ) -> Result<TrainOutcome, RunError> {
     cfg.validate()?;
+    check_registered(cfg)?;
     if cfg.threads > 0 {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.threads)
