@@ -77,6 +77,15 @@ pub enum RunDirError {
         /// What is wrong.
         message: String,
     },
+    /// The run directory (or a folder above it) could not be created.
+    #[error("cannot create the run directory {path}: {source}")]
+    Create {
+        /// The run directory.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
     /// I/O failed.
     #[error("{path}: {source}")]
     Io {
@@ -249,7 +258,7 @@ impl RunDir {
             return Err(RunDirError::NotFound { path: dir.to_path_buf() });
         }
         std::fs::create_dir_all(dir)
-            .map_err(|source| RunDirError::Io { path: dir.to_path_buf(), source })?;
+            .map_err(|source| RunDirError::Create { path: dir.to_path_buf(), source })?;
         let lock = lock_run(dir)?;
         // Decided under the lock, so two processes cannot both create the run.
         let exists = manifest_path.exists();
@@ -494,5 +503,20 @@ mod tests {
         other.seed = 4;
         assert!(RunDir::open(&dir, other, OpenMode::Resume).is_err());
         assert_eq!(RunDir::load(&dir).unwrap().manifest().env, "pp");
+    }
+
+    #[test]
+    fn an_output_root_that_is_a_file_is_named_as_the_run_directory_it_blocks() {
+        let tmp = tempfile::tempdir().unwrap();
+        let file = tmp.path().join("runs");
+        std::fs::write(&file, "not a folder").unwrap();
+        let dir = run_path(&file, "grdc_pp", 0);
+        let m = RunManifest::new("grdc_pp", "grdc", "pp", "mpe", 0, 1000);
+        let err = RunDir::open(&dir, m, OpenMode::New).unwrap_err();
+        assert!(matches!(err, RunDirError::Create { .. }), "{err}");
+        let text = err.to_string();
+        assert!(text.starts_with("cannot create the run directory"), "{text}");
+        assert!(text.contains(&dir.display().to_string()), "{text}");
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "not a folder");
     }
 }
