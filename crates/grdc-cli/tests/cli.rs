@@ -209,7 +209,10 @@ fn analyse_of_a_run_without_role_data_fails_clearly() {
 fn replay_records_a_greedy_episode_from_a_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().to_str().unwrap();
-    let o = grdc(&["train", "--env", "cn", "--steps", "200", "--seed", "0", "--out", root, "-q"]);
+    let o = grdc(&[
+        "train", "--algo", "mappo", "--env", "cn", "--steps", "200", "--seed", "0", "--out", root,
+        "-q",
+    ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let run = dir.path().join("cn_mappo/0");
     let json = run.join("replays/ep0.json");

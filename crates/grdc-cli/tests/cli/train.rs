@@ -162,6 +162,8 @@ fn td_target_critic_trains() {
     let o = tiny(
         tmp.path(),
         &[
+            "--algo",
+            "mappo",
             "--env",
             "cn3",
             "--steps",
@@ -237,7 +239,7 @@ fn resume_equals_an_uninterrupted_run(algo: &str, extra: &[&str]) {
 #[test]
 fn a_damaged_checkpoint_file_is_named_once_by_eval_and_resume() {
     let tmp = tempfile::tempdir().unwrap();
-    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "80", "--stop-at", "40"]));
+    ok(&tiny(tmp.path(), &["--algo", "mappo", "--env", "cn3", "--steps", "80", "--stop-at", "40"]));
     let run = tmp.path().join("runs/cn3_mappo/0");
     let ckpt = run.join("checkpoints/40");
     let run_s = run.to_str().unwrap();
@@ -269,7 +271,7 @@ fn a_damaged_checkpoint_file_is_named_once_by_eval_and_resume() {
 #[test]
 fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
     let tmp = tempfile::tempdir().unwrap();
-    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
+    ok(&tiny(tmp.path(), &["--algo", "mappo", "--env", "cn3", "--steps", "40"]));
     let run = tmp.path().join("runs/cn3_mappo/0");
     let run_s = run.to_str().unwrap();
     let refused = |args: &[&str], needle: &str| {
@@ -312,7 +314,7 @@ fn a_diverging_run_stops_marked_failed_with_a_readable_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();
     let huge =
         ["--set", "ppo.lr=1e6", "--set", "ppo.critic_lr=1e6", "--set", "ppo.max_grad_norm=0"];
-    let mut args = vec!["--env", "cn3", "--steps", "400"];
+    let mut args = vec!["--algo", "mappo", "--env", "cn3", "--steps", "400"];
     args.extend(huge);
     let o = tiny(tmp.path(), &args);
     let err = String::from_utf8_lossy(&o.stderr);
@@ -405,7 +407,7 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(needle), "{args:?}: error does not name `{needle}`: {err}");
     }
-    assert!(!tmp.path().join("runs").join("pp_mappo").join("0").join("metrics.jsonl").exists());
+    assert!(!tmp.path().join("runs").exists());
 }
 
 #[test]
@@ -491,7 +493,7 @@ fn eval_against_pairs_the_starting_states() {
     let rate = |k: &str| v[k]["win_rate"]["mean"].as_f64().unwrap();
     assert!((mean - (rate("a") - rate("b"))).abs() < 1e-12, "{v}");
     // A checkpoint against the heuristic on a particle task: scored by return / length.
-    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
+    ok(&tiny(tmp.path(), &["--algo", "mappo", "--env", "cn3", "--steps", "40"]));
     let run = tmp.path().join("runs/cn3_mappo/0");
     let run = run.to_str().unwrap();
     let v = json(&["eval", run, "--episodes", "4", "--against", "heuristic", "--json"]);
@@ -519,9 +521,10 @@ fn eval_against_pairs_the_starting_states() {
 #[test]
 fn eval_list_and_bench() {
     let tmp = tempfile::tempdir().unwrap();
-    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
+    ok(&tiny(tmp.path(), &["--algo", "mappo", "--env", "cn3", "--steps", "40"]));
     // A budget between iteration boundaries is announced and ends at the next boundary.
-    let mut args = vec!["train", "--env", "cn3", "--steps", "50", "--out", "odd"];
+    let mut args =
+        vec!["train", "--algo", "mappo", "--env", "cn3", "--steps", "50", "--out", "odd"];
     args.extend_from_slice(&TINY[1..]);
     let o = grdc_in(tmp.path(), &args);
     ok(&o);
@@ -701,7 +704,8 @@ fn seeds_run_as_separate_processes_and_resume_if_exists_skips_completed_runs() {
     let out = tmp.path().join("runs");
     let mut args = vec!["train"];
     args.extend_from_slice(TINY);
-    args.extend(["--env", "cn3", "--steps", "40", "--seeds", "0..2", "--jobs", "2", "--out"]);
+    args.extend(["--algo", "mappo", "--env", "cn3", "--steps", "40", "--seeds", "0..2"]);
+    args.extend(["--jobs", "2", "--out"]);
     args.push(out.to_str().unwrap());
     ok(&grdc_in(tmp.path(), &args));
     for seed in 0..=2 {
@@ -712,7 +716,8 @@ fn seeds_run_as_separate_processes_and_resume_if_exists_skips_completed_runs() {
     let r1 = rows(&out.join("cn3_mappo/1/metrics.jsonl"));
     assert_ne!(r0, r1, "seeds differ");
     // A second, identical job is a no-op; a stopped run is continued to its budget.
-    let common = ["--env", "cn3", "--steps", "80", "--seed", "7", "--resume-if-exists"];
+    let common =
+        ["--algo", "mappo", "--env", "cn3", "--steps", "80", "--seed", "7", "--resume-if-exists"];
     let mut first: Vec<&str> = common.to_vec();
     first.extend(["--out", out.to_str().unwrap(), "--stop-at", "40"]);
     ok(&tiny(tmp.path(), &first));
@@ -799,7 +804,8 @@ fn a_sampled_evaluation_is_recorded_as_such_and_named_by_the_report() {
     let tmp = tempfile::tempdir().unwrap();
     let evals = |sub: &str, set: &[&str]| {
         let out = tmp.path().join(sub);
-        let mut args = vec!["--env", "cn3", "--steps", "80", "--out", out.to_str().unwrap()];
+        let mut args = vec!["--algo", "mappo", "--env", "cn3", "--steps", "80", "--out"];
+        args.push(out.to_str().unwrap());
         args.extend_from_slice(set);
         ok(&tiny(tmp.path(), &args));
         let run = out.join("cn3_mappo/0");
