@@ -29,17 +29,17 @@ pub fn run(args: &AnalyseArgs) -> Result<()> {
     let record = if args.no_record { 0 } else { args.episodes };
     let analysis = analyse::analyse_run(&args.run, &out, record)?;
     for f in &analysis.written {
-        println!("{}", f.display());
+        outln!("{}", f.display());
     }
     match &analysis.actions {
         analyse::ActionSource::Replays(n) => {
-            println!("per-role actions: {n} episodes of {}", args.run.join("replays").display());
+            outln!("per-role actions: {n} episodes of {}", args.run.join("replays").display());
         }
-        analyse::ActionSource::Recorded(n, dir) => println!(
+        analyse::ActionSource::Recorded(n, dir) => outln!(
             "per-role actions: {n} greedy episodes of {} (recorded, not saved)",
             dir.display()
         ),
-        analyse::ActionSource::None => println!(
+        analyse::ActionSource::None => outln!(
             "per-role actions: none (no episode with roles: a GRDC run's checkpoint or \
              replays recorded with `grdc replay RUN --policy checkpoint --json RUN/replays/ep0.json`)"
         ),

@@ -129,7 +129,7 @@ fn measure(
     })
 }
 
-fn print(row: &Row, args: &BenchEnvArgs) {
+fn print(row: &Row, args: &BenchEnvArgs) -> anyhow::Result<()> {
     let total = (row.steps * row.num_envs) as f64;
     let sps = total / row.seconds;
     let step_sps = total / row.step_seconds.max(1e-12);
@@ -146,14 +146,21 @@ fn print(row: &Row, args: &BenchEnvArgs) {
             "episodes": row.episodes,
             "mean_step_reward": row.mean_step_reward,
         });
-        println!("{j}");
+        outln!("{j}");
     } else {
         let msr = row.mean_step_reward.map_or("-".to_string(), |m| format!("{m:.3}"));
-        println!(
+        outln!(
             "{:<18} {:>6} {:>7} {:>16.0} {:>16.0} {:>9} {:>12}",
-            row.env, row.num_envs, row.threads, sps, step_sps, row.episodes, msr
+            row.env,
+            row.num_envs,
+            row.threads,
+            sps,
+            step_sps,
+            row.episodes,
+            msr
         );
     }
+    Ok(())
 }
 
 /// Run the benchmark and print its figures.
@@ -173,9 +180,15 @@ pub fn run(args: &BenchEnvArgs) -> anyhow::Result<()> {
         (registry::entry(name)?.params)(&over)?;
     }
     if !args.json {
-        println!(
+        outln!(
             "{:<18} {:>6} {:>7} {:>16} {:>16} {:>9} {:>12}",
-            "env", "B", "threads", "env-steps/s", "step-only/s", "episodes", "step-reward"
+            "env",
+            "B",
+            "threads",
+            "env-steps/s",
+            "step-only/s",
+            "episodes",
+            "step-reward"
         );
     }
     for &threads in &args.threads {
@@ -186,7 +199,7 @@ pub fn run(args: &BenchEnvArgs) -> anyhow::Result<()> {
         for name in &names {
             for &b in &args.envs {
                 let row = pool.install(|| measure(name, &over, b, args))?;
-                print(&row, args);
+                print(&row, args)?;
             }
         }
     }

@@ -44,9 +44,15 @@ fn parse_workloads(names: &[String]) -> anyhow::Result<Vec<Workload>> {
 pub fn run(args: &BenchNnArgs) -> anyhow::Result<()> {
     let ws = parse_workloads(&args.workload)?;
     if !args.json {
-        println!(
+        outln!(
             "{:<8} {:>7} {:>11} {:>9} {:>9} {:>9} {:>7}",
-            "workload", "threads", "median_ms", "p10_ms", "p90_ms", "cpu_ms", "iters"
+            "workload",
+            "threads",
+            "median_ms",
+            "p10_ms",
+            "p90_ms",
+            "cpu_ms",
+            "iters"
         );
     }
     for _ in 0..args.repeat {
@@ -64,9 +70,9 @@ pub fn run(args: &BenchNnArgs) -> anyhow::Result<()> {
                         "iters": t.iters,
                         "cpu_ms": t.cpu_ms,
                     });
-                    println!("{v}");
+                    outln!("{v}");
                 } else {
-                    println!(
+                    outln!(
                         "{:<8} {:>7} {:>11.4} {:>9.4} {:>9.4} {:>9.4} {:>7}",
                         w.name(),
                         threads,

@@ -43,9 +43,9 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
         train::bench(&cfg, &args.preset, args.steps)?
     };
     if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+        outln!("{}", serde_json::to_string(&report)?);
     } else {
-        println!(
+        outln!(
             "bench train: preset {} on {} ({}, {} threads): {} env steps in {:.2}s = {:.0} env-steps/s",
             report.preset,
             report.env,

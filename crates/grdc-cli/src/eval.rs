@@ -120,13 +120,16 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let envs = args.envs.unwrap_or(DEFAULT_ENVS).min(args.episodes);
         let (label, ev) = evaluate(&who, &cfg, args.episodes, envs)?;
         if args.json {
-            println!("{}", serde_json::to_string_pretty(&ev)?);
+            outln!("{}", serde_json::to_string_pretty(&ev)?);
         } else {
-            println!(
+            outln!(
                 "env {} · policy {} · {} episodes · seed {}",
-                cfg.env, label, ev.episodes, cfg.seed
+                cfg.env,
+                label,
+                ev.episodes,
+                cfg.seed
             );
-            print_summary(&ev);
+            print_summary(&ev)?;
         }
         return Ok(());
     };
@@ -142,19 +145,21 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let paired = Paired::of(&a.per_episode, &b.per_episode).context("paired comparison")?;
     if args.json {
         let v = serde_json::json!({ "a": a, "b": b, "paired": paired });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
-    println!(
+    outln!(
         "env {} · {} episodes, each from its own starting state, the same for both · seed {}",
-        cfg.env, a.episodes, cfg.seed
+        cfg.env,
+        a.episodes,
+        cfg.seed
     );
-    println!("a: {label_a}");
-    print_summary(&a);
-    println!("b: {label_b}");
-    print_summary(&b);
+    outln!("a: {label_a}");
+    print_summary(&a)?;
+    outln!("b: {label_b}");
+    print_summary(&b)?;
     let d = &paired.difference;
-    println!(
+    outln!(
         "paired {} difference a − b  {:>+10.4} ± {:.4} (95% CI) · a better on {:.1}%, equal {:.1}%, b better {:.1}%",
         paired.metric,
         d.mean,
@@ -241,17 +246,16 @@ fn evaluate(
 }
 
 /// The summary lines of one evaluation.
-fn print_summary(ev: &EvalFile) {
-    println!(
+fn print_summary(ev: &EvalFile) -> anyhow::Result<()> {
+    outln!(
         "  mean step reward  {:>10.4} ± {:.4} (95% CI)",
-        ev.mean_step_reward.mean, ev.mean_step_reward.ci95
+        ev.mean_step_reward.mean,
+        ev.mean_step_reward.ci95
     );
-    println!(
-        "  episode return    {:>10.4} ± {:.4}",
-        ev.episode_return.mean, ev.episode_return.ci95
-    );
-    println!("  episode length    {:>10.2}", ev.episode_length.mean);
+    outln!("  episode return    {:>10.4} ± {:.4}", ev.episode_return.mean, ev.episode_return.ci95);
+    outln!("  episode length    {:>10.2}", ev.episode_length.mean);
     if let Some(w) = &ev.win_interval {
-        println!("  win rate          {:>10.4} [{:.4}, {:.4}] (95% Wilson)", w.point, w.lo, w.hi);
+        outln!("  win rate          {:>10.4} [{:.4}, {:.4}] (95% Wilson)", w.point, w.lo, w.hi);
     }
+    Ok(())
 }

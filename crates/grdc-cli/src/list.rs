@@ -10,13 +10,13 @@ pub struct ListArgs {}
 
 /// Run `grdc list`.
 pub fn run(_args: &ListArgs) -> Result<()> {
-    println!("algorithms (--algo presets set `algo`):");
+    outln!("algorithms (--algo presets set `algo`):");
     for (name, desc) in grdc_run::train::algorithms() {
-        println!("  {name:<18} {desc}");
+        outln!("  {name:<18} {desc}");
     }
-    println!("\nenvironments (--env):");
+    outln!("\nenvironments (--env):");
     for e in grdc_envs::registered() {
-        println!("  {:<18} [{}] {}", e.name, e.family, e.description);
+        outln!("  {:<18} [{}] {}", e.name, e.family, e.description);
     }
     let presets = match crate::train::presets_dir() {
         Some(d) => Presets::with_dir(d),
@@ -29,12 +29,12 @@ pub fn run(_args: &ListArgs) -> Result<()> {
         (PresetKind::Experiment, "experiment files (-c configs/experiment/NAME.toml)"),
     ] {
         let names = presets.names(kind);
-        println!("\n{title}:");
+        outln!("\n{title}:");
         if names.is_empty() {
-            println!("  (none)");
+            outln!("  (none)");
         }
         for n in names {
-            println!("  {n}");
+            outln!("  {n}");
         }
     }
     Ok(())

@@ -1,5 +1,20 @@
 //! `grdc`: train, evaluate, report, analyse, replay and benchmark cooperative MARL methods.
 
+/// `print!` that returns a failed write to standard output as a [`StdoutError`] (through `?`)
+/// instead of panicking: `grdc list | head -3` closes the pipe after three lines.
+macro_rules! out {
+    ($($arg:tt)*) => {
+        ::std::io::Write::write_fmt(&mut ::std::io::stdout().lock(), format_args!($($arg)*))
+            .map_err($crate::StdoutError)?
+    };
+}
+
+/// `println!` with the error handling of [`out!`].
+macro_rules! outln {
+    () => { out!("\n") };
+    ($($arg:tt)*) => { out!("{}\n", format_args!($($arg)*)) };
+}
+
 mod analyse;
 mod bench_env;
 mod bench_nn;
@@ -78,6 +93,29 @@ pub(crate) fn seconds(text: &str) -> Result<f64, String> {
     }
 }
 
+/// A write to standard output failed. When its reader has gone (a closed pipe), the
+/// command stops and exits quietly with success, as Unix filters do; any other failure (a
+/// full disk behind a redirection) is reported like every other error.
+#[derive(Debug)]
+pub(crate) struct StdoutError(pub(crate) std::io::Error);
+
+impl std::fmt::Display for StdoutError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "cannot write to standard output: {}", self.0)
+    }
+}
+
+impl std::error::Error for StdoutError {}
+
+/// Whether `e` is a write to standard output whose reader has gone.
+fn is_closed_stdout(e: &anyhow::Error) -> bool {
+    e.chain().any(|cause| {
+        cause
+            .downcast_ref::<StdoutError>()
+            .is_some_and(|s| s.0.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
 /// The error and its causes joined by `: `, each cause left out when the text so far
 /// already holds it: the library errors' messages are whole sentences that include their
 /// source (`{path}: {source}`), so `{:#}` would print an I/O error twice.
@@ -114,6 +152,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if is_closed_stdout(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", chain_text(&e));
             ExitCode::from(2)

@@ -60,7 +60,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     }
     let out = args.out.clone().unwrap_or(default_out);
     replay::write_replay_html(&ep, &out).with_context(|| format!("writing {}", out.display()))?;
-    println!(
+    outln!(
         "replay of {} ({}, episode {}, {} frames, return {:.3}) → {}",
         ep.env,
         ep.policy,

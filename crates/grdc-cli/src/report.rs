@@ -82,10 +82,10 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     let files = report
         .write_all(&args.out, !args.no_plots)
         .with_context(|| format!("writing the report into {}", args.out.display()))?;
-    println!("{}", report.to_markdown());
-    println!("Wrote:");
+    outln!("{}", report.to_markdown());
+    outln!("Wrote:");
     for f in &files {
-        println!("  {}", f.display());
+        outln!("  {}", f.display());
     }
     let incomplete =
         !report.problems.is_empty() || report.cells.values().any(|c| !c.missing.is_empty());

@@ -44,7 +44,7 @@ pub fn run(args: &SweepArgs) -> anyhow::Result<()> {
     };
     let text = emit(&plan, kind);
     match &args.out {
-        None => print!("{text}"),
+        None => out!("{text}"),
         Some(path) => {
             grdc_run::atomic::atomic_write(path, text.as_bytes())
                 .with_context(|| format!("writing {}", path.display()))?;

@@ -189,7 +189,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             let same_budget = resumed.total_steps == cfg.total_steps;
             if existing.manifest().status == RunStatus::Completed && same_budget {
                 if !args.quiet {
-                    println!("{}: already completed; nothing to do", dir.display());
+                    outln!("{}: already completed; nothing to do", dir.display());
                 }
                 return Ok(());
             }
@@ -208,14 +208,19 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         progress,
     };
     if !args.quiet {
-        println!(
+        outln!(
             "grdc train: algo {} on {} for {} env steps (seed {}, {} envs x {} steps per iteration)",
-            cfg.algo, cfg.env, cfg.total_steps, cfg.seed, cfg.ppo.num_envs, cfg.ppo.rollout_len
+            cfg.algo,
+            cfg.env,
+            cfg.total_steps,
+            cfg.seed,
+            cfg.ppo.num_envs,
+            cfg.ppo.rollout_len
         );
         let per_iteration = (cfg.ppo.num_envs * cfg.ppo.rollout_len) as u64;
         let end = cfg.total_steps.div_ceil(per_iteration) * per_iteration;
         if end != cfg.total_steps {
-            println!(
+            outln!(
                 "note: {} is not a multiple of the {per_iteration} env steps of an iteration; \
                  the run trains whole iterations and ends at {end} env steps",
                 cfg.total_steps
@@ -224,10 +229,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     let out = train::train(&cfg, &text, &opts)?;
     if !args.quiet {
-        println!("run directory: {}", out.run_dir.display());
-        println!("env steps: {} ({:.0} env-steps/s)", out.env_step, out.sps);
+        outln!("run directory: {}", out.run_dir.display());
+        outln!("env steps: {} ({:.0} env-steps/s)", out.env_step, out.sps);
         if let Some(ev) = &out.final_eval {
-            println!(
+            outln!(
                 "final greedy evaluation ({} episodes): mean step reward {:.4} ± {:.4}, return {:.3} ± {:.3}{}",
                 ev.episodes,
                 ev.mean_step_reward.mean,
@@ -244,7 +249,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             // A budget given on this command line is not yet in the run's config when the
             // resume had nothing to do, so the hint repeats it.
             let budget = args.steps.map(|s| format!(" --steps {s}")).unwrap_or_default();
-            println!(
+            outln!(
                 "stopped at {} env steps, before the budget of {}; continue with: grdc train \
                  --resume {}{budget}",
                 out.env_step,
@@ -301,7 +306,7 @@ fn run_grid(args: &TrainArgs, file: &std::path::Path) -> Result<()> {
     }
     extra.extend(["-q".into(), "--set".into(), "threads=1".into()]);
     let jobs = default_jobs(args.jobs);
-    println!(
+    outln!(
         "grdc train: sweep {} ({} runs: {} algos x {} envs x seeds), {jobs} at a time, under {}",
         plan.name,
         plan.jobs.len(),
@@ -335,7 +340,7 @@ fn run_seeds(args: &TrainArgs, spec: &str) -> Result<()> {
     let jobs = default_jobs(args.jobs);
     let exe = std::env::current_exe().context("cannot find the grdc executable")?;
     let base = child_args(std::env::args().skip(1));
-    println!("grdc train: {} seeds ({spec}), {jobs} at a time", seeds.len());
+    outln!("grdc train: {} seeds ({spec}), {jobs} at a time", seeds.len());
     let children: Vec<(String, Vec<String>)> = seeds
         .iter()
         .map(|seed| {
@@ -381,7 +386,7 @@ fn run_children(
         match finished {
             Some((i, status)) => {
                 let (label, _) = running.remove(i);
-                println!("{label}: {}", if status.success() { "done" } else { "FAILED" });
+                outln!("{label}: {}", if status.success() { "done" } else { "FAILED" });
                 if !status.success() {
                     failed.push(label);
                 }

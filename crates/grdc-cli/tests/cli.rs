@@ -198,6 +198,22 @@ fn replay_records_an_episode_and_reads_it_back() {
 }
 
 #[test]
+fn a_reader_that_closes_standard_output_ends_the_command_quietly() {
+    // `grdc list | head -1`, with the reader gone before the first line.
+    for args in [&["list"][..], &["bench", "env", "--env", "pp", "--steps", "5", "--json"]] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let out = Command::new(env!("CARGO_BIN_EXE_grdc"))
+            .args(args)
+            .stdout(writer)
+            .output()
+            .expect("run grdc");
+        assert!(out.status.success(), "{args:?}: {:?}, stderr {}", out.status, text(&out.stderr));
+        assert_eq!(text(&out.stderr), "", "{args:?}");
+    }
+}
+
+#[test]
 fn analyse_of_a_run_without_role_data_fails_clearly() {
     let dir = tempfile::tempdir().unwrap();
     let o = grdc(&["analyse", dir.path().to_str().unwrap()]);
