@@ -25,7 +25,8 @@ pub enum ReplayPolicy {
 #[derive(Args, Debug)]
 pub struct ReplayArgs {
     /// A run directory (its `replays/` episodes, its env, or its newest checkpoint), a
-    /// checkpoint directory, or an episode file (`*.json`, schema grdc.replay.v1).
+    /// checkpoint directory, or an episode file (`*.json`, schema grdc.replay.v1). Without
+    /// `--policy`, a run without recorded episodes is recorded with its newest checkpoint.
     pub run: Option<PathBuf>,
     /// Which episode: the K-th file of `replays/` (sorted by name), or the K-th recorded
     /// episode (0 = the first).
@@ -72,7 +73,9 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     Ok(())
 }
 
-/// An existing episode: `RUN` is an episode file or a run directory with `replays/*.json`.
+/// An existing episode: `RUN` is an episode file or a run directory with `replays/*.json`;
+/// a run or checkpoint directory without recorded episodes is recorded greedily with its
+/// (newest) checkpoint, as `--policy checkpoint` would.
 fn read_recorded(args: &ReplayArgs) -> Result<(ReplayEpisode, PathBuf)> {
     if args.env.is_some() {
         bail!("--env records a new episode: add --policy random|heuristic");
@@ -86,10 +89,22 @@ fn read_recorded(args: &ReplayArgs) -> Result<(ReplayEpisode, PathBuf)> {
         let dir = run.join(REPLAYS_DIR);
         let files = if dir.is_dir() { replay::list_episode_files(&dir)? } else { Vec::new() };
         if files.is_empty() {
-            bail!(
-                "{} has no recorded episodes (*.json); record one with --policy random|heuristic|checkpoint",
-                dir.display()
-            );
+            return match train::locate_checkpoint(run) {
+                Ok(_) => {
+                    eprintln!(
+                        "{} has no recorded episodes (*.json): recording episode {} greedily \
+                         with the newest checkpoint (--policy checkpoint)",
+                        dir.display(),
+                        args.episode
+                    );
+                    record(args, ReplayPolicy::Checkpoint)
+                }
+                Err(e) => bail!(
+                    "{} has no recorded episodes (*.json), and {e}; give a run directory with \
+                     a checkpoint, an episode file, or --policy random|heuristic",
+                    dir.display()
+                ),
+            };
         }
         let Some(f) = files.get(args.episode) else {
             bail!(

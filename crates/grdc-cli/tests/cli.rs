@@ -233,9 +233,21 @@ fn replay_records_a_greedy_episode_from_a_checkpoint() {
     let run = dir.path().join("cn_mappo/0");
     let json = run.join("replays/ep0.json");
     let r = run.to_str().unwrap();
+    // A trained run has no recorded episodes yet: the newest checkpoint records one.
+    let fallback = dir.path().join("fallback.json");
+    let o = grdc(&["replay", r, "--json", fallback.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("no recorded episodes"), "{}", text(&o.stderr));
+    assert!(text(&o.stdout).contains("greedy, checkpoint"), "{}", text(&o.stdout));
+    assert!(run.join("replays/cn_checkpoint_ep0.html").is_file());
     let o = grdc(&["replay", r, "--policy", "checkpoint", "--json", json.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert!(text(&o.stdout).contains("greedy, checkpoint"), "{}", text(&o.stdout));
+    assert_eq!(
+        std::fs::read_to_string(&fallback).unwrap(),
+        std::fs::read_to_string(&json).unwrap(),
+        "the fallback records what --policy checkpoint records"
+    );
     let ep = grdc_run::replay::ReplayEpisode::load(&json).unwrap();
     assert_eq!((ep.env.as_str(), ep.frames.len()), ("cn", ep.spec.episode_limit));
     let o = grdc(&["replay", r]);
