@@ -20,6 +20,7 @@ mod bench_env;
 mod bench_nn;
 mod bench_train;
 mod eval;
+mod interrupt;
 mod list;
 mod replay;
 mod report;
@@ -116,6 +117,11 @@ fn is_closed_stdout(e: &anyhow::Error) -> bool {
     })
 }
 
+/// The exit status of a command a signal stopped early (it has said so already).
+fn interrupted_status(e: &anyhow::Error) -> Option<u8> {
+    e.downcast_ref::<interrupt::Interrupted>().map(|i| i.status)
+}
+
 /// The error and its causes joined by `: `, each cause left out when the text so far
 /// already holds it: the library errors' messages are whole sentences that include their
 /// source (`{path}: {source}`), so `{:#}` would print an I/O error twice.
@@ -153,10 +159,13 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if is_closed_stdout(&e) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {}", chain_text(&e));
-            ExitCode::from(2)
-        }
+        Err(e) => match interrupted_status(&e) {
+            Some(status) => ExitCode::from(status),
+            None => {
+                eprintln!("error: {}", chain_text(&e));
+                ExitCode::from(2)
+            }
+        },
     }
 }
 

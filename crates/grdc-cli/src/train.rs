@@ -10,6 +10,8 @@ use grdc_run::rundir::{RunDir, RunStatus, run_path};
 use grdc_run::sweep::{self, parse_seeds};
 use grdc_run::train::{self, ConfigSources, TrainOptions};
 
+use crate::interrupt::{self, Interrupt};
+
 /// Options of `grdc train`.
 #[derive(Args, Debug)]
 pub struct TrainArgs {
@@ -149,14 +151,15 @@ fn check_same_training(
 
 /// Run `grdc train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
+    let interrupt = Interrupt::install()?;
     if let Some(file) = grid_file(args)? {
-        return run_grid(args, &file);
+        return run_grid(args, &file, &interrupt);
     }
     if args.jobs.is_some() && args.seeds.is_none() {
         anyhow::bail!("--jobs needs --seeds or an experiment file with a [sweep] table");
     }
     if let Some(spec) = &args.seeds {
-        return run_seeds(args, spec);
+        return run_seeds(args, spec, &interrupt);
     }
     let (mut cfg, mut text) = match &args.resume {
         Some(dir) => {
@@ -205,6 +208,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         out_root: out_root(args),
         resume: resume.clone(),
         stop_at: args.stop_at,
+        interrupt: Some(interrupt.flag()),
         progress,
     };
     if !args.quiet {
@@ -228,6 +232,19 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         }
     }
     let out = train::train(&cfg, &text, &opts)?;
+    // A budget given on this command line is not yet in the run's config when the resume
+    // had nothing to do, so the hints repeat it.
+    let budget = args.steps.map(|s| format!(" --steps {s}")).unwrap_or_default();
+    let interrupted = interrupt.error().filter(|_| !out.completed);
+    if let Some(e) = interrupted {
+        eprintln!(
+            "interrupted at {} env steps, with a checkpoint; continue with: grdc train --resume \
+             {}{budget}",
+            out.env_step,
+            out.run_dir.display()
+        );
+        return Err(e.into());
+    }
     if !args.quiet {
         outln!("run directory: {}", out.run_dir.display());
         outln!("env steps: {} ({:.0} env-steps/s)", out.env_step, out.sps);
@@ -246,9 +263,6 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             );
         }
         if !out.completed {
-            // A budget given on this command line is not yet in the run's config when the
-            // resume had nothing to do, so the hint repeats it.
-            let budget = args.steps.map(|s| format!(" --steps {s}")).unwrap_or_default();
             outln!(
                 "stopped at {} env steps, before the budget of {}; continue with: grdc train \
                  --resume {}{budget}",
@@ -286,7 +300,7 @@ fn default_jobs(jobs: Option<usize>) -> usize {
 /// given) as its own quiet child `grdc train … --resume-if-exists` with one worker thread —
 /// the same command `grdc sweep` emits — at most `--jobs` at a time. Completed cells are
 /// skipped and interrupted ones continued, so re-running the command finishes a grid.
-fn run_grid(args: &TrainArgs, file: &std::path::Path) -> Result<()> {
+fn run_grid(args: &TrainArgs, file: &std::path::Path, interrupt: &Interrupt) -> Result<()> {
     let exe = std::env::current_exe().context("cannot find the grdc executable")?;
     let overrides = grdc_run::sweep::SweepOverrides {
         seeds: args.seeds.as_deref().map(parse_seeds).transpose().context("--seeds")?,
@@ -324,7 +338,7 @@ fn run_grid(args: &TrainArgs, file: &std::path::Path) -> Result<()> {
         })
         .collect();
     check_jobs(plan.jobs.iter().zip(&children).map(|(j, (_, argv))| (j, &argv[1..])))?;
-    run_children(&exe, &children, jobs)
+    run_children(&exe, &children, jobs, interrupt, "re-run this command")
 }
 
 fn count_distinct<'a>(it: impl Iterator<Item = &'a str>) -> usize {
@@ -333,7 +347,7 @@ fn count_distinct<'a>(it: impl Iterator<Item = &'a str>) -> usize {
 
 /// `--seeds`: run this same command once per seed as child processes (`--seed S`, quiet,
 /// one worker thread each), at most `jobs` at a time, and report every seed that failed.
-fn run_seeds(args: &TrainArgs, spec: &str) -> Result<()> {
+fn run_seeds(args: &TrainArgs, spec: &str, interrupt: &Interrupt) -> Result<()> {
     let seeds = parse_seeds(spec).context("--seeds")?;
     // Every child would refuse a bad configuration the same way: refuse it once, here.
     train::check_registered(&train::config::load(&sources(args))?.0)?;
@@ -350,28 +364,37 @@ fn run_seeds(args: &TrainArgs, spec: &str) -> Result<()> {
             (format!("seed {seed}"), argv)
         })
         .collect();
-    run_children(&exe, &children, jobs)
+    let again = if args.resume_if_exists {
+        "re-run this command"
+    } else {
+        "re-run this command with --resume-if-exists"
+    };
+    run_children(&exe, &children, jobs, interrupt, again)
 }
 
 /// Run `(label, argv)` children of `exe`, at most `jobs` at a time (a finished child's slot
 /// is refilled at once), print one line per finished child and fail naming every child that
-/// failed.
+/// failed. After a stopping signal ([`Interrupt`]) no further child starts; the running ones
+/// (which a terminal's Ctrl-C reaches too) are waited for, and `again` tells how to continue.
 fn run_children(
     exe: &std::path::Path,
     children: &[(String, Vec<String>)],
     jobs: usize,
+    interrupt: &Interrupt,
+    again: &str,
 ) -> Result<()> {
     let mut pending = children.iter();
     let mut running: Vec<(&str, std::process::Child)> = Vec::new();
-    let mut failed: Vec<&str> = Vec::new();
+    let (mut failed, mut stopped, mut started) = (Vec::new(), Vec::new(), 0usize);
     loop {
-        while running.len() < jobs {
+        while running.len() < jobs && !interrupt.raised() {
             let Some((label, argv)) = pending.next() else { break };
             let child = std::process::Command::new(exe)
                 .args(argv)
                 .spawn()
                 .with_context(|| format!("cannot start {label}"))?;
             running.push((label, child));
+            started += 1;
         }
         if running.is_empty() {
             break;
@@ -386,18 +409,41 @@ fn run_children(
         match finished {
             Some((i, status)) => {
                 let (label, _) = running.remove(i);
-                outln!("{label}: {}", if status.success() { "done" } else { "FAILED" });
-                if !status.success() {
+                let what = if status.success() {
+                    "done"
+                } else if interrupt::is_interrupted_status(status) {
+                    stopped.push(label);
+                    "interrupted"
+                } else {
                     failed.push(label);
-                }
+                    "FAILED"
+                };
+                outln!("{label}: {what}");
             }
             None => std::thread::sleep(std::time::Duration::from_millis(50)),
         }
     }
-    if failed.is_empty() {
-        Ok(())
-    } else {
-        anyhow::bail!("{} of {} runs failed: {}", failed.len(), children.len(), failed.join(", "))
+    if !failed.is_empty() {
+        anyhow::bail!("{} of {} runs failed: {}", failed.len(), children.len(), failed.join(", "));
+    }
+    match interrupt.error() {
+        Some(e) if !stopped.is_empty() || started < children.len() => {
+            eprintln!(
+                "interrupted: {} runs stopped with a checkpoint, {} not started; {again} to \
+                 continue them",
+                stopped.len(),
+                children.len() - started
+            );
+            Err(e.into())
+        }
+        // A signal that reached a child alone.
+        _ if !stopped.is_empty() => anyhow::bail!(
+            "{} of {} runs were interrupted: {}; {again} to continue them",
+            stopped.len(),
+            children.len(),
+            stopped.join(", ")
+        ),
+        _ => Ok(()),
     }
 }
 

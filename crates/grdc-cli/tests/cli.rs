@@ -3,6 +3,9 @@
 #[path = "cli/train.rs"]
 mod train;
 
+#[path = "cli/interrupt.rs"]
+mod interrupt;
+
 use std::path::Path;
 use std::process::{Command, Output};
 

@@ -104,7 +104,8 @@ pub enum RunDirError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RunStatus {
-    /// Started and not finished (or killed without a chance to say so).
+    /// Started and not finished: running, stopped early (`stop_at`, an interrupt) with a
+    /// checkpoint to resume from, or killed.
     Running,
     /// Reached its budget and wrote its final evaluation.
     Completed,

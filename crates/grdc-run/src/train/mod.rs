@@ -18,6 +18,8 @@ pub mod config;
 pub mod eval;
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use grdc_algos::comm::{CommMethod, CommPolicy};
@@ -289,6 +291,9 @@ pub struct TrainOptions {
     /// Stop (with a checkpoint, without completing the run) once this many env steps are
     /// reached.
     pub stop_at: Option<u64>,
+    /// Set from another thread or a signal handler (Ctrl-C): the run stops after the current
+    /// iteration with a checkpoint, as at `stop_at`, and can be resumed from it.
+    pub interrupt: Option<Arc<AtomicBool>>,
     /// Progress display.
     pub progress: ProgressMode,
 }
@@ -299,6 +304,7 @@ impl Default for TrainOptions {
             out_root: PathBuf::from("runs"),
             resume: None,
             stop_at: None,
+            interrupt: None,
             progress: ProgressMode::Auto,
         }
     }
@@ -543,7 +549,8 @@ fn train_opened(
         let secs = t0.elapsed().as_secs_f64();
         let now = trainer.env_step;
         let last = now >= cfg.total_steps;
-        let stopping = last || now >= stop_at;
+        let interrupted = opts.interrupt.as_ref().is_some_and(|f| f.load(Ordering::SeqCst));
+        let stopping = last || now >= stop_at || interrupted;
         let wall = wall_before + start.elapsed().as_secs_f64();
         let mut row = iteration_row(
             &trainer,
@@ -585,6 +592,9 @@ fn train_opened(
             }
             store.retain(Retention { keep_last: cfg.checkpoint.keep_last, keep_best: true })?;
             run.set_env_step(now)?;
+        }
+        if interrupted {
+            break;
         }
     }
     progress.finish(&pstats);

@@ -1,0 +1,84 @@
+//! Ctrl-C and `SIGTERM` (a scheduler's preemption notice) during `grdc train`: the first
+//! signal stops the run after the current iteration with a checkpoint, so that `grdc train
+//! --resume DIR` continues it exactly; a second one exits at once (the run directory stays
+//! consistent: every file is written atomically, and the newest checkpoint is resumable).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use anyhow::{Context, Result};
+use signal_hook::consts::{SIGINT, SIGTERM};
+use signal_hook::flag;
+
+/// The signals that stop a run.
+const SIGNALS: [i32; 2] = [SIGINT, SIGTERM];
+
+/// The handlers of [`SIGNALS`], and what they have seen.
+pub struct Interrupt {
+    /// Set by the first signal.
+    stop: Arc<AtomicBool>,
+    /// The number of the newest signal (0 = none yet).
+    signal: Arc<AtomicUsize>,
+}
+
+impl Interrupt {
+    /// Install the handlers: a first signal sets the stop flag, a second exits the process
+    /// with status `128 + signal`.
+    pub fn install() -> Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let signal = Arc::new(AtomicUsize::new(0));
+        for sig in SIGNALS {
+            // The exit is registered first, so that it sees the flag of an earlier signal only.
+            flag::register_conditional_shutdown(sig, 128 + sig, Arc::clone(&stop))
+                .and_then(|_| flag::register_usize(sig, Arc::clone(&signal), sig as usize))
+                .and_then(|_| flag::register(sig, Arc::clone(&stop)))
+                .with_context(|| format!("cannot install the handler of signal {sig}"))?;
+        }
+        Ok(Self { stop, signal })
+    }
+
+    /// The flag a training loop polls between iterations.
+    pub fn flag(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.stop)
+    }
+
+    /// Whether a signal has arrived.
+    pub fn raised(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    /// The [`Interrupted`] error of the signal that arrived, if one did.
+    pub fn error(&self) -> Option<Interrupted> {
+        let sig = self.signal.load(Ordering::SeqCst);
+        self.raised().then(|| Interrupted { status: 128 + sig.min(127) as u8 })
+    }
+}
+
+/// The command stopped early because of a signal; it has said so already and exits with
+/// `status` (130 for Ctrl-C, 143 for `SIGTERM`), as a process the signal had killed would.
+#[derive(Debug)]
+pub struct Interrupted {
+    /// The exit status.
+    pub status: u8,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "interrupted (exit status {})", self.status)
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// Whether an exit status is that of an interrupted `grdc train` (or of a process a
+/// stopping signal killed).
+pub fn is_interrupted_status(status: std::process::ExitStatus) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::ExitStatusExt;
+        if status.signal().is_some_and(|s| SIGNALS.contains(&s)) {
+            return true;
+        }
+    }
+    status.code().is_some_and(|c| SIGNALS.iter().any(|&s| c == 128 + s))
+}

@@ -1,0 +1,127 @@
+//! Ctrl-C and `SIGTERM` during `grdc train`: a first signal stops the run after the current
+//! iteration with a checkpoint it resumes from, a second one exits at once, and `--seeds`
+//! starts no further run.
+#![cfg(unix)]
+
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// `grdc train` on `pp3` with a budget it does not reach in these tests.
+fn spawn_train(root: &Path, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_grdc"))
+        .args(["train", "--algo", "mappo", "--env", "pp3", "--steps", "50000000", "-q", "--out"])
+        .arg(root)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0)
+        .spawn()
+        .expect("start grdc")
+}
+
+/// Wait until `file` exists (the run directory is opened once the env and policy are built).
+fn wait_for(file: &Path) {
+    let start = Instant::now();
+    while !file.is_file() {
+        assert!(start.elapsed() < Duration::from_secs(120), "{} never appeared", file.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Send `signal` (`INT`, `TERM`) to `target` (a pid, or `-pgid` for a process group).
+fn send(signal: &str, target: &str) {
+    let s = Command::new("kill").args([&format!("-{signal}"), "--", target]).status().unwrap();
+    assert!(s.success(), "kill -{signal} {target}");
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn checkpoints(run: &Path) -> Vec<u64> {
+    let mut steps: Vec<u64> = std::fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .filter_map(|e| e.unwrap().file_name().to_str()?.parse().ok())
+        .collect();
+    steps.sort_unstable();
+    steps
+}
+
+fn finish(child: Child) -> Output {
+    child.wait_with_output().expect("wait for grdc")
+}
+
+#[test]
+fn a_first_signal_stops_after_the_iteration_with_a_checkpoint_that_resumes() {
+    for (signal, status) in [("INT", 130), ("TERM", 143)] {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("pp3_mappo/0");
+        let child = spawn_train(dir.path(), &[]);
+        wait_for(&run.join("run.json"));
+        send(signal, &child.id().to_string());
+        let out = finish(child);
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(status), "SIG{signal}: {err}");
+        // 32 envs x 25 steps per iteration: the run stops at an iteration's end.
+        let steps = checkpoints(&run);
+        let at = *steps.last().expect("a checkpoint");
+        assert!(at > 0 && at.is_multiple_of(800), "{steps:?}");
+        assert!(
+            err.contains(&format!("interrupted at {at} env steps, with a checkpoint")),
+            "{err}"
+        );
+        assert!(err.contains("grdc train --resume"), "{err}");
+        let manifest = std::fs::read_to_string(run.join("run.json")).unwrap();
+        assert!(manifest.contains(&format!("\"env_step\": {at}")), "{manifest}");
+        let budget = (at + 800).to_string();
+        let resumed = Command::new(env!("CARGO_BIN_EXE_grdc"))
+            .args(["train", "-q", "--steps", &budget, "--resume"])
+            .arg(&run)
+            .output()
+            .unwrap();
+        assert!(resumed.status.success(), "{}", text(&resumed.stderr));
+        let manifest = std::fs::read_to_string(run.join("run.json")).unwrap();
+        assert!(manifest.contains("\"status\": \"completed\""), "{manifest}");
+    }
+}
+
+#[test]
+fn a_second_signal_exits_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("pp3_mappo/0");
+    // Iterations of 64 envs x 400 steps take seconds: both signals arrive within the first.
+    let long = ["--set", "ppo.num_envs=64", "--set", "ppo.rollout_len=400"];
+    let child = spawn_train(dir.path(), &long);
+    wait_for(&run.join("run.json"));
+    send("INT", &child.id().to_string());
+    std::thread::sleep(Duration::from_millis(200));
+    send("INT", &child.id().to_string());
+    let out = finish(child);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{err}");
+    assert!(!err.contains("interrupted at"), "the second signal does not wait: {err}");
+    assert_eq!(checkpoints(&run), Vec::<u64>::new(), "no iteration finished");
+}
+
+#[test]
+fn a_ctrl_c_during_seeds_stops_the_running_seeds_and_starts_no_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("pp3_mappo");
+    let parent = spawn_train(dir.path(), &["--seeds", "0..2", "--jobs", "2"]);
+    wait_for(&root.join("0/run.json"));
+    wait_for(&root.join("1/run.json"));
+    // A terminal's Ctrl-C reaches the whole process group: the parent and its children.
+    send("INT", &format!("-{}", parent.id()));
+    let out = finish(parent);
+    let (stdout, err) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(out.status.code(), Some(130), "{stdout}{err}");
+    assert!(stdout.contains("seed 0: interrupted") && stdout.contains("seed 1: interrupted"));
+    assert!(err.contains("2 runs stopped with a checkpoint, 1 not started"), "{err}");
+    assert!(err.contains("--resume-if-exists"), "{err}");
+    for seed in ["0", "1"] {
+        assert!(!checkpoints(&root.join(seed)).is_empty(), "seed {seed} has a checkpoint");
+    }
+    assert!(!root.join("2").exists(), "seed 2 never started");
+}
