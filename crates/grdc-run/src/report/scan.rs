@@ -98,8 +98,11 @@ pub fn load_run(dir: &Path, problems: &mut Vec<Problem>) -> Option<RunRecord> {
         RunStatus::Running => problems.push(Problem {
             path: dir.to_path_buf(),
             message: format!(
-                "run not finished (status running, env_step {} of {}): crashed or still training",
-                manifest.env_step, manifest.total_steps
+                "run not finished (status running, env_step {} of {}): still training, or \
+                 stopped (interrupted, --stop-at, killed); `grdc train --resume {}` continues it",
+                manifest.env_step,
+                manifest.total_steps,
+                dir.display()
             ),
         }),
         RunStatus::Failed => problems.push(Problem {
