@@ -40,6 +40,10 @@ fn table_groups_and_flags_missing_seeds() {
     assert!(problems.contains("MAPPO on pp: no score for seed(s) 2"), "{problems}");
     assert!(problems.contains("final.json: missing"), "{problems}");
     assert!(problems.contains("status running"), "{problems}");
+    assert!(
+        problems.contains("`grdc train --resume "),
+        "the command that continues it: {problems}"
+    );
     // The corrupt line is named by file and line number.
     assert!(problems.contains("grdc_protoss_5_vs_5/1/metrics.jsonl: line 1:"), "{problems}");
 
