@@ -56,7 +56,8 @@ enum Command {
     Report(report::ReportArgs),
     /// Expand an experiment file's [sweep] into independent jobs for Slurm, Ray or a shell.
     Sweep(sweep::SweepArgs),
-    /// A self-contained HTML page animating an episode (recorded, or recorded on the fly).
+    /// A self-contained HTML page (or an animated GIF) of an episode (recorded, or recorded
+    /// on the fly).
     Replay(replay::ReplayArgs),
     /// Role figures of a run: role heat map, prototype PCA, per-role action distributions.
     Analyse(analyse::AnalyseArgs),

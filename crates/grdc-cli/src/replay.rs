@@ -1,5 +1,5 @@
-//! `grdc replay`: a self-contained HTML page animating one episode, from a recorded
-//! episode file or recorded on the fly with a scripted or learned policy.
+//! `grdc replay`: a self-contained HTML page (or an animated GIF) of one episode, from a
+//! recorded episode file or recorded on the fly with a scripted or learned policy.
 
 use std::path::{Path, PathBuf};
 
@@ -32,7 +32,8 @@ pub struct ReplayArgs {
     /// episode (0 = the first).
     #[arg(long, default_value_t = 0, value_name = "K")]
     pub episode: usize,
-    /// Output HTML file (default: next to the episode file, in the run's `replays/`, or
+    /// Output file: an HTML page, or an animated GIF when it ends in `.gif` (default: an
+    /// HTML page next to the episode file, in the run's `replays/`, or
     /// `<env>_<policy>_ep<K>.html`).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -60,7 +61,12 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         ep.save(j).with_context(|| format!("writing {}", j.display()))?;
     }
     let out = args.out.clone().unwrap_or(default_out);
-    replay::write_replay_html(&ep, &out).with_context(|| format!("writing {}", out.display()))?;
+    if is_gif(&out) {
+        replay::write_replay_gif(&ep, &out)
+    } else {
+        replay::write_replay_html(&ep, &out)
+    }
+    .with_context(|| format!("writing {}", out.display()))?;
     outln!(
         "replay of {} ({}, episode {}, {} frames, return {:.3}) → {}",
         ep.env,
@@ -178,6 +184,11 @@ fn record(args: &ReplayArgs, policy: ReplayPolicy) -> Result<(ReplayEpisode, Pat
         None => PathBuf::from(format!("{stem}.html")),
     };
     Ok((ep, out))
+}
+
+/// Whether `path` names an animated GIF (`.gif`, any case) rather than an HTML page.
+fn is_gif(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif"))
 }
 
 fn policy_slug(p: ReplayPolicy) -> &'static str {

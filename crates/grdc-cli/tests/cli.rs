@@ -195,6 +195,10 @@ fn replay_records_an_episode_and_reads_it_back() {
     let o = grdc(&["replay", j, "--out", again.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert_eq!(std::fs::read_to_string(&again).unwrap(), html, "same episode, same page");
+    let gif = dir.path().join("ep.GIF");
+    let o = grdc(&["replay", j, "--out", gif.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF89a"), "`.gif` (any case) is a GIF");
     let o = grdc(&["replay", dir.path().to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("no recorded episodes"), "{}", text(&o.stderr));

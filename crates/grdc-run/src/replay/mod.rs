@@ -22,6 +22,7 @@
 //! objects: particle tasks give `entities` (kind, id, x, y, size) and `vision_radius`,
 //! SMAC tasks give `units` (side, position, health, shield, …) and combat `events`.
 
+mod gif;
 mod html;
 
 use std::path::{Path, PathBuf};
@@ -33,6 +34,7 @@ use serde_json::Value;
 
 use crate::atomic::{AtomicError, atomic_write};
 
+pub use gif::{FRAME_MS, GIF_SIZE, replay_gif, write_replay_gif};
 pub use html::{replay_html, write_replay_html};
 
 /// Schema tag of an episode file.
