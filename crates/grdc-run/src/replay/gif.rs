@@ -323,6 +323,12 @@ fn render_frame(
 }
 
 /// The animated GIF of `ep` (validated first), as bytes.
+///
+/// # Errors
+///
+/// What is wrong, as text: an invalid episode ([`ReplayEpisode::validate`]), a frame
+/// without the fields the drawing reads (`frame 2: …`), or a drawing or encoding failure.
+/// [`write_replay_gif`] turns it into a [`ReplayError::Invalid`] naming the file.
 pub fn replay_gif(ep: &ReplayEpisode) -> Result<Vec<u8>, String> {
     ep.validate()?;
     register_fonts();
