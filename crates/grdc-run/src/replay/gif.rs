@@ -14,7 +14,6 @@ use plotters::prelude::*;
 use serde::Deserialize;
 
 use super::{ReplayEpisode, ReplayError};
-use crate::atomic::atomic_write;
 use crate::report::plot::register_fonts;
 
 /// Width of the image and side of its square view, pixels.
@@ -367,12 +366,7 @@ pub fn replay_gif(ep: &ReplayEpisode) -> Result<Vec<u8>, String> {
 pub fn write_replay_gif(ep: &ReplayEpisode, path: &Path) -> Result<(), ReplayError> {
     let bytes = replay_gif(ep)
         .map_err(|message| ReplayError::Invalid { path: path.to_path_buf(), message })?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .map_err(|source| ReplayError::Io { path: dir.to_path_buf(), source })?;
-    }
-    atomic_write(path, &bytes)?;
-    Ok(())
+    super::write_output(path, &bytes)
 }
 
 #[cfg(test)]

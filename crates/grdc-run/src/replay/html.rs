@@ -8,7 +8,6 @@
 use std::path::Path;
 
 use super::{ReplayEpisode, ReplayError};
-use crate::atomic::atomic_write;
 
 /// The page template; `__REPLAY_DATA__` is replaced by the episode JSON.
 const TEMPLATE: &str = include_str!("page.html");
@@ -35,12 +34,7 @@ pub fn replay_html(ep: &ReplayEpisode) -> String {
 /// Validate `ep` and write its page to `path` atomically (the parent directory is created).
 pub fn write_replay_html(ep: &ReplayEpisode, path: &Path) -> Result<(), ReplayError> {
     ep.validate().map_err(|message| ReplayError::Invalid { path: path.to_path_buf(), message })?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .map_err(|source| ReplayError::Io { path: dir.to_path_buf(), source })?;
-    }
-    atomic_write(path, replay_html(ep).as_bytes())?;
-    Ok(())
+    super::write_output(path, replay_html(ep).as_bytes())
 }
 
 #[cfg(test)]

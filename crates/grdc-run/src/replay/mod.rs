@@ -77,6 +77,16 @@ pub enum ReplayError {
     },
 }
 
+/// Write `bytes` to `path` atomically, creating its parent directory (the pages and GIFs).
+fn write_output(path: &Path, bytes: &[u8]) -> Result<(), ReplayError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|source| ReplayError::Io { path: dir.to_path_buf(), source })?;
+    }
+    atomic_write(path, bytes)?;
+    Ok(())
+}
+
 /// Sizes of the env an episode comes from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReplaySpec {
