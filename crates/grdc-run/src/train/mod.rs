@@ -7,6 +7,8 @@
 //! every `checkpoint.interval` env steps (and at the end). [`TrainOptions::resume`]
 //! continues a run from its newest checkpoint; the continued run equals an uninterrupted
 //! one bit for bit (metrics rows except the timing columns, parameters, checkpoints).
+//! [`TrainOptions::stop_at`] and [`TrainOptions::interrupt`] (the CLI's Ctrl-C) end a run
+//! early at an iteration boundary, with a checkpoint to continue from.
 //!
 //! Checkpoint files (`checkpoints/<env_step>/`): `actor.safetensors`, `critic.safetensors`,
 //! `actor_optim.safetensors`, `critic_optim.safetensors` (Adam moments and steps),
