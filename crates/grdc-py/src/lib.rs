@@ -1,0 +1,343 @@
+//! Python bindings of the grdc environments (`import grdc`): the registered particle tasks
+//! and the SMACv2 combat simulator as a vectorised numpy API, for learners written in
+//! Python (PyMARL, EPyMARL, BenchMARL, CleanRL-style scripts).
+//!
+//! `grdc.VecEnv(name, num_envs, seed, params)` wraps [`grdc_envs::make`]: the same envs,
+//! presets, parameter checks, RNG streams and auto-reset as `grdc train`, so a seed gives
+//! the same episodes in Python as in Rust. Outputs are fresh numpy arrays in the layout of
+//! [`grdc_envs::Outputs`] (`obs [B, N, O]`, `state [B, S]`, `avail [B, N, A]`, …); a step
+//! runs without the GIL. The pure-Python part of the package (`python/grdc/__init__.py`)
+//! adds `grdc.MultiAgentEnv`, the SMAC/PyMARL method set over one env.
+//!
+//! Build and install: `pip install ./crates/grdc-py` (maturin), or see docs/python.md.
+
+use std::sync::Mutex;
+
+use grdc_envs::{EnvError, EnvRng, VecEnvApi, rng};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString};
+
+/// An env error as the `ValueError` Python code expects for bad input.
+fn value_error(e: EnvError) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// A Python value of an env parameter (`bool`, `int`, `float`, `str` or a list of them) as
+/// TOML, the form the env registry checks.
+fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<toml::Value> {
+    // `bool` first: it is a subclass of `int` in Python.
+    if v.is_instance_of::<PyBool>() {
+        return Ok(toml::Value::Boolean(v.extract()?));
+    }
+    if v.is_instance_of::<PyInt>() {
+        return Ok(toml::Value::Integer(v.extract()?));
+    }
+    if v.is_instance_of::<PyFloat>() {
+        return Ok(toml::Value::Float(v.extract()?));
+    }
+    if v.is_instance_of::<PyString>() {
+        return Ok(toml::Value::String(v.extract()?));
+    }
+    if let Ok(list) = v.cast::<PyList>() {
+        let items = list.iter().map(|x| toml_value(key, &x)).collect::<PyResult<_>>()?;
+        return Ok(toml::Value::Array(items));
+    }
+    Err(PyValueError::new_err(format!(
+        "params[{key:?}]: {} is not a bool, int, float, str or list",
+        v.get_type().name()?
+    )))
+}
+
+/// `params` (a dict of env parameters, e.g. `{"tick_loops": 2}`) as a TOML table.
+fn overrides(params: Option<&Bound<'_, PyDict>>) -> PyResult<toml::Table> {
+    let mut table = toml::Table::new();
+    for (k, v) in params.into_iter().flat_map(|d| d.iter()) {
+        let key: String = k.extract().map_err(|_| PyValueError::new_err("params keys are str"))?;
+        let value = toml_value(&key, &v)?;
+        table.insert(key, value);
+    }
+    Ok(table)
+}
+
+/// `B` environments of one registered task, stepped together with auto-reset.
+///
+/// # Shapes
+/// `reset()` and `step(actions [B, N])` return a dict of numpy arrays: `obs [B, N, O]`,
+/// `state [B, S]`, `avail [B, N, A]`, `visible [B, N, N]`, `alive [B, N]` (float32),
+/// `reward [B]` (float32), `terminated [B]`, `truncated [B]` (bool), and `final_obs
+/// [B, N, O]`, `final_state [B, S]`: the last observation of an episode that ended in this
+/// step, before the auto-reset replaced `obs` and `state`.
+#[pyclass(name = "VecEnv", module = "grdc")]
+struct PyVecEnv {
+    env: Mutex<Box<dyn VecEnvApi>>,
+    /// Actions of the next step, `[B, N]`.
+    actions: Mutex<Vec<u32>>,
+    /// Stream of `scripted_actions`.
+    rng: Mutex<EnvRng>,
+    seed: u64,
+}
+
+impl PyVecEnv {
+    fn env(&self) -> PyResult<std::sync::MutexGuard<'_, Box<dyn VecEnvApi>>> {
+        self.env.lock().map_err(|_| PyRuntimeError::new_err("the env panicked earlier"))
+    }
+
+    /// The outputs of the last step or reset as a dict of fresh numpy arrays.
+    fn outputs<'py>(&self, py: Python<'py>, env: &dyn VecEnvApi) -> PyResult<Bound<'py, PyDict>> {
+        let s = env.spec();
+        let (b, n) = (env.num_envs(), s.n_agents);
+        let o = env.outputs();
+        let d = PyDict::new(py);
+        let f32s = |x: &[f32], shape: &[usize]| PyArray1::from_slice(py, x).reshape(shape);
+        let bools = |x: &[bool]| PyArray1::from_slice(py, x);
+        d.set_item("obs", f32s(o.obs, &[b, n, s.obs_dim])?)?;
+        d.set_item("state", f32s(o.state, &[b, s.state_dim])?)?;
+        d.set_item("avail", f32s(o.avail, &[b, n, s.n_actions])?)?;
+        d.set_item("visible", f32s(o.visible, &[b, n, n])?)?;
+        d.set_item("alive", f32s(o.alive, &[b, n])?)?;
+        d.set_item("reward", PyArray1::from_slice(py, o.reward))?;
+        d.set_item("terminated", bools(o.terminated))?;
+        d.set_item("truncated", bools(o.truncated))?;
+        d.set_item("final_obs", f32s(o.final_obs, &[b, n, s.obs_dim])?)?;
+        d.set_item("final_state", f32s(o.final_state, &[b, s.state_dim])?)?;
+        Ok(d)
+    }
+}
+
+/// `actions` (an integer numpy array `[B, N]`) copied into `out`, each checked `≥ 0`.
+fn copy_actions(actions: &Bound<'_, PyAny>, b: usize, n: usize, out: &mut [u32]) -> PyResult<()> {
+    let shape_error = |got: &[usize]| {
+        PyValueError::new_err(format!("actions: shape {got:?}, expected [{b}, {n}]"))
+    };
+    macro_rules! copy_from {
+        ($t:ty) => {
+            if let Ok(a) = actions.extract::<PyReadonlyArray2<'_, $t>>() {
+                if a.shape() != [b, n] {
+                    return Err(shape_error(a.shape()));
+                }
+                let a = a.as_array();
+                for (slot, (&v, idx)) in out.iter_mut().zip(a.iter().zip(0..)) {
+                    *slot = u32::try_from(v).map_err(|_| {
+                        PyValueError::new_err(format!(
+                            "actions[{}, {}] = {v} is not an action index",
+                            idx / n,
+                            idx % n
+                        ))
+                    })?;
+                }
+                return Ok(());
+            }
+        };
+    }
+    copy_from!(i64);
+    copy_from!(i32);
+    copy_from!(u32);
+    copy_from!(u8);
+    Err(PyValueError::new_err(format!(
+        "actions: an integer numpy array of shape [{b}, {n}] (int64, int32, uint32 or uint8), got {}",
+        actions.get_type().name()?
+    )))
+}
+
+#[pymethods]
+impl PyVecEnv {
+    /// `VecEnv(name, num_envs=1, seed=0, params=None)`: `num_envs` copies of the registered
+    /// env `name` (`grdc.envs()` lists them) with its preset parameters and `params`
+    /// overriding them; raises `ValueError` naming an unknown env, key or value.
+    #[new]
+    #[pyo3(signature = (name, num_envs = 1, seed = 0, params = None))]
+    fn new(
+        name: &str,
+        num_envs: usize,
+        seed: u64,
+        params: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let env = grdc_envs::make(name, &overrides(params)?, num_envs, seed, rng::domain::ENV)
+            .map_err(value_error)?;
+        let n = env.spec().n_agents;
+        Ok(Self {
+            env: Mutex::new(env),
+            actions: Mutex::new(vec![0; num_envs * n]),
+            rng: Mutex::new(rng::stream(seed, rng::domain::ACTION, 0)),
+            seed,
+        })
+    }
+
+    /// Start new episodes in every env; returns the outputs.
+    fn reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let mut env = self.env()?;
+        env.reset_all();
+        self.outputs(py, env.as_ref())
+    }
+
+    /// Apply the joint actions `[B, N]` (integers; every action must be available) and
+    /// auto-reset the envs whose episode ended; returns the outputs. Raises `ValueError`
+    /// for a wrong shape or an unavailable action (the env is then unchanged).
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let mut env = self.env()?;
+        let mut buf = self.actions.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
+        copy_actions(actions, env.num_envs(), env.spec().n_agents, &mut buf)?;
+        let stepped = {
+            let env: &mut dyn VecEnvApi = env.as_mut();
+            let buf: &[u32] = &buf;
+            py.detach(|| env.step(buf))
+        };
+        stepped.map_err(value_error)?;
+        self.outputs(py, env.as_ref())
+    }
+
+    /// The episodes that ended in the last step: dicts with `env_index`, `episode_return`,
+    /// `length`, `won`, `truncated` and `stats` (a dict of the env's statistics, keyed by
+    /// `stat_names`: for SMAC tasks `won`, `draw`, `lost`, `allies_alive`, …).
+    fn finished<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let env = self.env()?;
+        let names = &env.spec().stat_names;
+        let stats = env.finished_stats();
+        let out = PyList::empty(py);
+        for (k, e) in env.finished().iter().enumerate() {
+            let d = PyDict::new(py);
+            d.set_item("env_index", e.env_index)?;
+            d.set_item("episode_return", e.episode_return)?;
+            d.set_item("length", e.length)?;
+            d.set_item("won", e.won)?;
+            d.set_item("truncated", e.truncated)?;
+            let st = PyDict::new(py);
+            for (j, name) in names.iter().enumerate() {
+                st.set_item(*name, stats[k * names.len() + j])?;
+            }
+            d.set_item("stats", st)?;
+            out.append(d)?;
+        }
+        Ok(out)
+    }
+
+    /// Actions `[B, N]` (int64) of a reference policy for the current states: `random`
+    /// (uniform over the available actions) or one of `scripted_policies`. Draws come from
+    /// a stream of the env's seed.
+    #[pyo3(signature = (policy = "random"))]
+    fn scripted_actions<'py>(&self, py: Python<'py>, policy: &str) -> PyResult<Bound<'py, PyAny>> {
+        let env = self.env()?;
+        let (b, n) = (env.num_envs(), env.spec().n_agents);
+        let mut out = vec![0u32; b * n];
+        let mut rng = self.rng.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
+        env.scripted_actions(policy, &mut rng, &mut out).map_err(value_error)?;
+        let wide: Vec<i64> = out.into_iter().map(i64::from).collect();
+        Ok(PyArray1::from_vec(py, wide).reshape([b, n])?.into_any())
+    }
+
+    /// The JSON replay frame of env `index` (positions, health, orders, combat events), as
+    /// text (`json.loads` it); the frames `grdc replay` draws.
+    fn replay_frame(&self, index: usize) -> PyResult<String> {
+        let env = self.env()?;
+        if index >= env.num_envs() {
+            return Err(PyValueError::new_err(format!(
+                "index {index} is out of range for {} envs",
+                env.num_envs()
+            )));
+        }
+        Ok(env.replay_frame(index).to_string())
+    }
+
+    /// The complete state (envs, RNG streams, counters) as bytes, for `restore`.
+    fn snapshot<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let bytes = self.env()?.snapshot().map_err(value_error)?;
+        Ok(PyBytes::new(py, &bytes))
+    }
+
+    /// Restore a `snapshot` of an identically configured `VecEnv`.
+    fn restore(&self, bytes: &[u8]) -> PyResult<()> {
+        self.env()?.restore(bytes).map_err(value_error)
+    }
+
+    /// Registered env name.
+    #[getter]
+    fn name(&self) -> PyResult<String> {
+        Ok(self.env()?.spec().name.clone())
+    }
+    /// Number of envs `B`.
+    #[getter]
+    fn num_envs(&self) -> PyResult<usize> {
+        Ok(self.env()?.num_envs())
+    }
+    /// Agents per env `N`.
+    #[getter]
+    fn n_agents(&self) -> PyResult<usize> {
+        Ok(self.env()?.spec().n_agents)
+    }
+    /// Actions per agent `A`.
+    #[getter]
+    fn n_actions(&self) -> PyResult<usize> {
+        Ok(self.env()?.spec().n_actions)
+    }
+    /// Observation size `O`.
+    #[getter]
+    fn obs_dim(&self) -> PyResult<usize> {
+        Ok(self.env()?.spec().obs_dim)
+    }
+    /// Global state size `S`.
+    #[getter]
+    fn state_dim(&self) -> PyResult<usize> {
+        Ok(self.env()?.spec().state_dim)
+    }
+    /// Time limit in steps.
+    #[getter]
+    fn episode_limit(&self) -> PyResult<usize> {
+        Ok(self.env()?.spec().episode_limit)
+    }
+    /// Whether the task has a win condition (combat tasks).
+    #[getter]
+    fn has_win(&self) -> PyResult<bool> {
+        Ok(self.env()?.spec().has_win)
+    }
+    /// Names of the per-episode statistics in `finished()`.
+    #[getter]
+    fn stat_names(&self) -> PyResult<Vec<&'static str>> {
+        Ok(self.env()?.spec().stat_names.clone())
+    }
+    /// Names of the scripted reference policies besides `random`.
+    #[getter]
+    fn scripted_policies(&self) -> PyResult<Vec<&'static str>> {
+        Ok(self.env()?.scripted_policies().to_vec())
+    }
+    /// The master seed.
+    #[getter]
+    fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    fn __repr__(&self) -> PyResult<String> {
+        let env = self.env()?;
+        let s = env.spec();
+        Ok(format!(
+            "VecEnv({:?}, num_envs={}, seed={}): N={} agents, A={} actions, O={}, S={}",
+            s.name,
+            env.num_envs(),
+            self.seed,
+            s.n_agents,
+            s.n_actions,
+            s.obs_dim,
+            s.state_dim
+        ))
+    }
+}
+
+/// The registered envs as `(name, family, description)` tuples.
+#[pyfunction]
+fn envs() -> Vec<(&'static str, &'static str, &'static str)> {
+    grdc_envs::registered().into_iter().map(|e| (e.name, e.family, e.description)).collect()
+}
+
+/// The compiled part of the `grdc` package.
+#[pymodule]
+fn _grdc(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyVecEnv>()?;
+    m.add_function(wrap_pyfunction!(envs, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

@@ -1,0 +1,148 @@
+"""Tests of the `grdc` Python package, run by tests/python.rs (which builds the extension
+and puts the package on PYTHONPATH). argv[1]: a file for the rollout that python.rs repeats
+in Rust and compares bit for bit."""
+import json
+import sys
+import unittest
+
+import numpy as np
+
+import grdc
+
+ROLLOUT = sys.argv.pop(1) if len(sys.argv) > 1 else None
+
+
+def last_available(avail):
+    """The highest-numbered available action of every agent: deterministic, and easy to
+    repeat on the Rust side."""
+    n_actions = avail.shape[-1]
+    return (n_actions - 1 - np.argmax(avail[..., ::-1] > 0, axis=-1)).astype(np.int64)
+
+
+class VecEnvTest(unittest.TestCase):
+    def test_the_registry_and_the_sizes_of_section_1_4(self):
+        names = [e[0] for e in grdc.envs()]
+        self.assertIn("pp", names)
+        self.assertIn("zerg_20_vs_23", names)
+        env = grdc.VecEnv("protoss_5_vs_5", 4, seed=1)
+        self.assertEqual((env.n_agents, env.n_actions, env.obs_dim, env.state_dim), (5, 11, 92, 130))
+        out = env.reset()
+        shapes = {k: v.shape for k, v in out.items()}
+        self.assertEqual(shapes["obs"], (4, 5, 92))
+        self.assertEqual(shapes["state"], (4, 130))
+        self.assertEqual(shapes["avail"], (4, 5, 11))
+        self.assertEqual(shapes["reward"], (4,))
+        self.assertEqual(out["obs"].dtype, np.float32)
+        self.assertEqual(out["terminated"].dtype, np.bool_)
+
+    def test_a_seed_gives_the_same_episodes_and_a_snapshot_restores_them(self):
+        a, b = grdc.VecEnv("pp", 3, seed=5), grdc.VecEnv("pp", 3, seed=5)
+        oa, ob = a.reset(), b.reset()
+        np.testing.assert_array_equal(oa["obs"], ob["obs"])
+        snap = a.snapshot()
+        actions, observed = [], []
+        for _ in range(30):
+            acts = a.scripted_actions()
+            np.testing.assert_array_equal(acts, b.scripted_actions())
+            oa, ob = a.step(acts), b.step(acts)
+            np.testing.assert_array_equal(oa["obs"], ob["obs"])
+            actions.append(acts)
+            observed.append((oa["obs"].copy(), oa["reward"].copy()))
+        self.assertTrue(np.all(np.isfinite(np.array([r for _, r in observed]))))
+        # The same actions from the restored snapshot give the same steps again.
+        a.restore(snap)
+        for acts, (obs, reward) in zip(actions, observed):
+            out = a.step(acts)
+            np.testing.assert_array_equal(out["obs"], obs)
+            np.testing.assert_array_equal(out["reward"], reward)
+        other = grdc.VecEnv("pp", 3, seed=6).reset()["obs"]
+        self.assertFalse(np.array_equal(grdc.VecEnv("pp", 3, seed=5).reset()["obs"], other))
+
+    def test_episodes_end_with_their_summary(self):
+        env = grdc.VecEnv("zerg_5_vs_5", 8, seed=2)
+        env.reset()
+        ended = []
+        for _ in range(150):
+            out = env.step(env.scripted_actions("focus_fire"))
+            ended += env.finished()
+            done = out["terminated"] | out["truncated"]
+            self.assertEqual(int(done.sum()), len(env.finished()))
+        self.assertGreater(len(ended), 0)
+        e = ended[0]
+        self.assertEqual(set(e) - {"stats"}, {"env_index", "episode_return", "length", "won", "truncated"})
+        self.assertIn("allies_alive", e["stats"])
+        frame = json.loads(env.replay_frame(0))
+        self.assertEqual(len(frame["units"]), 10)
+
+    def test_bad_input_is_a_value_error_that_names_it(self):
+        with self.assertRaisesRegex(ValueError, "unknown environment `nosuch`"):
+            grdc.VecEnv("nosuch")
+        with self.assertRaisesRegex(ValueError, "n_units"):
+            grdc.VecEnv("protoss_5_vs_5", params={"n_units": 0})
+        with self.assertRaisesRegex(ValueError, "unknown field `nosuch`"):
+            grdc.VecEnv("protoss_5_vs_5", params={"nosuch": 1})
+        env = grdc.VecEnv("protoss_5_vs_5", 2, seed=0)
+        env.reset()
+        with self.assertRaisesRegex(ValueError, r"shape \[2, 4\], expected \[2, 5\]"):
+            env.step(np.zeros((2, 4), dtype=np.int64))
+        with self.assertRaisesRegex(ValueError, r"actions\[1, 2\] = -1"):
+            acts = np.zeros((2, 5), dtype=np.int64)
+            acts[1, 2] = -1
+            env.step(acts)
+        with self.assertRaisesRegex(ValueError, "integer numpy array"):
+            env.step(np.zeros((2, 5), dtype=np.float32))
+        with self.assertRaisesRegex(ValueError, "action 10 of agent 0 in env 0 is not available"):
+            env.step(np.full((2, 5), 10, dtype=np.int64))  # attack a target out of range
+        with self.assertRaisesRegex(ValueError, "unknown policy `nosuch`; known: random, focus_fire"):
+            env.scripted_actions("nosuch")
+        with self.assertRaisesRegex(ValueError, "the number of envs is 0"):
+            grdc.VecEnv("pp", 0)
+        with self.assertRaisesRegex(ValueError, r'params\["x"\]: dict is not'):
+            grdc.VecEnv("pp", params={"x": {}})
+
+    def test_params_override_the_preset(self):
+        env = grdc.VecEnv("protoss_5_vs_5", 1, seed=0, params={"episode_limit": 7, "tick_loops": 2})
+        self.assertEqual(env.episode_limit, 7)
+
+    @unittest.skipIf(ROLLOUT is None, "no rollout file given")
+    def test_write_the_rollout_python_rs_repeats_in_rust(self):
+        env = grdc.VecEnv("zerg_5_vs_5", 3, seed=7, params={"tick_loops": 2})
+        out = env.reset()
+        chunks = [out["obs"].tobytes(), out["state"].tobytes()]
+        for _ in range(40):
+            out = env.step(last_available(out["avail"]))
+            chunks += [out["obs"].tobytes(), out["state"].tobytes(), out["reward"].tobytes()]
+        with open(ROLLOUT, "wb") as f:
+            f.write(b"".join(chunks))
+
+
+class MultiAgentEnvTest(unittest.TestCase):
+    def test_the_smac_interface(self):
+        env = grdc.MultiAgentEnv("terran_5_vs_5", seed=3)
+        info = env.get_env_info()
+        self.assertEqual(info["n_agents"], 5)
+        self.assertEqual(info["obs_shape"], env.get_obs_size())
+        self.assertEqual(info["state_shape"], env.get_state_size())
+        obs, state = env.reset()
+        self.assertEqual(len(obs), 5)
+        self.assertEqual(state.shape, (info["state_shape"],))
+        rng = np.random.default_rng(0)
+        total, steps, terminated = 0.0, 0, False
+        while not terminated:
+            avail = np.array(env.get_avail_actions())
+            self.assertEqual(avail.shape, (5, info["n_actions"]))
+            acts = [rng.choice(np.flatnonzero(a)) for a in avail]
+            reward, terminated, step_info = env.step(acts)
+            total += reward
+            steps += 1
+        self.assertLessEqual(steps, info["episode_limit"])
+        self.assertIn("battle_won", step_info)
+        self.assertIn("episode_limit", step_info)
+        self.assertEqual(env.get_avail_agent_actions(0), [1] + [0] * (info["n_actions"] - 1))
+        with self.assertRaises(RuntimeError):
+            env.step([0] * 5)
+        env.reset()
+
+
+if __name__ == "__main__":
+    unittest.main(verbosity=2)
