@@ -13,8 +13,8 @@
 
 use std::sync::Mutex;
 
-use grdc_envs::{EnvError, EnvRng, VecEnvApi, rng};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use grdc_envs::{EnvError, EnvRng, Outputs, VecEnvApi, rng};
+use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString};
@@ -84,26 +84,118 @@ impl PyVecEnv {
         self.env.lock().map_err(|_| PyRuntimeError::new_err("the env panicked earlier"))
     }
 
-    /// The outputs of the last step or reset as a dict of fresh numpy arrays.
-    fn outputs<'py>(&self, py: Python<'py>, env: &dyn VecEnvApi) -> PyResult<Bound<'py, PyDict>> {
-        let s = env.spec();
-        let (b, n) = (env.num_envs(), s.n_agents);
+    /// The outputs of the last step or reset: copied into the arrays of `out` when given
+    /// (checked by [`check_out`] beforehand), else as a dict of fresh numpy arrays.
+    fn outputs<'py>(
+        &self,
+        py: Python<'py>,
+        env: &dyn VecEnvApi,
+        out: Option<Bound<'py, PyDict>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let o = env.outputs();
-        let d = PyDict::new(py);
-        let f32s = |x: &[f32], shape: &[usize]| PyArray1::from_slice(py, x).reshape(shape);
-        let bools = |x: &[bool]| PyArray1::from_slice(py, x);
-        d.set_item("obs", f32s(o.obs, &[b, n, s.obs_dim])?)?;
-        d.set_item("state", f32s(o.state, &[b, s.state_dim])?)?;
-        d.set_item("avail", f32s(o.avail, &[b, n, s.n_actions])?)?;
-        d.set_item("visible", f32s(o.visible, &[b, n, n])?)?;
-        d.set_item("alive", f32s(o.alive, &[b, n])?)?;
-        d.set_item("reward", PyArray1::from_slice(py, o.reward))?;
-        d.set_item("terminated", bools(o.terminated))?;
-        d.set_item("truncated", bools(o.truncated))?;
-        d.set_item("final_obs", f32s(o.final_obs, &[b, n, s.obs_dim])?)?;
-        d.set_item("final_state", f32s(o.final_state, &[b, s.state_dim])?)?;
-        Ok(d)
+        let floats = float_layout(env).into_iter().zip(float_outputs(&o));
+        let flags = flag_layout(env).into_iter().zip(flag_outputs(&o));
+        match out {
+            Some(d) => {
+                for ((key, shape), src) in floats {
+                    copy_to(&d, key, &shape, src)?;
+                }
+                for ((key, shape), src) in flags {
+                    copy_to(&d, key, &shape, src)?;
+                }
+                Ok(d)
+            }
+            None => {
+                let d = PyDict::new(py);
+                for ((key, shape), src) in floats {
+                    d.set_item(key, PyArray1::from_slice(py, src).reshape(shape)?)?;
+                }
+                for ((key, shape), src) in flags {
+                    d.set_item(key, PyArray1::from_slice(py, src).reshape(shape)?)?;
+                }
+                Ok(d)
+            }
+        }
     }
+}
+
+/// Names and shapes of the float32 outputs, in the order of [`float_outputs`].
+fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Vec<usize>); 8] {
+    let s = env.spec();
+    let (b, n) = (env.num_envs(), s.n_agents);
+    [
+        ("obs", vec![b, n, s.obs_dim]),
+        ("state", vec![b, s.state_dim]),
+        ("avail", vec![b, n, s.n_actions]),
+        ("visible", vec![b, n, n]),
+        ("alive", vec![b, n]),
+        ("reward", vec![b]),
+        ("final_obs", vec![b, n, s.obs_dim]),
+        ("final_state", vec![b, s.state_dim]),
+    ]
+}
+
+fn float_outputs<'a>(o: &Outputs<'a>) -> [&'a [f32]; 8] {
+    [o.obs, o.state, o.avail, o.visible, o.alive, o.reward, o.final_obs, o.final_state]
+}
+
+/// Names and shapes of the bool outputs, in the order of [`flag_outputs`].
+fn flag_layout(env: &dyn VecEnvApi) -> [(&'static str, Vec<usize>); 2] {
+    let b = env.num_envs();
+    [("terminated", vec![b]), ("truncated", vec![b])]
+}
+
+fn flag_outputs<'a>(o: &Outputs<'a>) -> [&'a [bool]; 2] {
+    [o.terminated, o.truncated]
+}
+
+/// The array `out[key]`, checked: the dtype of `T`, the shape `shape`, C-contiguous and
+/// writeable.
+fn out_array<'py, T: numpy::Element>(
+    out: &Bound<'py, PyDict>,
+    key: &str,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    let bad = |what: String| PyValueError::new_err(format!("out[{key:?}]: {what}"));
+    let item = out.get_item(key)?.ok_or_else(|| bad("missing".into()))?;
+    let array = item
+        .cast_into::<PyArrayDyn<T>>()
+        .map_err(|_| bad(format!("not a numpy array of {}", std::any::type_name::<T>())))?;
+    if array.shape() != shape {
+        return Err(bad(format!("shape {:?}, expected {shape:?}", array.shape())));
+    }
+    if !array.is_c_contiguous() {
+        return Err(bad("not C-contiguous".into()));
+    }
+    // A read-only array (or one borrowed elsewhere) is refused here, before any step.
+    drop(array.try_readwrite().map_err(|e| bad(e.to_string()))?);
+    Ok(array)
+}
+
+/// Copy `src` into `out[key]` (checked as [`out_array`] does).
+fn copy_to<T: numpy::Element + Copy>(
+    out: &Bound<'_, PyDict>,
+    key: &str,
+    shape: &[usize],
+    src: &[T],
+) -> PyResult<()> {
+    let array = out_array::<T>(out, key, shape)?;
+    let mut rw = array.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let dst = rw.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?;
+    dst.copy_from_slice(src);
+    Ok(())
+}
+
+/// Check every array of `out` before a step changes the envs, so that a bad `out` leaves
+/// them as they were.
+fn check_out(env: &dyn VecEnvApi, out: &Bound<'_, PyDict>) -> PyResult<()> {
+    for (key, shape) in float_layout(env) {
+        out_array::<f32>(out, key, &shape)?;
+    }
+    for (key, shape) in flag_layout(env) {
+        out_array::<bool>(out, key, &shape)?;
+    }
+    Ok(())
 }
 
 /// `actions` (an integer numpy array `[B, N]`) copied into `out`, each checked `≥ 0`.
@@ -165,31 +257,47 @@ impl PyVecEnv {
         })
     }
 
-    /// Start new episodes in every env; returns the outputs.
-    fn reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+    /// Start new episodes in every env; returns the outputs (written into `out`, a dict
+    /// returned by an earlier `reset` or `step`, when given).
+    #[pyo3(signature = (out = None))]
+    fn reset<'py>(
+        &self,
+        py: Python<'py>,
+        out: Option<Bound<'py, PyDict>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let mut env = self.env()?;
+        if let Some(d) = &out {
+            check_out(env.as_ref(), d)?;
+        }
         env.reset_all();
-        self.outputs(py, env.as_ref())
+        self.outputs(py, env.as_ref(), out)
     }
 
     /// Apply the joint actions `[B, N]` (integers; every action must be available) and
-    /// auto-reset the envs whose episode ended; returns the outputs. Raises `ValueError`
-    /// for a wrong shape or an unavailable action (the env is then unchanged).
+    /// auto-reset the envs whose episode ended; returns the outputs. With `out` (a dict
+    /// returned by an earlier `reset` or `step`), they are copied into its arrays instead of
+    /// new ones: `out = env.step(actions, out)` allocates nothing. Raises `ValueError` for
+    /// a wrong shape or an unavailable action (the env is then unchanged).
+    #[pyo3(signature = (actions, out = None))]
     fn step<'py>(
         &self,
         py: Python<'py>,
         actions: &Bound<'py, PyAny>,
+        out: Option<Bound<'py, PyDict>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let mut env = self.env()?;
         let mut buf = self.actions.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
         copy_actions(actions, env.num_envs(), env.spec().n_agents, &mut buf)?;
+        if let Some(d) = &out {
+            check_out(env.as_ref(), d)?;
+        }
         let stepped = {
             let env: &mut dyn VecEnvApi = env.as_mut();
             let buf: &[u32] = &buf;
             py.detach(|| env.step(buf))
         };
         stepped.map_err(value_error)?;
-        self.outputs(py, env.as_ref())
+        self.outputs(py, env.as_ref(), out)
     }
 
     /// The episodes that ended in the last step: dicts with `env_index`, `episode_return`,

@@ -95,7 +95,7 @@ fn the_python_package_passes_its_tests_and_repeats_the_rust_rollout() {
         .expect("run python3");
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "the Python tests failed:\n{log}");
-    assert!(log.contains("Ran 7 tests") && !log.contains("skipped"), "{log}");
+    assert!(log.contains("Ran 8 tests") && !log.contains("skipped"), "{log}");
     let from_python = std::fs::read(&rollout).unwrap();
     let from_rust = rust_rollout();
     assert_eq!(from_python.len(), from_rust.len());

@@ -100,6 +100,40 @@ class VecEnvTest(unittest.TestCase):
         with self.assertRaisesRegex(ValueError, r'params\["x"\]: dict is not'):
             grdc.VecEnv("pp", params={"x": {}})
 
+    def test_out_reuses_the_arrays_and_a_bad_out_changes_nothing(self):
+        a, b = grdc.VecEnv("protoss_10_vs_10", 2, seed=4), grdc.VecEnv("protoss_10_vs_10", 2, seed=4)
+        out = a.reset()
+        obs_id = id(out["obs"])
+        fresh = b.reset()
+        for _ in range(25):
+            acts = a.scripted_actions()
+            self.assertIs(a.step(acts, out), out)
+            fresh = b.step(b.scripted_actions())
+            self.assertEqual(id(out["obs"]), obs_id)
+            for k in fresh:
+                np.testing.assert_array_equal(out[k], fresh[k], err_msg=k)
+        snap = a.snapshot()
+        acts = a.scripted_actions()
+        for key, bad, msg in [
+            ("obs", np.zeros((2, 10, 3), np.float32), r'out\["obs"\]: shape \[2, 10, 3\]'),
+            ("state", out["state"].astype(np.float64), r'out\["state"\]: not a numpy array of f32'),
+            ("terminated", out["terminated"].astype(np.int8), r'out\["terminated"\]: not a numpy array of bool'),
+            ("obs", np.asfortranarray(out["obs"]), r'out\["obs"\]: not C-contiguous'),
+        ]:
+            broken = dict(out)
+            broken[key] = bad
+            with self.assertRaisesRegex(ValueError, msg):
+                a.step(acts, broken)
+        frozen = dict(out)
+        frozen["reward"] = out["reward"].copy()
+        frozen["reward"].flags.writeable = False
+        with self.assertRaisesRegex(ValueError, r'out\["reward"\]'):
+            a.step(acts, frozen)
+        missing = {k: v for k, v in out.items() if k != "alive"}
+        with self.assertRaisesRegex(ValueError, r'out\["alive"\]: missing'):
+            a.step(acts, missing)
+        self.assertEqual(a.snapshot(), snap, "a refused out leaves the envs as they were")
+
     def test_params_override_the_preset(self):
         env = grdc.VecEnv("protoss_5_vs_5", 1, seed=0, params={"episode_limit": 7, "tick_loops": 2})
         self.assertEqual(env.episode_limit, 7)
