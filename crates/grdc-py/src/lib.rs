@@ -80,8 +80,18 @@ struct PyVecEnv {
 }
 
 impl PyVecEnv {
+    /// The envs, for one call. A second thread that calls into the same `VecEnv` while a
+    /// step runs (without the GIL) gets an error instead of waiting: waiting while holding
+    /// the GIL would deadlock with the step, which needs the GIL back to return.
     fn env(&self) -> PyResult<std::sync::MutexGuard<'_, Box<dyn VecEnvApi>>> {
-        self.env.lock().map_err(|_| PyRuntimeError::new_err("the env panicked earlier"))
+        self.env.try_lock().map_err(|e| match e {
+            std::sync::TryLockError::WouldBlock => {
+                PyRuntimeError::new_err("this VecEnv is in use by another thread")
+            }
+            std::sync::TryLockError::Poisoned(_) => {
+                PyRuntimeError::new_err("this VecEnv panicked in an earlier call")
+            }
+        })
     }
 
     /// The outputs of the last step or reset: copied into the arrays of `out` when given

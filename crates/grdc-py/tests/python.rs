@@ -86,16 +86,30 @@ fn the_python_package_passes_its_tests_and_repeats_the_rust_rollout() {
     let root = package(dir.path());
     let rollout = dir.path().join("rollout.bin");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/test_grdc.py");
-    let out = Command::new(python)
+    let log_path = dir.path().join("python.log");
+    let mut child = Command::new(python)
         .arg(&script)
         .arg(&rollout)
         .env("PYTHONPATH", &root)
         .env("PYTHONDONTWRITEBYTECODE", "1")
-        .output()
+        .stderr(std::fs::File::create(&log_path).unwrap())
+        .spawn()
         .expect("run python3");
-    let log = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "the Python tests failed:\n{log}");
-    assert!(log.contains("Ran 8 tests") && !log.contains("skipped"), "{log}");
+    // A deadlock (the GIL against a lock) must fail the test, not hang it.
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if start.elapsed() > std::time::Duration::from_secs(600) {
+            child.kill().unwrap();
+            panic!("the Python tests did not finish within 600 s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let log = std::fs::read_to_string(&log_path).unwrap();
+    assert!(status.success(), "the Python tests failed:\n{log}");
+    assert!(log.contains("Ran 9 tests") && !log.contains("skipped"), "{log}");
     let from_python = std::fs::read(&rollout).unwrap();
     let from_rust = rust_rollout();
     assert_eq!(from_python.len(), from_rust.len());

@@ -134,6 +134,33 @@ class VecEnvTest(unittest.TestCase):
             a.step(acts, missing)
         self.assertEqual(a.snapshot(), snap, "a refused out leaves the envs as they were")
 
+    def test_a_second_thread_is_refused_while_a_step_runs(self):
+        import threading
+
+        env = grdc.VecEnv("zerg_20_vs_23", 256, seed=0)
+        env.reset()
+        acts = env.scripted_actions()
+        errors, stop = [], threading.Event()
+
+        def poke():
+            while not stop.is_set():
+                try:
+                    env.n_agents
+                except RuntimeError as e:
+                    errors.append(str(e))
+                    return
+
+        t = threading.Thread(target=poke)
+        t.start()
+        for _ in range(20):
+            acts = env.scripted_actions()
+            env.step(acts)
+        stop.set()
+        t.join(timeout=30)
+        self.assertFalse(t.is_alive(), "no deadlock")
+        self.assertTrue(errors, "the other thread met a running step")
+        self.assertTrue(all("in use by another thread" in e for e in errors), errors)
+
     def test_params_override_the_preset(self):
         env = grdc.VecEnv("protoss_5_vs_5", 1, seed=0, params={"episode_limit": 7, "tick_loops": 2})
         self.assertEqual(env.episode_limit, 7)
