@@ -4,9 +4,10 @@
 //!
 //! `grdc.VecEnv(name, num_envs, seed, params)` wraps [`grdc_envs::make`]: the same envs,
 //! presets, parameter checks, RNG streams and auto-reset as `grdc train`, so a seed gives
-//! the same episodes in Python as in Rust. Outputs are fresh numpy arrays in the layout of
-//! [`grdc_envs::Outputs`] (`obs [B, N, O]`, `state [B, S]`, `avail [B, N, A]`, …); a step
-//! runs without the GIL. The pure-Python part of the package (`python/grdc/__init__.py`)
+//! the same episodes in Python as in Rust. Outputs are numpy arrays in the layout of
+//! [`grdc_envs::Outputs`] (`obs [B, N, O]`, `state [B, S]`, `avail [B, N, A]`, …), fresh
+//! ones or copies into the arrays of an earlier call (`step(actions, out)`); a step runs
+//! without the GIL. The pure-Python part of the package (`python/grdc/__init__.py`)
 //! adds `grdc.MultiAgentEnv`, the SMAC/PyMARL method set over one env.
 //!
 //! Build and install: `pip install ./crates/grdc-py` (maturin), or see docs/python.md.
@@ -24,8 +25,8 @@ fn value_error(e: EnvError) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
-/// A Python value of an env parameter (`bool`, `int`, `float`, `str` or a list of them) as
-/// TOML, the form the env registry checks.
+/// A Python value of an env parameter (`bool`, `int`, `float`, `str`, or a list or dict of
+/// them) as TOML, the form the env registry checks.
 fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<toml::Value> {
     // `bool` first: it is a subclass of `int` in Python.
     if v.is_instance_of::<PyBool>() {
@@ -44,8 +45,11 @@ fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<toml::Value> {
         let items = list.iter().map(|x| toml_value(key, &x)).collect::<PyResult<_>>()?;
         return Ok(toml::Value::Array(items));
     }
+    if let Ok(dict) = v.cast::<PyDict>() {
+        return Ok(toml::Value::Table(overrides(Some(dict))?));
+    }
     Err(PyValueError::new_err(format!(
-        "params[{key:?}]: {} is not a bool, int, float, str or list",
+        "params[{key:?}]: {} is not a bool, int, float, str, list or dict",
         v.get_type().name()?
     )))
 }

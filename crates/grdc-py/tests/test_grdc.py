@@ -97,8 +97,8 @@ class VecEnvTest(unittest.TestCase):
             env.scripted_actions("nosuch")
         with self.assertRaisesRegex(ValueError, "the number of envs is 0"):
             grdc.VecEnv("pp", 0)
-        with self.assertRaisesRegex(ValueError, r'params\["x"\]: dict is not'):
-            grdc.VecEnv("pp", params={"x": {}})
+        with self.assertRaisesRegex(ValueError, r'params\["x"\]: set is not'):
+            grdc.VecEnv("pp", params={"x": {1}})
 
     def test_out_reuses_the_arrays_and_a_bad_out_changes_nothing(self):
         a, b = grdc.VecEnv("protoss_10_vs_10", 2, seed=4), grdc.VecEnv("protoss_10_vs_10", 2, seed=4)
