@@ -2,7 +2,7 @@
 //! `python/grdc/__init__.py`, imported by `python3` running `tests/test_grdc.py`; then the
 //! rollout that script wrote is repeated through the Rust API and compared bit for bit.
 //!
-//! Skipped (with a notice) when no `python3` with numpy is on `PATH`, unless
+//! Skipped (with a notice) when no `python3` ≥ 3.9 with numpy is on `PATH`, unless
 //! `GRDC_REQUIRE_PYTHON=1` (CI sets it and installs both).
 #![cfg(target_os = "linux")]
 
@@ -11,14 +11,14 @@ use std::process::Command;
 
 use grdc_envs::rng::domain;
 
-/// `python3`, if it can import numpy.
+/// `python3`, if it is 3.9 or later (the abi3 floor) and can import numpy.
 fn python() -> Option<&'static str> {
     let ok = Command::new("python3")
-        .args(["-c", "import numpy"])
+        .args(["-c", "import sys, numpy; sys.exit(sys.version_info < (3, 9))"])
         .output()
         .is_ok_and(|o| o.status.success());
     if !ok && std::env::var("GRDC_REQUIRE_PYTHON").is_ok_and(|v| v == "1") {
-        panic!("GRDC_REQUIRE_PYTHON=1 but no python3 with numpy is on PATH");
+        panic!("GRDC_REQUIRE_PYTHON=1 but no python3 >= 3.9 with numpy is on PATH");
     }
     ok.then_some("python3")
 }
@@ -79,7 +79,7 @@ fn rust_rollout() -> Vec<u8> {
 #[test]
 fn the_python_package_passes_its_tests_and_repeats_the_rust_rollout() {
     let Some(python) = python() else {
-        println!("SKIP the_python_package_passes_its_tests: no python3 with numpy on PATH");
+        println!("SKIP the_python_package_passes_its_tests: no python3 >= 3.9 with numpy on PATH");
         return;
     };
     let dir = tempfile::tempdir().unwrap();
