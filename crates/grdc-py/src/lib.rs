@@ -99,37 +99,69 @@ impl PyVecEnv {
     }
 
     /// The outputs of the last step or reset: copied into the arrays of `out` when given
-    /// (checked by [`check_out`] beforehand), else as a dict of fresh numpy arrays.
+    /// (found and checked by [`OutArrays::of`] before the envs moved), else as a dict of
+    /// fresh numpy arrays.
     fn outputs<'py>(
         &self,
         py: Python<'py>,
         env: &dyn VecEnvApi,
-        out: Option<Bound<'py, PyDict>>,
+        out: Option<OutArrays<'py>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let o = env.outputs();
-        let floats = float_layout(env).into_iter().zip(float_outputs(&o));
-        let flags = flag_layout(env).into_iter().zip(flag_outputs(&o));
-        match out {
-            Some(d) => {
-                for ((key, shape), src) in floats {
-                    copy_to(&d, key, &shape, src)?;
-                }
-                for ((key, shape), src) in flags {
-                    copy_to(&d, key, &shape, src)?;
-                }
-                Ok(d)
-            }
-            None => {
-                let d = PyDict::new(py);
-                for ((key, shape), src) in floats {
-                    d.set_item(key, PyArray1::from_slice(py, src).reshape(shape)?)?;
-                }
-                for ((key, shape), src) in flags {
-                    d.set_item(key, PyArray1::from_slice(py, src).reshape(shape)?)?;
-                }
-                Ok(d)
-            }
+        if let Some(out) = out {
+            return out.write(&o);
         }
+        let d = PyDict::new(py);
+        for ((key, shape), src) in float_layout(env).into_iter().zip(float_outputs(&o)) {
+            d.set_item(key, PyArray1::from_slice(py, src).reshape(shape)?)?;
+        }
+        for ((key, shape), src) in flag_layout(env).into_iter().zip(flag_outputs(&o)) {
+            d.set_item(key, PyArray1::from_slice(py, src).reshape(shape)?)?;
+        }
+        Ok(d)
+    }
+}
+
+/// The arrays of an `out` dict, in the order of [`float_layout`] and [`flag_layout`].
+struct OutArrays<'py> {
+    dict: Bound<'py, PyDict>,
+    floats: Vec<Bound<'py, PyArrayDyn<f32>>>,
+    flags: Vec<Bound<'py, PyArrayDyn<bool>>>,
+}
+
+impl<'py> OutArrays<'py> {
+    /// Find and check every array of `out` before a step changes the envs, so that a bad
+    /// `out` leaves them as they were.
+    fn of(env: &dyn VecEnvApi, dict: Bound<'py, PyDict>) -> PyResult<Self> {
+        let floats = float_layout(env)
+            .iter()
+            .map(|(key, shape)| out_array::<f32>(&dict, key, shape))
+            .collect::<PyResult<_>>()?;
+        let flags = flag_layout(env)
+            .iter()
+            .map(|(key, shape)| out_array::<bool>(&dict, key, shape))
+            .collect::<PyResult<_>>()?;
+        Ok(Self { dict, floats, flags })
+    }
+
+    /// Copy `o` into the arrays; returns the dict.
+    fn write(self, o: &Outputs<'_>) -> PyResult<Bound<'py, PyDict>> {
+        fn copy<T: numpy::Element + Copy>(
+            dst: &Bound<'_, PyArrayDyn<T>>,
+            src: &[T],
+        ) -> PyResult<()> {
+            let mut rw = dst.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?;
+            let slice = rw.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?;
+            slice.copy_from_slice(src);
+            Ok(())
+        }
+        for (dst, src) in self.floats.iter().zip(float_outputs(o)) {
+            copy(dst, src)?;
+        }
+        for (dst, src) in self.flags.iter().zip(flag_outputs(o)) {
+            copy(dst, src)?;
+        }
+        Ok(self.dict)
     }
 }
 
@@ -184,32 +216,6 @@ fn out_array<'py, T: numpy::Element>(
     // A read-only array (or one borrowed elsewhere) is refused here, before any step.
     drop(array.try_readwrite().map_err(|e| bad(e.to_string()))?);
     Ok(array)
-}
-
-/// Copy `src` into `out[key]` (checked as [`out_array`] does).
-fn copy_to<T: numpy::Element + Copy>(
-    out: &Bound<'_, PyDict>,
-    key: &str,
-    shape: &[usize],
-    src: &[T],
-) -> PyResult<()> {
-    let array = out_array::<T>(out, key, shape)?;
-    let mut rw = array.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?;
-    let dst = rw.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?;
-    dst.copy_from_slice(src);
-    Ok(())
-}
-
-/// Check every array of `out` before a step changes the envs, so that a bad `out` leaves
-/// them as they were.
-fn check_out(env: &dyn VecEnvApi, out: &Bound<'_, PyDict>) -> PyResult<()> {
-    for (key, shape) in float_layout(env) {
-        out_array::<f32>(out, key, &shape)?;
-    }
-    for (key, shape) in flag_layout(env) {
-        out_array::<bool>(out, key, &shape)?;
-    }
-    Ok(())
 }
 
 /// `actions` (an integer numpy array `[B, N]`) copied into `out`, each checked `≥ 0`.
@@ -280,9 +286,7 @@ impl PyVecEnv {
         out: Option<Bound<'py, PyDict>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let mut env = self.env()?;
-        if let Some(d) = &out {
-            check_out(env.as_ref(), d)?;
-        }
+        let out = out.map(|d| OutArrays::of(env.as_ref(), d)).transpose()?;
         env.reset_all();
         self.outputs(py, env.as_ref(), out)
     }
@@ -302,9 +306,7 @@ impl PyVecEnv {
         let mut env = self.env()?;
         let mut buf = self.actions.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
         copy_actions(actions, env.num_envs(), env.spec().n_agents, &mut buf)?;
-        if let Some(d) = &out {
-            check_out(env.as_ref(), d)?;
-        }
+        let out = out.map(|d| OutArrays::of(env.as_ref(), d)).transpose()?;
         let stepped = {
             let env: &mut dyn VecEnvApi = env.as_mut();
             let buf: &[u32] = &buf;
