@@ -139,7 +139,6 @@ class VecEnvTest(unittest.TestCase):
 
         env = grdc.VecEnv("zerg_20_vs_23", 256, seed=0)
         env.reset()
-        acts = env.scripted_actions()
         errors, stop = [], threading.Event()
 
         def poke():
