@@ -1,9 +1,10 @@
 //! The `grdc` Python package end to end: the extension cargo built for this test, with
-//! `python/grdc/__init__.py`, imported by `python3` running `tests/test_grdc.py`; then the
+//! the modules of `python/grdc/`, imported by `python3` running `tests/test_grdc.py`; then the
 //! rollout that script wrote is repeated through the Rust API and compared bit for bit.
 //!
 //! Skipped (with a notice) when no `python3` ≥ 3.9 with numpy is on `PATH`, unless
-//! `GRDC_REQUIRE_PYTHON=1` (CI sets it and installs both).
+//! `GRDC_REQUIRE_PYTHON=1` (CI sets it and installs both); the PettingZoo tests skip without
+//! PettingZoo, except under `GRDC_REQUIRE_PYTHON=1` (CI installs it too).
 #![cfg(target_os = "linux")]
 
 use std::path::{Path, PathBuf};
@@ -11,13 +12,18 @@ use std::process::Command;
 
 use grdc_envs::rng::domain;
 
+/// Whether the Python tests must run in full (`GRDC_REQUIRE_PYTHON=1`, as CI sets it).
+fn required() -> bool {
+    std::env::var("GRDC_REQUIRE_PYTHON").is_ok_and(|v| v == "1")
+}
+
 /// `python3`, if it is 3.9 or later (the abi3 floor) and can import numpy.
 fn python() -> Option<&'static str> {
     let ok = Command::new("python3")
         .args(["-c", "import sys, numpy; sys.exit(sys.version_info < (3, 9))"])
         .output()
         .is_ok_and(|o| o.status.success());
-    if !ok && std::env::var("GRDC_REQUIRE_PYTHON").is_ok_and(|v| v == "1") {
+    if !ok && required() {
         panic!("GRDC_REQUIRE_PYTHON=1 but no python3 >= 3.9 with numpy is on PATH");
     }
     ok.then_some("python3")
@@ -36,12 +42,17 @@ fn extension() -> PathBuf {
         .unwrap_or_else(|| panic!("no lib_grdc.so among {candidates:?}"))
 }
 
-/// A directory holding the importable package `grdc/` (`__init__.py` and the extension).
+/// A directory holding the importable package `grdc/` (its modules and the extension).
 fn package(dir: &Path) -> PathBuf {
     let pkg = dir.join("grdc");
     std::fs::create_dir_all(&pkg).unwrap();
     let src = Path::new(env!("CARGO_MANIFEST_DIR"));
-    std::fs::copy(src.join("python/grdc/__init__.py"), pkg.join("__init__.py")).unwrap();
+    for module in std::fs::read_dir(src.join("python/grdc")).unwrap() {
+        let module = module.unwrap().path();
+        if module.extension().is_some_and(|e| e == "py") {
+            std::fs::copy(&module, pkg.join(module.file_name().unwrap())).unwrap();
+        }
+    }
     std::fs::copy(extension(), pkg.join("_grdc.abi3.so")).unwrap();
     dir.to_path_buf()
 }
@@ -109,7 +120,14 @@ fn the_python_package_passes_its_tests_and_repeats_the_rust_rollout() {
     };
     let log = std::fs::read_to_string(&log_path).unwrap();
     assert!(status.success(), "the Python tests failed:\n{log}");
-    assert!(log.contains("Ran 9 tests") && !log.contains("skipped"), "{log}");
+    assert!(log.contains("Ran 12 tests"), "{log}");
+    // Only the PettingZoo tests may skip (PettingZoo not installed), and not where it is required.
+    let skips = log.lines().filter(|l| l.contains(" ... skipped")).collect::<Vec<_>>();
+    assert!(
+        skips.iter().all(|l| l.contains("PettingZoo is not installed"))
+            && (skips.is_empty() || !required()),
+        "{log}"
+    );
     let from_python = std::fs::read(&rollout).unwrap();
     let from_rust = rust_rollout();
     assert_eq!(from_python.len(), from_rust.len());

@@ -2,8 +2,10 @@
 and puts the package on PYTHONPATH). argv[1]: a file for the rollout that python.rs repeats
 in Rust and compares bit for bit."""
 import json
+import os
 import sys
 import unittest
+import warnings
 
 import numpy as np
 
@@ -203,6 +205,102 @@ class MultiAgentEnvTest(unittest.TestCase):
             env.step([0] * 5)
         env.reset()
 
+
+def import_pettingzoo():
+    """`grdc.pettingzoo`, or a skip when PettingZoo is not installed (a failure under
+    GRDC_REQUIRE_PYTHON=1, which CI sets after installing it)."""
+    try:
+        import grdc.pettingzoo as gpz
+    except ImportError as e:
+        if os.environ.get("GRDC_REQUIRE_PYTHON") == "1":
+            raise
+        raise unittest.SkipTest(f"PettingZoo is not installed: {e}")
+    return gpz
+
+
+class PettingZooTest(unittest.TestCase):
+    def setUp(self):
+        self.gpz = import_pettingzoo()
+
+    def test_pettingzoos_own_api_tests_pass(self):
+        from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+
+        for name in ["protoss_5_vs_5", "zerg_10_vs_11", "pp", "cn"]:
+            with warnings.catch_warnings():
+                # The tests report a wrong agent set or a revived agent as warnings.
+                warnings.simplefilter("error")
+                parallel_api_test(self.gpz.parallel_env(name, seed=1), num_cycles=400)
+        # Actions drawn from the unmasked action space: only where every action is available.
+        parallel_seed_test(lambda: self.gpz.parallel_env("pp"))
+        api_test(self.gpz.env("protoss_5_vs_5", seed=2), num_cycles=300)
+
+    def test_a_run_of_episodes_is_the_vec_envs_and_the_dead_leave(self):
+        name, params = "terran_5_vs_5", {"tick_loops": 2}
+        pz = self.gpz.parallel_env(name, seed=9, params=params)
+        vec = grdc.VecEnv(name, 1, seed=9, params=params)
+        self.assertEqual(len(pz.possible_agents), 5)
+        self.assertEqual(pz.state_space.shape, (vec.state_dim,))
+        rng = np.random.default_rng(0)
+        out = vec.reset()
+        deaths = episodes = 0
+        for _ in range(3):
+            obs, infos = pz.reset()
+            self.assertEqual(pz.agents, pz.possible_agents)
+            np.testing.assert_array_equal(pz.state(), out["state"][0])
+            while pz.agents:
+                for agent in pz.agents:
+                    i = pz.possible_agents.index(agent)
+                    np.testing.assert_array_equal(obs[agent]["observation"], out["obs"][0, i])
+                    np.testing.assert_array_equal(obs[agent]["action_mask"], out["avail"][0, i])
+                    self.assertTrue(pz.observation_space(agent).contains(obs[agent]))
+                actions = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in pz.agents}
+                acts = np.zeros((1, 5), dtype=np.int64)
+                for a, act in actions.items():
+                    acts[0, pz.possible_agents.index(a)] = act
+                live = pz.agents
+                obs, rewards, term, trunc, infos = pz.step(actions)
+                out = vec.step(acts)
+                self.assertEqual(set(rewards), set(live))
+                self.assertTrue(all(r == float(out["reward"][0]) for r in rewards.values()))
+                if out["terminated"][0] or out["truncated"][0]:
+                    (episode,) = vec.finished()
+                    self.assertEqual(pz.agents, [])
+                    self.assertTrue(all(term[a] != bool(episode["truncated"]) for a in live))
+                    self.assertTrue(all(i["battle_won"] == bool(episode["won"]) for i in infos.values()))
+                    self.assertIn("allies_alive", infos[live[0]])
+                    for a in live:  # the last observation of the episode; only the no-op left
+                        i = pz.possible_agents.index(a)
+                        np.testing.assert_array_equal(obs[a]["observation"], out["final_obs"][0, i])
+                        self.assertEqual(obs[a]["action_mask"].tolist(), [1] + [0] * (vec.n_actions - 1))
+                    episodes += 1
+                else:
+                    dead = [a for a in live if out["alive"][0, pz.possible_agents.index(a)] == 0]
+                    self.assertEqual([a for a in live if term[a]], dead)
+                    self.assertEqual(pz.agents, [a for a in live if a not in dead])
+                    deaths += len(dead)
+        self.assertEqual(episodes, 3)
+        self.assertGreater(deaths, 0, "some agent died before its episode ended")
+        # A seed restarts the stream: the same first observation as a new env of that seed.
+        first, _ = pz.reset(seed=9)
+        np.testing.assert_array_equal(
+            first["agent_0"]["observation"], grdc.VecEnv(name, 1, seed=9, params=params).reset()["obs"][0, 0]
+        )
+
+    def test_bad_actions_are_value_errors_that_name_them(self):
+        pz = self.gpz.parallel_env("protoss_5_vs_5", seed=0)
+        with self.assertRaisesRegex(RuntimeError, "reset"):
+            pz.step({})
+        pz.reset()
+        noop = {a: 1 for a in pz.agents}  # stop: always available to the living
+        with self.assertRaisesRegex(ValueError, r"no action for live agent\(s\) \['agent_4'\]"):
+            pz.step({a: 1 for a in pz.agents[:4]})
+        with self.assertRaisesRegex(ValueError, r"not in `agents`: \['agent_9'\]"):
+            pz.step({**noop, "agent_9": 0})
+        with self.assertRaisesRegex(ValueError, "action 10 of agent 0 in env 0 is not available"):
+            pz.step({**noop, "agent_0": 10})
+        with self.assertRaisesRegex(NotImplementedError, "grdc replay"):
+            pz.render()
+        pz.step(noop)
 
 if __name__ == "__main__":
     unittest.main(verbosity=2)

@@ -4,7 +4,8 @@
 together (numpy arrays `[B, N, ...]`, auto-reset, the step runs without the GIL);
 `MultiAgentEnv(name, seed=0, params=None)` is one env with the method set of SMAC's
 `MultiAgentEnv`, which PyMARL, EPyMARL and their descendants drive. `envs()` lists the
-registered envs. See docs/python.md.
+registered envs. `grdc.pettingzoo` (with PettingZoo installed) has PettingZoo's Parallel and
+AEC APIs. See docs/python.md.
 """
 import numpy as np
 

@@ -1,0 +1,191 @@
+"""PettingZoo's Parallel API over one grdc env: `parallel_env(name, seed=0, params=None)`.
+
+Needs `pettingzoo` (≥ 1.24) and `gymnasium`, which `import grdc` alone does not: install them
+with `pip install grdc[pettingzoo]` or on their own. `env(...)` is the same env behind
+PettingZoo's AEC API (`parallel_to_aec`).
+
+Each agent `agent_i` observes `{"observation": float32 [O], "action_mask": int8 [A]}` (the
+classic-env convention that PettingZoo's tests and wrappers read); its action space is
+`Discrete(A)`. Every live agent gets the team reward. A SMACv2 agent whose unit dies is
+terminated at that step and leaves `agents`; when the episode ends, every remaining agent is
+terminated (the task ended: a win, a loss, a draw) or truncated (the time limit), and its
+`infos` hold `battle_won`, `episode_limit` and the env's episode statistics. `state()` is the
+global state `[S]` (`state_space`). See docs/python.md.
+"""
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from . import VecEnv
+
+__all__ = ["GrdcParallelEnv", "parallel_env", "env"]
+
+
+def parallel_env(name, seed=0, params=None):
+    """The registered env `name` (see `grdc.envs()`) behind PettingZoo's Parallel API."""
+    return GrdcParallelEnv(name, seed=seed, params=params)
+
+
+def env(name, seed=0, params=None):
+    """The registered env `name` behind PettingZoo's AEC API (agents act in turn; the env
+    steps once all live agents have acted)."""
+    return parallel_to_aec(parallel_env(name, seed=seed, params=params))
+
+
+class GrdcParallelEnv(ParallelEnv):
+    """One grdc env as a PettingZoo `ParallelEnv` (see the module's documentation)."""
+
+    metadata = {"name": "grdc_v0", "render_modes": [], "is_parallelizable": True}
+
+    def __init__(self, name, seed=0, params=None):
+        self._name = name
+        self._params = None if params is None else dict(params)
+        self._env = VecEnv(name, 1, seed, self._params)
+        env = self._env
+        self.render_mode = None
+        self.possible_agents = [f"agent_{i}" for i in range(env.n_agents)]
+        self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
+        self.agents = []
+        # One space object per agent, created once: PettingZoo requires `observation_space(a)
+        # is observation_space(a)`, and per-agent objects seed independently.
+        self._observation_spaces = {
+            agent: spaces.Dict(
+                {
+                    "observation": spaces.Box(-np.inf, np.inf, (env.obs_dim,), np.float32),
+                    "action_mask": spaces.Box(0, 1, (env.n_actions,), np.int8),
+                }
+            )
+            for agent in self.possible_agents
+        }
+        self._action_spaces = {agent: spaces.Discrete(env.n_actions) for agent in self.possible_agents}
+        self.state_space = spaces.Box(-np.inf, np.inf, (env.state_dim,), np.float32)
+        self._out = None  # the outputs of the latest reset or step
+        self._next = None  # the first outputs of the episode the env began after the last one ended
+        self._actions = np.zeros((1, env.n_agents), dtype=np.int64)
+
+    # -- spaces ------------------------------------------------------------------------------
+    def observation_space(self, agent):
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent):
+        return self._action_spaces[agent]
+
+    @property
+    def name(self):
+        """The registered env name."""
+        return self._name
+
+    @property
+    def num_agents(self):
+        return len(self.agents)
+
+    @property
+    def max_num_agents(self):
+        return len(self.possible_agents)
+
+    @property
+    def episode_limit(self):
+        """Steps after which an episode is truncated."""
+        return self._env.episode_limit
+
+    # -- episode -----------------------------------------------------------------------------
+    def reset(self, seed=None, options=None):
+        """Start an episode; returns `(observations, infos)`.
+
+        `seed` restarts the env's random stream from that seed; without it the episode is the
+        next one of the current stream, so a run of episodes is the same as `VecEnv(name, 1,
+        seed)` gives. `options` is accepted and ignored (grdc envs take their parameters at
+        construction)."""
+        if seed is not None:
+            self._env = VecEnv(self._name, 1, int(seed), self._params)
+            self._next = None
+        if self._next is not None:
+            self._out, self._next = self._next, None
+        else:
+            self._out = self._env.reset()
+        self.agents = self.possible_agents[:]
+        obs = self._observations(self._out["obs"][0], self._out["avail"][0], self.agents)
+        return obs, {agent: {} for agent in self.agents}
+
+    def step(self, actions):
+        """Apply one action per live agent; returns `(observations, rewards, terminations,
+        truncations, infos)` for the agents that were live before the step.
+
+        Every agent in `agents` needs an action; an action of an agent not in `agents`, a
+        masked-out action or one out of range is a `ValueError` naming it."""
+        if self._out is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.agents:
+            raise RuntimeError("the episode has ended: call reset()")
+        live = self.agents
+        missing = [a for a in live if a not in actions]
+        if missing:
+            raise ValueError(f"no action for live agent(s) {missing}")
+        extra = [a for a in actions if a not in self._index or a not in live]
+        if extra:
+            raise ValueError(f"action(s) for agent(s) not in `agents`: {extra}; live: {live}")
+        self._actions[0, :] = 0  # the dead take the no-op, as SMAC has them do
+        for agent in live:
+            self._actions[0, self._index[agent]] = int(actions[agent])
+        out = self._env.step(self._actions)
+        ended = bool(out["terminated"][0] or out["truncated"][0])
+        reward = float(out["reward"][0])
+        rewards = {agent: reward for agent in live}
+        infos = {agent: {} for agent in live}
+        if ended:
+            (episode,) = self._env.finished()
+            summary = dict(episode["stats"])
+            summary["battle_won"] = bool(episode["won"])
+            summary["episode_limit"] = bool(episode["truncated"])
+            infos = {agent: dict(summary) for agent in live}
+            truncated = bool(episode["truncated"])
+            terminations = {agent: not truncated for agent in live}
+            truncations = {agent: truncated for agent in live}
+            obs = self._observations(out["final_obs"][0], self._no_op_masks(), live)
+            self._next, self._out = out, None
+            self.agents = []
+        else:
+            alive = out["alive"][0]
+            terminations = {agent: bool(alive[self._index[agent]] == 0) for agent in live}
+            truncations = {agent: False for agent in live}
+            obs = self._observations(out["obs"][0], out["avail"][0], live)
+            self._out = out
+            self.agents = [agent for agent in live if not terminations[agent]]
+        return obs, rewards, terminations, truncations, infos
+
+    def state(self):
+        """The global state `[S]` (float32); after the last step of an episode, its final
+        state."""
+        if self._out is not None:
+            return self._out["state"][0].copy()
+        if self._next is not None:
+            return self._next["final_state"][0].copy()
+        raise RuntimeError("call reset() before state()")
+
+    def render(self):
+        raise NotImplementedError(
+            "grdc draws episodes with `grdc replay` (HTML or GIF) or VecEnv.replay_frame"
+        )
+
+    def close(self):
+        pass
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _observations(self, obs, avail, agents):
+        """`{agent: {"observation", "action_mask"}}` for `agents` from `obs [N, O]` and
+        `avail [N, A]`."""
+        return {
+            agent: {
+                "observation": obs[self._index[agent]].copy(),
+                "action_mask": avail[self._index[agent]].astype(np.int8),
+            }
+            for agent in agents
+        }
+
+    def _no_op_masks(self):
+        """`[N, A]` masks that allow only the no-op (action 0): what a finished episode
+        leaves."""
+        masks = np.zeros((len(self.possible_agents), self._env.n_actions), dtype=np.float32)
+        masks[:, 0] = 1
+        return masks
