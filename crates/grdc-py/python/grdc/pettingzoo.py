@@ -77,14 +77,6 @@ class GrdcParallelEnv(ParallelEnv):
         return self._name
 
     @property
-    def num_agents(self):
-        return len(self.agents)
-
-    @property
-    def max_num_agents(self):
-        return len(self.possible_agents)
-
-    @property
     def episode_limit(self):
         """Steps after which an episode is truncated."""
         return self._env.episode_limit
@@ -132,7 +124,6 @@ class GrdcParallelEnv(ParallelEnv):
         ended = bool(out["terminated"][0] or out["truncated"][0])
         reward = float(out["reward"][0])
         rewards = {agent: reward for agent in live}
-        infos = {agent: {} for agent in live}
         if ended:
             (episode,) = self._env.finished()
             summary = dict(episode["stats"])
@@ -149,6 +140,7 @@ class GrdcParallelEnv(ParallelEnv):
             alive = out["alive"][0]
             terminations = {agent: bool(alive[self._index[agent]] == 0) for agent in live}
             truncations = {agent: False for agent in live}
+            infos = {agent: {} for agent in live}
             obs = self._observations(out["obs"][0], out["avail"][0], live)
             self._out = out
             self.agents = [agent for agent in live if not terminations[agent]]
