@@ -14,6 +14,15 @@ from ._grdc import VecEnv, __version__, envs
 __all__ = ["VecEnv", "MultiAgentEnv", "envs", "__version__"]
 
 
+def _episode_info(episode):
+    """SMAC's end-of-episode `info` from one `VecEnv.finished()` summary: the env's episode
+    statistics with `battle_won` and `episode_limit` (the time limit ended it)."""
+    info = dict(episode["stats"])
+    info["battle_won"] = bool(episode["won"])
+    info["episode_limit"] = bool(episode["truncated"])
+    return info
+
+
 class MultiAgentEnv:
     """One grdc env with SMAC's interface (`reset`, `step`, `get_obs`, `get_state`,
     `get_avail_actions`, `get_env_info`, ...).
@@ -49,9 +58,7 @@ class MultiAgentEnv:
         info = {}
         if terminated:
             (episode,) = self._env.finished()
-            info = dict(episode["stats"])
-            info["battle_won"] = bool(episode["won"])
-            info["episode_limit"] = bool(episode["truncated"])
+            info = _episode_info(episode)
             self._ended = True
         return float(self._out["reward"][0]), terminated, info
 

@@ -17,7 +17,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from . import VecEnv
+from . import VecEnv, _episode_info
 
 __all__ = ["GrdcParallelEnv", "parallel_env", "env"]
 
@@ -63,6 +63,9 @@ class GrdcParallelEnv(ParallelEnv):
         self._out = None  # the outputs of the latest reset or step
         self._next = None  # the first outputs of the episode the env began after the last one ended
         self._actions = np.zeros((1, env.n_agents), dtype=np.int64)
+        # What a finished episode leaves every agent: only the no-op (action 0).
+        self._no_op_masks = np.zeros((env.n_agents, env.n_actions), dtype=np.int8)
+        self._no_op_masks[:, 0] = 1
 
     # -- spaces ------------------------------------------------------------------------------
     def observation_space(self, agent):
@@ -126,14 +129,12 @@ class GrdcParallelEnv(ParallelEnv):
         rewards = {agent: reward for agent in live}
         if ended:
             (episode,) = self._env.finished()
-            summary = dict(episode["stats"])
-            summary["battle_won"] = bool(episode["won"])
-            summary["episode_limit"] = bool(episode["truncated"])
+            summary = _episode_info(episode)
             infos = {agent: dict(summary) for agent in live}
-            truncated = bool(episode["truncated"])
+            truncated = summary["episode_limit"]
             terminations = {agent: not truncated for agent in live}
             truncations = {agent: truncated for agent in live}
-            obs = self._observations(out["final_obs"][0], self._no_op_masks(), live)
+            obs = self._observations(out["final_obs"][0], self._no_op_masks, live)
             self._next, self._out = out, None
             self.agents = []
         else:
@@ -174,10 +175,3 @@ class GrdcParallelEnv(ParallelEnv):
             }
             for agent in agents
         }
-
-    def _no_op_masks(self):
-        """`[N, A]` masks that allow only the no-op (action 0): what a finished episode
-        leaves."""
-        masks = np.zeros((len(self.possible_agents), self._env.n_actions), dtype=np.float32)
-        masks[:, 0] = 1
-        return masks
