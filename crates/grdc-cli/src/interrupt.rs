@@ -2,6 +2,10 @@
 //! signal stops the run after the current iteration with a checkpoint, so that `grdc train
 //! --resume DIR` continues it exactly; a second one exits at once (the run directory stays
 //! consistent: every file is written atomically, and the newest checkpoint is resumable).
+//!
+//! A signal the process inherited as ignored stays ignored, as a shell means it to be for a
+//! job started with `&` in a script (`SIGINT`) or under `nohup`-style launchers: only the other
+//! signal then stops the run.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -23,11 +27,11 @@ pub struct Interrupt {
 
 impl Interrupt {
     /// Install the handlers: a first signal sets the stop flag, a second exits the process
-    /// with status `128 + signal`.
+    /// with status `128 + signal`. A signal inherited as ignored keeps its disposition.
     pub fn install() -> Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let signal = Arc::new(AtomicUsize::new(0));
-        for sig in SIGNALS {
+        for sig in SIGNALS.into_iter().filter(|&sig| !inherited_as_ignored(sig)) {
             // The exit is registered first, so that it sees the flag of an earlier signal only.
             flag::register_conditional_shutdown(sig, 128 + sig, Arc::clone(&stop))
                 .and_then(|_| flag::register_usize(sig, Arc::clone(&signal), sig as usize))
@@ -52,6 +56,23 @@ impl Interrupt {
         let sig = self.signal.load(Ordering::SeqCst);
         self.raised().then(|| Interrupted { status: 128 + sig.min(127) as u8 })
     }
+}
+
+/// Whether `sig` is ignored (`SIG_IGN`) in this process. Read before any handler is
+/// installed, this is the disposition the parent process left.
+#[cfg(unix)]
+fn inherited_as_ignored(sig: i32) -> bool {
+    // SAFETY: `sigaction` is a plain C struct, for which all-zero bytes are a valid value.
+    let mut old: libc::sigaction = unsafe { std::mem::zeroed() };
+    // SAFETY: with a null new action, `sigaction` only writes the current one into `old`.
+    let rc = unsafe { libc::sigaction(sig, std::ptr::null(), &mut old) };
+    rc == 0 && old.sa_sigaction == libc::SIG_IGN
+}
+
+/// Signals cannot be inherited as ignored outside Unix.
+#[cfg(not(unix))]
+fn inherited_as_ignored(_sig: i32) -> bool {
+    false
 }
 
 /// The command stopped early because of a signal; it has said so already and exits with

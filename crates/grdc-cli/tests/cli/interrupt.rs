@@ -1,6 +1,6 @@
 //! Ctrl-C and `SIGTERM` during `grdc train`: a first signal stops the run after the current
 //! iteration with a checkpoint it resumes from, a second one exits at once, and `--seeds`
-//! starts no further run.
+//! starts no further run; a signal inherited as ignored stays ignored.
 #![cfg(unix)]
 
 use std::os::unix::process::CommandExt;
@@ -8,17 +8,43 @@ use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// `grdc train` on `pp3` with a budget it does not reach in these tests.
+/// `grdc train` on `pp3` with a budget it does not reach in these tests, with `SIGINT` and
+/// `SIGTERM` at their default dispositions whatever this test inherited (a test run started
+/// with `&` from a script ignores `SIGINT`).
 fn spawn_train(root: &Path, extra: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_grdc"))
-        .args(["train", "--algo", "mappo", "--env", "pp3", "--steps", "50000000", "-q", "--out"])
+    spawn_train_with_sigint(root, extra, libc::SIG_DFL)
+}
+
+/// [`spawn_train`] with `SIGINT`'s disposition `sigint` (`SIG_DFL` or `SIG_IGN`).
+fn spawn_train_with_sigint(root: &Path, extra: &[&str], sigint: libc::sighandler_t) -> Child {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_grdc"));
+    cmd.args(["train", "--algo", "mappo", "--env", "pp3", "--steps", "50000000", "-q", "--out"])
         .arg(root)
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
-        .process_group(0)
-        .spawn()
-        .expect("start grdc")
+        .process_group(0);
+    // SAFETY: the closure runs in the forked child before `exec` and only calls `sigaction`,
+    // which is async-signal-safe.
+    unsafe {
+        cmd.pre_exec(move || {
+            set_disposition(libc::SIGINT, sigint)?;
+            set_disposition(libc::SIGTERM, libc::SIG_DFL)
+        });
+    }
+    cmd.spawn().expect("start grdc")
+}
+
+/// Set the disposition of `sig` to `handler` (`SIG_DFL`, `SIG_IGN`).
+fn set_disposition(sig: i32, handler: libc::sighandler_t) -> std::io::Result<()> {
+    // SAFETY: `sigaction` is a plain C struct, for which all-zero bytes are a valid value.
+    let mut act: libc::sigaction = unsafe { std::mem::zeroed() };
+    act.sa_sigaction = handler;
+    // SAFETY: `act` is a valid action and the old one is not asked for.
+    match unsafe { libc::sigaction(sig, &act, std::ptr::null_mut()) } {
+        0 => Ok(()),
+        _ => Err(std::io::Error::last_os_error()),
+    }
 }
 
 /// Wait until `file` exists (the run directory is opened once the env and policy are built).
@@ -124,4 +150,23 @@ fn a_ctrl_c_during_seeds_stops_the_running_seeds_and_starts_no_other() {
         assert!(!checkpoints(&root.join(seed)).is_empty(), "seed {seed} has a checkpoint");
     }
     assert!(!root.join("2").exists(), "seed 2 never started");
+}
+
+#[test]
+fn a_sigint_inherited_as_ignored_stays_ignored() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("pp3_mappo/0");
+    // As in the test above, both signals arrive within the first iteration of seconds. Had the
+    // `SIGINT` been handled, the `SIGTERM` would be a second signal and exit at once.
+    let long = ["--set", "ppo.num_envs=64", "--set", "ppo.rollout_len=400"];
+    let child = spawn_train_with_sigint(dir.path(), &long, libc::SIG_IGN);
+    wait_for(&run.join("run.json"));
+    send("INT", &child.id().to_string());
+    std::thread::sleep(Duration::from_millis(200));
+    send("TERM", &child.id().to_string());
+    let out = finish(child);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(143), "{err}");
+    let at = *checkpoints(&run).last().expect("the SIGTERM stops with a checkpoint");
+    assert!(err.contains(&format!("interrupted at {at} env steps")), "{err}");
 }
