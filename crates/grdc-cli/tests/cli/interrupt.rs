@@ -4,7 +4,7 @@
 #![cfg(unix)]
 
 use std::os::unix::process::CommandExt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -79,6 +79,24 @@ fn finish(child: Child) -> Output {
     child.wait_with_output().expect("wait for grdc")
 }
 
+/// Start a run with `SIGINT` at `sigint` and send it `signals` 200 ms apart. Its iterations
+/// of 64 envs x 400 steps take seconds: both signals arrive within the first. Returns the
+/// temporary root, the run directory and the process's output.
+fn two_signals_in_the_first_iteration(
+    sigint: libc::sighandler_t,
+    signals: [&str; 2],
+) -> (tempfile::TempDir, PathBuf, Output) {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("pp3_mappo/0");
+    let long = ["--set", "ppo.num_envs=64", "--set", "ppo.rollout_len=400"];
+    let child = spawn_train_with_sigint(dir.path(), &long, sigint);
+    wait_for(&run.join("run.json"));
+    send(signals[0], &child.id().to_string());
+    std::thread::sleep(Duration::from_millis(200));
+    send(signals[1], &child.id().to_string());
+    (dir, run, finish(child))
+}
+
 #[test]
 fn a_first_signal_stops_after_the_iteration_with_a_checkpoint_that_resumes() {
     for (signal, status) in [("INT", 130), ("TERM", 143)] {
@@ -115,16 +133,7 @@ fn a_first_signal_stops_after_the_iteration_with_a_checkpoint_that_resumes() {
 
 #[test]
 fn a_second_signal_exits_at_once() {
-    let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("pp3_mappo/0");
-    // Iterations of 64 envs x 400 steps take seconds: both signals arrive within the first.
-    let long = ["--set", "ppo.num_envs=64", "--set", "ppo.rollout_len=400"];
-    let child = spawn_train(dir.path(), &long);
-    wait_for(&run.join("run.json"));
-    send("INT", &child.id().to_string());
-    std::thread::sleep(Duration::from_millis(200));
-    send("INT", &child.id().to_string());
-    let out = finish(child);
+    let (_dir, run, out) = two_signals_in_the_first_iteration(libc::SIG_DFL, ["INT", "INT"]);
     let err = text(&out.stderr);
     assert_eq!(out.status.code(), Some(130), "{err}");
     assert!(!err.contains("interrupted at"), "the second signal does not wait: {err}");
@@ -154,17 +163,8 @@ fn a_ctrl_c_during_seeds_stops_the_running_seeds_and_starts_no_other() {
 
 #[test]
 fn a_sigint_inherited_as_ignored_stays_ignored() {
-    let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("pp3_mappo/0");
-    // As in the test above, both signals arrive within the first iteration of seconds. Had the
-    // `SIGINT` been handled, the `SIGTERM` would be a second signal and exit at once.
-    let long = ["--set", "ppo.num_envs=64", "--set", "ppo.rollout_len=400"];
-    let child = spawn_train_with_sigint(dir.path(), &long, libc::SIG_IGN);
-    wait_for(&run.join("run.json"));
-    send("INT", &child.id().to_string());
-    std::thread::sleep(Duration::from_millis(200));
-    send("TERM", &child.id().to_string());
-    let out = finish(child);
+    // Had the `SIGINT` been handled, the `SIGTERM` would be a second signal and exit at once.
+    let (_dir, run, out) = two_signals_in_the_first_iteration(libc::SIG_IGN, ["INT", "TERM"]);
     let err = text(&out.stderr);
     assert_eq!(out.status.code(), Some(143), "{err}");
     let at = *checkpoints(&run).last().expect("the SIGTERM stops with a checkpoint");
