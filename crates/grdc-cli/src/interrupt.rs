@@ -3,9 +3,9 @@
 //! --resume DIR` continues it exactly; a second one exits at once (the run directory stays
 //! consistent: every file is written atomically, and the newest checkpoint is resumable).
 //!
-//! A signal the process inherited as ignored stays ignored, as a shell means it to be for a
-//! job started with `&` in a script (`SIGINT`) or under `nohup`-style launchers: only the other
-//! signal then stops the run.
+//! A signal the process inherited as ignored stays ignored, as the parent meant it to be (a
+//! script's shell ignores `SIGINT` for a job it starts with `&`; a launcher may ignore either on
+//! purpose): only the other signal then stops the run.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
