@@ -117,7 +117,7 @@ class GrdcParallelEnv(ParallelEnv):
         missing = [a for a in live if a not in actions]
         if missing:
             raise ValueError(f"no action for live agent(s) {missing}")
-        extra = [a for a in actions if a not in self._index or a not in live]
+        extra = [a for a in actions if a not in live]
         if extra:
             raise ValueError(f"action(s) for agent(s) not in `agents`: {extra}; live: {live}")
         self._actions[0, :] = 0  # the dead take the no-op, as SMAC has them do
