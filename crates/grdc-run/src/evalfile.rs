@@ -119,7 +119,8 @@ pub struct EvalFile {
     /// `[0, 1]`; `None` where winning is undefined. Files written before it existed lack it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub win_interval: Option<Interval>,
-    /// The per-episode values, in episode order.
+    /// The per-episode values by episode id (`k · B + e`: the `k`-th episode of each of
+    /// the `B` envs in env order, then the next), not in the order they ended.
     pub per_episode: Vec<Episode>,
 }
 

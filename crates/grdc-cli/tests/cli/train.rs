@@ -483,12 +483,16 @@ fn eval_against_pairs_the_starting_states() {
     assert!(p["a_better"].as_f64().unwrap() >= p["b_better"].as_f64().unwrap(), "{p}");
     // Each side is the evaluation with one env per episode, whose first reset depends on the
     // seed and the env index only: the same starting states for both.
-    let alone = |policy: &str| {
-        let args = ["eval", "--env", "protoss_5_vs_5", "--policy", policy, "--episodes", "6"];
-        json(&[&args[..], &["--envs", "6", "--json"]].concat())
+    let alone = |policy: &str, n: &str| {
+        let args = ["eval", "--env", "protoss_5_vs_5", "--policy", policy, "--episodes", n];
+        json(&[&args[..], &["--envs", n, "--json"]].concat())
     };
-    assert_eq!(v["a"]["per_episode"], alone("heuristic")["per_episode"]);
-    assert_eq!(v["b"]["per_episode"], alone("random")["per_episode"]);
+    assert_eq!(v["a"]["per_episode"], alone("heuristic", "6")["per_episode"]);
+    assert_eq!(v["b"]["per_episode"], alone("random", "6")["per_episode"]);
+    // Episode `i` is env `i`'s, whenever it ends: envs 0..6 of twelve (focus fire draws no
+    // random numbers) list the same six episodes first.
+    let twelve = alone("heuristic", "12")["per_episode"].as_array().unwrap().clone();
+    assert_eq!(v["a"]["per_episode"].as_array().unwrap()[..], twelve[..6]);
     let mean = p["difference"]["mean"].as_f64().unwrap();
     let rate = |k: &str| v[k]["win_rate"]["mean"].as_f64().unwrap();
     assert!((mean - (rate("a") - rate("b"))).abs() < 1e-12, "{v}");

@@ -27,8 +27,11 @@ fn quotas(episodes: usize, num_envs: usize) -> Vec<usize> {
 }
 
 /// Run `episodes` episodes on `env` (a freshly built vector: its current outputs start the
-/// first episodes) and return them in (step, env) order. `seed` seeds the action stream of
-/// sampled and scripted actors.
+/// first episodes) and return them in episode-id order (`k · B + e` for the `k`-th episode of
+/// env `e`, as [`StepTelemetry::episode`]), not in the order they finish: two evaluations on
+/// the same envs and seed list the episodes that start from the same states at the same
+/// positions, whatever their lengths, which is what a paired comparison needs. `seed` seeds
+/// the action stream of sampled and scripted actors.
 pub fn run_episodes(
     env: &mut dyn VecEnvApi,
     actor: Actor<'_>,
@@ -142,12 +145,14 @@ pub fn run_episodes_observed(
         for info in env.finished() {
             let e = info.env_index;
             if done_count[e] < quota[e] {
+                let id = done_count[e] * b + e;
                 done_count[e] += 1;
-                out.push(Episode {
+                let episode = Episode {
                     episode_return: info.episode_return,
                     length: info.length,
                     won: spec.has_win.then_some(info.won),
-                });
+                };
+                out.push((id, episode));
             }
         }
         steps += 1;
@@ -155,7 +160,8 @@ pub fn run_episodes_observed(
             break;
         }
     }
-    Ok(out)
+    out.sort_unstable_by_key(|&(id, _)| id);
+    Ok(out.into_iter().map(|(_, episode)| episode).collect())
 }
 
 #[cfg(test)]
@@ -177,5 +183,21 @@ mod tests {
         assert_eq!(a.len(), 6);
         assert_eq!(a, b);
         assert!(a.iter().all(|e| e.length == 25));
+    }
+
+    #[test]
+    fn episodes_come_back_by_env_not_by_the_step_they_end() {
+        // Env `e`'s stream depends on the seed and `e` only, and focus fire draws no random
+        // numbers, so envs 0..6 of a 12-env vector play the episodes of a 6-env vector.
+        let run = |b| {
+            let mut env =
+                grdc_envs::make("protoss_5_vs_5", &toml::Table::new(), b, 0, rng::domain::EVAL_ENV)
+                    .unwrap();
+            run_episodes(env.as_mut(), Actor::Scripted("focus_fire"), b, 0).unwrap()
+        };
+        let (six, twelve) = (run(6), run(12));
+        assert_eq!(six[..], twelve[..6]);
+        // The lengths differ, so the order in which the episodes end is not the env order.
+        assert!(twelve.windows(2).any(|w| w[0].length > w[1].length), "{twelve:?}");
     }
 }
