@@ -174,6 +174,15 @@ pub fn run(args: &EvalArgs) -> Result<()> {
 /// Parallel evaluation envs without `--envs`.
 const DEFAULT_ENVS: usize = 32;
 
+/// The random policy on the evaluation envs of a training run (`cfg.eval`'s episodes and
+/// envs, `cfg.seed`): the reference `grdc train` prints beside its final evaluation. Where
+/// every env runs one episode (`eval.episodes <= eval.num_envs`, the default) episode `i`
+/// starts from the state the final evaluation's episode `i` started from.
+pub(crate) fn random_on_eval_envs(cfg: &TrainConfig) -> Result<EvalFile> {
+    let episodes = cfg.eval.episodes;
+    Ok(evaluate(&Evaluated::Random, cfg, episodes, cfg.eval.num_envs.min(episodes))?.1)
+}
+
 /// The `--against` policy: `random`, `heuristic`, or a checkpoint or run directory trained on
 /// the same env with the same env parameters (evaluated greedily).
 fn against_actor(text: &str, cfg: &TrainConfig) -> Result<Evaluated> {

@@ -5,9 +5,11 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use grdc_run::evalfile::{EvalFile, Paired};
 use grdc_run::progress::ProgressMode;
 use grdc_run::rundir::{RunDir, RunStatus, run_path};
 use grdc_run::sweep::{self, parse_seeds};
+use grdc_run::train::config::TrainConfig;
 use grdc_run::train::{self, ConfigSources, TrainOptions};
 
 use crate::interrupt::{self, Interrupt};
@@ -249,18 +251,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         outln!("run directory: {}", out.run_dir.display());
         outln!("env steps: {} ({:.0} env-steps/s)", out.env_step, out.sps);
         if let Some(ev) = &out.final_eval {
-            outln!(
-                "final greedy evaluation ({} episodes): mean step reward {:.4} ± {:.4}, return {:.3} ± {:.3}{}",
-                ev.episodes,
-                ev.mean_step_reward.mean,
-                ev.mean_step_reward.ci95,
-                ev.episode_return.mean,
-                ev.episode_return.ci95,
-                ev.win_interval
-                    .as_ref()
-                    .map(|w| format!(", win rate {:.3} [{:.3}, {:.3}]", w.point, w.lo, w.hi))
-                    .unwrap_or_default()
-            );
+            outln!("final greedy evaluation ({} episodes): {}", ev.episodes, scores(ev));
+            print_random_reference(&cfg, ev)?;
         }
         if !out.completed {
             outln!(
@@ -272,6 +264,42 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// Mean step reward and return with their 95% CIs, and the win rate where it is defined.
+fn scores(ev: &EvalFile) -> String {
+    format!(
+        "mean step reward {:.4} ± {:.4}, return {:.3} ± {:.3}{}",
+        ev.mean_step_reward.mean,
+        ev.mean_step_reward.ci95,
+        ev.episode_return.mean,
+        ev.episode_return.ci95,
+        ev.win_interval
+            .as_ref()
+            .map(|w| format!(", win rate {:.3} [{:.3}, {:.3}]", w.point, w.lo, w.hi))
+            .unwrap_or_default()
+    )
+}
+
+/// The random policy on the final evaluation's envs, so that a run shows at a glance whether
+/// it learned anything; with one episode per env (the default) both start from the same
+/// states and the paired difference is printed too.
+fn print_random_reference(cfg: &TrainConfig, trained: &EvalFile) -> Result<()> {
+    let random = crate::eval::random_on_eval_envs(cfg).context("the random reference")?;
+    if cfg.eval.episodes > cfg.eval.num_envs {
+        outln!("random policy on the same evaluation envs: {}", scores(&random));
+        return Ok(());
+    }
+    outln!("random policy on the same {} starting states: {}", random.episodes, scores(&random));
+    let paired =
+        Paired::of(&trained.per_episode, &random.per_episode).context("paired comparison")?;
+    outln!(
+        "paired {} difference, trained − random: {:+.4} ± {:.4} (95% CI)",
+        paired.metric,
+        paired.difference.mean,
+        paired.difference.ci95
+    );
     Ok(())
 }
 

@@ -463,6 +463,52 @@ fn count_and_duration_flags_refuse_zero_naming_the_flag() {
 }
 
 #[test]
+fn train_ends_with_the_random_policy_on_the_same_starting_states() {
+    let tmp = tempfile::tempdir().unwrap();
+    // TINY without its `-q`.
+    assert_eq!(TINY[0], "-q");
+    let loud = |extra: &[&str]| grdc_in(tmp.path(), &[&["train"], &TINY[1..], extra].concat());
+    let o = loud(&["--algo", "mappo", "--env", "cn3", "--steps", "40", "--plain"]);
+    ok(&o);
+    let s = String::from_utf8_lossy(&o.stdout);
+    // The reference is the random policy of `grdc eval` on the run's evaluation envs (TINY:
+    // 2 envs, one episode each, the run's seed).
+    let e = ["eval", "--env", "cn3", "--policy", "random", "--episodes", "2", "--envs", "2"];
+    let e = grdc_in(tmp.path(), &[&e[..], &["--json"]].concat());
+    ok(&e);
+    let v: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+    let m = &v["mean_step_reward"];
+    let want = format!(
+        "random policy on the same 2 starting states: mean step reward {:.4} ± {:.4}",
+        m["mean"].as_f64().unwrap(),
+        m["ci95"].as_f64().unwrap()
+    );
+    assert!(s.contains(&want), "{want}\n{s}");
+    assert!(s.contains("paired mean_step_reward difference, trained − random: "), "{s}");
+    // With more episodes than envs later episodes start elsewhere: no pairing is claimed.
+    let out = tmp.path().join("three");
+    let o = loud(&[
+        "--env",
+        "cn3",
+        "--steps",
+        "40",
+        "--set",
+        "eval.episodes=3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    ok(&o);
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.contains("random policy on the same evaluation envs: "), "{s}");
+    assert!(!s.contains("paired"), "{s}");
+    // Quiet runs print nothing.
+    let out = tmp.path().join("quiet");
+    let o = tiny(tmp.path(), &["--env", "cn3", "--steps", "40", "--out", out.to_str().unwrap()]);
+    ok(&o);
+    assert!(o.stdout.is_empty(), "{}", String::from_utf8_lossy(&o.stdout));
+}
+
+#[test]
 fn eval_against_pairs_the_starting_states() {
     let tmp = tempfile::tempdir().unwrap();
     let json = |args: &[&str]| -> serde_json::Value {
