@@ -26,6 +26,12 @@ fn quotas(episodes: usize, num_envs: usize) -> Vec<usize> {
     (0..num_envs).map(|e| episodes / num_envs + usize::from(e < episodes % num_envs)).collect()
 }
 
+/// Id of the `k`-th episode of env `e` of `b`: `k · b + e`, the order of an evaluation's
+/// episodes and the `episode` of its telemetry.
+fn episode_id(k: usize, b: usize, e: usize) -> usize {
+    k * b + e
+}
+
 /// Run `episodes` episodes on `env` (a freshly built vector: its current outputs start the
 /// first episodes) and return them in episode-id order (`k · B + e` for the `k`-th episode of
 /// env `e`, as [`StepTelemetry::episode`]), not in the order they finish: two evaluations on
@@ -122,7 +128,7 @@ pub fn run_episodes_observed(
                         && let Some(data) = policy.step_telemetry(e)
                     {
                         observe(StepTelemetry {
-                            episode: (done_count[e] * b + e) as u64,
+                            episode: episode_id(done_count[e], b, e) as u64,
                             step: ep_step[e],
                             env: e as u32,
                             data,
@@ -145,7 +151,7 @@ pub fn run_episodes_observed(
         for info in env.finished() {
             let e = info.env_index;
             if done_count[e] < quota[e] {
-                let id = done_count[e] * b + e;
+                let id = episode_id(done_count[e], b, e);
                 done_count[e] += 1;
                 let episode = Episode {
                     episode_return: info.episode_return,
