@@ -223,15 +223,18 @@ class PettingZooTest(unittest.TestCase):
         self.gpz = import_pettingzoo()
 
     def test_pettingzoos_own_api_tests_pass(self):
-        from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+        from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, seed_test
 
         for name in ["protoss_5_vs_5", "zerg_10_vs_11", "pp", "cn"]:
             with warnings.catch_warnings():
                 # The tests report a wrong agent set or a revived agent as warnings.
                 warnings.simplefilter("error")
                 parallel_api_test(self.gpz.parallel_env(name, seed=1), num_cycles=400)
-        # Actions drawn from the unmasked action space: only where every action is available.
+        # The parallel seed test draws from the unmasked action space: only where every action
+        # is available. The AEC one draws with the observation's action mask.
         parallel_seed_test(lambda: self.gpz.parallel_env("pp"))
+        for name in ["protoss_5_vs_5", "zerg_10_vs_11"]:
+            seed_test(lambda: self.gpz.env(name), num_cycles=300)
         api_test(self.gpz.env("protoss_5_vs_5", seed=2), num_cycles=300)
 
     def test_a_run_of_episodes_is_the_vec_envs_and_the_dead_leave(self):
