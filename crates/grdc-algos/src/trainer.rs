@@ -1645,6 +1645,29 @@ mod tests {
         }
     }
 
+    /// Before the first update the target critic is the critic that ran the rollout, so the
+    /// values it recomputes along the rollout (its own recurrent pass from the stored initial
+    /// state, masks and all) are the rollout's values.
+    #[test]
+    fn target_critic_recomputes_the_rollout_values() {
+        // 40 steps: the rollout crosses the 25-step episode end, where the hidden state resets.
+        let cfg =
+            PpoConfig { rollout_len: 40, critic_target: CriticTarget::TdTarget, ..cn3_cfg(1) };
+        let (mut env, policy) = cn3_setup();
+        let mut a = Trainer::new(cfg, policy, env.as_ref(), 7, 1000).unwrap();
+        a.collect(env.as_mut()).unwrap();
+        a.compute_targets();
+        let mut rollout = a.buf.values.clone();
+        if let Some(vn) = &a.value_norm {
+            vn.denormalize(&mut rollout);
+        }
+        assert_eq!(rollout.len(), a.buf.target_values.len());
+        assert!(a.buf.done.iter().any(|&d| d > 0.5), "the rollout should cross an episode end");
+        for (i, (x, y)) in rollout.iter().zip(&a.buf.target_values).enumerate() {
+            assert!((x - y).abs() <= 1e-5 * (1.0 + x.abs()), "value {i}: rollout {x}, target {y}");
+        }
+    }
+
     #[test]
     fn state_round_trip_and_td_target() {
         let (mut a, mut env) = trainer(2, CriticTarget::TdTarget);

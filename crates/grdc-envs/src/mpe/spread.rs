@@ -13,7 +13,7 @@ use super::world::{
     DEFAULT_SENSITIVITY, N_ACTIONS, World, WorldState, action_direction, dist2, steer,
 };
 use super::{Cursor, Rules, check};
-use crate::env::{Env, EnvSpec, EnvViews, StepResult};
+use crate::env::{Env, EnvSpec, EnvViews, StepResult, timestep_fraction};
 use crate::error::EnvError;
 use crate::rng::EnvRng;
 
@@ -49,6 +49,10 @@ pub struct SpreadParams {
     /// A landmark is occupied when an agent's centre is closer than this (statistics).
     /// Default 0.1.
     pub occupied_radius: f64,
+    /// Append `t / episode_limit` to the state (one more feature, the last; SMACv2's
+    /// `state_timestep_number`), so that a critic sees the time left. Default false.
+    #[serde(default)]
+    pub state_timestep_number: bool,
 }
 
 impl Default for SpreadParams {
@@ -73,6 +77,7 @@ impl SpreadParams {
             collision_penalty: 1.0,
             local_ratio: 0.5,
             occupied_radius: 0.1,
+            state_timestep_number: false,
         }
     }
 
@@ -144,6 +149,7 @@ impl Spread {
             Rules::Mpe2 => n * obs_dim,
             Rules::Grdc => 4 * n + 2 * l,
         };
+        let state_dim = state_dim + usize::from(params.state_timestep_number);
         let spec = EnvSpec {
             name: name.to_string(),
             n_agents: n,
@@ -353,6 +359,10 @@ impl Env for Spread {
         }
         out.avail.fill(1.0);
         out.alive.fill(1.0);
+        if self.params.state_timestep_number {
+            let last = out.state.len() - 1;
+            out.state[last] = timestep_fraction(st.t, self.params.episode_limit);
+        }
     }
 
     fn episode_stats(&self, st: &SpreadState, out: &mut [f64]) {

@@ -10,7 +10,7 @@ use serde_json::json;
 
 use super::world::{N_ACTIONS, World, WorldState, action_direction, dist2, steer};
 use super::{Cursor, Rules, check};
-use crate::env::{Env, EnvSpec, EnvViews, StepResult};
+use crate::env::{Env, EnvSpec, EnvViews, StepResult, timestep_fraction};
 use crate::error::EnvError;
 use crate::rng::EnvRng;
 
@@ -79,6 +79,10 @@ pub struct TagParams {
     /// `heuristic` prey: scale of the chosen unit-disc displacement used as force (FACMAC uses
     /// it unscaled). Default 1.0.
     pub heuristic_force: f64,
+    /// Append `t / episode_limit` to the state (one more feature, the last; SMACv2's
+    /// `state_timestep_number`), so that a critic sees the time left. Default false.
+    #[serde(default)]
+    pub state_timestep_number: bool,
 }
 
 impl Default for TagParams {
@@ -111,6 +115,7 @@ impl TagParams {
             catch_bonus: 0.0,
             heuristic_samples: 100,
             heuristic_force: 1.0,
+            state_timestep_number: false,
         }
     }
 
@@ -209,6 +214,7 @@ impl Tag {
             Rules::Mpe2 => n * obs_dim,
             Rules::Grdc => 4 * (p + q) + 2 * k,
         };
+        let state_dim = state_dim + usize::from(params.state_timestep_number);
         let spec = EnvSpec {
             name: name.to_string(),
             n_agents: n,
@@ -516,6 +522,10 @@ impl Env for Tag {
         }
         out.avail.fill(1.0);
         out.alive.fill(1.0);
+        if self.params.state_timestep_number {
+            let last = out.state.len() - 1;
+            out.state[last] = timestep_fraction(st.t, self.params.episode_limit);
+        }
     }
 
     fn episode_stats(&self, st: &TagState, out: &mut [f64]) {

@@ -76,7 +76,13 @@ impl Smac {
     pub fn new(name: &str, params: SmacParams) -> Result<Self, EnvError> {
         params.validate(name)?;
         let (n, m) = (params.n_units, params.n_enemies);
-        let layout = Layout::new(n, m, params.race.has_shields(), params.n_actions());
+        let layout = Layout::new(
+            n,
+            m,
+            params.race.has_shields(),
+            params.n_actions(),
+            params.state_timestep_number,
+        );
         let table = [
             UnitKind::ALL.map(|k| units::stats(k, false)),
             UnitKind::ALL.map(|k| units::stats(k, true)),

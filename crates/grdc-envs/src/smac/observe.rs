@@ -32,15 +32,18 @@ pub struct Layout {
     pub state_ally: usize,
     /// Features per enemy row of the state: `3 + sh + 3`.
     pub state_enemy: usize,
-    /// State size `N·SA + M·SE + N·A`.
+    /// State size `N·SA + M·SE + N·A`, plus 1 with `state_timestep_number`.
     pub state_dim: usize,
+    /// Whether the state ends with `step / episode_limit`.
+    pub timestep: bool,
     /// Actions per agent.
     pub n_actions: usize,
 }
 
 impl Layout {
-    /// Sizes for `n` allies, `m` enemies, shields or not, `n_actions` actions.
-    pub fn new(n: usize, m: usize, shields: bool, n_actions: usize) -> Self {
+    /// Sizes for `n` allies, `m` enemies, shields or not, `n_actions` actions, and the
+    /// timestep feature or not.
+    pub fn new(n: usize, m: usize, shields: bool, n_actions: usize, timestep: bool) -> Self {
         let sh = usize::from(shields);
         let obs_enemy = 4 + 1 + sh + 3;
         let obs_ally = 4 + 1 + sh + 3;
@@ -55,7 +58,8 @@ impl Layout {
             obs_dim: 4 + m * obs_enemy + (n - 1) * obs_ally + obs_own,
             state_ally,
             state_enemy,
-            state_dim: n * state_ally + m * state_enemy + n * n_actions,
+            state_dim: n * state_ally + m * state_enemy + n * n_actions + usize::from(timestep),
+            timestep,
             n_actions,
         }
     }
@@ -413,6 +417,10 @@ impl Smac {
             if act < lay.n_actions {
                 out[base + a * lay.n_actions + act] = 1.0;
             }
+        }
+        if lay.timestep {
+            out[lay.state_dim - 1] =
+                crate::env::timestep_fraction(st.step, self.params.episode_limit as usize);
         }
     }
 

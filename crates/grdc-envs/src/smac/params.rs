@@ -76,6 +76,10 @@ pub struct SmacParams {
     pub opponent: OpponentKind,
     /// Loop (0..step_mul) of each step on which the enemy trigger fires. Default 0.
     pub trigger_phase: u32,
+    /// SMACv2's `state_timestep_number`: append `step / episode_limit` to the state (one
+    /// more feature, the last), so that a critic sees the time left. Default false.
+    #[serde(default)]
+    pub state_timestep_number: bool,
 }
 
 impl SmacParams {
@@ -123,6 +127,7 @@ impl SmacParams {
             faithful_quirks: false,
             opponent: OpponentKind::Sc2Trigger,
             trigger_phase: 0,
+            state_timestep_number: false,
         }
     }
 

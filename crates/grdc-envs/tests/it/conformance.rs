@@ -278,3 +278,52 @@ fn steps_allocate_nothing() {
         assert_eq!(allocations, 0, "{}: steps (including auto-resets) allocated", e.name);
     }
 }
+
+/// `state_timestep_number = true`, which every env takes, appends `t / episode_limit` to the
+/// state and changes nothing else: the same observations, the same state in front, 0 after a
+/// reset and 1 in the final state of an episode that reached the limit.
+#[test]
+fn the_timestep_feature_appends_the_episode_fraction() {
+    let mut timed_params = toml::Table::new();
+    timed_params.insert("state_timestep_number".into(), true.into());
+    for e in registry::registered() {
+        let name = e.name;
+        let mut plain = build(&e, 2, 11);
+        let mut timed = (e.build)(&timed_params, 2, 11, rng::domain::ENV)
+            .unwrap_or_else(|err| panic!("{name}: build failed: {err}"));
+        let (s, limit) = (plain.spec().state_dim, plain.spec().episode_limit);
+        assert_eq!(timed.spec().state_dim, s + 1, "{name}: state size");
+        assert_eq!(timed.spec().obs_dim, plain.spec().obs_dim, "{name}: obs size");
+        let fraction = |t: usize| (t as f64 / limit as f64) as f32;
+        let mut t = [0usize; 2];
+        let mut rng = rng::stream(3, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 2 * plain.spec().n_agents];
+        let mut ends = 0;
+        for step in 0..horizon(plain.as_ref()) {
+            let (p, q) = (plain.outputs(), timed.outputs());
+            assert_eq!(p.obs, q.obs, "{name} step {step}: obs");
+            for (b, &tb) in t.iter().enumerate() {
+                let row = &q.state[b * (s + 1)..(b + 1) * (s + 1)];
+                assert_eq!(&row[..s], &p.state[b * s..(b + 1) * s], "{name} step {step}: state");
+                assert_eq!(row[s], fraction(tb), "{name} step {step} env {b}: timestep");
+            }
+            plain.scripted_actions("random", &mut rng, &mut actions).unwrap();
+            plain.step(&actions).unwrap();
+            timed.step(&actions).unwrap();
+            let q = timed.outputs();
+            for (b, tb) in t.iter_mut().enumerate() {
+                *tb += 1;
+                if q.terminated[b] || q.truncated[b] {
+                    let last = q.final_state[b * (s + 1) + s];
+                    assert_eq!(last, fraction(*tb), "{name} env {b}: final timestep");
+                    if q.truncated[b] {
+                        assert_eq!(last, 1.0, "{name} env {b}: truncated before the limit");
+                    }
+                    *tb = 0;
+                    ends += 1;
+                }
+            }
+        }
+        assert!(ends > 0 || limit > horizon(plain.as_ref()), "{name}: no episode ended");
+    }
+}
