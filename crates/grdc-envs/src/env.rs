@@ -73,10 +73,12 @@ pub struct EnvViews<'a> {
     pub alive: &'a mut [f32],
 }
 
-/// The state's timestep feature (SMACv2's `state_timestep_number`): steps taken over the
-/// episode limit, 0 after a reset and 1 at the limit.
-pub(crate) fn timestep_fraction(t: u32, limit: usize) -> f32 {
-    (f64::from(t) / limit as f64) as f32
+/// Write the state's timestep feature (SMACv2's `state_timestep_number`) into the last
+/// element of `state`: steps taken over the episode limit, 0 after a reset and 1 at the limit.
+pub(crate) fn write_timestep(state: &mut [f32], t: u32, limit: usize) {
+    if let Some(last) = state.last_mut() {
+        *last = (f64::from(t) / limit as f64) as f32;
+    }
 }
 
 /// One cooperative multi-agent task.

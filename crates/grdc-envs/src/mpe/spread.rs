@@ -13,7 +13,7 @@ use super::world::{
     DEFAULT_SENSITIVITY, N_ACTIONS, World, WorldState, action_direction, dist2, steer,
 };
 use super::{Cursor, Rules, check};
-use crate::env::{Env, EnvSpec, EnvViews, StepResult, timestep_fraction};
+use crate::env::{Env, EnvSpec, EnvViews, StepResult, write_timestep};
 use crate::error::EnvError;
 use crate::rng::EnvRng;
 
@@ -360,8 +360,7 @@ impl Env for Spread {
         out.avail.fill(1.0);
         out.alive.fill(1.0);
         if self.params.state_timestep_number {
-            let last = out.state.len() - 1;
-            out.state[last] = timestep_fraction(st.t, self.params.episode_limit);
+            write_timestep(out.state, st.t, self.params.episode_limit);
         }
     }
 

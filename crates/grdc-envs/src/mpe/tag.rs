@@ -10,7 +10,7 @@ use serde_json::json;
 
 use super::world::{N_ACTIONS, World, WorldState, action_direction, dist2, steer};
 use super::{Cursor, Rules, check};
-use crate::env::{Env, EnvSpec, EnvViews, StepResult, timestep_fraction};
+use crate::env::{Env, EnvSpec, EnvViews, StepResult, write_timestep};
 use crate::error::EnvError;
 use crate::rng::EnvRng;
 
@@ -523,8 +523,7 @@ impl Env for Tag {
         out.avail.fill(1.0);
         out.alive.fill(1.0);
         if self.params.state_timestep_number {
-            let last = out.state.len() - 1;
-            out.state[last] = timestep_fraction(st.t, self.params.episode_limit);
+            write_timestep(out.state, st.t, self.params.episode_limit);
         }
     }
 

@@ -34,8 +34,6 @@ pub struct Layout {
     pub state_enemy: usize,
     /// State size `N·SA + M·SE + N·A`, plus 1 with `state_timestep_number`.
     pub state_dim: usize,
-    /// Whether the state ends with `step / episode_limit`.
-    pub timestep: bool,
     /// Actions per agent.
     pub n_actions: usize,
 }
@@ -59,7 +57,6 @@ impl Layout {
             state_ally,
             state_enemy,
             state_dim: n * state_ally + m * state_enemy + n * n_actions + usize::from(timestep),
-            timestep,
             n_actions,
         }
     }
@@ -418,9 +415,8 @@ impl Smac {
                 out[base + a * lay.n_actions + act] = 1.0;
             }
         }
-        if lay.timestep {
-            out[lay.state_dim - 1] =
-                crate::env::timestep_fraction(st.step, self.params.episode_limit as usize);
+        if self.params.state_timestep_number {
+            crate::env::write_timestep(out, st.step, self.params.episode_limit as usize);
         }
     }
 
