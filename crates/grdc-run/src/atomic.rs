@@ -229,7 +229,8 @@ impl CheckpointStore {
     }
 
     /// Delete every published checkpoint except the `keep_last` newest and, if asked, the
-    /// best one. Returns the deleted steps.
+    /// best one (each renamed to `<step>.tmp/` before it is deleted). Returns the deleted
+    /// steps.
     pub fn retain(&self, policy: Retention) -> Result<Vec<u64>, AtomicError> {
         let steps = self.list()?;
         let best = if policy.keep_best { self.best()?.map(|b| b.env_step) } else { None };
@@ -239,8 +240,14 @@ impl CheckpointStore {
             if i >= keep_from || Some(step) == best {
                 continue;
             }
-            let path = self.path(step);
-            fs::remove_dir_all(&path).map_err(io("remove", &path))?;
+            // Unpublish first (a rename), then delete: a crash in the middle leaves a
+            // temporary directory, never a half-deleted checkpoint that looks complete.
+            let (path, tmp) = (self.path(step), self.dir.join(format!("{step}{TMP_SUFFIX}")));
+            if tmp.exists() {
+                fs::remove_dir_all(&tmp).map_err(io("remove stale", &tmp))?;
+            }
+            fs::rename(&path, &tmp).map_err(io("rename", &path))?;
+            fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))?;
             removed.push(step);
         }
         if !removed.is_empty() {
@@ -373,5 +380,27 @@ mod tests {
         assert_eq!(removed, vec![20, 40]);
         assert_eq!(store.latest().unwrap(), Some(50));
         assert_eq!(store.best().unwrap().unwrap().env_step, 20);
+    }
+
+    #[test]
+    fn retention_deletes_through_a_temporary_name_and_leaves_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = CheckpointStore::open(dir.path()).unwrap();
+        for s in [10, 20] {
+            let w = store.begin(s).unwrap();
+            w.write_file("trainer.json", b"{}").unwrap();
+            w.commit().unwrap();
+        }
+        // A temporary directory of step 10 left by an earlier crash.
+        fs::create_dir(dir.path().join("10.tmp")).unwrap();
+        fs::write(dir.path().join("10.tmp/half"), b"x").unwrap();
+        let removed = store.retain(Retention { keep_last: 1, keep_best: false }).unwrap();
+        assert_eq!(removed, vec![10]);
+        let mut left: Vec<String> = fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(left, vec!["20".to_string()]);
     }
 }

@@ -337,6 +337,11 @@ struct CheckpointMeta {
     trainer: TrainerState,
     /// Wall-clock seconds of training before this checkpoint.
     wall_s: f64,
+    /// The best checkpoint as of this one (this one included). A resume takes it from here,
+    /// not from `best.json`, which a crash between publishing the checkpoint and rewriting
+    /// the marker leaves one evaluation behind. Absent in checkpoints of older builds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    best: Option<BestMarker>,
 }
 
 const CKPT_SCHEMA: &str = "grdc.checkpoint.v1";
@@ -530,7 +535,13 @@ fn train_opened(
             path: store.dir().to_path_buf(),
             message: "no checkpoint to resume from".into(),
         })?;
-        wall_before = load_checkpoint(&store.path(step), &mut trainer, env.as_mut())?;
+        let restored = load_checkpoint(&store.path(step), &mut trainer, env.as_mut())?;
+        wall_before = restored.wall_s;
+        if let Some(marker) = restored.best
+            && store.best()? != Some(marker)
+        {
+            store.set_best(marker)?;
+        }
         MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?
     } else {
         run.write_config(config_text)?;
@@ -588,7 +599,7 @@ fn train_opened(
         progress.update(&pstats);
         if crossed(prev, now, cfg.checkpoint.interval) || stopping || new_best {
             logger.sync()?;
-            write_checkpoint(&store, &trainer, env.as_ref(), cfg, wall)?;
+            write_checkpoint(&store, &trainer, env.as_ref(), cfg, wall, best)?;
             if let (true, Some(b)) = (new_best, best) {
                 store.set_best(b)?;
             }
@@ -779,6 +790,7 @@ fn write_checkpoint(
     env: &dyn VecEnvApi,
     cfg: &TrainConfig,
     wall_s: f64,
+    best: Option<BestMarker>,
 ) -> Result<(), RunError> {
     let step = trainer.env_step;
     if store.path(step).exists() {
@@ -796,6 +808,7 @@ fn write_checkpoint(
         env: cfg.env.clone(),
         trainer: state,
         wall_s,
+        best,
     };
     let json = serde_json::to_vec(&meta).map_err(|e| RunError::Checkpoint {
         path: w.tmp_dir().join(TRAINER_JSON),
@@ -831,12 +844,20 @@ fn read_meta(dir: &Path) -> Result<CheckpointMeta, RunError> {
         .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })
 }
 
-/// Restore everything from checkpoint `dir`; returns the wall seconds before it.
+/// What [`load_checkpoint`] returns besides the restored trainer and envs.
+struct Restored {
+    /// Wall-clock seconds of training before the checkpoint.
+    wall_s: f64,
+    /// The best checkpoint as of it (`None` in checkpoints of older builds).
+    best: Option<BestMarker>,
+}
+
+/// Restore everything from checkpoint `dir`.
 fn load_checkpoint(
     dir: &Path,
     trainer: &mut Trainer,
     env: &mut dyn VecEnvApi,
-) -> Result<f64, RunError> {
+) -> Result<Restored, RunError> {
     let mut get = |name: &str| -> Result<(TensorFile, PathBuf), TrainError> {
         let p = dir.join(format!("{name}.safetensors"));
         // The engine's error names the file.
@@ -853,7 +874,7 @@ fn load_checkpoint(
         .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
     env.restore(&bytes)
         .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
-    Ok(meta.wall_s)
+    Ok(Restored { wall_s: meta.wall_s, best: meta.best })
 }
 
 /// Find the checkpoint directory and run configuration for `grdc eval PATH`: `PATH` is a
