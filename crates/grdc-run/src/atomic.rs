@@ -216,6 +216,16 @@ impl CheckpointStore {
         atomic_write(&path, text.as_bytes())
     }
 
+    /// Remove the record of a best checkpoint (none has been evaluated yet).
+    pub fn clear_best(&self) -> Result<(), AtomicError> {
+        let path = self.dir.join(BEST_FILE);
+        match fs::remove_file(&path) {
+            Ok(()) => sync_dir(&self.dir),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(source) => Err(AtomicError::Io { op: "remove", path, source }),
+        }
+    }
+
     /// The best checkpoint recorded so far, if any.
     pub fn best(&self) -> Result<Option<BestMarker>, AtomicError> {
         let path = self.dir.join(BEST_FILE);

@@ -238,53 +238,48 @@ fn resume_equals_an_uninterrupted_run(algo: &str, extra: &[&str]) {
 
 /// `checkpoints/best.json` is rewritten after the checkpoint it names is published, so a
 /// crash in between leaves it behind; a resume takes the best checkpoint from the checkpoint
-/// it continues from, and its absolute metric stays the uninterrupted run's.
+/// it continues from (also when none had been evaluated yet), and its absolute metric stays
+/// the uninterrupted run's.
 #[test]
 fn a_resume_takes_the_best_checkpoint_from_the_checkpoint_not_from_best_json() {
     let tmp = tempfile::tempdir().unwrap();
-    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    let common = [
-        "--env",
-        "cn3",
-        "--algo",
-        "mappo",
-        "--steps",
-        "160",
-        "--set",
-        "checkpoint.keep_last=10",
-        "--set",
-        "eval.interval=40",
-    ];
-    let with = |out: &Path, more: &[&str]| {
-        let mut args = common.to_vec();
-        args.extend(["--out", out.to_str().unwrap()]);
-        args.extend_from_slice(more);
-        ok(&tiny(tmp.path(), &args));
-    };
-    with(&a, &[]);
-    with(&b, &["--stop-at", "80"]);
-    let (run_a, run_b) = (a.join("cn3_mappo/0"), b.join("cn3_mappo/0"));
     let read = |path: &Path| -> serde_json::Value {
         serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
     };
-    let best_a = read(&run_a.join("checkpoints/best.json"));
-    // A marker the run never wrote: a checkpoint other than the true best, with a score no
-    // evaluation reaches, so a resume that trusted it would end on that checkpoint.
-    let other = if best_a["env_step"].as_u64() == Some(40) { 80 } else { 40 };
-    let stale = serde_json::json!({ "env_step": other, "score": 1e9 });
-    std::fs::write(run_b.join("checkpoints/best.json"), stale.to_string()).unwrap();
-    ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
-    assert_eq!(read(&run_b.join("checkpoints/best.json")), best_a);
-    assert_eq!(read(&run_a.join("eval/absolute.json")), read(&run_b.join("eval/absolute.json")));
+    let train = |out: &str, eval_interval: &str, more: &[&str]| -> std::path::PathBuf {
+        let out = tmp.path().join(out);
+        let mut args = vec!["--env", "cn3", "--algo", "mappo", "--steps", "160"];
+        args.extend(["--set", "checkpoint.keep_last=10", "--set"]);
+        let interval = format!("eval.interval={eval_interval}");
+        args.extend([interval.as_str(), "--out", out.to_str().unwrap()]);
+        args.extend_from_slice(more);
+        ok(&tiny(tmp.path(), &args));
+        out.join("cn3_mappo/0")
+    };
+    // Stopped after a new best (evaluations every 40 steps), and before any evaluation.
+    for (eval_interval, stop) in [("40", "80"), ("80", "40")] {
+        let run_a = train(&format!("a{eval_interval}"), eval_interval, &[]);
+        let run_b = train(&format!("b{eval_interval}"), eval_interval, &["--stop-at", stop]);
+        let best_a = read(&run_a.join("checkpoints/best.json"));
+        // A marker the run never wrote: a checkpoint other than the true best, with a score
+        // no evaluation reaches, so a resume that trusted it would end on that checkpoint.
+        let other = if best_a["env_step"].as_u64() == Some(40) { 80 } else { 40 };
+        let stale = serde_json::json!({ "env_step": other, "score": 1e9 });
+        std::fs::write(run_b.join("checkpoints/best.json"), stale.to_string()).unwrap();
+        ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
+        let context = format!("eval.interval={eval_interval}, stopped at {stop}");
+        assert_eq!(read(&run_b.join("checkpoints/best.json")), best_a, "{context}");
+        let absolute = |run: &Path| read(&run.join("eval/absolute.json"));
+        assert_eq!(absolute(&run_a), absolute(&run_b), "{context}");
+    }
     // A checkpoint of an older build has no marker: the resume falls back to `best.json`.
-    let c = tmp.path().join("c");
-    with(&c, &["--stop-at", "80"]);
-    let run_c = c.join("cn3_mappo/0");
+    let run_c = train("c", "40", &["--stop-at", "80"]);
     let meta_path = run_c.join("checkpoints/80/trainer.json");
     let mut meta = read(&meta_path);
     assert!(meta.as_object_mut().unwrap().remove("best").is_some());
     std::fs::write(&meta_path, meta.to_string()).unwrap();
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_c.to_str().unwrap()]));
+    let run_a = tmp.path().join("a40/cn3_mappo/0");
     assert_eq!(read(&run_a.join("eval/absolute.json")), read(&run_c.join("eval/absolute.json")));
 }
 

@@ -341,7 +341,15 @@ struct CheckpointMeta {
     /// not from `best.json`, which a crash between publishing the checkpoint and rewriting
     /// the marker leaves one evaluation behind. Absent in checkpoints of older builds.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    best: Option<BestMarker>,
+    best: Option<BestAsOf>,
+}
+
+/// The best checkpoint as of a checkpoint, in its `trainer.json`.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BestAsOf {
+    /// `None` before the first periodic evaluation.
+    marker: Option<BestMarker>,
 }
 
 const CKPT_SCHEMA: &str = "grdc.checkpoint.v1";
@@ -537,10 +545,13 @@ fn train_opened(
         })?;
         let restored = load_checkpoint(&store.path(step), &mut trainer, env.as_mut())?;
         wall_before = restored.wall_s;
-        if let Some(marker) = restored.best
-            && store.best()? != Some(marker)
+        if let Some(BestAsOf { marker }) = restored.best
+            && store.best()? != marker
         {
-            store.set_best(marker)?;
+            match marker {
+                Some(m) => store.set_best(m)?,
+                None => store.clear_best()?,
+            }
         }
         MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?
     } else {
@@ -808,7 +819,7 @@ fn write_checkpoint(
         env: cfg.env.clone(),
         trainer: state,
         wall_s,
-        best,
+        best: Some(BestAsOf { marker: best }),
     };
     let json = serde_json::to_vec(&meta).map_err(|e| RunError::Checkpoint {
         path: w.tmp_dir().join(TRAINER_JSON),
@@ -849,7 +860,7 @@ struct Restored {
     /// Wall-clock seconds of training before the checkpoint.
     wall_s: f64,
     /// The best checkpoint as of it (`None` in checkpoints of older builds).
-    best: Option<BestMarker>,
+    best: Option<BestAsOf>,
 }
 
 /// Restore everything from checkpoint `dir`.
