@@ -281,6 +281,18 @@ fn a_resume_takes_the_best_checkpoint_from_the_checkpoint_not_from_best_json() {
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_c.to_str().unwrap()]));
     let run_a = tmp.path().join("a40/cn3_mappo/0");
     assert_eq!(read(&run_a.join("eval/absolute.json")), read(&run_c.join("eval/absolute.json")));
+    // A best checkpoint deleted by hand is named when the resume starts, not after training.
+    let run_d = train("d", "40", &["--stop-at", "120"]);
+    let best_d = read(&run_d.join("checkpoints/best.json"))["env_step"].as_u64().unwrap();
+    assert!(best_d < 120, "the test needs a best checkpoint before the newest");
+    let gone = run_d.join(format!("checkpoints/{best_d}"));
+    std::fs::remove_dir_all(&gone).unwrap();
+    let o = grdc_in(tmp.path(), &["train", "-q", "--resume", run_d.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains(gone.to_str().unwrap()) && err.contains("is missing"), "{err}");
+    let rows = std::fs::read_to_string(run_d.join("metrics.jsonl")).unwrap();
+    assert_eq!(rows.lines().count(), 3, "nothing was trained");
 }
 
 #[test]

@@ -545,14 +545,7 @@ fn train_opened(
         })?;
         let restored = load_checkpoint(&store.path(step), &mut trainer, env.as_mut())?;
         wall_before = restored.wall_s;
-        if let Some(BestAsOf { marker }) = restored.best
-            && store.best()? != marker
-        {
-            match marker {
-                Some(m) => store.set_best(m)?,
-                None => store.clear_best()?,
-            }
-        }
+        restore_best(&store, restored.best)?;
         MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?
     } else {
         run.write_config(config_text)?;
@@ -645,6 +638,35 @@ fn train_opened(
         final_eval,
         sps: done as f64 / start.elapsed().as_secs_f64().max(1e-9),
     })
+}
+
+/// Make `best.json` the best checkpoint as of the checkpoint a resume continues from
+/// (`as_of`; `None` for a checkpoint of an older build, which leaves `best.json` as it is),
+/// and refuse a resume whose best checkpoint is missing now rather than when the absolute
+/// metric at the end needs it.
+fn restore_best(
+    store: &crate::atomic::CheckpointStore,
+    as_of: Option<BestAsOf>,
+) -> Result<(), RunError> {
+    if let Some(BestAsOf { marker }) = as_of
+        && store.best()? != marker
+    {
+        match marker {
+            Some(m) => store.set_best(m)?,
+            None => store.clear_best()?,
+        }
+    }
+    match store.best()? {
+        Some(b) if !store.path(b.env_step).is_dir() => Err(RunError::Checkpoint {
+            path: store.path(b.env_step),
+            message: format!(
+                "the best checkpoint so far (env step {}, score {}) is missing; the absolute \
+                 metric at the end of the run re-evaluates it",
+                b.env_step, b.score
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// The metrics row of one iteration.
