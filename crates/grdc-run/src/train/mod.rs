@@ -339,8 +339,9 @@ struct CheckpointMeta {
     wall_s: f64,
     /// The best checkpoint as of this one (this one included). A resume takes it from here,
     /// not from `best.json`, which a crash between publishing the checkpoint and rewriting
-    /// the marker leaves one evaluation behind. Absent in checkpoints of older builds.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// the marker leaves one evaluation behind. Always written; absent in checkpoints of
+    /// older builds.
+    #[serde(default)]
     best: Option<BestAsOf>,
 }
 
