@@ -633,6 +633,34 @@ mod tests {
         }
     }
 
+    /// The ablation presets are copies of `grdc.toml` (each says so in its first line): only
+    /// the ablation's own switches may differ, so a change to GRDC's preset reaches all seven.
+    #[test]
+    fn the_ablation_presets_differ_from_grdc_only_in_their_switches() {
+        let presets = Presets::embedded();
+        let table = |name: &str| -> toml::Table {
+            presets.find(PresetKind::Algo, name).unwrap().1.parse().unwrap()
+        };
+        let grdc = table("grdc");
+        for (name, switches) in [
+            ("grdc_no_graph", &["grdc.graph: true → false"][..]),
+            ("grdc_no_comm", &["grdc.comm: \"message\" → \"prototype\""]),
+            ("grdc_no_entropy", &["grdc.lambda_re: 0.01 → 0.0"]),
+            ("grdc_no_decorrelation", &["grdc.lambda_pd: 0.01 → 0.0"]),
+            ("grdc_no_pruning", &["grdc.pruning: true → false"]),
+            (
+                "grdc_no_regularisers",
+                &[
+                    "grdc.lambda_pd: 0.01 → 0.0",
+                    "grdc.lambda_re: 0.01 → 0.0",
+                    "grdc.pruning: true → false",
+                ],
+            ),
+        ] {
+            assert_eq!(changed_keys(&grdc, &table(name), &[]), switches, "{name}");
+        }
+    }
+
     #[test]
     fn changed_keys_name_each_differing_leaf() {
         let old: toml::Table =
