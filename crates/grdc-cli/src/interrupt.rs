@@ -3,9 +3,17 @@
 //! --resume DIR` continues it exactly; a second one exits at once (the run directory stays
 //! consistent: every file is written atomically, and the newest checkpoint is resumable).
 //!
+//! `SIGUSR1` (Unix) asks for the same stop after the iteration and never counts as a second
+//! signal: it is what the parent of a grid or `--seeds` sends its running children when it is
+//! stopped itself, and what each child gets from the kernel when the parent dies (Linux), so
+//! that a child that also received the signal directly (a terminal's Ctrl-C reaches the whole
+//! process group, a scheduler signals every process of the job) still stops with a checkpoint.
+//! It is also the signal schedulers send before a time limit on request (Slurm's
+//! `--signal=USR1@SECONDS`).
+//!
 //! A signal the process inherited as ignored stays ignored, as the parent meant it to be (a
 //! script's shell ignores `SIGINT` for a job it starts with `&`; a launcher may ignore either on
-//! purpose): only the other signal then stops the run.
+//! purpose): only the other signals then stop the run.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -14,8 +22,13 @@ use anyhow::{Context, Result};
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::flag;
 
-/// The signals that stop a run.
+/// The signals that stop a run, a second one at once.
 const SIGNALS: [i32; 2] = [SIGINT, SIGTERM];
+
+/// The signal that stops a run after the iteration however often it arrives (see the module
+/// documentation).
+#[cfg(unix)]
+pub const RELAYED: i32 = signal_hook::consts::SIGUSR1;
 
 /// The handlers of [`SIGNALS`], and what they have seen.
 pub struct Interrupt {
@@ -26,17 +39,39 @@ pub struct Interrupt {
 }
 
 impl Interrupt {
-    /// Install the handlers: a first signal sets the stop flag, a second exits the process
-    /// with status `128 + signal`. A signal inherited as ignored keeps its disposition.
+    /// Install the handlers: a first [`SIGNALS`] signal sets the stop flag, a second exits
+    /// the process with status `128 + signal`; [`RELAYED`] sets the stop flag only. A signal
+    /// inherited as ignored keeps its disposition.
     pub fn install() -> Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let signal = Arc::new(AtomicUsize::new(0));
+        // Set by the signals of which a second one exits at once.
+        let seen = Arc::new(AtomicBool::new(false));
         for sig in SIGNALS.into_iter().filter(|&sig| !inherited_as_ignored(sig)) {
             // The exit is registered first, so that it sees the flag of an earlier signal only.
-            flag::register_conditional_shutdown(sig, 128 + sig, Arc::clone(&stop))
+            flag::register_conditional_shutdown(sig, 128 + sig, Arc::clone(&seen))
                 .and_then(|_| flag::register_usize(sig, Arc::clone(&signal), sig as usize))
+                .and_then(|_| flag::register(sig, Arc::clone(&seen)))
                 .and_then(|_| flag::register(sig, Arc::clone(&stop)))
                 .with_context(|| format!("cannot install the handler of signal {sig}"))?;
+        }
+        #[cfg(unix)]
+        if !inherited_as_ignored(RELAYED) {
+            let first = Arc::clone(&signal);
+            // SAFETY: the action only does an atomic compare-and-swap (async-signal-safe).
+            unsafe {
+                signal_hook::low_level::register(RELAYED, move || {
+                    // Names the stop only when no other signal did.
+                    let _ = first.compare_exchange(
+                        0,
+                        RELAYED as usize,
+                        Ordering::SeqCst,
+                        Ordering::SeqCst,
+                    );
+                })
+            }
+            .and_then(|_| flag::register(RELAYED, Arc::clone(&stop)))
+            .with_context(|| format!("cannot install the handler of signal {RELAYED}"))?;
         }
         Ok(Self { stop, signal })
     }
@@ -76,7 +111,8 @@ fn inherited_as_ignored(_sig: i32) -> bool {
 }
 
 /// The command stopped early because of a signal; it has said so already and exits with
-/// `status` (130 for Ctrl-C, 143 for `SIGTERM`), as a process the signal had killed would.
+/// `status` (130 for Ctrl-C, 143 for `SIGTERM`, 138 for [`RELAYED`] alone), as a process the
+/// signal had killed would.
 #[derive(Debug)]
 pub struct Interrupted {
     /// The exit status.
@@ -97,9 +133,52 @@ pub fn is_interrupted_status(status: std::process::ExitStatus) -> bool {
     #[cfg(unix)]
     {
         use std::os::unix::process::ExitStatusExt;
-        if status.signal().is_some_and(|s| SIGNALS.contains(&s)) {
+        if status.signal().is_some_and(|s| SIGNALS.contains(&s) || s == RELAYED) {
+            return true;
+        }
+        if status.code() == Some(128 + RELAYED) {
             return true;
         }
     }
     status.code().is_some_and(|c| SIGNALS.iter().any(|&s| c == 128 + s))
+}
+
+/// Ask a running child `grdc train` to stop after its iteration ([`RELAYED`]).
+#[cfg(unix)]
+pub fn relay_stop(child: &std::process::Child) {
+    let Ok(pid) = libc::pid_t::try_from(child.id()) else { return };
+    // SAFETY: `kill` has no memory effects; the child is not yet waited for, so its pid
+    // still names it (an exited child stays a zombie until then).
+    unsafe { libc::kill(pid, RELAYED) };
+}
+
+/// Without Unix signals a child cannot be asked to stop.
+#[cfg(not(unix))]
+pub fn relay_stop(_child: &std::process::Child) {}
+
+/// Have the kernel send [`RELAYED`] to the child `cmd` starts when this process dies (Linux
+/// `PR_SET_PDEATHSIG`), so that a parent killed outright (`kill -9`, the OOM killer) leaves no
+/// child training on: each stops after its iteration with a checkpoint. Elsewhere nothing.
+pub fn stop_with_parent(cmd: &mut std::process::Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        let parent = std::process::id();
+        // SAFETY: the closure runs in the forked child before `exec` and calls only `prctl`
+        // and `getppid`, both async-signal-safe, and allocates nothing.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, RELAYED as libc::c_ulong) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent died before the request took effect: do not start.
+                if libc::getppid() as u32 != parent {
+                    return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+                }
+                Ok(())
+            })
+        };
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = cmd;
 }

@@ -402,8 +402,10 @@ fn run_seeds(args: &TrainArgs, spec: &str, interrupt: &Interrupt) -> Result<()> 
 
 /// Run `(label, argv)` children of `exe`, at most `jobs` at a time (a finished child's slot
 /// is refilled at once), print one line per finished child and fail naming every child that
-/// failed. After a stopping signal ([`Interrupt`]) no further child starts; the running ones
-/// (which a terminal's Ctrl-C reaches too) are waited for, and `again` tells how to continue.
+/// failed. After a stopping signal ([`Interrupt`]) no further child starts, the running ones
+/// are asked to stop after their iteration ([`interrupt::relay_stop`], harmless to a child
+/// the signal reached too) and waited for, and `again` tells how to continue. A child stops
+/// the same way when this process dies ([`interrupt::stop_with_parent`]).
 fn run_children(
     exe: &std::path::Path,
     children: &[(String, Vec<String>)],
@@ -414,18 +416,23 @@ fn run_children(
     let mut pending = children.iter();
     let mut running: Vec<(&str, std::process::Child)> = Vec::new();
     let (mut failed, mut stopped, mut started) = (Vec::new(), Vec::new(), 0usize);
+    let mut relayed = false;
     loop {
         while running.len() < jobs && !interrupt.raised() {
             let Some((label, argv)) = pending.next() else { break };
-            let child = std::process::Command::new(exe)
-                .args(argv)
-                .spawn()
-                .with_context(|| format!("cannot start {label}"))?;
+            let mut cmd = std::process::Command::new(exe);
+            cmd.args(argv);
+            interrupt::stop_with_parent(&mut cmd);
+            let child = cmd.spawn().with_context(|| format!("cannot start {label}"))?;
             running.push((label, child));
             started += 1;
         }
         if running.is_empty() {
             break;
+        }
+        if interrupt.raised() && !relayed {
+            running.iter().for_each(|(_, child)| interrupt::relay_stop(child));
+            relayed = true;
         }
         let mut finished = None;
         for (i, (label, child)) in running.iter_mut().enumerate() {

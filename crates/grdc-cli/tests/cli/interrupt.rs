@@ -1,6 +1,7 @@
 //! Ctrl-C and `SIGTERM` during `grdc train`: a first signal stops the run after the current
 //! iteration with a checkpoint it resumes from, a second one exits at once, and `--seeds`
-//! starts no further run; a signal inherited as ignored stays ignored.
+//! starts no further run; a signal inherited as ignored stays ignored; `SIGUSR1` (what a
+//! stopped or killed parent has its children receive) stops after the iteration however often.
 #![cfg(unix)]
 
 use std::os::unix::process::CommandExt;
@@ -169,4 +170,77 @@ fn a_sigint_inherited_as_ignored_stays_ignored() {
     assert_eq!(out.status.code(), Some(143), "{err}");
     let at = *checkpoints(&run).last().expect("the SIGTERM stops with a checkpoint");
     assert!(err.contains(&format!("interrupted at {at} env steps")), "{err}");
+}
+
+#[test]
+fn the_relayed_stop_never_counts_as_a_second_signal() {
+    // A grid's child gets `SIGUSR1` from its parent and maybe the signal itself, in either order.
+    for (signals, status) in
+        [(["USR1", "INT"], 130), (["INT", "USR1"], 130), (["USR1", "USR1"], 138)]
+    {
+        let (_dir, run, out) = two_signals_in_the_first_iteration(libc::SIG_DFL, signals);
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(status), "{signals:?}: {err}");
+        let at = *checkpoints(&run).last().expect("the run stops with a checkpoint");
+        assert!(err.contains(&format!("interrupted at {at} env steps")), "{signals:?}: {err}");
+    }
+}
+
+/// Wait for `child` at most `limit`; on time-out kill its process group (its children too)
+/// and fail with `what`.
+fn finish_within(mut child: Child, limit: Duration, what: &str) -> Output {
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > limit {
+            send("KILL", &format!("-{}", child.id()));
+            panic!("{what}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    finish(child)
+}
+
+#[test]
+fn a_signal_to_the_parent_alone_stops_the_running_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("pp3_mappo");
+    let parent = spawn_train(dir.path(), &["--seeds", "0..2", "--jobs", "2"]);
+    wait_for(&root.join("0/run.json"));
+    wait_for(&root.join("1/run.json"));
+    send("TERM", &parent.id().to_string());
+    let out = finish_within(parent, Duration::from_secs(120), "the seeds kept training");
+    let (stdout, err) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(out.status.code(), Some(143), "{stdout}{err}");
+    assert!(stdout.contains("seed 0: interrupted") && stdout.contains("seed 1: interrupted"));
+    assert!(err.contains("2 runs stopped with a checkpoint, 1 not started"), "{err}");
+    for seed in ["0", "1"] {
+        assert!(!checkpoints(&root.join(seed)).is_empty(), "seed {seed} has a checkpoint");
+    }
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn a_killed_parent_leaves_no_seed_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("pp3_mappo");
+    let mut parent = spawn_train(dir.path(), &["--seeds", "0..1", "--jobs", "2"]);
+    let group = format!("-{}", parent.id());
+    wait_for(&root.join("0/run.json"));
+    wait_for(&root.join("1/run.json"));
+    send("KILL", &parent.id().to_string());
+    // Not `finish`: the children hold the parent's output pipes open.
+    parent.wait().unwrap();
+    // A child holds its run's lock until it exits.
+    let start = Instant::now();
+    for seed in ["0", "1"] {
+        let lock = std::fs::File::open(root.join(seed).join(".lock")).unwrap();
+        while lock.try_lock().is_err() {
+            if start.elapsed() > Duration::from_secs(120) {
+                send("KILL", &group);
+                panic!("seed {seed} kept training after its parent was killed");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(!checkpoints(&root.join(seed)).is_empty(), "seed {seed} stopped with a checkpoint");
+    }
 }
