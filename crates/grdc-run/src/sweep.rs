@@ -20,6 +20,7 @@
 //! mem = "4G"
 //! partition = "cpu"
 //! max_parallel = 16
+//! stop_before = 300            # SIGUSR1 this many seconds before the time limit (0: none)
 //! extra = ["--account=marl"]
 //!
 //! [sweep.ray]                  # optional
@@ -154,10 +155,18 @@ pub struct SlurmOptions {
     pub partition: Option<String>,
     /// Array throttle (`--array=0-N%K`).
     pub max_parallel: Option<u32>,
+    /// Seconds before the time limit at which Slurm sends the job `SIGUSR1`, on which `grdc
+    /// train` stops after its iteration with a checkpoint (`--signal=B:USR1@S`; default
+    /// [`DEFAULT_STOP_BEFORE`], 0: no such signal).
+    pub stop_before: Option<u32>,
     /// Further `#SBATCH` arguments, verbatim.
     #[serde(default)]
     pub extra: Vec<String>,
 }
+
+/// Default of [`SlurmOptions::stop_before`]: five minutes, time for the iteration in
+/// progress (and a periodic evaluation it may end with) and the checkpoint.
+pub const DEFAULT_STOP_BEFORE: u32 = 300;
 
 /// Ray options of `[sweep.ray]`.
 #[derive(Debug, Clone, Default, Deserialize, PartialEq)]
@@ -457,6 +466,13 @@ pub fn emit_slurm(plan: &SweepPlan) -> String {
     if let Some(p) = &o.partition {
         let _ = writeln!(s, "#SBATCH --partition={p}");
     }
+    match o.stop_before.unwrap_or(DEFAULT_STOP_BEFORE) {
+        0 => {}
+        // `B:` signals the batch shell, which `exec`s the job.
+        secs => {
+            let _ = writeln!(s, "#SBATCH --signal=B:USR1@{secs}");
+        }
+    }
     for e in &o.extra {
         let _ = writeln!(s, "#SBATCH {e}");
     }
@@ -565,12 +581,25 @@ max_parallel = 3
         );
         let slurm = emit_slurm(&plan);
         assert!(slurm.contains("#SBATCH --array=0-3%3"));
+        assert!(slurm.contains("#SBATCH --signal=B:USR1@300\n"), "{slurm}");
         assert!(slurm.contains("  3) exec grdc train"));
         let sh = emit_shell(&plan);
         assert_eq!(sh.lines().filter(|l| l.starts_with("grdc ")).count(), 4);
         let ray = emit_ray(&plan);
         assert!(ray.contains("\"t1-mappo-pp-1\""));
         assert!(ray.contains("submit_job"));
+    }
+
+    #[test]
+    fn stop_before_sets_or_drops_the_warning_signal() {
+        let p = Path::new("configs/experiment/t1.toml");
+        let with = |v: &str| FILE.replace("max_parallel = 3", &format!("stop_before = {v}"));
+        let slurm = emit_slurm(&SweepPlan::from_str(p, &with("45"), "grdc").unwrap());
+        assert!(slurm.contains("#SBATCH --signal=B:USR1@45\n"), "{slurm}");
+        let slurm = emit_slurm(&SweepPlan::from_str(p, &with("0"), "grdc").unwrap());
+        assert!(!slurm.contains("--signal"), "{slurm}");
+        let e = SweepPlan::from_str(p, &with("-5"), "grdc").unwrap_err().to_string();
+        assert!(e.contains("stop_before"), "{e}");
     }
 
     #[test]
