@@ -15,7 +15,10 @@
 use std::sync::Mutex;
 
 use grdc_envs::{EnvError, EnvRng, Outputs, VecEnvApi, rng};
-use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    BorrowError, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray2, PyReadwriteArrayDyn,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString};
@@ -113,20 +116,21 @@ impl PyVecEnv {
         }
         let d = PyDict::new(py);
         for ((key, shape), src) in float_layout(env).into_iter().zip(float_outputs(&o)) {
-            d.set_item(key, PyArray1::from_slice(py, src).reshape(shape)?)?;
+            d.set_item(key, PyArray1::from_slice(py, src).reshape(shape.axes())?)?;
         }
         for ((key, shape), src) in flag_layout(env).into_iter().zip(flag_outputs(&o)) {
-            d.set_item(key, PyArray1::from_slice(py, src).reshape(shape)?)?;
+            d.set_item(key, PyArray1::from_slice(py, src).reshape(shape.axes())?)?;
         }
         Ok(d)
     }
 }
 
-/// The arrays of an `out` dict, in the order of [`float_layout`] and [`flag_layout`].
+/// The arrays of an `out` dict, in the order of [`float_layout`] and [`flag_layout`],
+/// borrowed for writing from the check before the step to the copy after it.
 struct OutArrays<'py> {
     dict: Bound<'py, PyDict>,
-    floats: Vec<Bound<'py, PyArrayDyn<f32>>>,
-    flags: Vec<Bound<'py, PyArrayDyn<bool>>>,
+    floats: Vec<PyReadwriteArrayDyn<'py, f32>>,
+    flags: Vec<PyReadwriteArrayDyn<'py, bool>>,
 }
 
 impl<'py> OutArrays<'py> {
@@ -135,49 +139,67 @@ impl<'py> OutArrays<'py> {
     fn of(env: &dyn VecEnvApi, dict: Bound<'py, PyDict>) -> PyResult<Self> {
         let floats = float_layout(env)
             .iter()
-            .map(|(key, shape)| out_array::<f32>(&dict, key, shape))
+            .map(|(key, shape)| out_array::<f32>(&dict, key, shape.axes()))
             .collect::<PyResult<_>>()?;
         let flags = flag_layout(env)
             .iter()
-            .map(|(key, shape)| out_array::<bool>(&dict, key, shape))
+            .map(|(key, shape)| out_array::<bool>(&dict, key, shape.axes()))
             .collect::<PyResult<_>>()?;
         Ok(Self { dict, floats, flags })
     }
 
     /// Copy `o` into the arrays; returns the dict.
-    fn write(self, o: &Outputs<'_>) -> PyResult<Bound<'py, PyDict>> {
+    fn write(mut self, o: &Outputs<'_>) -> PyResult<Bound<'py, PyDict>> {
         fn copy<T: numpy::Element + Copy>(
-            dst: &Bound<'_, PyArrayDyn<T>>,
+            dst: &mut PyReadwriteArrayDyn<'_, T>,
             src: &[T],
         ) -> PyResult<()> {
-            let mut rw = dst.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?;
-            let slice = rw.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?;
+            let slice = dst.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?;
             slice.copy_from_slice(src);
             Ok(())
         }
-        for (dst, src) in self.floats.iter().zip(float_outputs(o)) {
+        for (dst, src) in self.floats.iter_mut().zip(float_outputs(o)) {
             copy(dst, src)?;
         }
-        for (dst, src) in self.flags.iter().zip(flag_outputs(o)) {
+        for (dst, src) in self.flags.iter_mut().zip(flag_outputs(o)) {
             copy(dst, src)?;
         }
         Ok(self.dict)
     }
 }
 
+/// An output's shape (at most three axes), without an allocation per step.
+#[derive(Clone, Copy)]
+struct Shape {
+    dims: [usize; 3],
+    ndim: usize,
+}
+
+impl Shape {
+    fn of(axes: &[usize]) -> Self {
+        let mut dims = [0; 3];
+        dims[..axes.len()].copy_from_slice(axes);
+        Self { dims, ndim: axes.len() }
+    }
+
+    fn axes(&self) -> &[usize] {
+        &self.dims[..self.ndim]
+    }
+}
+
 /// Names and shapes of the float32 outputs, in the order of [`float_outputs`].
-fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Vec<usize>); 8] {
+fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Shape); 8] {
     let s = env.spec();
     let (b, n) = (env.num_envs(), s.n_agents);
     [
-        ("obs", vec![b, n, s.obs_dim]),
-        ("state", vec![b, s.state_dim]),
-        ("avail", vec![b, n, s.n_actions]),
-        ("visible", vec![b, n, n]),
-        ("alive", vec![b, n]),
-        ("reward", vec![b]),
-        ("final_obs", vec![b, n, s.obs_dim]),
-        ("final_state", vec![b, s.state_dim]),
+        ("obs", Shape::of(&[b, n, s.obs_dim])),
+        ("state", Shape::of(&[b, s.state_dim])),
+        ("avail", Shape::of(&[b, n, s.n_actions])),
+        ("visible", Shape::of(&[b, n, n])),
+        ("alive", Shape::of(&[b, n])),
+        ("reward", Shape::of(&[b])),
+        ("final_obs", Shape::of(&[b, n, s.obs_dim])),
+        ("final_state", Shape::of(&[b, s.state_dim])),
     ]
 }
 
@@ -186,9 +208,9 @@ fn float_outputs<'a>(o: &Outputs<'a>) -> [&'a [f32]; 8] {
 }
 
 /// Names and shapes of the bool outputs, in the order of [`flag_outputs`].
-fn flag_layout(env: &dyn VecEnvApi) -> [(&'static str, Vec<usize>); 2] {
+fn flag_layout(env: &dyn VecEnvApi) -> [(&'static str, Shape); 2] {
     let b = env.num_envs();
-    [("terminated", vec![b]), ("truncated", vec![b])]
+    [("terminated", Shape::of(&[b])), ("truncated", Shape::of(&[b]))]
 }
 
 fn flag_outputs<'a>(o: &Outputs<'a>) -> [&'a [bool]; 2] {
@@ -201,7 +223,7 @@ fn out_array<'py, T: numpy::Element>(
     out: &Bound<'py, PyDict>,
     key: &str,
     shape: &[usize],
-) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+) -> PyResult<PyReadwriteArrayDyn<'py, T>> {
     let bad = |what: String| PyValueError::new_err(format!("out[{key:?}]: {what}"));
     let item = out.get_item(key)?.ok_or_else(|| bad("missing".into()))?;
     let array = item
@@ -213,9 +235,12 @@ fn out_array<'py, T: numpy::Element>(
     if !array.is_c_contiguous() {
         return Err(bad("not C-contiguous".into()));
     }
-    // A read-only array (or one borrowed elsewhere) is refused here, before any step.
-    drop(array.try_readwrite().map_err(|e| bad(e.to_string()))?);
-    Ok(array)
+    // A read-only array (or one borrowed elsewhere, e.g. given twice) is refused here,
+    // before any step.
+    array.try_readwrite().map_err(|e| match e {
+        BorrowError::NotWriteable => bad("not writeable".into()),
+        _ => bad("shares memory with another array of `out`".into()),
+    })
 }
 
 /// `actions` (an integer numpy array `[B, N]`) copied into `out`, each checked `≥ 0`.

@@ -134,6 +134,11 @@ class VecEnvTest(unittest.TestCase):
         missing = {k: v for k, v in out.items() if k != "alive"}
         with self.assertRaisesRegex(ValueError, r'out\["alive"\]: missing'):
             a.step(acts, missing)
+        # One array under two keys would end up holding the later output only.
+        shared = dict(out)
+        shared["final_obs"] = out["obs"]
+        with self.assertRaisesRegex(ValueError, r'out\["final_obs"\]: shares memory with'):
+            a.step(acts, shared)
         self.assertEqual(a.snapshot(), snap, "a refused out leaves the envs as they were")
 
     def test_a_second_thread_is_refused_while_a_step_runs(self):
