@@ -133,14 +133,20 @@ pub fn is_interrupted_status(status: std::process::ExitStatus) -> bool {
     #[cfg(unix)]
     {
         use std::os::unix::process::ExitStatusExt;
-        if status.signal().is_some_and(|s| SIGNALS.contains(&s) || s == RELAYED) {
-            return true;
-        }
-        if status.code() == Some(128 + RELAYED) {
+        if status.signal().is_some_and(stops_a_run) {
             return true;
         }
     }
-    status.code().is_some_and(|c| SIGNALS.iter().any(|&s| c == 128 + s))
+    status.code().is_some_and(|c| stops_a_run(c - 128))
+}
+
+/// Whether signal `sig` stops `grdc train` (one of [`SIGNALS`], or [`RELAYED`]).
+fn stops_a_run(sig: i32) -> bool {
+    #[cfg(unix)]
+    if sig == RELAYED {
+        return true;
+    }
+    SIGNALS.contains(&sig)
 }
 
 /// Ask a running child `grdc train` to stop after its iteration ([`RELAYED`]).

@@ -143,16 +143,23 @@ fn a_second_signal_exits_at_once() {
 
 #[test]
 fn a_ctrl_c_during_seeds_stops_the_running_seeds_and_starts_no_other() {
+    // A terminal's Ctrl-C reaches the whole process group: the parent and its children.
+    seeds_stop_on("INT", |parent| format!("-{parent}"), 130);
+}
+
+/// Start `--seeds 0..2 --jobs 2`, send `signal` to `target(parent pid)` once both running
+/// seeds have opened their runs, and require both to stop with a checkpoint, the third never
+/// to start and the parent to exit with `status`.
+fn seeds_stop_on(signal: &str, target: fn(u32) -> String, status: i32) {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("pp3_mappo");
     let parent = spawn_train(dir.path(), &["--seeds", "0..2", "--jobs", "2"]);
     wait_for(&root.join("0/run.json"));
     wait_for(&root.join("1/run.json"));
-    // A terminal's Ctrl-C reaches the whole process group: the parent and its children.
-    send("INT", &format!("-{}", parent.id()));
-    let out = finish(parent);
+    send(signal, &target(parent.id()));
+    let out = finish_within(parent, Duration::from_secs(120), "the seeds kept training");
     let (stdout, err) = (text(&out.stdout), text(&out.stderr));
-    assert_eq!(out.status.code(), Some(130), "{stdout}{err}");
+    assert_eq!(out.status.code(), Some(status), "{stdout}{err}");
     assert!(stdout.contains("seed 0: interrupted") && stdout.contains("seed 1: interrupted"));
     assert!(err.contains("2 runs stopped with a checkpoint, 1 not started"), "{err}");
     assert!(err.contains("--resume-if-exists"), "{err}");
@@ -202,20 +209,7 @@ fn finish_within(mut child: Child, limit: Duration, what: &str) -> Output {
 
 #[test]
 fn a_signal_to_the_parent_alone_stops_the_running_seeds() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("pp3_mappo");
-    let parent = spawn_train(dir.path(), &["--seeds", "0..2", "--jobs", "2"]);
-    wait_for(&root.join("0/run.json"));
-    wait_for(&root.join("1/run.json"));
-    send("TERM", &parent.id().to_string());
-    let out = finish_within(parent, Duration::from_secs(120), "the seeds kept training");
-    let (stdout, err) = (text(&out.stdout), text(&out.stderr));
-    assert_eq!(out.status.code(), Some(143), "{stdout}{err}");
-    assert!(stdout.contains("seed 0: interrupted") && stdout.contains("seed 1: interrupted"));
-    assert!(err.contains("2 runs stopped with a checkpoint, 1 not started"), "{err}");
-    for seed in ["0", "1"] {
-        assert!(!checkpoints(&root.join(seed)).is_empty(), "seed {seed} has a checkpoint");
-    }
+    seeds_stop_on("TERM", |parent| parent.to_string(), 143);
 }
 
 #[cfg(target_os = "linux")]
