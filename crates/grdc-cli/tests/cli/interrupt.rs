@@ -50,11 +50,20 @@ fn set_disposition(sig: i32, handler: libc::sighandler_t) -> std::io::Result<()>
 
 /// Wait until `file` exists (the run directory is opened once the env and policy are built).
 fn wait_for(file: &Path) {
+    let appeared = poll_until(Duration::from_secs(120), || file.is_file());
+    assert!(appeared, "{} never appeared", file.display());
+}
+
+/// Poll `done` every 20 ms until it holds (true) or `limit` has passed (false).
+fn poll_until(limit: Duration, mut done: impl FnMut() -> bool) -> bool {
     let start = Instant::now();
-    while !file.is_file() {
-        assert!(start.elapsed() < Duration::from_secs(120), "{} never appeared", file.display());
+    while !done() {
+        if start.elapsed() > limit {
+            return false;
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
+    true
 }
 
 /// Send `signal` (`INT`, `TERM`) to `target` (a pid, or `-pgid` for a process group).
@@ -196,13 +205,9 @@ fn the_relayed_stop_never_counts_as_a_second_signal() {
 /// Wait for `child` at most `limit`; on time-out kill its process group (its children too)
 /// and fail with `what`.
 fn finish_within(mut child: Child, limit: Duration, what: &str) -> Output {
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if start.elapsed() > limit {
-            send("KILL", &format!("-{}", child.id()));
-            panic!("{what}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
+    if !poll_until(limit, || child.try_wait().unwrap().is_some()) {
+        send("KILL", &format!("-{}", child.id()));
+        panic!("{what}");
     }
     finish(child)
 }
@@ -224,16 +229,14 @@ fn a_killed_parent_leaves_no_seed_training() {
     send("KILL", &parent.id().to_string());
     // Not `finish`: the children hold the parent's output pipes open.
     parent.wait().unwrap();
-    // A child holds its run's lock until it exits.
-    let start = Instant::now();
+    // A child holds its run's lock until it exits; both within 120 s.
+    let deadline = Instant::now() + Duration::from_secs(120);
     for seed in ["0", "1"] {
         let lock = std::fs::File::open(root.join(seed).join(".lock")).unwrap();
-        while lock.try_lock().is_err() {
-            if start.elapsed() > Duration::from_secs(120) {
-                send("KILL", &group);
-                panic!("seed {seed} kept training after its parent was killed");
-            }
-            std::thread::sleep(Duration::from_millis(50));
+        let left = deadline.saturating_duration_since(Instant::now());
+        if !poll_until(left, || lock.try_lock().is_ok()) {
+            send("KILL", &group);
+            panic!("seed {seed} kept training after its parent was killed");
         }
         assert!(!checkpoints(&root.join(seed)).is_empty(), "seed {seed} stopped with a checkpoint");
     }
