@@ -4,12 +4,16 @@
 //! consistent: every file is written atomically, and the newest checkpoint is resumable).
 //!
 //! `SIGUSR1` (Unix) asks for the same stop after the iteration and never counts as a second
-//! signal: it is what the parent of a grid or `--seeds` sends its running children when it is
-//! stopped itself, and what each child gets from the kernel when the parent dies (Linux), so
-//! that a child that also received the signal directly (a terminal's Ctrl-C reaches the whole
-//! process group, a scheduler signals every process of the job) still stops with a checkpoint.
-//! It is also the signal schedulers send before a time limit on request (Slurm's
+//! signal: it is the signal schedulers send before a time limit on request (Slurm's
 //! `--signal=USR1@SECONDS`).
+//!
+//! The end of standard input asks for that stop too where `grdc train --stop-on-eof` watches
+//! it. The parent of a grid or `--seeds` starts each child so, on a pipe it holds: it closes
+//! the pipe when it is stopped itself, and the system closes it when the parent dies however
+//! it dies (`kill -9`, the out-of-memory killer), on every platform. A child that also
+//! received the signal directly (a terminal's Ctrl-C reaches the whole process group, a
+//! scheduler signals every process of the job) still stops with a checkpoint, and one whose
+//! pipe closed before it was watching stops after its first iteration.
 //!
 //! A signal the process inherited as ignored stays ignored, as the parent meant it to be (a
 //! script's shell ignores `SIGINT` for a job it starts with `&`; a launcher may ignore either on
@@ -26,9 +30,14 @@ use signal_hook::flag;
 const SIGNALS: [i32; 2] = [SIGINT, SIGTERM];
 
 /// The signal that stops a run after the iteration however often it arrives (see the module
-/// documentation).
+/// documentation); the end of a watched standard input stops it with this signal's status.
 #[cfg(unix)]
 pub const RELAYED: i32 = signal_hook::consts::SIGUSR1;
+
+/// Without Unix signals, the number whose status (138) the end of a watched standard input
+/// gives, as Linux's `SIGUSR1` does.
+#[cfg(not(unix))]
+pub const RELAYED: i32 = 10;
 
 /// The handlers of [`SIGNALS`], and what they have seen.
 pub struct Interrupt {
@@ -76,6 +85,24 @@ impl Interrupt {
         Ok(Self { stop, signal })
     }
 
+    /// Ask for the stop of [`RELAYED`] once standard input reaches its end or fails (a
+    /// thread reads and discards it until then).
+    pub fn stop_at_end_of_input(&self) -> Result<()> {
+        let (stop, signal) = (Arc::clone(&self.stop), Arc::clone(&self.signal));
+        let watch = move || {
+            drain(std::io::stdin().lock());
+            // Names the stop only when no signal did.
+            let _ =
+                signal.compare_exchange(0, RELAYED as usize, Ordering::SeqCst, Ordering::SeqCst);
+            stop.store(true, Ordering::SeqCst);
+        };
+        std::thread::Builder::new()
+            .name("stop-on-eof".into())
+            .spawn(watch)
+            .context("cannot start the thread that watches standard input")?;
+        Ok(())
+    }
+
     /// The flag a training loop polls between iterations.
     pub fn flag(&self) -> Arc<AtomicBool> {
         Arc::clone(&self.stop)
@@ -90,6 +117,19 @@ impl Interrupt {
     pub fn error(&self) -> Option<Interrupted> {
         let sig = self.signal.load(Ordering::SeqCst);
         self.raised().then(|| Interrupted { status: 128 + sig.min(127) as u8 })
+    }
+}
+
+/// Read `input` until its end or an error other than an interrupted call.
+fn drain(mut input: impl std::io::Read) {
+    let mut sink = [0u8; 256];
+    loop {
+        match input.read(&mut sink) {
+            Ok(0) => return,
+            Ok(_) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(_) => return,
+        }
     }
 }
 
@@ -142,49 +182,67 @@ pub fn is_interrupted_status(status: std::process::ExitStatus) -> bool {
 
 /// Whether signal `sig` stops `grdc train` (one of [`SIGNALS`], or [`RELAYED`]).
 fn stops_a_run(sig: i32) -> bool {
-    #[cfg(unix)]
-    if sig == RELAYED {
-        return true;
-    }
-    SIGNALS.contains(&sig)
+    sig == RELAYED || SIGNALS.contains(&sig)
 }
 
-/// Ask a running child `grdc train` to stop after its iteration ([`RELAYED`]).
-#[cfg(unix)]
-pub fn relay_stop(child: &std::process::Child) {
-    let Ok(pid) = libc::pid_t::try_from(child.id()) else { return };
-    // SAFETY: `kill` has no memory effects; the child is not yet waited for, so its pid
-    // still names it (an exited child stays a zombie until then).
-    unsafe { libc::kill(pid, RELAYED) };
-}
+/// The flag of `grdc train` that [`stop_with_parent`] gives a child.
+pub const STOP_ON_EOF: &str = "--stop-on-eof";
 
-/// Without Unix signals a child cannot be asked to stop.
-#[cfg(not(unix))]
-pub fn relay_stop(_child: &std::process::Child) {}
-
-/// Have the kernel send [`RELAYED`] to the child `cmd` starts when this process dies (Linux
-/// `PR_SET_PDEATHSIG`), so that a parent killed outright (`kill -9`, the OOM killer) leaves no
-/// child training on: each stops after its iteration with a checkpoint. Elsewhere nothing.
+/// Start the `grdc train` child `cmd` describes so that it stops after its iteration, with a
+/// checkpoint, when [`relay_stop`] asks it to or this process dies: its standard input is a
+/// pipe this process holds, and it watches for the pipe's end ([`STOP_ON_EOF`], appended to
+/// its arguments).
 pub fn stop_with_parent(cmd: &mut std::process::Command) {
-    #[cfg(target_os = "linux")]
-    {
-        use std::os::unix::process::CommandExt;
-        let parent = std::process::id();
-        // SAFETY: the closure runs in the forked child before `exec` and calls only `prctl`
-        // and `getppid`, both async-signal-safe, and allocates nothing.
-        unsafe {
-            cmd.pre_exec(move || {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, RELAYED as libc::c_ulong) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                // The parent died before the request took effect: do not start.
-                if libc::getppid() as u32 != parent {
-                    return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
-                }
-                Ok(())
-            })
-        };
+    cmd.arg(STOP_ON_EOF).stdin(std::process::Stdio::piped());
+}
+
+/// Ask a running child started by [`stop_with_parent`] to stop after its iteration: close
+/// its standard input (a second call does nothing).
+pub fn relay_stop(child: &mut std::process::Child) {
+    drop(child.stdin.take());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A reader that fails with the kinds it holds, the last first, then reaches its end.
+    struct Failing(Vec<std::io::ErrorKind>);
+
+    impl std::io::Read for Failing {
+        fn read(&mut self, _: &mut [u8]) -> std::io::Result<usize> {
+            match self.0.pop() {
+                Some(kind) => Err(kind.into()),
+                None => Ok(0),
+            }
+        }
     }
-    #[cfg(not(target_os = "linux"))]
-    let _ = cmd;
+
+    #[test]
+    fn draining_goes_on_past_interrupted_reads_only() {
+        let mut bytes = std::io::Cursor::new(vec![7u8; 1000]);
+        drain(&mut bytes);
+        assert_eq!(bytes.position(), 1000, "everything is read");
+        let mut r = Failing(vec![std::io::ErrorKind::Interrupted; 3]);
+        drain(&mut r);
+        assert!(r.0.is_empty(), "interrupted reads are retried");
+        use std::io::ErrorKind::{BrokenPipe, Interrupted};
+        let mut r = Failing(vec![Interrupted, BrokenPipe]);
+        drain(&mut r);
+        assert_eq!(r.0, vec![Interrupted], "another error ends the watch");
+    }
+
+    #[test]
+    fn the_end_of_input_and_the_stopping_signals_are_interruptions() {
+        #[cfg(unix)]
+        use std::os::unix::process::ExitStatusExt;
+        #[cfg(unix)]
+        for (raw, stops) in
+            [((128 + RELAYED) << 8, true), (130 << 8, true), (1 << 8, false), (RELAYED, true)]
+        {
+            let status = std::process::ExitStatus::from_raw(raw);
+            assert_eq!(is_interrupted_status(status), stops, "{status:?}");
+        }
+        assert!(stops_a_run(RELAYED) && !stops_a_run(1));
+    }
 }

@@ -69,6 +69,10 @@ pub struct TrainArgs {
     /// No progress output.
     #[arg(long, short = 'q')]
     pub quiet: bool,
+    /// Stop after the iteration, with a checkpoint, when standard input reaches its end (a
+    /// launcher's pipe closing: a grid gives each of its runs one).
+    #[arg(long)]
+    pub stop_on_eof: bool,
 }
 
 /// `configs/` of the working directory, if present (user presets shadow embedded ones).
@@ -154,6 +158,9 @@ fn check_same_training(
 /// Run `grdc train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let interrupt = Interrupt::install()?;
+    if args.stop_on_eof {
+        interrupt.stop_at_end_of_input()?;
+    }
     if let Some(file) = grid_file(args)? {
         return run_grid(args, &file, &interrupt);
     }
@@ -431,7 +438,7 @@ fn run_children(
             break;
         }
         if interrupt.raised() && !relayed {
-            running.iter().for_each(|(_, child)| interrupt::relay_stop(child));
+            running.iter_mut().for_each(|(_, child)| interrupt::relay_stop(child));
             relayed = true;
         }
         let mut finished = None;
@@ -482,8 +489,8 @@ fn run_children(
     }
 }
 
-/// The arguments after `train` without `--seeds`/`--jobs` (and their values) and without
-/// `-q` (every child is quiet).
+/// The arguments after `train` without `--seeds`/`--jobs` (and their values), without
+/// `-q` (every child is quiet) and without `--stop-on-eof` (every child has it).
 fn child_args(args: impl Iterator<Item = String>) -> Vec<String> {
     let mut out = Vec::new();
     let mut skip_value = false;
@@ -495,7 +502,8 @@ fn child_args(args: impl Iterator<Item = String>) -> Vec<String> {
         } else if !(a.starts_with("--seeds=")
             || a.starts_with("--jobs=")
             || a == "-q"
-            || a == "--quiet")
+            || a == "--quiet"
+            || a == interrupt::STOP_ON_EOF)
         {
             out.push(a);
         }
@@ -509,7 +517,18 @@ mod tests {
 
     #[test]
     fn child_args_drop_the_seed_spec_and_job_count() {
-        let args = ["train", "--seeds", "0..4", "-q", "--env", "cn", "--jobs=2", "--steps", "80"];
+        let args = [
+            "train",
+            "--seeds",
+            "0..4",
+            "-q",
+            "--env",
+            "cn",
+            "--stop-on-eof",
+            "--jobs=2",
+            "--steps",
+            "80",
+        ];
         assert_eq!(
             child_args(args.iter().map(|s| s.to_string())),
             ["train", "--env", "cn", "--steps", "80"]

@@ -1,7 +1,9 @@
 //! Ctrl-C and `SIGTERM` during `grdc train`: a first signal stops the run after the current
 //! iteration with a checkpoint it resumes from, a second one exits at once, and `--seeds`
-//! starts no further run; a signal inherited as ignored stays ignored; `SIGUSR1` (what a
-//! stopped or killed parent has its children receive) stops after the iteration however often.
+//! starts no further run; a signal inherited as ignored stays ignored; `SIGUSR1` (a
+//! scheduler's warning before a time limit) stops after the iteration however often, as does
+//! the end of standard input under `--stop-on-eof` (how a stopped or killed parent of a grid
+//! stops its children).
 #![cfg(unix)]
 
 use std::os::unix::process::CommandExt;
@@ -18,6 +20,11 @@ fn spawn_train(root: &Path, extra: &[&str]) -> Child {
 
 /// [`spawn_train`] with `SIGINT`'s disposition `sigint` (`SIG_DFL` or `SIG_IGN`).
 fn spawn_train_with_sigint(root: &Path, extra: &[&str], sigint: libc::sighandler_t) -> Child {
+    train_command(root, extra, sigint).spawn().expect("start grdc")
+}
+
+/// The command of [`spawn_train_with_sigint`].
+fn train_command(root: &Path, extra: &[&str], sigint: libc::sighandler_t) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_grdc"));
     cmd.args(["train", "--algo", "mappo", "--env", "pp3", "--steps", "50000000", "-q", "--out"])
         .arg(root)
@@ -33,7 +40,7 @@ fn spawn_train_with_sigint(root: &Path, extra: &[&str], sigint: libc::sighandler
             set_disposition(libc::SIGTERM, libc::SIG_DFL)
         });
     }
-    cmd.spawn().expect("start grdc")
+    cmd
 }
 
 /// Set the disposition of `sig` to `handler` (`SIG_DFL`, `SIG_IGN`).
@@ -217,7 +224,31 @@ fn a_signal_to_the_parent_alone_stops_the_running_seeds() {
     seeds_stop_on("TERM", |parent| parent.to_string(), 143);
 }
 
-#[cfg(target_os = "linux")]
+#[test]
+fn the_end_of_input_stops_a_run_that_watches_it() {
+    // A pipe that closes once the run is under way, and one closed before the run started.
+    for closed_at_start in [false, true] {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("pp3_mappo/0");
+        let mut cmd = train_command(dir.path(), &["--stop-on-eof"], libc::SIG_DFL);
+        let mut child = cmd.stdin(Stdio::piped()).spawn().expect("start grdc");
+        let input = child.stdin.take().unwrap();
+        if closed_at_start {
+            drop(input);
+        } else {
+            wait_for(&run.join("run.json"));
+            std::thread::sleep(Duration::from_millis(200));
+            assert!(child.try_wait().unwrap().is_none(), "the run goes on while the pipe is open");
+            drop(input);
+        }
+        let out = finish_within(child, Duration::from_secs(120), "the end of input was not seen");
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(128 + libc::SIGUSR1), "{err}");
+        let at = *checkpoints(&run).last().expect("the run stops with a checkpoint");
+        assert!(err.contains(&format!("interrupted at {at} env steps")), "{err}");
+    }
+}
+
 #[test]
 fn a_killed_parent_leaves_no_seed_training() {
     let dir = tempfile::tempdir().unwrap();
