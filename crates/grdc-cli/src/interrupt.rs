@@ -30,14 +30,14 @@ use signal_hook::flag;
 const SIGNALS: [i32; 2] = [SIGINT, SIGTERM];
 
 /// The signal that stops a run after the iteration however often it arrives (see the module
-/// documentation); the end of a watched standard input stops it with this signal's status.
+/// documentation); the end of a watched standard input stops a run with its status.
 #[cfg(unix)]
-pub const RELAYED: i32 = signal_hook::consts::SIGUSR1;
+pub const SOFT_STOP: i32 = signal_hook::consts::SIGUSR1;
 
 /// Without Unix signals, the number whose status (138) the end of a watched standard input
 /// gives, as Linux's `SIGUSR1` does.
 #[cfg(not(unix))]
-pub const RELAYED: i32 = 10;
+pub const SOFT_STOP: i32 = 10;
 
 /// The handlers of [`SIGNALS`], and what they have seen.
 pub struct Interrupt {
@@ -49,7 +49,7 @@ pub struct Interrupt {
 
 impl Interrupt {
     /// Install the handlers: a first [`SIGNALS`] signal sets the stop flag, a second exits
-    /// the process with status `128 + signal`; [`RELAYED`] sets the stop flag only. A signal
+    /// the process with status `128 + signal`; [`SOFT_STOP`] sets the stop flag only. A signal
     /// inherited as ignored keeps its disposition.
     pub fn install() -> Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
@@ -65,27 +65,27 @@ impl Interrupt {
                 .with_context(|| format!("cannot install the handler of signal {sig}"))?;
         }
         #[cfg(unix)]
-        if !inherited_as_ignored(RELAYED) {
+        if !inherited_as_ignored(SOFT_STOP) {
             let first = Arc::clone(&signal);
             // SAFETY: the action only does an atomic compare-and-swap (async-signal-safe).
             unsafe {
-                signal_hook::low_level::register(RELAYED, move || {
+                signal_hook::low_level::register(SOFT_STOP, move || {
                     // Names the stop only when no other signal did.
                     let _ = first.compare_exchange(
                         0,
-                        RELAYED as usize,
+                        SOFT_STOP as usize,
                         Ordering::SeqCst,
                         Ordering::SeqCst,
                     );
                 })
             }
-            .and_then(|_| flag::register(RELAYED, Arc::clone(&stop)))
-            .with_context(|| format!("cannot install the handler of signal {RELAYED}"))?;
+            .and_then(|_| flag::register(SOFT_STOP, Arc::clone(&stop)))
+            .with_context(|| format!("cannot install the handler of signal {SOFT_STOP}"))?;
         }
         Ok(Self { stop, signal })
     }
 
-    /// Ask for the stop of [`RELAYED`] once standard input reaches its end or fails (a
+    /// Ask for the stop of [`SOFT_STOP`] once standard input reaches its end or fails (a
     /// thread reads and discards it until then).
     pub fn stop_at_end_of_input(&self) -> Result<()> {
         let (stop, signal) = (Arc::clone(&self.stop), Arc::clone(&self.signal));
@@ -93,7 +93,7 @@ impl Interrupt {
             drain(std::io::stdin().lock());
             // Names the stop only when no signal did.
             let _ =
-                signal.compare_exchange(0, RELAYED as usize, Ordering::SeqCst, Ordering::SeqCst);
+                signal.compare_exchange(0, SOFT_STOP as usize, Ordering::SeqCst, Ordering::SeqCst);
             stop.store(true, Ordering::SeqCst);
         };
         std::thread::Builder::new()
@@ -151,7 +151,7 @@ fn inherited_as_ignored(_sig: i32) -> bool {
 }
 
 /// The command stopped early because of a signal; it has said so already and exits with
-/// `status` (130 for Ctrl-C, 143 for `SIGTERM`, 138 for [`RELAYED`] alone), as a process the
+/// `status` (130 for Ctrl-C, 143 for `SIGTERM`, 138 for [`SOFT_STOP`] alone), as a process the
 /// signal had killed would.
 #[derive(Debug)]
 pub struct Interrupted {
@@ -180,9 +180,9 @@ pub fn is_interrupted_status(status: std::process::ExitStatus) -> bool {
     status.code().is_some_and(|c| stops_a_run(c - 128))
 }
 
-/// Whether signal `sig` stops `grdc train` (one of [`SIGNALS`], or [`RELAYED`]).
+/// Whether signal `sig` stops `grdc train` (one of [`SIGNALS`], or [`SOFT_STOP`]).
 fn stops_a_run(sig: i32) -> bool {
-    sig == RELAYED || SIGNALS.contains(&sig)
+    sig == SOFT_STOP || SIGNALS.contains(&sig)
 }
 
 /// The flag of `grdc train` that [`stop_with_parent`] gives a child.
@@ -238,11 +238,11 @@ mod tests {
         use std::os::unix::process::ExitStatusExt;
         #[cfg(unix)]
         for (raw, stops) in
-            [((128 + RELAYED) << 8, true), (130 << 8, true), (1 << 8, false), (RELAYED, true)]
+            [((128 + SOFT_STOP) << 8, true), (130 << 8, true), (1 << 8, false), (SOFT_STOP, true)]
         {
             let status = std::process::ExitStatus::from_raw(raw);
             assert_eq!(is_interrupted_status(status), stops, "{status:?}");
         }
-        assert!(stops_a_run(RELAYED) && !stops_a_run(1));
+        assert!(stops_a_run(SOFT_STOP) && !stops_a_run(1));
     }
 }

@@ -423,7 +423,6 @@ fn run_children(
     let mut pending = children.iter();
     let mut running: Vec<(&str, std::process::Child)> = Vec::new();
     let (mut failed, mut stopped, mut started) = (Vec::new(), Vec::new(), 0usize);
-    let mut relayed = false;
     loop {
         while running.len() < jobs && !interrupt.raised() {
             let Some((label, argv)) = pending.next() else { break };
@@ -437,9 +436,8 @@ fn run_children(
         if running.is_empty() {
             break;
         }
-        if interrupt.raised() && !relayed {
+        if interrupt.raised() {
             running.iter_mut().for_each(|(_, child)| interrupt::relay_stop(child));
-            relayed = true;
         }
         let mut finished = None;
         for (i, (label, child)) in running.iter_mut().enumerate() {

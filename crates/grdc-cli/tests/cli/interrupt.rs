@@ -196,8 +196,8 @@ fn a_sigint_inherited_as_ignored_stays_ignored() {
 }
 
 #[test]
-fn the_relayed_stop_never_counts_as_a_second_signal() {
-    // A grid's child gets `SIGUSR1` from its parent and maybe the signal itself, in either order.
+fn the_usr1_stop_never_counts_as_a_second_signal() {
+    // A job warned with `SIGUSR1` before its time limit may get `SIGINT` too, in either order.
     for (signals, status) in
         [(["USR1", "INT"], 130), (["INT", "USR1"], 130), (["USR1", "USR1"], 138)]
     {
