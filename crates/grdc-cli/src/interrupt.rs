@@ -66,20 +66,11 @@ impl Interrupt {
         }
         #[cfg(unix)]
         if !inherited_as_ignored(SOFT_STOP) {
-            let first = Arc::clone(&signal);
-            // SAFETY: the action only does an atomic compare-and-swap (async-signal-safe).
+            let (signal, stop) = (Arc::clone(&signal), Arc::clone(&stop));
+            // SAFETY: the action only does atomic operations (async-signal-safe).
             unsafe {
-                signal_hook::low_level::register(SOFT_STOP, move || {
-                    // Names the stop only when no other signal did.
-                    let _ = first.compare_exchange(
-                        0,
-                        SOFT_STOP as usize,
-                        Ordering::SeqCst,
-                        Ordering::SeqCst,
-                    );
-                })
+                signal_hook::low_level::register(SOFT_STOP, move || soft_stop(&signal, &stop))
             }
-            .and_then(|_| flag::register(SOFT_STOP, Arc::clone(&stop)))
             .with_context(|| format!("cannot install the handler of signal {SOFT_STOP}"))?;
         }
         Ok(Self { stop, signal })
@@ -91,10 +82,7 @@ impl Interrupt {
         let (stop, signal) = (Arc::clone(&self.stop), Arc::clone(&self.signal));
         let watch = move || {
             drain(std::io::stdin().lock());
-            // Names the stop only when no signal did.
-            let _ =
-                signal.compare_exchange(0, SOFT_STOP as usize, Ordering::SeqCst, Ordering::SeqCst);
-            stop.store(true, Ordering::SeqCst);
+            soft_stop(&signal, &stop);
         };
         std::thread::Builder::new()
             .name("stop-on-eof".into())
@@ -118,6 +106,13 @@ impl Interrupt {
         let sig = self.signal.load(Ordering::SeqCst);
         self.raised().then(|| Interrupted { status: 128 + sig.min(127) as u8 })
     }
+}
+
+/// Ask for the stop of [`SOFT_STOP`]: name it as the signal when no other signal came first,
+/// then set the stop flag. Only atomic operations, so a signal handler may call it.
+fn soft_stop(signal: &AtomicUsize, stop: &AtomicBool) {
+    let _ = signal.compare_exchange(0, SOFT_STOP as usize, Ordering::SeqCst, Ordering::SeqCst);
+    stop.store(true, Ordering::SeqCst);
 }
 
 /// Read `input` until its end or an error other than an interrupted call.

@@ -92,6 +92,13 @@ fn checkpoints(run: &Path) -> Vec<u64> {
     steps
 }
 
+/// Require that the run in `run` stopped with a checkpoint and that `err` (its stderr) says so
+/// at that checkpoint's env step.
+fn stopped_with_a_checkpoint(run: &Path, err: &str) {
+    let at = *checkpoints(run).last().expect("the run stops with a checkpoint");
+    assert!(err.contains(&format!("interrupted at {at} env steps")), "{err}");
+}
+
 fn finish(child: Child) -> Output {
     child.wait_with_output().expect("wait for grdc")
 }
@@ -191,8 +198,7 @@ fn a_sigint_inherited_as_ignored_stays_ignored() {
     let (_dir, run, out) = two_signals_in_the_first_iteration(libc::SIG_IGN, ["INT", "TERM"]);
     let err = text(&out.stderr);
     assert_eq!(out.status.code(), Some(143), "{err}");
-    let at = *checkpoints(&run).last().expect("the SIGTERM stops with a checkpoint");
-    assert!(err.contains(&format!("interrupted at {at} env steps")), "{err}");
+    stopped_with_a_checkpoint(&run, &err);
 }
 
 #[test]
@@ -204,8 +210,7 @@ fn the_usr1_stop_never_counts_as_a_second_signal() {
         let (_dir, run, out) = two_signals_in_the_first_iteration(libc::SIG_DFL, signals);
         let err = text(&out.stderr);
         assert_eq!(out.status.code(), Some(status), "{signals:?}: {err}");
-        let at = *checkpoints(&run).last().expect("the run stops with a checkpoint");
-        assert!(err.contains(&format!("interrupted at {at} env steps")), "{signals:?}: {err}");
+        stopped_with_a_checkpoint(&run, &format!("{signals:?}: {err}"));
     }
 }
 
@@ -244,8 +249,7 @@ fn the_end_of_input_stops_a_run_that_watches_it() {
         let out = finish_within(child, Duration::from_secs(120), "the end of input was not seen");
         let err = text(&out.stderr);
         assert_eq!(out.status.code(), Some(128 + libc::SIGUSR1), "{err}");
-        let at = *checkpoints(&run).last().expect("the run stops with a checkpoint");
-        assert!(err.contains(&format!("interrupted at {at} env steps")), "{err}");
+        stopped_with_a_checkpoint(&run, &err);
     }
 }
 
