@@ -40,6 +40,11 @@ pub mod value_norm;
 #[cfg(test)]
 mod test_support;
 
+/// The unit tests count allocations (`grdc_envs::alloc_count`, per thread).
+#[cfg(test)]
+#[global_allocator]
+static GLOBAL: grdc_envs::alloc_count::Counting = grdc_envs::alloc_count::Counting;
+
 pub use mappo::{ActivationKind, MappoPolicy, ModelConfig};
 pub use options::OptionError;
 pub use policy::{

@@ -96,7 +96,7 @@ impl ModelConfig {
     /// option and its value.
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("model");
-        s.at_least_one("hidden", self.hidden as u64)?;
+        s.count("hidden", self.hidden as u64, 1 << 14)?;
         s.non_negative("policy_gain", self.policy_gain)
     }
 }

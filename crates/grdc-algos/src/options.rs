@@ -42,6 +42,16 @@ impl Section {
         if v == 0 { Err(self.error(key, "0 must be at least 1".into())) } else { Ok(()) }
     }
 
+    /// A count in `1..=max`: an upper bound far above any sensible value turns a typo that
+    /// would abort on an impossible allocation into an error naming the key.
+    pub fn count(self, key: &'static str, v: u64, max: u64) -> Result<(), OptionError> {
+        self.at_least_one(key, v)?;
+        if v > max {
+            return Err(self.error(key, format!("{v} is above the largest value, {max}")));
+        }
+        Ok(())
+    }
+
     /// A finite number `> 0`.
     pub fn positive(self, key: &'static str, v: f32) -> Result<(), OptionError> {
         if v > 0.0 && v.is_finite() {

@@ -141,6 +141,12 @@ pub struct PpoConfig {
     pub shards: usize,
 }
 
+/// The largest count option of `[ppo]` (envs, rollout length, epochs, …).
+pub const MAX_COUNT: u64 = 1 << 20;
+
+/// The most env steps (`num_envs × rollout_len`) in one rollout buffer.
+pub const MAX_ROLLOUT: u64 = 1 << 24;
+
 impl Default for PpoConfig {
     fn default() -> Self {
         Self {
@@ -193,7 +199,16 @@ impl PpoConfig {
             ("td_n", self.td_n),
             ("shards", self.shards),
         ] {
-            s.at_least_one(key, v as u64)?;
+            s.count(key, v as u64, MAX_COUNT)?;
+        }
+        let steps = self.num_envs as u64 * self.rollout_len as u64;
+        if steps > MAX_ROLLOUT {
+            let message = format!(
+                "num_envs × rollout_len = {} × {} = {steps} env steps per rollout, above the \
+                 largest, {MAX_ROLLOUT}",
+                self.num_envs, self.rollout_len
+            );
+            return Err(s.error("rollout_len", message));
         }
         s.positive("clip", self.clip)?;
         s.positive("adam_eps", self.adam_eps)?;
@@ -281,6 +296,8 @@ struct Buffer {
     active: Vec<f32>,
     scratch_values: Vec<f32>,
     scratch_h: Vec<f32>,
+    /// All ones `[B]`: the team masks of a bootstrap from final states.
+    ones: Vec<f32>,
     target_values: Vec<f32>,
     /// The macro choice's `[T, B]` flags, `[T, B, N]` log-probabilities, `[T + 1, B]`
     /// values (critic output space), `[T, B]` final-state values (denormalised),
@@ -336,6 +353,7 @@ impl Buffer {
             active: vec![0.0; t * bn],
             scratch_values: vec![0.0; bn],
             scratch_h: vec![0.0; bn * d.critic_hidden],
+            ones: vec![1.0; b],
             target_values: vec![0.0; (t + 1) * bn],
             macro_flags: vec![0.0; if z.macro_critic { t * b } else { 0 }],
             macro_log_probs: vec![0.0; if z.macro_critic { t * bn } else { 0 }],
@@ -671,7 +689,12 @@ impl Trainer {
         let z = self.z;
         let (t_len, b, n, d) = (z.t, z.b, z.n(), z.d);
         let bn = b * n;
-        let mut stats = RolloutStats::default();
+        // At most one episode per env and step ends: the stats allocate once per rollout.
+        let mut stats = RolloutStats {
+            returns: Vec::with_capacity(t_len * b),
+            lengths: Vec::with_capacity(t_len * b),
+            wins: Vec::with_capacity(t_len * b),
+        };
         for t in 0..t_len {
             {
                 let buf = &mut self.buf;
@@ -734,24 +757,22 @@ impl Trainer {
                 buf.truncated[tb] = f32::from(u8::from(o.truncated[e] && !o.terminated[e]));
                 buf.masks[(t + 1) * b + e] = f32::from(u8::from(!done));
             }
-            let alive = slot(&buf.alive, t, bn).to_vec();
-            buf.active[t * bn..(t + 1) * bn].copy_from_slice(&alive);
+            buf.active[t * bn..(t + 1) * bn].copy_from_slice(slot(&buf.alive, t, bn));
         }
         buf.store_obs(z, t + 1, env);
         buf.final_values[t * bn..(t + 1) * bn].fill(0.0);
         let any_trunc = buf.truncated[t * b..(t + 1) * b].iter().any(|&x| x > 0.5);
         if self.cfg.bootstrap_truncated && any_trunc {
             let o = env.outputs();
-            let ones_m = vec![1.0; b];
-            let ones_alive = vec![1.0; bn];
             let input = StepInput {
                 num_envs: b,
                 obs: o.final_obs,
                 state: o.final_state,
                 avail: slot(&buf.avail, t + 1, bn * d.n_actions),
                 visible: slot(&buf.visible, t + 1, bn * n),
-                alive: &ones_alive,
-                masks: &ones_m,
+                // The ended episode's alive flags (death masking), its recurrent state carried.
+                alive: o.final_alive,
+                masks: &buf.ones[..b],
                 h_actor: slot(&buf.h_actor, t + 1, bn * d.actor_hidden),
                 h_critic: slot(&buf.h_critic, t + 1, bn * d.critic_hidden),
             };
@@ -1399,6 +1420,56 @@ mod tests {
     use crate::mappo::{MappoPolicy, ModelConfig};
     use rand::SeedableRng;
 
+    /// A MAPPO policy with `model` for envs of `spec`, initialised from seed 3.
+    fn mappo_for(spec: &grdc_envs::EnvSpec, model: ModelConfig) -> Box<MappoPolicy> {
+        let (n, o, st, a) = (spec.n_agents, spec.obs_dim, spec.state_dim, spec.n_actions);
+        Box::new(MappoPolicy::new(n, o, st, a, model, &mut ChaCha8Rng::seed_from_u64(3)))
+    }
+
+    /// Allocations of one `collect` of `rollout_len` steps on `env` (after a warm iteration),
+    /// on a one-thread pool so that every allocation is on the counted thread.
+    fn rollout_allocations(
+        env: &str,
+        rollout_len: usize,
+        model: ModelConfig,
+        bootstrap_truncated: bool,
+    ) -> u64 {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        pool.install(|| {
+            let mut v = grdc_envs::make(env, &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
+            let policy = mappo_for(v.spec(), model);
+            let cfg = PpoConfig {
+                num_envs: 4,
+                rollout_len,
+                epochs: 1,
+                chunk_len: 10,
+                bootstrap_truncated,
+                ..PpoConfig::default()
+            };
+            let mut tr = Trainer::new(cfg, policy, v.as_ref(), 7, 1 << 20).unwrap();
+            tr.iterate(v.as_mut()).unwrap();
+            let before = grdc_envs::alloc_count::count();
+            let stats = tr.collect(v.as_mut()).unwrap();
+            assert!(!stats.returns.is_empty(), "{env}: no episode ended");
+            grdc_envs::alloc_count::count() - before
+        })
+    }
+
+    /// A rollout allocates its episode statistics once, whatever its length: no step of it
+    /// allocates, also where episodes end and truncations are bootstrapped.
+    #[test]
+    fn rollout_steps_allocate_nothing() {
+        let smac = ModelConfig { critic_agent_id: true, death_mask: true, ..Default::default() };
+        for (env, model) in [("cn3", ModelConfig::default()), ("protoss_5_vs_5", smac)] {
+            for bootstrap in [false, true] {
+                let short = rollout_allocations(env, 60, model.clone(), bootstrap);
+                let long = rollout_allocations(env, 240, model.clone(), bootstrap);
+                assert_eq!(short, long, "{env} (bootstrap {bootstrap}): {short} vs {long}");
+                assert!(short <= 3, "{env}: {short} allocations per rollout");
+            }
+        }
+    }
+
     #[test]
     fn minibatch_advantage_normalisation_pools_the_shards_active_entries() {
         let batch = |adv: &[f32], active: &[f32]| ChunkBatch {
@@ -1430,15 +1501,7 @@ mod tests {
     /// Four `cn3` envs and a default MAPPO policy for them, initialised from seed 3.
     fn cn3_setup() -> (Box<dyn VecEnvApi>, Box<MappoPolicy>) {
         let env = grdc_envs::make("cn3", &toml::Table::new(), 4, 7, rng::domain::ENV).unwrap();
-        let s = env.spec().clone();
-        let policy = Box::new(MappoPolicy::new(
-            s.n_agents,
-            s.obs_dim,
-            s.state_dim,
-            s.n_actions,
-            ModelConfig::default(),
-            &mut ChaCha8Rng::seed_from_u64(3),
-        ));
+        let policy = mappo_for(env.spec(), ModelConfig::default());
         (env, policy)
     }
 
@@ -1786,5 +1849,63 @@ mod tests {
         };
         let e = Trainer::new(cfg, policy, env.as_ref(), 0, 100).err().unwrap();
         assert!(e.to_string().contains("shards"), "{e}");
+    }
+
+    /// The value bootstrapped at a cut reads the ended episode's alive flags, so a death-masked
+    /// critic scores a unit that died before the cut as dead, as in every other critic call.
+    #[test]
+    fn truncation_bootstrap_masks_the_units_dead_at_the_cut() {
+        let limit = 30;
+        let mut p = toml::Table::new();
+        p.insert("episode_limit".into(), toml::Value::Integer(limit as i64));
+        let mut env = grdc_envs::make("protoss_5_vs_5", &p, 8, 5, rng::domain::ENV).unwrap();
+        let s = env.spec().clone();
+        let (n, b) = (s.n_agents, 8);
+        let model = ModelConfig { critic_agent_id: true, death_mask: true, ..Default::default() };
+        let policy = mappo_for(&s, model);
+        let cfg = PpoConfig {
+            num_envs: b,
+            rollout_len: limit,
+            chunk_len: 10,
+            value_norm: false,
+            bootstrap_truncated: true,
+            ..PpoConfig::default()
+        };
+        let mut tr = Trainer::new(cfg, policy, env.as_ref(), 5, 1000).unwrap();
+        tr.collect(env.as_mut()).unwrap();
+        // Every env that did not end earlier is cut at the rollout's last step, whose final
+        // outputs the vector still holds.
+        let (t, bn) = (limit - 1, b * n);
+        let o = env.outputs();
+        let buf = &tr.buf;
+        let critic = |policy: &mut Box<dyn Policy>, alive: &[f32]| {
+            let input = StepInput {
+                num_envs: b,
+                obs: o.final_obs,
+                state: o.final_state,
+                avail: slot(&buf.avail, t + 1, bn * s.n_actions),
+                visible: slot(&buf.visible, t + 1, bn * n),
+                alive,
+                masks: &vec![1.0; b],
+                h_actor: slot(&buf.h_actor, t + 1, bn * tr.z.d.actor_hidden),
+                h_critic: slot(&buf.h_critic, t + 1, bn * tr.z.d.critic_hidden),
+            };
+            let (mut v, mut h) = (vec![0.0; bn], vec![0.0; bn * tr.z.d.critic_hidden]);
+            policy.critic_values(None, &input, &mut v, &mut h);
+            v
+        };
+        let masked = critic(&mut tr.policy, o.final_alive);
+        let unmasked = critic(&mut tr.policy, &vec![1.0; bn]);
+        let mut dead_at_cut = 0;
+        for e in (0..b).filter(|&e| o.truncated[e] && !o.terminated[e]) {
+            for r in e * n..(e + 1) * n {
+                assert_eq!(buf.final_values[t * bn + r], masked[r], "env {e} row {r}");
+                if o.final_alive[r] < 0.5 {
+                    dead_at_cut += 1;
+                    assert_ne!(masked[r], unmasked[r], "the mask changes the value");
+                }
+            }
+        }
+        assert!(dead_at_cut > 0, "no unit died before a cut: the test checks nothing");
     }
 }

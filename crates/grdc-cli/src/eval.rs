@@ -38,7 +38,9 @@ pub struct EvalArgs {
     /// repeat the run's env.
     #[arg(long, value_name = "NAME")]
     pub env: Option<String>,
-    /// Override a configuration key (e.g. `--set env_params.rules="mpe2"`).
+    /// Override a configuration key of an `--env` evaluation (e.g. `--set
+    /// env_params.rules="mpe2"`); a checkpoint is evaluated on the configuration it was trained
+    /// with.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Seed of the evaluation envs (default: the run's seed).
@@ -209,14 +211,21 @@ fn against_actor(text: &str, cfg: &TrainConfig) -> Result<Evaluated> {
     }
     let (dir, config) = train::locate_checkpoint(&path)?;
     let mut other = train::config::parse_resolved(&config)?;
-    if other.env != cfg.env || other.env_params != cfg.env_params {
+    // Each policy plays on its own env parameters; they may differ only in what changes the
+    // critic's state (GRDC's presets append the timestep), not the episodes.
+    let same = other.env == cfg.env
+        && registry::same_episodes(&cfg.env, &other.env_params, &cfg.env_params)
+            .with_context(|| format!("--against {text}: env parameters"))?;
+    if !same {
         bail!(
             "--against {text}: trained on `{}` with env_params {}, but this evaluation runs `{}` \
-             with env_params {}; a paired comparison needs the same env",
+             with env_params {}; a paired comparison needs the same episodes (the parameters \
+             may differ only in {})",
             other.env,
-            other.env_params,
+            inline(&other.env_params),
             cfg.env,
-            cfg.env_params
+            inline(&cfg.env_params),
+            registry::STATE_ONLY_PARAMS.join(", ")
         );
     }
     other.seed = cfg.seed;
@@ -231,15 +240,19 @@ fn evaluate(
     episodes: usize,
     envs: usize,
 ) -> Result<(String, EvalFile)> {
-    let mut env = registry::make(&cfg.env, &cfg.env_params, envs, cfg.seed, rng::domain::EVAL_ENV)?;
+    // A checkpoint plays on the env parameters it was trained with (an `--against` run's may
+    // differ from `cfg`'s in its state features only).
+    let params = match who {
+        Evaluated::Checkpoint { cfg: own, .. } => &own.env_params,
+        _ => &cfg.env_params,
+    };
+    let mut env = registry::make(&cfg.env, params, envs, cfg.seed, rng::domain::EVAL_ENV)?;
     let spec = env.spec().clone();
     let mut step = 0;
     let (label, eps) = match who {
         Evaluated::Checkpoint { dir, cfg: own, greedy } => {
             let mut policy = train::build_policy(own, &spec)?;
-            train::load_policy_params(dir, policy.as_mut())?;
-            step =
-                dir.file_name().and_then(|s| s.to_str()).and_then(|s| s.parse().ok()).unwrap_or(0);
+            step = train::load_policy_params(dir, own, policy.as_mut())?;
             let actor = Actor::Learned { policy: policy.as_mut(), greedy: *greedy };
             let eps = train::eval::run_episodes(env.as_mut(), actor, episodes, cfg.seed)?;
             let mode = if *greedy { "greedy" } else { "sampled" };
@@ -262,6 +275,11 @@ fn evaluate(
     let ev = EvalFile::from_episodes(EvalKind::Final, step, step, greedy, cfg.seed, &eps)
         .context("evaluation")?;
     Ok((label, ev))
+}
+
+/// Env parameters on one line: `{}` or `{ key = value, … }`.
+fn inline(params: &toml::Table) -> String {
+    toml::Value::Table(params.clone()).to_string()
 }
 
 /// The summary lines of one evaluation.

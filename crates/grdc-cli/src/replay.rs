@@ -176,9 +176,7 @@ fn record(args: &ReplayArgs, policy: ReplayPolicy) -> Result<(ReplayEpisode, Pat
             let cfg = train::config::parse_resolved(&config)?;
             let spec = env.spec().clone();
             let mut pol = train::build_policy(&cfg, &spec)?;
-            train::load_policy_params(&dir, pol.as_mut())?;
-            let step =
-                dir.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let step = train::load_policy_params(&dir, &cfg, pol.as_mut())?;
             let label = format!("{} (greedy, checkpoint {step})", cfg.algo);
             replay::record_episode(
                 env.as_mut(),

@@ -57,7 +57,7 @@ pub struct TrainArgs {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Continue the run in DIR from its newest checkpoint (its config.toml is used).
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "env", "set", "seed"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "env", "set", "seed", "out"])]
     pub resume: Option<PathBuf>,
     /// Stop with a checkpoint once this many env steps are reached (resume later). Resuming
     /// a run that already has a checkpoint at or past N does nothing.

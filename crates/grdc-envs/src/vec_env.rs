@@ -27,8 +27,8 @@ pub struct EpisodeInfo {
 ///
 /// # Shapes
 /// `obs [B,N,O]`, `state [B,S]`, `avail [B,N,A]`, `visible [B,N,N]`, `alive [B,N]`,
-/// `reward [B]`, `terminated [B]`, `truncated [B]`, `final_obs [B,N,O]`, `final_state [B,S]`.
-/// `final_*` hold the last observation of an episode that ended in this step (before the
+/// `reward [B]`, `terminated [B]`, `truncated [B]`, `final_obs [B,N,O]`, `final_state [B,S]`,
+/// `final_alive [B,N]`. `final_*` hold the last observation of an episode that ended in this step (before the
 /// auto-reset overwrote `obs`/`state`); they are only meaningful where `terminated | truncated`.
 #[derive(Debug, Clone, Copy)]
 pub struct Outputs<'a> {
@@ -52,6 +52,8 @@ pub struct Outputs<'a> {
     pub final_obs: &'a [f32],
     /// Final states of episodes that ended in the last step `[B, S]`.
     pub final_state: &'a [f32],
+    /// Alive masks at the end of episodes that ended in the last step `[B, N]`.
+    pub final_alive: &'a [f32],
 }
 
 /// Object-safe interface to a vector of environments, used by trainers and tools.
@@ -116,6 +118,7 @@ struct Chunk<'a> {
     alive: &'a mut [f32],
     final_obs: &'a mut [f32],
     final_state: &'a mut [f32],
+    final_alive: &'a mut [f32],
 }
 
 /// Default of [`Env::parallel_grain`]: the smallest number of envs per parallel task.
@@ -136,6 +139,7 @@ pub struct VecEnv<E: Env> {
     truncated: Vec<bool>,
     final_obs: Vec<f32>,
     final_state: Vec<f32>,
+    final_alive: Vec<f32>,
     finished: Vec<EpisodeInfo>,
     finished_stats: Vec<f64>,
     grain: usize,
@@ -181,6 +185,7 @@ impl<E: Env> VecEnv<E> {
             truncated: vec![false; num_envs],
             final_obs: vec![0.0; num_envs * n * o],
             final_state: vec![0.0; num_envs * s],
+            final_alive: vec![0.0; num_envs * n],
             finished: Vec::with_capacity(num_envs),
             finished_stats: Vec::with_capacity(num_envs * k),
             grain: env.parallel_grain().max(1),
@@ -257,7 +262,7 @@ impl<E: Env> VecEnv<E> {
                     state: c.final_state,
                     avail: c.avail,
                     visible: c.visible,
-                    alive: c.alive,
+                    alive: c.final_alive,
                 },
             );
             env.episode_stats(&slot.state, &mut slot.done_stats);
@@ -360,13 +365,34 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
                 self.alive.par_chunks_mut(n),
                 self.final_obs.par_chunks_mut(n * o),
                 self.final_state.par_chunks_mut(s),
+                self.final_alive.par_chunks_mut(n),
                 actions.par_chunks(n),
             )
                 .into_par_iter()
                 .with_min_len(self.grain)
                 .for_each(
-                    |(slot, obs, state, avail, visible, alive, final_obs, final_state, act)| {
-                        let c = Chunk { obs, state, avail, visible, alive, final_obs, final_state };
+                    |(
+                        slot,
+                        obs,
+                        state,
+                        avail,
+                        visible,
+                        alive,
+                        final_obs,
+                        final_state,
+                        final_alive,
+                        act,
+                    )| {
+                        let c = Chunk {
+                            obs,
+                            state,
+                            avail,
+                            visible,
+                            alive,
+                            final_obs,
+                            final_state,
+                            final_alive,
+                        };
                         Self::step_slot(env, slot, c, act);
                     },
                 );
@@ -380,6 +406,7 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
                     alive: &mut self.alive[b * n..(b + 1) * n],
                     final_obs: &mut self.final_obs[b * n * o..(b + 1) * n * o],
                     final_state: &mut self.final_state[b * s..(b + 1) * s],
+                    final_alive: &mut self.final_alive[b * n..(b + 1) * n],
                 };
                 Self::step_slot(env, slot, c, &actions[b * n..(b + 1) * n]);
             }
@@ -400,6 +427,7 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
             truncated: &self.truncated,
             final_obs: &self.final_obs,
             final_state: &self.final_state,
+            final_alive: &self.final_alive,
         }
     }
 
@@ -608,6 +636,10 @@ mod tests {
             out.avail[A + A - 1] = 0.0;
             out.visible.copy_from_slice(&[0.0, 1.0, 1.0, 0.0]);
             out.alive.fill(1.0);
+            // Agent 1 is gone in the last observation of an episode cut at the limit.
+            if st.t as usize >= LIMIT {
+                out.alive[1] = 0.0;
+            }
         }
         fn episode_stats(&self, st: &CounterState, out: &mut [f64]) {
             out[0] = st.x as f64;
@@ -665,6 +697,9 @@ mod tests {
             assert_eq!(o.final_obs[b * N * 3 + 1], LIMIT as f32);
             assert_eq!(o.final_state[b * 2 + 1], LIMIT as f32);
             assert_eq!(o.obs[b * N * 3 + 1], 0.0);
+            // Alive masks likewise: at the end of the episode, and of the fresh one.
+            assert_eq!(&o.final_alive[b * N..(b + 1) * N], &[1.0, 0.0]);
+            assert_eq!(&o.alive[b * N..(b + 1) * N], &[1.0, 1.0]);
             assert_eq!(v.finished_stats()[b], f64::from(xs[b]));
         }
         v.step(&[0; 3 * N]).unwrap();

@@ -88,6 +88,9 @@ impl LayerNorm {
         Self { weight, bias, eps: 1e-5 }
     }
 
+    /// LayerNorm over the last axis with the learned gain and bias, eq. (1) of
+    /// [`Tape::layer_norm`].
+    ///
     /// # Shapes
     /// `x [*, C]` → `[*, C]`.
     pub fn forward(&self, tape: &mut Tape<'_>, x: Var) -> Var {
@@ -218,6 +221,9 @@ impl Mlp {
         self
     }
 
+    /// The layers in order, each activated (the last one only with `activate_last`) and
+    /// followed by its LayerNorm where [`Mlp::with_layer_norm`] added one.
+    ///
     /// # Shapes
     /// `x [*, in]` → `[*, out]`.
     pub fn forward(&self, tape: &mut Tape<'_>, x: Var) -> Var {

@@ -305,13 +305,19 @@ pub fn uniform(shape: impl Into<Shape>, bound: f32, rng: &mut ChaCha8Rng) -> Ten
 /// Standard Gumbel noise `-ln(-ln u)`, `u ∈ (0, 1)`.
 pub fn gumbel(shape: impl Into<Shape>, rng: &mut ChaCha8Rng) -> Tensor {
     let shape = shape.into();
-    let data = (0..shape.numel())
-        .map(|_| {
-            let u: f32 = rng.random::<f32>().clamp(1e-10, 1.0 - 1e-7);
-            -(-u.ln()).ln()
-        })
-        .collect();
+    let mut data = Vec::new();
+    gumbel_into(shape.numel(), rng, &mut data);
     Tensor::from_vec(shape, data)
+}
+
+/// [`gumbel`]'s `n` draws written into `out` (resized to `n`; its capacity is reused, so a
+/// warm buffer allocates nothing).
+pub fn gumbel_into(n: usize, rng: &mut ChaCha8Rng, out: &mut Vec<f32>) {
+    out.clear();
+    out.extend((0..n).map(|_| {
+        let u: f32 = rng.random::<f32>().clamp(1e-10, 1.0 - 1e-7);
+        -(-u.ln()).ln()
+    }));
 }
 
 #[cfg(test)]
@@ -358,6 +364,17 @@ mod tests {
         assert!((g.global_norm() - 1.0).abs() < 1e-5);
         g.zero();
         assert!(g.get(id).is_none());
+        // Over several parameters the norm is global and the scale common; below the limit
+        // nothing changes (torch's clip_grad_norm_ with `max / (norm + 1e-6)`, clamped to 1).
+        let mut g = Grads::new();
+        g.slot(ParamId(0), Shape::new(&[2])).0.copy_from_slice(&[1.0, 2.0]);
+        g.slot(ParamId(3), Shape::new(&[1])).0.copy_from_slice(&[2.0]);
+        assert_eq!(g.clip_global_norm(10.0), 3.0);
+        assert_eq!(g.get(ParamId(0)).unwrap().data(), &[1.0, 2.0]);
+        assert_eq!(g.clip_global_norm(1.5), 3.0);
+        let coef = 1.5 / (3.0 + 1e-6);
+        assert_eq!(g.get(ParamId(0)).unwrap().data(), &[coef, 2.0 * coef]);
+        assert_eq!(g.get(ParamId(3)).unwrap().data(), &[2.0 * coef]);
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! The define-by-run tape: values, recorded ops, and the reverse sweep.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use crate::params::{Grads, ParamId, ParamStore};
 use crate::tensor::{Shape, Tensor};
@@ -15,8 +15,9 @@ impl Var {
     }
 }
 
-/// A pool of `f32` buffers, reused across tapes so that a training loop allocates nothing
-/// after its first iteration.
+/// A pool of `f32` buffers, reused across tapes so that a training loop allocates no tensor
+/// data after its first iteration (a recorded op's backward is still one small box, and an
+/// update's per-minibatch lists are built anew: docs/engine.md).
 ///
 /// Buffers are pooled by power-of-two capacity class: a request for `n` elements takes any
 /// buffer of the class `n.next_power_of_two()` (capacity ≥ that class) or, failing that, of
@@ -300,7 +301,9 @@ pub struct Tape<'s> {
     pub(crate) arena: Arena,
     pub(crate) mode: Mode,
     param_vars: Vec<Option<Var>>,
-    input_grads: HashMap<u32, Vec<f32>>,
+    /// Gradients of inputs (`input_with_grad`), in node order (their buffers go back to the
+    /// arena in that order, the same in every process).
+    input_grads: BTreeMap<u32, Vec<f32>>,
 }
 
 impl<'s> Tape<'s> {
@@ -324,7 +327,7 @@ impl<'s> Tape<'s> {
         param_vars.clear();
         nodes.reserve(256);
         ops.reserve(128);
-        Self { store, nodes, ops, arena, mode, param_vars, input_grads: HashMap::new() }
+        Self { store, nodes, ops, arena, mode, param_vars, input_grads: BTreeMap::new() }
     }
 
     /// Consume the tape, returning all its buffers to the arena.
@@ -344,7 +347,7 @@ impl<'s> Tape<'s> {
                 self.arena.give(t.into_vec());
             }
         }
-        for (_, g) in self.input_grads.drain() {
+        for g in std::mem::take(&mut self.input_grads).into_values() {
             self.arena.give(g);
         }
         self.ops.clear();

@@ -75,8 +75,8 @@ fn overrides(params: Option<&Bound<'_, PyDict>>) -> PyResult<toml::Table> {
 /// `reset()` and `step(actions [B, N])` return a dict of numpy arrays: `obs [B, N, O]`,
 /// `state [B, S]`, `avail [B, N, A]`, `visible [B, N, N]`, `alive [B, N]` (float32),
 /// `reward [B]` (float32), `terminated [B]`, `truncated [B]` (bool), and `final_obs
-/// [B, N, O]`, `final_state [B, S]`: the last observation of an episode that ended in this
-/// step, before the auto-reset replaced `obs` and `state`.
+/// [B, N, O]`, `final_state [B, S]`, `final_alive [B, N]` (float32): the last observation of an
+/// episode that ended in this step, before the auto-reset replaced `obs`, `state` and `alive`.
 #[pyclass(name = "VecEnv", module = "grdc")]
 struct PyVecEnv {
     env: Mutex<Box<dyn VecEnvApi>>,
@@ -133,22 +133,18 @@ impl PyVecEnv {
 /// borrowed for writing from the check before the step to the copy after it.
 struct OutArrays<'py> {
     dict: Bound<'py, PyDict>,
-    floats: Vec<PyReadwriteArrayDyn<'py, f32>>,
-    flags: Vec<PyReadwriteArrayDyn<'py, bool>>,
+    floats: [PyReadwriteArrayDyn<'py, f32>; 9],
+    flags: [PyReadwriteArrayDyn<'py, bool>; 2],
 }
 
 impl<'py> OutArrays<'py> {
     /// Find and check every array of `out` before a step changes the envs, so that a bad
     /// `out` leaves them as they were.
     fn of(env: &dyn VecEnvApi, dict: Bound<'py, PyDict>) -> PyResult<Self> {
-        let floats = float_layout(env)
-            .iter()
-            .map(|(key, shape)| out_array::<f32>(&dict, key, shape.axes()))
-            .collect::<PyResult<_>>()?;
-        let flags = flag_layout(env)
-            .iter()
-            .map(|(key, shape)| out_array::<bool>(&dict, key, shape.axes()))
-            .collect::<PyResult<_>>()?;
+        let floats =
+            all_ok(float_layout(env).map(|(key, shape)| out_array(&dict, key, shape.axes())))?;
+        let flags =
+            all_ok(flag_layout(env).map(|(key, shape)| out_array(&dict, key, shape.axes())))?;
         Ok(Self { dict, floats, flags })
     }
 
@@ -172,6 +168,15 @@ impl<'py> OutArrays<'py> {
     }
 }
 
+/// The values of `items`, or the first error among them (no allocation, unlike a `collect`).
+fn all_ok<T, const K: usize>(items: [PyResult<T>; K]) -> PyResult<[T; K]> {
+    if let Some(first) = items.iter().position(Result::is_err) {
+        let err = items.into_iter().nth(first).and_then(Result::err);
+        return Err(err.expect("an error at the position found"));
+    }
+    Ok(items.map(|r| r.unwrap_or_else(|_| unreachable!("no error among the items"))))
+}
+
 /// An output's shape (at most three axes), without an allocation per step.
 #[derive(Clone, Copy)]
 struct Shape {
@@ -192,7 +197,7 @@ impl Shape {
 }
 
 /// Names and shapes of the float32 outputs, in the order of [`float_outputs`].
-fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Shape); 8] {
+fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Shape); 9] {
     let s = env.spec();
     let (b, n) = (env.num_envs(), s.n_agents);
     [
@@ -204,11 +209,22 @@ fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Shape); 8] {
         ("reward", Shape::of(&[b])),
         ("final_obs", Shape::of(&[b, n, s.obs_dim])),
         ("final_state", Shape::of(&[b, s.state_dim])),
+        ("final_alive", Shape::of(&[b, n])),
     ]
 }
 
-fn float_outputs<'a>(o: &Outputs<'a>) -> [&'a [f32]; 8] {
-    [o.obs, o.state, o.avail, o.visible, o.alive, o.reward, o.final_obs, o.final_state]
+fn float_outputs<'a>(o: &Outputs<'a>) -> [&'a [f32]; 9] {
+    [
+        o.obs,
+        o.state,
+        o.avail,
+        o.visible,
+        o.alive,
+        o.reward,
+        o.final_obs,
+        o.final_state,
+        o.final_alive,
+    ]
 }
 
 /// Names and shapes of the bool outputs, in the order of [`flag_outputs`].

@@ -279,7 +279,10 @@ class PettingZooTest(unittest.TestCase):
                     (episode,) = vec.finished()
                     self.assertEqual(pz.agents, [])
                     for a in live:  # cut by the limit: truncated, unless it died in that step
-                        died = not out["final_obs"][0, pz.possible_agents.index(a)].any()
+                        i = pz.possible_agents.index(a)
+                        died = out["final_alive"][0, i] == 0
+                        # SMAC's dead units have an all-zero observation.
+                        self.assertEqual(died, not out["final_obs"][0, i].any())
                         self.assertEqual(term[a], not episode["truncated"] or died)
                         self.assertEqual(trunc[a], bool(episode["truncated"]) and not died)
                     self.assertTrue(all(i["battle_won"] == bool(episode["won"]) for i in infos.values()))

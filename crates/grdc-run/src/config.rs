@@ -319,10 +319,12 @@ impl Layers {
         }
     }
 
-    /// Deserialise the merged configuration strictly into `T`.
-    pub fn build<T: DeserializeOwned>(&self) -> Result<T, ConfigError> {
+    /// Deserialise the merged configuration strictly into `T`. A float the type cannot hold
+    /// (`1e300` or `1e-50` for an `f32` option) is an error naming it, not silently `inf`
+    /// or 0.
+    pub fn build<T: DeserializeOwned + Serialize>(&self) -> Result<T, ConfigError> {
         let value = toml::Value::Table(self.merged.clone());
-        serde_path_to_error::deserialize::<_, T>(value).map_err(|err| {
+        let typed = serde_path_to_error::deserialize::<_, T>(value).map_err(|err| {
             let mut key = err.path().to_string();
             // The deserialiser's message may name the enclosing table on further lines.
             let full = err.inner().to_string();
@@ -337,7 +339,18 @@ impl Layers {
             }
             let source_name = self.source_of(&key).unwrap_or("defaults").to_string();
             ConfigError::Invalid { key, source_name, message }
-        })
+        })?;
+        let kept = toml::Table::try_from(&typed).map_err(|e| ConfigError::Invalid {
+            key: String::from("<root>"),
+            source_name: String::from("defaults"),
+            message: e.to_string(),
+        })?;
+        if let Some((key, given, to)) = grdc_envs::registry::narrowed_float(&self.merged, &kept) {
+            let source_name = self.source_of(&key).unwrap_or("defaults").to_string();
+            let message = format!("{given:e} does not fit the option's type (it becomes {to})");
+            return Err(ConfigError::Invalid { key, source_name, message });
+        }
+        Ok(typed)
     }
 }
 

@@ -175,12 +175,28 @@ impl EvalFile {
 
     /// Read an evaluation file.
     pub fn read(path: &Path) -> Result<Self, EvalFileError> {
-        let text = std::fs::read_to_string(path).map_err(|e| EvalFileError::Read {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
-        serde_json::from_str(&text)
-            .map_err(|e| EvalFileError::Read { path: path.to_path_buf(), message: e.to_string() })
+        let bad = |message: String| EvalFileError::Read { path: path.to_path_buf(), message };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let f: Self = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if f.schema != EVAL_SCHEMA {
+            return Err(bad(format!("schema `{}`, expected `{EVAL_SCHEMA}`", f.schema)));
+        }
+        if f.episodes == 0 {
+            return Err(bad("no episodes".into()));
+        }
+        // `final.json` holds the final evaluation, `absolute.json` the absolute metric.
+        let name = path.file_name().and_then(|n| n.to_str());
+        for kind in [EvalKind::Final, EvalKind::Absolute] {
+            if name == Some(kind.file_name()) && f.kind != kind {
+                let label = |k: EvalKind| if k == EvalKind::Final { "final" } else { "absolute" };
+                return Err(bad(format!(
+                    "kind `{}` in the file of the {} evaluation",
+                    label(f.kind),
+                    label(kind)
+                )));
+            }
+        }
+        Ok(f)
     }
 
     /// The `eval/*` metric values of this evaluation, for a [`Row`] of the metrics log.
@@ -309,6 +325,18 @@ mod tests {
         let old = EvalFile::read(&p).unwrap();
         assert_eq!(old.win_interval, None);
         assert_eq!(old.win_rate, f.win_rate);
+        // A foreign schema, an empty evaluation or the other kind's file is refused.
+        for (key, value, says) in [
+            ("schema", serde_json::json!("grdc.eval.v9"), "schema `grdc.eval.v9`"),
+            ("episodes", serde_json::json!(0), "no episodes"),
+            ("kind", serde_json::json!("absolute"), "kind `absolute` in the file of the final"),
+        ] {
+            let mut w = v.clone();
+            w[key] = value;
+            std::fs::write(&p, w.to_string()).unwrap();
+            let e = EvalFile::read(&p).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains("final.json"), "{e}");
+        }
         let row = f.metric_row();
         assert_eq!(row.get(keys::EVAL_WIN_RATE), Some(0.5));
         assert!(EvalFile::from_episodes(EvalKind::Final, 0, 0, true, 0, &[]).is_err());

@@ -192,10 +192,12 @@ impl RunManifest {
     pub fn read(path: &Path) -> Result<Self, RunDirError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| RunDirError::Io { path: path.to_path_buf(), source })?;
-        serde_json::from_str(&text).map_err(|e| RunDirError::BadManifest {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+        let bad = |message: String| RunDirError::BadManifest { path: path.to_path_buf(), message };
+        let m: Self = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if m.schema != RUN_SCHEMA {
+            return Err(bad(format!("schema `{}`, expected `{RUN_SCHEMA}`", m.schema)));
+        }
+        Ok(m)
     }
 }
 
@@ -216,6 +218,10 @@ pub struct RunDir {
     root: PathBuf,
     manifest: RunManifest,
     resumed: bool,
+    /// The manifest on disk says what `manifest` says (a new run, or [`RunDir::begin`]).
+    begun: bool,
+    /// The run was completed when it was opened to resume.
+    was_completed: bool,
     /// Unix time the directory was opened (names the new event file).
     opened_at: f64,
     /// The locked `.lock` of a run opened for writing (`None` for [`RunDir::load`]).
@@ -251,7 +257,9 @@ pub fn run_path(root: &Path, experiment: &str, seed: u64) -> PathBuf {
 impl RunDir {
     /// Open `dir` in `mode`. For a new run, `manifest` is written; for a resumed run the
     /// stored manifest is kept (its `resumes` count incremented, status back to `running`)
-    /// and `manifest` only checked for the same algo, env and seed.
+    /// and `manifest` only checked for the same algo, env and seed. A resumed run's
+    /// directory is not changed until [`RunDir::begin`]: a resume that fails to load its
+    /// checkpoint or metrics before it leaves a completed run as it was.
     pub fn open(dir: &Path, manifest: RunManifest, mode: OpenMode) -> Result<Self, RunDirError> {
         let manifest_path = dir.join(RUN_JSON);
         if mode == OpenMode::Resume && !manifest_path.exists() {
@@ -307,20 +315,42 @@ impl RunDir {
         for d in [dir.to_path_buf(), dir.join(EVAL_DIR), dir.join(CHECKPOINTS_DIR)] {
             crate::atomic::remove_stale_temp_files(&d)?;
         }
-        let rd = Self {
+        let mut rd = Self {
             root: dir.to_path_buf(),
             manifest,
             resumed: resume,
+            begun: false,
+            was_completed,
             opened_at: unix_now(),
             _lock: lock,
         };
-        rd.write_manifest()?;
-        if was_completed {
-            // After the manifest says `running`, so that no crash leaves a completed run
-            // without its evaluations.
-            remove_end_of_run_files(&rd.eval_dir())?;
+        if !resume {
+            rd.begin()?;
         }
         Ok(rd)
+    }
+
+    /// Start writing the run: the manifest says `running` and, where a completed run is
+    /// resumed, its end-of-run evaluations are removed (until the run ends again they would
+    /// score its old budget). A resume calls it once its checkpoint and metric files have
+    /// loaded; a new run is begun by [`RunDir::open`]. Idempotent.
+    pub fn begin(&mut self) -> Result<(), RunDirError> {
+        if self.begun {
+            return Ok(());
+        }
+        self.write_manifest()?;
+        self.begun = true;
+        if self.was_completed {
+            // After the manifest says `running`, so that no crash leaves a completed run
+            // without its evaluations.
+            remove_end_of_run_files(&self.eval_dir())?;
+        }
+        Ok(())
+    }
+
+    /// Whether [`RunDir::begin`] has written the manifest of this open.
+    pub fn begun(&self) -> bool {
+        self.begun
     }
 
     /// Open an existing run read-only (e.g. for `grdc eval`); nothing is written.
@@ -333,6 +363,8 @@ impl RunDir {
             root: dir.to_path_buf(),
             manifest: RunManifest::read(&path)?,
             resumed: false,
+            begun: false,
+            was_completed: false,
             opened_at: unix_now(),
             _lock: None,
         })
@@ -522,15 +554,27 @@ mod tests {
         drop(rd);
         let err = RunDir::open(&dir, m.clone(), OpenMode::New).unwrap_err();
         assert!(matches!(err, RunDirError::AlreadyExists { .. }), "{err}");
-        let rd = RunDir::open(&dir, m.clone(), OpenMode::ResumeIfExists).unwrap();
+        let mut rd = RunDir::open(&dir, m.clone(), OpenMode::ResumeIfExists).unwrap();
         assert!(rd.resumed());
         assert_eq!(rd.manifest().resumes, 1);
         assert_eq!(rd.manifest().status, RunStatus::Running);
+        // On disk the run is as it was until the resume begins.
+        let on_disk = || RunDir::load(&dir).unwrap().manifest().clone();
+        assert_eq!((on_disk().status, on_disk().resumes), (RunStatus::Completed, 0));
+        assert!(!rd.begun());
+        rd.begin().unwrap();
+        assert_eq!((on_disk().status, on_disk().resumes), (RunStatus::Running, 1));
         drop(rd);
         let mut other = m;
         other.seed = 4;
         assert!(RunDir::open(&dir, other, OpenMode::Resume).is_err());
         assert_eq!(RunDir::load(&dir).unwrap().manifest().env, "pp");
+        // A manifest of another schema is refused, naming it.
+        let path = dir.join(RUN_JSON);
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, text.replace(RUN_SCHEMA, "grdc.run.v9")).unwrap();
+        let err = RunDir::load(&dir).unwrap_err().to_string();
+        assert!(err.contains("schema `grdc.run.v9`") && err.contains("run.json"), "{err}");
     }
 
     #[test]

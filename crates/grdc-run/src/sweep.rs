@@ -141,7 +141,9 @@ pub fn format_seeds(seeds: &[u64]) -> String {
 #[serde(untagged, expecting = "a seed range as text (\"0..4\", \"0..2,7\") or a list of seeds")]
 enum SeedSpec {
     Text(String),
-    List(Vec<u64>),
+    /// Signed, so that a negative entry is named by the check rather than lost in a generic
+    /// type error.
+    List(Vec<i64>),
 }
 
 /// Slurm options of `[sweep.slurm]`.
@@ -186,7 +188,7 @@ impl SlurmOptions {
             |t: &str| ["infinite", "unlimited"].iter().any(|w| t.eq_ignore_ascii_case(w));
         if let Some(t) = &self.time
             && !unlimited(t)
-            && (t.is_empty() || !t.chars().all(|c| c.is_ascii_digit() || c == ':' || c == '-'))
+            && !slurm_time(t)
         {
             return bad("time", t, "Slurm's MM, MM:SS, HH:MM:SS, D-HH:MM:SS or UNLIMITED");
         }
@@ -220,6 +222,18 @@ impl RayOptions {
             _ => Ok(()),
         }
     }
+}
+
+/// `t` is one of Slurm's time formats: `MM`, `MM:SS`, `HH:MM:SS`, `D-HH`, `D-HH:MM` or
+/// `D-HH:MM:SS`, every field a number.
+fn slurm_time(t: &str) -> bool {
+    let number = |s: &str| !s.is_empty() && s.chars().all(|c| c.is_ascii_digit());
+    let (days, clock) = match t.split_once('-') {
+        Some((d, rest)) => (Some(d), rest),
+        None => (None, t),
+    };
+    let fields: Vec<&str> = clock.split(':').collect();
+    days.is_none_or(number) && (1..=3).contains(&fields.len()) && fields.iter().all(|f| number(f))
 }
 
 /// Default of [`SlurmOptions::stop_before`]: five minutes, time for the iteration in
@@ -380,6 +394,10 @@ impl SweepPlan {
                 return Err(invalid("sweep.seeds = []: names no seed".into()));
             }
             (None, SeedSpec::List(v)) => {
+                if let Some(neg) = v.iter().find(|&&s| s < 0) {
+                    return Err(invalid(format!("sweep.seeds = {v:?}: seed {neg} is negative")));
+                }
+                let v: Vec<u64> = v.iter().map(|&s| s.unsigned_abs()).collect();
                 parse_seeds(&format_seeds(&v)).map(|_| v.clone()).map_err(|e| {
                     let why = match e {
                         SweepError::BadSeeds { reason, .. } => reason,
@@ -733,6 +751,10 @@ max_parallel = 3
             ("\"0\"", "[sweep.slurm]\nmax_parallel = 0\n", "sweep.slurm.max_parallel = 0"),
             ("\"0\"", "[sweep.slurm]\ncpus_per_task = 0\n", "sweep.slurm.cpus_per_task = 0"),
             ("\"0\"", "[sweep.slurm]\ntime = \"1 day\"\n", "sweep.slurm.time = \"1 day\""),
+            ("\"0\"", "[sweep.slurm]\ntime = \":::-\"\n", "sweep.slurm.time = \":::-\""),
+            ("\"0\"", "[sweep.slurm]\ntime = \"1:2:3:4\"\n", "sweep.slurm.time"),
+            ("\"0\"", "[sweep.slurm]\ntime = \"1-2-3\"\n", "sweep.slurm.time"),
+            ("[-1]", "", "sweep.seeds = [-1]: seed -1 is negative"),
             ("\"0\"", "[sweep.slurm]\nmem = \"lots\"\n", "sweep.slurm.mem"),
             (
                 "\"0\"",
@@ -750,5 +772,9 @@ max_parallel = 3
         }
         let fine = "[sweep.slurm]\ntime = \"1-12:00:00\"\nmem = \"8G\"\nextra = [\"--qos=low\"]\n";
         SweepPlan::from_str(p, &grid("\"0\"", fine), "grdc").unwrap();
+        for t in ["90", "90:30", "24:00:00", "2-12", "2-12:30", "2-12:30:00", "UNLIMITED"] {
+            let fine = format!("[sweep.slurm]\ntime = \"{t}\"\n");
+            SweepPlan::from_str(p, &grid("\"0\"", &fine), "grdc").unwrap();
+        }
     }
 }

@@ -41,6 +41,28 @@ pub enum TfEventsError {
         /// What failed.
         reason: String,
     },
+    /// A record of the event file `path` is truncated or its checksum does not match.
+    #[error("{path}: corrupt event record at byte {offset}: {reason}")]
+    CorruptFile {
+        /// The file.
+        path: PathBuf,
+        /// Byte offset of the record.
+        offset: usize,
+        /// What failed.
+        reason: String,
+    },
+}
+
+impl TfEventsError {
+    /// The error with the event file it was found in.
+    fn in_file(self, path: &Path) -> Self {
+        match self {
+            Self::Corrupt { offset, reason } => {
+                Self::CorruptFile { path: path.to_path_buf(), offset, reason }
+            }
+            other => other,
+        }
+    }
 }
 
 /// Masked CRC32C of `data`, equation (2).
@@ -203,11 +225,15 @@ pub fn read_records_lenient(bytes: &[u8]) -> Result<(Vec<&[u8]>, Option<usize>),
                 reason: "length checksum mismatch".into(),
             });
         }
-        let len = u64::from_le_bytes(len_bytes.try_into().expect("8 bytes")) as usize;
+        let len = u64::from_le_bytes(len_bytes.try_into().expect("8 bytes"));
         let start = pos + 12;
-        if bytes.len() - start < len + 4 {
+        // A length past the end (any length that does not fit, however large) is a record
+        // whose write did not finish.
+        let left = bytes.len() - start;
+        let fits = |l: &usize| l.checked_add(4).is_some_and(|need| need <= left);
+        let Some(len) = usize::try_from(len).ok().filter(fits) else {
             return Ok((out, Some(pos)));
-        }
+        };
         let data = &bytes[start..start + len];
         let crc =
             u32::from_le_bytes(bytes[start + len..start + len + 4].try_into().expect("4 bytes"));
@@ -335,10 +361,10 @@ pub fn read_event_file(path: &Path) -> Result<Vec<Event>, TfEventsError> {
 pub fn truncate_event_file(path: &Path, max_step: i64) -> Result<(), TfEventsError> {
     let bytes = std::fs::read(path)
         .map_err(|source| TfEventsError::Io { path: path.to_path_buf(), source })?;
-    let (records, _) = read_records_lenient(&bytes)?;
+    let (records, _) = read_records_lenient(&bytes).map_err(|e| e.in_file(path))?;
     let mut out = Vec::with_capacity(bytes.len());
     for rec in records {
-        let ev = decode_event(rec)?;
+        let ev = decode_event(rec).map_err(|e| e.in_file(path))?;
         if ev.file_version.is_some() || ev.step <= max_step {
             out.extend_from_slice(&frame_record(rec));
         }
@@ -385,6 +411,34 @@ mod tests {
         let truncated = &frame_record(b"abc")[..10];
         assert!(read_records(truncated).is_err());
         assert_eq!(read_records_lenient(truncated).unwrap().1, Some(0));
+    }
+
+    /// A length field (with a valid checksum) larger than the file, up to `u64::MAX`, is a
+    /// record cut short, not an overflow.
+    #[test]
+    fn a_huge_length_is_a_truncated_record() {
+        let good = frame_record(&encode_event(&Event { step: 1, ..Default::default() }));
+        for len in [u64::MAX, u64::MAX - 3, 1 << 40, 100] {
+            let mut bytes = good.clone();
+            let at = bytes.len();
+            bytes.extend_from_slice(&len.to_le_bytes());
+            bytes.extend_from_slice(&masked_crc(&len.to_le_bytes()).to_le_bytes());
+            bytes.extend_from_slice(b"0123456789");
+            let (records, cut) = read_records_lenient(&bytes).unwrap();
+            assert_eq!((records.len(), cut), (1, Some(at)), "{len}");
+        }
+    }
+
+    #[test]
+    fn a_corrupt_event_file_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("events.out.tfevents.1.host");
+        let mut rec = frame_record(&encode_event(&Event { step: 5, ..Default::default() }));
+        let n = rec.len();
+        rec[n - 6] ^= 0x01;
+        std::fs::write(&path, &rec).unwrap();
+        let e = truncate_event_file(&path, 10).unwrap_err().to_string();
+        assert!(e.contains(path.to_str().unwrap()) && e.contains("data checksum"), "{e}");
     }
 
     #[test]

@@ -137,8 +137,7 @@ impl GrdcPolicy {
         let (n, o, k) = (self.dims.n_agents, self.dims.obs_dim, self.cfg.prototypes);
         match (self.cfg.noise, rng) {
             (NoiseKind::Stream, Some(rng)) => {
-                let rows = obs.len() / o;
-                *out = grdc_nn::params::gumbel([rows, k], rng).into_vec();
+                grdc_nn::params::gumbel_into(obs.len() / o * k, rng, out);
             }
             _ => keyed_gumbel(noise_salt(self.seed, self.updates), obs, o, n, k, out),
         }

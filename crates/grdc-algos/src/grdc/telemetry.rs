@@ -98,12 +98,13 @@ pub struct RoleTelemetryWriter {
 }
 
 impl RoleTelemetryWriter {
-    /// Start writing to a temporary sibling of `path`.
+    /// Start writing to a temporary sibling of `path`, `.<name>.tmp-<pid>`: the name the
+    /// run directory's atomic writes use, whose leftovers of a process that died are removed
+    /// when the run is opened again.
     pub fn create(path: impl AsRef<Path>) -> std::io::Result<Self> {
         let path = path.as_ref().to_path_buf();
-        let mut name = path.file_name().map(|s| s.to_os_string()).unwrap_or_default();
-        name.push(".tmp");
-        let tmp = path.with_file_name(name);
+        let name = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
         let out = BufWriter::new(File::create(&tmp)?);
         Ok(Self { tmp, path, out })
     }
@@ -121,11 +122,18 @@ impl RoleTelemetryWriter {
         self.out.write_all(b"\n")
     }
 
-    /// Flush, sync and rename into place.
+    /// Flush, sync and rename into place, then sync the directory (the rename survives a
+    /// power loss).
     pub fn finish(mut self) -> std::io::Result<PathBuf> {
         self.out.flush()?;
         self.out.get_ref().sync_all()?;
         std::fs::rename(&self.tmp, &self.path)?;
+        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            // Where a directory cannot be opened or synced, durability rests on the system.
+            if let Ok(d) = File::open(dir) {
+                let _ = d.sync_all();
+            }
+        }
         Ok(self.path)
     }
 }

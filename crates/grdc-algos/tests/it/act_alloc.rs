@@ -1,11 +1,12 @@
 //! A rollout step of every policy allocates nothing once its buffers are warm (the hot
-//! path of training), on the dense and on the sparse communication path of GRDC, for the
-//! communication baselines on both channels, MASIA, TGCNet, G2ANet, T2MAC, ROMA and RODE
-//! (before and after its roles form), and the engine's axis reductions on a warm arena.
+//! path of training), on the dense and on the sparse communication path of GRDC (and with
+//! its stream noise), for the communication baselines on both channels, MASIA, TGCNet,
+//! G2ANet, T2MAC, ROMA and RODE (before and after its roles form), and the engine's axis
+//! reductions on a warm arena.
 
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::g2anet::{G2aConfig, G2aPolicy};
-use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy};
+use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy, NoiseKind};
 use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
 use grdc_algos::rode::{RodeConfig, RodePolicy};
 use grdc_algos::roma::{RomaConfig, RomaPolicy};
@@ -103,9 +104,15 @@ fn mappo_rollout_steps_allocate_nothing() {
 
 #[test]
 fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
-    for (env, path) in [("pp", CommPath::Dense), ("pp", CommPath::Sparse), ("cn", CommPath::Auto)] {
+    let cases = [
+        ("pp", CommPath::Dense, NoiseKind::Keyed),
+        ("pp", CommPath::Sparse, NoiseKind::Keyed),
+        ("cn", CommPath::Auto, NoiseKind::Keyed),
+        ("pp", CommPath::Auto, NoiseKind::Stream),
+    ];
+    for (env, path, noise) in cases {
         let s = dims(env);
-        let cfg = GrdcConfig { comm_path: path, ..GrdcConfig::default() };
+        let cfg = GrdcConfig { comm_path: path, noise, ..GrdcConfig::default() };
         let mut p = GrdcPolicy::new(
             s.n_agents,
             s.obs_dim,
@@ -119,7 +126,7 @@ fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
         .unwrap();
         // Edge lists change size with the visibility graph; their buffers keep one size class
         // (across the episode boundary at step 25 too).
-        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {path:?}");
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {path:?} {noise:?}");
     }
 }
 

@@ -449,6 +449,74 @@ fn a_damaged_checkpoint_file_is_named_once_by_eval_and_resume() {
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_s]));
 }
 
+/// A resume that cannot load what it continues from leaves the run directory as it was: a
+/// completed run keeps its status, budget, configuration and end-of-run evaluations. A
+/// checkpoint's `trainer.json` must belong to the run and to its directory's step.
+#[test]
+fn a_failed_resume_leaves_a_completed_run_as_it_was() {
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&tiny(tmp.path(), &["--algo", "mappo", "--env", "cn3", "--steps", "80"]));
+    let run = tmp.path().join("runs/cn3_mappo/0");
+    let run_s = run.to_str().unwrap();
+    let files = ["run.json", "config.toml", "eval/final.json", "eval/absolute.json"];
+    let snapshot =
+        || -> Vec<Vec<u8>> { files.iter().map(|f| std::fs::read(run.join(f)).unwrap()).collect() };
+    let before = snapshot();
+    let ckpt = run.join("checkpoints/80");
+    let resume = ["train", "-q", "--resume", run_s, "--steps", "160"];
+    let fails = |says: &str| {
+        let o = grdc_in(tmp.path(), &resume);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(says), "{says}: {err}");
+        assert!(snapshot() == before, "{says}: the failed resume changed the run");
+    };
+    let actor = ckpt.join("actor.safetensors");
+    let whole = std::fs::read(&actor).unwrap();
+    std::fs::write(&actor, &whole[..12]).unwrap();
+    fails("invalid safetensors data");
+    std::fs::write(&actor, &whole).unwrap();
+    let meta_path = ckpt.join("trainer.json");
+    let meta = std::fs::read_to_string(&meta_path).unwrap();
+    let edited = |from: &str, to: &str| {
+        assert!(meta.contains(from), "{from}");
+        std::fs::write(&meta_path, meta.replacen(from, to, 1)).unwrap();
+    };
+    edited("\"env_step\":80", "\"env_step\":999999");
+    fails("env step 999999 in the checkpoint of step 80");
+    edited("\"algo\":\"mappo\"", "\"algo\":\"grdc\"");
+    fails("algo `grdc`, but the run's configuration trains `mappo`");
+    o_refused_eval(tmp.path(), run_s, "algo `grdc`");
+    edited("grdc.checkpoint.v1", "grdc.checkpoint.v9");
+    fails("schema `grdc.checkpoint.v9`");
+    std::fs::write(&meta_path, &meta).unwrap();
+    // A checkpoint directory of any name is evaluated at the step its trainer.json records.
+    let copy = run.join("checkpoints/mybest");
+    std::fs::create_dir(&copy).unwrap();
+    for f in std::fs::read_dir(&ckpt).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, copy.join(f.file_name().unwrap())).unwrap();
+    }
+    let o = grdc_in(tmp.path(), &["eval", copy.to_str().unwrap(), "--episodes", "2", "--json"]);
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["checkpoint_step"], 80, "{v}");
+    std::fs::remove_dir_all(&copy).unwrap();
+    // Repaired, the resume trains on.
+    ok(&grdc_in(tmp.path(), &resume));
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("eval/final.json")).unwrap()).unwrap();
+    assert_eq!(v["env_step"], 160);
+}
+
+/// `grdc eval RUN` fails with a message containing `says`.
+fn o_refused_eval(dir: &Path, run: &str, says: &str) {
+    let o = grdc_in(dir, &["eval", run, "--episodes", "2"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains(says), "{err}");
+}
+
 #[test]
 fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
     let tmp = tempfile::tempdir().unwrap();
@@ -463,6 +531,9 @@ fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
     };
     refused(&["train", "-q", "--resume", run_s], "already complete at 40 env steps");
     refused(&["train", "-q", "--resume", run_s, "--steps", "20"], "20 is below the 40 env steps");
+    // A resumed run stays in its directory: another output root is an error, not ignored.
+    refused(&["train", "-q", "--resume", run_s, "--steps", "80", "--out", "x"], "--out");
+    assert!(!tmp.path().join("x").exists());
     // A stop step the run has already reached changes nothing.
     let manifest = std::fs::read(run.join("run.json")).unwrap();
     ok(&grdc_in(
@@ -576,6 +647,18 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "rode", "--set", "rode.role_critic=\"qmix\""], "rode.role_critic"),
         (&["--steps", "0"], "--steps 0: key `total_steps`: 0 must be at least 1"),
         (&["--set", "env.vision_radius=0.5"], "env_params.vision_radius"),
+        // Floats an f32 option cannot hold are errors with the value given, not 0 or inf.
+        (&["--set", "ppo.lr=1e-50"], "key `ppo.lr`: 1e-50 does not fit the option's type"),
+        // Counts that would abort on an impossible allocation.
+        (&["--set", "eval.episodes=100000000000"], "key `eval.episodes`: 100000000000 is above"),
+        (&["--set", "model.hidden=100000000000"], "key `model.hidden`: 100000000000 is above"),
+        (&["--set", "ppo.num_envs=100000000000"], "key `ppo.num_envs`: 100000000000 is above"),
+        (
+            &["--set", "ppo.num_envs=65536", "--set", "ppo.rollout_len=65536"],
+            "num_envs × rollout_len = 65536 × 65536",
+        ),
+        (&["--set", "ppo.clip=1e300"], "key `ppo.clip`: 1e300 does not fit"),
+        (&["--set", "grdc.tau=1e-60"], "key `grdc.tau`: 1e-60 does not fit"),
     ];
     for (args, needle) in cases {
         let mut all = vec!["train", "-q"];
@@ -599,6 +682,10 @@ fn a_configuration_the_registries_refuse_announces_no_run_and_starts_no_seed() {
         (&["--set", "algo=\"no_such_algo\""], "unknown algorithm `no_such_algo`"),
         (&["--env", "cn", "--set", "env_params.local_ratio=2"], "`local_ratio` must lie in [0, 1]"),
         (&["--env", "cn", "--set", "env_params.radius=2"], "unknown field `radius`"),
+        (
+            &["--env", "protoss_5_vs_5", "--set", "env_params.move_amount=1e300"],
+            "move_amount: 1e300 does not fit the parameter's type",
+        ),
     ];
     for (args, needle) in cases {
         for seeds in [&[][..], &["--seeds", "0..1"]] {
@@ -752,7 +839,24 @@ fn eval_against_pairs_the_starting_states() {
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains(needle), "{args:?}: {e}");
     };
-    refused(&["eval", "--env", "pp", "--policy", "heuristic", "--against", run], "the same env");
+    refused(&["eval", "--env", "pp", "--policy", "heuristic", "--against", run], "same episodes");
+    // GRDC's presets add the timestep to the critic's state: its runs still pair with MAPPO's,
+    // each policy on its own parameters, and the pairing is the same as against the
+    // heuristic.
+    ok(&tiny(tmp.path(), &["--algo", "grdc", "--env", "cn3", "--steps", "40"]));
+    let grdc = tmp.path().join("runs/cn3_grdc/0");
+    let grdc = grdc.to_str().unwrap();
+    let v = json(&["eval", run, "--episodes", "4", "--against", grdc, "--json"]);
+    assert_eq!(v["b"]["episodes"], 4);
+    let alone = json(&["eval", grdc, "--episodes", "4", "--envs", "4", "--json"]);
+    assert_eq!(v["b"]["per_episode"], alone["per_episode"]);
+    let h = json(&["eval", grdc, "--episodes", "4", "--against", "heuristic", "--json"]);
+    assert_eq!(v["b"]["per_episode"], h["a"]["per_episode"]);
+    // Parameters that change the episodes still refuse the pairing, and say which may differ.
+    let args = ["--algo", "mappo", "--env", "cn3", "--steps", "40", "--out", "other"];
+    ok(&tiny(tmp.path(), &[&args[..], &["--set", "env_params.episode_limit=7"]].concat()));
+    let other = tmp.path().join("other/cn3_mappo/0");
+    refused(&["eval", run, "--against", other.to_str().unwrap()], "state_timestep_number");
     refused(&["eval", run, "--against", "heuristic", "--envs", "2"], "--envs");
     refused(&["eval", run, "--against", "nobody"], "--against nobody");
 }

@@ -45,6 +45,45 @@ pub(crate) fn check(env: &str, ok: bool, key: &str, what: &str) -> Result<(), En
     }
 }
 
+/// The most agents, landmarks, prey or obstacles of one kind.
+pub(crate) const MAX_ENTITIES: usize = 1 << 16;
+
+/// The longest episode (steps are counted in `u32`; the limit keeps every episode ending).
+pub(crate) const MAX_EPISODE_LIMIT: usize = 1 << 20;
+
+/// The largest magnitude of a size, range, speed, weight or count the particle tasks take:
+/// their `f32` observations and rewards stay finite far beyond any sensible world.
+pub(crate) const MAX_MAGNITUDE: f64 = 1e6;
+
+/// `key = v` lies in `(0, MAX_MAGNITUDE]` (`positive`) or `[0, MAX_MAGNITUDE]`; the error
+/// names the value.
+pub(crate) fn check_extent(env: &str, key: &str, v: f64, positive: bool) -> Result<(), EnvError> {
+    let ok = if positive { v > 0.0 } else { v >= 0.0 } && v <= MAX_MAGNITUDE;
+    let what = if positive { "positive" } else { "non-negative" };
+    check(env, ok, key, &format!("= {} must be {what} and at most {MAX_MAGNITUDE:e}", show(v)))
+}
+
+/// `key = v` is finite with `|v| ≤ MAX_MAGNITUDE`; the error names the value.
+pub(crate) fn check_weight(env: &str, key: &str, v: f64) -> Result<(), EnvError> {
+    let ok = v.abs() <= MAX_MAGNITUDE;
+    let what = format!("= {} must be finite and at most {MAX_MAGNITUDE:e} in magnitude", show(v));
+    check(env, ok, key, &what)
+}
+
+/// `v` as a user would write it: `0.3`, `1e308`, `inf`.
+fn show(v: f64) -> String {
+    if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        v.to_string()
+    }
+}
+
+/// `key = v` is a count in `1..=max`; the error names the value.
+pub(crate) fn check_count(env: &str, key: &str, v: usize, max: usize) -> Result<(), EnvError> {
+    check(env, (1..=max).contains(&v), key, &format!("= {v} must be in 1..={max}"))
+}
+
 /// Sequential writer of one observation row (`f64` values cast to `f32`).
 pub(crate) struct Cursor<'a> {
     buf: &'a mut [f32],

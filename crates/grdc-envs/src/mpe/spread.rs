@@ -12,7 +12,9 @@ use super::assign::Hungarian;
 use super::world::{
     DEFAULT_SENSITIVITY, N_ACTIONS, World, WorldState, action_direction, dist2, steer,
 };
-use super::{Cursor, Rules, check};
+use super::{
+    Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent, check_weight,
+};
 use crate::env::{Env, EnvSpec, EnvViews, StepResult, write_timestep};
 use crate::error::EnvError;
 use crate::rng::EnvRng;
@@ -92,18 +94,18 @@ impl SpreadParams {
     }
 
     fn validate(&self, env: &str) -> Result<(), EnvError> {
-        check(env, self.n_agents >= 1, "n_agents", "must be at least 1")?;
-        check(env, self.n_landmarks >= 1, "n_landmarks", "must be at least 1")?;
+        check_count(env, "n_agents", self.n_agents, MAX_ENTITIES)?;
+        check_count(env, "n_landmarks", self.n_landmarks, MAX_ENTITIES)?;
         check(env, self.n_agents + self.n_landmarks < 1 << 20, "n_agents", "is too large")?;
-        check(env, self.agent_size > 0.0, "agent_size", "must be positive")?;
-        check(env, self.landmark_size > 0.0, "landmark_size", "must be positive")?;
-        check(env, self.agent_range > 0.0, "agent_range", "must be positive")?;
-        check(env, self.landmark_range > 0.0, "landmark_range", "must be positive")?;
+        check_extent(env, "agent_size", self.agent_size, true)?;
+        check_extent(env, "landmark_size", self.landmark_size, true)?;
+        check_extent(env, "agent_range", self.agent_range, true)?;
+        check_extent(env, "landmark_range", self.landmark_range, true)?;
         check(env, self.vision_radius >= 0.0, "vision_radius", "must be non-negative")?;
-        check(env, self.episode_limit >= 1, "episode_limit", "must be at least 1")?;
-        check(env, self.collision_penalty.is_finite(), "collision_penalty", "must be finite")?;
+        check_count(env, "episode_limit", self.episode_limit, MAX_EPISODE_LIMIT)?;
+        check_weight(env, "collision_penalty", self.collision_penalty)?;
         check(env, (0.0..=1.0).contains(&self.local_ratio), "local_ratio", "must lie in [0, 1]")?;
-        check(env, self.occupied_radius >= 0.0, "occupied_radius", "must be non-negative")
+        check_extent(env, "occupied_radius", self.occupied_radius, false)
     }
 }
 

@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::world::{N_ACTIONS, World, WorldState, action_direction, dist2, steer};
-use super::{Cursor, Rules, check};
+use super::{
+    Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent, check_weight,
+};
 use crate::env::{Env, EnvSpec, EnvViews, StepResult, write_timestep};
 use crate::error::EnvError;
 use crate::rng::EnvRng;
@@ -131,9 +133,8 @@ impl TagParams {
     }
 
     fn validate(&self, env: &str) -> Result<(), EnvError> {
-        let pos = |v: f64| v > 0.0 && v.is_finite();
-        check(env, self.n_predators >= 1, "n_predators", "must be at least 1")?;
-        check(env, self.n_prey >= 1, "n_prey", "must be at least 1")?;
+        check_count(env, "n_predators", self.n_predators, MAX_ENTITIES)?;
+        check_count(env, "n_prey", self.n_prey, MAX_ENTITIES)?;
         let total = self.n_predators + self.n_prey + self.n_obstacles;
         check(env, total < 1 << 20, "n_predators", "is too large")?;
         for (key, v) in [
@@ -147,14 +148,14 @@ impl TagParams {
             ("agent_range", self.agent_range),
             ("obstacle_range", self.obstacle_range),
         ] {
-            check(env, pos(v), key, "must be positive and finite")?;
+            check_extent(env, key, v, true)?;
         }
         check(env, self.vision_radius >= 0.0, "vision_radius", "must be non-negative")?;
-        check(env, self.episode_limit >= 1, "episode_limit", "must be at least 1")?;
-        check(env, self.distance_weight.is_finite(), "distance_weight", "must be finite")?;
-        check(env, self.catch_bonus.is_finite(), "catch_bonus", "must be finite")?;
-        check(env, self.heuristic_samples >= 1, "heuristic_samples", "must be at least 1")?;
-        check(env, self.heuristic_force.is_finite(), "heuristic_force", "must be finite")
+        check_count(env, "episode_limit", self.episode_limit, MAX_EPISODE_LIMIT)?;
+        check_weight(env, "distance_weight", self.distance_weight)?;
+        check_weight(env, "catch_bonus", self.catch_bonus)?;
+        check_count(env, "heuristic_samples", self.heuristic_samples, 1 << 20)?;
+        check_weight(env, "heuristic_force", self.heuristic_force)
     }
 }
 

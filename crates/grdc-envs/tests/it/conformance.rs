@@ -38,6 +38,7 @@ fn check_outputs(v: &dyn VecEnvApi, when: &str) {
     assert_eq!(out.reward.len(), b, "{name} {when}: reward size");
     assert_eq!(out.final_obs.len(), b * n * o, "{name} {when}: final_obs size");
     assert_eq!(out.final_state.len(), b * st, "{name} {when}: final_state size");
+    assert_eq!(out.final_alive.len(), b * n, "{name} {when}: final_alive size");
     assert!(out.obs.iter().all(|x| x.is_finite()), "{name} {when}: obs finite");
     assert!(out.state.iter().all(|x| x.is_finite()), "{name} {when}: state finite");
     assert!(out.reward.iter().all(|x| x.is_finite()), "{name} {when}: reward finite");
@@ -45,6 +46,7 @@ fn check_outputs(v: &dyn VecEnvApi, when: &str) {
     assert!(out.avail.iter().all(binary), "{name} {when}: avail is 0/1");
     assert!(out.visible.iter().all(binary), "{name} {when}: visible is 0/1");
     assert!(out.alive.iter().all(binary), "{name} {when}: alive is 0/1");
+    assert!(out.final_alive.iter().all(binary), "{name} {when}: final_alive is 0/1");
     for e in 0..b {
         for i in 0..n {
             let k = e * n + i;
@@ -280,12 +282,16 @@ fn steps_allocate_nothing() {
 }
 
 /// `state_timestep_number = true`, which every env takes, appends `t / episode_limit` to the
-/// state and changes nothing else: the same observations, the same state in front, 0 after a
-/// reset and 1 in the final state of an episode that reached the limit.
+/// state and changes nothing else: the same observations, masks, rewards and ends, the same
+/// state in front, 0 after a reset and 1 in the final state of an episode that reached the
+/// limit. It is what [`registry::STATE_ONLY_PARAMS`] promises of its one entry.
 #[test]
 fn the_timestep_feature_appends_the_episode_fraction() {
+    assert_eq!(registry::STATE_ONLY_PARAMS, ["state_timestep_number"]);
     let mut timed_params = toml::Table::new();
     timed_params.insert("state_timestep_number".into(), true.into());
+    let none = toml::Table::new();
+    assert!(registry::same_episodes("cn", &timed_params, &none).unwrap());
     for e in registry::registered() {
         let name = e.name;
         let mut plain = build(&e, 2, 11);
@@ -302,6 +308,12 @@ fn the_timestep_feature_appends_the_episode_fraction() {
         for step in 0..horizon(plain.as_ref()) {
             let (p, q) = (plain.outputs(), timed.outputs());
             assert_eq!(p.obs, q.obs, "{name} step {step}: obs");
+            assert_eq!(p.avail, q.avail, "{name} step {step}: avail");
+            assert_eq!(p.visible, q.visible, "{name} step {step}: visible");
+            assert_eq!(p.alive, q.alive, "{name} step {step}: alive");
+            assert_eq!(p.reward, q.reward, "{name} step {step}: reward");
+            assert_eq!(p.terminated, q.terminated, "{name} step {step}: terminated");
+            assert_eq!(p.truncated, q.truncated, "{name} step {step}: truncated");
             for (b, &tb) in t.iter().enumerate() {
                 let row = &q.state[b * (s + 1)..(b + 1) * (s + 1)];
                 assert_eq!(&row[..s], &p.state[b * s..(b + 1) * s], "{name} step {step}: state");

@@ -302,6 +302,25 @@ fn invalid_parameters_name_the_key() {
     let over: toml::Table =
         [("n_agents".to_string(), toml::Value::Integer(0))].into_iter().collect();
     assert!(registry::make("cn3", &over, 1, 0, 0).err().unwrap().to_string().contains("n_agents"));
+    // Infinite or huge extents, weights and counts are refused with their value, where they
+    // overflowed the spawn ranges (a panic), the f32 observations and rewards, or never let
+    // an episode end.
+    for (env, key, value, says) in [
+        ("cn", "agent_range", toml::Value::Float(f64::INFINITY), "= inf must be positive"),
+        ("cn", "landmark_range", toml::Value::Float(1e308), "= 1e308 must be positive"),
+        ("cn", "agent_size", toml::Value::Float(f64::INFINITY), "= inf must be positive"),
+        ("pp", "agent_range", toml::Value::Float(1e308), "at most 1e6"),
+        ("pp", "obstacle_range", toml::Value::Float(1e308), "at most 1e6"),
+        ("pp", "distance_weight", toml::Value::Float(1e308), "= 1e308 must be finite"),
+        ("cn", "collision_penalty", toml::Value::Float(f64::NAN), "= NaN must be finite"),
+        ("pp", "episode_limit", toml::Value::Integer(100_000_000_000), "must be in 1..="),
+        ("pp", "heuristic_samples", toml::Value::Integer(100_000_000_000), "must be in 1..="),
+        ("pp", "n_prey", toml::Value::Integer(0), "`n_prey` = 0 must be in 1..="),
+    ] {
+        let over: toml::Table = [(key.to_string(), value)].into_iter().collect();
+        let e = registry::make(env, &over, 1, 0, 0).err().unwrap().to_string();
+        assert!(e.contains(key) && e.contains(says), "{env} {key}: {e}");
+    }
 }
 
 fn spread_at(env: &Spread, agents: &[[f64; 2]], landmarks: &[[f64; 2]]) -> SpreadState {

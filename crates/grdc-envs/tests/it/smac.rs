@@ -189,6 +189,10 @@ fn invariants_under_random_play() {
                 assert_eq!(s[0] > 0.5, info.won);
                 assert_eq!(s[3] > 0.5, info.truncated);
                 assert!(info.length <= 200);
+                // The final alive mask is the ended episode's, not the fresh one's.
+                let b = info.env_index;
+                let alive_at_end: f32 = out.final_alive[b * n..(b + 1) * n].iter().sum();
+                assert_eq!(f64::from(alive_at_end), s[4], "{name}: allies alive at the end");
             }
         }
         assert!(episodes > 0, "{name}");

@@ -329,62 +329,98 @@ impl Tape<'_> {
         self.record(y, &[x], |y| UnaryBackward { x, y, kind })
     }
 
-    /// `max(x, 0)`. # Shapes `[*]` → `[*]`.
+    /// `max(x, 0)`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn relu(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Relu)
     }
 
-    /// `tanh x`. # Shapes `[*]` → `[*]`.
+    /// `tanh x`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn tanh(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Tanh)
     }
 
-    /// The logistic sigmoid. # Shapes `[*]` → `[*]`.
+    /// The logistic sigmoid.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn sigmoid(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Sigmoid)
     }
 
-    /// `e^x`. # Shapes `[*]` → `[*]`.
+    /// `e^x`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn exp(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Exp)
     }
 
-    /// `ln x`. # Shapes `[*]` → `[*]`.
+    /// `ln x`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn log(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Log)
     }
 
-    /// `√x`. # Shapes `[*]` → `[*]`.
+    /// `√x`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn sqrt(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Sqrt)
     }
 
-    /// `x²`. # Shapes `[*]` → `[*]`.
+    /// `x²`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn square(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Square)
     }
 
-    /// `|x|`. # Shapes `[*]` → `[*]`.
+    /// `|x|`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn abs(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Abs)
     }
 
-    /// `ln(1 + e^x)`. # Shapes `[*]` → `[*]`.
+    /// `ln(1 + e^x)`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn softplus(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Softplus)
     }
 
-    /// `s·x`. # Shapes `[*]` → `[*]`.
+    /// `s·x`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn scale(&mut self, x: Var, s: f32) -> Var {
         self.unary(x, Unary::Scale(s))
     }
 
-    /// `−x`. # Shapes `[*]` → `[*]`.
+    /// `−x`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn neg(&mut self, x: Var) -> Var {
         self.unary(x, Unary::Scale(-1.0))
     }
 
-    /// `x + s`. # Shapes `[*]` → `[*]`.
+    /// `x + s`.
+    ///
+    /// # Shapes
+    /// `[*]` → `[*]`.
     pub fn add_scalar(&mut self, x: Var, s: f32) -> Var {
         self.unary(x, Unary::AddScalar(s))
     }
@@ -409,31 +445,49 @@ impl Tape<'_> {
     }
 
     /// `a + b` (broadcasting).
+    ///
+    /// # Shapes
+    /// `a [*A]`, `b [*B]` broadcastable → `[broadcast(A, B)]`.
     pub fn add(&mut self, a: Var, b: Var) -> Var {
         self.binary(a, b, Binary::Add)
     }
 
     /// `a − b` (broadcasting).
+    ///
+    /// # Shapes
+    /// `a [*A]`, `b [*B]` broadcastable → `[broadcast(A, B)]`.
     pub fn sub(&mut self, a: Var, b: Var) -> Var {
         self.binary(a, b, Binary::Sub)
     }
 
     /// `a · b` (broadcasting).
+    ///
+    /// # Shapes
+    /// `a [*A]`, `b [*B]` broadcastable → `[broadcast(A, B)]`.
     pub fn mul(&mut self, a: Var, b: Var) -> Var {
         self.binary(a, b, Binary::Mul)
     }
 
     /// `a / b` (broadcasting).
+    ///
+    /// # Shapes
+    /// `a [*A]`, `b [*B]` broadcastable → `[broadcast(A, B)]`.
     pub fn div(&mut self, a: Var, b: Var) -> Var {
         self.binary(a, b, Binary::Div)
     }
 
     /// `max(a, b)` (broadcasting).
+    ///
+    /// # Shapes
+    /// `a [*A]`, `b [*B]` broadcastable → `[broadcast(A, B)]`.
     pub fn maximum(&mut self, a: Var, b: Var) -> Var {
         self.binary(a, b, Binary::Max)
     }
 
     /// `min(a, b)` (broadcasting).
+    ///
+    /// # Shapes
+    /// `a [*A]`, `b [*B]` broadcastable → `[broadcast(A, B)]`.
     pub fn minimum(&mut self, a: Var, b: Var) -> Var {
         self.binary(a, b, Binary::Min)
     }

@@ -253,7 +253,10 @@ impl Backward for EdgeMeanBackward {
 }
 
 impl Tape<'_> {
-    /// Attention over explicit edge lists, eqs. (E1)–(E3). Returns `(out, weights)`.
+    /// Attention over explicit edge lists, eqs. (E1)–(E3). Returns `(out, weights)`; the
+    /// weights are a constant of the tape (no gradient flows back through them). The
+    /// coefficients must be `≥ 0` (checked in debug builds; `edge_dot` of one-hot or softmax
+    /// rows is).
     ///
     /// # Shapes
     /// `q [R, D]`, `k [M, D]`, `v [M, Dv]`, `coef [E]` (optional, `E = edges.len()`)
@@ -292,6 +295,10 @@ impl Tape<'_> {
         {
             let (qd, kd, vd) = (self.data(q), self.data(k), self.data(v));
             let cd = coef.map(|c| self.data(c));
+            debug_assert!(
+                cd.is_none_or(|c| c.iter().all(|&x| x >= 0.0)),
+                "edge_attention: negative coefficient"
+            );
             let (ezd, wd, od) = (ez.data_mut(), w.data_mut(), out.data_mut());
             od.fill(0.0);
             for i in 0..r {

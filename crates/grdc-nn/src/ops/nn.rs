@@ -223,6 +223,13 @@ impl Tape<'_> {
     /// Log-softmax along the last axis over entries with `mask ≠ 0`; masked entries get
     /// [`MASKED_LOGP`] and a fully masked row is all zeros (gradient 0).
     ///
+    /// The backward is that of PyTorch's `log_softmax(x.masked_fill(~mask, -1e10))`, the
+    /// masking of on-policy's MAPPO: `∂L/∂x_j = g_j − p_j Σ_k g_k` on the allowed entries,
+    /// the sum running over *every* entry, the masked ones included (their upstream gradient
+    /// reaches the allowed logits through the normaliser, as in torch, although their value
+    /// here is the constant [`MASKED_LOGP`]); masked logits get 0. The losses read only
+    /// the log-probabilities of allowed actions, where both readings agree.
+    ///
     /// # Shapes
     /// `x [*, C]`, `mask [*, C]` → `[*, C]`.
     pub fn log_softmax(&mut self, x: Var, mask: Option<Var>) -> Var {
@@ -382,6 +389,9 @@ impl Tape<'_> {
     }
 
     /// [`Tape::gumbel_softmax`] with standard Gumbel noise drawn from `rng`.
+    ///
+    /// # Shapes
+    /// `logits [*, K]`, `mask [*, K]` → `[*, K]`.
     pub fn gumbel_softmax_rng(
         &mut self,
         logits: Var,
@@ -399,6 +409,9 @@ impl Tape<'_> {
 /// Sample one action per row of `logits [rows, a]` from the masked categorical (inverse CDF
 /// with one uniform draw per row from `rng`), writing the actions and their log-probs.
 /// Rows with no available action get action 0 and log-prob 0. No tape is involved.
+///
+/// # Shapes
+/// `logits [rows, a]`, `avail [rows, a]` → `actions [rows]`, `logp [rows]`.
 pub fn sample_categorical(
     logits: &[f32],
     avail: Option<&[f32]>,

@@ -435,6 +435,9 @@ impl Tape<'_> {
     }
 
     /// A copy of `x` (a new node; gradients pass through).
+    ///
+    /// # Shapes
+    /// `x [*]` → `[*]`.
     pub fn copy(&mut self, x: Var) -> Var {
         let s = self.shape(x);
         let mut y = self.alloc(s);

@@ -455,3 +455,119 @@ fn losses() {
     }
     check("mse", &[sym(&[5], 124), sym(&[5], 125)], |t, v| t.mse(v[0], v[1]));
 }
+
+/// Four rows over four targets; row 2 has no edge.
+fn edge_list() -> std::sync::Arc<grdc_nn::ops::grdc_ops::EdgeList> {
+    let mut el = grdc_nn::ops::grdc_ops::EdgeList::new();
+    for row in [&[1u32, 2, 3][..], &[0], &[], &[0, 1, 2]] {
+        row.iter().for_each(|&t| el.push(t));
+        el.end_row();
+    }
+    std::sync::Arc::new(el)
+}
+
+#[test]
+fn edge_ops() {
+    let el = edge_list();
+    let (q, k, v) = (sym(&[4, 3], 201), sym(&[4, 3], 202), sym(&[4, 2], 203));
+    // The plain masked softmax over the listed edges (MASIA, the communication baselines).
+    let e = el.clone();
+    check("edge_attention", &[q.clone(), k.clone(), v.clone()], move |t, x| {
+        t.edge_attention(x[0], x[1], x[2], &e, None, 0.7).0
+    });
+    // Coefficients from two different inputs: swapping ∂a and ∂b would fail here.
+    let e = el.clone();
+    let (a, b) = (pos(&[4, 3], 204), pos(&[4, 3], 205));
+    check("edge_dot a ≠ b", &[a, b], move |t, x| t.edge_dot(x[0], x[1], &e));
+    // Hard 0/1 coefficients as GRDC's one-hot roles give them, with an excluded edge whose
+    // score is above every included one in its row, so that the cap (E5) is active.
+    let e = el.clone();
+    let k_hi = {
+        let mut k = k.clone();
+        k.data_mut()[3..6].copy_from_slice(&[3.0, 3.0, 3.0]);
+        k
+    };
+    let q_pos = pos(&[4, 3], 206);
+    let c = Tensor::from_vec([7], vec![0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0]);
+    check("edge_attention 0/1 coefficients", &[q_pos, k_hi, v.clone()], move |t, x| {
+        let c = t.constant(&c);
+        t.edge_attention(x[0], x[1], x[2], &e, Some(c), 1.0).0
+    });
+    let e = el.clone();
+    check("edge_mean", &[v], move |t, x| t.edge_mean(x[0], &e));
+}
+
+/// A linear layer large enough for the packed GEMM (forward, input gradient) and for
+/// matrixmultiply (weight gradient): its gradients equal the naive sums.
+#[test]
+fn linear_on_the_large_gemm_paths() {
+    let (m, k, n) = (40, 33, 30);
+    let (x, w, b) = (sym(&[m, k], 211), sym(&[n, k], 212), sym(&[n], 213));
+    let g = sym(&[m, n], 214);
+    let store = ParamStore::new();
+    let mut tape = Tape::new(&store);
+    let (xv, wv, bv) =
+        (tape.input_with_grad(&x), tape.input_with_grad(&w), tape.input_with_grad(&b));
+    let y = tape.linear_act(xv, wv, Some(bv), Activation::Tanh);
+    let mut grads = Grads::new();
+    tape.backward_with(y, &g, &mut grads);
+    let (xd, wd, bd, gd) = (x.data(), w.data(), b.data(), g.data());
+    // Pre-activation gradient through tanh: g ⊙ (1 − y²).
+    let yd = tape.data(y).to_vec();
+    let gz: Vec<f32> = (0..m * n).map(|i| gd[i] * (1.0 - yd[i] * yd[i])).collect();
+    for i in 0..m {
+        for j in 0..n {
+            let z: f32 = bd[j] + (0..k).map(|p| xd[i * k + p] * wd[j * k + p]).sum::<f32>();
+            assert!((yd[i * n + j] - z.tanh()).abs() < 1e-4, "y ({i},{j})");
+        }
+    }
+    let (dx, dw, db) = (tape.grad(xv).unwrap(), tape.grad(wv).unwrap(), tape.grad(bv).unwrap());
+    for i in 0..m {
+        for p in 0..k {
+            let want: f32 = (0..n).map(|j| gz[i * n + j] * wd[j * k + p]).sum();
+            assert!((dx.data()[i * k + p] - want).abs() < 1e-4, "dx ({i},{p})");
+        }
+    }
+    for j in 0..n {
+        for p in 0..k {
+            let want: f32 = (0..m).map(|i| gz[i * n + j] * xd[i * k + p]).sum();
+            assert!((dw.data()[j * k + p] - want).abs() < 1e-4, "dw ({j},{p})");
+        }
+        let want: f32 = (0..m).map(|i| gz[i * n + j]).sum();
+        assert!((db.data()[j] - want).abs() < 1e-4, "db {j}");
+    }
+}
+
+#[test]
+fn layer_norm_branches() {
+    // 20 features: past one 16-lane block of the row reductions.
+    let x = sym(&[3, 20], 221);
+    check("layer_norm wide", &[x.clone(), pos(&[20], 222), sym(&[20], 223)], |t, v| {
+        t.layer_norm(v[0], Some(v[1]), Some(v[2]), 1e-5)
+    });
+    check("layer_norm gain only", &[x.clone(), pos(&[20], 224)], |t, v| {
+        t.layer_norm(v[0], Some(v[1]), None, 1e-5)
+    });
+    check("layer_norm bias only", &[x, sym(&[20], 225)], |t, v| {
+        t.layer_norm(v[0], None, Some(v[1]), 1e-5)
+    });
+}
+
+#[test]
+fn masked_value_losses() {
+    // The trainer always passes the active mask.
+    let values = Tensor::from_vec([6], vec![0.0, 1.0, -0.5, 3.0, 20.0, -0.05]);
+    let old_v = Tensor::from_vec([6], vec![0.5, 0.95, -0.2, 2.0, 1.0, 0.0]);
+    let returns = Tensor::from_vec([6], vec![2.0, -1.0, 0.3, 40.0, -2.0, 0.5]);
+    let mask = Tensor::from_vec([6], vec![1.0, 0.0, 1.0, 1.0, 0.0, 1.0]);
+    for cfg in [
+        ValueLossConfig { clip: Some(0.2), huber_delta: Some(10.0) },
+        ValueLossConfig { clip: None, huber_delta: None },
+    ] {
+        let (o, r, m) = (old_v.clone(), returns.clone(), mask.clone());
+        check(&format!("masked value_loss {cfg:?}"), &[values.clone()], move |t, v| {
+            let (o, r, m) = (t.constant(&o), t.constant(&r), t.constant(&m));
+            t.value_loss(v[0], Some(o), r, cfg, Some(m))
+        });
+    }
+}

@@ -427,6 +427,7 @@ fn adam() {
         AdamConfig { lr: 7e-4, beta1: 0.9, beta2: 0.999, eps: 1e-5, weight_decay: 0.0 },
         &store,
     );
+    let p0 = c.input("p0");
     for (g, out) in [("g1", "after_step1"), ("g2", "after_step2")] {
         let mut grads = Grads::new();
         let mut tape = Tape::new(&store);
@@ -438,6 +439,15 @@ fn adam() {
         drop(tape);
         adam.step(&mut store, &grads);
         assert_close(out, store.get(id).data(), &c.output(out));
+        // The update itself (≈ 7e-4 per step, a few per cent of |p|), to 1e-3 of its size:
+        // the tolerance on the parameters alone would pass a wrong step.
+        let moved: Vec<f32> =
+            store.get(id).data().iter().zip(p0.data()).map(|(p, q)| p - q).collect();
+        let want: Vec<f32> =
+            c.output(out).data().iter().zip(p0.data()).map(|(p, q)| p - q).collect();
+        for (i, (a, b)) in moved.iter().zip(&want).enumerate() {
+            assert!((a - b).abs() <= 1e-3 * b.abs() + 1e-8, "{out} update[{i}]: {a} vs {b}");
+        }
     }
     assert_eq!(adam.state(id).expect("state").step, 2);
 }

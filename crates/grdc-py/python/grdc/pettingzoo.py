@@ -141,10 +141,10 @@ class GrdcParallelEnv(ParallelEnv):
             summary = _episode_info(episode)
             infos = {agent: dict(summary) for agent in live}
             truncated = summary["episode_limit"]
-            # A unit that died in the last step of a cut episode has an all-zero final
-            # observation (SMAC's dead agents): it terminated, whatever the time limit did.
-            final = out["final_obs"][0]
-            died = {agent: not final[self._index[agent]].any() for agent in live}
+            # A unit that died in the last step of a cut episode terminated, whatever the
+            # time limit did.
+            final_alive = out["final_alive"][0]
+            died = {agent: bool(final_alive[self._index[agent]] == 0) for agent in live}
             terminations = {agent: not truncated or died[agent] for agent in live}
             truncations = {agent: truncated and not died[agent] for agent in live}
             obs = self._observations(out["final_obs"][0], self._no_op_masks, live)

@@ -78,21 +78,31 @@ pub fn read_roles(path: &Path) -> Result<Vec<RoleRecord>, AnalyseError> {
         .map_err(|e| AnalyseError::Read { path: path.to_path_buf(), message: e.to_string() })
 }
 
-/// The roles of the first recorded (episode, env) pair, ordered by step.
-pub fn first_episode_roles(records: &[RoleRecord]) -> Option<RoleMatrix> {
-    let first = records.iter().min_by_key(|r| (r.episode, r.env))?;
+/// The roles of the first recorded (episode, env) pair, ordered by step (`Ok(None)` without
+/// records). Its steps must run from 0 without a gap, one record each: a file that says
+/// otherwise is an error, where sizing the matrix by its largest step could ask for any
+/// amount of memory.
+pub fn first_episode_roles(records: &[RoleRecord]) -> Result<Option<RoleMatrix>, String> {
+    let Some(first) = records.iter().min_by_key(|r| (r.episode, r.env)) else { return Ok(None) };
     let (episode, env) = (first.episode, first.env);
     let rows: Vec<&RoleRecord> =
         records.iter().filter(|r| r.episode == episode && r.env == env).collect();
     let n = rows.iter().map(|r| r.data.roles.len()).max().unwrap_or(0);
     let steps = rows.iter().map(|r| r.step as usize + 1).max().unwrap_or(0);
+    if steps != rows.len() {
+        return Err(format!(
+            "episode {episode}, env {env}: {} records for steps 0..={} (one per step expected)",
+            rows.len(),
+            steps - 1
+        ));
+    }
     let mut roles = vec![None; n * steps];
     for r in rows {
         for (i, role) in r.data.roles.iter().enumerate() {
             roles[i * steps + r.step as usize] = *role;
         }
     }
-    Some(RoleMatrix { episode, env, n_agents: n, steps, roles })
+    Ok(Some(RoleMatrix { episode, env, n_agents: n, steps, roles }))
 }
 
 /// The prototype matrix `[K, D]` of a checkpoint and its active flags `[K]`.
@@ -114,7 +124,12 @@ pub struct Prototypes {
 pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
     let p = dir.join("actor.safetensors");
     let read = |path: &Path, e: String| AnalyseError::Read { path: path.to_path_buf(), message: e };
-    let file = grdc_nn::TensorFile::load(&p).map_err(|e| read(&p, e.to_string()))?;
+    // The engine's error names the file already.
+    let file = grdc_nn::TensorFile::load(&p).map_err(|e| {
+        let text = e.to_string();
+        let prefix = format!("{}: ", p.display());
+        read(&p, text.strip_prefix(&prefix).map_or(text.clone(), str::to_string))
+    })?;
     let Some((_, t)) = file.tensors.iter().find(|(n, _)| n.ends_with("prototypes")) else {
         return Ok(None);
     };
@@ -123,14 +138,24 @@ pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
         return Err(read(&p, format!("prototypes have shape {dims:?}, expected [K, D]")));
     }
     let (k, d) = (dims[0], dims[1]);
+    // The active set of the checkpoint's pruning; a policy that records none prunes nothing.
     let meta = dir.join("trainer.json");
-    let active = std::fs::read(&meta)
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-        .and_then(|v| v.pointer("/trainer/policy/prune/active").cloned())
-        .and_then(|a| serde_json::from_value::<Vec<bool>>(a).ok())
-        .filter(|a| a.len() == k)
-        .unwrap_or_else(|| vec![true; k]);
+    let bytes = std::fs::read(&meta).map_err(|e| read(&meta, e.to_string()))?;
+    let v: serde_json::Value =
+        serde_json::from_slice(&bytes).map_err(|e| read(&meta, e.to_string()))?;
+    let active = match v.pointer("/trainer/policy/prune/active") {
+        None => vec![true; k],
+        Some(a) => {
+            let a: Vec<bool> = serde_json::from_value(a.clone())
+                .map_err(|e| read(&meta, format!("trainer.policy.prune.active: {e}")))?;
+            if a.len() != k {
+                let message =
+                    format!("trainer.policy.prune.active has {} flags for {k} prototypes", a.len());
+                return Err(read(&meta, message));
+            }
+            a
+        }
+    };
     Ok(Some(Prototypes { k, d, data: t.data().to_vec(), active }))
 }
 
@@ -211,6 +236,7 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
     };
     if let Some(path) = find_role_telemetry(run)
         && let Some(m) = first_episode_roles(&read_roles(&path)?)
+            .map_err(|message| AnalyseError::Read { path: path.clone(), message })?
     {
         both("roles_heatmap", &|p| write_role_heatmap(p, &m))?;
     }
@@ -288,7 +314,7 @@ fn record_checkpoint_episodes(
         .map_err(|e| fail(&e))?;
         if policy.is_none() {
             let mut p = train::build_policy(&cfg, env.spec()).map_err(|e| fail(&e))?;
-            train::load_policy_params(&dir, p.as_mut()).map_err(|e| fail(&e))?;
+            train::load_policy_params(&dir, &cfg, p.as_mut()).map_err(|e| fail(&e))?;
             policy = Some(p);
         }
         let p = policy.as_mut().expect("built above");
@@ -354,9 +380,13 @@ mod tests {
             rec(0, 1, 0, vec![Some(2), None]),
             rec(0, 0, 0, vec![Some(1), Some(3)]),
         ];
-        let m = first_episode_roles(&recs).unwrap();
+        let m = first_episode_roles(&recs).unwrap().unwrap();
         assert_eq!((m.episode, m.n_agents, m.steps), (0, 2, 2));
         assert_eq!(m.roles, vec![Some(1), Some(2), Some(3), None]);
-        assert!(first_episode_roles(&[]).is_none());
+        assert!(first_episode_roles(&[]).unwrap().is_none());
+        // A step far past the records (a damaged file) is an error, not a huge matrix.
+        let gap = vec![rec(0, 0, 0, vec![Some(1)]), rec(0, u32::MAX, 0, vec![Some(2)])];
+        let e = first_episode_roles(&gap).unwrap_err();
+        assert!(e.contains("2 records for steps 0..=4294967295"), "{e}");
     }
 }

@@ -7,7 +7,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::{AnalyseError, Pca, RoleActions, RoleMatrix};
-use crate::report::plot::register_fonts;
+use crate::report::plot::{save_png, save_svg};
 
 const PALETTE: [(u8, u8, u8); 12] = [
     (31, 119, 180),
@@ -38,17 +38,14 @@ fn render(
     f: impl Fn(&DrawingArea<SVGBackend, Shift>) -> DrawResult,
     g: impl Fn(&DrawingArea<BitMapBackend, Shift>) -> DrawResult,
 ) -> Result<(), AnalyseError> {
-    register_fonts();
     let err = |e: Box<dyn std::error::Error>| AnalyseError::Plot {
         path: path.to_path_buf(),
         message: e.to_string(),
     };
     if path.extension().is_some_and(|e| e == "svg") {
-        let root = SVGBackend::new(path, size).into_drawing_area();
-        f(&root).and_then(|()| root.present().map_err(Into::into)).map_err(err)
+        save_svg(path, size, f).map_err(err)
     } else {
-        let root = BitMapBackend::new(path, size).into_drawing_area();
-        g(&root).and_then(|()| root.present().map_err(Into::into)).map_err(err)
+        save_png(path, size, g).map_err(err)
     }
 }
 

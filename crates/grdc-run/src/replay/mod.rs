@@ -139,8 +139,9 @@ pub struct ReplayEpisode {
 }
 
 impl ReplayEpisode {
-    /// Check the schema tag, that there is at least one frame and that every per-frame
-    /// array has one entry per frame.
+    /// Check the schema tag, that the env is registered with these sizes' agent count, that
+    /// there is at least one frame, that every per-frame array has one entry per frame, and
+    /// that every action, role and edge is in range (the error names the frame and agent).
     pub fn validate(&self) -> Result<(), String> {
         if self.schema != REPLAY_SCHEMA {
             return Err(format!("schema is `{}`, expected `{REPLAY_SCHEMA}`", self.schema));
@@ -159,6 +160,30 @@ impl ReplayEpisode {
         for (key, len) in lens {
             if let Some(len) = len.filter(|&l| l != t) {
                 return Err(format!("`{key}` has {len} entries, `frames` has {t}"));
+            }
+        }
+        grdc_envs::registry::entry(&self.env).map_err(|e| format!("`env`: {e}"))?;
+        let (n, a) = (self.spec.n_agents, self.spec.n_actions);
+        if !(1..=1 << 20).contains(&n) || a == 0 {
+            return Err(format!("`spec`: {n} agents and {a} actions"));
+        }
+        let width = |key: &str, f: usize, len: usize| {
+            if len == n { Ok(()) } else { Err(format!("`{key}` frame {f}: {len} agents, not {n}")) }
+        };
+        for (f, acts) in self.actions.iter().flatten().enumerate() {
+            width("actions", f, acts.len())?;
+            if let Some((i, &x)) = acts.iter().enumerate().find(|&(_, &x)| x as usize >= a) {
+                return Err(format!("`actions` frame {f}: agent {i} takes {x}, of {a} actions"));
+            }
+        }
+        for (f, roles) in self.roles.iter().flatten().enumerate() {
+            width("roles", f, roles.len())?;
+        }
+        for (key, edges) in [("visible", &self.visible), ("graph", &self.graph)] {
+            for (f, list) in edges.iter().flatten().enumerate() {
+                if let Some([i, j]) = list.iter().find(|e| e.iter().any(|&x| x as usize >= n)) {
+                    return Err(format!("`{key}` frame {f}: edge [{i}, {j}] of {n} agents"));
+                }
             }
         }
         Ok(())
@@ -415,6 +440,27 @@ mod tests {
         assert!(e.contains("`reward`"), "{e}");
         ep.frames.clear();
         assert!(ep.validate().is_err());
+    }
+
+    /// Out-of-range actions, agents, edges or an unknown env are refused, naming where.
+    #[test]
+    fn validate_rejects_what_is_out_of_range() {
+        let good = record_episode(cn().as_mut(), RecordActor::Scripted("random"), 0, 1).unwrap();
+        type Edit = fn(&mut ReplayEpisode);
+        let cases: [(Edit, &str); 6] = [
+            (|e| e.actions.as_mut().unwrap()[2][1] = 4_000_000_000, "frame 2: agent 1 takes"),
+            (|e| e.actions.as_mut().unwrap()[0].pop().map(drop).unwrap(), "`actions` frame 0"),
+            (|e| e.spec.n_agents = 0, "`spec`: 0 agents"),
+            (|e| e.env = "nowhere".into(), "`env`"),
+            (|e| e.graph = Some(vec![vec![[999, 1000]]; e.frames.len()]), "edge [999, 1000]"),
+            (|e| e.roles = Some(vec![vec![Some(1)]; e.frames.len()]), "`roles` frame 0"),
+        ];
+        for (edit, says) in cases {
+            let mut ep = good.clone();
+            edit(&mut ep);
+            let e = ep.validate().unwrap_err();
+            assert!(e.contains(says), "{says}: {e}");
+        }
     }
 
     #[test]

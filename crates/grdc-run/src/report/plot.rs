@@ -14,6 +14,52 @@ use super::{Curve, ReportError, display_algo};
 /// Figure size in pixels.
 pub const SIZE: (u32, u32) = (960, 600);
 
+/// A drawing step's error.
+pub type DrawError = Box<dyn std::error::Error>;
+
+/// Draw with `draw` into an SVG of `size` and write it to `path` atomically (a crash never
+/// leaves a truncated figure).
+pub fn save_svg(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<SVGBackend, Shift>) -> Result<(), DrawError>,
+) -> Result<(), DrawError> {
+    register_fonts();
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+        draw(&root)?;
+        root.present()?;
+    }
+    crate::atomic::atomic_write(path, svg.as_bytes())?;
+    Ok(())
+}
+
+/// Draw with `draw` into an RGB bitmap of `size` and write it to `path` as PNG atomically.
+pub fn save_png(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Result<(), DrawError>,
+) -> Result<(), DrawError> {
+    register_fonts();
+    let (w, h) = size;
+    let mut rgb = vec![0u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        draw(&root)?;
+        root.present()?;
+    }
+    let mut bytes = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut bytes, w, h);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.write_header()?.write_image_data(&rgb)?;
+    }
+    crate::atomic::atomic_write(path, &bytes)?;
+    Ok(())
+}
+
 const PALETTE: [(u8, u8, u8); 10] = [
     (31, 119, 180),
     (255, 127, 14),
@@ -141,9 +187,7 @@ pub fn write_svg(
     y_label: &str,
     curves: &[Curve],
 ) -> Result<(), ReportError> {
-    register_fonts();
-    let root = SVGBackend::new(path, SIZE).into_drawing_area();
-    draw(&root, title, y_label, curves)
+    save_svg(path, SIZE, |root| Ok(draw(root, title, y_label, curves)?))
         .map_err(|e| ReportError::Plot { path: path.to_path_buf(), message: e.to_string() })
 }
 
@@ -154,9 +198,7 @@ pub fn write_png(
     y_label: &str,
     curves: &[Curve],
 ) -> Result<(), ReportError> {
-    register_fonts();
-    let root = BitMapBackend::new(path, SIZE).into_drawing_area();
-    draw(&root, title, y_label, curves)
+    save_png(path, SIZE, |root| Ok(draw(root, title, y_label, curves)?))
         .map_err(|e| ReportError::Plot { path: path.to_path_buf(), message: e.to_string() })
 }
 

@@ -43,8 +43,8 @@ impl EvalConfig {
     /// Check the ranges (`episodes`, `num_envs` at least 1).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("eval");
-        s.at_least_one("episodes", self.episodes as u64)?;
-        s.at_least_one("num_envs", self.num_envs as u64)
+        s.count("episodes", self.episodes as u64, 1 << 24)?;
+        s.count("num_envs", self.num_envs as u64, 1 << 20)
     }
 }
 
@@ -199,7 +199,8 @@ impl TrainConfig {
 fn one_directory(key: &'static str, name: &str) -> Result<(), OptionError> {
     let bad = name.contains(['/', '\\']) || name == "." || name == ".." || name.contains(':');
     if bad {
-        let message = format!("{name:?} must name one directory (no `/`, `\\`, `:`, `.` or `..`)");
+        let message =
+            format!("{name:?} must name one directory (no `/`, `\\` or `:`, and not `.` or `..`)");
         return Err(Section("").error(key, message));
     }
     Ok(())

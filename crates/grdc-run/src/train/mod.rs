@@ -505,8 +505,11 @@ fn train_inner(
     let mode = if opts.resume.is_some() { OpenMode::Resume } else { OpenMode::New };
     let mut run = RunDir::open(&dir, manifest, mode)?;
     let outcome = train_opened(cfg, config_text, opts, &mut run, trainer, env, &spec);
-    if let Err(e) = &outcome {
-        // The caller reports the error itself; failing to record it must not hide it.
+    if let Err(e) = &outcome
+        && run.begun()
+    {
+        // The caller reports the error itself; failing to record it must not hide it. A
+        // resume that failed before it began leaves the run as it was.
         let _ = run.mark_failed(&e.to_string());
     }
     outcome
@@ -523,11 +526,6 @@ fn train_opened(
     spec: &EnvSpec,
 ) -> Result<TrainOutcome, RunError> {
     let dir = run.path().to_path_buf();
-    if opts.resume.is_some() && run.manifest().total_steps != cfg.total_steps {
-        // A resume with a new budget: the run directory records it.
-        run.write_config(config_text)?;
-        run.set_total_steps(cfg.total_steps)?;
-    }
     let store = run.checkpoints()?;
     // A policy may report standard keys too (`roles/active`); only the others are extra.
     let extra_keys: Vec<String> = trainer
@@ -545,8 +543,9 @@ fn train_opened(
         }
         None => None,
     };
+    // Everything a resume reads is loaded before the run directory changes (`begin`).
     let mut logger = if let Some(step) = latest {
-        let restored = load_checkpoint(&store.path(step), &mut trainer, env.as_mut())?;
+        let restored = load_checkpoint(&store.path(step), step, cfg, &mut trainer, env.as_mut())?;
         wall_before = restored.wall_s;
         restore_best(&store, restored.best)?;
         MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?
@@ -554,9 +553,16 @@ fn train_opened(
         // A new run, or one stopped before its first checkpoint (killed, pre-empted), which
         // has nothing to continue: it starts over from step 0, as the same run uninterrupted
         // would, and drops the rows its first attempt logged.
-        run.write_config(config_text)?;
         MetricsLogger::restart(&run.logger_paths(), &extra_refs, run.opened_at())?
     };
+    run.begin()?;
+    if latest.is_none() {
+        run.write_config(config_text)?;
+    } else if run.manifest().total_steps != cfg.total_steps {
+        // A resume with a new budget: the run directory records it.
+        run.write_config(config_text)?;
+        run.set_total_steps(cfg.total_steps)?;
+    }
     let start = Instant::now();
     let start_step = trainer.env_step;
     let mut progress =
@@ -635,7 +641,7 @@ fn train_opened(
             ev.write(&run.eval_dir())?;
         }
         if let Some(b) = best {
-            absolute_metric(cfg, &store.path(b.env_step), trainer.env_step)?
+            absolute_metric(cfg, &store.path(b.env_step), b.env_step, trainer.env_step)?
                 .write(&run.eval_dir())?;
         }
         run.mark_completed(trainer.env_step)?;
@@ -735,6 +741,7 @@ fn selection_score(ev: &EvalFile) -> f64 {
 pub fn absolute_metric(
     cfg: &TrainConfig,
     checkpoint: &Path,
+    best_step: u64,
     env_step: u64,
 ) -> Result<EvalFile, RunError> {
     let mut env =
@@ -742,8 +749,7 @@ pub fn absolute_metric(
     let policy = build_policy(cfg, env.spec())?;
     let mut trainer =
         Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
-    load_checkpoint(checkpoint, &mut trainer, env.as_mut())?;
-    let best_step = trainer.env_step;
+    load_checkpoint(checkpoint, best_step, cfg, &mut trainer, env.as_mut())?;
     let episodes = cfg.eval.episodes * 10;
     let eps = absolute_episodes(cfg, trainer.policy.as_mut(), episodes)?;
     let greedy = cfg.eval.greedy;
@@ -867,24 +873,43 @@ fn read_tensor_file(path: &Path) -> Result<TensorFile, RunError> {
     Ok(TensorFile::load(path)?)
 }
 
-/// Load parameters only (for evaluation) from checkpoint directory `dir` into `policy`.
-pub fn load_policy_params(dir: &Path, policy: &mut dyn Policy) -> Result<(), RunError> {
+/// Load parameters only (for evaluation) from checkpoint directory `dir` of a run
+/// configured by `cfg` into `policy`; returns the checkpoint's env step (from its
+/// `trainer.json`, whatever the directory is called).
+pub fn load_policy_params(
+    dir: &Path,
+    cfg: &TrainConfig,
+    policy: &mut dyn Policy,
+) -> Result<u64, RunError> {
+    let meta = read_meta(dir, cfg)?;
     let p = dir.join("actor.safetensors");
     policy.actor_params_mut().load_tensor_file(&read_tensor_file(&p)?, &p)?;
     let p = dir.join("critic.safetensors");
     policy.critic_params_mut().load_tensor_file(&read_tensor_file(&p)?, &p)?;
-    let meta = read_meta(dir)?;
     policy
         .load_extra_state(&meta.trainer.policy)
-        .map_err(|message| RunError::Checkpoint { path: dir.join(TRAINER_JSON), message })
+        .map_err(|message| RunError::Checkpoint { path: dir.join(TRAINER_JSON), message })?;
+    Ok(meta.trainer.env_step)
 }
 
-fn read_meta(dir: &Path) -> Result<CheckpointMeta, RunError> {
+/// The `trainer.json` of checkpoint `dir`, checked: its schema, and the algorithm and env
+/// of the run configuration `cfg` it is loaded for.
+fn read_meta(dir: &Path, cfg: &TrainConfig) -> Result<CheckpointMeta, RunError> {
     let p = dir.join(TRAINER_JSON);
-    let text = std::fs::read(&p)
-        .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
-    serde_json::from_slice(&text)
-        .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })
+    let bad = |message: String| RunError::Checkpoint { path: p.clone(), message };
+    let text = std::fs::read(&p).map_err(|e| bad(e.to_string()))?;
+    let meta: CheckpointMeta = serde_json::from_slice(&text).map_err(|e| bad(e.to_string()))?;
+    if meta.schema != CKPT_SCHEMA {
+        return Err(bad(format!("schema `{}`, expected `{CKPT_SCHEMA}`", meta.schema)));
+    }
+    for (what, got, want) in [("algo", &meta.algo, &cfg.algo), ("env", &meta.env, &cfg.env)] {
+        if got != want {
+            return Err(bad(format!(
+                "{what} `{got}`, but the run's configuration trains `{want}`"
+            )));
+        }
+    }
+    Ok(meta)
 }
 
 /// What [`load_checkpoint`] returns besides the restored trainer and envs.
@@ -895,12 +920,22 @@ struct Restored {
     best: Option<BestAsOf>,
 }
 
-/// Restore everything from checkpoint `dir`.
+/// Restore everything from checkpoint `dir` of a run configured by `cfg`; the checkpoint
+/// must be of env step `step` (the directory's name in a run).
 fn load_checkpoint(
     dir: &Path,
+    step: u64,
+    cfg: &TrainConfig,
     trainer: &mut Trainer,
     env: &mut dyn VecEnvApi,
 ) -> Result<Restored, RunError> {
+    let mut meta = read_meta(dir, cfg)?;
+    if meta.trainer.env_step != step {
+        return Err(RunError::Checkpoint {
+            path: dir.join(TRAINER_JSON),
+            message: format!("env step {} in the checkpoint of step {step}", meta.trainer.env_step),
+        });
+    }
     let mut get = |name: &str| -> Result<(TensorFile, PathBuf), TrainError> {
         let p = dir.join(format!("{name}.safetensors"));
         // The engine's error names the file.
@@ -908,7 +943,6 @@ fn load_checkpoint(
         Ok((f, p))
     };
     trainer.load_tensor_files(&mut get)?;
-    let mut meta = read_meta(dir)?;
     let p = dir.join(BUFFER_FILE);
     join_state(&mut meta.trainer, &read_tensor_file(&p)?, &p)?;
     trainer.load_state(&meta.trainer)?;

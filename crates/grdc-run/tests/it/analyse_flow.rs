@@ -64,6 +64,28 @@ fn analyse_writes_the_three_figures() {
     assert!(svg.contains("role 0") && svg.contains("role 1"), "per-role panels");
 }
 
+/// The active set comes from the checkpoint's `trainer.json`: a damaged file is an error
+/// naming it, not a figure that draws pruned prototypes as active.
+#[test]
+fn a_damaged_active_set_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    synthetic_run(dir.path());
+    let ck = dir.path().join("checkpoints/1000");
+    let meta = ck.join("trainer.json");
+    for (text, says) in [
+        ("{\"trainer\": {\"polic", "EOF"),
+        ("{\"trainer\": {\"policy\": {\"prune\": {\"active\": [true, true]}}}}", "2 flags for 4"),
+        ("{\"trainer\": {\"policy\": {\"prune\": {\"active\": [1, 2, 3, 4]}}}}", "active"),
+    ] {
+        std::fs::write(&meta, text).unwrap();
+        let e = read_prototypes(&ck).unwrap_err().to_string();
+        assert!(e.contains("trainer.json") && e.contains(says), "{text}: {e}");
+    }
+    // A policy that records no pruning has every prototype active.
+    std::fs::write(&meta, "{\"trainer\": {\"policy\": {}}}").unwrap();
+    assert_eq!(read_prototypes(&ck).unwrap().unwrap().active, vec![true; 4]);
+}
+
 #[test]
 fn analyse_of_an_empty_run_names_what_it_looked_for() {
     let dir = tempfile::tempdir().unwrap();

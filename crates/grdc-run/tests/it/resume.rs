@@ -108,8 +108,12 @@ fn a_completed_run_that_resumes_drops_its_end_of_run_evaluations() {
     assert!(END_OF_RUN_FILES.iter().all(|f| rd.eval_dir().join(f).is_file()));
     rd.mark_completed(1000).unwrap();
     drop(rd);
-    let rd = RunDir::open(&dir, manifest(), OpenMode::Resume).unwrap();
+    let mut rd = RunDir::open(&dir, manifest(), OpenMode::Resume).unwrap();
     assert_eq!(rd.manifest().status, RunStatus::Running);
+    // Opening changes nothing yet (a resume that fails to load leaves the run as it was);
+    // beginning drops the old end.
+    assert!(END_OF_RUN_FILES.iter().all(|f| rd.eval_dir().join(f).is_file()));
+    rd.begin().unwrap();
     for f in END_OF_RUN_FILES {
         assert!(!rd.eval_dir().join(f).exists(), "{f} describes the old budget");
     }
