@@ -476,6 +476,13 @@ fn a_failed_resume_leaves_a_completed_run_as_it_was() {
     std::fs::write(&actor, &whole[..12]).unwrap();
     fails("invalid safetensors data");
     std::fs::write(&actor, &whole).unwrap();
+    // A parameter with a NaN (a run that diverged, a hand-edited file).
+    let mut file = grdc_nn::TensorFile::load(&actor).unwrap();
+    file.tensors[0].1.data_mut()[0] = f32::NAN;
+    file.save(&actor).unwrap();
+    fails("holds non-finite values");
+    o_refused_eval(tmp.path(), run_s, "holds non-finite values");
+    std::fs::write(&actor, &whole).unwrap();
     let meta_path = ckpt.join("trainer.json");
     let meta = std::fs::read_to_string(&meta_path).unwrap();
     let edited = |from: &str, to: &str| {

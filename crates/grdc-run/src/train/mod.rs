@@ -884,12 +884,28 @@ pub fn load_policy_params(
     let meta = read_meta(dir, cfg)?;
     let p = dir.join("actor.safetensors");
     policy.actor_params_mut().load_tensor_file(&read_tensor_file(&p)?, &p)?;
+    all_finite(policy.actor_params(), &p)?;
     let p = dir.join("critic.safetensors");
     policy.critic_params_mut().load_tensor_file(&read_tensor_file(&p)?, &p)?;
+    all_finite(policy.critic_params(), &p)?;
     policy
         .load_extra_state(&meta.trainer.policy)
         .map_err(|message| RunError::Checkpoint { path: dir.join(TRAINER_JSON), message })?;
     Ok(meta.trainer.env_step)
+}
+
+/// Every parameter of `store` (loaded from `path`) is finite: a policy with NaN or infinite
+/// weights would be evaluated into meaningless numbers.
+fn all_finite(store: &grdc_nn::ParamStore, path: &Path) -> Result<(), RunError> {
+    for id in store.ids() {
+        if store.get(id).data().iter().any(|v| !v.is_finite()) {
+            return Err(RunError::Checkpoint {
+                path: path.to_path_buf(),
+                message: format!("`{}` holds non-finite values", store.name(id)),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// The `trainer.json` of checkpoint `dir`, checked: its schema, and the algorithm and env
@@ -943,6 +959,8 @@ fn load_checkpoint(
         Ok((f, p))
     };
     trainer.load_tensor_files(&mut get)?;
+    all_finite(trainer.policy.actor_params(), &dir.join("actor.safetensors"))?;
+    all_finite(trainer.policy.critic_params(), &dir.join("critic.safetensors"))?;
     let p = dir.join(BUFFER_FILE);
     join_state(&mut meta.trainer, &read_tensor_file(&p)?, &p)?;
     trainer.load_state(&meta.trainer)?;
