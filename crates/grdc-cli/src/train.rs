@@ -38,7 +38,7 @@ pub struct TrainArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Master seed.
-    #[arg(long, conflicts_with = "seeds")]
+    #[arg(long, conflicts_with = "seeds", value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
     pub seed: Option<u64>,
     /// Several seeds, e.g. `0..4` (inclusive: five seeds) or `0,2,5`: each runs as its own
     /// process in its own run directory, at most `--jobs` at a time.

@@ -91,7 +91,12 @@ pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, SweepError> {
             let s = s.trim();
             let digits = !s.is_empty() && s.chars().all(|c| c.is_ascii_digit());
             let n = if digits { s.parse::<u64>().ok() } else { None };
-            n.ok_or_else(|| bad(format!("`{s}` is not a non-negative integer")))
+            let n = n.ok_or_else(|| bad(format!("`{s}` is not a non-negative integer")))?;
+            // A run configuration holds its seed as a TOML integer (i64).
+            if n > i64::MAX as u64 {
+                return Err(bad(format!("seed {n} is above the largest, {}", i64::MAX)));
+            }
+            Ok(n)
         };
         if let Some((a, b)) = part.split_once("..") {
             let b = b.strip_prefix('=').unwrap_or(b);
@@ -766,6 +771,7 @@ max_parallel = 3
             ("[]", "", "sweep.seeds = []: names no seed"),
             ("5", "", "a seed range as text"),
             ("\"+3\"", "", "`+3` is not a non-negative integer"),
+            ("\"9223372036854775808\"", "", "seed 9223372036854775808 is above the largest"),
         ] {
             let e = SweepPlan::from_str(p, &grid(seeds, rest), "grdc").unwrap_err().to_string();
             assert!(e.contains(says) && e.contains("e.toml"), "{seeds} {rest}: {e}");

@@ -727,6 +727,8 @@ fn count_and_duration_flags_refuse_zero_naming_the_flag() {
         (&["report", ".", "--poi-reps", "0"], "--poi-reps"),
         (&["report", ".", "--bootstrap-reps", "0"], "--bootstrap-reps"),
         (&["train", "--seeds", "0..1", "--jobs", "0"], "--jobs"),
+        // A seed a configuration cannot hold (TOML integers are i64).
+        (&["train", "--seed", "18446744073709551615"], "--seed"),
     ];
     for (args, flag) in cases {
         let o = grdc_in(tmp.path(), args);
@@ -866,6 +868,44 @@ fn eval_against_pairs_the_starting_states() {
     refused(&["eval", run, "--against", other.to_str().unwrap()], "state_timestep_number");
     refused(&["eval", run, "--against", "heuristic", "--envs", "2"], "--envs");
     refused(&["eval", run, "--against", "nobody"], "--against nobody");
+}
+
+/// `grdc eval` and `grdc replay` step their envs on the global thread pool: the same seed
+/// gives the same episodes, bit for bit, with one thread or three.
+#[test]
+fn eval_and_replay_are_the_same_for_any_thread_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let args = ["--algo", "grdc", "--env", "protoss_5_vs_5", "--steps", "40"];
+    ok(&tiny(tmp.path(), &args));
+    let run = tmp.path().join("runs/protoss_5_vs_5_grdc/0");
+    let run = run.to_str().unwrap();
+    let with_threads = |threads: &str, args: &[&str]| -> Vec<u8> {
+        let o = Command::new(env!("CARGO_BIN_EXE_grdc"))
+            .current_dir(tmp.path())
+            .env("RAYON_NUM_THREADS", threads)
+            .args(args)
+            .output()
+            .expect("run grdc");
+        ok(&o);
+        o.stdout
+    };
+    let evals: [&[&str]; 3] = [
+        &["eval", run, "--episodes", "16", "--json"],
+        &["eval", run, "--episodes", "6", "--against", "heuristic", "--json"],
+        &["eval", "--env", "protoss_5_vs_5", "--policy", "random", "--episodes", "16", "--json"],
+    ];
+    for args in evals {
+        assert_eq!(with_threads("1", args), with_threads("3", args), "{args:?}");
+    }
+    let replay = |threads: &str| {
+        let json = tmp.path().join(format!("ep_{threads}.json"));
+        let html = tmp.path().join(format!("ep_{threads}.html"));
+        let (json_s, html_s) = (json.to_str().unwrap(), html.to_str().unwrap());
+        let args = ["replay", run, "--policy", "checkpoint", "--json", json_s, "--out", html_s];
+        with_threads(threads, &args);
+        std::fs::read(&json).unwrap()
+    };
+    assert_eq!(replay("1"), replay("3"));
 }
 
 #[test]
