@@ -15,10 +15,10 @@ fn bench_bootstrap(c: &mut Criterion) {
     let scores = table_scores();
     let cfg = Bootstrap { reps: 50_000, seed: 0 };
     c.bench_function("stratified_bootstrap_iqm_11x10_50k", |b| {
-        b.iter(|| stats::stratified_bootstrap(&scores, stats::iqm, cfg))
+        b.iter(|| stats::stratified_bootstrap(&scores, stats::Aggregate::Iqm, cfg))
     });
-    let og: fn(&[f64]) -> f64 = |x| stats::optimality_gap(x, 1.0);
-    let four = [stats::iqm, stats::median, stats::mean, og];
+    use stats::Aggregate::{Iqm, Mean, Median, OptimalityGap};
+    let four = [Iqm, Median, Mean, OptimalityGap(1.0)];
     c.bench_function("stratified_bootstrap_4_aggregates_11x10_50k", |b| {
         b.iter(|| stats::stratified_bootstrap_all(&scores, &four, cfg))
     });

@@ -3,8 +3,11 @@
 //! Per-cell summaries use the sample mean, the sample standard deviation (1) and a Student-t
 //! 95% confidence interval (2). Aggregates across tasks follow Agarwal et al. (2021,
 //! "Deep RL at the edge of the statistical precipice") with rliable's estimators: the
-//! interquartile mean (3), median, mean and optimality gap (4), with percentile confidence
-//! intervals from a stratified bootstrap (5), and the probability of improvement (6).
+//! interquartile mean (3), median and mean (3b), optimality gap (4), with percentile
+//! confidence intervals from a stratified bootstrap (5), and the probability of improvement
+//! (6). As in rliable, IQM and OG pool every run of every task, while the median and the
+//! mean are those of the per-task means: a task with fewer seeds weighs as much as the
+//! others.
 //! A win rate over episodes (0/1 outcomes) gets the Wilson score interval (7), which stays
 //! inside `[0, 1]` and keeps its coverage where the t interval (2) fails: few episodes, or
 //! rates near 0 or 1 (Brown, Cai and DasGupta 2001, "Interval estimation for a binomial
@@ -14,9 +17,10 @@
 //! s = sqrt( Σ (x_i − x̄)² / (n − 1) )                                     (1)
 //! CI95 = x̄ ± t_{0.975, n−1} · s / sqrt(n)                                  (2)
 //! IQM = mean of the sorted scores x_(k+1..n−k),  k = floor(n / 4)          (3)
+//! median = median_t x̄_t,  mean = 1/T Σ_t x̄_t,  x̄_t the mean of task t's runs   (3b)
 //! OG  = mean of max(γ − x_i, 0),  γ = 1 on normalised scores               (4)
 //! bootstrap: for every task resample its runs with replacement (keeping each task's run
-//!            count), recompute the aggregate over all resampled scores; the CI is the
+//!            count), recompute the aggregate on the resampled scores; the CI is the
 //!            2.5th and 97.5th percentile (linear interpolation) of R replicates     (5)
 //! P(X > Y) = 1/T Σ_t 1/(n_t m_t) Σ_i Σ_j [x_ti > y_tj] + ½ [x_ti = y_tj]     (6)
 //! p̂ = k / n,  z = 1.959964:
@@ -160,7 +164,10 @@ pub fn iqm(x: &[f64]) -> f64 {
 
 /// Optimality gap with target `gamma`, equation (4).
 pub fn optimality_gap(x: &[f64], gamma: f64) -> f64 {
-    mean(&x.iter().map(|v| (gamma - v).max(0.0)).collect::<Vec<_>>())
+    if x.is_empty() {
+        return f64::NAN;
+    }
+    x.iter().map(|v| (gamma - v).max(0.0)).sum::<f64>() / x.len() as f64
 }
 
 /// A point estimate with a confidence interval.
@@ -212,12 +219,56 @@ impl Default for Bootstrap {
     }
 }
 
-fn resample_into(rng: &mut ChaCha8Rng, tasks: &[Vec<f64>], out: &mut Vec<f64>) {
-    out.clear();
-    for runs in tasks {
-        for _ in 0..runs.len() {
-            out.push(runs[rng.random_range(0..runs.len())]);
+/// An aggregate over tasks of runs (rliable's `aggregate_*` functions).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Aggregate {
+    /// Interquartile mean of every run, equation (3).
+    Iqm,
+    /// Median of the per-task means, equation (3b).
+    Median,
+    /// Mean of the per-task means, equation (3b).
+    Mean,
+    /// Optimality gap of every run below `γ`, equation (4).
+    OptimalityGap(f64),
+}
+
+impl Aggregate {
+    /// The aggregate of `tasks[t][run]`, given the same runs pooled and sorted and the
+    /// per-task means (`task_means[t]`).
+    fn of(self, pooled_sorted: &[f64], task_means: &[f64]) -> f64 {
+        match self {
+            Aggregate::Iqm => iqm(pooled_sorted),
+            Aggregate::Median => median(task_means),
+            Aggregate::Mean => mean(task_means),
+            Aggregate::OptimalityGap(gamma) => optimality_gap(pooled_sorted, gamma),
         }
+    }
+
+    /// The aggregate of `scores[task][run]` (tasks without runs ignored).
+    pub fn of_tasks(self, scores: &[Vec<f64>]) -> f64 {
+        let tasks: Vec<&Vec<f64>> = scores.iter().filter(|t| !t.is_empty()).collect();
+        let pooled = sorted(&tasks.iter().copied().flatten().copied().collect::<Vec<_>>());
+        let means: Vec<f64> = tasks.iter().map(|t| mean(t)).collect();
+        self.of(&pooled, &means)
+    }
+}
+
+/// One stratified resample of `tasks` into `pooled` (every task's draws, in task order) and
+/// `means` (each task's mean of its draws).
+fn resample_into(
+    rng: &mut ChaCha8Rng,
+    tasks: &[Vec<f64>],
+    pooled: &mut Vec<f64>,
+    means: &mut Vec<f64>,
+) {
+    pooled.clear();
+    means.clear();
+    for runs in tasks {
+        let start = pooled.len();
+        for _ in 0..runs.len() {
+            pooled.push(runs[rng.random_range(0..runs.len())]);
+        }
+        means.push(mean(&pooled[start..]));
     }
 }
 
@@ -229,11 +280,7 @@ fn percentile_interval(point: f64, mut reps: Vec<f64>) -> Interval {
 
 /// Stratified-bootstrap 95% CI of `aggregate` over `scores[task][run]`, equation (5).
 /// Tasks without runs are ignored.
-pub fn stratified_bootstrap(
-    scores: &[Vec<f64>],
-    aggregate: fn(&[f64]) -> f64,
-    cfg: Bootstrap,
-) -> Interval {
+pub fn stratified_bootstrap(scores: &[Vec<f64>], aggregate: Aggregate, cfg: Bootstrap) -> Interval {
     stratified_bootstrap_all(scores, &[aggregate], cfg)[0]
 }
 
@@ -243,27 +290,27 @@ pub fn stratified_bootstrap(
 /// depend on which others are computed alongside it.
 pub fn stratified_bootstrap_all(
     scores: &[Vec<f64>],
-    aggregates: &[fn(&[f64]) -> f64],
+    aggregates: &[Aggregate],
     cfg: Bootstrap,
 ) -> Vec<Interval> {
     let tasks: Vec<Vec<f64>> = scores.iter().filter(|t| !t.is_empty()).cloned().collect();
-    let all: Vec<f64> = tasks.iter().flatten().copied().collect();
-    let points: Vec<f64> = aggregates.iter().map(|f| f(&all)).collect();
-    if all.is_empty() {
+    let points: Vec<f64> = aggregates.iter().map(|a| a.of_tasks(&tasks)).collect();
+    if tasks.is_empty() {
         return points
             .into_iter()
             .map(|point| Interval { point, lo: f64::NAN, hi: f64::NAN })
             .collect();
     }
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut buf = Vec::with_capacity(all.len());
+    let mut pooled = Vec::with_capacity(tasks.iter().map(Vec::len).sum());
+    let mut means = Vec::with_capacity(tasks.len());
     let mut reps: Vec<Vec<f64>> = aggregates.iter().map(|_| Vec::with_capacity(cfg.reps)).collect();
     for _ in 0..cfg.reps {
-        resample_into(&mut rng, &tasks, &mut buf);
-        // Sorting once lets order statistics (IQM, median) skip their own sort cheaply.
-        buf.sort_unstable_by(f64::total_cmp);
-        for (f, r) in aggregates.iter().zip(&mut reps) {
-            r.push(f(&buf));
+        resample_into(&mut rng, &tasks, &mut pooled, &mut means);
+        // Sorting once lets order statistics (IQM) skip their own sort cheaply.
+        pooled.sort_unstable_by(f64::total_cmp);
+        for (a, r) in aggregates.iter().zip(&mut reps) {
+            r.push(a.of(&pooled, &means));
         }
     }
     points.into_iter().zip(reps).map(|(p, r)| percentile_interval(p, r)).collect()
@@ -420,14 +467,14 @@ mod tests {
     fn bootstrap_is_deterministic_and_brackets() {
         let scores = vec![vec![0.1, 0.4, 0.3, 0.9], vec![0.5, 0.6, 0.7, 0.2], vec![1.0, 0.8]];
         let cfg = Bootstrap { reps: 2000, seed: 7 };
-        let a = stratified_bootstrap(&scores, iqm, cfg);
-        let b = stratified_bootstrap(&scores, iqm, cfg);
+        let a = stratified_bootstrap(&scores, Aggregate::Iqm, cfg);
+        let b = stratified_bootstrap(&scores, Aggregate::Iqm, cfg);
         assert_eq!(a, b);
         assert!(a.lo <= a.point && a.point <= a.hi && a.lo < a.hi, "{a:?}");
-        let c = stratified_bootstrap(&scores, iqm, Bootstrap { reps: 2000, seed: 8 });
+        let c = stratified_bootstrap(&scores, Aggregate::Iqm, Bootstrap { reps: 2000, seed: 8 });
         assert_ne!(a, c);
         // constant data: degenerate interval
-        let k = stratified_bootstrap(&[vec![2.0; 3], vec![2.0; 2]], mean, cfg);
+        let k = stratified_bootstrap(&[vec![2.0; 3], vec![2.0; 2]], Aggregate::Mean, cfg);
         assert_eq!((k.point, k.lo, k.hi), (2.0, 2.0, 2.0));
     }
 
@@ -435,21 +482,47 @@ mod tests {
     fn shared_resamples_give_the_same_intervals() {
         let scores = vec![vec![0.1, 0.4, 0.3, 0.9], vec![0.5, 0.6, 0.7, 0.2]];
         let cfg = Bootstrap { reps: 500, seed: 4 };
-        let all = stratified_bootstrap_all(&scores, &[iqm, mean, median], cfg);
-        assert_eq!(all[0], stratified_bootstrap(&scores, iqm, cfg));
-        assert_eq!(all[1], stratified_bootstrap(&scores, mean, cfg));
-        assert_eq!(all[2], stratified_bootstrap(&scores, median, cfg));
+        let all = stratified_bootstrap_all(
+            &scores,
+            &[Aggregate::Iqm, Aggregate::Mean, Aggregate::Median],
+            cfg,
+        );
+        assert_eq!(all[0], stratified_bootstrap(&scores, Aggregate::Iqm, cfg));
+        assert_eq!(all[1], stratified_bootstrap(&scores, Aggregate::Mean, cfg));
+        assert_eq!(all[2], stratified_bootstrap(&scores, Aggregate::Median, cfg));
     }
 
     #[test]
     fn stratification_keeps_task_counts() {
         // Task 0 always 0, task 1 always 1, with 3 and 1 runs: every stratified replicate has
-        // exactly three zeros and one one, so the mean is always 0.25.
-        let iv = stratified_bootstrap(
-            &[vec![0.0; 3], vec![1.0]],
-            mean,
-            Bootstrap { reps: 500, seed: 3 },
-        );
-        assert_eq!((iv.lo, iv.hi), (0.25, 0.25));
+        // exactly three zeros and one one, so the pooled optimality gap is always 0.75, and
+        // the mean of the task means always 0.5.
+        let cfg = Bootstrap { reps: 500, seed: 3 };
+        let scores = [vec![0.0; 3], vec![1.0]];
+        let iv = stratified_bootstrap(&scores, Aggregate::OptimalityGap(1.0), cfg);
+        assert_eq!((iv.point, iv.lo, iv.hi), (0.75, 0.75, 0.75));
+        let iv = stratified_bootstrap(&scores, Aggregate::Mean, cfg);
+        assert_eq!((iv.point, iv.lo, iv.hi), (0.5, 0.5, 0.5));
+    }
+
+    /// rliable's `aggregate_median` and `aggregate_mean` are those of the per-task means
+    /// (a task with fewer seeds weighs the same); IQM and the optimality gap pool the runs.
+    #[test]
+    fn median_and_mean_are_over_task_means_as_in_rliable() {
+        // Task A = [0, 0, 1], task B = [0.9, 0.9, 0.9]: rliable's median(1/3, 0.9); the
+        // pooled median would be 0.9.
+        let scores = [vec![0.0, 0.0, 1.0], vec![0.9; 3]];
+        close(Aggregate::Median.of_tasks(&scores), (1.0 / 3.0 + 0.9) / 2.0, 1e-15);
+        // Runs [[0, .5, .9], [.1, .5, .95], [.2, .6, 1]] (rows are runs, columns tasks):
+        // np.median(np.mean(scores, axis=0)) = 0.5333…
+        let by_task = [vec![0.0, 0.1, 0.2], vec![0.5, 0.5, 0.6], vec![0.9, 0.95, 1.0]];
+        close(Aggregate::Median.of_tasks(&by_task), 1.6 / 3.0, 1e-12);
+        // Missing seeds: A = [0, 0, 0, 0], B = [1] has mean of task means 0.5 (pooled 0.2).
+        let uneven = [vec![0.0; 4], vec![1.0]];
+        close(Aggregate::Mean.of_tasks(&uneven), 0.5, 1e-15);
+        close(Aggregate::Iqm.of_tasks(&uneven), 0.0, 1e-15);
+        close(Aggregate::OptimalityGap(1.0).of_tasks(&uneven), 0.8, 1e-15);
+        // Equal seeds: the mean of task means is the pooled mean.
+        close(Aggregate::Mean.of_tasks(&by_task), mean(&by_task.concat()), 1e-15);
     }
 }

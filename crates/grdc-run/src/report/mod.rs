@@ -371,10 +371,27 @@ fn check_cells_alike(
 impl Report {
     /// Compute the report from loaded runs (`problems` found while loading are kept).
     pub fn from_runs(
-        runs: Vec<RunRecord>,
+        mut runs: Vec<RunRecord>,
         mut problems: Vec<Problem>,
         opts: &ReportOptions,
     ) -> Self {
+        // With `--seeds`, a run of another seed enters nothing (table, aggregates, curves,
+        // marl_eval.json) and is named.
+        if let Some(set) = &opts.expected_seeds {
+            runs.retain(|r| {
+                let inside = set.contains(&r.manifest.seed);
+                if !inside {
+                    problems.push(Problem {
+                        path: r.dir.clone(),
+                        message: format!(
+                            "seed {} is not among --seeds: left out of the report",
+                            r.manifest.seed
+                        ),
+                    });
+                }
+                inside
+            });
+        }
         let task_of = |r: &RunRecord| TaskId {
             family: r.manifest.env_family.clone(),
             env: r.manifest.env.clone(),
@@ -519,10 +536,10 @@ impl Report {
             if runs == 0 {
                 continue;
             }
-            let og: fn(&[f64]) -> f64 = |x| stats::optimality_gap(x, 1.0);
+            use stats::Aggregate::{Iqm, Mean, Median, OptimalityGap};
             let iv = stats::stratified_bootstrap_all(
                 scores,
-                &[stats::iqm, stats::median, stats::mean, og],
+                &[Iqm, Median, Mean, OptimalityGap(1.0)],
                 opts.bootstrap,
             );
             self.aggregates.push(Aggregate {
@@ -613,8 +630,8 @@ impl Report {
             format!("{:.2} ± {:.2}", s.mean * k, s.std * k)
         };
         let expected = self.expected_seeds[t].len();
-        if c.scores.len() < expected {
-            text.push_str(&format!(" ({}/{})", c.scores.len(), expected));
+        if !c.missing.is_empty() {
+            text.push_str(&format!(" ({}/{})", expected - c.missing.len(), expected));
         }
         (text, !c.missing.is_empty())
     }

@@ -65,6 +65,26 @@ fn table_groups_and_flags_missing_seeds() {
     );
 }
 
+/// With `--seeds`, runs of other seeds enter nothing and are named; a cell is flagged by the
+/// seeds of the set it lacks, not by its count of runs.
+#[test]
+fn seeds_outside_the_set_are_left_out_and_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    synth::table_tree(tmp.path());
+    let r = build_report(
+        &[tmp.path().to_path_buf()],
+        &ReportOptions { expected_seeds: Some(vec![0, 2]), ..opts() },
+    );
+    let pp = TaskId { family: "mpe".into(), env: "pp".into() };
+    let c = r.cell("mappo", &pp);
+    assert_eq!((c.seeds.clone(), c.missing.clone()), (vec![0], vec![2]));
+    assert!(r.cell("grdc", &pp).seeds.iter().all(|s| [0, 2].contains(s)));
+    assert!(r.table_markdown().contains("(1/2)"), "{}", r.table_markdown());
+    let problems = r.problems_markdown();
+    assert!(problems.contains("seed 1 is not among --seeds: left out of the report"), "{problems}");
+    assert!(!problems.contains("mappo_pp/1/eval"), "the left-out run adds nothing else");
+}
+
 #[test]
 fn curves_and_outputs_are_written() {
     let tmp = tempfile::tempdir().unwrap();
