@@ -523,14 +523,18 @@ pub fn sigmoid_approx(x: f32) -> f32 {
 }
 
 /// `ln(x)` for `x > 0` by exponent extraction and a polynomial in `(m-1)/(m+1)`
-/// (relative error ~1e-7); `-inf` at 0, NaN below.
+/// (relative error ~1e-7); `-inf` at 0, NaN below. A subnormal `x` is scaled by `2^23`
+/// first (and `23 ln 2` taken off), so the exponent extraction sees a normal number; normal
+/// inputs take the same operations as without the scaling.
 #[inline(always)]
 pub fn ln_approx(x: f32) -> f32 {
     #[inline(always)]
     fn fma(a: f32, b: f32, c: f32) -> f32 {
         a * b + c
     }
-    let bits = x.to_bits() as i32;
+    let subnormal = x < f32::MIN_POSITIVE;
+    let xs = if subnormal { x * 8_388_608.0 } else { x };
+    let bits = xs.to_bits() as i32;
     // Normalise the mantissa to [sqrt(1/2), sqrt(2)).
     let off = 0x3f35_04f3i32; // bits of sqrt(1/2)
     let e = (bits.wrapping_sub(off)) >> 23;
@@ -545,6 +549,7 @@ pub fn ln_approx(x: f32) -> f32 {
     p = fma(p, s2, 1.0 / 3.0);
     p = fma(p, s2, 1.0);
     let lnm = 2.0 * s * p;
+    let e = if subnormal { e - 23 } else { e };
     let y = fma(e as f32, std::f32::consts::LN_2, lnm);
     if x > 0.0 && x < f32::INFINITY {
         y
@@ -925,6 +930,15 @@ mod tests {
         assert!(worst[2] < 2e-6, "ln error {}", worst[2]);
         assert_eq!(ln_approx(0.0), f32::NEG_INFINITY);
         assert!(ln_approx(-1.0).is_nan());
+        // Subnormal inputs (below 1.18e-38): the exponent of a normal number, not a floor
+        // near −88 (the value would disagree with the log's gradient 1/x).
+        for x in [1e-38f32, 1e-40, 1e-44, f32::from_bits(1), f32::MIN_POSITIVE] {
+            let (got, want) = (ln_approx(x) as f64, (x as f64).ln());
+            assert!((got - want).abs() < 2e-6 * want.abs(), "ln({x:e}) = {got} vs {want}");
+        }
+        let (mut ys, xs) = ([0.0f32; 3], [1e-40f32, 0.5, 3.0]);
+        ln_slice(&xs, &mut ys);
+        assert!((ys[0] as f64 - (1e-40f64 as f32 as f64).ln()).abs() < 1e-4, "{ys:?}");
     }
 
     #[test]
