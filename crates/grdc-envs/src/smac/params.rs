@@ -179,10 +179,15 @@ impl SmacParams {
                 self.race.name()
             ));
         }
+        let sum = self.weights.iter().sum::<f64>();
         if self.weights.iter().any(|w| !(*w >= 0.0 && w.is_finite()))
-            || self.weights.iter().sum::<f64>() <= 0.0
+            || sum <= 0.0
+            || !sum.is_finite()
         {
-            return bad(format!("weights = {:?} must be ≥ 0 with a positive sum", self.weights));
+            return bad(format!(
+                "weights = {:?} must be ≥ 0 with a positive, finite sum",
+                self.weights
+            ));
         }
         let all_exceptions = self
             .unit_types

@@ -74,6 +74,8 @@ fn parameters_resolve_strictly() {
         ("reward_negative_scale = inf", "reward_negative_scale = inf"),
         ("reward_defeat = -inf", "reward_defeat = -inf"),
         ("reward_scale_rate = nan", "reward_scale_rate = NaN"),
+        // Finite weights whose sum overflows.
+        ("weights = [1e308, 1e308, 1e308]", "positive, finite sum"),
     ] {
         let err = (entry.params)(&table(bad)).unwrap_err().to_string();
         assert!(err.contains(named), "{bad}: {err}");
