@@ -296,7 +296,7 @@ impl Layers {
         let (key, value) = parse_set(arg)?;
         let table = nest(&key, value);
         // An override below a scalar would silently replace the scalar by a table.
-        check_path_is_table(&self.merged, &key, arg)?;
+        check_path_is_table(self, &key, arg)?;
         Ok(self.push_table(&Source::Set(arg.to_string()), &table))
     }
 
@@ -387,14 +387,20 @@ fn record_provenance(
     }
 }
 
-fn check_path_is_table(merged: &toml::Table, key: &[String], arg: &str) -> Result<(), ConfigError> {
-    let mut t = merged;
+/// `--set a.b.c=…` needs `a` and `a.b` to be tables (or absent); the error names the layer
+/// that made one of them something else.
+fn check_path_is_table(layers: &Layers, key: &[String], arg: &str) -> Result<(), ConfigError> {
+    let mut t = &layers.merged;
     for (i, part) in key[..key.len() - 1].iter().enumerate() {
         match t.get(part) {
             None => return Ok(()),
             Some(toml::Value::Table(sub)) => t = sub,
             Some(_) => {
-                let mut reason = format!("`{}` is not a table", key[..=i].join("."));
+                let path = key[..=i].join(".");
+                let mut reason = format!("`{path}` is not a table");
+                if let Some(source) = layers.source_of(&path) {
+                    reason += &format!(" (set by {source})");
+                }
                 if i == 0 && part == "env" {
                     let rest = key[1..].join(".");
                     reason += &format!(" (env parameters are set as `env_params.{rest}`)");
@@ -596,8 +602,16 @@ mod tests {
     fn set_below_scalar_is_rejected() {
         let mut l = defaults();
         let msg = l.push_set("env.name=x").unwrap_err().to_string();
-        assert!(msg.contains("`env` is not a table"), "{msg}");
+        assert!(msg.contains("`env` is not a table (set by defaults)"), "{msg}");
         assert!(msg.contains("`env_params.name`"), "{msg}");
+        // A scalar a file put where a table belongs: the error names the file.
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("cell.toml");
+        std::fs::write(&file, "ppo = 3\n").unwrap();
+        let mut l = defaults();
+        l.push_file(&file).unwrap();
+        let msg = l.push_set("ppo.lr=0.1").unwrap_err().to_string();
+        assert!(msg.contains("`ppo` is not a table (set by") && msg.contains("cell.toml"), "{msg}");
     }
 
     #[test]
