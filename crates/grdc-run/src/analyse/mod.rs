@@ -44,6 +44,9 @@ pub enum AnalyseError {
     /// Nothing to analyse.
     #[error("{0}")]
     NoData(String),
+    /// A checkpoint's tensor file could not be read (the error names the file).
+    #[error(transparent)]
+    Tensors(#[from] grdc_nn::NnError),
 }
 
 /// Roles of one episode of one env: `roles[i * steps + t]` for agent `i`, step `t`.
@@ -124,12 +127,7 @@ pub struct Prototypes {
 pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
     let p = dir.join("actor.safetensors");
     let read = |path: &Path, e: String| AnalyseError::Read { path: path.to_path_buf(), message: e };
-    // The engine's error names the file already.
-    let file = grdc_nn::TensorFile::load(&p).map_err(|e| {
-        let text = e.to_string();
-        let prefix = format!("{}: ", p.display());
-        read(&p, text.strip_prefix(&prefix).map_or(text.clone(), str::to_string))
-    })?;
+    let file = grdc_nn::TensorFile::load(&p)?;
     let Some((_, t)) = file.tensors.iter().find(|(n, _)| n.ends_with("prototypes")) else {
         return Ok(None);
     };
