@@ -1,7 +1,7 @@
-//! The particle world (MPE2-exact physics) and its two tasks.
+//! The particle world (MPE2-exact physics, or the older semi-implicit order) and its two tasks.
 //!
-//! - [`spread`]: Cooperative Navigation, registered as `cn` (5 agents), `cn3` and
-//!   `simple_spread` (MPE2 rules, `N = 3`).
+//! - [`spread`]: Cooperative Navigation, registered as `cn` (5 agents), `cn3`,
+//!   `simple_spread` (MPE2 rules, `N = 3`) and `onpolicy_spread` (on-policy's variant of it).
 //! - [`tag`]: Predator-Prey, registered as `pp` (6 predators, 2 heuristic prey), `pp3` and
 //!   `simple_tag` (MPE2 rules, all 4 agents externally controlled).
 //!
@@ -22,7 +22,7 @@ use crate::error::EnvError;
 use crate::registry::{EnvEntry, resolve_params};
 use crate::vec_env::{VecEnv, VecEnvApi};
 
-pub use spread::{Spread, SpreadParams, SpreadState};
+pub use spread::{Spread, SpreadParams, SpreadReward, SpreadState};
 pub use tag::{PreyControl, Tag, TagParams, TagState};
 
 /// Which observation, state and reward definitions a particle task uses.
@@ -246,6 +246,13 @@ pub fn entries() -> Vec<EnvEntry> {
             "MPE2 simple_spread_v3 (N = 3, local_ratio 0.5, full observability)",
             build_spread,
             SpreadParams::mpe2(),
+            Spread
+        ),
+        mpe_entry!(
+            "onpolicy_spread",
+            "on-policy's simple_spread (N = 3, semi-implicit, shared sum with self-collisions)",
+            build_spread,
+            SpreadParams::onpolicy(),
             Spread
         ),
         mpe_entry!(

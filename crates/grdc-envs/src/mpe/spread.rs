@@ -10,7 +10,7 @@ use serde_json::json;
 
 use super::assign::Hungarian;
 use super::world::{
-    DEFAULT_SENSITIVITY, N_ACTIONS, World, WorldState, action_direction, dist2, steer,
+    ActionMapping, Contacts, DEFAULT_SENSITIVITY, Integration, N_ACTIONS, World, WorldState, dist2,
 };
 use super::{
     Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent, check_weight,
@@ -18,6 +18,19 @@ use super::{
 use crate::env::{Env, EnvSpec, EnvViews, StepResult, write_timestep};
 use crate::error::EnvError;
 use crate::rng::EnvRng;
+
+/// How `mpe2` rules turn distances and collisions into rewards (`D = Σ_l min_k d(k, l)`,
+/// `C_i` = the agents colliding with agent `i`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SpreadReward {
+    /// PettingZoo / MPE2: every agent its own `r_i = (1−ρ)·(−D) + ρ·(−C_i)`.
+    #[default]
+    LocalRatio,
+    /// OpenAI MPE / on-policy (a `collaborative` world): `r_i = −D − C_i`, and every agent
+    /// receives the team sum `R = Σ_i r_i`.
+    SharedSum,
+}
 
 /// Parameters of Cooperative Navigation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -55,6 +68,22 @@ pub struct SpreadParams {
     /// `state_timestep_number`), so that a critic sees the time left. Default false.
     #[serde(default)]
     pub state_timestep_number: bool,
+    /// Order of the velocity and position updates: `"explicit"` (MPE2, PettingZoo v3,
+    /// JaxMARL) or `"semi_implicit"` (OpenAI MPE, on-policy). Default `"explicit"`.
+    #[serde(default)]
+    pub integration: Integration,
+    /// Action indices: `"mpe2"` (1 −x, 2 +x, 3 −y, 4 +y) or `"openai"` (on-policy's one-hot
+    /// path: 1 +x, 2 −x, 3 +y, 4 −y). Default `"mpe2"`.
+    #[serde(default)]
+    pub action_mapping: ActionMapping,
+    /// `mpe2` rules: `"local_ratio"` (MPE2) or `"shared_sum"` (OpenAI MPE, on-policy).
+    /// Default `"local_ratio"`.
+    #[serde(default)]
+    pub reward: SpreadReward,
+    /// `mpe2` rules: an agent also counts as colliding with itself (OpenAI MPE, on-policy and
+    /// PettingZoo before v3: a constant −1 in every `C_i`). Default false.
+    #[serde(default)]
+    pub self_collision: bool,
 }
 
 impl Default for SpreadParams {
@@ -80,6 +109,10 @@ impl SpreadParams {
             local_ratio: 0.5,
             occupied_radius: 0.1,
             state_timestep_number: false,
+            integration: Integration::Explicit,
+            action_mapping: ActionMapping::Mpe2,
+            reward: SpreadReward::LocalRatio,
+            self_collision: false,
         }
     }
 
@@ -91,6 +124,20 @@ impl SpreadParams {
     /// `simple_spread`: MPE2 `simple_spread_v3` defaults (`N = 3`, `local_ratio = 0.5`).
     pub fn mpe2() -> Self {
         Self { rules: Rules::Mpe2, ..Self::cn3() }
+    }
+
+    /// `onpolicy_spread`: marlbenchmark/on-policy's `simple_spread` (the environment of
+    /// MAPPO's published MPE results): semi-implicit integration, landmarks in `[−0.8, 0.8]²`,
+    /// the one-hot action mapping, and the shared team sum with the self-collision constant.
+    pub fn onpolicy() -> Self {
+        Self {
+            landmark_range: 0.8,
+            integration: Integration::SemiImplicit,
+            action_mapping: ActionMapping::Openai,
+            reward: SpreadReward::SharedSum,
+            self_collision: true,
+            ..Self::mpe2()
+        }
     }
 
     fn validate(&self, env: &str) -> Result<(), EnvError> {
@@ -105,6 +152,10 @@ impl SpreadParams {
         check_count(env, "episode_limit", self.episode_limit, MAX_EPISODE_LIMIT)?;
         check_weight(env, "collision_penalty", self.collision_penalty)?;
         check(env, (0.0..=1.0).contains(&self.local_ratio), "local_ratio", "must lie in [0, 1]")?;
+        let mpe2 = self.rules == Rules::Mpe2;
+        let grdc_only = "applies to `rules = \"mpe2\"` only";
+        check(env, mpe2 || self.reward == SpreadReward::LocalRatio, "reward", grdc_only)?;
+        check(env, mpe2 || !self.self_collision, "self_collision", grdc_only)?;
         check_extent(env, "occupied_radius", self.occupied_radius, false)
     }
 }
@@ -166,7 +217,14 @@ impl Spread {
         size.extend(std::iter::repeat_n(params.landmark_size, l));
         let mut collide = vec![true; n];
         collide.extend(std::iter::repeat_n(false, l));
-        let world = World::new(size, &collide, vec![f64::INFINITY; n]);
+        // MPE2 rules evaluate every contact (bit-identical to MPE2); `grdc` rules skip pairs
+        // beyond the cutoff.
+        let contacts = match params.rules {
+            Rules::Mpe2 => Contacts::Exact,
+            Rules::Grdc => Contacts::Cutoff,
+        };
+        let world =
+            World::new(size, &collide, vec![f64::INFINITY; n], params.integration, contacts);
         let d = 2.0 * params.agent_size;
         Ok(Self {
             vision2: params.vision_radius * params.vision_radius,
@@ -218,24 +276,36 @@ impl Spread {
         c
     }
 
-    /// MPE2's individual rewards `[N]` of the current (post-step) state:
+    /// `mpe2` rules: the reward of every agent `[N]` in the current (post-step) state,
     ///
-    /// (7) `r_i = (1−ρ)·(−Σ_l min_k d(k, l)) + ρ·(−#{k ≠ i : d(k, i) < 2·size})`.
+    /// (7) `r_i = (1−ρ)·(−D) + ρ·(−C_i)` (`local_ratio`), or
+    /// (7′) `R = Σ_i (−D − C_i)` for every agent (`shared_sum`),
+    ///
+    /// with `D = Σ_l min_k d(k, l)` and `C_i = #{k ≠ i : d(k, i) < 2·size}` (+1 with
+    /// `self_collision`).
     pub fn agent_rewards(&self, st: &SpreadState, out: &mut [f64]) {
         let n = self.params.n_agents;
         let mut global = 0.0;
         for l in 0..self.params.n_landmarks {
             global -= self.min_dist(st, l);
         }
+        let own = if self.params.self_collision { -1.0 } else { 0.0 };
         let rho = self.params.local_ratio;
         for (i, r) in out.iter_mut().enumerate().take(n) {
-            let mut local = 0.0;
+            let mut local = own;
             for k in 0..n {
                 if k != i && self.colliding(st, i, k) {
                     local -= 1.0;
                 }
             }
-            *r = global * (1.0 - rho) + local * rho;
+            *r = match self.params.reward {
+                SpreadReward::LocalRatio => global * (1.0 - rho) + local * rho,
+                SpreadReward::SharedSum => global + local,
+            };
+        }
+        if self.params.reward == SpreadReward::SharedSum {
+            let team: f64 = out[..n].iter().sum();
+            out[..n].fill(team);
         }
     }
 
@@ -324,8 +394,9 @@ impl Env for Spread {
     fn step(&self, st: &mut SpreadState, actions: &[u32], _rng: &mut EnvRng) -> StepResult {
         let n = self.params.n_agents;
         self.world.prepare(&mut st.world);
+        let mapping = self.params.action_mapping;
         for (f, &a) in st.world.force.iter_mut().zip(&actions[..n]) {
-            let d = action_direction(a);
+            let d = mapping.direction(a);
             *f = [d[0] * DEFAULT_SENSITIVITY, d[1] * DEFAULT_SENSITIVITY];
         }
         self.world.integrate(&mut st.world);
@@ -341,9 +412,16 @@ impl Env for Spread {
         let reward = match self.params.rules {
             Rules::Grdc => -sum_min - self.params.collision_penalty * pairs as f64,
             Rules::Mpe2 => {
-                // Σ_i of (7): every agent shares the global term, each pair costs 2ρ.
-                let rho = self.params.local_ratio;
-                n as f64 * (-sum_min) * (1.0 - rho) - 2.0 * rho * pairs as f64
+                // Σ_i of (7), or (7′): every agent shares the distance term, each colliding
+                // pair costs 2 (times ρ), the self-collision constant 1 per agent.
+                let own = if self.params.self_collision { n as f64 } else { 0.0 };
+                let (wd, wc) = match self.params.reward {
+                    SpreadReward::LocalRatio => {
+                        (1.0 - self.params.local_ratio, self.params.local_ratio)
+                    }
+                    SpreadReward::SharedSum => (1.0, 1.0),
+                };
+                n as f64 * (-sum_min) * wd - wc * (2.0 * pairs as f64 + own)
             }
         };
         StepResult {
@@ -427,10 +505,12 @@ impl Env for Spread {
                     }
                 }
             }
+            let mapping = self.params.action_mapping;
             for i in 0..n {
                 let goal = pos[n + target[i]];
-                actions[i] =
-                    steer(pos[i], st.world.vel[i], DEFAULT_SENSITIVITY, f64::INFINITY, goal, true);
+                let v = st.world.vel[i];
+                let a = self.world.steer(pos[i], v, DEFAULT_SENSITIVITY, f64::INFINITY, goal, true);
+                actions[i] = mapping.to_mpe2(a);
             }
         });
     }

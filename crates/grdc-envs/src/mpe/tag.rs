@@ -8,7 +8,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use super::world::{N_ACTIONS, World, WorldState, action_direction, dist2, steer};
+use super::world::{Contacts, Integration, N_ACTIONS, World, WorldState, action_direction, dist2};
 use super::{
     Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent, check_weight,
 };
@@ -85,6 +85,11 @@ pub struct TagParams {
     /// `state_timestep_number`), so that a critic sees the time left. Default false.
     #[serde(default)]
     pub state_timestep_number: bool,
+    /// Order of the velocity and position updates: `"explicit"` (MPE2, PettingZoo v3,
+    /// JaxMARL) or `"semi_implicit"` (OpenAI MPE, PettingZoo ≤ v2, FACMAC). Default
+    /// `"explicit"`.
+    #[serde(default)]
+    pub integration: Integration,
 }
 
 impl Default for TagParams {
@@ -118,6 +123,7 @@ impl TagParams {
             heuristic_samples: 100,
             heuristic_force: 1.0,
             state_timestep_number: false,
+            integration: Integration::Explicit,
         }
     }
 
@@ -231,7 +237,14 @@ impl Tag {
         size.extend(std::iter::repeat_n(params.obstacle_size, k));
         let mut max_speed = vec![params.predator_max_speed; p];
         max_speed.extend(std::iter::repeat_n(params.prey_max_speed, q));
-        let world = World::new(size, &vec![true; p + q + k], max_speed);
+        // MPE2 rules evaluate every contact (bit-identical to MPE2); `grdc` rules skip pairs
+        // beyond the cutoff.
+        let contacts = match params.rules {
+            Rules::Mpe2 => Contacts::Exact,
+            Rules::Grdc => Contacts::Cutoff,
+        };
+        let world =
+            World::new(size, &vec![true; p + q + k], max_speed, params.integration, contacts);
         let c = params.predator_size + params.prey_size;
         Ok(Self {
             vision2: params.vision_radius * params.vision_radius,
@@ -574,7 +587,7 @@ impl Env for Tag {
                 UNCLAIMED => nearest_prey(i).unwrap_or(0),
                 g => g as usize,
             };
-            actions[i] = steer(
+            actions[i] = self.world.steer(
                 pos[i],
                 vel[i],
                 self.params.predator_accel,
@@ -588,7 +601,7 @@ impl Env for Tag {
             let threat = (0..p)
                 .min_by(|&a, &b| dist2(pos[a], me).total_cmp(&dist2(pos[b], me)))
                 .unwrap_or(0);
-            actions[p + g] = steer(
+            actions[p + g] = self.world.steer(
                 me,
                 vel[p + g],
                 self.params.prey_accel,

@@ -1,4 +1,4 @@
-//! The particle world: entities, soft contact forces and the MPE2 integration order.
+//! The particle world: entities, soft contact forces and the two integration orders.
 //!
 //! Entities are stored movable-first (learned agents, then scripted agents), then the
 //! immovable landmarks, which is the entity order of MPE2 (`agents + landmarks`). All physics
@@ -9,8 +9,10 @@
 //! (1) `F_i = u_i` — the action force of every movable entity (set by the task),
 //! (2) `F_a += f_ab`, `F_b −= f_ab` for every colliding pair `a < b` in entity order, with
 //!     `f_ab = K_c · (Δ / ‖Δ‖) · k · softplus(−(‖Δ‖ − d_min) / k)`, `Δ = p_a − p_b`,
-//! (3) `p ← p + v·dt` (old velocity), then `v ← (1 − d)·v + F·dt`, then
-//!     `v ← v / ‖v‖ · v_max` when `‖v‖ > v_max`.
+//! (3) [`Integration::Explicit`] (MPE2, PettingZoo v3, JaxMARL): `p ← p + v·dt` (old
+//!     velocity), then `v ← (1 − d)·v + F·dt`, then `v ← v / ‖v‖ · v_max` when `‖v‖ > v_max`;
+//! (3′) [`Integration::SemiImplicit`] (OpenAI MPE, marlbenchmark/on-policy, PettingZoo ≤ v2):
+//!     `v ← (1 − d)·v + F·dt`, the same speed cap, then `p ← p + v·dt` (new velocity).
 
 use serde::{Deserialize, Serialize};
 
@@ -24,11 +26,33 @@ pub const CONTACT_FORCE: f64 = 100.0;
 pub const CONTACT_MARGIN: f64 = 1e-3;
 /// Action sensitivity of agents whose acceleration is unset (Cooperative Navigation).
 pub const DEFAULT_SENSITIVITY: f64 = 5.0;
-/// Pairs separated by more than `d_min + CONTACT_CUTOFF·k` are skipped: their softplus
-/// penetration is below `k·e^−40`, i.e. a force below `4.3·10⁻¹⁹`, which is under the `f64`
-/// resolution of any non-zero velocity (a deliberate, bounded deviation from MPE2, which
-/// evaluates every pair).
+/// With [`Contacts::Cutoff`], pairs separated by more than `d_min + CONTACT_CUTOFF·k` are
+/// skipped: their softplus penetration is below `k·e^−40`, i.e. a force below `4.3·10⁻¹⁹` and a
+/// velocity change below `4.3·10⁻²⁰` per step. That is under the `f64` resolution of a velocity
+/// above about `2·10⁻⁴`; a velocity that is exactly zero (an agent at rest) stays zero where
+/// MPE2 gives it such a tiny value (a deliberate, bounded deviation; MPE2 evaluates every pair).
 pub const CONTACT_CUTOFF: f64 = 40.0;
+
+/// The order of the velocity and position updates of one step, (3) or (3′).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Integration {
+    /// (3): position with the old velocity first (MPE2, PettingZoo v3, JaxMARL).
+    #[default]
+    Explicit,
+    /// (3′): velocity first, position with the new velocity (OpenAI MPE, on-policy's copy,
+    /// PettingZoo ≤ v2, FACMAC).
+    SemiImplicit,
+}
+
+/// Which pairs get a contact force.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Contacts {
+    /// Every colliding pair, as MPE2 evaluates them (bit-identical trajectories).
+    Exact,
+    /// Pairs beyond `d_min + CONTACT_CUTOFF·k` are skipped (see [`CONTACT_CUTOFF`]).
+    Cutoff,
+}
 
 /// One pair of colliding entities, precomputed in MPE2's loop order.
 #[derive(Debug, Clone, Copy)]
@@ -37,7 +61,7 @@ struct Pair {
     b: u32,
     /// `size_a + size_b`.
     d_min: f64,
-    /// `(d_min + CONTACT_CUTOFF·k)²`.
+    /// `(d_min + CONTACT_CUTOFF·k)²`, or infinite with [`Contacts::Exact`].
     cutoff_sq: f64,
     a_movable: bool,
     b_movable: bool,
@@ -50,6 +74,7 @@ pub struct World {
     size: Vec<f64>,
     max_speed: Vec<f64>,
     pairs: Vec<Pair>,
+    integration: Integration,
 }
 
 /// Plain-data kinematic state of a world.
@@ -87,7 +112,13 @@ impl World {
     ///
     /// `collide[e]` says whether entity `e` takes part in contacts; `max_speed[m]` is the
     /// speed cap of movable entity `m` (`f64::INFINITY` = none).
-    pub fn new(size: Vec<f64>, collide: &[bool], max_speed: Vec<f64>) -> Self {
+    pub fn new(
+        size: Vec<f64>,
+        collide: &[bool],
+        max_speed: Vec<f64>,
+        integration: Integration,
+        contacts: Contacts,
+    ) -> Self {
         let n = size.len();
         let n_movable = max_speed.len();
         assert!(n_movable <= n && collide.len() == n, "inconsistent world description");
@@ -99,18 +130,21 @@ impl World {
                     continue;
                 }
                 let d_min = size[a] + size[b];
-                let lim = d_min + CONTACT_CUTOFF * CONTACT_MARGIN;
+                let cutoff_sq = match contacts {
+                    Contacts::Exact => f64::INFINITY,
+                    Contacts::Cutoff => (d_min + CONTACT_CUTOFF * CONTACT_MARGIN).powi(2),
+                };
                 pairs.push(Pair {
                     a: a as u32,
                     b: b as u32,
                     d_min,
-                    cutoff_sq: lim * lim,
+                    cutoff_sq,
                     a_movable: am,
                     b_movable: bm,
                 });
             }
         }
-        Self { n_movable, size, max_speed, pairs }
+        Self { n_movable, size, max_speed, pairs, integration }
     }
 
     /// Number of entities `E`.
@@ -163,15 +197,18 @@ impl World {
         }
     }
 
-    /// Add the contact forces (2) to `st.force` and integrate (3). The caller has written the
-    /// action forces (1) into `st.force` (after [`World::prepare`]).
+    /// Add the contact forces (2) to `st.force` and integrate, (3) or (3′). The caller has
+    /// written the action forces (1) into `st.force` (after [`World::prepare`]).
     pub fn integrate(&self, st: &mut WorldState) {
         self.add_contact_forces(st);
         let (pos, vel, force) = (&mut st.pos, &mut st.vel, &st.force);
+        let explicit = self.integration == Integration::Explicit;
         for m in 0..self.n_movable {
             let (p, v, f) = (&mut pos[m], &mut vel[m], force[m]);
-            p[0] += v[0] * DT;
-            p[1] += v[1] * DT;
+            if explicit {
+                p[0] += v[0] * DT;
+                p[1] += v[1] * DT;
+            }
             v[0] *= 1.0 - DAMPING;
             v[1] *= 1.0 - DAMPING;
             // MPE2 divides by the mass (1.0), which is exact.
@@ -184,6 +221,10 @@ impl World {
                     v[0] = v[0] / speed * vmax;
                     v[1] = v[1] / speed * vmax;
                 }
+            }
+            if !explicit {
+                p[0] += v[0] * DT;
+                p[1] += v[1] * DT;
             }
         }
     }
@@ -227,6 +268,38 @@ pub fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
     dx * dx + dy * dy
 }
 
+/// How discrete action indices map to directions.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionMapping {
+    /// MPE2 / PettingZoo / JaxMARL integer actions: 0 no-op, 1 −x, 2 +x, 3 −y, 4 +y.
+    #[default]
+    Mpe2,
+    /// OpenAI MPE's one-hot vector path (on-policy, MADDPG): 0 no-op, 1 +x, 2 −x, 3 +y, 4 −y.
+    Openai,
+}
+
+impl ActionMapping {
+    /// The MPE2 index of action `a` of this mapping; the map is its own inverse, so it also
+    /// turns an MPE2 index into this mapping's index.
+    #[inline]
+    pub fn to_mpe2(self, a: u32) -> u32 {
+        match (self, a) {
+            (Self::Openai, 1) => 2,
+            (Self::Openai, 2) => 1,
+            (Self::Openai, 3) => 4,
+            (Self::Openai, 4) => 3,
+            _ => a,
+        }
+    }
+
+    /// Unit direction of action `a` of this mapping.
+    #[inline]
+    pub fn direction(self, a: u32) -> [f64; 2] {
+        action_direction(self.to_mpe2(a))
+    }
+}
+
 /// Unit direction of discrete action `a` in the MPE2 / PettingZoo mapping:
 /// 0 no-op, 1 −x, 2 +x, 3 −y, 4 +y.
 #[inline]
@@ -245,42 +318,62 @@ pub const N_ACTIONS: usize = 5;
 
 /// Where an entity comes to rest if it applies `u` for one step and then coasts:
 ///
-/// (5) `v₁ = clamp((1 − d)·v + u·dt)`, `p_rest = p + v·dt + v₁·dt / d`.
+/// (5) `v₁ = clamp((1 − d)·v + u·dt)`, `p_rest = p + v·dt + v₁·dt / d` (explicit order (3));
+/// (5′) `p_rest = p + v₁·dt / d` (semi-implicit order (3′): the first step already moves
+/// with `v₁`).
 #[inline]
-pub fn coast_point(p: [f64; 2], v: [f64; 2], u: [f64; 2], vmax: f64) -> [f64; 2] {
+pub fn coast_point(
+    p: [f64; 2],
+    v: [f64; 2],
+    u: [f64; 2],
+    vmax: f64,
+    integration: Integration,
+) -> [f64; 2] {
     let mut v1 = [v[0] * (1.0 - DAMPING) + u[0] * DT, v[1] * (1.0 - DAMPING) + u[1] * DT];
     let s = (v1[0] * v1[0] + v1[1] * v1[1]).sqrt();
     if s > vmax {
         v1 = [v1[0] / s * vmax, v1[1] / s * vmax];
     }
     let k = DT / DAMPING;
-    [p[0] + v[0] * DT + v1[0] * k, p[1] + v[1] * DT + v1[1] * k]
+    match integration {
+        Integration::Explicit => [p[0] + v[0] * DT + v1[0] * k, p[1] + v[1] * DT + v1[1] * k],
+        Integration::SemiImplicit => [p[0] + v1[0] * k, p[1] + v1[1] * k],
+    }
 }
 
-/// The discrete action whose coast point (5) is closest to (`toward = true`) or farthest
-/// from (`toward = false`) `target`.
-#[inline]
-pub fn steer(
-    p: [f64; 2],
-    v: [f64; 2],
-    sensitivity: f64,
-    vmax: f64,
-    target: [f64; 2],
-    toward: bool,
-) -> u32 {
-    let mut best = 0;
-    let mut best_score = f64::NEG_INFINITY;
-    for a in 0..N_ACTIONS as u32 {
-        let d = action_direction(a);
-        let q = coast_point(p, v, [d[0] * sensitivity, d[1] * sensitivity], vmax);
-        let d2 = dist2(q, target);
-        let score = if toward { -d2 } else { d2 };
-        if score > best_score {
-            best_score = score;
-            best = a;
-        }
+impl World {
+    /// The integration order of this world.
+    pub fn integration(&self) -> Integration {
+        self.integration
     }
-    best
+
+    /// The MPE2 index of the discrete action whose coast point (5)/(5′) is closest to
+    /// (`toward = true`) or farthest from (`toward = false`) `target`.
+    #[inline]
+    pub fn steer(
+        &self,
+        p: [f64; 2],
+        v: [f64; 2],
+        sensitivity: f64,
+        vmax: f64,
+        target: [f64; 2],
+        toward: bool,
+    ) -> u32 {
+        let mut best = 0;
+        let mut best_score = f64::NEG_INFINITY;
+        for a in 0..N_ACTIONS as u32 {
+            let d = action_direction(a);
+            let u = [d[0] * sensitivity, d[1] * sensitivity];
+            let q = coast_point(p, v, u, vmax, self.integration);
+            let d2 = dist2(q, target);
+            let score = if toward { -d2 } else { d2 };
+            if score > best_score {
+                best_score = score;
+                best = a;
+            }
+        }
+        best
+    }
 }
 
 #[cfg(test)]
@@ -288,7 +381,7 @@ mod tests {
     use super::*;
 
     fn single(max_speed: f64) -> World {
-        World::new(vec![0.15], &[true], vec![max_speed])
+        World::new(vec![0.15], &[true], vec![max_speed], Integration::Explicit, Contacts::Exact)
     }
 
     #[test]
@@ -333,7 +426,13 @@ mod tests {
 
     #[test]
     fn overlapping_agents_push_apart_symmetrically() {
-        let w = World::new(vec![0.15, 0.15], &[true, true], vec![f64::INFINITY; 2]);
+        let w = World::new(
+            vec![0.15, 0.15],
+            &[true, true],
+            vec![f64::INFINITY; 2],
+            Integration::Explicit,
+            Contacts::Exact,
+        );
         let mut s = w.blank_state();
         s.pos = vec![[0.0, 0.0], [0.2, 0.0]];
         w.prepare(&mut s);
@@ -346,6 +445,85 @@ mod tests {
     }
 
     #[test]
+    fn integration_orders_differ_in_the_velocity_the_position_uses() {
+        // One step from rest under F = (5, 0): v₁ = 0.75·0 + 5·0.1 = 0.5 in both orders; the
+        // explicit order moves with the old velocity (0), the semi-implicit one with v₁:
+        // p₁ = 0.5·0.1 = 0.05. A second step: v₂ = 0.75·0.5 + 0.5 = 0.875; explicit
+        // p₂ = 0 + 0.5·0.1 = 0.05, semi-implicit p₂ = 0.05 + 0.0875 = 0.1375.
+        for (integration, p1, p2) in
+            [(Integration::Explicit, 0.0, 0.05), (Integration::SemiImplicit, 0.05, 0.1375)]
+        {
+            let w =
+                World::new(vec![0.15], &[true], vec![f64::INFINITY], integration, Contacts::Exact);
+            let mut s = w.blank_state();
+            let mut xs = Vec::new();
+            for _ in 0..2 {
+                w.prepare(&mut s);
+                s.force[0] = [5.0, 0.0];
+                w.integrate(&mut s);
+                xs.push(s.pos[0][0]);
+            }
+            assert!((xs[0] - p1).abs() < 1e-15 && (xs[1] - p2).abs() < 1e-15, "{integration:?}");
+            assert!((s.vel[0][0] - 0.875).abs() < 1e-15);
+        }
+        // The speed cap applies before the semi-implicit position update: F = 30 gives
+        // v₁ = 3 capped to 1, p₁ = 0.1.
+        let w =
+            World::new(vec![0.15], &[true], vec![1.0], Integration::SemiImplicit, Contacts::Exact);
+        let mut s = w.blank_state();
+        w.prepare(&mut s);
+        s.force[0] = [30.0, 0.0];
+        w.integrate(&mut s);
+        assert_eq!((s.vel[0][0], s.pos[0][0]), (1.0, 0.1));
+    }
+
+    #[test]
+    fn the_cutoff_drops_only_forces_beyond_it() {
+        // Two agents at rest 0.31 apart (d_min 0.3, cutoff at 0.34): both variants push;
+        // at 0.35 only the exact world does, by Δv = K_c·k·softplus(−50)·dt ≈ 1.9·10⁻²⁴.
+        for (gap, cut_moves) in [(0.31, true), (0.35, false)] {
+            let mut v = Vec::new();
+            for contacts in [Contacts::Exact, Contacts::Cutoff] {
+                let w = World::new(
+                    vec![0.15, 0.15],
+                    &[true, true],
+                    vec![f64::INFINITY; 2],
+                    Integration::Explicit,
+                    contacts,
+                );
+                let mut s = w.blank_state();
+                s.pos = vec![[0.0, 0.0], [gap, 0.0]];
+                w.prepare(&mut s);
+                s.force.iter_mut().for_each(|f| *f = [0.0; 2]);
+                w.integrate(&mut s);
+                v.push(s.vel[0][0]);
+            }
+            assert!(v[0] < 0.0, "exact contact at {gap}: {v:?}");
+            assert_eq!(v[1] < 0.0, cut_moves, "cutoff contact at {gap}: {v:?}");
+            if cut_moves {
+                assert_eq!(v[0], v[1]);
+            } else {
+                let want = -CONTACT_FORCE * CONTACT_MARGIN * (-50.0f64).exp() * DT;
+                assert!((v[0] / want - 1.0).abs() < 1e-9, "{v:?} vs {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn openai_mapping_mirrors_the_mpe2_directions() {
+        let m = ActionMapping::Openai;
+        assert_eq!(m.direction(1), [1.0, 0.0]);
+        assert_eq!(m.direction(2), [-1.0, 0.0]);
+        assert_eq!(m.direction(3), [0.0, 1.0]);
+        assert_eq!(m.direction(4), [0.0, -1.0]);
+        assert_eq!(m.direction(0), [0.0, 0.0]);
+        for a in 0..N_ACTIONS as u32 {
+            assert_eq!(m.to_mpe2(m.to_mpe2(a)), a);
+            assert_eq!(ActionMapping::Mpe2.direction(a), action_direction(a));
+        }
+    }
+
+    #[test]
     fn softplus_matches_direct_formula() {
         for x in [-30.0, -1.0, -1e-3, 0.0, 1e-3, 2.0, 30.0] {
             let direct = (1.0f64 + f64::exp(x)).ln();
@@ -355,11 +533,12 @@ mod tests {
 
     #[test]
     fn steer_toward_target_picks_its_direction() {
-        let a = steer([0.0, 0.0], [0.0, 0.0], 5.0, f64::INFINITY, [1.0, 0.0], true);
+        let w = single(f64::INFINITY);
+        let a = w.steer([0.0, 0.0], [0.0, 0.0], 5.0, f64::INFINITY, [1.0, 0.0], true);
         assert_eq!(a, 2);
-        let a = steer([0.0, 0.0], [0.0, 0.0], 5.0, f64::INFINITY, [0.0, -1.0], true);
+        let a = w.steer([0.0, 0.0], [0.0, 0.0], 5.0, f64::INFINITY, [0.0, -1.0], true);
         assert_eq!(a, 3);
-        let a = steer([0.0, 0.0], [0.0, 0.0], 5.0, f64::INFINITY, [1.0, 0.0], false);
+        let a = w.steer([0.0, 0.0], [0.0, 0.0], 5.0, f64::INFINITY, [1.0, 0.0], false);
         assert_eq!(a, 1);
     }
 }

@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use grdc_envs::env::{Env, EnvViews};
+use grdc_envs::mpe::world::WorldState;
 use grdc_envs::mpe::{
     PreyControl, Rules, Spread, SpreadParams, SpreadState, Tag, TagParams, TagState,
 };
@@ -11,7 +12,9 @@ use grdc_envs::rng::{self, EnvRng};
 use grdc_envs::{VecEnv, VecEnvApi, registry};
 use serde_json::Value;
 
-const TOL: f64 = 1e-5;
+/// Positions, velocities and rewards agree with MPE2 to the last bits of `f64` (the largest
+/// deviation observed is 4.4·10⁻¹⁶); observations are compared bit for bit as `f32`.
+const TOL: f64 = 1e-12;
 
 fn reference_dir() -> PathBuf {
     std::env::var("GRDC_REFERENCE_DIR").map(PathBuf::from).unwrap_or_else(|_| {
@@ -97,18 +100,47 @@ impl Out {
     }
 }
 
-fn compare_obs(what: &str, out: &Out, o: usize, want: &Value) {
+/// Observation rows equal MPE2's `float32` observations bit for bit, zero-padded to `o`.
+fn compare_obs(what: &str, obs: &[f32], o: usize, want: &Value) {
     for (i, w) in want.as_array().unwrap().iter().enumerate() {
         let w = floats(w);
-        assert_close(&format!("{what} obs agent {i}"), &out.row(i, o, w.len()), &w);
-        assert!(out.obs[i * o + w.len()..(i + 1) * o].iter().all(|&x| x == 0.0), "{what}: padding");
+        for (k, x) in w.iter().enumerate() {
+            let (g, x) = (obs[i * o + k], *x as f32);
+            assert!(g.to_bits() == x.to_bits(), "{what} obs agent {i}[{k}]: got {g:e}, want {x:e}");
+        }
+        assert!(obs[i * o + w.len()..(i + 1) * o].iter().all(|&x| x == 0.0), "{what}: padding");
+    }
+}
+
+/// The golden file's description of the task it was recorded on.
+fn check_source(data: &Value, env: &str, agents: &[&str], want: &[(&str, f64)]) {
+    assert_eq!(data["env"], env);
+    assert_eq!(data["source"]["package"], "mpe2 1.1.1");
+    assert_eq!(data["source"]["max_cycles"], 25);
+    let names: Vec<&str> =
+        data["agents"].as_array().unwrap().iter().map(|a| a.as_str().unwrap()).collect();
+    assert_eq!(names, agents);
+    for (pointer, value) in want {
+        let got = data["source"].pointer(pointer).and_then(Value::as_f64);
+        assert_eq!(got, Some(*value), "source{pointer}");
+    }
+    for ep in data["episodes"].as_array().unwrap() {
+        assert_eq!(ep["steps"].as_array().unwrap().len(), 25, "every episode runs max_cycles");
     }
 }
 
 #[test]
 fn golden_simple_spread() {
     let data = load("simple_spread.json");
-    let env = Spread::new("simple_spread", SpreadParams::mpe2()).unwrap();
+    let params = SpreadParams::mpe2();
+    check_source(
+        &data,
+        "simple_spread",
+        &["agent_0", "agent_1", "agent_2"],
+        &[("/N", 3.0), ("/local_ratio", params.local_ratio), ("/sizes/agent", params.agent_size)],
+    );
+    assert_eq!(data["source"]["sizes"]["landmark"], params.landmark_size);
+    let env = Spread::new("simple_spread", params).unwrap();
     let spec = env.spec().clone();
     assert_eq!((spec.n_agents, spec.obs_dim, spec.state_dim), (3, 18, 54));
     let n = spec.n_agents;
@@ -124,7 +156,7 @@ fn golden_simple_spread() {
         st.world.pos = pos;
         st.world.vel = pairs(&ep["initial"]["agent_vel"]);
         out.observe(&env, &st);
-        compare_obs(&format!("ep {e} initial"), &out, spec.obs_dim, &ep["initial_obs"]);
+        compare_obs(&format!("ep {e} initial"), &out.obs, spec.obs_dim, &ep["initial_obs"]);
         let steps = ep["steps"].as_array().unwrap();
         for (t, s) in steps.iter().enumerate() {
             let what = format!("ep {e} step {t}");
@@ -155,7 +187,7 @@ fn golden_simple_spread() {
             let team: f64 = rewards.iter().sum();
             assert!((f64::from(r.reward) - team).abs() < 1e-4, "{what}: team reward");
             out.observe(&env, &st);
-            compare_obs(&what, &out, spec.obs_dim, &s["obs"]);
+            compare_obs(&what, &out.obs, spec.obs_dim, &s["obs"]);
             assert_eq!(out.state, out.obs, "{what}: state = concatenated observations");
             assert_eq!(r.truncated, t + 1 == steps.len(), "{what}: truncation");
         }
@@ -166,7 +198,25 @@ fn golden_simple_spread() {
 #[test]
 fn golden_simple_tag() {
     let data = load("simple_tag.json");
-    let env = Tag::new("simple_tag", TagParams::mpe2()).unwrap();
+    let p = TagParams::mpe2();
+    check_source(
+        &data,
+        "simple_tag",
+        &["adversary_0", "adversary_1", "adversary_2", "agent_0"],
+        &[
+            ("/num_adversaries", p.n_predators as f64),
+            ("/num_good", p.n_prey as f64),
+            ("/num_obstacles", p.n_obstacles as f64),
+            ("/kinematics/adversary/size", p.predator_size),
+            ("/kinematics/adversary/accel", p.predator_accel),
+            ("/kinematics/adversary/max_speed", p.predator_max_speed),
+            ("/kinematics/prey/size", p.prey_size),
+            ("/kinematics/prey/accel", p.prey_accel),
+            ("/kinematics/prey/max_speed", p.prey_max_speed),
+            ("/kinematics/obstacle/size", p.obstacle_size),
+        ],
+    );
+    let env = Tag::new("simple_tag", p).unwrap();
     let spec = env.spec().clone();
     assert_eq!((spec.n_agents, spec.obs_dim, spec.state_dim), (4, 16, 64));
     let n = spec.n_agents;
@@ -181,8 +231,9 @@ fn golden_simple_tag() {
         st.world.pos = pos;
         st.world.vel = pairs(&ep["initial"]["agent_vel"]);
         out.observe(&env, &st);
-        compare_obs(&format!("ep {e} initial"), &out, spec.obs_dim, &ep["initial_obs"]);
-        for (t, s) in ep["steps"].as_array().unwrap().iter().enumerate() {
+        compare_obs(&format!("ep {e} initial"), &out.obs, spec.obs_dim, &ep["initial_obs"]);
+        let steps = ep["steps"].as_array().unwrap();
+        for (t, s) in steps.iter().enumerate() {
             let what = format!("ep {e} step {t}");
             let actions: Vec<u32> = s["actions"]
                 .as_array()
@@ -213,48 +264,86 @@ fn golden_simple_tag() {
             assert_eq!(f64::from(r.reward), want[0], "{what}: team reward");
             touched_steps += usize::from(want[0] > 0.0);
             out.observe(&env, &st);
-            compare_obs(&what, &out, spec.obs_dim, &s["obs"]);
+            compare_obs(&what, &out.obs, spec.obs_dim, &s["obs"]);
+            // The state is the concatenation of the (prey's zero-padded) observations.
+            assert_eq!(out.state, out.obs, "{what}: state = concatenated observations");
+            assert_eq!(r.truncated, t + 1 == steps.len(), "{what}: truncation");
+            assert!(!r.terminated, "{what}: only the time limit ends an episode");
         }
     }
     assert!(touched_steps > 0, "the golden episodes exercise the contact reward");
     eprintln!("simple_tag golden: max abs error {:e}", MAX_ERR.with(|m| m.get()));
 }
 
-/// Golden replay through the vector API: recorded actions, `set_env_state`, auto-reset with
-/// the final observation kept in `final_obs`.
-#[test]
-fn golden_simple_spread_through_vec_env() {
-    let data = load("simple_spread.json");
-    let env = Spread::new("simple_spread", SpreadParams::mpe2()).unwrap();
-    let o = env.spec().obs_dim;
+/// Golden replay through the vector API: episode 0 with its recorded actions, started by
+/// `set_env_state`, then the auto-reset that keeps the last observation (and state) in
+/// `final_obs` (`final_state`).
+fn golden_through_vec_env<E>(
+    file: &str,
+    env: E,
+    world: fn(&mut E::State) -> (&mut WorldState, &mut u32),
+    team: fn(&[f64]) -> f64,
+) where
+    E: Env + Send + Sync + 'static,
+    E::State: Clone + Send,
+{
+    let data = load(file);
+    let (n, o) = (env.spec().n_agents, env.spec().obs_dim);
     let mut v = VecEnv::new(env, 1, 3, rng::domain::ENV);
     let ep = &data["episodes"][0];
     let mut st = v.env_state(0).clone();
-    let mut pos = pairs(&ep["initial"]["agent_pos"]);
-    pos.extend(pairs(&ep["initial"]["landmark_pos"]));
-    st.world.pos = pos;
-    st.world.vel = pairs(&ep["initial"]["agent_vel"]);
-    st.t = 0;
+    {
+        let (w, t) = world(&mut st);
+        let mut pos = pairs(&ep["initial"]["agent_pos"]);
+        pos.extend(pairs(&ep["initial"]["landmark_pos"]));
+        w.pos = pos;
+        w.vel = pairs(&ep["initial"]["agent_vel"]);
+        *t = 0;
+    }
     v.set_env_state(0, st);
     let steps = ep["steps"].as_array().unwrap();
     for (t, s) in steps.iter().enumerate() {
+        let what = format!("{file} step {t}");
         let actions: Vec<u32> =
             s["actions"].as_array().unwrap().iter().map(|a| a.as_u64().unwrap() as u32).collect();
         v.step(&actions).unwrap();
         let outp = v.outputs();
         let last = t + 1 == steps.len();
-        let obs = if last { outp.final_obs } else { outp.obs };
-        for (i, w) in s["obs"].as_array().unwrap().iter().enumerate() {
-            let got: Vec<f64> = obs[i * o..(i + 1) * o].iter().map(|&x| f64::from(x)).collect();
-            assert_close(&format!("step {t} agent {i}"), &got, &floats(w));
-        }
-        let team: f64 = floats(&s["rewards"]).iter().sum();
-        assert!((f64::from(outp.reward[0]) - team).abs() < 1e-4);
-        assert_eq!(outp.truncated[0], last);
-        assert_eq!(v.finished().len(), usize::from(last));
+        let (obs, state) =
+            if last { (outp.final_obs, outp.final_state) } else { (outp.obs, outp.state) };
+        compare_obs(&what, obs, o, &s["obs"]);
+        assert_eq!(state, &obs[..n * o], "{what}: state = concatenated observations");
+        let want = team(&floats(&s["rewards"]));
+        assert!((f64::from(outp.reward[0]) - want).abs() < 1e-5, "{what}: team reward");
+        assert_eq!(outp.truncated[0], last, "{what}");
+        assert!(!outp.terminated[0], "{what}");
+        assert_eq!(v.finished().len(), usize::from(last), "{what}");
     }
     assert_eq!(v.finished()[0].length, 25);
-    assert_eq!(v.env_state(0).t, 0, "auto-reset started a new episode");
+    let mut after = v.env_state(0).clone();
+    assert_eq!(*world(&mut after).1, 0, "auto-reset started a new episode");
+    let outp = v.outputs();
+    assert_ne!(outp.obs, outp.final_obs, "the reset observation replaced the final one");
+}
+
+#[test]
+fn golden_simple_spread_through_vec_env() {
+    let env = Spread::new("simple_spread", SpreadParams::mpe2()).unwrap();
+    fn world(st: &mut SpreadState) -> (&mut WorldState, &mut u32) {
+        (&mut st.world, &mut st.t)
+    }
+    // The team reward is the sum of the agents' rewards.
+    golden_through_vec_env("simple_spread.json", env, world, |r| r.iter().sum());
+}
+
+#[test]
+fn golden_simple_tag_through_vec_env() {
+    let env = Tag::new("simple_tag", TagParams::mpe2()).unwrap();
+    fn world(st: &mut TagState) -> (&mut WorldState, &mut u32) {
+        (&mut st.world, &mut st.t)
+    }
+    // The team reward is the adversaries' shared reward.
+    golden_through_vec_env("simple_tag.json", env, world, |r| r[0]);
 }
 
 fn make(name: &str, set: &[(&str, toml::Value)], b: usize, seed: u64) -> Box<dyn VecEnvApi> {
@@ -269,6 +358,7 @@ fn preset_sizes() {
         ("cn", 5, 4 + 3 * 5 + 3 * 4, 4 * 5 + 2 * 5),
         ("cn3", 3, 19, 18),
         ("simple_spread", 3, 18, 54),
+        ("onpolicy_spread", 3, 18, 54),
         ("pp", 6, 4 + 3 * 2 + 3 * 5 + 5 * 2, 4 * 8 + 2 * 2),
         ("pp3", 3, 4 + 6 + 6 + 5, 4 * 4 + 4),
         ("simple_tag", 4, 16, 64),
@@ -448,6 +538,104 @@ fn noop_and_random_prey() {
         random.step(&mut st2, &[0, 0, 0], &mut rng);
     }
     assert_ne!(st2.world.pos[3], [-0.5, -0.5], "a random prey moves");
+}
+
+#[test]
+fn onpolicy_spread_shares_the_team_sum_with_the_self_collision_constant() {
+    let env = Spread::new("onpolicy_spread", SpreadParams::onpolicy()).unwrap();
+    let mut rng = rng::stream(0, 0, 0);
+    let mut rewards = [0.0; 3];
+    // No two agents overlap: the collision part is exactly −N = −3 per step (design note
+    // 17(c)); R = −3·D − 3, received by every agent.
+    let agents = [[-0.6, 0.0], [0.0, 0.0], [0.6, 0.0]];
+    let landmarks = [[-0.6, 0.5], [0.0, 0.0], [0.6, -0.25]];
+    let mut st = spread_at(&env, &agents, &landmarks);
+    let r = env.step(&mut st, &[0, 0, 0], &mut rng);
+    let d = 0.5 + 0.0 + 0.25;
+    assert_eq!(f64::from(r.reward), -3.0 * d - 3.0);
+    env.agent_rewards(&st, &mut rewards);
+    assert_eq!(rewards, [-3.0 * d - 3.0; 3]);
+    // Agents 0 and 1 overlap by 0.05 and push into each other (1 is +x, 2 is −x here): the
+    // contact force (≈ 5) cancels the actions, the pair stays overlapping after the step and
+    // counts for both, R = −3·D − 3 − 2.
+    let agents = [[0.0, 0.0], [0.25, 0.0], [0.8, 0.8]];
+    let mut st = spread_at(&env, &agents, &agents);
+    let r = env.step(&mut st, &[1, 2, 0], &mut rng);
+    env.agent_rewards(&st, &mut rewards);
+    let mut d = 0.0;
+    for l in 0..3 {
+        d += (0..3)
+            .map(|i| {
+                let (a, b) = (st.world.pos[i], st.world.pos[3 + l]);
+                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+            })
+            .fold(f64::INFINITY, f64::min);
+    }
+    assert!((rewards[0] - (-3.0 * d - 5.0)).abs() < 1e-12, "{rewards:?} vs D = {d}");
+    assert_eq!(rewards[0], rewards[2]);
+    assert!((f64::from(r.reward) - rewards[0]).abs() < 1e-5);
+    // Semi-implicit integration: a contact moves the pair apart within its step (the
+    // explicit order of `cn_team_reward_counts_pairs_once` leaves the positions unchanged).
+    let agents = [[0.0, 0.0], [0.1, 0.0], [0.8, 0.8]];
+    let mut st = spread_at(&env, &agents, &agents);
+    env.step(&mut st, &[0, 0, 0], &mut rng);
+    assert!(st.world.pos[0][0] < 0.0 && st.world.pos[1][0] > 0.1, "{:?}", st.world.pos);
+    // The one-hot mapping: action 1 is +x, 3 is +y; one step from rest moves by 0.5·dt.
+    let agents = [[-0.6, 0.0], [0.0, 0.0], [0.6, 0.0]];
+    let mut st = spread_at(&env, &agents, &agents);
+    env.step(&mut st, &[1, 3, 0], &mut rng);
+    assert_eq!(st.world.pos[0], [-0.6 + 0.05, 0.0]);
+    assert_eq!(st.world.pos[1], [0.0, 0.05]);
+    assert_eq!(st.world.pos[2], [0.6, 0.0]);
+    // The greedy policy answers in the same mapping: an agent left of its landmark goes +x.
+    let mut v = VecEnv::new(env, 1, 0, rng::domain::ENV);
+    let mut st = v.env_state(0).clone();
+    st.world.pos = vec![[-0.5, 0.0], [0.0, 0.7], [0.0, -0.7], [0.5, 0.0], [0.0, 0.9], [0.0, -0.9]];
+    st.world.vel = vec![[0.0; 2]; 3];
+    v.set_env_state(0, st);
+    let mut actions = [9; 3];
+    v.scripted_actions("greedy_assignment", &mut rng, &mut actions).unwrap();
+    assert_eq!(actions, [1, 3, 4], "+x, +y, −y in the one-hot mapping");
+}
+
+#[test]
+fn onpolicy_spread_reproduces_the_random_calibration() {
+    // The spec's calibration (an independent re-implementation of on-policy's env):
+    // uniform random ≈ −218 per episode, ≈ −143 without the −75 self-collision constant.
+    for (set, want) in [(None, -218.0), (Some(("self_collision", false.into())), -143.0)] {
+        let set: Vec<(&str, toml::Value)> = set.into_iter().collect();
+        let mut v = make("onpolicy_spread", &set, 50, 7);
+        let mut rng = rng::stream(1, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 50 * 3];
+        let mut returns = Vec::new();
+        while returns.len() < 2000 {
+            v.scripted_actions("random", &mut rng, &mut actions).unwrap();
+            v.step(&actions).unwrap();
+            returns.extend(v.finished().iter().map(|e| e.episode_return));
+        }
+        let mean = returns.iter().sum::<f64>() / returns.len() as f64;
+        // 2000 episodes: the standard error is ≈ 1.
+        assert!((mean - want).abs() < 4.0, "{set:?}: mean return {mean}, spec ≈ {want}");
+    }
+}
+
+#[test]
+fn older_switches_are_refused_under_grdc_rules() {
+    for (key, value) in
+        [("reward", toml::Value::from("shared_sum")), ("self_collision", true.into())]
+    {
+        let over: toml::Table = [(key.to_string(), value)].into_iter().collect();
+        let e = registry::make("cn", &over, 1, 0, 0).err().unwrap().to_string();
+        assert!(e.contains(key) && e.contains("mpe2"), "{key}: {e}");
+    }
+    // The physics switches apply under either rules.
+    make(
+        "cn",
+        &[("integration", "semi_implicit".into()), ("action_mapping", "openai".into())],
+        1,
+        0,
+    );
+    make("pp", &[("integration", "semi_implicit".into())], 1, 0);
 }
 
 fn mean_step_reward(name: &str, policy: &str, episodes: usize) -> f64 {
