@@ -171,6 +171,18 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         return run_seeds(args, spec, &interrupt);
     }
     let (mut cfg, mut text) = match &args.resume {
+        Some(dir)
+            if dir.join("run.json").is_file()
+                && !dir.join(grdc_run::rundir::CONFIG_TOML).exists() =>
+        {
+            anyhow::bail!(
+                "cannot resume {}: it has no {} (the run stopped before writing its \
+                 configuration, so nothing was trained); run the command that started it again \
+                 with --resume-if-exists, which starts it over",
+                dir.display(),
+                grdc_run::rundir::CONFIG_TOML
+            )
+        }
         Some(dir) => {
             train::resume_config(dir).with_context(|| format!("cannot resume {}", dir.display()))?
         }
@@ -450,7 +462,7 @@ fn run_seeds(args: &TrainArgs, spec: &str, interrupt: &Interrupt) -> Result<()> 
     train::check_registered(&train::config::load(&sources(args))?.0)?;
     let jobs = default_jobs(args.jobs);
     let exe = std::env::current_exe().context("cannot find the grdc executable")?;
-    let base = child_args(std::env::args().skip(1));
+    let base = child_args(utf8_args()?.into_iter().skip(1));
     outln!("grdc train: {} seeds ({spec}), {jobs} at a time", seeds.len());
     let children: Vec<(String, Vec<String>)> = seeds
         .iter()
@@ -551,6 +563,21 @@ fn run_children(
 
 /// The arguments after `train` without `--seeds`/`--jobs` (and their values), without
 /// `-q` (every child is quiet) and without `--stop-on-eof` (every child has it).
+/// The command line as text: the seeds' child processes get it back, so an argument that
+/// is not UTF-8 (a path) is refused by name rather than passed on altered.
+fn utf8_args() -> Result<Vec<String>> {
+    std::env::args_os()
+        .map(|a| {
+            a.into_string().map_err(|a| {
+                anyhow::anyhow!(
+                    "argument {a:?} is not valid UTF-8: --seeds passes the command line on to \
+                     each seed's run and needs it in UTF-8 (run the seeds one by one with --seed)"
+                )
+            })
+        })
+        .collect()
+}
+
 fn child_args(args: impl Iterator<Item = String>) -> Vec<String> {
     let mut out = Vec::new();
     let mut skip_value = false;

@@ -361,7 +361,7 @@ fn unknown_field(message: &str) -> Option<String> {
     Some(rest[..end].to_string())
 }
 
-fn read_file(path: &Path) -> Result<toml::Table, ConfigError> {
+pub(crate) fn read_file(path: &Path) -> Result<toml::Table, ConfigError> {
     let text = std::fs::read_to_string(path)
         .map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
     parse_table(&Source::File(path.to_path_buf()), &text)
@@ -521,6 +521,20 @@ pub fn changed_keys(old: &toml::Table, new: &toml::Table, ignore: &[&str]) -> Ve
         .filter(|k| a.get(*k) != b.get(*k))
         .map(|k| format!("{k}: {} → {}", shown(a.get(k)), shown(b.get(k))))
         .collect()
+}
+
+/// The dotted keys that `resolved` serialises to but `file` does not hold: a run's resolved
+/// `config.toml` names every key, so any is a damaged or edited file (a default would
+/// silently replace the value the run was trained with).
+pub fn missing_keys<T: Serialize>(
+    file: &toml::Table,
+    resolved: &T,
+) -> Result<Vec<String>, ConfigError> {
+    let full =
+        toml::Table::try_from(resolved).map_err(|e| ConfigError::Serialize(e.to_string()))?;
+    let have: std::collections::BTreeSet<String> =
+        flatten(file).into_iter().map(|(k, _)| k.join(".")).collect();
+    Ok(flatten(&full).into_iter().map(|(k, _)| k.join(".")).filter(|k| !have.contains(k)).collect())
 }
 
 /// The resolved configuration as TOML text, as written to `config.toml` of a run.

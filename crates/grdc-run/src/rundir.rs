@@ -5,7 +5,7 @@
 //!   run.json                      manifest: status, algo, env, seed, budget, times, version
 //!   config.toml                   the resolved configuration
 //!   metrics.jsonl  metrics.csv    scalar rows (see `metrics`)
-//!   events.out.tfevents.<unix>.<host>   TensorBoard scalars (one file per start/resume)
+//!   events.out.tfevents.<unix>.<host>[.<k>]  TensorBoard scalars (one file per start/resume)
 //!   checkpoints/<env_step>/       complete checkpoints, published atomically
 //!   checkpoints/best.json         the best checkpoint so far
 //!   eval/final.json               final greedy evaluation      (see `evalfile`)
@@ -183,7 +183,9 @@ impl RunManifest {
             resumes: 0,
             grdc_version: env!("CARGO_PKG_VERSION").into(),
             host: hostname(),
-            command: std::env::args().collect(),
+            // `args_os`: an argument that is not UTF-8 (a path) is recorded lossily rather
+            // than panicking.
+            command: std::env::args_os().map(|a| a.to_string_lossy().into_owned()).collect(),
             error: None,
         }
     }
@@ -406,11 +408,18 @@ impl RunDir {
     }
 
     /// Paths for [`crate::metrics::MetricsLogger`], with a new event file
-    /// `events.out.tfevents.<unix seconds>.<host>` named after the time this was opened.
+    /// `events.out.tfevents.<unix seconds>.<host>` named after the time this was opened, or
+    /// `….<host>.<k>` (`k = 1, 2, …`) when a start of the same second already has that name.
     pub fn logger_paths(&self) -> LoggerPaths {
-        let name =
+        let base =
             format!("events.out.tfevents.{}.{}", self.opened_at as u64, sanitize(&hostname()));
-        LoggerPaths { dir: self.root.clone(), tfevents: Some(self.root.join(name)) }
+        let mut path = self.root.join(&base);
+        let mut k = 1;
+        while path.exists() {
+            path = self.root.join(format!("{base}.{k}"));
+            k += 1;
+        }
+        LoggerPaths { dir: self.root.clone(), tfevents: Some(path) }
     }
 
     /// Unix time (seconds) at which the directory was opened.
@@ -575,6 +584,28 @@ mod tests {
         std::fs::write(&path, text.replace(RUN_SCHEMA, "grdc.run.v9")).unwrap();
         let err = RunDir::load(&dir).unwrap_err().to_string();
         assert!(err.contains("schema `grdc.run.v9`") && err.contains("run.json"), "{err}");
+    }
+
+    #[test]
+    fn starts_in_one_second_get_their_own_event_files() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = run_path(tmp.path(), "grdc_pp", 0);
+        let m = RunManifest::new("grdc_pp", "grdc", "pp", "mpe", 0, 1000);
+        let rd = RunDir::open(&dir, m, OpenMode::New).unwrap();
+        let mut seen = Vec::new();
+        for k in 0..3 {
+            let path = rd.logger_paths().tfevents.unwrap();
+            assert!(!seen.contains(&path), "start {k} reuses {}", path.display());
+            crate::tfevents::EventWriter::create(&path, rd.opened_at()).unwrap();
+            seen.push(path);
+        }
+        let names: Vec<String> =
+            seen.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        assert!(names[1] == format!("{}.1", names[0]) && names[2] == format!("{}.2", names[0]));
+        // The writer never empties an existing file.
+        let err = crate::tfevents::EventWriter::create(&seen[0], 0.0).unwrap_err();
+        assert!(err.to_string().contains(&names[0]), "{err}");
+        assert!(std::fs::metadata(&seen[0]).unwrap().len() > 0);
     }
 
     #[test]

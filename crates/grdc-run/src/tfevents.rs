@@ -143,9 +143,13 @@ pub struct EventWriter {
 }
 
 impl EventWriter {
-    /// Create a new event file at `path` and write the `file_version` record.
+    /// Create a new event file at `path` and write the `file_version` record. An existing file
+    /// is an error (never emptied: it holds another start's rows).
     pub fn create(path: &Path, wall_time: f64) -> Result<Self, TfEventsError> {
-        let file = File::create(path)
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
             .map_err(|source| TfEventsError::Io { path: path.to_path_buf(), source })?;
         let mut w = Self { path: path.to_path_buf(), out: BufWriter::new(file) };
         w.write_event(&Event {

@@ -309,6 +309,13 @@ fn a_run_stopped_before_its_first_checkpoint_starts_over_when_resumed() {
             std::fs::remove_file(run_b.join("config.toml")).unwrap();
         }
         assert_eq!(rows(&run_b.join("metrics.jsonl")).len(), 2, "the first attempt's rows");
+        if lose_config {
+            // `--resume DIR` cannot know the configuration; it points to the command that can.
+            let o = grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{err}");
+            assert!(err.contains("it has no config.toml") && err.contains("--resume-if-exists"));
+        }
         ok(&with_out(&b, &["--resume-if-exists"]));
         let context = format!("config.toml lost: {lose_config}");
         assert_eq!(
@@ -415,6 +422,18 @@ fn a_resume_takes_the_best_checkpoint_from_the_checkpoint_not_from_best_json() {
     assert!(err.contains(gone.to_str().unwrap()) && err.contains("is missing"), "{err}");
     let rows = std::fs::read_to_string(run_d.join("metrics.jsonl")).unwrap();
     assert_eq!(rows.lines().count(), 3, "nothing was trained");
+    // So is a best checkpoint with a damaged file: the absolute metric at the end loads it.
+    let run_e = train("e", "40", &["--stop-at", "120"]);
+    let best_e = read(&run_e.join("checkpoints/best.json"))["env_step"].as_u64().unwrap();
+    assert!(best_e < 120, "the test needs a best checkpoint before the newest");
+    let damaged = run_e.join(format!("checkpoints/{best_e}/critic.safetensors"));
+    std::fs::write(&damaged, b"not a tensor file").unwrap();
+    let o = grdc_in(tmp.path(), &["train", "-q", "--resume", run_e.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains(damaged.to_str().unwrap()), "{err}");
+    let rows = std::fs::read_to_string(run_e.join("metrics.jsonl")).unwrap();
+    assert_eq!(rows.lines().count(), 3, "nothing was trained");
 }
 
 #[test]
@@ -483,6 +502,34 @@ fn a_failed_resume_leaves_a_completed_run_as_it_was() {
     fails("holds non-finite values");
     o_refused_eval(tmp.path(), run_s, "holds non-finite values");
     std::fs::write(&actor, &whole).unwrap();
+    // The same in optimiser moments and the rollout buffer: refused at the start, naming
+    // the file, not when the resumed update diverges.
+    for name in ["actor_optim", "critic_optim", "buffer"] {
+        let path = ckpt.join(format!("{name}.safetensors"));
+        let whole = std::fs::read(&path).unwrap();
+        let mut file = grdc_nn::TensorFile::load(&path).unwrap();
+        let t = file.tensors.iter_mut().find(|(_, t)| !t.data().is_empty()).unwrap();
+        t.1.data_mut()[0] = f32::NAN;
+        file.save(&path).unwrap();
+        fails(&format!("{}: `", path.display()));
+        fails("holds non-finite values");
+        std::fs::write(&path, &whole).unwrap();
+    }
+    // A config.toml that lost a line would resume with that key's default: refused, naming
+    // the file and the key, and the rest of the run stays as it was.
+    let config = run.join("config.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    let cut: Vec<&str> = text.lines().filter(|l| !l.starts_with("activation")).collect();
+    std::fs::write(&config, cut.join("\n")).unwrap();
+    for args in [&resume[..], &["eval", run_s, "--episodes", "2"]] {
+        let o = grdc_in(tmp.path(), args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(config.to_str().unwrap()), "{args:?}: {err}");
+        assert!(err.contains("model.activation") && err.contains("missing"), "{args:?}: {err}");
+    }
+    std::fs::write(&config, &text).unwrap();
+    assert!(snapshot() == before, "the refused resumes changed the run");
     let meta_path = ckpt.join("trainer.json");
     let meta = std::fs::read_to_string(&meta_path).unwrap();
     let edited = |from: &str, to: &str| {
@@ -1218,4 +1265,38 @@ fn a_sampled_evaluation_is_recorded_as_such_and_named_by_the_report() {
     };
     assert!(report(&sampled_root).contains("scored by a sampled evaluation"));
     assert!(!report(&greedy_root).contains("sampled"));
+}
+
+/// A path that is not UTF-8 is a valid output root of one run (recorded lossily in
+/// `run.json`); `--seeds`, which passes the command line on as text, refuses it by name.
+#[cfg(unix)]
+#[test]
+fn an_output_root_that_is_not_utf8_trains_or_is_refused_by_name() {
+    use std::ffi::OsStr;
+    use std::os::unix::ffi::OsStrExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let out = OsStr::from_bytes(b"bad\xffroot");
+    let run = |extra: &[&str]| {
+        let mut args: Vec<&OsStr> = ["train", "--env", "cn3", "--steps", "40"]
+            .iter()
+            .chain(TINY)
+            .chain(extra)
+            .map(OsStr::new)
+            .collect();
+        args.extend([OsStr::new("--out"), out]);
+        Command::new(env!("CARGO_BIN_EXE_grdc"))
+            .current_dir(tmp.path())
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    ok(&run(&[]));
+    let manifest = tmp.path().join(out).join("cn3_mappo/0/run.json");
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(manifest).unwrap()).unwrap();
+    assert!(m["command"].as_array().unwrap().iter().any(|a| a == "bad\u{fffd}root"), "{m}");
+    let o = run(&["--seeds", "1..2"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("is not valid UTF-8") && err.contains("bad\\xFFroot"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
 }

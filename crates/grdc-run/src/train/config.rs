@@ -394,12 +394,33 @@ fn push_flag(layers: &mut Layers, flag: &str, key: &str, value: u64) {
     layers.push_table(&Source::Flag(format!("{flag} {value}")), &t);
 }
 
-/// Parse the resolved `config.toml` of a run directory strictly.
+/// Parse the resolved `config.toml` of a run directory strictly: unknown keys, wrong types
+/// and out-of-range values are refused as everywhere, and so is a missing key (the file
+/// names every key; a default in its place would change the run silently).
 pub fn parse_resolved(path: &std::path::Path) -> Result<TrainConfig, ConfigError> {
+    let file = crate::config::read_file(path)?;
     let mut layers = Layers::new();
     layers.push_serialized(&Source::Defaults, &TrainConfig::default())?;
-    layers.push_file(path)?;
-    validated(layers.build()?, &layers)
+    layers.push_table(&Source::File(path.to_path_buf()), &file);
+    let cfg = validated(layers.build()?, &layers)?;
+    let missing = crate::config::missing_keys(&file, &cfg)?;
+    if let Some(first) = missing.first() {
+        let named: Vec<&str> = missing.iter().take(6).map(String::as_str).collect();
+        let more = missing.len().saturating_sub(named.len());
+        let more = if more > 0 { format!(" and {more} more") } else { String::new() };
+        return Err(ConfigError::Invalid {
+            key: first.clone(),
+            source_name: path.display().to_string(),
+            message: format!(
+                "missing: a run's resolved configuration names every key, and this one lacks \
+                 {} ({}{more}); the file is damaged or was edited (restore it, or start a new \
+                 run)",
+                missing.len(),
+                named.join(", ")
+            ),
+        });
+    }
+    Ok(cfg)
 }
 
 #[cfg(test)]
@@ -555,7 +576,21 @@ mod tests {
         let (key, source, _) = invalid(parse_resolved(&path).unwrap_err());
         assert_eq!(key, "checkpoint.keep_last");
         assert_eq!(source, path.display().to_string());
-        std::fs::write(&path, "[ppo]\ngamma = 0.9\n").unwrap();
+        // A complete resolved file parses; one line less is refused, naming the key.
+        let full = crate::config::resolved_toml(&TrainConfig::default()).unwrap();
+        std::fs::write(&path, full.replace("gamma = 0.99", "gamma = 0.9")).unwrap();
         assert_eq!(parse_resolved(&path).unwrap().ppo.gamma, 0.9);
+        let lines: Vec<&str> = full.lines().collect();
+        let cut = lines.iter().position(|l| l.starts_with("activation")).unwrap();
+        let edited: Vec<&str> =
+            lines.iter().enumerate().filter(|(i, _)| *i != cut).map(|(_, l)| *l).collect();
+        std::fs::write(&path, edited.join("\n")).unwrap();
+        let (key, source, message) = invalid(parse_resolved(&path).unwrap_err());
+        assert_eq!((key.as_str(), source), ("model.activation", path.display().to_string()));
+        assert!(message.contains("lacks 1 (model.activation)"), "{message}");
+        // A truncated file names how much is gone.
+        std::fs::write(&path, lines[..14].join("\n")).unwrap();
+        let (_, _, message) = invalid(parse_resolved(&path).unwrap_err());
+        assert!(message.contains(" more); the file is damaged or was edited"), "{message}");
     }
 }

@@ -548,6 +548,13 @@ fn train_opened(
         let restored = load_checkpoint(&store.path(step), step, cfg, &mut trainer, env.as_mut())?;
         wall_before = restored.wall_s;
         restore_best(&store, restored.best)?;
+        if let Some(b) = store.best()?
+            && b.env_step != step
+        {
+            // The absolute metric at the end re-loads the best checkpoint: a damaged one is
+            // refused now, before the run directory changes, not after the training.
+            restore_for_eval(cfg, &store.path(b.env_step), b.env_step)?;
+        }
         MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?
     } else {
         // A new run, or one stopped before its first checkpoint (killed, pre-empted), which
@@ -744,16 +751,23 @@ pub fn absolute_metric(
     best_step: u64,
     env_step: u64,
 ) -> Result<EvalFile, RunError> {
+    let mut trainer = restore_for_eval(cfg, checkpoint, best_step)?;
+    let episodes = cfg.eval.episodes * 10;
+    let eps = absolute_episodes(cfg, trainer.policy.as_mut(), episodes)?;
+    let greedy = cfg.eval.greedy;
+    Ok(EvalFile::from_episodes(EvalKind::Absolute, env_step, best_step, greedy, cfg.seed, &eps)?)
+}
+
+/// A trainer restored from checkpoint `checkpoint` of env step `step` (every file of it
+/// loaded and checked), on envs of its own.
+fn restore_for_eval(cfg: &TrainConfig, checkpoint: &Path, step: u64) -> Result<Trainer, RunError> {
     let mut env =
         registry::make(&cfg.env, &cfg.env_params, cfg.ppo.num_envs, cfg.seed, rng::domain::ENV)?;
     let policy = build_policy(cfg, env.spec())?;
     let mut trainer =
         Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
-    load_checkpoint(checkpoint, best_step, cfg, &mut trainer, env.as_mut())?;
-    let episodes = cfg.eval.episodes * 10;
-    let eps = absolute_episodes(cfg, trainer.policy.as_mut(), episodes)?;
-    let greedy = cfg.eval.greedy;
-    Ok(EvalFile::from_episodes(EvalKind::Absolute, env_step, best_step, greedy, cfg.seed, &eps)?)
+    load_checkpoint(checkpoint, step, cfg, &mut trainer, env.as_mut())?;
+    Ok(trainer)
 }
 
 /// Evaluation of `policy` per `cfg.eval` (greedy by default) on fresh evaluation envs.
@@ -908,6 +922,21 @@ fn all_finite(store: &grdc_nn::ParamStore, path: &Path) -> Result<(), RunError> 
     Ok(())
 }
 
+/// Every tensor of `file` (read from `path`) is finite: optimiser moments, the rollout
+/// buffer or a target network with a NaN would resume into an update that diverges, far
+/// from the file that caused it.
+fn file_finite(file: &TensorFile, path: &Path) -> Result<(), RunError> {
+    for (name, t) in &file.tensors {
+        if t.data().iter().any(|v| !v.is_finite()) {
+            return Err(RunError::Checkpoint {
+                path: path.to_path_buf(),
+                message: format!("`{name}` holds non-finite values"),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// The `trainer.json` of checkpoint `dir`, checked: its schema, and the algorithm and env
 /// of the run configuration `cfg` it is loaded for.
 fn read_meta(dir: &Path, cfg: &TrainConfig) -> Result<CheckpointMeta, RunError> {
@@ -956,13 +985,16 @@ fn load_checkpoint(
         let p = dir.join(format!("{name}.safetensors"));
         // The engine's error names the file.
         let f = TensorFile::load(&p).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        file_finite(&f, &p).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
         Ok((f, p))
     };
     trainer.load_tensor_files(&mut get)?;
     all_finite(trainer.policy.actor_params(), &dir.join("actor.safetensors"))?;
     all_finite(trainer.policy.critic_params(), &dir.join("critic.safetensors"))?;
     let p = dir.join(BUFFER_FILE);
-    join_state(&mut meta.trainer, &read_tensor_file(&p)?, &p)?;
+    let buffers = read_tensor_file(&p)?;
+    file_finite(&buffers, &p)?;
+    join_state(&mut meta.trainer, &buffers, &p)?;
     trainer.load_state(&meta.trainer)?;
     let p = dir.join(ENV_BIN);
     let bytes = std::fs::read(&p)
