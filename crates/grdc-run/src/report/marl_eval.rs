@@ -14,7 +14,10 @@
 //! `absolute_metrics` holds the per-episode values of `eval/absolute.json` (10× episodes of
 //! the best checkpoint). marl-eval needs it, and the same steps, in every run: only completed
 //! runs with an absolute metric are exported (the report lists the others among its
-//! problems). Keys keep their order (`step_0`, `step_1`, …, `step_10`, then
+//! problems), and a family whose exported runs do not all have the same number of
+//! evaluations, or whose tasks do not all have the same methods, is left out of the file with
+//! a problem naming the difference (marl-eval's `DiagnoseData` refuses such data, and its
+//! pipeline fails on it). Keys keep their order (`step_0`, `step_1`, …, `step_10`, then
 //! `absolute_metrics`): marl-eval reads the steps in file order.
 
 use std::collections::BTreeMap;
@@ -77,9 +80,107 @@ fn finite(v: f64) -> Value {
 
 type Tree = BTreeMap<String, BTreeMap<String, BTreeMap<String, BTreeMap<String, OrderedRun>>>>;
 
+/// The env steps of `r`'s evaluations in the export: the `eval/*` rows, then the final
+/// evaluation where it adds a step.
+fn eval_steps(r: &super::RunRecord) -> Vec<u64> {
+    let mut steps: Vec<u64> = r
+        .rows
+        .iter()
+        .filter(|row| row.get(keys::EVAL_MEAN_STEP_REWARD).is_some())
+        .map(|row| row.env_step)
+        .collect();
+    if let Some(f) = &r.final_eval
+        && steps.last() != Some(&f.env_step)
+    {
+        steps.push(f.env_step);
+    }
+    steps
+}
+
+/// The families of `runs` whose exported runs marl-eval's pipeline cannot take, with the
+/// reason: different evaluation steps, or different methods on different tasks. (Different
+/// seed counts per cell only make `DiagnoseData` warn; the missing seeds are named by the
+/// report already.)
+pub(super) fn incompatible(runs: &[super::RunRecord]) -> BTreeMap<String, String> {
+    // family → task → method → the evaluation steps of each exported seed.
+    type Methods<'a> = BTreeMap<&'a str, Vec<Vec<u64>>>;
+    let mut by: BTreeMap<&str, BTreeMap<&str, Methods<'_>>> = BTreeMap::new();
+    for r in runs.iter().filter(|r| exported(r)) {
+        let m = &r.manifest;
+        by.entry(&m.env_family)
+            .or_default()
+            .entry(&m.env)
+            .or_default()
+            .entry(&m.algo)
+            .or_default()
+            .push(eval_steps(r));
+    }
+    let mut out = BTreeMap::new();
+    for (family, tasks) in by {
+        // number of evaluations → (the runs with it, the steps of the first).
+        let mut schedules: BTreeMap<usize, (Vec<String>, Vec<u64>)> = BTreeMap::new();
+        let mut methods: BTreeMap<Vec<&str>, Vec<&str>> = BTreeMap::new();
+        for (task, algos) in &tasks {
+            methods.entry(algos.keys().copied().collect()).or_default().push(task);
+            for (algo, runs) in algos {
+                for steps in runs {
+                    let who = format!("{algo} on {task}");
+                    let (list, _) =
+                        schedules.entry(steps.len()).or_insert_with(|| (Vec::new(), steps.clone()));
+                    if !list.contains(&who) {
+                        list.push(who);
+                    }
+                }
+            }
+        }
+        let why = if schedules.len() > 1 {
+            let parts: Vec<String> = schedules
+                .iter()
+                .map(|(n, (who, steps))| {
+                    format!("{}: {n} at steps {}", who.join(", "), short(steps))
+                })
+                .collect();
+            Some(format!(
+                "its runs have different numbers of evaluations ({}); marl-eval needs the \
+                 same number in every run of a family (the same budget and eval.interval)",
+                parts.join("; ")
+            ))
+        } else if methods.len() > 1 {
+            let parts: Vec<String> = methods
+                .iter()
+                .map(|(algos, ts)| format!("{} on {}", algos.join(", "), ts.join(", ")))
+                .collect();
+            Some(format!(
+                "its tasks have different methods ({}); marl-eval needs the same methods on \
+                 every task of a family",
+                parts.join("; ")
+            ))
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            out.insert(family.to_string(), why);
+        }
+    }
+    out
+}
+
+/// `a, b, c`, or `a, b, …, z` for a long list; `none` when empty.
+fn short(steps: &[u64]) -> String {
+    let s: Vec<String> = steps.iter().map(u64::to_string).collect();
+    match s.len() {
+        0 => "none".into(),
+        1..=4 => s.join(", "),
+        n => format!("{}, {}, …, {}", s[0], s[1], s[n - 1]),
+    }
+}
+
 fn merge_runs(report: &Report) -> Tree {
     let mut tree: Tree = BTreeMap::new();
-    for r in report.runs.iter().filter(|r| exported(r)) {
+    let left_out = incompatible(&report.runs);
+    for r in
+        report.runs.iter().filter(|r| exported(r) && !left_out.contains_key(&r.manifest.env_family))
+    {
         let m = &r.manifest;
         let one = run_value(r);
         tree.entry(m.env_family.clone())

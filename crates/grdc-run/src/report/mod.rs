@@ -18,6 +18,7 @@ pub mod consistency;
 pub mod marl_eval;
 pub mod paper;
 pub mod plot;
+pub mod protocol;
 pub mod scan;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -342,6 +343,7 @@ pub fn build_report(dirs: &[PathBuf], opts: &ReportOptions) -> Report {
         by_key.insert(key, run);
     }
     check_cells_alike(&by_key, &mut problems);
+    check_tasks_alike(&by_key, &mut problems);
     let runs: Vec<RunRecord> = by_key.into_values().collect();
     Report::from_runs(runs, problems, opts)
 }
@@ -363,6 +365,29 @@ fn check_cells_alike(
             problems.push(Problem {
                 path: first.parent().unwrap_or(first).to_path_buf(),
                 message: consistency::message(&display_algo(algo), &task.env, &diffs),
+            });
+        }
+    }
+}
+
+/// A problem for every task whose methods ran under different protocols (budget,
+/// evaluation, task parameters: [`protocol::differences`]).
+fn check_tasks_alike(
+    by_key: &BTreeMap<(String, TaskId, u64), RunRecord>,
+    problems: &mut Vec<Problem>,
+) {
+    let mut tasks: BTreeMap<&TaskId, BTreeMap<String, Vec<&RunRecord>>> = BTreeMap::new();
+    for ((algo, task, _), run) in by_key {
+        tasks.entry(task).or_default().entry(algo.clone()).or_default().push(run);
+    }
+    for (task, methods) in tasks {
+        let diffs = protocol::differences(&methods);
+        if !diffs.is_empty() {
+            let first = &methods.values().next().expect("a task has runs")[0].dir;
+            let root = first.parent().and_then(Path::parent).unwrap_or(first);
+            problems.push(Problem {
+                path: root.to_path_buf(),
+                message: protocol::message(&task.env, &diffs),
             });
         }
     }
@@ -479,6 +504,17 @@ impl Report {
                     message: "missing: the run is left out of marl_eval.json".into(),
                 });
             }
+        }
+        for (family, why) in marl_eval::incompatible(&runs) {
+            let root = runs
+                .iter()
+                .find(|r| r.manifest.env_family == family)
+                .and_then(|r| r.dir.parent().and_then(Path::parent))
+                .map_or_else(PathBuf::new, Path::to_path_buf);
+            problems.push(Problem {
+                path: root,
+                message: format!("family `{family}` is left out of marl_eval.json: {why}"),
+            });
         }
         problems.sort();
         problems.dedup();
@@ -950,6 +986,8 @@ impl Report {
         } else {
             s.push_str(&self.aggregates_markdown());
         }
+        s.push_str("\n## Protocol\n\n");
+        s.push_str(&protocol::markdown(self));
         s.push_str("\n## Missing data\n\n");
         s.push_str(&self.problems_markdown());
         s

@@ -220,3 +220,107 @@ fn seeds_trained_with_different_configurations_are_named() {
     assert_eq!(r.cell("mappo", &pp).seeds, vec![0, 1, 2]);
     assert_eq!(r.problems.len(), 1, "{:?}", r.problems);
 }
+
+#[test]
+fn methods_under_different_protocols_are_named_and_kept_out_of_marl_eval() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (algo, evals, episodes, lr) in [("mappo", 2, 32, 7), ("grdc", 5, 8, 5)] {
+        for seed in 0..2 {
+            let spec = synth::Spec {
+                algo,
+                env: "pp",
+                family: "mpe",
+                seed,
+                level: -1.0,
+                evals,
+                write_final: true,
+                write_absolute: true,
+                complete: true,
+            };
+            let dir = synth::write_run(tmp.path(), &spec);
+            let config = format!(
+                "seed = {seed}\ntotal_steps = {}\n[ppo]\nlr = 0.000{lr}\n[eval]\n\
+                 interval = 1000\nepisodes = {episodes}\n",
+                evals * 1000
+            );
+            std::fs::write(dir.join("config.toml"), config).unwrap();
+        }
+    }
+    // The same protocol on another family keeps that family in the export.
+    for algo in ["mappo", "grdc"] {
+        let spec = synth::Spec {
+            algo,
+            env: "protoss_5_vs_5",
+            family: "smac",
+            seed: 0,
+            level: 0.5,
+            evals: 3,
+            write_final: true,
+            write_absolute: true,
+            complete: true,
+        };
+        synth::write_run(tmp.path(), &spec);
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let problems = r.problems_markdown();
+    assert!(
+        problems.contains(
+            "pp: its methods were trained or evaluated under different protocols, so their \
+             scores are not comparable: eval.episodes (32: MAPPO; 8: GRDC), total_steps \
+             (2000: MAPPO; 5000: GRDC)"
+        ),
+        "{problems}"
+    );
+    assert!(!problems.contains("ppo.lr"), "training settings may differ: {problems}");
+    assert!(
+        problems.contains(
+            "family `mpe` is left out of marl_eval.json: its runs have different numbers of \
+             evaluations (mappo on pp: 2 at steps 1000, 2000; grdc on pp: 5 at steps 1000, \
+             2000, …, 5000)"
+        ),
+        "{problems}"
+    );
+    let j = serde_json::to_value(grdc_run::report::marl_eval::export(&r)).unwrap();
+    assert!(j.get("mpe").is_none() && j["smac"]["protoss_5_vs_5"]["grdc"]["seed_0"].is_object());
+    // The report prints the protocol of every cell.
+    let md = r.to_markdown();
+    assert!(md.contains("## Protocol"), "{md}");
+    assert!(
+        md.contains("| pp | MAPPO | 2 | 2000 | — × — | 1000 | 32 | — | final (32 episodes) |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| pp | GRDC | 2 | 5000 | — × — | 1000 | 8 | — | final (32 episodes) |"),
+        "{md}"
+    );
+}
+
+#[test]
+fn marl_eval_needs_the_same_methods_on_every_task() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (algo, env) in [("mappo", "pp"), ("grdc", "pp"), ("mappo", "cn")] {
+        let spec = synth::Spec {
+            algo,
+            env,
+            family: "mpe",
+            seed: 0,
+            level: -1.0,
+            evals: 2,
+            write_final: true,
+            write_absolute: true,
+            complete: true,
+        };
+        synth::write_run(tmp.path(), &spec);
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let problems = r.problems_markdown();
+    assert!(
+        problems.contains(
+            "family `mpe` is left out of marl_eval.json: its tasks have different methods \
+             (grdc, mappo on pp; mappo on cn)"
+        ),
+        "{problems}"
+    );
+    let j = serde_json::to_value(grdc_run::report::marl_eval::export(&r)).unwrap();
+    assert!(j.get("mpe").is_none(), "{j}");
+}

@@ -1,0 +1,202 @@
+//! The evaluation protocol behind a report's numbers: the settings that must agree for two
+//! methods' scores on one task to be comparable (budget, evaluation schedule, the task's own
+//! parameters), printed with every report and checked across the methods of each task.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+
+use super::scan::RunRecord;
+use super::{Report, display_algo};
+use crate::config::{flatten, format_value};
+
+/// Keys of `config.toml` that define a task's protocol: the budget and the evaluation.
+/// Every `env_params.*` key (the task itself) counts as well.
+pub const PROTOCOL_KEYS: [&str; 5] =
+    ["total_steps", "eval.interval", "eval.episodes", "eval.num_envs", "eval.greedy"];
+
+/// Whether dotted `key` belongs to the protocol.
+fn is_protocol_key(key: &str) -> bool {
+    PROTOCOL_KEYS.contains(&key) || key.starts_with("env_params.")
+}
+
+/// The protocol values of one run: dotted key → value text (keys the run does not set are
+/// absent).
+fn protocol_of(run: &RunRecord) -> BTreeMap<String, String> {
+    let Some(config) = &run.config else { return BTreeMap::new() };
+    flatten(config)
+        .into_iter()
+        .map(|(k, v)| (k.join("."), format_value(&v)))
+        .filter(|(k, _)| is_protocol_key(k))
+        .collect()
+}
+
+/// The protocol keys in which the methods of one task differ, as
+/// `key (value: METHOD, METHOD; value: METHOD)` parts; empty when they agree. `methods` maps
+/// each method to its runs of the task; runs without a readable configuration are left out.
+pub fn differences(methods: &BTreeMap<String, Vec<&RunRecord>>) -> Vec<String> {
+    // key → value → methods with a run of that value.
+    let mut values: BTreeMap<String, BTreeMap<String, BTreeSet<String>>> = BTreeMap::new();
+    let mut with_config = BTreeSet::new();
+    for (method, runs) in methods {
+        for run in runs.iter().filter(|r| r.config.is_some()) {
+            with_config.insert(method.clone());
+            for (key, value) in protocol_of(run) {
+                values.entry(key).or_default().entry(value).or_default().insert(method.clone());
+            }
+        }
+    }
+    values
+        .into_iter()
+        .filter_map(|(key, seen)| {
+            let covered: BTreeSet<&String> = seen.values().flatten().collect();
+            let unset: Vec<String> = with_config
+                .iter()
+                .filter(|m| !covered.contains(m))
+                .map(|m| display_algo(m))
+                .collect();
+            if seen.len() < 2 && unset.is_empty() {
+                return None;
+            }
+            let mut parts: Vec<String> = seen
+                .iter()
+                .map(|(value, ms)| {
+                    let names: Vec<String> = ms.iter().map(|m| display_algo(m)).collect();
+                    format!("{value}: {}", names.join(", "))
+                })
+                .collect();
+            if !unset.is_empty() {
+                parts.push(format!("not set: {}", unset.join(", ")));
+            }
+            Some(format!("{key} ({})", parts.join("; ")))
+        })
+        .collect()
+}
+
+/// The message of a task whose methods ran under different protocols.
+pub fn message(task: &str, diffs: &[String]) -> String {
+    format!(
+        "{task}: its methods were trained or evaluated under different protocols, so their \
+         scores are not comparable: {}",
+        diffs.join(", ")
+    )
+}
+
+/// The distinct values of `key` among `runs`, `—` when no run sets it.
+fn values_of(runs: &[&RunRecord], key: &str) -> String {
+    let set: BTreeSet<String> =
+        runs.iter().filter_map(|r| protocol_or_batch(r, key)).collect::<BTreeSet<_>>();
+    if set.is_empty() { "—".into() } else { set.into_iter().collect::<Vec<_>>().join(" / ") }
+}
+
+/// The value of dotted `key` (a protocol key, or the batch keys `ppo.num_envs` and
+/// `ppo.rollout_len`) in `run`'s configuration.
+fn protocol_or_batch(run: &RunRecord, key: &str) -> Option<String> {
+    let mut parts = key.split('.');
+    let mut v = run.config.as_ref()?.get(parts.next()?)?;
+    for part in parts {
+        v = v.as_table()?.get(part)?;
+    }
+    Some(format_value(v))
+}
+
+/// The protocol of every (task, method) of `report` as a Markdown table: seeds, budget,
+/// training batch, evaluation interval, episodes and mode, and the episodes behind the scores.
+pub fn markdown(report: &Report) -> String {
+    let mut s = String::from(
+        "| task | method | seeds | env steps | envs × rollout | eval every | eval episodes | \
+         greedy | scored evaluation |\n|---|---|---:|---:|---|---:|---:|---|---|\n",
+    );
+    for t in &report.tasks {
+        for a in &report.algos {
+            let runs: Vec<&RunRecord> = report
+                .runs
+                .iter()
+                .filter(|r| {
+                    r.manifest.algo == *a
+                        && r.manifest.env == t.env
+                        && r.manifest.env_family == t.family
+                })
+                .collect();
+            if runs.is_empty() {
+                continue;
+            }
+            let scored: BTreeSet<usize> = runs
+                .iter()
+                .filter_map(|r| match report.score {
+                    super::ScoreSource::Final => r.final_eval.as_ref(),
+                    super::ScoreSource::Absolute => r.absolute_eval.as_ref(),
+                })
+                .map(|e| e.episodes)
+                .collect();
+            let scored = if scored.is_empty() {
+                "—".to_string()
+            } else {
+                let n: Vec<String> = scored.iter().map(usize::to_string).collect();
+                let which = match report.score {
+                    super::ScoreSource::Final => "final",
+                    super::ScoreSource::Absolute => "absolute",
+                };
+                format!("{which} ({} episodes)", n.join(" / "))
+            };
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} × {} | {} | {} | {} | {} |",
+                t.env,
+                display_algo(a),
+                runs.len(),
+                values_of(&runs, "total_steps"),
+                values_of(&runs, "ppo.num_envs"),
+                values_of(&runs, "ppo.rollout_len"),
+                values_of(&runs, "eval.interval"),
+                values_of(&runs, "eval.episodes"),
+                values_of(&runs, "eval.greedy"),
+                scored,
+            );
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rundir::RunManifest;
+
+    fn run(algo: &str, seed: u64, config: &str) -> RunRecord {
+        RunRecord {
+            dir: format!("r/{algo}/{seed}").into(),
+            manifest: RunManifest::new("e", algo, "cn3", "mpe", seed, 100),
+            config: Some(config.parse().unwrap()),
+            final_eval: None,
+            absolute_eval: None,
+            rows: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn methods_may_differ_in_training_but_not_in_protocol() {
+        let a = run("mappo", 0, "total_steps = 400\n[ppo]\nlr = 0.0007\n[eval]\nepisodes = 32\n");
+        let b = run("grdc", 0, "total_steps = 400\n[ppo]\nlr = 0.001\n[eval]\nepisodes = 32\n");
+        let methods: BTreeMap<String, Vec<&RunRecord>> =
+            [("mappo".to_string(), vec![&a]), ("grdc".to_string(), vec![&b])].into();
+        assert!(differences(&methods).is_empty(), "a training hyper-parameter may differ");
+        let c = run(
+            "grdc",
+            1,
+            "total_steps = 160\n[eval]\nepisodes = 8\n[env_params]\nvision_radius = 0.5\n",
+        );
+        let methods: BTreeMap<String, Vec<&RunRecord>> =
+            [("mappo".to_string(), vec![&a]), ("grdc".to_string(), vec![&b, &c])].into();
+        let d = differences(&methods);
+        assert_eq!(
+            d,
+            vec![
+                "env_params.vision_radius (0.5: GRDC; not set: MAPPO)".to_string(),
+                "eval.episodes (32: GRDC, MAPPO; 8: GRDC)".to_string(),
+                "total_steps (160: GRDC; 400: GRDC, MAPPO)".to_string(),
+            ]
+        );
+        let m = message("cn3", &d);
+        assert!(m.starts_with("cn3: its methods were trained or evaluated under different"));
+    }
+}
