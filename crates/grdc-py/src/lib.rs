@@ -22,7 +22,7 @@ use numpy::{
 };
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString};
+use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 
 /// An env error as the `ValueError` Python code expects for bad input.
 fn value_error(e: EnvError) -> PyErr {
@@ -85,6 +85,8 @@ struct PyVecEnv {
     /// Stream of `scripted_actions`.
     rng: Mutex<EnvRng>,
     seed: u64,
+    /// The `params` the envs were built with (a copy), for pickling.
+    params: Option<Py<PyDict>>,
     /// No `reset`, `step` or `restore` since construction: the envs still hold the
     /// episodes they were built with, which the first `reset` returns.
     fresh: AtomicBool,
@@ -329,8 +331,41 @@ impl PyVecEnv {
             actions: Mutex::new(vec![0; num_envs * n]),
             rng: Mutex::new(rng::stream(seed, rng::domain::ACTION, 0)),
             seed,
+            params: params.map(|p| p.copy()).transpose()?.map(Bound::unbind),
             fresh: AtomicBool::new(true),
         })
+    }
+
+    /// Pickling (`pickle`, `copy.deepcopy`, `multiprocessing`, SuperSuit's vector envs): the
+    /// copy is built from the same constructor arguments and restored to this one's
+    /// `snapshot`, with the stream of `scripted_actions` and whether the first `reset` is still
+    /// to come, so both continue identically.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyTuple>, Bound<'py, PyTuple>)> {
+        let py = slf.py();
+        let this = slf.borrow();
+        let env = this.env()?;
+        let params = this.params.as_ref().map(|p| p.bind(py).copy()).transpose()?;
+        let args =
+            (env.spec().name.clone(), env.num_envs(), this.seed, params).into_pyobject(py)?;
+        let snapshot = PyBytes::new(py, &env.snapshot().map_err(value_error)?);
+        let rng = this.rng.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
+        let rng = serde_json::to_vec(&*rng).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let fresh = this.fresh.load(Ordering::SeqCst);
+        let state = (snapshot, fresh, PyBytes::new(py, &rng)).into_pyobject(py)?;
+        Ok((slf.get_type().into_any(), args, state))
+    }
+
+    /// The other half of `__reduce__`.
+    fn __setstate__(&self, state: (Vec<u8>, bool, Vec<u8>)) -> PyResult<()> {
+        let (snapshot, fresh, rng) = state;
+        self.env()?.restore(&snapshot).map_err(value_error)?;
+        let rng: EnvRng = serde_json::from_slice(&rng)
+            .map_err(|e| PyValueError::new_err(format!("pickled scripted-action stream: {e}")))?;
+        *self.rng.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))? = rng;
+        self.fresh.store(fresh, Ordering::SeqCst);
+        Ok(())
     }
 
     /// Start new episodes in every env; returns the outputs (written into `out`, a dict

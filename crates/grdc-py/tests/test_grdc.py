@@ -172,6 +172,36 @@ class VecEnvTest(unittest.TestCase):
         self.assertTrue(errors, "the other thread met a running step")
         self.assertTrue(all("in use by another thread" in e for e in errors), errors)
 
+    def test_a_pickled_copy_continues_identically(self):
+        import copy
+        import pickle
+
+        for name, params in [("pp", None), ("protoss_5_vs_5", {"tick_loops": 2})]:
+            env = grdc.VecEnv(name, 3, seed=4, params=params)
+            out = env.reset()
+            for _ in range(5):
+                out = env.step(last_available(out["avail"]))
+            env.scripted_actions()
+            copies = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+            for c in copies:
+                self.assertEqual((c.name, c.num_envs, c.seed), (name, 3, 4))
+                np.testing.assert_array_equal(c.outputs()["obs"], out["obs"])
+            a = env.scripted_actions()
+            for c in copies:
+                np.testing.assert_array_equal(c.scripted_actions(), a, err_msg=name)
+            for _ in range(40):
+                acts = last_available(out["avail"])
+                out = env.step(acts)
+                for c in copies:
+                    o = c.step(acts)
+                    for k in out:
+                        np.testing.assert_array_equal(o[k], out[k], err_msg=f"{name} {k}")
+        # Before its first reset a copy returns the same first episodes.
+        fresh = grdc.VecEnv("cn", 2, seed=5, params={"vision_radius": 0.5})
+        twin = pickle.loads(pickle.dumps(fresh))
+        np.testing.assert_array_equal(twin.reset()["obs"], fresh.reset()["obs"])
+        np.testing.assert_array_equal(twin.reset()["obs"], fresh.reset()["obs"])
+
     def test_params_override_the_preset(self):
         env = grdc.VecEnv("protoss_5_vs_5", 1, seed=0, params={"episode_limit": 7, "tick_loops": 2})
         self.assertEqual(env.episode_limit, 7)
@@ -214,6 +244,22 @@ class MultiAgentEnvTest(unittest.TestCase):
         with self.assertRaises(RuntimeError):
             env.step([0] * 5)
         env.reset()
+
+    def test_a_pickled_env_continues_identically(self):
+        import pickle
+
+        env = grdc.MultiAgentEnv("zerg_5_vs_5", seed=2)
+        env.reset()
+        first = [int(np.flatnonzero(a)[-1]) for a in env.get_avail_actions()]
+        env.step(first)
+        twin = pickle.loads(pickle.dumps(env))
+        terminated = False
+        while not terminated:
+            acts = [int(np.flatnonzero(a)[-1]) for a in env.get_avail_actions()]
+            self.assertEqual(twin.get_avail_actions(), env.get_avail_actions())
+            reward, terminated, info = env.step(acts)
+            self.assertEqual(twin.step(acts), (reward, terminated, info))
+            np.testing.assert_array_equal(twin.get_state(), env.get_state())
 
 
 def import_pettingzoo():
@@ -304,6 +350,23 @@ class PettingZooTest(unittest.TestCase):
         np.testing.assert_array_equal(
             first["agent_0"]["observation"], grdc.VecEnv(name, 1, seed=9, params=params).reset()["obs"][0, 0]
         )
+
+    def test_a_pickled_env_continues_identically(self):
+        import pickle
+
+        pz = self.gpz.parallel_env("protoss_5_vs_5", seed=3)
+        obs, _ = pz.reset()
+        twin = pickle.loads(pickle.dumps(pz))
+        while pz.agents:
+            self.assertEqual(twin.agents, pz.agents)
+            acts = {a: int(np.flatnonzero(obs[a]["action_mask"])[-1]) for a in pz.agents}
+            got, want = twin.step(acts), pz.step(acts)
+            obs = want[0]
+            for g, w in zip(got, want):
+                self.assertEqual(sorted(g), sorted(w))
+            for agent, seen in want[0].items():
+                np.testing.assert_array_equal(got[0][agent]["observation"], seen["observation"])
+            self.assertEqual(got[1], want[1])
 
     def test_bad_actions_are_value_errors_that_name_them(self):
         pz = self.gpz.parallel_env("protoss_5_vs_5", seed=0)
