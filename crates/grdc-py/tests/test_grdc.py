@@ -245,6 +245,29 @@ class MultiAgentEnvTest(unittest.TestCase):
             env.step([0] * 5)
         env.reset()
 
+    def test_actions_numpy_cannot_take_whole_are_read_one_by_one(self):
+        class DeviceTensor:
+            """Like a CUDA tensor: no numpy conversion, but indexable integers."""
+
+            def __init__(self, values):
+                self.values = values
+
+            def __array__(self, *args, **kwargs):
+                raise TypeError("can't convert cuda:0 device type tensor to numpy")
+
+            def __iter__(self):
+                return iter(self.values)
+
+            def __len__(self):
+                return len(self.values)
+
+        env, twin = grdc.MultiAgentEnv("pp3", seed=1), grdc.MultiAgentEnv("pp3", seed=1)
+        env.reset()
+        twin.reset()
+        for t in range(5):
+            acts = [t % 5, (t + 1) % 5, (t + 2) % 5]
+            self.assertEqual(env.step(DeviceTensor(acts)), twin.step(acts))
+
     def test_a_pickled_env_continues_identically(self):
         import pickle
 

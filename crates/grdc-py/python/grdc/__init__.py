@@ -52,7 +52,12 @@ class MultiAgentEnv:
             raise RuntimeError("call reset() before step()")
         if self._ended:
             raise RuntimeError("the episode has ended: call reset()")
-        acts = np.asarray(actions)
+        try:
+            acts = np.asarray(actions)
+        except (TypeError, RuntimeError):
+            # A sequence numpy cannot take whole, e.g. a CUDA tensor (PyMARL's runner passes
+            # `actions[0]` on the learner's device): one `int()` per agent, as SMAC does.
+            acts = np.asarray([int(a) for a in actions])
         if acts.dtype.kind not in "iu":
             raise ValueError(f"actions: integers expected, got an array of {acts.dtype}")
         acts = acts.astype(np.int64).reshape(1, -1)
