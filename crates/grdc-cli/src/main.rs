@@ -33,7 +33,7 @@ use clap::{Parser, Subcommand};
 
 /// Graph-driven role discovery and communication for cooperative multi-agent RL.
 #[derive(Parser)]
-#[command(name = "grdc", version, about, long_about = None)]
+#[command(name = "grdc", version = grdc_run::rundir::BUILD_ID, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

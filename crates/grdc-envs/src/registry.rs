@@ -21,6 +21,10 @@ pub struct EnvEntry {
     pub family: &'static str,
     /// One-line description.
     pub description: &'static str,
+    /// Version of the family's dynamics: raised whenever a change makes one seed and one
+    /// sequence of actions play out differently (physics, unit data, rewards, observations,
+    /// spawns), so runs on different dynamics are told apart (`run.json`'s `env_version`).
+    pub version: u32,
     /// Constructor.
     pub build: BuildFn,
     /// Parameter resolver.

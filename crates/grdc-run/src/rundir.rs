@@ -156,6 +156,60 @@ pub struct RunManifest {
     /// The error message of a failed run.
     #[serde(default)]
     pub error: Option<String>,
+    /// Version of the env's dynamics (`grdc_envs::EnvEntry::version`) the run was trained
+    /// on; 0 in runs of builds that did not record it. A resume on another version is
+    /// refused.
+    #[serde(default)]
+    pub env_version: u32,
+    /// Every start and resume of the run, in order: when, which build, which machine.
+    #[serde(default)]
+    pub sessions: Vec<Session>,
+}
+
+/// One start or resume of a run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Session {
+    /// RFC 3339 UTC time it started.
+    pub started: String,
+    /// The grdc build ([`BUILD_ID`]).
+    pub build: String,
+    /// Host name.
+    pub host: String,
+    /// CPU model (`model name` of `/proc/cpuinfo`; empty where unknown).
+    pub cpu: String,
+    /// Logical CPUs available to the process.
+    pub cpus: usize,
+}
+
+impl Session {
+    /// This process, now.
+    pub fn now() -> Self {
+        Self {
+            started: now_rfc3339(),
+            build: BUILD_ID.to_string(),
+            host: hostname(),
+            cpu: cpu_model(),
+            cpus: std::thread::available_parallelism().map_or(1, usize::from),
+        }
+    }
+}
+
+/// The grdc build: the crate version and the git commit it was built from,
+/// `0.1.0+1a2b3c4d5e6f` (the version alone when built outside a git checkout). Uncommitted
+/// changes are not part of it.
+pub const BUILD_ID: &str = env!("GRDC_BUILD_ID");
+
+/// The CPU model from `/proc/cpuinfo` (empty where there is none).
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|text| {
+            text.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_default()
 }
 
 impl RunManifest {
@@ -187,6 +241,8 @@ impl RunManifest {
             // than panicking.
             command: std::env::args_os().map(|a| a.to_string_lossy().into_owned()).collect(),
             error: None,
+            env_version: 0,
+            sessions: vec![Session::now()],
         }
     }
 
@@ -299,6 +355,22 @@ impl RunDir {
                     });
                 }
             }
+            let (had, has) = (stored.env_version, manifest.env_version);
+            if had != 0 && has != 0 && had != has {
+                return Err(RunDirError::BadManifest {
+                    path: manifest_path.clone(),
+                    message: format!(
+                        "the run was trained on version {had} of env `{}`'s dynamics and this \
+                         build has version {has}: a resume would continue on other dynamics \
+                         (start a new run)",
+                        stored.env
+                    ),
+                });
+            }
+            if stored.env_version == 0 {
+                stored.env_version = has;
+            }
+            stored.sessions.extend(manifest.sessions.iter().cloned());
             stored.resumes += 1;
             stored.status = RunStatus::Running;
             stored.finished = None;
@@ -584,6 +656,38 @@ mod tests {
         std::fs::write(&path, text.replace(RUN_SCHEMA, "grdc.run.v9")).unwrap();
         let err = RunDir::load(&dir).unwrap_err().to_string();
         assert!(err.contains("schema `grdc.run.v9`") && err.contains("run.json"), "{err}");
+    }
+
+    #[test]
+    fn a_resume_records_its_session_and_refuses_other_dynamics() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = run_path(tmp.path(), "mappo_pp", 0);
+        let mut m = RunManifest::new("mappo_pp", "mappo", "pp", "mpe", 0, 1000);
+        m.env_version = 1;
+        let first = m.sessions.clone();
+        assert_eq!(first.len(), 1);
+        assert_eq!(first[0].build, BUILD_ID);
+        assert!(first[0].build.starts_with(env!("CARGO_PKG_VERSION")) && first[0].cpus >= 1);
+        drop(RunDir::open(&dir, m.clone(), OpenMode::New).unwrap());
+        let rd = RunDir::open(&dir, m.clone(), OpenMode::Resume).unwrap();
+        assert_eq!(rd.manifest().sessions.len(), 2, "the resume is a session of its own");
+        drop(rd);
+        let mut other = m.clone();
+        other.env_version = 2;
+        let err = RunDir::open(&dir, other, OpenMode::Resume).unwrap_err().to_string();
+        assert!(
+            err.contains("version 1 of env `pp`'s dynamics and this build has version 2"),
+            "{err}"
+        );
+        // A run of a build that did not record the version takes this build's.
+        let path = dir.join(RUN_JSON);
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        v.as_object_mut().unwrap().remove("env_version");
+        v.as_object_mut().unwrap().remove("sessions");
+        std::fs::write(&path, v.to_string()).unwrap();
+        let rd = RunDir::open(&dir, m, OpenMode::Resume).unwrap();
+        assert_eq!((rd.manifest().env_version, rd.manifest().sessions.len()), (1, 1));
     }
 
     #[test]

@@ -25,6 +25,9 @@ use crate::vec_env::{VecEnv, VecEnvApi};
 pub use spread::{Spread, SpreadParams, SpreadReward, SpreadState};
 pub use tag::{PreyControl, Tag, TagParams, TagState};
 
+/// Version of the particle tasks' dynamics ([`crate::registry::EnvEntry::version`]).
+pub const VERSION: u32 = 1;
+
 /// Which observation, state and reward definitions a particle task uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -218,6 +221,7 @@ macro_rules! mpe_entry {
             name: $name,
             family: "mpe",
             description: $desc,
+            version: VERSION,
             build: |o, b, s, d| $build($name, $preset, o, b, s, d),
             params: |o| params_of($name, $preset, o, |p| $task::new($name, p.clone()).map(|_| ())),
         }

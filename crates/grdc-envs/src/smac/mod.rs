@@ -38,6 +38,9 @@ use crate::vec_env::{VecEnv, VecEnvApi};
 use state::event_capacity;
 use units::N_KINDS;
 
+/// Version of the combat simulator's dynamics ([`crate::registry::EnvEntry::version`]).
+pub const VERSION: u32 = 1;
+
 /// Names of the per-episode statistics.
 pub const STAT_NAMES: [&str; 9] = [
     "won",
@@ -289,6 +292,7 @@ macro_rules! scenarios {
                 name: $name,
                 family: "smac",
                 description: $desc,
+                version: VERSION,
                 build: $build,
                 params: $params,
             }),*]

@@ -381,7 +381,8 @@ fn check_tasks_alike(
         tasks.entry(task).or_default().entry(algo.clone()).or_default().push(run);
     }
     for (task, methods) in tasks {
-        let diffs = protocol::differences(&methods);
+        let mut diffs = protocol::differences(&methods);
+        diffs.extend(protocol::env_versions(&methods));
         if !diffs.is_empty() {
             let first = &methods.values().next().expect("a task has runs")[0].dir;
             let root = first.parent().and_then(Path::parent).unwrap_or(first);

@@ -72,6 +72,36 @@ pub fn differences(methods: &BTreeMap<String, Vec<&RunRecord>>) -> Vec<String> {
         .collect()
 }
 
+/// `env_version (1: MAPPO seeds 0, 1; 2: GRDC seed 0)` when the runs of one task were
+/// trained on different versions of the env's dynamics (runs that did not record it, 0,
+/// are left out).
+pub fn env_versions(methods: &BTreeMap<String, Vec<&RunRecord>>) -> Option<String> {
+    let mut by: BTreeMap<u32, BTreeMap<String, Vec<u64>>> = BTreeMap::new();
+    for (method, runs) in methods {
+        for r in runs.iter().filter(|r| r.manifest.env_version != 0) {
+            let seeds = by.entry(r.manifest.env_version).or_default();
+            seeds.entry(display_algo(method)).or_default().push(r.manifest.seed);
+        }
+    }
+    (by.len() > 1).then(|| {
+        let parts: Vec<String> = by
+            .iter()
+            .map(|(v, ms)| {
+                let who: Vec<String> = ms
+                    .iter()
+                    .map(|(m, seeds)| {
+                        let s: Vec<String> = seeds.iter().map(u64::to_string).collect();
+                        let word = if seeds.len() == 1 { "seed" } else { "seeds" };
+                        format!("{m} {word} {}", s.join(", "))
+                    })
+                    .collect();
+                format!("{v}: {}", who.join(", "))
+            })
+            .collect();
+        format!("env_version ({})", parts.join("; "))
+    })
+}
+
 /// The message of a task whose methods ran under different protocols.
 pub fn message(task: &str, diffs: &[String]) -> String {
     format!(
@@ -104,7 +134,8 @@ fn protocol_or_batch(run: &RunRecord, key: &str) -> Option<String> {
 pub fn markdown(report: &Report) -> String {
     let mut s = String::from(
         "| task | method | seeds | env steps | envs × rollout | eval every | eval episodes | \
-         greedy | scored evaluation |\n|---|---|---:|---:|---|---:|---:|---|---|\n",
+         greedy | scored evaluation | env version | builds |\n\
+         |---|---|---:|---:|---|---:|---:|---|---|---|---|\n",
     );
     for t in &report.tasks {
         for a in &report.algos {
@@ -138,9 +169,25 @@ pub fn markdown(report: &Report) -> String {
                 };
                 format!("{which} ({} episodes)", n.join(" / "))
             };
+            let versions: BTreeSet<String> = runs
+                .iter()
+                .map(|r| match r.manifest.env_version {
+                    0 => "—".to_string(),
+                    v => v.to_string(),
+                })
+                .collect();
+            let builds: BTreeSet<&str> = runs
+                .iter()
+                .flat_map(|r| r.manifest.sessions.iter().map(|x| x.build.as_str()))
+                .collect();
+            let builds = if builds.is_empty() {
+                "—".into()
+            } else {
+                builds.into_iter().collect::<Vec<_>>().join(" / ")
+            };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} × {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} × {} | {} | {} | {} | {} | {} | {} |",
                 t.env,
                 display_algo(a),
                 runs.len(),
@@ -151,6 +198,8 @@ pub fn markdown(report: &Report) -> String {
                 values_of(&runs, "eval.episodes"),
                 values_of(&runs, "eval.greedy"),
                 scored,
+                versions.into_iter().collect::<Vec<_>>().join(" / "),
+                builds,
             );
         }
     }

@@ -480,7 +480,7 @@ fn train_inner(
         Some(d) => d.clone(),
         None => run_path(&opts.out_root, &cfg.experiment_name(), cfg.seed),
     };
-    let manifest = RunManifest::new(
+    let mut manifest = RunManifest::new(
         &cfg.experiment_name(),
         cfg.method_name(),
         &cfg.env,
@@ -488,6 +488,7 @@ fn train_inner(
         cfg.seed,
         cfg.total_steps,
     );
+    manifest.env_version = entry.version;
     if opts.resume.is_some() {
         let done = check_resume(&dir, cfg, opts.stop_at)?;
         if let Some((done, completed)) = done.filter(|&(d, _)| opts.stop_at.is_some_and(|s| s <= d))

@@ -324,3 +324,33 @@ fn marl_eval_needs_the_same_methods_on_every_task() {
     let j = serde_json::to_value(grdc_run::report::marl_eval::export(&r)).unwrap();
     assert!(j.get("mpe").is_none(), "{j}");
 }
+
+#[test]
+fn runs_on_different_env_dynamics_are_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (algo, seed, version) in [("mappo", 0, 1), ("mappo", 1, 1), ("grdc", 0, 2)] {
+        let spec = synth::Spec {
+            algo,
+            env: "pp",
+            family: "mpe",
+            seed,
+            level: -1.0,
+            evals: 2,
+            write_final: true,
+            write_absolute: true,
+            complete: true,
+        };
+        let dir = synth::write_run(tmp.path(), &spec);
+        let path = dir.join("run.json");
+        let mut m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        m["env_version"] = version.into();
+        std::fs::write(&path, m.to_string()).unwrap();
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let problems = r.problems_markdown();
+    assert!(problems.contains("env_version (1: MAPPO seeds 0, 1; 2: GRDC seed 0)"), "{problems}");
+    let md = r.to_markdown();
+    let row = md.lines().find(|l| l.starts_with("| pp | GRDC |")).unwrap();
+    assert!(row.contains(&format!("| 2 | {} |", grdc_run::rundir::BUILD_ID)), "{row}");
+}
