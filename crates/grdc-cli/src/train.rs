@@ -111,11 +111,12 @@ pub fn check_jobs<'a>(
 ) -> Result<()> {
     let mut seen = std::collections::HashSet::new();
     for (job, argv) in jobs {
-        if !seen.insert((job.algo.as_str(), job.env.as_str())) {
+        if !seen.insert((job.method.as_str(), job.env.as_str())) {
             continue;
         }
-        let what =
-            || format!("sweep job {} ({} on {}, seed {})", job.index, job.algo, job.env, job.seed);
+        let what = || {
+            format!("sweep job {} ({} on {}, seed {})", job.index, job.method, job.env, job.seed)
+        };
         let line = <JobLine as clap::Parser>::try_parse_from(argv).with_context(what)?;
         let (cfg, _) = train::config::load(&sources(&line.args)).with_context(what)?;
         grdc_envs::registry::make(
@@ -410,10 +411,10 @@ fn run_grid(args: &TrainArgs, file: &std::path::Path, interrupt: &Interrupt) -> 
     extra.extend(one_thread_unless_set(&args.set));
     let jobs = default_jobs(args.jobs);
     outln!(
-        "grdc train: sweep {} ({} runs: {} algos x {} envs x seeds), {jobs} at a time, under {}",
+        "grdc train: sweep {} ({} runs: {} methods x {} envs x seeds), {jobs} at a time, under {}",
         plan.name,
         plan.jobs.len(),
-        count_distinct(plan.jobs.iter().map(|j| j.algo.as_str())),
+        count_distinct(plan.jobs.iter().map(|j| j.method.as_str())),
         count_distinct(plan.jobs.iter().map(|j| j.env.as_str())),
         plan.jobs.first().and_then(|j| j.out.parent()?.parent()).unwrap_or(file).display()
     );

@@ -14,6 +14,10 @@
 //! runs_root = "runs"           # optional; runs go to <runs_root>/<name>/<env>_<algo>/<seed>
 //! set = { "ppo.lr" = 5e-4 }    # optional: `--set` overrides for every job
 //!
+//! [sweep.grid]                 # optional: hyper-parameter axes, one list of values per key
+//! "ppo.lr" = [1e-3, 7e-4]
+//! "grdc.kappa" = [0.01, 0.02]
+//!
 //! [sweep.slurm]                # optional, all keys optional
 //! time = "24:00:00"
 //! cpus_per_task = 2
@@ -36,6 +40,12 @@
 //! `--out` is the output root: `grdc train` puts the run into `RUNS/NAME/<env>_<algo>/<seed>/`
 //! (its default experiment name), so a sweep file must not set the top-level `experiment`
 //! or `method` keys, in itself or in `sweep.set` (every cell would share one directory).
+//!
+//! With a `[sweep.grid]`, every algorithm runs once per point of the grid (the Cartesian
+//! product of its lists, keys in sorted order): the point's values are `--set` overrides,
+//! and the method is named after it, `<algo>_<key>-<value>_…` (`grdc_grdc.kappa-0.01_ppo.lr-0.001`),
+//! which the job passes as `--set method=…`, so each point is a run directory
+//! `<env>_<method>` and a row of `grdc report` of its own.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -264,6 +274,8 @@ struct SweepTable {
     #[serde(default)]
     set: toml::Table,
     #[serde(default)]
+    grid: toml::Table,
+    #[serde(default)]
     slurm: SlurmOptions,
     #[serde(default)]
     ray: RayOptions,
@@ -291,6 +303,9 @@ pub struct Job {
     pub index: usize,
     /// Algorithm.
     pub algo: String,
+    /// The method the run is filed and reported under: `algo`, or with a grid
+    /// `<algo>_<key>-<value>_…`.
+    pub method: String,
     /// Env.
     pub env: String,
     /// Seed.
@@ -308,7 +323,7 @@ pub struct SweepPlan {
     pub name: String,
     /// The experiment file.
     pub file: PathBuf,
-    /// Jobs in (algo, env, seed) order.
+    /// Jobs in (algo, grid point, env, seed) order.
     pub jobs: Vec<Job>,
     /// Slurm options.
     pub slurm: SlurmOptions,
@@ -320,6 +335,76 @@ pub struct SweepPlan {
 /// `<env>_<algo>`.
 pub fn cell_name(algo: &str, env: &str) -> String {
     format!("{env}_{algo}")
+}
+
+/// The points of `grid` (dotted key → non-empty list of values), as (name, `--set`
+/// arguments): the Cartesian product in sorted key order, the last key varying fastest. An
+/// empty grid is one unnamed point.
+fn grid_points(
+    grid: &toml::Table,
+    set: &[(Vec<String>, toml::Value)],
+) -> Result<Vec<(String, Vec<String>)>, String> {
+    let mut axes: Vec<(String, Vec<toml::Value>)> = Vec::new();
+    for (key, value) in flatten(grid) {
+        let dotted = key.join(".");
+        let at = format!("sweep.grid.{dotted}");
+        let toml::Value::Array(values) = value else {
+            return Err(format!("{at}: a list of values, e.g. [1e-3, 7e-4]"));
+        };
+        if values.is_empty() {
+            return Err(format!("{at} = []: names no value"));
+        }
+        if key.len() == 1
+            && ["algo", "env", "seed", "experiment", "method"].contains(&dotted.as_str())
+        {
+            return Err(format!(
+                "{at}: not a grid axis (algos, envs and seeds are the sweep's own axes, and the \
+                 sweep names each run)"
+            ));
+        }
+        if set.iter().any(|(k, _)| k.join(".") == dotted) {
+            return Err(format!("{at}: also set in sweep.set; a key is fixed or varied, not both"));
+        }
+        for v in &values {
+            let text = value_name(v);
+            if text.is_empty()
+                || !text.chars().all(|c| c.is_ascii_alphanumeric() || "_-.+".contains(c))
+            {
+                return Err(format!(
+                    "{at}: value {} cannot name a run directory (letters, digits, `_-.+`)",
+                    format_value_text(v)
+                ));
+            }
+        }
+        axes.push((dotted, values));
+    }
+    let mut points = vec![(String::new(), Vec::new())];
+    for (key, values) in &axes {
+        let mut next = Vec::with_capacity(points.len() * values.len());
+        for (name, sets) in &points {
+            for v in values {
+                let part = format!("{key}-{}", value_name(v));
+                let name = if name.is_empty() { part } else { format!("{name}_{part}") };
+                let mut sets = sets.clone();
+                sets.push(format!("{key}={}", format_value_text(v)));
+                next.push((name, sets));
+            }
+        }
+        points = next;
+    }
+    Ok(points)
+}
+
+/// A grid value as a name part: strings without their quotes, others as TOML writes them.
+fn value_name(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+fn format_value_text(v: &toml::Value) -> String {
+    crate::config::format_value(v)
 }
 
 /// The keys that choose where a run is filed: a sweep sets them itself (per cell), so its
@@ -440,38 +525,52 @@ impl SweepPlan {
             )));
         }
         let sets: Vec<String> = flat.iter().map(|(k, v)| format_set(k, v)).collect();
+        let points = grid_points(&spec.grid, &flat).map_err(invalid)?;
         let mut jobs = Vec::new();
         for algo in &spec.algos {
-            for env in &spec.envs {
-                for &seed in &seeds {
-                    let out = crate::rundir::run_path(&root, &cell_name(algo, env), seed);
-                    let mut argv: Vec<String> = vec![
-                        program.into(),
-                        "train".into(),
-                        "-c".into(),
-                        path.display().to_string(),
-                        "--algo".into(),
-                        algo.clone(),
-                        "--env".into(),
-                        env.clone(),
-                        "--seed".into(),
-                        seed.to_string(),
-                        "--out".into(),
-                        root.display().to_string(),
-                        "--resume-if-exists".into(),
-                    ];
-                    for s in &sets {
-                        argv.push("--set".into());
-                        argv.push(s.clone());
+            for (point, grid_sets) in &points {
+                let method =
+                    if point.is_empty() { algo.clone() } else { format!("{algo}_{point}") };
+                for env in &spec.envs {
+                    for &seed in &seeds {
+                        let out = crate::rundir::run_path(&root, &cell_name(&method, env), seed);
+                        let mut argv: Vec<String> = vec![
+                            program.into(),
+                            "train".into(),
+                            "-c".into(),
+                            path.display().to_string(),
+                            "--algo".into(),
+                            algo.clone(),
+                            "--env".into(),
+                            env.clone(),
+                            "--seed".into(),
+                            seed.to_string(),
+                            "--out".into(),
+                            root.display().to_string(),
+                            "--resume-if-exists".into(),
+                        ];
+                        for s in &sets {
+                            argv.push("--set".into());
+                            argv.push(s.clone());
+                        }
+                        if !point.is_empty() {
+                            argv.push("--set".into());
+                            argv.push(format!("method={}", toml::Value::String(method.clone())));
+                            for s in grid_sets {
+                                argv.push("--set".into());
+                                argv.push(s.clone());
+                            }
+                        }
+                        jobs.push(Job {
+                            index: jobs.len(),
+                            algo: algo.clone(),
+                            method: method.clone(),
+                            env: env.clone(),
+                            seed,
+                            out,
+                            argv,
+                        });
                     }
-                    jobs.push(Job {
-                        index: jobs.len(),
-                        algo: algo.clone(),
-                        env: env.clone(),
-                        seed,
-                        out,
-                        argv,
-                    });
                 }
             }
         }
@@ -624,7 +723,7 @@ pub fn emit_ray(plan: &SweepPlan) -> String {
         let id = format!(
             "{}-{}-{}-{}",
             plan.name.replace('/', "-"),
-            job.algo,
+            job.method,
             job.env.replace('/', "-"),
             job.seed
         );
@@ -676,6 +775,59 @@ set = { ppo = { epochs = 5 }, "note" = "a b" }
 [sweep.slurm]
 max_parallel = 3
 "#;
+
+    #[test]
+    fn a_grid_runs_every_point_as_a_method_of_its_own() {
+        let file = "[sweep]\nalgos = [\"grdc\", \"mappo\"]\nenvs = [\"cn\"]\nseeds = \"0\"\n\
+                    [sweep.grid]\n\"ppo.lr\" = [1e-3, 7e-4]\nmodel = { activation = [\"relu\", \"tanh\"] }\n";
+        let plan = SweepPlan::from_str(Path::new("g.toml"), file, "grdc").unwrap();
+        let methods: Vec<&str> = plan.jobs.iter().map(|j| j.method.as_str()).collect();
+        assert_eq!(
+            methods,
+            [
+                "grdc_model.activation-relu_ppo.lr-0.001",
+                "grdc_model.activation-relu_ppo.lr-0.0007",
+                "grdc_model.activation-tanh_ppo.lr-0.001",
+                "grdc_model.activation-tanh_ppo.lr-0.0007",
+                "mappo_model.activation-relu_ppo.lr-0.001",
+                "mappo_model.activation-relu_ppo.lr-0.0007",
+                "mappo_model.activation-tanh_ppo.lr-0.001",
+                "mappo_model.activation-tanh_ppo.lr-0.0007",
+            ]
+        );
+        let j = &plan.jobs[1];
+        assert_eq!(j.out, Path::new("runs/g/cn_grdc_model.activation-relu_ppo.lr-0.0007/0"));
+        assert!(
+            command_line(j).ends_with(
+                "--resume-if-exists --set 'method=\"grdc_model.activation-relu_ppo.lr-0.0007\"' \
+                 --set 'model.activation=\"relu\"' --set ppo.lr=0.0007"
+            ),
+            "{}",
+            command_line(j)
+        );
+        // Distinct Ray job ids.
+        let ray = emit_ray(&plan);
+        assert!(ray.contains("\"g-grdc_model.activation-relu_ppo.lr-0.0007-cn-0\""), "{ray}");
+        // Bad grids are refused, naming the key.
+        for (grid, says) in [
+            ("\"ppo.lr\" = 1e-3", "sweep.grid.ppo.lr: a list of values"),
+            ("\"ppo.lr\" = []", "sweep.grid.ppo.lr = []: names no value"),
+            ("seed = [1, 2]", "sweep.grid.seed: not a grid axis"),
+            ("method = [\"a\"]", "sweep.grid.method: not a grid axis"),
+            ("\"model.activation\" = [\"a b\"]", "value \"a b\" cannot name a run directory"),
+        ] {
+            let text = format!(
+                "[sweep]\nalgos = [\"grdc\"]\nenvs = [\"cn\"]\nseeds = \"0\"\n[sweep.grid]\n{grid}\n"
+            );
+            let e =
+                SweepPlan::from_str(Path::new("g.toml"), &text, "grdc").unwrap_err().to_string();
+            assert!(e.contains(says), "{grid}: {e}");
+        }
+        let both = "[sweep]\nalgos = [\"grdc\"]\nenvs = [\"cn\"]\nseeds = \"0\"\nset = { ppo = { lr = 1e-3 } }\n\
+                    [sweep.grid]\n\"ppo.lr\" = [1e-3]\n";
+        let e = SweepPlan::from_str(Path::new("g.toml"), both, "grdc").unwrap_err().to_string();
+        assert!(e.contains("also set in sweep.set"), "{e}");
+    }
 
     #[test]
     fn expansion_and_emitters() {

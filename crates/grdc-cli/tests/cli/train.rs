@@ -1237,6 +1237,45 @@ fn an_experiment_file_with_a_sweep_trains_every_method_and_task_and_reports_them
 }
 
 #[test]
+fn a_sweep_grid_trains_every_point_as_a_method_and_reports_each() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("lr.toml");
+    std::fs::write(
+        &file,
+        "[ppo]\nnum_envs = 4\nrollout_len = 10\nepochs = 2\nminibatches = 1\nchunk_len = 5\n\n\
+         [eval]\nepisodes = 2\nnum_envs = 2\ninterval = 40\n\n[checkpoint]\ninterval = 40\n\n\
+         [sweep]\nalgos = [\"mappo\"]\nenvs = [\"cn3\"]\nseeds = \"0\"\n\
+         [sweep.grid]\n\"ppo.lr\" = [1e-3, 5e-4]\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("runs");
+    let (f, o) = (file.to_str().unwrap(), out.to_str().unwrap());
+    let first = grdc_in(tmp.path(), &["train", "-c", f, "--steps", "40", "--out", o]);
+    ok(&first);
+    assert!(String::from_utf8_lossy(&first.stdout).contains("2 runs: 2 methods"));
+    for (method, lr) in [("mappo_ppo.lr-0.001", 1e-3), ("mappo_ppo.lr-0.0005", 5e-4)] {
+        let run = out.join(format!("lr/cn3_{method}/0"));
+        let config: toml::Table =
+            std::fs::read_to_string(run.join("config.toml")).unwrap().parse().unwrap();
+        assert_eq!(config["method"].as_str(), Some(method));
+        assert_eq!(config["ppo"]["lr"].as_float(), Some(lr), "{method}");
+        assert!(run.join("eval/final.json").is_file());
+    }
+    let rep = tmp.path().join("rep");
+    ok(&grdc_in(
+        tmp.path(),
+        &["report", &format!("{o}/lr"), "--out", rep.to_str().unwrap(), "--no-plots"],
+    ));
+    let table = std::fs::read_to_string(rep.join("table.csv")).unwrap();
+    for needle in ["mappo_ppo.lr-0.001,cn3", "mappo_ppo.lr-0.0005,cn3"] {
+        assert!(table.contains(needle), "{needle} in\n{table}");
+    }
+    // The points differ in a training setting only: no protocol problem.
+    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    assert!(!md.contains("different protocols"), "{md}");
+}
+
+#[test]
 fn a_sampled_evaluation_is_recorded_as_such_and_named_by_the_report() {
     let tmp = tempfile::tempdir().unwrap();
     let evals = |sub: &str, set: &[&str]| {
