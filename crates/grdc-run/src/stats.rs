@@ -470,7 +470,7 @@ mod tests {
         let a = stratified_bootstrap(&scores, Aggregate::Iqm, cfg);
         let b = stratified_bootstrap(&scores, Aggregate::Iqm, cfg);
         assert_eq!(a, b);
-        assert!(a.lo <= a.point && a.point <= a.hi && a.lo < a.hi, "{a:?}");
+        assert!(a.lo < a.point && a.point < a.hi, "{a:?}");
         let c = stratified_bootstrap(&scores, Aggregate::Iqm, Bootstrap { reps: 2000, seed: 8 });
         assert_ne!(a, c);
         // constant data: degenerate interval
@@ -524,5 +524,53 @@ mod tests {
         close(Aggregate::OptimalityGap(1.0).of_tasks(&uneven), 0.8, 1e-15);
         // Equal seeds: the mean of task means is the pooled mean.
         close(Aggregate::Mean.of_tasks(&by_task), mean(&by_task.concat()), 1e-15);
+    }
+
+    /// scipy's `trim_mean(x, 0.25)` cuts `int(0.25 · n)` = floor(n / 4) values off each end;
+    /// the sizes below are those where another rounding (e.g. (n + 2) / 4) trims more.
+    #[test]
+    fn iqm_trims_the_floor_of_a_quarter_from_each_end() {
+        // n = 6, k = 1: mean of 0, 1, 2, 10 = 13 / 4 = 3.25 (k = 2 would give 1.5).
+        close(iqm(&[0.0, 0.0, 1.0, 2.0, 10.0, 10.0]), 3.25, 1e-15);
+        // n = 7, k = 1: mean of 1, 2, 3, 4, 50 = 60 / 5 = 12 (k = 2 would give 3).
+        close(iqm(&[0.0, 1.0, 2.0, 3.0, 4.0, 50.0, 100.0]), 12.0, 1e-15);
+        // n = 10, k = 2: sorted 0, 0, 0, 0, 6, 6, 6, 6, 30, 30 keeps 0, 0, 6, 6, 6, 6 → 24 / 6 = 4
+        // (k = 3 would keep 0, 6, 6, 6 → 4.5).
+        close(iqm(&[6.0, 0.0, 30.0, 6.0, 0.0, 6.0, 0.0, 30.0, 6.0, 0.0]), 4.0, 1e-15);
+    }
+
+    /// The bootstrap CI is the 2.5th–97.5th percentile range. For one task with runs
+    /// 0, 1, …, 39 the resampled mean has SE = σ/√40 with the plug-in σ² = (40² − 1)/12 =
+    /// 133.25, SE = 1.8251, so the 95% half-width is ≈ 1.96 · 1.8251 = 3.58 (3.575 for seed
+    /// 0), a 90% interval would give 1.645 · 1.8251 = 3.00. With R = 20,000 the percentile
+    /// noise is ≈ 0.03 and the resampled mean moves in steps of 1/40, so [3.40, 3.75] holds
+    /// the 95% width and excludes the 90% one.
+    #[test]
+    fn bootstrap_interval_is_the_central_95_percent() {
+        let runs: Vec<f64> = (0..40).map(f64::from).collect();
+        let iv =
+            stratified_bootstrap(&[runs], Aggregate::Mean, Bootstrap { reps: 20_000, seed: 0 });
+        close(iv.point, 19.5, 1e-12);
+        let half = (iv.hi - iv.lo) / 2.0;
+        assert!((3.40..=3.75).contains(&half), "half-width {half} of {iv:?}");
+        // Symmetric data: the interval is centred on the mean to within the noise.
+        close((iv.lo + iv.hi) / 2.0, 19.5, 0.15);
+    }
+
+    /// Every replicate recomputes each task's mean from its resampled runs, so on scores that
+    /// vary within tasks the intervals of the mean and median of the task means have width:
+    /// the point lies strictly inside (for the data below, seed 7: Mean 0.608 in
+    /// [0.492, 0.733], Median 0.5 in [0.35, 0.75]).
+    #[test]
+    fn mean_and_median_intervals_strictly_contain_the_point() {
+        let scores = vec![vec![0.1, 0.4, 0.3, 0.9], vec![0.5, 0.6, 0.7, 0.2], vec![1.0, 0.8]];
+        let cfg = Bootstrap { reps: 2000, seed: 7 };
+        for agg in [Aggregate::Mean, Aggregate::Median] {
+            let iv = stratified_bootstrap(&scores, agg, cfg);
+            assert!(iv.lo < iv.point && iv.point < iv.hi, "{agg:?}: {iv:?}");
+        }
+        // The point estimates by hand: task means 0.425, 0.5, 0.9 → mean 0.6083, median 0.5.
+        close(stratified_bootstrap(&scores, Aggregate::Mean, cfg).point, 1.825 / 3.0, 1e-12);
+        close(stratified_bootstrap(&scores, Aggregate::Median, cfg).point, 0.5, 1e-15);
     }
 }

@@ -47,6 +47,20 @@ fn marine_hit_and_cooldown_with_jitter() {
     assert!(close(st.health[1], 39.0), "{}", st.health[1]);
     // Cooldown set to 13.77 + U[-1, 2) at loop 0, then 7 ticks: [5.77, 8.77).
     assert!(st.cooldown[0] >= 5.77 && st.cooldown[0] < 8.78, "{}", st.cooldown[0]);
+    // The whole jitter range is drawn: over 60 seeds about a third of the draws land in each
+    // loop-wide third, U[-1, 0) → [5.77, 6.77), U[1, 2) → [7.77, 8.77) (these seeds: 19 and
+    // 20; P(< 10 of 60) ≈ 1e-3). With U[-1, 1) none would exceed base + 1.
+    let (mut low, mut high) = (0, 0);
+    for seed in 0..60 {
+        let (env, mut st) =
+            arena(Race::Terran, &[(Marine, 10.0, 10.0)], &[(Marine, 14.0, 10.0)], P);
+        env.step(&mut st, &[6], &mut stream(seed, 0, 0));
+        let c = st.cooldown[0];
+        assert!((5.77..8.78).contains(&c), "seed {seed}: {c}");
+        low += usize::from(c < 6.77);
+        high += usize::from(c > 7.78);
+    }
+    assert!(low >= 10 && high >= 10, "{low} draws below base, {high} above base + 1");
     // Over 100 steps (800 loops) the period is ceil(13.77 + j) ∈ {13, 14, 15, 16} loops.
     let mut s2 = st.clone();
     s2.health[1] = 1e6;
@@ -220,6 +234,17 @@ fn idle_enemy_auto_acquires_within_scan_range() {
 }
 
 #[test]
+fn idle_melee_enemy_acquires_at_the_scan_range_not_its_weapon_range() {
+    // Zealot (range 0.1) 4.125 from a stalker: gap 4.125 − 0.625 − 0.5 = 3.0 > 0.1 but
+    // ≤ max(0.1, 5) = 5 → acquired (it then walks in).
+    let (env, mut st) =
+        arena(Race::Protoss, &[(Stalker, 10.0, 10.0)], &[(Zealot, 14.125, 10.0)], TRIGGER);
+    assert_eq!(env.acquire(&st, 1), Order::Attack { target: 0 });
+    st.x[1] = 16.375; // gap 5.25 > 5
+    assert_eq!(env.acquire(&st, 1), Order::Idle);
+}
+
+#[test]
 fn ground_weapons_cannot_target_air() {
     let allies = [(Marauder, 10.0, 10.0), (Marine, 10.0, 12.0)];
     let (env, mut st) = arena(Race::Terran, &allies, &[(Medivac, 13.0, 10.0)], P);
@@ -308,12 +333,13 @@ fn colossus_lance_splashes_along_a_perpendicular_segment() {
 
 #[test]
 fn baneling_bursts_and_dies() {
+    // The burst reaches the victim's edge: centre distance ≤ 2.2 + victim radius.
     let allies = [(Baneling, 10.0, 10.0), (Zergling, 9.0, 9.0)];
     let enemies = [
         (Zergling, 10.8, 10.0),  // target, gap 0.05 ≤ 0.25
-        (Zergling, 12.0, 10.0),  // 2.0 ≤ 2.2 + 0.375
-        (Zergling, 13.0, 10.0),  // 3.0 > 2.575
-        (Hydralisk, 10.0, 12.0), // 2.0 ≤ 2.2 + 0.625
+        (Zergling, 12.4, 10.0),  // centre 2.4 > 2.2, but 2.4 ≤ 2.2 + 0.375
+        (Zergling, 10.0, 7.3),   // 2.7 > 2.575
+        (Hydralisk, 10.0, 12.7), // centre 2.7 > 2.2, but 2.7 ≤ 2.2 + 0.625
     ];
     let (env, mut st) = arena(Race::Zerg, &allies, &enemies, P);
     env.step(&mut st, &[6, 1], &mut rng());
@@ -391,6 +417,24 @@ fn reward_is_clipped_at_zero_by_regeneration() {
 }
 
 #[test]
+fn reward_charges_ally_deaths_when_not_only_positive() {
+    // The enemy zergling (gap 0.05 ≤ 0.1) kills the 1 HP ally in loop 0; the enemy is at
+    // full health, so Δ_e = 0: r = −0.5 · (1 + 10) = −5.5 (defeat adds 0, no scaling).
+    let mut p = SmacParams::preset(Race::Zerg, 1, 1);
+    p.opponent = P;
+    p.reward_only_positive = false;
+    p.reward_scale = false;
+    let (env, mut st) = arena_with(p, &[(Zergling, 10.0, 10.0)], &[(Zergling, 10.8, 10.0)]);
+    st.health[0] = 1.0;
+    st.set_order(1, Order::Attack { target: 0 });
+    let r = env.step(&mut st, &[1], &mut rng());
+    assert!(!st.alive[0] && close(st.health[1], 35.0));
+    assert!(close(r.reward, -5.5), "{}", r.reward);
+    assert!(r.terminated && !r.won);
+    assert_eq!(st.outcome, Outcome::Lost);
+}
+
+#[test]
 fn time_limit_truncates() {
     let (env, mut st) = arena(Race::Terran, &[(Marine, 1.0, 1.0)], &[(Marine, 30.0, 30.0)], P);
     let mut r = rng();
@@ -432,6 +476,21 @@ fn observation_rows_hand_computed() {
     let last = 16 + 14;
     assert_eq!(state[last + lay.n_actions + 3], 1.0);
     assert_eq!(state[last..].iter().sum::<f32>(), 1.0);
+}
+
+#[test]
+fn medivac_state_row_holds_energy_not_cooldown() {
+    // Terran ally rows are 7 wide: health, cooldown (medivac: energy / 200), x, y, one-hot.
+    let allies = [(Marine, 10.0, 10.0), (Medivac, 12.0, 18.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &[(Marine, 30.0, 30.0)], P);
+    st.energy[1] = 100.0;
+    st.cooldown[1] = 3.0;
+    let lay = env.layout();
+    assert_eq!(lay.state_ally, 7);
+    let mut state = vec![0.0; lay.state_dim];
+    env.write_state(&st, &mut state);
+    // 100 / 200 = 0.5 (the cooldown would give 3 / 200); (12 − 16)/32, (18 − 16)/32; medivac.
+    assert_eq!(&state[7..14], &[1.0, 0.5, -4.0 / 32.0, 2.0 / 32.0, 0.0, 0.0, 1.0]);
 }
 
 #[test]

@@ -1075,3 +1075,21 @@ pub fn bench(cfg: &TrainConfig, preset: &str, steps: u64) -> Result<BenchReport,
         threads: rayon::current_num_threads(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An evaluation (checkpoint) is due when an iteration's steps pass a multiple of the
+    /// interval, whether or not they land on it: with B·T = 3200 steps per iteration and
+    /// interval 5000, the iteration 3200 → 6400 passes 5000 though 6400 % 5000 ≠ 0.
+    #[test]
+    fn crossed_detects_passing_a_multiple_without_landing_on_it() {
+        assert!(crossed(3200, 6400, 5000)); // 3200/5000 = 0 < 6400/5000 = 1
+        assert!(!crossed(0, 3200, 5000)); // 0 = 0
+        assert!(crossed(0, 5000, 5000)); // landing exactly on the multiple counts
+        assert!(!crossed(5000, 6400, 5000)); // 1 = 1: 5000 was counted by the step before
+        assert!(crossed(6400, 12_800, 5000)); // 1 < 2 (passes 10,000)
+        assert!(!crossed(0, 1_000_000, 0)); // interval 0 disables the schedule
+    }
+}
