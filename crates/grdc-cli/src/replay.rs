@@ -61,6 +61,10 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         ep.save(j).with_context(|| format!("writing {}", j.display()))?;
     }
     let out = args.out.clone().unwrap_or(default_out);
+    // What an earlier, killed replay into the same directory left half-written.
+    let dir = out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    grdc_run::atomic::remove_dead_temp_files(dir)
+        .with_context(|| format!("cleaning {}", dir.display()))?;
     if is_gif(&out) {
         replay::write_replay_gif(&ep, &out)
     } else {

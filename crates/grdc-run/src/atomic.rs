@@ -102,6 +102,32 @@ pub fn remove_stale_temp_files(dir: &Path) -> Result<(), AtomicError> {
     Ok(())
 }
 
+/// Remove the temporary files of [`atomic_write`]s in `dir` whose process is gone (no
+/// `/proc/<pid>`): what a killed `grdc report`, `replay` or `analyse` left. Files of a writer
+/// that is still running stay, so two commands writing into one directory do not disturb each
+/// other. Where `/proc` does not exist nothing is removed.
+pub fn remove_dead_temp_files(dir: &Path) -> Result<(), AtomicError> {
+    if !Path::new("/proc/self").exists() {
+        return Ok(());
+    }
+    let Ok(entries) = fs::read_dir(dir) else { return Ok(()) };
+    for entry in entries {
+        let entry = entry.map_err(io("read_dir", dir))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let pid =
+            name.strip_prefix('.').and_then(|n| n.rsplit_once(".tmp-")).and_then(|(stem, pid)| {
+                (!stem.is_empty() && !pid.is_empty() && pid.chars().all(|c| c.is_ascii_digit()))
+                    .then_some(pid)
+            });
+        let Some(pid) = pid else { continue };
+        let alive = Path::new("/proc").join(pid).exists();
+        if !alive && entry.path().is_file() {
+            fs::remove_file(entry.path()).map_err(io("remove stale", &entry.path()))?;
+        }
+    }
+    Ok(())
+}
+
 /// `fsync` a directory so that renames and creations inside it are durable.
 pub fn sync_dir(dir: &Path) -> Result<(), AtomicError> {
     // Opening a directory read-only and calling fsync is the POSIX way; on platforms where
@@ -331,6 +357,29 @@ impl CheckpointWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn temp_files_of_dead_writers_are_removed_and_those_of_live_ones_kept() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
+        let live = format!(".table.csv.tmp-{}", std::process::id());
+        // PIDs stop far below this (pid_max is at most 2²²).
+        let dead = ".report.md.tmp-999999999";
+        for name in [live.as_str(), dead, "report.md", ".hidden", ".x.tmp-12ab"] {
+            std::fs::write(d.join(name), b"x").unwrap();
+        }
+        remove_dead_temp_files(d).unwrap();
+        let mut left: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        let mut want = vec![live, "report.md".into(), ".hidden".into(), ".x.tmp-12ab".into()];
+        want.sort();
+        assert_eq!(left, want);
+        remove_dead_temp_files(&d.join("missing")).unwrap();
+    }
 
     #[test]
     fn stale_temp_files_are_removed_and_nothing_else() {

@@ -223,6 +223,8 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
     let mut episodes = replay_episodes(run)?;
     std::fs::create_dir_all(out)
         .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
+    crate::atomic::remove_dead_temp_files(out)
+        .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
     let mut written = Vec::new();
     let mut both = |stem: &str, f: &dyn Fn(&Path) -> Result<(), AnalyseError>| {
         for ext in ["svg", "png"] {

@@ -1000,6 +1000,9 @@ impl Report {
     pub fn write_all(&self, out: &Path, plots: bool) -> Result<Vec<PathBuf>, ReportError> {
         std::fs::create_dir_all(out)
             .map_err(|source| ReportError::Io { path: out.to_path_buf(), source })?;
+        for dir in [out.to_path_buf(), out.join("curves")] {
+            crate::atomic::remove_dead_temp_files(&dir)?;
+        }
         let mut written = Vec::new();
         let mut put = |name: &str, text: String| -> Result<(), ReportError> {
             let p = out.join(name);
