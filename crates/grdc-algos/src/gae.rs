@@ -439,4 +439,29 @@ mod tests {
         assert!((adv[0] + 1.0).abs() < 1e-4 && (adv[1] - 1.0).abs() < 1e-4);
         assert!((adv[2] - 98.0).abs() < 1e-2);
     }
+
+    #[test]
+    fn nstep_targets_discount_the_final_value_at_a_truncation() {
+        // T = 2, n = 3, γ = 0.5; the episode is truncated after t = 1 with V^f_1 = 8.
+        let rewards = [1.0, 2.0];
+        let done = [0.0, 1.0];
+        let trunc = [0.0, 1.0];
+        let finals = [0.0, 8.0];
+        let x = GaeInputs {
+            rewards: &rewards,
+            values: &[0.0; 3],
+            done: &done,
+            truncated: &trunc,
+            final_values: &finals,
+        };
+        // Never read: the window ends at the truncation for both steps.
+        let tv = [100.0, 100.0, 100.0];
+        let mut y = [0.0; 2];
+        compute_nstep_targets(&x, &tv, 2, 1, 1, 0.5, 3, true, &mut y);
+        // t0: 1 + 0.5·2 + 0.5²·8 = 4; t1: 2 + 0.5·8 = 6.
+        assert_eq!(y, [4.0, 6.0]);
+        // Without bootstrapping the truncation counts as a termination: [1 + 0.5·2, 2].
+        compute_nstep_targets(&x, &tv, 2, 1, 1, 0.5, 3, false, &mut y);
+        assert_eq!(y, [2.0, 2.0]);
+    }
 }

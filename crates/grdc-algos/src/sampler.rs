@@ -160,4 +160,34 @@ mod tests {
         b.shuffle(&mut ChaCha8Rng::seed_from_u64(9));
         assert_eq!(a.minibatch(0), b.minibatch(0));
     }
+
+    fn order(s: &ChunkSampler) -> Vec<Chunk> {
+        (0..s.minibatches()).flat_map(|m| s.minibatch(m).to_vec()).collect()
+    }
+
+    #[test]
+    fn shuffle_permutes_the_chunks_and_each_epoch_differs() {
+        // 8 envs × 2 chunks = 16 chunks: a random permutation is the identity (or repeats
+        // another) with probability 1/16! ≈ 5e-14, and the seeds are fixed anyway.
+        let fresh = ChunkSampler::new(20, 8, 10, 2).unwrap();
+        let canonical = order(&fresh);
+        let mut s = fresh.clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        s.shuffle(&mut rng);
+        let first = order(&s);
+        assert_ne!(first, canonical, "the shuffle changes the canonical order");
+        let mut sorted = first.clone();
+        sorted.sort_by_key(|c| (c.env, c.t0));
+        assert_eq!(sorted, canonical, "a permutation of the canonical chunks");
+        s.shuffle(&mut rng);
+        let second = order(&s);
+        assert_ne!(second, first, "successive epochs on one stream differ");
+        // Same seed, same order, whatever the sampler shuffled before (it restarts from the
+        // canonical order).
+        let mut again = fresh.clone();
+        again.shuffle(&mut ChaCha8Rng::seed_from_u64(9));
+        assert_eq!(order(&again), first);
+        s.shuffle(&mut ChaCha8Rng::seed_from_u64(9));
+        assert_eq!(order(&s), first);
+    }
 }

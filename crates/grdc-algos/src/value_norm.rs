@@ -128,4 +128,17 @@ mod tests {
             prop_assert!((v[0] - x).abs() <= 1e-3 * (1.0 + x.abs()));
         }
     }
+
+    #[test]
+    fn default_decay_debiases_two_updates_with_beta_0_99999() {
+        let mut vn = ValueNorm::default();
+        vn.update(&[0.0], None);
+        vn.update(&[10.0], None);
+        let (mu, sd) = vn.mean_std();
+        // μ = (1−β)·10, w = β(1−β) + (1−β) = (1−β)(1+β): μ̂ = 10/(1+β) = 10/1.99999
+        // = 5.0000250001 (β = 0.999 would give 10/1.999 = 5.0025).
+        assert!((mu - 5.000_025).abs() < 1e-6, "μ̂ = {mu}");
+        // s/w = 100/(1+β): σ̂² = 100/(1+β) − 100/(1+β)² = 100β/(1+β)² = 25 − 6e-10.
+        assert!((sd - 5.0).abs() < 1e-6, "σ̂ = {sd}");
+    }
 }

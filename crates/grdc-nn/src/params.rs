@@ -384,4 +384,16 @@ mod tests {
         s.add("a", Tensor::zeros([1]));
         s.add("a", Tensor::zeros([1]));
     }
+
+    #[test]
+    fn soft_update_moves_tau_of_the_way_towards_the_other_store() {
+        let mut a = ParamStore::new();
+        let w = a.add("w", Tensor::from_vec([2], vec![0.0, 4.0]));
+        let mut b = ParamStore::new();
+        let wb = b.add("w", Tensor::from_vec([2], vec![1.0, 0.0]));
+        a.soft_update_from(&b, 0.25);
+        // (1 − 0.25)·0 + 0.25·1 = 0.25 and (1 − 0.25)·4 + 0.25·0 = 3 (exact in f32).
+        assert_eq!(a.get(w).data(), &[0.25, 3.0]);
+        assert_eq!(b.get(wb).data(), &[1.0, 0.0], "the source is left as it was");
+    }
 }

@@ -355,3 +355,70 @@ fn greedy_roles(tape: &mut Tape<'_>, logits: Var, active: &[f32]) -> Var {
     }
     tape.constant_owned(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_support::{A, H, N, O, model, obs, visibility};
+    use rand::SeedableRng;
+
+    /// The soft sample at `τ = 0.5` is `softmax((l + g)/τ)` over the active prototypes for
+    /// the noise `g` passed in, 0 on the inactive one; the hard role is its argmax.
+    #[test]
+    fn soft_roles_are_the_softmax_of_noisy_logits_divided_by_tau() {
+        let cfg = GrdcConfig { tau: 0.5, ..GrdcConfig::default() };
+        let k = cfg.prototypes;
+        let mut store = ParamStore::new();
+        let actor =
+            GrdcActor::new(&mut store, O, A, &model(), &cfg, &mut ChaCha8Rng::seed_from_u64(3));
+        let mut tape = Tape::inference(&store);
+        let noise: Vec<f32> = (0..N * k).map(|i| (i as f32 * 1.37).sin() * 1.5).collect();
+        let mut active = vec![1.0; k];
+        active[3] = 0.0;
+        let (x, vis, h0) = (obs(1, 0.5), visibility(), vec![0.0; N * H]);
+        let inp = ActorInput {
+            steps: 1,
+            groups: 1,
+            n: N,
+            x: &x,
+            visible: &vis,
+            alive: &[1.0; N],
+            masks: &[0.0],
+            h0: &h0,
+            noise: Some(&noise),
+            active: &active,
+            sparse: false,
+        };
+        let out = actor.forward(&mut tape, &inp);
+        let logits = tape.data(out.role_logits);
+        let soft = tape.data(out.soft.expect("a soft sample with noise"));
+        let (mut max_gap, mut max_at_tau_one) = (0.0f64, 0.0f64);
+        for r in 0..N {
+            let row = r * k..(r + 1) * k;
+            let noisy: Vec<f64> =
+                row.clone().map(|i| f64::from(logits[i]) + f64::from(noise[i])).collect();
+            let expect = |tau: f64| -> Vec<f64> {
+                let m = (0..k).filter(|&j| active[j] > 0.5).map(|j| noisy[j] / tau);
+                let top = m.fold(f64::NEG_INFINITY, f64::max);
+                let e: Vec<f64> = (0..k)
+                    .map(|j| if active[j] > 0.5 { (noisy[j] / tau - top).exp() } else { 0.0 })
+                    .collect();
+                let z: f64 = e.iter().sum();
+                e.iter().map(|v| v / z).collect()
+            };
+            let (want, at_one) = (expect(0.5), expect(1.0));
+            assert_eq!(soft[r * k + 3], 0.0, "inactive prototype");
+            for j in 0..k {
+                let got = f64::from(soft[r * k + j]);
+                max_gap = max_gap.max((got - want[j]).abs());
+                max_at_tau_one = max_at_tau_one.max((got - at_one[j]).abs());
+            }
+            let best =
+                (0..k).filter(|&j| active[j] > 0.5).max_by(|&a, &b| noisy[a].total_cmp(&noisy[b]));
+            assert_eq!(out.role_index[r] as usize, best.unwrap(), "row {r}: hard role = argmax");
+        }
+        assert!(max_gap < 1e-5, "soft vs softmax((l + g)/0.5): {max_gap}");
+        // The check can tell temperatures apart: τ = 1 is far from the sample.
+        assert!(max_at_tau_one > 1e-2, "τ = 1 would give nearly the same: {max_at_tau_one}");
+    }
+}

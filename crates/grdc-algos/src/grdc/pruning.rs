@@ -194,4 +194,25 @@ mod tests {
         assert_eq!(a.take(2), b.take(2));
         assert_eq!(a.take(2), (vec![0.0, 0.0], 0.0), "take resets");
     }
+
+    #[test]
+    fn a_pass_runs_again_exactly_every_updates_after_the_last() {
+        let mut s = PruneState::new(5);
+        // |D| = 100, κ = 0.1: prototypes 1 and 4 (usage 0) go at update 3.
+        let u = [50.0, 0.0, 30.0, 20.0, 0.0];
+        assert_eq!(s.pass(3, &u, 100.0, RULE).expect("prune").pruned, vec![1, 4]);
+        assert_eq!(s.last_pass, 3);
+        // Prototype 2 now falls under κ (1 < 10); room above min_roles = 2 is one.
+        let u = [50.0, 0.0, 1.0, 49.0, 0.0];
+        // Update 4: 4 − 3 = 1 < every = 2, no pass (and the interval does not restart).
+        assert!(s.pass(4, &u, 100.0, RULE).is_none());
+        assert_eq!(s.last_pass, 3);
+        assert_eq!(s.num_active(), 3);
+        // Update 5: 5 − 3 = 2 = every, the pass runs and prunes prototype 2.
+        let ev = s.pass(5, &u, 100.0, RULE).expect("a pass at exactly `every` updates later");
+        assert_eq!(ev.update, 5);
+        assert_eq!(ev.pruned, vec![2]);
+        assert_eq!(ev.active, vec![0, 3]);
+        assert_eq!(s.last_pass, 5);
+    }
 }

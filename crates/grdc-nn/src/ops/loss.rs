@@ -271,3 +271,35 @@ impl Tape<'_> {
         self.record(y, &[a, b], |_| MseBackward { a, b, inv })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::{ParamStore, Tape};
+
+    /// Ratios 0.5, 1.0, 1.5 (`logp − logp_old = ln r`) with clip 0.2 and advantages 1.
+    #[test]
+    fn ppo_stats_count_clipping_on_both_sides_and_kl_is_old_minus_new() {
+        let store = ParamStore::new();
+        let mut tape = Tape::inference(&store);
+        let new = [0.5f32.ln(), 0.0, 1.5f32.ln()];
+        let lp = tape.constant_slice([3], &new);
+        let old = tape.constant_slice([3], &[0.0; 3]);
+        let adv = tape.constant_slice([3], &[1.0; 3]);
+        let (loss, stats) = tape.ppo_clip_loss(lp, old, adv, 0.2, None);
+        // |0.5 − 1| and |1.5 − 1| exceed 0.2, |1 − 1| does not: clipfrac = 2/3.
+        assert!((stats.clipfrac - 2.0 / 3.0).abs() < 1e-6, "clipfrac {}", stats.clipfrac);
+        // approx_kl = mean(old − new) = (ln 2 + 0 − ln 1.5)/3 = ln(4/3)/3 = 0.0958940.
+        assert!((stats.approx_kl - 0.095_894).abs() < 1e-5, "approx_kl {}", stats.approx_kl);
+        // ratio_mean = (0.5 + 1 + 1.5)/3 = 1.
+        assert!((stats.ratio_mean - 1.0).abs() < 1e-5, "ratio_mean {}", stats.ratio_mean);
+        // L = −mean(min(r, clip(r, 0.8, 1.2))) = −(0.5 + 1 + 1.2)/3 = −0.9.
+        assert!((tape.item(loss) + 0.9).abs() < 1e-5, "loss {}", tape.item(loss));
+
+        // With mask [1, 0, 1] only the two clipped samples count: clipfrac = 1,
+        // approx_kl = (ln 2 − ln 1.5)/2 = 0.1438410.
+        let mask = tape.constant_slice([3], &[1.0, 0.0, 1.0]);
+        let (_, stats) = tape.ppo_clip_loss(lp, old, adv, 0.2, Some(mask));
+        assert!((stats.clipfrac - 1.0).abs() < 1e-6, "masked clipfrac {}", stats.clipfrac);
+        assert!((stats.approx_kl - 0.143_841).abs() < 1e-5, "masked kl {}", stats.approx_kl);
+    }
+}

@@ -301,7 +301,14 @@ fn ppo_clip() {
     assert_close("ratio", tape.data(ratio), &c.output("ratio"));
     let (loss, stats) = tape.ppo_clip_loss(lp, old, adv, 0.2, None);
     assert_scalar("loss", tape.item(loss), c.loss());
-    assert!(stats.clipfrac >= 0.0 && stats.clipfrac <= 1.0);
+    // The reference has no diagnostics; by hand from its ratios 0.899, 0.677, 1.123, 1.039,
+    // 0.938, 0.772, 1.236, 1.061: three leave [0.8, 1.2] (0.677 and 0.772 below, 1.236
+    // above), clipfrac = 3/8.
+    assert!((stats.clipfrac - 0.375).abs() < 1e-6, "clipfrac {}", stats.clipfrac);
+    // approx_kl = mean(logp_old − logp_new) of the case's inputs = 0.0491860.
+    assert!((stats.approx_kl - 0.049_186).abs() < 1e-5, "approx_kl {}", stats.approx_kl);
+    let want_ratio_mean = c.output("ratio").data().iter().sum::<f32>() / 8.0;
+    assert!((stats.ratio_mean - want_ratio_mean).abs() < 1e-5, "ratio_mean {}", stats.ratio_mean);
     tape.backward(loss, 1.0, &mut grads);
     assert_close("dlogp", tape.grad(lp).expect("dlogp").data(), &c.grad("logp_new"));
 }
