@@ -1908,4 +1908,245 @@ mod tests {
         }
         assert!(dead_at_cut > 0, "no unit died before a cut: the test checks nothing");
     }
+
+    /// A minibatch update on a fixed rollout and what it started from.
+    struct FixedUpdate {
+        /// The trainer after the update.
+        trainer: Trainer,
+        /// The minibatch as the update read it (returns not yet normalised).
+        batch: ChunkBatch,
+        /// The value normaliser before the update.
+        value_norm: ValueNorm,
+        /// The logged loss components of the update.
+        stats: UpdateStats,
+        /// A policy with the trainer's parameters before the update.
+        reference: Box<MappoPolicy>,
+    }
+
+    /// Env 0's agent 1 and env 2's agent 2 (rows of one step of four `cn3` envs) are dead
+    /// from step 3 on in [`fixed_minibatch_update`].
+    const DEAD_ROWS: [usize; 2] = [1, 2 * 3 + 2];
+
+    /// One PPO minibatch update (one minibatch in one shard) on a 10-step rollout of four
+    /// `cn3` envs, arranged so that every term of both losses shows in the step: two agents
+    /// are dead from step 3 on (active 0) with advantages of 50, which must not count; the
+    /// old values sit ±1 from the critic's predictions, so the value clip (0.2) binds; the
+    /// entropy coefficient is 5. Without a grad-norm clip and with Adam's `eps = 1`, the
+    /// first Adam step `lr·g/(|g| + 1)` follows each gradient entry's size, not only its sign.
+    fn fixed_minibatch_update() -> FixedUpdate {
+        let cfg = PpoConfig {
+            num_envs: 4,
+            rollout_len: 10,
+            chunk_len: 5,
+            epochs: 1,
+            minibatches: 1,
+            shards: 1,
+            entropy_coef: 5.0,
+            max_grad_norm: 0.0,
+            adam_eps: 1.0,
+            lr: 0.01,
+            critic_lr: 0.01,
+            ..PpoConfig::default()
+        };
+        let (mut env, policy) = cn3_setup();
+        let reference = mappo_for(env.spec(), ModelConfig::default());
+        let mut tr = Trainer::new(cfg, policy, env.as_ref(), 7, 1000).unwrap();
+        tr.collect(env.as_mut()).unwrap();
+        tr.compute_targets();
+        let bn = 4 * 3;
+        let buf = &mut tr.buf;
+        for t in 3..10 {
+            for r in DEAD_ROWS {
+                let i = t * bn + r;
+                (buf.alive[i], buf.active[i], buf.advantages[i]) = (0.0, 0.0, 50.0);
+            }
+        }
+        for (i, v) in buf.values[..10 * bn].iter_mut().enumerate() {
+            *v += if i % 2 == 0 { 1.0 } else { -1.0 };
+        }
+        let chunks = tr.sampler.minibatch(0).to_vec();
+        let mut batch = ChunkBatch::default();
+        fill_batch(&tr.buf, tr.z, &chunks, 5, &mut batch);
+        let value_norm = tr.value_norm.clone().unwrap();
+        assert_eq!(max_diff(reference.actor_params(), tr.policy.actor_params()), 0.0);
+        assert_eq!(max_diff(reference.critic_params(), tr.policy.critic_params()), 0.0);
+        let mut stats = UpdateStats::default();
+        tr.minibatch_update(&chunks, &mut stats, &mut Vec::new());
+        FixedUpdate { trainer: tr, batch, value_norm, stats, reference }
+    }
+
+    /// The actor step is Adam's step on `L_π − c_ent·H` computed independently from the same
+    /// minibatch: the PPO clip loss and the entropy both as means over the live agent-steps
+    /// (the dead agents' huge advantages do not count), the entropy a bonus (its gradient
+    /// raises H). The logged policy loss and entropy are those active means.
+    #[test]
+    fn the_actor_step_descends_the_active_masked_ppo_loss_minus_the_entropy_bonus() {
+        let f = fixed_minibatch_update();
+        let (cfg, b) = (&f.trainer.cfg, &f.batch);
+        let rows = b.active.len();
+        assert_eq!(b.active.iter().filter(|&&w| w == 0.0).count(), 2 * 7, "dead agent-steps");
+        let mut g = Grads::new();
+        let (pg_value, ent_value) = {
+            let mut tape = grdc_nn::Tape::new(f.reference.actor_params());
+            let mut rng = rng::stream(7, rng::domain::MODEL, 0);
+            let ev = f.reference.evaluate_actor(&mut tape, b, &mut rng);
+            let old = tape.constant_slice([rows], &b.old_log_probs);
+            let adv = tape.constant_slice([rows], &b.advantages);
+            let mask = tape.constant_slice([rows], &b.active);
+            let (pg, _) = tape.ppo_clip_loss(ev.log_probs, old, adv, 0.2, Some(mask));
+            let ent = tape.mul(ev.entropy, mask);
+            let ent = tape.sum(ent);
+            let ent = tape.scale(ent, 1.0 / b.active.iter().sum::<f32>());
+            let bonus = tape.scale(ent, -5.0);
+            let loss = tape.add(pg, bonus);
+            tape.backward(loss, 1.0, &mut g);
+            (tape.item(pg), tape.item(ent))
+        };
+        let mut want = f.reference.actor_params().clone();
+        optimiser(&want, cfg.lr, cfg.adam_eps).step(&mut want, &g);
+        let got = f.trainer.policy.actor_params();
+        let moved = max_diff(&want, f.reference.actor_params());
+        assert!(moved > 1e-4, "the reference step moves the actor by {moved}");
+        let off = max_diff(got, &want);
+        assert!(off < 1e-3 * moved, "actor step off the reference by {off} (step {moved})");
+        let (pg, ent) = (f.stats.policy_loss, f.stats.entropy);
+        assert!((pg - f64::from(pg_value)).abs() < 1e-5, "policy loss {pg} vs {pg_value}");
+        assert!((ent - f64::from(ent_value)).abs() < 1e-5, "entropy {ent} vs {ent_value}");
+    }
+
+    /// The critic step is Adam's step on the clipped Huber value loss computed independently:
+    /// ValueNorm updated with the minibatch's returns, targets normalised, predictions clipped
+    /// to `V_old ± 0.2`, Huber δ 10, a mean over the live agent-steps. The clip binds here
+    /// (the unclipped loss is clearly different), and the logged value loss is the clipped one.
+    #[test]
+    fn the_critic_step_descends_the_clipped_huber_value_loss() {
+        let f = fixed_minibatch_update();
+        let (cfg, n) = (&f.trainer.cfg, 3);
+        let mut b = f.batch.clone();
+        let rows = b.active.len();
+        let mut vn = f.value_norm.clone();
+        vn.update(&b.returns, Some(&valid_rows(&b, n)));
+        vn.normalize(&mut b.returns);
+        let mut g = Grads::new();
+        let (clipped, unclipped) = {
+            let mut tape = grdc_nn::Tape::new(f.reference.critic_params());
+            let values = f.reference.evaluate_critic(&mut tape, &b);
+            let old = tape.constant_slice([rows], &b.old_values);
+            let ret = tape.constant_slice([rows], &b.returns);
+            let mask = tape.constant_slice([rows], &b.active);
+            let vcfg = ValueLossConfig { clip: Some(0.2), huber_delta: Some(10.0) };
+            let vl = tape.value_loss(values, Some(old), ret, vcfg, Some(mask));
+            let plain = ValueLossConfig { clip: None, ..vcfg };
+            let unclipped = tape.value_loss(values, Some(old), ret, plain, Some(mask));
+            tape.backward(vl, 1.0, &mut g);
+            (tape.item(vl), tape.item(unclipped))
+        };
+        assert!((clipped - unclipped).abs() > 0.05, "the clip binds: {clipped} vs {unclipped}");
+        let logged = f.stats.value_loss;
+        assert!((logged - f64::from(clipped)).abs() < 1e-5, "value loss {logged} vs {clipped}");
+        let mut want = f.reference.critic_params().clone();
+        optimiser(&want, cfg.critic_lr, cfg.adam_eps).step(&mut want, &g);
+        let got = f.trainer.policy.critic_params();
+        let moved = max_diff(&want, f.reference.critic_params());
+        assert!(moved > 1e-4, "the reference step moves the critic by {moved}");
+        let off = max_diff(got, &want);
+        assert!(off < 1e-3 * moved, "critic step off the reference by {off} (step {moved})");
+        assert_eq!(f.trainer.value_norm.as_ref(), Some(&vn), "ValueNorm after the update");
+    }
+
+    /// With ValueNorm on, the value bootstrapped at a cut is the critic's output denormalised
+    /// (the GAE runs on denormalised values): with μ̂ = 4 and σ̂ = 2 it is `2·V + 4`.
+    #[test]
+    fn truncation_bootstrap_values_are_denormalised() {
+        let (mut env, policy) = cn3_setup();
+        let (n, b, limit) = (3, 4, 25);
+        let cfg = PpoConfig {
+            num_envs: b,
+            rollout_len: limit,
+            chunk_len: 5,
+            bootstrap_truncated: true,
+            ..PpoConfig::default()
+        };
+        let mut tr = Trainer::new(cfg, policy, env.as_ref(), 7, 1000).unwrap();
+        let mut vn = ValueNorm::default();
+        // μ̂ = 4, E[x²] = 20, σ̂² = 20 − 16 = 4.
+        vn.update(&[2.0, 6.0], None);
+        tr.value_norm = Some(vn.clone());
+        tr.collect(env.as_mut()).unwrap();
+        // `cn3` episodes are cut after 25 steps: every env at the rollout's last step.
+        let (t, bn, d) = (limit - 1, b * n, tr.z.d);
+        let o = env.outputs();
+        assert!((0..b).all(|e| o.truncated[e] && !o.terminated[e]), "every env is cut");
+        let buf = &tr.buf;
+        let input = StepInput {
+            num_envs: b,
+            obs: o.final_obs,
+            state: o.final_state,
+            avail: slot(&buf.avail, t + 1, bn * d.n_actions),
+            visible: slot(&buf.visible, t + 1, bn * n),
+            alive: o.final_alive,
+            masks: &buf.ones,
+            h_actor: slot(&buf.h_actor, t + 1, bn * d.actor_hidden),
+            h_critic: slot(&buf.h_critic, t + 1, bn * d.critic_hidden),
+        };
+        let (mut raw, mut h) = (vec![0.0; bn], vec![0.0; bn * d.critic_hidden]);
+        tr.policy.critic_values(None, &input, &mut raw, &mut h);
+        let mut want = raw.clone();
+        vn.denormalize(&mut want);
+        for r in 0..bn {
+            assert_eq!(buf.final_values[t * bn + r], want[r], "row {r} (critic {})", raw[r]);
+            assert!((want[r] - raw[r]).abs() > 1.0, "row {r}: denormalising changes it");
+        }
+    }
+
+    /// With `lr_anneal`, update `i` (0-based) of a run of `I` iterations uses `lr·(1 − i/I)`
+    /// for both networks: the first the full rates, the last a quarter of them for `I = 4`.
+    #[test]
+    fn lr_anneal_starts_at_the_full_rate_and_falls_linearly() {
+        let cfg = PpoConfig {
+            num_envs: 4,
+            rollout_len: 10,
+            chunk_len: 5,
+            epochs: 1,
+            lr_anneal: true,
+            lr: 0.004,
+            critic_lr: 0.002,
+            ..PpoConfig::default()
+        };
+        let (mut env, policy) = cn3_setup();
+        // 160 env steps: 4 iterations of 4 × 10.
+        let mut tr = Trainer::new(cfg, policy, env.as_ref(), 7, 160).unwrap();
+        for (i, frac) in [1.0, 0.75, 0.5, 0.25].into_iter().enumerate() {
+            tr.iterate(env.as_mut()).unwrap();
+            let lr = |opt: &Adam| opt.groups().iter().map(|g| g.lr).collect::<Vec<_>>();
+            assert_eq!(lr(&tr.actor_opt), [0.004 * frac], "actor, update {i}");
+            assert_eq!(lr(&tr.critic_opt), [0.002 * frac], "critic, update {i}");
+        }
+    }
+
+    /// Where the chunk length does not divide the rollout (25 steps in chunks of 10: 5 padded
+    /// steps per env), ValueNorm learns from the real returns only: after one update its
+    /// statistics are those of one update with the rollout's returns, padding left out.
+    #[test]
+    fn value_norm_statistics_leave_out_the_padded_steps() {
+        let cfg = PpoConfig {
+            num_envs: 4,
+            rollout_len: 25,
+            chunk_len: 10,
+            epochs: 1,
+            minibatches: 1,
+            ..PpoConfig::default()
+        };
+        let (mut env, policy) = cn3_setup();
+        let mut tr = Trainer::new(cfg, policy, env.as_ref(), 7, 1000).unwrap();
+        tr.iterate(env.as_mut()).unwrap();
+        let padded = tr.batches.iter().flat_map(|b| &b.valid).filter(|&&v| v == 0.0).count();
+        assert_eq!(padded, 4 * 5, "padded steps");
+        let mut want = ValueNorm::default();
+        want.update(&tr.buf.returns, None);
+        let ((mu, sd), (wmu, wsd)) = (tr.value_norm().unwrap().mean_std(), want.mean_std());
+        assert!(wmu.abs() > 0.1, "returns of mean {wmu}: padding zeros would move it");
+        assert!((mu - wmu).abs() < 1e-6 * wmu.abs(), "mean {mu} vs {wmu}");
+        assert!((sd - wsd).abs() < 1e-6 * wsd, "std {sd} vs {wsd}");
+    }
 }
