@@ -84,6 +84,10 @@ pub struct SpreadParams {
     /// PettingZoo before v3: a constant −1 in every `C_i`). Default false.
     #[serde(default)]
     pub self_collision: bool,
+    /// `"cutoff"` (skip pairs whose contact force is below `4·10⁻¹⁹`) or `"exact"` (every
+    /// pair, as MPE2: bit-identical trajectories and observations). Default `"cutoff"`.
+    #[serde(default)]
+    pub contacts: Contacts,
 }
 
 impl Default for SpreadParams {
@@ -113,6 +117,7 @@ impl SpreadParams {
             action_mapping: ActionMapping::Mpe2,
             reward: SpreadReward::LocalRatio,
             self_collision: false,
+            contacts: Contacts::Cutoff,
         }
     }
 
@@ -217,14 +222,8 @@ impl Spread {
         size.extend(std::iter::repeat_n(params.landmark_size, l));
         let mut collide = vec![true; n];
         collide.extend(std::iter::repeat_n(false, l));
-        // MPE2 rules evaluate every contact (bit-identical to MPE2); `grdc` rules skip pairs
-        // beyond the cutoff.
-        let contacts = match params.rules {
-            Rules::Mpe2 => Contacts::Exact,
-            Rules::Grdc => Contacts::Cutoff,
-        };
         let world =
-            World::new(size, &collide, vec![f64::INFINITY; n], params.integration, contacts);
+            World::new(size, &collide, vec![f64::INFINITY; n], params.integration, params.contacts);
         let d = 2.0 * params.agent_size;
         Ok(Self {
             vision2: params.vision_radius * params.vision_radius,

@@ -90,6 +90,10 @@ pub struct TagParams {
     /// `"explicit"`.
     #[serde(default)]
     pub integration: Integration,
+    /// `"cutoff"` (skip pairs whose contact force is below `4·10⁻¹⁹`) or `"exact"` (every
+    /// pair, as MPE2: bit-identical trajectories and observations). Default `"cutoff"`.
+    #[serde(default)]
+    pub contacts: Contacts,
 }
 
 impl Default for TagParams {
@@ -124,6 +128,7 @@ impl TagParams {
             heuristic_force: 1.0,
             state_timestep_number: false,
             integration: Integration::Explicit,
+            contacts: Contacts::Cutoff,
         }
     }
 
@@ -237,14 +242,13 @@ impl Tag {
         size.extend(std::iter::repeat_n(params.obstacle_size, k));
         let mut max_speed = vec![params.predator_max_speed; p];
         max_speed.extend(std::iter::repeat_n(params.prey_max_speed, q));
-        // MPE2 rules evaluate every contact (bit-identical to MPE2); `grdc` rules skip pairs
-        // beyond the cutoff.
-        let contacts = match params.rules {
-            Rules::Mpe2 => Contacts::Exact,
-            Rules::Grdc => Contacts::Cutoff,
-        };
-        let world =
-            World::new(size, &vec![true; p + q + k], max_speed, params.integration, contacts);
+        let world = World::new(
+            size,
+            &vec![true; p + q + k],
+            max_speed,
+            params.integration,
+            params.contacts,
+        );
         let c = params.predator_size + params.prey_size;
         Ok(Self {
             vision2: params.vision_radius * params.vision_radius,

@@ -46,12 +46,17 @@ pub enum Integration {
 }
 
 /// Which pairs get a contact force.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Contacts {
-    /// Every colliding pair, as MPE2 evaluates them (bit-identical trajectories).
-    Exact,
-    /// Pairs beyond `d_min + CONTACT_CUTOFF·k` are skipped (see [`CONTACT_CUTOFF`]).
+    /// Pairs beyond `d_min + CONTACT_CUTOFF·k` are skipped (see [`CONTACT_CUTOFF`]): 1.6–4.8×
+    /// faster steps than `exact` on `simple_spread` and `simple_tag`, and the same
+    /// trajectories down to velocities of `4·10⁻²⁰`.
+    #[default]
     Cutoff,
+    /// Every colliding pair, as MPE2 evaluates them: trajectories and `f32` observations
+    /// bit-identical to MPE2's.
+    Exact,
 }
 
 /// One pair of colliding entities, precomputed in MPE2's loop order.

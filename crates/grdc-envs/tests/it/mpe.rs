@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use grdc_envs::env::{Env, EnvViews};
-use grdc_envs::mpe::world::WorldState;
+use grdc_envs::mpe::world::{Contacts, WorldState};
 use grdc_envs::mpe::{
     PreyControl, Rules, Spread, SpreadParams, SpreadState, Tag, TagParams, TagState,
 };
@@ -100,13 +100,18 @@ impl Out {
     }
 }
 
-/// Observation rows equal MPE2's `float32` observations bit for bit, zero-padded to `o`.
-fn compare_obs(what: &str, obs: &[f32], o: usize, want: &Value) {
+/// Observation rows equal MPE2's `float32` observations, zero-padded to `o`: bit for bit
+/// with exact contacts, else to 1e-12 (the cutoff leaves velocities of MPE2's `1e-33` at 0).
+fn compare_obs(what: &str, obs: &[f32], o: usize, want: &Value, contacts: Contacts) {
     for (i, w) in want.as_array().unwrap().iter().enumerate() {
         let w = floats(w);
         for (k, x) in w.iter().enumerate() {
             let (g, x) = (obs[i * o + k], *x as f32);
-            assert!(g.to_bits() == x.to_bits(), "{what} obs agent {i}[{k}]: got {g:e}, want {x:e}");
+            let same = match contacts {
+                Contacts::Exact => g.to_bits() == x.to_bits(),
+                Contacts::Cutoff => (f64::from(g) - f64::from(x)).abs() <= TOL,
+            };
+            assert!(same, "{what} obs agent {i}[{k}]: got {g:e}, want {x:e} ({contacts:?})");
         }
         assert!(obs[i * o + w.len()..(i + 1) * o].iter().all(|&x| x == 0.0), "{what}: padding");
     }
@@ -131,8 +136,13 @@ fn check_source(data: &Value, env: &str, agents: &[&str], want: &[(&str, f64)]) 
 
 #[test]
 fn golden_simple_spread() {
+    golden_spread(Contacts::Exact);
+    golden_spread(Contacts::Cutoff);
+}
+
+fn golden_spread(contacts: Contacts) {
     let data = load("simple_spread.json");
-    let params = SpreadParams::mpe2();
+    let params = SpreadParams { contacts, ..SpreadParams::mpe2() };
     check_source(
         &data,
         "simple_spread",
@@ -156,7 +166,13 @@ fn golden_simple_spread() {
         st.world.pos = pos;
         st.world.vel = pairs(&ep["initial"]["agent_vel"]);
         out.observe(&env, &st);
-        compare_obs(&format!("ep {e} initial"), &out.obs, spec.obs_dim, &ep["initial_obs"]);
+        compare_obs(
+            &format!("ep {e} initial"),
+            &out.obs,
+            spec.obs_dim,
+            &ep["initial_obs"],
+            contacts,
+        );
         let steps = ep["steps"].as_array().unwrap();
         for (t, s) in steps.iter().enumerate() {
             let what = format!("ep {e} step {t}");
@@ -187,7 +203,7 @@ fn golden_simple_spread() {
             let team: f64 = rewards.iter().sum();
             assert!((f64::from(r.reward) - team).abs() < 1e-4, "{what}: team reward");
             out.observe(&env, &st);
-            compare_obs(&what, &out.obs, spec.obs_dim, &s["obs"]);
+            compare_obs(&what, &out.obs, spec.obs_dim, &s["obs"], contacts);
             assert_eq!(out.state, out.obs, "{what}: state = concatenated observations");
             assert_eq!(r.truncated, t + 1 == steps.len(), "{what}: truncation");
         }
@@ -197,8 +213,13 @@ fn golden_simple_spread() {
 
 #[test]
 fn golden_simple_tag() {
+    golden_tag(Contacts::Exact);
+    golden_tag(Contacts::Cutoff);
+}
+
+fn golden_tag(contacts: Contacts) {
     let data = load("simple_tag.json");
-    let p = TagParams::mpe2();
+    let p = TagParams { contacts, ..TagParams::mpe2() };
     check_source(
         &data,
         "simple_tag",
@@ -231,7 +252,13 @@ fn golden_simple_tag() {
         st.world.pos = pos;
         st.world.vel = pairs(&ep["initial"]["agent_vel"]);
         out.observe(&env, &st);
-        compare_obs(&format!("ep {e} initial"), &out.obs, spec.obs_dim, &ep["initial_obs"]);
+        compare_obs(
+            &format!("ep {e} initial"),
+            &out.obs,
+            spec.obs_dim,
+            &ep["initial_obs"],
+            contacts,
+        );
         let steps = ep["steps"].as_array().unwrap();
         for (t, s) in steps.iter().enumerate() {
             let what = format!("ep {e} step {t}");
@@ -264,7 +291,7 @@ fn golden_simple_tag() {
             assert_eq!(f64::from(r.reward), want[0], "{what}: team reward");
             touched_steps += usize::from(want[0] > 0.0);
             out.observe(&env, &st);
-            compare_obs(&what, &out.obs, spec.obs_dim, &s["obs"]);
+            compare_obs(&what, &out.obs, spec.obs_dim, &s["obs"], contacts);
             // The state is the concatenation of the (prey's zero-padded) observations.
             assert_eq!(out.state, out.obs, "{what}: state = concatenated observations");
             assert_eq!(r.truncated, t + 1 == steps.len(), "{what}: truncation");
@@ -311,7 +338,7 @@ fn golden_through_vec_env<E>(
         let last = t + 1 == steps.len();
         let (obs, state) =
             if last { (outp.final_obs, outp.final_state) } else { (outp.obs, outp.state) };
-        compare_obs(&what, obs, o, &s["obs"]);
+        compare_obs(&what, obs, o, &s["obs"], Contacts::Exact);
         assert_eq!(state, &obs[..n * o], "{what}: state = concatenated observations");
         let want = team(&floats(&s["rewards"]));
         assert!((f64::from(outp.reward[0]) - want).abs() < 1e-5, "{what}: team reward");
@@ -328,7 +355,8 @@ fn golden_through_vec_env<E>(
 
 #[test]
 fn golden_simple_spread_through_vec_env() {
-    let env = Spread::new("simple_spread", SpreadParams::mpe2()).unwrap();
+    let params = SpreadParams { contacts: Contacts::Exact, ..SpreadParams::mpe2() };
+    let env = Spread::new("simple_spread", params).unwrap();
     fn world(st: &mut SpreadState) -> (&mut WorldState, &mut u32) {
         (&mut st.world, &mut st.t)
     }
@@ -338,7 +366,8 @@ fn golden_simple_spread_through_vec_env() {
 
 #[test]
 fn golden_simple_tag_through_vec_env() {
-    let env = Tag::new("simple_tag", TagParams::mpe2()).unwrap();
+    let params = TagParams { contacts: Contacts::Exact, ..TagParams::mpe2() };
+    let env = Tag::new("simple_tag", params).unwrap();
     fn world(st: &mut TagState) -> (&mut WorldState, &mut u32) {
         (&mut st.world, &mut st.t)
     }
@@ -636,6 +665,10 @@ fn older_switches_are_refused_under_grdc_rules() {
         0,
     );
     make("pp", &[("integration", "semi_implicit".into())], 1, 0);
+    make("simple_tag", &[("contacts", "exact".into())], 1, 0);
+    let over: toml::Table = [("contacts".to_string(), "all".into())].into_iter().collect();
+    let e = registry::make("cn", &over, 1, 0, 0).err().unwrap().to_string();
+    assert!(e.contains("contacts") || e.contains("all"), "{e}");
 }
 
 fn mean_step_reward(name: &str, policy: &str, episodes: usize) -> f64 {
