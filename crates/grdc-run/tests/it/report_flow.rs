@@ -226,17 +226,7 @@ fn methods_under_different_protocols_are_named_and_kept_out_of_marl_eval() {
     let tmp = tempfile::tempdir().unwrap();
     for (algo, evals, episodes, lr) in [("mappo", 2, 32, 7), ("grdc", 5, 8, 5)] {
         for seed in 0..2 {
-            let spec = synth::Spec {
-                algo,
-                env: "pp",
-                family: "mpe",
-                seed,
-                level: -1.0,
-                evals,
-                write_final: true,
-                write_absolute: true,
-                complete: true,
-            };
+            let spec = synth::Spec::completed(algo, "pp", "mpe", seed, -1.0, evals);
             let dir = synth::write_run(tmp.path(), &spec);
             let config = format!(
                 "seed = {seed}\ntotal_steps = {}\n[ppo]\nlr = 0.000{lr}\n[eval]\n\
@@ -248,17 +238,7 @@ fn methods_under_different_protocols_are_named_and_kept_out_of_marl_eval() {
     }
     // The same protocol on another family keeps that family in the export.
     for algo in ["mappo", "grdc"] {
-        let spec = synth::Spec {
-            algo,
-            env: "protoss_5_vs_5",
-            family: "smac",
-            seed: 0,
-            level: 0.5,
-            evals: 3,
-            write_final: true,
-            write_absolute: true,
-            complete: true,
-        };
+        let spec = synth::Spec::completed(algo, "protoss_5_vs_5", "smac", 0, 0.5, 3);
         synth::write_run(tmp.path(), &spec);
     }
     let r = build_report(&[tmp.path().to_path_buf()], &opts());
@@ -299,17 +279,7 @@ fn methods_under_different_protocols_are_named_and_kept_out_of_marl_eval() {
 fn marl_eval_needs_the_same_methods_on_every_task() {
     let tmp = tempfile::tempdir().unwrap();
     for (algo, env) in [("mappo", "pp"), ("grdc", "pp"), ("mappo", "cn")] {
-        let spec = synth::Spec {
-            algo,
-            env,
-            family: "mpe",
-            seed: 0,
-            level: -1.0,
-            evals: 2,
-            write_final: true,
-            write_absolute: true,
-            complete: true,
-        };
+        let spec = synth::Spec::completed(algo, env, "mpe", 0, -1.0, 2);
         synth::write_run(tmp.path(), &spec);
     }
     let r = build_report(&[tmp.path().to_path_buf()], &opts());
@@ -329,17 +299,7 @@ fn marl_eval_needs_the_same_methods_on_every_task() {
 fn runs_on_different_env_dynamics_are_named() {
     let tmp = tempfile::tempdir().unwrap();
     for (algo, seed, version) in [("mappo", 0, 1), ("mappo", 1, 1), ("grdc", 0, 2)] {
-        let spec = synth::Spec {
-            algo,
-            env: "pp",
-            family: "mpe",
-            seed,
-            level: -1.0,
-            evals: 2,
-            write_final: true,
-            write_absolute: true,
-            complete: true,
-        };
+        let spec = synth::Spec::completed(algo, "pp", "mpe", seed, -1.0, 2);
         let dir = synth::write_run(tmp.path(), &spec);
         let path = dir.join("run.json");
         let mut m: serde_json::Value =

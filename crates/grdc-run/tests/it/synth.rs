@@ -19,6 +19,30 @@ pub struct Spec<'a> {
     pub complete: bool,
 }
 
+impl<'a> Spec<'a> {
+    /// A completed run with its final and absolute evaluations.
+    pub fn completed(
+        algo: &'a str,
+        env: &'a str,
+        family: &'a str,
+        seed: u64,
+        level: f64,
+        evals: u64,
+    ) -> Self {
+        Self {
+            algo,
+            env,
+            family,
+            seed,
+            level,
+            evals,
+            write_final: true,
+            write_absolute: true,
+            complete: true,
+        }
+    }
+}
+
 fn episodes(family: &str, level: f64, n: usize, seed: u64) -> Vec<Episode> {
     (0..n)
         .map(|i| {
