@@ -158,9 +158,9 @@ impl SpreadParams {
         check_weight(env, "collision_penalty", self.collision_penalty)?;
         check(env, (0.0..=1.0).contains(&self.local_ratio), "local_ratio", "must lie in [0, 1]")?;
         let mpe2 = self.rules == Rules::Mpe2;
-        let grdc_only = "applies to `rules = \"mpe2\"` only";
-        check(env, mpe2 || self.reward == SpreadReward::LocalRatio, "reward", grdc_only)?;
-        check(env, mpe2 || !self.self_collision, "self_collision", grdc_only)?;
+        let mpe2_only = "applies to `rules = \"mpe2\"` only";
+        check(env, mpe2 || self.reward == SpreadReward::LocalRatio, "reward", mpe2_only)?;
+        check(env, mpe2 || !self.self_collision, "self_collision", mpe2_only)?;
         check_extent(env, "occupied_radius", self.occupied_radius, false)
     }
 }
