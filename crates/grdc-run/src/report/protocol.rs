@@ -111,16 +111,18 @@ pub fn message(task: &str, diffs: &[String]) -> String {
     )
 }
 
-/// The distinct values of `key` among `runs`, `—` when no run sets it.
-fn values_of(runs: &[&RunRecord], key: &str) -> String {
-    let set: BTreeSet<String> =
-        runs.iter().filter_map(|r| protocol_or_batch(r, key)).collect::<BTreeSet<_>>();
+/// Distinct values as one cell: `a / b`, `—` when there is none.
+fn joined(set: BTreeSet<String>) -> String {
     if set.is_empty() { "—".into() } else { set.into_iter().collect::<Vec<_>>().join(" / ") }
 }
 
-/// The value of dotted `key` (a protocol key, or the batch keys `ppo.num_envs` and
-/// `ppo.rollout_len`) in `run`'s configuration.
-fn protocol_or_batch(run: &RunRecord, key: &str) -> Option<String> {
+/// The distinct values of `key` among `runs`.
+fn values_of(runs: &[&RunRecord], key: &str) -> String {
+    joined(runs.iter().filter_map(|r| config_value(r, key)).collect())
+}
+
+/// The value of dotted `key` in `run`'s configuration.
+fn config_value(run: &RunRecord, key: &str) -> Option<String> {
     let mut parts = key.split('.');
     let mut v = run.config.as_ref()?.get(parts.next()?)?;
     for part in parts {
@@ -169,22 +171,17 @@ pub fn markdown(report: &Report) -> String {
                 };
                 format!("{which} ({} episodes)", n.join(" / "))
             };
-            let versions: BTreeSet<String> = runs
-                .iter()
-                .map(|r| match r.manifest.env_version {
-                    0 => "—".to_string(),
-                    v => v.to_string(),
-                })
-                .collect();
-            let builds: BTreeSet<&str> = runs
-                .iter()
-                .flat_map(|r| r.manifest.sessions.iter().map(|x| x.build.as_str()))
-                .collect();
-            let builds = if builds.is_empty() {
-                "—".into()
-            } else {
-                builds.into_iter().collect::<Vec<_>>().join(" / ")
-            };
+            let versions = joined(
+                runs.iter()
+                    .filter(|r| r.manifest.env_version != 0)
+                    .map(|r| r.manifest.env_version.to_string())
+                    .collect(),
+            );
+            let builds = joined(
+                runs.iter()
+                    .flat_map(|r| r.manifest.sessions.iter().map(|x| x.build.clone()))
+                    .collect(),
+            );
             let _ = writeln!(
                 s,
                 "| {} | {} | {} | {} | {} × {} | {} | {} | {} | {} | {} | {} |",
@@ -198,7 +195,7 @@ pub fn markdown(report: &Report) -> String {
                 values_of(&runs, "eval.episodes"),
                 values_of(&runs, "eval.greedy"),
                 scored,
-                versions.into_iter().collect::<Vec<_>>().join(" / "),
+                versions,
                 builds,
             );
         }
