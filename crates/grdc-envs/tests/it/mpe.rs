@@ -117,6 +117,30 @@ fn compare_obs(what: &str, obs: &[f32], o: usize, want: &Value, contacts: Contac
     }
 }
 
+/// Start `w` from a golden episode's initial positions and velocities.
+fn set_initial(w: &mut WorldState, ep: &Value) {
+    let mut pos = pairs(&ep["initial"]["agent_pos"]);
+    pos.extend(pairs(&ep["initial"]["landmark_pos"]));
+    w.pos = pos;
+    w.vel = pairs(&ep["initial"]["agent_vel"]);
+}
+
+/// The recorded actions of one golden step.
+fn actions_of(s: &Value) -> Vec<u32> {
+    s["actions"].as_array().unwrap().iter().map(|a| a.as_u64().unwrap() as u32).collect()
+}
+
+/// Positions (the `n` agents, then the landmarks) and velocities after one golden step.
+fn compare_world(what: &str, w: &WorldState, n: usize, s: &Value) {
+    assert_close(&format!("{what} agent_pos"), &flat(&w.pos[..n]), &flat(&pairs(&s["agent_pos"])));
+    assert_close(
+        &format!("{what} landmark_pos"),
+        &flat(&w.pos[n..]),
+        &flat(&pairs(&s["landmark_pos"])),
+    );
+    assert_close(&format!("{what} agent_vel"), &flat(&w.vel), &flat(&pairs(&s["agent_vel"])));
+}
+
 /// The golden file's description of the task it was recorded on.
 fn check_source(data: &Value, env: &str, agents: &[&str], want: &[(&str, f64)]) {
     assert_eq!(data["env"], env);
@@ -161,10 +185,7 @@ fn golden_spread(contacts: Contacts) {
     assert!(!episodes.is_empty());
     for (e, ep) in episodes.iter().enumerate() {
         let mut st: SpreadState = env.blank_state();
-        let mut pos = pairs(&ep["initial"]["agent_pos"]);
-        pos.extend(pairs(&ep["initial"]["landmark_pos"]));
-        st.world.pos = pos;
-        st.world.vel = pairs(&ep["initial"]["agent_vel"]);
+        set_initial(&mut st.world, ep);
         out.observe(&env, &st);
         compare_obs(
             &format!("ep {e} initial"),
@@ -176,28 +197,9 @@ fn golden_spread(contacts: Contacts) {
         let steps = ep["steps"].as_array().unwrap();
         for (t, s) in steps.iter().enumerate() {
             let what = format!("ep {e} step {t}");
-            let actions: Vec<u32> = s["actions"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|a| a.as_u64().unwrap() as u32)
-                .collect();
+            let actions = actions_of(s);
             let r = env.step(&mut st, &actions, &mut rng);
-            assert_close(
-                &format!("{what} agent_pos"),
-                &flat(&st.world.pos[..n]),
-                &flat(&pairs(&s["agent_pos"])),
-            );
-            assert_close(
-                &format!("{what} landmark_pos"),
-                &flat(&st.world.pos[n..]),
-                &flat(&pairs(&s["landmark_pos"])),
-            );
-            assert_close(
-                &format!("{what} agent_vel"),
-                &flat(&st.world.vel),
-                &flat(&pairs(&s["agent_vel"])),
-            );
+            compare_world(&what, &st.world, n, s);
             env.agent_rewards(&st, &mut rewards);
             assert_close(&format!("{what} rewards"), &rewards, &floats(&s["rewards"]));
             let team: f64 = rewards.iter().sum();
@@ -247,10 +249,7 @@ fn golden_tag(contacts: Contacts) {
     let mut touched_steps = 0;
     for (e, ep) in data["episodes"].as_array().unwrap().iter().enumerate() {
         let mut st: TagState = env.blank_state();
-        let mut pos = pairs(&ep["initial"]["agent_pos"]);
-        pos.extend(pairs(&ep["initial"]["landmark_pos"]));
-        st.world.pos = pos;
-        st.world.vel = pairs(&ep["initial"]["agent_vel"]);
+        set_initial(&mut st.world, ep);
         out.observe(&env, &st);
         compare_obs(
             &format!("ep {e} initial"),
@@ -262,28 +261,9 @@ fn golden_tag(contacts: Contacts) {
         let steps = ep["steps"].as_array().unwrap();
         for (t, s) in steps.iter().enumerate() {
             let what = format!("ep {e} step {t}");
-            let actions: Vec<u32> = s["actions"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|a| a.as_u64().unwrap() as u32)
-                .collect();
+            let actions = actions_of(s);
             let r = env.step(&mut st, &actions, &mut rng);
-            assert_close(
-                &format!("{what} agent_pos"),
-                &flat(&st.world.pos[..n]),
-                &flat(&pairs(&s["agent_pos"])),
-            );
-            assert_close(
-                &format!("{what} landmark_pos"),
-                &flat(&st.world.pos[n..]),
-                &flat(&pairs(&s["landmark_pos"])),
-            );
-            assert_close(
-                &format!("{what} agent_vel"),
-                &flat(&st.world.vel),
-                &flat(&pairs(&s["agent_vel"])),
-            );
+            compare_world(&what, &st.world, n, s);
             env.agent_rewards(&st, &mut rewards);
             let want = floats(&s["rewards"]);
             assert_close(&format!("{what} rewards"), &rewards, &want);
@@ -321,19 +301,14 @@ fn golden_through_vec_env<E>(
     let mut st = v.env_state(0).clone();
     {
         let (w, t) = world(&mut st);
-        let mut pos = pairs(&ep["initial"]["agent_pos"]);
-        pos.extend(pairs(&ep["initial"]["landmark_pos"]));
-        w.pos = pos;
-        w.vel = pairs(&ep["initial"]["agent_vel"]);
+        set_initial(w, ep);
         *t = 0;
     }
     v.set_env_state(0, st);
     let steps = ep["steps"].as_array().unwrap();
     for (t, s) in steps.iter().enumerate() {
         let what = format!("{file} step {t}");
-        let actions: Vec<u32> =
-            s["actions"].as_array().unwrap().iter().map(|a| a.as_u64().unwrap() as u32).collect();
-        v.step(&actions).unwrap();
+        v.step(&actions_of(s)).unwrap();
         let outp = v.outputs();
         let last = t + 1 == steps.len();
         let (obs, state) =
