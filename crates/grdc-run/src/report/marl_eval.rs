@@ -80,21 +80,14 @@ fn finite(v: f64) -> Value {
 
 type Tree = BTreeMap<String, BTreeMap<String, BTreeMap<String, BTreeMap<String, OrderedRun>>>>;
 
-/// The env steps of `r`'s evaluations in the export: the `eval/*` rows, then the final
-/// evaluation where it adds a step.
+/// The env steps of `r`'s evaluations as the export writes them (its `step_<i>` entries).
 fn eval_steps(r: &super::RunRecord) -> Vec<u64> {
-    let mut steps: Vec<u64> = r
-        .rows
+    run_value(r)
+        .0
         .iter()
-        .filter(|row| row.get(keys::EVAL_MEAN_STEP_REWARD).is_some())
-        .map(|row| row.env_step)
-        .collect();
-    if let Some(f) = &r.final_eval
-        && steps.last() != Some(&f.env_step)
-    {
-        steps.push(f.env_step);
-    }
-    steps
+        .filter(|(k, _)| k.starts_with("step_"))
+        .filter_map(|(_, v)| v["step_count"].as_u64())
+        .collect()
 }
 
 /// The families of `runs` whose exported runs marl-eval's pipeline cannot take, with the
