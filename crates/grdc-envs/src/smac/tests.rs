@@ -903,3 +903,259 @@ fn avx2_and_portable_kernels_give_identical_episodes() {
         assert_eq!(simd, portable, "{name}");
     }
 }
+
+/// SMACv2's listed data of a kind for the observation and state (docs/envs/smac.md §4 and
+/// SMACv2's range tables): (sight, listed attack range, ally health max, enemy health max,
+/// shield max, cooldown normaliser, one-hot bit).
+fn listed(k: UnitKind) -> (f32, f32, f32, f32, f32, f32, usize) {
+    match k {
+        Stalker => (10.0, 6.0, 80.0, 80.0, 80.0, 35.0, 0),
+        Zealot => (9.0, 0.1, 100.0, 100.0, 50.0, 22.0, 1),
+        Colossus => (10.0, 7.0, 200.0, 200.0, 150.0, 24.0, 2),
+        Marine => (9.0, 5.0, 45.0, 45.0, 0.0, 15.0, 0),
+        Marauder => (10.0, 6.0, 125.0, 125.0, 0.0, 25.0, 1),
+        Medivac => (11.0, 4.0, 150.0, 150.0, 0.0, 200.0, 2),
+        Zergling => (8.0, 0.1, 35.0, 35.0, 0.0, 11.0, 0),
+        Hydralisk => (9.0, 5.0, 80.0, 90.0, 0.0, 10.0, 1),
+        Baneling => (8.0, 0.25, 30.0, 30.0, 0.0, 1.0, 2),
+    }
+}
+
+/// The observation of agent `a` and the global state built feature by feature from the
+/// index tables of docs/envs/smac.md §7–§8 (every enemy spotted, default parameters).
+fn documented_views(env: &Smac, st: &SmacState, a: usize) -> (Vec<f32>, Vec<f32>) {
+    let (n, m, na) = (env.n, env.m, env.params().n_actions());
+    let sh = usize::from(env.params().race == Race::Protoss);
+    let (e_w, a_w, own_w) = (4 + 1 + sh + 3, 4 + 1 + sh + 3, 1 + sh + 2 + 3);
+    let mut obs = vec![0.0; 4 + m * e_w + (n - 1) * a_w + own_w];
+    let hmax = |u: usize| if u < n { listed(st.kind[u]).2 } else { listed(st.kind[u]).3 };
+    let smax = |u: usize| listed(st.kind[u]).4;
+    // [h/h_max, (s/s_max), one-hot] of unit u.
+    let unit_feats = |u: usize| {
+        let mut v = vec![st.health[u] / hmax(u)];
+        if sh == 1 {
+            v.push(st.shield[u] / smax(u));
+        }
+        let mut hot = [0.0; 3];
+        hot[listed(st.kind[u]).6] = 1.0;
+        v.extend(hot);
+        v
+    };
+    if st.alive[a] {
+        let (sight, range) = (listed(st.kind[a]).0, listed(st.kind[a]).1.max(2.0));
+        for (k, (dx, dy)) in [(0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0)].iter().enumerate() {
+            let (px, py) = ((st.x[a] + dx) as i32, (st.y[a] + dy) as i32);
+            obs[k] = f32::from(u8::from((0..32).contains(&px) && (0..32).contains(&py)));
+        }
+        let rel = |u: usize| {
+            let (dx, dy) = (st.x[u] - st.x[a], st.y[u] - st.y[a]);
+            ((dx * dx + dy * dy).sqrt(), dx, dy)
+        };
+        for j in 0..m {
+            let e = n + j;
+            let (d, dx, dy) = rel(e);
+            if !st.alive[e] || d >= sight {
+                continue;
+            }
+            let flag = if st.kind[a] == Medivac {
+                j < n && j != a && st.alive[j] && st.kind[j] != Medivac && rel(j).0 <= range
+            } else {
+                d <= range
+            };
+            let row = 4 + j * e_w;
+            obs[row..row + 4].copy_from_slice(&[
+                f32::from(u8::from(flag)),
+                d / sight,
+                dx / sight,
+                dy / sight,
+            ]);
+            obs[row + 4..row + e_w].copy_from_slice(&unit_feats(e));
+        }
+        for (slot, b) in (0..n).filter(|&b| b != a).enumerate() {
+            let (d, dx, dy) = rel(b);
+            if !st.alive[b] || d >= sight {
+                continue;
+            }
+            let row = 4 + m * e_w + slot * a_w;
+            obs[row..row + 4].copy_from_slice(&[1.0, d / sight, dx / sight, dy / sight]);
+            obs[row + 4..row + a_w].copy_from_slice(&unit_feats(b));
+        }
+        let own = obs.len() - own_w;
+        let f = unit_feats(a);
+        obs[own] = f[0];
+        if sh == 1 {
+            obs[own + 1] = f[1];
+        }
+        obs[own + 1 + sh] = st.x[a] / 32.0;
+        obs[own + 2 + sh] = st.y[a] / 32.0;
+        obs[own + 3 + sh..].copy_from_slice(&f[1 + sh..]);
+    }
+    let (sa, se) = (4 + sh + 3, 3 + sh + 3);
+    let mut state = vec![0.0; n * sa + m * se + n * na];
+    for u in (0..n + m).filter(|&u| st.alive[u]) {
+        let f = unit_feats(u);
+        let (px, py) = ((st.x[u] - 16.0) / 32.0, (st.y[u] - 16.0) / 32.0);
+        let row = if u < n {
+            let timer = if st.kind[u] == Medivac { st.energy[u] } else { st.cooldown[u] };
+            [f[0], timer / listed(st.kind[u]).5, px, py].to_vec()
+        } else {
+            [f[0], px, py].to_vec()
+        };
+        let start = if u < n { u * sa } else { n * sa + (u - n) * se };
+        state[start..start + row.len()].copy_from_slice(&row);
+        state[start + row.len()..start + row.len() + f.len() - 1].copy_from_slice(&f[1..]);
+    }
+    for b in 0..n {
+        let act = st.last_action[b] as usize;
+        if act < na {
+            state[n * sa + m * se + b * na + act] = 1.0;
+        }
+    }
+    (obs, state)
+}
+
+/// Compare every agent's observation and the state of `st` with [`documented_views`].
+fn assert_views_follow_the_documented_tables(env: &Smac, st: &SmacState) {
+    let lay = env.layout();
+    let n = env.n;
+    let mut obs = vec![0.0; n * lay.obs_dim];
+    let mut state = vec![0.0; lay.state_dim];
+    let (mut avail, mut vis, mut alive) =
+        (vec![0.0; n * lay.n_actions], vec![0.0; n * n], vec![0.0; n]);
+    let views = EnvViews {
+        obs: &mut obs,
+        state: &mut state,
+        avail: &mut avail,
+        visible: &mut vis,
+        alive: &mut alive,
+    };
+    env.write_views(st, views);
+    for a in 0..n {
+        let (want_obs, want_state) = documented_views(env, st, a);
+        assert_eq!(want_obs.len(), lay.obs_dim);
+        assert_eq!(want_state.len(), lay.state_dim);
+        let got = &obs[a * lay.obs_dim..(a + 1) * lay.obs_dim];
+        for (i, (g, w)) in got.iter().zip(&want_obs).enumerate() {
+            assert!((g - w).abs() < 1e-6, "agent {a} obs[{i}] = {g}, documented {w}");
+        }
+        for (i, (g, w)) in state.iter().zip(&want_state).enumerate() {
+            assert!((g - w).abs() < 1e-6, "state[{i}] = {g}, documented {w}");
+        }
+    }
+}
+
+/// Damage, timers and last actions of a hand-placed arena: every feature block non-trivial.
+fn scuff(st: &mut SmacState, n: usize, m: usize) {
+    for u in 0..n + m {
+        st.health[u] = st.hp_max[u] * (0.3 + 0.05 * (u % 7) as f32);
+        st.shield[u] = st.sh_max[u] * (0.2 + 0.1 * (u % 5) as f32);
+        st.cooldown[u] = (u % 4) as f32 * 3.5;
+        st.energy[u] = 40.0 + u as f32;
+    }
+    for a in 0..n {
+        st.last_action[a] = if a == 1 { u32::MAX } else { (a as u32 * 3 + 1) % (6 + m as u32) };
+    }
+}
+
+#[test]
+fn observation_and_state_follow_the_documented_index_tables_for_every_race() {
+    let cases: [(Race, [UnitKind; 3]); 3] = [
+        (Race::Protoss, [Stalker, Zealot, Colossus]),
+        (Race::Terran, [Marine, Marauder, Medivac]),
+        (Race::Zerg, [Zergling, Hydralisk, Baneling]),
+    ];
+    for (race, [k0, k1, k2]) in cases {
+        // Distances from agent 0: ally 1 at 5, ally 2 at 3.6, enemy 0 at 4 (in range), enemy 1
+        // at 7 (in sight, out of most ranges), enemy 2 at 9.5, enemy 3 far, enemy 4 dead.
+        let allies = [(k0, 10.0, 10.0), (k1, 13.0, 14.0), (k2, 7.0, 8.0), (k1, 0.3, 31.6)];
+        let enemies = [
+            (k2, 14.0, 10.0),
+            (k0, 10.0, 3.0),
+            (k1, 19.5, 10.0),
+            (k0, 30.0, 30.0),
+            (k2, 11.0, 11.0),
+        ];
+        let (env, mut st) = arena(race, &allies, &enemies, P);
+        scuff(&mut st, 4, 5);
+        env.kill(&mut st, 4 + 4);
+        assert_views_follow_the_documented_tables(&env, &st);
+        if race == Race::Terran {
+            // The medivac (agent 2) sees enemy 0 and may heal ally 0 (3.6 ≤ 4): flag 1.
+            let mut obs = vec![0.0; env.layout().obs_dim];
+            env.write_obs(&st, 2, &mut obs);
+            assert_eq!(obs[4], 1.0);
+        }
+        // A dead agent observes zeros; its state row is zero, its last action stays.
+        env.kill(&mut st, 2);
+        assert_views_follow_the_documented_tables(&env, &st);
+    }
+}
+
+#[test]
+fn the_extra_enemy_group_of_20_vs_23_has_rows_in_the_observation_and_state() {
+    for race in [Race::Protoss, Race::Terran, Race::Zerg] {
+        let kinds = race.kinds();
+        let allies: Vec<Spawn> = (0..20)
+            .map(|a| (kinds[a % 3], 2.0 + (a % 5) as f32 * 1.5, 2.0 + (a / 5) as f32 * 1.5))
+            .collect();
+        // Enemies 20..23 (the extra group) sit within every ally's sight.
+        let enemies: Vec<Spawn> = (0..23)
+            .map(|j| {
+                if j < 20 {
+                    (kinds[j % 3], 30.0 - (j % 5) as f32, 30.0 - (j / 5) as f32)
+                } else {
+                    (kinds[j % 3], 5.0 + (j - 20) as f32, 6.0)
+                }
+            })
+            .collect();
+        let (env, mut st) = arena(race, &allies, &enemies, P);
+        scuff(&mut st, 20, 23);
+        assert_views_follow_the_documented_tables(&env, &st);
+        let lay = env.layout();
+        assert_eq!(lay.n_actions, 29);
+        let mut obs = vec![0.0; lay.obs_dim];
+        env.write_obs(&st, 0, &mut obs);
+        let last_enemy = 4 + 22 * lay.obs_enemy;
+        assert!(obs[last_enemy + 1] > 0.0, "{race:?}: enemy 22 is observed");
+    }
+}
+
+#[test]
+fn team_draws_follow_the_weights_and_the_extra_group_rejects_all_exception_draws() {
+    // Zerg 20 v 23 with the config weights: type frequencies of the ally team.
+    let env = Smac::new("z", SmacParams::preset(Race::Zerg, 20, 23)).unwrap();
+    let mut st = env.blank_state();
+    let mut r = rng();
+    let mut counts = [0usize; 3];
+    let episodes = 2000;
+    for _ in 0..episodes {
+        env.reset(&mut st, &mut r);
+        for a in 0..20 {
+            counts[st.kind[a].type_index()] += 1;
+        }
+    }
+    let total = (20 * episodes) as f64;
+    let freq = counts.map(|c| c as f64 / total);
+    // zergling 0.45, hydralisk 0.45, baneling 0.10 (± 5 standard errors of 40 000 draws).
+    for (f, want) in freq.iter().zip([0.45, 0.45, 0.10]) {
+        assert!((f - want).abs() < 0.013, "frequencies {freq:?}");
+    }
+    // Banelings drawn 90 % of the time: an extra group of 3 would be all banelings in 73 %
+    // of the draws, but such a group is redrawn, as is an all-baneling ally team.
+    let mut p = SmacParams::preset(Race::Zerg, 2, 5);
+    p.weights = vec![0.05, 0.9, 0.05];
+    p.start_positions_p = 1.0;
+    let env = Smac::new("z", p).unwrap();
+    let mut st = env.blank_state();
+    let mut extra_banelings = 0;
+    for _ in 0..500 {
+        env.reset(&mut st, &mut r);
+        let is_bane = |u: usize| st.kind[u] == Baneling;
+        assert!(!(0..2).all(is_bane), "ally team of banelings only");
+        assert!(!(4..7).all(is_bane), "extra group of banelings only");
+        extra_banelings += (4..7).filter(|&u| is_bane(u)).count();
+        // The extra enemies of a reflect episode lie on the right half.
+        assert!((4..7).all(|u| st.x[u] >= 16.0 - 0.7), "{:?}", &st.x[4..7]);
+    }
+    assert!(extra_banelings > 500, "banelings still drawn in the extra group: {extra_banelings}");
+}
