@@ -48,7 +48,8 @@ use crate::value_norm::ValueNorm;
 pub enum CriticTarget {
     /// GAE λ-returns of the rollout-time critic (MAPPO).
     Gae,
-    /// n-step TD targets bootstrapped from a target critic (EPyMARL, the GRDC paper).
+    /// n-step TD targets bootstrapped from a target critic (EPyMARL; the GRDC paper's
+    /// eq. (9) is the case `td_n = 1`).
     TdTarget,
 }
 

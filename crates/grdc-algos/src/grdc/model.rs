@@ -2,15 +2,17 @@
 //! over `L` steps (rows `r = (l·G + g)·N + i`).
 //!
 //! ```text
-//! (1) h_i = LN(GRU(MLP(LN(o_i)), h_i^{t−1}))                        trajectory encoder f_en
-//! (2) ω_ij = softmax_{j ∈ G_i}(q_i·k_j · s),  x_i = Σ_j ω_ij v_j    eq. (1); x_i = 0 if G_i = ∅
-//! (3) z_i = [h_i ‖ x_i]                                              (z_i = h_i without the graph)
-//! (4) l_ik = z_i · P_k (active k),  r_i = GumbelSoftmax_hard(l_i, τ)  eq. (2); argmax l_i greedy
-//! (5) m_ij = r_i · r_j (j ≠ i, both alive)                           same-role indicator
-//! (6) ω^ρ_ij = m_ij e^{q^ρ_i·k^ρ_j s} / Σ_l m_il e^{q^ρ_i·k^ρ_l s},  β_i = Σ_j ω^ρ_ij h_j   eq. (3)
-//! (7) logits_i = W_2 LN(ReLU(W_1 [h_i ‖ β_i]))                       (β_i = r_i P without comm)
+//! (A1) h_i = LN(GRU(MLP(LN(o_i)), h_i^{t−1}))                        trajectory encoder f_en
+//! (A2) ω_ij = softmax_{j ∈ G_i}(q_i·k_j · s),  x_i = Σ_j ω_ij v_j    paper eq. (1); x_i = 0 if G_i = ∅
+//! (A3) z_i = [h_i ‖ x_i]                                              (z_i = h_i without the graph)
+//! (A4) l_ik = z_i · P_k (active k),  r_i = GumbelSoftmax_hard(l_i, τ)  paper eq. (2); argmax l_i greedy
+//! (A5) m_ij = r_i · r_j (j ≠ i, both alive)                           same-role indicator
+//! (A6) ω^ρ_ij = m_ij e^{q^ρ_i·k^ρ_j s} / Σ_l m_il e^{q^ρ_i·k^ρ_l s},  β_i = Σ_j ω^ρ_ij h_j   paper eq. (3)
+//! (A7) logits_i = W_2 LN(act(W_1 [h_i ‖ β_i]))                        (β_i = r_i P without comm)
 //! ```
-//! `s = 1` (unscaled, as the paper) or `1/√H` with `scaled_attention`.
+//! `s = 1` (unscaled, as the paper) or `1/√H` with `scaled_attention`; `act` is
+//! `model.activation`. (A1)–(A7) number the steps of this forward; "paper eq." cites the
+//! equations of the GRDC paper.
 
 use std::sync::Arc;
 
@@ -25,15 +27,16 @@ use crate::mappo::{ModelConfig, PolicyMlp, RecurrentBody};
 /// The actor's parameters (registered under `actor.*`).
 #[derive(Debug, Clone)]
 pub struct GrdcActor {
-    /// Trajectory encoder `f_en`, eq. (1).
+    /// Trajectory encoder `f_en`, (A1).
     pub body: RecurrentBody,
-    /// `W_Q, W_K, W_V` of the interaction attention, eq. (2) (absent without the graph).
+    /// `W_Q, W_K, W_V` of the interaction attention, (A2) = paper eq. (1) (absent without the
+    /// graph).
     pub graph: Option<[Linear; 3]>,
     /// Prototype matrix `P [K, D]`, `D = 2H` (or `H` without the graph).
     pub prototypes: ParamId,
-    /// `W_Q^ρ, W_K^ρ` of the intra-role attention, eq. (6).
+    /// `W_Q^ρ, W_K^ρ` of the intra-role attention, (A6) = paper eq. (3).
     pub comm: [Linear; 2],
-    /// Policy MLP, eq. (7).
+    /// Policy MLP, (A7).
     pub policy: PolicyMlp,
     /// Hidden size `H`.
     pub hidden: usize,
@@ -115,27 +118,27 @@ impl ActorScratch {
 /// Values of one forward (vars on the caller's tape; `R = L·G·N`).
 #[derive(Debug, Clone)]
 pub struct ActorOutput {
-    /// `h [R, H]`, eq. (1).
+    /// `h [R, H]`, (A1).
     pub h: Var,
     /// Raw GRU states `[L, G·N, H]` (the recurrent state to store).
     pub hs: Var,
     /// Interaction-attention weights per edge of `graph_edges` (absent without the graph).
     pub graph_weights: Option<Var>,
-    /// `z [R, D]`, eq. (3).
+    /// `z [R, D]`, (A3).
     pub z: Var,
     /// Role logits `[R, K]` (inactive entries are ignored by the masked ops).
     pub role_logits: Var,
     /// The soft Gumbel sample `[R, K]` (absent when greedy).
     pub soft: Option<Var>,
-    /// Straight-through one-hot roles `[R, K]`, eq. (4).
+    /// Straight-through one-hot roles `[R, K]`, (A4) = paper eq. (2).
     pub roles: Var,
     /// Hard role index per row.
     pub role_index: Vec<u32>,
-    /// `β [R, H]` (or `[R, D]` without comm), eq. (6).
+    /// `β [R, H]` (or `[R, D]` without comm), (A6) = paper eq. (3).
     pub beta: Var,
     /// Intra-role weights per edge of `comm_edges` (absent without comm).
     pub comm_weights: Option<Var>,
-    /// Action logits `[R, A]`, eq. (7).
+    /// Action logits `[R, A]`, (A7).
     pub logits: Var,
     /// The interaction graph.
     pub graph_edges: Arc<EdgeList>,
@@ -196,8 +199,8 @@ impl GrdcActor {
         if self.cfg.scaled_attention { 1.0 / (self.hidden as f32).sqrt() } else { 1.0 }
     }
 
-    /// Neighbourhood context `x_i` of eq. (2) over the interaction graph (`None` without the
-    /// graph). Returns `(x, weights per edge)`.
+    /// Neighbourhood context `x_i` of (A2) (paper eq. (1)) over the interaction graph
+    /// (`None` without the graph). Returns `(x, weights per edge)`.
     ///
     /// # Shapes
     /// `h [R, H]` → `x [R, H]`, `weights [E]`.
@@ -214,8 +217,8 @@ impl GrdcActor {
         Some(tape.edge_attention(q, kk, v, edges, None, self.scale()))
     }
 
-    /// Intra-role message `β_i` of eqs. (5)–(6) over communication `edges`, with coefficients
-    /// `m_ij = r_i · r_j`. Returns `(β, weights per edge)`.
+    /// Intra-role message `β_i` of (A5)–(A6) (paper eq. (3)) over communication `edges`,
+    /// with coefficients `m_ij = r_i · r_j`. Returns `(β, weights per edge)`.
     ///
     /// # Shapes
     /// `h [R, H]`, `roles [R, K]` → `β [R, H]`, `weights [E]`.
@@ -232,7 +235,7 @@ impl GrdcActor {
         tape.edge_attention(q, kk, h, edges, Some(c), self.scale())
     }
 
-    /// The full forward, eqs. (1)–(7).
+    /// The full forward, (A1)–(A7).
     ///
     /// # Shapes
     /// See [`ActorInput`] and [`ActorOutput`]; `R = L·G·N`.
@@ -260,10 +263,10 @@ impl GrdcActor {
             "GrdcActor: {} active flags for {k} prototypes",
             inp.active.len()
         );
-        // (1) trajectory encoder.
+        // (A1) trajectory encoder.
         let (h, hs) =
             self.body.forward_teams(tape, (l, g, n), self.input, inp.x, inp.h0, inp.masks);
-        // (2)–(3) interaction attention over G_i.
+        // (A2)–(A3) interaction attention over G_i.
         let mut graph_edges = ActorScratch::edges(&mut scratch.graph_edges);
         let ge = Arc::get_mut(&mut graph_edges).expect("a fresh edge list");
         neighbour_edges(teams, n, inp.visible, inp.alive, ge);
@@ -271,7 +274,7 @@ impl GrdcActor {
             Some((xi, w)) => (tape.concat(&[h, xi], 1), Some(w)),
             None => (h, None),
         };
-        // (4) prototype matching.
+        // (A4) prototype matching.
         let p = tape.param(self.prototypes);
         let role_logits = tape.linear(z, p, None);
         let mut mask_rows = tape.alloc(Shape::new(&[rows, k]));
@@ -299,7 +302,7 @@ impl GrdcActor {
         let mut role_index = std::mem::take(&mut scratch.role_index);
         role_index.clear();
         role_index.extend(tape.data(roles).chunks_exact(k).map(|r| grdc_nn::ops::argmax(r) as u32));
-        // (5)–(6) intra-role communication.
+        // (A5)–(A6) intra-role communication.
         let mut comm_edges = ActorScratch::edges(&mut scratch.comm_edges);
         let ce = Arc::get_mut(&mut comm_edges).expect("a fresh edge list");
         if inp.sparse {
@@ -314,7 +317,7 @@ impl GrdcActor {
             }
             CommKind::Prototype => (tape.matmul(roles, p), None),
         };
-        // (7) policy.
+        // (A7) policy.
         let pin = tape.concat(&[h, beta], 1);
         let logits = self.policy.forward(tape, pin);
         ActorOutput {

@@ -2,7 +2,8 @@
 //! centralised recurrent critic, the regularisers as the auxiliary actor loss and pruning
 //! in the update hook.
 //!
-//! Actor loss (spec §2, sign fixed), minimised per shard:
+//! Actor loss (spec §2; the paper's eqs. (7)–(8) with the sign of the role-entropy term
+//! fixed), minimised per shard:
 //!
 //! ```text
 //! (L1) L_actor = L_ppo − c_ent·H(π) − λ_re·H(q̄) + λ_pd·L_pd
@@ -391,7 +392,6 @@ impl Policy for GrdcPolicy {
     }
 }
 
-/// Mean number of distinct roles among the weighted agents of a team-step.
 /// Weighted fraction of agent-steps whose sampled role equals the greedy (noise-free) one,
 /// `argmax_k l_k` over the active prototypes: 1 means the Gumbel noise never changes a role,
 /// `1/K` means the roles of the rollout are noise.
@@ -421,6 +421,7 @@ pub(crate) fn greedy_agreement(
     if total == 0.0 { 0.0 } else { hit / total }
 }
 
+/// Mean number of distinct roles among the weighted agents of a team-step.
 fn distinct_roles(roles: &[u32], weights: &[f32], n: usize, k: usize) -> f32 {
     let mut seen = vec![false; k];
     let (mut total, mut teams) = (0usize, 0usize);

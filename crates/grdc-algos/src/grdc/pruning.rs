@@ -4,6 +4,8 @@
 //! (P1) u_k = Σ_{(b,n) ∈ D} q_{b,n,k}                 usage over the update's agent-steps D
 //! (P2) prune k (active) if u_k < κ·|D|               least-used first, never below min_roles
 //! ```
+//! (P2) is the rule of the paper's Algorithm 1 (line 13); its eq. (6) keeps `u_k > η_min`,
+//! which differs only at `u_k = κ·|D|` exactly (kept here).
 //! Usage is accumulated in fixed point (`2^-24` units) so that the sum over data-parallel
 //! shards does not depend on their completion order.
 

@@ -32,7 +32,8 @@ pub struct EvalConfig {
     pub episodes: usize,
     /// Parallel evaluation envs, at least 1 (default 32; at most `episodes` are used).
     pub num_envs: usize,
-    /// Arg-max actions (default true, the protocol of the paper and of on-policy's MAPPO);
+    /// Arg-max actions (default true, the protocol of on-policy's MAPPO; the GRDC paper does
+    /// not say how it selects evaluation actions);
     /// false samples from the policy with the evaluation's own stream, for the periodic,
     /// final and absolute evaluations alike (EPyMARL's `test_greedy`). GRDC's roles follow
     /// the same choice (arg-max role or a Gumbel draw).
