@@ -104,6 +104,15 @@ impl MetricKind {
         }
     }
 
+    /// The range a value can take on the display scale, when bounded: a win rate lies in
+    /// `[0, 100]` %, so a CI band is cut there.
+    pub fn display_bounds(self) -> Option<(f64, f64)> {
+        match self {
+            MetricKind::MeanStepReward => None,
+            MetricKind::WinRate => Some((0.0, 100.0)),
+        }
+    }
+
     /// Axis / column label.
     pub fn label(self) -> &'static str {
         match self {
@@ -224,6 +233,9 @@ pub struct Curve {
     pub hi: Vec<f64>,
     /// Seeds contributing.
     pub seeds: usize,
+    /// Place of the method in the report's method order; it picks the method's colour and
+    /// line style, the same in every figure ([`plot::method_style`]).
+    pub slot: usize,
 }
 
 /// Everything `grdc report` shows.
@@ -673,6 +685,22 @@ impl Report {
         (text, !c.missing.is_empty())
     }
 
+    /// How many seeds the table's cells are over: `4 seeds` when every task has the same
+    /// seed set size, else per task (`seeds (cn: 4, pp: 3)`).
+    fn seeds_phrase(&self) -> String {
+        let counts: Vec<(&str, usize)> =
+            self.tasks.iter().map(|t| (t.env.as_str(), self.expected_seeds[t].len())).collect();
+        let plural = |n: usize| if n == 1 { "seed" } else { "seeds" };
+        match counts.first() {
+            None => "seeds".into(),
+            Some(&(_, n)) if counts.iter().all(|&(_, m)| m == n) => format!("{n} {}", plural(n)),
+            Some(_) => {
+                let each: Vec<String> = counts.iter().map(|(t, n)| format!("{t}: {n}")).collect();
+                format!("seeds ({})", each.join(", "))
+            }
+        }
+    }
+
     fn paper_tasks(&self) -> Vec<String> {
         match &self.paper {
             None => Vec::new(),
@@ -719,9 +747,10 @@ impl Report {
         let _ = writeln!(s);
         let _ = writeln!(
             s,
-            "Mean ± standard deviation over seeds of the {} evaluation; particle tasks: mean step reward, \
+            "Mean ± standard deviation over {} of the {} evaluation; particle tasks: mean step reward, \
              combat tasks: win rate in %. Bold: best of our methods per task. A score without `±` comes from a \
              single seed. `(n/N)`: only n of the task's N seeds have a score (see Missing data).",
+            self.seeds_phrase(),
             match self.score {
                 ScoreSource::Final => "final (`eval/final.json`)",
                 ScoreSource::Absolute => "absolute-metric (`eval/absolute.json`)",
@@ -924,12 +953,14 @@ impl Report {
     }
 
     /// Learning curves of `task`: per algorithm, mean and 95% Student-t CI over seeds of the
-    /// task's `eval/*` metric, at the env steps every contributing seed evaluated.
+    /// task's `eval/*` metric, at the env steps every contributing seed evaluated; the band
+    /// is cut to the range the metric can take ([`MetricKind::display_bounds`]).
     pub fn curves(&self, task: &TaskId) -> Vec<Curve> {
         let key = task.kind().eval_key();
         let k = task.kind().display_scale();
+        let (floor, ceiling) = task.kind().display_bounds().unwrap_or((f64::MIN, f64::MAX));
         let mut out = Vec::new();
-        for a in &self.algos {
+        for (slot, a) in self.algos.iter().enumerate() {
             let per_seed: Vec<BTreeMap<u64, f64>> = self
                 .runs
                 .iter()
@@ -963,18 +994,34 @@ impl Report {
                 lo: vec![],
                 hi: vec![],
                 seeds: per_seed.len(),
+                slot,
             };
             for s in common {
                 let v: Vec<f64> = per_seed.iter().map(|m| m[&s]).collect();
                 let (m, h) = (stats::mean(&v), stats::ci95_half_width(&v));
                 c.steps.push(s);
                 c.mean.push(m);
-                c.lo.push(m - h);
-                c.hi.push(m + h);
+                c.lo.push((m - h).max(floor));
+                c.hi.push((m + h).min(ceiling));
             }
             out.push(c);
         }
         out
+    }
+
+    /// The *Learning curves* section: each task's figure and what its lines and bands are.
+    fn curves_markdown(&self) -> String {
+        let mut s = String::from("\n## Learning curves\n\n");
+        for t in &self.tasks {
+            let stem = t.env.replace('/', "-");
+            let _ = writeln!(s, "- {}: `curves/{stem}.svg`, `curves/{stem}.png`", t.env);
+        }
+        s.push_str(
+            "\nx: env steps; y: the task's evaluation metric (`eval/*` of `metrics.jsonl`). Line: mean over \
+             the method's seeds at every env step that all of them evaluated; band: 95% Student-t CI of that \
+             mean (none for one seed; win rates cut to [0, 100] %). A method keeps its colour in every figure.\n",
+        );
+        s
     }
 
     /// The whole report as one Markdown document.
@@ -987,6 +1034,7 @@ impl Report {
         } else {
             s.push_str(&self.aggregates_markdown());
         }
+        s.push_str(&self.curves_markdown());
         s.push_str("\n## Protocol\n\n");
         s.push_str(&protocol::markdown(self));
         s.push_str("\n## Missing data\n\n");
@@ -1041,11 +1089,15 @@ impl Report {
     }
 }
 
-/// Escape LaTeX special characters.
+/// Escape LaTeX special characters (text mode): `_ % & # $ { }` get a backslash, and `\`,
+/// `~` and `^` become `\textbackslash{}`, `\textasciitilde{}` and `\textasciicircum{}`.
 pub fn latex_escape(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
     for c in s.chars() {
         match c {
+            '\\' => out.push_str("\\textbackslash{}"),
+            '~' => out.push_str("\\textasciitilde{}"),
+            '^' => out.push_str("\\textasciicircum{}"),
             '_' | '%' | '&' | '#' | '$' | '{' | '}' => {
                 out.push('\\');
                 out.push(c);
@@ -1059,6 +1111,16 @@ pub fn latex_escape(s: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn latex_escapes_every_special_character() {
+        assert_eq!(latex_escape("grdc_no_comm"), "grdc\\_no\\_comm");
+        assert_eq!(latex_escape("100% & #1 {$}"), "100\\% \\& \\#1 \\{\\$\\}");
+        assert_eq!(
+            latex_escape("a~b^c\\d"),
+            "a\\textasciitilde{}b\\textasciicircum{}c\\textbackslash{}d"
+        );
+    }
 
     #[test]
     fn methods_print_and_sort_in_the_tables_order() {

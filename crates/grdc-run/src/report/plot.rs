@@ -60,18 +60,27 @@ pub fn save_png(
     Ok(())
 }
 
-const PALETTE: [(u8, u8, u8); 10] = [
-    (31, 119, 180),
-    (255, 127, 14),
-    (44, 160, 44),
-    (214, 39, 40),
-    (148, 103, 189),
-    (140, 86, 75),
-    (227, 119, 194),
-    (127, 127, 127),
-    (188, 189, 34),
-    (23, 190, 207),
+/// Line colours: the Okabe–Ito palette without its yellow (too faint on white), then olive.
+/// They stay apart under simulated deuteranopia, protanopia and tritanopia (a test checks
+/// this); a method beyond the eighth reuses them with a dashed line.
+pub const PALETTE: [(u8, u8, u8); 8] = [
+    (0, 114, 178),
+    (213, 94, 0),
+    (0, 158, 115),
+    (204, 121, 167),
+    (230, 159, 0),
+    (86, 180, 233),
+    (0, 0, 0),
+    (153, 153, 51),
 ];
+
+/// How the method in place `slot` of the report's method order is drawn: its colour and
+/// whether its line is dashed. The slot, not the figure's own list of curves, picks the
+/// style, so a method looks the same in every figure of a report.
+pub fn method_style(slot: usize) -> (RGBColor, bool) {
+    let (r, g, b) = PALETTE[slot % PALETTE.len()];
+    (RGBColor(r, g, b), slot / PALETTE.len() % 2 == 1)
+}
 
 /// Register the embedded DejaVu Sans (regular and bold) as plotters' `sans-serif`, once.
 pub(crate) fn register_fonts() {
@@ -108,6 +117,12 @@ fn legend_label(algo: &str, seeds: usize) -> String {
     format!("{} ({seeds} seed{plural})", display_algo(algo))
 }
 
+/// Room left and right of the data on the step axis, as a fraction of its span, so the
+/// tick labels at the first and last evaluation are not clipped at the plot's edge.
+const X_PAD: f64 = 0.03;
+
+/// The axis ranges of `curves`: every step, mean and band end inside, padded by [`X_PAD`]
+/// left and right and by 5 % of the span below and above.
 fn ranges(curves: &[Curve]) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
     let xs = curves.iter().flat_map(|c| c.steps.iter().map(|&s| s as f64));
     let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
@@ -118,87 +133,157 @@ fn ranges(curves: &[Curve]) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
     let (y0, y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     let (x0, x1) =
         if x0.is_finite() { (x0, if x1 > x0 { x1 } else { x0 + 1.0 }) } else { (0.0, 1.0) };
+    let x_pad = (x1 - x0) * X_PAD;
     let (y0, y1) = if y0.is_finite() {
         let pad = ((y1 - y0) * 0.05).max(1e-3);
         (y0 - pad, y1 + pad)
     } else {
         (0.0, 1.0)
     };
-    (x0..x1, y0..y1)
+    (x0 - x_pad..x1 + x_pad, y0..y1)
+}
+
+/// The line under the legend entries: what the lines and bands are.
+pub const BAND_NOTE: &str = "line: mean over seeds";
+/// Second line of the note.
+pub const BAND_NOTE_2: &str = "band: 95% Student-t CI";
+
+/// Width in logical pixels of the legend panel right of the plot, from its longest label.
+fn legend_width(labels: &[String]) -> u32 {
+    let chars = labels
+        .iter()
+        .map(|l| l.chars().count())
+        .chain([BAND_NOTE.len(), BAND_NOTE_2.len()])
+        .max()
+        .unwrap_or(0);
+    // DejaVu Sans at 15 px averages under 8.5 px a character; 44 px for the line sample.
+    (chars as u32 * 17 / 2 + 56).clamp(150, 420)
 }
 
 fn draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
+    scale: f64,
     title: &str,
     y_label: &str,
     curves: &[Curve],
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let px = |v: f64| (v * scale).round() as i32;
+    let font = |size: f64| ("sans-serif", size * scale);
     root.fill(&WHITE)?;
+    let labels: Vec<String> = curves.iter().map(|c| legend_label(&c.algo, c.seeds)).collect();
+    let (w, _) = root.dim_in_pixel();
+    let legend_w = px(f64::from(legend_width(&labels))) as u32;
+    let (plot_area, legend_area) = root.split_horizontally(w.saturating_sub(legend_w));
     let (xr, yr) = ranges(curves);
-    let mut chart = ChartBuilder::on(root)
-        .caption(title, ("sans-serif", 24))
-        .margin(16)
-        .x_label_area_size(48)
-        .y_label_area_size(72)
+    let mut chart = ChartBuilder::on(&plot_area)
+        .caption(title, font(24.0))
+        .margin(px(16.0) as u32)
+        .x_label_area_size(px(48.0) as u32)
+        .y_label_area_size(px(72.0) as u32)
         .build_cartesian_2d(xr, yr)?;
     chart
         .configure_mesh()
         .x_desc("env steps")
         .y_desc(y_label)
         .x_label_formatter(&|x| human_steps(*x))
-        .label_style(("sans-serif", 15))
-        .axis_desc_style(("sans-serif", 17))
+        .label_style(font(15.0))
+        .axis_desc_style(font(17.0))
         .light_line_style(RGBColor(238, 238, 238))
         .max_light_lines(2)
         .draw()?;
-    for (i, c) in curves.iter().enumerate() {
-        let (r, g, b) = PALETTE[i % PALETTE.len()];
-        let color = RGBColor(r, g, b);
-        let xs: Vec<f64> = c.steps.iter().map(|&s| s as f64).collect();
-        let mut band: Vec<(f64, f64)> = xs.iter().copied().zip(c.hi.iter().copied()).collect();
-        band.extend(xs.iter().copied().zip(c.lo.iter().copied()).rev());
-        chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.18).filled())))?;
-        let label = legend_label(&c.algo, c.seeds);
-        let line: Vec<(f64, f64)> = xs.iter().copied().zip(c.mean.iter().copied()).collect();
-        chart
-            .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))?
-            .label(label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
-            });
+    // Every band first, then every line: a band never veils another method's line.
+    for c in curves {
+        let (color, _) = method_style(c.slot);
+        let xs = c.steps.iter().map(|&s| s as f64);
+        let mut band: Vec<(f64, f64)> = xs.clone().zip(c.hi.iter().copied()).collect();
+        band.extend(xs.zip(c.lo.iter().copied()).rev());
+        chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.15).filled())))?;
+    }
+    for c in curves {
+        let (color, dashed) = method_style(c.slot);
+        let line: Vec<(f64, f64)> =
+            c.steps.iter().map(|&s| s as f64).zip(c.mean.iter().copied()).collect();
+        let style = color.stroke_width(px(2.0) as u32);
+        if dashed {
+            chart.draw_series(DashedLineSeries::new(
+                line.clone(),
+                px(8.0) as u32,
+                px(5.0) as u32,
+                style,
+            ))?;
+        } else {
+            chart.draw_series(LineSeries::new(line.clone(), style))?;
+        }
         if line.len() == 1 {
-            chart.draw_series(line.iter().map(|&p| Circle::new(p, 4, color.filled())))?;
+            chart.draw_series(line.iter().map(|&p| Circle::new(p, px(4.0), color.filled())))?;
         }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .label_font(("sans-serif", 15))
-        .position(SeriesLabelPosition::LowerRight)
-        .draw()?;
+    draw_legend(&legend_area, scale, curves, &labels)?;
     root.present()
 }
 
-/// Write the curves of one task as SVG.
+/// The legend panel: one entry per curve (a sample of its line and its label), then a note
+/// saying what the lines and bands are.
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    scale: f64,
+    curves: &[Curve],
+    labels: &[String],
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let px = |v: f64| (v * scale).round() as i32;
+    let text = ("sans-serif", 15.0 * scale).into_font();
+    let row = px(22.0);
+    let mut y = px(60.0);
+    for (c, label) in curves.iter().zip(labels) {
+        let (color, dashed) = method_style(c.slot);
+        let style = color.stroke_width(px(3.0) as u32);
+        let (x0, x1) = (px(4.0), px(40.0));
+        if dashed {
+            let dash = px(8.0);
+            let mut x = x0;
+            while x < x1 {
+                area.draw(&PathElement::new(vec![(x, y), ((x + dash).min(x1), y)], style))?;
+                x += dash + px(5.0);
+            }
+        } else {
+            area.draw(&PathElement::new(vec![(x0, y), (x1, y)], style))?;
+        }
+        area.draw(&Text::new(label.clone(), (px(48.0), y - px(8.0)), text.clone()))?;
+        y += row;
+    }
+    let note = ("sans-serif", 13.0 * scale).into_font().color(&RGBColor(90, 90, 90));
+    y += px(8.0);
+    for line in [BAND_NOTE, BAND_NOTE_2] {
+        area.draw(&Text::new(line, (px(4.0), y - px(8.0)), note.clone()))?;
+        y += px(18.0);
+    }
+    Ok(())
+}
+
+/// Scale of the PNG over the SVG's logical size: 1920 × 1200 pixels, 6.4 × 4 inches at
+/// 300 dpi, for print.
+pub const PNG_SCALE: u32 = 2;
+
+/// Write the curves of one task as SVG ([`SIZE`], vector).
 pub fn write_svg(
     path: &Path,
     title: &str,
     y_label: &str,
     curves: &[Curve],
 ) -> Result<(), ReportError> {
-    save_svg(path, SIZE, |root| Ok(draw(root, title, y_label, curves)?))
+    save_svg(path, SIZE, |root| Ok(draw(root, 1.0, title, y_label, curves)?))
         .map_err(|e| ReportError::Plot { path: path.to_path_buf(), message: e.to_string() })
 }
 
-/// Write the curves of one task as PNG.
+/// Write the curves of one task as PNG, [`PNG_SCALE`] times [`SIZE`].
 pub fn write_png(
     path: &Path,
     title: &str,
     y_label: &str,
     curves: &[Curve],
 ) -> Result<(), ReportError> {
-    save_png(path, SIZE, |root| Ok(draw(root, title, y_label, curves)?))
+    let size = (SIZE.0 * PNG_SCALE, SIZE.1 * PNG_SCALE);
+    save_png(path, size, |root| Ok(draw(root, f64::from(PNG_SCALE), title, y_label, curves)?))
         .map_err(|e| ReportError::Plot { path: path.to_path_buf(), message: e.to_string() })
 }
 
@@ -210,6 +295,96 @@ mod tests {
     fn legend_counts_seeds() {
         assert_eq!(legend_label("grdc", 1), "GRDC (1 seed)");
         assert_eq!(legend_label("mappo", 4), "MAPPO (4 seeds)");
+    }
+
+    /// sRGB channel (0–255) to linear light.
+    fn linear(c: u8) -> f64 {
+        let c = f64::from(c) / 255.0;
+        if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
+    }
+
+    /// CIELAB (D65) of a linear-light RGB triple.
+    fn lab(rgb: [f64; 3]) -> [f64; 3] {
+        let m = [[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]];
+        let white = [0.9505, 1.0, 1.089];
+        let f = |i: usize| {
+            let t = (0..3).map(|j| m[i][j] * rgb[j]).sum::<f64>() / white[i];
+            if t > 0.008856 { t.cbrt() } else { 7.787 * t + 16.0 / 116.0 }
+        };
+        let (fx, fy, fz) = (f(0), f(1), f(2));
+        [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
+    }
+
+    /// Smallest CIELAB distance between two of `palette` as seen through `sim` (Machado et
+    /// al. 2009, severity 1, on linear RGB).
+    fn closest_pair(palette: &[(u8, u8, u8)], sim: [[f64; 3]; 3]) -> f64 {
+        let seen: Vec<[f64; 3]> = palette
+            .iter()
+            .map(|&(r, g, b)| {
+                let c = [linear(r), linear(g), linear(b)];
+                lab(std::array::from_fn(|i| {
+                    (0..3).map(|j| sim[i][j] * c[j]).sum::<f64>().clamp(0.0, 1.0)
+                }))
+            })
+            .collect();
+        let mut best = f64::INFINITY;
+        for (i, a) in seen.iter().enumerate() {
+            for b in &seen[i + 1..] {
+                best = best.min((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt());
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn method_colours_stay_apart_for_colour_blind_readers() {
+        let deuteranopia = [
+            [0.367322, 0.860646, -0.227968],
+            [0.280085, 0.672501, 0.047413],
+            [-0.011820, 0.042940, 0.968881],
+        ];
+        let protanopia = [
+            [0.152286, 1.052583, -0.204868],
+            [0.114503, 0.786281, 0.099216],
+            [-0.003882, -0.048116, 1.051998],
+        ];
+        let tritanopia = [
+            [1.255528, -0.076749, -0.178779],
+            [-0.078411, 0.930809, 0.147602],
+            [0.004733, 0.691367, 0.303900],
+        ];
+        let normal = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        for (name, sim) in [
+            ("normal", normal),
+            ("deuteranopia", deuteranopia),
+            ("protanopia", protanopia),
+            ("tritanopia", tritanopia),
+        ] {
+            let d = closest_pair(&PALETTE, sim);
+            assert!(d > 12.0, "two method colours are {d:.1} apart in CIELAB under {name}");
+        }
+    }
+
+    #[test]
+    fn methods_past_the_palette_get_dashed_lines() {
+        assert_eq!(method_style(0), (method_style(PALETTE.len()).0, false));
+        assert!(method_style(PALETTE.len()).1);
+        assert!(!method_style(PALETTE.len() - 1).1);
+    }
+
+    #[test]
+    fn the_step_axis_leaves_room_beside_the_first_and_last_evaluation() {
+        let c = Curve {
+            algo: "grdc".into(),
+            steps: vec![100_000, 1_000_000],
+            mean: vec![0.0, 1.0],
+            lo: vec![0.0, 1.0],
+            hi: vec![0.0, 1.0],
+            seeds: 1,
+            slot: 0,
+        };
+        let (x, _) = ranges(&[c]);
+        assert!(x.start < 100_000.0 - 20_000.0 && x.end > 1_000_000.0 + 20_000.0, "{x:?}");
     }
 
     #[test]

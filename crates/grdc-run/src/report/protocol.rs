@@ -10,13 +10,20 @@ use super::{Report, display_algo};
 use crate::config::{flatten, format_value};
 
 /// Keys of `config.toml` that define a task's protocol: the budget and the evaluation.
-/// Every `env_params.*` key (the task itself) counts as well.
+/// Every `env_params.*` key (the task itself) counts as well, except those that only change
+/// the critic's global state ([`grdc_envs::registry::STATE_ONLY_PARAMS`], e.g. GRDC's time
+/// step in the state): both settings play the same episodes, as `grdc eval --against` also
+/// accepts.
 pub const PROTOCOL_KEYS: [&str; 5] =
     ["total_steps", "eval.interval", "eval.episodes", "eval.num_envs", "eval.greedy"];
 
 /// Whether dotted `key` belongs to the protocol.
 fn is_protocol_key(key: &str) -> bool {
-    PROTOCOL_KEYS.contains(&key) || key.starts_with("env_params.")
+    if PROTOCOL_KEYS.contains(&key) {
+        return true;
+    }
+    key.strip_prefix("env_params.")
+        .is_some_and(|param| !grdc_envs::registry::STATE_ONLY_PARAMS.contains(&param))
 }
 
 /// The protocol values of one run: dotted key → value text (keys the run does not set are
@@ -244,5 +251,15 @@ mod tests {
         );
         let m = message("cn3", &d);
         assert!(m.starts_with("cn3: its methods were trained or evaluated under different"));
+    }
+
+    #[test]
+    fn a_parameter_of_the_critic_state_alone_is_no_protocol_difference() {
+        let mappo = run("mappo", 0, "total_steps = 400\n");
+        let grdc =
+            run("grdc", 0, "total_steps = 400\n[env_params]\nstate_timestep_number = true\n");
+        let methods: BTreeMap<String, Vec<&RunRecord>> =
+            [("mappo".to_string(), vec![&mappo]), ("grdc".to_string(), vec![&grdc])].into();
+        assert!(differences(&methods).is_empty(), "{:?}", differences(&methods));
     }
 }

@@ -314,3 +314,147 @@ fn runs_on_different_env_dynamics_are_named() {
     let row = md.lines().find(|l| l.starts_with("| pp | GRDC |")).unwrap();
     assert!(row.contains(&format!("| 2 | {} |", grdc_run::rundir::BUILD_ID)), "{row}");
 }
+
+/// The SVG elements of a figure, in drawing order: `(tag, attributes, text)`.
+fn svg_elements(svg: &str) -> Vec<(String, String, String)> {
+    let mut out = Vec::new();
+    let mut rest = svg;
+    while let Some(open) = rest.find('<') {
+        rest = &rest[open + 1..];
+        let close = rest.find('>').unwrap();
+        let head = &rest[..close];
+        rest = &rest[close + 1..];
+        if head.starts_with('/') {
+            continue;
+        }
+        let tag = head.split_whitespace().next().unwrap_or("").to_string();
+        let text = if tag == "text" {
+            rest[..rest.find('<').unwrap()].trim().to_string()
+        } else {
+            String::new()
+        };
+        out.push((tag, head.to_string(), text));
+    }
+    out
+}
+
+fn attr<'a>(attrs: &'a str, name: &str) -> Option<&'a str> {
+    let key = format!(" {name}=\"");
+    let start = attrs.find(&key)? + key.len();
+    Some(&attrs[start..start + attrs[start..].find('"')?])
+}
+
+/// The x coordinates of an element's `points`.
+fn xs_of(attrs: &str) -> Vec<f64> {
+    attr(attrs, "points")
+        .unwrap_or("")
+        .split_whitespace()
+        .filter_map(|p| p.split(',').next()?.parse().ok())
+        .collect()
+}
+
+/// The colour of the legend sample drawn just before the legend label starting `label`.
+fn legend_colour(svg: &str, label: &str) -> String {
+    let els = svg_elements(svg);
+    let at = els.iter().position(|(t, _, text)| t == "text" && text.starts_with(label)).unwrap();
+    let sample = els[..at].iter().rev().find(|(t, _, _)| t == "polyline").unwrap();
+    attr(&sample.1, "stroke").unwrap().to_string()
+}
+
+/// GRDC on pp only, MAPPO on pp and protoss_5_vs_5; two seeds each, whose win rates early in
+/// training are 0 and 12.5 %.
+fn two_task_tree(root: &std::path::Path) {
+    for seed in 0..2 {
+        let win = if seed == 0 { 0.0 } else { 0.3 };
+        for (algo, env, family, level) in [
+            ("grdc", "pp", "mpe", -1.0 - 0.1 * seed as f64),
+            ("mappo", "pp", "mpe", -1.5 - 0.1 * seed as f64),
+            ("mappo", "protoss_5_vs_5", "smac", win),
+        ] {
+            synth::write_run(root, &synth::Spec::completed(algo, env, family, seed, level, 4));
+        }
+    }
+}
+
+#[test]
+fn a_method_has_one_colour_in_every_figure() {
+    let tmp = tempfile::tempdir().unwrap();
+    two_task_tree(tmp.path());
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let out = tmp.path().join("report");
+    r.write_all(&out, true).unwrap();
+    let pp = std::fs::read_to_string(out.join("curves/pp.svg")).unwrap();
+    let protoss = std::fs::read_to_string(out.join("curves/protoss_5_vs_5.svg")).unwrap();
+    assert_eq!(legend_colour(&pp, "MAPPO ("), legend_colour(&protoss, "MAPPO ("));
+    assert_ne!(legend_colour(&pp, "MAPPO ("), legend_colour(&pp, "GRDC ("));
+}
+
+#[test]
+fn the_legend_sits_beside_the_data_and_bands_lie_under_every_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    two_task_tree(tmp.path());
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let out = tmp.path().join("report");
+    r.write_all(&out, true).unwrap();
+    let svg = std::fs::read_to_string(out.join("curves/pp.svg")).unwrap();
+    let els = svg_elements(&svg);
+    let bands: Vec<usize> =
+        els.iter().enumerate().filter(|(_, e)| e.0 == "polygon").map(|(i, _)| i).collect();
+    assert_eq!(bands.len(), 2, "one band per method");
+    let data_right =
+        els.iter().filter(|e| e.0 == "polygon").flat_map(|e| xs_of(&e.1)).fold(0.0, f64::max);
+    for label in ["GRDC (2 seeds)", "MAPPO (2 seeds)"] {
+        let text = els.iter().find(|e| e.0 == "text" && e.2 == label).unwrap();
+        let x: f64 = attr(&text.1, "x").unwrap().parse().unwrap();
+        assert!(
+            x > data_right,
+            "legend label {label} at x = {x} lies over the data (right end {data_right})"
+        );
+    }
+    // The lines of the means (polylines of one point per evaluation) come after every band.
+    let first_line = els.iter().position(|e| e.0 == "polyline" && xs_of(&e.1).len() == 4).unwrap();
+    assert!(bands.iter().all(|&b| b < first_line), "a band is drawn over a line");
+    assert!(svg.contains("95% Student-t CI"), "the figure says what its band is");
+}
+
+#[test]
+fn win_rate_bands_stay_inside_0_to_100_percent() {
+    let tmp = tempfile::tempdir().unwrap();
+    two_task_tree(tmp.path());
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let protoss = r.tasks.iter().find(|t| t.env == "protoss_5_vs_5").unwrap();
+    let c = &r.curves(protoss)[0];
+    // Seeds at 0 and 12.5 %: mean 6.25 %, and the t interval of two values reaches far below 0.
+    assert_eq!(c.mean[0], 6.25);
+    assert_eq!(c.lo[0], 0.0, "{c:?}");
+    assert!(c.lo.iter().chain(&c.hi).all(|v| (0.0..=100.0).contains(v)), "{c:?}");
+}
+
+#[test]
+fn png_figures_are_large_enough_for_print() {
+    let tmp = tempfile::tempdir().unwrap();
+    two_task_tree(tmp.path());
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let out = tmp.path().join("report");
+    r.write_all(&out, true).unwrap();
+    let png = std::fs::read(out.join("curves/pp.png")).unwrap();
+    let width = u32::from_be_bytes(png[16..20].try_into().unwrap());
+    let height = u32::from_be_bytes(png[20..24].try_into().unwrap());
+    // 6.4 × 4 inches at 300 dpi.
+    assert_eq!((width, height), (1920, 1200));
+}
+
+#[test]
+fn the_table_caption_names_the_seed_count_and_the_report_describes_its_figures() {
+    let tmp = tempfile::tempdir().unwrap();
+    two_task_tree(tmp.path());
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let md = r.table_markdown();
+    assert!(md.contains("Mean ± standard deviation over 2 seeds of the final"), "{md}");
+    synth::write_run(tmp.path(), &synth::Spec::completed("mappo", "pp", "mpe", 2, -1.7, 4));
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let md = r.table_markdown();
+    assert!(md.contains("over seeds (pp: 3, protoss_5_vs_5: 2) of"), "{md}");
+    let doc = r.to_markdown();
+    assert!(doc.contains("## Learning curves") && doc.contains("band: 95% Student-t CI"), "{doc}");
+}
