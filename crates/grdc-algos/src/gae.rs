@@ -431,6 +431,60 @@ mod tests {
         }
     }
 
+    /// `G_t = Σ_{k=t}^{e} γ^{k−t} r_k + γ^{e−t+1}·(bootstrap at e)` summed forwards, where
+    /// `e` is the first episode end at or after `t` (bootstrap: `V^f_e` at a truncation when
+    /// asked, else 0) or `T − 1` (bootstrap: `V_T`).
+    fn discounted_return(
+        x: &GaeInputs<'_>,
+        t_len: usize,
+        b: usize,
+        t: usize,
+        gamma: f32,
+        bootstrap: bool,
+    ) -> f32 {
+        let (mut g, mut disc) = (0.0f32, 1.0f32);
+        for k in t..t_len {
+            let kb = k * b;
+            g += disc * x.rewards[kb];
+            disc *= gamma;
+            if x.done[kb] > 0.5 {
+                if bootstrap {
+                    g += disc * x.truncated[kb] * x.final_values[kb];
+                }
+                return g;
+            }
+        }
+        g + disc * x.values[t_len * b]
+    }
+
+    proptest::proptest! {
+        /// With λ = 1 eqs. (1)–(2) telescope: the advantage is the discounted return up to the
+        /// episode end (or the rollout's end) minus the value, whatever the ends, truncations
+        /// and bootstrapping; the return (3) is that discounted return.
+        #[test]
+        fn lambda_one_advantages_are_discounted_returns_minus_values(
+            t_len in 1usize..12,
+            seed in proptest::prelude::any::<u64>(),
+            bootstrap in proptest::prelude::any::<bool>(),
+        ) {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-2.0..2.0)).collect() };
+            let (rewards, values, finals) = (draw(t_len), draw(t_len + 1), draw(t_len));
+            let done: Vec<f32> = rewards.iter().map(|r| f32::from(u8::from(r.abs() > 1.4))).collect();
+            let truncated: Vec<f32> =
+                done.iter().zip(&finals).map(|(d, f)| if *f > 0.0 { *d } else { 0.0 }).collect();
+            let x = GaeInputs { rewards: &rewards, values: &values, done: &done, truncated: &truncated, final_values: &finals };
+            let (mut adv, mut ret) = (vec![0.0; t_len], vec![0.0; t_len]);
+            compute_gae(&x, t_len, 1, 1, 0.9, 1.0, bootstrap, &mut adv, &mut ret);
+            for t in 0..t_len {
+                let g = discounted_return(&x, t_len, 1, t, 0.9, bootstrap);
+                proptest::prop_assert!((adv[t] - (g - values[t])).abs() < 1e-4, "t {t}: {} vs {}", adv[t], g - values[t]);
+                proptest::prop_assert!((ret[t] - g).abs() < 1e-4, "t {t}: {} vs {g}", ret[t]);
+            }
+        }
+    }
+
     #[test]
     fn advantage_normalisation_uses_active_entries_only() {
         let mut adv = [1.0, 3.0, 100.0];

@@ -96,6 +96,9 @@ pub trait KeyedActor: Send + Sync + Sized {
     }
 
     /// The auxiliary loss (weighted) and the diagnostics of an update's forward of `batch`.
+    ///
+    /// # Shapes
+    /// `out` and `inp` of `L·G·N` rows → loss `[]` (where the method has one).
     fn evaluate_terms(
         &self,
         tape: &mut Tape<'_>,

@@ -346,6 +346,10 @@ pub trait Policy: Send + Sync {
 
     /// Re-evaluate the stored actions of a shard on `tape` (a tape over
     /// [`Policy::actor_params`]). `rng` is the shard's own stream for model-internal noise.
+    ///
+    /// # Shapes
+    /// `batch`: `C` chunks of `L` steps of `N` agents → [`ActorEval`] (`log_probs`,
+    /// `entropy`: `[L·C·N]`).
     fn evaluate_actor(
         &self,
         tape: &mut Tape<'_>,
@@ -371,6 +375,9 @@ pub trait Policy: Send + Sync {
     /// Critic outputs `[L·C·N]` of a shard on `tape` (a tape over a critic store). In an
     /// update it follows the actor's evaluation of the same shard, whose
     /// [`ActorEval::critic_cache`] is then in `batch.critic_cache`.
+    ///
+    /// # Shapes
+    /// `batch`: `C` chunks of `L` steps of `N` agents → `[L·C·N]`.
     fn evaluate_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Var;
 
     /// Whether the policy makes a macro choice ([`MacroStep`]) with its own critic, whose
@@ -391,6 +398,9 @@ pub trait Policy: Send + Sync {
 
     /// Macro critic outputs `[L·C]` of a shard on `tape` (a tape over a critic store), `None`
     /// without a macro critic.
+    ///
+    /// # Shapes
+    /// `batch`: `C` chunks of `L` steps → `[L·C]`.
     fn evaluate_macro_critic(&self, tape: &mut Tape<'_>, batch: &ChunkBatch) -> Option<Var> {
         let _ = (tape, batch);
         None

@@ -1,5 +1,7 @@
 //! `grdc`: train, evaluate, report, analyse, replay and benchmark cooperative MARL methods.
 
+#![warn(missing_docs)]
+
 /// `print!` that returns a failed write to standard output as a [`StdoutError`] (through `?`)
 /// instead of panicking: `grdc list | head -3` closes the pipe after three lines.
 macro_rules! out {

@@ -12,6 +12,8 @@
 //!
 //! Build and install: `pip install ./crates/grdc-py` (maturin), or see docs/python.md.
 
+#![warn(missing_docs)]
+
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 

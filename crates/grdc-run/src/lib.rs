@@ -19,6 +19,8 @@
 //! The layout and every metric key are documented in `docs/run-directory.md`; report and
 //! sweep usage in `docs/reporting.md`.
 
+#![warn(missing_docs)]
+
 pub mod analyse;
 pub mod atomic;
 pub mod config;

@@ -302,6 +302,9 @@ impl CommActor {
     /// [`CommActor::forward`] from the body's states `h0 [G, N, H]` (IC3Net's recurrent
     /// state also holds the last gate), with the senders' gates `gates [R]` of (C7) where
     /// given.
+    ///
+    /// # Shapes
+    /// See [`CommInput`] and [`CommOutput`]; `h0 [G, N, H]`, `gates [R]`, `R = L·G·N`.
     pub fn forward_with(
         &self,
         tape: &mut Tape<'_>,

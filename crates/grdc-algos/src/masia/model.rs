@@ -204,6 +204,11 @@ impl MasiaActor {
 
     /// The aggregator's inputs on `tape` from plain slices: `x`, the initial states
     /// `(h0 [G·N, H], e0)` split from `inp.h0`, the spread masks and the alive column.
+    ///
+    /// # Shapes
+    /// `inp.x [R, input]`, `inp.h0 [G·N, H + E]`, `inp.masks [L·G]`, `inp.alive [R]` with
+    /// `R = L·G·N` → `x [R, input]`, `e0 [G·N, E]`, `masks [L, G·N]`, `alive [R, 1]`,
+    /// `h0 [G·N, H]`.
     pub fn tape_inputs(&self, tape: &mut Tape<'_>, inp: &CommInput<'_>) -> (EncoderInput, Var) {
         let (l, g, n) = (inp.steps, inp.groups, inp.n);
         let rows = l * g * n;

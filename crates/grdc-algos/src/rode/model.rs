@@ -238,6 +238,9 @@ impl RodeActor {
     }
 
     /// (O3)'s role logits `[R, n_roles]` from `g [R, H]`.
+    ///
+    /// # Shapes
+    /// `g [R, H]` → `[R, n_roles]`.
     pub fn role_logits(&self, tape: &mut Tape<'_>, g: Var, roles: &RoleSet) -> Var {
         let x = self.selector.forward(tape, g);
         let z = tape.constant_slice([roles.n_roles(), self.dim], &roles.role_latent);
@@ -247,6 +250,9 @@ impl RodeActor {
     /// (O4)'s action logits `[R, A]` from `h [R, H]` under the role `role_of[r]` of every row:
     /// every head's logits `[R·R_max, A]`, then row `r·R_max + ρ_r` of each (`pick [R]` is
     /// scratch space for those indices).
+    ///
+    /// # Shapes
+    /// `h [R, H]`, `role_of [R]` → `[R, A]`.
     pub fn action_logits(
         &self,
         tape: &mut Tape<'_>,
@@ -266,6 +272,10 @@ impl RodeActor {
     }
 
     /// (O6)–(O9): the action-representation loss (a scalar var) of the transitions `tr`.
+    ///
+    /// # Shapes
+    /// `tr`: `M` transitions (`inputs [M, input_dim]`, `actions [M]`, `next_obs [M, O]`,
+    /// `rewards [M]`) → `[]`.
     pub fn encoder_loss(&self, tape: &mut Tape<'_>, tr: &Transitions, reward_coef: f32) -> Var {
         let (m, a, o) = (tr.actions.len(), self.n_actions, self.obs_dim);
         let eye: Vec<f32> = (0..a * a).map(|k| f32::from(u8::from(k / a == k % a))).collect();
@@ -304,6 +314,9 @@ impl RodeActor {
 
 /// The joint log-probability and entropy of (O5): `logp = a.logp + k·ρ.logp`,
 /// `entropy = a.entropy + k·ρ.entropy` with the decision flags `k [R]`.
+///
+/// # Shapes
+/// `action.logp`, `action.entropy`, `role.logp`, `role.entropy`, `k`: `[R]` → `([R], [R])`.
 pub fn joint(
     tape: &mut Tape<'_>,
     action: &Categorical,

@@ -223,6 +223,9 @@ impl T2macActor {
     /// (E9): the selector's loss for the forward `out` (a scalar var, the weighted mean of
     /// its cross-entropy) and the weighted share of living ordered pairs whose label asks for
     /// a message; `weights [T, N]` are the senders' loss weights.
+    ///
+    /// # Shapes
+    /// `out` of `T` team-steps of `N` agents, `alive [T, N]`, `weights [T, N]` → `([], share)`.
     pub fn selector_loss(
         &self,
         tape: &mut Tape<'_>,

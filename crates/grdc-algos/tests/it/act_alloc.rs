@@ -1,12 +1,13 @@
 //! A rollout step of every policy allocates nothing once its buffers are warm (the hot
 //! path of training), on the dense and on the sparse communication path of GRDC (and with
-//! its stream noise), for the communication baselines on both channels, MASIA, TGCNet,
-//! G2ANet, T2MAC, ROMA and RODE (before and after its roles form), and the engine's axis
-//! reductions on a warm arena.
+//! its stream noise) and in its `no_graph` and `no_comm` ablations, for the communication
+//! baselines on both channels (TarMAC with its gate too), MASIA, TGCNet, G2ANet, T2MAC,
+//! ROMA and RODE (before and after its roles form), and the engine's axis reductions on a
+//! warm arena.
 
 use grdc_algos::comm::{CommConfig, CommGraph, CommMethod, CommPolicy};
 use grdc_algos::g2anet::{G2aConfig, G2aPolicy};
-use grdc_algos::grdc::{CommPath, GrdcConfig, GrdcPolicy, NoiseKind};
+use grdc_algos::grdc::{CommKind, CommPath, GrdcConfig, GrdcPolicy, NoiseKind};
 use grdc_algos::masia::{MasiaConfig, MasiaPolicy};
 use grdc_algos::rode::{RodeConfig, RodePolicy};
 use grdc_algos::roma::{RomaConfig, RomaPolicy};
@@ -131,17 +132,43 @@ fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
 }
 
 #[test]
+fn grdc_ablation_rollout_steps_allocate_nothing() {
+    // `grdc_no_graph` (every pair communicates) and `grdc_no_comm` (prototype messages).
+    let no_graph = GrdcConfig { graph: false, ..GrdcConfig::default() };
+    let no_comm = GrdcConfig { comm: CommKind::Prototype, ..GrdcConfig::default() };
+    for (env, cfg) in [("pp", no_graph.clone()), ("protoss_5_vs_5", no_graph), ("pp", no_comm)] {
+        let s = dims(env);
+        let what = format!("{env} graph {} comm {:?}", cfg.graph, cfg.comm);
+        let mut p = GrdcPolicy::new(
+            s.n_agents,
+            s.obs_dim,
+            s.state_dim,
+            s.n_actions,
+            ModelConfig::default(),
+            cfg,
+            3,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{what}");
+    }
+}
+
+#[test]
 fn communication_baselines_rollout_steps_allocate_nothing() {
     for (method, env, graph) in [
         (CommMethod::CommNet, "pp", CommGraph::All),
         (CommMethod::Ic3Net, "protoss_5_vs_5", CommGraph::All),
         (CommMethod::TarMac, "pp", CommGraph::Visible),
         (CommMethod::TarMac, "protoss_5_vs_5", CommGraph::All),
+        // `tarmac_gate`: IC3Net's gate on TarMAC's senders.
+        (CommMethod::TarMac, "pp3", CommGraph::All),
         (CommMethod::Dgn, "pp", CommGraph::Visible),
         (CommMethod::Dgn, "protoss_5_vs_5", CommGraph::Visible),
     ] {
         let s = dims(env);
-        let cfg = CommConfig { passes: 2, graph, heads: 2, ..CommConfig::default() };
+        let gate = method == CommMethod::TarMac && env == "pp3";
+        let cfg = CommConfig { passes: 2, graph, heads: 2, gate, ..CommConfig::default() };
         let mut p = CommPolicy::new(
             method,
             s.n_agents,

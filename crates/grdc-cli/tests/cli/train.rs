@@ -1,4 +1,4 @@
-//! `grdc train` / `eval` / `list` / `bench train` end to end: tiny runs of every preset,
+//! `grdc train` / `eval` / `list` / `bench` end to end: tiny runs of every preset,
 //! bit-exact resume, thread-count independence, configuration errors.
 
 use std::path::Path;
@@ -63,29 +63,63 @@ fn rows(path: &Path) -> Vec<serde_json::Map<String, serde_json::Value>> {
         .collect()
 }
 
+/// The presets other than GRDC's, each with the task its tiny run trains on.
+const PRESETS_AND_TASKS: &[(&str, &str)] = &[
+    ("mappo", "pp"),
+    ("mappo", "cn"),
+    ("onpolicy_mpe", "cn3"),
+    ("jaxmarl_mpe", "simple_spread"),
+    ("onpolicy_smac", "protoss_5_vs_5"),
+    ("commnet", "pp"),
+    ("tarmac", "protoss_5_vs_5"),
+    ("tarmac_gate", "pp3"),
+    ("dgn", "cn"),
+    ("dgn_r", "pp3"),
+    ("masia", "protoss_5_vs_5"),
+    ("tgcnet", "protoss_5_vs_5"),
+    ("t2mac", "protoss_5_vs_5"),
+    ("rode", "cn"),
+    ("srmarl", "pp3"),
+    ("ic3net", "protoss_5_vs_5"),
+    ("g2anet", "protoss_5_vs_5"),
+    ("roma", "protoss_5_vs_5"),
+];
+
+/// GRDC and its ablations, trained on `pp3`.
+const GRDC_PRESETS: &[&str] = &[
+    "grdc",
+    "grdc_no_graph",
+    "grdc_no_comm",
+    "grdc_no_entropy",
+    "grdc_no_decorrelation",
+    "grdc_no_pruning",
+    "grdc_no_regularisers",
+    "grdc_gae",
+];
+
+/// Every file of `configs/algo/` is a preset that one of the tiny runs above trains.
+#[test]
+fn every_shipped_algo_preset_has_a_tiny_run() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/algo");
+    let mut shipped: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
+        .collect();
+    shipped.sort();
+    assert!(shipped.len() >= GRDC_PRESETS.len(), "{shipped:?}");
+    let trained = |name: &str| {
+        GRDC_PRESETS.contains(&name) || PRESETS_AND_TASKS.iter().any(|&(a, _)| a == name)
+    };
+    let missing: Vec<&String> = shipped.iter().filter(|n| !trained(n)).collect();
+    assert!(missing.is_empty(), "presets without a tiny training run: {missing:?}");
+}
+
 #[test]
 fn every_preset_trains_a_few_iterations() {
     let tmp = tempfile::tempdir().unwrap();
-    for (algo, env) in [
-        ("mappo", "pp"),
-        ("mappo", "cn"),
-        ("onpolicy_mpe", "cn3"),
-        ("jaxmarl_mpe", "simple_spread"),
-        ("onpolicy_smac", "protoss_5_vs_5"),
-        ("commnet", "pp"),
-        ("tarmac", "protoss_5_vs_5"),
-        ("tarmac_gate", "pp3"),
-        ("dgn", "cn"),
-        ("dgn_r", "pp3"),
-        ("masia", "protoss_5_vs_5"),
-        ("tgcnet", "protoss_5_vs_5"),
-        ("t2mac", "protoss_5_vs_5"),
-        ("rode", "cn"),
-        ("srmarl", "pp3"),
-        ("ic3net", "protoss_5_vs_5"),
-        ("g2anet", "protoss_5_vs_5"),
-        ("roma", "protoss_5_vs_5"),
-    ] {
+    for &(algo, env) in PRESETS_AND_TASKS {
         let out = tmp.path().join(algo);
         let o = tiny(
             tmp.path(),
@@ -1040,19 +1074,40 @@ fn eval_list_and_bench() {
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
 }
 
+/// `bench nn` and `bench env` with their smallest settings print one JSON line per
+/// measurement, naming what they measured.
+#[test]
+fn bench_nn_and_bench_env_print_their_measurements() {
+    let tmp = tempfile::tempdir().unwrap();
+    let args = ["bench", "nn", "--workload", "w1", "--threads", "1", "--iters", "2", "--json"];
+    let o = grdc_in(tmp.path(), &args);
+    ok(&o);
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 1, "one workload × one thread count: {lines:?}");
+    assert_eq!((lines[0]["threads"].as_u64(), lines[0]["iters"].as_u64()), (Some(1), Some(2)));
+    assert!(lines[0]["median_ms"].as_f64().is_some_and(|t| t >= 0.0), "{}", lines[0]);
+    let o = grdc_in(tmp.path(), &["bench", "nn", "--workload", "w9"]);
+    assert!(!o.status.success(), "unknown workload accepted");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("\"w9\""));
+    let args = ["bench", "env", "--env", "pp", "--envs", "1,2", "--steps", "5", "--json"];
+    let o = grdc_in(tmp.path(), &args);
+    ok(&o);
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let envs: Vec<_> = lines.iter().map(|l| (l["env"].as_str(), l["num_envs"].as_u64())).collect();
+    assert_eq!(envs, [(Some("pp"), Some(1)), (Some("pp"), Some(2))], "one line per env count");
+    assert!(lines.iter().all(|l| l["env_steps_per_s"].as_f64().is_some_and(|s| s > 0.0)));
+}
+
 #[test]
 fn every_grdc_preset_trains_a_few_iterations() {
     let tmp = tempfile::tempdir().unwrap();
-    for preset in [
-        "grdc",
-        "grdc_no_graph",
-        "grdc_no_comm",
-        "grdc_no_entropy",
-        "grdc_no_decorrelation",
-        "grdc_no_pruning",
-        "grdc_no_regularisers",
-        "grdc_gae",
-    ] {
+    for &preset in GRDC_PRESETS {
         let out = tmp.path().join(preset);
         let o = tiny(
             tmp.path(),

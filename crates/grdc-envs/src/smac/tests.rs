@@ -791,6 +791,40 @@ mod properties {
             prop_assert_eq!(st.alive[1], st.health[1] > 0.0);
         }
     }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// Under random play from any seed of any scenario, every ally has an available
+        /// action at every step: a living one at least stop, a dead one the no-op alone.
+        #[test]
+        fn every_ally_has_an_action_and_the_dead_only_the_no_op(
+            scenario in 0usize..15,
+            seed in any::<u64>(),
+        ) {
+            let names: Vec<&str> = entries().iter().map(|e| e.name).collect();
+            prop_assert_eq!(names.len(), 15);
+            let env = make_env(names[scenario], &toml::Table::new()).unwrap();
+            let (n, k) = (env.spec().n_agents, env.spec().n_actions);
+            let (mut st, mut r, mut pick) = (env.blank_state(), stream(seed, 0, 0), stream(seed, 1, 0));
+            env.reset(&mut st, &mut r);
+            let (mut row, mut acts) = (vec![0.0; k], vec![0u32; n]);
+            for _ in 0..150 {
+                for (a, act) in acts.iter_mut().enumerate() {
+                    env.write_avail(&st, a, &mut row);
+                    if st.alive[a] {
+                        prop_assert_eq!(row[1], 1.0, "agent {} can always stop", a);
+                    } else {
+                        prop_assert!(row[0] == 1.0 && row[1..].iter().all(|&x| x == 0.0), "dead agent {}: {:?}", a, row);
+                    }
+                    let ok: Vec<u32> = (0..k as u32).filter(|&j| row[j as usize] > 0.0).collect();
+                    *act = ok[engine::below(&mut pick, ok.len())];
+                }
+                if env.step(&mut st, &acts, &mut r).done() {
+                    env.reset(&mut st, &mut r);
+                }
+            }
+        }
+    }
 }
 
 #[test]

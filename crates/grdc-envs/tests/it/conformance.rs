@@ -51,10 +51,10 @@ fn check_outputs(v: &dyn VecEnvApi, when: &str) {
         for i in 0..n {
             let k = e * n + i;
             assert_eq!(out.visible[e * n * n + i * n + i], 0.0, "{name} {when}: self-visibility");
-            if out.alive[k] == 1.0 {
-                let any = out.avail[k * a..(k + 1) * a].contains(&1.0);
-                assert!(any, "{name} {when}: live agent {i} of env {e} has no available action");
-            } else {
+            // Dead agents too: a policy samples an action for every agent.
+            let any = out.avail[k * a..(k + 1) * a].contains(&1.0);
+            assert!(any, "{name} {when}: agent {i} of env {e} has no available action");
+            if out.alive[k] == 0.0 {
                 for j in 0..n {
                     assert_eq!(out.visible[e * n * n + i * n + j], 0.0, "{name}: dead observer");
                     assert_eq!(out.visible[e * n * n + j * n + i], 0.0, "{name}: dead observed");
@@ -135,6 +135,62 @@ fn outputs_are_well_formed_through_episodes() {
         }
         assert!(!v.replay_frame(0).is_null() || e.family != "mpe", "{}: replay frame", e.name);
     }
+}
+
+/// Runs every env past its episode limit under random play: each env ends an episode by
+/// the limit, and each finished episode's info agrees with the step's flags and rewards
+/// (env index, length since the reset, undiscounted return, time-limit truncation, no win
+/// for a task without one). Dead agents, which the SMAC tasks reach on the way, keep an
+/// available action ([`check_outputs`]).
+#[test]
+fn episodes_end_by_the_limit_with_matching_infos() {
+    let mut dead_seen = 0;
+    for e in registry::registered() {
+        let b = 2;
+        let mut v = build(&e, b, 4);
+        let s = v.spec().clone();
+        let mut rng = rng::stream(11, rng::domain::ACTION, 0);
+        let mut actions = vec![0; b * s.n_agents];
+        let (mut length, mut ret, mut ended) = (vec![0u32; b], vec![0f64; b], vec![0usize; b]);
+        for t in 0..=s.episode_limit {
+            random_step(v.as_mut(), &mut rng, &mut actions);
+            check_outputs(v.as_ref(), &format!("step {t}"));
+            let out = v.outputs();
+            dead_seen += out.alive.iter().filter(|&&x| x == 0.0).count();
+            let done: Vec<usize> =
+                (0..b).filter(|&k| out.terminated[k] || out.truncated[k]).collect();
+            let infos = v.finished();
+            let indices: Vec<usize> = infos.iter().map(|i| i.env_index).collect();
+            assert_eq!(indices, done, "{} step {t}: one info per ended env, in order", e.name);
+            for k in 0..b {
+                length[k] += 1;
+                ret[k] += f64::from(out.reward[k]);
+            }
+            for info in infos {
+                let k = info.env_index;
+                assert_eq!(info.length, length[k], "{} env {k}: length", e.name);
+                let tol = 1e-4 * (1.0 + ret[k].abs());
+                assert!((info.episode_return - ret[k]).abs() <= tol, "{} env {k}: return", e.name);
+                assert_eq!(info.truncated, out.truncated[k] && !out.terminated[k], "{}", e.name);
+                if info.truncated {
+                    assert_eq!(
+                        info.length as usize, s.episode_limit,
+                        "{}: early truncation",
+                        e.name
+                    );
+                }
+                assert!(s.has_win || !info.won, "{}: a win in a task without one", e.name);
+                (length[k], ret[k]) = (0, 0.0);
+                ended[k] += 1;
+            }
+        }
+        assert!(ended.iter().all(|&n| n >= 1), "{}: an env ran past its limit: {ended:?}", e.name);
+        let mut stat_names = s.stat_names.clone();
+        stat_names.sort_unstable();
+        stat_names.dedup();
+        assert_eq!(stat_names.len(), s.stat_names.len(), "{}: duplicate stat names", e.name);
+    }
+    assert!(dead_seen > 0, "some registered task has agents that die");
 }
 
 #[test]

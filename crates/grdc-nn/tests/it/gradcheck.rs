@@ -283,9 +283,19 @@ fn softmax_family() {
         t.add(d.logp, s)
     });
     let noise = sym(&[3, 4], 82);
-    check("gumbel soft", &[x.clone()], move |t, v| {
+    check("gumbel soft", &[x], move |t, v| {
         let n = t.constant(&noise);
         t.gumbel_softmax(v[0], n, 0.7, false, None)
+    });
+}
+
+#[test]
+fn gumbel_softmax_masked() {
+    // Masked classes (and the fully masked row 1) get probability 0 and no gradient.
+    let (x, noise) = (sym(&[3, 4], 87), sym(&[3, 4], 86));
+    check("gumbel soft masked", &[x], move |t, v| {
+        let (n, m) = (t.constant(&noise), t.constant(&row_mask()));
+        t.gumbel_softmax(v[0], n, 0.7, false, Some(m))
     });
 }
 
@@ -454,6 +464,28 @@ fn losses() {
         });
     }
     check("mse", &[sym(&[5], 124), sym(&[5], 125)], |t, v| t.mse(v[0], v[1]));
+}
+
+#[test]
+fn losses_without_a_mask_or_old_values() {
+    let lp = rand_tensor(&[8], 131, -2.0, -0.5);
+    let old = rand_tensor(&[8], 132, -2.0, -0.5);
+    let adv = sym(&[8], 133);
+    check("ppo_clip_loss unmasked", &[lp], move |t, v| {
+        let (o, a) = (t.constant(&old), t.constant(&adv));
+        t.ppo_clip_loss(v[0], o, a, 0.2, None).0
+    });
+    // Without old values (so without clipping): the plain Huber or squared loss.
+    let values = Tensor::from_vec([6], vec![0.0, 1.0, -0.5, 3.0, 20.0, -0.05]);
+    let returns = Tensor::from_vec([6], vec![2.0, -1.0, 0.3, 40.0, -2.0, 0.5]);
+    for huber_delta in [Some(1.0), None] {
+        let cfg = ValueLossConfig { clip: None, huber_delta };
+        let r = returns.clone();
+        check(&format!("value_loss without old values {cfg:?}"), &[values.clone()], move |t, v| {
+            let r = t.constant(&r);
+            t.value_loss(v[0], None, r, cfg, None)
+        });
+    }
 }
 
 /// Four rows over four targets; row 2 has no edge.
