@@ -97,9 +97,8 @@ const GRDC_PRESETS: &[&str] = &[
     "grdc_gae",
 ];
 
-/// Every file of `configs/algo/` is a preset that one of the tiny runs above trains.
-#[test]
-fn every_shipped_algo_preset_has_a_tiny_run() {
+/// The names of the algorithm presets shipped in `configs/algo/`, sorted.
+fn shipped_algo_presets() -> Vec<String> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/algo");
     let mut shipped: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
@@ -108,6 +107,13 @@ fn every_shipped_algo_preset_has_a_tiny_run() {
         .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
         .collect();
     shipped.sort();
+    shipped
+}
+
+/// Every file of `configs/algo/` is a preset that one of the tiny runs above trains.
+#[test]
+fn every_shipped_algo_preset_has_a_tiny_run() {
+    let shipped = shipped_algo_presets();
     assert!(shipped.len() >= GRDC_PRESETS.len(), "{shipped:?}");
     let trained = |name: &str| {
         GRDC_PRESETS.contains(&name) || PRESETS_AND_TASKS.iter().any(|&(a, _)| a == name)
@@ -695,6 +701,93 @@ fn results_do_not_depend_on_the_thread_count() {
             let p1 = std::fs::read(b.join("checkpoints/80").join(f)).unwrap();
             assert!(p0 == p1, "{env}: {f} differs between 1 and 2 threads");
         }
+    }
+}
+
+/// Presets and tasks that `results_do_not_depend_on_the_thread_count` and
+/// `resume_equals_an_uninterrupted_run_bit_for_bit` leave out.
+const OTHER_PRESETS: &[(&str, &str)] = &[
+    ("commnet", "simple_tag"),
+    ("dgn", "zerg_5_vs_5"),
+    ("dgn_r", "pp3"),
+    ("srmarl", "terran_5_vs_5"),
+    ("tarmac_gate", "protoss_5_vs_5"),
+    ("grdc", "zerg_5_vs_5"),
+    ("grdc_gae", "onpolicy_spread"),
+    ("grdc_no_graph", "pp3"),
+    ("grdc_no_comm", "terran_5_vs_5"),
+    ("grdc_no_entropy", "cn3"),
+    ("grdc_no_decorrelation", "simple_spread"),
+    ("grdc_no_pruning", "pp3"),
+    ("grdc_no_regularisers", "protoss_5_vs_5"),
+    ("onpolicy_mpe", "onpolicy_spread"),
+    ("onpolicy_smac", "zerg_5_vs_5"),
+    ("jaxmarl_mpe", "simple_spread"),
+];
+
+/// Presets the thread-count or resume tests name with a task.
+const PRESETS_TESTED_ELSEWHERE: &[&str] =
+    &["mappo", "tarmac", "ic3net", "masia", "tgcnet", "t2mac", "g2anet", "roma", "rode"];
+
+#[test]
+fn every_preset_gives_one_run_for_any_thread_count_and_across_a_resume() {
+    // Every shipped algorithm preset is checked here or in the tests named above.
+    for name in shipped_algo_presets() {
+        let here = OTHER_PRESETS.iter().any(|(algo, _)| *algo == name);
+        assert!(here || PRESETS_TESTED_ELSEWHERE.contains(&name.as_str()), "{name} untested");
+    }
+    for &(algo, env) in OTHER_PRESETS {
+        one_thread_equals_two_threads_stopped_and_resumed(algo, env);
+    }
+}
+
+/// `algo` on `env`: a run with one thread equals, bit for bit, a run with two threads (and
+/// two data-parallel shards in both) stopped at 80 env steps and resumed to 160.
+fn one_thread_equals_two_threads_stopped_and_resumed(algo: &str, env: &str) {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let mut common = vec!["--env", env, "--algo", algo, "--steps", "160", "--set", "ppo.shards=2"];
+    // RODE and SR-MARL form their roles after the first update, before the stop.
+    common.extend(["--set", "checkpoint.keep_last=10", "--set", "rode.role_update_start=39"]);
+    let mut args = common.clone();
+    args.extend(["--set", "threads=1", "--out", a.to_str().unwrap()]);
+    ok(&tiny(tmp.path(), &args));
+    let mut args = common.clone();
+    args.extend(["--set", "threads=2", "--out", b.to_str().unwrap(), "--stop-at", "80"]);
+    ok(&tiny(tmp.path(), &args));
+    let run_b = b.join(format!("{env}_{algo}/0"));
+    ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
+    let run_a = a.join(format!("{env}_{algo}/0"));
+    let what = format!("{algo} on {env}");
+    assert_eq!(rows(&run_a.join("metrics.jsonl")), rows(&run_b.join("metrics.jsonl")), "{what}");
+    let last = |run: &Path| run.join("checkpoints/160");
+    let mut files: Vec<_> = std::fs::read_dir(last(&run_a))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    files.sort();
+    assert!(files.len() >= 7, "{what}: {files:?}");
+    for f in &files {
+        let (pa, pb) = (last(&run_a).join(f), last(&run_b).join(f));
+        if f == "trainer.json" {
+            // Counters, streams and the best checkpoint; the session's wall time differs.
+            let read = |p: &Path| -> serde_json::Value {
+                let mut v: serde_json::Value =
+                    serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();
+                v.as_object_mut().unwrap().remove("wall_s");
+                v
+            };
+            assert_eq!(read(&pa), read(&pb), "{what}: {f}");
+        } else {
+            let same = std::fs::read(&pa).unwrap() == std::fs::read(&pb).unwrap();
+            assert!(same, "{what}: {f} differs");
+        }
+    }
+    for f in ["eval/final.json", "eval/absolute.json"] {
+        let read = |run: &Path| -> serde_json::Value {
+            serde_json::from_slice(&std::fs::read(run.join(f)).unwrap()).unwrap()
+        };
+        assert_eq!(read(&run_a), read(&run_b), "{what}: {f}");
     }
 }
 
