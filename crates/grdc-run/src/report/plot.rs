@@ -111,6 +111,23 @@ pub fn human_steps(x: f64) -> String {
     }
 }
 
+/// Most value ticks on the y axis (plotters' default); [`value_tick`] relies on the bound.
+const Y_LABELS: usize = 11;
+
+/// A y-axis tick label for `v` on an axis spanning `span`: as many decimals as the tick
+/// step needs (the step is at least `span / Y_LABELS` and a 1, 2 or 5 times a power of 10),
+/// and never `-0`.
+pub fn value_tick(v: f64, span: f64) -> String {
+    let step = span / Y_LABELS as f64;
+    let decimals =
+        if step > 0.0 && step.is_finite() { (-step.log10().floor()).clamp(0.0, 9.0) } else { 2.0 };
+    let s = format!("{v:.*}", decimals as usize);
+    match s.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => s,
+    }
+}
+
 /// A curve's legend entry: the method and how many seeds its mean is over.
 fn legend_label(algo: &str, seeds: usize) -> String {
     let plural = if seeds == 1 { "" } else { "s" };
@@ -175,6 +192,7 @@ fn draw<DB: DrawingBackend>(
     let legend_w = px(f64::from(legend_width(&labels))) as u32;
     let (plot_area, legend_area) = root.split_horizontally(w.saturating_sub(legend_w));
     let (xr, yr) = ranges(curves);
+    let y_span = yr.end - yr.start;
     let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, font(24.0))
         .margin(px(16.0) as u32)
@@ -186,6 +204,8 @@ fn draw<DB: DrawingBackend>(
         .x_desc("env steps")
         .y_desc(y_label)
         .x_label_formatter(&|x| human_steps(*x))
+        .y_labels(Y_LABELS)
+        .y_label_formatter(&|y| value_tick(*y, y_span))
         .label_style(font(15.0))
         .axis_desc_style(font(17.0))
         .light_line_style(RGBColor(238, 238, 238))
@@ -393,5 +413,17 @@ mod tests {
         assert_eq!(human_steps(250_000.0), "250k");
         assert_eq!(human_steps(800.0), "800");
         assert_eq!(human_steps(2_000_000.0), "2M");
+    }
+
+    #[test]
+    fn value_labels_carry_the_decimals_of_the_step_and_no_negative_zero() {
+        // A reward axis from -2.1 to 0.05: steps of 0.2 or more, one decimal.
+        assert_eq!(value_tick(-1.8, 2.15), "-1.8");
+        assert_eq!(value_tick(-1e-17, 2.15), "0.0");
+        // A win-rate axis of 0..100 %: steps of 10 or more, whole numbers.
+        assert_eq!(value_tick(40.0, 105.0), "40");
+        assert_eq!(value_tick(-0.2, 105.0), "0");
+        // A narrow axis: steps of 0.005 need three decimals.
+        assert_eq!(value_tick(-1.305, 0.045), "-1.305");
     }
 }
