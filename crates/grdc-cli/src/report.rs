@@ -82,7 +82,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     let files = report
         .write_all(&args.out, !args.no_plots)
         .with_context(|| format!("writing the report into {}", args.out.display()))?;
-    outln!("{}", report.to_markdown());
+    outln!("{}", report.markdown(!args.no_plots));
     outln!("Wrote:");
     for f in &files {
         outln!("  {}", f.display());

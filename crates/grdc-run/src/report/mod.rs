@@ -1009,12 +1009,22 @@ impl Report {
         out
     }
 
-    /// The *Learning curves* section: each task's figure and what its lines and bands are.
-    fn curves_markdown(&self) -> String {
+    /// The *Learning curves* section: each task's figure and what its lines and bands are;
+    /// with `plots` false (`--no-plots`) it says that none were drawn. A task without an
+    /// evaluation to plot gets no figure and is named as such.
+    fn curves_markdown(&self, plots: bool) -> String {
         let mut s = String::from("\n## Learning curves\n\n");
+        if !plots {
+            s.push_str("Not drawn (`--no-plots`).\n");
+            return s;
+        }
         for t in &self.tasks {
             let stem = t.env.replace('/', "-");
-            let _ = writeln!(s, "- {}: `curves/{stem}.svg`, `curves/{stem}.png`", t.env);
+            if self.curves(t).is_empty() {
+                let _ = writeln!(s, "- {}: no figure (no evaluation to plot)", t.env);
+            } else {
+                let _ = writeln!(s, "- {}: `curves/{stem}.svg`, `curves/{stem}.png`", t.env);
+            }
         }
         s.push_str(
             "\nx: env steps; y: the task's evaluation metric (`eval/*` of `metrics.jsonl`). Line: mean over \
@@ -1024,8 +1034,14 @@ impl Report {
         s
     }
 
-    /// The whole report as one Markdown document.
+    /// The whole report as one Markdown document, naming the figures of every task.
     pub fn to_markdown(&self) -> String {
+        self.markdown(true)
+    }
+
+    /// The whole report as one Markdown document; `plots` says whether the figures were
+    /// drawn (the *Learning curves* section names them only then).
+    pub fn markdown(&self, plots: bool) -> String {
         let mut s = String::from("# grdc report\n\n## Table 1\n\n");
         s.push_str(&self.table_markdown());
         s.push_str("\n## Aggregate scores\n\n");
@@ -1034,7 +1050,7 @@ impl Report {
         } else {
             s.push_str(&self.aggregates_markdown());
         }
-        s.push_str(&self.curves_markdown());
+        s.push_str(&self.curves_markdown(plots));
         s.push_str("\n## Protocol\n\n");
         s.push_str(&protocol::markdown(self));
         s.push_str("\n## Missing data\n\n");
@@ -1058,7 +1074,7 @@ impl Report {
             written.push(p);
             Ok(())
         };
-        put("report.md", self.to_markdown())?;
+        put("report.md", self.markdown(plots))?;
         put("table.md", self.table_markdown())?;
         put("table.csv", self.table_csv())?;
         put("table.tex", self.table_latex())?;

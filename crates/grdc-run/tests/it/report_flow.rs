@@ -114,6 +114,15 @@ fn curves_and_outputs_are_written() {
     let svg = std::fs::read_to_string(out.join("curves/pp.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("env steps") && svg.contains("GRDC (3 seeds)"));
     assert!(files.len() >= 8);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("- pp: `curves/pp.svg`, `curves/pp.png`"), "{md}");
+
+    // Without figures the report names none.
+    let bare = tmp.path().join("bare");
+    r.write_all(&bare, false).unwrap();
+    assert!(!bare.join("curves/pp.png").exists());
+    let md = std::fs::read_to_string(bare.join("report.md")).unwrap();
+    assert!(!md.contains("curves/pp.png") && md.contains("Not drawn (`--no-plots`)"), "{md}");
 }
 
 #[test]
