@@ -424,4 +424,14 @@ mod tests {
         // The check can tell temperatures apart: τ = 1 is far from the sample.
         assert!(max_at_tau_one > 1e-2, "τ = 1 would give nearly the same: {max_at_tau_one}");
     }
+
+    #[test]
+    fn greedy_roles_take_the_best_active_prototype() {
+        // Prototype 0 has the largest logit in row 0 but is inactive.
+        let store = ParamStore::new();
+        let mut tape = Tape::inference(&store);
+        let logits = tape.constant_slice([2, 3], &[5.0, 1.0, 2.0, 0.0, 3.0, 1.0]);
+        let roles = greedy_roles(&mut tape, logits, &[0.0, 1.0, 1.0]);
+        assert_eq!(tape.data(roles), &[0.0, 0.0, 1.0, 0.0, 1.0, 0.0]);
+    }
 }

@@ -217,4 +217,16 @@ mod tests {
         assert_eq!(ev.active, vec![0, 3]);
         assert_eq!(s.last_pass, 5);
     }
+
+    #[test]
+    fn the_first_pass_runs_at_the_end_of_the_warm_up_however_long_the_interval() {
+        // start 1 < every 5: no pass has run yet, so update 1 passes (10 / 100 = κ stays);
+        // the next may run at update 6 = 1 + 5.
+        let rule = PruneRule { kappa: 0.1, start: 1, every: 5, min_roles: 1 };
+        let mut s = PruneState::new(3);
+        let ev = s.pass(1, &[90.0, 10.0, 0.0], 100.0, rule).expect("the first pass");
+        assert_eq!(ev.pruned, vec![2]);
+        assert!(s.pass(5, &[95.0, 5.0, 0.0], 100.0, rule).is_none(), "5 − 1 < 5");
+        assert_eq!(s.pass(6, &[95.0, 5.0, 0.0], 100.0, rule).expect("update 6").pruned, vec![1]);
+    }
 }

@@ -7,8 +7,6 @@
 //! overlapping units of the same collision class are pushed apart and clamped to the map.
 //! The per-unit phases (timers, walking) run branch-free over the unit arrays.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-
 use rand::{Rng, RngCore};
 
 use super::Smac;
@@ -27,22 +25,30 @@ pub const MAP_SIZE: f32 = 32.0;
 /// Tolerance of the in-range test after a unit closed in exactly to its range.
 const RANGE_EPS: f32 = 1e-4;
 
-/// Set by tests to run the portable builds of the kernels on an AVX2 CPU.
-#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
-static PORTABLE: AtomicBool = AtomicBool::new(false);
+// Set by tests to run the portable builds of the kernels on an AVX2 CPU. Per thread, so that
+// a test forcing them leaves the kernels of the tests running beside it alone.
+#[cfg(all(test, target_arch = "x86_64"))]
+thread_local! {
+    static PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
 
 /// Whether the AVX2 builds of the per-unit kernels run (the CPU has AVX2). Both builds give
 /// bitwise identical results.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 pub(crate) fn avx2() -> bool {
-    !PORTABLE.load(Ordering::Relaxed) && std::arch::is_x86_feature_detected!("avx2")
+    #[cfg(test)]
+    if PORTABLE.with(std::cell::Cell::get) {
+        return false;
+    }
+    std::arch::is_x86_feature_detected!("avx2")
 }
 
-/// Run the portable kernel builds even on AVX2 CPUs (`true`) or not (tests).
-#[cfg(test)]
+/// Run the portable kernel builds even on AVX2 CPUs (`true`) or not, on the calling thread
+/// (tests).
+#[cfg(all(test, target_arch = "x86_64"))]
 pub(crate) fn force_portable(on: bool) {
-    PORTABLE.store(on, Ordering::Relaxed);
+    PORTABLE.with(|p| p.set(on));
 }
 
 /// Uniform integer in `0..n` (multiply-shift; `n ≥ 1`).

@@ -288,4 +288,144 @@ mod tests {
         }
         assert!(with > 50 && without > 50, "both outcomes exercised: {with} / {without}");
     }
+
+    #[test]
+    fn reflect_keeps_allies_left_of_15_mirrors_them_and_puts_extras_on_the_right() {
+        let env = Smac::new("p", SmacParams::preset(Race::Protoss, 20, 23)).unwrap();
+        let mut st = env.blank_state();
+        let mut rng = stream(5, domain::ENV, 0);
+        let (mut ally_max, mut extra_min) = (0.0f32, 32.0f32);
+        for _ in 0..200 {
+            env.place_reflect(&mut st, &mut rng);
+            for i in 0..20 {
+                let (x, y) = (st.x[i], st.y[i]);
+                assert!((0.0..=15.0).contains(&x) && (0.0..32.0).contains(&y), "({x}, {y})");
+                assert_eq!(
+                    (st.x[20 + i], st.y[20 + i]),
+                    (32.0 - x, y),
+                    "enemy {i} mirrors ally {i}"
+                );
+                ally_max = ally_max.max(x);
+            }
+            for e in 40..43 {
+                let (x, y) = (st.x[e], st.y[e]);
+                assert!((16.0..32.0).contains(&x) && (0.0..32.0).contains(&y), "({x}, {y})");
+                extra_min = extra_min.min(x);
+            }
+        }
+        // The draws fill their ranges: x ~ U[0, 15) and U[16, 32).
+        assert!(ally_max > 14.8 && extra_min < 16.5, "{ally_max} {extra_min}");
+    }
+
+    #[test]
+    fn surrounded_groups_sit_on_distinct_diagonals_between_corner_and_inner_point() {
+        use std::f32::consts::SQRT_2;
+        let env = Smac::new("p", SmacParams::preset(Race::Protoss, 10, 10)).unwrap();
+        let mut st = env.blank_state();
+        let mut rng = stream(6, domain::ENV, 0);
+        let (mut occupied, mut nearest) = ([0usize; 5], f32::MAX);
+        // Episodes by the set of diagonals used (bit k: corner C_k).
+        let mut by_set = [0usize; 16];
+        for _ in 0..4000 {
+            env.place_surrounded(&mut st, &mut rng);
+            assert!((0..10).all(|a| st.x[a] == 16.0 && st.y[a] == 16.0), "allies at the centre");
+            let mut points: Vec<(f32, f32)> = Vec::new();
+            for e in 10..20 {
+                if !points.contains(&(st.x[e], st.y[e])) {
+                    points.push((st.x[e], st.y[e]));
+                }
+            }
+            let mut diagonals = Vec::new();
+            for &(x, y) in &points {
+                let (dx, dy) = (x - 16.0, y - 16.0);
+                assert!((dx.abs() - dy.abs()).abs() < 1e-4, "({x}, {y}) off the diagonals");
+                // t·D + (1 − t)·C lies 2√2 (t → 1) to 16√2 (t = 0) from the centre.
+                let r = dx.hypot(dy);
+                assert!((2.0 * SQRT_2 - 1e-4..=16.0 * SQRT_2 + 1e-4).contains(&r), "{r}");
+                nearest = nearest.min(r);
+                let diagonal = match (dx > 0.0, dy > 0.0) {
+                    (false, false) => 0,
+                    (false, true) => 1,
+                    (true, true) => 2,
+                    (true, false) => 3,
+                };
+                assert!(!diagonals.contains(&diagonal), "two groups on one diagonal");
+                diagonals.push(diagonal);
+            }
+            occupied[points.len()] += 1;
+            by_set[diagonals.iter().map(|&k| 1 << k).sum::<usize>()] += 1;
+        }
+        // The diagonals are drawn without replacement, uniformly: each set of 2 (3) of them
+        // carries 1/6 (1/4) of the episodes with 2 (3) groups.
+        for (size, share) in [(2u32, 1.0 / 6.0), (3, 0.25)] {
+            let sets = (0..16usize).filter(|s| s.count_ones() == size);
+            let total: usize = sets.clone().map(|s| by_set[s]).sum();
+            for s in sets {
+                let f = by_set[s] as f64 / total as f64;
+                assert!((f - share).abs() < 0.05, "diagonals {s:#06b}: {f} of {total}");
+            }
+        }
+        // G ~ U{1..4} groups with multinomial sizes: 1 to 4 occupied points all occur, about a
+        // quarter of the episodes with a single group.
+        assert!(occupied[1..].iter().all(|&c| c > 0), "{occupied:?}");
+        assert!((800..1200).contains(&occupied[1]), "{occupied:?}");
+        assert!(nearest < 2.0 * SQRT_2 + 0.05, "t → 1 reaches the inner point: {nearest}");
+    }
+
+    #[test]
+    fn unit_types_follow_the_weights() {
+        // Zerg: zergling 0.45, baneling 0.10, hydralisk 0.45.
+        let env = Smac::new("z", SmacParams::preset(Race::Zerg, 5, 5)).unwrap();
+        let mut rng = stream(7, domain::ENV, 0);
+        let draws = 20_000;
+        let mut counts = [0usize; 3];
+        for _ in 0..draws {
+            let k = env.draw_kind(&mut rng);
+            counts[env.params.unit_types.iter().position(|&t| t == k).unwrap()] += 1;
+        }
+        // Standard error at most 0.0036: 4 of them.
+        for (c, w) in counts.iter().zip(&env.params.weights) {
+            assert!((*c as f64 / draws as f64 - w).abs() < 0.015, "{counts:?}");
+        }
+    }
+
+    #[test]
+    fn only_teams_made_entirely_of_exception_types_are_redrawn() {
+        // Marine 0.5, medivac 0.5 (the exception type), two units: {marine, medivac} is kept
+        // (2/3 of the accepted teams), {medivac, medivac} never.
+        let mut p = SmacParams::preset(Race::Terran, 2, 2);
+        p.weights = vec![0.5, 0.0, 0.5];
+        let env = Smac::new("t", p).unwrap();
+        let mut rng = stream(8, domain::ENV, 0);
+        let mut kinds = [UnitKind::Marine; 2];
+        let mut mixed = 0;
+        for _ in 0..300 {
+            env.draw_group(&mut kinds, &mut rng);
+            let medivacs = kinds.iter().filter(|&&k| k == UnitKind::Medivac).count();
+            assert!(medivacs < 2, "an all-medivac team");
+            mixed += usize::from(medivacs == 1);
+        }
+        assert!((150..250).contains(&mixed), "{mixed} of 300");
+    }
+
+    #[test]
+    fn the_extra_enemies_of_20_vs_23_are_drawn_as_a_group_of_their_own() {
+        // Marauder 0.5, medivac 0.5: the 3 extra enemies are never all medivacs (1/8 of the raw
+        // draws), they are redrawn every episode, and no marine (weight 0) appears.
+        let mut p = SmacParams::preset(Race::Terran, 20, 23);
+        p.weights = vec![0.0, 0.5, 0.5];
+        let env = Smac::new("t", p).unwrap();
+        let mut st = env.blank_state();
+        let mut rng = stream(9, domain::ENV, 0);
+        let mut medivacs_seen = 0;
+        for _ in 0..100 {
+            env.reset(&mut st, &mut rng);
+            let extra = &st.kind[40..43];
+            assert!(!extra.contains(&UnitKind::Marine), "{extra:?}");
+            let medivacs = extra.iter().filter(|&&k| k == UnitKind::Medivac).count();
+            assert!(medivacs < 3, "an all-medivac extra group");
+            medivacs_seen += medivacs;
+        }
+        assert!(medivacs_seen > 50, "{medivacs_seen}");
+    }
 }

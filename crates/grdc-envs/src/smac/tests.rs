@@ -1193,3 +1193,236 @@ fn team_draws_follow_the_weights_and_the_extra_group_rejects_all_exception_draws
     }
     assert!(extra_banelings > 500, "banelings still drawn in the extra group: {extra_banelings}");
 }
+
+/// Runs `check` on the AVX2 kernels (where the CPU has them) and on the portable ones.
+fn on_both_kernels(check: impl Fn()) {
+    #[cfg(target_arch = "x86_64")]
+    for portable in [false, true] {
+        engine::force_portable(portable);
+        check();
+    }
+    #[cfg(target_arch = "x86_64")]
+    engine::force_portable(false);
+    #[cfg(not(target_arch = "x86_64"))]
+    check();
+}
+
+/// Observations `[N·O]` and visibility `[N·N]` of `st`.
+fn obs_and_visibility(env: &Smac, st: &SmacState) -> (Vec<f32>, Vec<f32>) {
+    let (lay, n) = (env.layout(), env.n);
+    let mut obs = vec![0.0; n * lay.obs_dim];
+    let mut state = vec![0.0; lay.state_dim];
+    let mut avail = vec![0.0; n * lay.n_actions];
+    let mut vis = vec![0.0; n * n];
+    let mut alive = vec![0.0; n];
+    let views = EnvViews {
+        obs: &mut obs,
+        state: &mut state,
+        avail: &mut avail,
+        visible: &mut vis,
+        alive: &mut alive,
+    };
+    env.write_views(st, views);
+    (obs, vis)
+}
+
+fn assert_row(got: &[f32], want: &[f32], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}");
+    assert!(got.iter().zip(want).all(|(&a, &b)| close(a, b)), "{what}: {got:?} vs {want:?}");
+}
+
+#[test]
+fn move_mask_rejects_probes_past_the_east_and_north_edges() {
+    // N int(32.3) = 32 and E int(32.2) = 32 are off the [0, 32) map; S and W stay on it.
+    let (env, mut st) = arena(Race::Terran, &[(Marine, 31.2, 31.3)], &[(Marine, 5.0, 5.0)], P);
+    let lay = env.layout();
+    let (mut avail, mut obs) = (vec![0.0; lay.n_actions], vec![0.0; lay.obs_dim]);
+    env.write_avail(&st, 0, &mut avail);
+    env.write_obs(&st, 0, &mut obs);
+    assert_eq!(&avail[2..6], &[0.0, 1.0, 0.0, 1.0]);
+    assert_eq!(&obs[0..4], &avail[2..6], "the move features are the move mask");
+    // At 30.9 the probe int(31.9) = 31 is the last cell.
+    st.x[0] = 30.9;
+    st.y[0] = 30.9;
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(&avail[2..6], &[1.0, 1.0, 1.0, 1.0]);
+}
+
+#[test]
+fn sight_is_strict_and_range_inclusive_on_both_kernels() {
+    // Stalker sight 10, range 6: ally 1 and enemy 0 at exactly 10 are unseen (d < sight);
+    // enemy 1 at exactly 6 is seen and attackable (d ≤ range).
+    let allies = [(Stalker, 10.0, 10.0), (Stalker, 20.0, 10.0)];
+    let enemies = [(Stalker, 10.0, 20.0), (Stalker, 16.0, 10.0)];
+    let (env, st) = arena(Race::Protoss, &allies, &enemies, P);
+    on_both_kernels(|| {
+        let lay = env.layout();
+        let (obs, vis) = obs_and_visibility(&env, &st);
+        let mut avail = vec![0.0; lay.n_actions];
+        env.write_avail(&st, 0, &mut avail);
+        assert!(obs[4..13].iter().all(|&v| v == 0.0), "enemy 0 at the sight radius");
+        assert_row(&obs[13..22], &[1.0, 0.6, 0.6, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0], "enemy 1");
+        assert!(obs[22..31].iter().all(|&v| v == 0.0), "ally 1 at the sight radius");
+        assert_eq!(&vis[0..2], &[0.0, 0.0]);
+        assert_eq!(&avail[6..8], &[0.0, 1.0]);
+    });
+}
+
+#[test]
+fn medivac_heals_neither_itself_nor_another_medivac() {
+    // Terran 3 v 1 has 6 + 3 actions; heal slots are ally ids. Both other allies are within 4.
+    let allies = [(Medivac, 10.0, 10.0), (Medivac, 12.0, 10.0), (Marine, 13.0, 10.0)];
+    let (env, st) = arena(Race::Terran, &allies, &[(Marine, 30.0, 30.0)], P);
+    let mut avail = vec![0.0; env.layout().n_actions];
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(&avail[6..9], &[0.0, 0.0, 1.0]);
+    assert!(!env.can_target_slot(&st, 0, 1, true), "no medivac target even unranged");
+}
+
+#[test]
+fn faithful_quirk_keeps_the_rows_above_the_highest_unspotted_enemy() {
+    // Enemy 0 is out of sight and never spotted, enemy 1 at 4 is: blank_upto = 1 blanks row 0
+    // only, row 1 = [4 ≤ 5, 4/9, 4/9, 0, health 1, marine].
+    let enemies = [(Marine, 30.0, 30.0), (Marine, 14.0, 10.0)];
+    let mut p = SmacParams::preset(Race::Terran, 1, 2);
+    p.opponent = P;
+    p.faithful_quirks = true;
+    let (env, mut st) = arena_with(p, &[(Marine, 10.0, 10.0)], &enemies);
+    st.spot_flags.fill(0);
+    env.spot_pass(&mut st, &mut rng());
+    assert_eq!(st.blank_upto[0], 1);
+    let e = env.layout().obs_enemy;
+    let row1 = [1.0, 4.0 / 9.0, 4.0 / 9.0, 0.0, 1.0, 1.0, 0.0, 0.0];
+    on_both_kernels(|| {
+        let (obs, _) = obs_and_visibility(&env, &st);
+        assert!(obs[4..4 + e].iter().all(|&v| v == 0.0), "row 0 unspotted");
+        assert_row(&obs[4 + e..4 + 2 * e], &row1, "row 1");
+    });
+    // Enemy 0 comes into sight: everything spotted, nothing blanked.
+    st.x[1] = 12.0;
+    st.y[1] = 10.0;
+    env.spot_pass(&mut st, &mut rng());
+    assert_eq!(st.blank_upto[0], 0);
+    on_both_kernels(|| {
+        let (obs, _) = obs_and_visibility(&env, &st);
+        assert_row(&obs[4..4 + e], &[1.0, 2.0 / 9.0, 2.0 / 9.0, 0.0, 1.0, 1.0, 0.0, 0.0], "row 0");
+        assert_row(&obs[4 + e..4 + 2 * e], &row1, "row 1");
+    });
+}
+
+#[test]
+fn a_dead_enemy_in_sight_is_spotted_again_at_its_last_position() {
+    // Both enemies are spotted; enemy 1 dies in sight. Its flags and tag are cleared, then
+    // agent 0, which sees its stored position, tags it again: no unspotted enemy, no blanking.
+    let enemies = [(Marine, 14.0, 10.0), (Marine, 12.0, 10.0)];
+    let mut p = SmacParams::preset(Race::Terran, 1, 2);
+    p.opponent = P;
+    p.faithful_quirks = true;
+    let (env, mut st) = arena_with(p, &[(Marine, 10.0, 10.0)], &enemies);
+    st.spot_flags.fill(0);
+    env.spot_pass(&mut st, &mut rng());
+    assert_eq!(st.blank_upto[0], 0);
+    env.kill(&mut st, 2);
+    env.spot_pass(&mut st, &mut rng());
+    assert_eq!((st.spot_tag[1], st.spot_flags[1]), (0, 1));
+    assert_eq!(st.blank_upto[0], 0);
+    let mut obs = vec![0.0; env.layout().obs_dim];
+    env.write_obs(&st, 0, &mut obs);
+    assert_eq!(obs[4], 1.0, "row 0 is not blanked");
+}
+
+#[test]
+fn with_prob_obs_enemy_zero_only_the_spotter_sees_the_enemy() {
+    let mut p = SmacParams::preset(Race::Terran, 2, 1);
+    p.opponent = P;
+    p.prob_obs_enemy = 0.0;
+    let allies = [(Marine, 10.0, 10.0), (Marine, 10.0, 12.0)];
+    let (env, mut st) = arena_with(p, &allies, &[(Marine, 14.0, 10.0)]);
+    st.spot_flags.fill(0);
+    env.spot_pass(&mut st, &mut rng());
+    let spotter = usize::from(st.spot_tag[0]);
+    assert!(spotter < 2);
+    let (obs, _) = obs_and_visibility(&env, &st);
+    let o = env.layout().obs_dim;
+    for a in 0..2 {
+        assert_eq!(obs[a * o + 5] > 0.0, a == spotter, "agent {a}, spotter {spotter}");
+    }
+}
+
+#[test]
+fn own_features_hold_x_then_y_over_the_map_size() {
+    let (env, st) = arena(Race::Terran, &[(Marauder, 8.0, 24.0)], &[(Marine, 30.0, 2.0)], P);
+    let lay = env.layout();
+    let mut obs = vec![0.0; lay.obs_dim];
+    env.write_obs(&st, 0, &mut obs);
+    // health, x/32, y/32, marauder.
+    assert_eq!(&obs[lay.obs_dim - 6..], &[1.0, 0.25, 0.75, 0.0, 1.0, 0.0]);
+    let mut state = vec![0.0; lay.state_dim];
+    env.write_state(&st, &mut state);
+    // health, cooldown, (x − 16)/32, (y − 16)/32, marauder.
+    assert_eq!(&state[0..7], &[1.0, 0.0, -0.25, 0.25, 0.0, 1.0, 0.0]);
+}
+
+#[test]
+fn max_reward_counts_every_enemy_with_its_shield() {
+    let enemies = [(Stalker, 20.0, 10.0), (Zealot, 20.0, 14.0)];
+    let (_, st) = arena(Race::Protoss, &[(Stalker, 10.0, 10.0)], &enemies, P);
+    // 10 · 2 + 200 + (80 + 80) + (100 + 50).
+    assert!(close(st.max_reward, 530.0), "{}", st.max_reward);
+}
+
+#[test]
+fn episode_stats_report_outcome_survivors_damage_and_scale() {
+    let allies = [(Marine, 1.0, 1.0), (Marine, 2.0, 2.0)];
+    let enemies = [(Marine, 20.0, 1.0), (Marine, 20.0, 3.0), (Marine, 20.0, 5.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &enemies, P);
+    env.kill(&mut st, 0);
+    env.kill(&mut st, 3);
+    st.damage_dealt = 30.0;
+    st.damage_taken = 12.0;
+    st.outcome = Outcome::Draw;
+    let mut s = vec![0.0; STAT_NAMES.len()];
+    env.episode_stats(&st, &mut s);
+    // won, draw, lost, timeout, allies, enemies, dealt, taken, 10·3 + 200 + 3·45.
+    assert_eq!(s, vec![0.0, 1.0, 0.0, 0.0, 1.0, 2.0, 30.0, 12.0, 365.0]);
+    st.outcome = Outcome::Timeout;
+    env.episode_stats(&st, &mut s);
+    assert_eq!(&s[..4], &[0.0, 0.0, 0.0, 1.0]);
+}
+
+#[test]
+fn replay_frame_lists_sides_positions_and_who_hit_whom() {
+    let allies = [(Marine, 10.0, 10.0), (Marine, 10.0, 12.0)];
+    let (env, mut st) = arena(Race::Terran, &allies, &[(Marine, 14.0, 10.0)], P);
+    env.step(&mut st, &[6, 1], &mut rng());
+    let f = env.frame(&st);
+    let units = f["units"].as_array().unwrap();
+    let sides: Vec<&str> = units.iter().map(|u| u["side"].as_str().unwrap()).collect();
+    assert_eq!(sides, ["ally", "ally", "enemy"]);
+    assert_eq!((units[1]["x"].as_f64(), units[1]["y"].as_f64()), (Some(10.0), Some(12.0)));
+    assert_eq!(units[0]["last_action"], 6);
+    assert!(units[2]["last_action"].is_null());
+    // Only ally 0 fired (a passive enemy): one 6-damage shot of unit 0 on unit 2.
+    let events = f["events"].as_array().unwrap();
+    assert!(!events.is_empty());
+    for e in events {
+        assert_eq!((e[2].as_u64(), e[3].as_u64(), e[4].as_f64()), (Some(0), Some(2), Some(6.0)));
+    }
+}
+
+#[test]
+fn dead_units_have_zero_state_rows() {
+    let allies = [(Stalker, 10.0, 10.0), (Zealot, 12.0, 10.0)];
+    let enemies = [(Stalker, 20.0, 10.0), (Zealot, 22.0, 10.0)];
+    let (env, mut st) = arena(Race::Protoss, &allies, &enemies, P);
+    env.kill(&mut st, 1);
+    env.kill(&mut st, 2);
+    let lay = env.layout();
+    let mut state = vec![0.0; lay.state_dim];
+    env.write_state(&st, &mut state);
+    // Ally rows are 8 wide, enemy rows 7: ally 1 at 8..16, enemy 0 at 16..23.
+    assert!(state[8..16].iter().all(|&v| v == 0.0), "dead ally: {:?}", &state[8..16]);
+    assert!(state[16..23].iter().all(|&v| v == 0.0), "dead enemy: {:?}", &state[16..23]);
+    assert_eq!(state[0], 1.0);
+    assert_eq!(state[23], 1.0);
+}
