@@ -530,3 +530,104 @@ fn greedy_agreement_counts_weighted_matches_over_active_prototypes() {
     let active = [1.0, 1.0, 0.0];
     assert!((greedy_agreement(&logits, &sampled, &w, &active) - 0.5).abs() < 1e-6);
 }
+
+#[test]
+fn the_policy_prunes_again_only_prune_every_updates_after_its_last_pass() {
+    let cfg = GrdcConfig {
+        prune_start: 1,
+        prune_every: 3,
+        kappa: 0.2,
+        min_roles: 2,
+        log_prunes: false,
+        ..Default::default()
+    };
+    let mut p = policy(cfg);
+    let mut adam = Adam::new(AdamConfig::default(), p.actor_params());
+    let active =
+        |p: &GrdcPolicy| -> Vec<usize> { (0..10).filter(|&k| p.prune_state().active[k]).collect() };
+    let later = [0.9, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    // Update 1, the first pass: prototypes 3..9 (usage 0 < κ = 0.2) go.
+    p_usage(&p, &[0.4, 0.3, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    p.after_update(&UpdateInfo { iteration: 1, env_step: 1 }, &mut adam);
+    assert_eq!(active(&p), [0, 1, 2]);
+    // Updates 2 and 3 lie within `prune_every = 3` of it: no pass, whatever the usage.
+    for it in 2..4 {
+        p_usage(&p, &later);
+        p.after_update(&UpdateInfo { iteration: it, env_step: it }, &mut adam);
+        assert_eq!(active(&p), [0, 1, 2], "update {it}");
+    }
+    // Update 4 = 1 + 3: the next pass prunes prototype 2 (0.0); the floor of 2 keeps 1 (0.1).
+    p_usage(&p, &later);
+    p.after_update(&UpdateInfo { iteration: 4, env_step: 4 }, &mut adam);
+    assert_eq!(active(&p), [0, 1]);
+}
+
+#[test]
+fn minimising_the_role_entropy_flips_the_sign_of_its_gradient() {
+    // The loss carries −λ_re·H(q̄) to maximise and +λ_re·H(q̄) to minimise: on the same
+    // batch the two prototype gradients of the term are opposite.
+    let d = step_data();
+    let gradient = |dir: super::EntropyDirection| -> Vec<f32> {
+        let mut p = policy(GrdcConfig { role_entropy: dir, ..Default::default() });
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (a, lp, v) = act(&mut p, &d, ActMode::Sample(&mut rng));
+        let b = batch(&d, a, lp, v);
+        let mut grads = Grads::new();
+        let mut tape = Tape::new(p.actor_params());
+        let ev = p.evaluate_actor(&mut tape, &b, &mut rng);
+        let term = ev.pooled.expect("pooled role entropy");
+        let (re, _) = p.pooled_actor_loss(&mut tape, &term, &term.partial);
+        tape.backward(re, 1.0, &mut grads);
+        grads.get(p.actor().prototypes).expect("a prototype gradient").data().to_vec()
+    };
+    let up = gradient(super::EntropyDirection::Maximise);
+    let down = gradient(super::EntropyDirection::Minimise);
+    assert!(up.iter().any(|v| v.abs() > 1e-7), "{up:?}");
+    for (u, m) in up.iter().zip(&down) {
+        assert!((u + m).abs() <= 1e-6 * u.abs().max(1e-3), "{up:?} vs {down:?}");
+    }
+}
+
+/// The straight-through roles pass the gradient of the soft sample `softmax((l + g)/τ)`
+/// (τ = 0.5): a loss on the hard roles and the same loss on the soft sample give the same
+/// prototype gradient.
+#[test]
+fn hard_roles_pass_the_gradient_of_the_soft_sample_at_tau() {
+    let cfg = GrdcConfig { tau: 0.5, ..GrdcConfig::default() };
+    let k = cfg.prototypes;
+    let mut store = ParamStore::new();
+    let actor = GrdcActor::new(&mut store, O, A, &model(), &cfg, &mut ChaCha8Rng::seed_from_u64(3));
+    let noise: Vec<f32> = (0..N * k).map(|i| (i as f32 * 1.37).sin() * 1.5).collect();
+    let weights: Vec<f32> = (0..N * k).map(|i| (i * 7 % 5) as f32 - 2.0).collect();
+    let (x, vis, h0) = (obs(1, 0.5), visibility(), vec![0.0; N * H]);
+    let active = vec![1.0; k];
+    let gradient = |hard: bool| -> Vec<f32> {
+        let mut tape = Tape::new(&store);
+        let inp = ActorInput {
+            steps: 1,
+            groups: 1,
+            n: N,
+            x: &x,
+            visible: &vis,
+            alive: &[1.0; N],
+            masks: &[0.0],
+            h0: &h0,
+            noise: Some(&noise),
+            active: &active,
+            sparse: false,
+        };
+        let out = actor.forward(&mut tape, &inp);
+        let y = if hard { out.roles } else { out.soft.expect("a soft sample") };
+        let w = tape.constant_slice([N, k], &weights);
+        let loss = tape.mul(y, w);
+        let loss = tape.sum(loss);
+        let mut grads = grdc_nn::Grads::new();
+        tape.backward(loss, 1.0, &mut grads);
+        grads.get(actor.prototypes).expect("a prototype gradient").data().to_vec()
+    };
+    let (hard, soft) = (gradient(true), gradient(false));
+    assert!(soft.iter().any(|v| v.abs() > 1e-4), "{soft:?}");
+    for (h, s) in hard.iter().zip(&soft) {
+        assert!((h - s).abs() < 1e-5, "{hard:?} vs {soft:?}");
+    }
+}

@@ -10,9 +10,10 @@ use super::config::MasiaConfig;
 use super::latent::{LatentModel, LossInput};
 use super::model::MasiaActor;
 use super::policy::MasiaPolicy;
+use crate::comm::model::CommInput;
 use crate::policy::{Policy, UpdateInfo};
 use crate::test_support::{
-    A, H, N, O, S, greedy, model, obs, perturb, rollout, steps, with_team_step,
+    A, H, N, O, S, apply, greedy, model, obs, perturb, rollout, steps, visibility, with_team_step,
 };
 
 fn cfg() -> MasiaConfig {
@@ -333,4 +334,104 @@ fn without_the_representation_loss_there_is_no_auxiliary_term() {
     // Greedy acting is deterministic.
     let (g1, g2) = (greedy(&mut p, &d), greedy(&mut p, &d));
     assert_eq!(g1, g2);
+}
+
+#[test]
+fn a_dead_agents_part_of_the_latent_is_zero_whatever_its_aggregator_outputs() {
+    // (M4): z_i = alive_i · W_z e_i. With a bias of 0.5 on W_z a dead agent's aggregator
+    // (which receives nothing) still outputs W_z e_i + b_z ≠ 0; only the alive factor zeros it.
+    let c = cfg();
+    let (mut store, a) = actor(&c);
+    let d = c.latent_dim;
+    let bias = a.aggregator.out.bias.expect("W_z has a bias");
+    let shape = store.get(bias).shape();
+    store.set(bias, grdc_nn::Tensor::full(shape, 0.5));
+    let mut alive = vec![1.0; N];
+    alive[2] = 0.0;
+    let (z, _) = one_step(&store, &a, &obs(1, 0.4), &alive);
+    assert!(z[2 * d..3 * d].iter().all(|&v| v == 0.0), "{z:?}");
+    assert!(z[..2 * d].iter().any(|&v| v != 0.0));
+}
+
+#[test]
+fn attention_weights_are_the_scaled_softmax_over_the_agent_and_its_living_teammates() {
+    // (M2): w_ij = softmax_j(q_i · k_j / √d_a) over A_i = {i} ∪ living teammates, the agent
+    // itself first; d_a = 4, so the scores are halved.
+    let c = MasiaConfig { attn_dim: 4, ..cfg() };
+    let (mut store, a) = actor(&c);
+    for lin in &a.aggregator.qkv[..2] {
+        for v in store.get_mut(lin.weight).data_mut() {
+            *v *= 3.0;
+        }
+    }
+    let mut alive = vec![1.0; N];
+    alive[3] = 0.0;
+    let x = obs(1, 0.7);
+    let mut tape = Tape::inference(&store);
+    let out =
+        with_team_step(&x, &alive, a.state_size(), |inp| a.forward(&mut tape, inp, Arc::default()));
+    let got = tape.data(out.enc.weights).to_vec();
+    let [wq, wk, _] = &a.aggregator.qkv;
+    let q: Vec<Vec<f32>> = x.chunks(O).map(|r| apply(&store, wq, r)).collect();
+    let k: Vec<Vec<f32>> = x.chunks(O).map(|r| apply(&store, wk, r)).collect();
+    let dot = |i: usize, j: usize| -> f64 {
+        q[i].iter().zip(&k[j]).map(|(a, b)| f64::from(*a) * f64::from(*b)).sum()
+    };
+    let softmax = |s: &[f64]| -> Vec<f64> {
+        let top = s.iter().copied().fold(f64::MIN, f64::max);
+        let e: Vec<f64> = s.iter().map(|v| (v - top).exp()).collect();
+        let sum: f64 = e.iter().sum();
+        e.into_iter().map(|v| v / sum).collect()
+    };
+    let (mut at, mut unscaled_gap) = (0, 0.0f64);
+    for i in 0..N {
+        let senders: Vec<u32> = if alive[i] > 0.5 {
+            std::iter::once(i)
+                .chain((0..N).filter(|&j| j != i && alive[j] > 0.5))
+                .map(|j| j as u32)
+                .collect()
+        } else {
+            Vec::new()
+        };
+        assert_eq!(out.edges.row(i), &senders[..], "A_{i}");
+        let scores: Vec<f64> = senders.iter().map(|&j| dot(i, j as usize)).collect();
+        let halved: Vec<f64> = scores.iter().map(|s| s / 2.0).collect();
+        for (want, plain) in softmax(&halved).into_iter().zip(softmax(&scores)) {
+            assert!((f64::from(got[at]) - want).abs() < 1e-5, "edge {at}: {} vs {want}", got[at]);
+            unscaled_gap = unscaled_gap.max((want - plain).abs());
+            at += 1;
+        }
+    }
+    assert_eq!(at, got.len());
+    assert!(unscaled_gap > 1e-3, "the scale would not show: {unscaled_gap}");
+}
+
+#[test]
+fn an_episode_start_inside_a_chunk_resets_the_aggregator_state() {
+    // (M3): the second of two steps starts an episode (mask 0), so its latent is that of a
+    // first step from zero states, whatever the first step left in `e`.
+    let c = cfg();
+    let (store, a) = actor(&c);
+    let nd = N * c.latent_dim;
+    let x = obs(2, 0.3);
+    let alive = vec![1.0; 2 * N];
+    let vis: Vec<f32> = visibility().repeat(2);
+    let h0 = vec![0.0; N * a.state_size()];
+    let mut tape = Tape::inference(&store);
+    let inp = CommInput {
+        steps: 2,
+        groups: 1,
+        n: N,
+        x: &x,
+        visible: &vis,
+        alive: &alive,
+        masks: &[1.0, 0.0],
+        h0: &h0,
+    };
+    let out = a.forward(&mut tape, &inp, Arc::default());
+    let second = tape.data(out.enc.z)[nd..].to_vec();
+    let (fresh, _) = one_step(&store, &a, &x[N * O..], &alive[..N]);
+    for (g, w) in second.iter().zip(&fresh) {
+        assert!((g - w).abs() < 1e-6, "{second:?} vs {fresh:?}");
+    }
 }

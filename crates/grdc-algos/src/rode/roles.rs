@@ -373,4 +373,25 @@ mod tests {
         assert!(init.check(11, 3, 5).is_ok());
         assert!(init.check(11, 3, 2).is_err());
     }
+
+    #[test]
+    fn a_point_equally_near_two_centres_joins_the_first() {
+        // 0 lies at distance 1 from the centres 1 and −1: it joins centre 0; 3 joins centre 2.
+        let mut labels = vec![u32::MAX; 2];
+        assert!(assign(&[0.0, 3.0], &[1.0, -1.0, 3.0], 1, &mut labels));
+        assert_eq!(labels, [0, 2]);
+        assert!(!assign(&[0.0, 3.0], &[1.0, -1.0, 3.0], 1, &mut labels), "nothing changes");
+    }
+
+    #[test]
+    fn kmeans_keeps_the_start_of_least_inertia() {
+        // The corners of a 10 × 9 rectangle, k = 2. A start whose second seed lies above the
+        // first (probability 81 / 362 per start) ends in the stable top/bottom split, inertia
+        // 4 · 5² = 100; the others end in the left/right split, 4 · 4.5² = 81, the one kept.
+        let z = [0.0, 0.0, 0.0, 9.0, 10.0, 0.0, 10.0, 9.0];
+        for seed in 0..4 {
+            let l = kmeans(&z, 4, 2, &mut kmeans_rng(seed));
+            assert!(l[0] == l[1] && l[2] == l[3] && l[0] != l[2], "seed {seed}: {l:?}");
+        }
+    }
 }

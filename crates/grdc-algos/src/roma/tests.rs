@@ -350,3 +350,37 @@ fn greedy_acting_is_deterministic_and_the_update_count_is_saved() {
     let e = q.load_extra_state(&serde_json::json!([])).unwrap_err();
     assert!(e.starts_with("roma state:"), "{e}");
 }
+
+#[test]
+fn a_step_without_active_rows_does_not_count_in_the_mean_over_steps() {
+    // The last of 4 steps has no active row (padding): both losses average over the 3
+    // steps that have some, as `losses_by_hand` does.
+    let c = cfg();
+    let mut p = policy(c.clone());
+    let mut batch = rollout(&mut p, &steps(4), 3);
+    let slice = batch.chunks * N;
+    let last = (batch.len - 1) * slice;
+    batch.active[last..].fill(0.0);
+    let a = p.actor();
+    let x = batch.obs.clone();
+    let inp = CommInput::of_batch(&batch, N, &x);
+    let mut tape = Tape::new(p.actor_params());
+    let mut noise = Vec::new();
+    crate::grdc::graph::keyed_normal(11, &batch.obs, O, N, c.latent_dim, &mut noise);
+    let out = a.forward(&mut tape, &inp, Some(&noise), &mut RomaBuffers::default());
+    let losses = a.losses(&mut tape, &out, &inp, &batch.active, &mut RomaBuffers::default());
+    let vals = (
+        tape.data(out.mean).to_vec(),
+        tape.data(out.var).to_vec(),
+        tape.data(out.role).to_vec(),
+        tape.data(out.hs).to_vec(),
+    );
+    let (ce, dis, _) =
+        losses_by_hand(p.actor_params(), a, &c, &batch, (&vals.0, &vals.1, &vals.2, &vals.3));
+    assert!(
+        (f64::from(losses.ce) - ce).abs() < 1e-4 * ce.abs().max(1.0),
+        "ce {} vs {ce}",
+        losses.ce
+    );
+    assert!((f64::from(losses.dis) - dis).abs() < 1e-5, "dis {} vs {dis}", losses.dis);
+}

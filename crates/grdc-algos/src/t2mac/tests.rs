@@ -275,3 +275,15 @@ fn final_opinions_weight_rows_and_count_the_received_evidence() {
     assert_eq!(final_opinions(&e, &f, &[0.0, 3.0, 1.0], 0.5, 2), (0.4375, 0.75));
     assert_eq!(final_opinions(&e, &f, &[0.0; 3], 0.5, 2), (0.0, 0.0));
 }
+
+#[test]
+fn a_probability_equal_to_the_threshold_does_not_send() {
+    // `p > θ` (the probability must exceed θ): at θ = 0.75 a probability of exactly 0.75
+    // sends nothing, 0.76 sends.
+    let alive = [1.0, 1.0];
+    let mut send = Vec::new();
+    send_mask(&[0.25, 0.75, 0.75, 0.25], &alive, 2, 0.75, &mut send);
+    assert_eq!(send, [0.0; 4]);
+    send_mask(&[0.24, 0.76, 0.76, 0.24], &alive, 2, 0.75, &mut send);
+    assert_eq!(send, [0.0, 1.0, 1.0, 0.0]);
+}
