@@ -61,7 +61,7 @@ impl ActivationKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
-    /// Width `H` of every hidden layer and of the GRU (default 64).
+    /// Width `H` of every hidden layer and of the GRU, in `1..=16384` (default 64).
     pub hidden: usize,
     /// Hidden activation (default `relu`; on-policy's MPE spread script selects `tanh`).
     pub activation: ActivationKind,
@@ -92,11 +92,11 @@ impl Default for ModelConfig {
 }
 
 impl ModelConfig {
-    /// Check the ranges (`hidden ≥ 1`, `policy_gain` finite and `≥ 0`); the error names the
+    /// Check the ranges (`hidden` in `1..=`[`MAX_SIZE`](crate::options::MAX_SIZE), `policy_gain` finite and `≥ 0`); the error names the
     /// option and its value.
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("model");
-        s.count("hidden", self.hidden as u64, 1 << 14)?;
+        s.size("hidden", self.hidden)?;
         s.non_negative("policy_gain", self.policy_gain)
     }
 }

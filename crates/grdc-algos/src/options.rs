@@ -4,6 +4,15 @@
 //! [`crate::grdc::GrdcConfig`]) reports the first option outside its range as an
 //! [`OptionError`] (`ppo.lr: -1 must be a finite number ≥ 0`); nothing is clamped.
 
+/// The largest layer width, head count or other network size option (`model.hidden`,
+/// `grdc.prototypes`, `comm.key_dim`, …): far above any sensible value, so that a typo is an
+/// error naming the key rather than an abort on an impossible allocation.
+pub const MAX_SIZE: u64 = 1 << 14;
+
+/// The smallest temperature of a (Gumbel-)softmax (`grdc.tau`, `g2anet.tau`,
+/// `tgcnet.tau`): dividing logits by a smaller one overflows `f32` and the update diverges.
+pub const MIN_TEMPERATURE: f32 = 1e-6;
+
 /// An option outside its range: `section.key: message`, where the message names the value.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{}: {message}", self.path())]
@@ -50,6 +59,24 @@ impl Section {
             return Err(self.error(key, format!("{v} is above the largest value, {max}")));
         }
         Ok(())
+    }
+
+    /// A network size in `1..=`[`MAX_SIZE`].
+    pub fn size(self, key: &'static str, v: usize) -> Result<(), OptionError> {
+        self.count(key, v as u64, MAX_SIZE)
+    }
+
+    /// A softmax temperature: a finite number `≥` [`MIN_TEMPERATURE`].
+    pub fn temperature(self, key: &'static str, v: f32) -> Result<(), OptionError> {
+        if v >= MIN_TEMPERATURE && v.is_finite() {
+            Ok(())
+        } else {
+            let message = format!(
+                "{v} must be a finite number ≥ {MIN_TEMPERATURE:e} (logits divided by a smaller \
+                 temperature overflow)"
+            );
+            Err(self.error(key, message))
+        }
     }
 
     /// A finite number `> 0`.
@@ -121,5 +148,133 @@ mod tests {
         assert!(s.within("gae_lambda", f32::NAN, (0.0, 1.0), false).is_err());
         let top = Section("").at_least_one("total_steps", 0).unwrap_err();
         assert_eq!(top.to_string(), "total_steps: 0 must be at least 1");
+    }
+
+    /// Every network size of every algorithm section is refused above [`MAX_SIZE`] (a size
+    /// of 10⁹ would abort on its allocation), and every softmax temperature below
+    /// [`MIN_TEMPERATURE`] (logits divided by 10⁻³⁸ overflow to `inf`).
+    #[test]
+    fn sizes_have_an_upper_bound_and_temperatures_a_floor() {
+        use crate::comm::CommConfig;
+        use crate::g2anet::G2aConfig;
+        use crate::grdc::GrdcConfig;
+        use crate::masia::MasiaConfig;
+        use crate::rode::RodeConfig;
+        use crate::roma::RomaConfig;
+        use crate::t2mac::T2macConfig;
+        use crate::tgcnet::TgcConfig;
+        let big = MAX_SIZE as usize + 1;
+        let refused = |r: Result<(), OptionError>| r.map_err(|e| e.path()).unwrap_err();
+        let grdc = GrdcConfig { prototypes: big, min_roles: 1, ..GrdcConfig::default() };
+        let sizes = [
+            (
+                refused(crate::ModelConfig { hidden: big, ..Default::default() }.validate()),
+                "model.hidden",
+            ),
+            (refused(grdc.validate()), "grdc.prototypes"),
+            (refused(CommConfig { passes: big, ..Default::default() }.validate()), "comm.passes"),
+            (refused(CommConfig { key_dim: big, ..Default::default() }.validate()), "comm.key_dim"),
+            (refused(CommConfig { heads: big, ..Default::default() }.validate()), "comm.heads"),
+            (
+                refused(G2aConfig { attention_dim: big, ..Default::default() }.validate()),
+                "g2anet.attention_dim",
+            ),
+            (
+                refused(MasiaConfig { attn_dim: big, ..Default::default() }.validate()),
+                "masia.attn_dim",
+            ),
+            (
+                refused(MasiaConfig { encoder_hidden: big, ..Default::default() }.validate()),
+                "masia.encoder_hidden",
+            ),
+            (
+                refused(MasiaConfig { latent_dim: big, ..Default::default() }.validate()),
+                "masia.latent_dim",
+            ),
+            (
+                refused(MasiaConfig { ob_embed: big, ..Default::default() }.validate()),
+                "masia.ob_embed",
+            ),
+            (
+                refused(MasiaConfig { action_embed: big, ..Default::default() }.validate()),
+                "masia.action_embed",
+            ),
+            (
+                refused(MasiaConfig { model_hidden: big, ..Default::default() }.validate()),
+                "masia.model_hidden",
+            ),
+            (
+                refused(MasiaConfig { spr_dim: big, ..Default::default() }.validate()),
+                "masia.spr_dim",
+            ),
+            (
+                refused(TgcConfig { graph_heads: big, ..Default::default() }.validate()),
+                "tgcnet.graph_heads",
+            ),
+            (
+                refused(TgcConfig { graph_dim: big, ..Default::default() }.validate()),
+                "tgcnet.graph_dim",
+            ),
+            (refused(TgcConfig { blocks: big, ..Default::default() }.validate()), "tgcnet.blocks"),
+            (
+                refused(TgcConfig { block_heads: big, ..Default::default() }.validate()),
+                "tgcnet.block_heads",
+            ),
+            (
+                refused(TgcConfig { head_dim: big, ..Default::default() }.validate()),
+                "tgcnet.head_dim",
+            ),
+            (
+                refused(TgcConfig { coarsen_dim: big, ..Default::default() }.validate()),
+                "tgcnet.coarsen_dim",
+            ),
+            (
+                refused(T2macConfig { key_dim: big, ..Default::default() }.validate()),
+                "t2mac.key_dim",
+            ),
+            (
+                refused(T2macConfig { selector_hidden: big, ..Default::default() }.validate()),
+                "t2mac.selector_hidden",
+            ),
+            (
+                refused(RodeConfig { action_latent_dim: big, ..Default::default() }.validate()),
+                "rode.action_latent_dim",
+            ),
+            (
+                refused(RodeConfig { state_latent_dim: big, ..Default::default() }.validate()),
+                "rode.state_latent_dim",
+            ),
+            (
+                refused(RomaConfig { latent_dim: big, ..Default::default() }.validate()),
+                "roma.latent_dim",
+            ),
+            (
+                refused(RomaConfig { role_hidden: big, ..Default::default() }.validate()),
+                "roma.role_hidden",
+            ),
+        ];
+        for (got, want) in sizes {
+            assert_eq!(got, want);
+        }
+        let at_max = GrdcConfig { prototypes: MAX_SIZE as usize, ..GrdcConfig::default() };
+        assert_eq!(at_max.validate(), Ok(()));
+        let tiny = 1e-38;
+        let temperatures = [
+            (refused(GrdcConfig { tau: tiny, ..Default::default() }.validate()), "grdc.tau"),
+            (refused(G2aConfig { tau: tiny, ..Default::default() }.validate()), "g2anet.tau"),
+            (refused(TgcConfig { tau: tiny, ..Default::default() }.validate()), "tgcnet.tau"),
+        ];
+        for (got, want) in temperatures {
+            assert_eq!(got, want);
+        }
+        let e = GrdcConfig { tau: tiny, ..Default::default() }.validate().unwrap_err();
+        assert!(
+            e.message.ends_with(
+                "must be a finite number ≥ 1e-6 (logits divided by a smaller temperature overflow)"
+            ),
+            "{}",
+            e.message
+        );
+        assert_eq!(GrdcConfig { tau: MIN_TEMPERATURE, ..Default::default() }.validate(), Ok(()));
     }
 }

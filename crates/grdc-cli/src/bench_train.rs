@@ -36,11 +36,9 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
         presets_dir: crate::train::presets_dir(),
         ..Default::default()
     })?;
-    let report = if cfg.threads > 0 {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(cfg.threads).build()?;
-        pool.install(|| train::bench(&cfg, &args.preset, args.steps))?
-    } else {
-        train::bench(&cfg, &args.preset, args.steps)?
+    let report = match train::worker_pool(cfg.threads)? {
+        Some(pool) => pool.install(|| train::bench(&cfg, &args.preset, args.steps))?,
+        None => train::bench(&cfg, &args.preset, args.steps)?,
     };
     if args.json {
         outln!("{}", serde_json::to_string(&report)?);

@@ -24,12 +24,12 @@ pub struct CommConfig {
     /// Communication rounds per env step `P`, at least 1 (CommNet's `comm_passes`, default
     /// 1; the TarMAC preset sets 2).
     pub passes: usize,
-    /// Size of TarMAC's signature (key) and query `d_k`, at least 1 (default 16, the TarMAC
+    /// Size of TarMAC's signature (key) and query `d_k`, in `1..=16384` (default 16, the TarMAC
     /// paper's).
     pub key_dim: usize,
     /// The channel (default `all`; the DGN preset sets `visible`).
     pub graph: CommGraph,
-    /// DGN's attention heads `M` per relation layer, at least 1 (default 1; the DGN preset
+    /// DGN's attention heads `M` per relation layer, in `1..=16384` (default 1; the DGN preset
     /// sets 4). CommNet and TarMAC ignore it.
     pub heads: usize,
     /// DGN+R's weight `λ` of the temporal relation regularisation, finite and `≥ 0` (default
@@ -56,13 +56,13 @@ impl Default for CommConfig {
 }
 
 impl CommConfig {
-    /// Check the ranges (`passes`, `key_dim`, `heads` at least 1, `relation_kl` finite and
+    /// Check the ranges (`passes`, `key_dim`, `heads` in `1..=`[`MAX_SIZE`](crate::options::MAX_SIZE), `relation_kl` finite and
     /// `≥ 0`).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("comm");
-        s.at_least_one("passes", self.passes as u64)?;
-        s.at_least_one("key_dim", self.key_dim as u64)?;
-        s.at_least_one("heads", self.heads as u64)?;
+        s.size("passes", self.passes)?;
+        s.size("key_dim", self.key_dim)?;
+        s.size("heads", self.heads)?;
         s.non_negative("relation_kl", self.relation_kl)
     }
 }

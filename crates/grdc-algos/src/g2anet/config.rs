@@ -10,10 +10,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct G2aConfig {
-    /// Size `d` of the soft attention's queries, keys and values, at least 1 (default 32,
+    /// Size `d` of the soft attention's queries, keys and values, in `1..=16384` (default 32,
     /// `attention_dim`).
     pub attention_dim: usize,
-    /// Temperature `τ` of the hard attention's Gumbel-softmax, finite and `> 0` (default
+    /// Temperature `τ` of the hard attention's Gumbel-softmax, finite and `≥ 1e-6` (default
     /// 0.01, the reference code's).
     pub tau: f32,
     /// The hard attention (default true, the reference code's `hard`); false leaves the soft
@@ -28,11 +28,11 @@ impl Default for G2aConfig {
 }
 
 impl G2aConfig {
-    /// Check the ranges (`attention_dim` at least 1, `tau` finite and `> 0`).
+    /// Check the ranges (`attention_dim` in `1..=`[`MAX_SIZE`](crate::options::MAX_SIZE), `tau` at least [`MIN_TEMPERATURE`](crate::options::MIN_TEMPERATURE)).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("g2anet");
-        s.at_least_one("attention_dim", self.attention_dim as u64)?;
-        s.positive("tau", self.tau)
+        s.size("attention_dim", self.attention_dim)?;
+        s.temperature("tau", self.tau)
     }
 }
 

@@ -65,9 +65,9 @@ pub enum NoiseKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GrdcConfig {
-    /// Number of role prototypes `K` (default 10).
+    /// Number of role prototypes `K`, in `1..=16384` (default 10).
     pub prototypes: usize,
-    /// Gumbel-softmax temperature `τ` (default 1.0).
+    /// Gumbel-softmax temperature `τ`, finite and `≥ 1e-6` (default 1.0).
     pub tau: f32,
     /// Row norm of the orthogonal prototype initialisation (default 4.0). With unit rows the
     /// logits `z·P_k` start with a spread (≈ 1) below the Gumbel noise's (≈ 1.28) and the hard
@@ -162,14 +162,14 @@ impl GrdcConfig {
     /// Check ranges; the error names the key and the value.
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("grdc");
-        s.at_least_one("prototypes", self.prototypes as u64)?;
+        s.size("prototypes", self.prototypes)?;
         if self.min_roles == 0 || self.min_roles > self.prototypes {
             return Err(s.error(
                 "min_roles",
                 format!("{} must be in 1..={}", self.min_roles, self.prototypes),
             ));
         }
-        s.positive("tau", self.tau)?;
+        s.temperature("tau", self.tau)?;
         s.positive("prototype_gain", self.prototype_gain)?;
         if !(0.0..1.0).contains(&self.kappa) {
             return Err(s.error("kappa", format!("{} must be in [0, 1)", self.kappa)));

@@ -9,24 +9,24 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MasiaConfig {
-    /// Query and key size of the aggregator's self-attention `d_a`, at least 1 (default 16,
+    /// Query and key size of the aggregator's self-attention `d_a`, in `1..=16384` (default 16,
     /// `attn_embed_dim`).
     pub attn_dim: usize,
-    /// Value size and recurrent state of the aggregator `E`, at least 1 (default 32,
+    /// Value size and recurrent state of the aggregator `E`, in `1..=16384` (default 32,
     /// `encoder_hidden_dim`).
     pub encoder_hidden: usize,
-    /// Latent size per agent `D`, at least 1 (default 8, `state_repre_dim`): the joint latent
+    /// Latent size per agent `D`, in `1..=16384` (default 8, `state_repre_dim`): the joint latent
     /// `z` has `N·D` values.
     pub latent_dim: usize,
-    /// Size of the observation embedding of the policy, at least 1 (default 32,
+    /// Size of the observation embedding of the policy, in `1..=16384` (default 32,
     /// `ob_embed_dim`).
     pub ob_embed: usize,
-    /// Size of the per-agent action embedding of the transition model, at least 1 (default 8,
+    /// Size of the per-agent action embedding of the transition model, in `1..=16384` (default 8,
     /// `action_embed_dim`).
     pub action_embed: usize,
-    /// Width of the latent model's MLPs, at least 1 (default 64, `model_hidden_dim`).
+    /// Width of the latent model's MLPs, in `1..=16384` (default 64, `model_hidden_dim`).
     pub model_hidden: usize,
-    /// Size of the projection in which latents are compared, at least 1 (default 32,
+    /// Size of the projection in which latents are compared, in `1..=16384` (default 32,
     /// `spr_dim`).
     pub spr_dim: usize,
     /// Prediction horizon `K` of the transition model (default 2, `pred_len`; 0 compares
@@ -62,16 +62,16 @@ impl Default for MasiaConfig {
 }
 
 impl MasiaConfig {
-    /// Check the ranges (every size at least 1, every weight finite and `≥ 0`).
+    /// Check the ranges (every size in `1..=`[`MAX_SIZE`](crate::options::MAX_SIZE), every weight finite and `≥ 0`).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("masia");
-        s.at_least_one("attn_dim", self.attn_dim as u64)?;
-        s.at_least_one("encoder_hidden", self.encoder_hidden as u64)?;
-        s.at_least_one("latent_dim", self.latent_dim as u64)?;
-        s.at_least_one("ob_embed", self.ob_embed as u64)?;
-        s.at_least_one("action_embed", self.action_embed as u64)?;
-        s.at_least_one("model_hidden", self.model_hidden as u64)?;
-        s.at_least_one("spr_dim", self.spr_dim as u64)?;
+        s.size("attn_dim", self.attn_dim)?;
+        s.size("encoder_hidden", self.encoder_hidden)?;
+        s.size("latent_dim", self.latent_dim)?;
+        s.size("ob_embed", self.ob_embed)?;
+        s.size("action_embed", self.action_embed)?;
+        s.size("model_hidden", self.model_hidden)?;
+        s.size("spr_dim", self.spr_dim)?;
         s.non_negative("repr_coef", self.repr_coef)?;
         s.non_negative("spr_coef", self.spr_coef)?;
         s.non_negative("rew_coef", self.rew_coef)

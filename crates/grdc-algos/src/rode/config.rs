@@ -58,10 +58,10 @@ pub struct RodeConfig {
     /// Steps between role choices `c`, at least 1 (default 5, `role_interval`): an agent
     /// picks a role at the episode's steps `0, c, 2c, …` and keeps it in between.
     pub role_interval: usize,
-    /// Size `D` of the action and role representations, at least 1 (default 20,
+    /// Size `D` of the action and role representations, in `1..=16384` (default 20,
     /// `action_latent_dim`).
     pub action_latent_dim: usize,
-    /// Size of the observation code of the action-representation model, at least 1
+    /// Size of the observation code of the action-representation model, in `1..=16384`
     /// (default 32, `state_latent_dim`).
     pub state_latent_dim: usize,
     /// Env steps after which the role action spaces are formed, once (default 50 000,
@@ -100,13 +100,13 @@ impl Default for RodeConfig {
 }
 
 impl RodeConfig {
-    /// Check the ranges (counts and sizes at least 1, the weights finite and `≥ 0`).
+    /// Check the ranges (counts at least 1, sizes in `1..=`[`MAX_SIZE`](crate::options::MAX_SIZE), the weights finite and `≥ 0`).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("rode");
         s.at_least_one("n_role_clusters", self.n_role_clusters as u64)?;
         s.at_least_one("role_interval", self.role_interval as u64)?;
-        s.at_least_one("action_latent_dim", self.action_latent_dim as u64)?;
-        s.at_least_one("state_latent_dim", self.state_latent_dim as u64)?;
+        s.size("action_latent_dim", self.action_latent_dim)?;
+        s.size("state_latent_dim", self.state_latent_dim)?;
         s.non_negative("encoder_coef", self.encoder_coef)?;
         s.non_negative("reward_coef", self.reward_coef)
     }

@@ -9,10 +9,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RomaConfig {
-    /// Size `D` of a role `ρ`, at least 1 (default 3, `latent_dim`).
+    /// Size `D` of a role `ρ`, in `1..=16384` (default 3, `latent_dim`).
     pub latent_dim: usize,
     /// Width of the role encoder, the inference net, the role's embedding and the
-    /// dissimilarity net, at least 1 (default 16, `NN_HIDDEN_SIZE`).
+    /// dissimilarity net, in `1..=16384` (default 16, `NN_HIDDEN_SIZE`).
     pub role_hidden: usize,
     /// Floor `σ²_min` of the roles' variances, finite and `> 0` (default 0.002, `var_floor`).
     pub var_floor: f32,
@@ -42,12 +42,12 @@ impl Default for RomaConfig {
 }
 
 impl RomaConfig {
-    /// Check the ranges (sizes at least 1, `var_floor` and `kl_coef` finite and `> 0`, the
+    /// Check the ranges (sizes in `1..=`[`MAX_SIZE`](crate::options::MAX_SIZE), `var_floor` and `kl_coef` finite and `> 0`, the
     /// other weights finite and `≥ 0`).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("roma");
-        s.at_least_one("latent_dim", self.latent_dim as u64)?;
-        s.at_least_one("role_hidden", self.role_hidden as u64)?;
+        s.size("latent_dim", self.latent_dim)?;
+        s.size("role_hidden", self.role_hidden)?;
         s.positive("var_floor", self.var_floor)?;
         s.positive("kl_coef", self.kl_coef)?;
         s.non_negative("entropy_coef", self.entropy_coef)?;

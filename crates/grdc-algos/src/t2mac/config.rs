@@ -37,14 +37,14 @@ pub enum PolicyHead {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct T2macConfig {
-    /// Size of the query, key and value heads `D`, at least 1 (default 64, `n_key`,
+    /// Size of the query, key and value heads `D`, in `1..=16384` (default 64, `n_key`,
     /// `n_query`, `n_value`).
     pub key_dim: usize,
     /// The policy of the final evidence (default `logits`).
     pub policy: PolicyHead,
     /// Scores and training of the target selector (default `softmax`, the original's).
     pub selector: SelectorKind,
-    /// Hidden units of the target selector, at least 1 (default 64, the agent's hidden
+    /// Hidden units of the target selector, in `1..=16384` (default 64, the agent's hidden
     /// size; the original's selector is a two-layer net of that width).
     pub selector_hidden: usize,
     /// Agent `i` sends to `j ≠ i` when the selector's probability of `j` exceeds this, in
@@ -79,12 +79,12 @@ impl Default for T2macConfig {
 }
 
 impl T2macConfig {
-    /// Check the ranges (sizes at least 1, the threshold and `min_uncer` in `[0, 1]`,
+    /// Check the ranges (sizes in `1..=`[`MAX_SIZE`](crate::options::MAX_SIZE), the threshold and `min_uncer` in `[0, 1]`,
     /// the weights finite and `≥ 0`).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("t2mac");
-        s.at_least_one("key_dim", self.key_dim as u64)?;
-        s.at_least_one("selector_hidden", self.selector_hidden as u64)?;
+        s.size("key_dim", self.key_dim)?;
+        s.size("selector_hidden", self.selector_hidden)?;
         s.within("send_threshold", self.send_threshold, (0.0, 1.0), false)?;
         s.non_negative("fused_scale", self.fused_scale)?;
         s.within("min_uncer", self.min_uncer, (0.0, 1.0), false)?;

@@ -36,27 +36,27 @@ pub enum TgcCritic {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TgcConfig {
-    /// Heads of the hard-attention graph `K_e`, at least 1 (default 2, `enc_att_heads`):
+    /// Heads of the hard-attention graph `K_e`, in `1..=16384` (default 2, `enc_att_heads`):
     /// an edge is on when any head switches it on.
     pub graph_heads: usize,
-    /// Size of the additive attention of each graph head `D_e`, at least 1 (default 128,
+    /// Size of the additive attention of each graph head `D_e`, in `1..=16384` (default 128,
     /// `att_enc_dim`).
     pub graph_dim: usize,
-    /// Temperature `τ` of the graph's Gumbel-softmax, finite and `> 0` (default 0.01, the
+    /// Temperature `τ` of the graph's Gumbel-softmax, finite and `≥ 1e-6` (default 0.01, the
     /// original's hard-coded value). It sets the straight-through gradient only; the sample
     /// itself is the arg-max.
     pub tau: f32,
-    /// Transformer blocks across agents `L_d`, at least 1 (default 2, `num_layers`).
+    /// Transformer blocks across agents `L_d`, in `1..=16384` (default 2, `num_layers`).
     pub blocks: usize,
-    /// Attention heads of each block, at least 1 (default 4, `dec_att_heads`).
+    /// Attention heads of each block, in `1..=16384` (default 4, `dec_att_heads`).
     pub block_heads: usize,
-    /// Size of each block head, at least 1 (default 32, `att_dec_dim`).
+    /// Size of each block head, in `1..=16384` (default 32, `att_dec_dim`).
     pub head_dim: usize,
     /// Scoring and training of the graph (default `paper`).
     pub graph: GraphMode,
     /// The critic's input (default `state`).
     pub critic: TgcCritic,
-    /// Width of the coarsening's graph convolutions `E`, at least 1 (default 32,
+    /// Width of the coarsening's graph convolutions `E`, in `1..=16384` (default 32,
     /// `coarsening_embed_dim`); read when `critic` is not `state`.
     pub coarsen_dim: usize,
 }
@@ -78,16 +78,16 @@ impl Default for TgcConfig {
 }
 
 impl TgcConfig {
-    /// Check the ranges (every size at least 1, `tau` finite and `> 0`).
+    /// Check the ranges (every size in `1..=`[`MAX_SIZE`](crate::options::MAX_SIZE), `tau` at least [`MIN_TEMPERATURE`](crate::options::MIN_TEMPERATURE)).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("tgcnet");
-        s.at_least_one("graph_heads", self.graph_heads as u64)?;
-        s.at_least_one("graph_dim", self.graph_dim as u64)?;
-        s.positive("tau", self.tau)?;
-        s.at_least_one("blocks", self.blocks as u64)?;
-        s.at_least_one("block_heads", self.block_heads as u64)?;
-        s.at_least_one("head_dim", self.head_dim as u64)?;
-        s.at_least_one("coarsen_dim", self.coarsen_dim as u64)
+        s.size("graph_heads", self.graph_heads)?;
+        s.size("graph_dim", self.graph_dim)?;
+        s.temperature("tau", self.tau)?;
+        s.size("blocks", self.blocks)?;
+        s.size("block_heads", self.block_heads)?;
+        s.size("head_dim", self.head_dim)?;
+        s.size("coarsen_dim", self.coarsen_dim)
     }
 }
 

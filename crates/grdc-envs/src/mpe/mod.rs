@@ -51,6 +51,29 @@ pub(crate) fn check(env: &str, ok: bool, key: &str, what: &str) -> Result<(), En
 /// The most agents, landmarks, prey or obstacles of one kind.
 pub(crate) const MAX_ENTITIES: usize = 1 << 16;
 
+/// The most `f32` values of one env's observations (`n_agents × obs_dim`) or of its state:
+/// 2²⁶ (256 MiB), far above any sensible world. Observations grow with the square of the
+/// entity counts, so counts inside [`MAX_ENTITIES`] can still ask for more than a machine
+/// holds (65 536 agents: 51 GB per env), an abort on the allocation.
+pub(crate) const MAX_OBSERVATION: usize = 1 << 26;
+
+/// The observation and state sizes of one env are at most [`MAX_OBSERVATION`] values; the
+/// error names `key` (the entity count that sets them) with its value and the sizes.
+pub(crate) fn check_observation(
+    env: &str,
+    (key, count): (&str, usize),
+    n_agents: usize,
+    obs_dim: usize,
+    state_dim: usize,
+) -> Result<(), EnvError> {
+    let obs = n_agents * obs_dim;
+    let what = format!(
+        "= {count} gives {n_agents} agents × {obs_dim} observation features = {obs} and a \
+         state of {state_dim} values per env; at most {MAX_OBSERVATION} each"
+    );
+    check(env, obs <= MAX_OBSERVATION && state_dim <= MAX_OBSERVATION, key, &what)
+}
+
 /// The longest episode (steps are counted in `u32`; the limit keeps every episode ending).
 pub(crate) const MAX_EPISODE_LIMIT: usize = 1 << 20;
 

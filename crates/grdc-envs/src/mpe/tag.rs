@@ -227,6 +227,7 @@ impl Tag {
             Rules::Grdc => 4 * (p + q) + 2 * k,
         };
         let state_dim = state_dim + usize::from(params.state_timestep_number);
+        super::check_observation(name, ("n_predators", p), n, obs_dim, state_dim)?;
         let spec = EnvSpec {
             name: name.to_string(),
             n_agents: n,

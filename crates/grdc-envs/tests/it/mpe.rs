@@ -417,6 +417,28 @@ fn invalid_parameters_name_the_key() {
     }
 }
 
+/// Entity counts inside their range whose observations would not fit a machine (65 536
+/// agents see 196 612 features each: 51 GB per env) are refused naming the count, before any
+/// allocation; the largest sizes that fit still build.
+#[test]
+fn counts_whose_observations_cannot_be_held_are_refused() {
+    let table = |pairs: &[(&str, i64)]| -> toml::Table {
+        pairs.iter().map(|(k, v)| (k.to_string(), toml::Value::Integer(*v))).collect()
+    };
+    for (env, over, key) in [
+        ("cn", table(&[("n_agents", 65_536)]), "n_agents"),
+        ("simple_spread", table(&[("n_agents", 5000)]), "n_agents"),
+        ("pp", table(&[("n_predators", 65_536)]), "n_predators"),
+        ("simple_tag", table(&[("n_predators", 10_000)]), "n_predators"),
+    ] {
+        let e = registry::make(env, &over, 1, 0, 0).err().unwrap_or_else(|| panic!("{env}: built"));
+        let e = e.to_string();
+        assert!(e.contains(&format!("`{key}` =")) && e.contains("at most 67108864"), "{env}: {e}");
+    }
+    let fits = table(&[("n_agents", 1000), ("n_landmarks", 1)]);
+    assert!(registry::make("cn", &fits, 1, 0, 0).is_ok());
+}
+
 fn spread_at(env: &Spread, agents: &[[f64; 2]], landmarks: &[[f64; 2]]) -> SpreadState {
     let mut st = env.blank_state();
     st.world.pos = agents.iter().chain(landmarks).copied().collect();

@@ -402,7 +402,8 @@ pub fn resume_config(dir: &Path) -> Result<(TrainConfig, String), RunError> {
     Ok((cfg, text))
 }
 
-/// Train (or resume) a run. Runs inside a pool of `cfg.threads` threads when set.
+/// Train (or resume) a run. Runs inside a pool of `cfg.threads` threads when set (at most
+/// the cores, [`worker_threads`]).
 /// `config_text` is the resolved TOML of `cfg`: a new run's `config.toml`, and a resumed
 /// run's when `cfg.total_steps` changes its budget (which its manifest then records too).
 /// A resume refuses a budget below the newest checkpoint and a completed run at its budget;
@@ -414,15 +415,31 @@ pub fn train(
 ) -> Result<TrainOutcome, RunError> {
     cfg.validate()?;
     check_registered(cfg)?;
-    if cfg.threads > 0 {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(cfg.threads)
-            .build()
-            .map_err(|e| RunError::Invalid { key: "threads".into(), message: e.to_string() })?;
-        pool.install(|| train_inner(cfg, config_text, opts))
-    } else {
-        train_inner(cfg, config_text, opts)
+    match worker_pool(cfg.threads)? {
+        Some(pool) => pool.install(|| train_inner(cfg, config_text, opts)),
+        None => train_inner(cfg, config_text, opts),
     }
+}
+
+/// The worker threads started for the option `threads` (0 = all cores): at most the cores
+/// this process may use. More threads than cores only slow a run down (results never depend
+/// on the count), and a pool of 10⁵ threads takes minutes to start.
+pub fn worker_threads(threads: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    if threads == 0 { cores } else { threads.min(cores) }
+}
+
+/// The pool of [`worker_threads`]`(threads)` threads that a run with the option `threads`
+/// runs in; `None` for 0 (rayon's global pool).
+pub fn worker_pool(threads: usize) -> Result<Option<rayon::ThreadPool>, RunError> {
+    if threads == 0 {
+        return Ok(None);
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(worker_threads(threads))
+        .build()
+        .map(Some)
+        .map_err(|e| RunError::Invalid { key: "threads".into(), message: e.to_string() })
 }
 
 /// The newest checkpoint step of the run in `dir` that is being resumed (`None`: it has
@@ -1079,6 +1096,24 @@ pub fn bench(cfg: &TrainConfig, preset: &str, steps: u64) -> Result<BenchReport,
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A `threads` above the cores starts a pool of the cores, not of the threads asked for
+    /// (10⁵ of them took minutes to start).
+    #[test]
+    fn a_thread_count_above_the_cores_starts_the_cores() {
+        let cores = std::thread::available_parallelism().unwrap().get();
+        let started = |threads: usize| {
+            worker_pool(threads).unwrap().map(|pool| pool.install(rayon::current_num_threads))
+        };
+        assert_eq!(started(usize::MAX), Some(cores));
+        assert_eq!(started(100_000), Some(cores));
+        assert_eq!(started(1), Some(1));
+        assert_eq!(started(0), None);
+        assert_eq!(
+            (worker_threads(0), worker_threads(1), worker_threads(1 << 40)),
+            (cores, 1, cores)
+        );
+    }
 
     /// An evaluation (checkpoint) is due when an iteration's steps pass a multiple of the
     /// interval, whether or not they land on it: with B·T = 3200 steps per iteration and
