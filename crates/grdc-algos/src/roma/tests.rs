@@ -231,29 +231,7 @@ fn the_role_losses_match_the_originals_formulas() {
     ] {
         let mut p = policy(c.clone());
         let batch = rollout(&mut p, &steps(4), 3);
-        let a = p.actor();
-        let x = batch.obs.clone();
-        let inp = CommInput::of_batch(&batch, N, &x);
-        let mut tape = Tape::new(p.actor_params());
-        let mut rng_noise = Vec::new();
-        crate::grdc::graph::keyed_normal(11, &batch.obs, O, N, c.latent_dim, &mut rng_noise);
-        let out = a.forward(&mut tape, &inp, Some(&rng_noise), &mut RomaBuffers::default());
-        let losses = a.losses(&mut tape, &out, &inp, &batch.active, &mut RomaBuffers::default());
-        let vals = (
-            tape.data(out.mean).to_vec(),
-            tape.data(out.var).to_vec(),
-            tape.data(out.role).to_vec(),
-            tape.data(out.hs).to_vec(),
-        );
-        let (ce, dis, sums) =
-            losses_by_hand(p.actor_params(), a, &c, &batch, (&vals.0, &vals.1, &vals.2, &vals.3));
-        assert!(
-            (f64::from(losses.ce) - ce).abs() < 1e-4 * ce.abs().max(1.0),
-            "ce {} vs {ce}",
-            losses.ce
-        );
-        assert!((f64::from(losses.dis) - dis).abs() < 1e-5, "dis {} vs {dis}", losses.dis);
-        let total = f64::from(tape.item(losses.total));
+        let (losses, total, (ce, dis, sums)) = losses_against_the_hand_computed(&p, &c, &batch);
         assert!((total - ce - dis).abs() < 1e-4, "{total} vs {}", ce + dis);
         assert!(dis != 0.0 && losses.dissimilarity > 0.0);
         let cap = 1.0 / f64::from(c.kl_coef);
@@ -361,9 +339,18 @@ fn a_step_without_active_rows_does_not_count_in_the_mean_over_steps() {
     let slice = batch.chunks * N;
     let last = (batch.len - 1) * slice;
     batch.active[last..].fill(0.0);
+    losses_against_the_hand_computed(&p, &c, &batch);
+}
+
+/// ROMA's losses of `batch` (keyed noise of domain 11) checked against [`losses_by_hand`]:
+/// the losses, the tape's total and the hand-computed `(L_CE, L_dis, per-step KL sums)`.
+fn losses_against_the_hand_computed(
+    p: &RomaPolicy,
+    c: &RomaConfig,
+    batch: &ChunkBatch,
+) -> (super::model::RomaLosses, f64, (f64, f64, Vec<f64>)) {
     let a = p.actor();
-    let x = batch.obs.clone();
-    let inp = CommInput::of_batch(&batch, N, &x);
+    let inp = CommInput::of_batch(batch, N, &batch.obs);
     let mut tape = Tape::new(p.actor_params());
     let mut noise = Vec::new();
     crate::grdc::graph::keyed_normal(11, &batch.obs, O, N, c.latent_dim, &mut noise);
@@ -375,12 +362,14 @@ fn a_step_without_active_rows_does_not_count_in_the_mean_over_steps() {
         tape.data(out.role).to_vec(),
         tape.data(out.hs).to_vec(),
     );
-    let (ce, dis, _) =
-        losses_by_hand(p.actor_params(), a, &c, &batch, (&vals.0, &vals.1, &vals.2, &vals.3));
+    let (ce, dis, sums) =
+        losses_by_hand(p.actor_params(), a, c, batch, (&vals.0, &vals.1, &vals.2, &vals.3));
     assert!(
         (f64::from(losses.ce) - ce).abs() < 1e-4 * ce.abs().max(1.0),
         "ce {} vs {ce}",
         losses.ce
     );
     assert!((f64::from(losses.dis) - dis).abs() < 1e-5, "dis {} vs {dis}", losses.dis);
+    let total = f64::from(tape.item(losses.total));
+    (losses, total, (ce, dis, sums))
 }

@@ -1279,17 +1279,24 @@ fn medivac_heals_neither_itself_nor_another_medivac() {
     assert!(!env.can_target_slot(&st, 0, 1, true), "no medivac target even unranged");
 }
 
+/// A terran marine at (10, 10) against two marine `enemies`, SMACv2's quirks on, after a
+/// spotting pass from unspotted flags.
+fn one_marine_with_quirks_against(enemies: &[Spawn; 2]) -> (Smac, SmacState) {
+    let mut p = SmacParams::preset(Race::Terran, 1, 2);
+    p.opponent = P;
+    p.faithful_quirks = true;
+    let (env, mut st) = arena_with(p, &[(Marine, 10.0, 10.0)], enemies);
+    st.spot_flags.fill(0);
+    env.spot_pass(&mut st, &mut rng());
+    (env, st)
+}
+
 #[test]
 fn faithful_quirk_keeps_the_rows_above_the_highest_unspotted_enemy() {
     // Enemy 0 is out of sight and never spotted, enemy 1 at 4 is: blank_upto = 1 blanks row 0
     // only, row 1 = [4 ≤ 5, 4/9, 4/9, 0, health 1, marine].
     let enemies = [(Marine, 30.0, 30.0), (Marine, 14.0, 10.0)];
-    let mut p = SmacParams::preset(Race::Terran, 1, 2);
-    p.opponent = P;
-    p.faithful_quirks = true;
-    let (env, mut st) = arena_with(p, &[(Marine, 10.0, 10.0)], &enemies);
-    st.spot_flags.fill(0);
-    env.spot_pass(&mut st, &mut rng());
+    let (env, mut st) = one_marine_with_quirks_against(&enemies);
     assert_eq!(st.blank_upto[0], 1);
     let e = env.layout().obs_enemy;
     let row1 = [1.0, 4.0 / 9.0, 4.0 / 9.0, 0.0, 1.0, 1.0, 0.0, 0.0];
@@ -1315,12 +1322,7 @@ fn a_dead_enemy_in_sight_is_spotted_again_at_its_last_position() {
     // Both enemies are spotted; enemy 1 dies in sight. Its flags and tag are cleared, then
     // agent 0, which sees its stored position, tags it again: no unspotted enemy, no blanking.
     let enemies = [(Marine, 14.0, 10.0), (Marine, 12.0, 10.0)];
-    let mut p = SmacParams::preset(Race::Terran, 1, 2);
-    p.opponent = P;
-    p.faithful_quirks = true;
-    let (env, mut st) = arena_with(p, &[(Marine, 10.0, 10.0)], &enemies);
-    st.spot_flags.fill(0);
-    env.spot_pass(&mut st, &mut rng());
+    let (env, mut st) = one_marine_with_quirks_against(&enemies);
     assert_eq!(st.blank_upto[0], 0);
     env.kill(&mut st, 2);
     env.spot_pass(&mut st, &mut rng());
