@@ -103,6 +103,22 @@ fn mappo_rollout_steps_allocate_nothing() {
     }
 }
 
+/// A GRDC policy of `cfg` for the teams of `env`.
+fn grdc_policy(env: &str, cfg: GrdcConfig) -> GrdcPolicy {
+    let s = dims(env);
+    GrdcPolicy::new(
+        s.n_agents,
+        s.obs_dim,
+        s.state_dim,
+        s.n_actions,
+        ModelConfig::default(),
+        cfg,
+        3,
+        &mut ChaCha8Rng::seed_from_u64(1),
+    )
+    .unwrap()
+}
+
 #[test]
 fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
     let cases = [
@@ -112,19 +128,8 @@ fn grdc_rollout_steps_allocate_nothing_on_both_communication_paths() {
         ("pp", CommPath::Auto, NoiseKind::Stream),
     ];
     for (env, path, noise) in cases {
-        let s = dims(env);
         let cfg = GrdcConfig { comm_path: path, noise, ..GrdcConfig::default() };
-        let mut p = GrdcPolicy::new(
-            s.n_agents,
-            s.obs_dim,
-            s.state_dim,
-            s.n_actions,
-            ModelConfig::default(),
-            cfg,
-            3,
-            &mut ChaCha8Rng::seed_from_u64(1),
-        )
-        .unwrap();
+        let mut p = grdc_policy(env, cfg);
         // Edge lists change size with the visibility graph; their buffers keep one size class
         // (across the episode boundary at step 25 too).
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{env} {path:?} {noise:?}");
@@ -137,19 +142,8 @@ fn grdc_ablation_rollout_steps_allocate_nothing() {
     let no_graph = GrdcConfig { graph: false, ..GrdcConfig::default() };
     let no_comm = GrdcConfig { comm: CommKind::Prototype, ..GrdcConfig::default() };
     for (env, cfg) in [("pp", no_graph.clone()), ("protoss_5_vs_5", no_graph), ("pp", no_comm)] {
-        let s = dims(env);
         let what = format!("{env} graph {} comm {:?}", cfg.graph, cfg.comm);
-        let mut p = GrdcPolicy::new(
-            s.n_agents,
-            s.obs_dim,
-            s.state_dim,
-            s.n_actions,
-            ModelConfig::default(),
-            cfg,
-            3,
-            &mut ChaCha8Rng::seed_from_u64(1),
-        )
-        .unwrap();
+        let mut p = grdc_policy(env, cfg);
         assert_eq!(act_allocations(&mut p, env, 10, 40), 0, "{what}");
     }
 }
