@@ -20,7 +20,9 @@ thread_local! {
 /// The system allocator, counting the allocations and reallocations of each thread.
 pub struct Counting;
 
-// SAFETY: every call is forwarded unchanged to the system allocator.
+// SAFETY: every call is forwarded unchanged to the system allocator. The count is a
+// const-initialised thread-local without a destructor, so updating it neither allocates (no
+// re-entry into this allocator) nor panics (`try_with`), even while a thread starts or exits.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         let _ = COUNT.try_with(|c| c.set(c.get() + 1));

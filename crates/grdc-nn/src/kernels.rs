@@ -9,8 +9,26 @@ use std::sync::atomic::{AtomicU8, Ordering};
 /// Instruction-set level detected once: 0 baseline, 1 AVX2+FMA, 2 AVX-512F (+AVX2+FMA).
 static LEVEL: AtomicU8 = AtomicU8::new(u8::MAX);
 
+// Set by tests to run a lower build of the kernels than the CPU allows (never a higher one).
+// Per thread, so that a test lowering it leaves the kernels of the tests beside it alone.
+#[cfg(test)]
+thread_local! {
+    static LEVEL_CAP: std::cell::Cell<u8> = const { std::cell::Cell::new(u8::MAX) };
+}
+
+/// The instruction-set level the kernels run at (see [`LEVEL`]): what the CPU supports,
+/// lowered on the calling thread by [`with_level_cap`] in tests.
 #[inline]
 pub(crate) fn level() -> u8 {
+    let l = cpu_level();
+    #[cfg(test)]
+    let l = l.min(LEVEL_CAP.with(std::cell::Cell::get));
+    l
+}
+
+/// The level the CPU supports, detected once.
+#[inline]
+fn cpu_level() -> u8 {
     let l = LEVEL.load(Ordering::Relaxed);
     if l != u8::MAX {
         return l;
@@ -18,6 +36,22 @@ pub(crate) fn level() -> u8 {
     let l = detect();
     LEVEL.store(l, Ordering::Relaxed);
     l
+}
+
+/// Run `f` with the kernels of the calling thread at most at level `cap` (0 baseline,
+/// 1 AVX2+FMA, 2 AVX-512), then restore the previous cap.
+#[cfg(test)]
+pub(crate) fn with_level_cap<T>(cap: u8, f: impl FnOnce() -> T) -> T {
+    let old = LEVEL_CAP.with(|c| c.replace(cap));
+    let out = f();
+    LEVEL_CAP.with(|c| c.set(old));
+    out
+}
+
+/// The levels a test can run the kernels at on this CPU, lowest first.
+#[cfg(test)]
+pub(crate) fn testable_levels() -> std::ops::RangeInclusive<u8> {
+    0..=cpu_level()
 }
 
 fn detect() -> u8 {
@@ -49,7 +83,8 @@ macro_rules! simd_fn {
                 #[target_feature(enable = "avx2,fma")]
                 fn v256($($arg: $ty),*) $(-> $ret)? { body($($arg),*) }
                 match $crate::kernels::level() {
-                    // SAFETY: the level says the CPU has these features.
+                    // SAFETY: the level says the CPU has these features (it is detected, and
+                    // a test can only lower it).
                     2 => return unsafe { v512($($arg),*) },
                     // SAFETY: as above.
                     1 => return unsafe { v256($($arg),*) },
@@ -84,9 +119,9 @@ pub fn gemm(
     beta: f32,
     c: &mut [f32],
 ) {
-    assert!(a.len() >= m * k, "gemm: A has {} elements, needs {m}x{k}", a.len());
-    assert!(b.len() >= k * n, "gemm: B has {} elements, needs {k}x{n}", b.len());
-    assert!(c.len() >= m * n, "gemm: C has {} elements, needs {m}x{n}", c.len());
+    assert!(a.len() >= elements(m, k), "gemm: A has {} elements, needs {m}x{k}", a.len());
+    assert!(b.len() >= elements(k, n), "gemm: B has {} elements, needs {k}x{n}", b.len());
+    assert!(c.len() >= elements(m, n), "gemm: C has {} elements, needs {m}x{n}", c.len());
     if m == 0 || n == 0 {
         return;
     }
@@ -124,7 +159,9 @@ pub fn gemm(
         while i0 < m {
             let i1 = (i0 + mb).min(m);
             // SAFETY: the block [i0, i1) x [p0, p1) of A, [p0, p1) x [0, n) of B and
-            // [i0, i1) x [0, n) of C lie inside the slices (their lengths were checked above).
+            // [i0, i1) x [0, n) of C lie inside the slices (their lengths were checked above
+            // against the exact products m·k, k·n, m·n, which cannot have wrapped); C is a
+            // `&mut` borrow, so it overlaps neither A nor B.
             unsafe {
                 matrixmultiply::sgemm(
                     i1 - i0,
@@ -147,6 +184,14 @@ pub fn gemm(
         }
         p0 = p1;
     }
+}
+
+/// Elements of an `[r, c]` matrix; `usize::MAX` where the product overflows (no slice holds
+/// that many `f32`, so a length check against it fails instead of passing on a wrapped
+/// product).
+#[inline]
+fn elements(r: usize, c: usize) -> usize {
+    r.saturating_mul(c)
 }
 
 /// matrixmultiply (with its `threading` feature) spreads one product over its own threads
@@ -247,7 +292,7 @@ impl PackedB {
 
     /// Re-pack into this buffer (no allocation once it is large enough).
     pub fn pack(&mut self, k: usize, n: usize, b: &[f32], tb: bool) {
-        assert!(b.len() >= k * n, "PackedB: B has {} elements, needs {k}x{n}", b.len());
+        assert!(b.len() >= elements(k, n), "PackedB: B has {} elements, needs {k}x{n}", b.len());
         let panels = n.div_ceil(NR);
         self.k = k;
         self.n = n;
@@ -305,8 +350,8 @@ impl PackedB {
 /// multiply-adds), so results do not depend on `m` or on the row's position in `A`.
 pub fn gemm_packed(m: usize, a: &[f32], b: &PackedB, beta: f32, c: &mut [f32]) {
     let (k, n) = b.dims();
-    assert!(a.len() >= m * k, "gemm_packed: A has {} elements, needs {m}x{k}", a.len());
-    assert!(c.len() >= m * n, "gemm_packed: C has {} elements, needs {m}x{n}", c.len());
+    assert!(a.len() >= elements(m, k), "gemm_packed: A has {} elements, needs {m}x{k}", a.len());
+    assert!(c.len() >= elements(m, n), "gemm_packed: C has {} elements, needs {m}x{n}", c.len());
     if m == 0 || n == 0 {
         return;
     }
@@ -782,6 +827,214 @@ mod tests {
             seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
         }
+    }
+
+    /// The bits of `v`, every NaN as the one canonical quiet NaN (payloads may differ).
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| if x.is_nan() { 0x7fc0_0000 } else { x.to_bits() }).collect()
+    }
+
+    /// `f` run at every kernel level this CPU supports gives bitwise the result of the
+    /// baseline build (NaN payloads aside).
+    fn same_bits_at_every_level(what: &str, f: impl Fn() -> Vec<f32>) {
+        let base = bits(&with_level_cap(0, &f));
+        for l in testable_levels() {
+            assert_eq!(bits(&with_level_cap(l, &f)), base, "{what}: level {l} vs baseline");
+        }
+    }
+
+    /// `len` values: uniform in `[-4, 4)` with signed zeros, a subnormal and values beyond
+    /// the clamps of the approximations mixed in.
+    fn mixed_values(len: usize, seed: u32) -> Vec<f32> {
+        let mut rnd = uniform_stream(seed);
+        let special = [0.0, -0.0, 1e-40, -1e-40, 95.0, -95.0, 1e-4, -3e-4];
+        (0..len)
+            .map(|i| if i % 7 == 3 { special[(i / 7) % special.len()] } else { 8.0 * rnd() })
+            .collect()
+    }
+
+    #[test]
+    fn level_cap_lowers_the_level_on_this_thread_only() {
+        let cpu = cpu_level();
+        assert_eq!(with_level_cap(0, level), 0);
+        assert_eq!(with_level_cap(u8::MAX, level), cpu, "a cap never raises the level");
+        with_level_cap(0, || {
+            let other = std::thread::spawn(level).join().unwrap();
+            assert_eq!(other, cpu, "another thread keeps the detected level");
+        });
+        assert_eq!(level(), cpu, "the cap is restored");
+    }
+
+    /// An element-wise kernel `y = f(x)`.
+    type UnaryKernel = fn(&[f32], &mut [f32]);
+
+    #[test]
+    fn slice_kernels_give_the_same_bits_at_every_level_and_length() {
+        for len in 0..=33usize {
+            let x = mixed_values(len, 11 + len as u32);
+            let y0 = mixed_values(len, 97 + len as u32);
+            let pos: Vec<f32> = x.iter().map(|v| v.abs()).collect();
+            let unary: [(&str, UnaryKernel, &[f32]); 4] = [
+                ("exp", exp_slice, &x),
+                ("tanh", tanh_slice, &x),
+                ("sigmoid", sigmoid_slice, &x),
+                ("ln", ln_slice, &pos),
+            ];
+            for (name, f, input) in unary {
+                same_bits_at_every_level(&format!("{name} len {len}"), || {
+                    let mut y = vec![f32::NAN; len];
+                    f(input, &mut y);
+                    y
+                });
+            }
+            same_bits_at_every_level(&format!("add_assign len {len}"), || {
+                let mut out = y0.clone();
+                add_assign(&mut out, &x);
+                out
+            });
+            same_bits_at_every_level(&format!("axpy len {len}"), || {
+                let mut out = y0.clone();
+                axpy(&mut out, -0.37, &x);
+                out
+            });
+            same_bits_at_every_level(&format!("reductions len {len}"), || {
+                vec![sum(&x), dot(&x, &y0), sum_sq_dev(&x, 0.3), dot16(&x, &y0[..len / 2])]
+            });
+        }
+    }
+
+    #[test]
+    fn row_kernels_give_the_same_bits_at_every_level_and_shape() {
+        for rows in [0usize, 1, 2, 3, 5] {
+            for c in [1usize, 2, 7, 8, 15, 16, 17, 31, 32, 33] {
+                let len = rows * c;
+                let x = mixed_values(len, 5 + len as u32);
+                let g = mixed_values(len, 6 + c as u32);
+                let b = mixed_values(c, 7);
+                let gamma = mixed_values(c, 8);
+                let shape = format!("{rows}x{c}");
+                for acc in [false, true] {
+                    same_bits_at_every_level(&format!("col_sum {shape} acc {acc}"), || {
+                        let mut out = b.clone();
+                        col_sum(&x, c, &mut out, acc);
+                        out
+                    });
+                    same_bits_at_every_level(&format!("col_dot {shape} first {acc}"), || {
+                        let mut out = b.clone();
+                        col_dot(&x, &g, c, acc, &mut out);
+                        out
+                    });
+                }
+                same_bits_at_every_level(&format!("add_row_bias {shape}"), || {
+                    let mut y = x.clone();
+                    add_row_bias(&mut y, &b, c);
+                    y
+                });
+                for act in 0..3u8 {
+                    for bias in [&b[..], &[]] {
+                        same_bits_at_every_level(&format!("bias_act {shape} act {act}"), || {
+                            let mut y = x.clone();
+                            bias_act(&mut y, bias, c, act);
+                            y
+                        });
+                    }
+                }
+                for (gm, bt) in [(&gamma[..], &b[..]), (&gamma, &[]), (&[], &b), (&[], &[])] {
+                    let what = format!("layer norm {shape} γ {} β {}", gm.len(), bt.len());
+                    same_bits_at_every_level(&what, || {
+                        let (mut y, mut xhat, mut rstd) =
+                            (vec![0.0; len], vec![0.0; len], vec![0.0; rows]);
+                        layer_norm_rows(&x, c, gm, bt, 1e-5, &mut y, &mut xhat, &mut rstd);
+                        let mut out = [y, xhat.clone(), rstd.clone()].concat();
+                        for first in [true, false] {
+                            let (mut gh, mut dx) = (vec![0.0; c], x.clone());
+                            layer_norm_backward_rows(
+                                &g, &xhat, &rstd, gm, c, first, &mut gh, &mut dx,
+                            );
+                            out.extend(dx);
+                        }
+                        out
+                    });
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gemm_paths_give_the_same_bits_at_every_level_and_shape() {
+        // Shapes of the direct loops, the skinny outputs and the packed kernel (every row
+        // remainder of MR, panel widths below, at and above NR).
+        let dims = [0usize, 1, 2, 3, 4, 7, 8, 16, 17, 31, 32, 33];
+        let mut rnd = uniform_stream(23);
+        for &m in &dims {
+            for &k in &[0usize, 1, 3, 8, 17, 33] {
+                for &n in &dims {
+                    let a: Vec<f32> = (0..m * k).map(|_| rnd()).collect();
+                    let b: Vec<f32> = (0..k * n).map(|_| rnd()).collect();
+                    let c0: Vec<f32> = (0..m * n).map(|_| rnd()).collect();
+                    for (ta, tb) in [(false, false), (true, false), (false, true)] {
+                        for (alpha, beta) in [(1.0, 0.0), (1.0, 1.0), (0.5, 0.25)] {
+                            let what =
+                                format!("gemm {m}x{k}x{n} ta {ta} tb {tb} α {alpha} β {beta}");
+                            same_bits_at_every_level(&what, || {
+                                let mut c = c0.clone();
+                                gemm(m, k, n, alpha, &a, ta, &b, tb, beta, &mut c);
+                                c
+                            });
+                        }
+                    }
+                    if k == 0 {
+                        continue;
+                    }
+                    for tb in [false, true] {
+                        let pb = PackedB::new(k, n, &b, tb);
+                        for beta in [0.0f32, 1.0, 0.5] {
+                            let what = format!("gemm_packed {m}x{k}x{n} tb {tb} β {beta}");
+                            same_bits_at_every_level(&what, || {
+                                let mut c = c0.clone();
+                                gemm_packed(m, &a, &pb, beta, &mut c);
+                                c
+                            });
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn packed_micro_kernels_agree_bitwise_for_every_depth_and_row_count() {
+        #[cfg(target_arch = "x86_64")]
+        if level() >= 1 {
+            fn check<const R: usize>(k: usize) {
+                let a: Vec<f32> =
+                    (0..R * k).map(|i| ((i * 7919) % 211) as f32 / 97.0 - 1.0).collect();
+                let panel: Vec<f32> =
+                    (0..k * NR).map(|i| ((i * 104_729) % 193) as f32 / 89.0 - 1.0).collect();
+                let portable = packed_dots_portable::<R>(&a, &panel);
+                // SAFETY: AVX2 and FMA are present (level ≥ 1); `a` holds R·k and `panel`
+                // k·NR values.
+                let simd = unsafe { packed_dots_avx2::<R>(a.as_ptr(), panel.as_ptr(), k) };
+                let flat = |x: &[[f32; NR]; R]| {
+                    x.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>()
+                };
+                assert_eq!(flat(&simd), flat(&portable), "R {R} k {k}");
+            }
+            for k in 0..=33 {
+                check::<1>(k);
+                check::<2>(k);
+                check::<3>(k);
+            }
+        }
+    }
+
+    #[cfg(target_pointer_width = "64")]
+    #[test]
+    #[should_panic(expected = "gemm: A has 0 elements, needs 4294967296x4294967296")]
+    fn gemm_refuses_shapes_whose_element_counts_overflow() {
+        // m·k, k·n and m·n are all 2^64: wrapped, each would be 0 and pass the length checks.
+        let big = 1usize << 32;
+        gemm(big, big, big, 1.0, &[], true, &[], true, 0.0, &mut []);
     }
 
     #[test]

@@ -701,6 +701,14 @@ impl Picker {
         Self { idx, select, chunks: len / LANES }
     }
 
+    /// The indices, lane by lane.
+    #[cfg(debug_assertions)]
+    fn lanes(&self) -> [i32; LANES] {
+        // SAFETY: `__m256i` and `[i32; 8]` have the same size, and every bit pattern is a
+        // valid value of both.
+        unsafe { std::mem::transmute::<std::arch::x86_64::__m256i, [i32; LANES]>(self.idx) }
+    }
+
     /// `v[idx[l]]` in lane `l`; `v` has the length the picker was made for.
     #[target_feature(enable = "avx2")]
     #[inline]
@@ -708,7 +716,13 @@ impl Picker {
         use std::arch::x86_64::{_mm256_blendv_ps, _mm256_i32gather_ps, _mm256_permutevar8x32_ps};
         assert_eq!(v.len(), self.chunks * LANES, "picked array of another length");
         if self.chunks > PERMUTE_CHUNKS {
-            // SAFETY: every index is below the length (the contract of `new`, asserted above).
+            // AddressSanitizer does not see the reads of a gather: builds with debug
+            // assertions check the indices themselves.
+            #[cfg(debug_assertions)]
+            assert!(self.lanes().iter().all(|&i| (i as u32 as usize) < v.len()), "gather");
+            // SAFETY: every index is below the length given to `new` (its contract), which is
+            // `chunks · LANES` (a multiple of LANES, also its contract), the length of `v`
+            // (asserted above). The indices are zero-extended u16, so none is negative.
             return unsafe { _mm256_i32gather_ps::<4>(v.as_ptr(), self.idx) };
         }
         // `vpermps` reads the low 3 bits of each index: the lane within the chunk.
@@ -933,9 +947,11 @@ fn plan_chunk_avx2(st: &mut SmacState, b: usize) -> PlanChunk {
     assert!(targets.iter().all(|&t| usize::from(t) < n), "order target out of range");
     assert!(st.y.len() == n && st.radius.len() == n && st.class.len() == n);
     assert!(st.health.len() == n && st.hp_max.len() == n);
-    // SAFETY: 8 u16 (16 bytes, unaligned load).
+    // SAFETY: `targets` is 8 u16 (16 bytes, unaligned load).
     let idx = unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(targets.as_ptr().cast::<__m128i>())) };
-    // SAFETY: every index is < n (asserted above), a multiple of LANES (the padding).
+    // SAFETY: every index is < n (asserted above: a dead target keeps its index, which is in
+    // range; a sentinel such as `NO_UNIT` panics there). `n` is a multiple of LANES (the
+    // padding of `SmacState::blank`); were it not, `pick` would refuse every array of it.
     let picker = unsafe { Picker::new(idx, n) };
     let (tx, ty) = (picker.pick(&st.x), picker.pick(&st.y));
     let (tr, t_class) = (picker.pick(&st.radius), picker.pick(&st.class));

@@ -884,7 +884,12 @@ fn state_digest(mut h: u64, st: &SmacState) -> u64 {
 /// `steps` steps of random available actions (resets on done); the digest of every state and
 /// of every step's observations, global state, masks and visibility.
 fn random_run(name: &str, steps: usize) -> u64 {
-    let env = make_env(name, &toml::Table::new()).unwrap();
+    random_run_with(name, &toml::Table::new(), steps)
+}
+
+/// [`random_run`] of scenario `name` with `overrides`.
+fn random_run_with(name: &str, overrides: &toml::Table, steps: usize) -> u64 {
+    let env = make_env(name, overrides).unwrap();
     let n = env.spec().n_agents;
     let (mut st, mut r, mut pick) = (env.blank_state(), stream(5, 0, 0), stream(6, 0, 0));
     env.reset(&mut st, &mut r);
@@ -935,6 +940,58 @@ fn avx2_and_portable_kernels_give_identical_episodes() {
         let portable = random_run(name, 400);
         engine::force_portable(false);
         assert_eq!(simd, portable, "{name}");
+    }
+}
+
+#[test]
+#[cfg(target_arch = "x86_64")]
+fn avx2_and_portable_kernels_agree_for_every_team_size_up_to_five_chunks() {
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        return;
+    }
+    // Every unit count from 2 to 40 (each padding of the last chunk; permutes up to 4 chunks,
+    // gathers at 5), with enemy blocks that start and end inside a chunk, on a chunk
+    // boundary and at the last unit of the padded arrays.
+    let races = ["protoss_5_vs_5", "terran_5_vs_5", "zerg_5_vs_5"];
+    for total in 2..=40usize {
+        let splits = [(1, total - 1), (total / 2, total - total / 2), (total - 1, 1)];
+        for (i, &(n, m)) in splits.iter().enumerate() {
+            let name = races[(total + i) % races.len()];
+            let mut o = toml::Table::new();
+            o.insert("n_units".into(), toml::Value::Integer(n as i64));
+            o.insert("n_enemies".into(), toml::Value::Integer(m as i64));
+            let simd = random_run_with(name, &o, 60);
+            engine::force_portable(true);
+            let portable = random_run_with(name, &o, 60);
+            engine::force_portable(false);
+            assert_eq!(simd, portable, "{name} with {n} v {m}");
+        }
+    }
+}
+
+#[test]
+fn an_order_on_a_unit_outside_the_arrays_panics_in_both_kernel_builds() {
+    // The sentinel `NO_UNIT` as an attack target must stop at a bounds check, never reach
+    // the gathers of the AVX2 plan.
+    for portable in [false, true] {
+        let mut p = SmacParams::preset(Race::Zerg, 1, 1);
+        p.opponent = P;
+        let (env, mut st) = arena_with(p, &[(Zergling, 10.0, 10.0)], &[(Zergling, 12.0, 10.0)]);
+        st.set_order(0, Order::Attack { target: state::NO_UNIT });
+        let stepped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            #[cfg(target_arch = "x86_64")]
+            engine::force_portable(portable);
+            env.step(&mut st, &[0], &mut rng());
+        }));
+        #[cfg(target_arch = "x86_64")]
+        engine::force_portable(false);
+        let message = stepped.expect_err("the step went on");
+        let message = message
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| message.downcast_ref::<&str>().copied())
+            .unwrap_or_default();
+        assert!(message.contains("out of"), "portable {portable}: {message}");
     }
 }
 
