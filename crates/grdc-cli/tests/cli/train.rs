@@ -861,7 +861,10 @@ fn a_configuration_the_registries_refuse_announces_no_run_and_starts_no_seed() {
     let cases: &[(&[&str], &str)] = &[
         (&["--env", "no_such_env"], "unknown environment `no_such_env`"),
         (&["--set", "algo=\"no_such_algo\""], "unknown algorithm `no_such_algo`"),
-        (&["--env", "cn", "--set", "env_params.local_ratio=2"], "`local_ratio` must lie in [0, 1]"),
+        (
+            &["--env", "cn", "--set", "env_params.local_ratio=2"],
+            "`local_ratio` = 2 must lie in [0, 1]",
+        ),
         (&["--env", "cn", "--set", "env_params.radius=2"], "unknown field `radius`"),
         (
             &["--env", "protoss_5_vs_5", "--set", "env_params.move_amount=1e300"],

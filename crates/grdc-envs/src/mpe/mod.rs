@@ -96,6 +96,17 @@ pub(crate) fn check_weight(env: &str, key: &str, v: f64) -> Result<(), EnvError>
     check(env, ok, key, &what)
 }
 
+/// `key = v` is a distance `≥ 0` (a vision radius: `inf` sees everything); the error names
+/// the value.
+pub(crate) fn check_radius(env: &str, key: &str, v: f64) -> Result<(), EnvError> {
+    check(env, v >= 0.0, key, &format!("= {} must be non-negative", show(v)))
+}
+
+/// `key = v` is a fraction in `[0, 1]`; the error names the value.
+pub(crate) fn check_fraction(env: &str, key: &str, v: f64) -> Result<(), EnvError> {
+    check(env, (0.0..=1.0).contains(&v), key, &format!("= {} must lie in [0, 1]", show(v)))
+}
+
 /// `v` as a user would write it: `0.3`, `1e308`, `inf`.
 fn show(v: f64) -> String {
     if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {

@@ -13,7 +13,8 @@ use super::world::{
     ActionMapping, Contacts, DEFAULT_SENSITIVITY, Integration, N_ACTIONS, World, WorldState, dist2,
 };
 use super::{
-    Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent, check_weight,
+    Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent,
+    check_fraction, check_radius, check_weight,
 };
 use crate::env::{Env, EnvSpec, EnvViews, StepResult, write_timestep};
 use crate::error::EnvError;
@@ -153,10 +154,10 @@ impl SpreadParams {
         check_extent(env, "landmark_size", self.landmark_size, true)?;
         check_extent(env, "agent_range", self.agent_range, true)?;
         check_extent(env, "landmark_range", self.landmark_range, true)?;
-        check(env, self.vision_radius >= 0.0, "vision_radius", "must be non-negative")?;
+        check_radius(env, "vision_radius", self.vision_radius)?;
         check_count(env, "episode_limit", self.episode_limit, MAX_EPISODE_LIMIT)?;
         check_weight(env, "collision_penalty", self.collision_penalty)?;
-        check(env, (0.0..=1.0).contains(&self.local_ratio), "local_ratio", "must lie in [0, 1]")?;
+        check_fraction(env, "local_ratio", self.local_ratio)?;
         let mpe2 = self.rules == Rules::Mpe2;
         let mpe2_only = "applies to `rules = \"mpe2\"` only";
         check(env, mpe2 || self.reward == SpreadReward::LocalRatio, "reward", mpe2_only)?;

@@ -10,7 +10,8 @@ use serde_json::json;
 
 use super::world::{Contacts, Integration, N_ACTIONS, World, WorldState, action_direction, dist2};
 use super::{
-    Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent, check_weight,
+    Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent, check_radius,
+    check_weight,
 };
 use crate::env::{Env, EnvSpec, EnvViews, StepResult, write_timestep};
 use crate::error::EnvError;
@@ -146,6 +147,8 @@ impl TagParams {
     fn validate(&self, env: &str) -> Result<(), EnvError> {
         check_count(env, "n_predators", self.n_predators, MAX_ENTITIES)?;
         check_count(env, "n_prey", self.n_prey, MAX_ENTITIES)?;
+        let obstacles = format!("= {} must be in 0..={MAX_ENTITIES}", self.n_obstacles);
+        check(env, self.n_obstacles <= MAX_ENTITIES, "n_obstacles", &obstacles)?;
         let total = self.n_predators + self.n_prey + self.n_obstacles;
         check(env, total < 1 << 20, "n_predators", "is too large")?;
         for (key, v) in [
@@ -161,7 +164,7 @@ impl TagParams {
         ] {
             check_extent(env, key, v, true)?;
         }
-        check(env, self.vision_radius >= 0.0, "vision_radius", "must be non-negative")?;
+        check_radius(env, "vision_radius", self.vision_radius)?;
         check_count(env, "episode_limit", self.episode_limit, MAX_EPISODE_LIMIT)?;
         check_weight(env, "distance_weight", self.distance_weight)?;
         check_weight(env, "catch_bonus", self.catch_bonus)?;

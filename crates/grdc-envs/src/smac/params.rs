@@ -142,7 +142,7 @@ impl SmacParams {
             return bad(format!("n_enemies = {} must be in 1..=256", self.n_enemies));
         }
         if self.episode_limit == 0 {
-            return bad("episode_limit must be positive".into());
+            return bad(format!("episode_limit = {} must be at least 1", self.episode_limit));
         }
         if self.step_mul == 0 || self.step_mul > 64 {
             return bad(format!("step_mul = {} must be in 1..=64", self.step_mul));
@@ -259,5 +259,9 @@ mod tests {
         let mut p = SmacParams::preset(Race::Terran, 5, 5);
         p.trigger_phase = 8;
         assert!(p.validate("t").unwrap_err().to_string().contains("trigger_phase"));
+        let mut p = SmacParams::preset(Race::Protoss, 5, 5);
+        p.episode_limit = 0;
+        let e = p.validate("t").unwrap_err().to_string();
+        assert!(e.contains("episode_limit = 0 must be at least 1"), "{e}");
     }
 }

@@ -2,5 +2,6 @@
 //! parity, and the combat simulator.
 
 mod conformance;
+mod documented_params;
 mod mpe;
 mod smac;

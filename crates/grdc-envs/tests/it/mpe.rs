@@ -410,6 +410,12 @@ fn invalid_parameters_name_the_key() {
         ("pp", "episode_limit", toml::Value::Integer(100_000_000_000), "must be in 1..="),
         ("pp", "heuristic_samples", toml::Value::Integer(100_000_000_000), "must be in 1..="),
         ("pp", "n_prey", toml::Value::Integer(0), "`n_prey` = 0 must be in 1..="),
+        ("pp", "vision_radius", toml::Value::Float(-1.0), "`vision_radius` = -1 must be"),
+        ("cn", "vision_radius", toml::Value::Float(f64::NAN), "`vision_radius` = NaN must be"),
+        ("cn", "local_ratio", toml::Value::Float(2.0), "`local_ratio` = 2 must lie in [0, 1]"),
+        // Obstacles may be 0, and are bounded as every other entity count.
+        ("pp", "n_obstacles", toml::Value::Integer(100_000), "= 100000 must be in 0..=65536"),
+        ("pp", "n_obstacles", toml::Value::Integer(2_000_000), "= 2000000 must be in 0..=65536"),
     ] {
         let over: toml::Table = [(key.to_string(), value)].into_iter().collect();
         let e = registry::make(env, &over, 1, 0, 0).err().unwrap().to_string();

@@ -3,6 +3,7 @@
 mod algorithms;
 mod analyse_flow;
 mod config_props;
+mod documented_defaults;
 mod replay_page;
 mod report_flow;
 mod resume;
