@@ -36,6 +36,9 @@ pub fn run(args: &AnalyseArgs) -> Result<()> {
     for f in &analysis.written {
         outln!("{}", f.display());
     }
+    if let Some(note) = analysis.pca.and_then(analyse::PcaFit::note) {
+        outln!("prototype PCA: {note}: fewer than two prototypes are active");
+    }
     match &analysis.actions {
         analyse::ActionSource::Replays(n) => {
             outln!("per-role actions: {n} episodes of {}", args.run.join("replays").display());

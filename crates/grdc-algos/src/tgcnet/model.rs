@@ -10,7 +10,8 @@
 //! (T4) a_ij = 1 − Π_k (1 − y_ij^k)  for living i ≠ j,   a_ii = 1,   else 0
 //! (T5) m_i = ReLU(W_e [a_i1 h_1 ‖ … ‖ a_iN h_N] + b_e)
 //! (T6) x^0 = m;  z = LN(x + MHA(x)),  x ← LN(z + W_2 ReLU(W_1 z))    L_d blocks,
-//!      MHA: K_d heads of size d over the living teammates and i itself
+//!      MHA: K_d heads of size d over the living teammates and i itself,
+//!      head_i = Σ_j softmax_j(q_i·k_j / √d) v_j, MHA(x) = W_o [head_1 ‖ … ‖ head_K_d]
 //! (T7) logits_i = W_2 LN(act(W_1 [h_i ‖ x_i]))
 //! ```
 //! (T3) is the hard Gumbel-softmax over the two logits (on, off) of an edge; (T4) is the
@@ -430,6 +431,74 @@ fn fill_masks(alive: &[f32], t: usize, n: usize, bufs: &mut TgcBuffers) {
                     bufs.attend[at] = 1.0;
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use grdc_nn::{ParamId, ParamStore, Tape};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::TgcActor;
+    use crate::keyed::KeyedActor;
+    use crate::mappo::ModelConfig;
+    use crate::tgcnet::config::TgcConfig;
+
+    /// Overwrite parameter `id` with `values` (its size must match).
+    fn set(store: &mut ParamStore, id: ParamId, values: &[f32]) {
+        store.get_mut(id).data_mut().copy_from_slice(values);
+    }
+
+    #[test]
+    fn a_block_is_scaled_dot_product_attention_then_the_feed_forward_by_hand() {
+        // (T6) for one team of N = 2 agents, H = 3, one head of size d = 2, every bias 0 and
+        // the LayerNorms' gains 1 (as built), with the hand-set weights
+        //   W_q = [[1,0,0],[0,1,0]],  W_k = [[1,1,0],[0,1,0]],  W_v = [[1,0,0],[0,1,0]],
+        //   W_o = [[1,0],[0,1],[0,0]],  W_1 rows (1,0,0), (−1,0,0), 0, 0, 0, 0,
+        //   W_2 with W_2[1][0] = 0.5 and W_2[2][1] = 1, else 0,
+        // on x_0 = (1, 0, 0), x_1 = (0, 2, 0):
+        //   q_0 = (1, 0), q_1 = (0, 2);  k_0 = (1, 0), k_1 = (2, 2);  v_0 = (1, 0), v_1 = (0, 2)
+        //   s_ij = q_i·k_j / √d:  s_0 = (1, 2)/√2,  s_1 = (0, 4)/√2
+        //   w_i = softmax_j(s_i):  w_0 = (0.3302385, 0.6697615),  w_1 = (0.0558072, 0.9441928)
+        //   o_i = W_o Σ_j w_ij v_j:  o_0 = (0.3302385, 1.3395230, 0),  o_1 = (0.0558072, 1.8883856, 0)
+        //   z_i = LN(x_i + o_i) (eps 1e-5):  z_0 = (0.6997079, 0.7144621, −1.4141701),
+        //                                    z_1 = (−0.6917186, 1.4141006, −0.7223820)
+        //   f_i = W_2 ReLU(W_1 z_i) = (0, 0.5·ReLU(z_i0), ReLU(−z_i0)):
+        //       f_0 = (0, 0.3498540, 0),  f_1 = (0, 0, 0.6917186)
+        //   y_i = LN(z_i + f_i).
+        // A scale of 1/d gives y_0 = (0.6176, 0.7929, −1.4106), none (1) gives
+        // (0.4253, 0.9554, −1.3807), and the identity for the ReLU y_1 = (−1.1118, 1.3128, −0.2011).
+        let want = [0.5336612, 0.8673615, -1.4010227, -1.0488638, 1.3459513, -0.2970875];
+        let cfg = TgcConfig { blocks: 1, block_heads: 1, head_dim: 2, ..TgcConfig::default() };
+        let model = ModelConfig { hidden: 3, ..ModelConfig::default() };
+        let mut store = ParamStore::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let a = TgcActor::new(&mut store, 2, 4, 3, &model, &cfg, &mut rng);
+        let b = &a.blocks[0];
+        let [wq, wk, wv] = &b.qkv;
+        set(&mut store, wq.weight, &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+        set(&mut store, wk.weight, &[1.0, 1.0, 0.0, 0.0, 1.0, 0.0]);
+        set(&mut store, wv.weight, &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+        set(&mut store, b.out.weight, &[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+        let mut w1 = [0.0; 18];
+        (w1[0], w1[3]) = (1.0, -1.0);
+        set(&mut store, b.ffn_in.weight, &w1);
+        let mut w2 = [0.0; 18];
+        (w2[6], w2[2 * 6 + 1]) = (0.5, 1.0);
+        set(&mut store, b.ffn_out.weight, &w2);
+        for l in [wq, wk, wv, &b.out, &b.ffn_in, &b.ffn_out] {
+            let bias = l.bias.expect("the block's layers have biases");
+            store.get_mut(bias).data_mut().fill(0.0);
+        }
+        let mut tape = Tape::inference(&store);
+        let x = tape.constant_slice([2, 3], &[1.0, 0.0, 0.0, 0.0, 2.0, 0.0]);
+        let attend = tape.constant_slice([1, 2, 2], &[1.0; 4]);
+        let y = a.block(&mut tape, b, x, attend, 1, &mut Vec::new());
+        let got = tape.data(y);
+        for (c, (w, g)) in want.iter().zip(got).enumerate() {
+            assert!((w - g).abs() < 1e-5, "value {c}: {g}, by hand {w} ({got:?})");
         }
     }
 }

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 
 use grdc_algos::grdc::{RoleRecord, read_role_records};
 
-pub use pca::{Pca, principal_components, principal_components_of};
+pub use pca::{Pca, PcaFit, pca_fit, principal_components, principal_components_of};
 pub use plot::{write_action_histograms, write_pca, write_role_heatmap};
 
 /// Errors of `grdc analyse`.
@@ -206,6 +206,8 @@ pub enum ActionSource {
 pub struct Analysis {
     /// The figure files, SVG and PNG of each.
     pub written: Vec<PathBuf>,
+    /// The prototypes the `prototypes_pca` figure is fitted on (`None`: no such figure).
+    pub pca: Option<PcaFit>,
     /// The episodes of the `role_actions` figure.
     pub actions: ActionSource,
 }
@@ -226,6 +228,7 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
     crate::atomic::remove_dead_temp_files(out)
         .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
     let mut written = Vec::new();
+    let mut pca_fitted = None;
     let mut both = |stem: &str, f: &dyn Fn(&Path) -> Result<(), AnalyseError>| {
         for ext in ["svg", "png"] {
             let p = out.join(format!("{stem}.{ext}"));
@@ -243,14 +246,12 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
     if let Some(dir) = newest_checkpoint(run)
         && let Some(protos) = read_prototypes(&dir)?
     {
-        // Fitted on the active prototypes; pruned ones are projected onto their axes.
-        let fit = if protos.active.iter().any(|&a| a) {
-            protos.active.clone()
-        } else {
-            vec![true; protos.k]
-        };
-        let pca = principal_components_of(&protos.data, protos.k, protos.d, 3, &fit);
-        both("prototypes_pca", &|p| write_pca(p, &pca, &protos.active))?;
+        // Fitted on the active prototypes, pruned ones projected onto their axes; on all of
+        // them when fewer than two are active (one point spans no axis).
+        let (rows, fit) = pca_fit(&protos.active);
+        let pca = principal_components_of(&protos.data, protos.k, protos.d, 3, &rows);
+        both("prototypes_pca", &|p| write_pca(p, &pca, &protos.active, fit))?;
+        pca_fitted = Some(fit);
     }
     episodes.retain(|e| e.roles.is_some() && e.actions.is_some());
     let mut actions = ActionSource::Replays(episodes.len());
@@ -277,7 +278,7 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
             run.display()
         )));
     }
-    Ok(Analysis { written, actions })
+    Ok(Analysis { written, pca: pca_fitted, actions })
 }
 
 /// `count` greedy episodes of the newest checkpoint of GRDC run `run` (episode 0 of an eval

@@ -102,6 +102,46 @@ pub fn principal_components_of(x: &[f32], k: usize, d: usize, c: usize, fit: &[b
     Pca { components: c, scores, variance, total_variance }
 }
 
+/// The rows a prototype PCA is fitted on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PcaFit {
+    /// The active prototypes (how many, at least two); pruned ones are projected.
+    Active(usize),
+    /// Every prototype (how many): fewer than two are active (`active` of them), and the
+    /// active ones alone span no axis.
+    All {
+        /// Prototypes `K`, all fitted.
+        k: usize,
+        /// Active prototypes, 0 or 1.
+        active: usize,
+    },
+}
+
+impl PcaFit {
+    /// What the figure says about its fit: nothing for the active prototypes, else
+    /// `fitted on all K prototypes (n active)`.
+    pub fn note(self) -> Option<String> {
+        match self {
+            PcaFit::Active(_) => None,
+            PcaFit::All { k, active } => {
+                Some(format!("fitted on all {k} prototypes ({active} active)"))
+            }
+        }
+    }
+}
+
+/// The rows to fit a PCA of prototypes on, given their active flags: the active ones when
+/// at least two are, else every prototype (a single point has no variance, and its PCA
+/// would place every prototype at the origin).
+pub fn pca_fit(active: &[bool]) -> (Vec<bool>, PcaFit) {
+    let n = active.iter().filter(|&&a| a).count();
+    if n >= 2 {
+        (active.to_vec(), PcaFit::Active(n))
+    } else {
+        (vec![true; active.len()], PcaFit::All { k: active.len(), active: n })
+    }
+}
+
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
@@ -225,6 +265,24 @@ mod tests {
         assert!((s[0] - 1.0).abs() < 1e-12 && (s[1] + 1.0).abs() < 1e-12, "{s:?}");
         assert!((s[2] + 4.0).abs() < 1e-12, "{s:?}");
         assert!((0..3).all(|i| p.scores[i * 2 + 1] == 0.0));
+    }
+
+    #[test]
+    fn fewer_than_two_active_prototypes_fit_on_all_of_them() {
+        assert_eq!(pca_fit(&[true, false, true]), (vec![true, false, true], PcaFit::Active(2)));
+        for active in [[false, true, false, false], [false; 4]] {
+            let n = active.iter().filter(|&&a| a).count();
+            let (rows, fit) = pca_fit(&active);
+            assert_eq!((rows, fit), (vec![true; 4], PcaFit::All { k: 4, active: n }));
+            assert_eq!(fit.note().unwrap(), format!("fitted on all 4 prototypes ({n} active)"));
+        }
+        assert_eq!(PcaFit::Active(3).note(), None);
+        // One active prototype among spread-out ones: the fit on all has axes with variance.
+        let x = [0.0f32, 0.0, 2.0, 0.0, 0.0, 3.0, 1.0, 1.0];
+        let (rows, _) = pca_fit(&[false, true, false, false]);
+        let p = principal_components_of(&x, 4, 2, 3, &rows);
+        assert!(p.variance[0] > 0.0 && p.variance[1] > 0.0, "{:?}", p.variance);
+        assert!((0..4).any(|i| p.scores[i * 2] != 0.0), "not every prototype at the origin");
     }
 
     #[test]

@@ -5,8 +5,9 @@ use std::path::Path;
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::{AnalyseError, Pca, RoleActions, RoleMatrix};
+use super::{AnalyseError, Pca, PcaFit, RoleActions, RoleMatrix};
 use crate::report::plot::{save_png, save_svg};
 
 const PALETTE: [(u8, u8, u8); 12] = [
@@ -102,16 +103,37 @@ pub fn write_role_heatmap(path: &Path, m: &RoleMatrix) -> Result<(), AnalyseErro
     render(path, (960, 420), |r| heatmap(r, m), |r| heatmap(r, m))
 }
 
+/// The PCA figure's title: what the marks mean and, when the fit is not on the active
+/// prototypes alone, what it is on.
+fn pca_title(fit: PcaFit) -> String {
+    match fit.note() {
+        None => "Prototype PCA (filled: active, cross: pruned)".into(),
+        Some(note) => format!("Prototype PCA, {note} (filled: active, cross: pruned)"),
+    }
+}
+
+/// The note drawn instead of panels when the fitted prototypes have no variance.
+const NO_VARIANCE: &str = "no projection: the fitted prototypes have no variance";
+
 fn pca_panels<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     p: &Pca,
     active: &[bool],
+    fit: PcaFit,
 ) -> DrawResult
 where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE)?;
-    let root = root.titled("Prototype PCA (filled: active, cross: pruned)", ("sans-serif", 20))?;
+    let root = root.titled(&pca_title(fit), ("sans-serif", 20))?;
+    if p.variance.iter().all(|&v| v <= 0.0) {
+        let (w, h) = root.dim_in_pixel();
+        let at = (w as i32 / 2, h as i32 / 2);
+        let style = TextStyle::from(("sans-serif", 18).into_font())
+            .pos(Pos::new(HPos::Center, VPos::Center));
+        root.draw(&Text::new(NO_VARIANCE, at, style))?;
+        return Ok(());
+    }
     let c = p.components;
     let pairs: Vec<(usize, usize)> = match c {
         0 | 1 => vec![(0, 0)],
@@ -158,16 +180,18 @@ where
     Ok(())
 }
 
-/// `PC<j+1> (<share> %)`: the share of the active prototypes' variance the axis explains.
+/// `PC<j+1> (<share> %)`: the share of the fitted prototypes' variance the axis explains.
 fn axis_label(p: &Pca, j: usize) -> String {
     let share =
         p.variance.get(j).map_or(0.0, |v| 100.0 * v / p.total_variance.max(f64::MIN_POSITIVE));
     format!("PC{} ({share:.1} %)", j + 1)
 }
 
-/// Scatter panels of the prototype scores (PC1–PC2, PC1–PC3, PC2–PC3).
-pub fn write_pca(path: &Path, p: &Pca, active: &[bool]) -> Result<(), AnalyseError> {
-    render(path, (1200, 420), |r| pca_panels(r, p, active), |r| pca_panels(r, p, active))
+/// Scatter panels of the prototype scores (PC1–PC2, PC1–PC3, PC2–PC3) of a PCA fitted as
+/// `fit` says (the title names a fit on all prototypes); a note instead of the panels when
+/// the fitted prototypes have no variance.
+pub fn write_pca(path: &Path, p: &Pca, active: &[bool], fit: PcaFit) -> Result<(), AnalyseError> {
+    render(path, (1200, 420), |r| pca_panels(r, p, active, fit), |r| pca_panels(r, p, active, fit))
 }
 
 fn histograms<DB: DrawingBackend>(

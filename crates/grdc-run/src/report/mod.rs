@@ -294,9 +294,22 @@ const TASK_ORDER: [&str; 11] = [
     "zerg_20v23",
 ];
 
-/// How an algorithm is printed (`sr_marl` → `SR-MARL`); unknown names as they are.
+/// How a method is printed in tables, figures and the report's text (`sr_marl` →
+/// `SR-MARL`, the GRDC ablation `grdc_no_pruning` → `GRDC w/o pruning`, the MAPPO preset
+/// `onpolicy_mpe` → `MAPPO (on-policy MPE)`); unknown names as they are. Machine-readable
+/// outputs (`table.csv`, `aggregates.csv`, `marl_eval.json`) keep the raw name.
 pub fn display_algo(algo: &str) -> String {
     match paper::normalise_method(algo).as_str() {
+        "grdcnograph" => "GRDC w/o graph".into(),
+        "grdcnocomm" => "GRDC w/o comm".into(),
+        "grdcnoentropy" => "GRDC w/o entropy".into(),
+        "grdcnodecorrelation" => "GRDC w/o decorrelation".into(),
+        "grdcnopruning" => "GRDC w/o pruning".into(),
+        "grdcnoregularisers" => "GRDC w/o regularisers".into(),
+        "grdcgae" => "GRDC (GAE critic)".into(),
+        "onpolicympe" => "MAPPO (on-policy MPE)".into(),
+        "onpolicysmac" => "MAPPO (on-policy SMAC)".into(),
+        "jaxmarlmpe" => "MAPPO (JaxMARL MPE)".into(),
         "grdc" => "GRDC".into(),
         "tgcnet" => "TGCNet".into(),
         "t2mac" => "T2MAC".into(),
@@ -841,6 +854,7 @@ impl Report {
                 .map(|t| {
                     let (text, _) = self.cell_text(a, t);
                     let text = latex_escape(&text).replace('±', "$\\pm$").replace('—', "--");
+                    let text = latex_minus(&text);
                     if best.get(t) == Some(a) { format!("\\textbf{{{text}}}") } else { text }
                 })
                 .collect();
@@ -855,7 +869,7 @@ impl Report {
                     .map(|t| {
                         p.value(m, t).map_or_else(
                             || "--".into(),
-                            |v| format!("{:.2} ({:.2})", v.mean, v.std),
+                            |v| latex_minus(&format!("{:.2} ({:.2})", v.mean, v.std)),
                         )
                     })
                     .collect();
@@ -1105,6 +1119,22 @@ impl Report {
     }
 }
 
+/// Typeset the sign of every negative number of `s` as a math minus: a `-` before a digit
+/// becomes `$-$` (`-2.29` → `$-$2.29`; the digits stay in the text font of the other
+/// cells); other hyphens stay.
+pub fn latex_minus(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut chars = s.chars().peekable();
+    while let Some(c) = chars.next() {
+        if c == '-' && chars.peek().is_some_and(char::is_ascii_digit) {
+            out.push_str("$-$");
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
 /// Escape LaTeX special characters (text mode): `_ % & # $ { }` get a backslash, and `\`,
 /// `~` and `^` become `\textbackslash{}`, `\textasciitilde{}` and `\textasciicircum{}`.
 pub fn latex_escape(s: &str) -> String {
@@ -1146,7 +1176,11 @@ mod tests {
         assert_eq!(display_algo("commnet"), "CommNet");
         assert_eq!(display_algo("dgn"), "DGN");
         assert_eq!(display_algo("dgn_r"), "DGN+R");
-        assert_eq!(display_algo("grdc_no_comm"), "grdc_no_comm");
+        assert_eq!(display_algo("grdc_no_comm"), "GRDC w/o comm");
+        assert_eq!(display_algo("grdc_no_pruning"), "GRDC w/o pruning");
+        assert_eq!(display_algo("grdc_no_regularisers"), "GRDC w/o regularisers");
+        assert_eq!(display_algo("onpolicy_mpe"), "MAPPO (on-policy MPE)");
+        assert_eq!(display_algo("grdc_no_such_thing"), "grdc_no_such_thing");
         assert_eq!(display_algo("srmarl"), "SR-MARL");
         assert_eq!(display_algo("rode"), "RODE");
         assert_eq!(display_algo("ic3net"), "IC3Net");

@@ -119,3 +119,35 @@ fn the_pca_figure_names_each_axis_share_of_the_active_prototypes_variance() {
     let svg = std::fs::read_to_string(out.join("prototypes_pca.svg")).unwrap();
     assert!(svg.contains("PC1 (") && svg.contains(" %)"), "explained share on the axes");
 }
+
+/// One active prototype spans no axis: the figure is fitted on every prototype and says so,
+/// rather than drawing them all at the origin of axes without variance.
+#[test]
+fn one_active_prototype_fits_the_pca_on_all_of_them_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    synthetic_run(dir.path());
+    let meta = serde_json::json!({"trainer": {"policy": {"prune": {"active": [false, true, false, false]}}}});
+    std::fs::write(dir.path().join("checkpoints/1000/trainer.json"), meta.to_string()).unwrap();
+    let out = dir.path().join("analysis");
+    analyse_run(dir.path(), &out, 0).unwrap();
+    let svg = std::fs::read_to_string(out.join("prototypes_pca.svg")).unwrap();
+    assert!(!svg.contains("PC1 (0.0 %)"), "the first axis has variance");
+    assert!(svg.contains("fitted on all 4 prototypes (1 active)"), "the title names the fit");
+}
+
+/// Prototypes without variance (all equal) get a note instead of a scatter at the origin.
+#[test]
+fn prototypes_without_variance_get_a_note_instead_of_panels() {
+    let dir = tempfile::tempdir().unwrap();
+    synthetic_run(dir.path());
+    let file = TensorFile {
+        tensors: vec![("prototypes".into(), Tensor::from_vec(&[4usize, 6][..], vec![0.5; 24]))],
+        metadata: Default::default(),
+    };
+    file.save(&dir.path().join("checkpoints/1000/actor.safetensors")).unwrap();
+    let out = dir.path().join("analysis");
+    analyse_run(dir.path(), &out, 0).unwrap();
+    let svg = std::fs::read_to_string(out.join("prototypes_pca.svg")).unwrap();
+    assert!(svg.contains("no projection: the fitted prototypes have no variance"), "the note");
+    assert!(!svg.contains("PC1 ("), "no axes");
+}

@@ -467,3 +467,54 @@ fn the_table_caption_names_the_seed_count_and_the_report_describes_its_figures()
     let doc = r.to_markdown();
     assert!(doc.contains("## Learning curves") && doc.contains("band: 95% Student-t CI"), "{doc}");
 }
+
+#[test]
+fn ablations_print_readable_names_and_machine_outputs_keep_the_raw_ones() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (algo, level) in [("grdc", -1.2), ("grdc_no_pruning", -1.6)] {
+        for seed in 0..2 {
+            synth::write_run(
+                tmp.path(),
+                &synth::Spec::completed(algo, "pp", "mpe", seed, level, 3),
+            );
+        }
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let md = r.table_markdown();
+    assert!(md.contains("| GRDC w/o pruning | "), "{md}");
+    assert!(!md.contains("grdc_no_pruning"), "{md}");
+    let tex = r.table_latex();
+    assert!(tex.contains("GRDC w/o pruning & "), "{tex}");
+    let aggregates = r.aggregates_markdown();
+    assert!(aggregates.contains("| GRDC w/o pruning | "), "{aggregates}");
+    assert!(r.table_csv().lines().any(|l| l.starts_with("grdc_no_pruning,pp,mpe,")));
+    assert!(r.aggregates_csv().lines().any(|l| l.starts_with("grdc_no_pruning,iqm,")));
+    let out = tmp.path().join("report");
+    r.write_all(&out, true).unwrap();
+    let json = std::fs::read_to_string(out.join("marl_eval.json")).unwrap();
+    assert!(json.contains("\"grdc_no_pruning\"") && !json.contains("w/o"), "{json}");
+    let svg = std::fs::read_to_string(out.join("curves/pp.svg")).unwrap();
+    assert!(svg.contains("GRDC w/o pruning (2 seeds)"), "the legend");
+}
+
+#[test]
+fn negative_numbers_in_the_latex_table_carry_a_math_minus() {
+    let tmp = tempfile::tempdir().unwrap();
+    synth::table_tree(tmp.path());
+    let mut o = opts();
+    o.paper = true;
+    let r = build_report(&[tmp.path().join("grdc_pp"), tmp.path().join("mappo_pp")], &o);
+    let tex = r.table_latex();
+    // Mean step rewards of pp are negative: ours and the paper's rows.
+    let grdc = tex.lines().find(|l| l.starts_with("GRDC & ")).unwrap();
+    assert!(grdc.contains("\\textbf{$-$1."), "{grdc}");
+    assert!(tex.contains("GRDC (paper) & $-$1.33 (0.06) \\\\"), "{tex}");
+    let body: Vec<&str> = tex.lines().filter(|l| l.contains(" & ")).collect();
+    for line in body {
+        let bare = line.replace("$-$", "");
+        assert!(
+            !bare.chars().zip(bare.chars().skip(1)).any(|(a, b)| a == '-' && b.is_ascii_digit()),
+            "{line}"
+        );
+    }
+}
