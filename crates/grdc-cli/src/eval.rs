@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use grdc_envs::{registry, rng};
 use grdc_run::evalfile::{EvalFile, EvalKind, Paired};
 use grdc_run::train::config::TrainConfig;
-use grdc_run::train::{self, ConfigSources, eval::Actor};
+use grdc_run::train::{self, ConfigSources, PolicyCheckpoint, eval::Actor};
 
 /// Which policy acts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -64,8 +64,8 @@ pub struct EvalArgs {
 
 /// Who acts in one evaluation.
 enum Evaluated {
-    /// A checkpoint directory with its configuration, greedy or sampled.
-    Checkpoint { dir: PathBuf, cfg: Box<TrainConfig>, greedy: bool },
+    /// A checkpoint (read already) with its configuration, greedy or sampled.
+    Checkpoint { ckpt: Box<PolicyCheckpoint>, cfg: Box<TrainConfig>, greedy: bool },
     /// Uniform over available actions.
     Random,
     /// The env's scripted heuristic.
@@ -76,9 +76,9 @@ enum Evaluated {
 pub fn run(args: &EvalArgs) -> Result<()> {
     let (ckpt, mut cfg) = match &args.checkpoint {
         Some(path) => {
-            let (dir, config) = train::locate_checkpoint(path)?;
-            let cfg = train::config::parse_resolved(&config)?;
-            (Some(dir), cfg)
+            let ckpt = train::read_policy_checkpoint(path)?;
+            let cfg = train::config::parse_resolved(&ckpt.config)?;
+            (Some(ckpt), cfg)
         }
         None => {
             if args.env.is_none() {
@@ -112,9 +112,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     }
     let who = match args.policy {
         PolicyKind::Learned | PolicyKind::Sampled => {
-            let Some(dir) = ckpt else { bail!("--policy learned needs a checkpoint") };
+            let Some(ckpt) = ckpt else { bail!("--policy learned needs a checkpoint") };
             let greedy = args.policy == PolicyKind::Learned;
-            Evaluated::Checkpoint { dir, cfg: Box::new(cfg.clone()), greedy }
+            Evaluated::Checkpoint { ckpt: Box::new(ckpt), cfg: Box::new(cfg.clone()), greedy }
         }
         PolicyKind::Random => Evaluated::Random,
         PolicyKind::Heuristic => Evaluated::Heuristic,
@@ -209,8 +209,8 @@ fn against_actor(text: &str, cfg: &TrainConfig) -> Result<Evaluated> {
             "--against {text}: not `random`, `heuristic` or an existing checkpoint or run directory"
         );
     }
-    let (dir, config) = train::locate_checkpoint(&path)?;
-    let mut other = train::config::parse_resolved(&config)?;
+    let ckpt = train::read_policy_checkpoint(&path)?;
+    let mut other = train::config::parse_resolved(&ckpt.config)?;
     // Each policy plays on its own env parameters; they may differ only in what changes the
     // critic's state (GRDC's presets append the timestep), not the episodes.
     let same = other.env == cfg.env
@@ -229,7 +229,7 @@ fn against_actor(text: &str, cfg: &TrainConfig) -> Result<Evaluated> {
         );
     }
     other.seed = cfg.seed;
-    Ok(Evaluated::Checkpoint { dir, cfg: Box::new(other), greedy: true })
+    Ok(Evaluated::Checkpoint { ckpt: Box::new(ckpt), cfg: Box::new(other), greedy: true })
 }
 
 /// Evaluate `who` on `episodes` episodes of `cfg`'s env with `envs` parallel envs (seeded by
@@ -250,9 +250,9 @@ fn evaluate(
     let spec = env.spec().clone();
     let mut step = 0;
     let (label, eps) = match who {
-        Evaluated::Checkpoint { dir, cfg: own, greedy } => {
+        Evaluated::Checkpoint { ckpt, cfg: own, greedy } => {
             let mut policy = train::build_policy(own, &spec)?;
-            step = train::load_policy_params(dir, own, policy.as_mut())?;
+            step = train::apply_policy_params(ckpt, own, policy.as_mut())?;
             let actor = Actor::Learned { policy: policy.as_mut(), greedy: *greedy };
             let eps = train::eval::run_episodes(env.as_mut(), actor, episodes, cfg.seed)?;
             let mode = if *greedy { "greedy" } else { "sampled" };

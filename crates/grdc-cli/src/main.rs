@@ -1,6 +1,9 @@
 //! `grdc`: train, evaluate, report, analyse, replay and benchmark cooperative MARL methods.
 
 #![warn(missing_docs)]
+// Standard error is written through `errln!`, never `eprintln!`, which panics when the write
+// fails (`2>/dev/full`, a closed pipe).
+#![deny(clippy::print_stderr)]
 
 /// `print!` that returns a failed write to standard output as a [`StdoutError`] (through `?`)
 /// instead of panicking: `grdc list | head -3` closes the pipe after three lines.
@@ -15,6 +18,18 @@ macro_rules! out {
 macro_rules! outln {
     () => { out!("\n") };
     ($($arg:tt)*) => { out!("{}\n", format_args!($($arg)*)) };
+}
+
+/// `eprintln!` that never panics: a message to standard error is best effort, and a failed
+/// write (a full disk or a closed pipe behind `2>`) is ignored, so the command goes on and
+/// ends with the exit status it would have had.
+macro_rules! errln {
+    ($($arg:tt)*) => {{
+        let _ = ::std::io::Write::write_fmt(
+            &mut ::std::io::stderr().lock(),
+            format_args!("{}\n", format_args!($($arg)*)),
+        );
+    }};
 }
 
 mod analyse;
@@ -165,7 +180,7 @@ fn main() -> ExitCode {
         Err(e) => match interrupted_status(&e) {
             Some(status) => ExitCode::from(status),
             None => {
-                eprintln!("error: {}", chain_text(&e));
+                errln!("error: {}", chain_text(&e));
                 ExitCode::from(2)
             }
         },

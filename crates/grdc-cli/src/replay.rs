@@ -104,7 +104,7 @@ fn read_recorded(args: &ReplayArgs) -> Result<(ReplayEpisode, PathBuf)> {
         if files.is_empty() {
             return match train::locate_checkpoint(run) {
                 Ok(_) => {
-                    eprintln!(
+                    errln!(
                         "{} has no recorded episodes (*.json): recording episode {} greedily \
                          with the newest checkpoint (--policy checkpoint)",
                         dir.display(),
@@ -176,11 +176,11 @@ fn record(args: &ReplayArgs, policy: ReplayPolicy) -> Result<(ReplayEpisode, Pat
             let Some(run) = &args.run else {
                 bail!("--policy checkpoint needs a run or checkpoint directory")
             };
-            let (dir, config) = train::locate_checkpoint(run)?;
-            let cfg = train::config::parse_resolved(&config)?;
+            let ckpt = train::read_policy_checkpoint(run)?;
+            let cfg = train::config::parse_resolved(&ckpt.config)?;
             let spec = env.spec().clone();
             let mut pol = train::build_policy(&cfg, &spec)?;
-            let step = train::load_policy_params(&dir, &cfg, pol.as_mut())?;
+            let step = train::apply_policy_params(&ckpt, &cfg, pol.as_mut())?;
             let label = format!("{} (greedy, checkpoint {step})", cfg.algo);
             replay::record_episode(
                 env.as_mut(),

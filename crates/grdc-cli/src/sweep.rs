@@ -49,7 +49,7 @@ pub fn run(args: &SweepArgs) -> anyhow::Result<()> {
             grdc_run::atomic::atomic_write(path, text.as_bytes())
                 .with_context(|| format!("writing {}", path.display()))?;
             make_executable(path).with_context(|| format!("chmod +x {}", path.display()))?;
-            eprintln!("{} jobs written to {}", plan.jobs.len(), path.display());
+            errln!("{} jobs written to {}", plan.jobs.len(), path.display());
         }
     }
     Ok(())

@@ -245,6 +245,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         stop_at: args.stop_at,
         interrupt: Some(interrupt.flag()),
         progress,
+        notice: Some(note),
     };
     if !args.quiet {
         outln!(
@@ -272,7 +273,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let budget = args.steps.map(|s| format!(" --steps {s}")).unwrap_or_default();
     let interrupted = interrupt.error().filter(|_| !out.completed);
     if let Some(e) = interrupted {
-        eprintln!(
+        errln!(
             "interrupted at {} env steps, with a checkpoint; continue with: grdc train --resume \
              {}{budget}",
             out.env_step,
@@ -298,6 +299,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// A note of the run on standard error (`note: …`), also under `--quiet`: it tells what was
+/// done to the run directory.
+fn note(text: &str) {
+    errln!("note: {text}");
 }
 
 /// Mean step reward and return with their 95% CIs, and the win rate where it is defined.
@@ -543,7 +550,7 @@ fn run_children(
     }
     match interrupt.error() {
         Some(e) if !stopped.is_empty() || started < children.len() => {
-            eprintln!(
+            errln!(
                 "interrupted: {} runs stopped with a checkpoint, {} not started; {again} to \
                  continue them",
                 stopped.len(),

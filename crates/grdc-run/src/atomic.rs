@@ -7,7 +7,13 @@
 //! `checkpoints/<step>.tmp/` and renamed to `checkpoints/<step>/` once complete, so a reader
 //! never sees a half-written checkpoint and a crash leaves at most a stale `.tmp` directory,
 //! which the next writer removes.
+//!
+//! Every checkpoint also holds `checksums.json`, written last by [`CheckpointWriter::commit`]:
+//! the size and CRC32C of every other file of the checkpoint. [`CheckpointReader`] checks each
+//! file it reads against it, so a flipped byte anywhere in a checkpoint (a tensor's data, a
+//! digit of `trainer.json`) is refused, naming the file and both checksums.
 
+use std::collections::BTreeMap;
 use std::fs::{self, File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -41,6 +47,28 @@ pub enum AtomicError {
         dir: PathBuf,
         /// The rejected name.
         name: String,
+    },
+    /// A checkpoint file's content differs from what `checksums.json` recorded when the
+    /// checkpoint was written.
+    #[error(
+        "{path}: damaged: its content has {found}, but {expected} was recorded in {CHECKSUMS_FILE} \
+         when the checkpoint was written"
+    )]
+    ChecksumMismatch {
+        /// The damaged file.
+        path: PathBuf,
+        /// The size and checksum recorded (`N bytes, crc32c 0x…`).
+        expected: String,
+        /// The size and checksum of the content read.
+        found: String,
+    },
+    /// `checksums.json` of a checkpoint is unreadable, or does not list a file.
+    #[error("{path}: {message}")]
+    BadChecksums {
+        /// The `checksums.json` concerned.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
     },
     /// `checkpoints/best.json` is not valid.
     #[error("{path}: {message}")]
@@ -214,7 +242,7 @@ impl CheckpointStore {
             fs::remove_dir_all(&tmp).map_err(io("remove stale", &tmp))?;
         }
         fs::create_dir(&tmp).map_err(io("create_dir", &tmp))?;
-        Ok(CheckpointWriter { tmp, final_dir, root: self.dir.clone() })
+        Ok(CheckpointWriter { tmp, final_dir, root: self.dir.clone(), sums: Checksums::default() })
     }
 
     /// Published checkpoint steps, ascending (temporary and foreign entries are ignored).
@@ -311,12 +339,68 @@ impl CheckpointStore {
     }
 }
 
+/// The name of the checksum manifest inside every checkpoint directory.
+pub const CHECKSUMS_FILE: &str = "checksums.json";
+
+const CHECKSUMS_SCHEMA: &str = "grdc.checksums.v1";
+
+/// The size and checksum of one checkpoint file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FileSum {
+    /// Length in bytes.
+    pub bytes: u64,
+    /// CRC32C (Castagnoli) of the content, written as 8 hex digits.
+    #[serde(with = "hex32")]
+    pub crc32c: u32,
+}
+
+/// A `u32` as a string of 8 lower-case hex digits.
+mod hex32 {
+    use serde::{Deserialize, Deserializer, Serializer, de::Error};
+
+    pub fn serialize<S: Serializer>(v: &u32, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&format!("{v:08x}"))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+        let text = String::deserialize(d)?;
+        match text.len() == 8 {
+            true => u32::from_str_radix(&text, 16).map_err(D::Error::custom),
+            false => Err(D::Error::custom(format!("`{text}` is not 8 hex digits"))),
+        }
+    }
+}
+
+impl FileSum {
+    /// The size and checksum of `content`.
+    pub fn of(content: &[u8]) -> Self {
+        Self { bytes: content.len() as u64, crc32c: crc32c::crc32c(content) }
+    }
+}
+
+impl std::fmt::Display for FileSum {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} bytes, crc32c {:08x}", self.bytes, self.crc32c)
+    }
+}
+
+/// `checksums.json`: every other file of a checkpoint by name (sorted, so that one content
+/// always gives the same bytes).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Checksums {
+    schema: String,
+    files: BTreeMap<String, FileSum>,
+}
+
 /// A checkpoint being written; invisible to readers until [`CheckpointWriter::commit`].
 #[derive(Debug)]
 pub struct CheckpointWriter {
     tmp: PathBuf,
     final_dir: PathBuf,
     root: PathBuf,
+    sums: Checksums,
 }
 
 impl CheckpointWriter {
@@ -325,8 +409,18 @@ impl CheckpointWriter {
         &self.tmp
     }
 
-    /// Write one file of the checkpoint (`name` is a plain file name) and `fsync` it.
-    pub fn write_file(&self, name: &str, bytes: &[u8]) -> Result<(), AtomicError> {
+    /// Write one file of the checkpoint (`name` is a plain file name, not
+    /// [`CHECKSUMS_FILE`]) and `fsync` it; its checksum goes into `checksums.json`.
+    pub fn write_file(&mut self, name: &str, bytes: &[u8]) -> Result<(), AtomicError> {
+        if name == CHECKSUMS_FILE {
+            return Err(AtomicError::BadName { dir: self.tmp.clone(), name: name.to_string() });
+        }
+        self.write_raw(name, bytes)?;
+        self.sums.files.insert(name.to_string(), FileSum::of(bytes));
+        Ok(())
+    }
+
+    fn write_raw(&self, name: &str, bytes: &[u8]) -> Result<(), AtomicError> {
         if name.is_empty() || name.contains('/') || name.contains('\\') || name.starts_with('.') {
             return Err(AtomicError::BadName { dir: self.tmp.clone(), name: name.to_string() });
         }
@@ -340,8 +434,14 @@ impl CheckpointWriter {
         f.sync_all().map_err(io("fsync", &path))
     }
 
-    /// Publish: `fsync` the temporary directory, rename it to `<step>/`, `fsync` the root.
-    pub fn commit(self) -> Result<PathBuf, AtomicError> {
+    /// Publish: write `checksums.json` (the size and CRC32C of every file written), `fsync`
+    /// the temporary directory, rename it to `<step>/`, `fsync` the root.
+    pub fn commit(mut self) -> Result<PathBuf, AtomicError> {
+        self.sums.schema = CHECKSUMS_SCHEMA.to_string();
+        let path = self.tmp.join(CHECKSUMS_FILE);
+        let json = serde_json::to_vec(&self.sums)
+            .map_err(|e| AtomicError::BadChecksums { path, message: e.to_string() })?;
+        self.write_raw(CHECKSUMS_FILE, &json)?;
         sync_dir(&self.tmp)?;
         fs::rename(&self.tmp, &self.final_dir).map_err(io("rename", &self.final_dir))?;
         sync_dir(&self.root)?;
@@ -351,6 +451,72 @@ impl CheckpointWriter {
     /// Give up: remove the temporary directory.
     pub fn abort(self) -> Result<(), AtomicError> {
         fs::remove_dir_all(&self.tmp).map_err(io("remove", &self.tmp))
+    }
+}
+
+/// Reads the files of one published checkpoint, each checked against the checkpoint's
+/// `checksums.json`. A checkpoint without one (written before checkpoints carried checksums)
+/// is read unchecked: [`CheckpointReader::checked`] says which.
+#[derive(Debug, Clone)]
+pub struct CheckpointReader {
+    dir: PathBuf,
+    sums: Option<Checksums>,
+}
+
+impl CheckpointReader {
+    /// Open checkpoint directory `dir`: read its `checksums.json`, if any.
+    pub fn open(dir: &Path) -> Result<Self, AtomicError> {
+        let path = dir.join(CHECKSUMS_FILE);
+        let bad = |message: String| AtomicError::BadChecksums { path: path.clone(), message };
+        let sums = match fs::read(&path) {
+            Ok(bytes) => {
+                let sums: Checksums =
+                    serde_json::from_slice(&bytes).map_err(|e| bad(e.to_string()))?;
+                if sums.schema != CHECKSUMS_SCHEMA {
+                    return Err(bad(format!(
+                        "schema `{}`, expected `{CHECKSUMS_SCHEMA}`",
+                        sums.schema
+                    )));
+                }
+                Some(sums)
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && dir.is_dir() => None,
+            Err(source) => return Err(AtomicError::Io { op: "read", path, source }),
+        };
+        Ok(Self { dir: dir.to_path_buf(), sums })
+    }
+
+    /// The checkpoint directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Whether the checkpoint has checksums (every read is checked).
+    pub fn checked(&self) -> bool {
+        self.sums.is_some()
+    }
+
+    /// The content of file `name` of the checkpoint, refused when its size or checksum
+    /// differs from the recorded one or when the checksums do not list it.
+    pub fn read(&self, name: &str) -> Result<Vec<u8>, AtomicError> {
+        let path = self.dir.join(name);
+        let bytes = fs::read(&path).map_err(io("read", &path))?;
+        let Some(sums) = &self.sums else { return Ok(bytes) };
+        let Some(&expected) = sums.files.get(name) else {
+            return Err(AtomicError::BadChecksums {
+                path: self.dir.join(CHECKSUMS_FILE),
+                message: format!("lists no `{name}`, which the checkpoint holds"),
+            });
+        };
+        let found = FileSum::of(&bytes);
+        if found != expected {
+            return Err(AtomicError::ChecksumMismatch {
+                path,
+                expected: expected.to_string(),
+                found: found.to_string(),
+            });
+        }
+        Ok(bytes)
     }
 }
 
@@ -436,12 +602,12 @@ mod tests {
     fn uncommitted_checkpoint_is_invisible_and_cleaned() {
         let dir = tempfile::tempdir().unwrap();
         let store = CheckpointStore::open(dir.path().join("checkpoints")).unwrap();
-        let w = store.begin(100).unwrap();
+        let mut w = store.begin(100).unwrap();
         w.write_file("weights.bin", b"x").unwrap();
         assert_eq!(store.list().unwrap(), Vec::<u64>::new());
         drop(w); // simulated crash
         // a new writer for the same step replaces the stale temporary directory
-        let w = store.begin(100).unwrap();
+        let mut w = store.begin(100).unwrap();
         w.write_file("weights.bin", b"y").unwrap();
         let p = w.commit().unwrap();
         assert_eq!(fs::read(p.join("weights.bin")).unwrap(), b"y");
@@ -449,11 +615,46 @@ mod tests {
         assert!(matches!(store.begin(100), Err(AtomicError::CheckpointExists { .. })));
     }
 
+    /// A checkpoint's files are read back as written, and one flipped byte in any of them
+    /// is refused naming the file and both checksums.
+    #[test]
+    fn a_flipped_byte_in_a_checkpoint_file_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = CheckpointStore::open(dir.path()).unwrap();
+        let mut w = store.begin(7).unwrap();
+        w.write_file("a.bin", &[1, 2, 3, 4]).unwrap();
+        w.write_file("b.json", b"{}").unwrap();
+        assert!(matches!(w.write_file(CHECKSUMS_FILE, b"{}"), Err(AtomicError::BadName { .. })));
+        let p = w.commit().unwrap();
+        let sums = fs::read_to_string(p.join(CHECKSUMS_FILE)).unwrap();
+        let want = format!(
+            r#"{{"schema":"grdc.checksums.v1","files":{{"a.bin":{{"bytes":4,"crc32c":"{:08x}"}},"b.json":{{"bytes":2,"crc32c":"{:08x}"}}}}}}"#,
+            crc32c::crc32c(&[1, 2, 3, 4]),
+            crc32c::crc32c(b"{}")
+        );
+        assert_eq!(sums, want);
+        let r = CheckpointReader::open(&p).unwrap();
+        assert!(r.checked());
+        assert_eq!(r.read("a.bin").unwrap(), [1, 2, 3, 4]);
+        fs::write(p.join("a.bin"), [1, 2, 7, 4]).unwrap();
+        let e = r.read("a.bin").unwrap_err().to_string();
+        let (old, new) = (crc32c::crc32c(&[1, 2, 3, 4]), crc32c::crc32c(&[1, 2, 7, 4]));
+        assert!(e.contains("a.bin: damaged"), "{e}");
+        assert!(e.contains(&format!("{old:08x}")) && e.contains(&format!("{new:08x}")), "{e}");
+        fs::write(p.join("c.bin"), b"x").unwrap();
+        assert!(r.read("c.bin").unwrap_err().to_string().contains("lists no `c.bin`"));
+        // A checkpoint of a build before checksums is read unchecked.
+        fs::remove_file(p.join(CHECKSUMS_FILE)).unwrap();
+        let r = CheckpointReader::open(&p).unwrap();
+        assert!(!r.checked());
+        assert_eq!(r.read("a.bin").unwrap(), [1, 2, 7, 4]);
+    }
+
     #[test]
     fn bad_names_are_rejected() {
         let dir = tempfile::tempdir().unwrap();
         let store = CheckpointStore::open(dir.path()).unwrap();
-        let w = store.begin(1).unwrap();
+        let mut w = store.begin(1).unwrap();
         assert!(w.write_file("../x", b"").is_err());
         assert!(w.write_file("", b"").is_err());
         w.abort().unwrap();
@@ -482,7 +683,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let store = CheckpointStore::open(dir.path()).unwrap();
         for s in [10, 20] {
-            let w = store.begin(s).unwrap();
+            let mut w = store.begin(s).unwrap();
             w.write_file("trainer.json", b"{}").unwrap();
             w.commit().unwrap();
         }

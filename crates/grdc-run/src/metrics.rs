@@ -144,6 +144,22 @@ pub enum MetricsError {
         /// What is wrong.
         message: String,
     },
+    /// On resume, a metrics file holds no row at the checkpoint's env step: rows logged
+    /// before the checkpoint are missing (the file was cut or edited), and appending to it
+    /// would leave a gap in the run's history.
+    #[error(
+        "{path}: {found}, but the run resumes from its checkpoint at env step {env_step}, whose \
+         row was written before the checkpoint: rows are missing (the file was cut or edited); \
+         nothing was changed"
+    )]
+    MissingRows {
+        /// The file.
+        path: PathBuf,
+        /// Where its rows end (`the last row, line 3, is at env step 40`).
+        found: String,
+        /// The env step of the checkpoint.
+        env_step: u64,
+    },
     /// The TensorBoard writer failed.
     #[error(transparent)]
     TfEvents(#[from] TfEventsError),
@@ -209,6 +225,7 @@ pub struct MetricsLogger {
     jsonl: BufWriter<File>,
     csv: BufWriter<File>,
     tb: Option<EventWriter>,
+    notes: Vec<String>,
 }
 
 /// The column list: standard keys then `extra` (validated).
@@ -248,7 +265,15 @@ impl MetricsLogger {
         csv.flush().map_err(io(&csv_path))?;
         let tb =
             paths.tfevents.as_deref().map(|p| EventWriter::create(p, wall_time)).transpose()?;
-        Ok(Self { columns, jsonl_path, csv_path, jsonl: BufWriter::new(jsonl), csv, tb })
+        Ok(Self {
+            columns,
+            jsonl_path,
+            csv_path,
+            jsonl: BufWriter::new(jsonl),
+            csv,
+            tb,
+            notes: Vec::new(),
+        })
     }
 
     /// [`MetricsLogger::create`] in a run directory that may hold the rows of an attempt
@@ -272,6 +297,13 @@ impl MetricsLogger {
     /// removed first, from JSONL, CSV and every `events.out.tfevents.*` file in `dir`, so
     /// the files end up as those of an uninterrupted run. A new event file is then started
     /// at `paths.tfevents`.
+    ///
+    /// The rows up to the checkpoint were flushed to disk before it was written, so a crash
+    /// can tear only a row after it, the last line. Such a line is dropped and said so in
+    /// [`MetricsLogger::notes`]. Anything else is damage and refused before any file
+    /// changes: a complete line that does not parse ([`MetricsError::CorruptLine`], naming
+    /// the file and line), and a file without the row of the checkpoint's step
+    /// ([`MetricsError::MissingRows`]; an `env_step` of 0 needs no row).
     pub fn resume(
         paths: &LoggerPaths,
         extra: &[&str],
@@ -281,8 +313,12 @@ impl MetricsLogger {
         let columns = columns_with(extra)?;
         let jsonl_path = paths.dir.join(JSONL_FILE);
         let csv_path = paths.dir.join(CSV_FILE);
-        truncate_jsonl(&jsonl_path, env_step)?;
-        truncate_csv(&csv_path, &columns, env_step)?;
+        let jsonl_kept = kept_jsonl(&jsonl_path, env_step)?;
+        let csv_kept = kept_csv(&csv_path, &columns, env_step)?;
+        let notes: Vec<String> =
+            [&jsonl_kept, &csv_kept].iter().filter_map(|k| k.note.clone()).collect();
+        rewrite(&jsonl_path, &jsonl_kept.text)?;
+        rewrite(&csv_path, &csv_kept.text)?;
         for tf in event_files(&paths.dir)? {
             crate::tfevents::truncate_event_file(&tf, env_step as i64)?;
         }
@@ -291,7 +327,13 @@ impl MetricsLogger {
         let csv = BufWriter::new(open(&csv_path)?);
         let tb =
             paths.tfevents.as_deref().map(|p| EventWriter::create(p, wall_time)).transpose()?;
-        Ok(Self { columns, jsonl_path, csv_path, jsonl, csv, tb })
+        Ok(Self { columns, jsonl_path, csv_path, jsonl, csv, tb, notes })
+    }
+
+    /// What [`MetricsLogger::resume`] dropped besides the rows after the checkpoint: one
+    /// sentence per torn last line (empty for a new logger).
+    pub fn notes(&self) -> &[String] {
+        &self.notes
     }
 
     /// The CSV columns.
@@ -461,27 +503,71 @@ pub fn read_jsonl(path: &Path) -> Result<(Vec<Row>, Vec<LineProblem>), MetricsEr
     Ok((rows, problems))
 }
 
-fn truncate_jsonl(path: &Path, env_step: u64) -> Result<(), MetricsError> {
-    let text = std::fs::read_to_string(path).map_err(io(path))?;
-    let mut keep = String::with_capacity(text.len());
-    for (i, line) in text.split_inclusive('\n').enumerate() {
+/// What a resume keeps of one metrics file.
+struct Kept {
+    /// The content kept: every complete row up to the checkpoint (and a CSV's header).
+    text: String,
+    /// A torn last line that was dropped, said in a sentence.
+    note: Option<String>,
+}
+
+/// A metrics file's lines for a resume at `env_step`: each complete line is parsed by
+/// `step_of` (its env step, or what is wrong with it), rows after `env_step` are dropped,
+/// a torn last line is dropped with a note, and the kept rows must end with the row of
+/// `env_step`. `first_line` is the 1-based number of the first line given.
+fn keep_rows<'a>(
+    path: &Path,
+    lines: impl Iterator<Item = &'a str>,
+    first_line: usize,
+    env_step: u64,
+    mut step_of: impl FnMut(&str) -> Result<u64, String>,
+) -> Result<Kept, MetricsError> {
+    let mut kept = Kept { text: String::new(), note: None };
+    let mut last: Option<(usize, u64)> = None;
+    for (i, line) in lines.enumerate() {
+        let number = first_line + i;
         if !line.ends_with('\n') {
-            break; // partial line of a crash
+            kept.note = Some(format!(
+                "{}: dropped its unterminated last line {number} (a row after the checkpoint at \
+                 env step {env_step}, cut off when the run stopped)",
+                path.display()
+            ));
+            break;
         }
-        let row = parse_jsonl_line(line.trim_end()).map_err(|message| {
-            MetricsError::CorruptLine { path: path.to_path_buf(), line: i + 1, message }
+        let step = step_of(line.trim_end()).map_err(|message| MetricsError::CorruptLine {
+            path: path.to_path_buf(),
+            line: number,
+            message,
         })?;
-        if row.env_step <= env_step {
-            keep.push_str(line);
+        if step <= env_step {
+            kept.text.push_str(line);
+            last = Some((number, step));
         }
     }
-    crate::atomic::atomic_write(path, keep.as_bytes()).map_err(|e| MetricsError::Io {
-        path: path.to_path_buf(),
-        source: std::io::Error::other(e.to_string()),
+    match last {
+        Some((_, step)) if step == env_step => Ok(kept),
+        None if env_step == 0 => Ok(kept),
+        _ => Err(MetricsError::MissingRows {
+            path: path.to_path_buf(),
+            found: match last {
+                Some((line, step)) => {
+                    format!("its last row up to the checkpoint, line {line}, is at env step {step}")
+                }
+                None => "it holds no row up to the checkpoint".into(),
+            },
+            env_step,
+        }),
+    }
+}
+
+fn kept_jsonl(path: &Path, env_step: u64) -> Result<Kept, MetricsError> {
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    keep_rows(path, text.split_inclusive('\n'), 1, env_step, |line| {
+        parse_jsonl_line(line).map(|r| r.env_step)
     })
 }
 
-fn truncate_csv(path: &Path, columns: &[String], env_step: u64) -> Result<(), MetricsError> {
+fn kept_csv(path: &Path, columns: &[String], env_step: u64) -> Result<Kept, MetricsError> {
     let text = std::fs::read_to_string(path).map_err(io(path))?;
     let expected = columns.join(",");
     let mut lines = text.split_inclusive('\n');
@@ -493,22 +579,28 @@ fn truncate_csv(path: &Path, columns: &[String], env_step: u64) -> Result<(), Me
             expected,
         });
     }
-    let mut keep = format!("{expected}\n");
-    for (i, line) in lines.enumerate() {
-        if !line.ends_with('\n') {
-            break;
-        }
-        let first = line.split(',').next().unwrap_or("");
-        let step: u64 = first.trim().parse().map_err(|_| MetricsError::CorruptLine {
-            path: path.to_path_buf(),
-            line: i + 2,
-            message: format!("bad env_step {first:?}"),
-        })?;
-        if step <= env_step {
-            keep.push_str(line);
+    let mut kept = keep_rows(path, lines, 2, env_step, |line| csv_step(line, columns.len()))?;
+    kept.text.insert_str(0, &format!("{expected}\n"));
+    Ok(kept)
+}
+
+/// The env step of CSV row `line` of `width` cells, after checking every cell: the first
+/// an integer, the others empty or numbers (`NaN`, `inf` and `-inf` included).
+fn csv_step(line: &str, width: usize) -> Result<u64, String> {
+    let cells: Vec<&str> = line.split(',').collect();
+    if cells.len() != width {
+        return Err(format!("{} cells, expected {width}", cells.len()));
+    }
+    for cell in &cells[1..] {
+        if !cell.is_empty() && cell.parse::<f64>().is_err() {
+            return Err(format!("bad value {cell:?}"));
         }
     }
-    crate::atomic::atomic_write(path, keep.as_bytes()).map_err(|e| MetricsError::Io {
+    cells[0].parse().map_err(|_| format!("bad env_step {:?}", cells[0]))
+}
+
+fn rewrite(path: &Path, text: &str) -> Result<(), MetricsError> {
+    crate::atomic::atomic_write(path, text.as_bytes()).map_err(|e| MetricsError::Io {
         path: path.to_path_buf(),
         source: std::io::Error::other(e.to_string()),
     })

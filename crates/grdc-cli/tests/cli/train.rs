@@ -446,7 +446,9 @@ fn a_resume_takes_the_best_checkpoint_from_the_checkpoint_not_from_best_json() {
     let meta_path = run_c.join("checkpoints/80/trainer.json");
     let mut meta = read(&meta_path);
     assert!(meta.as_object_mut().unwrap().remove("best").is_some());
+    assert!(meta.as_object_mut().unwrap().remove("checksums").is_some());
     std::fs::write(&meta_path, meta.to_string()).unwrap();
+    std::fs::remove_file(run_c.join("checkpoints/80/checksums.json")).unwrap();
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_c.to_str().unwrap()]));
     let run_a = tmp.path().join("a40/cn3_mappo/0");
     assert_eq!(read(&run_a.join("eval/absolute.json")), read(&run_c.join("eval/absolute.json")));
@@ -483,25 +485,39 @@ fn a_damaged_checkpoint_file_is_named_once_by_eval_and_resume() {
     let run = tmp.path().join("runs/cn3_mappo/0");
     let ckpt = run.join("checkpoints/40");
     let run_s = run.to_str().unwrap();
-    for (file, says) in [
-        ("actor.safetensors", "invalid safetensors data"),
-        ("env.bin", "snapshot error"),
-        ("buffer.safetensors", "invalid safetensors data"),
-    ] {
+    // A file cut short, and one byte flipped in the middle of a file (inside a tensor's
+    // data, where the safetensors format itself cannot tell), are refused by the checksums.
+    type Damage = fn(&[u8]) -> Vec<u8>;
+    let cut: Damage = |whole| whole[..whole.len().min(12)].to_vec();
+    let flipped: Damage = |whole| {
+        let mut b = whole.to_vec();
+        b[whole.len() * 3 / 4] ^= 1;
+        b
+    };
+    let damages = [("cut", cut), ("flipped", flipped)];
+    for ((damage, damaged), file) in damages.iter().flat_map(|d| {
+        ["actor.safetensors", "env.bin", "buffer.safetensors", "trainer.json"].map(|f| (d, f))
+    }) {
+        let says = "damaged: its content has";
         let path = ckpt.join(file);
         let whole = std::fs::read(&path).unwrap();
-        std::fs::write(&path, &whole[..whole.len().min(12)]).unwrap();
-        let commands: &[&[&str]] = if file == "actor.safetensors" {
-            &[&["eval", run_s], &["train", "--resume", run_s]]
+        std::fs::write(&path, damaged(&whole)).unwrap();
+        let commands: &[&[&str]] = if file == "actor.safetensors" || file == "trainer.json" {
+            &[
+                &["eval", run_s],
+                &["replay", run_s, "--policy", "checkpoint"],
+                &["train", "--resume", run_s],
+            ]
         } else {
             &[&["train", "--resume", run_s]]
         };
         for args in commands {
             let o = grdc_in(tmp.path(), args);
             let err = String::from_utf8_lossy(&o.stderr);
-            assert_eq!(o.status.code(), Some(2), "{file} {args:?}: {err}");
-            assert!(err.contains(path.to_str().unwrap()), "{file} {args:?}: {err}");
-            assert_eq!(err.matches(says).count(), 1, "{file} {args:?}: {err}");
+            let what = format!("{damage} {file} {args:?}: {err}");
+            assert_eq!(o.status.code(), Some(2), "{what}");
+            assert!(err.contains(path.to_str().unwrap()), "{what}");
+            assert_eq!(err.matches(says).count(), 1, "{what}");
         }
         std::fs::write(&path, &whole).unwrap();
     }
@@ -533,8 +549,15 @@ fn a_failed_resume_leaves_a_completed_run_as_it_was() {
     let actor = ckpt.join("actor.safetensors");
     let whole = std::fs::read(&actor).unwrap();
     std::fs::write(&actor, &whole[..12]).unwrap();
-    fails("invalid safetensors data");
+    fails("actor.safetensors: damaged");
     std::fs::write(&actor, &whole).unwrap();
+    // The checks behind the checksums, on the checkpoint as an older build wrote it (no
+    // checksums), which the edits below would otherwise fail first.
+    let meta_path = ckpt.join("trainer.json");
+    let meta = std::fs::read_to_string(&meta_path).unwrap();
+    assert!(meta.ends_with(",\"checksums\":true}"), "{meta}");
+    std::fs::write(&meta_path, meta.replace(",\"checksums\":true}", "}")).unwrap();
+    std::fs::remove_file(ckpt.join("checksums.json")).unwrap();
     // A parameter with a NaN (a run that diverged, a hand-edited file).
     let mut file = grdc_nn::TensorFile::load(&actor).unwrap();
     file.tensors[0].1.data_mut()[0] = f32::NAN;
@@ -769,7 +792,16 @@ fn one_thread_equals_two_threads_stopped_and_resumed(algo: &str, env: &str) {
     assert!(files.len() >= 7, "{what}: {files:?}");
     for f in &files {
         let (pa, pb) = (last(&run_a).join(f), last(&run_b).join(f));
-        if f == "trainer.json" {
+        if f == "checksums.json" {
+            // Those of trainer.json differ with its wall time; the others are the same.
+            let read = |p: &Path| -> serde_json::Value {
+                let mut v: serde_json::Value =
+                    serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();
+                v["files"].as_object_mut().unwrap().remove("trainer.json");
+                v
+            };
+            assert_eq!(read(&pa), read(&pb), "{what}: {f}");
+        } else if f == "trainer.json" {
             // Counters, streams and the best checkpoint; the session's wall time differs.
             let read = |p: &Path| -> serde_json::Value {
                 let mut v: serde_json::Value =
@@ -1489,4 +1521,69 @@ fn an_output_root_that_is_not_utf8_trains_or_is_refused_by_name() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("is not valid UTF-8") && err.contains("bad\\xFFroot"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
+}
+
+/// `grdc` with standard error on `/dev/full`, where every write fails (`ENOSPC`).
+#[cfg(target_os = "linux")]
+fn grdc_with_full_stderr(dir: &Path, args: &[&str]) -> Output {
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full").expect("/dev/full");
+    Command::new(env!("CARGO_BIN_EXE_grdc"))
+        .current_dir(dir)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stderr(full)
+        .output()
+        .expect("run grdc")
+}
+
+/// A failed write to standard error is ignored: an error still exits with status 2, and a
+/// run stopped by the end of its input (`--stop-on-eof` under `< /dev/null`) still stops
+/// after its first iteration with a checkpoint and exit status 138, resumable, as with a
+/// working standard error.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_standard_error_that_cannot_be_written_changes_no_exit_status() {
+    let tmp = tempfile::tempdir().unwrap();
+    let o = grdc_with_full_stderr(tmp.path(), &["train", "-q", "--set", "nope=1"]);
+    assert_eq!(o.status.code(), Some(2), "{o:?}");
+    let args: Vec<&str> =
+        [&["train"], TINY, &["--steps", "160", "--out", "runs", "--stop-on-eof"]].concat();
+    let o = grdc_with_full_stderr(tmp.path(), &args);
+    assert_eq!(o.status.code(), Some(138), "{o:?}");
+    let run = tmp.path().join("runs/pp_mappo/0");
+    assert!(run.join("checkpoints/40/trainer.json").is_file());
+    let manifest = std::fs::read_to_string(run.join("run.json")).unwrap();
+    assert!(manifest.contains("\"status\": \"running\""), "{manifest}");
+    ok(&grdc_in(tmp.path(), &["train", "--resume", "runs/pp_mappo/0", "-q"]));
+}
+
+/// `grdc train --resume` refuses a `metrics.jsonl` cut inside the row of its checkpoint
+/// (rows lost, not a crash: that row was flushed before the checkpoint), naming the file and
+/// changing nothing; a torn last line after the checkpoint (what a crash leaves) is dropped
+/// with a note saying so, and the run continues.
+#[test]
+fn a_resume_refuses_lost_metric_rows_and_says_what_it_drops() {
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&tiny(tmp.path(), &["--steps", "160", "--stop-at", "80"]));
+    let run = tmp.path().join("runs/pp_mappo/0");
+    let jsonl = run.join("metrics.jsonl");
+    let whole = std::fs::read_to_string(&jsonl).unwrap();
+    let cut = &whole[..whole.find('\n').unwrap() + 30];
+    std::fs::write(&jsonl, cut).unwrap();
+    let resume = ["train", "--resume", "runs/pp_mappo/0", "-q"];
+    let o = grdc_in(tmp.path(), &resume);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("metrics.jsonl: its last row up to the checkpoint, line 1"), "{err}");
+    assert_eq!(std::fs::read_to_string(&jsonl).unwrap(), cut);
+    std::fs::write(&jsonl, format!("{whole}{{\"env_step\":120,\"iter")).unwrap();
+    let o = grdc_in(tmp.path(), &resume);
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("note: runs/pp_mappo/0/metrics.jsonl: dropped its unterminated last line 3"),
+        "{err}"
+    );
+    let steps: Vec<_> = rows(&jsonl).iter().map(|r| r["env_step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, [40, 80, 120, 160]);
 }

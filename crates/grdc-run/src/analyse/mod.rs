@@ -123,11 +123,17 @@ pub struct Prototypes {
 
 /// Read the prototypes of checkpoint directory `dir` (`actor.safetensors`: the tensor
 /// whose name ends in `prototypes`; `trainer.json`: `trainer.policy.prune.active`, every
-/// prototype active when absent). `Ok(None)` when the actor has no prototypes (not GRDC).
+/// prototype active when absent), both checked against the checkpoint's checksums.
+/// `Ok(None)` when the actor has no prototypes (not GRDC).
 pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
     let p = dir.join("actor.safetensors");
     let read = |path: &Path, e: String| AnalyseError::Read { path: path.to_path_buf(), message: e };
-    let file = grdc_nn::TensorFile::load(&p)?;
+    let checked = |e: crate::atomic::AtomicError| read(dir, e.to_string());
+    let reader = crate::atomic::CheckpointReader::open(dir).map_err(checked)?;
+    // Both files are read before either is used, so retention cannot delete one in between.
+    let actor = reader.read("actor.safetensors").map_err(checked)?;
+    let bytes = reader.read("trainer.json").map_err(checked)?;
+    let file = grdc_nn::TensorFile::from_bytes(&actor, &p)?;
     let Some((_, t)) = file.tensors.iter().find(|(n, _)| n.ends_with("prototypes")) else {
         return Ok(None);
     };
@@ -138,7 +144,6 @@ pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
     let (k, d) = (dims[0], dims[1]);
     // The active set of the checkpoint's pruning; a policy that records none prunes nothing.
     let meta = dir.join("trainer.json");
-    let bytes = std::fs::read(&meta).map_err(|e| read(&meta, e.to_string()))?;
     let v: serde_json::Value =
         serde_json::from_slice(&bytes).map_err(|e| read(&meta, e.to_string()))?;
     let active = match v.pointer("/trainer/policy/prune/active") {
@@ -243,9 +248,7 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
     {
         both("roles_heatmap", &|p| write_role_heatmap(p, &m))?;
     }
-    if let Some(dir) = newest_checkpoint(run)
-        && let Some(protos) = read_prototypes(&dir)?
-    {
+    if let Some(protos) = newest_prototypes(run)? {
         // Fitted on the active prototypes, pruned ones projected onto their axes; on all of
         // them when fewer than two are active (one point spans no axis).
         let (rows, fit) = pca_fit(&protos.active);
@@ -296,8 +299,8 @@ fn record_checkpoint_episodes(
         path: run.to_path_buf(),
         message: format!("recording checkpoint episodes: {e}"),
     };
-    let (dir, config) = train::locate_checkpoint(run).map_err(|e| fail(&e))?;
-    let cfg = train::config::parse_resolved(&config).map_err(|e| fail(&e))?;
+    let ckpt = train::read_policy_checkpoint(run).map_err(|e| fail(&e))?;
+    let cfg = train::config::parse_resolved(&ckpt.config).map_err(|e| fail(&e))?;
     if cfg.algo != "grdc" {
         return Ok(None);
     }
@@ -315,7 +318,7 @@ fn record_checkpoint_episodes(
         .map_err(|e| fail(&e))?;
         if policy.is_none() {
             let mut p = train::build_policy(&cfg, env.spec()).map_err(|e| fail(&e))?;
-            train::load_policy_params(&dir, &cfg, p.as_mut()).map_err(|e| fail(&e))?;
+            train::apply_policy_params(&ckpt, &cfg, p.as_mut()).map_err(|e| fail(&e))?;
             policy = Some(p);
         }
         let p = policy.as_mut().expect("built above");
@@ -327,7 +330,20 @@ fn record_checkpoint_episodes(
             crate::replay::record_episode(env.as_mut(), actor, 0, seed).map_err(|e| fail(&e))?;
         episodes.push(ep);
     }
-    Ok(Some((episodes, dir)))
+    Ok(Some((episodes, ckpt.dir)))
+}
+
+/// [`read_prototypes`] of the newest checkpoint of `run` (`None` without one), resolved again
+/// when retention retired it before it was read, as [`crate::train::read_resolved`] does.
+fn newest_prototypes(run: &Path) -> Result<Option<Prototypes>, AnalyseError> {
+    let mut attempt = 1;
+    loop {
+        let Some(dir) = newest_checkpoint(run) else { return Ok(None) };
+        match read_prototypes(&dir) {
+            Err(_) if !dir.is_dir() && attempt < crate::train::RESOLVE_ATTEMPTS => attempt += 1,
+            other => return other,
+        }
+    }
 }
 
 /// The newest checkpoint directory of run `run`, if any.

@@ -14,7 +14,9 @@
 //! `actor_optim.safetensors`, `critic_optim.safetensors` (Adam moments and steps),
 //! `target_critic.safetensors` (with `critic_target = "td_target"`), `trainer.json`
 //! (counters, ValueNorm, random streams, method state), `buffer.safetensors` (the last
-//! observations, masks and recurrent states) and `env.bin` (the env vector's snapshot).
+//! observations, masks and recurrent states), `env.bin` (the env vector's snapshot) and
+//! `checksums.json` (the size and CRC32C of every other file, checked by every load:
+//! [`crate::atomic::CheckpointReader`]).
 
 pub mod config;
 pub mod eval;
@@ -38,7 +40,7 @@ use grdc_envs::{EnvError, EnvSpec, VecEnvApi, registry, rng};
 use grdc_nn::TensorFile;
 use serde::{Deserialize, Serialize};
 
-use crate::atomic::{AtomicError, BestMarker, Retention};
+use crate::atomic::{AtomicError, BestMarker, CheckpointReader, Retention};
 use crate::config::ConfigError;
 use crate::evalfile::{EvalFile, EvalFileError, EvalKind};
 use crate::metrics::{MetricsError, MetricsLogger, Row, keys};
@@ -298,6 +300,9 @@ pub struct TrainOptions {
     pub interrupt: Option<Arc<AtomicBool>>,
     /// Progress display.
     pub progress: ProgressMode,
+    /// Told what a resume dropped from the metric files besides the rows after its
+    /// checkpoint (a torn last line; [`MetricsLogger::notes`]), one sentence a call.
+    pub notice: Option<fn(&str)>,
 }
 
 impl Default for TrainOptions {
@@ -308,6 +313,7 @@ impl Default for TrainOptions {
             stop_at: None,
             interrupt: None,
             progress: ProgressMode::Auto,
+            notice: None,
         }
     }
 }
@@ -343,6 +349,10 @@ struct CheckpointMeta {
     /// older builds.
     #[serde(default)]
     best: Option<BestAsOf>,
+    /// The checkpoint has a `checksums.json`. Always written (`true`); absent in checkpoints
+    /// of older builds, which have none and are read unchecked.
+    #[serde(default)]
+    checksums: bool,
 }
 
 /// The best checkpoint as of a checkpoint, in its `trainer.json`.
@@ -573,7 +583,12 @@ fn train_opened(
             // refused now, before the run directory changes, not after the training.
             restore_for_eval(cfg, &store.path(b.env_step), b.env_step)?;
         }
-        MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?
+        let logger =
+            MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?;
+        if let Some(notice) = opts.notice {
+            logger.notes().iter().for_each(|n| notice(n));
+        }
+        logger
     } else {
         // A new run, or one stopped before its first checkpoint (killed, pre-empted), which
         // has nothing to continue: it starts over from step 0, as the same run uninterrupted
@@ -877,7 +892,7 @@ fn write_checkpoint(
     if store.path(step).exists() {
         return Ok(());
     }
-    let w = store.begin(step)?;
+    let mut w = store.begin(step)?;
     for (name, file) in trainer.tensor_files() {
         w.write_file(&format!("{name}.safetensors"), &file.to_bytes())?;
     }
@@ -890,6 +905,7 @@ fn write_checkpoint(
         trainer: state,
         wall_s,
         best: Some(BestAsOf { marker: best }),
+        checksums: true,
     };
     let json = serde_json::to_vec(&meta).map_err(|e| RunError::Checkpoint {
         path: w.tmp_dir().join(TRAINER_JSON),
@@ -901,28 +917,97 @@ fn write_checkpoint(
     Ok(())
 }
 
-fn read_tensor_file(path: &Path) -> Result<TensorFile, RunError> {
-    Ok(TensorFile::load(path)?)
+/// Tensor file `name` of the checkpoint `reader` reads, its checksum checked.
+fn read_tensor_file(reader: &CheckpointReader, name: &str) -> Result<TensorFile, RunError> {
+    let bytes = reader.read(name)?;
+    Ok(TensorFile::from_bytes(&bytes, &reader.dir().join(name))?)
 }
 
-/// Load parameters only (for evaluation) from checkpoint directory `dir` of a run
-/// configured by `cfg` into `policy`; returns the checkpoint's env step (from its
-/// `trainer.json`, whatever the directory is called).
-pub fn load_policy_params(
-    dir: &Path,
+const ACTOR_FILE: &str = "actor.safetensors";
+const CRITIC_FILE: &str = "critic.safetensors";
+
+/// What an evaluation needs of a checkpoint (`trainer.json`, the actor's and the critic's
+/// parameters), read into memory and checked against its checksums, so that retention
+/// deleting the checkpoint afterwards cannot fail the evaluation.
+#[derive(Debug, Clone)]
+pub struct PolicyCheckpoint {
+    /// The checkpoint directory.
+    pub dir: PathBuf,
+    /// The `config.toml` of its run.
+    pub config: PathBuf,
+    reader: CheckpointReader,
+    trainer_json: Vec<u8>,
+    actor: TensorFile,
+    critic: TensorFile,
+}
+
+impl PolicyCheckpoint {
+    /// Read the policy files of checkpoint directory `dir` of the run configured by `config`.
+    pub fn read(dir: &Path, config: &Path) -> Result<Self, RunError> {
+        let reader = CheckpointReader::open(dir)?;
+        let trainer_json = reader.read(TRAINER_JSON)?;
+        let actor = read_tensor_file(&reader, ACTOR_FILE)?;
+        let critic = read_tensor_file(&reader, CRITIC_FILE)?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            config: config.to_path_buf(),
+            reader,
+            trainer_json,
+            actor,
+            critic,
+        })
+    }
+}
+
+/// How often [`read_policy_checkpoint`] resolves a run's newest checkpoint again when the
+/// one it resolved vanished before it was read.
+pub const RESOLVE_ATTEMPTS: usize = 3;
+
+/// [`locate_checkpoint`] and [`PolicyCheckpoint::read`]: `path` is a checkpoint directory,
+/// or a run directory whose newest checkpoint is read. A run that is still training with a
+/// small `checkpoint.keep_last` may retire that checkpoint between resolving and reading
+/// it; the newest one is then resolved again, up to [`RESOLVE_ATTEMPTS`] times in all. A
+/// checkpoint directory named by `path` itself is read once.
+pub fn read_policy_checkpoint(path: &Path) -> Result<PolicyCheckpoint, RunError> {
+    read_resolved(path, PolicyCheckpoint::read)
+}
+
+/// Resolve `path` with [`locate_checkpoint`] and `read` the checkpoint; when `path` is a
+/// run directory and the resolved checkpoint directory no longer exists after a failed
+/// read (retention retired it), resolve and read again, [`RESOLVE_ATTEMPTS`] times in all.
+pub fn read_resolved<T>(
+    path: &Path,
+    mut read: impl FnMut(&Path, &Path) -> Result<T, RunError>,
+) -> Result<T, RunError> {
+    let named = path.join(TRAINER_JSON).is_file();
+    let mut attempt = 1;
+    loop {
+        let (dir, config) = locate_checkpoint(path)?;
+        match read(&dir, &config) {
+            Err(_) if !named && !dir.is_dir() && attempt < RESOLVE_ATTEMPTS => attempt += 1,
+            other => return other,
+        }
+    }
+}
+
+/// Load parameters only (for evaluation) from checkpoint `ckpt` of a run configured by
+/// `cfg` into `policy`; returns the checkpoint's env step (from its `trainer.json`,
+/// whatever the directory is called).
+pub fn apply_policy_params(
+    ckpt: &PolicyCheckpoint,
     cfg: &TrainConfig,
     policy: &mut dyn Policy,
 ) -> Result<u64, RunError> {
-    let meta = read_meta(dir, cfg)?;
-    let p = dir.join("actor.safetensors");
-    policy.actor_params_mut().load_tensor_file(&read_tensor_file(&p)?, &p)?;
+    let meta = parse_meta(&ckpt.reader, &ckpt.trainer_json, cfg)?;
+    let p = ckpt.dir.join(ACTOR_FILE);
+    policy.actor_params_mut().load_tensor_file(&ckpt.actor, &p)?;
     all_finite(policy.actor_params(), &p)?;
-    let p = dir.join("critic.safetensors");
-    policy.critic_params_mut().load_tensor_file(&read_tensor_file(&p)?, &p)?;
+    let p = ckpt.dir.join(CRITIC_FILE);
+    policy.critic_params_mut().load_tensor_file(&ckpt.critic, &p)?;
     all_finite(policy.critic_params(), &p)?;
     policy
         .load_extra_state(&meta.trainer.policy)
-        .map_err(|message| RunError::Checkpoint { path: dir.join(TRAINER_JSON), message })?;
+        .map_err(|message| RunError::Checkpoint { path: ckpt.dir.join(TRAINER_JSON), message })?;
     Ok(meta.trainer.env_step)
 }
 
@@ -955,13 +1040,31 @@ fn file_finite(file: &TensorFile, path: &Path) -> Result<(), RunError> {
     Ok(())
 }
 
-/// The `trainer.json` of checkpoint `dir`, checked: its schema, and the algorithm and env
-/// of the run configuration `cfg` it is loaded for.
-fn read_meta(dir: &Path, cfg: &TrainConfig) -> Result<CheckpointMeta, RunError> {
-    let p = dir.join(TRAINER_JSON);
+/// The `trainer.json` of the checkpoint `reader` reads, checked: its checksum, its schema,
+/// and the algorithm and env of the run configuration `cfg` it is loaded for.
+fn read_meta(reader: &CheckpointReader, cfg: &TrainConfig) -> Result<CheckpointMeta, RunError> {
+    parse_meta(reader, &reader.read(TRAINER_JSON)?, cfg)
+}
+
+/// [`read_meta`] of the content `text` read already. A `trainer.json` that says its
+/// checkpoint has checksums is refused when the reader found none (`checksums.json`
+/// deleted).
+fn parse_meta(
+    reader: &CheckpointReader,
+    text: &[u8],
+    cfg: &TrainConfig,
+) -> Result<CheckpointMeta, RunError> {
+    let p = reader.dir().join(TRAINER_JSON);
     let bad = |message: String| RunError::Checkpoint { path: p.clone(), message };
-    let text = std::fs::read(&p).map_err(|e| bad(e.to_string()))?;
-    let meta: CheckpointMeta = serde_json::from_slice(&text).map_err(|e| bad(e.to_string()))?;
+    let meta: CheckpointMeta = serde_json::from_slice(text).map_err(|e| bad(e.to_string()))?;
+    if meta.checksums && !reader.checked() {
+        return Err(RunError::Checkpoint {
+            path: reader.dir().join(crate::atomic::CHECKSUMS_FILE),
+            message: "missing: the checkpoint was written with checksums, so its files cannot \
+                      be checked"
+                .into(),
+        });
+    }
     if meta.schema != CKPT_SCHEMA {
         return Err(bad(format!("schema `{}`, expected `{CKPT_SCHEMA}`", meta.schema)));
     }
@@ -992,7 +1095,8 @@ fn load_checkpoint(
     trainer: &mut Trainer,
     env: &mut dyn VecEnvApi,
 ) -> Result<Restored, RunError> {
-    let mut meta = read_meta(dir, cfg)?;
+    let reader = CheckpointReader::open(dir)?;
+    let mut meta = read_meta(&reader, cfg)?;
     if meta.trainer.env_step != step {
         return Err(RunError::Checkpoint {
             path: dir.join(TRAINER_JSON),
@@ -1000,9 +1104,11 @@ fn load_checkpoint(
         });
     }
     let mut get = |name: &str| -> Result<(TensorFile, PathBuf), TrainError> {
-        let p = dir.join(format!("{name}.safetensors"));
-        // The engine's error names the file.
-        let f = TensorFile::load(&p).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        let file = format!("{name}.safetensors");
+        let p = dir.join(&file);
+        // The errors name the file.
+        let f =
+            read_tensor_file(&reader, &file).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
         file_finite(&f, &p).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
         Ok((f, p))
     };
@@ -1010,13 +1116,12 @@ fn load_checkpoint(
     all_finite(trainer.policy.actor_params(), &dir.join("actor.safetensors"))?;
     all_finite(trainer.policy.critic_params(), &dir.join("critic.safetensors"))?;
     let p = dir.join(BUFFER_FILE);
-    let buffers = read_tensor_file(&p)?;
+    let buffers = read_tensor_file(&reader, BUFFER_FILE)?;
     file_finite(&buffers, &p)?;
     join_state(&mut meta.trainer, &buffers, &p)?;
     trainer.load_state(&meta.trainer)?;
     let p = dir.join(ENV_BIN);
-    let bytes = std::fs::read(&p)
-        .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
+    let bytes = reader.read(ENV_BIN)?;
     env.restore(&bytes)
         .map_err(|e| RunError::Checkpoint { path: p.clone(), message: e.to_string() })?;
     Ok(Restored { wall_s: meta.wall_s, best: meta.best })
@@ -1113,6 +1218,84 @@ mod tests {
             (worker_threads(0), worker_threads(1), worker_threads(1 << 40)),
             (cores, 1, cores)
         );
+    }
+
+    /// A run directory with `config.toml` and published checkpoints of `steps` (each with
+    /// a `trainer.json` holding its step).
+    fn run_with_checkpoints(steps: &[u64]) -> (tempfile::TempDir, CheckpointStoreOf) {
+        let tmp = tempfile::tempdir().unwrap();
+        std::fs::write(tmp.path().join(crate::rundir::CONFIG_TOML), "").unwrap();
+        let store =
+            crate::atomic::CheckpointStore::open(tmp.path().join(crate::rundir::CHECKPOINTS_DIR))
+                .unwrap();
+        for &s in steps {
+            publish(&store, s);
+        }
+        (tmp, store)
+    }
+
+    type CheckpointStoreOf = crate::atomic::CheckpointStore;
+
+    fn publish(store: &CheckpointStoreOf, step: u64) {
+        let mut w = store.begin(step).unwrap();
+        w.write_file(TRAINER_JSON, step.to_string().as_bytes()).unwrap();
+        w.commit().unwrap();
+    }
+
+    /// What the reader sees: the step in `trainer.json`.
+    fn read_step(dir: &Path) -> Result<u64, RunError> {
+        let text = CheckpointReader::open(dir)?.read(TRAINER_JSON)?;
+        Ok(String::from_utf8(text).unwrap().parse().unwrap())
+    }
+
+    /// A run still training with `keep_last = 1` publishes a newer checkpoint and retires
+    /// the one a reader resolved as the newest before the reader reads it: the reader
+    /// resolves the newest again and reads that one.
+    #[test]
+    fn a_newest_checkpoint_retired_before_it_is_read_is_resolved_again() {
+        let (tmp, store) = run_with_checkpoints(&[40, 80]);
+        let mut calls = Vec::new();
+        let got = read_resolved(tmp.path(), |dir, _| {
+            calls.push(dir.to_path_buf());
+            if calls.len() == 1 {
+                publish(&store, 120);
+                store.retain(Retention { keep_last: 1, keep_best: false }).unwrap();
+            }
+            read_step(dir)
+        })
+        .unwrap();
+        assert_eq!(got, 120);
+        assert_eq!(calls, [store.path(80), store.path(120)]);
+    }
+
+    /// A checkpoint that vanishes at every attempt fails after [`RESOLVE_ATTEMPTS`], naming
+    /// the last one resolved; a checkpoint directory named by the user is never swapped for another.
+    #[test]
+    fn resolving_again_is_bounded_and_never_replaces_a_named_checkpoint() {
+        let (tmp, store) = run_with_checkpoints(&[40]);
+        let mut next = 40;
+        let mut attempts = 0;
+        let err = read_resolved(tmp.path(), |dir, _| {
+            attempts += 1;
+            next += 40;
+            publish(&store, next);
+            store.retain(Retention { keep_last: 1, keep_best: false }).unwrap();
+            read_step(dir)
+        })
+        .unwrap_err();
+        assert_eq!(attempts, RESOLVE_ATTEMPTS);
+        assert!(err.to_string().contains(&store.path(next - 40).display().to_string()), "{err}");
+        let named = store.path(next);
+        let mut attempts = 0;
+        let err = read_resolved(&named, |dir, _| {
+            attempts += 1;
+            publish(&store, next + 40);
+            store.retain(Retention { keep_last: 1, keep_best: false }).unwrap();
+            read_step(dir)
+        })
+        .unwrap_err();
+        assert_eq!(attempts, 1);
+        assert!(err.to_string().contains(&named.display().to_string()), "{err}");
     }
 
     /// An evaluation (checkpoint) is due when an iteration's steps pass a multiple of the

@@ -119,3 +119,70 @@ fn a_completed_run_that_resumes_drops_its_end_of_run_evaluations() {
     }
     assert!(keep.is_file(), "other files stay");
 }
+
+/// The metric files of a run with rows 1..=7 (env steps 100..=700) and a checkpoint at
+/// env step 500, as a run leaves them.
+fn logged_to_700(dir: &Path) -> u64 {
+    let mut log = MetricsLogger::create(&paths(dir, "1"), &[], 0.0).unwrap();
+    for k in 1..=7 {
+        log.log(&row(k), k as f64).unwrap();
+    }
+    500
+}
+
+/// The content of the two metric files in `dir`.
+fn metric_files(dir: &Path) -> [String; 2] {
+    [JSONL_FILE, CSV_FILE].map(|f| std::fs::read_to_string(dir.join(f)).unwrap())
+}
+
+/// A crash can tear only the last line, a row after the checkpoint: it is dropped, and
+/// said so naming the file and the line.
+#[test]
+fn a_torn_last_line_after_the_checkpoint_is_dropped_and_said_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let step = logged_to_700(dir.path());
+    for f in [JSONL_FILE, CSV_FILE] {
+        let mut file = std::fs::OpenOptions::new().append(true).open(dir.path().join(f)).unwrap();
+        std::io::Write::write_all(&mut file, b"800,8").unwrap();
+    }
+    let log = MetricsLogger::resume(&paths(dir.path(), "2"), &[], step, 1.0).unwrap();
+    let notes = log.notes();
+    assert_eq!(notes.len(), 2, "{notes:?}");
+    assert!(notes[0].contains("metrics.jsonl: dropped its unterminated last line 8"), "{notes:?}");
+    assert!(notes[1].contains("metrics.csv: dropped its unterminated last line 9"), "{notes:?}");
+    let [jsonl, csv] = metric_files(dir.path());
+    assert_eq!((jsonl.lines().count(), csv.lines().count()), (5, 6));
+    let clean = tempfile::tempdir().unwrap();
+    logged_to_700(clean.path());
+    let log = MetricsLogger::resume(&paths(clean.path(), "2"), &[], step, 1.0).unwrap();
+    assert!(log.notes().is_empty());
+}
+
+/// Damage before the checkpoint is refused naming the file (and the line), and no file
+/// changes: a file cut inside or after a row before the checkpoint (the rows up to it were
+/// flushed before it was written, so no crash leaves that), and a corrupt line.
+#[test]
+fn metric_files_damaged_before_the_checkpoint_are_refused_unchanged() {
+    type Damage = fn(&str) -> String;
+    let cut_in_row_3: Damage = |t| t[..t.match_indices('\n').nth(1).unwrap().0 + 10].to_string();
+    let cut_after_row_4: Damage = |t| t[..=t.match_indices('\n').nth(3).unwrap().0].to_string();
+    let bad_line_2: Damage = |t| t.replacen("\n200,2,", "\n200,2,x", 1);
+    let cases: [(&str, Damage, &str); 5] = [
+        (JSONL_FILE, cut_in_row_3, "metrics.jsonl: its last row up to the checkpoint, line 2"),
+        (JSONL_FILE, cut_after_row_4, "line 4, is at env step 400"),
+        (CSV_FILE, cut_after_row_4, "metrics.csv: its last row up to the checkpoint, line 4"),
+        (CSV_FILE, bad_line_2, "metrics.csv:3: bad value \"x\""),
+        (JSONL_FILE, |t| t.replacen("\"iteration\":2", "\"iteration\":2x", 1), "metrics.jsonl:2:"),
+    ];
+    for (file, damage, says) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let step = logged_to_700(dir.path());
+        let path = dir.path().join(file);
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, damage(&text)).unwrap();
+        let before = metric_files(dir.path());
+        let err = MetricsLogger::resume(&paths(dir.path(), "2"), &[], step, 1.0).unwrap_err();
+        assert!(err.to_string().contains(says), "{file}: {err}");
+        assert_eq!(metric_files(dir.path()), before, "{file}: {err}");
+    }
+}
