@@ -501,4 +501,108 @@ mod tests {
             assert!((w - g).abs() < 1e-5, "value {c}: {g}, by hand {w} ({got:?})");
         }
     }
+
+    /// `y = W x + b` for `W [out, in]`.
+    fn affine(store: &ParamStore, l: &grdc_nn::Linear, x: &[f32]) -> Vec<f32> {
+        let w = store.get(l.weight).data();
+        let b = l.bias.map(|b| store.get(b).data());
+        (0..l.out_features)
+            .map(|o| {
+                let dot: f32 = (0..l.in_features).map(|i| w[o * l.in_features + i] * x[i]).sum();
+                dot + b.map_or(0.0, |b| b[o])
+            })
+            .collect()
+    }
+
+    /// LayerNorm with the population variance.
+    fn layer_norm(store: &ParamStore, ln: &grdc_nn::LayerNorm, x: &[f32]) -> Vec<f32> {
+        let c = x.len() as f32;
+        let mean = x.iter().sum::<f32>() / c;
+        let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / c;
+        let (g, b) = (store.get(ln.weight).data(), store.get(ln.bias).data());
+        x.iter()
+            .enumerate()
+            .map(|(i, v)| (v - mean) / (var + ln.eps).sqrt() * g[i] + b[i])
+            .collect()
+    }
+
+    /// `Σ_c u_c w_c`.
+    fn dot(u: &[f32], w: &[f32]) -> f32 {
+        u.iter().zip(w).map(|(a, b)| a * b).sum()
+    }
+
+    #[test]
+    fn each_head_attends_with_its_own_slice_of_the_projections() {
+        // (T6) with two heads of size d = 3 on H = 4 (so the heads' width 6 differs from H),
+        // two teams of N = 3, every parameter (biases and LayerNorm gains included) set to
+        // distinct values, and a mask that hides agent 2 from agent 0 in team 0 and agent 0
+        // from agent 1 in team 1. Head j must use columns j·d .. (j+1)·d of q, k and v and feed
+        // rows j·d .. (j+1)·d of the output projection's input; a head reading another head's
+        // slice, or the mask ignored, fails the tolerance.
+        let (t, n, h, heads, d) = (2, 3, 4, 2, 3);
+        let cfg = TgcConfig { blocks: 1, block_heads: heads, head_dim: d, ..TgcConfig::default() };
+        let model = ModelConfig { hidden: h, ..ModelConfig::default() };
+        let mut store = ParamStore::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let a = TgcActor::new(&mut store, n, 4, 3, &model, &cfg, &mut rng);
+        let ids: Vec<ParamId> = store.ids().collect();
+        for (p, id) in ids.into_iter().enumerate() {
+            let data = store.get_mut(id).data_mut();
+            for (i, v) in data.iter_mut().enumerate() {
+                *v = (((p * 31 + i * 17) % 23) as f32 - 11.0) / 15.0;
+            }
+        }
+        let x: Vec<f32> = (0..t * n * h).map(|i| ((i * 7 % 13) as f32 - 6.0) / 4.0).collect();
+        let mut attend = vec![1.0; t * n * n];
+        attend[2] = 0.0; // team 0: agent 0 does not attend to agent 2
+        attend[n * n + n] = 0.0; // team 1: agent 1 does not attend to agent 0
+        let b = &a.blocks[0];
+        let [wq, wk, wv] = &b.qkv;
+        let row = |r: usize| &x[r * h..(r + 1) * h];
+        let proj = |l| (0..t * n).map(|r| affine(&store, l, row(r))).collect::<Vec<_>>();
+        let (q, k, v) = (proj(wq), proj(wk), proj(wv));
+        let mut want = Vec::new();
+        for team in 0..t {
+            for i in 0..n {
+                let r = team * n + i;
+                let mut cat = vec![0.0; heads * d];
+                for j in 0..heads {
+                    let cols = j * d..(j + 1) * d;
+                    let score: Vec<Option<f32>> = (0..n)
+                        .map(|m| {
+                            let (s, visible) = (team * n + m, attend[team * n * n + i * n + m]);
+                            let qk = dot(&q[r][cols.clone()], &k[s][cols.clone()]);
+                            (visible > 0.0).then(|| qk / (d as f32).sqrt())
+                        })
+                        .collect();
+                    let top = score.iter().flatten().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+                    let e: Vec<f32> =
+                        score.iter().map(|s| s.map_or(0.0, |s| (s - top).exp())).collect();
+                    let total: f32 = e.iter().sum();
+                    for m in 0..n {
+                        for c in 0..d {
+                            cat[j * d + c] += e[m] / total * v[team * n + m][j * d + c];
+                        }
+                    }
+                }
+                let o = affine(&store, &b.out, &cat);
+                let z: Vec<f32> = row(r).iter().zip(&o).map(|(a, b)| a + b).collect();
+                let z = layer_norm(&store, &b.ln_attn, &z);
+                let f: Vec<f32> =
+                    affine(&store, &b.ffn_in, &z).iter().map(|v| v.max(0.0)).collect();
+                let f = affine(&store, &b.ffn_out, &f);
+                let y: Vec<f32> = z.iter().zip(&f).map(|(a, b)| a + b).collect();
+                want.extend(layer_norm(&store, &b.ln_ffn, &y));
+            }
+        }
+        let mut tape = Tape::inference(&store);
+        let xv = tape.constant_slice([t * n, h], &x);
+        let mask = tape.constant_slice([t, n, n], &attend);
+        let y = a.block(&mut tape, b, xv, mask, t, &mut Vec::new());
+        let got = tape.data(y);
+        assert_eq!(got.len(), want.len());
+        for (c, (w, g)) in want.iter().zip(got).enumerate() {
+            assert!((w - g).abs() < 1e-4, "value {c}: {g}, by hand {w}");
+        }
+    }
 }

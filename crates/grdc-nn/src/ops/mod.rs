@@ -12,6 +12,9 @@ pub mod recurrent;
 pub mod replicated;
 pub mod shape;
 
+#[cfg(test)]
+mod level_tests;
+
 pub use elementwise::{Binary, Unary};
 pub use linalg::Activation;
 pub use loss::{PpoStats, ValueLossConfig};
