@@ -98,8 +98,8 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Training budget in env steps (one step of one env counts once).
     pub total_steps: u64,
-    /// Worker threads (0 = all cores; at most the cores are started). Results do not depend
-    /// on it.
+    /// Worker threads (0 = all cores; at most the cores, or 4 on a smaller machine, are
+    /// started). Results do not depend on it.
     pub threads: usize,
     /// Env parameter overrides passed to the env's constructor.
     pub env_params: toml::Table,

@@ -413,7 +413,7 @@ pub fn resume_config(dir: &Path) -> Result<(TrainConfig, String), RunError> {
 }
 
 /// Train (or resume) a run. Runs inside a pool of `cfg.threads` threads when set (at most
-/// the cores, [`worker_threads`]).
+/// the cores, or [`MIN_THREAD_CAP`] on a smaller machine: [`worker_threads`]).
 /// `config_text` is the resolved TOML of `cfg`: a new run's `config.toml`, and a resumed
 /// run's when `cfg.total_steps` changes its budget (which its manifest then records too).
 /// A resume refuses a budget below the newest checkpoint and a completed run at its budget;
@@ -431,12 +431,18 @@ pub fn train(
     }
 }
 
+/// The fewest threads a `threads` option is capped to, whatever the cores: a machine with
+/// fewer cores still runs 2–4 real threads when asked, so its results can be checked against
+/// one thread's.
+pub const MIN_THREAD_CAP: usize = 4;
+
 /// The worker threads started for the option `threads` (0 = all cores): at most the cores
-/// this process may use. More threads than cores only slow a run down (results never depend
-/// on the count), and a pool of 10⁵ threads takes minutes to start.
+/// this process may use, or [`MIN_THREAD_CAP`] where that is more. More threads than cores
+/// only slow a run down (results never depend on the count), and a pool of 10⁵ threads
+/// takes minutes to start.
 pub fn worker_threads(threads: usize) -> usize {
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-    if threads == 0 { cores } else { threads.min(cores) }
+    if threads == 0 { cores } else { threads.min(cores.max(MIN_THREAD_CAP)) }
 }
 
 /// The pool of [`worker_threads`]`(threads)` threads that a run with the option `threads`
@@ -1202,21 +1208,24 @@ pub fn bench(cfg: &TrainConfig, preset: &str, steps: u64) -> Result<BenchReport,
 mod tests {
     use super::*;
 
-    /// A `threads` above the cores starts a pool of the cores, not of the threads asked for
-    /// (10⁵ of them took minutes to start).
+    /// A `threads` above the cores starts a pool of the cores (or of [`MIN_THREAD_CAP`] on a
+    /// smaller machine), not of the threads asked for (10⁵ of them took minutes to start);
+    /// up to the cap, the count asked for is started, so 2 threads are 2 even on one core.
     #[test]
     fn a_thread_count_above_the_cores_starts_the_cores() {
         let cores = std::thread::available_parallelism().unwrap().get();
+        let cap = cores.max(MIN_THREAD_CAP);
         let started = |threads: usize| {
             worker_pool(threads).unwrap().map(|pool| pool.install(rayon::current_num_threads))
         };
-        assert_eq!(started(usize::MAX), Some(cores));
-        assert_eq!(started(100_000), Some(cores));
+        assert_eq!(started(usize::MAX), Some(cap));
+        assert_eq!(started(100_000), Some(cap));
         assert_eq!(started(1), Some(1));
+        assert_eq!(started(2), Some(2));
         assert_eq!(started(0), None);
         assert_eq!(
-            (worker_threads(0), worker_threads(1), worker_threads(1 << 40)),
-            (cores, 1, cores)
+            (worker_threads(0), worker_threads(1), worker_threads(2), worker_threads(1 << 40)),
+            (cores, 1, 2, cap)
         );
     }
 
