@@ -19,6 +19,9 @@
 //! - [`sampler`]: recurrent chunks `(env, t0..t0+L)` for all agents of an env together.
 //! - [`options`]: range checks of configuration options ([`OptionError`]).
 #![warn(missing_docs)]
+// The standard streams only through `write!`, whose failure can be ignored: `print!` and
+// `eprint!` panic on a closed pipe or a full disk.
+#![deny(clippy::print_stdout, clippy::print_stderr)]
 
 pub mod comm;
 pub mod g2anet;

@@ -9,6 +9,9 @@
 //!   Predator-Prey.
 //! - [`smac`]: a SMACv2-faithful combat simulator.
 #![warn(missing_docs)]
+// The standard streams only through `write!`, whose failure can be ignored: `print!` and
+// `eprint!` panic on a closed pipe or a full disk.
+#![deny(clippy::print_stdout, clippy::print_stderr)]
 
 pub mod alloc_count;
 pub mod env;

@@ -129,23 +129,21 @@ pub fn gemm(
         scale_or_zero(&mut c[..m * n], beta);
         return;
     }
-    // A narrow output (action logits, value heads): packing would cost more than the arithmetic.
-    let skinny = (n <= SKINNY && tb && !ta) || (m <= SKINNY && ta && !tb);
-    if (m * n * k <= SMALL_GEMM || skinny) && !(ta && tb) {
-        small_gemm(m, k, n, alpha, a, ta, b, tb, beta, c);
-        return;
-    }
-    // Row-major A with up to PACKED_ROWS rows: B packed into this thread's reused panel
-    // buffer and the packed kernel (no allocation once the buffer has grown; matrixmultiply
-    // allocates its packing buffers on every call).
-    if !ta && alpha == 1.0 && m <= packed_rows() {
-        PACK_BUF.with(|cell| {
-            let mut pb = PackedB::from_buffer(cell.take());
-            pb.pack(k, n, b, tb);
-            gemm_packed(m, a, &pb, beta, c);
-            cell.set(pb.into_buffer());
-        });
-        return;
+    match gemm_path(m, k, n, alpha, ta, tb) {
+        GemmPath::Small => {
+            small_gemm(m, k, n, alpha, a, ta, b, tb, beta, c);
+            return;
+        }
+        GemmPath::Packed => {
+            PACK_BUF.with(|cell| {
+                let mut pb = PackedB::from_buffer(cell.take());
+                pb.pack(k, n, b, tb);
+                gemm_packed(m, a, &pb, beta, c);
+                cell.set(pb.into_buffer());
+            });
+            return;
+        }
+        GemmPath::Matrixmultiply => {}
     }
     // matrixmultiply does not read C when beta == 0.
     let (rsa, csa) = if ta { (1, m) } else { (k, 1) };
@@ -192,6 +190,33 @@ pub fn gemm(
 #[inline]
 fn elements(r: usize, c: usize) -> usize {
     r.saturating_mul(c)
+}
+
+/// Which code computes a [`gemm`] with `k > 0`, `m > 0`, `n > 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum GemmPath {
+    /// The direct loops of [`small_gemm`] (engine kernels: follow the kernel level).
+    Small,
+    /// `B` packed into this thread's reused panel buffer and [`gemm_packed`] (engine
+    /// kernels; no allocation once the buffer has grown, where matrixmultiply allocates its
+    /// packing buffers on every call).
+    Packed,
+    /// matrixmultiply, which picks its own micro-kernel for the CPU whatever the kernel level.
+    Matrixmultiply,
+}
+
+/// The path of a product: tiny ones and narrow outputs (action logits, value heads, where
+/// packing would cost more than the arithmetic) take the direct loops; row-major `A` with up
+/// to [`packed_rows`] rows and `alpha = 1` the packed kernel; the rest matrixmultiply.
+fn gemm_path(m: usize, k: usize, n: usize, alpha: f32, ta: bool, tb: bool) -> GemmPath {
+    let skinny = (n <= SKINNY && tb && !ta) || (m <= SKINNY && ta && !tb);
+    if (elements(m, n).saturating_mul(k) <= SMALL_GEMM || skinny) && !(ta && tb) {
+        GemmPath::Small
+    } else if !ta && alpha == 1.0 && m <= packed_rows() {
+        GemmPath::Packed
+    } else {
+        GemmPath::Matrixmultiply
+    }
 }
 
 /// matrixmultiply (with its `threading` feature) spreads one product over its own threads
@@ -898,7 +923,7 @@ mod tests {
                 out
             });
             same_bits_at_every_level(&format!("reductions len {len}"), || {
-                vec![sum(&x), dot(&x, &y0), sum_sq_dev(&x, 0.3), dot16(&x, &y0[..len / 2])]
+                vec![sum(&x), dot(&x, &y0), sum_sq_dev(&x, 0.3), dot(&x, &y0[..len / 2])]
             });
         }
     }
@@ -960,12 +985,16 @@ mod tests {
         }
     }
 
+    /// The engine's GEMM paths give the baseline's bits at every level. Products that
+    /// matrixmultiply computes are left out: the level does not reach its micro-kernels
+    /// (docs/engine.md says where its bits may differ between machines).
     #[test]
     fn gemm_paths_give_the_same_bits_at_every_level_and_shape() {
         // Shapes of the direct loops, the skinny outputs and the packed kernel (every row
         // remainder of MR, panel widths below, at and above NR).
         let dims = [0usize, 1, 2, 3, 4, 7, 8, 16, 17, 31, 32, 33];
         let mut rnd = uniform_stream(23);
+        let mut checked = std::collections::BTreeMap::new();
         for &m in &dims {
             for &k in &[0usize, 1, 3, 8, 17, 33] {
                 for &n in &dims {
@@ -974,6 +1003,11 @@ mod tests {
                     let c0: Vec<f32> = (0..m * n).map(|_| rnd()).collect();
                     for (ta, tb) in [(false, false), (true, false), (false, true)] {
                         for (alpha, beta) in [(1.0, 0.0), (1.0, 1.0), (0.5, 0.25)] {
+                            let path = gemm_path(m, k, n, alpha, ta, tb);
+                            *checked.entry(format!("{path:?}")).or_insert(0) += 1;
+                            if path == GemmPath::Matrixmultiply {
+                                continue;
+                            }
                             let what =
                                 format!("gemm {m}x{k}x{n} ta {ta} tb {tb} α {alpha} β {beta}");
                             same_bits_at_every_level(&what, || {
@@ -1000,6 +1034,9 @@ mod tests {
                 }
             }
         }
+        // Every engine path is reached by many shapes (the counts include empty products).
+        assert!(checked.get("Small").is_some_and(|&c| c > 500), "{checked:?}");
+        assert!(checked.get("Packed").is_some_and(|&c| c > 100), "{checked:?}");
     }
 
     #[test]

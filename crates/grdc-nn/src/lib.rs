@@ -61,6 +61,9 @@
 //! tape.into_arena()`. See `docs/engine.md` for the op list and how to add an op.
 
 #![warn(missing_docs)]
+// The standard streams only through `write!`, whose failure can be ignored: `print!` and
+// `eprint!` panic on a closed pipe or a full disk.
+#![deny(clippy::print_stdout, clippy::print_stderr)]
 // Kernels index several slices in lock-step on purpose: it is the form that vectorises.
 #![allow(clippy::needless_range_loop)]
 

@@ -13,6 +13,9 @@
 //! Build and install: `pip install ./crates/grdc-py` (maturin), or see docs/python.md.
 
 #![warn(missing_docs)]
+// The standard streams only through `write!`, whose failure can be ignored: `print!` and
+// `eprint!` panic on a closed pipe or a full disk.
+#![deny(clippy::print_stdout, clippy::print_stderr)]
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -496,6 +496,21 @@ impl CheckpointReader {
         self.sums.is_some()
     }
 
+    /// Refuse a checkpoint whose `trainer.json` says it was written with checksums
+    /// (`recorded`) when none were found: its `checksums.json` was deleted, and its files
+    /// cannot be checked.
+    pub fn require_checksums(&self, recorded: bool) -> Result<(), AtomicError> {
+        if recorded && !self.checked() {
+            return Err(AtomicError::BadChecksums {
+                path: self.dir.join(CHECKSUMS_FILE),
+                message: "missing: the checkpoint was written with checksums, so its files \
+                          cannot be checked"
+                    .into(),
+            });
+        }
+        Ok(())
+    }
+
     /// The content of file `name` of the checkpoint, refused when its size or checksum
     /// differs from the recorded one or when the checksums do not list it.
     pub fn read(&self, name: &str) -> Result<Vec<u8>, AtomicError> {

@@ -20,6 +20,9 @@
 //! sweep usage in `docs/reporting.md`.
 
 #![warn(missing_docs)]
+// The standard streams only through `write!`, whose failure can be ignored: `print!` and
+// `eprint!` panic on a closed pipe or a full disk.
+#![deny(clippy::print_stdout, clippy::print_stderr)]
 
 pub mod analyse;
 pub mod atomic;

@@ -13,6 +13,8 @@
 //! (every shard), from [`Policy::pooled_actor_loss`] (`regularisers` (R5)–(R6)). The critic target (`gae` or `td_target`) is the chassis'
 //! `ppo.critic_target` (`configs/algo/grdc.toml` selects the target critic).
 
+use std::io::Write as _;
+
 use grdc_nn::{Adam, Mode, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -330,7 +332,10 @@ impl Policy for GrdcPolicy {
                 if self.cfg.log_prunes {
                     let usages: Vec<String> =
                         ev.pruned.iter().map(|&j| format!("{j}:{:.4}", ev.usage[j])).collect();
-                    eprintln!(
+                    // A standard error that cannot be written (a closed pipe, a full disk)
+                    // loses the line and nothing else.
+                    let _ = writeln!(
+                        std::io::stderr().lock(),
                         "grdc: update {} env step {}: pruned prototypes [{}] (usage fraction < {}), active {:?}",
                         ev.update,
                         info.env_step,

@@ -497,6 +497,7 @@ mod tests {
         let attend = tape.constant_slice([1, 2, 2], &[1.0; 4]);
         let y = a.block(&mut tape, b, x, attend, 1, &mut Vec::new());
         let got = tape.data(y);
+        assert_eq!(got.len(), want.len(), "{got:?}");
         for (c, (w, g)) in want.iter().zip(got).enumerate() {
             assert!((w - g).abs() < 1e-5, "value {c}: {g}, by hand {w} ({got:?})");
         }

@@ -521,6 +521,28 @@ fn a_damaged_checkpoint_file_is_named_once_by_eval_and_resume() {
         }
         std::fs::write(&path, &whole).unwrap();
     }
+    // A `checksums.json` deleted from a checkpoint whose `trainer.json` says it was written
+    // with one is refused by every command that loads the checkpoint, analyse included.
+    let sums = ckpt.join("checksums.json");
+    let whole = std::fs::read(&sums).unwrap();
+    std::fs::remove_file(&sums).unwrap();
+    let commands: [&[&str]; 4] = [
+        &["eval", run_s],
+        &["replay", run_s, "--policy", "checkpoint"],
+        &["train", "--resume", run_s],
+        &["analyse", run_s],
+    ];
+    for args in commands {
+        let o = grdc_in(tmp.path(), args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(sums.to_str().unwrap()), "{args:?}: {err}");
+        assert!(
+            err.contains("missing: the checkpoint was written with checksums"),
+            "{args:?}: {err}"
+        );
+    }
+    std::fs::write(&sums, &whole).unwrap();
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_s]));
 }
 
@@ -1555,6 +1577,15 @@ fn a_standard_error_that_cannot_be_written_changes_no_exit_status() {
     let manifest = std::fs::read_to_string(run.join("run.json")).unwrap();
     assert!(manifest.contains("\"status\": \"running\""), "{manifest}");
     ok(&grdc_in(tmp.path(), &["train", "--resume", "runs/pp_mappo/0", "-q"]));
+    // GRDC's line on each prune goes to standard error too: lost, and the run completes.
+    let prune = ["grdc.prune_start=1", "grdc.prune_every=1", "grdc.kappa=0.3"];
+    let mut args: Vec<&str> = [&["train"], TINY, &["--algo", "grdc", "--env", "pp3"]].concat();
+    args.extend(["--steps", "160", "--out", "grdc_runs"]);
+    args.extend(prune.iter().flat_map(|kv| ["--set", kv]));
+    let o = grdc_with_full_stderr(tmp.path(), &args);
+    assert_eq!(o.status.code(), Some(0), "{o:?}");
+    let rows = rows(&tmp.path().join("grdc_runs/pp3_grdc/0/metrics.jsonl"));
+    assert!(rows.last().unwrap()["roles/active"].as_f64().unwrap() < 10.0, "pruning happened");
 }
 
 /// `grdc train --resume` refuses a `metrics.jsonl` cut inside the row of its checkpoint

@@ -1,7 +1,10 @@
 //! Every op family at every kernel level this CPU has: forward values and input gradients
-//! must equal the baseline build's bit for bit, so a run's numbers do not depend on which
-//! instruction set the machine offers. Sizes are odd and above the vector widths so both the
-//! vector bodies and the scalar tails run.
+//! must equal the baseline build's bit for bit, so a run's numbers do not depend on which of
+//! the engine's kernel levels the machine offers. Products that matrixmultiply computes
+//! (here the weight gradients `gᵀx`, whose `A` is transposed) use its own micro-kernel at
+//! every level, so they agree here trivially; docs/engine.md says where their bits may differ
+//! between machines. Sizes are odd and above the vector widths so both the vector bodies and
+//! the scalar tails run.
 
 use std::sync::Arc;
 

@@ -130,9 +130,15 @@ pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
     let read = |path: &Path, e: String| AnalyseError::Read { path: path.to_path_buf(), message: e };
     let checked = |e: crate::atomic::AtomicError| read(dir, e.to_string());
     let reader = crate::atomic::CheckpointReader::open(dir).map_err(checked)?;
-    // Both files are read before either is used, so retention cannot delete one in between.
+    // A checkpoint retired between the two reads fails the second; `newest_prototypes`
+    // resolves the newest again.
     let actor = reader.read("actor.safetensors").map_err(checked)?;
     let bytes = reader.read("trainer.json").map_err(checked)?;
+    let meta = dir.join("trainer.json");
+    let v: serde_json::Value =
+        serde_json::from_slice(&bytes).map_err(|e| read(&meta, e.to_string()))?;
+    let recorded = v.get("checksums").and_then(serde_json::Value::as_bool).unwrap_or(false);
+    reader.require_checksums(recorded).map_err(checked)?;
     let file = grdc_nn::TensorFile::from_bytes(&actor, &p)?;
     let Some((_, t)) = file.tensors.iter().find(|(n, _)| n.ends_with("prototypes")) else {
         return Ok(None);
@@ -143,9 +149,6 @@ pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
     }
     let (k, d) = (dims[0], dims[1]);
     // The active set of the checkpoint's pruning; a policy that records none prunes nothing.
-    let meta = dir.join("trainer.json");
-    let v: serde_json::Value =
-        serde_json::from_slice(&bytes).map_err(|e| read(&meta, e.to_string()))?;
     let active = match v.pointer("/trainer/policy/prune/active") {
         None => vec![true; k],
         Some(a) => {

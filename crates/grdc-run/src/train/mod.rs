@@ -1063,14 +1063,7 @@ fn parse_meta(
     let p = reader.dir().join(TRAINER_JSON);
     let bad = |message: String| RunError::Checkpoint { path: p.clone(), message };
     let meta: CheckpointMeta = serde_json::from_slice(text).map_err(|e| bad(e.to_string()))?;
-    if meta.checksums && !reader.checked() {
-        return Err(RunError::Checkpoint {
-            path: reader.dir().join(crate::atomic::CHECKSUMS_FILE),
-            message: "missing: the checkpoint was written with checksums, so its files cannot \
-                      be checked"
-                .into(),
-        });
-    }
+    reader.require_checksums(meta.checksums)?;
     if meta.schema != CKPT_SCHEMA {
         return Err(bad(format!("schema `{}`, expected `{CKPT_SCHEMA}`", meta.schema)));
     }

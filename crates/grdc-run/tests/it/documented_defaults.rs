@@ -91,7 +91,16 @@ fn documented(dir: &Path) -> BTreeMap<String, Documented> {
                     assert_eq!(keys.len(), values.len(), "{name}:{}: {}", i + 1, lines[i]);
                     for (k, v) in keys.iter().zip(values).filter(|(k, _)| !derived(k)) {
                         let doc = Documented { page: name.clone(), line: i + 1, value: v };
-                        out.insert(full(k), doc);
+                        // A key documented twice would have only its last row checked.
+                        if let Some(first) = out.insert(full(k), doc) {
+                            panic!(
+                                "{name}:{}: `{}` is documented already at {}:{}",
+                                i + 1,
+                                full(k),
+                                first.page,
+                                first.line
+                            );
+                        }
                     }
                 }
                 i += 1;
