@@ -2,6 +2,5 @@
 //! parity, and the combat simulator.
 
 mod conformance;
-mod documented_params;
 mod mpe;
 mod smac;

@@ -111,7 +111,7 @@ fn documented(dir: &Path) -> BTreeMap<String, Documented> {
 }
 
 /// A documented value as TOML: `50 000` → 50000, `` `huber` `` and `"rollout"` → strings.
-fn parse_documented(text: &str) -> toml::Value {
+pub(crate) fn parse_documented(text: &str) -> toml::Value {
     let plain: String = text.chars().filter(|c| !c.is_whitespace()).collect();
     let plain = plain.trim_matches('`');
     if let Ok(v) = plain.parse::<bool>() {
@@ -128,7 +128,7 @@ fn parse_documented(text: &str) -> toml::Value {
 
 /// Equal as documented: numbers by value (a table writes `1` for `1.0` and `5e-4` for an
 /// `f32` option), everything else exactly.
-fn same(documented: &toml::Value, actual: &toml::Value) -> bool {
+pub(crate) fn same(documented: &toml::Value, actual: &toml::Value) -> bool {
     let number = |v: &toml::Value| match v {
         toml::Value::Integer(i) => Some(*i as f64),
         toml::Value::Float(f) => Some(*f),

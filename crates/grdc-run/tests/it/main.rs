@@ -4,6 +4,7 @@ mod algorithms;
 mod analyse_flow;
 mod config_props;
 mod documented_defaults;
+mod documented_params;
 mod replay_page;
 mod report_flow;
 mod resume;

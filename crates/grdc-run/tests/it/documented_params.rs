@@ -1,10 +1,13 @@
 //! The parameter lists of `docs/envs/*.md` (`` `episode_limit` (200), `step_mul` (8), … ``)
 //! state the presets' values: every value they give equals the parameters the registry
-//! resolves for the preset named, and every parameter is listed.
+//! resolves for the preset named, and every parameter is listed. (Here rather than in
+//! grdc-envs so that the docs' values are read by one parser, `documented_defaults`'.)
 
 use std::path::Path;
 
 use grdc_envs::registry;
+
+use crate::documented_defaults::{parse_documented as parse, same};
 
 /// `(name, value)` of every `` `name` (value …) `` of `text`; the value ends at `;`, `|`
 /// or `)` (`` `contacts` ("cutoff"; "exact" for …) `` → `"cutoff"`). A name without a
@@ -55,33 +58,6 @@ fn paragraph(page: &str, heading: &str) -> String {
     let below = &text[text.find(heading).unwrap_or_else(|| panic!("{page}: {heading}"))..];
     let body = below.split_once("\n\n").unwrap().1;
     body.split("\n\n").next().unwrap().replace('\n', " ")
-}
-
-/// A documented value as TOML: `200` → 200, `"grdc"` and `sc2_trigger` → strings.
-fn parse(text: &str) -> toml::Value {
-    if let Ok(v) = text.parse::<bool>() {
-        return toml::Value::Boolean(v);
-    }
-    if let Ok(v) = text.parse::<i64>() {
-        return toml::Value::Integer(v);
-    }
-    if let Ok(v) = text.parse::<f64>() {
-        return toml::Value::Float(v);
-    }
-    toml::Value::String(text.trim_matches('"').to_string())
-}
-
-/// Equal as documented: numbers by value (`2` for `2.0`), everything else exactly.
-fn same(documented: &toml::Value, actual: &toml::Value) -> bool {
-    let number = |v: &toml::Value| match v {
-        toml::Value::Integer(i) => Some(*i as f64),
-        toml::Value::Float(f) => Some(*f),
-        _ => None,
-    };
-    match (number(documented), number(actual)) {
-        (Some(a), Some(b)) => (a - b).abs() <= 1e-6 * b.abs().max(1e-30),
-        _ => documented == actual,
-    }
 }
 
 #[test]
