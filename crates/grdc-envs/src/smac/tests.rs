@@ -548,20 +548,7 @@ fn visibility_graph_uses_each_agents_sight() {
     // Zergling sight 8, hydralisk sight 9: at distance 8.5 only the hydralisk sees.
     let allies = [(Hydralisk, 10.0, 10.0), (Zergling, 18.5, 10.0)];
     let (env, st) = arena(Race::Zerg, &allies, &[(Zergling, 30.0, 30.0)], P);
-    let lay = env.layout();
-    let mut obs = vec![0.0; 2 * lay.obs_dim];
-    let mut state = vec![0.0; lay.state_dim];
-    let mut avail = vec![0.0; 2 * lay.n_actions];
-    let mut vis = vec![0.0; 4];
-    let mut alive = vec![0.0; 2];
-    let views = EnvViews {
-        obs: &mut obs,
-        state: &mut state,
-        avail: &mut avail,
-        visible: &mut vis,
-        alive: &mut alive,
-    };
-    env.write_views(&st, views);
+    let Views { vis, alive, .. } = views_of(&env, &st);
     assert_eq!(vis, vec![0.0, 1.0, 0.0, 0.0]);
     assert_eq!(alive, vec![1.0, 1.0]);
 }
@@ -1107,20 +1094,8 @@ fn documented_views(env: &Smac, st: &SmacState, a: usize) -> (Vec<f32>, Vec<f32>
 
 /// Compare every agent's observation and the state of `st` with [`documented_views`].
 fn assert_views_follow_the_documented_tables(env: &Smac, st: &SmacState) {
-    let lay = env.layout();
-    let n = env.n;
-    let mut obs = vec![0.0; n * lay.obs_dim];
-    let mut state = vec![0.0; lay.state_dim];
-    let (mut avail, mut vis, mut alive) =
-        (vec![0.0; n * lay.n_actions], vec![0.0; n * n], vec![0.0; n]);
-    let views = EnvViews {
-        obs: &mut obs,
-        state: &mut state,
-        avail: &mut avail,
-        visible: &mut vis,
-        alive: &mut alive,
-    };
-    env.write_views(st, views);
+    let (lay, n) = (env.layout(), env.n);
+    let Views { obs, state, .. } = views_of(env, st);
     for a in 0..n {
         let (want_obs, want_state) = documented_views(env, st, a);
         assert_eq!(want_obs.len(), lay.obs_dim);
@@ -1264,23 +1239,39 @@ fn on_both_kernels(check: impl Fn()) {
     check();
 }
 
-/// Observations `[N·O]` and visibility `[N·N]` of `st`.
-fn obs_and_visibility(env: &Smac, st: &SmacState) -> (Vec<f32>, Vec<f32>) {
+/// Every view of `st`, as `write_views` writes them.
+struct Views {
+    obs: Vec<f32>,
+    state: Vec<f32>,
+    vis: Vec<f32>,
+    alive: Vec<f32>,
+}
+
+/// [`Views`] of `st`.
+fn views_of(env: &Smac, st: &SmacState) -> Views {
     let (lay, n) = (env.layout(), env.n);
-    let mut obs = vec![0.0; n * lay.obs_dim];
-    let mut state = vec![0.0; lay.state_dim];
+    let mut v = Views {
+        obs: vec![0.0; n * lay.obs_dim],
+        state: vec![0.0; lay.state_dim],
+        vis: vec![0.0; n * n],
+        alive: vec![0.0; n],
+    };
     let mut avail = vec![0.0; n * lay.n_actions];
-    let mut vis = vec![0.0; n * n];
-    let mut alive = vec![0.0; n];
     let views = EnvViews {
-        obs: &mut obs,
-        state: &mut state,
+        obs: &mut v.obs,
+        state: &mut v.state,
         avail: &mut avail,
-        visible: &mut vis,
-        alive: &mut alive,
+        visible: &mut v.vis,
+        alive: &mut v.alive,
     };
     env.write_views(st, views);
-    (obs, vis)
+    v
+}
+
+/// Observations `[N·O]` and visibility `[N·N]` of `st`.
+fn obs_and_visibility(env: &Smac, st: &SmacState) -> (Vec<f32>, Vec<f32>) {
+    let v = views_of(env, st);
+    (v.obs, v.vis)
 }
 
 fn assert_row(got: &[f32], want: &[f32], what: &str) {
