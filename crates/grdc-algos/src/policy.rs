@@ -435,9 +435,17 @@ pub trait Policy: Send + Sync {
         Ok(())
     }
 
-    /// Method-specific data of env `env` at the last greedy [`Policy::act`] (evaluation
-    /// telemetry; GRDC: roles, active prototypes, interaction graph, same-role groups, see
-    /// `grdc::telemetry`). `None` when the method records none.
+    /// Record [`Policy::step_telemetry`] at every [`Policy::act`] from now on, greedy or
+    /// sampled (`on`), or stop recording and drop what was recorded (`!on`, the state of a new
+    /// policy, so training rollouts record nothing). Methods without telemetry ignore it.
+    fn set_telemetry(&mut self, on: bool) {
+        let _ = on;
+    }
+
+    /// Method-specific data of env `env` at the last [`Policy::act`] while telemetry is on
+    /// ([`Policy::set_telemetry`]; evaluation telemetry; GRDC: roles, active prototypes,
+    /// interaction graph, same-role groups, see `grdc::telemetry`). `None` when telemetry is
+    /// off, before the first act, or when the method records none.
     fn step_telemetry(&self, env: usize) -> Option<serde_json::Value> {
         let _ = env;
         None

@@ -1251,7 +1251,6 @@ impl Trainer {
     }
 }
 
-/// `valid [L,C]` broadcast to `[L,C,N]`.
 /// A shard's share `part / total` of a minibatch-wide weight, and the factor that turns the
 /// shard's masked mean into its part of the minibatch's masked mean (a shard's loss is
 /// back-propagated with seed `shard_weight`); both 0 for empty weights.
@@ -1297,6 +1296,7 @@ fn normalize_over_shards(
     }
 }
 
+/// `valid [L,C]` broadcast to `[L,C,N]`.
 fn valid_rows(b: &ChunkBatch, n: usize) -> Vec<f32> {
     spread_rows(&b.valid, n)
 }

@@ -47,6 +47,9 @@ pub struct GrdcPolicy {
     usage: UsageAccumulator,
     updates: u64,
     seed: u64,
+    /// Whether acts record their role data ([`Policy::set_telemetry`]).
+    telemetry: bool,
+    /// Role data of every env at the last act while `telemetry` is on.
     last: Vec<RoleStep>,
     scratch: Scratch,
 }
@@ -100,6 +103,7 @@ impl GrdcPolicy {
             usage: UsageAccumulator::default(),
             updates: 0,
             seed,
+            telemetry: false,
             last: Vec::new(),
             scratch: Scratch::default(),
         })
@@ -120,7 +124,8 @@ impl GrdcPolicy {
         &self.prune
     }
 
-    /// Role data of every env at the last greedy step.
+    /// Role data of every env at the last act while telemetry is on
+    /// ([`Policy::set_telemetry`]); empty while it is off.
     pub fn last_roles(&self) -> &[RoleStep] {
         &self.last
     }
@@ -217,7 +222,7 @@ impl Policy for GrdcPolicy {
         };
         choose_actions(&mut tape, fwd.logits, input.avail, mode, out.actions, out.log_probs);
         s.arena = Some(tape.into_arena());
-        if greedy {
+        if self.telemetry {
             self.record_roles(&fwd, b, input.alive);
         }
         s.actor.reclaim(fwd);
@@ -390,6 +395,13 @@ impl Policy for GrdcPolicy {
         self.prune = e.prune;
         self.updates = e.updates;
         Ok(())
+    }
+
+    fn set_telemetry(&mut self, on: bool) {
+        self.telemetry = on;
+        if !on {
+            self.last.clear();
+        }
     }
 
     fn step_telemetry(&self, env: usize) -> Option<serde_json::Value> {

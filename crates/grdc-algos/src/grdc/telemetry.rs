@@ -12,9 +12,11 @@
 //!  "graph": [[0, 1], [1, 0], [2, 4]],    // interaction edges i → j (j ∈ G_i)
 //!  "groups": [{"role": 1, "members": [2]}, {"role": 4, "members": [0, 1]}]}
 //! ```
-//! `episode` counts evaluation episodes from 0 in the order the evaluator finishes them,
-//! `step` is the step within the episode (0 = the first action), `env` the evaluation env.
-//! A policy exposes the data of its last greedy step through
+//! `episode` is the evaluation's episode id (`k · B + env` for the `k`-th episode of an env,
+//! the order of the evaluation's episode list), `step` is the step within the episode
+//! (0 = the first action), `env` the evaluation env. While telemetry is on
+//! ([`crate::policy::Policy::set_telemetry`]), a policy exposes the data of its last step,
+//! greedy or sampled, through
 //! [`crate::policy::Policy::step_telemetry`]; [`RoleTelemetryWriter`] adds the three
 //! indices and writes the file atomically (a temporary sibling renamed on
 //! [`RoleTelemetryWriter::finish`]).

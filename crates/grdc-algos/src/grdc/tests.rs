@@ -327,8 +327,29 @@ fn evaluation_reproduces_rollout_log_probs_and_regularisers_enter_the_loss() {
 }
 
 #[test]
+fn telemetry_records_greedy_and_sampled_steps_only_while_on() {
+    let mut p = policy(GrdcConfig::default());
+    let d = step_data();
+    act(&mut p, &d, ActMode::Greedy);
+    assert!(p.step_telemetry(0).is_none(), "off by default: training rollouts record nothing");
+    p.set_telemetry(true);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    act(&mut p, &d, ActMode::Sample(&mut rng));
+    let t = p.step_telemetry(1).expect("a sampled step records its roles");
+    let step: super::RoleStep = serde_json::from_value(t).unwrap();
+    assert_eq!(step.roles.len(), N);
+    assert!(step.roles.iter().all(|r| r.is_some_and(|r| step.active.contains(&r))), "{step:?}");
+    p.set_telemetry(false);
+    assert!(p.step_telemetry(1).is_none(), "turning it off drops what was recorded");
+    assert!(p.last_roles().is_empty());
+    act(&mut p, &d, ActMode::Greedy);
+    assert!(p.step_telemetry(1).is_none(), "nor does a greedy step record while it is off");
+}
+
+#[test]
 fn greedy_step_records_telemetry_and_is_deterministic() {
     let mut p = policy(GrdcConfig::default());
+    p.set_telemetry(true);
     let d = step_data();
     let (a1, _, v1) = act(&mut p, &d, ActMode::Greedy);
     let t = p.step_telemetry(1).expect("telemetry");

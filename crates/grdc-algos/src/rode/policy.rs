@@ -47,7 +47,10 @@ pub struct RodePolicy {
     critic: MappoPolicy,
     /// The role-level critic, in `critic`'s store (`role_critic = "macro"`).
     role_critic: Option<RoleCritic>,
-    /// Role data of every env at the last greedy step (GRDC's telemetry format).
+    /// Whether acts record their roles ([`Policy::set_telemetry`]).
+    telemetry: bool,
+    /// Role data of every env at the last act while `telemetry` is on (GRDC's telemetry
+    /// format).
     last: Vec<RoleStep>,
     scratch: Scratch,
 }
@@ -116,6 +119,7 @@ impl RodePolicy {
             roles,
             critic,
             role_critic,
+            telemetry: false,
             last: Vec::new(),
             scratch: Scratch::default(),
         })
@@ -144,7 +148,7 @@ impl RodePolicy {
         self.roles = RoleSet::form(&z, self.dims.n_actions, k, how, &mut rng);
     }
 
-    /// Keep the roles of every env of a greedy step for [`Policy::step_telemetry`] (every
+    /// Keep the roles of every env of a step for [`Policy::step_telemetry`] (every
     /// role counts as active; RODE has no interaction graph).
     fn record_roles(&mut self, role_of: &[u32], b: usize, alive: &[f32]) {
         let n = self.dims.n_agents;
@@ -192,7 +196,6 @@ impl Policy for RodePolicy {
         let bodies = self.actor.bodies(&mut tape, &inp, &s.parts);
         // (O3): a role for every row, kept only at decision steps.
         let role_logits = self.actor.role_logits(&mut tape, bodies.g, &self.roles);
-        let greedy = matches!(mode, ActMode::Greedy);
         let (ones, sampled, logp) = (&mut s.ones, &mut s.sampled, &mut s.role_logp);
         let mode = choose_first(&mut tape, role_logits, n_roles, mode, ones, sampled, logp);
         s.role_of.clear();
@@ -222,7 +225,7 @@ impl Policy for RodePolicy {
         let (h, g) = (tape.data(bodies.hs), tape.data(bodies.gs));
         self.actor.join_state(h, g, &s.role_of, &s.steps, out.h_actor);
         s.arena = Some(tape.into_arena());
-        if greedy {
+        if self.telemetry {
             self.record_roles(&s.role_of, b, input.alive);
         }
         self.scratch = s;
@@ -344,6 +347,13 @@ impl Policy for RodePolicy {
     fn metric_keys(&self) -> Vec<String> {
         let macro_keys = self.role_critic.as_ref().map_or(&[][..], |_| &MACRO_KEYS[..]);
         METRICS.iter().chain(macro_keys).map(|k| k.to_string()).collect()
+    }
+
+    fn set_telemetry(&mut self, on: bool) {
+        self.telemetry = on;
+        if !on {
+            self.last.clear();
+        }
     }
 
     fn step_telemetry(&self, env: usize) -> Option<serde_json::Value> {

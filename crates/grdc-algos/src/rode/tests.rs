@@ -297,7 +297,10 @@ fn the_roles_form_once_after_the_start_and_survive_a_checkpoint() {
 fn greedy_acting_is_deterministic_and_smac_rules_need_smac_actions() {
     let mut p = with_roles(&formed_roles());
     let d = steps(2);
-    assert!(p.step_telemetry(0).is_none(), "nothing before a greedy step");
+    greedy(&mut p, &d);
+    assert!(p.step_telemetry(0).is_none(), "nothing while telemetry is off");
+    p.set_telemetry(true);
+    assert!(p.step_telemetry(0).is_none(), "nothing before a step");
     assert_eq!(greedy(&mut p, &d), greedy(&mut p, &d));
     // The roles of env 1's agents in GRDC's telemetry format; agent 2 is alive at step 0.
     let t = p.step_telemetry(1).expect("telemetry after a greedy step");

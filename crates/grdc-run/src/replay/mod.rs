@@ -274,10 +274,32 @@ fn telemetry_roles(t: &Value, n: usize) -> (Vec<Option<u32>>, Vec<[u32; 2]>) {
 /// Record episode number `episode` (0 = the first) of env 0 of `env`, a freshly built or
 /// reset vector whose current outputs start the first episode. Other envs of the vector
 /// step along but are not recorded (build the vector with one env). `seed` seeds the
-/// action stream of scripted actors; learned actors act greedily.
+/// action stream of scripted actors; learned actors act greedily, with their telemetry on
+/// for the length of the call ([`Policy::set_telemetry`]).
 pub fn record_episode(
     env: &mut dyn VecEnvApi,
     actor: RecordActor<'_>,
+    episode: usize,
+    seed: u64,
+) -> Result<ReplayEpisode, ReplayError> {
+    let mut actor = actor;
+    set_telemetry(&mut actor, true);
+    let out = record(env, &mut actor, episode, seed);
+    set_telemetry(&mut actor, false);
+    out
+}
+
+/// [`Policy::set_telemetry`] of a learned actor.
+fn set_telemetry(actor: &mut RecordActor<'_>, on: bool) {
+    if let RecordActor::Greedy { policy, .. } = actor {
+        policy.set_telemetry(on);
+    }
+}
+
+/// The recording loop of [`record_episode`].
+fn record(
+    env: &mut dyn VecEnvApi,
+    actor: &mut RecordActor<'_>,
     episode: usize,
     seed: u64,
 ) -> Result<ReplayEpisode, ReplayError> {
@@ -288,7 +310,7 @@ pub fn record_episode(
     let (mut lp, mut values) = (vec![0.0f32; b * n], vec![0.0f32; b * n]);
     let mut aux = vec![0u32; b * n];
     let mut masks = vec![0.0f32; b];
-    let (mut ha, mut hc, mut ha2, mut hc2) = match &actor {
+    let (mut ha, mut hc, mut ha2, mut hc2) = match actor {
         RecordActor::Greedy { policy, .. } => {
             let d = policy.dims();
             let (a, c) = (b * n * d.actor_hidden, b * n * d.critic_hidden);
@@ -296,11 +318,10 @@ pub fn record_episode(
         }
         RecordActor::Scripted(_) => Default::default(),
     };
-    let label = match &actor {
+    let label = match actor {
         RecordActor::Scripted(name) => name.to_string(),
         RecordActor::Greedy { label, .. } => label.clone(),
     };
-    let mut actor = actor;
     let mut track = Track::default();
     let mut done = 0usize;
     let max_steps = (episode + 1) * spec.episode_limit.max(1) * 4 + 16;
@@ -310,7 +331,7 @@ pub fn record_episode(
             track.frames.push(env.replay_frame(0));
             track.visible.push(visible_edges(&o.visible[..n * n], n));
         }
-        match &mut actor {
+        match actor {
             RecordActor::Scripted(name) => env.scripted_actions(name, &mut rng, &mut actions)?,
             RecordActor::Greedy { policy, .. } => {
                 let o = env.outputs();

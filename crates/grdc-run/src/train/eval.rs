@@ -44,7 +44,8 @@ pub fn run_episodes(
     episodes: usize,
     seed: u64,
 ) -> Result<Vec<Episode>, EnvError> {
-    run_episodes_observed(env, actor, episodes, seed, &mut |_| {})
+    let mut actor = actor;
+    play(env, &mut actor, episodes, seed, None)
 }
 
 /// One step of one env of an evaluation, handed to the observer of
@@ -61,13 +62,37 @@ pub struct StepTelemetry {
 }
 
 /// [`run_episodes`] that also hands every counted step's policy telemetry (when the policy
-/// records any) to `observe`.
+/// records any) to `observe`: a learned policy records it at every step, greedy or sampled,
+/// for the length of the call ([`Policy::set_telemetry`]).
 pub fn run_episodes_observed(
     env: &mut dyn VecEnvApi,
     actor: Actor<'_>,
     episodes: usize,
     seed: u64,
     observe: &mut dyn FnMut(StepTelemetry),
+) -> Result<Vec<Episode>, EnvError> {
+    let mut actor = actor;
+    set_telemetry(&mut actor, true);
+    let out = play(env, &mut actor, episodes, seed, Some(observe));
+    set_telemetry(&mut actor, false);
+    out
+}
+
+/// [`Policy::set_telemetry`] of a learned actor.
+fn set_telemetry(actor: &mut Actor<'_>, on: bool) {
+    if let Actor::Learned { policy, .. } = actor {
+        policy.set_telemetry(on);
+    }
+}
+
+/// The episode loop of [`run_episodes`], handing each counted step's telemetry to
+/// `observe` when given.
+fn play(
+    env: &mut dyn VecEnvApi,
+    actor: &mut Actor<'_>,
+    episodes: usize,
+    seed: u64,
+    mut observe: Option<&mut dyn FnMut(StepTelemetry)>,
 ) -> Result<Vec<Episode>, EnvError> {
     let spec = env.spec().clone();
     let b = env.num_envs();
@@ -80,7 +105,7 @@ pub fn run_episodes_observed(
     let (mut lp, mut values) = (vec![0.0f32; b * n], vec![0.0f32; b * n]);
     let mut aux = vec![0u32; b * n];
     let mut masks = vec![0.0f32; b];
-    let mut policy_bufs = match &actor {
+    let mut policy_bufs = match actor {
         Actor::Learned { policy, .. } => {
             let d = policy.dims();
             Some((
@@ -92,12 +117,11 @@ pub fn run_episodes_observed(
         }
         Actor::Scripted(_) => None,
     };
-    let mut actor = actor;
     let max_steps = (episodes.div_ceil(b) + 1) * spec.episode_limit.max(1) * 4 + 16;
     let mut steps = 0usize;
     let mut ep_step = vec![0u32; b];
     while out.len() < episodes {
-        match &mut actor {
+        match actor {
             Actor::Learned { policy, greedy } => {
                 let (ha, hc, ha2, hc2) = policy_bufs.as_mut().expect("learned actor buffers");
                 let o = env.outputs();
@@ -124,7 +148,8 @@ pub fn run_episodes_observed(
                 let mode = if *greedy { ActMode::Greedy } else { ActMode::Sample(&mut rng) };
                 policy.act(&input, mode, &mut so);
                 for e in 0..b {
-                    if done_count[e] < quota[e]
+                    if let Some(observe) = observe.as_mut()
+                        && done_count[e] < quota[e]
                         && let Some(data) = policy.step_telemetry(e)
                     {
                         observe(StepTelemetry {
