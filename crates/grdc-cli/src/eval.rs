@@ -38,9 +38,9 @@ pub struct EvalArgs {
     /// repeat the run's env.
     #[arg(long, value_name = "NAME")]
     pub env: Option<String>,
-    /// Override a configuration key of an `--env` evaluation (e.g. `--set
-    /// env_params.rules="mpe2"`); a checkpoint is evaluated on the configuration it was trained
-    /// with.
+    /// Override an env parameter of an `--env` evaluation (`env_params.KEY=VALUE`, e.g.
+    /// `--set env_params.rules="mpe2"`; other keys are refused); a checkpoint is evaluated on
+    /// the configuration it was trained with.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Seed of the evaluation envs (default: the run's seed).
@@ -72,6 +72,29 @@ enum Evaluated {
     Heuristic,
 }
 
+/// The configuration of an evaluation (or a recording) on env `env` without a checkpoint:
+/// its presets with the `--set` overrides `sets`, which may name only the env's parameters
+/// (`env_params.*`): the other keys configure training and would be ignored here.
+pub fn env_config(env: &str, sets: &[String]) -> Result<TrainConfig> {
+    for set in sets {
+        let key = set.split_once('=').map_or(set.as_str(), |(k, _)| k).trim();
+        if !key.starts_with("env_params.") {
+            bail!(
+                "--set {set}: an --env evaluation takes only the env's parameters \
+                 (env_params.KEY=VALUE); its episodes, envs, seed and policy are --episodes, \
+                 --envs, --seed and --policy"
+            );
+        }
+    }
+    let (cfg, _) = train::config::load(&ConfigSources {
+        env: Some(env.to_string()),
+        sets: sets.to_vec(),
+        presets_dir: crate::train::presets_dir(),
+        ..Default::default()
+    })?;
+    Ok(cfg)
+}
+
 /// Run `grdc eval`.
 pub fn run(args: &EvalArgs) -> Result<()> {
     let (ckpt, mut cfg) = match &args.checkpoint {
@@ -81,18 +104,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             (Some(ckpt), cfg)
         }
         None => {
-            if args.env.is_none() {
+            let Some(env) = &args.env else {
                 bail!(
                     "give a checkpoint (or a run directory), or --env NAME with --policy random|heuristic"
                 );
-            }
-            let (cfg, _) = train::config::load(&ConfigSources {
-                env: args.env.clone(),
-                sets: args.set.clone(),
-                presets_dir: crate::train::presets_dir(),
-                ..Default::default()
-            })?;
-            (None, cfg)
+            };
+            (None, env_config(env, &args.set)?)
         }
     };
     if args.checkpoint.is_some() && !args.set.is_empty() {

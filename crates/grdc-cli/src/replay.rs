@@ -29,9 +29,9 @@ pub struct ReplayArgs {
     /// `--policy`, a run without recorded episodes is recorded with its newest checkpoint.
     pub run: Option<PathBuf>,
     /// Which episode: the K-th file of `replays/` (sorted by name), or the K-th recorded
-    /// episode (0 = the first).
-    #[arg(long, default_value_t = 0, value_name = "K")]
-    pub episode: usize,
+    /// episode (0 = the first, the default). An episode file is one episode: refused there.
+    #[arg(long, value_name = "K")]
+    pub episode: Option<usize>,
     /// Output file: an HTML page, or an animated GIF when it ends in `.gif` (default: an
     /// HTML page next to the episode file, in the run's `replays/`, or
     /// `<env>_<policy>_ep<K>.html`).
@@ -49,6 +49,13 @@ pub struct ReplayArgs {
     /// Also write the recorded episode as JSON to this file.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+}
+
+impl ReplayArgs {
+    /// `--episode`, 0 when not given.
+    fn episode(&self) -> usize {
+        self.episode.unwrap_or(0)
+    }
 }
 
 /// Run `grdc replay`.
@@ -97,6 +104,13 @@ fn read_recorded(args: &ReplayArgs) -> Result<(ReplayEpisode, PathBuf)> {
         if let Some(seed) = args.seed {
             bail!("--seed {seed}: {} is a recorded episode; its seed is fixed", run.display());
         }
+        if let Some(k) = args.episode {
+            bail!(
+                "--episode {k}: {} is one recorded episode file; --episode picks a file of a \
+                 run's replays/ or an episode to record",
+                run.display()
+            );
+        }
         run.clone()
     } else {
         let dir = run.join(REPLAYS_DIR);
@@ -108,7 +122,7 @@ fn read_recorded(args: &ReplayArgs) -> Result<(ReplayEpisode, PathBuf)> {
                         "{} has no recorded episodes (*.json): recording episode {} greedily \
                          with the newest checkpoint (--policy checkpoint)",
                         dir.display(),
-                        args.episode
+                        args.episode()
                     );
                     record(args, ReplayPolicy::Checkpoint)
                 }
@@ -126,10 +140,10 @@ fn read_recorded(args: &ReplayArgs) -> Result<(ReplayEpisode, PathBuf)> {
                 dir.display()
             );
         }
-        let Some(f) = files.get(args.episode) else {
+        let Some(f) = files.get(args.episode()) else {
             bail!(
                 "--episode {} is out of range: {} has {} episode files",
-                args.episode,
+                args.episode(),
                 dir.display(),
                 files.len()
             );
@@ -145,7 +159,9 @@ fn record(args: &ReplayArgs, policy: ReplayPolicy) -> Result<(ReplayEpisode, Pat
     let (env_name, env_params, run_seed, run_dir) = match (&args.run, &args.env) {
         (Some(_), Some(_)) => bail!("give either a run directory or --env, not both"),
         (None, None) => bail!("--policy needs a run directory or --env NAME"),
-        (None, Some(name)) => (name.clone(), toml::Table::new(), 1, None),
+        (None, Some(name)) => {
+            (name.clone(), crate::eval::env_config(name, &[])?.env_params, 1, None)
+        }
         (Some(run), None) => {
             let cfg_path = config_of(run)?;
             let cfg = train::config::parse_resolved(&cfg_path)?;
@@ -163,14 +179,14 @@ fn record(args: &ReplayArgs, policy: ReplayPolicy) -> Result<(ReplayEpisode, Pat
         ReplayPolicy::Random => replay::record_episode(
             env.as_mut(),
             RecordActor::Scripted("random"),
-            args.episode,
+            args.episode(),
             seed,
         )?,
         ReplayPolicy::Heuristic => {
             let Some(h) = env.scripted_policies().first().copied() else {
                 bail!("env `{env_name}` has no scripted heuristic");
             };
-            replay::record_episode(env.as_mut(), RecordActor::Scripted(h), args.episode, seed)?
+            replay::record_episode(env.as_mut(), RecordActor::Scripted(h), args.episode(), seed)?
         }
         ReplayPolicy::Checkpoint => {
             let Some(run) = &args.run else {
@@ -185,12 +201,12 @@ fn record(args: &ReplayArgs, policy: ReplayPolicy) -> Result<(ReplayEpisode, Pat
             replay::record_episode(
                 env.as_mut(),
                 RecordActor::Greedy { policy: pol.as_mut(), label },
-                args.episode,
+                args.episode(),
                 seed,
             )?
         }
     };
-    let stem = format!("{}_{}_ep{}", env_name, policy_slug(policy), args.episode);
+    let stem = format!("{}_{}_ep{}", env_name, policy_slug(policy), args.episode());
     let out = match run_dir {
         Some(d) => d.join(REPLAYS_DIR).join(format!("{stem}.html")),
         None => PathBuf::from(format!("{stem}.html")),

@@ -335,16 +335,20 @@ fn a_run_stopped_before_its_first_checkpoint_starts_over_when_resumed() {
     };
     ok(&with_out(&a, &[]));
     let run_a = a.join("cn3_mappo/0");
-    for lose_config in [false, true] {
-        // A first attempt that logged rows and then lost what a kill before the first
-        // checkpoint would not have written: its checkpoints (and, earlier still, config.toml).
+    let run_b = b.join("cn3_mappo/0");
+    // A first attempt that logged rows and then lost what a kill before the first checkpoint
+    // would not have written: its checkpoints.
+    let first_attempt = || {
         let _ = std::fs::remove_dir_all(&b);
         ok(&with_out(&b, &["--stop-at", "80"]));
-        let run_b = b.join("cn3_mappo/0");
         for entry in std::fs::read_dir(run_b.join("checkpoints")).unwrap() {
             let p = entry.unwrap().path();
             if p.is_dir() { std::fs::remove_dir_all(p) } else { std::fs::remove_file(p) }.unwrap();
         }
+    };
+    for lose_config in [false, true] {
+        // Without checkpoints (and, earlier still, without config.toml).
+        first_attempt();
         if lose_config {
             std::fs::remove_file(run_b.join("config.toml")).unwrap();
         }
@@ -367,6 +371,16 @@ fn a_run_stopped_before_its_first_checkpoint_starts_over_when_resumed() {
         assert!(fin(&run_a) == fin(&run_b), "{context}");
         assert!(run_b.join("config.toml").is_file(), "{context}");
     }
+    // A restart with another budget records it in run.json as in config.toml.
+    first_attempt();
+    let out = b.to_str().unwrap();
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "120", "--resume-if-exists", "--out", out]));
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run_b.join("run.json")).unwrap()).unwrap();
+    assert_eq!(manifest["total_steps"], 120, "{manifest}");
+    assert_eq!(manifest["env_step"], 120, "{manifest}");
+    let config = std::fs::read_to_string(run_b.join("config.toml")).unwrap();
+    assert!(config.contains("total_steps = 120"), "{config}");
 }
 
 #[test]
@@ -1288,6 +1302,29 @@ fn every_grdc_preset_trains_a_few_iterations() {
             let o = grdc_in(tmp.path(), &["analyse", run.to_str().unwrap(), "--no-record"]);
             ok(&o);
             assert!(String::from_utf8_lossy(&o.stdout).contains("per-role actions: none"));
+            // Prototypes with a NaN (a diverged run) are refused, naming the tensor, as
+            // `grdc eval` refuses them; on a checkpoint without checksums, which would
+            // otherwise refuse the edit first.
+            let ckpt = std::fs::read_dir(run.join("checkpoints"))
+                .unwrap()
+                .filter_map(|e| e.unwrap().file_name().to_str()?.parse::<u64>().ok())
+                .max()
+                .map(|s| run.join(format!("checkpoints/{s}")))
+                .unwrap();
+            let meta_path = ckpt.join("trainer.json");
+            let meta = std::fs::read_to_string(&meta_path).unwrap();
+            std::fs::write(&meta_path, meta.replace(",\"checksums\":true}", "}")).unwrap();
+            std::fs::remove_file(ckpt.join("checksums.json")).unwrap();
+            let actor = ckpt.join("actor.safetensors");
+            let mut file = grdc_nn::TensorFile::load(&actor).unwrap();
+            let (_, t) = file.tensors.iter_mut().find(|(n, _)| n.ends_with("prototypes")).unwrap();
+            t.data_mut()[3] = f32::NAN;
+            file.save(&actor).unwrap();
+            let o = grdc_in(tmp.path(), &["analyse", run.to_str().unwrap(), "--no-record"]);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{err}");
+            assert!(err.contains("`actor.prototypes` holds non-finite values"), "{err}");
+            assert!(err.contains(actor.to_str().unwrap()), "{err}");
         }
     }
 }
@@ -1617,4 +1654,40 @@ fn a_resume_refuses_lost_metric_rows_and_says_what_it_drops() {
     );
     let steps: Vec<_> = rows(&jsonl).iter().map(|r| r["env_step"].as_u64().unwrap()).collect();
     assert_eq!(steps, [40, 80, 120, 160]);
+}
+
+/// `grdc eval --env` and `grdc replay --env` play the env's preset parameters (here a user
+/// preset in `./configs`); an `--env` evaluation refuses `--set` keys it would ignore, and
+/// `grdc replay` refuses an `--episode` it would ignore.
+#[test]
+fn env_evaluations_use_the_preset_and_refuse_what_they_would_ignore() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(tmp.path().join("configs/env")).unwrap();
+    std::fs::write(
+        tmp.path().join("configs/env/cn3.toml"),
+        "env = \"cn3\"\n[env_params]\nepisode_limit = 5\n",
+    )
+    .unwrap();
+    let eval = ["eval", "--env", "cn3", "--policy", "random", "--episodes", "2", "--json"];
+    let o = grdc_in(tmp.path(), &eval);
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["episode_length"]["mean"], 5.0, "{v}");
+    let json = tmp.path().join("ep.json");
+    let (j, page) = (json.to_str().unwrap(), tmp.path().join("ep.html"));
+    let replay = ["replay", "--env", "cn3", "--policy", "random", "--json", j, "--out"];
+    ok(&grdc_in(tmp.path(), &[&replay[..], &[page.to_str().unwrap()]].concat()));
+    let ep: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(ep["frames"].as_array().unwrap().len(), 5, "the preset's episode limit");
+    let refused = |args: &[&str], says: &str| {
+        let o = grdc_in(tmp.path(), args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    };
+    for set in ["ppo.lr=0.5", "eval.episodes=1000", "seed=3"] {
+        refused(&[&eval[..], &["--set", set]].concat(), &format!("--set {set}: "));
+    }
+    ok(&grdc_in(tmp.path(), &[&eval[..], &["--set", "env_params.episode_limit=7"]].concat()));
+    refused(&["replay", j, "--episode", "3"], "--episode 3: ");
 }

@@ -123,8 +123,9 @@ pub struct Prototypes {
 
 /// Read the prototypes of checkpoint directory `dir` (`actor.safetensors`: the tensor
 /// whose name ends in `prototypes`; `trainer.json`: `trainer.policy.prune.active`, every
-/// prototype active when absent), both checked against the checkpoint's checksums.
-/// `Ok(None)` when the actor has no prototypes (not GRDC).
+/// prototype active when absent), both checked against the checkpoint's checksums; refused
+/// when a prototype value is not finite. `Ok(None)` when the actor has no prototypes (not
+/// GRDC).
 pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
     let p = dir.join("actor.safetensors");
     let read = |path: &Path, e: String| AnalyseError::Read { path: path.to_path_buf(), message: e };
@@ -140,9 +141,13 @@ pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
     let recorded = v.get("checksums").and_then(serde_json::Value::as_bool).unwrap_or(false);
     reader.require_checksums(recorded).map_err(checked)?;
     let file = grdc_nn::TensorFile::from_bytes(&actor, &p)?;
-    let Some((_, t)) = file.tensors.iter().find(|(n, _)| n.ends_with("prototypes")) else {
+    let Some((name, t)) = file.tensors.iter().find(|(n, _)| n.ends_with("prototypes")) else {
         return Ok(None);
     };
+    if t.data().iter().any(|v| !v.is_finite()) {
+        // A diverged run: a projection of NaNs would draw as "no variance".
+        return Err(read(&p, format!("`{name}` holds non-finite values")));
+    }
     let dims = t.shape().dims().to_vec();
     if dims.len() != 2 {
         return Err(read(&p, format!("prototypes have shape {dims:?}, expected [K, D]")));

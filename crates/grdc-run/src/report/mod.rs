@@ -797,9 +797,9 @@ impl Report {
                 let _ = writeln!(
                     s,
                     "{},{},{},{},{},{},{},{},{},{},ours",
-                    a,
-                    t.env,
-                    t.family,
+                    csv_field(a),
+                    csv_field(&t.env),
+                    csv_field(&t.family),
                     t.kind().name(),
                     c.scores.len(),
                     self.expected_seeds[t].len(),
@@ -817,7 +817,9 @@ impl Report {
                         let kind = MetricKind::of("", &t);
                         let _ = writeln!(
                             s,
-                            "{m},{t},,{},{},,{},{},,,paper",
+                            "{},{},,{},{},,{},{},,,paper",
+                            csv_field(m),
+                            csv_field(&t),
                             kind.name(),
                             p.seeds,
                             v.mean,
@@ -924,12 +926,19 @@ impl Report {
                 let _ = writeln!(
                     s,
                     "{},{name},{},{},{},{},{}",
-                    g.algo, iv.point, iv.lo, iv.hi, g.tasks, g.runs
+                    csv_field(&g.algo),
+                    iv.point,
+                    iv.lo,
+                    iv.hi,
+                    g.tasks,
+                    g.runs
                 );
             }
         }
         for (x, y, iv) in &self.improvement {
-            let _ = writeln!(s, "{x},p_improvement_over_{y},{},{},{},,", iv.point, iv.lo, iv.hi);
+            let statistic = csv_field(&format!("p_improvement_over_{y}")).into_owned();
+            let (x, (lo, hi)) = (csv_field(x), (iv.lo, iv.hi));
+            let _ = writeln!(s, "{x},{statistic},{},{lo},{hi},,", iv.point);
         }
         s
     }
@@ -1152,6 +1161,16 @@ pub fn latex_escape(s: &str) -> String {
         }
     }
     out
+}
+
+/// A CSV field (RFC 4180): as it is, or in double quotes with its quotes doubled when it
+/// holds a comma, a quote or a line break (a method may be named `m,x`).
+fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\"")).into()
+    } else {
+        s.into()
+    }
 }
 
 #[cfg(test)]

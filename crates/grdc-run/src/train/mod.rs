@@ -602,11 +602,13 @@ fn train_opened(
         MetricsLogger::restart(&run.logger_paths(), &extra_refs, run.opened_at())?
     };
     run.begin()?;
-    if latest.is_none() {
+    // A new run or a restart writes its configuration; a resume or a restart with a new
+    // budget records it in `run.json` too.
+    let new_budget = run.manifest().total_steps != cfg.total_steps;
+    if latest.is_none() || new_budget {
         run.write_config(config_text)?;
-    } else if run.manifest().total_steps != cfg.total_steps {
-        // A resume with a new budget: the run directory records it.
-        run.write_config(config_text)?;
+    }
+    if new_budget {
         run.set_total_steps(cfg.total_steps)?;
     }
     let start = Instant::now();

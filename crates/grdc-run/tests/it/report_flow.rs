@@ -518,3 +518,34 @@ fn negative_numbers_in_the_latex_table_carry_a_math_minus() {
         );
     }
 }
+
+/// A method named with a comma or a quote stays one CSV field (RFC 4180 quoting), so the
+/// columns after it keep their places.
+#[test]
+fn csv_outputs_quote_a_method_with_a_comma() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (algo, level) in [("m,\"x", -1.2), ("mappo", -1.6)] {
+        for seed in 0..2 {
+            synth::write_run(
+                tmp.path(),
+                &synth::Spec::completed(algo, "pp", "mpe", seed, level, 3),
+            );
+        }
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let quoted = "\"m,\"\"x\",";
+    let table = r.table_csv();
+    let header = table.lines().next().unwrap().matches(',').count();
+    let row = table.lines().find(|l| l.starts_with(quoted)).unwrap_or_else(|| panic!("{table}"));
+    assert!(row[quoted.len()..].starts_with("pp,mpe,"), "{row}");
+    assert_eq!(row[quoted.len()..].matches(',').count() + 1, header, "{row}");
+    let agg = r.aggregates_csv();
+    let width = agg.lines().next().unwrap().matches(',').count();
+    let iqm = agg.lines().find(|l| l.starts_with(quoted)).unwrap_or_else(|| panic!("{agg}"));
+    assert_eq!(iqm[quoted.len()..].matches(',').count() + 1, width, "{iqm}");
+    let poi = agg
+        .lines()
+        .find(|l| l.starts_with("mappo,\"p_improvement_over_m,\"\"x\","))
+        .unwrap_or_else(|| panic!("{agg}"));
+    assert_eq!(poi.matches(',').count(), width + 1, "{poi}: one comma inside quotes");
+}
