@@ -285,9 +285,16 @@ impl MetricsLogger {
         extra: &[&str],
         wall_time: f64,
     ) -> Result<Self, MetricsError> {
+        // Every event file is read and checked, and the columns too, before the first file
+        // changes. Every row has `env_step ≥ 1`: keeping the rows up to 0 keeps none.
+        let mut events = Vec::new();
         for tf in event_files(&paths.dir)? {
-            // Every row has `env_step ≥ 1`: truncating at 0 keeps none.
-            crate::tfevents::truncate_event_file(&tf, 0)?;
+            let kept = crate::tfevents::kept_records(&tf, 0)?;
+            events.push((tf, kept));
+        }
+        columns_with(extra)?;
+        for (tf, kept) in events {
+            crate::tfevents::write_event_file(&tf, &kept)?;
         }
         Self::create(paths, extra, wall_time)
     }
@@ -313,14 +320,20 @@ impl MetricsLogger {
         let columns = columns_with(extra)?;
         let jsonl_path = paths.dir.join(JSONL_FILE);
         let csv_path = paths.dir.join(CSV_FILE);
+        // Every file is read and checked before the first one changes.
         let jsonl_kept = kept_jsonl(&jsonl_path, env_step)?;
         let csv_kept = kept_csv(&csv_path, &columns, env_step)?;
+        let mut events = Vec::new();
+        for tf in event_files(&paths.dir)? {
+            let kept = crate::tfevents::kept_records(&tf, env_step as i64)?;
+            events.push((tf, kept));
+        }
         let notes: Vec<String> =
             [&jsonl_kept, &csv_kept].iter().filter_map(|k| k.note.clone()).collect();
         rewrite(&jsonl_path, &jsonl_kept.text)?;
         rewrite(&csv_path, &csv_kept.text)?;
-        for tf in event_files(&paths.dir)? {
-            crate::tfevents::truncate_event_file(&tf, env_step as i64)?;
+        for (tf, kept) in events {
+            crate::tfevents::write_event_file(&tf, &kept)?;
         }
         let open = |p: &Path| OpenOptions::new().append(true).open(p).map_err(io(p));
         let jsonl = BufWriter::new(open(&jsonl_path)?);

@@ -363,6 +363,13 @@ pub fn read_event_file(path: &Path) -> Result<Vec<Event>, TfEventsError> {
 /// `file_version` record is always kept) and dropping a truncated final record. Used on
 /// resume so the TensorBoard history has no rows past the restored checkpoint.
 pub fn truncate_event_file(path: &Path, max_step: i64) -> Result<(), TfEventsError> {
+    let kept = kept_records(path, max_step)?;
+    write_event_file(path, &kept)
+}
+
+/// The bytes [`truncate_event_file`] would leave in `path`, read and checked (a damaged
+/// record is an error) without changing the file.
+pub fn kept_records(path: &Path, max_step: i64) -> Result<Vec<u8>, TfEventsError> {
     let bytes = std::fs::read(path)
         .map_err(|source| TfEventsError::Io { path: path.to_path_buf(), source })?;
     let (records, _) = read_records_lenient(&bytes).map_err(|e| e.in_file(path))?;
@@ -373,7 +380,13 @@ pub fn truncate_event_file(path: &Path, max_step: i64) -> Result<(), TfEventsErr
             out.extend_from_slice(&frame_record(rec));
         }
     }
-    crate::atomic::atomic_write(path, &out).map_err(|e| TfEventsError::Io {
+    Ok(out)
+}
+
+/// Replace event file `path` by `bytes` (framed records, e.g. from [`kept_records`]),
+/// atomically.
+pub fn write_event_file(path: &Path, bytes: &[u8]) -> Result<(), TfEventsError> {
+    crate::atomic::atomic_write(path, bytes).map_err(|e| TfEventsError::Io {
         path: path.to_path_buf(),
         source: std::io::Error::other(e.to_string()),
     })

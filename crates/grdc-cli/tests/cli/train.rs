@@ -449,8 +449,18 @@ fn a_resume_takes_the_best_checkpoint_from_the_checkpoint_not_from_best_json() {
         let other = if best_a["env_step"].as_u64() == Some(40) { 80 } else { 40 };
         let stale = serde_json::json!({ "env_step": other, "score": 1e9 });
         std::fs::write(run_b.join("checkpoints/best.json"), stale.to_string()).unwrap();
-        ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
         let context = format!("eval.interval={eval_interval}, stopped at {stop}");
+        // A resume refused for lost metric rows changes no file, `best.json` included.
+        let jsonl = run_b.join("metrics.jsonl");
+        let whole = std::fs::read_to_string(&jsonl).unwrap();
+        // The checkpoint's row, the last, cut short.
+        let last = whole.trim_end().rfind('\n').map_or(0, |i| i + 1);
+        std::fs::write(&jsonl, &whole[..last + 10]).unwrap();
+        let o = grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{context}: {}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(read(&run_b.join("checkpoints/best.json")), stale, "{context}");
+        std::fs::write(&jsonl, &whole).unwrap();
+        ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
         assert_eq!(read(&run_b.join("checkpoints/best.json")), best_a, "{context}");
         let absolute = |run: &Path| read(&run.join("eval/absolute.json"));
         assert_eq!(absolute(&run_a), absolute(&run_b), "{context}");

@@ -581,16 +581,18 @@ fn train_opened(
     let mut logger = if let Some(step) = latest {
         let restored = load_checkpoint(&store.path(step), step, cfg, &mut trainer, env.as_mut())?;
         wall_before = restored.wall_s;
-        restore_best(&store, restored.best)?;
-        if let Some(b) = store.best()?
+        let best = best_to_restore(&store, restored.best)?;
+        if let Some(b) = best
             && b.env_step != step
         {
             // The absolute metric at the end re-loads the best checkpoint: a damaged one is
             // refused now, before the run directory changes, not after the training.
             restore_for_eval(cfg, &store.path(b.env_step), b.env_step)?;
         }
+        // Checks every metric file before it rewrites the first.
         let logger =
             MetricsLogger::resume(&run.logger_paths(), &extra_refs, step, run.opened_at())?;
+        restore_best(&store, best)?;
         if let Some(notice) = opts.notice {
             logger.notes().iter().for_each(|n| notice(n));
         }
@@ -704,23 +706,19 @@ fn train_opened(
     })
 }
 
-/// Make `best.json` the best checkpoint as of the checkpoint a resume continues from
-/// (`as_of`; `None` for a checkpoint of an older build, which leaves `best.json` as it is),
-/// and refuse a resume whose best checkpoint is missing now rather than when the absolute
-/// metric at the end needs it.
-fn restore_best(
+/// The best checkpoint as of the checkpoint a resume continues from (`as_of`; `None` for a
+/// checkpoint of an older build, which keeps `best.json` as it is). A resume whose best
+/// checkpoint is missing is refused now rather than when the absolute metric at the end
+/// needs it. Reads only: [`restore_best`] writes the marker once every check has passed.
+fn best_to_restore(
     store: &crate::atomic::CheckpointStore,
     as_of: Option<BestAsOf>,
-) -> Result<(), RunError> {
-    if let Some(BestAsOf { marker }) = as_of
-        && store.best()? != marker
-    {
-        match marker {
-            Some(m) => store.set_best(m)?,
-            None => store.clear_best()?,
-        }
-    }
-    match store.best()? {
+) -> Result<Option<BestMarker>, RunError> {
+    let best = match as_of {
+        Some(BestAsOf { marker }) => marker,
+        None => store.best()?,
+    };
+    match best {
         Some(b) if !store.path(b.env_step).is_dir() => Err(RunError::Checkpoint {
             path: store.path(b.env_step),
             message: format!(
@@ -729,8 +727,22 @@ fn restore_best(
                 b.env_step, b.score
             ),
         }),
-        _ => Ok(()),
+        _ => Ok(best),
     }
+}
+
+/// Make `best.json` say `best` (from [`best_to_restore`]) where it says otherwise.
+fn restore_best(
+    store: &crate::atomic::CheckpointStore,
+    best: Option<BestMarker>,
+) -> Result<(), RunError> {
+    if store.best()? != best {
+        match best {
+            Some(m) => store.set_best(m)?,
+            None => store.clear_best()?,
+        }
+    }
+    Ok(())
 }
 
 /// The metrics row of one iteration.

@@ -186,3 +186,26 @@ fn metric_files_damaged_before_the_checkpoint_are_refused_unchanged() {
         assert_eq!(metric_files(dir.path()), before, "{file}: {err}");
     }
 }
+
+/// An event file with a damaged record is refused before any metric file changes (the
+/// JSONL and CSV rows after the checkpoint stay, as does every event file).
+#[test]
+fn a_damaged_event_file_is_refused_before_any_file_changes() {
+    let dir = tempfile::tempdir().unwrap();
+    let step = logged_to_700(dir.path());
+    let tf = paths(dir.path(), "1").tfevents.unwrap();
+    let mut bytes = std::fs::read(&tf).unwrap();
+    // A byte inside the data of the second record (the first is `file_version`).
+    let first = 12 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize + 4;
+    bytes[first + 14] ^= 0x40;
+    std::fs::write(&tf, &bytes).unwrap();
+    let before = metric_files(dir.path());
+    let err = MetricsLogger::resume(&paths(dir.path(), "2"), &[], step, 1.0).unwrap_err();
+    assert!(err.to_string().contains(tf.to_str().unwrap()), "{err}");
+    assert_eq!(metric_files(dir.path()), before, "{err}");
+    assert_eq!(std::fs::read(&tf).unwrap(), bytes);
+    assert!(!paths(dir.path(), "2").tfevents.unwrap().exists(), "no new event file");
+    let err = MetricsLogger::restart(&paths(dir.path(), "2"), &[], 1.0).err().unwrap();
+    assert!(err.to_string().contains(tf.to_str().unwrap()), "{err}");
+    assert_eq!(metric_files(dir.path()), before, "restart: {err}");
+}
