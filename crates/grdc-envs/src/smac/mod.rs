@@ -152,6 +152,10 @@ impl Env for Smac {
         SmacState::blank(self.n, self.m)
     }
 
+    fn validate_state(&self, state: &SmacState) -> Result<(), String> {
+        state.check_fits(&self.blank_state(), self.spec.n_actions)
+    }
+
     fn reset(&self, state: &mut SmacState, rng: &mut EnvRng) {
         self.ensure_capacity(state);
         self.reset_state(state, rng);

@@ -280,6 +280,149 @@ impl SmacState {
         (self.ord_kind[u], self.ord_target[u], self.ord_x[u], self.ord_y[u]) = (kind, target, x, y);
     }
 
+    /// Check that this state (read back from a snapshot) fits the scenario whose blank state
+    /// is `blank` with `n_actions` actions: every buffer has `blank`'s length, every unit
+    /// index, order and last action is in range, every value is finite, the padding units
+    /// are dead and a unit is alive exactly where its collision class says so. A state that
+    /// passes steps without indexing out of bounds.
+    pub fn check_fits(&self, blank: &SmacState, n_actions: usize) -> Result<(), String> {
+        self.check_lengths(blank)?;
+        let (u, n, m) = (self.kind.len(), self.last_action.len(), self.spot_tag.len());
+        let up = self.x.len();
+        let index = |what: &str, i: usize, v: usize, limit: usize| -> Result<(), String> {
+            if v < limit { Ok(()) } else { Err(format!("{what}[{i}] = {v} is not below {limit}")) }
+        };
+        for (i, (&k, &t)) in self.ord_kind.iter().zip(&self.ord_target).enumerate() {
+            index("ord_kind", i, usize::from(k), usize::from(ORDER_HEAL) + 1)?;
+            let targets_unit = k == ORDER_ATTACK || k == ORDER_HEAL;
+            index("ord_target", i, usize::from(t), if targets_unit { u } else { up })?;
+        }
+        for (i, &v) in self.update_order.iter().enumerate() {
+            index("update_order", i, usize::from(v), u)?;
+        }
+        for (i, &v) in self.spot_tag.iter().enumerate().filter(|&(_, &v)| v != NO_UNIT) {
+            index("spot_tag", i, usize::from(v), n)?;
+        }
+        for (i, &v) in self.blank_upto.iter().enumerate() {
+            index("blank_upto", i, usize::from(v), m + 1)?;
+        }
+        for (i, &a) in self.last_action.iter().enumerate().filter(|&(_, &a)| a != u32::MAX) {
+            index("last_action", i, a as usize, n_actions)?;
+        }
+        for (i, e) in self.events.iter().enumerate() {
+            index("events.src", i, usize::from(e.src), u)?;
+            index("events.dst", i, usize::from(e.dst), u)?;
+        }
+        if self.events.len() > event_capacity(u) {
+            return Err(format!(
+                "{} events, more than the {} a step records",
+                self.events.len(),
+                event_capacity(u)
+            ));
+        }
+        self.check_values(u)
+    }
+
+    /// The length part of [`SmacState::check_fits`].
+    fn check_lengths(&self, blank: &SmacState) -> Result<(), String> {
+        macro_rules! lengths {
+            ($($field:ident),* $(,)?) => {
+                [$((stringify!($field), self.$field.len(), blank.$field.len())),*]
+            };
+        }
+        let lengths = lengths!(
+            kind,
+            x,
+            y,
+            health,
+            shield,
+            energy,
+            cooldown,
+            shield_delay,
+            alive,
+            radius,
+            class,
+            hp_max,
+            sh_max,
+            hp_regen,
+            en_regen,
+            ord_kind,
+            ord_target,
+            ord_x,
+            ord_y,
+            speed,
+            range,
+            prev_hs,
+            prev_alive,
+            last_action,
+            update_order,
+            mv_x,
+            mv_y,
+            mv_step,
+            mv_end,
+            sc_px,
+            sc_py,
+            spot_flags,
+            spot_tag,
+            blank_upto,
+        );
+        match lengths.iter().find(|(_, got, want)| got != want) {
+            Some((name, got, want)) => Err(format!("`{name}` holds {got} values, expected {want}")),
+            None => Ok(()),
+        }
+    }
+
+    /// The value part of [`SmacState::check_fits`] for `u` units.
+    fn check_values(&self, u: usize) -> Result<(), String> {
+        let floats: [(&str, &[f32]); 25] = [
+            ("x", &self.x),
+            ("y", &self.y),
+            ("health", &self.health),
+            ("shield", &self.shield),
+            ("energy", &self.energy),
+            ("cooldown", &self.cooldown),
+            ("shield_delay", &self.shield_delay),
+            ("radius", &self.radius),
+            ("class", &self.class),
+            ("hp_max", &self.hp_max),
+            ("sh_max", &self.sh_max),
+            ("hp_regen", &self.hp_regen),
+            ("en_regen", &self.en_regen),
+            ("ord_x", &self.ord_x),
+            ("ord_y", &self.ord_y),
+            ("speed", &self.speed),
+            ("range", &self.range),
+            ("prev_hs", &self.prev_hs),
+            ("mv_x", &self.mv_x),
+            ("mv_y", &self.mv_y),
+            ("mv_step", &self.mv_step),
+            ("mv_end", &self.mv_end),
+            ("sc_px", &self.sc_px),
+            ("sc_py", &self.sc_py),
+            (
+                "max_reward, damage_dealt, damage_taken",
+                &[self.max_reward, self.damage_dealt, self.damage_taken],
+            ),
+        ];
+        for (name, values) in floats {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(format!("`{name}` holds a non-finite value at index {i}"));
+            }
+        }
+        if self.max_reward <= 0.0 {
+            return Err(format!("max_reward = {} is not positive", self.max_reward));
+        }
+        for (i, (&alive, &class)) in self.alive.iter().zip(&self.class).enumerate() {
+            if alive && i >= u {
+                return Err(format!("padding unit {i} is alive"));
+            }
+            if alive != (class >= 0.0) {
+                return Err(format!("unit {i}: alive = {alive} but collision class {class}"));
+            }
+        }
+        Ok(())
+    }
+
     /// Record an event if there is room (never reallocates).
     pub fn push_event(&mut self, e: Event) {
         if self.events.len() < self.events.capacity() {

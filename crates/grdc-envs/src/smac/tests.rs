@@ -895,6 +895,8 @@ fn random_run_with(name: &str, overrides: &toml::Table, steps: usize) -> u64 {
         if env.step(&mut st, &acts, &mut r).done() {
             env.reset(&mut st, &mut r);
         }
+        // Every state of play is one a snapshot restore accepts.
+        env.validate_state(&st).unwrap_or_else(|e| panic!("{name}: {e}"));
         h = state_digest(h, &st);
         let views = EnvViews {
             obs: &mut obs,
@@ -1475,4 +1477,37 @@ fn dead_units_have_zero_state_rows() {
     assert!(state[16..23].iter().all(|&v| v == 0.0), "dead enemy: {:?}", &state[16..23]);
     assert_eq!(state[0], 1.0);
     assert_eq!(state[23], 1.0);
+}
+
+/// A state read back from a snapshot that does not fit the scenario is refused, naming what
+/// does not fit, before a step could index out of bounds with it.
+#[test]
+fn a_state_that_does_not_fit_the_scenario_is_refused() {
+    let env = make_env("protoss_5_vs_5", &toml::Table::new()).unwrap();
+    let mut st = env.blank_state();
+    env.reset(&mut st, &mut rng());
+    env.step(&mut st, &[1, 2, 3, 4, 6], &mut rng());
+    env.validate_state(&st).unwrap();
+    let small =
+        make_env("protoss_5_vs_5", &toml::from_str("n_units = 3\nn_enemies = 3").unwrap()).unwrap();
+    let err = env.validate_state(&small.blank_state()).unwrap_err();
+    assert_eq!(err, "`kind` holds 6 values, expected 10");
+    type Damage = fn(&mut SmacState);
+    let cases: [(Damage, &str); 10] = [
+        (|s| s.x.push(0.0), "`x` holds 17 values, expected 16"),
+        (|s| s.set_order(0, Order::Attack { target: 10 }), "ord_target[0] = 10 is not below 10"),
+        (|s| s.ord_kind[2] = 4, "ord_kind[2] = 4 is not below 4"),
+        (|s| s.last_action[1] = 11, "last_action[1] = 11 is not below 11"),
+        (|s| s.spot_tag[0] = 5, "spot_tag[0] = 5 is not below 5"),
+        (|s| s.update_order[3] = 10, "update_order[3] = 10 is not below 10"),
+        (|s| s.health[4] = f32::NAN, "`health` holds a non-finite value at index 4"),
+        (|s| s.max_reward = 0.0, "max_reward = 0 is not positive"),
+        (|s| (s.alive[12], s.class[12]) = (true, 0.0), "padding unit 12 is alive"),
+        (|s| s.class[0] = -1.0, "unit 0: alive = true but collision class -1"),
+    ];
+    for (damage, says) in cases {
+        let mut bad = st.clone();
+        damage(&mut bad);
+        assert_eq!(env.validate_state(&bad).unwrap_err(), says);
+    }
 }

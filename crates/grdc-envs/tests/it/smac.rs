@@ -261,3 +261,17 @@ fn single_env_api_and_state_round_trip() {
     v.set_env_state(0, back);
     assert!(v.outputs().alive[..10].iter().all(|&a| a == 1.0));
 }
+
+/// A snapshot of the same scenario with other unit counts is refused by name, and the
+/// vector it was offered to steps on as before.
+#[test]
+fn a_snapshot_of_another_configuration_is_refused_and_the_env_steps_on() {
+    let small: toml::Table = toml::from_str("n_units = 3\nn_enemies = 3").unwrap();
+    let snap = make("protoss_5_vs_5", &small, 1, 0, domain::ENV).unwrap().snapshot().unwrap();
+    let mut env = make("protoss_5_vs_5", &toml::Table::new(), 1, 0, domain::ENV).unwrap();
+    let mut twin = make("protoss_5_vs_5", &toml::Table::new(), 1, 0, domain::ENV).unwrap();
+    let err = env.restore(&snap).unwrap_err().to_string();
+    assert!(err.contains("state of env 0 does not fit this configuration"), "{err}");
+    assert!(err.contains("`kind` holds 6 values, expected 10"), "{err}");
+    assert_eq!(rollout(env.as_mut(), 30, 3), rollout(twin.as_mut(), 30, 3));
+}
