@@ -68,7 +68,11 @@ pub fn entry(name: &str) -> Result<EnvEntry, EnvError> {
     })
 }
 
-/// Build `num_envs` (at least 1) copies of the env called `name` with parameter
+/// The most envs one vector holds (a million: far beyond what a CPU steps usefully, and a
+/// bound that keeps a mistyped count an error instead of an allocation that aborts).
+pub const MAX_ENVS: usize = 1 << 20;
+
+/// Build `num_envs` (1 to [`MAX_ENVS`]) copies of the env called `name` with parameter
 /// `overrides`; env `b` draws from stream `(seed, domain, b)`.
 pub fn make(
     name: &str,
@@ -78,10 +82,10 @@ pub fn make(
     domain: u64,
 ) -> Result<Box<dyn VecEnvApi>, EnvError> {
     let entry = entry(name)?;
-    if num_envs == 0 {
+    if num_envs == 0 || num_envs > MAX_ENVS {
         return Err(EnvError::InvalidParams {
             env: name.to_string(),
-            message: "the number of envs is 0 (at least 1)".into(),
+            message: format!("the number of envs is {num_envs} (1 to {MAX_ENVS})"),
         });
     }
     (entry.build)(overrides, num_envs, seed, domain)

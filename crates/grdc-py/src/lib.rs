@@ -34,15 +34,31 @@ fn value_error(e: EnvError) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
+/// How deep lists and dicts may nest in `params` (no env parameter nests more than twice;
+/// a list that holds itself would nest without end).
+const MAX_PARAM_DEPTH: usize = 16;
+
 /// A Python value of an env parameter (`bool`, `int`, `float`, `str`, or a list or dict of
-/// them) as TOML, the form the env registry checks.
-fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<toml::Value> {
+/// them, `depth` levels down) as TOML, the form the env registry checks.
+fn toml_value(key: &str, v: &Bound<'_, PyAny>, depth: usize) -> PyResult<toml::Value> {
+    if depth > MAX_PARAM_DEPTH {
+        return Err(PyValueError::new_err(format!(
+            "params[{key:?}]: lists and dicts nested deeper than {MAX_PARAM_DEPTH} levels (a \
+             list that contains itself?)"
+        )));
+    }
     // `bool` first: it is a subclass of `int` in Python.
     if v.is_instance_of::<PyBool>() {
         return Ok(toml::Value::Boolean(v.extract()?));
     }
     if v.is_instance_of::<PyInt>() {
-        return Ok(toml::Value::Integer(v.extract()?));
+        let i = v.extract::<i64>().map_err(|_| {
+            PyValueError::new_err(format!(
+                "params[{key:?}] = {}: not a 64-bit integer",
+                v.str().map_or_else(|_| "?".into(), |s| s.to_string())
+            ))
+        })?;
+        return Ok(toml::Value::Integer(i));
     }
     if v.is_instance_of::<PyFloat>() {
         return Ok(toml::Value::Float(v.extract()?));
@@ -51,11 +67,11 @@ fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<toml::Value> {
         return Ok(toml::Value::String(v.extract()?));
     }
     if let Ok(list) = v.cast::<PyList>() {
-        let items = list.iter().map(|x| toml_value(key, &x)).collect::<PyResult<_>>()?;
+        let items = list.iter().map(|x| toml_value(key, &x, depth + 1)).collect::<PyResult<_>>()?;
         return Ok(toml::Value::Array(items));
     }
     if let Ok(dict) = v.cast::<PyDict>() {
-        return Ok(toml::Value::Table(overrides(Some(dict))?));
+        return Ok(toml::Value::Table(table(dict, depth + 1)?));
     }
     Err(PyValueError::new_err(format!(
         "params[{key:?}]: {} is not a bool, int, float, str, list or dict",
@@ -65,13 +81,49 @@ fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<toml::Value> {
 
 /// `params` (a dict of env parameters, e.g. `{"tick_loops": 2}`) as a TOML table.
 fn overrides(params: Option<&Bound<'_, PyDict>>) -> PyResult<toml::Table> {
+    params.map_or_else(|| Ok(toml::Table::new()), |d| table(d, 0))
+}
+
+/// A dict of `params`, `depth` levels down, as a TOML table.
+fn table(dict: &Bound<'_, PyDict>, depth: usize) -> PyResult<toml::Table> {
     let mut table = toml::Table::new();
-    for (k, v) in params.into_iter().flat_map(|d| d.iter()) {
-        let key: String = k.extract().map_err(|_| PyValueError::new_err("params keys are str"))?;
-        let value = toml_value(&key, &v)?;
+    for (k, v) in dict.iter() {
+        let key: String = k.extract().map_err(|_| {
+            let shown = k.repr().map_or_else(|_| "?".into(), |s| s.to_string());
+            PyValueError::new_err(format!("params: key {shown} is not a str"))
+        })?;
+        let value = toml_value(&key, &v, depth)?;
         table.insert(key, value);
     }
     Ok(table)
+}
+
+/// A TOML table of env parameters back as a Python dict (of fresh objects).
+fn py_dict<'py>(py: Python<'py>, table: &toml::Table) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    for (k, v) in table {
+        d.set_item(k, py_value(py, v)?)?;
+    }
+    Ok(d)
+}
+
+/// A TOML value of [`toml_value`] back as a Python value.
+fn py_value<'py>(py: Python<'py>, v: &toml::Value) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match v {
+        toml::Value::String(s) => s.into_pyobject(py)?.into_any(),
+        toml::Value::Integer(i) => i.into_pyobject(py)?.into_any(),
+        toml::Value::Float(f) => f.into_pyobject(py)?.into_any(),
+        toml::Value::Boolean(b) => PyBool::new(py, *b).to_owned().into_any(),
+        toml::Value::Datetime(d) => d.to_string().into_pyobject(py)?.into_any(),
+        toml::Value::Array(items) => {
+            let list = PyList::empty(py);
+            for x in items {
+                list.append(py_value(py, x)?)?;
+            }
+            list.into_any()
+        }
+        toml::Value::Table(t) => py_dict(py, t)?.into_any(),
+    })
 }
 
 /// `B` environments of one registered task, stepped together with auto-reset.
@@ -90,8 +142,9 @@ struct PyVecEnv {
     /// Stream of `scripted_actions`.
     rng: Mutex<EnvRng>,
     seed: u64,
-    /// The `params` the envs were built with (a copy), for pickling.
-    params: Option<Py<PyDict>>,
+    /// The `params` the envs were built with (as converted, so later changes to the
+    /// caller's dict or its lists do not reach it), for pickling.
+    params: Option<toml::Table>,
     /// No `reset`, `step` or `restore` since construction: the envs still hold the
     /// episodes they were built with, which the first `reset` returns.
     fresh: AtomicBool,
@@ -307,11 +360,21 @@ fn copy_actions(actions: &Bound<'_, PyAny>, b: usize, n: usize, out: &mut [u32])
     }
     copy_from!(i64);
     copy_from!(i32);
+    copy_from!(i16);
+    copy_from!(i8);
+    copy_from!(u64);
     copy_from!(u32);
+    copy_from!(u16);
     copy_from!(u8);
+    // What was passed instead: an array's dtype and shape, else the type.
+    let got = match (actions.getattr("dtype"), actions.getattr("shape")) {
+        (Ok(dtype), Ok(shape)) => {
+            format!("an array of dtype {} and shape {}", dtype.str()?, shape.str()?)
+        }
+        _ => actions.get_type().name()?.to_string(),
+    };
     Err(PyValueError::new_err(format!(
-        "actions: an integer numpy array of shape [{b}, {n}] (int64, int32, uint32 or uint8), got {}",
-        actions.get_type().name()?
+        "actions: an integer numpy array of shape [{b}, {n}] expected, got {got}"
     )))
 }
 
@@ -328,15 +391,16 @@ impl PyVecEnv {
         seed: u64,
         params: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
-        let env = grdc_envs::make(name, &overrides(params)?, num_envs, seed, rng::domain::ENV)
-            .map_err(value_error)?;
+        let table = overrides(params)?;
+        let env =
+            grdc_envs::make(name, &table, num_envs, seed, rng::domain::ENV).map_err(value_error)?;
         let n = env.spec().n_agents;
         Ok(Self {
             env: Mutex::new(env),
             actions: Mutex::new(vec![0; num_envs * n]),
             rng: Mutex::new(rng::stream(seed, rng::domain::ACTION, 0)),
             seed,
-            params: params.map(|p| p.copy()).transpose()?.map(Bound::unbind),
+            params: params.map(|_| table),
             fresh: AtomicBool::new(true),
         })
     }
@@ -351,7 +415,7 @@ impl PyVecEnv {
         let py = slf.py();
         let this = slf.borrow();
         let env = this.env()?;
-        let params = this.params.as_ref().map(|p| p.bind(py).copy()).transpose()?;
+        let params = this.params.as_ref().map(|t| py_dict(py, t)).transpose()?;
         let args =
             (env.spec().name.clone(), env.num_envs(), this.seed, params).into_pyobject(py)?;
         let snapshot = PyBytes::new(py, &env.snapshot().map_err(value_error)?);

@@ -102,6 +102,38 @@ class VecEnvTest(unittest.TestCase):
             grdc.VecEnv("pp", 0)
         with self.assertRaisesRegex(ValueError, r'params\["x"\]: set is not'):
             grdc.VecEnv("pp", params={"x": {1}})
+        loop = []
+        loop.append(loop)
+        with self.assertRaisesRegex(ValueError, r'params\["unit_types"\]: lists and dicts nested'):
+            grdc.VecEnv("protoss_5_vs_5", params={"unit_types": loop})
+        with self.assertRaisesRegex(ValueError, r'params\["tick_loops"\] = 18446744073709551616'):
+            grdc.VecEnv("protoss_5_vs_5", params={"tick_loops": 2**64})
+        with self.assertRaisesRegex(ValueError, "params: key 1 is not a str"):
+            grdc.VecEnv("pp", params={1: 2})
+        with self.assertRaisesRegex(ValueError, r"the number of envs is 1000000000 \(1 to 1048576\)"):
+            grdc.VecEnv("zerg_20_vs_23", 10**9)
+        # What was passed instead of a [B, N] integer array is named.
+        with self.assertRaisesRegex(ValueError, r"dtype int64 and shape \(10,\)"):
+            env.step(np.zeros(10, dtype=np.int64))
+        with self.assertRaisesRegex(ValueError, r"dtype float32 and shape \(2, 5\)"):
+            env.step(np.zeros((2, 5), dtype=np.float32))
+        with self.assertRaisesRegex(ValueError, r"actions\[0, 0\] = 18446744073709551615 is not"):
+            env.step(np.full((2, 5), 2**64 - 1, dtype=np.uint64))
+        with self.assertRaisesRegex(ValueError, "got list"):
+            env.step([[0] * 5] * 2)
+        # Every integer dtype is an action array.
+        for dtype in (np.int8, np.int16, np.uint16, np.uint64):
+            env.step(np.ones((2, 5), dtype=dtype))
+
+    def test_a_snapshot_that_does_not_fit_is_refused_and_the_env_steps_on(self):
+        small = grdc.VecEnv("protoss_5_vs_5", 1, params={"n_units": 3, "n_enemies": 3})
+        env, twin = grdc.VecEnv("protoss_5_vs_5", 1), grdc.VecEnv("protoss_5_vs_5", 1)
+        with self.assertRaisesRegex(ValueError, r"`kind` holds 6 values, expected 10"):
+            env.restore(small.snapshot())
+        out, other = env.reset(), twin.reset()
+        for _ in range(20):
+            out, other = env.step(last_available(out["avail"])), twin.step(last_available(other["avail"]))
+            np.testing.assert_array_equal(out["obs"], other["obs"])
 
     def test_out_reuses_the_arrays_and_a_bad_out_changes_nothing(self):
         a, b = grdc.VecEnv("protoss_10_vs_10", 2, seed=4), grdc.VecEnv("protoss_10_vs_10", 2, seed=4)
@@ -196,6 +228,16 @@ class VecEnvTest(unittest.TestCase):
                     o = c.step(acts)
                     for k in out:
                         np.testing.assert_array_equal(o[k], out[k], err_msg=f"{name} {k}")
+        # The copy is built from the parameters as given then, not from the caller's dict
+        # (or its lists) changed since.
+        params = {"unit_types": ["stalker", "zealot"], "weights": [0.5, 0.5]}
+        env = grdc.VecEnv("protoss_5_vs_5", 2, seed=1, params=params)
+        params["weights"][0] = 0.9
+        twin = pickle.loads(pickle.dumps(env))
+        out, other = env.reset(), twin.reset()
+        for _ in range(150):
+            out, other = env.step(last_available(out["avail"])), twin.step(last_available(other["avail"]))
+            np.testing.assert_array_equal(out["obs"], other["obs"])
         # Before its first reset a copy returns the same first episodes.
         fresh = grdc.VecEnv("cn", 2, seed=5, params={"vision_radius": 0.5})
         twin = pickle.loads(pickle.dumps(fresh))
@@ -267,6 +309,41 @@ class MultiAgentEnvTest(unittest.TestCase):
         for t in range(5):
             acts = [t % 5, (t + 1) % 5, (t + 2) % 5]
             self.assertEqual(env.step(DeviceTensor(acts)), twin.step(acts))
+        # A float is refused, not truncated, as it is from an array.
+        with self.assertRaisesRegex(ValueError, "integers expected, got 1.7"):
+            env.step(DeviceTensor([1.7, 0, 0]))
+        with self.assertRaisesRegex(ValueError, r"actions\[0, 0\] = 9223372036854775808 is not"):
+            env.step(np.full(3, 2**63, dtype=np.uint64))
+
+    def test_agent_indices_are_checked_and_reset_comes_first(self):
+        env = grdc.MultiAgentEnv("protoss_5_vs_5", seed=0)
+        with self.assertRaisesRegex(RuntimeError, r"call reset\(\) first"):
+            env.get_obs()
+        env.reset()
+        for bad in (-1, 5):
+            with self.assertRaisesRegex(IndexError, f"agent_id {bad} is out of range for 5 agents"):
+                env.get_obs_agent(bad)
+            with self.assertRaises(IndexError):
+                env.get_avail_agent_actions(bad)
+        with self.assertRaises(TypeError):
+            env.get_obs_agent(1.0)
+        np.testing.assert_array_equal(env.get_obs_agent(np.int64(4)), env.get_obs()[4])
+
+    def test_the_episodes_are_those_of_a_vec_env_of_the_same_seed(self):
+        # After an episode ends, reset() plays the episode the auto-reset started, as the
+        # VecEnv (and `grdc train`) does.
+        env, vec = grdc.MultiAgentEnv("terran_5_vs_5", seed=6), grdc.VecEnv("terran_5_vs_5", 1, seed=6)
+        out = vec.reset()
+        for episode in range(3):
+            obs, state = env.reset()
+            np.testing.assert_array_equal(np.array(obs), out["obs"][0], err_msg=f"episode {episode}")
+            np.testing.assert_array_equal(state, out["state"][0])
+            terminated = False
+            while not terminated:
+                acts = last_available(out["avail"])
+                reward, terminated, _ = env.step(acts[0])
+                out = vec.step(acts)
+                self.assertEqual(reward, float(out["reward"][0]))
 
     def test_a_pickled_env_continues_identically(self):
         import pickle

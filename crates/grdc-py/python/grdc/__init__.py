@@ -23,6 +23,15 @@ def _episode_info(episode):
     return info
 
 
+def _integer_action(a):
+    """One agent's action from an element of a sequence numpy cannot convert whole (a CUDA
+    tensor's): its value if that is an integer, else a `ValueError` (never a truncation)."""
+    v = a.item() if hasattr(a, "item") else a
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise ValueError(f"actions: integers expected, got {v!r}")
+    return int(v)
+
+
 class MultiAgentEnv:
     """One grdc env with SMAC's interface (`reset`, `step`, `get_obs`, `get_state`,
     `get_avail_actions`, `get_env_info`, ...).
@@ -41,8 +50,11 @@ class MultiAgentEnv:
 
     # -- episode -----------------------------------------------------------------------------
     def reset(self):
-        """Start an episode; returns `(obs, state)`."""
-        self._out = self._env.reset()
+        """Start an episode; returns `(obs, state)`. After an episode that ended, this is the
+        episode the auto-reset started (the next one `VecEnv(name, 1, seed)` and `grdc train`
+        play); in the middle of one, a new draw."""
+        if self._out is None or not self._ended:
+            self._out = self._env.reset()
         self._ended = False
         return self.get_obs(), self.get_state()
 
@@ -56,12 +68,13 @@ class MultiAgentEnv:
             acts = np.asarray(actions)
         except (TypeError, RuntimeError):
             # A sequence numpy cannot take whole, e.g. a CUDA tensor (PyMARL's runner passes
-            # `actions[0]` on the learner's device): one `int()` per agent, as SMAC does.
-            acts = np.asarray([int(a) for a in actions])
+            # `actions[0]` on the learner's device): one element per agent, each an integer.
+            acts = np.asarray([_integer_action(a) for a in actions], dtype=np.int64)
         if acts.dtype.kind not in "iu":
             raise ValueError(f"actions: integers expected, got an array of {acts.dtype}")
-        acts = acts.astype(np.int64).reshape(1, -1)
-        self._out = self._env.step(acts)
+        # `VecEnv.step` takes every integer dtype and names a value out of range (a cast to
+        # int64 would wrap a large uint64).
+        self._out = self._env.step(np.ascontiguousarray(acts).reshape(1, -1))
         terminated = bool(self._out["terminated"][0] or self._out["truncated"][0])
         info = {}
         if terminated:
@@ -71,22 +84,36 @@ class MultiAgentEnv:
         return float(self._out["reward"][0]), terminated, info
 
     # -- observations ------------------------------------------------------------------------
+    def _outputs(self):
+        if self._out is None:
+            raise RuntimeError("call reset() first")
+        return self._out
+
+    def _agent(self, agent_id):
+        """`agent_id` checked against the agents (no negative indices from the end)."""
+        n = self._env.n_agents
+        if isinstance(agent_id, bool) or not isinstance(agent_id, (int, np.integer)):
+            raise TypeError(f"agent_id: an integer expected, got {type(agent_id).__name__}")
+        if not 0 <= agent_id < n:
+            raise IndexError(f"agent_id {agent_id} is out of range for {n} agents")
+        return int(agent_id)
+
     def _obs(self):
-        return self._out["final_obs" if self._ended else "obs"][0]
+        return self._outputs()["final_obs" if self._ended else "obs"][0]
 
     def get_obs(self):
         """One observation vector per agent (list of float32 arrays `[O]`)."""
         return list(self._obs())
 
     def get_obs_agent(self, agent_id):
-        return self._obs()[agent_id]
+        return self._obs()[self._agent(agent_id)]
 
     def get_obs_size(self):
         return self._env.obs_dim
 
     def get_state(self):
         """The global state `[S]` (float32)."""
-        return self._out["final_state" if self._ended else "state"][0]
+        return self._outputs()["final_state" if self._ended else "state"][0]
 
     def get_state_size(self):
         return self._env.state_dim
@@ -96,10 +123,12 @@ class MultiAgentEnv:
         return [self.get_avail_agent_actions(i) for i in range(self._env.n_agents)]
 
     def get_avail_agent_actions(self, agent_id):
+        agent_id = self._agent(agent_id)
+        out = self._outputs()
         if self._ended:
             # As SMAC does for dead agents: only the no-op (action 0) until reset().
             return [1] + [0] * (self._env.n_actions - 1)
-        return [int(a) for a in self._out["avail"][0, agent_id]]
+        return [int(a) for a in out["avail"][0, agent_id]]
 
     def get_total_actions(self):
         return self._env.n_actions
