@@ -297,35 +297,43 @@ fn golden_through_vec_env<E>(
     let data = load(file);
     let (n, o) = (env.spec().n_agents, env.spec().obs_dim);
     let mut v = VecEnv::new(env, 1, 3, rng::domain::ENV);
-    let ep = &data["episodes"][0];
-    let mut st = v.env_state(0).clone();
-    {
-        let (w, t) = world(&mut st);
-        set_initial(w, ep);
-        *t = 0;
-    }
-    v.set_env_state(0, st);
-    let steps = ep["steps"].as_array().unwrap();
-    for (t, s) in steps.iter().enumerate() {
-        let what = format!("{file} step {t}");
-        v.step(&actions_of(s)).unwrap();
+    let episodes = data["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 20, "{file}");
+    // Every episode, each started from the state the auto-reset of the one before left
+    // with the reference's initial positions put in.
+    for (k, ep) in episodes.iter().enumerate() {
+        let mut st = v.env_state(0).clone();
+        {
+            let (w, t) = world(&mut st);
+            assert_eq!(*t, 0, "{file} episode {k}: a new episode");
+            set_initial(w, ep);
+        }
+        v.set_env_state(0, st);
+        let steps = ep["steps"].as_array().unwrap();
+        let mut episode_return = 0.0;
+        for (t, s) in steps.iter().enumerate() {
+            let what = format!("{file} episode {k} step {t}");
+            v.step(&actions_of(s)).unwrap();
+            let outp = v.outputs();
+            let last = t + 1 == steps.len();
+            let (obs, state) =
+                if last { (outp.final_obs, outp.final_state) } else { (outp.obs, outp.state) };
+            compare_obs(&what, obs, o, &s["obs"], Contacts::Exact);
+            assert_eq!(state, &obs[..n * o], "{what}: state = concatenated observations");
+            let want = team(&floats(&s["rewards"]));
+            assert!((f64::from(outp.reward[0]) - want).abs() < 1e-5, "{what}: team reward");
+            episode_return += want;
+            assert_eq!(outp.truncated[0], last, "{what}");
+            assert!(!outp.terminated[0], "{what}");
+            assert_eq!(v.finished().len(), usize::from(last), "{what}");
+        }
+        let done = v.finished()[0];
+        assert_eq!(done.length, 25, "{file} episode {k}");
+        let tol = 1e-4 * (1.0 + episode_return.abs());
+        assert!((done.episode_return - episode_return).abs() < tol, "{file} episode {k}");
         let outp = v.outputs();
-        let last = t + 1 == steps.len();
-        let (obs, state) =
-            if last { (outp.final_obs, outp.final_state) } else { (outp.obs, outp.state) };
-        compare_obs(&what, obs, o, &s["obs"], Contacts::Exact);
-        assert_eq!(state, &obs[..n * o], "{what}: state = concatenated observations");
-        let want = team(&floats(&s["rewards"]));
-        assert!((f64::from(outp.reward[0]) - want).abs() < 1e-5, "{what}: team reward");
-        assert_eq!(outp.truncated[0], last, "{what}");
-        assert!(!outp.terminated[0], "{what}");
-        assert_eq!(v.finished().len(), usize::from(last), "{what}");
+        assert_ne!(outp.obs, outp.final_obs, "the reset observation replaced the final one");
     }
-    assert_eq!(v.finished()[0].length, 25);
-    let mut after = v.env_state(0).clone();
-    assert_eq!(*world(&mut after).1, 0, "auto-reset started a new episode");
-    let outp = v.outputs();
-    assert_ne!(outp.obs, outp.final_obs, "the reset observation replaced the final one");
 }
 
 #[test]
