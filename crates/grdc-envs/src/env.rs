@@ -105,6 +105,16 @@ pub trait Env: Send + Sync + 'static {
     /// Write observations, state, masks and visibility of the current state.
     fn observe(&self, state: &Self::State, out: EnvViews<'_>);
 
+    /// Each agent's own reward `out [N]` for the step that led to `state` (called right
+    /// after [`Env::step`], before an auto-reset), where the task defines one per agent:
+    /// MPE2's `simple_spread` (its local and global parts) and `simple_tag` (the two sides).
+    /// `team` is that step's team reward ([`StepResult::reward`]), which the default, a
+    /// cooperative task, gives every agent.
+    fn agent_rewards(&self, state: &Self::State, team: f32, out: &mut [f32]) {
+        let _ = state;
+        out.fill(team);
+    }
+
     /// Env-specific statistics of the episode that just ended, in the order of
     /// [`EnvSpec::stat_names`] (`out.len() == stat_names.len()`).
     fn episode_stats(&self, state: &Self::State, out: &mut [f64]) {

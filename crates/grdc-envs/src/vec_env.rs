@@ -44,6 +44,9 @@ pub struct Outputs<'a> {
     pub alive: &'a [f32],
     /// Team reward of the last step `[B]`.
     pub reward: &'a [f32],
+    /// Each agent's own reward of the last step `[B, N]` ([`Env::agent_rewards`]: the team
+    /// reward for every agent of a cooperative task).
+    pub agent_reward: &'a [f32],
     /// Terminated flags of the last step `[B]`.
     pub terminated: &'a [bool],
     /// Truncated flags of the last step `[B]`.
@@ -102,6 +105,10 @@ struct Slot<S> {
     length: u32,
     /// Result of the last step.
     last: StepResult,
+    /// Each agent's reward of the last step `[N]` (empty in a snapshot of an older build:
+    /// the team reward for every agent on restore).
+    #[serde(default)]
+    agent_reward: Vec<f32>,
     /// Return and length of the episode that ended in the last step.
     done_return: f64,
     done_length: u32,
@@ -135,6 +142,7 @@ pub struct VecEnv<E: Env> {
     visible: Vec<f32>,
     alive: Vec<f32>,
     reward: Vec<f32>,
+    agent_reward: Vec<f32>,
     terminated: Vec<bool>,
     truncated: Vec<bool>,
     final_obs: Vec<f32>,
@@ -168,6 +176,7 @@ impl<E: Env> VecEnv<E> {
                 episode_return: 0.0,
                 length: 0,
                 last: StepResult::default(),
+                agent_reward: vec![0.0; n],
                 done_return: 0.0,
                 done_length: 0,
                 done_stats: vec![0.0; k],
@@ -181,6 +190,7 @@ impl<E: Env> VecEnv<E> {
             visible: vec![0.0; num_envs * n * n],
             alive: vec![0.0; num_envs * n],
             reward: vec![0.0; num_envs],
+            agent_reward: vec![0.0; num_envs * n],
             terminated: vec![false; num_envs],
             truncated: vec![false; num_envs],
             final_obs: vec![0.0; num_envs * n * o],
@@ -252,6 +262,7 @@ impl<E: Env> VecEnv<E> {
     fn step_slot(env: &E, slot: &mut Slot<E::State>, c: Chunk<'_>, actions: &[u32]) {
         let r = env.step(&mut slot.state, actions, &mut slot.rng);
         slot.last = r;
+        env.agent_rewards(&slot.state, r.reward, &mut slot.agent_reward);
         slot.episode_return += f64::from(r.reward);
         slot.length += 1;
         if r.done() {
@@ -288,9 +299,11 @@ impl<E: Env> VecEnv<E> {
     fn collect(&mut self) {
         self.finished.clear();
         self.finished_stats.clear();
+        let n = self.spec.n_agents;
         for (b, slot) in self.slots.iter().enumerate() {
             let r = slot.last;
             self.reward[b] = r.reward;
+            self.agent_reward[b * n..(b + 1) * n].copy_from_slice(&slot.agent_reward);
             self.terminated[b] = r.terminated;
             self.truncated[b] = r.truncated;
             if r.done() {
@@ -340,8 +353,10 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
             slot.episode_return = 0.0;
             slot.length = 0;
             slot.last = StepResult::default();
+            slot.agent_reward.fill(0.0);
         }
         self.reward.fill(0.0);
+        self.agent_reward.fill(0.0);
         self.terminated.fill(false);
         self.truncated.fill(false);
         self.finished.clear();
@@ -423,6 +438,7 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
             visible: &self.visible,
             alive: &self.alive,
             reward: &self.reward,
+            agent_reward: &self.agent_reward,
             terminated: &self.terminated,
             truncated: &self.truncated,
             final_obs: &self.final_obs,
@@ -530,8 +546,21 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
                 message: format!("state of env {b} does not fit this configuration: {message}"),
             });
         }
+        let n = self.spec.n_agents;
+        if let Some(b) =
+            snap.slots.iter().position(|s| !s.agent_reward.is_empty() && s.agent_reward.len() != n)
+        {
+            return Err(EnvError::Snapshot {
+                env: self.spec.name.clone(),
+                message: format!("env {b} has the wrong number of agent rewards"),
+            });
+        }
         self.slots = snap.slots;
-        for (b, slot) in self.slots.iter().enumerate() {
+        for (b, slot) in self.slots.iter_mut().enumerate() {
+            if slot.agent_reward.is_empty() {
+                slot.agent_reward = vec![slot.last.reward; n];
+            }
+            self.agent_reward[b * n..(b + 1) * n].copy_from_slice(&slot.agent_reward);
             self.reward[b] = slot.last.reward;
             self.terminated[b] = slot.last.terminated;
             self.truncated[b] = slot.last.truncated;

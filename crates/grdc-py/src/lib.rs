@@ -131,7 +131,8 @@ fn py_value<'py>(py: Python<'py>, v: &toml::Value) -> PyResult<Bound<'py, PyAny>
 /// # Shapes
 /// `reset()` and `step(actions [B, N])` return a dict of numpy arrays: `obs [B, N, O]`,
 /// `state [B, S]`, `avail [B, N, A]`, `visible [B, N, N]`, `alive [B, N]` (float32),
-/// `reward [B]` (float32), `terminated [B]`, `truncated [B]` (bool), and `final_obs
+/// `reward [B]` and `agent_reward [B, N]` (each agent's own reward, the team reward on a
+/// cooperative task; float32), `terminated [B]`, `truncated [B]` (bool), and `final_obs
 /// [B, N, O]`, `final_state [B, S]`, `final_alive [B, N]` (float32): the last observation of an
 /// episode that ended in this step, before the auto-reset replaced `obs`, `state` and `alive`.
 #[pyclass(name = "VecEnv", module = "grdc")]
@@ -193,7 +194,7 @@ impl PyVecEnv {
 /// borrowed for writing from the check before the step to the copy after it.
 struct OutArrays<'py> {
     dict: Bound<'py, PyDict>,
-    floats: [PyReadwriteArrayDyn<'py, f32>; 9],
+    floats: [PyReadwriteArrayDyn<'py, f32>; 10],
     flags: [PyReadwriteArrayDyn<'py, bool>; 2],
 }
 
@@ -257,7 +258,7 @@ impl Shape {
 }
 
 /// Names and shapes of the float32 outputs, in the order of [`float_outputs`].
-fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Shape); 9] {
+fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Shape); 10] {
     let s = env.spec();
     let (b, n) = (env.num_envs(), s.n_agents);
     [
@@ -267,13 +268,14 @@ fn float_layout(env: &dyn VecEnvApi) -> [(&'static str, Shape); 9] {
         ("visible", Shape::of(&[b, n, n])),
         ("alive", Shape::of(&[b, n])),
         ("reward", Shape::of(&[b])),
+        ("agent_reward", Shape::of(&[b, n])),
         ("final_obs", Shape::of(&[b, n, s.obs_dim])),
         ("final_state", Shape::of(&[b, s.state_dim])),
         ("final_alive", Shape::of(&[b, n])),
     ]
 }
 
-fn float_outputs<'a>(o: &Outputs<'a>) -> [&'a [f32]; 9] {
+fn float_outputs<'a>(o: &Outputs<'a>) -> [&'a [f32]; 10] {
     [
         o.obs,
         o.state,
@@ -281,6 +283,7 @@ fn float_outputs<'a>(o: &Outputs<'a>) -> [&'a [f32]; 9] {
         o.visible,
         o.alive,
         o.reward,
+        o.agent_reward,
         o.final_obs,
         o.final_state,
         o.final_alive,

@@ -34,6 +34,8 @@ class VecEnvTest(unittest.TestCase):
         self.assertEqual(shapes["state"], (4, 130))
         self.assertEqual(shapes["avail"], (4, 5, 11))
         self.assertEqual(shapes["reward"], (4,))
+        self.assertEqual(shapes["agent_reward"], (4, 5))
+        self.assertEqual(out["agent_reward"].dtype, np.float32)
         self.assertEqual(out["obs"].dtype, np.float32)
         self.assertEqual(out["terminated"].dtype, np.bool_)
 
@@ -244,6 +246,28 @@ class VecEnvTest(unittest.TestCase):
         np.testing.assert_array_equal(twin.reset()["obs"], fresh.reset()["obs"])
         np.testing.assert_array_equal(twin.reset()["obs"], fresh.reset()["obs"])
 
+    def test_each_side_of_simple_tag_gets_its_own_reward(self):
+        # MPE2's simple_tag: 3 adversaries with the team reward (10 per contact), the prey
+        # -10 per contact less its bound penalty; a cooperative task gives every agent the
+        # team reward.
+        env = grdc.VecEnv("simple_tag", 8, seed=2)
+        out = env.reset()
+        rng = np.random.default_rng(1)
+        caught = False
+        for _ in range(200):
+            out = env.step(rng.integers(0, 5, size=(8, 4)))
+            own, team = out["agent_reward"], out["reward"]
+            np.testing.assert_array_equal(own[:, :3], np.repeat(team[:, None], 3, axis=1))
+            hit = team > 0
+            caught |= bool(hit.any())
+            self.assertTrue(np.all(own[hit, 3] <= -team[hit] + 1e-5), (own[hit], team[hit]))
+        self.assertTrue(caught, "no contact in 200 random steps")
+        coop = grdc.VecEnv("protoss_5_vs_5", 2, seed=0)
+        out = coop.reset()
+        for _ in range(30):
+            out = coop.step(last_available(out["avail"]))
+            np.testing.assert_array_equal(out["agent_reward"], np.repeat(out["reward"][:, None], 5, axis=1))
+
     def test_params_override_the_preset(self):
         env = grdc.VecEnv("protoss_5_vs_5", 1, seed=0, params={"episode_limit": 7, "tick_loops": 2})
         self.assertEqual(env.episode_limit, 7)
@@ -421,6 +445,8 @@ class PettingZooTest(unittest.TestCase):
                 out = vec.step(acts)
                 self.assertEqual(set(rewards), set(live))
                 self.assertTrue(all(r == float(out["reward"][0]) for r in rewards.values()))
+                own = {a: float(out["agent_reward"][0, pz.possible_agents.index(a)]) for a in live}
+                self.assertEqual(rewards, own)
                 if out["terminated"][0] or out["truncated"][0]:
                     (episode,) = vec.finished()
                     self.assertEqual(pz.agents, [])
@@ -467,6 +493,22 @@ class PettingZooTest(unittest.TestCase):
             for agent, seen in want[0].items():
                 np.testing.assert_array_equal(got[0][agent]["observation"], seen["observation"])
             self.assertEqual(got[1], want[1])
+
+    def test_the_prey_of_simple_tag_gets_its_own_reward(self):
+        pz = self.gpz.parallel_env("simple_tag", seed=2)
+        vec = grdc.VecEnv("simple_tag", 1, seed=2)
+        pz.reset()
+        out = vec.reset()
+        rng = np.random.default_rng(3)
+        differs = False
+        while pz.agents:
+            acts = rng.integers(0, 5, size=4)
+            rewards = pz.step({a: int(acts[i]) for i, a in enumerate(pz.possible_agents)})[1]
+            out = vec.step(acts[None])
+            got = [rewards[a] for a in pz.possible_agents]
+            self.assertEqual(got, [float(r) for r in out["agent_reward"][0]])
+            differs |= got[3] != got[0]
+        self.assertTrue(differs, "the prey's reward never differed from the adversaries'")
 
     def test_bad_actions_are_value_errors_that_name_them(self):
         pz = self.gpz.parallel_env("protoss_5_vs_5", seed=0)

@@ -286,21 +286,14 @@ impl Spread {
     /// `self_collision`).
     pub fn agent_rewards(&self, st: &SpreadState, out: &mut [f64]) {
         let n = self.params.n_agents;
-        let mut global = 0.0;
-        for l in 0..self.params.n_landmarks {
-            global -= self.min_dist(st, l);
-        }
-        let own = if self.params.self_collision { -1.0 } else { 0.0 };
-        let rho = self.params.local_ratio;
+        let global = self.global_reward(st);
         for (i, r) in out.iter_mut().enumerate().take(n) {
-            let mut local = own;
-            for k in 0..n {
-                if k != i && self.colliding(st, i, k) {
-                    local -= 1.0;
-                }
-            }
+            let local = self.local_reward(st, i);
             *r = match self.params.reward {
-                SpreadReward::LocalRatio => global * (1.0 - rho) + local * rho,
+                SpreadReward::LocalRatio => {
+                    let rho = self.params.local_ratio;
+                    global * (1.0 - rho) + local * rho
+                }
                 SpreadReward::SharedSum => global + local,
             };
         }
@@ -308,6 +301,19 @@ impl Spread {
             let team: f64 = out[..n].iter().sum();
             out[..n].fill(team);
         }
+    }
+
+    /// The global part of (7): `−Σ_l min_i ‖p_i − p_l‖`.
+    fn global_reward(&self, st: &SpreadState) -> f64 {
+        (0..self.params.n_landmarks).fold(0.0, |g, l| g - self.min_dist(st, l))
+    }
+
+    /// The local part of (7) for agent `i`: −1 per other agent it touches (and −1 for
+    /// itself with `self_collision`).
+    fn local_reward(&self, st: &SpreadState, i: usize) -> f64 {
+        let n = self.params.n_agents;
+        let own = if self.params.self_collision { -1.0 } else { 0.0 };
+        own - (0..n).filter(|&k| k != i && self.colliding(st, i, k)).count() as f64
     }
 
     fn observe_mpe2(&self, st: &SpreadState, out: &mut EnvViews<'_>) {
@@ -369,6 +375,19 @@ impl Spread {
 }
 
 impl Env for Spread {
+    /// MPE2's own reward of each agent under `local_ratio` ((7)); every other reward
+    /// (`grdc` rules, on-policy's shared sum) is the team's for every agent.
+    fn agent_rewards(&self, st: &SpreadState, team: f32, out: &mut [f32]) {
+        if self.params.rules != Rules::Mpe2 || self.params.reward != SpreadReward::LocalRatio {
+            out.fill(team);
+            return;
+        }
+        let (global, rho) = (self.global_reward(st), self.params.local_ratio);
+        for (i, r) in out.iter_mut().enumerate() {
+            *r = (global * (1.0 - rho) + self.local_reward(st, i) * rho) as f32;
+        }
+    }
+
     type State = SpreadState;
 
     fn spec(&self) -> &EnvSpec {

@@ -304,12 +304,18 @@ impl Tag {
         }
         out[..p].fill(adv);
         for g in 0..self.learned_prey() {
-            let mut r = -10.0 * self.contacts(st, g) as f64;
-            for x in st.world.pos[p + g] {
-                r -= bound_penalty(x.abs());
-            }
-            out[p + g] = r;
+            out[p + g] = self.prey_reward(st, g);
         }
+    }
+
+    /// MPE2's reward of learned prey `g`: `−10·#contacts − Σ_axis bound(|x|)` (8).
+    fn prey_reward(&self, st: &TagState, g: usize) -> f64 {
+        let p = self.params.n_predators;
+        let mut r = -10.0 * self.contacts(st, g) as f64;
+        for x in st.world.pos[p + g] {
+            r -= bound_penalty(x.abs());
+        }
+        r
     }
 
     /// The FACMAC "min" escape vector of prey `q` (pre-step state), unscaled (`‖u‖ < 1`).
@@ -426,6 +432,18 @@ impl Tag {
 }
 
 impl Env for Tag {
+    /// MPE2's two sides: every adversary gets the team reward (`10·Σ_prey #contacts`), a
+    /// learned prey its own (8). Under `grdc` rules every agent gets the team reward.
+    fn agent_rewards(&self, st: &TagState, team: f32, out: &mut [f32]) {
+        let p = self.params.n_predators;
+        out.fill(team);
+        if self.params.rules == Rules::Mpe2 {
+            for g in 0..self.learned_prey() {
+                out[p + g] = self.prey_reward(st, g) as f32;
+            }
+        }
+    }
+
     type State = TagState;
 
     fn spec(&self) -> &EnvSpec {

@@ -36,6 +36,8 @@ fn check_outputs(v: &dyn VecEnvApi, when: &str) {
     assert_eq!(out.visible.len(), b * n * n, "{name} {when}: visible size");
     assert_eq!(out.alive.len(), b * n, "{name} {when}: alive size");
     assert_eq!(out.reward.len(), b, "{name} {when}: reward size");
+    assert_eq!(out.agent_reward.len(), b * n, "{name} {when}: agent_reward size");
+    assert!(out.agent_reward.iter().all(|x| x.is_finite()), "{name} {when}: agent_reward finite");
     assert_eq!(out.final_obs.len(), b * n * o, "{name} {when}: final_obs size");
     assert_eq!(out.final_state.len(), b * st, "{name} {when}: final_state size");
     assert_eq!(out.final_alive.len(), b * n, "{name} {when}: final_alive size");
@@ -81,6 +83,7 @@ fn fingerprint(v: &dyn VecEnvApi) -> Vec<f64> {
         .chain(o.visible)
         .chain(o.alive)
         .chain(o.reward)
+        .chain(o.agent_reward)
         .map(|&x| f64::from(x))
         .collect();
     f.extend(o.terminated.iter().chain(o.truncated).map(|&d| f64::from(u8::from(d))));
@@ -244,6 +247,42 @@ fn reset_mid_episode_starts_fresh_episodes() {
         for _ in 0..limit.min(40) {
             random_step(v.as_mut(), &mut rng, &mut actions);
             assert!(v.finished().iter().all(|i| i.length as usize <= limit), "{}", e.name);
+        }
+    }
+}
+
+/// Per-agent rewards are the team reward's on every cooperative task; the MPE2 tasks with
+/// rewards of their own sum (`simple_spread`) or split by side (`simple_tag`) to it.
+#[test]
+fn agent_rewards_are_the_team_reward_unless_the_task_has_its_own() {
+    for e in registry::registered() {
+        let mut v = build(&e, 3, 8);
+        let n = v.spec().n_agents;
+        let mut rng = rng::stream(8, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 3 * n];
+        let mut differs = false;
+        for _ in 0..60 {
+            random_step(v.as_mut(), &mut rng, &mut actions);
+            let o = v.outputs();
+            for (b, &team) in o.reward.iter().enumerate() {
+                let own = &o.agent_reward[b * n..(b + 1) * n];
+                match e.name {
+                    "simple_spread" => {
+                        let sum: f32 = own.iter().sum();
+                        assert!((sum - team).abs() <= 1e-4 * (1.0 + team.abs()), "{}", e.name);
+                        differs |= own.iter().any(|&r| r != own[0]);
+                    }
+                    // Three adversaries with the team reward, then the prey's own.
+                    "simple_tag" => {
+                        assert!(own[..3].iter().all(|&r| r == team), "{}", e.name);
+                        differs |= own[3] != team;
+                    }
+                    _ => assert!(own.iter().all(|&r| r == team), "{}: {own:?} {team}", e.name),
+                }
+            }
+        }
+        if matches!(e.name, "simple_spread" | "simple_tag") {
+            assert!(differs, "{}: the agents' own rewards never differed", e.name);
         }
     }
 }

@@ -320,8 +320,13 @@ fn golden_through_vec_env<E>(
                 if last { (outp.final_obs, outp.final_state) } else { (outp.obs, outp.state) };
             compare_obs(&what, obs, o, &s["obs"], Contacts::Exact);
             assert_eq!(state, &obs[..n * o], "{what}: state = concatenated observations");
-            let want = team(&floats(&s["rewards"]));
+            let own = floats(&s["rewards"]);
+            let want = team(&own);
             assert!((f64::from(outp.reward[0]) - want).abs() < 1e-5, "{what}: team reward");
+            for (i, r) in own.iter().enumerate() {
+                let got = f64::from(outp.agent_reward[i]);
+                assert!((got - r).abs() < 1e-5 * (1.0 + r.abs()), "{what}: agent {i}'s reward");
+            }
             episode_return += want;
             assert_eq!(outp.truncated[0], last, "{what}");
             assert!(!outp.terminated[0], "{what}");

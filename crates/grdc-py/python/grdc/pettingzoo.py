@@ -6,7 +6,9 @@ PettingZoo's AEC API (`parallel_to_aec`).
 
 Each agent `agent_i` observes `{"observation": float32 [O], "action_mask": int8 [A]}` (the
 classic-env convention that PettingZoo's tests and wrappers read); its action space is
-`Discrete(A)`. Every live agent gets the team reward. A SMACv2 agent whose unit dies is
+`Discrete(A)`. Every live agent gets its own reward (`VecEnv`'s `agent_reward`: MPE2's
+per-agent rewards on `simple_spread` and `simple_tag`, the team reward on every cooperative
+task). A SMACv2 agent whose unit dies is
 terminated at that step and leaves `agents`; when the episode ends, every remaining agent is
 terminated (the task ended: a win, a loss, a draw) or truncated (the time limit), and its
 `infos` hold `battle_won`, `episode_limit` and the env's episode statistics. `state()` is the
@@ -134,8 +136,8 @@ class GrdcParallelEnv(ParallelEnv):
             self._actions[0, i] = a
         out = self._env.step(self._actions)
         ended = bool(out["terminated"][0] or out["truncated"][0])
-        reward = float(out["reward"][0])
-        rewards = {agent: reward for agent in live}
+        own = out["agent_reward"][0]
+        rewards = {agent: float(own[self._index[agent]]) for agent in live}
         if ended:
             (episode,) = self._env.finished()
             summary = _episode_info(episode)
