@@ -22,6 +22,16 @@ use crate::rng::EnvRng;
 
 /// Side length of the square map, cells.
 pub const MAP_SIZE: f32 = 32.0;
+/// The largest coordinate a unit takes: the last `f32` below [`MAP_SIZE`], so that its cell
+/// `int(x)` is one of the map's `0..32`, as a unit's centre in SC2 is always on a pathable
+/// cell (a unit pressed against the east or north edge keeps the moves along it).
+pub const MAP_MAX: f32 = f32::from_bits(MAP_SIZE.to_bits() - 1);
+
+/// Coordinate `v` clamped onto the map, `[0, MAP_MAX]`.
+#[inline]
+pub fn on_map(v: f32) -> f32 {
+    v.clamp(0.0, MAP_MAX)
+}
 /// Tolerance of the in-range test after a unit closed in exactly to its range.
 const RANGE_EPS: f32 = 1e-4;
 
@@ -114,13 +124,15 @@ impl Smac {
                 continue;
             }
             let (x, y) = (st.x[a], st.y[a]);
+            // A move toward the edge ends at the edge (SC2 walks a unit as far as it can
+            // and ends the order), not at a point off the map it could never reach.
             let order = match act {
                 0 => continue,
                 1 => Order::Idle,
-                2 => Order::Move { x, y: y + amount },
-                3 => Order::Move { x, y: y - amount },
-                4 => Order::Move { x: x + amount, y },
-                5 => Order::Move { x: x - amount, y },
+                2 => Order::Move { x, y: on_map(y + amount) },
+                3 => Order::Move { x, y: on_map(y - amount) },
+                4 => Order::Move { x: on_map(x + amount), y },
+                5 => Order::Move { x: on_map(x - amount), y },
                 _ => self.target_order(st, a, act as usize - 6),
             };
             st.set_order(a, order);
@@ -473,7 +485,7 @@ impl Smac {
 }
 
 /// Add the pushes `sc_px`, `sc_py` to the living units and clamp them to the map:
-/// `p ← clamp(p + Δp, 0, 32)`; returns whether any living unit got a non-zero push.
+/// `p ← clamp(p + Δp, 0, MAP_MAX)`; returns whether any living unit got a non-zero push.
 fn apply_pushes(st: &mut SmacState) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
@@ -494,8 +506,8 @@ fn apply_pushes_portable(st: &mut SmacState) -> bool {
         for l in 0..LANES {
             if class[l] >= 0.0 {
                 pushed |= (px[l] != 0.0) | (py[l] != 0.0);
-                xs[l] = (xs[l] + px[l]).clamp(0.0, MAP_SIZE);
-                ys[l] = (ys[l] + py[l]).clamp(0.0, MAP_SIZE);
+                xs[l] = on_map(xs[l] + px[l]);
+                ys[l] = on_map(ys[l] + py[l]);
             }
         }
         st.x[b..b + LANES].copy_from_slice(&xs);
@@ -513,7 +525,7 @@ fn apply_pushes_avx2(st: &mut SmacState) -> bool {
         _mm256_max_ps, _mm256_min_ps, _mm256_movemask_ps, _mm256_or_ps, _mm256_set1_ps,
         _mm256_setzero_ps,
     };
-    let (zero, size) = (_mm256_setzero_ps(), _mm256_set1_ps(MAP_SIZE));
+    let (zero, size) = (_mm256_setzero_ps(), _mm256_set1_ps(MAP_MAX));
     let mut pushed = 0;
     for b in (0..st.x.len()).step_by(LANES) {
         let live = _mm256_cmp_ps::<_CMP_GE_OQ>(load(&st.class, b), zero);

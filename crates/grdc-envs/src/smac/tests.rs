@@ -1299,6 +1299,29 @@ fn move_mask_rejects_probes_past_the_east_and_north_edges() {
 }
 
 #[test]
+fn a_move_to_the_edge_ends_there_and_keeps_the_moves_along_it() {
+    // East from x = 30.9 (probe int(31.9) = 31, allowed): the order targets the last
+    // coordinate on the map, not 32.9 off it; 2.25 cells/s · 0.5 s = 1.125 ≥ 1.1 reaches it.
+    let (env, mut st) = arena(Race::Terran, &[(Marine, 30.9, 16.0)], &[(Marine, 5.0, 5.0)], P);
+    let mut avail = vec![0.0; env.layout().n_actions];
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(avail[4], 1.0, "east is open");
+    env.step(&mut st, &[4], &mut rng());
+    assert_eq!(st.x[0], engine::MAP_MAX);
+    assert_eq!(st.order(0), Order::Idle, "arrived: the order ended");
+    // On the edge: north and south stay open (int(31.999998) = 31), east is closed.
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(&avail[2..6], &[1.0, 1.0, 0.0, 1.0]);
+    // The same at the north edge, and a push into the corner stays on the map.
+    st.y[0] = 30.9;
+    env.step(&mut st, &[2], &mut rng());
+    assert_eq!((st.x[0], st.y[0]), (engine::MAP_MAX, engine::MAP_MAX));
+    env.write_avail(&st, 0, &mut avail);
+    assert_eq!(&avail[2..6], &[0.0, 1.0, 0.0, 1.0]);
+    assert!(engine::MAP_MAX < engine::MAP_SIZE && engine::MAP_MAX as i32 == 31);
+}
+
+#[test]
 fn sight_is_strict_and_range_inclusive_on_both_kernels() {
     // Stalker sight 10, range 6: ally 1 and enemy 0 at exactly 10 are unseen (d < sight);
     // enemy 1 at exactly 6 is seen and attackable (d ≤ range).
