@@ -99,6 +99,11 @@ impl TensorFile {
                     dtype: format!("{:?}", view.dtype()),
                 });
             }
+            let rank = view.shape().len();
+            if rank > crate::tensor::MAX_RANK {
+                let max = crate::tensor::MAX_RANK;
+                return Err(NnError::Rank { path: path.to_path_buf(), name, rank, max });
+            }
             let data: Vec<f32> = view
                 .data()
                 .chunks_exact(4)
@@ -205,7 +210,10 @@ impl Adam {
     }
 
     /// Restore the state written by [`Adam::to_tensor_file`] (parameters absent from the file
-    /// get no state, as before their first step).
+    /// get no state, as before their first step). Everything is read and checked first (the
+    /// moments' shapes, a step count below `i32::MAX`, the steps' bias corrections take it
+    /// as an `i32`, and finite, non-negative learning rates), so a refused file leaves the
+    /// optimiser as it was.
     pub fn load_tensor_file(
         &mut self,
         store: &ParamStore,
@@ -213,18 +221,22 @@ impl Adam {
         path: &Path,
     ) -> Result<(), NnError> {
         let ids: Vec<_> = self.param_ids().collect();
+        let mut states = Vec::with_capacity(ids.len());
         for id in ids {
             let name = store.name(id);
             let key = format!("step.{name}");
             let Some(step) = file.metadata.get(&key) else {
-                self.reset(id);
+                states.push((id, None));
                 continue;
             };
-            let step: u64 = step.parse().map_err(|_| NnError::Metadata {
-                path: path.to_path_buf(),
-                key: key.clone(),
-                reason: format!("{step:?} is not a step count"),
-            })?;
+            let step: u64 =
+                step.parse().ok().filter(|&s: &u64| s < i32::MAX as u64).ok_or_else(|| {
+                    NnError::Metadata {
+                        path: path.to_path_buf(),
+                        key: key.clone(),
+                        reason: format!("{step:?} is not a step count below {}", i32::MAX),
+                    }
+                })?;
             let get = |suffix: &str| -> Result<Tensor, NnError> {
                 let n = format!("{name}.{suffix}");
                 let t = file.get(&n).ok_or_else(|| NnError::Missing {
@@ -242,18 +254,34 @@ impl Adam {
                 Ok(t.clone())
             };
             let st = AdamState { exp_avg: get("exp_avg")?, exp_avg_sq: get("exp_avg_sq")?, step };
-            self.set_state(id, st);
+            states.push((id, Some(st)));
         }
+        let mut lrs = Vec::new();
         for i in 0..self.groups().len() {
             let key = format!("lr.{i}");
             if let Some(v) = file.metadata.get(&key) {
-                let bits = u32::from_str_radix(v, 16).map_err(|_| NnError::Metadata {
+                let bad = |reason: String| NnError::Metadata {
                     path: path.to_path_buf(),
                     key: key.clone(),
-                    reason: format!("{v:?} is not an f32 bit pattern"),
-                })?;
-                self.set_group_lr(i, f32::from_bits(bits));
+                    reason,
+                };
+                let bits = u32::from_str_radix(v, 16)
+                    .map_err(|_| bad(format!("{v:?} is not an f32 bit pattern")))?;
+                let lr = f32::from_bits(bits);
+                if !lr.is_finite() || lr < 0.0 {
+                    return Err(bad(format!("learning rate {lr} is not finite and non-negative")));
+                }
+                lrs.push((i, lr));
             }
+        }
+        for (id, st) in states {
+            match st {
+                Some(st) => self.set_state(id, st),
+                None => self.reset(id),
+            }
+        }
+        for (i, lr) in lrs {
+            self.set_group_lr(i, lr);
         }
         Ok(())
     }

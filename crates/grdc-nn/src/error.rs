@@ -53,6 +53,18 @@ pub enum NnError {
         /// The shape in the file.
         actual: Vec<usize>,
     },
+    /// A tensor has more dimensions than a [`crate::Shape`] holds.
+    #[error("{path}: tensor {name:?} has {rank} dimensions, at most {max} are supported")]
+    Rank {
+        /// The file.
+        path: PathBuf,
+        /// The tensor.
+        name: String,
+        /// Its number of dimensions.
+        rank: usize,
+        /// [`crate::tensor::MAX_RANK`].
+        max: usize,
+    },
     /// A metadata entry is missing or malformed.
     #[error("{path}: metadata {key:?}: {reason}")]
     Metadata {

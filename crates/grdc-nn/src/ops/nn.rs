@@ -90,18 +90,21 @@ struct LogSoftmaxBackward {
 
 impl Backward for LogSoftmaxBackward {
     fn backward(&self, g: &[f32], vals: &Values<'_>, sink: &mut GradSink<'_>) {
-        let y = vals.data(self.y);
+        let (x, y) = (vals.data(self.x), vals.data(self.y));
         let mask = self.mask.map(|m| vals.data(m));
         let c = self.cols;
         let Some((dx, first)) = sink.slot(self.x) else { return };
         for r in 0..y.len() / c {
-            let (yr, gr) = (&y[r * c..(r + 1) * c], &g[r * c..(r + 1) * c]);
-            let mr = mask.map(|m| &m[r * c..(r + 1) * c]);
+            let rows = r * c..(r + 1) * c;
+            let (xr, yr, gr) = (&x[rows.clone()], &y[rows.clone()], &g[rows.clone()]);
+            let mr = mask.map(|m| &m[rows.clone()]);
             let allowed = |j: usize| mr.is_none_or(|m| m[j] != 0.0);
-            let any = (0..c).any(allowed);
-            let gs: f32 = if any { gr.iter().sum() } else { 0.0 };
-            put(&mut dx[r * c..(r + 1) * c], first, |j| {
-                if allowed(j) { gr[j] - exp_approx(yr[j]) * gs } else { 0.0 }
+            // The forward's test for a fully masked row (no allowed entry above −∞), whose
+            // all-zero output has gradient 0.
+            let live = (0..c).any(|j| allowed(j) && xr[j] > f32::NEG_INFINITY);
+            let gs: f32 = if live { gr.iter().sum() } else { 0.0 };
+            put(&mut dx[rows], first, |j| {
+                if live && allowed(j) { gr[j] - exp_approx(yr[j]) * gs } else { 0.0 }
             });
         }
     }

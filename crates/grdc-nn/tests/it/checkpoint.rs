@@ -122,3 +122,68 @@ fn adam_reset_rows_zeroes_only_those_rows() {
     assert!(st.exp_avg.row(0).iter().any(|&v| v != 0.0));
     assert_eq!(st.step, 1);
 }
+
+/// A safetensors file with a tensor of more dimensions than a shape holds is refused by
+/// name (a crafted or foreign file), not a panic.
+#[test]
+fn a_tensor_of_too_many_dimensions_is_an_error() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("deep.safetensors");
+    let header = br#"{"x":{"dtype":"F32","shape":[1,1,1,1,1,1,1],"data_offsets":[0,4]}}"#;
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend_from_slice(header);
+    bytes.extend_from_slice(&1.0f32.to_le_bytes());
+    std::fs::write(&path, &bytes).expect("write");
+    match TensorFile::load(&path) {
+        Err(e @ NnError::Rank { .. }) => {
+            let text = e.to_string();
+            assert!(text.contains("\"x\" has 7 dimensions, at most 6"), "{text}");
+        }
+        other => panic!("expected a rank error, got {other:?}"),
+    }
+}
+
+/// An optimiser file with a step count the bias corrections cannot take, or a learning rate
+/// that is not a finite non-negative number, is refused naming the key, and a refused file
+/// (also one whose later moments are missing) leaves the optimiser as it was.
+#[test]
+fn bad_optimiser_metadata_is_refused_and_changes_nothing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("adam.safetensors");
+    let mut m = model();
+    train_step(&mut m, 0);
+    let good = m.adam.to_tensor_file(&m.store);
+    let mut fresh = model();
+    train_step(&mut fresh, 3);
+    train_step(&mut fresh, 4);
+    let state =
+        |a: &Adam, s: &ParamStore| -> Vec<_> { s.ids().map(|id| a.state(id).cloned()).collect() };
+    let before = state(&fresh.adam, &fresh.store);
+    let lr_before = fresh.adam.groups()[0].lr;
+    let nan = format!("{:08x}", f32::NAN.to_bits());
+    let inf = format!("{:08x}", f32::INFINITY.to_bits());
+    let negative = format!("{:08x}", (-1e-3f32).to_bits());
+    let cases: Vec<(&str, String, &str)> = vec![
+        ("step.actor.fc.weight", "18446744073709551615".into(), "is not a step count below"),
+        ("step.actor.fc.weight", "2147483647".into(), "is not a step count below"),
+        ("lr.0", nan, "learning rate NaN is not finite"),
+        ("lr.0", inf, "learning rate inf is not finite"),
+        ("lr.0", negative, "learning rate -0.001 is not finite and non-negative"),
+    ];
+    for (key, value, says) in cases {
+        let mut f = good.clone();
+        f.metadata.insert(key.to_string(), value);
+        let err = fresh.adam.load_tensor_file(&fresh.store, &f, &path).unwrap_err().to_string();
+        assert!(err.contains(key) && err.contains(says), "{key}: {err}");
+        assert_eq!(state(&fresh.adam, &fresh.store), before, "{key}: the state changed");
+        assert_eq!(fresh.adam.groups()[0].lr, lr_before);
+    }
+    // The bias's moments missing: refused after the weight's were read, and nothing changed.
+    let mut f = good.clone();
+    f.tensors.retain(|(n, _)| !n.starts_with("actor.fc.bias"));
+    let err = fresh.adam.load_tensor_file(&fresh.store, &f, &path).unwrap_err();
+    assert!(matches!(err, NnError::Missing { .. }), "{err}");
+    assert_eq!(state(&fresh.adam, &fresh.store), before, "a partial load");
+    fresh.adam.load_tensor_file(&fresh.store, &good, &path).expect("the good file loads");
+    assert_eq!(state(&fresh.adam, &fresh.store), state(&m.adam, &m.store));
+}

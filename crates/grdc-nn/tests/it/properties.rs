@@ -109,3 +109,26 @@ fn entropy_of_minus_infinity_logits_is_finite() {
     assert!(g.data().iter().all(|v| v.is_finite()), "{:?}", g.data());
     assert_eq!(g.data()[1], 0.0, "no gradient through a zero-probability entry");
 }
+
+/// A row whose allowed logits are all −∞ is fully masked: its log-probabilities are all 0,
+/// as the forward writes them, and so is its gradient (the backward tests the row as the
+/// forward does, not by the mask alone).
+#[test]
+fn a_row_of_minus_infinity_logits_is_fully_masked_forward_and_backward() {
+    let store = ParamStore::new();
+    let mut tape = Tape::new(&store);
+    let inf = f32::NEG_INFINITY;
+    let x = Tensor::from_vec([2, 3], vec![inf, inf, 0.3, 1.0, 2.0, 3.0]);
+    let mask = Tensor::from_vec([2, 3], vec![1.0, 1.0, 0.0, 1.0, 1.0, 1.0]);
+    let xv = tape.input_with_grad(&x);
+    let mv = tape.constant(&mask);
+    let lp = tape.log_softmax(xv, Some(mv));
+    assert_eq!(&tape.data(lp)[..3], &[0.0, 0.0, 0.0], "row 0 is fully masked");
+    let w = tape.constant(&Tensor::from_vec([2, 3], vec![1.0, 2.0, 3.0, 0.5, -1.0, 0.25]));
+    let weighted = tape.mul(lp, w);
+    let l = tape.sum(weighted);
+    tape.backward(l, 1.0, &mut Grads::new());
+    let g = tape.grad(xv).expect("grad").data().to_vec();
+    assert_eq!(&g[..3], &[0.0, 0.0, 0.0], "{g:?}");
+    assert!(g[3..].iter().all(|v| v.is_finite() && *v != 0.0), "{g:?}");
+}
