@@ -370,7 +370,10 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
             (self.spec.n_agents, self.spec.obs_dim, self.spec.state_dim, self.spec.n_actions);
         let env = &self.env;
         let num_envs = self.slots.len();
-        if num_envs >= 2 * self.grain && rayon::current_num_threads() > 1 {
+        // Chunks of zero width (an env without a global state, say) cannot be split in
+        // parallel; such a vector steps serially.
+        let widths = [n * o, s, n * a, n * n, n];
+        if num_envs >= 2 * self.grain && rayon::current_num_threads() > 1 && !widths.contains(&0) {
             (
                 self.slots.par_iter_mut(),
                 self.obs.par_chunks_mut(n * o),
@@ -660,7 +663,9 @@ mod tests {
             for i in 0..N {
                 out.obs[i * 3..(i + 1) * 3].copy_from_slice(&[st.x as f32, st.t as f32, i as f32]);
             }
-            out.state.copy_from_slice(&[st.x as f32, st.t as f32]);
+            // A spec without a global state (`state_dim = 0`) gets none.
+            let s = out.state.len();
+            out.state.copy_from_slice(&[st.x as f32, st.t as f32][..s]);
             out.avail.fill(1.0);
             out.avail[A + A - 1] = 0.0;
             out.visible.copy_from_slice(&[0.0, 1.0, 1.0, 0.0]);
@@ -823,6 +828,23 @@ mod tests {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
                 let mut v = VecEnv::new(counter(), 64, 5, 0);
+                v.set_parallel_grain(1);
+                run(&mut v, 13, 4)
+            })
+        };
+        assert_eq!(trace(1), trace(2));
+    }
+
+    /// A task without a global state steps on several threads as on one (a chunk of zero
+    /// width cannot be split in parallel).
+    #[test]
+    fn a_task_without_a_global_state_steps_on_any_number_of_threads() {
+        let trace = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut env = counter();
+                env.spec.state_dim = 0;
+                let mut v = VecEnv::new(env, 64, 5, 0);
                 v.set_parallel_grain(1);
                 run(&mut v, 13, 4)
             })

@@ -196,7 +196,70 @@ impl EvalFile {
                 )));
             }
         }
+        f.check_summaries().map_err(bad)?;
         Ok(f)
+    }
+
+    /// The recorded count and summaries are those of `per_episode`: a file edited by hand or
+    /// merged from two would otherwise report one set of values and pair or export another.
+    fn check_summaries(&self) -> Result<(), String> {
+        if self.per_episode.len() != self.episodes {
+            return Err(format!(
+                "`episodes` is {} but `per_episode` lists {}",
+                self.episodes,
+                self.per_episode.len()
+            ));
+        }
+        let again = Self::from_episodes(
+            self.kind,
+            self.env_step,
+            self.checkpoint_step,
+            self.greedy,
+            self.eval_seed,
+            &self.per_episode,
+        )
+        .map_err(|e| format!("per_episode: {e}"))?;
+        let close = |a: f64, b: f64| {
+            a == b
+                || (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()))
+                || (a.is_nan() && b.is_nan())
+        };
+        let same = |x: &Summary, y: &Summary| {
+            x.n == y.n && close(x.mean, y.mean) && close(x.std, y.std) && close(x.ci95, y.ci95)
+        };
+        let summaries = [
+            ("episode_return", Some(&self.episode_return), Some(&again.episode_return)),
+            ("mean_step_reward", Some(&self.mean_step_reward), Some(&again.mean_step_reward)),
+            ("episode_length", Some(&self.episode_length), Some(&again.episode_length)),
+            ("win_rate", self.win_rate.as_ref(), again.win_rate.as_ref()),
+        ];
+        for (name, got, want) in summaries {
+            let agree = match (got, want) {
+                (Some(g), Some(w)) => same(g, w),
+                (None, None) => true,
+                _ => false,
+            };
+            if !agree {
+                let show = |s: Option<&Summary>| {
+                    s.map_or_else(
+                        || "none".to_string(),
+                        |s| format!("mean {} over {}", s.mean, s.n),
+                    )
+                };
+                return Err(format!(
+                    "`{name}` ({}) is not the summary of `per_episode` ({})",
+                    show(got),
+                    show(want)
+                ));
+            }
+        }
+        // A file written before `win_interval` existed has none to check.
+        if let (Some(w), Some(v)) = (self.win_interval, again.win_interval)
+            && !(close(w.point, v.point) && close(w.lo, v.lo) && close(w.hi, v.hi))
+        {
+            return Err("`win_interval` is not that of `per_episode`'s wins".into());
+        }
+        Ok(())
     }
 
     /// The `eval/*` metric values of this evaluation, for a [`Row`] of the metrics log.
@@ -325,11 +388,21 @@ mod tests {
         let old = EvalFile::read(&p).unwrap();
         assert_eq!(old.win_interval, None);
         assert_eq!(old.win_rate, f.win_rate);
-        // A foreign schema, an empty evaluation or the other kind's file is refused.
+        // A foreign schema, an empty evaluation, the other kind's file, or summaries that are
+        // not those of the episodes listed is refused.
+        let mut edited = v["per_episode"].clone();
+        edited[0]["episode_return"] = serde_json::json!(-40.0);
+        let one = serde_json::json!([v["per_episode"][0].clone()]);
+        let mut lost_win = v["per_episode"].clone();
+        lost_win[0]["won"] = serde_json::json!(false);
         for (key, value, says) in [
             ("schema", serde_json::json!("grdc.eval.v9"), "schema `grdc.eval.v9`"),
             ("episodes", serde_json::json!(0), "no episodes"),
             ("kind", serde_json::json!("absolute"), "kind `absolute` in the file of the final"),
+            ("episodes", serde_json::json!(3), "`episodes` is 3 but `per_episode` lists 2"),
+            ("per_episode", edited, "`episode_return` (mean -37.5 over 2) is not the summary"),
+            ("per_episode", one, "`episodes` is 2 but `per_episode` lists 1"),
+            ("per_episode", lost_win, "`win_rate` (mean 0.5 over 2) is not the summary"),
         ] {
             let mut w = v.clone();
             w[key] = value;

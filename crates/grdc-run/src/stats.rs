@@ -150,21 +150,34 @@ fn sorted(x: &[f64]) -> Vec<f64> {
     v
 }
 
-/// Median.
+/// Whether `x` holds a NaN: the order statistics and the gap below are then NaN too (a
+/// sort would put it last, where trimming could drop it, and `max` would skip it).
+fn any_nan(x: &[f64]) -> bool {
+    x.iter().any(|v| v.is_nan())
+}
+
+/// Median (NaN when a value is NaN).
 pub fn median(x: &[f64]) -> f64 {
+    if any_nan(x) {
+        return f64::NAN;
+    }
     quantile_sorted(&sorted(x), 0.5)
 }
 
-/// Interquartile mean, equation (3) (as `scipy.stats.trim_mean(x, 0.25)`).
+/// Interquartile mean, equation (3) (as `scipy.stats.trim_mean(x, 0.25)`; NaN when a value
+/// is NaN).
 pub fn iqm(x: &[f64]) -> f64 {
+    if any_nan(x) {
+        return f64::NAN;
+    }
     let s = sorted(x);
     let k = s.len() / 4;
     mean(&s[k..s.len() - k])
 }
 
-/// Optimality gap with target `gamma`, equation (4).
+/// Optimality gap with target `gamma`, equation (4) (NaN when a value is NaN).
 pub fn optimality_gap(x: &[f64], gamma: f64) -> f64 {
-    if x.is_empty() {
+    if x.is_empty() || any_nan(x) {
         return f64::NAN;
     }
     x.iter().map(|v| (gamma - v).max(0.0)).sum::<f64>() / x.len() as f64
@@ -316,9 +329,10 @@ pub fn stratified_bootstrap_all(
     points.into_iter().zip(reps).map(|(p, r)| percentile_interval(p, r)).collect()
 }
 
-/// `P(X > Y)` for one task with ties counted half (the Mann–Whitney U statistic / (n m)).
+/// `P(X > Y)` for one task with ties counted half (the Mann–Whitney U statistic / (n m));
+/// NaN when a value is NaN.
 pub fn prob_greater(x: &[f64], y: &[f64]) -> f64 {
-    if x.is_empty() || y.is_empty() {
+    if x.is_empty() || y.is_empty() || any_nan(x) || any_nan(y) {
         return f64::NAN;
     }
     let mut s = 0.0;
@@ -446,6 +460,13 @@ mod tests {
         close(median(&[4.0, 1.0, 2.0, 3.0]), 2.5, 1e-15);
         close(optimality_gap(&[0.5, 1.2, 0.9], 1.0), (0.5 + 0.0 + 0.1) / 3.0, 1e-15);
         close(quantile_sorted(&[0.0, 10.0], 0.25), 2.5, 1e-15);
+        // A NaN score is NaN in every aggregate, not sorted last and trimmed away (IQM of 4
+        // values drops one at each end), skipped by `max` (the gap) or a losing comparison.
+        let nan = f64::NAN;
+        assert!(iqm(&[1.0, 2.0, 3.0, nan]).is_nan());
+        assert!(median(&[1.0, 2.0, nan]).is_nan());
+        assert!(optimality_gap(&[nan], 1.0).is_nan());
+        assert!(prob_greater(&[nan], &[0.0]).is_nan() && prob_greater(&[0.0], &[nan]).is_nan());
     }
 
     #[test]

@@ -190,9 +190,13 @@ pub struct Spread {
     occupied2: f64,
 }
 
+/// Scratch of `greedy_assignment`: the solver, its cost matrix, each agent's landmark and
+/// (more agents than landmarks) each landmark's agent.
+type AssignScratch = (Hungarian, Vec<f64>, Vec<usize>, Vec<usize>);
+
 thread_local! {
-    static ASSIGN: RefCell<(Hungarian, Vec<f64>, Vec<usize>)> =
-        RefCell::new((Hungarian::default(), Vec::new(), Vec::new()));
+    static ASSIGN: RefCell<AssignScratch> =
+        RefCell::new((Hungarian::default(), Vec::new(), Vec::new(), Vec::new()));
 }
 
 impl Spread {
@@ -495,7 +499,7 @@ impl Env for Spread {
         let (n, l) = (self.params.n_agents, self.params.n_landmarks);
         let pos = &st.world.pos;
         ASSIGN.with(|cell| {
-            let (hungarian, cost, target) = &mut *cell.borrow_mut();
+            let (hungarian, cost, target, agent_of) = &mut *cell.borrow_mut();
             target.clear();
             target.resize(n, usize::MAX);
             cost.clear();
@@ -510,8 +514,9 @@ impl Env for Spread {
                 for k in 0..l {
                     cost.extend((0..n).map(|i| dist2(pos[i], pos[n + k]).sqrt()));
                 }
-                let mut agent_of = vec![0; l];
-                hungarian.solve(cost, l, n, &mut agent_of);
+                agent_of.clear();
+                agent_of.resize(l, 0);
+                hungarian.solve(cost, l, n, agent_of);
                 for (k, &i) in agent_of.iter().enumerate() {
                     target[i] = k;
                 }

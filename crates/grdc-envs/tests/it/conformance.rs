@@ -376,6 +376,35 @@ fn steps_allocate_nothing() {
     }
 }
 
+/// The scripted policies allocate nothing per step once warmed up (their scratch is kept),
+/// also `greedy_assignment` with more agents than landmarks.
+#[test]
+fn scripted_policies_allocate_nothing_per_step() {
+    let more_agents: toml::Table = toml::from_str("n_agents = 5\nn_landmarks = 3").unwrap();
+    let mut cases: Vec<(&str, toml::Table)> =
+        registry::registered().iter().map(|e| (e.name, toml::Table::new())).collect();
+    cases.push(("cn", more_agents));
+    for (name, params) in cases {
+        let mut v = make(name, &params, 2, 8, 0).unwrap();
+        v.set_parallel_grain(1 << 20);
+        let mut rng = rng::stream(1, rng::domain::ACTION, 0);
+        let mut actions = vec![0; 2 * v.spec().n_agents];
+        for policy in v.scripted_policies() {
+            let mut allocations = 0;
+            for k in 0..30 {
+                let before = grdc_envs::alloc_count::count();
+                v.scripted_actions(policy, &mut rng, &mut actions).unwrap();
+                // The first call may size the scratch.
+                if k > 0 {
+                    allocations += grdc_envs::alloc_count::count() - before;
+                }
+                v.step(&actions).unwrap();
+            }
+            assert_eq!(allocations, 0, "{name} {params}: `{policy}` allocated");
+        }
+    }
+}
+
 /// `state_timestep_number = true`, which every env takes, appends `t / episode_limit` to the
 /// state and changes nothing else: the same observations, masks, rewards and ends, the same
 /// state in front, 0 after a reset and 1 in the final state of an episode that reached the
