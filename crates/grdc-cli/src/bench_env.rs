@@ -176,8 +176,12 @@ pub fn run(args: &BenchEnvArgs) -> anyhow::Result<()> {
         }
     }
     let over = overrides(&args.set)?;
+    // The parameters and the policy are checked on one env of each before the table starts.
     for name in &names {
-        (registry::entry(name)?.params)(&over)?;
+        let v = registry::make(name, &over, 1, args.seed, rng::domain::ENV)?;
+        let mut actions = vec![0u32; v.spec().n_agents];
+        let mut arng = rng::stream(args.seed, rng::domain::ACTION, 0);
+        v.scripted_actions(&args.policy, &mut arng, &mut actions)?;
     }
     if !args.json {
         outln!(

@@ -129,7 +129,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     }
     let who = match args.policy {
         PolicyKind::Learned | PolicyKind::Sampled => {
-            let Some(ckpt) = ckpt else { bail!("--policy learned needs a checkpoint") };
+            let Some(ckpt) = ckpt else {
+                bail!(
+                    "--policy {} (the default is learned) needs a checkpoint or run directory; \
+                     an --env evaluation without one takes --policy random or --policy heuristic",
+                    if args.policy == PolicyKind::Learned { "learned" } else { "sampled" }
+                )
+            };
             let greedy = args.policy == PolicyKind::Learned;
             Evaluated::Checkpoint { ckpt: Box::new(ckpt), cfg: Box::new(cfg.clone()), greedy }
         }

@@ -26,7 +26,10 @@ pub fn run(_args: &ListArgs) -> Result<()> {
         (PresetKind::Algo, "algorithm presets (--algo)"),
         (PresetKind::Family, "env family presets (every env of the family, before its own preset)"),
         (PresetKind::Env, "env presets (--env)"),
-        (PresetKind::Experiment, "experiment files (-c configs/experiment/NAME.toml)"),
+        (
+            PresetKind::Experiment,
+            "experiment files (-c configs/experiment/NAME.toml, from any directory)",
+        ),
     ] {
         let names = presets.names(kind);
         outln!("\n{title}:");

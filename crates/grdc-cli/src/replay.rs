@@ -100,6 +100,9 @@ fn read_recorded(args: &ReplayArgs) -> Result<(ReplayEpisode, PathBuf)> {
     let Some(run) = &args.run else {
         bail!("give a run directory or episode file, or --env NAME --policy random|heuristic");
     };
+    if !run.exists() {
+        bail!("{}: no such episode file or run directory", run.display());
+    }
     let file = if run.is_file() {
         if let Some(seed) = args.seed {
             bail!("--seed {seed}: {} is a recorded episode; its seed is fixed", run.display());

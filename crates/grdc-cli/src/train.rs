@@ -48,8 +48,8 @@ pub struct TrainArgs {
     #[arg(long, value_name = "N", value_parser = crate::count::<usize>)]
     pub jobs: Option<usize>,
     /// Continue the run if its directory already holds one configured the same way (a
-    /// completed run is left as it is unless `--steps` is larger), else start it: what
-    /// scheduler jobs use so that preemption is harmless.
+    /// completed run is left as it is unless `--steps` is larger than the env steps it
+    /// reached), else start it: what scheduler jobs use so that preemption is harmless.
     #[arg(long, conflicts_with = "resume")]
     pub resume_if_exists: bool,
     /// Output root; the run goes to `OUT/<experiment>/<seed>/` (default `runs`; for an
@@ -184,6 +184,24 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 grdc_run::rundir::CONFIG_TOML
             )
         }
+        Some(dir) if !dir.exists() => {
+            anyhow::bail!("cannot resume {}: the directory does not exist", dir.display())
+        }
+        Some(dir) if !dir.join("run.json").is_file() => {
+            let seeds = train::seed_dirs(dir);
+            let hint = match seeds.first() {
+                Some(first) => format!(
+                    "; it holds the runs of seeds {}: give one, e.g. {}",
+                    seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", "),
+                    dir.join(first.to_string()).display()
+                ),
+                None => String::new(),
+            };
+            anyhow::bail!(
+                "cannot resume {}: it is not a run directory (no run.json){hint}",
+                dir.display()
+            )
+        }
         Some(dir) => {
             train::resume_config(dir).with_context(|| format!("cannot resume {}", dir.display()))?
         }
@@ -215,10 +233,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             let (mut resumed, _) = train::resume_config(&dir)
                 .with_context(|| format!("cannot resume {}", dir.display()))?;
             check_same_training(&dir, &resumed, &cfg)?;
-            let same_budget = resumed.total_steps == cfg.total_steps;
-            if existing.manifest().status == RunStatus::Completed && same_budget {
+            // A completed run is done for any budget it has reached (its last iteration
+            // may have run past its own budget): only a larger one trains it further.
+            let reached = existing.manifest().env_step;
+            let asks_nothing = resumed.total_steps == cfg.total_steps || cfg.total_steps <= reached;
+            if existing.manifest().status == RunStatus::Completed && asks_nothing {
                 if !args.quiet {
-                    outln!("{}: already completed; nothing to do", dir.display());
+                    outln!(
+                        "{}: already completed at {reached} env steps; nothing to do",
+                        dir.display()
+                    );
                 }
                 return Ok(());
             }
@@ -356,7 +380,7 @@ fn grid_file(args: &TrainArgs) -> Result<Option<PathBuf>> {
     if args.resume.is_some() {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(file)
+    let text = grdc_run::config::read_config_text(file)
         .with_context(|| format!("cannot read the experiment file {}", file.display()))?;
     if !grdc_run::sweep::has_sweep_table(&text) {
         return Ok(None);
@@ -418,11 +442,12 @@ fn run_grid(args: &TrainArgs, file: &std::path::Path, interrupt: &Interrupt) -> 
     extra.extend(one_thread_unless_set(&args.set));
     let jobs = default_jobs(args.jobs);
     outln!(
-        "grdc train: sweep {} ({} runs: {} methods x {} envs x seeds), {jobs} at a time, under {}",
+        "grdc train: sweep {} ({} runs: {} methods x {} envs x {} seeds), {jobs} at a time, under {}",
         plan.name,
         plan.jobs.len(),
         count_distinct(plan.jobs.iter().map(|j| j.method.as_str())),
         count_distinct(plan.jobs.iter().map(|j| j.env.as_str())),
+        count_distinct(plan.jobs.iter().map(|j| j.seed)),
         plan.jobs.first().and_then(|j| j.out.parent()?.parent()).unwrap_or(file).display()
     );
     let children: Vec<(String, Vec<String>)> = plan
@@ -458,7 +483,7 @@ fn one_thread_unless_set(sets: &[String]) -> Vec<String> {
     }
 }
 
-fn count_distinct<'a>(it: impl Iterator<Item = &'a str>) -> usize {
+fn count_distinct<T: Ord>(it: impl Iterator<Item = T>) -> usize {
     it.collect::<std::collections::BTreeSet<_>>().len()
 }
 
@@ -471,7 +496,8 @@ fn run_seeds(args: &TrainArgs, spec: &str, interrupt: &Interrupt) -> Result<()> 
     let jobs = default_jobs(args.jobs);
     let exe = std::env::current_exe().context("cannot find the grdc executable")?;
     let base = child_args(utf8_args()?.into_iter().skip(1));
-    outln!("grdc train: {} seeds ({spec}), {jobs} at a time", seeds.len());
+    let noun = if seeds.len() == 1 { "seed" } else { "seeds" };
+    outln!("grdc train: {} {noun} ({spec}), {jobs} at a time", seeds.len());
     let children: Vec<(String, Vec<String>)> = seeds
         .iter()
         .map(|seed| {

@@ -294,3 +294,54 @@ fn shipped_experiment_files_expand_and_their_first_cell_configures() {
         }
     }
 }
+
+/// The experiment files `grdc list` prints open with `-c` from any directory (the copies
+/// built into the binary); a file on disk at that path wins, and other paths are files only.
+#[test]
+fn the_listed_experiment_files_open_from_any_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_grdc"))
+            .current_dir(tmp.path())
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let o = run(&["sweep", "configs/experiment/table1_mpe.toml", "--emit", "shell"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stdout).contains(" train -c configs/experiment/table1_mpe.toml "),
+        "{}",
+        text(&o.stdout)
+    );
+    let o = run(&[
+        "train",
+        "-c",
+        "configs/experiment/table1_mpe.toml",
+        "--algo",
+        "mappo",
+        "--env",
+        "nope",
+        "--seed",
+        "0",
+    ]);
+    assert!(
+        text(&o.stderr).contains("unknown environment `nope`"),
+        "the file was read: {}",
+        text(&o.stderr)
+    );
+    // A file of one's own at that path is the one read.
+    std::fs::create_dir_all(tmp.path().join("configs/experiment")).unwrap();
+    std::fs::write(
+        tmp.path().join("configs/experiment/table1_mpe.toml"),
+        "[sweep]\nalgos = [\"mappo\"]\nenvs = [\"pp\"]\nseeds = \"0..1\"\n",
+    )
+    .unwrap();
+    let o = run(&["sweep", "configs/experiment/table1_mpe.toml", "--emit", "shell"]);
+    assert_eq!(text(&o.stdout).lines().filter(|l| l.contains(" train ")).count(), 2);
+    for missing in ["configs/experiment/nope.toml", "elsewhere/table1_mpe.toml"] {
+        let o = run(&["sweep", missing, "--emit", "shell"]);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(text(&o.stderr).contains("cannot read sweep file"), "{}", text(&o.stderr));
+    }
+}

@@ -9,10 +9,12 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum EnvError {
     /// The registry has no environment of this name.
-    #[error("unknown environment `{name}`; registered environments: {known}")]
+    #[error("unknown environment `{name}`{hint}; registered environments: {known}")]
     UnknownEnv {
         /// The name that was asked for.
         name: String,
+        /// ` (did you mean `x`?)` for a near miss ([`crate::suggest::hint`]), else empty.
+        hint: String,
         /// Comma-separated list of registered names.
         known: String,
     },

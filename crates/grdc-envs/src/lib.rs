@@ -20,6 +20,7 @@ pub mod mpe;
 pub mod registry;
 pub mod rng;
 pub mod smac;
+pub mod suggest;
 pub mod vec_env;
 
 pub use env::{Env, EnvSpec, EnvViews, StepResult};

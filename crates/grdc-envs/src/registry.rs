@@ -64,6 +64,7 @@ pub fn entry(name: &str) -> Result<EnvEntry, EnvError> {
     let all = registered();
     all.iter().find(|e| e.name == name).copied().ok_or_else(|| EnvError::UnknownEnv {
         name: name.to_string(),
+        hint: crate::suggest::hint(name, all.iter().map(|e| e.name)),
         known: all.iter().map(|e| e.name).collect::<Vec<_>>().join(", "),
     })
 }

@@ -98,12 +98,14 @@ pub enum ConfigError {
         message: String,
     },
     /// A preset name is unknown.
-    #[error("no {kind} preset named `{name}` (known: {known})")]
+    #[error("no {kind} preset named `{name}`{hint} (known: {known})")]
     PresetNotFound {
         /// Preset kind.
         kind: PresetKind,
         /// The requested name.
         name: String,
+        /// ` (did you mean `x`?)` for a near miss, else empty.
+        hint: String,
         /// Comma-separated known names.
         known: String,
     },
@@ -193,10 +195,14 @@ impl Presets {
             .map(|(_, n, text)| {
                 (Source::Preset { kind, name: (*n).to_string() }, (*text).to_string())
             })
-            .ok_or_else(|| ConfigError::PresetNotFound {
-                kind,
-                name: name.to_string(),
-                known: self.names(kind).join(", "),
+            .ok_or_else(|| {
+                let known = self.names(kind);
+                ConfigError::PresetNotFound {
+                    kind,
+                    name: name.to_string(),
+                    hint: grdc_envs::suggest::hint(name, known.iter().map(String::as_str)),
+                    known: known.join(", "),
+                }
             })
     }
 
@@ -362,9 +368,37 @@ fn unknown_field(message: &str) -> Option<String> {
 }
 
 pub(crate) fn read_file(path: &Path) -> Result<toml::Table, ConfigError> {
-    let text = std::fs::read_to_string(path)
+    let text = read_config_text(path)
         .map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
     parse_table(&Source::File(path.to_path_buf()), &text)
+}
+
+/// The text of the configuration file `path`; where no such file exists and `path` is
+/// `configs/<kind>/<name>.toml` (relative, as `grdc list` prints them), the preset of that
+/// name built into the binary, so that `-c configs/experiment/table1_mpe.toml` works from
+/// any directory. A file on disk always wins.
+pub fn read_config_text(path: &Path) -> std::io::Result<String> {
+    match std::fs::read_to_string(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => built_in(path).ok_or(e),
+        other => other,
+    }
+}
+
+/// The built-in preset a relative `configs/<kind>/<name>.toml` names.
+fn built_in(path: &Path) -> Option<String> {
+    let parts: Vec<&str> = path
+        .components()
+        .map(|c| match c {
+            std::path::Component::Normal(s) => s.to_str(),
+            _ => None,
+        })
+        .collect::<Option<_>>()?;
+    let [root, kind, file] = parts[..] else { return None };
+    let name = file.strip_suffix(".toml")?;
+    (root == "configs")
+        .then(|| embedded::EMBEDDED.iter().find(|(k, n, _)| *k == kind && *n == name))
+        .flatten()
+        .map(|(_, _, text)| (*text).to_string())
 }
 
 fn parse_table(source: &Source, text: &str) -> Result<toml::Table, ConfigError> {

@@ -192,7 +192,9 @@ pub fn format_duration(d: Duration) -> String {
 
 /// One plain progress line.
 pub fn format_line(s: &ProgressStats, total: u64, eta: Option<Duration>) -> String {
-    let pct = if total == 0 { 100.0 } else { 100.0 * s.env_step as f64 / total as f64 };
+    // The last iteration may run past the budget: the bar stops at 100 %.
+    let pct =
+        if total == 0 { 100.0 } else { (100.0 * s.env_step as f64 / total as f64).min(100.0) };
     let eta = eta.map_or_else(|| "?".to_string(), format_duration);
     format!("[{pct:6.1}%] env_step {}/{}  {}  eta {eta}", s.env_step, total, format_stats(s))
 }
@@ -227,6 +229,9 @@ mod tests {
             "[  12.0%] env_step 120000/1000000  sps 8410  return -57.312  win 0.250  eta 1m45s"
         );
         assert_eq!(format_duration(Duration::from_secs(3720)), "1h02m");
+        // A last iteration past the budget fills the bar, no more.
+        let past = ProgressStats { env_step: 800, ..s };
+        assert!(format_line(&past, 200, None).starts_with("[ 100.0%] env_step 800/200 "));
     }
 
     #[test]

@@ -48,7 +48,8 @@ pub const LOCK_FILE: &str = ".lock";
 pub enum RunDirError {
     /// The run exists and the caller did not ask to resume.
     #[error(
-        "run directory {path} already exists (resume it with --resume, or choose another --out)"
+        "run directory {path} already exists (continue it with --resume {path}, or the whole command \
+         with --resume-if-exists, which also suits --seeds and grids; or choose another --out)"
     )]
     AlreadyExists {
         /// The run directory.

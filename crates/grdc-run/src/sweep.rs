@@ -430,7 +430,7 @@ impl SweepPlan {
     /// Read an experiment file and expand its `[sweep]` table; `program` is the `grdc`
     /// executable named in the commands.
     pub fn from_file(path: &Path, program: &str) -> Result<Self, SweepError> {
-        let text = std::fs::read_to_string(path)
+        let text = crate::config::read_config_text(path)
             .map_err(|source| SweepError::Io { path: path.to_path_buf(), source })?;
         Self::from_str(path, &text, program)
     }
@@ -447,7 +447,7 @@ impl SweepPlan {
         program: &str,
         overrides: &SweepOverrides,
     ) -> Result<Self, SweepError> {
-        let text = std::fs::read_to_string(path)
+        let text = crate::config::read_config_text(path)
             .map_err(|source| SweepError::Io { path: path.to_path_buf(), source })?;
         Self::from_str_with(path, &text, program, overrides)
     }

@@ -937,8 +937,11 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
 fn a_configuration_the_registries_refuse_announces_no_run_and_starts_no_seed() {
     let tmp = tempfile::tempdir().unwrap();
     let cases: &[(&[&str], &str)] = &[
-        (&["--env", "no_such_env"], "unknown environment `no_such_env`"),
-        (&["--set", "algo=\"no_such_algo\""], "unknown algorithm `no_such_algo`"),
+        (&["--env", "no_such_env"], "unknown environment `no_such_env`; registered"),
+        (&["--env", "protoss_5v5"], "`protoss_5v5` (did you mean `protoss_5_vs_5`?)"),
+        (&["--set", "algo=\"no_such_algo\""], "unknown algorithm `no_such_algo` (key `algo`);"),
+        (&["--set", "algo=\"GRDC\""], "`GRDC` (key `algo`) (did you mean `grdc`?)"),
+        (&["--algo", "sr_marl"], "no algo preset named `sr_marl` (did you mean `srmarl`?)"),
         (
             &["--env", "cn", "--set", "env_params.local_ratio=2"],
             "`local_ratio` = 2 must lie in [0, 1]",
@@ -1276,6 +1279,11 @@ fn bench_nn_and_bench_env_print_their_measurements() {
     let envs: Vec<_> = lines.iter().map(|l| (l["env"].as_str(), l["num_envs"].as_u64())).collect();
     assert_eq!(envs, [(Some("pp"), Some(1)), (Some("pp"), Some(2))], "one line per env count");
     assert!(lines.iter().all(|l| l["env_steps_per_s"].as_f64().is_some_and(|s| s > 0.0)));
+    // An unknown policy is refused before the table starts.
+    let o = grdc_in(tmp.path(), &["bench", "env", "--env", "pp", "--policy", "greedy"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("`greedy`"));
+    assert!(o.stdout.is_empty(), "{}", String::from_utf8_lossy(&o.stdout));
 }
 
 #[test]
@@ -1432,6 +1440,13 @@ fn seeds_run_as_separate_processes_and_resume_if_exists_skips_completed_runs() {
     assert_eq!(rows(&run.join("metrics.jsonl")).len(), 3, "extended to the new budget");
     let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(config.contains("total_steps = 120"), "{config}");
+    // A smaller budget, or one the run has reached, leaves the completed run as it is.
+    for steps in ["100", "40"] {
+        let smaller: Vec<&str> = again.iter().map(|a| if *a == "80" { steps } else { a }).collect();
+        ok(&tiny(tmp.path(), &smaller));
+        assert_eq!(rows(&run.join("metrics.jsonl")).len(), 3, "--steps {steps}: left as it is");
+    }
+    assert_eq!(std::fs::read_to_string(run.join("config.toml")).unwrap(), config);
 }
 
 #[test]
@@ -1700,4 +1715,36 @@ fn env_evaluations_use_the_preset_and_refuse_what_they_would_ignore() {
     }
     ok(&grdc_in(tmp.path(), &[&eval[..], &["--set", "env_params.episode_limit=7"]].concat()));
     refused(&["replay", j, "--episode", "3"], "--episode 3: ");
+}
+
+/// The usual path mistakes get errors that say what is wrong and what to give instead.
+#[test]
+fn path_mistakes_name_the_fix() {
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "40"]));
+    let exp = tmp.path().join("runs/cn3_mappo");
+    let (exp_s, seed0) = (exp.to_str().unwrap(), exp.join("0"));
+    let refused = |args: &[&str], says: &[&str]| {
+        let o = grdc_in(tmp.path(), args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        for s in says {
+            assert!(err.contains(s), "{args:?}: `{s}` not in {err}");
+        }
+    };
+    let give = format!("give one of them, e.g. {}", seed0.display());
+    refused(&["eval", exp_s], &["an experiment directory holding the runs of seeds 0", &give]);
+    refused(&["eval", "nothere"], &["nothere: does not exist"]);
+    let resume_hint = format!("it holds the runs of seeds 0: give one, e.g. {}", seed0.display());
+    refused(&["train", "--resume", exp_s], &["is not a run directory (no run.json)", &resume_hint]);
+    refused(
+        &["train", "--resume", "nothere"],
+        &["cannot resume nothere: the directory does not exist"],
+    );
+    refused(&["replay", "nothere.json"], &["nothere.json: no such episode file or run directory"]);
+    refused(&["eval", "--env", "pp"], &["--policy random or --policy heuristic"]);
+    refused(
+        &["train", "-q", "--env", "cn3", "--steps", "40", "--seeds", "0..1"],
+        &["already exists", "--resume-if-exists, which also suits --seeds"],
+    );
 }

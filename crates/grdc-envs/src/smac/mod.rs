@@ -233,8 +233,11 @@ pub fn preset(name: &str) -> Option<SmacParams> {
 
 /// Resolve the parameters of scenario `name` with `overrides`.
 pub fn resolve(name: &str, overrides: &toml::Table) -> Result<SmacParams, EnvError> {
-    let base = preset(name)
-        .ok_or_else(|| EnvError::UnknownEnv { name: name.to_string(), known: NAMES.join(", ") })?;
+    let base = preset(name).ok_or_else(|| EnvError::UnknownEnv {
+        name: name.to_string(),
+        hint: crate::suggest::hint(name, NAMES.iter().copied()),
+        known: NAMES.join(", "),
+    })?;
     let p = resolve_params(name, &base, overrides)?;
     p.validate(name)?;
     Ok(p)

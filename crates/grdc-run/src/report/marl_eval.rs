@@ -110,26 +110,26 @@ pub(super) fn incompatible(runs: &[super::RunRecord]) -> BTreeMap<String, String
     }
     let mut out = BTreeMap::new();
     for (family, tasks) in by {
-        // number of evaluations → (the runs with it, the steps of the first).
-        let mut schedules: BTreeMap<usize, (Vec<String>, Vec<u64>)> = BTreeMap::new();
+        // (number of evaluations, their steps) → the runs with that schedule.
+        let mut schedules: BTreeMap<(usize, Vec<u64>), Vec<String>> = BTreeMap::new();
         let mut methods: BTreeMap<Vec<&str>, Vec<&str>> = BTreeMap::new();
         for (task, algos) in &tasks {
             methods.entry(algos.keys().copied().collect()).or_default().push(task);
             for (algo, runs) in algos {
                 for steps in runs {
                     let who = format!("{algo} on {task}");
-                    let (list, _) =
-                        schedules.entry(steps.len()).or_insert_with(|| (Vec::new(), steps.clone()));
+                    let list = schedules.entry((steps.len(), steps.clone())).or_default();
                     if !list.contains(&who) {
                         list.push(who);
                     }
                 }
             }
         }
-        let why = if schedules.len() > 1 {
+        let counts: std::collections::BTreeSet<usize> = schedules.keys().map(|k| k.0).collect();
+        let why = if counts.len() > 1 {
             let parts: Vec<String> = schedules
                 .iter()
-                .map(|(n, (who, steps))| {
+                .map(|((n, steps), who)| {
                     format!("{}: {n} at steps {}", who.join(", "), short(steps))
                 })
                 .collect();

@@ -95,7 +95,7 @@ pub fn algorithms() -> Vec<(&'static str, &'static str)> {
         ),
         (
             "rode",
-            "RODE: roles from clustered action effects, chosen every 5 steps, on the MAPPO chassis (Wang et al. 2021)",
+            "RODE: roles from clustered action effects, chosen every 5 steps, on the MAPPO chassis (Wang et al. 2021); `--algo srmarl` is SR-MARL, its structural-entropy roles (Zeng et al. 2023)",
         ),
         (
             "roma",
@@ -132,10 +132,12 @@ pub enum RunError {
     #[error(transparent)]
     EvalFile(#[from] EvalFileError),
     /// Unknown algorithm.
-    #[error("unknown algorithm `{name}` (key `algo`); known: {known}")]
+    #[error("unknown algorithm `{name}` (key `algo`){hint}; known: {known}")]
     UnknownAlgo {
         /// Requested name.
         name: String,
+        /// ` (did you mean `x`?)` for a near miss, else empty.
+        hint: String,
         /// Known names.
         known: String,
     },
@@ -256,6 +258,7 @@ pub fn build_policy(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Box<dyn Policy>
 fn unknown_algo(name: &str) -> RunError {
     RunError::UnknownAlgo {
         name: name.to_string(),
+        hint: grdc_envs::suggest::hint(name, algorithms().iter().map(|a| a.0)),
         known: algorithms().iter().map(|a| a.0).collect::<Vec<_>>().join(", "),
     }
 }
@@ -1157,7 +1160,36 @@ pub fn locate_checkpoint(path: &Path) -> Result<(PathBuf, PathBuf), RunError> {
         let step = store.latest()?.ok_or_else(|| not("the run has no checkpoint"))?;
         return Ok((store.path(step), path.join(crate::rundir::CONFIG_TOML)));
     }
+    if !path.exists() {
+        return Err(not("does not exist"));
+    }
+    // An experiment's directory: its seeds are the run directories.
+    let seeds = seed_dirs(path);
+    if let Some(first) = seeds.first() {
+        let listed: Vec<String> = seeds.iter().map(u64::to_string).collect();
+        return Err(not(&format!(
+            "an experiment directory holding the runs of seeds {}: give one of them, e.g. {}",
+            listed.join(", "),
+            path.join(first.to_string()).display()
+        )));
+    }
     Err(not("neither a checkpoint directory (trainer.json) nor a run directory (config.toml)"))
+}
+
+/// The seeds (ascending) whose run directories `dir/<seed>/` (with a `config.toml`) `dir`
+/// holds: empty unless `dir` is an experiment's directory.
+pub fn seed_dirs(dir: &Path) -> Vec<u64> {
+    let mut seeds: Vec<u64> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .filter_map(|e| {
+            let e = e.ok()?;
+            let seed = e.file_name().to_str()?.parse::<u64>().ok()?;
+            e.path().join(crate::rundir::CONFIG_TOML).is_file().then_some(seed)
+        })
+        .collect();
+    seeds.sort_unstable();
+    seeds
 }
 
 /// Result of [`bench()`].

@@ -549,3 +549,32 @@ fn csv_outputs_quote_a_method_with_a_comma() {
         .unwrap_or_else(|| panic!("{agg}"));
     assert_eq!(poi.matches(',').count(), width + 1, "{poi}: one comma inside quotes");
 }
+
+/// Runs with the same number of evaluations at other steps are listed with their own steps
+/// when a family is left out of marl_eval.json, not with those of the first such run.
+#[test]
+fn a_family_left_out_of_marl_eval_lists_each_schedule_with_its_steps() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (algo, evals) in [("grdc", 2), ("tarmac", 1), ("commnet", 1)] {
+        let dir = synth::write_run(
+            tmp.path(),
+            &synth::Spec::completed(algo, "pp", "mpe", 0, -1.0, evals),
+        );
+        if algo == "commnet" {
+            // Its periodic evaluation at step 500 instead of 1000 (the final one stays at
+            // 1000): two evaluations, as grdc's, at other steps.
+            let path = dir.join("metrics.jsonl");
+            let rows = std::fs::read_to_string(&path).unwrap();
+            std::fs::write(&path, rows.replace("{\"env_step\":1000,", "{\"env_step\":500,"))
+                .unwrap();
+        }
+    }
+    let problems = build_report(&[tmp.path().to_path_buf()], &opts()).problems_markdown();
+    assert!(
+        problems.contains(
+            "its runs have different numbers of evaluations (tarmac on pp: 1 at steps 1000; \
+             commnet on pp: 2 at steps 500, 1000; grdc on pp: 2 at steps 1000, 2000)"
+        ),
+        "{problems}"
+    );
+}
