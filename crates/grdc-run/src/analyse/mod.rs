@@ -99,6 +99,12 @@ pub fn first_episode_roles(records: &[RoleRecord]) -> Result<Option<RoleMatrix>,
             steps - 1
         ));
     }
+    let mut seen = vec![false; steps];
+    for r in &rows {
+        if std::mem::replace(&mut seen[r.step as usize], true) {
+            return Err(format!("episode {episode}, env {env}: step {} is recorded twice", r.step));
+        }
+    }
     let mut roles = vec![None; n * steps];
     for r in rows {
         for (i, role) in r.data.roles.iter().enumerate() {
@@ -236,6 +242,19 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
     // Read first, so that a file in `replays/` that is not an episode stops the command
     // before any figure is written.
     let mut episodes = replay_episodes(run)?;
+    episodes.retain(|e| e.roles.is_some() && e.actions.is_some());
+    // One histogram labels one env's actions.
+    let envs: std::collections::BTreeSet<&str> = episodes.iter().map(|e| e.env.as_str()).collect();
+    if envs.len() > 1 {
+        let listed: Vec<&str> = envs.into_iter().collect();
+        return Err(AnalyseError::Read {
+            path: run.join(crate::rundir::REPLAYS_DIR),
+            message: format!(
+                "episodes of several envs ({}): the per-role actions count one env's",
+                listed.join(", ")
+            ),
+        });
+    }
     std::fs::create_dir_all(out)
         .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
     crate::atomic::remove_dead_temp_files(out)
@@ -264,7 +283,6 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
         both("prototypes_pca", &|p| write_pca(p, &pca, &protos.active, fit))?;
         pca_fitted = Some(fit);
     }
-    episodes.retain(|e| e.roles.is_some() && e.actions.is_some());
     let mut actions = ActionSource::Replays(episodes.len());
     if episodes.is_empty() && record > 0 {
         match record_checkpoint_episodes(run, record)? {
@@ -413,5 +431,13 @@ mod tests {
         let gap = vec![rec(0, 0, 0, vec![Some(1)]), rec(0, u32::MAX, 0, vec![Some(2)])];
         let e = first_episode_roles(&gap).unwrap_err();
         assert!(e.contains("2 records for steps 0..=4294967295"), "{e}");
+        // As many records as steps, but one step twice and another missing.
+        let twice = vec![
+            rec(0, 0, 0, vec![Some(1)]),
+            rec(0, 0, 0, vec![Some(4)]),
+            rec(0, 2, 0, vec![Some(2)]),
+        ];
+        let e = first_episode_roles(&twice).unwrap_err();
+        assert!(e.contains("episode 0, env 0: step 0 is recorded twice"), "{e}");
     }
 }

@@ -11,8 +11,8 @@
 use std::path::Path;
 
 use plotters::prelude::*;
-use serde::Deserialize;
 
+use super::frame::{Frame, Unit, parse_frames};
 use super::{ReplayEpisode, ReplayError};
 use crate::report::plot::register_fonts;
 
@@ -51,70 +51,6 @@ fn kind_colour(kind: &str) -> RGBColor {
         "obstacle" => RGBColor(0x44, 0x44, 0x44),
         "ally" => RGBColor(0x1f, 0x77, 0xb4),
         _ => RGBColor(0x77, 0x77, 0x77),
-    }
-}
-
-/// A particle entity of a frame.
-#[derive(Deserialize)]
-struct Entity {
-    kind: String,
-    x: f64,
-    y: f64,
-    #[serde(default)]
-    size: Option<f64>,
-}
-
-/// A combat unit of a frame.
-#[derive(Deserialize)]
-struct Unit {
-    id: usize,
-    side: String,
-    #[serde(rename = "type", default)]
-    kind: String,
-    x: f64,
-    y: f64,
-    #[serde(default)]
-    radius: Option<f64>,
-    health: f64,
-    health_max: f64,
-    #[serde(default)]
-    shield: f64,
-    alive: bool,
-}
-
-/// The fields of a `replay_frame` the drawing reads.
-#[derive(Deserialize)]
-struct Frame {
-    #[serde(default)]
-    entities: Vec<Entity>,
-    #[serde(default)]
-    units: Option<Vec<Unit>>,
-    #[serde(default)]
-    vision_radius: Option<f64>,
-    /// `[game_loop, kind, src, dst, amount]`.
-    #[serde(default)]
-    events: Vec<(u64, String, usize, usize, f64)>,
-}
-
-/// A position and radius in env units.
-struct Item {
-    x: f64,
-    y: f64,
-    r: f64,
-}
-
-impl Frame {
-    fn items(&self) -> Vec<Item> {
-        match &self.units {
-            Some(units) => {
-                units.iter().map(|u| Item { x: u.x, y: u.y, r: u.radius.unwrap_or(0.5) }).collect()
-            }
-            None => self
-                .entities
-                .iter()
-                .map(|e| Item { x: e.x, y: e.y, r: e.size.unwrap_or(0.05) })
-                .collect(),
-        }
     }
 }
 
@@ -331,12 +267,7 @@ fn render_frame(
 pub fn replay_gif(ep: &ReplayEpisode) -> Result<Vec<u8>, String> {
     ep.validate()?;
     register_fonts();
-    let frames: Vec<Frame> = ep
-        .frames
-        .iter()
-        .enumerate()
-        .map(|(t, v)| Frame::deserialize(v).map_err(|e| format!("frame {t}: {e}")))
-        .collect::<Result<_, _>>()?;
+    let frames = parse_frames(&ep.frames)?;
     let view = View::fit(&frames);
     let mut shield_max = Vec::new();
     for u in frames.iter().filter_map(|f| f.units.as_ref()).flatten() {
@@ -416,7 +347,7 @@ mod tests {
         let mut ep = episode("cn", "random");
         ep.frames[2] = serde_json::json!({"entities": [{"kind": "agent", "x": "left"}]});
         let err = replay_gif(&ep).expect_err("malformed");
-        assert!(err.starts_with("frame 2:"), "{err}");
+        assert!(err.contains("frame 2:"), "{err}");
         ep.frames.clear();
         assert!(replay_gif(&ep).expect_err("empty").contains("frames"));
     }

@@ -22,6 +22,7 @@
 //! objects: particle tasks give `entities` (kind, id, x, y, size) and `vision_radius`,
 //! SMAC tasks give `units` (side, position, health, shield, …) and combat `events`.
 
+mod frame;
 mod gif;
 mod html;
 
@@ -139,9 +140,12 @@ pub struct ReplayEpisode {
 }
 
 impl ReplayEpisode {
-    /// Check the schema tag, that the env is registered with these sizes' agent count, that
-    /// there is at least one frame, that every per-frame array has one entry per frame, and
-    /// that every action, role and edge is in range (the error names the frame and agent).
+    /// Check the schema tag, that the env is registered, that there is at least one frame
+    /// and every frame has the fields the drawing reads with values it can draw (finite
+    /// coordinates, bounded sizes and unit ids, one kind of frame throughout), that every
+    /// per-frame array has one entry per frame, that `won` is given exactly where the spec
+    /// has a win, and that every action, role and edge is in range (the error names the
+    /// frame and agent).
     pub fn validate(&self) -> Result<(), String> {
         if self.schema != REPLAY_SCHEMA {
             return Err(format!("schema is `{}`, expected `{REPLAY_SCHEMA}`", self.schema));
@@ -162,7 +166,15 @@ impl ReplayEpisode {
                 return Err(format!("`{key}` has {len} entries, `frames` has {t}"));
             }
         }
+        frame::parse_frames(&self.frames).map_err(|e| format!("`frames` {e}"))?;
         grdc_envs::registry::entry(&self.env).map_err(|e| format!("`env`: {e}"))?;
+        if self.won.is_some() != self.spec.has_win {
+            return Err(format!(
+                "`won` is {} but `spec.has_win` is {}",
+                if self.won.is_some() { "set" } else { "absent" },
+                self.spec.has_win
+            ));
+        }
         let (n, a) = (self.spec.n_agents, self.spec.n_actions);
         if !(1..=1 << 20).contains(&n) || a == 0 {
             return Err(format!("`spec`: {n} agents and {a} actions"));
@@ -481,6 +493,62 @@ mod tests {
             edit(&mut ep);
             let e = ep.validate().unwrap_err();
             assert!(e.contains(says), "{says}: {e}");
+        }
+    }
+
+    /// Frames the page or the GIF could not draw are refused, naming the frame: one that is
+    /// not an object, a unit id that would size a buffer by it, coordinates and radii the
+    /// drawing would scale without bound, and a frame of the other kind.
+    #[test]
+    fn validate_rejects_frames_the_drawing_cannot_take() {
+        let smac =
+            grdc_envs::make("terran_5_vs_5", &toml::Table::new(), 1, 7, rng::domain::EVAL_ENV);
+        let combat =
+            record_episode(smac.unwrap().as_mut(), RecordActor::Scripted("random"), 0, 1).unwrap();
+        combat.validate().unwrap();
+        let particle =
+            record_episode(cn().as_mut(), RecordActor::Scripted("random"), 0, 1).unwrap();
+        type Edit = fn(&mut ReplayEpisode);
+        let cases: [(bool, Edit, &str); 8] = [
+            (true, |e| e.frames[1] = Value::Null, "`frames` frame 1: invalid type: null"),
+            (
+                true,
+                |e| e.frames[2]["units"][0]["id"] = serde_json::json!(u64::MAX),
+                "frame 2: unit 0: id",
+            ),
+            (
+                true,
+                |e| e.frames[0]["units"][1]["x"] = serde_json::json!(1e300),
+                "frame 0: unit 1: x 1000",
+            ),
+            (
+                true,
+                |e| e.frames[0]["units"][0]["radius"] = serde_json::json!(-1.0),
+                "unit 0: radius -1",
+            ),
+            (
+                true,
+                |e| e.frames[3] = serde_json::json!({}),
+                "frame 0 has `units` and frame 3 has none",
+            ),
+            (
+                false,
+                |e| e.frames[0]["vision_radius"] = serde_json::json!(1e9),
+                "frame 0: vision_radius 1000000000 is not in",
+            ),
+            (
+                false,
+                |e| e.frames[4]["entities"][0]["size"] = serde_json::json!(1e308),
+                "frame 4: entity 0: size",
+            ),
+            (false, |e| e.won = Some(true), "`won` is set but `spec.has_win` is false"),
+        ];
+        for (on_combat, edit, says) in cases {
+            let mut ep = if on_combat { combat.clone() } else { particle.clone() };
+            edit(&mut ep);
+            let e = ep.validate().unwrap_err();
+            assert!(e.contains(says), "{says}: {e}");
+            assert!(super::gif::replay_gif(&ep).is_err(), "{says}: the GIF is refused too");
         }
     }
 

@@ -976,8 +976,9 @@ impl Report {
     }
 
     /// Learning curves of `task`: per algorithm, mean and 95% Student-t CI over seeds of the
-    /// task's `eval/*` metric, at the env steps every contributing seed evaluated; the band
-    /// is cut to the range the metric can take ([`MetricKind::display_bounds`]).
+    /// task's `eval/*` metric, at the env steps every contributing seed evaluated (an
+    /// algorithm whose seeds share no such step has no curve); the band is cut to the range
+    /// the metric can take ([`MetricKind::display_bounds`]).
     pub fn curves(&self, task: &TaskId) -> Vec<Curve> {
         let key = task.kind().eval_key();
         let k = task.kind().display_scale();
@@ -1027,7 +1028,10 @@ impl Report {
                 c.lo.push((m - h).max(floor));
                 c.hi.push((m + h).min(ceiling));
             }
-            out.push(c);
+            // Seeds that share no evaluation step give no line (and no legend entry).
+            if !c.steps.is_empty() {
+                out.push(c);
+            }
         }
         out
     }

@@ -86,6 +86,21 @@ fn a_damaged_active_set_is_an_error() {
     assert_eq!(read_prototypes(&ck).unwrap().unwrap().active, vec![true; 4]);
 }
 
+/// Replays of two envs cannot share one histogram (their actions differ): an error naming
+/// both, not counts of one labelled with the other's actions.
+#[test]
+fn replays_of_two_envs_are_refused_by_the_action_histograms() {
+    let dir = tempfile::tempdir().unwrap();
+    synthetic_run(dir.path());
+    let mut env = grdc_envs::make("cn", &toml::Table::new(), 1, 3, rng::domain::EVAL_ENV).unwrap();
+    let mut ep = record_episode(env.as_mut(), RecordActor::Scripted("random"), 0, 3).unwrap();
+    ep.roles = Some((0..ep.frames.len()).map(|_| (0..5).map(|i| Some(i % 2)).collect()).collect());
+    ep.save(&dir.path().join("replays/ep1.json")).unwrap();
+    let e = analyse_run(dir.path(), &dir.path().join("analysis"), 8).unwrap_err().to_string();
+    assert!(e.contains("episodes of several envs (cn, protoss_5_vs_5)"), "{e}");
+    assert!(!dir.path().join("analysis").exists(), "refused before any figure is written");
+}
+
 #[test]
 fn analyse_of_an_empty_run_names_what_it_looked_for() {
     let dir = tempfile::tempdir().unwrap();

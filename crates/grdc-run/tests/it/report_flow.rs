@@ -578,3 +578,29 @@ fn a_family_left_out_of_marl_eval_lists_each_schedule_with_its_steps() {
         "{problems}"
     );
 }
+
+/// Seeds evaluated at no common step give no learning curve, and the report says there is
+/// no figure rather than listing an empty one.
+#[test]
+fn seeds_without_a_common_evaluation_step_draw_no_curve() {
+    let tmp = tempfile::tempdir().unwrap();
+    for seed in 0..2 {
+        let dir = synth::write_run(
+            tmp.path(),
+            &synth::Spec::completed("mappo", "pp", "mpe", seed, -1.0, 2),
+        );
+        if seed == 1 {
+            let path = dir.join("metrics.jsonl");
+            let rows = std::fs::read_to_string(&path).unwrap();
+            let shifted = rows
+                .replace("{\"env_step\":1000,", "{\"env_step\":1500,")
+                .replace("{\"env_step\":2000,", "{\"env_step\":2500,");
+            std::fs::write(&path, shifted).unwrap();
+        }
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let pp = TaskId { family: "mpe".into(), env: "pp".into() };
+    assert!(r.curves(&pp).is_empty());
+    let md = r.to_markdown();
+    assert!(md.contains("- pp: no figure (no evaluation to plot)"), "{md}");
+}
