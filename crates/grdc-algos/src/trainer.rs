@@ -211,6 +211,23 @@ impl PpoConfig {
             );
             return Err(s.error("rollout_len", message));
         }
+        // A chunk holds at most one rollout, and an n-step target looks at most one rollout
+        // ahead: longer values would pad every chunk (memory for nothing) or be cut silently.
+        if self.chunk_len > self.rollout_len {
+            let message = format!(
+                "{} is longer than rollout_len = {}: a chunk is a piece of one rollout",
+                self.chunk_len, self.rollout_len
+            );
+            return Err(s.error("chunk_len", message));
+        }
+        if self.critic_target == CriticTarget::TdTarget && self.td_n > self.rollout_len {
+            let message = format!(
+                "{} is longer than rollout_len = {}: an n-step target looks at most one rollout \
+                 ahead",
+                self.td_n, self.rollout_len
+            );
+            return Err(s.error("td_n", message));
+        }
         s.positive("clip", self.clip)?;
         s.positive("adam_eps", self.adam_eps)?;
         s.positive("huber_delta", self.huber_delta)?;
@@ -1772,6 +1789,11 @@ mod tests {
             ("ppo.gamma", |c| c.gamma = 1.01),
             ("ppo.gae_lambda", |c| c.gae_lambda = -0.1),
             ("ppo.target_tau", |c| c.target_tau = 0.0),
+            ("ppo.chunk_len", |c| (c.rollout_len, c.chunk_len) = (5, 6)),
+            ("ppo.td_n", |c| {
+                (c.critic_target, c.rollout_len, c.chunk_len, c.td_n) =
+                    (CriticTarget::TdTarget, 10, 10, 11);
+            }),
         ];
         for (path, break_it) in cases {
             let mut c = PpoConfig::default();
@@ -1779,6 +1801,9 @@ mod tests {
             let e = c.validate().unwrap_err();
             assert_eq!(e.path(), path, "{e}");
         }
+        // A long `td_n` is inert under the GAE critic (layered presets keep theirs).
+        let gae = PpoConfig { rollout_len: 10, chunk_len: 10, td_n: 50, ..PpoConfig::default() };
+        assert_eq!(gae.validate(), Ok(()));
         // The edges that stay allowed: frozen networks, clipping off, λ = 0, γ = 1.
         let edges = PpoConfig {
             lr: 0.0,

@@ -441,7 +441,9 @@ class PettingZooTest(unittest.TestCase):
                 for a, act in actions.items():
                     acts[0, pz.possible_agents.index(a)] = act
                 live = pz.agents
-                obs, rewards, term, trunc, infos = pz.step(actions)
+                # As TorchRL sends them: an action for every agent, the dead included (ignored).
+                sent = {**{a: 0 for a in pz.possible_agents}, **actions}
+                obs, rewards, term, trunc, infos = pz.step(sent)
                 out = vec.step(acts)
                 self.assertEqual(set(rewards), set(live))
                 self.assertTrue(all(r == float(out["reward"][0]) for r in rewards.values()))
@@ -494,6 +496,14 @@ class PettingZooTest(unittest.TestCase):
                 np.testing.assert_array_equal(got[0][agent]["observation"], seen["observation"])
             self.assertEqual(got[1], want[1])
 
+    def test_reset_with_a_seed_uses_the_parameters_as_given(self):
+        params = {"unit_types": ["stalker", "zealot"], "weights": [0.5, 0.5]}
+        pz = self.gpz.parallel_env("protoss_5_vs_5", seed=0, params=params)
+        params["weights"][0] = 0.9
+        fresh = self.gpz.parallel_env("protoss_5_vs_5", seed=4, params={"unit_types": ["stalker", "zealot"], "weights": [0.5, 0.5]})
+        np.testing.assert_array_equal(pz.reset(seed=4)[0]["agent_0"]["observation"], fresh.reset()[0]["agent_0"]["observation"])
+        np.testing.assert_array_equal(pz.state(), fresh.state())
+
     def test_the_prey_of_simple_tag_gets_its_own_reward(self):
         pz = self.gpz.parallel_env("simple_tag", seed=2)
         vec = grdc.VecEnv("simple_tag", 1, seed=2)
@@ -518,8 +528,14 @@ class PettingZooTest(unittest.TestCase):
         noop = {a: 1 for a in pz.agents}  # stop: always available to the living
         with self.assertRaisesRegex(ValueError, r"no action for live agent\(s\) \['agent_4'\]"):
             pz.step({a: 1 for a in pz.agents[:4]})
-        with self.assertRaisesRegex(ValueError, r"not in `agents`: \['agent_9'\]"):
+        with self.assertRaisesRegex(ValueError, r"action\(s\) for \['agent_9'\], no agent of this env"):
             pz.step({**noop, "agent_9": 0})
+        with self.assertRaisesRegex(ValueError, "seed must be a non-negative integer, got 1.7"):
+            pz.reset(seed=1.7)
+        for bad in (-1, "3", True):
+            with self.assertRaises(ValueError):
+                pz.reset(seed=bad)
+        self.assertEqual(str(pz), "grdc_protoss_5_vs_5_v0")
         with self.assertRaisesRegex(ValueError, "agent_0: action 10 is not available"):
             pz.step({**noop, "agent_0": 10})
         with self.assertRaisesRegex(ValueError, r"agent_1: action 1\.0 is not an integer"):

@@ -14,6 +14,7 @@ terminated (the task ended: a win, a loss, a draw) or truncated (the time limit)
 `infos` hold `battle_won`, `episode_limit` and the env's episode statistics. `state()` is the
 global state `[S]` (`state_space`). See docs/python.md.
 """
+import copy
 import warnings
 
 import numpy as np
@@ -44,7 +45,11 @@ class GrdcParallelEnv(ParallelEnv):
 
     def __init__(self, name, seed=0, params=None):
         self._name = name
-        self._params = None if params is None else dict(params)
+        # A deep copy: a later change to the caller's dict or its lists must not reach the
+        # env `reset(seed=…)` rebuilds.
+        self._params = copy.deepcopy(params)
+        # PettingZoo prints an env by `metadata["name"]`: the task's own name.
+        self.metadata = {**type(self).metadata, "name": f"grdc_{name}_v0"}
         self._env = VecEnv(name, 1, seed, self._params)
         env = self._env
         self.render_mode = None
@@ -97,6 +102,9 @@ class GrdcParallelEnv(ParallelEnv):
         seed)` gives. `options` is accepted and ignored (grdc envs take their parameters at
         construction)."""
         if seed is not None:
+            # As Gymnasium's seeding: a non-negative Python (or numpy) integer, never converted.
+            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+                raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
             self._env = VecEnv(self._name, 1, int(seed), self._params)
             self._next = None
         if self._next is not None:
@@ -111,7 +119,9 @@ class GrdcParallelEnv(ParallelEnv):
         """Apply one action per live agent; returns `(observations, rewards, terminations,
         truncations, infos)` for the agents that were live before the step.
 
-        Every agent in `agents` needs an action; an action of an agent not in `agents`, a
+        Every agent in `agents` needs an action. An action of an agent that has left
+        (terminated earlier) is ignored, as PettingZoo's own parallel envs ignore it (TorchRL
+        sends one for every agent); an action of a name that is no agent of this env, a
         masked-out action or one out of range is a `ValueError` naming it."""
         if self._out is None:
             ended = self._next is not None
@@ -122,12 +132,15 @@ class GrdcParallelEnv(ParallelEnv):
         missing = [a for a in live if a not in actions]
         if missing:
             raise ValueError(f"no action for live agent(s) {missing}")
-        extra = [a for a in actions if a not in live]
-        if extra:
-            raise ValueError(f"action(s) for agent(s) not in `agents`: {extra}; live: {live}")
+        unknown = [a for a in actions if a not in self._index]
+        if unknown:
+            raise ValueError(
+                f"action(s) for {unknown}, no agent of this env (its agents: "
+                f"{self.possible_agents[0]} … {self.possible_agents[-1]})"
+            )
         self._actions[0, :] = 0  # the dead take the no-op, as SMAC has them do
         avail = self._out["avail"][0]
-        for agent in live:
+        for agent in live:  # the actions of agents that have left are not read
             a, i = actions[agent], self._index[agent]
             if isinstance(a, (bool, np.bool_)) or not isinstance(a, (int, np.integer)):
                 raise ValueError(f"{agent}: action {a!r} is not an integer")

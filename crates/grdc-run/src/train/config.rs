@@ -187,6 +187,15 @@ impl TrainConfig {
         self.comm.validate()?;
         self.g2anet.validate()?;
         self.masia.validate()?;
+        // MASIA predicts `pred_len` steps ahead inside a chunk.
+        if self.algo == "masia" && self.masia.pred_len >= self.ppo.chunk_len {
+            let message = format!(
+                "{} is not below ppo.chunk_len = {}: a prediction of K steps ahead needs K + 1 \
+                 steps of a chunk",
+                self.masia.pred_len, self.ppo.chunk_len
+            );
+            return Err(Section("masia").error("pred_len", message));
+        }
         self.tgcnet.validate()?;
         self.t2mac.validate()?;
         self.rode.validate()?;
@@ -459,6 +468,25 @@ mod tests {
                 load(&src).unwrap_or_else(|e| panic!("--env {env} --algo {algo}: {e}"));
             }
         }
+    }
+
+    /// MASIA's horizon must fit a chunk; other methods do not read it.
+    #[test]
+    fn masias_horizon_must_fit_a_chunk() {
+        let mut cfg = TrainConfig { algo: "masia".into(), ..TrainConfig::default() };
+        cfg.ppo.chunk_len = 2;
+        cfg.masia.pred_len = 2;
+        let e = cfg.validate().unwrap_err();
+        assert_eq!(e.path(), "masia.pred_len");
+        assert!(e.message.contains("2 is not below ppo.chunk_len = 2"), "{}", e.message);
+        cfg.masia.pred_len = 1;
+        assert_eq!(cfg.validate(), Ok(()));
+        let mappo = TrainConfig { algo: "mappo".into(), masia: cfg.masia.clone(), ..cfg.clone() };
+        let mappo = TrainConfig {
+            masia: grdc_algos::masia::MasiaConfig { pred_len: 99, ..mappo.masia.clone() },
+            ..mappo
+        };
+        assert_eq!(mappo.validate(), Ok(()));
     }
 
     /// The resolved configuration of `src` and the layer that set `key`.
