@@ -211,23 +211,6 @@ impl PpoConfig {
             );
             return Err(s.error("rollout_len", message));
         }
-        // A chunk holds at most one rollout, and an n-step target looks at most one rollout
-        // ahead: longer values would pad every chunk (memory for nothing) or be cut silently.
-        if self.chunk_len > self.rollout_len {
-            let message = format!(
-                "{} is longer than rollout_len = {}: a chunk is a piece of one rollout",
-                self.chunk_len, self.rollout_len
-            );
-            return Err(s.error("chunk_len", message));
-        }
-        if self.critic_target == CriticTarget::TdTarget && self.td_n > self.rollout_len {
-            let message = format!(
-                "{} is longer than rollout_len = {}: an n-step target looks at most one rollout \
-                 ahead",
-                self.td_n, self.rollout_len
-            );
-            return Err(s.error("td_n", message));
-        }
         s.positive("clip", self.clip)?;
         s.positive("adam_eps", self.adam_eps)?;
         s.positive("huber_delta", self.huber_delta)?;
@@ -243,6 +226,31 @@ impl PpoConfig {
         s.within("gamma", self.gamma, (0.0, 1.0), true)?;
         s.within("gae_lambda", self.gae_lambda, (0.0, 1.0), false)?;
         s.within("target_tau", self.target_tau, (0.0, 1.0), true)
+    }
+
+    /// The lengths measured against the rollout, checked when a configuration is made (a
+    /// run's saved configuration from a build before these checks still loads: a longer
+    /// chunk is one chunk of the whole rollout, a longer `td_n` looks to the rollout's end):
+    /// `chunk_len ≤ rollout_len` (a chunk is a piece of one rollout, and a longer one would
+    /// pad every chunk), and with `critic_target = "td_target"` `td_n ≤ rollout_len`.
+    pub fn check_lengths(&self) -> Result<(), OptionError> {
+        let s = Section("ppo");
+        if self.chunk_len > self.rollout_len {
+            let message = format!(
+                "{} is longer than rollout_len = {}: a chunk is a piece of one rollout",
+                self.chunk_len, self.rollout_len
+            );
+            return Err(s.error("chunk_len", message));
+        }
+        if self.critic_target == CriticTarget::TdTarget && self.td_n > self.rollout_len {
+            let message = format!(
+                "{} is longer than rollout_len = {}: an n-step target looks at most one rollout \
+                 ahead",
+                self.td_n, self.rollout_len
+            );
+            return Err(s.error("td_n", message));
+        }
+        Ok(())
     }
 }
 
@@ -1765,6 +1773,11 @@ mod tests {
         assert!(files.iter().any(|(n, _)| *n == "target_critic"));
     }
 
+    /// The default configuration with rollouts and chunks of `t` steps.
+    fn gae_len(t: usize) -> PpoConfig {
+        PpoConfig { rollout_len: t, chunk_len: t, ..PpoConfig::default() }
+    }
+
     #[test]
     fn every_out_of_range_option_is_named_with_its_value() {
         assert_eq!(PpoConfig::default().validate(), Ok(()));
@@ -1789,11 +1802,6 @@ mod tests {
             ("ppo.gamma", |c| c.gamma = 1.01),
             ("ppo.gae_lambda", |c| c.gae_lambda = -0.1),
             ("ppo.target_tau", |c| c.target_tau = 0.0),
-            ("ppo.chunk_len", |c| (c.rollout_len, c.chunk_len) = (5, 6)),
-            ("ppo.td_n", |c| {
-                (c.critic_target, c.rollout_len, c.chunk_len, c.td_n) =
-                    (CriticTarget::TdTarget, 10, 10, 11);
-            }),
         ];
         for (path, break_it) in cases {
             let mut c = PpoConfig::default();
@@ -1801,9 +1809,15 @@ mod tests {
             let e = c.validate().unwrap_err();
             assert_eq!(e.path(), path, "{e}");
         }
-        // A long `td_n` is inert under the GAE critic (layered presets keep theirs).
-        let gae = PpoConfig { rollout_len: 10, chunk_len: 10, td_n: 50, ..PpoConfig::default() };
-        assert_eq!(gae.validate(), Ok(()));
+        // The lengths against the rollout; a long `td_n` is inert under the GAE critic
+        // (layered presets keep theirs).
+        let long_chunk = PpoConfig { rollout_len: 5, chunk_len: 6, ..PpoConfig::default() };
+        assert_eq!(long_chunk.validate(), Ok(()), "a saved configuration still loads");
+        assert_eq!(long_chunk.check_lengths().unwrap_err().path(), "ppo.chunk_len");
+        let td = PpoConfig { critic_target: CriticTarget::TdTarget, td_n: 11, ..gae_len(10) };
+        assert_eq!(td.check_lengths().unwrap_err().path(), "ppo.td_n");
+        let gae = PpoConfig { td_n: 50, ..gae_len(10) };
+        assert_eq!(gae.check_lengths(), Ok(()));
         // The edges that stay allowed: frozen networks, clipping off, λ = 0, γ = 1.
         let edges = PpoConfig {
             lr: 0.0,

@@ -338,6 +338,9 @@ class MultiAgentEnvTest(unittest.TestCase):
             env.step(DeviceTensor([1.7, 0, 0]))
         with self.assertRaisesRegex(ValueError, r"actions\[0, 0\] = 9223372036854775808 is not"):
             env.step(np.full(3, 2**63, dtype=np.uint64))
+        # A big-endian array (read from a buffer) is an integer array too.
+        big = np.array([1, 2, 3], dtype=">i8")
+        self.assertEqual(env.step(big), twin.step([1, 2, 3]))
 
     def test_agent_indices_are_checked_and_reset_comes_first(self):
         env = grdc.MultiAgentEnv("protoss_5_vs_5", seed=0)

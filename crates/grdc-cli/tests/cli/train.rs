@@ -942,6 +942,7 @@ fn a_configuration_the_registries_refuse_announces_no_run_and_starts_no_seed() {
         (&["--set", "algo=\"no_such_algo\""], "unknown algorithm `no_such_algo` (key `algo`);"),
         (&["--set", "algo=\"GRDC\""], "`GRDC` (key `algo`) (did you mean `grdc`?)"),
         (&["--algo", "sr_marl"], "no algo preset named `sr_marl` (did you mean `srmarl`?)"),
+        (&["--set", "ppo.rollout_len=5"], "`ppo.chunk_len`: 10 is longer than rollout_len = 5"),
         (
             &["--env", "cn", "--set", "env_params.local_ratio=2"],
             "`local_ratio` = 2 must lie in [0, 1]",

@@ -177,6 +177,10 @@ pub struct SpreadState {
     pub collisions: u64,
     /// `Σ_t mean_l min_i d(i, l)` over the steps of this episode.
     pub sum_mean_min_dist: f64,
+    /// `D = Σ_l min_i d(i, l)` of the last step, the distance term of (7) that
+    /// [`Env::agent_rewards`] gives every agent (0 in a snapshot of an older build).
+    #[serde(default)]
+    pub last_sum_min: f64,
 }
 
 /// Cooperative Navigation.
@@ -386,7 +390,8 @@ impl Env for Spread {
             out.fill(team);
             return;
         }
-        let (global, rho) = (self.global_reward(st), self.params.local_ratio);
+        // The distance term the step computed (the same value as `global_reward`).
+        let (global, rho) = (-st.last_sum_min, self.params.local_ratio);
         for (i, r) in out.iter_mut().enumerate() {
             *r = (global * (1.0 - rho) + self.local_reward(st, i) * rho) as f32;
         }
@@ -399,7 +404,13 @@ impl Env for Spread {
     }
 
     fn blank_state(&self) -> SpreadState {
-        SpreadState { world: self.world.blank_state(), t: 0, collisions: 0, sum_mean_min_dist: 0.0 }
+        SpreadState {
+            world: self.world.blank_state(),
+            t: 0,
+            collisions: 0,
+            sum_mean_min_dist: 0.0,
+            last_sum_min: 0.0,
+        }
     }
 
     fn reset(&self, st: &mut SpreadState, rng: &mut EnvRng) {
@@ -430,6 +441,7 @@ impl Env for Spread {
         for k in 0..l {
             sum_min += self.min_dist(st, k);
         }
+        st.last_sum_min = sum_min;
         let pairs = self.collision_pairs(st);
         st.collisions += pairs;
         st.sum_mean_min_dist += sum_min / l as f64;

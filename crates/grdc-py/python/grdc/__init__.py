@@ -74,6 +74,8 @@ class MultiAgentEnv:
             raise ValueError(f"actions: integers expected, got an array of {acts.dtype}")
         # `VecEnv.step` takes every integer dtype and names a value out of range (a cast to
         # int64 would wrap a large uint64).
+        # In native byte order (an array read from a buffer may be big-endian).
+        acts = acts.astype(acts.dtype.newbyteorder("="), copy=False)
         self._out = self._env.step(np.ascontiguousarray(acts).reshape(1, -1))
         terminated = bool(self._out["terminated"][0] or self._out["truncated"][0])
         info = {}

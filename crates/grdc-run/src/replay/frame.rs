@@ -111,7 +111,10 @@ impl Frame {
                 }
             }
         }
-        self.vision_radius.map_or(Ok(()), |r| extent("vision_radius", r))?;
+        // Any non-negative radius: a ring larger than the view is not drawn.
+        if let Some(r) = self.vision_radius.filter(|r| !(r.is_finite() && *r >= 0.0)) {
+            return Err(format!("vision_radius {r} is not a finite number ≥ 0"));
+        }
         for (k, e) in self.events.iter().enumerate() {
             if e.2 >= MAX_UNIT_ID || e.3 >= MAX_UNIT_ID {
                 return Err(format!(
@@ -125,7 +128,8 @@ impl Frame {
 }
 
 /// Read every frame as [`Frame`] and check it: an object with the fields above, every
-/// coordinate finite and within [`MAX_EXTENT`], sizes and radii in `[0, MAX_EXTENT]`, unit
+/// coordinate finite and within [`MAX_EXTENT`], sizes and unit radii in `[0, MAX_EXTENT]`, a
+/// vision radius finite and `≥ 0`, unit
 /// ids below [`MAX_UNIT_ID`], and the same kind of frame throughout (units in every frame
 /// or in none). The error names the frame.
 pub(crate) fn parse_frames(frames: &[Value]) -> Result<Vec<Frame>, String> {

@@ -140,7 +140,8 @@ fn label(area: &Area, text: &str, at: (i32, i32), size: u32) -> Drawn {
 fn draw_particles(area: &Area, ep: &ReplayEpisode, t: usize, f: &Frame, view: &View) -> Drawn {
     let n = ep.spec.n_agents.min(f.entities.len());
     let agents: Vec<(i32, i32)> = f.entities[..n].iter().map(|e| view.px(e.x, e.y)).collect();
-    if let Some(r) = f.vision_radius {
+    // A ring wider than twice the image (a "see everything" radius) would lie outside it.
+    if let Some(r) = f.vision_radius.filter(|&r| view.len(r) <= 2 * GIF_SIZE as i32) {
         for &a in &agents {
             let ring = RGBColor(67, 99, 216).mix(0.25).stroke_width(1);
             drawn(area.draw(&Circle::new(a, view.len(r), ring)))?;

@@ -533,8 +533,8 @@ mod tests {
             ),
             (
                 false,
-                |e| e.frames[0]["vision_radius"] = serde_json::json!(1e9),
-                "frame 0: vision_radius 1000000000 is not in",
+                |e| e.frames[0]["vision_radius"] = serde_json::json!(-0.5),
+                "frame 0: vision_radius -0.5 is not a finite number",
             ),
             (
                 false,
@@ -550,6 +550,14 @@ mod tests {
             assert!(e.contains(says), "{says}: {e}");
             assert!(super::gif::replay_gif(&ep).is_err(), "{says}: the GIF is refused too");
         }
+        // A "see everything" vision radius is a legitimate parameter: valid, and drawn
+        // without its rings, which would lie outside the image.
+        let mut wide = particle.clone();
+        for f in &mut wide.frames {
+            f["vision_radius"] = serde_json::json!(1e9);
+        }
+        wide.validate().unwrap();
+        assert!(super::gif::replay_gif(&wide).is_ok());
     }
 
     #[test]

@@ -187,7 +187,23 @@ impl TrainConfig {
         self.comm.validate()?;
         self.g2anet.validate()?;
         self.masia.validate()?;
-        // MASIA predicts `pred_len` steps ahead inside a chunk.
+        self.tgcnet.validate()?;
+        self.t2mac.validate()?;
+        self.rode.validate()?;
+        self.roma.validate()?;
+        self.eval.validate()?;
+        self.checkpoint.validate()
+    }
+}
+
+impl TrainConfig {
+    /// The checks between options that a new configuration gets besides
+    /// [`TrainConfig::validate`] ([`load`] makes them; a run's saved configuration from a
+    /// build before them still loads, as it trained): [`grdc_algos::PpoConfig::check_lengths`], and
+    /// MASIA's `pred_len` below `ppo.chunk_len` (a prediction of `K` steps ahead needs
+    /// `K + 1` steps of a chunk).
+    pub fn check_new(&self) -> Result<(), OptionError> {
+        self.ppo.check_lengths()?;
         if self.algo == "masia" && self.masia.pred_len >= self.ppo.chunk_len {
             let message = format!(
                 "{} is not below ppo.chunk_len = {}: a prediction of K steps ahead needs K + 1 \
@@ -196,12 +212,7 @@ impl TrainConfig {
             );
             return Err(Section("masia").error("pred_len", message));
         }
-        self.tgcnet.validate()?;
-        self.t2mac.validate()?;
-        self.rode.validate()?;
-        self.roma.validate()?;
-        self.eval.validate()?;
-        self.checkpoint.validate()
+        Ok(())
     }
 }
 
@@ -220,7 +231,7 @@ fn one_directory(key: &'static str, name: &str) -> Result<(), OptionError> {
 /// [`TrainConfig::validate`] of a configuration built from `layers`, the error naming the
 /// layer that set the option.
 fn validated(cfg: TrainConfig, layers: &Layers) -> Result<TrainConfig, ConfigError> {
-    cfg.validate().map_err(|e| {
+    cfg.validate().and_then(|()| cfg.check_new()).map_err(|e| {
         let key = e.path();
         let source_name = layers.source_of(&key).unwrap_or("defaults").to_string();
         ConfigError::Invalid { key, source_name, message: e.message }
@@ -476,17 +487,18 @@ mod tests {
         let mut cfg = TrainConfig { algo: "masia".into(), ..TrainConfig::default() };
         cfg.ppo.chunk_len = 2;
         cfg.masia.pred_len = 2;
-        let e = cfg.validate().unwrap_err();
+        assert_eq!(cfg.validate(), Ok(()), "a saved configuration still loads");
+        let e = cfg.check_new().unwrap_err();
         assert_eq!(e.path(), "masia.pred_len");
         assert!(e.message.contains("2 is not below ppo.chunk_len = 2"), "{}", e.message);
         cfg.masia.pred_len = 1;
-        assert_eq!(cfg.validate(), Ok(()));
+        assert_eq!(cfg.check_new(), Ok(()));
         let mappo = TrainConfig { algo: "mappo".into(), masia: cfg.masia.clone(), ..cfg.clone() };
         let mappo = TrainConfig {
             masia: grdc_algos::masia::MasiaConfig { pred_len: 99, ..mappo.masia.clone() },
             ..mappo
         };
-        assert_eq!(mappo.validate(), Ok(()));
+        assert_eq!(mappo.check_new(), Ok(()));
     }
 
     /// The resolved configuration of `src` and the layer that set `key`.

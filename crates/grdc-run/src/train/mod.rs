@@ -846,43 +846,44 @@ fn evaluate_recording(
     let episodes = cfg.eval.episodes;
     let ne = cfg.eval.num_envs.min(episodes);
     let mut env = registry::make(&cfg.env, &cfg.env_params, ne, cfg.seed, rng::domain::EVAL_ENV)?;
+    let greedy = cfg.eval.greedy;
+    let file = |eps: &[crate::evalfile::Episode]| {
+        EvalFile::from_episodes(EvalKind::Final, env_step, env_step, greedy, cfg.seed, eps)
+    };
+    let actor = eval::Actor::Learned { policy, greedy };
+    let Some(path) = roles else {
+        // No telemetry to write: the policy records none (a periodic evaluation).
+        return Ok(file(&eval::run_episodes(env.as_mut(), actor, episodes, cfg.seed)?)?);
+    };
     let mut writer = None;
     let mut failure = None;
-    let eps = eval::run_episodes_observed(
-        env.as_mut(),
-        eval::Actor::Learned { policy, greedy: cfg.eval.greedy },
-        episodes,
-        cfg.seed,
-        &mut |t| {
-            let Some(path) = roles else { return };
-            if failure.is_some() {
-                return;
-            }
-            if writer.is_none() {
-                match RoleTelemetryWriter::create(path) {
-                    Ok(w) => writer = Some(w),
-                    Err(e) => {
-                        failure = Some((path.to_path_buf(), e));
-                        return;
-                    }
+    let eps = eval::run_episodes_observed(env.as_mut(), actor, episodes, cfg.seed, &mut |t| {
+        if failure.is_some() {
+            return;
+        }
+        if writer.is_none() {
+            match RoleTelemetryWriter::create(path) {
+                Ok(w) => writer = Some(w),
+                Err(e) => {
+                    failure = Some((path.to_path_buf(), e));
+                    return;
                 }
             }
-            if let Some(w) = writer.as_mut()
-                && let Err(e) = w.write(t.episode, t.step, t.env, &t.data)
-            {
-                failure = Some((path.to_path_buf(), e));
-            }
-        },
-    )?;
+        }
+        if let Some(w) = writer.as_mut()
+            && let Err(e) = w.write(t.episode, t.step, t.env, &t.data)
+        {
+            failure = Some((path.to_path_buf(), e));
+        }
+    })?;
     if let Some((path, e)) = failure {
         return Err(RunError::Checkpoint { path, message: e.to_string() });
     }
     if let Some(w) = writer {
-        let path = roles.map(Path::to_path_buf).unwrap_or_default();
+        let path = path.to_path_buf();
         w.finish().map_err(|e| RunError::Checkpoint { path, message: e.to_string() })?;
     }
-    let greedy = cfg.eval.greedy;
-    Ok(EvalFile::from_episodes(EvalKind::Final, env_step, env_step, greedy, cfg.seed, &eps)?)
+    Ok(file(&eps)?)
 }
 
 /// `episodes` episodes of `policy` (greedy per `cfg.eval.greedy`) on the absolute metric's
