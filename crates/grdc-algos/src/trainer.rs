@@ -280,7 +280,7 @@ pub enum TrainError {
     /// An update produced a non-finite loss, gradient norm or parameter.
     #[error(
         "iteration {iteration} (env step {env_step}): {what}: the update diverged (a learning \
-         rate or gradient-norm clip too large?); the newest checkpoint is from before it"
+         rate or gradient-norm clip too large?)"
     )]
     Diverged {
         /// The iteration whose update diverged (1-based).

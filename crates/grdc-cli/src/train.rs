@@ -309,7 +309,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         outln!("run directory: {}", out.run_dir.display());
         outln!("env steps: {} ({:.0} env-steps/s)", out.env_step, out.sps);
         if let Some(ev) = &out.final_eval {
-            outln!("final greedy evaluation ({} episodes): {}", ev.episodes, scores(ev));
+            let how = if ev.greedy { "greedy" } else { "sampled" };
+            outln!("final {how} evaluation ({} episodes): {}", ev.episodes, scores(ev));
             print_random_reference(&cfg, ev)?;
         }
         if !out.completed {

@@ -230,6 +230,8 @@ fn analyse_of_a_run_without_role_data_fails_clearly() {
     let o = grdc(&["analyse", dir.path().to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("roles.jsonl"), "{}", text(&o.stderr));
+    // Nothing is left behind, not even an empty `analysis/`.
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
 }
 
 #[test]

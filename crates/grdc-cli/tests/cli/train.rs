@@ -740,8 +740,17 @@ fn a_diverging_run_stops_marked_failed_with_a_readable_checkpoint() {
         serde_json::from_slice(&std::fs::read(run.join("run.json")).unwrap()).unwrap();
     assert_eq!(m["status"].as_str(), Some("failed"));
     assert!(m["error"].as_str().unwrap().contains("the update diverged"), "{m}");
-    // Every checkpoint it left is from before the divergence and loads.
+    // It diverges at iteration 4 (env step 160): the error names the newest checkpoint,
+    // every checkpoint it left is from before the divergence and loads.
+    assert!(err.contains("the newest checkpoint, from env step 120, is from before it"), "{err}");
     ok(&grdc_in(tmp.path(), &["eval", run.to_str().unwrap(), "--episodes", "2"]));
+    // Without a checkpoint before it, the error says so rather than pointing to one.
+    args.extend(["--set", "checkpoint.interval=400", "--set", "eval.interval=400"]);
+    args.extend(["--out", "late"]);
+    let err = String::from_utf8_lossy(&tiny(tmp.path(), &args).stderr).into_owned();
+    assert!(err.contains("iteration 4 (env step 160)"), "{err}");
+    assert!(err.contains("the run has no checkpoint yet"), "{err}");
+    assert!(!err.contains("the newest checkpoint"), "{err}");
 }
 
 #[test]
@@ -1029,6 +1038,7 @@ fn train_ends_with_the_random_policy_on_the_same_starting_states() {
     );
     assert!(s.contains(&want), "{want}\n{s}");
     assert!(s.contains("paired mean_step_reward difference, trained − random: "), "{s}");
+    assert!(s.contains("final greedy evaluation (2 episodes): "), "{s}");
     // With more episodes than envs later episodes start elsewhere: no pairing is claimed.
     let out = tmp.path().join("three");
     let o = loud(&[
@@ -1038,12 +1048,16 @@ fn train_ends_with_the_random_policy_on_the_same_starting_states() {
         "40",
         "--set",
         "eval.episodes=3",
+        "--set",
+        "eval.greedy=false",
         "--out",
         out.to_str().unwrap(),
     ]);
     ok(&o);
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.contains("random policy on the same evaluation envs: "), "{s}");
+    // A sampled evaluation is not called greedy.
+    assert!(s.contains("final sampled evaluation (3 episodes): "), "{s}");
     assert!(!s.contains("paired"), "{s}");
     // Quiet runs print nothing.
     let out = tmp.path().join("quiet");

@@ -255,34 +255,20 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
             ),
         });
     }
-    std::fs::create_dir_all(out)
-        .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
-    crate::atomic::remove_dead_temp_files(out)
-        .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
-    let mut written = Vec::new();
-    let mut pca_fitted = None;
-    let mut both = |stem: &str, f: &dyn Fn(&Path) -> Result<(), AnalyseError>| {
-        for ext in ["svg", "png"] {
-            let p = out.join(format!("{stem}.{ext}"));
-            f(&p)?;
-            written.push(p);
-        }
-        Ok::<(), AnalyseError>(())
+    // Every figure's data is gathered before the output directory is made, so that a run
+    // with nothing to draw is refused without leaving an empty `analysis/` behind.
+    let heatmap = match find_role_telemetry(run) {
+        Some(path) => first_episode_roles(&read_roles(&path)?)
+            .map_err(|message| AnalyseError::Read { path: path.clone(), message })?,
+        None => None,
     };
-    if let Some(path) = find_role_telemetry(run)
-        && let Some(m) = first_episode_roles(&read_roles(&path)?)
-            .map_err(|message| AnalyseError::Read { path: path.clone(), message })?
-    {
-        both("roles_heatmap", &|p| write_role_heatmap(p, &m))?;
-    }
-    if let Some(protos) = newest_prototypes(run)? {
+    let pca = newest_prototypes(run)?.map(|protos| {
         // Fitted on the active prototypes, pruned ones projected onto their axes; on all of
         // them when fewer than two are active (one point spans no axis).
         let (rows, fit) = pca_fit(&protos.active);
         let pca = principal_components_of(&protos.data, protos.k, protos.d, 3, &rows);
-        both("prototypes_pca", &|p| write_pca(p, &pca, &protos.active, fit))?;
-        pca_fitted = Some(fit);
-    }
+        (pca, protos.active, fit)
+    });
     let mut actions = ActionSource::Replays(episodes.len());
     if episodes.is_empty() && record > 0 {
         match record_checkpoint_episodes(run, record)? {
@@ -296,17 +282,38 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
     let ra = role_actions(&episodes);
     if ra.roles.is_empty() {
         actions = ActionSource::None;
-    } else {
-        let env = episodes[0].env.clone();
-        both("role_actions", &|p| write_action_histograms(p, &ra, &env))?;
     }
-    if written.is_empty() {
+    if heatmap.is_none() && pca.is_none() && ra.roles.is_empty() {
         return Err(AnalyseError::NoData(format!(
             "{}: no role telemetry (eval/roles.jsonl), no checkpoint with prototypes and no \
              replays with roles and actions (replays/*.json)",
             run.display()
         )));
     }
+    std::fs::create_dir_all(out)
+        .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
+    crate::atomic::remove_dead_temp_files(out)
+        .map_err(|e| AnalyseError::Read { path: out.to_path_buf(), message: e.to_string() })?;
+    let mut written = Vec::new();
+    let mut both = |stem: &str, f: &dyn Fn(&Path) -> Result<(), AnalyseError>| {
+        for ext in ["svg", "png"] {
+            let p = out.join(format!("{stem}.{ext}"));
+            f(&p)?;
+            written.push(p);
+        }
+        Ok::<(), AnalyseError>(())
+    };
+    if let Some(m) = &heatmap {
+        both("roles_heatmap", &|p| write_role_heatmap(p, m))?;
+    }
+    if let Some((pca, active, fit)) = &pca {
+        both("prototypes_pca", &|p| write_pca(p, pca, active, *fit))?;
+    }
+    if !ra.roles.is_empty() {
+        let env = episodes[0].env.clone();
+        both("role_actions", &|p| write_action_histograms(p, &ra, &env))?;
+    }
+    let pca_fitted = pca.map(|(_, _, fit)| fit);
     Ok(Analysis { written, pca: pca_fitted, actions })
 }
 

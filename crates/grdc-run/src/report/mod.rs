@@ -373,6 +373,23 @@ pub fn build_report(dirs: &[PathBuf], opts: &ReportOptions) -> Report {
     Report::from_runs(runs, problems, opts)
 }
 
+/// Where a problem of several runs lies: the deepest directory that holds the `levels`-th
+/// ancestor of every run directory in `dirs` (1: `runs/cn_mappo` of `runs/cn_mappo/0`; 2:
+/// `runs`), or `.` where they share none (runs given one by one, from several roots).
+fn common_location<'a>(dirs: impl IntoIterator<Item = &'a Path>, levels: usize) -> PathBuf {
+    let mut common: Option<Vec<std::path::Component<'a>>> = None;
+    for dir in dirs {
+        let up: Vec<_> =
+            dir.ancestors().nth(levels).unwrap_or(Path::new("")).components().collect();
+        common = Some(match common {
+            None => up,
+            Some(c) => c.iter().zip(&up).take_while(|(a, b)| a == b).map(|(a, _)| *a).collect(),
+        });
+    }
+    let path: PathBuf = common.unwrap_or_default().iter().collect();
+    if path.as_os_str().is_empty() { PathBuf::from(".") } else { path }
+}
+
 /// A problem for every (method, task) whose seeds were trained with different
 /// configurations ([`consistency::differences`]).
 fn check_cells_alike(
@@ -386,9 +403,8 @@ fn check_cells_alike(
     for ((algo, task), runs) in cells {
         let diffs = consistency::differences(&runs);
         if !diffs.is_empty() {
-            let first = &runs[0].dir;
             problems.push(Problem {
-                path: first.parent().unwrap_or(first).to_path_buf(),
+                path: common_location(runs.iter().map(|r| r.dir.as_path()), 1),
                 message: consistency::message(&display_algo(algo), &task.env, &diffs),
             });
         }
@@ -409,10 +425,9 @@ fn check_tasks_alike(
         let mut diffs = protocol::differences(&methods);
         diffs.extend(protocol::env_versions(&methods));
         if !diffs.is_empty() {
-            let first = &methods.values().next().expect("a task has runs")[0].dir;
-            let root = first.parent().and_then(Path::parent).unwrap_or(first);
+            let dirs = methods.values().flatten().map(|r| r.dir.as_path());
             problems.push(Problem {
-                path: root.to_path_buf(),
+                path: common_location(dirs, 2),
                 message: protocol::message(&task.env, &diffs),
             });
         }
@@ -532,13 +547,9 @@ impl Report {
             }
         }
         for (family, why) in marl_eval::incompatible(&runs) {
-            let root = runs
-                .iter()
-                .find(|r| r.manifest.env_family == family)
-                .and_then(|r| r.dir.parent().and_then(Path::parent))
-                .map_or_else(PathBuf::new, Path::to_path_buf);
+            let dirs = runs.iter().filter(|r| r.manifest.env_family == family);
             problems.push(Problem {
-                path: root,
+                path: common_location(dirs.map(|r| r.dir.as_path()), 2),
                 message: format!("family `{family}` is left out of marl_eval.json: {why}"),
             });
         }
@@ -1180,6 +1191,21 @@ fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A problem of several runs names the directory they share, never an empty path.
+    #[test]
+    fn a_problem_of_several_runs_names_the_directory_they_share() {
+        let at = |dirs: &[&str], levels| common_location(dirs.iter().map(Path::new), levels);
+        assert_eq!(at(&["runs/cn_mappo/0", "runs/cn_mappo/1"], 1), Path::new("runs/cn_mappo"));
+        assert_eq!(at(&["runs/cn_mappo/0"], 1), Path::new("runs/cn_mappo"));
+        assert_eq!(at(&["runs/cn_mappo/0", "runs/cn_grdc/3"], 2), Path::new("runs"));
+        assert_eq!(at(&["a/x/cn_mappo/0", "a/y/cn_mappo/0"], 1), Path::new("a"));
+        assert_eq!(at(&["/r/cn_mappo/0", "/s/cn_mappo/1"], 1), Path::new("/"));
+        // A run given by itself (`grdc report runs dup0`) and runs of several roots.
+        assert_eq!(at(&["dup0"], 1), Path::new("."));
+        assert_eq!(at(&["runs/cn_mappo/0", "dup0"], 1), Path::new("."));
+        assert_eq!(at(&["a/cn/0", "b/cn/0"], 2), Path::new("."));
+    }
 
     #[test]
     fn latex_escapes_every_special_character() {

@@ -122,6 +122,15 @@ pub enum RunError {
     /// Trainer.
     #[error(transparent)]
     Train(#[from] TrainError),
+    /// An update diverged ([`TrainError::Diverged`]): nothing of that iteration was logged
+    /// or checkpointed.
+    #[error("{source}; {}", newest_checkpoint_note(*.newest))]
+    Diverged {
+        /// The trainer's error, naming the iteration, the env step and the value.
+        source: TrainError,
+        /// The env step of the run's newest checkpoint when it diverged (`None`: none yet).
+        newest: Option<u64>,
+    },
     /// A tensor file could not be read or does not fit (the error names the file).
     #[error(transparent)]
     Nn(#[from] grdc_nn::NnError),
@@ -552,6 +561,14 @@ fn train_inner(
     outcome
 }
 
+/// What a diverged run has left to evaluate or resume from: its newest checkpoint, or none.
+fn newest_checkpoint_note(newest: Option<u64>) -> String {
+    match newest {
+        Some(step) => format!("the newest checkpoint, from env step {step}, is from before it"),
+        None => "the run has no checkpoint yet (`grdc train --resume` starts it over)".into(),
+    }
+}
+
 /// The training loop of [`train_inner`] on the opened run directory `run`.
 fn train_opened(
     cfg: &TrainConfig,
@@ -627,7 +644,12 @@ fn train_opened(
     while trainer.env_step < cfg.total_steps && trainer.env_step < stop_at {
         let prev = trainer.env_step;
         let t0 = Instant::now();
-        let stats = trainer.iterate(env.as_mut())?;
+        let stats = trainer.iterate(env.as_mut()).map_err(|e| match e {
+            TrainError::Diverged { .. } => {
+                RunError::Diverged { source: e, newest: store.latest().ok().flatten() }
+            }
+            e => e.into(),
+        })?;
         let secs = t0.elapsed().as_secs_f64();
         let now = trainer.env_step;
         let last = now >= cfg.total_steps;

@@ -107,6 +107,7 @@ fn analyse_of_an_empty_run_names_what_it_looked_for() {
     let e = analyse_run(dir.path(), &dir.path().join("a"), 8).unwrap_err();
     assert!(matches!(e, AnalyseError::NoData(_)));
     assert!(e.to_string().contains("roles.jsonl"), "{e}");
+    assert!(!dir.path().join("a").exists(), "refused before the output directory is made");
 }
 
 #[test]
