@@ -22,11 +22,11 @@ pub struct BenchEnvArgs {
     /// Vector steps per measurement (default: as many as fit in `--seconds`).
     #[arg(long, value_parser = crate::count::<usize>)]
     steps: Option<usize>,
-    /// Seconds per measurement when `--steps` is not given.
+    /// Seconds per measurement when `--steps` is not given (at most a day).
     #[arg(long, default_value_t = 1.0, value_parser = crate::seconds, allow_negative_numbers = true)]
     seconds: f64,
-    /// Rayon threads, e.g. `1,2` (0 = rayon's default).
-    #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "0")]
+    /// Rayon threads, e.g. `1,2` (0 = rayon's default; at most 1024).
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "0", value_parser = crate::bench_threads)]
     threads: Vec<usize>,
     /// Smallest number of envs one parallel task steps.
     #[arg(long, value_parser = crate::count::<usize>)]

@@ -28,8 +28,8 @@ pub struct EvalArgs {
     /// A checkpoint directory (`runs/<exp>/<seed>/checkpoints/<step>`) or a run directory
     /// (its newest checkpoint). Optional with `--env` for random/heuristic policies.
     pub checkpoint: Option<PathBuf>,
-    /// Number of episodes.
-    #[arg(long, default_value_t = 32, value_parser = crate::count::<usize>)]
+    /// Number of episodes (1 to 2²⁴).
+    #[arg(long, default_value_t = 32, value_parser = crate::count_at_most::<usize, { crate::MAX_EPISODES }>)]
     pub episodes: usize,
     /// Who acts.
     #[arg(long, value_enum, default_value_t = PolicyKind::Learned)]

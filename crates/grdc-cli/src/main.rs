@@ -103,10 +103,64 @@ where
     }
 }
 
-/// The value parser of a duration flag in seconds: a finite number `> 0`.
+/// The most episodes `grdc eval --episodes` takes (as `eval.episodes`), and the most a
+/// replay records to reach `--episode K`.
+pub(crate) const MAX_EPISODES: u64 = grdc_run::train::config::MAX_EVAL_EPISODES;
+/// The most episodes `grdc analyse --episodes` records (each is kept whole in memory).
+pub(crate) const MAX_ANALYSE_EPISODES: u64 = 1 << 16;
+/// The most bootstrap replicates a report draws (each cell keeps one value per replicate).
+pub(crate) const MAX_BOOTSTRAP_REPS: u64 = 10_000_000;
+/// The most threads a benchmark starts (a pool of 10⁵ takes minutes to start).
+pub(crate) const MAX_BENCH_THREADS: u64 = 1024;
+/// The longest measurement `--seconds` takes: a day.
+pub(crate) const MAX_SECONDS: f64 = 86_400.0;
+
+/// The value parser of a count flag with an upper bound: [`count`], at most `MAX`, so that
+/// a value whose memory or time no machine has is an error naming the flag rather than an
+/// abort or a command that never ends.
+pub(crate) fn count_at_most<T, const MAX: u64>(text: &str) -> Result<T, String>
+where
+    T: std::str::FromStr<Err = std::num::ParseIntError> + PartialEq + From<u8> + Copy,
+    u64: TryFrom<T>,
+{
+    let v = count::<T>(text)?;
+    match u64::try_from(v) {
+        Ok(n) if n <= MAX => Ok(v),
+        _ => Err(format!("{text} is more than {MAX}, the most this flag takes")),
+    }
+}
+
+/// The value parser of an episode index (`grdc replay --episode K`): 0 up to
+/// [`MAX_EPISODES`] − 1.
+pub(crate) fn episode_index(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(v) if (v as u64) < MAX_EPISODES => Ok(v),
+        Ok(_) => Err(format!(
+            "{text} is more than {}, the last episode this flag takes",
+            MAX_EPISODES - 1
+        )),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// The value parser of a thread-count flag of a benchmark: 0 (rayon's default) up to
+/// [`MAX_BENCH_THREADS`].
+pub(crate) fn bench_threads(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(v) if v as u64 <= MAX_BENCH_THREADS => Ok(v),
+        Ok(_) => Err(format!("{text} is more than {MAX_BENCH_THREADS}, the most this flag takes")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// The value parser of a duration flag in seconds: a finite number `> 0`, at most
+/// [`MAX_SECONDS`].
 pub(crate) fn seconds(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
-        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        Ok(v) if v > 0.0 && v <= MAX_SECONDS => Ok(v),
+        Ok(v) if v > MAX_SECONDS => {
+            Err(format!("{v} is more than {MAX_SECONDS} seconds (a day), the most this flag takes"))
+        }
         Ok(v) => Err(format!("{v} is not a positive number of seconds")),
         Err(e) => Err(e.to_string()),
     }

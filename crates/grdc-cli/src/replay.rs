@@ -29,8 +29,9 @@ pub struct ReplayArgs {
     /// `--policy`, a run without recorded episodes is recorded with its newest checkpoint.
     pub run: Option<PathBuf>,
     /// Which episode: the K-th file of `replays/` (sorted by name), or the K-th recorded
-    /// episode (0 = the first, the default). An episode file is one episode: refused there.
-    #[arg(long, value_name = "K")]
+    /// episode (0 = the first, the default; below 2²⁴). An episode file is one episode:
+    /// refused there.
+    #[arg(long, value_name = "K", value_parser = crate::episode_index)]
     pub episode: Option<usize>,
     /// Output file: an HTML page, or an animated GIF when it ends in `.gif` (default: an
     /// HTML page next to the episode file, in the run's `replays/`, or

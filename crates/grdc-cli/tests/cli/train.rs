@@ -979,7 +979,7 @@ fn a_configuration_the_registries_refuse_announces_no_run_and_starts_no_seed() {
 }
 
 #[test]
-fn count_and_duration_flags_refuse_zero_naming_the_flag() {
+fn count_and_duration_flags_refuse_zero_and_the_unreachable_naming_the_flag() {
     let tmp = tempfile::tempdir().unwrap();
     let cases: &[(&[&str], &str)] = &[
         (&["eval", "--env", "pp", "--policy", "random", "--episodes", "0"], "--episodes"),
@@ -997,6 +997,15 @@ fn count_and_duration_flags_refuse_zero_naming_the_flag() {
         (&["train", "--seeds", "0..1", "--jobs", "0"], "--jobs"),
         // A seed a configuration cannot hold (TOML integers are i64).
         (&["train", "--seed", "18446744073709551615"], "--seed"),
+        // Values whose memory or time no machine has: an error, not an abort or a panic.
+        (&["eval", "--env", "pp", "--policy", "random", "--episodes", "16777217"], "--episodes"),
+        (&["analyse", ".", "--episodes", "99999999999"], "--episodes"),
+        (&["report", ".", "--bootstrap-reps", "99999999999999"], "--bootstrap-reps"),
+        (&["report", ".", "--poi-reps", "99999999999999"], "--poi-reps"),
+        (&["bench", "env", "--env", "cn", "--seconds", "1e20"], "--seconds"),
+        (&["bench", "env", "--env", "cn", "--threads", "100000"], "--threads"),
+        (&["bench", "nn", "--threads", "100000"], "--threads"),
+        (&["replay", "--env", "pp", "--policy", "random", "--episode", "99999999999"], "--episode"),
     ];
     for (args, flag) in cases {
         let o = grdc_in(tmp.path(), args);

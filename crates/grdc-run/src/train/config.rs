@@ -20,6 +20,8 @@ use crate::config::{ConfigError, Layers, PresetKind, Presets, Source};
 pub const DEFAULT_ENV: &str = "pp";
 /// Default algorithm preset.
 pub const DEFAULT_ALGO: &str = "mappo";
+/// The most episodes one evaluation plays (`eval.episodes`, `grdc eval --episodes`).
+pub const MAX_EVAL_EPISODES: u64 = 1 << 24;
 
 /// Periodic evaluation (`[eval]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -44,7 +46,7 @@ impl EvalConfig {
     /// Check the ranges (`episodes`, `num_envs` at least 1).
     pub fn validate(&self) -> Result<(), OptionError> {
         let s = Section("eval");
-        s.count("episodes", self.episodes as u64, 1 << 24)?;
+        s.count("episodes", self.episodes as u64, MAX_EVAL_EPISODES)?;
         s.count("num_envs", self.num_envs as u64, 1 << 20)
     }
 }
