@@ -131,6 +131,8 @@ fn main() {
     let mut window: Vec<f64> = Vec::new();
     for it in 1..=iters {
         let st = trainer.iterate(&mut *env).expect("iterate");
+        // GRDC's prune lines, on standard error beside the JSON lines.
+        st.update.notes.iter().for_each(|n| eprintln!("{n}"));
         for (r, l) in st.rollout.returns.iter().zip(&st.rollout.lengths) {
             window.push(r / f64::from((*l).max(1)));
         }

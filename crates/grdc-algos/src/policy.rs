@@ -413,6 +413,14 @@ pub trait Policy: Send + Sync {
         Vec::new()
     }
 
+    /// Lines for the user about what the last [`Policy::after_update`] did (GRDC: the
+    /// prototypes it pruned), handed over once. The trainer puts them in
+    /// [`crate::UpdateStats::notes`]; the caller prints them beside its progress display, or
+    /// not at all when it is quiet. A policy never writes to standard error itself.
+    fn take_notes(&mut self) -> Vec<String> {
+        Vec::new()
+    }
+
     /// Hook after the trainer restored the parameters from a checkpoint (e.g. to rebuild a
     /// copy of them that is not saved).
     fn after_load(&mut self) {}

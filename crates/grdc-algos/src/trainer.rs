@@ -514,6 +514,8 @@ pub struct UpdateStats {
     pub critic_grad_norm: f64,
     /// Policy-specific values (stats of [`crate::policy::ActorEval`] and of the update hook).
     pub extra: Vec<(String, f64)>,
+    /// Lines for the user from the update hook ([`Policy::take_notes`]), e.g. GRDC's prunes.
+    pub notes: Vec<String>,
 }
 
 /// Everything one [`Trainer::iterate`] produced.
@@ -706,6 +708,7 @@ impl Trainer {
         self.iteration += 1;
         let info = UpdateInfo { iteration: self.iteration, env_step: self.env_step };
         update.extra.extend(self.policy.after_update(&info, &mut self.actor_opt));
+        update.notes = self.policy.take_notes();
         self.buf.roll_over(self.z);
         Ok(IterationStats { rollout, update })
     }

@@ -133,6 +133,16 @@ impl Progress {
         }
     }
 
+    /// A line for the user during the run (a GRDC prune): printed above the bar, or to
+    /// standard error beside plain lines; nothing when quiet.
+    pub fn note(&mut self, line: &str) {
+        match &mut self.sink {
+            Sink::Bar(bar) => bar.suspend(|| eprint_best_effort(line)),
+            Sink::Plain { .. } => eprint_best_effort(line),
+            Sink::Quiet => {}
+        }
+    }
+
     /// Final display (always printed in plain mode).
     pub fn finish(&mut self, stats: &ProgressStats) {
         let eta = self.eta(stats.env_step);
@@ -188,6 +198,12 @@ pub fn format_duration(d: Duration) -> String {
     } else {
         format!("{s}s")
     }
+}
+
+/// `line` on standard error; one that cannot be written (a closed pipe, a full disk) is
+/// lost and nothing else.
+fn eprint_best_effort(line: &str) {
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
 }
 
 /// One plain progress line.

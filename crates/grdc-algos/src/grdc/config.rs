@@ -106,7 +106,8 @@ pub struct GrdcConfig {
     /// Reset the Adam moments of the whole prototype matrix after a prune, not only the
     /// pruned rows (default false).
     pub reset_whole_matrix: bool,
-    /// Print one line per prune to stderr (default true).
+    /// One line per prune for the user (default true): [`crate::Policy::take_notes`], which
+    /// `grdc train` prints to stderr unless quiet.
     pub log_prunes: bool,
 }
 

@@ -13,8 +13,6 @@
 //! (every shard), from [`Policy::pooled_actor_loss`] (`regularisers` (R5)–(R6)). The critic target (`gae` or `td_target`) is the chassis'
 //! `ppo.critic_target` (`configs/algo/grdc.toml` selects the target critic).
 
-use std::io::Write as _;
-
 use grdc_nn::{Adam, Mode, ParamStore, Tape, Var};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -51,6 +49,8 @@ pub struct GrdcPolicy {
     telemetry: bool,
     /// Role data of every env at the last act while `telemetry` is on.
     last: Vec<RoleStep>,
+    /// Prune lines of the last update ([`Policy::take_notes`]).
+    notes: Vec<String>,
     scratch: Scratch,
 }
 
@@ -105,6 +105,7 @@ impl GrdcPolicy {
             seed,
             telemetry: false,
             last: Vec::new(),
+            notes: Vec::new(),
             scratch: Scratch::default(),
         })
     }
@@ -315,6 +316,10 @@ impl Policy for GrdcPolicy {
         (loss, vec![("roles/entropy", h)])
     }
 
+    fn take_notes(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notes)
+    }
+
     fn after_update(&mut self, info: &UpdateInfo, actor_optim: &mut Adam) -> Vec<(String, f64)> {
         self.updates = info.iteration;
         let k = self.cfg.prototypes;
@@ -337,17 +342,14 @@ impl Policy for GrdcPolicy {
                 if self.cfg.log_prunes {
                     let usages: Vec<String> =
                         ev.pruned.iter().map(|&j| format!("{j}:{:.4}", ev.usage[j])).collect();
-                    // A standard error that cannot be written (a closed pipe, a full disk)
-                    // loses the line and nothing else.
-                    let _ = writeln!(
-                        std::io::stderr().lock(),
+                    self.notes.push(format!(
                         "grdc: update {} env step {}: pruned prototypes [{}] (usage fraction < {}), active {:?}",
                         ev.update,
                         info.env_step,
                         usages.join(", "),
                         self.cfg.kappa,
                         ev.active
-                    );
+                    ));
                 }
             }
         }

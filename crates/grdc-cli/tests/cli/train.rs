@@ -1048,22 +1048,28 @@ fn train_ends_with_the_random_policy_on_the_same_starting_states() {
     assert!(s.contains(&want), "{want}\n{s}");
     assert!(s.contains("paired mean_step_reward difference, trained − random: "), "{s}");
     assert!(s.contains("final greedy evaluation (2 episodes): "), "{s}");
+    // A budget of whole iterations counts to itself.
+    assert!(s.contains("env_step 40/40 "), "{s}");
     // With more episodes than envs later episodes start elsewhere: no pairing is claimed.
     let out = tmp.path().join("three");
     let o = loud(&[
         "--env",
         "cn3",
         "--steps",
-        "40",
+        "50",
         "--set",
         "eval.episodes=3",
         "--set",
         "eval.greedy=false",
+        "--plain",
         "--out",
         out.to_str().unwrap(),
     ]);
     ok(&o);
     let s = String::from_utf8_lossy(&o.stdout);
+    // The progress counts to the step the run ends at, its budget rounded up to whole
+    // iterations (of 40 env steps).
+    assert!(s.contains("ends at 80 env steps") && s.contains("env_step 80/80 "), "{s}");
     assert!(s.contains("random policy on the same evaluation envs: "), "{s}");
     // A sampled evaluation is not called greedy.
     assert!(s.contains("final sampled evaluation (3 episodes): "), "{s}");
@@ -1393,10 +1399,18 @@ fn grdc_resume_with_pruning_equals_an_uninterrupted_run() {
     ];
     let mut args: Vec<&str> = common.to_vec();
     args.extend(["--out", a.to_str().unwrap()]);
-    ok(&tiny(tmp.path(), &args));
+    let o = tiny(tmp.path(), &args);
+    ok(&o);
+    // Quiet: no prune line either.
+    assert_eq!(String::from_utf8_lossy(&o.stderr), "");
     let mut args: Vec<&str> = common.to_vec();
     args.extend(["--out", b.to_str().unwrap(), "--stop-at", "80"]);
-    ok(&tiny(tmp.path(), &args));
+    // Not quiet: the prune lines go to standard error, beside the progress lines.
+    assert_eq!(TINY[0], "-q");
+    let o = grdc_in(tmp.path(), &[&["train", "--plain"], &TINY[1..], &args].concat());
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("grdc: update 1 env step 40: pruned prototypes ["), "{err}");
     let run_b = b.join("pp3_grdc/0");
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_b.to_str().unwrap()]));
     let run_a = a.join("pp3_grdc/0");

@@ -635,8 +635,10 @@ fn train_opened(
     }
     let start = Instant::now();
     let start_step = trainer.env_step;
-    let mut progress =
-        Progress::new(cfg.total_steps, start_step, opts.progress, Duration::from_secs(2));
+    // The run trains whole iterations: the display counts to the step it will end at.
+    let end =
+        cfg.total_steps.div_ceil(trainer.steps_per_iteration()) * trainer.steps_per_iteration();
+    let mut progress = Progress::new(end, start_step, opts.progress, Duration::from_secs(2));
     let mut pstats = ProgressStats { env_step: start_step, ..Default::default() };
     let mut final_eval = None;
     let mut best = store.best()?;
@@ -650,6 +652,7 @@ fn train_opened(
             }
             e => e.into(),
         })?;
+        stats.update.notes.iter().for_each(|n| progress.note(n));
         let secs = t0.elapsed().as_secs_f64();
         let now = trainer.env_step;
         let last = now >= cfg.total_steps;
