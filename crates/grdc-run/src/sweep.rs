@@ -376,6 +376,12 @@ fn grid_points(
                 ));
             }
         }
+        if let Some(twice) = first_repeated(values.iter().map(value_name)) {
+            return Err(format!(
+                "{at}: two values name the run directory `{dotted}-{twice}` (a value twice, or \
+                 two spellings of one number)"
+            ));
+        }
         axes.push((dotted, values));
     }
     let mut points = vec![(String::new(), Vec::new())];
@@ -393,6 +399,19 @@ fn grid_points(
         points = next;
     }
     Ok(points)
+}
+
+/// The first item that `items` holds a second time.
+fn first_repeated<T: Ord>(items: impl IntoIterator<Item = T>) -> Option<T> {
+    let mut seen = std::collections::BTreeSet::new();
+    items.into_iter().find_map(|x| {
+        if seen.contains(&x) {
+            Some(x)
+        } else {
+            seen.insert(x);
+            None
+        }
+    })
 }
 
 /// A grid value as a name part: strings without their quotes, others as TOML writes them.
@@ -510,6 +529,12 @@ impl SweepPlan {
         for e in &spec.envs {
             validate_name("envs", e, path)?;
         }
+        // A name twice would be two jobs of one run directory, racing for its lock.
+        for (what, names) in [("algos", &spec.algos), ("envs", &spec.envs)] {
+            if let Some(twice) = first_repeated(names.iter()) {
+                return Err(invalid(format!("sweep.{what}: {twice:?} appears twice")));
+            }
+        }
         let runs_root = match &overrides.runs_root {
             Some(r) => r.clone(),
             None => PathBuf::from(spec.runs_root.unwrap_or_else(|| "runs".into())),
@@ -573,6 +598,13 @@ impl SweepPlan {
                     }
                 }
             }
+        }
+        // Every job has its own run directory (a grid point's method may spell another's).
+        if let Some(twice) = first_repeated(jobs.iter().map(|j| &j.out)) {
+            return Err(invalid(format!(
+                "two jobs of the grid would train one run directory, {}",
+                twice.display()
+            )));
         }
         Ok(Self { name, file: path.to_path_buf(), jobs, slurm: spec.slurm, ray: spec.ray })
     }
@@ -900,6 +932,23 @@ max_parallel = 3
         let text = "[sweep]\nalgos=[\"a/b\"]\nenvs=[\"b\"]\nseeds=\"0\"\n";
         let e = SweepPlan::from_str(p, text, "grdc").unwrap_err().to_string();
         assert!(e.contains("sweep.algos"), "{e}");
+        // A name or a grid value twice would be two jobs of one run directory.
+        for (text, says) in [
+            ("algos=[\"a\", \"a\"]\nenvs=[\"b\"]", "sweep.algos: \"a\" appears twice"),
+            ("algos=[\"a\"]\nenvs=[\"b\", \"c\", \"b\"]", "sweep.envs: \"b\" appears twice"),
+            (
+                "algos=[\"a\"]\nenvs=[\"b\"]\ngrid = { \"ppo.lr\" = [1e-3, 0.001] }",
+                "sweep.grid.ppo.lr: two values name the run directory `ppo.lr-0.001`",
+            ),
+            (
+                "algos=[\"a\", \"a_x-1\"]\nenvs=[\"b\"]\ngrid = { x = [\"1\", \"1_x-1\"] }",
+                "two jobs of the grid would train one run directory",
+            ),
+        ] {
+            let text = format!("[sweep]\n{text}\nseeds=\"0\"\n");
+            let e = SweepPlan::from_str(p, &text, "grdc").unwrap_err().to_string();
+            assert!(e.contains(says), "{text}: {e}");
+        }
         // Each case: (the [sweep] seeds, further tables, what the error says).
         let grid = |seeds: &str, rest: &str| {
             format!("[sweep]\nalgos=[\"a\"]\nenvs=[\"b\"]\nseeds={seeds}\n{rest}")

@@ -404,6 +404,16 @@ fn commands_that_would_file_runs_elsewhere_or_train_another_grid_are_refused() {
     let escape = ["train", "--env", "pp3", "--set", "experiment=\"../up\"", "--steps", "50"];
     fails(&escape, &["experiment", "one directory"]);
     assert!(!tmp.path().join("up").exists());
+    // A blank or padded name, which a shell or a table would not show as it is.
+    for name in ["\" \"", "\" pp\"", "\"pp\\t\""] {
+        let set = format!("experiment={name}");
+        let padded = ["train", "--env", "pp3", "--set", &set, "--steps", "50"];
+        fails(&padded, &["experiment", "must be a plain name"]);
+        let set = format!("method={name}");
+        let padded = ["train", "--env", "pp3", "--set", &set, "--steps", "50"];
+        fails(&padded, &["method", "must be a plain name"]);
+    }
+    assert!(!tmp.path().join("runs").exists());
 }
 
 #[test]

@@ -661,22 +661,23 @@ impl Report {
         &self.cells[&(algo.to_string(), task.clone())]
     }
 
-    fn best_per_task(&self) -> BTreeMap<TaskId, String> {
+    /// Per task, every method whose mean is the highest (several on a tie).
+    fn best_per_task(&self) -> BTreeMap<TaskId, BTreeSet<String>> {
         let mut best = BTreeMap::new();
         for t in &self.tasks {
-            let mut top: Option<(f64, &String)> = None;
-            for a in &self.algos {
-                let c = self.cell(a, t);
-                if c.scores.is_empty() {
-                    continue;
-                }
-                let m = stats::mean(&c.scores);
-                if top.is_none_or(|(v, _)| m > v) {
-                    top = Some((m, a));
-                }
-            }
-            if let Some((_, a)) = top {
-                best.insert(t.clone(), a.clone());
+            let means: Vec<(f64, &String)> = self
+                .algos
+                .iter()
+                .filter_map(|a| {
+                    let c = self.cell(a, t);
+                    (!c.scores.is_empty()).then(|| (stats::mean(&c.scores), a))
+                })
+                .collect();
+            let top = means.iter().map(|&(m, _)| m).fold(f64::NEG_INFINITY, f64::max);
+            let tied: BTreeSet<String> =
+                means.into_iter().filter(|&(m, _)| m == top).map(|(_, a)| a.clone()).collect();
+            if !tied.is_empty() {
+                best.insert(t.clone(), tied);
             }
         }
         best
@@ -750,7 +751,8 @@ impl Report {
                 .iter()
                 .map(|t| {
                     let (text, _) = self.cell_text(a, t);
-                    if best.get(t) == Some(a) { format!("**{text}**") } else { text }
+                    let bold = best.get(t).is_some_and(|b| b.contains(a));
+                    if bold { format!("**{text}**") } else { text }
                 })
                 .collect();
             let _ = writeln!(s, "| {} | {} |", display_algo(a), cells.join(" | "));
@@ -829,7 +831,8 @@ impl Report {
                         let _ = writeln!(
                             s,
                             "{},{},,{},{},,{},{},,,paper",
-                            csv_field(m),
+                            // The method as the runs name it (`SR-MARL` → `srmarl`).
+                            csv_field(&paper::normalise_method(m)),
                             csv_field(&t),
                             kind.name(),
                             p.seeds,
@@ -868,7 +871,8 @@ impl Report {
                     let (text, _) = self.cell_text(a, t);
                     let text = latex_escape(&text).replace('±', "$\\pm$").replace('—', "--");
                     let text = latex_minus(&text);
-                    if best.get(t) == Some(a) { format!("\\textbf{{{text}}}") } else { text }
+                    let bold = best.get(t).is_some_and(|b| b.contains(a));
+                    if bold { format!("\\textbf{{{text}}}") } else { text }
                 })
                 .collect();
             let _ = writeln!(s, "{} & {} \\\\", latex_escape(&display_algo(a)), cells.join(" & "));

@@ -205,6 +205,8 @@ impl TrainConfig {
     /// MASIA's `pred_len` below `ppo.chunk_len` (a prediction of `K` steps ahead needs
     /// `K + 1` steps of a chunk).
     pub fn check_new(&self) -> Result<(), OptionError> {
+        plain_name("experiment", &self.experiment)?;
+        plain_name("method", &self.method)?;
         self.ppo.check_lengths()?;
         if self.algo == "masia" && self.masia.pred_len >= self.ppo.chunk_len {
             let message = format!(
@@ -216,6 +218,21 @@ impl TrainConfig {
         }
         Ok(())
     }
+}
+
+/// A new `experiment` or `method` (empty: the default) is a name a shell and a table show as
+/// it is: no whitespace at its ends (`" "` would file the run in a directory named by a
+/// blank) and no control characters.
+fn plain_name(key: &'static str, name: &str) -> Result<(), OptionError> {
+    let padded = name.trim() != name;
+    if padded || name.chars().any(char::is_control) {
+        let message = format!(
+            "{name:?} must be a plain name: no whitespace at its start or end and no control \
+             characters"
+        );
+        return Err(Section("").error(key, message));
+    }
+    Ok(())
 }
 
 /// `experiment` and `method` name one directory of the output root (`<env>_<method>`): a

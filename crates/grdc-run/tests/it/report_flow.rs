@@ -101,6 +101,10 @@ fn curves_and_outputs_are_written() {
     let md = r.table_markdown();
     assert!(md.contains("| GRDC (paper) | -1.33 (0.06) |"), "{md}");
     assert!(md.contains("published values"), "{md}");
+    // The CSV names the paper's rows as the runs name the methods.
+    let csv = r.table_csv();
+    assert!(csv.contains("\ngrdc,pp,,mean_step_reward,4,,-1.33,0.06,,,paper\n"), "{csv}");
+    assert!(csv.contains("\nsrmarl,pp,") && !csv.contains("SR-MARL"), "{csv}");
 
     let out = tmp.path().join("report");
     let files = r.write_all(&out, true).unwrap();
@@ -603,4 +607,24 @@ fn seeds_without_a_common_evaluation_step_draw_no_curve() {
     assert!(r.curves(&pp).is_empty());
     let md = r.to_markdown();
     assert!(md.contains("- pp: no figure (no evaluation to plot)"), "{md}");
+}
+
+#[test]
+fn every_method_of_a_tie_for_the_best_is_bold() {
+    let tmp = tempfile::tempdir().unwrap();
+    // RODE and SR-MARL score the same on every seed; MAPPO lower.
+    for (algo, level) in [("mappo", -1.5), ("rode", -1.2), ("srmarl", -1.2)] {
+        for seed in 0..2 {
+            synth::write_run(
+                tmp.path(),
+                &synth::Spec::completed(algo, "cn", "mpe", seed, level, 2),
+            );
+        }
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let md = r.table_markdown();
+    let bold = |name: &str| md.lines().any(|l| l.starts_with(&format!("| {name} | **")));
+    assert!(bold("RODE") && bold("SR-MARL") && !bold("MAPPO"), "{md}");
+    let tex = r.table_latex();
+    assert_eq!(tex.matches("\\textbf{").count(), 2, "{tex}");
 }
