@@ -17,29 +17,76 @@
 // `eprint!` panic on a closed pipe or a full disk.
 #![deny(clippy::print_stdout, clippy::print_stderr)]
 
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::collections::BTreeMap;
+use std::ops::{Deref, DerefMut};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard, TryLockError};
 
+use grdc_envs::registry::MAX_ENVS;
 use grdc_envs::{EnvError, EnvRng, Outputs, VecEnvApi, rng};
 use numpy::{
-    BorrowError, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray2, PyReadwriteArrayDyn,
-    PyUntypedArrayMethods,
+    BorrowError, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArray2,
+    PyReadwriteArrayDyn, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use serde_json::value::RawValue;
 
 /// An env error as the `ValueError` Python code expects for bad input.
 fn value_error(e: EnvError) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
+/// `repr(v)`, for messages (`?` where even that fails).
+fn shown(v: &Bound<'_, PyAny>) -> String {
+    v.repr().map_or_else(|_| "?".into(), |s| s.to_string())
+}
+
+/// Whether `v` is an instance of `numpy.<name>` (`bool_`, `integer`, `floating`).
+fn is_numpy(v: &Bound<'_, PyAny>, name: &str) -> PyResult<bool> {
+    v.is_instance(&v.py().import("numpy")?.getattr(name)?)
+}
+
+/// Whether `v` is a bool: Python's or numpy's (`np.True_`), which no integer argument takes.
+fn is_bool(v: &Bound<'_, PyAny>) -> PyResult<bool> {
+    Ok(v.is_instance_of::<PyBool>() || is_numpy(v, "bool_")?)
+}
+
+/// The integer argument `name` from `lo` to `hi`: a Python `int` or an integer numpy
+/// scalar (anything `operator.index` takes) in that range. A bool, a float, a string, or an
+/// integer out of range is a `ValueError` naming the argument, the value and the range.
+fn int_arg(name: &str, v: &Bound<'_, PyAny>, lo: u64, hi: u64) -> PyResult<u64> {
+    let refused = || {
+        PyValueError::new_err(format!(
+            "{name}: an integer from {lo} to {hi} expected, got {}",
+            shown(v)
+        ))
+    };
+    if is_bool(v)? {
+        return Err(refused());
+    }
+    let index = v.py().import("operator")?.call_method1("index", (v,)).map_err(|_| refused())?;
+    match index.extract::<u64>() {
+        Ok(i) if (lo..=hi).contains(&i) => Ok(i),
+        _ => Err(refused()),
+    }
+}
+
+/// An integer argument that counts or indexes in memory (`num_envs`, an env index), from
+/// `lo` to `hi`: [`int_arg`] as a `usize`.
+fn size_arg(name: &str, v: &Bound<'_, PyAny>, lo: usize, hi: usize) -> PyResult<usize> {
+    let i = int_arg(name, v, lo as u64, hi as u64)?;
+    Ok(usize::try_from(i).expect("at most hi, a usize"))
+}
+
 /// How deep lists and dicts may nest in `params` (no env parameter nests more than twice;
 /// a list that holds itself would nest without end).
 const MAX_PARAM_DEPTH: usize = 16;
 
-/// A Python value of an env parameter (`bool`, `int`, `float`, `str`, or a list or dict of
-/// them, `depth` levels down) as TOML, the form the env registry checks.
+/// A Python value of an env parameter (`bool`, `int`, `float`, `str`, their numpy scalars,
+/// or a list, tuple or dict of them, `depth` levels down) as TOML, the form the env registry
+/// checks.
 fn toml_value(key: &str, v: &Bound<'_, PyAny>, depth: usize) -> PyResult<toml::Value> {
     if depth > MAX_PARAM_DEPTH {
         return Err(PyValueError::new_err(format!(
@@ -47,12 +94,12 @@ fn toml_value(key: &str, v: &Bound<'_, PyAny>, depth: usize) -> PyResult<toml::V
              list that contains itself?)"
         )));
     }
-    // `bool` first: it is a subclass of `int` in Python.
-    if v.is_instance_of::<PyBool>() {
-        return Ok(toml::Value::Boolean(v.extract()?));
+    // Bools first: Python's `bool` is a subclass of `int`.
+    if v.is_instance_of::<PyBool>() || is_numpy(v, "bool_")? {
+        return Ok(toml::Value::Boolean(v.is_truthy()?));
     }
-    if v.is_instance_of::<PyInt>() {
-        let i = v.extract::<i64>().map_err(|_| {
+    if v.is_instance_of::<PyInt>() || is_numpy(v, "integer")? {
+        let i = v.call_method0("__index__")?.extract::<i64>().map_err(|_| {
             PyValueError::new_err(format!(
                 "params[{key:?}] = {}: not a 64-bit integer",
                 v.str().map_or_else(|_| "?".into(), |s| s.to_string())
@@ -60,21 +107,24 @@ fn toml_value(key: &str, v: &Bound<'_, PyAny>, depth: usize) -> PyResult<toml::V
         })?;
         return Ok(toml::Value::Integer(i));
     }
-    if v.is_instance_of::<PyFloat>() {
-        return Ok(toml::Value::Float(v.extract()?));
+    // `np.float64` is a `float`; `np.float32` and `np.float16` are not.
+    if v.is_instance_of::<PyFloat>() || is_numpy(v, "floating")? {
+        return Ok(toml::Value::Float(v.call_method0("__float__")?.extract()?));
     }
     if v.is_instance_of::<PyString>() {
         return Ok(toml::Value::String(v.extract()?));
     }
-    if let Ok(list) = v.cast::<PyList>() {
-        let items = list.iter().map(|x| toml_value(key, &x, depth + 1)).collect::<PyResult<_>>()?;
+    if v.is_instance_of::<PyList>() || v.is_instance_of::<PyTuple>() {
+        let items =
+            v.try_iter()?.map(|x| toml_value(key, &x?, depth + 1)).collect::<PyResult<_>>()?;
         return Ok(toml::Value::Array(items));
     }
     if let Ok(dict) = v.cast::<PyDict>() {
         return Ok(toml::Value::Table(table(dict, depth + 1)?));
     }
     Err(PyValueError::new_err(format!(
-        "params[{key:?}]: {} is not a bool, int, float, str, list or dict",
+        "params[{key:?}]: {} is not a bool, int, float, str, list, tuple or dict (or a numpy \
+         bool, integer or float)",
         v.get_type().name()?
     )))
 }
@@ -126,41 +176,97 @@ fn py_value<'py>(py: Python<'py>, v: &toml::Value) -> PyResult<Bound<'py, PyAny>
     })
 }
 
-/// `B` environments of one registered task, stepped together with auto-reset.
+/// `num_envs` (`B`) copies of the registered env `name` (`grdc.envs()` lists them), stepped
+/// together with auto-reset; `grdc train` builds the same envs, seeds and streams.
 ///
-/// # Shapes
+/// `params` (a dict) overrides the env's preset parameters: values are bools, ints,
+/// floats, strings (numpy scalars of these too) and lists, tuples or dicts of them. The envs
+/// keep a deep copy. `num_envs` is an integer from 1 to 1048576 and `seed` one from 0 to
+/// 2**64 - 1 (an `int` or a numpy integer, not a bool). An unknown env, key or value, or an
+/// argument outside its range, raises `ValueError` naming it.
+///
 /// `reset()` and `step(actions [B, N])` return a dict of numpy arrays: `obs [B, N, O]`,
 /// `state [B, S]`, `avail [B, N, A]`, `visible [B, N, N]`, `alive [B, N]` (float32),
 /// `reward [B]` and `agent_reward [B, N]` (each agent's own reward, the team reward on a
 /// cooperative task; float32), `terminated [B]`, `truncated [B]` (bool), and `final_obs
 /// [B, N, O]`, `final_state [B, S]`, `final_alive [B, N]` (float32): the last observation of an
 /// episode that ended in this step, before the auto-reset replaced `obs`, `state` and `alive`.
+///
+/// `close()` (or leaving a `with VecEnv(...) as env:` block) frees the envs; a closed
+/// `VecEnv` raises `RuntimeError` on every further use.
 #[pyclass(name = "VecEnv", module = "grdc")]
 struct PyVecEnv {
-    env: Mutex<Box<dyn VecEnvApi>>,
+    /// The envs; `None` once closed.
+    env: Mutex<Option<Box<dyn VecEnvApi>>>,
     /// Actions of the next step, `[B, N]`.
     actions: Mutex<Vec<u32>>,
     /// Stream of `scripted_actions`.
     rng: Mutex<EnvRng>,
-    seed: u64,
+    /// The master seed (the constructor's, or the last `reset(seed=…)`'s).
+    seed: AtomicU64,
+    /// The registered env name.
+    name: String,
+    /// Number of envs `B`.
+    num_envs: usize,
     /// The `params` the envs were built with (as converted, so later changes to the
-    /// caller's dict or its lists do not reach it), for pickling.
-    params: Option<toml::Table>,
+    /// caller's dict or its lists do not reach it), to rebuild them for `reset(seed=…)`.
+    overrides: toml::Table,
+    /// Whether `params` was given (pickling passes `None` back when it was not).
+    params_given: bool,
+    /// The env's resolved parameters (preset and overrides) as TOML, which snapshots record.
+    resolved: String,
     /// No `reset`, `step` or `restore` since construction: the envs still hold the
     /// episodes they were built with, which the first `reset` returns.
     fresh: AtomicBool,
+    /// `close()` was called.
+    closed: AtomicBool,
 }
+
+/// The envs of an open [`PyVecEnv`], locked for one call.
+struct EnvGuard<'a>(MutexGuard<'a, Option<Box<dyn VecEnvApi>>>);
+
+impl Deref for EnvGuard<'_> {
+    type Target = dyn VecEnvApi;
+
+    fn deref(&self) -> &Self::Target {
+        self.0.as_deref().expect("an open VecEnv (checked by PyVecEnv::env)")
+    }
+}
+
+impl DerefMut for EnvGuard<'_> {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        self.0.as_deref_mut().expect("an open VecEnv (checked by PyVecEnv::env)")
+    }
+}
+
+/// The snapshot key under which `VecEnv.snapshot` records the env's resolved parameters
+/// (TOML text). The Rust snapshot format (`grdc_envs::VecEnv::snapshot`) records only the
+/// env name and count, and its reader skips keys it does not know.
+const PARAMS_KEY: &str = "params_toml";
 
 impl PyVecEnv {
     /// The envs, for one call. A second thread that calls into the same `VecEnv` while a
     /// step runs (without the GIL) gets an error instead of waiting: waiting while holding
-    /// the GIL would deadlock with the step, which needs the GIL back to return.
-    fn env(&self) -> PyResult<std::sync::MutexGuard<'_, Box<dyn VecEnvApi>>> {
+    /// the GIL would deadlock with the step, which needs the GIL back to return. A closed
+    /// `VecEnv` is an error too.
+    fn env(&self) -> PyResult<EnvGuard<'_>> {
+        let guard = self.lock()?;
+        if guard.is_none() {
+            return Err(PyRuntimeError::new_err(format!(
+                "this VecEnv ({:?}) is closed",
+                self.name
+            )));
+        }
+        Ok(EnvGuard(guard))
+    }
+
+    /// The lock of the envs, open or closed ([`PyVecEnv::env`]).
+    fn lock(&self) -> PyResult<MutexGuard<'_, Option<Box<dyn VecEnvApi>>>> {
         self.env.try_lock().map_err(|e| match e {
-            std::sync::TryLockError::WouldBlock => {
+            TryLockError::WouldBlock => {
                 PyRuntimeError::new_err("this VecEnv is in use by another thread")
             }
-            std::sync::TryLockError::Poisoned(_) => {
+            TryLockError::Poisoned(_) => {
                 PyRuntimeError::new_err("this VecEnv panicked in an earlier call")
             }
         })
@@ -187,6 +293,71 @@ impl PyVecEnv {
             d.set_item(key, PyArray1::from_slice(py, src).reshape(shape.axes())?)?;
         }
         Ok(d)
+    }
+
+    /// The snapshot of `env` with the env's resolved parameters recorded under
+    /// [`PARAMS_KEY`]: `{"env": …}` becomes `{"params_toml": "…", "env": …}`.
+    fn snapshot_bytes(&self, env: &dyn VecEnvApi) -> PyResult<Vec<u8>> {
+        let raw = env.snapshot().map_err(value_error)?;
+        let rest = raw
+            .strip_prefix(b"{")
+            .ok_or_else(|| PyRuntimeError::new_err("the envs' snapshot is not a JSON object"))?;
+        let record = serde_json::to_string(&self.resolved)
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let mut bytes = Vec::with_capacity(raw.len() + PARAMS_KEY.len() + record.len() + 4);
+        bytes.extend_from_slice(format!("{{\"{PARAMS_KEY}\":{record},").as_bytes());
+        bytes.extend_from_slice(rest);
+        Ok(bytes)
+    }
+
+    /// Restore `bytes` into `env`, or leave it as it was and raise `ValueError` naming what
+    /// does not fit: another env or env count, other parameters (as the snapshot records
+    /// them, [`PyVecEnv::check_params`]), or a state out of range (the envs' own checks: a
+    /// SMACv2 state against its scenario, `grdc_envs::smac::Smac::check_state`).
+    fn restore_into(&self, env: &mut dyn VecEnvApi, bytes: &[u8]) -> PyResult<()> {
+        let refused =
+            |message: String| value_error(EnvError::Snapshot { env: self.name.clone(), message });
+        let snap: BTreeMap<String, &RawValue> = serde_json::from_slice(bytes)
+            .map_err(|e| refused(format!("not a snapshot of a VecEnv: {e}")))?;
+        let field = |key: &str| snap.get(key).map(|raw| raw.get());
+        let same_envs = field("env").and_then(|v| serde_json::from_str::<String>(v).ok())
+            == Some(self.name.clone())
+            && field("num_envs").and_then(|v| serde_json::from_str::<usize>(v).ok())
+                == Some(self.num_envs);
+        // Another env or env count: the envs' restore names it.
+        if same_envs && let Some(recorded) = field(PARAMS_KEY) {
+            self.check_params(recorded).map_err(refused)?;
+        }
+        env.restore(bytes).map_err(value_error)
+    }
+
+    /// The parameters a snapshot records (TOML text under [`PARAMS_KEY`]) are these envs':
+    /// else every key that differs, with both values.
+    fn check_params(&self, recorded: &str) -> Result<(), String> {
+        let text: String = serde_json::from_str(recorded)
+            .map_err(|_| format!("`{PARAMS_KEY}` is not a string"))?;
+        if text == self.resolved {
+            return Ok(());
+        }
+        let theirs: toml::Table =
+            toml::from_str(&text).map_err(|e| format!("`{PARAMS_KEY}` is no TOML table: {e}"))?;
+        let ours: toml::Table = toml::from_str(&self.resolved).expect("resolved parameters");
+        let shown = |v: Option<&toml::Value>| v.map_or_else(|| "unset".into(), |v| v.to_string());
+        let mut keys: Vec<&String> = theirs.keys().chain(ours.keys()).collect();
+        keys.sort();
+        keys.dedup();
+        let differences: Vec<String> = keys
+            .into_iter()
+            .filter(|k| theirs.get(*k) != ours.get(*k))
+            .map(|k| {
+                format!(
+                    "{k} = {} in the snapshot, {} here",
+                    shown(theirs.get(k)),
+                    shown(ours.get(k))
+                )
+            })
+            .collect();
+        Err(format!("its envs have other parameters: {}", differences.join("; ")))
     }
 }
 
@@ -309,9 +480,11 @@ fn out_array<'py, T: numpy::Element>(
 ) -> PyResult<PyReadwriteArrayDyn<'py, T>> {
     let bad = |what: String| PyValueError::new_err(format!("out[{key:?}]: {what}"));
     let item = out.get_item(key)?.ok_or_else(|| bad("missing".into()))?;
-    let array = item
-        .cast_into::<PyArrayDyn<T>>()
-        .map_err(|_| bad(format!("not a numpy array of {}", std::any::type_name::<T>())))?;
+    if !item.is_instance_of::<PyArrayDyn<T>>() {
+        let want = numpy::dtype::<T>(out.py()).str()?.to_string();
+        return Err(bad(format!("a {want} numpy array expected, got {}", described(&item)?)));
+    }
+    let array = item.cast_into::<PyArrayDyn<T>>()?;
     if array.shape() != shape {
         return Err(bad(format!("shape {:?}, expected {shape:?}", array.shape())));
     }
@@ -330,22 +503,65 @@ fn out_array<'py, T: numpy::Element>(
     })
 }
 
-/// `actions` (an integer numpy array `[B, N]`) copied into `out`, each checked `≥ 0`.
+/// What `v` is, for messages: an array's dtype and shape, else its type.
+fn described(v: &Bound<'_, PyAny>) -> PyResult<String> {
+    Ok(match (v.getattr("dtype"), v.getattr("shape")) {
+        (Ok(dtype), Ok(shape)) => {
+            format!("an array of dtype {} and shape {}", dtype.str()?, shape.str()?)
+        }
+        _ => v.get_type().name()?.to_string(),
+    })
+}
+
+/// `actions` (an integer numpy array `[B, N]` of any integer dtype, byte order and
+/// alignment) copied into `out`, each checked to be an action index (`0 ≤ a < 2³²`).
 fn copy_actions(actions: &Bound<'_, PyAny>, b: usize, n: usize, out: &mut [u32]) -> PyResult<()> {
-    let shape_error = |got: &[usize]| {
-        PyValueError::new_err(format!("actions: shape {got:?}, expected [{b}, {n}]"))
+    if copy_native(actions, b, n, out)? {
+        return Ok(());
+    }
+    if let Some(native) = native_copy(actions)?
+        && copy_native(&native, b, n, out)?
+    {
+        return Ok(());
+    }
+    Err(PyValueError::new_err(format!(
+        "actions: an integer numpy array of shape [{b}, {n}] expected, got {}",
+        described(actions)?
+    )))
+}
+
+/// An integer array that numpy holds in the other byte order (`>i8` on a little-endian
+/// machine, as read from a buffer) or at a misaligned address (a view at an odd byte
+/// offset, a field of a packed structured array), as a native, aligned copy of it; `None`
+/// for anything else.
+fn native_copy<'py>(actions: &Bound<'py, PyAny>) -> PyResult<Option<Bound<'py, PyAny>>> {
+    let Ok(array) = actions.cast::<PyUntypedArray>() else {
+        return Ok(None);
     };
+    let dtype = array.dtype();
+    let integer = matches!(dtype.kind(), b'i' | b'u');
+    let native = dtype.is_native_byteorder().unwrap_or(true);
+    if !integer || (native && array.is_aligned()) {
+        return Ok(None);
+    }
+    let native_dtype = dtype.call_method1("newbyteorder", ("=",))?;
+    Ok(Some(array.call_method1("astype", (native_dtype,))?))
+}
+
+/// [`copy_actions`] from a native, aligned array of one of the eight integer dtypes;
+/// `false` (nothing copied) when `actions` is no such array.
+fn copy_native(actions: &Bound<'_, PyAny>, b: usize, n: usize, out: &mut [u32]) -> PyResult<bool> {
     macro_rules! copy_from {
         ($t:ty) => {
             if let Ok(a) = actions.extract::<PyReadonlyArray2<'_, $t>>() {
                 if a.shape() != [b, n] {
-                    return Err(shape_error(a.shape()));
+                    return Err(PyValueError::new_err(format!(
+                        "actions: shape {:?}, expected [{b}, {n}]",
+                        a.shape()
+                    )));
                 }
                 if !a.is_aligned() {
-                    return Err(PyValueError::new_err(
-                        "actions: a misaligned array (a view at an odd byte offset or a \
-                         structured-array field); np.ascontiguousarray(actions) copies it",
-                    ));
+                    return Ok(false);
                 }
                 let a = a.as_array();
                 for (slot, (&v, idx)) in out.iter_mut().zip(a.iter().zip(0..)) {
@@ -357,7 +573,7 @@ fn copy_actions(actions: &Bound<'_, PyAny>, b: usize, n: usize, out: &mut [u32])
                         ))
                     })?;
                 }
-                return Ok(());
+                return Ok(true);
             }
         };
     }
@@ -369,42 +585,44 @@ fn copy_actions(actions: &Bound<'_, PyAny>, b: usize, n: usize, out: &mut [u32])
     copy_from!(u32);
     copy_from!(u16);
     copy_from!(u8);
-    // What was passed instead: an array's dtype and shape, else the type.
-    let got = match (actions.getattr("dtype"), actions.getattr("shape")) {
-        (Ok(dtype), Ok(shape)) => {
-            format!("an array of dtype {} and shape {}", dtype.str()?, shape.str()?)
-        }
-        _ => actions.get_type().name()?.to_string(),
-    };
-    Err(PyValueError::new_err(format!(
-        "actions: an integer numpy array of shape [{b}, {n}] expected, got {got}"
-    )))
+    Ok(false)
 }
 
 #[pymethods]
 impl PyVecEnv {
-    /// `VecEnv(name, num_envs=1, seed=0, params=None)`: `num_envs` copies of the registered
-    /// env `name` (`grdc.envs()` lists them) with its preset parameters and `params`
-    /// overriding them; raises `ValueError` naming an unknown env, key or value.
+    /// `VecEnv(name, num_envs=1, seed=0, params=None)`: see the class's documentation.
     #[new]
-    #[pyo3(signature = (name, num_envs = 1, seed = 0, params = None))]
+    #[pyo3(
+        signature = (name, num_envs = None, seed = None, params = None),
+        text_signature = "(name, num_envs=1, seed=0, params=None)"
+    )]
     fn new(
         name: &str,
-        num_envs: usize,
-        seed: u64,
+        num_envs: Option<&Bound<'_, PyAny>>,
+        seed: Option<&Bound<'_, PyAny>>,
         params: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
-        let table = overrides(params)?;
-        let env =
-            grdc_envs::make(name, &table, num_envs, seed, rng::domain::ENV).map_err(value_error)?;
+        let num_envs = num_envs.map_or(Ok(1), |v| size_arg("num_envs", v, 1, MAX_ENVS))?;
+        let seed = seed.map_or(Ok(0), |v| int_arg("seed", v, 0, u64::MAX))?;
+        let overrides = overrides(params)?;
+        let env = grdc_envs::make(name, &overrides, num_envs, seed, rng::domain::ENV)
+            .map_err(value_error)?;
+        let resolved = (grdc_envs::registry::entry(name).map_err(value_error)?.params)(&overrides)
+            .map_err(value_error)?;
         let n = env.spec().n_agents;
         Ok(Self {
-            env: Mutex::new(env),
+            env: Mutex::new(Some(env)),
             actions: Mutex::new(vec![0; num_envs * n]),
             rng: Mutex::new(rng::stream(seed, rng::domain::ACTION, 0)),
-            seed,
-            params: params.map(|_| table),
+            seed: AtomicU64::new(seed),
+            name: name.to_string(),
+            num_envs,
+            overrides,
+            params_given: params.is_some(),
+            resolved: toml::to_string(&resolved)
+                .map_err(|e| PyRuntimeError::new_err(e.to_string()))?,
             fresh: AtomicBool::new(true),
+            closed: AtomicBool::new(false),
         })
     }
 
@@ -418,10 +636,10 @@ impl PyVecEnv {
         let py = slf.py();
         let this = slf.borrow();
         let env = this.env()?;
-        let params = this.params.as_ref().map(|t| py_dict(py, t)).transpose()?;
-        let args =
-            (env.spec().name.clone(), env.num_envs(), this.seed, params).into_pyobject(py)?;
-        let snapshot = PyBytes::new(py, &env.snapshot().map_err(value_error)?);
+        let params = this.params_given.then(|| py_dict(py, &this.overrides)).transpose()?;
+        let seed = this.seed.load(Ordering::SeqCst);
+        let args = (this.name.clone(), this.num_envs, seed, params).into_pyobject(py)?;
+        let snapshot = PyBytes::new(py, &this.snapshot_bytes(&*env)?);
         let rng = this.rng.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
         let rng = serde_json::to_vec(&*rng).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
         let fresh = this.fresh.load(Ordering::SeqCst);
@@ -432,7 +650,7 @@ impl PyVecEnv {
     /// The other half of `__reduce__`.
     fn __setstate__(&self, state: (Vec<u8>, bool, Vec<u8>)) -> PyResult<()> {
         let (snapshot, fresh, rng) = state;
-        self.env()?.restore(&snapshot).map_err(value_error)?;
+        self.restore_into(&mut *self.env()?, &snapshot)?;
         let rng: EnvRng = serde_json::from_slice(&rng)
             .map_err(|e| PyValueError::new_err(format!("pickled scripted-action stream: {e}")))?;
         *self.rng.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))? = rng;
@@ -444,25 +662,51 @@ impl PyVecEnv {
     /// returned by an earlier `reset` or `step`, when given). The first `reset` of a new
     /// `VecEnv` returns the episodes it was built with, the first ones `grdc train` plays
     /// for the same seed; every later one draws new episodes.
-    #[pyo3(signature = (out = None))]
+    ///
+    /// `seed` (an integer from 0 to 2**64 - 1) reseeds first: the envs, their random
+    /// streams and the stream of `scripted_actions` restart as in a new
+    /// `VecEnv(name, num_envs, seed, params)`, whose first episodes this returns, bit for
+    /// bit; the `seed` attribute becomes `seed`. A bad `seed` or `out` raises `ValueError`
+    /// and changes nothing.
+    #[pyo3(signature = (out = None, *, seed = None))]
     fn reset<'py>(
         &self,
         py: Python<'py>,
         out: Option<Bound<'py, PyDict>>,
+        seed: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        let seed = seed.map(|v| int_arg("seed", v, 0, u64::MAX)).transpose()?;
         let mut env = self.env()?;
-        let out = out.map(|d| OutArrays::of(env.as_ref(), d)).transpose()?;
-        if !self.fresh.swap(false, Ordering::SeqCst) {
-            env.reset_all();
+        let out = out.map(|d| OutArrays::of(&*env, d)).transpose()?;
+        match seed {
+            Some(seed) => self.reseed(&mut env, seed)?,
+            None if !self.fresh.load(Ordering::SeqCst) => env.reset_all(),
+            // The episodes the envs were built with.
+            None => {}
         }
-        self.outputs(py, env.as_ref(), out)
+        self.fresh.store(false, Ordering::SeqCst);
+        self.outputs(py, &*env, out)
     }
 
-    /// Apply the joint actions `[B, N]` (integers; every action must be available) and
-    /// auto-reset the envs whose episode ended; returns the outputs. With `out` (a dict
-    /// returned by an earlier `reset` or `step`), they are copied into its arrays instead of
-    /// new ones: `out = env.step(actions, out)` allocates nothing. Raises `ValueError` for
-    /// a wrong shape or an unavailable action (the env is then unchanged).
+    /// Apply the joint actions `[B, N]` and auto-reset the envs whose episode ended; returns
+    /// the outputs. With `out` (a dict returned by an earlier `reset` or `step`), they are
+    /// copied into its arrays instead of new ones: `out = env.step(actions, out)` allocates
+    /// nothing.
+    ///
+    /// `actions` is a numpy array of any integer dtype (`int8` to `uint64`, either byte
+    /// order; a misaligned array is read through one aligned copy). Raises `ValueError`,
+    /// leaving the envs unchanged, for:
+    /// - anything else (a list, a float or bool array: the message gives its dtype and
+    ///   shape) or a shape other than `[B, N]`;
+    /// - a value that is no action index (negative, or above 2**32 - 1), naming
+    ///   `actions[b, i]`;
+    /// - an action outside `0 … A − 1` or one the `avail` mask forbids, naming the env and
+    ///   the agent (`action 10 of agent 0 in env 0 is not available (avail mask is 0)`);
+    /// - an `out` that is missing a key or whose array under it has another dtype or shape,
+    ///   is not C-contiguous, aligned and writeable, or shares memory with another of
+    ///   `out`'s arrays, naming the key.
+    ///
+    /// `RuntimeError` when the `VecEnv` is closed or another thread is calling into it.
     #[pyo3(signature = (actions, out = None))]
     fn step<'py>(
         &self,
@@ -473,15 +717,15 @@ impl PyVecEnv {
         let mut env = self.env()?;
         let mut buf = self.actions.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
         copy_actions(actions, env.num_envs(), env.spec().n_agents, &mut buf)?;
-        let out = out.map(|d| OutArrays::of(env.as_ref(), d)).transpose()?;
+        let out = out.map(|d| OutArrays::of(&*env, d)).transpose()?;
         let stepped = {
-            let env: &mut dyn VecEnvApi = env.as_mut();
+            let env: &mut dyn VecEnvApi = &mut *env;
             let buf: &[u32] = &buf;
             py.detach(|| env.step(buf))
         };
         stepped.map_err(value_error)?;
         self.fresh.store(false, Ordering::SeqCst);
-        self.outputs(py, env.as_ref(), out)
+        self.outputs(py, &*env, out)
     }
 
     /// The episodes that ended in the last step: dicts with `env_index`, `episode_return`,
@@ -510,11 +754,21 @@ impl PyVecEnv {
     }
 
     /// Actions `[B, N]` (int64) of a reference policy for the current states: `random`
-    /// (uniform over the available actions) or one of `scripted_policies`. Draws come from
-    /// a stream of the env's seed.
+    /// (uniform over the available actions) or one of `scripted_policies`; another name
+    /// raises `ValueError` listing them. Draws come from a stream of the env's seed.
     #[pyo3(signature = (policy = "random"))]
     fn scripted_actions<'py>(&self, py: Python<'py>, policy: &str) -> PyResult<Bound<'py, PyAny>> {
         let env = self.env()?;
+        let scripted = env.scripted_policies();
+        if policy != "random" && !scripted.contains(&policy) {
+            let known: Vec<&str> =
+                std::iter::once("random").chain(scripted.iter().copied()).collect();
+            return Err(PyValueError::new_err(format!(
+                "policy: unknown policy `{policy}`; the policies of environment `{}` are {}",
+                self.name,
+                known.join(", ")
+            )));
+        }
         let (b, n) = (env.num_envs(), env.spec().n_agents);
         let mut out = vec![0u32; b * n];
         let mut rng = self.rng.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
@@ -523,16 +777,12 @@ impl PyVecEnv {
         Ok(PyArray1::from_vec(py, wide).reshape([b, n])?.into_any())
     }
 
-    /// The JSON replay frame of env `index` (positions, health, orders, combat events), as
-    /// text (`json.loads` it); the frames `grdc replay` draws.
-    fn replay_frame(&self, index: usize) -> PyResult<String> {
+    /// The JSON replay frame of env `index` (an integer from 0 to `num_envs - 1`; another
+    /// value raises `ValueError`) as text (`json.loads` it): positions, health, orders,
+    /// combat events; the frames `grdc replay` draws.
+    fn replay_frame(&self, index: &Bound<'_, PyAny>) -> PyResult<String> {
         let env = self.env()?;
-        if index >= env.num_envs() {
-            return Err(PyValueError::new_err(format!(
-                "index {index} is out of range for {} envs",
-                env.num_envs()
-            )));
-        }
+        let index = size_arg("index", index, 0, env.num_envs() - 1)?;
         Ok(env.replay_frame(index).to_string())
     }
 
@@ -545,24 +795,59 @@ impl PyVecEnv {
         out: Option<Bound<'py, PyDict>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let env = self.env()?;
-        let out = out.map(|d| OutArrays::of(env.as_ref(), d)).transpose()?;
-        self.outputs(py, env.as_ref(), out)
+        let out = out.map(|d| OutArrays::of(&*env, d)).transpose()?;
+        self.outputs(py, &*env, out)
     }
 
     /// The complete state of the envs (their states and RNG streams, counters) as bytes,
-    /// for `restore`; not the stream of `scripted_actions`, which goes on where it is.
+    /// for `restore`, with the env's resolved parameters (JSON with a `params_toml` key);
+    /// not the stream of `scripted_actions`, which goes on where it is.
     fn snapshot<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
-        let bytes = self.env()?.snapshot().map_err(value_error)?;
+        let bytes = self.snapshot_bytes(&*self.env()?)?;
         Ok(PyBytes::new(py, &bytes))
     }
 
-    /// Restore a `snapshot` of an identically configured `VecEnv`.
+    /// Restore a `snapshot` of a `VecEnv` of the same env, number of envs and parameters.
+    /// A snapshot of another configuration, or one whose states were edited out of the
+    /// ranges the simulator keeps them in, raises `ValueError` naming what does not fit,
+    /// and the envs stay as they were.
     fn restore(&self, bytes: &[u8]) -> PyResult<()> {
-        self.env()?.restore(bytes).map_err(value_error)?;
+        self.restore_into(&mut *self.env()?, bytes)?;
         self.fresh.store(false, Ordering::SeqCst);
         Ok(())
     }
 
+    /// Free the envs. Every later call (but `close`, which does nothing then, and `repr`)
+    /// raises `RuntimeError`.
+    fn close(&self) -> PyResult<()> {
+        *self.lock()? = None;
+        self.closed.store(true, Ordering::SeqCst);
+        Ok(())
+    }
+
+    /// `with VecEnv(...) as env:` closes the env when the block is left.
+    fn __enter__(slf: Bound<'_, Self>) -> PyResult<Bound<'_, Self>> {
+        slf.borrow().env()?;
+        Ok(slf)
+    }
+
+    /// Close the env; an exception that left the block propagates.
+    fn __exit__(
+        &self,
+        exc_type: &Bound<'_, PyAny>,
+        exc_value: &Bound<'_, PyAny>,
+        traceback: &Bound<'_, PyAny>,
+    ) -> PyResult<bool> {
+        let _ = (exc_type, exc_value, traceback);
+        self.close()?;
+        Ok(false)
+    }
+
+    /// Whether `close()` was called.
+    #[getter]
+    fn closed(&self) -> bool {
+        self.closed.load(Ordering::SeqCst)
+    }
     /// Registered env name.
     #[getter]
     fn name(&self) -> PyResult<String> {
@@ -613,25 +898,47 @@ impl PyVecEnv {
     fn scripted_policies(&self) -> PyResult<Vec<&'static str>> {
         Ok(self.env()?.scripted_policies().to_vec())
     }
-    /// The master seed.
+    /// The master seed: the constructor's, or the last `reset(seed=…)`'s.
     #[getter]
     fn seed(&self) -> u64 {
-        self.seed
+        self.seed.load(Ordering::SeqCst)
     }
 
     fn __repr__(&self) -> PyResult<String> {
+        let seed = self.seed.load(Ordering::SeqCst);
+        if self.closed() {
+            return Ok(format!(
+                "<closed VecEnv({:?}, num_envs={}, seed={seed})>",
+                self.name, self.num_envs
+            ));
+        }
         let env = self.env()?;
         let s = env.spec();
         Ok(format!(
-            "VecEnv({:?}, num_envs={}, seed={}): N={} agents, A={} actions, O={}, S={}",
+            "VecEnv({:?}, num_envs={}, seed={seed}): N={} agents, A={} actions, O={}, S={}",
             s.name,
             env.num_envs(),
-            self.seed,
             s.n_agents,
             s.n_actions,
             s.obs_dim,
             s.state_dim
         ))
+    }
+}
+
+impl PyVecEnv {
+    /// `reset(seed=seed)`'s reseeding: the envs rebuilt as a new `VecEnv` with `seed`
+    /// builds them (`grdc_envs::make`, which draws their first episodes from the streams
+    /// `(seed, ENV, b)`), and the stream of `scripted_actions` restarted.
+    fn reseed(&self, env: &mut EnvGuard<'_>, seed: u64) -> PyResult<()> {
+        let rebuilt =
+            grdc_envs::make(&self.name, &self.overrides, self.num_envs, seed, rng::domain::ENV)
+                .map_err(value_error)?;
+        let mut rng = self.rng.lock().map_err(|_| PyRuntimeError::new_err("poisoned"))?;
+        *env.0 = Some(rebuilt);
+        *rng = rng::stream(seed, rng::domain::ACTION, 0);
+        self.seed.store(seed, Ordering::SeqCst);
+        Ok(())
     }
 }
 

@@ -120,7 +120,7 @@ fn the_python_package_passes_its_tests_and_repeats_the_rust_rollout() {
     };
     let log = std::fs::read_to_string(&log_path).unwrap();
     assert!(status.success(), "the Python tests failed:\n{log}");
-    assert!(log.contains("Ran 22 tests"), "{log}");
+    assert!(log.contains("Ran 34 tests"), "{log}");
     // Only the PettingZoo tests may skip (PettingZoo not installed), and not where it is required.
     let skips = log.lines().filter(|l| l.contains(" ... skipped")).collect::<Vec<_>>();
     assert!(

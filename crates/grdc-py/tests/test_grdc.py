@@ -98,9 +98,11 @@ class VecEnvTest(unittest.TestCase):
             env.step(np.zeros((2, 5), dtype=np.float32))
         with self.assertRaisesRegex(ValueError, "action 10 of agent 0 in env 0 is not available"):
             env.step(np.full((2, 5), 10, dtype=np.int64))  # attack a target out of range
-        with self.assertRaisesRegex(ValueError, "unknown policy `nosuch`; known: random, focus_fire"):
+        with self.assertRaisesRegex(
+            ValueError, "policy: unknown policy `nosuch`; the policies of environment `protoss_5_vs_5` are random, focus_fire"
+        ):
             env.scripted_actions("nosuch")
-        with self.assertRaisesRegex(ValueError, "the number of envs is 0"):
+        with self.assertRaisesRegex(ValueError, "num_envs: an integer from 1 to 1048576 expected, got 0"):
             grdc.VecEnv("pp", 0)
         with self.assertRaisesRegex(ValueError, r'params\["x"\]: set is not'):
             grdc.VecEnv("pp", params={"x": {1}})
@@ -112,7 +114,7 @@ class VecEnvTest(unittest.TestCase):
             grdc.VecEnv("protoss_5_vs_5", params={"tick_loops": 2**64})
         with self.assertRaisesRegex(ValueError, "params: key 1 is not a str"):
             grdc.VecEnv("pp", params={1: 2})
-        with self.assertRaisesRegex(ValueError, r"the number of envs is 1000000000 \(1 to 1048576\)"):
+        with self.assertRaisesRegex(ValueError, "num_envs: an integer from 1 to 1048576 expected, got 1000000000"):
             grdc.VecEnv("zerg_20_vs_23", 10**9)
         # What was passed instead of a [B, N] integer array is named.
         with self.assertRaisesRegex(ValueError, r"dtype int64 and shape \(10,\)"):
@@ -127,11 +129,217 @@ class VecEnvTest(unittest.TestCase):
         for dtype in (np.int8, np.int16, np.uint16, np.uint64):
             env.step(np.ones((2, 5), dtype=dtype))
 
+    def test_actions_of_every_byte_order_and_alignment_are_read(self):
+        # Big-endian arrays (read from a buffer or a file) and misaligned ones (a view at an
+        # odd byte offset) step exactly as the native array of the same values.
+        env, twin = grdc.VecEnv("protoss_5_vs_5", 2, seed=3), grdc.VecEnv("protoss_5_vs_5", 2, seed=3)
+        out, _ = env.reset(), twin.reset()
+
+        def misaligned(values, dtype):
+            """`values` in an array of `dtype` one byte past an aligned buffer's start."""
+            raw = np.zeros(values.size * np.dtype(dtype).itemsize + 1, np.uint8)
+            odd = raw[1:].view(dtype).reshape(values.shape)
+            odd[...] = values
+            return odd
+
+        for dtype in (np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64):
+            native = np.dtype(dtype)
+            variants = [
+                lambda good: good.astype(native.newbyteorder("S")),
+                lambda good: good.astype(native.newbyteorder(">")),
+                lambda good: misaligned(good, native),
+                lambda good: misaligned(good, native.newbyteorder("S")),
+            ]
+            if native.itemsize > 1:
+                self.assertFalse(misaligned(np.zeros(3), native).flags.aligned)
+            for variant in variants:
+                good = last_available(out["avail"]).astype(dtype)
+                acts = variant(good)
+                out, other = env.step(acts), twin.step(good)
+                for k in out:
+                    np.testing.assert_array_equal(out[k], other[k], err_msg=f"{acts.dtype} {k}")
+        bad = np.full((2, 5), -1, dtype=">i8")
+        with self.assertRaisesRegex(ValueError, r"actions\[0, 0\] = -1 is not an action index"):
+            env.step(bad)
+        with self.assertRaisesRegex(ValueError, r"actions: shape \[2, 4\], expected \[2, 5\]"):
+            env.step(np.zeros((2, 4), dtype=">u4"))
+        with self.assertRaisesRegex(ValueError, r"got an array of dtype >f4 and shape \(2, 5\)"):
+            env.step(np.zeros((2, 5), dtype=">f4"))
+
+    def test_integer_arguments_are_integers_in_their_range(self):
+        for kwargs, says in [
+            ({"num_envs": -1}, "num_envs: an integer from 1 to 1048576 expected, got -1"),
+            ({"num_envs": True}, "num_envs: an integer from 1 to 1048576 expected, got True"),
+            ({"num_envs": 2.0}, "num_envs: an integer from 1 to 1048576 expected, got 2.0"),
+            ({"num_envs": 2**64}, "num_envs: an integer from 1 to 1048576 expected, got 18446744073709551616"),
+            ({"seed": -1}, "seed: an integer from 0 to 18446744073709551615 expected, got -1"),
+            ({"seed": 2**64}, "seed: an integer from 0 to 18446744073709551615 expected, got 18446744073709551616"),
+            ({"seed": np.True_}, f"seed: an integer from 0 to 18446744073709551615 expected, got {np.True_!r}"),
+            ({"seed": "3"}, "seed: an integer from 0 to 18446744073709551615 expected, got '3'"),
+        ]:
+            with self.assertRaises(ValueError) as caught:
+                grdc.VecEnv("pp", **kwargs)
+            self.assertEqual(str(caught.exception), says)
+        with self.assertRaisesRegex(ValueError, "seed: an integer from 0 to 18446744073709551615 expected, got -1"):
+            grdc.MultiAgentEnv("pp", seed=-1)
+        # Numpy integers are integers: the same envs as from Python ints.
+        a, b = grdc.VecEnv("pp", np.int64(2), seed=np.uint64(2**64 - 1)), grdc.VecEnv("pp", 2, seed=2**64 - 1)
+        self.assertEqual((a.num_envs, a.seed), (2, 2**64 - 1))
+        self.assertEqual(a.snapshot(), b.snapshot())
+        for bad in (-1, 2, True, 1.0):
+            with self.assertRaises(ValueError) as caught:
+                a.replay_frame(bad)
+            self.assertEqual(str(caught.exception), f"index: an integer from 0 to 1 expected, got {bad!r}")
+        json.loads(a.replay_frame(np.int8(1)))
+
+    def test_params_take_numpy_scalars_and_tuples(self):
+        plain = {"tick_loops": 2, "action_mask": True, "start_positions_p": 0.25, "unit_types": ["stalker", "zealot"], "weights": [0.5, 0.5]}
+        numpy_ = {
+            "tick_loops": np.int64(2),
+            "action_mask": np.True_,
+            "start_positions_p": np.float32(0.25),
+            "unit_types": ("stalker", np.str_("zealot")),
+            "weights": (np.float64(0.5), 0.5),
+        }
+        a, b = grdc.VecEnv("protoss_5_vs_5", 2, seed=1, params=plain), grdc.VecEnv("protoss_5_vs_5", 2, seed=1, params=numpy_)
+        self.assertEqual(a.snapshot(), b.snapshot())
+        out, other = a.reset(), b.reset()
+        for _ in range(10):
+            out, other = a.step(last_available(out["avail"])), b.step(last_available(other["avail"]))
+            np.testing.assert_array_equal(out["obs"], other["obs"])
+        with self.assertRaisesRegex(ValueError, r'params\["tick_loops"\] = 18446744073709551615: not a 64-bit integer'):
+            grdc.VecEnv("protoss_5_vs_5", params={"tick_loops": np.uint64(2**64 - 1)})
+        with self.assertRaisesRegex(ValueError, r'params\["tick_loops"\]: complex is not a bool, int, float, str, list, tuple or dict'):
+            grdc.VecEnv("protoss_5_vs_5", params={"tick_loops": 2j})
+
+    def test_a_snapshot_of_other_parameters_or_edited_out_of_range_is_refused(self):
+        default = grdc.VecEnv("protoss_5_vs_5", 1, seed=2)
+        out = default.reset()
+        for _ in range(3):
+            out = default.step(last_available(out["avail"]))
+        snap = default.snapshot()
+        twice = grdc.VecEnv("protoss_5_vs_5", 1, seed=2, params={"tick_loops": 2})
+        before = twice.snapshot()
+        with self.assertRaisesRegex(ValueError, "its envs have other parameters: tick_loops = 1 in the snapshot, 2 here"):
+            twice.restore(snap)
+        # Without the record (as the Rust API writes a snapshot) the units' constants tell.
+        unrecorded = json.loads(snap)
+        del unrecorded["params_toml"]
+        with self.assertRaisesRegex(ValueError, "per-tick constants are those of tick_loops = 1, this scenario has tick_loops = 2"):
+            twice.restore(json.dumps(unrecorded).encode())
+        shorter = grdc.VecEnv("protoss_5_vs_5", 1, seed=2, params={"episode_limit": 100})
+        with self.assertRaisesRegex(ValueError, "episode_limit = 200 in the snapshot, 100 here"):
+            shorter.restore(snap)
+        # The preset's value given explicitly is the same configuration.
+        grdc.VecEnv("protoss_5_vs_5", 1, params={"tick_loops": 1}).restore(snap)
+        state = json.loads(snap)["slots"][0]["state"]
+        ally = state["kind"].index("stalker") if "stalker" in state["kind"][:5] else 0
+        for field, value, says in [
+            ("health", -50, r"unit %d \(ally \w+\) is alive with health -50, outside \(0, " % ally),
+            ("health", 1e30, r"unit %d \(ally \w+\) is alive with health 1000000000000000000000000000000, outside" % ally),
+            ("x", 1e6, r"unit %d \(ally \w+\): x = 1000000 is outside \[0, 31.999998\]" % ally),
+            ("kind", "marine", r"kind\[%d\] = marine, a terran unit" % ally),
+            ("step", 10**6, r"game_loop = 24 after step = 1000000"),
+        ]:
+            edited = json.loads(snap)
+            target = edited["slots"][0]["state"]
+            if isinstance(target[field], list):
+                target[field][ally] = value
+            else:
+                target[field] = value
+            env = grdc.VecEnv("protoss_5_vs_5", 1, seed=2)
+            kept = env.snapshot()
+            with self.assertRaisesRegex(ValueError, "state of env 0 does not fit this configuration: " + says):
+                env.restore(json.dumps(edited).encode())
+            self.assertEqual(env.snapshot(), kept, f"{field}: a refused snapshot changes nothing")
+        # A step count edited with its game loops is held to the episode limit.
+        edited = json.loads(snap)
+        edited["slots"][0]["state"].update(step=10**6, game_loop=8 * 10**6)
+        with self.assertRaisesRegex(ValueError, "step = 1000000 does not fit an episode Running with episode_limit = 200"):
+            grdc.VecEnv("protoss_5_vs_5", 1, seed=2).restore(json.dumps(edited).encode())
+        self.assertEqual(twice.snapshot(), before)
+
+    def test_reset_with_a_seed_is_a_new_env_of_that_seed(self):
+        for name, params in [("pp", None), ("zerg_5_vs_5", {"faithful_quirks": True, "tick_loops": 2})]:
+            env = grdc.VecEnv(name, 3, seed=1, params=params)
+            out = env.reset()
+            for _ in range(30):
+                out = env.step(env.scripted_actions())
+            fresh = grdc.VecEnv(name, 3, seed=7, params=params)
+            got, want = env.reset(seed=7), fresh.reset()
+            self.assertEqual(env.seed, 7)
+            for k in want:
+                np.testing.assert_array_equal(got[k], want[k], err_msg=f"{name} {k}")
+            self.assertEqual(env.snapshot(), fresh.snapshot())
+            for _ in range(40):
+                acts = env.scripted_actions()
+                np.testing.assert_array_equal(acts, fresh.scripted_actions())
+                got, want = env.step(acts), fresh.step(acts)
+                for k in want:
+                    np.testing.assert_array_equal(got[k], want[k], err_msg=f"{name} {k}")
+            # Into `out`, and a numpy seed; a bad seed changes nothing.
+            self.assertIs(env.reset(got, seed=np.uint8(7)), got)
+            np.testing.assert_array_equal(got["obs"], grdc.VecEnv(name, 3, seed=7, params=params).reset()["obs"])
+            kept = env.snapshot()
+            for bad in (-1, 2**64, True, 1.5):
+                with self.assertRaisesRegex(ValueError, "seed: an integer from 0 to 18446744073709551615"):
+                    env.reset(seed=bad)
+            self.assertEqual((env.snapshot(), env.seed), (kept, 7))
+
+    def test_a_closed_env_refuses_every_use(self):
+        with grdc.VecEnv("pp", 2, seed=0) as env:
+            out = env.reset()
+            self.assertFalse(env.closed)
+        self.assertTrue(env.closed)
+        calls = [
+            lambda: env.reset(),
+            lambda: env.step(np.zeros((2, 4), np.int64)),
+            lambda: env.outputs(),
+            lambda: env.scripted_actions(),
+            lambda: env.snapshot(),
+            lambda: env.n_agents,
+            lambda: env.replay_frame(0),
+            lambda: env.finished(),
+            lambda: __import__("pickle").dumps(env),
+            lambda: env.__enter__(),
+        ]
+        for call in calls:
+            with self.assertRaisesRegex(RuntimeError, r'this VecEnv \("pp"\) is closed'):
+                call()
+        env.close()  # again: nothing happens
+        self.assertEqual(repr(env), '<closed VecEnv("pp", num_envs=2, seed=0)>')
+        self.assertEqual(env.seed, 0)
+        # An exception leaves the block closing the env, and propagates.
+        with self.assertRaises(KeyError):
+            with grdc.VecEnv("pp") as other:
+                raise KeyError("x")
+        self.assertTrue(other.closed)
+
+    def test_the_docstrings_cover_the_constructor_and_every_refusal(self):
+        self.assertEqual(grdc.VecEnv.__text_signature__, "(name, num_envs=1, seed=0, params=None)")
+        for word in ("num_envs", "seed", "params", "1048576", "ValueError", "close()"):
+            self.assertIn(word, grdc.VecEnv.__doc__)
+        for word in ("byte", "misaligned", "shape", "action index", "avail", "C-contiguous", "closed"):
+            self.assertIn(word, grdc.VecEnv.step.__doc__)
+        self.assertIn("seed", grdc.VecEnv.reset.__doc__)
+        for method in ("reset", "step", "get_obs", "get_obs_agent", "get_obs_size", "get_state", "get_state_size",
+                       "get_avail_actions", "get_avail_agent_actions", "get_total_actions", "get_env_info",
+                       "get_stats", "close", "seed"):
+            self.assertTrue(getattr(grdc.MultiAgentEnv, method).__doc__, method)
+
     def test_a_snapshot_that_does_not_fit_is_refused_and_the_env_steps_on(self):
         small = grdc.VecEnv("protoss_5_vs_5", 1, params={"n_units": 3, "n_enemies": 3})
         env, twin = grdc.VecEnv("protoss_5_vs_5", 1), grdc.VecEnv("protoss_5_vs_5", 1)
-        with self.assertRaisesRegex(ValueError, r"`kind` holds 6 values, expected 10"):
+        with self.assertRaisesRegex(
+            ValueError, "n_enemies = 3 in the snapshot, 5 here; n_units = 3 in the snapshot, 5 here"
+        ):
             env.restore(small.snapshot())
+        # A snapshot without the record of its parameters (as the Rust API writes one) is
+        # refused by its states.
+        unrecorded = json.loads(small.snapshot())
+        del unrecorded["params_toml"]
+        with self.assertRaisesRegex(ValueError, r"`kind` holds 6 values, expected 10"):
+            env.restore(json.dumps(unrecorded).encode())
         out, other = env.reset(), twin.reset()
         for _ in range(20):
             out, other = env.step(last_available(out["avail"])), twin.step(last_available(other["avail"]))
@@ -153,8 +361,9 @@ class VecEnvTest(unittest.TestCase):
         acts = a.scripted_actions()
         for key, bad, msg in [
             ("obs", np.zeros((2, 10, 3), np.float32), r'out\["obs"\]: shape \[2, 10, 3\]'),
-            ("state", out["state"].astype(np.float64), r'out\["state"\]: not a numpy array of f32'),
-            ("terminated", out["terminated"].astype(np.int8), r'out\["terminated"\]: not a numpy array of bool'),
+            ("state", out["state"].astype(np.float64), r'out\["state"\]: a float32 numpy array expected, got an array of dtype float64'),
+            ("terminated", out["terminated"].astype(np.int8), r'out\["terminated"\]: a bool numpy array expected, got an array of dtype int8'),
+            ("reward", list(out["reward"]), r'out\["reward"\]: a float32 numpy array expected, got list'),
             ("obs", np.asfortranarray(out["obs"]), r'out\["obs"\]: not C-contiguous'),
             ("reward", np.zeros(9, np.uint8)[1:].view(np.float32), r'out\["reward"\]: misaligned'),
         ]:
@@ -175,9 +384,6 @@ class VecEnvTest(unittest.TestCase):
         shared["final_obs"] = out["obs"]
         with self.assertRaisesRegex(ValueError, r'out\["final_obs"\]: shares memory with'):
             a.step(acts, shared)
-        odd = np.zeros(acts.nbytes + 1, np.uint8)[1:].view(acts.dtype).reshape(acts.shape)
-        with self.assertRaisesRegex(ValueError, "actions: a misaligned array"):
-            a.step(odd)
         self.assertEqual(a.snapshot(), snap, "a refused out leaves the envs as they were")
 
     def test_a_second_thread_is_refused_while_a_step_runs(self):
@@ -341,6 +547,60 @@ class MultiAgentEnvTest(unittest.TestCase):
         # A big-endian array (read from a buffer) is an integer array too.
         big = np.array([1, 2, 3], dtype=">i8")
         self.assertEqual(env.step(big), twin.step([1, 2, 3]))
+
+    def test_the_observations_are_copies(self):
+        env = grdc.MultiAgentEnv("protoss_5_vs_5", seed=0)
+        env.reset()
+        obs, agent, state = env.get_obs(), env.get_obs_agent(1), env.get_state()
+        want = (np.array(obs), agent.copy(), state.copy())
+        obs[0][:] = 99.0
+        agent[:] = 99.0
+        state[:] = 99.0
+        np.testing.assert_array_equal(np.array(env.get_obs()), want[0])
+        np.testing.assert_array_equal(env.get_obs_agent(1), want[1])
+        np.testing.assert_array_equal(env.get_state(), want[2])
+
+    def test_get_stats_counts_the_battles_as_smac_does(self):
+        env = grdc.MultiAgentEnv("protoss_5_vs_5", seed=4, params={"episode_limit": 30})
+        self.assertEqual(
+            env.get_stats(),
+            {"battles_won": 0, "battles_game": 0, "battles_draw": 0, "win_rate": 0.0, "timeouts": 0, "restarts": 0},
+        )
+        won = timeouts = 0
+        for _ in range(6):
+            env.reset()
+            terminated = False
+            while not terminated:
+                acts = [int(np.flatnonzero(a)[-1]) for a in env.get_avail_actions()]
+                _, terminated, info = env.step(acts)
+            won += info["battle_won"]
+            timeouts += info["episode_limit"]
+        env.reset()
+        env.step([1] * 5)
+        env.reset()  # an episode cut short by reset() is no game
+        stats = env.get_stats()
+        self.assertEqual(stats, {"battles_won": won, "battles_game": 6, "battles_draw": timeouts,
+                                 "win_rate": won / 6, "timeouts": timeouts, "restarts": 0})
+        self.assertGreater(timeouts, 0)
+
+    def test_a_closed_env_refuses_every_use(self):
+        env = grdc.MultiAgentEnv("pp", seed=0)
+        env.reset()
+        env.close()
+        env.close()
+        for call in (env.reset, lambda: env.step([0, 0, 0, 0]), env.get_obs, env.get_state, env.get_avail_actions,
+                     env.get_env_info, env.get_stats, env.seed, lambda: env.get_obs_agent(0), env.get_obs_size):
+            with self.assertRaisesRegex(RuntimeError, "this MultiAgentEnv is closed"):
+                call()
+
+    def test_misaligned_and_big_endian_actions_are_read(self):
+        env, twin = grdc.MultiAgentEnv("pp3", seed=1), grdc.MultiAgentEnv("pp3", seed=1)
+        env.reset()
+        twin.reset()
+        odd = np.zeros(3 * 8 + 1, np.uint8)[1:].view(np.int64)
+        odd[:] = [1, 2, 3]
+        self.assertEqual(env.step(odd), twin.step([1, 2, 3]))
+        self.assertEqual(env.step(odd.astype(">u2")), twin.step([1, 2, 3]))
 
     def test_agent_indices_are_checked_and_reset_comes_first(self):
         env = grdc.MultiAgentEnv("protoss_5_vs_5", seed=0)
@@ -523,6 +783,41 @@ class PettingZooTest(unittest.TestCase):
             differs |= got[3] != got[0]
         self.assertTrue(differs, "the prey's reward never differed from the adversaries'")
 
+    def test_render_mode_spaces_action_forms_and_close(self):
+        pz = self.gpz.parallel_env("protoss_5_vs_5", seed=0, render_mode=None)
+        self.gpz.env("pp", render_mode=None)
+        for mode in ("human", "rgb_array"):
+            with self.assertRaisesRegex(ValueError, f"render_mode='{mode}': grdc envs have no render modes .* only None"):
+                self.gpz.parallel_env("pp", render_mode=mode)
+        self.assertEqual(set(pz.observation_spaces), set(pz.possible_agents))
+        self.assertEqual(set(pz.action_spaces), set(pz.possible_agents))
+        for a in pz.possible_agents:
+            self.assertIs(pz.observation_spaces[a], pz.observation_space(a))
+            self.assertIs(pz.action_spaces[a], pz.action_space(a))
+        obs, _ = pz.reset()
+        with self.assertRaisesRegex(ValueError, r"actions: a dict agent → action expected .* got list"):
+            pz.step([1] * 5)
+        # A 0-d integer array is an action, as `Discrete.contains` has it; a 0-d float is not.
+        twin = self.gpz.parallel_env("protoss_5_vs_5", seed=0)
+        twin.reset()
+        self.assertTrue(pz.action_space("agent_0").contains(np.array(1)))
+        with self.assertRaisesRegex(ValueError, r"agent_0: action array\(1\.\) is not an integer"):
+            pz.step({**{a: 1 for a in pz.agents}, "agent_0": np.array(1.0)})
+        got = pz.step({a: np.array(1, dtype=np.uint8) for a in pz.agents})
+        want = twin.step({a: 1 for a in twin.agents})
+        self.assertEqual(got[1], want[1])
+        for agent in want[0]:
+            np.testing.assert_array_equal(got[0][agent]["observation"], want[0][agent]["observation"])
+        pz.close()
+        pz.close()  # PettingZoo's wrappers may close twice
+        for call in (pz.reset, lambda: pz.step({}), pz.state):
+            with self.assertRaisesRegex(RuntimeError, "grdc_protoss_5_vs_5_v0.* is closed"):
+                call()
+        aec = self.gpz.env("pp")
+        aec.reset()
+        aec.close()
+        aec.close()
+
     def test_bad_actions_are_value_errors_that_name_them(self):
         pz = self.gpz.parallel_env("protoss_5_vs_5", seed=0)
         with self.assertRaisesRegex(RuntimeError, "reset"):
@@ -533,10 +828,10 @@ class PettingZooTest(unittest.TestCase):
             pz.step({a: 1 for a in pz.agents[:4]})
         with self.assertRaisesRegex(ValueError, r"action\(s\) for \['agent_9'\], no agent of this env"):
             pz.step({**noop, "agent_9": 0})
-        with self.assertRaisesRegex(ValueError, "seed must be a non-negative integer, got 1.7"):
+        with self.assertRaisesRegex(ValueError, "seed: an integer from 0 to 18446744073709551615 expected, got 1.7"):
             pz.reset(seed=1.7)
-        for bad in (-1, "3", True):
-            with self.assertRaises(ValueError):
+        for bad in (-1, "3", True, np.True_, 2**64):
+            with self.assertRaisesRegex(ValueError, f"seed: an integer .* got {bad!r}"):
                 pz.reset(seed=bad)
         self.assertEqual(str(pz), "grdc_protoss_5_vs_5_v0")
         with self.assertRaisesRegex(ValueError, "agent_0: action 10 is not available"):

@@ -153,7 +153,7 @@ impl Env for Smac {
     }
 
     fn validate_state(&self, state: &SmacState) -> Result<(), String> {
-        state.check_fits(&self.blank_state(), self.spec.n_actions)
+        self.check_state(state)
     }
 
     fn reset(&self, state: &mut SmacState, rng: &mut EnvRng) {

@@ -1,4 +1,5 @@
-"""PettingZoo's Parallel API over one grdc env: `parallel_env(name, seed=0, params=None)`.
+"""PettingZoo's Parallel API over one grdc env: `parallel_env(name, seed=0, params=None,
+render_mode=None)` (there is no render mode: `render_mode` can only be None).
 
 Needs `pettingzoo` (≥ 1.24) and `gymnasium`, which `import grdc` alone does not: install them
 with `pip install grdc[pettingzoo]` or on their own. `env(...)` is the same env behind
@@ -14,8 +15,8 @@ terminated (the task ended: a win, a loss, a draw) or truncated (the time limit)
 `infos` hold `battle_won`, `episode_limit` and the env's episode statistics. `state()` is the
 global state `[S]` (`state_space`). See docs/python.md.
 """
-import copy
 import warnings
+from collections.abc import Mapping
 
 import numpy as np
 from gymnasium import spaces
@@ -27,38 +28,60 @@ from . import VecEnv, _episode_info
 __all__ = ["GrdcParallelEnv", "parallel_env", "env"]
 
 
-def parallel_env(name, seed=0, params=None):
+def parallel_env(name, seed=0, params=None, render_mode=None):
     """The registered env `name` (see `grdc.envs()`) behind PettingZoo's Parallel API."""
-    return GrdcParallelEnv(name, seed=seed, params=params)
+    return GrdcParallelEnv(name, seed=seed, params=params, render_mode=render_mode)
 
 
-def env(name, seed=0, params=None):
+def env(name, seed=0, params=None, render_mode=None):
     """The registered env `name` behind PettingZoo's AEC API (agents act in turn; the env
     steps once all live agents have acted)."""
-    return parallel_to_aec(parallel_env(name, seed=seed, params=params))
+    return parallel_to_aec(parallel_env(name, seed=seed, params=params, render_mode=render_mode))
+
+
+def _action_value(agent, a):
+    """The integer value of `agent`'s action `a`: a Python or numpy integer, or a 0-d integer
+    array (what `Discrete.contains` takes), never a bool or a float; else a `ValueError`."""
+    if isinstance(a, np.ndarray) and a.shape == () and a.dtype.kind in "iu":
+        a = a[()]
+    if isinstance(a, (bool, np.bool_)) or not isinstance(a, (int, np.integer)):
+        raise ValueError(f"{agent}: action {a!r} is not an integer")
+    return int(a)
 
 
 class GrdcParallelEnv(ParallelEnv):
-    """One grdc env as a PettingZoo `ParallelEnv` (see the module's documentation)."""
+    """One grdc env as a PettingZoo `ParallelEnv` (see the module's documentation).
+
+    `GrdcParallelEnv(name, seed=0, params=None, render_mode=None)`: there is no render mode
+    (`metadata["render_modes"]` is empty), so `render_mode` can only be None; another value
+    raises `ValueError`. After `close()` (which may be called again), `reset`, `step` and
+    `state` raise `RuntimeError`."""
 
     metadata = {"name": "grdc_v0", "render_modes": [], "is_parallelizable": True}
 
-    def __init__(self, name, seed=0, params=None):
+    def __init__(self, name, seed=0, params=None, render_mode=None):
+        if render_mode is not None:
+            raise ValueError(
+                f"render_mode={render_mode!r}: grdc envs have no render modes "
+                f"(metadata['render_modes'] is []), so only None is supported; draw episodes "
+                f"with `grdc replay` (HTML or GIF)"
+            )
         self._name = name
-        # A deep copy: a later change to the caller's dict or its lists must not reach the
-        # env `reset(seed=…)` rebuilds.
-        self._params = copy.deepcopy(params)
         # PettingZoo prints an env by `metadata["name"]`: the task's own name.
         self.metadata = {**type(self).metadata, "name": f"grdc_{name}_v0"}
-        self._env = VecEnv(name, 1, seed, self._params)
+        # `VecEnv` keeps its own copy of `params`: a later change to the caller's dict or its
+        # lists reaches neither it nor the envs `reset(seed=…)` rebuilds.
+        self._env = VecEnv(name, 1, seed, params)
         env = self._env
+        self._closed = False
         self.render_mode = None
         self.possible_agents = [f"agent_{i}" for i in range(env.n_agents)]
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self.agents = []
         # One space object per agent, created once: PettingZoo requires `observation_space(a)
-        # is observation_space(a)`, and per-agent objects seed independently.
-        self._observation_spaces = {
+        # is observation_space(a)`, and per-agent objects seed independently. `ParallelEnv`
+        # declares the dicts as attributes.
+        self.observation_spaces = {
             agent: spaces.Dict(
                 {
                     "observation": spaces.Box(-np.inf, np.inf, (env.obs_dim,), np.float32),
@@ -67,7 +90,7 @@ class GrdcParallelEnv(ParallelEnv):
             )
             for agent in self.possible_agents
         }
-        self._action_spaces = {agent: spaces.Discrete(env.n_actions) for agent in self.possible_agents}
+        self.action_spaces = {agent: spaces.Discrete(env.n_actions) for agent in self.possible_agents}
         self.state_space = spaces.Box(-np.inf, np.inf, (env.state_dim,), np.float32)
         self._out = None  # the outputs of the latest reset or step
         self._next = None  # the first outputs of the episode the env began after the last one ended
@@ -78,10 +101,18 @@ class GrdcParallelEnv(ParallelEnv):
 
     # -- spaces ------------------------------------------------------------------------------
     def observation_space(self, agent):
-        return self._observation_spaces[agent]
+        """The observation space of `agent`: a `Dict` of `observation` and `action_mask`."""
+        return self.observation_spaces[agent]
 
     def action_space(self, agent):
-        return self._action_spaces[agent]
+        """The action space of `agent`: `Discrete(A)`."""
+        return self.action_spaces[agent]
+
+    def _vec(self):
+        """The underlying `VecEnv`, or a `RuntimeError` once closed."""
+        if self._closed:
+            raise RuntimeError(f"this env ({self}) is closed")
+        return self._env
 
     @property
     def name(self):
@@ -91,7 +122,7 @@ class GrdcParallelEnv(ParallelEnv):
     @property
     def episode_limit(self):
         """Steps after which an episode is truncated."""
-        return self._env.episode_limit
+        return self._vec().episode_limit
 
     # -- episode -----------------------------------------------------------------------------
     def reset(self, seed=None, options=None):
@@ -101,16 +132,15 @@ class GrdcParallelEnv(ParallelEnv):
         next one of the current stream, so a run of episodes is the same as `VecEnv(name, 1,
         seed)` gives. `options` is accepted and ignored (grdc envs take their parameters at
         construction)."""
+        env = self._vec()
         if seed is not None:
-            # As Gymnasium's seeding: a non-negative Python (or numpy) integer, never converted.
-            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
-                raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-            self._env = VecEnv(self._name, 1, int(seed), self._params)
-            self._next = None
-        if self._next is not None:
+            # As a new `VecEnv(name, 1, seed)`; a seed that is no integer from 0 to 2**64 - 1
+            # (a bool, a float, a string) is a `ValueError` naming it, never converted.
+            self._out, self._next = env.reset(seed=seed), None
+        elif self._next is not None:
             self._out, self._next = self._next, None
         else:
-            self._out = self._env.reset()
+            self._out = env.reset()
         self.agents = self.possible_agents[:]
         obs = self._observations(self._out["obs"][0], self._out["avail"][0], self.agents)
         return obs, {agent: {} for agent in self.agents}
@@ -119,10 +149,17 @@ class GrdcParallelEnv(ParallelEnv):
         """Apply one action per live agent; returns `(observations, rewards, terminations,
         truncations, infos)` for the agents that were live before the step.
 
-        Every agent in `agents` needs an action. An action of an agent that has left
-        (terminated earlier) is ignored, as PettingZoo's own parallel envs ignore it (TorchRL
-        sends one for every agent); an action of a name that is no agent of this env, a
-        masked-out action or one out of range is a `ValueError` naming it."""
+        `actions` is a dict agent → action (an integer, or a 0-d integer array). Every agent
+        in `agents` needs an action. An action of an agent that has left (terminated earlier)
+        is ignored, as PettingZoo's own parallel envs ignore it (TorchRL sends one for every
+        agent); an action of a name that is no agent of this env, a masked-out action or one
+        out of range is a `ValueError` naming it."""
+        env = self._vec()
+        if not isinstance(actions, Mapping):
+            raise ValueError(
+                f"actions: a dict agent → action expected (e.g. {{'{self.possible_agents[0]}': "
+                f"0, ...}}), got {type(actions).__name__}"
+            )
         if self._out is None:
             ended = self._next is not None
             raise RuntimeError(
@@ -141,18 +178,16 @@ class GrdcParallelEnv(ParallelEnv):
         self._actions[0, :] = 0  # the dead take the no-op, as SMAC has them do
         avail = self._out["avail"][0]
         for agent in live:  # the actions of agents that have left are not read
-            a, i = actions[agent], self._index[agent]
-            if isinstance(a, (bool, np.bool_)) or not isinstance(a, (int, np.integer)):
-                raise ValueError(f"{agent}: action {a!r} is not an integer")
+            a, i = _action_value(agent, actions[agent]), self._index[agent]
             if not 0 <= a < avail.shape[1] or avail[i, a] == 0:
                 raise ValueError(f"{agent}: action {a} is not available (action_mask is 0)")
             self._actions[0, i] = a
-        out = self._env.step(self._actions)
+        out = env.step(self._actions)
         ended = bool(out["terminated"][0] or out["truncated"][0])
         own = out["agent_reward"][0]
         rewards = {agent: float(own[self._index[agent]]) for agent in live}
         if ended:
-            (episode,) = self._env.finished()
+            (episode,) = env.finished()
             summary = _episode_info(episode)
             infos = {agent: dict(summary) for agent in live}
             truncated = summary["episode_limit"]
@@ -178,6 +213,7 @@ class GrdcParallelEnv(ParallelEnv):
     def state(self):
         """The global state `[S]` (float32); after the last step of an episode, its final
         state."""
+        self._vec()
         if self._out is not None:
             return self._out["state"][0].copy()
         if self._next is not None:
@@ -196,7 +232,11 @@ class GrdcParallelEnv(ParallelEnv):
         return None
 
     def close(self):
-        pass
+        """Free the env; `reset`, `step` and `state` raise `RuntimeError` from then on. A
+        second `close()` does nothing (PettingZoo's wrappers may close twice)."""
+        if not self._closed:
+            self._env.close()
+            self._closed = True
 
     # -- helpers -----------------------------------------------------------------------------
     def _observations(self, obs, avail, agents):
