@@ -147,7 +147,8 @@ fn check_same_training(
     if !changed.is_empty() {
         anyhow::bail!(
             "{}: the existing run was configured differently than this command ({}); \
-             resume it with `grdc train --resume {}` or choose another --out",
+             continue it as it was configured with `grdc train --resume {}`, or train this \
+             configuration as a run of its own (`--set method=NAME` or another --out)",
             dir.display(),
             changed.join(", "),
             dir.display()
@@ -304,6 +305,17 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             out.run_dir.display()
         );
         return Err(e.into());
+    }
+    if !args.quiet && out.trained == 0 && !out.completed {
+        // A `--stop-at` at or below the steps the run has: nothing was trained.
+        outln!(
+            "run directory: {}\nnothing to train: the run is at {} env steps, at or past \
+             --stop-at; continue with: grdc train --resume {}{budget}",
+            out.run_dir.display(),
+            out.env_step,
+            out.run_dir.display()
+        );
+        return Ok(());
     }
     if !args.quiet {
         outln!("run directory: {}", out.run_dir.display());

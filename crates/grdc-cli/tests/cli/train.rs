@@ -709,11 +709,16 @@ fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
     assert!(!tmp.path().join("x").exists());
     // A stop step the run has already reached changes nothing.
     let manifest = std::fs::read(run.join("run.json")).unwrap();
-    ok(&grdc_in(
-        tmp.path(),
-        &["train", "-q", "--resume", run_s, "--steps", "80", "--stop-at", "40"],
-    ));
+    let o = grdc_in(tmp.path(), &["train", "--resume", run_s, "--steps", "80", "--stop-at", "40"]);
+    ok(&o);
     assert_eq!(std::fs::read(run.join("run.json")).unwrap(), manifest);
+    // And says so, rather than reporting a stop as if it had trained.
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        s.contains("nothing to train: the run is at 40 env steps, at or past --stop-at"),
+        "{s}"
+    );
+    assert!(!s.contains("env-steps/s") && !s.contains("stopped at"), "{s}");
     // A larger budget is trained and recorded in the manifest and the config.
     ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run_s, "--steps", "80"]));
     let m: serde_json::Value =

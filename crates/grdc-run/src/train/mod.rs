@@ -343,6 +343,9 @@ pub struct TrainOutcome {
     pub final_eval: Option<EvalFile>,
     /// Env steps per second over this invocation.
     pub sps: f64,
+    /// Env steps this invocation trained (0: nothing to do, e.g. a `--stop-at` the run had
+    /// reached already).
+    pub trained: u64,
 }
 
 /// `trainer.json` of a checkpoint.
@@ -545,6 +548,7 @@ fn train_inner(
                 completed,
                 final_eval: None,
                 sps: 0.0,
+                trained: 0,
             });
         }
     }
@@ -731,6 +735,7 @@ fn train_opened(
         completed,
         final_eval,
         sps: done as f64 / start.elapsed().as_secs_f64().max(1e-9),
+        trained: done,
     })
 }
 
