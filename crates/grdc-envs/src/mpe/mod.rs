@@ -48,6 +48,21 @@ pub(crate) fn check(env: &str, ok: bool, key: &str, what: &str) -> Result<(), En
     }
 }
 
+/// A parameter that only some rules or controls read (`applies`: the chosen ones do) must
+/// keep its `default` under the others, where a value of its own would be ignored without a
+/// word (`vision_radius` under `rules = "mpe2"`, whose agents see everything).
+pub(crate) fn check_inert<T: PartialEq + std::fmt::Display>(
+    env: &str,
+    key: &str,
+    (value, default): (T, T),
+    applies: bool,
+    when: &str,
+) -> Result<(), EnvError> {
+    let what =
+        format!("= {value} has no effect here: it applies to {when} only (leave it at {default})");
+    check(env, applies || value == default, key, &what)
+}
+
 /// The most agents, landmarks, prey or obstacles of one kind.
 pub(crate) const MAX_ENTITIES: usize = 1 << 16;
 

@@ -14,7 +14,7 @@ use super::world::{
 };
 use super::{
     Cursor, MAX_ENTITIES, MAX_EPISODE_LIMIT, Rules, check, check_count, check_extent,
-    check_fraction, check_radius, check_weight,
+    check_fraction, check_inert, check_radius, check_weight,
 };
 use crate::env::{Env, EnvSpec, EnvViews, StepResult, write_timestep};
 use crate::error::EnvError;
@@ -162,6 +162,15 @@ impl SpreadParams {
         let mpe2_only = "applies to `rules = \"mpe2\"` only";
         check(env, mpe2 || self.reward == SpreadReward::LocalRatio, "reward", mpe2_only)?;
         check(env, mpe2 || !self.self_collision, "self_collision", mpe2_only)?;
+        let d = Self::cn();
+        let grdc = "`rules = \"grdc\"`";
+        check_inert(env, "vision_radius", (self.vision_radius, d.vision_radius), !mpe2, grdc)?;
+        let penalty = (self.collision_penalty, d.collision_penalty);
+        check_inert(env, "collision_penalty", penalty, !mpe2, grdc)?;
+        let ratio = (self.local_ratio, d.local_ratio);
+        let mixes = mpe2 && self.reward == SpreadReward::LocalRatio;
+        let with = "`rules = \"mpe2\"` with `reward = \"local_ratio\"`";
+        check_inert(env, "local_ratio", ratio, mixes, with)?;
         check_extent(env, "occupied_radius", self.occupied_radius, false)
     }
 }

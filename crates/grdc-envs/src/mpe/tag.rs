@@ -169,7 +169,30 @@ impl TagParams {
         check_weight(env, "distance_weight", self.distance_weight)?;
         check_weight(env, "catch_bonus", self.catch_bonus)?;
         check_count(env, "heuristic_samples", self.heuristic_samples, 1 << 20)?;
-        check_weight(env, "heuristic_force", self.heuristic_force)
+        check_weight(env, "heuristic_force", self.heuristic_force)?;
+        self.check_inert(env)
+    }
+
+    /// The parameters of other rules or prey controls keep their defaults
+    /// ([`super::check_inert`]).
+    fn check_inert(&self, env: &str) -> Result<(), EnvError> {
+        let d = Self::pp();
+        let grdc = (self.rules == Rules::Grdc, "`rules = \"grdc\"`");
+        let heuristic = (self.prey == PreyControl::Heuristic, "`prey = \"heuristic\"`");
+        let discrete = matches!(self.prey, PreyControl::Random | PreyControl::External);
+        let discrete = (discrete, "`prey = \"random\"` or `\"external\"`");
+        let floats = [
+            ("vision_radius", self.vision_radius, d.vision_radius, grdc),
+            ("distance_weight", self.distance_weight, d.distance_weight, grdc),
+            ("catch_bonus", self.catch_bonus, d.catch_bonus, grdc),
+            ("heuristic_force", self.heuristic_force, d.heuristic_force, heuristic),
+            ("prey_accel", self.prey_accel, d.prey_accel, discrete),
+        ];
+        for (key, value, default, (applies, when)) in floats {
+            super::check_inert(env, key, (value, default), applies, when)?;
+        }
+        let samples = (self.heuristic_samples, d.heuristic_samples);
+        super::check_inert(env, "heuristic_samples", samples, heuristic.0, heuristic.1)
     }
 }
 

@@ -436,6 +436,51 @@ fn invalid_parameters_name_the_key() {
     }
 }
 
+/// A parameter the chosen rules or prey control never read is refused when it is not its
+/// default, naming where it applies, rather than ignored; where it applies it is taken.
+#[test]
+fn parameters_the_rules_never_read_are_refused_unless_at_their_default() {
+    let f = toml::Value::Float;
+    let s = |v: &str| toml::Value::String(v.into());
+    let cases: &[(&str, &[(&str, toml::Value)], &str)] = &[
+        ("simple_spread", &[("vision_radius", f(0.01))], "applies to `rules = \"grdc\"` only"),
+        ("simple_spread", &[("collision_penalty", f(50.0))], "`rules = \"grdc\"`"),
+        ("cn", &[("local_ratio", f(0.9))], "`rules = \"mpe2\"` with `reward = \"local_ratio\"`"),
+        ("onpolicy_spread", &[("local_ratio", f(0.9))], "`reward = \"local_ratio\"`"),
+        ("simple_tag", &[("vision_radius", f(0.5))], "`rules = \"grdc\"`"),
+        ("simple_tag", &[("catch_bonus", f(1.0))], "`rules = \"grdc\"`"),
+        ("simple_tag", &[("distance_weight", f(2.0))], "`rules = \"grdc\"`"),
+        ("pp", &[("prey_accel", f(2.0))], "`prey = \"random\"` or `\"external\"`"),
+        ("pp", &[("prey", s("random")), ("heuristic_force", f(2.0))], "`prey = \"heuristic\"`"),
+        (
+            "pp",
+            &[("prey", s("noop")), ("heuristic_samples", toml::Value::Integer(5))],
+            "`prey = \"heuristic\"`",
+        ),
+    ];
+    for (env, pairs, says) in cases {
+        let over: toml::Table = pairs.iter().cloned().map(|(k, v)| (k.to_string(), v)).collect();
+        let key = pairs.last().unwrap().0;
+        let e = registry::make(env, &over, 1, 0, 0).err().map(|e| e.to_string());
+        let e = e.unwrap_or_else(|| panic!("{env} {over:?} accepted"));
+        assert!(e.contains(&format!("`{key}`")) && e.contains(says), "{env} {key}: {e}");
+        assert!(e.contains("has no effect here"), "{e}");
+    }
+    // Where they apply they are taken, and a default given explicitly is no error.
+    for (env, key, value) in [
+        ("cn", "vision_radius", f(0.01)),
+        ("cn", "collision_penalty", f(50.0)),
+        ("simple_spread", "local_ratio", f(0.9)),
+        ("simple_spread", "vision_radius", f(0.3)),
+        ("pp", "catch_bonus", f(1.0)),
+        ("pp", "heuristic_force", f(2.0)),
+        ("simple_tag", "prey_accel", f(2.0)),
+    ] {
+        let over: toml::Table = [(key.to_string(), value)].into_iter().collect();
+        assert!(registry::make(env, &over, 1, 0, 0).is_ok(), "{env} {key}");
+    }
+}
+
 /// Entity counts inside their range whose observations would not fit a machine (65 536
 /// agents see 196 612 features each: 51 GB per env) are refused naming the count, before any
 /// allocation; the largest sizes that fit still build.
