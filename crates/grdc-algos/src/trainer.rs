@@ -1203,6 +1203,13 @@ impl Trainer {
                 )))
             }
         };
+        // One mask per env: another env count is named as such, not by a buffer's size.
+        if s.masks.len() != b {
+            return Err(TrainError::Checkpoint(format!(
+                "it holds the state of {} envs, this run has ppo.num_envs = {b}",
+                s.masks.len()
+            )));
+        }
         check("obs", s.obs.len(), bn * d.obs_dim)?;
         check("state", s.state.len(), b * d.state_dim)?;
         check("avail", s.avail.len(), bn * d.n_actions)?;

@@ -1801,3 +1801,24 @@ fn path_mistakes_name_the_fix() {
         &["already exists", "--resume-if-exists, which also suits --seeds"],
     );
 }
+
+/// A `config.toml` edited to another env count no longer fits the run's checkpoints: the
+/// resume names the count and the key, and the file, instead of a buffer's size.
+#[test]
+fn a_resume_of_an_edited_env_count_names_the_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "80", "--stop-at", "40"]));
+    let run = tmp.path().join("runs/cn3_mappo/0");
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("\nnum_envs = 4\n"), "{config}");
+    std::fs::write(
+        run.join("config.toml"),
+        config.replacen("\nnum_envs = 4\n", "\nnum_envs = 2\n", 1),
+    )
+    .unwrap();
+    let o = grdc_in(tmp.path(), &["train", "-q", "--resume", run.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("it holds the state of 4 envs, this run has ppo.num_envs = 2"), "{err}");
+    assert!(err.contains("checkpoints/40/") && err.contains("config.toml"), "{err}");
+}

@@ -1166,7 +1166,16 @@ fn load_checkpoint(
     let buffers = read_tensor_file(&reader, BUFFER_FILE)?;
     file_finite(&buffers, &p)?;
     join_state(&mut meta.trainer, &buffers, &p)?;
-    trainer.load_state(&meta.trainer)?;
+    trainer.load_state(&meta.trainer).map_err(|e| match e {
+        TrainError::Checkpoint(message) => RunError::Checkpoint {
+            path: p.clone(),
+            message: format!(
+                "{message}: the configuration (the run's config.toml) is not the one that \
+                 wrote this checkpoint"
+            ),
+        },
+        e => e.into(),
+    })?;
     let p = dir.join(ENV_BIN);
     let bytes = reader.read(ENV_BIN)?;
     env.restore(&bytes)
