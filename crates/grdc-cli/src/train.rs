@@ -31,8 +31,9 @@ pub struct TrainArgs {
     /// where they exist); default pp.
     #[arg(long, value_name = "NAME")]
     pub env: Option<String>,
-    /// Training budget in env steps (`total_steps`).
-    #[arg(long, value_name = "N")]
+    /// Training budget in env steps (`total_steps`; a configuration holds it as a TOML
+    /// integer, at most 2⁶³ − 1).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
     pub steps: Option<u64>,
     /// Override one configuration key, e.g. `--set ppo.lr=3e-4` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]

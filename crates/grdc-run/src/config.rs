@@ -480,7 +480,27 @@ pub fn parse_set(arg: &str) -> Result<(Vec<String>, toml::Value), ConfigError> {
             )));
         }
     }
-    Ok((parts, parse_value(value)))
+    let parsed = parse_value(value);
+    if matches!(parsed, toml::Value::String(_)) && looks_numeric(value) {
+        return Err(bad(&format!(
+            "{:?} is not a TOML number (write `0.5` for `.5` and `5.0` for `5.`; integers lie in \
+             −2⁶³ … 2⁶³ − 1); quote it to mean the text (`key=\"{}\"`)",
+            value.trim(),
+            value.trim()
+        )));
+    }
+    Ok((parts, parsed))
+}
+
+/// Whether a `--set` value that is no TOML literal was meant as a number: digits with a
+/// sign, a point or an exponent (`.5`, `5.`, `1e`, `18446744073709551616`), which would
+/// otherwise become a string and fail as a type error far from the typo.
+fn looks_numeric(text: &str) -> bool {
+    let t = text.trim();
+    // A seed range (`0..4`) is text, no number.
+    t.chars().any(|c| c.is_ascii_digit())
+        && !t.contains("..")
+        && t.chars().all(|c| c.is_ascii_digit() || "+-._eE".contains(c))
 }
 
 /// A `--set` value: a TOML literal, or else the raw text as a string.
@@ -672,6 +692,16 @@ mod tests {
         assert!(parse_set("noequals").is_err());
         assert!(parse_set("a..b=1").is_err());
         assert!(parse_set("=1").is_err());
+        // A number TOML does not read is an error naming it, not a string that fails later
+        // as a type error; quoted, or as a range, it is text.
+        for typo in [".5", "5.", "1e", "18446744073709551616", "-.5"] {
+            let e = parse_set(&format!("ppo.lr={typo}")).unwrap_err().to_string();
+            assert!(e.contains(&format!("{typo:?} is not a TOML number")), "{e}");
+        }
+        assert_eq!(parse_set("x=\".5\"").unwrap().1, toml::Value::String(".5".into()));
+        assert_eq!(parse_set("x=0..4").unwrap().1, toml::Value::String("0..4".into()));
+        assert_eq!(parse_set("x=1e-3").unwrap().1, toml::Value::Float(1e-3));
+        assert_eq!(parse_set("x=-5").unwrap().1, toml::Value::Integer(-5));
     }
 
     #[test]

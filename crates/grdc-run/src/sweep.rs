@@ -490,8 +490,12 @@ impl SweepPlan {
         let sweep = table
             .remove(SWEEP_TABLE)
             .ok_or_else(|| invalid("no [sweep] table (it names algos, envs and seeds)".into()))?;
-        let spec: SweepTable = serde_path_to_error::deserialize(sweep)
-            .map_err(|e| invalid(format!("sweep.{}: {}", e.path(), e.inner())))?;
+        let spec: SweepTable = serde_path_to_error::deserialize(sweep).map_err(|e| {
+            // An error of the table itself (a missing key) has the path `.`.
+            let at = e.path().to_string();
+            let at = if at == "." { "sweep".to_string() } else { format!("sweep.{at}") };
+            invalid(format!("{at}: {}", e.inner()))
+        })?;
         spec.slurm.validate().map_err(invalid)?;
         spec.ray.validate().map_err(invalid)?;
         let seeds = match (&overrides.seeds, spec.seeds) {
@@ -911,6 +915,11 @@ max_parallel = 3
         assert!(e.contains("sede") && e.contains("e.toml"), "{e}");
         let e = SweepPlan::from_str(p, "x = 1\n", "grdc").unwrap_err().to_string();
         assert!(e.contains("no [sweep]"), "{e}");
+        // A key the table lacks is named at the table, not at an empty path (`sweep..`).
+        let e = SweepPlan::from_str(p, "[sweep]\nenvs=[\"b\"]\nseeds=\"0\"\n", "grdc")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sweep: missing field `algos`") && !e.contains(".."), "{e}");
         let e = SweepPlan::from_str(
             p,
             "[sweep]\nalgos=[\"a\"]\nenvs=[\"b\"]\nseeds=\"3..1\"\n",

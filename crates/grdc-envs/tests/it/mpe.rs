@@ -442,7 +442,9 @@ fn invalid_parameters_name_the_key() {
 fn parameters_the_rules_never_read_are_refused_unless_at_their_default() {
     let f = toml::Value::Float;
     let s = |v: &str| toml::Value::String(v.into());
-    let cases: &[(&str, &[(&str, toml::Value)], &str)] = &[
+    // (env, the parameters set, what the error says).
+    type Case<'a> = (&'a str, &'a [(&'a str, toml::Value)], &'a str);
+    let cases: &[Case] = &[
         ("simple_spread", &[("vision_radius", f(0.01))], "applies to `rules = \"grdc\"` only"),
         ("simple_spread", &[("collision_penalty", f(50.0))], "`rules = \"grdc\"`"),
         ("cn", &[("local_ratio", f(0.9))], "`rules = \"mpe2\"` with `reward = \"local_ratio\"`"),

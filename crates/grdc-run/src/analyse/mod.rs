@@ -2,7 +2,8 @@
 //! replays.
 //!
 //! - Role dynamics: an agent × step heat map of the roles of one evaluation episode
-//!   (from `roles.jsonl`, the format of `grdc_algos::grdc::telemetry`).
+//!   (from `roles.jsonl`, the format of `grdc_algos::grdc::telemetry`, every record checked
+//!   by [`read_roles_checked`], against the run's `config.toml` when there is one).
 //! - Prototype PCA: the first three principal components of the prototype matrix
 //!   `prototypes [K, D]` of the newest checkpoint's `actor.safetensors`, active prototypes
 //!   (`trainer.policy.prune.active` of `trainer.json`) filled, pruned ones hollow.
@@ -14,13 +15,15 @@
 
 mod pca;
 mod plot;
+mod roles;
 
 use std::path::{Path, PathBuf};
 
-use grdc_algos::grdc::{RoleRecord, read_role_records};
+use grdc_algos::grdc::RoleRecord;
 
 pub use pca::{Pca, PcaFit, pca_fit, principal_components, principal_components_of};
 pub use plot::{write_action_histograms, write_pca, write_role_heatmap};
+pub use roles::{TelemetryShape, read_roles_checked, telemetry_shape};
 
 /// Errors of `grdc analyse`.
 #[derive(Debug, thiserror::Error)]
@@ -44,6 +47,10 @@ pub enum AnalyseError {
     /// Nothing to analyse.
     #[error("{0}")]
     NoData(String),
+    /// The run's `config.toml`, which the role telemetry is checked against, does not parse
+    /// (the error names the file).
+    #[error("{0} (the role telemetry is checked against the run's configuration)")]
+    Config(crate::config::ConfigError),
     /// A checkpoint's tensor file could not be read (the error names the file).
     #[error(transparent)]
     Tensors(#[from] grdc_nn::NnError),
@@ -75,10 +82,10 @@ pub fn find_role_telemetry(run: &Path) -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
-/// Read a `roles.jsonl` file.
+/// Read a `roles.jsonl` file and check its records for consistency
+/// ([`read_roles_checked`] without a run configuration).
 pub fn read_roles(path: &Path) -> Result<Vec<RoleRecord>, AnalyseError> {
-    read_role_records(path)
-        .map_err(|e| AnalyseError::Read { path: path.to_path_buf(), message: e.to_string() })
+    read_roles_checked(path, None)
 }
 
 /// The roles of the first recorded (episode, env) pair, ordered by step (`Ok(None)` without
@@ -257,9 +264,14 @@ pub fn analyse_run(run: &Path, out: &Path, record: usize) -> Result<Analysis, An
     }
     // Every figure's data is gathered before the output directory is made, so that a run
     // with nothing to draw is refused without leaving an empty `analysis/` behind.
+    // Every record is checked, against the run's `config.toml` when `run` is a run
+    // directory that has one.
     let heatmap = match find_role_telemetry(run) {
-        Some(path) => first_episode_roles(&read_roles(&path)?)
-            .map_err(|message| AnalyseError::Read { path: path.clone(), message })?,
+        Some(path) => {
+            let shape = telemetry_shape(run)?;
+            first_episode_roles(&read_roles_checked(&path, shape.as_ref())?)
+                .map_err(|message| AnalyseError::Read { path: path.clone(), message })?
+        }
         None => None,
     };
     let pca = newest_prototypes(run)?.map(|protos| {

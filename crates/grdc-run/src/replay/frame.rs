@@ -152,3 +152,186 @@ pub(crate) fn parse_frames(frames: &[Value]) -> Result<Vec<Frame>, String> {
     }
     Ok(parsed)
 }
+
+/// The identity of a particle entity: what every frame lists in one order.
+#[derive(Deserialize, PartialEq)]
+struct EntityId {
+    kind: String,
+    id: u64,
+}
+
+/// The fields of a particle frame that place it in its episode.
+#[derive(Deserialize)]
+struct ParticleHeader {
+    task: String,
+    t: u64,
+    entities: Vec<EntityId>,
+}
+
+/// The identity of a combat unit.
+#[derive(Deserialize, PartialEq)]
+struct UnitId {
+    id: usize,
+    side: String,
+    #[serde(rename = "type")]
+    kind: String,
+}
+
+/// The fields of a SMAC frame that place it in its episode.
+#[derive(Deserialize)]
+struct CombatHeader {
+    env: String,
+    step: u64,
+    n_allies: usize,
+    n_enemies: usize,
+    units: Vec<UnitId>,
+}
+
+/// What the frames of an episode say about the env they come from ([`check_identity`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum FrameSource {
+    /// Particle frames: the task (`cooperative_navigation`, `predator_prey`) and the number
+    /// of entities.
+    Particle {
+        /// `task` of every frame.
+        task: String,
+        /// Entities per frame.
+        entities: usize,
+    },
+    /// SMAC frames: the scenario and its team sizes.
+    Combat {
+        /// `env` of every frame.
+        env: String,
+        /// Allied units (the agents).
+        allies: usize,
+        /// Enemy units.
+        enemies: usize,
+    },
+}
+
+/// `kind id` of an entity, for errors.
+fn entity(e: &EntityId) -> String {
+    format!("`{}` {}", e.kind, e.id)
+}
+
+/// Check what `replay_frame` always writes and [`parse_frames`] does not read: frame `t`
+/// is step `t` (`t` of a particle frame, `step` of a SMAC frame); every frame lists every
+/// entity or unit, in the same order, each once (a particle entity is its `kind` and `id`; a
+/// unit is its `id`, `side` and `type`, unit `k` has id `k` and the first `n_allies` are the
+/// allies); one task or scenario and one pair of team sizes throughout. Call after
+/// [`parse_frames`] (one kind of frame throughout); the error names the frame.
+pub(crate) fn check_identity(frames: &[Value]) -> Result<FrameSource, String> {
+    let combat = frames.first().is_some_and(|f| f.get("units").is_some());
+    if combat {
+        let mut first: Option<CombatHeader> = None;
+        for (t, v) in frames.iter().enumerate() {
+            let f = CombatHeader::deserialize(v).map_err(|e| format!("frame {t}: {e}"))?;
+            if f.step != t as u64 {
+                return Err(format!("frame {t}: `step` is {}: frame t holds step t", f.step));
+            }
+            if f.units.len() != f.n_allies + f.n_enemies {
+                return Err(format!(
+                    "frame {t}: {} units for {} allies and {} enemies",
+                    f.units.len(),
+                    f.n_allies,
+                    f.n_enemies
+                ));
+            }
+            for (k, u) in f.units.iter().enumerate() {
+                let side = if k < f.n_allies { "ally" } else { "enemy" };
+                if u.id != k || u.side != side {
+                    return Err(format!(
+                        "frame {t}: unit {k} is {} {}, expected {side} {k} (units are listed \
+                         by id, allies first)",
+                        u.side, u.id
+                    ));
+                }
+            }
+            match &first {
+                None => first = Some(f),
+                Some(f0) => {
+                    if f.env != f0.env {
+                        return Err(format!(
+                            "frame {t}: `env` is `{}`, frame 0's is `{}`",
+                            f.env, f0.env
+                        ));
+                    }
+                    if (f.n_allies, f.n_enemies) != (f0.n_allies, f0.n_enemies) {
+                        return Err(format!(
+                            "frame {t}: {} allies and {} enemies, frame 0 has {} and {}",
+                            f.n_allies, f.n_enemies, f0.n_allies, f0.n_enemies
+                        ));
+                    }
+                    if let Some((k, (u, u0))) =
+                        f.units.iter().zip(&f0.units).enumerate().find(|(_, (u, u0))| u != u0)
+                    {
+                        return Err(format!(
+                            "frame {t}: unit {k} is a `{}`, in frame 0 a `{}`",
+                            u.kind, u0.kind
+                        ));
+                    }
+                }
+            }
+        }
+        let f0 = first.ok_or("no frames")?;
+        return Ok(FrameSource::Combat { env: f0.env, allies: f0.n_allies, enemies: f0.n_enemies });
+    }
+    let mut first: Option<ParticleHeader> = None;
+    for (t, v) in frames.iter().enumerate() {
+        let f = ParticleHeader::deserialize(v).map_err(|e| format!("frame {t}: {e}"))?;
+        if f.t != t as u64 {
+            return Err(format!("frame {t}: `t` is {}: frame t holds step t", f.t));
+        }
+        let mut ids: Vec<(&str, u64, usize)> =
+            f.entities.iter().enumerate().map(|(k, e)| (e.kind.as_str(), e.id, k)).collect();
+        ids.sort_unstable();
+        if let Some(w) = ids.windows(2).find(|w| (w[0].0, w[0].1) == (w[1].0, w[1].1)) {
+            return Err(format!(
+                "frame {t}: entities {} and {} are both {}",
+                w[0].2,
+                w[1].2,
+                entity(&f.entities[w[0].2])
+            ));
+        }
+        match &first {
+            None => first = Some(f),
+            Some(f0) => {
+                if f.task != f0.task {
+                    return Err(format!(
+                        "frame {t}: `task` is `{}`, frame 0's is `{}`",
+                        f.task, f0.task
+                    ));
+                }
+                if f.entities.len() != f0.entities.len() {
+                    let (more, less, has, lacks) = if f.entities.len() > f0.entities.len() {
+                        (&f.entities, &f0.entities, t, 0)
+                    } else {
+                        (&f0.entities, &f.entities, 0, t)
+                    };
+                    // Each frame's entities are distinct: the longer list has one the shorter
+                    // lacks.
+                    let extra = more.iter().find(|e| !less.contains(e)).unwrap_or(&more[0]);
+                    return Err(format!(
+                        "frame {t}: {} entities, frame 0 has {}: {} is in frame {has} and not \
+                         in frame {lacks} (every frame lists every entity)",
+                        f.entities.len(),
+                        f0.entities.len(),
+                        entity(extra)
+                    ));
+                }
+                if let Some((k, (e, e0))) =
+                    f.entities.iter().zip(&f0.entities).enumerate().find(|(_, (e, e0))| e != e0)
+                {
+                    return Err(format!(
+                        "frame {t}: entity {k} is {}, in frame 0 {} (every frame lists every \
+                         entity, in one order)",
+                        entity(e),
+                        entity(e0)
+                    ));
+                }
+            }
+        }
+    }
+    let f0 = first.ok_or("no frames")?;
+    Ok(FrameSource::Particle { task: f0.task, entities: f0.entities.len() })
+}

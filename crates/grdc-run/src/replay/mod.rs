@@ -18,7 +18,8 @@
 //!
 //! Frame `t` is the state in which the joint action `actions[t]` was taken; `reward[t]` is
 //! the team reward that action earned. Every optional per-frame array, when present, has
-//! exactly `frames.len()` entries. Frames are [`grdc_envs::VecEnvApi::replay_frame`]
+//! exactly `frames.len()` entries; no other key is allowed (here or in `spec`), and loading
+//! checks what the recorder always writes ([`ReplayEpisode::check_consistency`]). Frames are [`grdc_envs::VecEnvApi::replay_frame`]
 //! objects: particle tasks give `entities` (kind, id, x, y, size) and `vision_radius`,
 //! SMAC tasks give `units` (side, position, health, shield, …) and combat `events`.
 
@@ -90,6 +91,7 @@ fn write_output(path: &Path, bytes: &[u8]) -> Result<(), ReplayError> {
 
 /// Sizes of the env an episode comes from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ReplaySpec {
     /// Agents `N`.
     pub n_agents: usize,
@@ -101,8 +103,10 @@ pub struct ReplaySpec {
     pub has_win: bool,
 }
 
-/// One recorded episode (see the module documentation for the file format).
+/// One recorded episode (see the module documentation for the file format); a key the
+/// format does not have is refused.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ReplayEpisode {
     /// Always [`REPLAY_SCHEMA`].
     pub schema: String,
@@ -145,7 +149,8 @@ impl ReplayEpisode {
     /// coordinates, bounded sizes and unit ids, one kind of frame throughout), that every
     /// per-frame array has one entry per frame, that `won` is given exactly where the spec
     /// has a win, and that every action, role and edge is in range (the error names the
-    /// frame and agent).
+    /// frame and agent); then that the episode is what [`record_episode`] writes
+    /// ([`ReplayEpisode::check_consistency`]).
     pub fn validate(&self) -> Result<(), String> {
         if self.schema != REPLAY_SCHEMA {
             return Err(format!("schema is `{}`, expected `{REPLAY_SCHEMA}`", self.schema));
@@ -196,6 +201,108 @@ impl ReplayEpisode {
                 if let Some([i, j]) = list.iter().find(|e| e.iter().any(|&x| x as usize >= n)) {
                     return Err(format!("`{key}` frame {f}: edge [{i}, {j}] of {n} agents"));
                 }
+            }
+        }
+        self.check_consistency()
+    }
+
+    /// The invariants of [`record_episode`]'s files: the frames are of the env's family and
+    /// task (a SMAC frame names its scenario, which is `env`; a particle frame its task,
+    /// which is the task of `env`), `spec.has_win` is the env's, the team sizes of the
+    /// frames fit `spec` (SMAC: `n_agents` allies, `6 + enemies ≤ n_actions ≤ 6 + max(allies,
+    /// enemies)`; particle tasks: the env's `n_actions`, at least `n_agents` entities), at
+    /// most `spec.episode_limit` frames (an episode ends at its time limit, and frame `t`
+    /// is the state before action `t`), frame `t` is step `t` and lists every entity once
+    /// in the same order, and `episode_return` is the sum of
+    /// `reward` (within `1e-5 · (1 + Σ|r|)`) when the rewards are recorded.
+    pub fn check_consistency(&self) -> Result<(), String> {
+        use frame::FrameSource;
+        let (env, spec) = (&self.env, &self.spec);
+        let t = self.frames.len();
+        if t > spec.episode_limit {
+            return Err(format!(
+                "`frames` has {t} frames, `spec.episode_limit` is {}: an episode ends at its time \
+                 limit",
+                spec.episode_limit
+            ));
+        }
+        let source = frame::check_identity(&self.frames).map_err(|e| format!("`frames` {e}"))?;
+        let entry = grdc_envs::registry::entry(&self.env).map_err(|e| format!("`env`: {e}"))?;
+        let preset = (entry.build)(&toml::Table::new(), 1, 0, rng::domain::EVAL_ENV)
+            .map_err(|e| format!("`env`: {e}"))?;
+        match (&source, entry.family) {
+            (FrameSource::Combat { env: of, allies, enemies }, "smac") => {
+                if of != env {
+                    return Err(format!("`env` is `{env}`, but the frames are of `{of}`"));
+                }
+                if spec.n_agents != *allies {
+                    return Err(format!(
+                        "`spec.n_agents` is {}, the frames have {allies} allies",
+                        spec.n_agents
+                    ));
+                }
+                let (lo, hi) = (6 + enemies, 6 + enemies.max(allies));
+                if !(lo..=hi).contains(&spec.n_actions) {
+                    return Err(format!(
+                        "`spec.n_actions` is {}, {allies} allies against {enemies} enemies have \
+                         {lo}{}",
+                        spec.n_actions,
+                        if hi > lo { format!(" to {hi}") } else { String::new() }
+                    ));
+                }
+            }
+            (FrameSource::Particle { task, entities }, "mpe") => {
+                let want = preset.replay_frame(0);
+                let want = want.get("task").and_then(Value::as_str).unwrap_or_default();
+                if task != want {
+                    return Err(format!(
+                        "`env` `{env}` is the task `{want}`, but the frames are of `{task}`"
+                    ));
+                }
+                if spec.n_actions != preset.spec().n_actions {
+                    return Err(format!(
+                        "`spec.n_actions` is {}, env `{env}` has {}",
+                        spec.n_actions,
+                        preset.spec().n_actions
+                    ));
+                }
+                if spec.n_agents > *entities {
+                    return Err(format!(
+                        "`spec.n_agents` is {}, the frames have {entities} entities",
+                        spec.n_agents
+                    ));
+                }
+            }
+            (FrameSource::Combat { env: of, .. }, family) => {
+                return Err(format!(
+                    "`env` `{env}` is of the `{family}` family, but the frames are SMAC frames \
+                     (`units`) of `{of}`"
+                ));
+            }
+            (FrameSource::Particle { task, .. }, family) => {
+                return Err(format!(
+                    "`env` `{env}` is of the `{family}` family, but the frames are particle \
+                     frames (`entities`) of the task `{task}`"
+                ));
+            }
+        }
+        if spec.has_win != preset.spec().has_win {
+            return Err(format!(
+                "`spec.has_win` is {}, env `{env}` {}",
+                spec.has_win,
+                if preset.spec().has_win { "has a win condition" } else { "has none" }
+            ));
+        }
+        if let Some(reward) = &self.reward {
+            let sum: f64 = reward.iter().map(|&r| f64::from(r)).sum();
+            let scale: f64 = reward.iter().map(|&r| f64::from(r).abs()).sum();
+            let off = (sum - self.episode_return).abs();
+            // A non-finite return or sum is never within the tolerance.
+            if off.is_nan() || off > 1e-5 * (1.0 + scale) {
+                return Err(format!(
+                    "`episode_return` is {}, the sum of `reward` is {sum}",
+                    self.episode_return
+                ));
             }
         }
         Ok(())
@@ -558,6 +665,182 @@ mod tests {
         }
         wide.validate().unwrap();
         assert!(super::gif::replay_gif(&wide).is_ok());
+    }
+
+    /// Episodes the current writer records load back unchanged: every registered particle
+    /// task and SMAC scenario, scripted (a later episode of the stream too) and greedy with
+    /// the roles and interaction graph of a GRDC policy.
+    #[test]
+    fn recorded_episodes_of_particle_tasks_and_smac_scenarios_round_trip() {
+        use crate::config::{PresetKind, Presets};
+        let dir = tempfile::tempdir().unwrap();
+        let make = |env: &str| {
+            grdc_envs::make(env, &toml::Table::new(), 1, 4, rng::domain::EVAL_ENV).unwrap()
+        };
+        let mut episodes = Vec::new();
+        for env in grdc_envs::registry::registered().iter().map(|e| e.name) {
+            let random = RecordActor::Scripted("random");
+            episodes.push(record_episode(make(env).as_mut(), random, 0, 3));
+        }
+        for env in ["cn", "pp", "protoss_5_vs_5"] {
+            let mut v = make(env);
+            let heuristic = v.scripted_policies()[0];
+            episodes.push(record_episode(v.as_mut(), RecordActor::Scripted(heuristic), 1, 2));
+        }
+        let (_, text) = Presets::embedded().find(PresetKind::Algo, "grdc").unwrap();
+        for env in ["pp3", "protoss_5_vs_5"] {
+            let mut cfg: crate::train::TrainConfig = toml::from_str(&text).unwrap();
+            cfg.env = env.into();
+            let mut v = make(env);
+            let mut policy = crate::train::build_policy(&cfg, v.spec()).unwrap();
+            let actor =
+                RecordActor::Greedy { policy: policy.as_mut(), label: "grdc (greedy)".into() };
+            let ep = record_episode(v.as_mut(), actor, 0, 1).unwrap();
+            assert!(ep.roles.is_some() && ep.graph.is_some(), "{env}: roles recorded");
+            episodes.push(Ok(ep));
+        }
+        for (k, ep) in episodes.into_iter().enumerate() {
+            let ep = ep.unwrap();
+            let p = dir.path().join(format!("ep{k}.json"));
+            ep.save(&p).unwrap();
+            let back = ReplayEpisode::load(&p).unwrap_or_else(|e| panic!("{}: {e}", ep.env));
+            assert_eq!(back, ep, "{}", ep.env);
+        }
+    }
+
+    /// An episode that contradicts itself or its env is refused, naming the key, the frame
+    /// and the values: the wrong env for the frames, a return that is not the sum of the
+    /// rewards, more frames than the time limit, an entity twice or missing, frames out of
+    /// order, team sizes or action counts the frames do not have.
+    #[test]
+    fn validate_refuses_an_episode_that_contradicts_itself() {
+        let record = |env: &str| {
+            let mut v =
+                grdc_envs::make(env, &toml::Table::new(), 1, 7, rng::domain::EVAL_ENV).unwrap();
+            record_episode(v.as_mut(), RecordActor::Scripted("random"), 0, 1).unwrap()
+        };
+        let (pp, cn, smac) = (record("pp"), record("cn"), record("protoss_5_vs_5"));
+        for ep in [&pp, &cn, &smac] {
+            ep.validate().unwrap();
+        }
+        assert_eq!(pp.frames.len(), 25);
+        type Edit = fn(&mut ReplayEpisode);
+        let long: Edit = |e| {
+            e.frames = (0..10_000)
+                .map(|t| {
+                    let mut f = e.frames[t % 25].clone();
+                    f["t"] = serde_json::json!(t);
+                    f
+                })
+                .collect();
+            (e.visible, e.actions, e.reward) = (None, None, None);
+        };
+        let cases: Vec<(&ReplayEpisode, Edit, &str)> = vec![
+            (
+                &pp,
+                |e| e.env = "protoss_5_vs_5".into(),
+                "`env` `protoss_5_vs_5` is of the `smac` family, but the frames are particle \
+                 frames (`entities`) of the task `predator_prey`",
+            ),
+            (
+                &cn,
+                |e| e.env = "pp".into(),
+                "`env` `pp` is the task `predator_prey`, but the frames are of \
+                 `cooperative_navigation`",
+            ),
+            (
+                &smac,
+                |e| e.env = "terran_5_vs_5".into(),
+                "`env` is `terran_5_vs_5`, but the frames are of `protoss_5_vs_5`",
+            ),
+            (&smac, |e| e.env = "cn".into(), "`env` `cn` is of the `mpe` family"),
+            (&pp, |e| e.episode_return = 12345.0, "`episode_return` is 12345, the sum of"),
+            (
+                &pp,
+                |e| e.spec.episode_limit = 3,
+                "`frames` has 25 frames, `spec.episode_limit` is 3",
+            ),
+            (&pp, long, "`frames` has 10000 frames, `spec.episode_limit` is 25"),
+            (
+                &pp,
+                |e| e.frames[2]["entities"][1]["id"] = serde_json::json!(0),
+                "`frames` frame 2: entities 0 and 1 are both `predator` 0",
+            ),
+            (
+                &pp,
+                |e| drop(e.frames[4]["entities"].as_array_mut().unwrap().remove(3)),
+                "frame 4: 9 entities, frame 0 has 10: `predator` 3 is in frame 0 and not in \
+                 frame 4",
+            ),
+            (
+                &pp,
+                |e| e.frames[3]["entities"].as_array_mut().unwrap().swap(0, 1),
+                "frame 3: entity 0 is `predator` 1, in frame 0 `predator` 0",
+            ),
+            (&pp, |e| e.frames.swap(3, 4), "`frames` frame 3: `t` is 4: frame t holds step t"),
+            (
+                &pp,
+                |e| drop(e.frames[1].as_object_mut().unwrap().remove("task")),
+                "frame 1: missing field `task`",
+            ),
+            (&pp, |e| e.spec.n_actions = 7, "`spec.n_actions` is 7, env `pp` has 5"),
+            (&cn, |e| e.spec.n_agents = 11, "`actions` frame 0: 5 agents, not 11"),
+            (
+                &smac,
+                |e| e.frames[2]["units"][6]["id"] = serde_json::json!(5),
+                "frame 2: unit 6 is enemy 5, expected enemy 6",
+            ),
+            (
+                &smac,
+                |e| drop(e.frames[2]["units"].as_array_mut().unwrap().pop()),
+                "frame 2: 9 units for 5 allies and 5 enemies",
+            ),
+            (
+                &smac,
+                |e| e.frames[5]["units"][2]["type"] = serde_json::json!("stalker"),
+                "frame 5: unit 2 is a `stalker`, in frame 0 a `zealot`",
+            ),
+            (&smac, |e| e.frames[3]["step"] = serde_json::json!(9), "frame 3: `step` is 9"),
+            (
+                &smac,
+                |e| e.spec.n_actions = 30,
+                "`spec.n_actions` is 30, 5 allies against 5 enemies have 11",
+            ),
+            (
+                &smac,
+                |e| (e.spec.has_win, e.won) = (false, None),
+                "`spec.has_win` is false, env `protoss_5_vs_5` has a win condition",
+            ),
+        ];
+        for (good, edit, says) in cases {
+            let mut ep = good.clone();
+            edit(&mut ep);
+            let e = ep.validate().unwrap_err();
+            assert!(e.contains(says), "{says}: {e}");
+        }
+    }
+
+    /// A key the format does not have (a misspelt optional array would otherwise vanish) is
+    /// refused on load, naming the file and the key.
+    #[test]
+    fn load_refuses_keys_the_format_does_not_have() {
+        let ep = record_episode(cn().as_mut(), RecordActor::Scripted("random"), 0, 1).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("ep.json");
+        for (edit, says) in [
+            (
+                (|v: &mut Value| v["rewards"] = serde_json::json!([1.0])) as fn(&mut Value),
+                "`rewards`",
+            ),
+            (|v| v["spec"]["n_agent"] = serde_json::json!(5), "`n_agent`"),
+        ] {
+            let mut v = serde_json::to_value(&ep).unwrap();
+            edit(&mut v);
+            std::fs::write(&p, v.to_string()).unwrap();
+            let e = ReplayEpisode::load(&p).unwrap_err().to_string();
+            assert!(e.contains(p.to_str().unwrap()), "{e}");
+            assert!(e.contains(&format!("unknown field {says}")), "{e}");
+        }
     }
 
     #[test]

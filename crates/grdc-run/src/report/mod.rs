@@ -539,11 +539,18 @@ impl Report {
         // Unfinished and failed runs are problems already; a completed one that marl-eval
         // cannot take lacks its absolute metric.
         for r in runs.iter().filter(|r| r.manifest.status == RunStatus::Completed) {
-            if !marl_eval::exported(r) {
-                problems.push(Problem {
-                    path: r.dir.join("eval/absolute.json"),
+            let path = r.dir.join("eval/absolute.json");
+            // An unreadable file is named as such already; the line says what it costs.
+            let unreadable = problems.iter().position(|p| p.path == path);
+            match (marl_eval::exported(r), unreadable) {
+                (true, _) => {}
+                (false, Some(i)) => {
+                    problems[i].message.push_str("; the run is left out of marl_eval.json");
+                }
+                (false, None) => problems.push(Problem {
+                    path,
                     message: "missing: the run is left out of marl_eval.json".into(),
-                });
+                }),
             }
         }
         for (family, why) in marl_eval::incompatible(&runs) {

@@ -175,6 +175,14 @@ fn marl_eval_keeps_the_steps_in_order_and_leaves_out_runs_it_cannot_read() {
     assert!(!text.contains("seed_1"), "no absolute metric: left out");
     let problems = r.problems_markdown();
     assert!(problems.contains("left out of marl_eval.json"), "{problems}");
+    // An unreadable absolute metric is one line, not also "missing".
+    let seed0 = tmp.path().join("mappo_pp/0/eval/absolute.json");
+    std::fs::write(&seed0, "{").unwrap();
+    let problems = build_report(&[tmp.path().to_path_buf()], &opts()).problems_markdown();
+    let lines: Vec<&str> =
+        problems.lines().filter(|l| l.contains("0/eval/absolute.json")).collect();
+    assert_eq!(lines.len(), 1, "{problems}");
+    assert!(lines[0].contains("unreadable") && lines[0].contains("left out of marl_eval.json"));
 }
 
 #[test]
