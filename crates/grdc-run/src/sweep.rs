@@ -124,11 +124,8 @@ pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, SweepError> {
             out.push(num(part)?);
         }
     }
-    let mut seen = std::collections::BTreeSet::new();
-    for s in &out {
-        if !seen.insert(*s) {
-            return Err(bad(format!("seed {s} appears twice")));
-        }
+    if let Some(s) = first_repeated(&out) {
+        return Err(bad(format!("seed {s} appears twice")));
     }
     Ok(out)
 }
