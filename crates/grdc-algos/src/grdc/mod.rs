@@ -28,4 +28,6 @@ pub use config::{CommKind, CommPath, EntropyDirection, GrdcConfig, NoiseKind, Ro
 pub use model::{ActorInput, ActorOutput, ActorScratch, GrdcActor};
 pub use policy::GrdcPolicy;
 pub use pruning::{PruneEvent, PruneState};
-pub use telemetry::{RoleGroup, RoleRecord, RoleStep, RoleTelemetryWriter, read_role_records};
+pub use telemetry::{
+    RoleGroup, RoleRecord, RoleStep, RoleTelemetryWriter, read_role_records, role_groups,
+};

@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 
 /// Agents sharing a role.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RoleGroup {
     /// Prototype index.
     pub role: u32,
@@ -61,20 +62,28 @@ impl RoleStep {
         let n = roles.len();
         let roles_opt: Vec<Option<u32>> =
             (0..n).map(|i| (alive[i] > 0.5).then_some(roles[i])).collect();
-        let mut groups: Vec<RoleGroup> = Vec::new();
-        let mut order: Vec<usize> = (0..n).filter(|&i| alive[i] > 0.5).collect();
-        order.sort_by_key(|&i| (roles[i], i));
-        for i in order {
-            match groups.last_mut() {
-                Some(g) if g.role == roles[i] => g.members.push(i as u32),
-                _ => groups.push(RoleGroup { role: roles[i], members: vec![i as u32] }),
-            }
-        }
+        let groups = role_groups(&roles_opt);
         let graph =
             (0..n).flat_map(|i| neighbours(i).into_iter().map(move |j| [i as u32, j])).collect();
         let active = (0..active.len()).filter(|&k| active[k]).map(|k| k as u32).collect();
         Self { roles: roles_opt, active, graph, groups }
     }
+}
+
+/// The same-role groups of `roles` (`None`: a dead agent, in no group): by ascending role,
+/// the agents of each, ascending.
+pub fn role_groups(roles: &[Option<u32>]) -> Vec<RoleGroup> {
+    let mut order: Vec<(u32, u32)> =
+        roles.iter().enumerate().filter_map(|(i, r)| r.map(|r| (r, i as u32))).collect();
+    order.sort_unstable();
+    let mut groups: Vec<RoleGroup> = Vec::new();
+    for (role, i) in order {
+        match groups.last_mut() {
+            Some(g) if g.role == role => g.members.push(i),
+            _ => groups.push(RoleGroup { role, members: vec![i] }),
+        }
+    }
+    groups
 }
 
 /// One line of `roles.jsonl`.

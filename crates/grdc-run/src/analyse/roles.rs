@@ -10,12 +10,13 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use grdc_algos::grdc::{RoleGroup, RoleRecord, RoleStep};
+use grdc_algos::grdc::{RoleGroup, RoleRecord, RoleStep, role_groups};
 use serde::Deserialize;
 
 use super::AnalyseError;
 
-/// One line as the writer writes it: every key required, no other.
+/// One line as the writer writes it: every key required, no other ([`RoleRecord`] flattens
+/// [`RoleStep`], which serde's `deny_unknown_fields` cannot check).
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Line {
@@ -25,15 +26,7 @@ struct Line {
     roles: Vec<Option<u32>>,
     active: Vec<u32>,
     graph: Vec<[u32; 2]>,
-    groups: Vec<Group>,
-}
-
-/// A same-role group of a line.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Group {
-    role: u32,
-    members: Vec<u32>,
+    groups: Vec<RoleGroup>,
 }
 
 /// What a run's resolved configuration says the role telemetry of its final evaluation
@@ -94,18 +87,6 @@ pub fn telemetry_shape(run: &Path) -> Result<Option<TelemetryShape>, AnalyseErro
         episodes: cfg.eval.episodes,
         episode_limit: spec.episode_limit,
     }))
-}
-
-/// The same-role groups of `roles` as the writer forms them: by ascending role, the living
-/// agents of each, ascending.
-fn groups_of(roles: &[Option<u32>]) -> Vec<RoleGroup> {
-    let mut by_role: BTreeMap<u32, Vec<u32>> = BTreeMap::new();
-    for (i, r) in roles.iter().enumerate() {
-        if let Some(r) = r {
-            by_role.entry(*r).or_default().push(i as u32);
-        }
-    }
-    by_role.into_iter().map(|(role, members)| RoleGroup { role, members }).collect()
 }
 
 /// `groups` as compact JSON-like text for an error.
@@ -203,13 +184,11 @@ fn check_line(
     if let Some([i, j]) = r.graph.iter().find(|e| e.iter().any(|&x| x as usize >= n)) {
         return Err(format!("`graph`: edge [{i}, {j}] of {n} agents"));
     }
-    let given: Vec<RoleGroup> =
-        r.groups.iter().map(|g| RoleGroup { role: g.role, members: g.members.clone() }).collect();
-    let expected = groups_of(&r.roles);
-    if given != expected {
+    let expected = role_groups(&r.roles);
+    if r.groups != expected {
         return Err(format!(
             "`groups` {} are not the same-role groups of `roles` ({})",
-            show_groups(&given),
+            show_groups(&r.groups),
             show_groups(&expected)
         ));
     }
@@ -293,16 +272,7 @@ pub fn read_roles_checked(
             episode: r.episode,
             step: r.step,
             env: r.env,
-            data: RoleStep {
-                roles: r.roles,
-                active: r.active,
-                graph: r.graph,
-                groups: r
-                    .groups
-                    .into_iter()
-                    .map(|g| RoleGroup { role: g.role, members: g.members })
-                    .collect(),
-            },
+            data: RoleStep { roles: r.roles, active: r.active, graph: r.graph, groups: r.groups },
         });
     }
     if records.is_empty() {
