@@ -16,7 +16,7 @@ pub struct AnalyseArgs {
     pub out: Option<PathBuf>,
     /// Greedy episodes of the newest checkpoint recorded for the per-role action
     /// distributions when `RUN/replays/` holds no episode with roles (GRDC runs; at most 2¹⁶).
-    #[arg(long, value_name = "K", default_value_t = 8, value_parser = crate::count_at_most::<usize, { crate::MAX_ANALYSE_EPISODES }>)]
+    #[arg(long, value_name = "K", default_value_t = 8, value_parser = crate::count_at_most::<{ crate::MAX_ANALYSE_EPISODES }>)]
     pub episodes: usize,
     /// Record no episodes: the per-role action distributions come from `replays/` only.
     #[arg(long)]

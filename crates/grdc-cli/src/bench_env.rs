@@ -26,7 +26,7 @@ pub struct BenchEnvArgs {
     #[arg(long, default_value_t = 1.0, value_parser = crate::seconds, allow_negative_numbers = true)]
     seconds: f64,
     /// Rayon threads, e.g. `1,2` (0 = rayon's default; at most 1024).
-    #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "0", value_parser = crate::bench_threads)]
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "0", value_parser = crate::at_most::<{ crate::MAX_BENCH_THREADS }>)]
     threads: Vec<usize>,
     /// Smallest number of envs one parallel task steps.
     #[arg(long, value_parser = crate::count::<usize>)]

@@ -13,7 +13,7 @@ pub struct BenchNnArgs {
     #[arg(long, value_delimiter = ',', default_value = "all")]
     workload: Vec<String>,
     /// Rayon threads, e.g. `1,2` (1 to 1024).
-    #[arg(long, value_delimiter = ',', default_value = "2", value_parser = crate::count_at_most::<usize, { crate::MAX_BENCH_THREADS }>)]
+    #[arg(long, value_delimiter = ',', default_value = "2", value_parser = crate::count_at_most::<{ crate::MAX_BENCH_THREADS }>)]
     threads: Vec<usize>,
     /// Timed calls per measurement (default: 2000 for W1, 200 for W2, 1000 for W3).
     #[arg(long, value_parser = crate::count::<usize>)]

@@ -29,7 +29,7 @@ pub struct EvalArgs {
     /// (its newest checkpoint). Optional with `--env` for random/heuristic policies.
     pub checkpoint: Option<PathBuf>,
     /// Number of episodes (1 to 2²⁴).
-    #[arg(long, default_value_t = 32, value_parser = crate::count_at_most::<usize, { crate::MAX_EPISODES }>)]
+    #[arg(long, default_value_t = 32, value_parser = crate::count_at_most::<{ crate::MAX_EPISODES }>)]
     pub episodes: usize,
     /// Who acts.
     #[arg(long, value_enum, default_value_t = PolicyKind::Learned)]

@@ -115,42 +115,21 @@ pub(crate) const MAX_BENCH_THREADS: u64 = 1024;
 /// The longest measurement `--seconds` takes: a day.
 pub(crate) const MAX_SECONDS: f64 = 86_400.0;
 
-/// The value parser of a count flag with an upper bound: [`count`], at most `MAX`, so that
-/// a value whose memory or time no machine has is an error naming the flag rather than an
-/// abort or a command that never ends.
-pub(crate) fn count_at_most<T, const MAX: u64>(text: &str) -> Result<T, String>
-where
-    T: std::str::FromStr<Err = std::num::ParseIntError> + PartialEq + From<u8> + Copy,
-    u64: TryFrom<T>,
-{
-    let v = count::<T>(text)?;
-    match u64::try_from(v) {
-        Ok(n) if n <= MAX => Ok(v),
-        _ => Err(format!("{text} is more than {MAX}, the most this flag takes")),
-    }
-}
-
-/// The value parser of an episode index (`grdc replay --episode K`): 0 up to
-/// [`MAX_EPISODES`] − 1.
-pub(crate) fn episode_index(text: &str) -> Result<usize, String> {
+/// The value parser of a flag that takes 0 up to `MAX` (`bench --threads`, where 0 is
+/// rayon's default; `replay --episode`), so that a value whose memory or time no machine
+/// has is an error naming the flag rather than an abort or a command that never ends.
+pub(crate) fn at_most<const MAX: u64>(text: &str) -> Result<usize, String> {
     match text.parse::<usize>() {
-        Ok(v) if (v as u64) < MAX_EPISODES => Ok(v),
-        Ok(_) => Err(format!(
-            "{text} is more than {}, the last episode this flag takes",
-            MAX_EPISODES - 1
-        )),
+        Ok(v) if v as u64 <= MAX => Ok(v),
+        Ok(_) => Err(format!("{text} is more than {MAX}, the most this flag takes")),
         Err(e) => Err(e.to_string()),
     }
 }
 
-/// The value parser of a thread-count flag of a benchmark: 0 (rayon's default) up to
-/// [`MAX_BENCH_THREADS`].
-pub(crate) fn bench_threads(text: &str) -> Result<usize, String> {
-    match text.parse::<usize>() {
-        Ok(v) if v as u64 <= MAX_BENCH_THREADS => Ok(v),
-        Ok(_) => Err(format!("{text} is more than {MAX_BENCH_THREADS}, the most this flag takes")),
-        Err(e) => Err(e.to_string()),
-    }
+/// The value parser of a count flag with an upper bound: [`count`], then [`at_most`].
+pub(crate) fn count_at_most<const MAX: u64>(text: &str) -> Result<usize, String> {
+    count::<usize>(text)?;
+    at_most::<MAX>(text)
 }
 
 /// The value parser of a duration flag in seconds: a finite number `> 0`, at most

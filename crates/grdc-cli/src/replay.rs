@@ -31,7 +31,7 @@ pub struct ReplayArgs {
     /// Which episode: the K-th file of `replays/` (sorted by name), or the K-th recorded
     /// episode (0 = the first, the default; below 2²⁴). An episode file is one episode:
     /// refused there.
-    #[arg(long, value_name = "K", value_parser = crate::episode_index)]
+    #[arg(long, value_name = "K", value_parser = crate::at_most::<{ crate::MAX_EPISODES - 1 }>)]
     pub episode: Option<usize>,
     /// Output file: an HTML page, or an animated GIF when it ends in `.gif` (default: an
     /// HTML page next to the episode file, in the run's `replays/`, or

@@ -35,10 +35,10 @@ pub struct ReportArgs {
     #[arg(long)]
     pub seeds: Option<String>,
     /// Bootstrap replicates of the aggregate confidence intervals (1 to 10⁷).
-    #[arg(long, default_value_t = 50_000, value_parser = crate::count_at_most::<usize, { crate::MAX_BOOTSTRAP_REPS }>)]
+    #[arg(long, default_value_t = 50_000, value_parser = crate::count_at_most::<{ crate::MAX_BOOTSTRAP_REPS }>)]
     pub bootstrap_reps: usize,
     /// Bootstrap replicates of the probability of improvement (1 to 10⁷).
-    #[arg(long, default_value_t = 2_000, value_parser = crate::count_at_most::<usize, { crate::MAX_BOOTSTRAP_REPS }>)]
+    #[arg(long, default_value_t = 2_000, value_parser = crate::count_at_most::<{ crate::MAX_BOOTSTRAP_REPS }>)]
     pub poi_reps: usize,
     /// Seed of the bootstrap.
     #[arg(long, default_value_t = 0)]
