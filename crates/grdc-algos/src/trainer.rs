@@ -63,6 +63,16 @@ pub enum AdvantageNormScope {
     Minibatch,
 }
 
+impl AdvantageNormScope {
+    /// The option's value as a configuration spells it, quoted (`"rollout"`).
+    pub fn quoted(self) -> &'static str {
+        match self {
+            Self::Rollout => "\"rollout\"",
+            Self::Minibatch => "\"minibatch\"",
+        }
+    }
+}
+
 /// Value loss shape.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -226,6 +236,62 @@ impl PpoConfig {
         s.within("gamma", self.gamma, (0.0, 1.0), true)?;
         s.within("gae_lambda", self.gae_lambda, (0.0, 1.0), false)?;
         s.within("target_tau", self.target_tau, (0.0, 1.0), true)
+    }
+
+    /// The options the others make inert keep their defaults, checked when a configuration
+    /// is made (a value of its own would be ignored without a word): `huber_delta` with
+    /// `value_loss = "mse"`, `advantage_norm_scope` without `advantage_norm`, `td_n`,
+    /// `target_tau` and `target_interval` with `critic_target = "gae"` (no target critic),
+    /// and `target_tau` with a hard copy (`target_interval > 0`).
+    pub fn check_read(&self) -> Result<(), OptionError> {
+        let d = Self::default();
+        let gae = self.critic_target == CriticTarget::Gae;
+        let inert: [(&'static str, String, String, bool, &str); 5] = [
+            (
+                "huber_delta",
+                self.huber_delta.to_string(),
+                d.huber_delta.to_string(),
+                self.value_loss == ValueLossKind::Mse,
+                "value_loss = \"huber\"",
+            ),
+            (
+                "advantage_norm_scope",
+                self.advantage_norm_scope.quoted().into(),
+                d.advantage_norm_scope.quoted().into(),
+                !self.advantage_norm,
+                "advantage_norm = true",
+            ),
+            (
+                "td_n",
+                self.td_n.to_string(),
+                d.td_n.to_string(),
+                gae,
+                "critic_target = \"td_target\"",
+            ),
+            (
+                "target_interval",
+                self.target_interval.to_string(),
+                d.target_interval.to_string(),
+                gae,
+                "critic_target = \"td_target\"",
+            ),
+            (
+                "target_tau",
+                self.target_tau.to_string(),
+                d.target_tau.to_string(),
+                gae || self.target_interval > 0,
+                "critic_target = \"td_target\" with target_interval = 0 (Polyak averaging)",
+            ),
+        ];
+        for (key, value, default, unread, when) in inert {
+            if unread && value != default {
+                let message = format!(
+                    "{value} has no effect here: it applies to {when} only (leave it at {default})"
+                );
+                return Err(Section("ppo").error(key, message));
+            }
+        }
+        Ok(())
     }
 
     /// The lengths measured against the rollout, checked when a configuration is made (a
@@ -1844,6 +1910,30 @@ mod tests {
         assert_eq!(td.check_lengths().unwrap_err().path(), "ppo.td_n");
         let gae = PpoConfig { td_n: 50, ..gae_len(10) };
         assert_eq!(gae.check_lengths(), Ok(()));
+        // What the other options make inert keeps its default.
+        let unread = |c: PpoConfig| c.check_read().unwrap_err().to_string();
+        let mse = PpoConfig { value_loss: ValueLossKind::Mse, ..PpoConfig::default() };
+        assert_eq!(mse.check_read(), Ok(()));
+        assert_eq!(
+            unread(PpoConfig { huber_delta: 99.0, ..mse.clone() }),
+            "ppo.huber_delta: 99 has no effect here: it applies to value_loss = \"huber\" only \
+             (leave it at 10)"
+        );
+        let scope = AdvantageNormScope::Minibatch;
+        let off = PpoConfig { advantage_norm: false, ..PpoConfig::default() };
+        let e = unread(PpoConfig { advantage_norm_scope: scope, ..off.clone() });
+        assert!(e.starts_with("ppo.advantage_norm_scope: \"minibatch\" has no effect"), "{e}");
+        assert!(e.ends_with("(leave it at \"rollout\")"), "{e}");
+        let e = unread(PpoConfig { td_n: 3, ..PpoConfig::default() });
+        assert!(e.starts_with("ppo.td_n: 3 has no effect"), "{e}");
+        let e = unread(PpoConfig { target_interval: 5, ..PpoConfig::default() });
+        assert!(e.starts_with("ppo.target_interval: 5 has no effect"), "{e}");
+        let td = PpoConfig { critic_target: CriticTarget::TdTarget, ..PpoConfig::default() };
+        let hard = PpoConfig { target_interval: 5, td_n: 3, ..td.clone() };
+        assert_eq!(hard.check_read(), Ok(()));
+        let e = unread(PpoConfig { target_tau: 0.5, ..hard });
+        assert!(e.starts_with("ppo.target_tau: 0.5 has no effect"), "{e}");
+        assert_eq!(PpoConfig { target_tau: 0.5, ..td }.check_read(), Ok(()));
         // The edges that stay allowed: frozen networks, clipping off, λ = 0, γ = 1.
         let edges = PpoConfig {
             lr: 0.0,

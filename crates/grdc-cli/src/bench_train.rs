@@ -16,7 +16,8 @@ pub struct BenchTrainArgs {
     /// Env steps to time (after one warm-up iteration).
     #[arg(long, default_value_t = 50_000, value_parser = crate::count::<u64>)]
     pub steps: u64,
-    /// Override a configuration key (repeatable).
+    /// Override a configuration key (repeatable); `total_steps`, `eval`, `checkpoint`,
+    /// `experiment` and `method` are refused (a bench reads none of them).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Print JSON.
@@ -24,8 +25,30 @@ pub struct BenchTrainArgs {
     pub json: bool,
 }
 
+/// Keys of a run's configuration that `bench train` does not read: it times training
+/// iterations only, for `--steps` env steps, with no evaluation, checkpoint or run directory.
+const NOT_READ: [(&str, &str); 5] = [
+    ("total_steps", "the steps timed are --steps"),
+    ("eval", "a bench runs no evaluation"),
+    ("checkpoint", "a bench writes no checkpoint"),
+    ("experiment", "a bench writes no run directory"),
+    ("method", "a bench writes no run directory"),
+];
+
+/// A `--set` of a key that [`NOT_READ`] names is refused: it would be ignored without a word.
+fn check_sets(sets: &[String]) -> Result<()> {
+    for arg in sets {
+        let top = arg.split(['=', '.']).next().unwrap_or_default().trim();
+        if let Some((key, why)) = NOT_READ.iter().find(|(k, _)| *k == top) {
+            anyhow::bail!("--set {arg}: `bench train` does not read `{key}` ({why})");
+        }
+    }
+    Ok(())
+}
+
 /// Run `grdc bench train`.
 pub fn run(args: &BenchTrainArgs) -> Result<()> {
+    check_sets(&args.set)?;
     let env = args.env.clone().unwrap_or_else(|| {
         if args.preset.contains("smac") { "protoss_5_vs_5".into() } else { "simple_spread".into() }
     });
@@ -55,4 +78,22 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_a_bench_does_not_read_are_refused() {
+        assert!(check_sets(&["ppo.num_envs=8".into(), "seed=3".into()]).is_ok());
+        let e = check_sets(&["total_steps=5".into()]).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "--set total_steps=5: `bench train` does not read `total_steps` (the steps timed \
+             are --steps)"
+        );
+        let e = check_sets(&["eval.episodes=2".into()]).unwrap_err().to_string();
+        assert!(e.contains("does not read `eval`"), "{e}");
+    }
 }

@@ -318,7 +318,8 @@ impl Layers {
             if let Some(s) = self.provenance.get(k) {
                 return Some(s);
             }
-            match k.rfind('.') {
+            // `eval[0]` (an element of an array) was set by whoever set `eval`.
+            match k.rfind(['.', '[']) {
                 Some(i) => k = &k[..i],
                 None => return None,
             }
@@ -344,6 +345,7 @@ impl Layers {
                 key = String::from("<root>");
             }
             let source_name = self.source_of(&key).unwrap_or("defaults").to_string();
+            let message = message + &array_of_tables_hint(&self.merged, &key);
             ConfigError::Invalid { key, source_name, message }
         })?;
         let kept = toml::Table::try_from(&typed).map_err(|e| ConfigError::Invalid {
@@ -351,6 +353,14 @@ impl Layers {
             source_name: String::from("defaults"),
             message: e.to_string(),
         })?;
+        if let Some(key) = array_for_table(&self.merged, &kept, "") {
+            let source_name = self.source_of(&key).unwrap_or("defaults").to_string();
+            let message = String::from(
+                "expected a table, found an array (a section is written `[section]` or \
+                 `section = { key = value }`; its fields are never positional)",
+            );
+            return Err(ConfigError::Invalid { key, source_name, message });
+        }
         if let Some((key, given, to)) = grdc_envs::registry::narrowed_float(&self.merged, &kept) {
             let source_name = self.source_of(&key).unwrap_or("defaults").to_string();
             let message = format!("{given:e} does not fit the option's type (it becomes {to})");
@@ -358,6 +368,50 @@ impl Layers {
         }
         Ok(typed)
     }
+}
+
+/// The first dotted key under `prefix` that `given` holds as an array where the typed
+/// configuration `kept` holds a table. serde's derived structs also read a sequence,
+/// field by field in declaration order, so `ppo = [16]` would deserialise into a whole
+/// `[ppo]` of defaults with `num_envs = 16`, dropping every earlier layer's `[ppo]` keys.
+fn array_for_table(given: &toml::Table, kept: &toml::Table, prefix: &str) -> Option<String> {
+    for (k, v) in given {
+        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        match (v, kept.get(k)) {
+            (toml::Value::Array(_), Some(toml::Value::Table(_))) => return Some(key),
+            (toml::Value::Table(g), Some(toml::Value::Table(t))) => {
+                if let Some(found) = array_for_table(g, t, &key) {
+                    return Some(found);
+                }
+            }
+            _ => {}
+        }
+    }
+    None
+}
+
+/// For an error at an array element (`eval[0]`) of an array of tables: the hint that a
+/// `[[eval]]` header was probably meant as `[eval]`; empty otherwise.
+fn array_of_tables_hint(merged: &toml::Table, key: &str) -> String {
+    let Some(i) = key.find('[') else { return String::new() };
+    let mut t = merged;
+    let parts: Vec<&str> = key[..i].split('.').collect();
+    for (n, part) in parts.iter().enumerate() {
+        match t.get(*part) {
+            Some(toml::Value::Table(sub)) if n + 1 < parts.len() => t = sub,
+            Some(toml::Value::Array(a))
+                if n + 1 == parts.len() && a.iter().all(toml::Value::is_table) =>
+            {
+                let name = &key[..i];
+                return format!(
+                    " (`{name}` is an array of tables: `[[{name}]]` was written where \
+                     `[{name}]` is meant)"
+                );
+            }
+            _ => return String::new(),
+        }
+    }
+    String::new()
 }
 
 /// The name inside "unknown field `x`, expected …".
@@ -680,6 +734,23 @@ mod tests {
         l.push_file(&file).unwrap();
         let msg = l.push_set("ppo.lr=0.1").unwrap_err().to_string();
         assert!(msg.contains("`ppo` is not a table (set by") && msg.contains("cell.toml"), "{msg}");
+    }
+
+    #[test]
+    fn an_array_where_a_section_belongs_is_refused() {
+        // serde reads a sequence into a struct positionally: `ppo = [3]` would be a `[ppo]`
+        // of defaults with `lr = 3`, dropping the file's `epochs`.
+        let mut l = defaults();
+        l.push_str(&Source::File("cell.toml".into()), "[ppo]\nepochs = 10\n").unwrap();
+        l.push_set("ppo=[3, 7]").unwrap();
+        let msg = l.build::<Cfg>().unwrap_err().to_string();
+        assert!(msg.starts_with("--set ppo=[3, 7]: key `ppo`: expected a table"), "{msg}");
+        // An array of tables (`[[ppo]]`) names the file and says what was meant.
+        let mut l = defaults();
+        l.push_str(&Source::File("cell.toml".into()), "[[ppo]]\nepochs = 10\n").unwrap();
+        let msg = l.build::<Cfg>().unwrap_err().to_string();
+        assert!(msg.starts_with("cell.toml: key `ppo[0]`"), "{msg}");
+        assert!(msg.contains("`[[ppo]]` was written where `[ppo]` is meant"), "{msg}");
     }
 
     #[test]

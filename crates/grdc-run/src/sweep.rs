@@ -488,9 +488,23 @@ impl SweepPlan {
                  experiment `<env>_<algo>` under the sweep's directory"
             )));
         }
+        if program.trim().is_empty() {
+            return Err(invalid(format!(
+                "the grdc executable the jobs call is {program:?} (an empty command)"
+            )));
+        }
         let sweep = table
             .remove(SWEEP_TABLE)
             .ok_or_else(|| invalid("no [sweep] table (it names algos, envs and seeds)".into()))?;
+        // serde would read `ray = [3]` positionally as `ray.num_cpus = 3`.
+        for section in ["slurm", "ray"] {
+            if let Some(v) = sweep.get(section).filter(|v| !v.is_table()) {
+                return Err(invalid(format!(
+                    "sweep.{section}: expected a table ([sweep.{section}]), found {} {v}",
+                    v.type_str()
+                )));
+            }
+        }
         let spec: SweepTable = serde_path_to_error::deserialize(sweep).map_err(|e| {
             // An error of the table itself (a missing key) has the path `.`.
             let at = e.path().to_string();
@@ -917,6 +931,13 @@ max_parallel = 3
         .unwrap_err()
         .to_string();
         assert!(e.contains("sede") && e.contains("e.toml"), "{e}");
+        // A section given as an array would be read positionally (`ray = [3]`: 3 CPUs).
+        let cell = "[sweep]\nalgos=[\"a\"]\nenvs=[\"b\"]\nseeds=\"0\"\nray=[3]\n";
+        let e = SweepPlan::from_str(p, cell, "grdc").unwrap_err().to_string();
+        assert!(e.contains("sweep.ray: expected a table ([sweep.ray]), found array [3]"), "{e}");
+        let cell = "[sweep]\nalgos=[\"a\"]\nenvs=[\"b\"]\nseeds=\"0\"\n";
+        let e = SweepPlan::from_str(p, cell, " ").unwrap_err().to_string();
+        assert!(e.contains("the grdc executable the jobs call is \" \""), "{e}");
         let e = SweepPlan::from_str(p, "x = 1\n", "grdc").unwrap_err().to_string();
         assert!(e.contains("no [sweep]"), "{e}");
         // A key the table lacks is named at the table, not at an empty path (`sweep..`).

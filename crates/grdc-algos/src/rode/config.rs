@@ -133,6 +133,21 @@ impl RodeConfig {
         Ok(rules)
     }
 
+    /// k-means forms at most one cluster per action (R1): more clusters than the env's
+    /// `n_actions` actions are refused, not silently cut to `n_actions`. SIRD does not read
+    /// `n_role_clusters`.
+    pub fn check_clusters(&self, n_actions: usize) -> Result<(), OptionError> {
+        if self.clustering == Clustering::Kmeans && self.n_role_clusters > n_actions {
+            let message = format!(
+                "{} clusters of {n_actions} actions: k-means forms at most one cluster per \
+                 action",
+                self.n_role_clusters
+            );
+            return Err(Section("rode").error("n_role_clusters", message));
+        }
+        Ok(())
+    }
+
     /// Role heads the actor keeps for `n_actions` actions: every space the rules can
     /// produce (k-means: `n_role_clusters` clusters; SIRD: up to one community per action;
     /// padding to at least four).
@@ -156,6 +171,16 @@ mod tests {
         assert_eq!(e.to_string(), "rode.role_interval: 0 must be at least 1");
         let e = RodeConfig { n_role_clusters: 0, ..RodeConfig::default() }.validate().unwrap_err();
         assert_eq!(e.path(), "rode.n_role_clusters");
+        let many = RodeConfig { n_role_clusters: 6, ..RodeConfig::default() };
+        assert!(many.check_clusters(6).is_ok());
+        let e = many.check_clusters(5).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "rode.n_role_clusters: 6 clusters of 5 actions: k-means forms at most one cluster \
+             per action"
+        );
+        let sird = RodeConfig { clustering: Clustering::Sird, ..many };
+        assert!(sird.check_clusters(5).is_ok(), "SIRD does not read n_role_clusters");
         let e =
             RodeConfig { encoder_coef: f32::NAN, ..RodeConfig::default() }.validate().unwrap_err();
         assert_eq!(e.path(), "rode.encoder_coef");

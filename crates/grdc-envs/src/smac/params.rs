@@ -225,6 +225,56 @@ impl SmacParams {
         if self.reward_scale && !(rate > 0.0 && rate.is_finite()) {
             return bad(format!("reward_scale_rate = {rate} must be a finite number > 0"));
         }
+        if let Some(k) = self.exception_unit_types.iter().find(|k| k.race() != self.race) {
+            return bad(format!(
+                "exception_unit_types contains `{}`, which is not a {} unit",
+                k.name(),
+                self.race.name()
+            ));
+        }
+        self.check_read(env)
+    }
+
+    /// A parameter that the other settings make inert keeps its default: a value of its
+    /// own would be ignored without a word (`reward_scale_rate` without `reward_scale`,
+    /// `reward_negative_scale` with `reward_only_positive`, `trigger_phase` against the
+    /// passive opponent).
+    fn check_read(&self, env: &str) -> Result<(), EnvError> {
+        let d = Self::preset(self.race, self.n_units, self.n_enemies);
+        let inert = [
+            (
+                "reward_scale_rate",
+                self.reward_scale_rate.to_string(),
+                d.reward_scale_rate.to_string(),
+                !self.reward_scale,
+                "reward_scale = true",
+            ),
+            (
+                "reward_negative_scale",
+                self.reward_negative_scale.to_string(),
+                d.reward_negative_scale.to_string(),
+                self.reward_only_positive,
+                "reward_only_positive = false",
+            ),
+            (
+                "trigger_phase",
+                self.trigger_phase.to_string(),
+                d.trigger_phase.to_string(),
+                self.opponent == OpponentKind::Passive,
+                "opponent = \"sc2_trigger\"",
+            ),
+        ];
+        for (key, value, default, unread, when) in inert {
+            if unread && value != default {
+                return Err(EnvError::InvalidParams {
+                    env: env.to_string(),
+                    message: format!(
+                        "{key} = {value} has no effect here: it applies to {when} only (leave \
+                         it at {default})"
+                    ),
+                });
+            }
+        }
         Ok(())
     }
 
@@ -259,6 +309,33 @@ mod tests {
         let mut p = SmacParams::preset(Race::Terran, 5, 5);
         p.trigger_phase = 8;
         assert!(p.validate("t").unwrap_err().to_string().contains("trigger_phase"));
+        // A parameter the other settings make inert keeps its default.
+        let base = SmacParams::preset(Race::Protoss, 5, 5);
+        let unread = |edit: fn(&mut SmacParams)| {
+            let mut p = base.clone();
+            edit(&mut p);
+            p.validate("t").unwrap_err().to_string()
+        };
+        let e = unread(|p| (p.reward_scale, p.reward_scale_rate) = (false, 5.0));
+        assert!(
+            e.contains(
+                "reward_scale_rate = 5 has no effect here: it applies to reward_scale = true \
+                 only (leave it at 20)"
+            ),
+            "{e}"
+        );
+        let e = unread(|p| p.reward_negative_scale = 3.0);
+        assert!(e.contains("reward_negative_scale = 3 has no effect"), "{e}");
+        let e = unread(|p| (p.opponent, p.trigger_phase) = (OpponentKind::Passive, 3));
+        assert!(e.contains("trigger_phase = 3 has no effect"), "{e}");
+        let e = unread(|p| p.exception_unit_types = vec![UnitKind::Zergling]);
+        assert!(e.contains("exception_unit_types contains `zergling`, which is not a"), "{e}");
+        // Where they are read, they are free.
+        let mut p = base.clone();
+        (p.reward_only_positive, p.reward_negative_scale) = (false, 3.0);
+        (p.reward_scale, p.reward_scale_rate) = (false, 20.0);
+        (p.opponent, p.trigger_phase) = (OpponentKind::Passive, 0);
+        assert!(p.validate("t").is_ok());
         let mut p = SmacParams::preset(Race::Protoss, 5, 5);
         p.episode_limit = 0;
         let e = p.validate("t").unwrap_err().to_string();

@@ -201,13 +201,16 @@ impl TrainConfig {
 impl TrainConfig {
     /// The checks between options that a new configuration gets besides
     /// [`TrainConfig::validate`] ([`load`] makes them; a run's saved configuration from a
-    /// build before them still loads, as it trained): [`grdc_algos::PpoConfig::check_lengths`], and
-    /// MASIA's `pred_len` below `ppo.chunk_len` (a prediction of `K` steps ahead needs
-    /// `K + 1` steps of a chunk).
+    /// build before them still loads, as it trained): [`grdc_algos::PpoConfig::check_lengths`],
+    /// [`grdc_algos::PpoConfig::check_read`], the `[comm]` options the baseline trained
+    /// reads, and MASIA's `pred_len` below `ppo.chunk_len` (a prediction of `K` steps ahead
+    /// needs `K + 1` steps of a chunk).
     pub fn check_new(&self) -> Result<(), OptionError> {
         plain_name("experiment", &self.experiment)?;
         plain_name("method", &self.method)?;
         self.ppo.check_lengths()?;
+        self.ppo.check_read()?;
+        self.check_comm_read()?;
         if self.algo == "masia" && self.masia.pred_len >= self.ppo.chunk_len {
             let message = format!(
                 "{} is not below ppo.chunk_len = {}: a prediction of K steps ahead needs K + 1 \
@@ -218,6 +221,85 @@ impl TrainConfig {
         }
         Ok(())
     }
+}
+
+impl TrainConfig {
+    /// The `[comm]` options the communication baseline trained does not read keep their
+    /// defaults: `key_dim` is TarMAC's and DGN's, `heads` and `relation_kl` DGN's.
+    fn check_comm_read(&self) -> Result<(), OptionError> {
+        let (key_dim, dgn) = match self.algo.as_str() {
+            "commnet" | "ic3net" => (false, false),
+            "tarmac" => (true, false),
+            "dgn" => (true, true),
+            _ => return Ok(()),
+        };
+        let (c, d) = (&self.comm, CommConfig::default());
+        let inert: [(&'static str, String, String, bool, &str); 3] = [
+            ("key_dim", c.key_dim.to_string(), d.key_dim.to_string(), key_dim, "TarMAC and DGN"),
+            ("heads", c.heads.to_string(), d.heads.to_string(), dgn, "DGN"),
+            ("relation_kl", c.relation_kl.to_string(), d.relation_kl.to_string(), dgn, "DGN"),
+        ];
+        for (key, value, default, read, by) in inert {
+            if !read && value != default {
+                let message = format!(
+                    "{value} has no effect on `{}`: it is read by {by} only (leave it at \
+                     {default})",
+                    self.algo
+                );
+                return Err(Section("comm").error(key, message));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The sections of algorithm options and the algorithms that read each.
+const ALGO_SECTIONS: [(&str, &[&str]); 8] = [
+    ("grdc", &["grdc"]),
+    ("comm", &["commnet", "ic3net", "tarmac", "dgn"]),
+    ("g2anet", &["g2anet"]),
+    ("masia", &["masia"]),
+    ("tgcnet", &["tgcnet"]),
+    ("t2mac", &["t2mac"]),
+    ("rode", &["rode"]),
+    ("roma", &["roma"]),
+];
+
+/// A new configuration leaves the sections of the algorithms it does not train at their
+/// defaults: `--algo mappo --set grdc.prototypes=5` would train MAPPO and ignore the
+/// prototypes without a word. The error names the first such key and the layer that set it.
+fn check_sections_read(cfg: &TrainConfig, layers: &Layers) -> Result<(), ConfigError> {
+    let table = |c: &TrainConfig| {
+        toml::Table::try_from(c).map_err(|e| ConfigError::Serialize(e.to_string()))
+    };
+    let (given, defaults) = (table(cfg)?, table(&TrainConfig::default())?);
+    for (section, readers) in ALGO_SECTIONS {
+        if readers.contains(&cfg.algo.as_str()) {
+            continue;
+        }
+        let (Some(toml::Value::Table(g)), Some(toml::Value::Table(d))) =
+            (given.get(section), defaults.get(section))
+        else {
+            continue;
+        };
+        let d: std::collections::BTreeMap<_, _> = crate::config::flatten(d).into_iter().collect();
+        for (key, value) in crate::config::flatten(g) {
+            let Some(default) = d.get(&key).filter(|v| **v != value) else { continue };
+            let key = format!("{section}.{}", key.join("."));
+            let source_name = layers.source_of(&key).unwrap_or("defaults").to_string();
+            let by: Vec<String> = readers.iter().map(|a| format!("`{a}`")).collect();
+            let message = format!(
+                "{} has no effect: [{section}] is read by {} only, and this run trains `{}` \
+                 (leave it at {})",
+                crate::config::format_value(&value),
+                by.join(", "),
+                cfg.algo,
+                crate::config::format_value(default)
+            );
+            return Err(ConfigError::Invalid { key, source_name, message });
+        }
+    }
+    Ok(())
 }
 
 /// A new `experiment` or `method` (empty: the default) is a name a shell and a table show as
@@ -250,12 +332,15 @@ fn one_directory(key: &'static str, name: &str) -> Result<(), OptionError> {
 /// [`TrainConfig::validate`] of a configuration built from `layers`, the error naming the
 /// layer that set the option.
 fn validated(cfg: TrainConfig, layers: &Layers) -> Result<TrainConfig, ConfigError> {
-    cfg.validate().and_then(|()| cfg.check_new()).map_err(|e| {
-        let key = e.path();
-        let source_name = layers.source_of(&key).unwrap_or("defaults").to_string();
-        ConfigError::Invalid { key, source_name, message: e.message }
-    })?;
+    cfg.validate().map_err(|e| in_layer(e, layers))?;
     Ok(cfg)
+}
+
+/// Option error `e` of a configuration built from `layers`, naming the layer that set it.
+fn in_layer(e: OptionError, layers: &Layers) -> ConfigError {
+    let key = e.path();
+    let source_name = layers.source_of(&key).unwrap_or("defaults").to_string();
+    ConfigError::Invalid { key, source_name, message: e.message }
 }
 
 /// Where the layers of a configuration come from (the `grdc train` flags).
@@ -289,6 +374,8 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     let built = layers.build().map_err(|e| env_param_hint(e, &layers))?;
     let mut cfg: TrainConfig = validated(built, &layers)?;
     check_flags_hold(&cfg, src, &layers)?;
+    cfg.check_new().map_err(|e| in_layer(e, &layers))?;
+    check_sections_read(&cfg, &layers)?;
     if cfg.method.is_empty() {
         cfg.method = src.algo.clone().unwrap_or_else(|| cfg.algo.clone());
     }
@@ -601,6 +688,65 @@ mod tests {
             ..Default::default()
         };
         assert!(load(&src).is_ok());
+    }
+
+    /// A key the run does not read is refused, naming the layer that set it: another
+    /// algorithm's section, a `[comm]` option of another baseline, a `[ppo]` option the
+    /// others make inert.
+    #[test]
+    fn an_option_the_run_does_not_read_is_refused() {
+        let refused = |algo: &str, sets: &str| {
+            let src = ConfigSources {
+                algo: Some(algo.into()),
+                sets: sets.split(' ').map(String::from).collect(),
+                ..Default::default()
+            };
+            invalid(load(&src).unwrap_err())
+        };
+        let (key, source, message) = refused("mappo", "grdc.prototypes=5");
+        assert_eq!((key.as_str(), source.as_str()), ("grdc.prototypes", "--set grdc.prototypes=5"));
+        assert_eq!(
+            message,
+            "5 has no effect: [grdc] is read by `grdc` only, and this run trains `mappo` (leave \
+             it at 10)"
+        );
+        let (key, _, message) = refused("grdc", "comm.passes=3");
+        assert_eq!(key, "comm.passes");
+        assert!(message.contains("read by `commnet`, `ic3net`, `tarmac`, `dgn` only"), "{message}");
+        let (key, _, message) = refused("commnet", "comm.heads=8");
+        assert_eq!(key, "comm.heads");
+        assert_eq!(message, "8 has no effect on `commnet`: it is read by DGN only (leave it at 1)");
+        let (key, _, _) = refused("tarmac", "comm.relation_kl=0.5");
+        assert_eq!(key, "comm.relation_kl");
+        let (key, _, _) = refused("ic3net", "comm.key_dim=32");
+        assert_eq!(key, "comm.key_dim");
+        let (key, source, _) = refused("mappo", "ppo.value_loss=\"mse\" ppo.huber_delta=99");
+        assert_eq!(
+            (key.as_str(), source.as_str()),
+            ("ppo.huber_delta", "--set ppo.huber_delta=99")
+        );
+        let (key, _, _) = refused("grdc", "ppo.critic_target=\"gae\" ppo.td_n=3");
+        assert_eq!(key, "ppo.td_n");
+        // Where they are read, and every preset as it stands, load.
+        for (algo, set) in [
+            ("grdc", "grdc.prototypes=5"),
+            ("dgn", "comm.heads=8"),
+            ("tarmac", "comm.key_dim=32"),
+            ("rode", "rode.role_interval=3"),
+            ("grdc", "ppo.critic_target=\"gae\""),
+            ("mappo", "ppo.value_loss=\"mse\""),
+        ] {
+            let src = ConfigSources {
+                algo: Some(algo.into()),
+                sets: vec![set.into()],
+                ..Default::default()
+            };
+            assert!(load(&src).is_ok(), "{algo} {set}");
+        }
+        for algo in Presets::embedded().names(PresetKind::Algo) {
+            let src = ConfigSources { algo: Some(algo.clone()), ..Default::default() };
+            assert!(load(&src).is_ok(), "{algo}: {:?}", load(&src).err());
+        }
     }
 
     #[test]
