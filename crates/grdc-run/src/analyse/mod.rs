@@ -142,6 +142,15 @@ pub struct Prototypes {
 /// when a prototype value is not finite. `Ok(None)` when the actor has no prototypes (not
 /// GRDC).
 pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
+    read_prototypes_of(dir, None)
+}
+
+/// [`read_prototypes`], the checkpoint's `trainer.json` checked to name the algorithm and
+/// env of `run` (its `config.toml`) where given, as `grdc eval` and `grdc replay` check it.
+fn read_prototypes_of(
+    dir: &Path,
+    run: Option<&crate::train::TrainConfig>,
+) -> Result<Option<Prototypes>, AnalyseError> {
     let p = dir.join("actor.safetensors");
     let read = |path: &Path, e: String| AnalyseError::Read { path: path.to_path_buf(), message: e };
     let checked = |e: crate::atomic::AtomicError| read(dir, e.to_string());
@@ -155,6 +164,16 @@ pub fn read_prototypes(dir: &Path) -> Result<Option<Prototypes>, AnalyseError> {
         serde_json::from_slice(&bytes).map_err(|e| read(&meta, e.to_string()))?;
     let recorded = v.get("checksums").and_then(serde_json::Value::as_bool).unwrap_or(false);
     reader.require_checksums(recorded).map_err(checked)?;
+    if let Some(cfg) = run {
+        for (what, want) in [("algo", &cfg.algo), ("env", &cfg.env)] {
+            let got = v.get(what).and_then(serde_json::Value::as_str).unwrap_or_default();
+            if got != want {
+                let message =
+                    format!("{what} `{got}`, but the run's configuration trains `{want}`");
+                return Err(read(&meta, message));
+            }
+        }
+    }
     let file = grdc_nn::TensorFile::from_bytes(&actor, &p)?;
     let Some((name, t)) = file.tensors.iter().find(|(n, _)| n.ends_with("prototypes")) else {
         return Ok(None);
@@ -398,10 +417,16 @@ fn record_checkpoint_episodes(
 /// [`read_prototypes`] of the newest checkpoint of `run` (`None` without one), resolved again
 /// when retention retired it before it was read, as [`crate::train::read_resolved`] does.
 fn newest_prototypes(run: &Path) -> Result<Option<Prototypes>, AnalyseError> {
+    let config = run.join(crate::rundir::CONFIG_TOML);
+    let cfg = if config.is_file() {
+        Some(crate::train::config::parse_resolved(&config).map_err(AnalyseError::Config)?)
+    } else {
+        None
+    };
     let mut attempt = 1;
     loop {
         let Some(dir) = newest_checkpoint(run) else { return Ok(None) };
-        match read_prototypes(&dir) {
+        match read_prototypes_of(&dir, cfg.as_ref()) {
             Err(_) if !dir.is_dir() && attempt < crate::train::RESOLVE_ATTEMPTS => attempt += 1,
             other => return other,
         }

@@ -832,6 +832,24 @@ impl Report {
                 "Rows marked (paper) are the published values of {}: mean (std) over {} seeds, not our runs.",
                 p.source, p.seeds
             );
+            for t in &self.tasks {
+                let runs: Vec<&RunRecord> = self
+                    .runs
+                    .iter()
+                    .filter(|r| r.manifest.env == t.env && r.manifest.env_family == t.family)
+                    .collect();
+                let set = protocol::env_params_set(&runs, true);
+                let published = p.rows.iter().any(|(m, _)| p.value(m, &t.env).is_some());
+                if !set.is_empty() && published {
+                    let _ = writeln!(
+                        s,
+                        "Our {} runs set `{}`, which the task of the (paper) rows does not: \
+                         those rows are of another task.",
+                        t.env,
+                        set.join("`, `")
+                    );
+                }
+            }
         }
         s
     }

@@ -146,6 +146,19 @@ fn joined(set: BTreeSet<String>) -> String {
     if set.is_empty() { "—".into() } else { set.into_iter().collect::<Vec<_>>().join(" / ") }
 }
 
+/// The `env_params` the runs set, as `key = value`, each once, in key order; `task_only`:
+/// only those that change the episodes (not [`grdc_envs::registry::STATE_ONLY_PARAMS`]).
+pub fn env_params_set(runs: &[&RunRecord], task_only: bool) -> Vec<String> {
+    let set: BTreeSet<String> = runs
+        .iter()
+        .filter_map(|r| r.config.as_ref()?.get("env_params")?.as_table())
+        .flat_map(flatten)
+        .filter(|(k, _)| is_protocol_key(&format!("env_params.{}", k.join("."))) || !task_only)
+        .map(|(k, v)| format!("{} = {}", k.join("."), format_value(&v)))
+        .collect();
+    set.into_iter().collect()
+}
+
 /// The distinct values of `key` among `runs`.
 fn values_of(runs: &[&RunRecord], key: &str) -> String {
     joined(runs.iter().filter_map(|r| config_value(r, key)).collect())
@@ -166,8 +179,8 @@ fn config_value(run: &RunRecord, key: &str) -> Option<String> {
 pub fn markdown(report: &Report) -> String {
     let mut s = String::from(
         "| task | method | seeds | env steps | envs × rollout | eval every | eval episodes | \
-         greedy | scored evaluation | env version | builds |\n\
-         |---|---|---:|---:|---|---:|---:|---|---|---|---|\n",
+         greedy | scored evaluation | env params | env version | builds |\n\
+         |---|---|---:|---:|---|---:|---:|---|---|---|---|---|\n",
     );
     for t in &report.tasks {
         for a in &report.algos {
@@ -212,9 +225,11 @@ pub fn markdown(report: &Report) -> String {
                     .flat_map(|r| r.manifest.sessions.iter().map(|x| x.build.clone()))
                     .collect(),
             );
+            let params = env_params_set(&runs, false);
+            let params = if params.is_empty() { "—".to_string() } else { params.join(", ") };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} × {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} × {} | {} | {} | {} | {} | {} | {} | {} |",
                 t.env,
                 display_algo(a),
                 runs.len(),
@@ -225,6 +240,7 @@ pub fn markdown(report: &Report) -> String {
                 values_of(&runs, "eval.episodes"),
                 values_of(&runs, "eval.greedy"),
                 scored,
+                params,
                 versions,
                 builds,
             );

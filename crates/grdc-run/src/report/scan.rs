@@ -145,8 +145,26 @@ pub fn load_run(
         }
     };
     let config = load_config(dir, problems);
-    let final_eval = load_eval(FINAL_JSON, true, problems);
-    let absolute_eval = load_eval(ABSOLUTE_JSON, false, problems);
+    let finished = manifest.status == RunStatus::Completed;
+    // An unfinished run's end-of-run files are those of an end a crash cut short (a kill
+    // during the final evaluations), perhaps at a budget a resume has since extended: they
+    // do not score the run. Its status is a problem already; a missing file is not another.
+    let load_end = |name: &str, problems: &mut Vec<Problem>| {
+        let file = load_eval(name, finished && name == FINAL_JSON, problems)?;
+        if finished {
+            return Some(file);
+        }
+        problems.push(Problem {
+            path: dir.join(EVAL_DIR).join(name),
+            message: format!(
+                "of env step {}, written by an end the run has not completed: not scored",
+                file.env_step
+            ),
+        });
+        None
+    };
+    let final_eval = load_end(FINAL_JSON, problems);
+    let absolute_eval = load_end(ABSOLUTE_JSON, problems);
     let running = manifest.status == RunStatus::Running;
     let rows = metrics_lines(&dir.join(JSONL_FILE), running, problems, notes);
     Some(RunRecord { dir: dir.to_path_buf(), manifest, config, final_eval, absolute_eval, rows })

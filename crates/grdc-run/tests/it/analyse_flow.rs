@@ -333,27 +333,52 @@ fn role_telemetry_is_checked_against_the_run_configuration() {
 /// The telemetry the trainer writes passes every check against its own configuration (GRDC
 /// on a particle task, RODE on a SMAC scenario); a configuration that says fewer prototypes
 /// than the telemetry holds is refused.
-#[test]
-fn the_telemetry_of_trained_runs_analyses_against_their_configuration() {
+/// A 40-step run of preset `algo` on `env` under `root`; its run directory.
+fn tiny_run(root: &std::path::Path, algo: &str, env: &str) -> std::path::PathBuf {
     use grdc_run::config::{PresetKind, Presets};
     use grdc_run::train::{TrainConfig, TrainOptions, train};
+    let (_, text) = Presets::embedded().find(PresetKind::Algo, algo).unwrap();
+    let mut cfg: TrainConfig = toml::from_str(&text).unwrap();
+    cfg.env = env.into();
+    cfg.total_steps = 40;
+    cfg.threads = 1;
+    (cfg.ppo.num_envs, cfg.ppo.rollout_len, cfg.ppo.chunk_len) = (4, 10, 5);
+    (cfg.ppo.epochs, cfg.ppo.minibatches) = (1, 1);
+    (cfg.eval.episodes, cfg.eval.num_envs, cfg.eval.interval) = (3, 2, 0);
+    let opts = TrainOptions {
+        out_root: root.to_path_buf(),
+        progress: grdc_run::progress::ProgressMode::Quiet,
+        ..Default::default()
+    };
+    let text = grdc_run::config::resolved_toml(&cfg).unwrap();
+    train(&cfg, &text, &opts).unwrap().run_dir
+}
+
+/// The prototypes of a checkpoint another run wrote (copied into a MAPPO run) are refused,
+/// as `grdc eval` refuses them, not drawn as that run's roles.
+#[test]
+fn the_prototypes_of_another_runs_checkpoint_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let grdc = tiny_run(dir.path(), "grdc", "pp3");
+    let mappo = tiny_run(dir.path(), "mappo", "pp3");
+    std::fs::remove_dir_all(mappo.join("checkpoints")).unwrap();
+    let copy = std::process::Command::new("cp")
+        .arg("-r")
+        .arg(grdc.join("checkpoints"))
+        .arg(mappo.join("checkpoints"))
+        .status()
+        .unwrap();
+    assert!(copy.success());
+    let e = analyse_run(&mappo, &mappo.join("analysis"), 0).unwrap_err().to_string();
+    assert!(e.contains("algo `grdc`, but the run's configuration trains `mappo`"), "{e}");
+    assert!(!mappo.join("analysis").exists());
+}
+
+#[test]
+fn the_telemetry_of_trained_runs_analyses_against_their_configuration() {
     let dir = tempfile::tempdir().unwrap();
     for (algo, env) in [("grdc", "pp3"), ("rode", "protoss_5_vs_5")] {
-        let (_, text) = Presets::embedded().find(PresetKind::Algo, algo).unwrap();
-        let mut cfg: TrainConfig = toml::from_str(&text).unwrap();
-        cfg.env = env.into();
-        cfg.total_steps = 40;
-        cfg.threads = 1;
-        (cfg.ppo.num_envs, cfg.ppo.rollout_len, cfg.ppo.chunk_len) = (4, 10, 5);
-        (cfg.ppo.epochs, cfg.ppo.minibatches) = (1, 1);
-        (cfg.eval.episodes, cfg.eval.num_envs, cfg.eval.interval) = (3, 2, 0);
-        let opts = TrainOptions {
-            out_root: dir.path().to_path_buf(),
-            progress: grdc_run::progress::ProgressMode::Quiet,
-            ..Default::default()
-        };
-        let text = grdc_run::config::resolved_toml(&cfg).unwrap();
-        let run = train(&cfg, &text, &opts).unwrap().run_dir;
+        let run = tiny_run(dir.path(), algo, env);
         assert!(run.join("eval/roles.jsonl").is_file(), "{algo}");
         let analysis = analyse_run(&run, &run.join("analysis"), 0).unwrap();
         let heatmap = run.join("analysis/roles_heatmap.svg");

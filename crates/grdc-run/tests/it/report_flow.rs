@@ -38,8 +38,24 @@ fn table_groups_and_flags_missing_seeds() {
 
     let problems = r.problems_markdown();
     assert!(problems.contains("MAPPO on pp: no score for seed(s) 2"), "{problems}");
-    assert!(problems.contains("final.json: missing"), "{problems}");
     assert!(problems.contains("status running"), "{problems}");
+    // The running run's absolute metric is of an end a crash cut short: not scored.
+    assert!(
+        problems.contains(
+            "mappo_pp/2/eval/absolute.json: of env step 4000, written by an end the run has not \
+             completed: not scored"
+        ),
+        "{problems}"
+    );
+    // A completed run without its final evaluation is missing it.
+    let lone = tempfile::tempdir().unwrap();
+    let spec = synth::Spec {
+        write_final: false,
+        ..synth::Spec::completed("grdc", "pp", "mpe", 0, -1.5, 4)
+    };
+    synth::write_run(lone.path(), &spec);
+    let missing = build_report(&[lone.path().to_path_buf()], &opts()).problems_markdown();
+    assert!(missing.contains("final.json: missing"), "{missing}");
     assert!(
         problems.contains("`grdc train --resume "),
         "the command that continues it: {problems}"
@@ -192,9 +208,10 @@ fn absolute_scores_and_empty_dirs() {
     let mut o = opts();
     o.score = ScoreSource::Absolute;
     let r = build_report(&[tmp.path().to_path_buf()], &o);
-    // MAPPO seed 2 on pp has an absolute.json even without final.json.
+    // MAPPO seed 2 on pp has an absolute.json without final.json, but it is still running:
+    // the file is of an end a crash cut short, and scores nothing.
     let pp = &r.tasks[0];
-    assert_eq!(r.cell("mappo", pp).seeds.len(), 3);
+    assert_eq!(r.cell("mappo", pp).seeds, vec![0, 1]);
     assert!(r.table_markdown().contains("absolute-metric"));
 
     let empty = tempfile::tempdir().unwrap();
@@ -660,6 +677,40 @@ fn corrupt_metric(dir: &std::path::Path, env_step: u64, key: &str, value: &str) 
         .collect();
     assert!(done, "no row of step {env_step} with {key}");
     std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+}
+
+/// Runs that change their task (`env_params`) keep their column, but the Protocol table
+/// lists the parameters, and the (paper) rows are said to be of another task.
+#[test]
+fn env_params_a_task_was_trained_with_are_named_beside_the_paper() {
+    let tmp = tempfile::tempdir().unwrap();
+    synth::table_tree(tmp.path());
+    for algo in ["grdc", "mappo"] {
+        for seed in 0..3 {
+            let dir = tmp.path().join(format!("{algo}_pp/{seed}"));
+            let config = format!("seed = {seed}\n[env_params]\nvision_radius = 0.5\n");
+            std::fs::write(dir.join("config.toml"), config).unwrap();
+        }
+    }
+    let mut o = opts();
+    o.paper = true;
+    let r = build_report(&[tmp.path().to_path_buf()], &o);
+    let md = r.table_markdown();
+    assert!(
+        md.contains(
+            "Our pp runs set `vision_radius = 0.5`, which the task of the (paper) rows does \
+             not: those rows are of another task."
+        ),
+        "{md}"
+    );
+    assert!(!md.contains("Our protoss_5_vs_5 runs"), "{md}");
+    let out = tmp.path().join("report");
+    r.write_all(&out, false).unwrap();
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let row = report.lines().find(|l| l.starts_with("| pp | GRDC |")).unwrap();
+    assert!(row.contains("| vision_radius = 0.5 |"), "{row}");
+    let row = report.lines().find(|l| l.starts_with("| protoss_5_vs_5 | GRDC |")).unwrap();
+    assert!(row.contains("| — | "), "{row}");
 }
 
 /// A configuration of `total_steps` for a synthetic run.
