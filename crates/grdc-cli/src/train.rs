@@ -283,14 +283,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             cfg.ppo.num_envs,
             cfg.ppo.rollout_len
         );
-        let per_iteration = (cfg.ppo.num_envs * cfg.ppo.rollout_len) as u64;
-        let end = cfg.total_steps.div_ceil(per_iteration) * per_iteration;
-        if end != cfg.total_steps {
-            outln!(
-                "note: {} is not a multiple of the {per_iteration} env steps of an iteration; \
-                 the run trains whole iterations and ends at {end} env steps",
-                cfg.total_steps
-            );
+        for note in train::start_notes(&cfg) {
+            outln!("note: {note}");
         }
     }
     let out = train::train(&cfg, &text, &opts)?;

@@ -314,7 +314,19 @@ impl CheckpointStore {
     /// best one (each renamed to `<step>.tmp/` before it is deleted). Returns the deleted
     /// steps.
     pub fn retain(&self, policy: Retention) -> Result<Vec<u64>, AtomicError> {
-        let steps = self.list()?;
+        self.retain_besides(policy, None)
+    }
+
+    /// [`CheckpointStore::retain`], with checkpoint `uncounted` (where given) kept and not
+    /// counted among the `keep_last` newest: a checkpoint that a run wrote only because it
+    /// stopped there, which an uninterrupted run would not have and which must not retire
+    /// one that it keeps.
+    pub fn retain_besides(
+        &self,
+        policy: Retention,
+        uncounted: Option<u64>,
+    ) -> Result<Vec<u64>, AtomicError> {
+        let steps: Vec<u64> = self.list()?.into_iter().filter(|s| Some(*s) != uncounted).collect();
         let best = if policy.keep_best { self.best()?.map(|b| b.env_step) } else { None };
         let keep_from = steps.len().saturating_sub(policy.keep_last.max(1));
         let mut removed = Vec::new();
@@ -322,20 +334,30 @@ impl CheckpointStore {
             if i >= keep_from || Some(step) == best {
                 continue;
             }
-            // Unpublish first (a rename), then delete: a crash in the middle leaves a
-            // temporary directory, never a half-deleted checkpoint that looks complete.
-            let (path, tmp) = (self.path(step), self.dir.join(format!("{step}{TMP_SUFFIX}")));
-            if tmp.exists() {
-                fs::remove_dir_all(&tmp).map_err(io("remove stale", &tmp))?;
-            }
-            fs::rename(&path, &tmp).map_err(io("rename", &path))?;
-            fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))?;
+            self.unpublish(step)?;
             removed.push(step);
         }
         if !removed.is_empty() {
             sync_dir(&self.dir)?;
         }
         Ok(removed)
+    }
+
+    /// Delete checkpoint `step` (renamed to `<step>.tmp/` first).
+    pub fn retire(&self, step: u64) -> Result<(), AtomicError> {
+        self.unpublish(step)?;
+        sync_dir(&self.dir)
+    }
+
+    /// Unpublish checkpoint `step` (a rename), then delete it: a crash in the middle leaves
+    /// a temporary directory, never a half-deleted checkpoint that looks complete.
+    fn unpublish(&self, step: u64) -> Result<(), AtomicError> {
+        let (path, tmp) = (self.path(step), self.dir.join(format!("{step}{TMP_SUFFIX}")));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).map_err(io("remove stale", &tmp))?;
+        }
+        fs::rename(&path, &tmp).map_err(io("rename", &path))?;
+        fs::remove_dir_all(&tmp).map_err(io("remove", &tmp))
     }
 }
 

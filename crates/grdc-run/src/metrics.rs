@@ -325,15 +325,16 @@ impl MetricsLogger {
         let csv_kept = kept_csv(&csv_path, &columns, env_step)?;
         let mut events = Vec::new();
         for tf in event_files(&paths.dir)? {
-            let kept = crate::tfevents::kept_records(&tf, env_step as i64)?;
+            let kept = crate::tfevents::kept_events(&tf, env_step as i64)?;
             events.push((tf, kept));
         }
-        let notes: Vec<String> =
+        let mut notes: Vec<String> =
             [&jsonl_kept, &csv_kept].iter().filter_map(|k| k.note.clone()).collect();
+        notes.extend(events_notes(paths, &events, env_step));
         rewrite(&jsonl_path, &jsonl_kept.text)?;
         rewrite(&csv_path, &csv_kept.text)?;
         for (tf, kept) in events {
-            crate::tfevents::write_event_file(&tf, &kept)?;
+            crate::tfevents::write_event_file(&tf, &kept.bytes)?;
         }
         let open = |p: &Path| OpenOptions::new().append(true).open(p).map_err(io(p));
         let jsonl = BufWriter::new(open(&jsonl_path)?);
@@ -390,6 +391,33 @@ impl MetricsLogger {
         }
         Ok(())
     }
+}
+
+/// What a resume from the checkpoint at `env_step` says of the run's event files: a torn
+/// last record dropped (as a torn last line of the JSONL), and, for a run that writes
+/// event files, none holding the row of the checkpoint's step (deleted or cut short):
+/// TensorBoard then lacks what came before.
+fn events_notes(
+    paths: &LoggerPaths,
+    events: &[(PathBuf, crate::tfevents::KeptEvents)],
+    env_step: u64,
+) -> Vec<String> {
+    let mut notes: Vec<String> = events
+        .iter()
+        .filter(|(_, k)| k.torn)
+        .map(|(tf, _)| {
+            format!("{}: a partial last record (a write cut short) was dropped", tf.display())
+        })
+        .collect();
+    let holds = events.iter().any(|(_, k)| k.last_step == Some(env_step as i64));
+    if paths.tfevents.is_some() && env_step > 0 && !holds {
+        notes.push(format!(
+            "no event file in {} holds the scalars up to env step {env_step} (deleted or cut \
+             short): TensorBoard shows this run from there on",
+            paths.dir.display()
+        ));
+    }
+    notes
 }
 
 /// The `events.out.tfevents.*` files directly in `dir`, sorted by name.

@@ -279,8 +279,6 @@ pub struct RunDir {
     resumed: bool,
     /// The manifest on disk says what `manifest` says (a new run, or [`RunDir::begin`]).
     begun: bool,
-    /// The run was completed when it was opened to resume.
-    was_completed: bool,
     /// Unix time the directory was opened (names the new event file).
     opened_at: f64,
     /// The locked `.lock` of a run opened for writing (`None` for [`RunDir::load`]).
@@ -340,10 +338,8 @@ impl RunDir {
             (OpenMode::New, false) | (OpenMode::ResumeIfExists, false) => false,
             (_, true) => true,
         };
-        let mut was_completed = false;
         let manifest = if resume {
             let mut stored = RunManifest::read(&manifest_path)?;
-            was_completed = stored.status == RunStatus::Completed;
             for (what, a, b) in [
                 ("algo", &stored.algo, &manifest.algo),
                 ("env", &stored.env, &manifest.env),
@@ -357,11 +353,18 @@ impl RunDir {
                 }
             }
             let (had, has) = (stored.env_version, manifest.env_version);
-            if had != 0 && has != 0 && had != has {
+            // A run that records no version is of a build before versions were recorded,
+            // when every env stepped version 1 (or an older, unnumbered one).
+            let trained_on = if had == 0 {
+                String::from("a version before 2 (the run records none)")
+            } else {
+                format!("version {had}")
+            };
+            if has != 0 && had.max(1) != has {
                 return Err(RunDirError::BadManifest {
                     path: manifest_path.clone(),
                     message: format!(
-                        "the run was trained on version {had} of env `{}`'s dynamics and this \
+                        "the run was trained on {trained_on} of env `{}`'s dynamics and this \
                          build has version {has}: a resume would continue on other dynamics \
                          (start a new run)",
                         stored.env
@@ -395,7 +398,6 @@ impl RunDir {
             manifest,
             resumed: resume,
             begun: false,
-            was_completed,
             opened_at: unix_now(),
             _lock: lock,
         };
@@ -405,21 +407,21 @@ impl RunDir {
         Ok(rd)
     }
 
-    /// Start writing the run: the manifest says `running` and, where a completed run is
-    /// resumed, its end-of-run evaluations are removed (until the run ends again they would
-    /// score its old budget). A resume calls it once its checkpoint and metric files have
-    /// loaded; a new run is begun by [`RunDir::open`]. Idempotent.
+    /// Start writing the run: the manifest says `running` and its end-of-run evaluations are
+    /// removed. A completed run's score its old budget; a running run's are those of an end
+    /// that a crash cut short (a kill during the final evaluations), perhaps at a budget the
+    /// resume now extends. Either way the run writes them again when it ends. A resume calls
+    /// it once its checkpoint and metric files have loaded; a new run is begun by
+    /// [`RunDir::open`]. Idempotent.
     pub fn begin(&mut self) -> Result<(), RunDirError> {
         if self.begun {
             return Ok(());
         }
         self.write_manifest()?;
         self.begun = true;
-        if self.was_completed {
-            // After the manifest says `running`, so that no crash leaves a completed run
-            // without its evaluations.
-            remove_end_of_run_files(&self.eval_dir())?;
-        }
+        // After the manifest says `running`, so that no crash leaves a completed run
+        // without its evaluations.
+        remove_end_of_run_files(&self.eval_dir())?;
         Ok(())
     }
 
@@ -439,7 +441,6 @@ impl RunDir {
             manifest: RunManifest::read(&path)?,
             resumed: false,
             begun: false,
-            was_completed: false,
             opened_at: unix_now(),
             _lock: None,
         })
@@ -675,7 +676,7 @@ mod tests {
         drop(rd);
         let mut other = m.clone();
         other.env_version = 2;
-        let err = RunDir::open(&dir, other, OpenMode::Resume).unwrap_err().to_string();
+        let err = RunDir::open(&dir, other.clone(), OpenMode::Resume).unwrap_err().to_string();
         assert!(
             err.contains("version 1 of env `pp`'s dynamics and this build has version 2"),
             "{err}"
@@ -689,6 +690,20 @@ mod tests {
         std::fs::write(&path, v.to_string()).unwrap();
         let rd = RunDir::open(&dir, m, OpenMode::Resume).unwrap();
         assert_eq!((rd.manifest().env_version, rd.manifest().sessions.len()), (1, 1));
+        drop(rd);
+        // Such a run stepped version 1 at the latest: a build of version 2 refuses it.
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        v["env_version"] = 0.into();
+        std::fs::write(&path, v.to_string()).unwrap();
+        let err = RunDir::open(&dir, other, OpenMode::Resume).unwrap_err().to_string();
+        assert!(
+            err.contains(
+                "trained on a version before 2 (the run records none) of env `pp`'s dynamics \
+                 and this build has version 2"
+            ),
+            "{err}"
+        );
     }
 
     #[test]

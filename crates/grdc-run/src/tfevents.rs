@@ -370,17 +370,38 @@ pub fn truncate_event_file(path: &Path, max_step: i64) -> Result<(), TfEventsErr
 /// The bytes [`truncate_event_file`] would leave in `path`, read and checked (a damaged
 /// record is an error) without changing the file.
 pub fn kept_records(path: &Path, max_step: i64) -> Result<Vec<u8>, TfEventsError> {
+    Ok(kept_events(path, max_step)?.bytes)
+}
+
+/// What [`kept_events`] keeps of an event file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeptEvents {
+    /// The framed records kept.
+    pub bytes: Vec<u8>,
+    /// A truncated last record (a write cut short) was dropped.
+    pub torn: bool,
+    /// The largest step of a kept scalar record, if any.
+    pub last_step: Option<i64>,
+}
+
+/// [`kept_records`], saying also whether a torn last record was dropped and the last step
+/// kept.
+pub fn kept_events(path: &Path, max_step: i64) -> Result<KeptEvents, TfEventsError> {
     let bytes = std::fs::read(path)
         .map_err(|source| TfEventsError::Io { path: path.to_path_buf(), source })?;
-    let (records, _) = read_records_lenient(&bytes).map_err(|e| e.in_file(path))?;
+    let (records, torn) = read_records_lenient(&bytes).map_err(|e| e.in_file(path))?;
     let mut out = Vec::with_capacity(bytes.len());
+    let mut last_step = None;
     for rec in records {
         let ev = decode_event(rec).map_err(|e| e.in_file(path))?;
         if ev.file_version.is_some() || ev.step <= max_step {
             out.extend_from_slice(&frame_record(rec));
+            if ev.file_version.is_none() {
+                last_step = last_step.max(Some(ev.step));
+            }
         }
     }
-    Ok(out)
+    Ok(KeptEvents { bytes: out, torn: torn.is_some(), last_step })
 }
 
 /// Replace event file `path` by `bytes` (framed records, e.g. from [`kept_records`]),

@@ -322,6 +322,116 @@ fn a_completed_run_resumed_writes_its_end_of_run_evaluations_again() {
     assert!(files.iter().all(|f| run.join("eval").join(f).is_file()));
 }
 
+/// `run.json` of `run` rewritten to say `running`, as a kill during the run's final
+/// evaluations leaves it (its last checkpoint written, its end-of-run files perhaps too).
+fn as_killed_during_its_end(run: &Path) {
+    let path = run.join("run.json");
+    let mut m: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    m["status"] = "running".into();
+    std::fs::write(&path, m.to_string()).unwrap();
+}
+
+/// A budget that is not a whole number of iterations (70 at 40 an iteration ends at 80):
+/// killed during its final evaluations, the run resumes with its own budget and completes;
+/// resumed to a larger budget, it drops the end-of-run files of the end that was cut short.
+#[test]
+fn a_run_killed_during_its_final_evaluations_resumes_with_its_own_budget() {
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&tiny(tmp.path(), &["--env", "cn3", "--steps", "70"]));
+    let run = tmp.path().join("runs/cn3_mappo/0");
+    let final_json = run.join("eval/final.json");
+    let before = std::fs::read(&final_json).unwrap();
+    as_killed_during_its_end(&run);
+    ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", run.to_str().unwrap()]));
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("run.json")).unwrap()).unwrap();
+    assert_eq!((m["status"].as_str(), m["total_steps"].as_u64()), (Some("completed"), Some(70)));
+    assert_eq!(std::fs::read(&final_json).unwrap(), before, "the same end, evaluated again");
+    as_killed_during_its_end(&run);
+    let resume = ["train", "-q", "--resume", run.to_str().unwrap(), "--steps", "160"];
+    let mut stopped = resume.to_vec();
+    stopped.extend(["--stop-at", "120"]);
+    ok(&grdc_in(tmp.path(), &stopped));
+    assert!(!final_json.exists(), "the final evaluation of step 80 would score a run of 160");
+    let o = grdc_in(tmp.path(), &["report", "runs", "--out", "report"]);
+    let table = std::fs::read_to_string(tmp.path().join("report/table.csv")).unwrap_or_default();
+    assert!(
+        table.contains("\nmappo,cn3,mpe,mean_step_reward,0,1,,,,"),
+        "an unfinished run is not scored: {table}\n{o:?}"
+    );
+}
+
+/// The checkpoint a stop writes (`--stop-at`, a signal) goes once the resumed run writes
+/// its next one, and it never retires one that the uninterrupted run keeps: both runs end
+/// with the same checkpoints.
+#[test]
+fn a_resumed_run_keeps_the_checkpoints_of_an_uninterrupted_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let steps = |run: &Path| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.bytes().all(|b| b.is_ascii_digit()))
+            .collect();
+        v.sort_by_key(|n| n.parse::<u64>().unwrap());
+        v
+    };
+    for keep in ["1", "3"] {
+        let cell = |seed: &str, more: &[&str]| {
+            let keep_last = format!("checkpoint.keep_last={keep}");
+            let mut args = vec!["--env", "cn3", "--steps", "200", "--seed", seed];
+            args.extend(["--set", "checkpoint.interval=80", "--set", &keep_last]);
+            args.extend(["--set", "eval.interval=1000", "--set", "method=keep"]);
+            args.extend_from_slice(more);
+            ok(&tiny(tmp.path(), &args));
+        };
+        cell("0", &[]);
+        cell("1", &["--stop-at", "120"]);
+        let (whole, parts) =
+            (tmp.path().join("runs/cn3_keep/0"), tmp.path().join("runs/cn3_keep/1"));
+        let stopped = steps(&parts);
+        assert!(stopped.contains(&"120".to_string()), "keep_last {keep}: {stopped:?}");
+        ok(&grdc_in(tmp.path(), &["train", "-q", "--resume", parts.to_str().unwrap()]));
+        assert_eq!(steps(&parts), steps(&whole), "keep_last {keep}");
+        std::fs::remove_dir_all(tmp.path().join("runs/cn3_keep")).unwrap();
+    }
+}
+
+/// A checkpoint resumes only the run that wrote it: another seed's checkpoint copied in, or
+/// a `config.toml` edited after the checkpoint, is refused naming what differs.
+#[test]
+fn a_resume_refuses_a_checkpoint_of_another_seed_or_configuration() {
+    let tmp = tempfile::tempdir().unwrap();
+    for seed in ["0", "1"] {
+        ok(&tiny(
+            tmp.path(),
+            &["--env", "cn3", "--steps", "80", "--stop-at", "40", "--seed", seed],
+        ));
+    }
+    let (run0, run1) = (tmp.path().join("runs/cn3_mappo/0"), tmp.path().join("runs/cn3_mappo/1"));
+    let resume =
+        |run: &Path| grdc_in(tmp.path(), &["train", "-q", "--resume", run.to_str().unwrap()]);
+    let refused = |o: Output, says: &str| {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(says), "{err}");
+    };
+    let config = std::fs::read_to_string(run1.join("config.toml")).unwrap();
+    std::fs::write(run1.join("config.toml"), config.replacen("lr = 0.0007\n", "lr = 0.001\n", 1))
+        .unwrap();
+    refused(
+        resume(&run1),
+        "trained under another configuration than the run's config.toml (ppo.lr: 0.0007 → 0.001)",
+    );
+    std::fs::write(run1.join("config.toml"), config).unwrap();
+    let ck = |run: &Path| run.join("checkpoints/40");
+    std::fs::remove_dir_all(ck(&run0)).unwrap();
+    let copied = Command::new("cp").arg("-r").arg(ck(&run1)).arg(ck(&run0)).status().unwrap();
+    assert!(copied.success());
+    refused(resume(&run0), "seed 1, but the run's configuration trains seed 0");
+    ok(&resume(&run1));
+}
+
 #[test]
 fn a_run_stopped_before_its_first_checkpoint_starts_over_when_resumed() {
     let tmp = tempfile::tempdir().unwrap();
@@ -611,8 +721,8 @@ fn a_failed_resume_leaves_a_completed_run_as_it_was() {
     // checksums), which the edits below would otherwise fail first.
     let meta_path = ckpt.join("trainer.json");
     let meta = std::fs::read_to_string(&meta_path).unwrap();
-    assert!(meta.ends_with(",\"checksums\":true}"), "{meta}");
-    std::fs::write(&meta_path, meta.replace(",\"checksums\":true}", "}")).unwrap();
+    assert!(meta.contains(",\"checksums\":true,"), "{meta}");
+    std::fs::write(&meta_path, meta.replace(",\"checksums\":true,", ",")).unwrap();
     std::fs::remove_file(ckpt.join("checksums.json")).unwrap();
     // A parameter with a NaN (a run that diverged, a hand-edited file).
     let mut file = grdc_nn::TensorFile::load(&actor).unwrap();
@@ -703,7 +813,8 @@ fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
         assert!(err.contains(needle), "{args:?}: {err}");
     };
     refused(&["train", "-q", "--resume", run_s], "already complete at 40 env steps");
-    refused(&["train", "-q", "--resume", run_s, "--steps", "20"], "20 is below the 40 env steps");
+    // A budget of 20 ends at the whole iteration of 40: the run is complete at it.
+    refused(&["train", "-q", "--resume", run_s, "--steps", "20"], "already complete at 40");
     // A resumed run stays in its directory: another output root is an error, not ignored.
     refused(&["train", "-q", "--resume", run_s, "--steps", "80", "--out", "x"], "--out");
     assert!(!tmp.path().join("x").exists());
@@ -728,6 +839,10 @@ fn a_resume_extends_the_recorded_budget_and_refuses_what_it_cannot_do() {
     let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(config.contains("total_steps = 80\n"), "{config}");
     refused(&["train", "-q", "--resume", run_s], "already complete at 80 env steps");
+    refused(
+        &["train", "-q", "--resume", run_s, "--steps", "20"],
+        "20 (whole iterations: 40) is below the 80 env steps",
+    );
     // A run another process is writing (its lock held) is not touched.
     let lock = std::fs::File::open(run.join(".lock")).unwrap();
     lock.try_lock().unwrap();
@@ -841,7 +956,10 @@ fn one_thread_equals_two_threads_stopped_and_resumed(algo: &str, env: &str) {
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
     let mut common = vec!["--env", env, "--algo", algo, "--steps", "160", "--set", "ppo.shards=2"];
     // RODE and SR-MARL form their roles after the first update, before the stop.
-    common.extend(["--set", "checkpoint.keep_last=10", "--set", "rode.role_update_start=39"]);
+    common.extend(["--set", "checkpoint.keep_last=10"]);
+    if matches!(algo, "rode" | "srmarl") {
+        common.extend(["--set", "rode.role_update_start=39"]);
+    }
     let mut args = common.clone();
     args.extend(["--set", "threads=1", "--out", a.to_str().unwrap()]);
     ok(&tiny(tmp.path(), &args));
@@ -1395,7 +1513,8 @@ fn every_grdc_preset_trains_a_few_iterations() {
                 .unwrap();
             let meta_path = ckpt.join("trainer.json");
             let meta = std::fs::read_to_string(&meta_path).unwrap();
-            std::fs::write(&meta_path, meta.replace(",\"checksums\":true}", "}")).unwrap();
+            assert!(meta.contains(",\"checksums\":true,"), "{meta}");
+            std::fs::write(&meta_path, meta.replace(",\"checksums\":true,", ",")).unwrap();
             std::fs::remove_file(ckpt.join("checksums.json")).unwrap();
             let actor = ckpt.join("actor.safetensors");
             let mut file = grdc_nn::TensorFile::load(&actor).unwrap();
@@ -1838,6 +1957,6 @@ fn a_resume_of_an_edited_env_count_names_the_key() {
     let o = grdc_in(tmp.path(), &["train", "-q", "--resume", run.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("it holds the state of 4 envs, this run has ppo.num_envs = 2"), "{err}");
-    assert!(err.contains("checkpoints/40/") && err.contains("config.toml"), "{err}");
+    assert!(err.contains("(ppo.num_envs: 4 → 2)"), "{err}");
+    assert!(err.contains("checkpoints/40/trainer.json") && err.contains("config.toml"), "{err}");
 }

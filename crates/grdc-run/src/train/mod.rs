@@ -368,6 +368,62 @@ struct CheckpointMeta {
     /// of older builds, which have none and are read unchecked.
     #[serde(default)]
     checksums: bool,
+    /// The run's seed. Always written; absent in checkpoints of older builds.
+    #[serde(default)]
+    seed: Option<u64>,
+    /// The resolved configuration the checkpoint was trained under (the run's `config.toml`
+    /// then). A resume refuses a run whose `config.toml` differs from it in anything but the
+    /// budget and `threads` (an edit, or a checkpoint of another run copied in). Always
+    /// written; absent in checkpoints of older builds.
+    #[serde(default)]
+    config: Option<String>,
+}
+
+/// The keys a resume may change: the budget (`--steps`) and the thread count (results do
+/// not depend on it).
+const RESUMABLE_KEYS: [&str; 2] = ["total_steps", "threads"];
+
+/// The `config` of a checkpoint of `cfg`: its resolved configuration without
+/// [`RESUMABLE_KEYS`], so that one seed writes the same checkpoint for any thread count and
+/// across a resume to a larger budget.
+fn trained_config(cfg: &TrainConfig) -> Result<String, RunError> {
+    let text = crate::config::resolved_toml(cfg)?;
+    let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        RunError::Config(crate::config::ConfigError::Serialize(e.to_string()))
+    })?;
+    for key in RESUMABLE_KEYS {
+        table.remove(key);
+    }
+    toml::to_string(&table)
+        .map_err(|e| RunError::Config(crate::config::ConfigError::Serialize(e.to_string())))
+}
+
+/// A checkpoint of `meta` continues the run configured by `cfg`: the same seed, and the
+/// same configuration but for [`RESUMABLE_KEYS`]; the error names each differing key.
+fn check_same_run(meta: &CheckpointMeta, cfg: &TrainConfig, path: &Path) -> Result<(), RunError> {
+    let bad = |message: String| RunError::Checkpoint { path: path.to_path_buf(), message };
+    if let Some(seed) = meta.seed.filter(|s| *s != cfg.seed) {
+        return Err(bad(format!(
+            "seed {seed}, but the run's configuration trains seed {}: a checkpoint of another \
+             run",
+            cfg.seed
+        )));
+    }
+    let Some(text) = &meta.config else { return Ok(()) };
+    let trained: toml::Table = text.parse().map_err(|e| bad(format!("`config`: {e}")))?;
+    // Both sides as a checkpoint writes them (the same float formatting).
+    let now: toml::Table =
+        trained_config(cfg)?.parse().map_err(|e: toml::de::Error| bad(e.to_string()))?;
+    let changed = crate::config::changed_keys(&trained, &now, &[]);
+    if changed.is_empty() {
+        return Ok(());
+    }
+    Err(bad(format!(
+        "trained under another configuration than the run's config.toml ({}): an edited \
+         config.toml, or a checkpoint of another run; only the budget and `threads` may change \
+         on a resume",
+        changed.join(", ")
+    )))
 }
 
 /// The best checkpoint as of a checkpoint, in its `trainer.json`.
@@ -460,6 +516,39 @@ pub fn worker_threads(threads: usize) -> usize {
     if threads == 0 { cores } else { threads.min(cores.max(MIN_THREAD_CAP)) }
 }
 
+/// What a run of `cfg` does otherwise than its options read, each said when it starts: a
+/// budget that ends at the next whole iteration, a `threads` above [`worker_threads`], and
+/// an `eval.num_envs` above `eval.episodes` (an evaluation steps at most one env per
+/// episode).
+pub fn start_notes(cfg: &TrainConfig) -> Vec<String> {
+    let mut notes = Vec::new();
+    let per_iteration = (cfg.ppo.num_envs * cfg.ppo.rollout_len) as u64;
+    let end = budget_end(cfg);
+    if end != cfg.total_steps {
+        notes.push(format!(
+            "{} is not a multiple of the {per_iteration} env steps of an iteration; the run \
+             trains whole iterations and ends at {end} env steps",
+            cfg.total_steps
+        ));
+    }
+    let started = worker_threads(cfg.threads);
+    if cfg.threads > started {
+        notes.push(format!(
+            "threads = {} starts {started} worker threads, the most this process uses here \
+             (results do not depend on the count)",
+            cfg.threads
+        ));
+    }
+    if cfg.eval.num_envs > cfg.eval.episodes {
+        notes.push(format!(
+            "eval.num_envs = {} is more than the eval.episodes = {}: each evaluation steps {} \
+             envs, one per episode",
+            cfg.eval.num_envs, cfg.eval.episodes, cfg.eval.episodes
+        ));
+    }
+    notes
+}
+
 /// The pool of [`worker_threads`]`(threads)` threads that a run with the option `threads`
 /// runs in; `None` for 0 (rayon's global pool).
 pub fn worker_pool(threads: usize) -> Result<Option<rayon::ThreadPool>, RunError> {
@@ -484,18 +573,26 @@ fn check_resume(
 ) -> Result<Option<(u64, bool)>, RunError> {
     let existing = RunDir::load(dir)?;
     let Some(done) = existing.checkpoints()?.latest()? else { return Ok(None) };
-    if cfg.total_steps < done {
+    // A run trains whole iterations: a budget of 7 900 at 400 steps an iteration ends at
+    // 8 000, and its last checkpoint is at 8 000.
+    let end = budget_end(cfg);
+    if end < done {
+        let whole = if end == cfg.total_steps {
+            String::new()
+        } else {
+            format!(" (whole iterations: {end})")
+        };
         return Err(RunError::Invalid {
             key: "total_steps".into(),
             message: format!(
-                "{} is below the {done} env steps of the newest checkpoint of {}",
+                "{}{whole} is below the {done} env steps of the newest checkpoint of {}",
                 cfg.total_steps,
                 dir.display()
             ),
         });
     }
     let complete = existing.manifest().status == crate::rundir::RunStatus::Completed;
-    if complete && cfg.total_steps == done && stop_at.is_none_or(|s| s > done) {
+    if complete && end == done && stop_at.is_none_or(|s| s > done) {
         return Err(RunError::Invalid {
             key: "total_steps".into(),
             message: format!(
@@ -505,7 +602,13 @@ fn check_resume(
             ),
         });
     }
-    Ok(Some((done, complete && cfg.total_steps == done)))
+    Ok(Some((done, complete && end == done)))
+}
+
+/// The env step a run of `cfg` ends at: its budget rounded up to whole iterations.
+pub fn budget_end(cfg: &TrainConfig) -> u64 {
+    let per_iteration = (cfg.ppo.num_envs * cfg.ppo.rollout_len) as u64;
+    cfg.total_steps.div_ceil(per_iteration) * per_iteration
 }
 
 /// Crossed a multiple of `interval` going from `prev` to `now`.
@@ -640,12 +743,28 @@ fn train_opened(
     let start = Instant::now();
     let start_step = trainer.env_step;
     // The run trains whole iterations: the display counts to the step it will end at.
-    let end =
-        cfg.total_steps.div_ceil(trainer.steps_per_iteration()) * trainer.steps_per_iteration();
+    let end = budget_end(cfg);
     let mut progress = Progress::new(end, start_step, opts.progress, Duration::from_secs(2));
     let mut pstats = ProgressStats { env_step: start_step, ..Default::default() };
     let mut final_eval = None;
     let mut best = store.best()?;
+    let retention = Retention { keep_last: cfg.checkpoint.keep_last, keep_best: true };
+    // A checkpoint a run of this budget writes: at a `checkpoint.interval` crossing, at a
+    // new best, at the end. Any other (`--stop-at`, a signal, the end of a smaller budget)
+    // is a stop checkpoint: it stays beside the `keep_last` newest until the next one is
+    // written, and then goes, so a resumed run keeps the checkpoints of an uninterrupted one.
+    let per_iteration = trainer.steps_per_iteration();
+    let written_anyway = |step: u64, new_best: bool| {
+        new_best
+            || step >= cfg.total_steps
+            || crossed(step.saturating_sub(per_iteration), step, cfg.checkpoint.interval)
+    };
+    let mut stop_checkpoint =
+        latest.filter(|&s| !written_anyway(s, best.is_some_and(|b| b.env_step == s)));
+    if latest.is_some() {
+        // A kill between publishing a checkpoint and the retention after it.
+        store.retain_besides(retention, stop_checkpoint)?;
+    }
     let stop_at = opts.stop_at.unwrap_or(u64::MAX);
     while trainer.env_step < cfg.total_steps && trainer.env_step < stop_at {
         let prev = trainer.env_step;
@@ -701,7 +820,11 @@ fn train_opened(
             if let (true, Some(b)) = (new_best, best) {
                 store.set_best(b)?;
             }
-            store.retain(Retention { keep_last: cfg.checkpoint.keep_last, keep_best: true })?;
+            if let Some(old) = stop_checkpoint.take() {
+                store.retire(old)?;
+            }
+            stop_checkpoint = (!written_anyway(now, new_best)).then_some(now);
+            store.retain_besides(retention, stop_checkpoint)?;
             run.set_env_step(now)?;
         }
         if interrupted {
@@ -960,6 +1083,8 @@ fn write_checkpoint(
         wall_s,
         best: Some(BestAsOf { marker: best }),
         checksums: true,
+        seed: Some(cfg.seed),
+        config: Some(trained_config(cfg)?),
     };
     let json = serde_json::to_vec(&meta).map_err(|e| RunError::Checkpoint {
         path: w.tmp_dir().join(TRAINER_JSON),
@@ -1150,6 +1275,7 @@ fn load_checkpoint(
             message: format!("env step {} in the checkpoint of step {step}", meta.trainer.env_step),
         });
     }
+    check_same_run(&meta, cfg, &dir.join(TRAINER_JSON))?;
     let mut get = |name: &str| -> Result<(TensorFile, PathBuf), TrainError> {
         let file = format!("{name}.safetensors");
         let p = dir.join(&file);
@@ -1306,6 +1432,23 @@ mod tests {
             (worker_threads(0), worker_threads(1), worker_threads(2), worker_threads(1 << 40)),
             (cores, 1, 2, cap)
         );
+    }
+
+    #[test]
+    fn a_run_says_when_it_starts_what_it_does_otherwise_than_its_options_read() {
+        let mut cfg = TrainConfig::default();
+        (cfg.ppo.num_envs, cfg.ppo.rollout_len, cfg.total_steps) = (4, 10, 400);
+        (cfg.threads, cfg.eval.num_envs, cfg.eval.episodes) = (1, 8, 8);
+        assert!(start_notes(&cfg).is_empty(), "{:?}", start_notes(&cfg));
+        cfg.total_steps = 401;
+        cfg.threads = 1 << 40;
+        cfg.eval.num_envs = 32;
+        let notes = start_notes(&cfg);
+        assert_eq!(notes.len(), 3, "{notes:?}");
+        assert!(notes[0].ends_with("ends at 440 env steps"), "{}", notes[0]);
+        let started = worker_threads(cfg.threads);
+        assert!(notes[1].starts_with(&format!("threads = {} starts {started} ", 1u64 << 40)));
+        assert!(notes[2].contains("each evaluation steps 8 envs"), "{}", notes[2]);
     }
 
     /// A run directory with `config.toml` and published checkpoints of `steps` (each with

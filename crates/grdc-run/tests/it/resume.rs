@@ -102,10 +102,22 @@ fn a_completed_run_that_resumes_drops_its_end_of_run_evaluations() {
     std::fs::write(rd.eval_dir().join("roles.jsonl"), "{}\n").unwrap();
     let keep = rd.eval_dir().join("notes.txt");
     std::fs::write(&keep, "mine").unwrap();
-    // A running run keeps its files on resume (it has none of its own yet, nothing to drop).
+    // A running run with end-of-run files was killed during its final evaluations: a
+    // resume (perhaps to a larger budget) drops them too, and writes them again at its end.
     drop(rd);
     let mut rd = RunDir::open(&dir, manifest(), OpenMode::Resume).unwrap();
     assert!(END_OF_RUN_FILES.iter().all(|f| rd.eval_dir().join(f).is_file()));
+    rd.begin().unwrap();
+    for f in END_OF_RUN_FILES {
+        assert!(!rd.eval_dir().join(f).exists(), "{f} of an end cut short");
+    }
+    for kind in [EvalKind::Final, EvalKind::Absolute] {
+        EvalFile::from_episodes(kind, 1000, 1000, true, 0, &eps)
+            .unwrap()
+            .write(&rd.eval_dir())
+            .unwrap();
+    }
+    std::fs::write(rd.eval_dir().join("roles.jsonl"), "{}\n").unwrap();
     rd.mark_completed(1000).unwrap();
     drop(rd);
     let mut rd = RunDir::open(&dir, manifest(), OpenMode::Resume).unwrap();
@@ -156,6 +168,35 @@ fn a_torn_last_line_after_the_checkpoint_is_dropped_and_said_so() {
     logged_to_700(clean.path());
     let log = MetricsLogger::resume(&paths(clean.path(), "2"), &[], step, 1.0).unwrap();
     assert!(log.notes().is_empty());
+}
+
+/// The event files are said the same of: a torn last record (after the checkpoint) is
+/// dropped, and no event file left with the scalars up to the checkpoint is named.
+#[test]
+fn a_torn_or_missing_event_file_is_said_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let step = logged_to_700(dir.path());
+    let files = event_files(dir.path()).unwrap();
+    assert_eq!(files.len(), 1);
+    let mut file = std::fs::OpenOptions::new().append(true).open(&files[0]).unwrap();
+    std::io::Write::write_all(&mut file, &[7, 0, 0]).unwrap();
+    drop(file);
+    let log = MetricsLogger::resume(&paths(dir.path(), "2"), &[], step, 1.0).unwrap();
+    assert_eq!(log.notes().len(), 1, "{:?}", log.notes());
+    assert!(log.notes()[0].contains("a partial last record (a write cut short) was dropped"));
+    drop(log);
+    let gone = tempfile::tempdir().unwrap();
+    let step = logged_to_700(gone.path());
+    for f in event_files(gone.path()).unwrap() {
+        std::fs::remove_file(f).unwrap();
+    }
+    let log = MetricsLogger::resume(&paths(gone.path(), "2"), &[], step, 1.0).unwrap();
+    assert_eq!(log.notes().len(), 1, "{:?}", log.notes());
+    assert!(
+        log.notes()[0].contains("holds the scalars up to env step 500 (deleted or cut short)"),
+        "{:?}",
+        log.notes()
+    );
 }
 
 /// Damage before the checkpoint is refused naming the file (and the line), and no file
