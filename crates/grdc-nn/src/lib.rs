@@ -22,7 +22,7 @@
 //! # A full training step
 //!
 //! ```
-//! use grdc_nn::{Activation, Adam, AdamConfig, Grads, Linear, ParamStore, Tape, Tensor};
+//! use grdc_nn::{Activation, Adam, AdamConfig, Arena, Grads, Linear, Mode, ParamStore, Tape, Tensor};
 //! use rand::SeedableRng;
 //! use rand_chacha::ChaCha8Rng;
 //!
@@ -37,28 +37,32 @@
 //! let avail = Tensor::from_vec([2, 3], vec![1.0, 1.0, 0.0, 1.0, 1.0, 1.0]);
 //! let (actions, logp_old, adv) = ([0u32, 2], Tensor::full([2], -1.1), Tensor::from_vec([2], vec![1.0, -0.5]));
 //!
-//! grads.zero();
-//! let mut tape = Tape::new(&store);
-//! let x = tape.constant(&obs);
-//! let h = fc1.forward_act(&mut tape, x, Activation::Relu);      // [2, 16]
-//! let logits = head.forward(&mut tape, h);                      // [2, 3]
-//! let avail = tape.constant(&avail);
-//! let dist = tape.masked_categorical(logits, Some(avail), &actions);
-//! let old = tape.constant(&logp_old);
-//! let adv = tape.constant(&adv);
-//! let (pg, stats) = tape.ppo_clip_loss(dist.logp, old, adv, 0.2, None);
-//! let ent = tape.mean(dist.entropy);
-//! let ent = tape.scale(ent, -0.01);
-//! let loss = tape.add(pg, ent);
-//! tape.backward(loss, 1.0, &mut grads);
-//! drop(tape);                                  // releases the borrow of `store`
-//! let norm = grads.clip_global_norm(10.0);
-//! adam.step(&mut store, &grads);
-//! assert!(norm.is_finite() && (0.0..=1.0).contains(&stats.clipfrac));
+//! // A loop keeps the tape's buffers in an arena: no allocation after the first step.
+//! let mut arena = Arena::new();
+//! for _ in 0..3 {
+//!     grads.zero();
+//!     let mut tape = Tape::with_arena(&store, arena, Mode::Train);
+//!     let x = tape.constant(&obs);
+//!     let h = fc1.forward_act(&mut tape, x, Activation::Relu);  // [2, 16]
+//!     let logits = head.forward(&mut tape, h);                  // [2, 3]
+//!     let mask = tape.constant(&avail);
+//!     let dist = tape.masked_categorical(logits, Some(mask), &actions);
+//!     let old = tape.constant(&logp_old);
+//!     let adv = tape.constant(&adv);
+//!     let (pg, stats) = tape.ppo_clip_loss(dist.logp, old, adv, 0.2, None);
+//!     let ent = tape.mean(dist.entropy);
+//!     let ent = tape.scale(ent, -0.01);
+//!     let loss = tape.add(pg, ent);
+//!     tape.backward(loss, 1.0, &mut grads);
+//!     arena = tape.into_arena();               // ends the borrow of `store`
+//!     let norm = grads.clip_global_norm(10.0);
+//!     adam.step(&mut store, &grads);
+//!     assert!(norm.is_finite() && (0.0..=1.0).contains(&stats.clipfrac));
+//! }
 //! ```
 //!
-//! For a loop, keep the buffers: `Tape::with_arena(&store, arena, Mode::Train)` … `arena =
-//! tape.into_arena()`. See `docs/engine.md` for the op list and how to add an op.
+//! `Tape::new(&store)` is a tape with buffers of its own. See `docs/engine.md` for the op
+//! list and how to add an op.
 
 #![warn(missing_docs)]
 // The standard streams only through `write!`, whose failure can be ignored: `print!` and
