@@ -340,10 +340,12 @@ pub fn cell_name(algo: &str, env: &str) -> String {
 
 /// The points of `grid` (dotted key → non-empty list of values), as (name, `--set`
 /// arguments): the Cartesian product in sorted key order, the last key varying fastest. An
-/// empty grid is one unnamed point.
+/// empty grid is one unnamed point. Every key is checked; only those the jobs' algorithm
+/// `reads` are axes.
 fn grid_points(
     grid: &toml::Table,
     set: &[(Vec<String>, toml::Value)],
+    reads: impl Fn(&str) -> bool,
 ) -> Result<Vec<(String, Vec<String>)>, String> {
     let mut axes: Vec<(String, Vec<toml::Value>)> = Vec::new();
     for (key, value) in flatten(grid) {
@@ -383,7 +385,9 @@ fn grid_points(
                  two spellings of one number)"
             ));
         }
-        axes.push((dotted, values));
+        if reads(&dotted) {
+            axes.push((dotted, values));
+        }
     }
     let mut points = vec![(String::new(), Vec::new())];
     for (key, values) in &axes {
@@ -400,6 +404,18 @@ fn grid_points(
         points = next;
     }
     Ok(points)
+}
+
+/// The algorithm that preset `name` trains (its `algo`; the name itself for a preset that
+/// sets none or is not found, which loading the job's configuration then names).
+fn preset_algo(name: &str) -> String {
+    let presets = crate::config::Presets::with_dir("configs");
+    presets
+        .find(crate::config::PresetKind::Algo, name)
+        .ok()
+        .and_then(|(_, text)| text.parse::<toml::Table>().ok())
+        .and_then(|t| t.get("algo")?.as_str().map(String::from))
+        .unwrap_or_else(|| name.to_string())
 }
 
 /// The first item that `items` holds a second time.
@@ -568,10 +584,19 @@ impl SweepPlan {
                 key.join(".")
             )));
         }
-        let sets: Vec<String> = flat.iter().map(|(k, v)| format_set(k, v)).collect();
-        let points = grid_points(&spec.grid, &flat).map_err(invalid)?;
         let mut jobs = Vec::new();
         for algo in &spec.algos {
+            // A key of another algorithm's section (`grdc.kappa` for `mappo`) is neither set
+            // on this algorithm's jobs nor an axis of its grid: it would change nothing but
+            // the run's name, and train the same run once per value.
+            let trains = preset_algo(algo);
+            let reads = |key: &str| crate::train::config::algo_reads(&trains, key);
+            let sets: Vec<String> = flat
+                .iter()
+                .filter(|(k, _)| reads(&k.join(".")))
+                .map(|(k, v)| format_set(k, v))
+                .collect();
+            let points = grid_points(&spec.grid, &flat, reads).map_err(invalid)?;
             for (point, grid_sets) in &points {
                 let method =
                     if point.is_empty() { algo.clone() } else { format!("{algo}_{point}") };
@@ -829,6 +854,35 @@ set = { ppo = { epochs = 5 }, "note" = "a b" }
 [sweep.slurm]
 max_parallel = 3
 "#;
+
+    /// A key of one algorithm's section varies (or is set on) that algorithm's runs only:
+    /// MAPPO does not train once per GRDC `kappa`.
+    #[test]
+    fn a_key_of_another_algorithms_section_is_no_axis_of_its_runs() {
+        let file = "[sweep]\nalgos = [\"grdc\", \"mappo\", \"grdc_no_comm\"]\nenvs = [\"cn\"]\n\
+                    seeds = \"0\"\nset = { \"grdc.prototypes\" = 6 }\n[sweep.grid]\n\
+                    \"ppo.lr\" = [1e-3, 7e-4]\n\"grdc.kappa\" = [0.01, 0.02]\n";
+        let plan = SweepPlan::from_str(Path::new("g.toml"), file, "grdc").unwrap();
+        let methods: Vec<&str> = plan.jobs.iter().map(|j| j.method.as_str()).collect();
+        assert_eq!(
+            methods,
+            [
+                "grdc_grdc.kappa-0.01_ppo.lr-0.001",
+                "grdc_grdc.kappa-0.01_ppo.lr-0.0007",
+                "grdc_grdc.kappa-0.02_ppo.lr-0.001",
+                "grdc_grdc.kappa-0.02_ppo.lr-0.0007",
+                "mappo_ppo.lr-0.001",
+                "mappo_ppo.lr-0.0007",
+                "grdc_no_comm_grdc.kappa-0.01_ppo.lr-0.001",
+                "grdc_no_comm_grdc.kappa-0.01_ppo.lr-0.0007",
+                "grdc_no_comm_grdc.kappa-0.02_ppo.lr-0.001",
+                "grdc_no_comm_grdc.kappa-0.02_ppo.lr-0.0007",
+            ]
+        );
+        let mappo = command_line(&plan.jobs[4]);
+        assert!(!mappo.contains("grdc."), "{mappo}");
+        assert!(command_line(&plan.jobs[0]).contains("--set grdc.prototypes=6"));
+    }
 
     #[test]
     fn a_grid_runs_every_point_as_a_method_of_its_own() {

@@ -265,14 +265,29 @@ const ALGO_SECTIONS: [(&str, &[&str]); 8] = [
     ("roma", &["roma"]),
 ];
 
+/// Whether a run of `algo` reads dotted `key`: a key of another algorithm's option
+/// section (`grdc.kappa` for `mappo`) is not read; every other key is.
+pub fn algo_reads(algo: &str, key: &str) -> bool {
+    let section = key.split('.').next().unwrap_or_default();
+    ALGO_SECTIONS.iter().all(|(s, readers)| *s != section || readers.contains(&algo))
+}
+
 /// A new configuration leaves the sections of the algorithms it does not train at their
 /// defaults: `--algo mappo --set grdc.prototypes=5` would train MAPPO and ignore the
-/// prototypes without a word. The error names the first such key and the layer that set it.
-fn check_sections_read(cfg: &TrainConfig, layers: &Layers) -> Result<(), ConfigError> {
+/// prototypes without a word. The error names the first such key and the layer that set
+/// it. The experiment file `file` is the exception: it configures every method of its grid,
+/// so its keys of another algorithm's section apply to the runs of that algorithm only, and
+/// the section is left at its defaults here.
+fn settle_sections(
+    cfg: &mut TrainConfig,
+    layers: &Layers,
+    file: Option<&std::path::Path>,
+) -> Result<(), ConfigError> {
     let table = |c: &TrainConfig| {
         toml::Table::try_from(c).map_err(|e| ConfigError::Serialize(e.to_string()))
     };
     let (given, defaults) = (table(cfg)?, table(&TrainConfig::default())?);
+    let file = file.map(|f| Source::File(f.to_path_buf()).to_string());
     for (section, readers) in ALGO_SECTIONS {
         if readers.contains(&cfg.algo.as_str()) {
             continue;
@@ -283,10 +298,15 @@ fn check_sections_read(cfg: &TrainConfig, layers: &Layers) -> Result<(), ConfigE
             continue;
         };
         let d: std::collections::BTreeMap<_, _> = crate::config::flatten(d).into_iter().collect();
+        let mut from_file = false;
         for (key, value) in crate::config::flatten(g) {
             let Some(default) = d.get(&key).filter(|v| **v != value) else { continue };
             let key = format!("{section}.{}", key.join("."));
             let source_name = layers.source_of(&key).unwrap_or("defaults").to_string();
+            if file.as_ref() == Some(&source_name) {
+                from_file = true;
+                continue;
+            }
             let by: Vec<String> = readers.iter().map(|a| format!("`{a}`")).collect();
             let message = format!(
                 "{} has no effect: [{section}] is read by {} only, and this run trains `{}` \
@@ -298,8 +318,27 @@ fn check_sections_read(cfg: &TrainConfig, layers: &Layers) -> Result<(), ConfigE
             );
             return Err(ConfigError::Invalid { key, source_name, message });
         }
+        if from_file {
+            reset_section(cfg, section);
+        }
     }
     Ok(())
+}
+
+/// Section `section` of [`ALGO_SECTIONS`] back to its defaults.
+fn reset_section(cfg: &mut TrainConfig, section: &str) {
+    let d = TrainConfig::default();
+    match section {
+        "grdc" => cfg.grdc = d.grdc,
+        "comm" => cfg.comm = d.comm,
+        "g2anet" => cfg.g2anet = d.g2anet,
+        "masia" => cfg.masia = d.masia,
+        "tgcnet" => cfg.tgcnet = d.tgcnet,
+        "t2mac" => cfg.t2mac = d.t2mac,
+        "rode" => cfg.rode = d.rode,
+        "roma" => cfg.roma = d.roma,
+        other => unreachable!("`{other}` is not an algorithm's section"),
+    }
 }
 
 /// A new `experiment` or `method` (empty: the default) is a name a shell and a table show as
@@ -375,7 +414,7 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     let mut cfg: TrainConfig = validated(built, &layers)?;
     check_flags_hold(&cfg, src, &layers)?;
     cfg.check_new().map_err(|e| in_layer(e, &layers))?;
-    check_sections_read(&cfg, &layers)?;
+    settle_sections(&mut cfg, &layers, src.file.as_deref())?;
     if cfg.method.is_empty() {
         cfg.method = src.algo.clone().unwrap_or_else(|| cfg.algo.clone());
     }
@@ -747,6 +786,29 @@ mod tests {
             let src = ConfigSources { algo: Some(algo.clone()), ..Default::default() };
             assert!(load(&src).is_ok(), "{algo}: {:?}", load(&src).err());
         }
+    }
+
+    /// An experiment file configures every method of its grid: its section of another
+    /// algorithm applies to that algorithm's runs, and is left out of the others'.
+    #[test]
+    fn an_experiment_files_section_of_another_algorithm_is_left_to_that_algorithm() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("exp.toml");
+        std::fs::write(&file, "[grdc]\nprototypes = 6\n").unwrap();
+        let with = |algo: &str, sets: &[&str]| ConfigSources {
+            algo: Some(algo.into()),
+            file: Some(file.clone()),
+            sets: sets.iter().map(|s| s.to_string()).collect(),
+            ..Default::default()
+        };
+        let (grdc, _) = load(&with("grdc", &[])).unwrap();
+        assert_eq!(grdc.grdc.prototypes, 6);
+        let (mappo, text) = load(&with("mappo", &[])).unwrap();
+        assert_eq!(mappo.grdc, GrdcConfig::default());
+        assert!(text.contains("\nprototypes = 10\n"), "{text}");
+        // A --set of it is still refused.
+        let (key, source, _) = invalid(load(&with("mappo", &["grdc.kappa=0.5"])).unwrap_err());
+        assert_eq!((key.as_str(), source.as_str()), ("grdc.kappa", "--set grdc.kappa=0.5"));
     }
 
     #[test]
