@@ -238,60 +238,32 @@ impl PpoConfig {
         s.within("target_tau", self.target_tau, (0.0, 1.0), true)
     }
 
-    /// The options the others make inert keep their defaults, checked when a configuration
-    /// is made (a value of its own would be ignored without a word): `huber_delta` with
-    /// `value_loss = "mse"`, `advantage_norm_scope` without `advantage_norm`, `td_n`,
-    /// `target_tau` and `target_interval` with `critic_target = "gae"` (no target critic),
-    /// and `target_tau` with a hard copy (`target_interval > 0`).
-    pub fn check_read(&self) -> Result<(), OptionError> {
-        let d = Self::default();
-        let gae = self.critic_target == CriticTarget::Gae;
-        let inert: [(&'static str, String, String, bool, &str); 5] = [
-            (
-                "huber_delta",
-                self.huber_delta.to_string(),
-                d.huber_delta.to_string(),
-                self.value_loss == ValueLossKind::Mse,
-                "value_loss = \"huber\"",
-            ),
-            (
-                "advantage_norm_scope",
-                self.advantage_norm_scope.quoted().into(),
-                d.advantage_norm_scope.quoted().into(),
-                !self.advantage_norm,
-                "advantage_norm = true",
-            ),
-            (
-                "td_n",
-                self.td_n.to_string(),
-                d.td_n.to_string(),
-                gae,
-                "critic_target = \"td_target\"",
-            ),
-            (
-                "target_interval",
-                self.target_interval.to_string(),
-                d.target_interval.to_string(),
-                gae,
-                "critic_target = \"td_target\"",
-            ),
-            (
-                "target_tau",
-                self.target_tau.to_string(),
-                d.target_tau.to_string(),
-                gae || self.target_interval > 0,
-                "critic_target = \"td_target\" with target_interval = 0 (Polyak averaging)",
-            ),
-        ];
-        for (key, value, default, unread, when) in inert {
-            if unread && value != default {
-                let message = format!(
-                    "{value} has no effect here: it applies to {when} only (leave it at {default})"
-                );
-                return Err(Section("ppo").error(key, message));
-            }
+    /// The options these settings do not read, each as (option, the option that makes it
+    /// inert, where it applies): `huber_delta` with `value_loss = "mse"`,
+    /// `advantage_norm_scope` without `advantage_norm`, `td_n`, `target_interval` and
+    /// `target_tau` with `critic_target = "gae"` (no target critic), and `target_tau` with a
+    /// hard copy (`target_interval > 0`). A configuration refuses a value of its own for
+    /// one (it would be ignored without a word).
+    pub fn unread(&self) -> Vec<(&'static str, &'static str, &'static str)> {
+        let mut out = Vec::new();
+        if self.value_loss == ValueLossKind::Mse {
+            out.push(("huber_delta", "value_loss", "value_loss = \"huber\""));
         }
-        Ok(())
+        if !self.advantage_norm {
+            out.push(("advantage_norm_scope", "advantage_norm", "advantage_norm = true"));
+        }
+        if self.critic_target == CriticTarget::Gae {
+            let td = "critic_target = \"td_target\"";
+            out.extend([
+                ("td_n", "critic_target", td),
+                ("target_interval", "critic_target", td),
+                ("target_tau", "critic_target", td),
+            ]);
+        } else if self.target_interval > 0 {
+            let polyak = "target_interval = 0 (Polyak averaging)";
+            out.push(("target_tau", "target_interval", polyak));
+        }
+        out
     }
 
     /// The lengths measured against the rollout, checked when a configuration is made (a
@@ -1910,30 +1882,23 @@ mod tests {
         assert_eq!(td.check_lengths().unwrap_err().path(), "ppo.td_n");
         let gae = PpoConfig { td_n: 50, ..gae_len(10) };
         assert_eq!(gae.check_lengths(), Ok(()));
-        // What the other options make inert keeps its default.
-        let unread = |c: PpoConfig| c.check_read().unwrap_err().to_string();
+        // What the other options make inert, and which option makes it so.
+        let keys = |c: PpoConfig| c.unread().iter().map(|u| (u.0, u.1)).collect::<Vec<_>>();
+        assert_eq!(keys(PpoConfig { critic_target: CriticTarget::TdTarget, ..gae_len(10) }), []);
         let mse = PpoConfig { value_loss: ValueLossKind::Mse, ..PpoConfig::default() };
-        assert_eq!(mse.check_read(), Ok(()));
-        assert_eq!(
-            unread(PpoConfig { huber_delta: 99.0, ..mse.clone() }),
-            "ppo.huber_delta: 99 has no effect here: it applies to value_loss = \"huber\" only \
-             (leave it at 10)"
-        );
-        let scope = AdvantageNormScope::Minibatch;
+        assert!(keys(mse).contains(&("huber_delta", "value_loss")));
         let off = PpoConfig { advantage_norm: false, ..PpoConfig::default() };
-        let e = unread(PpoConfig { advantage_norm_scope: scope, ..off.clone() });
-        assert!(e.starts_with("ppo.advantage_norm_scope: \"minibatch\" has no effect"), "{e}");
-        assert!(e.ends_with("(leave it at \"rollout\")"), "{e}");
-        let e = unread(PpoConfig { td_n: 3, ..PpoConfig::default() });
-        assert!(e.starts_with("ppo.td_n: 3 has no effect"), "{e}");
-        let e = unread(PpoConfig { target_interval: 5, ..PpoConfig::default() });
-        assert!(e.starts_with("ppo.target_interval: 5 has no effect"), "{e}");
+        assert!(keys(off).contains(&("advantage_norm_scope", "advantage_norm")));
+        let gae = keys(PpoConfig::default());
+        assert!(
+            gae.contains(&("td_n", "critic_target"))
+                && gae.contains(&("target_tau", "critic_target"))
+        );
         let td = PpoConfig { critic_target: CriticTarget::TdTarget, ..PpoConfig::default() };
-        let hard = PpoConfig { target_interval: 5, td_n: 3, ..td.clone() };
-        assert_eq!(hard.check_read(), Ok(()));
-        let e = unread(PpoConfig { target_tau: 0.5, ..hard });
-        assert!(e.starts_with("ppo.target_tau: 0.5 has no effect"), "{e}");
-        assert_eq!(PpoConfig { target_tau: 0.5, ..td }.check_read(), Ok(()));
+        assert_eq!(
+            keys(PpoConfig { target_interval: 5, ..td }),
+            [("target_tau", "target_interval")]
+        );
         // The edges that stay allowed: frozen networks, clipping off, λ = 0, γ = 1.
         let edges = PpoConfig {
             lr: 0.0,

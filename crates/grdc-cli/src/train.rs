@@ -128,6 +128,7 @@ pub fn check_jobs<'a>(
             grdc_envs::rng::domain::ENV,
         )
         .with_context(what)?;
+        train::check_new_run(&cfg).with_context(what)?;
     }
     Ok(())
 }
@@ -255,7 +256,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             resume = Some(dir);
         }
     }
-    train::check_registered(&cfg)?;
+    if resume.is_some() {
+        train::check_registered(&cfg)?;
+    } else {
+        train::check_new_run(&cfg)?;
+    }
     if let Some(dir) = &resume
         && !args.quiet
         && RunDir::load(dir).and_then(|r| Ok(r.checkpoints()?.latest()?)).is_ok_and(|l| l.is_none())
@@ -500,7 +505,7 @@ fn count_distinct<T: Ord>(it: impl Iterator<Item = T>) -> usize {
 fn run_seeds(args: &TrainArgs, spec: &str, interrupt: &Interrupt) -> Result<()> {
     let seeds = parse_seeds(spec).context("--seeds")?;
     // Every child would refuse a bad configuration the same way: refuse it once, here.
-    train::check_registered(&train::config::load(&sources(args))?.0)?;
+    train::check_new_run(&train::config::load(&sources(args))?.0)?;
     let jobs = default_jobs(args.jobs);
     let exe = std::env::current_exe().context("cannot find the grdc executable")?;
     let base = child_args(utf8_args()?.into_iter().skip(1));

@@ -237,6 +237,8 @@ pub struct Layers {
     merged: toml::Table,
     /// Dotted key → the layer that last set it.
     provenance: BTreeMap<String, String>,
+    /// The layers' names, in the order they were added.
+    order: Vec<String>,
 }
 
 impl Layers {
@@ -247,6 +249,10 @@ impl Layers {
 
     /// Add a layer given as a table.
     pub fn push_table(&mut self, source: &Source, table: &toml::Table) -> &mut Self {
+        let name = source.to_string();
+        if !self.order.contains(&name) {
+            self.order.push(name);
+        }
         record_provenance(&mut self.provenance, "", table, &source.to_string());
         merge_tables(&mut self.merged, table);
         self
@@ -323,6 +329,17 @@ impl Layers {
                 Some(i) => k = &k[..i],
                 None => return None,
             }
+        }
+    }
+
+    /// Whether layer `a` was added before layer `b` (a layer not added comes first: the
+    /// defaults).
+    pub fn before(&self, a: &str, b: &str) -> bool {
+        let at = |name: &str| self.order.iter().position(|n| n == name);
+        match (at(a), at(b)) {
+            (_, None) => false,
+            (None, Some(_)) => true,
+            (Some(i), Some(j)) => i < j,
         }
     }
 

@@ -53,7 +53,8 @@ pub enum RoleCriticKind {
 #[serde(deny_unknown_fields, default)]
 pub struct RodeConfig {
     /// Clusters of the k-means over the action representations, at least 1 (default 5,
-    /// `n_role_clusters`; at most `A` are formed).
+    /// `n_role_clusters`); a new run refuses more than the env's `A` actions
+    /// ([`RodeConfig::check_clusters`]), and a saved run's larger value forms `A`.
     pub n_role_clusters: usize,
     /// Steps between role choices `c`, at least 1 (default 5, `role_interval`): an agent
     /// picks a role at the episode's steps `0, c, 2c, …` and keeps it in between.
@@ -134,8 +135,8 @@ impl RodeConfig {
     }
 
     /// k-means forms at most one cluster per action (R1): more clusters than the env's
-    /// `n_actions` actions are refused, not silently cut to `n_actions`. SIRD does not read
-    /// `n_role_clusters`.
+    /// `n_actions` actions are refused in a new run's configuration, not silently cut to
+    /// `n_actions`. SIRD does not read `n_role_clusters`.
     pub fn check_clusters(&self, n_actions: usize) -> Result<(), OptionError> {
         if self.clustering == Clustering::Kmeans && self.n_role_clusters > n_actions {
             let message = format!(

@@ -92,7 +92,6 @@ impl RodePolicy {
         cfg.validate()?;
         model.validate()?;
         let rules = cfg.resolve_rules(smac_actions, n_actions)?;
-        cfg.check_clusters(n_actions)?;
         let input = obs_dim + if model.actor_agent_id { n_agents } else { 0 };
         let mut actor_store = ParamStore::new();
         let actor = RodeActor::new(

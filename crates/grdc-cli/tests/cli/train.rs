@@ -1038,6 +1038,11 @@ fn configuration_errors_exit_2_and_name_the_key_or_file() {
         (&["--algo", "tgcnet", "--set", "tgcnet.tau=0"], "key `tgcnet.tau`"),
         (&["--algo", "g2anet", "--set", "g2anet.attention_dim=0"], "key `g2anet.attention_dim`"),
         (&["--algo", "roma", "--set", "roma.kl_coef=0"], "key `roma.kl_coef`"),
+        (
+            &["--algo", "rode", "--env", "cn3", "--set", "rode.n_role_clusters=8"],
+            "rode.n_role_clusters: 8 clusters of 5 actions",
+        ),
+        (&["--algo", "mappo", "--set", "grdc.kappa=0.01"], "0.01 has no effect: [grdc] is read"),
         (&["--algo", "tgcnet", "--set", "tgcnet.graph=\"soft\""], "tgcnet.graph"),
         (&["--algo", "tgcnet", "--set", "tgcnet.critic=\"mixer\""], "tgcnet.critic"),
         (&["--algo", "tgcnet", "--set", "tgcnet.coarsen_dim=0"], "key `tgcnet.coarsen_dim`"),

@@ -838,7 +838,7 @@ impl Report {
                     .iter()
                     .filter(|r| r.manifest.env == t.env && r.manifest.env_family == t.family)
                     .collect();
-                let set = protocol::env_params_set(&runs, true);
+                let set = protocol::task_changes(&runs);
                 let published = p.rows.iter().any(|(m, _)| p.value(m, &t.env).is_some());
                 if !set.is_empty() && published {
                     let _ = writeln!(

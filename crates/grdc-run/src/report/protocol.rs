@@ -102,14 +102,23 @@ fn value_parts(by_method: &KeyValues<'_>) -> Vec<String> {
         .collect()
 }
 
+/// The env version of `run` as a report shows it: a run that recorded none (0, a build
+/// before versions were recorded) stepped version 1 or an older one.
+fn version_text(run: &RunRecord) -> String {
+    match run.manifest.env_version {
+        0 => String::from("unrecorded (1 or older)"),
+        v => v.to_string(),
+    }
+}
+
 /// `env_version (1: MAPPO seeds 0, 1; 2: GRDC seed 0)` when the runs of one task were
-/// trained on different versions of the env's dynamics (runs that did not record it, 0,
-/// are left out).
+/// trained on different versions of the env's dynamics (a run that recorded none counts as
+/// a version of its own, 1 or older).
 pub fn env_versions(methods: &BTreeMap<String, Vec<&RunRecord>>) -> Option<String> {
-    let mut by: BTreeMap<u32, BTreeMap<String, Vec<u64>>> = BTreeMap::new();
+    let mut by: BTreeMap<String, BTreeMap<String, Vec<u64>>> = BTreeMap::new();
     for (method, runs) in methods {
-        for r in runs.iter().filter(|r| r.manifest.env_version != 0) {
-            let seeds = by.entry(r.manifest.env_version).or_default();
+        for r in runs.iter() {
+            let seeds = by.entry(version_text(r)).or_default();
             seeds.entry(display_algo(method)).or_default().push(r.manifest.seed);
         }
     }
@@ -146,16 +155,43 @@ fn joined(set: BTreeSet<String>) -> String {
     if set.is_empty() { "—".into() } else { set.into_iter().collect::<Vec<_>>().join(" / ") }
 }
 
-/// The `env_params` the runs set, as `key = value`, each once, in key order; `task_only`:
-/// only those that change the episodes (not [`grdc_envs::registry::STATE_ONLY_PARAMS`]).
-pub fn env_params_set(runs: &[&RunRecord], task_only: bool) -> Vec<String> {
+/// The `env_params` the runs set, as `key = value`, each once, in key order.
+pub fn env_params_set(runs: &[&RunRecord]) -> Vec<String> {
     let set: BTreeSet<String> = runs
         .iter()
         .filter_map(|r| r.config.as_ref()?.get("env_params")?.as_table())
         .flat_map(flatten)
-        .filter(|(k, _)| is_protocol_key(&format!("env_params.{}", k.join("."))) || !task_only)
         .map(|(k, v)| format!("{} = {}", k.join("."), format_value(&v)))
         .collect();
+    set.into_iter().collect()
+}
+
+/// The `env_params` of `runs` that make their task another than the registered one: each
+/// `key = value` (once, in key order) that changes the episodes, the preset's own value
+/// given explicitly (`vision_radius = 0.3` on `pp`) and the critic-only
+/// [`grdc_envs::registry::STATE_ONLY_PARAMS`] left out.
+pub fn task_changes(runs: &[&RunRecord]) -> Vec<String> {
+    let mut set = BTreeSet::new();
+    for r in runs {
+        let Some(t) = r.config.as_ref().and_then(|c| c.get("env_params")?.as_table()) else {
+            continue;
+        };
+        let resolved = grdc_envs::registry::entry(&r.manifest.env)
+            .and_then(|e| Ok(((e.params)(t)?, (e.params)(&toml::Table::new())?)));
+        for (k, v) in flatten(t) {
+            let dotted = k.join(".");
+            if !is_protocol_key(&format!("env_params.{dotted}")) {
+                continue;
+            }
+            let preset_value = match &resolved {
+                Ok((mine, preset)) => mine.get(&dotted) == preset.get(&dotted),
+                Err(_) => false,
+            };
+            if !preset_value {
+                set.insert(format!("{dotted} = {}", format_value(&v)));
+            }
+        }
+    }
     set.into_iter().collect()
 }
 
@@ -214,18 +250,13 @@ pub fn markdown(report: &Report) -> String {
                 };
                 format!("{which} ({} episodes)", n.join(" / "))
             };
-            let versions = joined(
-                runs.iter()
-                    .filter(|r| r.manifest.env_version != 0)
-                    .map(|r| r.manifest.env_version.to_string())
-                    .collect(),
-            );
+            let versions = joined(runs.iter().map(|r| version_text(r)).collect());
             let builds = joined(
                 runs.iter()
                     .flat_map(|r| r.manifest.sessions.iter().map(|x| x.build.clone()))
                     .collect(),
             );
-            let params = env_params_set(&runs, false);
+            let params = env_params_set(&runs);
             let params = if params.is_empty() { "—".to_string() } else { params.join(", ") };
             let _ = writeln!(
                 s,

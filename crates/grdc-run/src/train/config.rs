@@ -202,15 +202,12 @@ impl TrainConfig {
     /// The checks between options that a new configuration gets besides
     /// [`TrainConfig::validate`] ([`load`] makes them; a run's saved configuration from a
     /// build before them still loads, as it trained): [`grdc_algos::PpoConfig::check_lengths`],
-    /// [`grdc_algos::PpoConfig::check_read`], the `[comm]` options the baseline trained
-    /// reads, and MASIA's `pred_len` below `ppo.chunk_len` (a prediction of `K` steps ahead
-    /// needs `K + 1` steps of a chunk).
+    /// and MASIA's `pred_len` below `ppo.chunk_len` (a prediction of `K` steps ahead needs
+    /// `K + 1` steps of a chunk).
     pub fn check_new(&self) -> Result<(), OptionError> {
         plain_name("experiment", &self.experiment)?;
         plain_name("method", &self.method)?;
         self.ppo.check_lengths()?;
-        self.ppo.check_read()?;
-        self.check_comm_read()?;
         if self.algo == "masia" && self.masia.pred_len >= self.ppo.chunk_len {
             let message = format!(
                 "{} is not below ppo.chunk_len = {}: a prediction of K steps ahead needs K + 1 \
@@ -223,40 +220,13 @@ impl TrainConfig {
     }
 }
 
-impl TrainConfig {
-    /// The `[comm]` options the communication baseline trained does not read keep their
-    /// defaults: `key_dim` is TarMAC's and DGN's, `heads` and `relation_kl` DGN's.
-    fn check_comm_read(&self) -> Result<(), OptionError> {
-        let (key_dim, dgn) = match self.algo.as_str() {
-            "commnet" | "ic3net" => (false, false),
-            "tarmac" => (true, false),
-            "dgn" => (true, true),
-            _ => return Ok(()),
-        };
-        let (c, d) = (&self.comm, CommConfig::default());
-        let inert: [(&'static str, String, String, bool, &str); 3] = [
-            ("key_dim", c.key_dim.to_string(), d.key_dim.to_string(), key_dim, "TarMAC and DGN"),
-            ("heads", c.heads.to_string(), d.heads.to_string(), dgn, "DGN"),
-            ("relation_kl", c.relation_kl.to_string(), d.relation_kl.to_string(), dgn, "DGN"),
-        ];
-        for (key, value, default, read, by) in inert {
-            if !read && value != default {
-                let message = format!(
-                    "{value} has no effect on `{}`: it is read by {by} only (leave it at \
-                     {default})",
-                    self.algo
-                );
-                return Err(Section("comm").error(key, message));
-            }
-        }
-        Ok(())
-    }
-}
+/// The communication baselines, which read `[comm]`.
+const COMM_BASELINES: [&str; 4] = ["commnet", "ic3net", "tarmac", "dgn"];
 
 /// The sections of algorithm options and the algorithms that read each.
 const ALGO_SECTIONS: [(&str, &[&str]); 8] = [
     ("grdc", &["grdc"]),
-    ("comm", &["commnet", "ic3net", "tarmac", "dgn"]),
+    ("comm", &COMM_BASELINES),
     ("g2anet", &["g2anet"]),
     ("masia", &["masia"]),
     ("tgcnet", &["tgcnet"]),
@@ -265,80 +235,145 @@ const ALGO_SECTIONS: [(&str, &[&str]); 8] = [
     ("roma", &["roma"]),
 ];
 
-/// Whether a run of `algo` reads dotted `key`: a key of another algorithm's option
-/// section (`grdc.kappa` for `mappo`) is not read; every other key is.
+/// The `[comm]` keys that only some communication baselines read.
+const COMM_KEYS: [(&str, &[&str], &str); 3] = [
+    ("comm.key_dim", &["tarmac", "dgn"], "TarMAC and DGN"),
+    ("comm.heads", &["dgn"], "DGN"),
+    ("comm.relation_kl", &["dgn"], "DGN"),
+];
+
+/// Whether a run of `algo` reads dotted `key`: a key of another algorithm's option section
+/// (`grdc.kappa` for `mappo`) or a `[comm]` key of another baseline (`comm.heads` for
+/// `commnet`) is not read; every other key is, as far as the algorithm goes.
 pub fn algo_reads(algo: &str, key: &str) -> bool {
     let section = key.split('.').next().unwrap_or_default();
-    ALGO_SECTIONS.iter().all(|(s, readers)| *s != section || readers.contains(&algo))
+    let in_section =
+        ALGO_SECTIONS.iter().all(|(s, readers)| *s != section || readers.contains(&algo));
+    in_section && COMM_KEYS.iter().all(|(k, readers, _)| key != *k || readers.contains(&algo))
 }
 
-/// A new configuration leaves the sections of the algorithms it does not train at their
-/// defaults: `--algo mappo --set grdc.prototypes=5` would train MAPPO and ignore the
-/// prototypes without a word. The error names the first such key and the layer that set
-/// it. The experiment file `file` is the exception: it configures every method of its grid,
-/// so its keys of another algorithm's section apply to the runs of that algorithm only, and
-/// the section is left at its defaults here.
-fn settle_sections(
+/// A key a run of `cfg` does not read: the key, the key whose value makes it so (`algo`
+/// for another algorithm's options), and why.
+struct Unread {
+    key: String,
+    switch: String,
+    why: String,
+}
+
+/// Every key a run of `cfg` does not read.
+fn unread(cfg: &TrainConfig, defaults: &toml::Table) -> Vec<Unread> {
+    let algo = cfg.algo.as_str();
+    let mut out = Vec::new();
+    for (section, readers) in ALGO_SECTIONS {
+        let Some(toml::Value::Table(d)) = defaults.get(section) else { continue };
+        if readers.contains(&algo) {
+            continue;
+        }
+        let by: Vec<String> = readers.iter().map(|a| format!("`{a}`")).collect();
+        for (key, _) in crate::config::flatten(d) {
+            out.push(Unread {
+                key: format!("{section}.{}", key.join(".")),
+                switch: "algo".into(),
+                why: format!(
+                    "[{section}] is read by {} only, and this run trains `{algo}`",
+                    by.join(", ")
+                ),
+            });
+        }
+    }
+    if COMM_BASELINES.contains(&algo) {
+        for (key, readers, by) in COMM_KEYS {
+            if !readers.contains(&algo) {
+                out.push(Unread {
+                    key: key.into(),
+                    switch: "algo".into(),
+                    why: format!("it is read by {by} only, and this run trains `{algo}`"),
+                });
+            }
+        }
+    }
+    for (key, switch, when) in cfg.ppo.unread() {
+        out.push(Unread {
+            key: format!("ppo.{key}"),
+            switch: format!("ppo.{switch}"),
+            why: format!("it applies to {when} only"),
+        });
+    }
+    out
+}
+
+/// The value of dotted `key` in `table`.
+fn value_at<'t>(table: &'t toml::Table, key: &str) -> Option<&'t toml::Value> {
+    let mut parts = key.split('.');
+    let mut v = table.get(parts.next()?)?;
+    for part in parts {
+        v = v.as_table()?.get(part)?;
+    }
+    Some(v)
+}
+
+/// Set dotted `key` of `table` (its tables exist) to `value`.
+fn set_at(table: &mut toml::Table, key: &str, value: toml::Value) {
+    let (path, last) = key.rsplit_once('.').map_or(("", key), |(p, l)| (p, l));
+    let mut t = table;
+    for part in path.split('.').filter(|p| !p.is_empty()) {
+        t = t.get_mut(part).and_then(toml::Value::as_table_mut).expect("a table of the config");
+    }
+    t.insert(last.to_string(), value);
+}
+
+/// A new configuration holds no value of its own for a key the run does not read: a
+/// `--set grdc.prototypes=5` under `--algo mappo`, or `ppo.huber_delta` set with
+/// `value_loss = "mse"`, would be ignored without a word. Such a key is refused, naming it,
+/// the layer that set it and the default to leave it at, unless the value is moot: set by
+/// a layer before the one that made it inert (a preset's `advantage_norm_scope` where a
+/// `--set ppo.advantage_norm=false` follows), or another algorithm's options in the
+/// experiment file `file`, which configures every method of its grid. A moot value is
+/// left at its default.
+fn settle_unread(
     cfg: &mut TrainConfig,
     layers: &Layers,
     file: Option<&std::path::Path>,
 ) -> Result<(), ConfigError> {
-    let table = |c: &TrainConfig| {
-        toml::Table::try_from(c).map_err(|e| ConfigError::Serialize(e.to_string()))
+    // As `config.toml` writes them: floats read as they were given (0.01, not 0.0099…).
+    let table = |c: &TrainConfig| -> Result<toml::Table, ConfigError> {
+        crate::config::resolved_toml(c)?
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::Serialize(e.to_string()))
     };
-    let (given, defaults) = (table(cfg)?, table(&TrainConfig::default())?);
+    let (mut given, defaults) = (table(cfg)?, table(&TrainConfig::default())?);
     let file = file.map(|f| Source::File(f.to_path_buf()).to_string());
-    for (section, readers) in ALGO_SECTIONS {
-        if readers.contains(&cfg.algo.as_str()) {
-            continue;
-        }
-        let (Some(toml::Value::Table(g)), Some(toml::Value::Table(d))) =
-            (given.get(section), defaults.get(section))
-        else {
+    let mut moot = false;
+    for u in unread(cfg, &defaults) {
+        let (Some(v), Some(d)) = (value_at(&given, &u.key), value_at(&defaults, &u.key)) else {
             continue;
         };
-        let d: std::collections::BTreeMap<_, _> = crate::config::flatten(d).into_iter().collect();
-        let mut from_file = false;
-        for (key, value) in crate::config::flatten(g) {
-            let Some(default) = d.get(&key).filter(|v| **v != value) else { continue };
-            let key = format!("{section}.{}", key.join("."));
-            let source_name = layers.source_of(&key).unwrap_or("defaults").to_string();
-            if file.as_ref() == Some(&source_name) {
-                from_file = true;
-                continue;
-            }
-            let by: Vec<String> = readers.iter().map(|a| format!("`{a}`")).collect();
-            let message = format!(
-                "{} has no effect: [{section}] is read by {} only, and this run trains `{}` \
-                 (leave it at {})",
-                crate::config::format_value(&value),
-                by.join(", "),
-                cfg.algo,
-                crate::config::format_value(default)
-            );
-            return Err(ConfigError::Invalid { key, source_name, message });
+        if v == d {
+            continue;
         }
-        if from_file {
-            reset_section(cfg, section);
+        let source_name = layers.source_of(&u.key).unwrap_or("defaults").to_string();
+        let switched = layers.source_of(&u.switch).unwrap_or("defaults");
+        let from_file = u.switch == "algo" && file.as_ref() == Some(&source_name);
+        if from_file || layers.before(&source_name, switched) {
+            let d = d.clone();
+            set_at(&mut given, &u.key, d);
+            moot = true;
+            continue;
         }
+        let message = format!(
+            "{} has no effect: {} (leave it at {})",
+            crate::config::format_value(v),
+            u.why,
+            crate::config::format_value(d)
+        );
+        return Err(ConfigError::Invalid { key: u.key, source_name, message });
+    }
+    if moot {
+        *cfg = toml::Value::Table(given)
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Serialize(e.to_string()))?;
     }
     Ok(())
-}
-
-/// Section `section` of [`ALGO_SECTIONS`] back to its defaults.
-fn reset_section(cfg: &mut TrainConfig, section: &str) {
-    let d = TrainConfig::default();
-    match section {
-        "grdc" => cfg.grdc = d.grdc,
-        "comm" => cfg.comm = d.comm,
-        "g2anet" => cfg.g2anet = d.g2anet,
-        "masia" => cfg.masia = d.masia,
-        "tgcnet" => cfg.tgcnet = d.tgcnet,
-        "t2mac" => cfg.t2mac = d.t2mac,
-        "rode" => cfg.rode = d.rode,
-        "roma" => cfg.roma = d.roma,
-        other => unreachable!("`{other}` is not an algorithm's section"),
-    }
 }
 
 /// A new `experiment` or `method` (empty: the default) is a name a shell and a table show as
@@ -414,7 +449,7 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     let mut cfg: TrainConfig = validated(built, &layers)?;
     check_flags_hold(&cfg, src, &layers)?;
     cfg.check_new().map_err(|e| in_layer(e, &layers))?;
-    settle_sections(&mut cfg, &layers, src.file.as_deref())?;
+    settle_unread(&mut cfg, &layers, src.file.as_deref())?;
     if cfg.method.is_empty() {
         cfg.method = src.algo.clone().unwrap_or_else(|| cfg.algo.clone());
     }
@@ -754,7 +789,28 @@ mod tests {
         assert!(message.contains("read by `commnet`, `ic3net`, `tarmac`, `dgn` only"), "{message}");
         let (key, _, message) = refused("commnet", "comm.heads=8");
         assert_eq!(key, "comm.heads");
-        assert_eq!(message, "8 has no effect on `commnet`: it is read by DGN only (leave it at 1)");
+        assert_eq!(
+            message,
+            "8 has no effect: it is read by DGN only, and this run trains `commnet` (leave it at 1)"
+        );
+        // Floats read as they were given, not widened from f32.
+        let (_, _, message) = refused("mappo", "grdc.kappa=0.01");
+        assert!(
+            message.starts_with("0.01 has no effect") && message.ends_with("(leave it at 0.02)")
+        );
+        // A preset's value that a later --set makes inert is moot: left at its default.
+        let src = ConfigSources {
+            algo: Some("jaxmarl_mpe".into()),
+            sets: vec!["ppo.advantage_norm=false".into()],
+            ..Default::default()
+        };
+        let (cfg, _) = load(&src).unwrap();
+        assert_eq!(cfg.ppo.advantage_norm_scope, PpoConfig::default().advantage_norm_scope);
+        // Given with (or after) the switch, it is refused.
+        let (key, _, message) =
+            refused("mappo", "ppo.advantage_norm=false ppo.advantage_norm_scope=\"minibatch\"");
+        assert_eq!(key, "ppo.advantage_norm_scope");
+        assert!(message.contains("it applies to advantage_norm = true only"), "{message}");
         let (key, _, _) = refused("tarmac", "comm.relation_kl=0.5");
         assert_eq!(key, "comm.relation_kl");
         let (key, _, _) = refused("ic3net", "comm.key_dim=32");

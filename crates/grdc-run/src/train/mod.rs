@@ -285,6 +285,18 @@ pub fn check_registered(cfg: &TrainConfig) -> Result<(), RunError> {
     Ok(())
 }
 
+/// The checks of a new run's configuration that need its env (a run's saved configuration
+/// from a build before them still loads, as it trained): [`check_registered`], and RODE's
+/// k-means clusters at most the env's actions ([`grdc_algos::rode::RodeConfig::check_clusters`]).
+pub fn check_new_run(cfg: &TrainConfig) -> Result<(), RunError> {
+    check_registered(cfg)?;
+    if cfg.algo == "rode" {
+        let env = registry::make(&cfg.env, &cfg.env_params, 1, cfg.seed, rng::domain::ENV)?;
+        cfg.rode.check_clusters(env.spec().n_actions)?;
+    }
+    Ok(())
+}
+
 /// A [`KeyedPolicy`] of actor `A` with its options `options`.
 fn keyed<A: KeyedActor + 'static>(
     cfg: &TrainConfig,
@@ -516,10 +528,14 @@ pub fn worker_threads(threads: usize) -> usize {
     if threads == 0 { cores } else { threads.min(cores.max(MIN_THREAD_CAP)) }
 }
 
+/// The absolute metric re-evaluates the best checkpoint on this many times
+/// `eval.episodes` episodes.
+pub const ABSOLUTE_EPISODES_FACTOR: usize = 10;
+
 /// What a run of `cfg` does otherwise than its options read, each said when it starts: a
 /// budget that ends at the next whole iteration, a `threads` above [`worker_threads`], and
 /// an `eval.num_envs` above `eval.episodes` (an evaluation steps at most one env per
-/// episode).
+/// episode; the absolute metric plays [`ABSOLUTE_EPISODES_FACTOR`] times as many).
 pub fn start_notes(cfg: &TrainConfig) -> Vec<String> {
     let mut notes = Vec::new();
     let per_iteration = (cfg.ppo.num_envs * cfg.ppo.rollout_len) as u64;
@@ -539,11 +555,14 @@ pub fn start_notes(cfg: &TrainConfig) -> Vec<String> {
             cfg.threads
         ));
     }
-    if cfg.eval.num_envs > cfg.eval.episodes {
+    let (ne, episodes) = (cfg.eval.num_envs, cfg.eval.episodes);
+    if ne > episodes {
+        let absolute = episodes * ABSOLUTE_EPISODES_FACTOR;
         notes.push(format!(
-            "eval.num_envs = {} is more than the eval.episodes = {}: each evaluation steps {} \
-             envs, one per episode",
-            cfg.eval.num_envs, cfg.eval.episodes, cfg.eval.episodes
+            "eval.num_envs = {ne} is more than the eval.episodes = {episodes}: each periodic \
+             and final evaluation steps {episodes} envs, one per episode (the absolute metric, \
+             {absolute} episodes, steps {})",
+            ne.min(absolute)
         ));
     }
     notes
@@ -625,6 +644,9 @@ fn train_inner(
     let env =
         registry::make(&cfg.env, &cfg.env_params, cfg.ppo.num_envs, cfg.seed, rng::domain::ENV)?;
     let spec = env.spec().clone();
+    if opts.resume.is_none() && cfg.algo == "rode" {
+        cfg.rode.check_clusters(spec.n_actions)?;
+    }
     let policy = build_policy(cfg, &spec)?;
     let trainer = Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
     let dir = match &opts.resume {
@@ -961,7 +983,7 @@ pub fn absolute_metric(
     env_step: u64,
 ) -> Result<EvalFile, RunError> {
     let mut trainer = restore_for_eval(cfg, checkpoint, best_step)?;
-    let episodes = cfg.eval.episodes * 10;
+    let episodes = cfg.eval.episodes * ABSOLUTE_EPISODES_FACTOR;
     let eps = absolute_episodes(cfg, trainer.policy.as_mut(), episodes)?;
     let greedy = cfg.eval.greedy;
     Ok(EvalFile::from_episodes(EvalKind::Absolute, env_step, best_step, greedy, cfg.seed, &eps)?)
@@ -1448,7 +1470,14 @@ mod tests {
         assert!(notes[0].ends_with("ends at 440 env steps"), "{}", notes[0]);
         let started = worker_threads(cfg.threads);
         assert!(notes[1].starts_with(&format!("threads = {} starts {started} ", 1u64 << 40)));
-        assert!(notes[2].contains("each evaluation steps 8 envs"), "{}", notes[2]);
+        assert!(
+            notes[2].ends_with(
+                "each periodic and final evaluation steps 8 envs, one per episode (the absolute \
+                 metric, 80 episodes, steps 32)"
+            ),
+            "{}",
+            notes[2]
+        );
     }
 
     /// A run directory with `config.toml` and published checkpoints of `steps` (each with

@@ -336,7 +336,8 @@ fn marl_eval_needs_the_same_methods_on_every_task() {
 #[test]
 fn runs_on_different_env_dynamics_are_named() {
     let tmp = tempfile::tempdir().unwrap();
-    for (algo, seed, version) in [("mappo", 0, 1), ("mappo", 1, 1), ("grdc", 0, 2)] {
+    for (algo, seed, version) in [("mappo", 0, 1), ("mappo", 1, 1), ("grdc", 0, 2), ("grdc", 1, 0)]
+    {
         let spec = synth::Spec::completed(algo, "pp", "mpe", seed, -1.0, 2);
         let dir = synth::write_run(tmp.path(), &spec);
         let path = dir.join("run.json");
@@ -347,10 +348,18 @@ fn runs_on_different_env_dynamics_are_named() {
     }
     let r = build_report(&[tmp.path().to_path_buf()], &opts());
     let problems = r.problems_markdown();
-    assert!(problems.contains("env_version (1: MAPPO seeds 0, 1; 2: GRDC seed 0)"), "{problems}");
+    // A run that recorded no version (a build before versions) is a version of its own.
+    assert!(
+        problems.contains(
+            "env_version (1: MAPPO seeds 0, 1; 2: GRDC seed 0; unrecorded (1 or older): GRDC \
+             seed 1)"
+        ),
+        "{problems}"
+    );
     let md = r.to_markdown();
     let row = md.lines().find(|l| l.starts_with("| pp | GRDC |")).unwrap();
-    assert!(row.contains(&format!("| 2 | {} |", grdc_run::rundir::BUILD_ID)), "{row}");
+    let versions = format!("| 2 / unrecorded (1 or older) | {} |", grdc_run::rundir::BUILD_ID);
+    assert!(row.contains(&versions), "{row}");
 }
 
 /// The SVG elements of a figure, in drawing order: `(tag, attributes, text)`.
@@ -704,6 +713,16 @@ fn env_params_a_task_was_trained_with_are_named_beside_the_paper() {
         "{md}"
     );
     assert!(!md.contains("Our protoss_5_vs_5 runs"), "{md}");
+    // The preset's own value, given explicitly, is the task itself.
+    for algo in ["grdc", "mappo"] {
+        for seed in 0..3 {
+            let dir = tmp.path().join(format!("{algo}_pp/{seed}"));
+            let config = format!("seed = {seed}\n[env_params]\nvision_radius = 0.3\n");
+            std::fs::write(dir.join("config.toml"), config).unwrap();
+        }
+    }
+    let md = build_report(&[tmp.path().to_path_buf()], &o).table_markdown();
+    assert!(!md.contains("Our pp runs"), "{md}");
     let out = tmp.path().join("report");
     r.write_all(&out, false).unwrap();
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
