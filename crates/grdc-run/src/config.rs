@@ -237,8 +237,10 @@ pub struct Layers {
     merged: toml::Table,
     /// Dotted key → the layer that last set it.
     provenance: BTreeMap<String, String>,
-    /// The layers' names, in the order they were added.
+    /// The layers' names, in the order they were added (a name added twice, twice).
     order: Vec<String>,
+    /// The names of the layers that are presets ([`Layers::push_preset`]).
+    presets: Vec<String>,
 }
 
 impl Layers {
@@ -249,10 +251,7 @@ impl Layers {
 
     /// Add a layer given as a table.
     pub fn push_table(&mut self, source: &Source, table: &toml::Table) -> &mut Self {
-        let name = source.to_string();
-        if !self.order.contains(&name) {
-            self.order.push(name);
-        }
+        self.order.push(source.to_string());
         record_provenance(&mut self.provenance, "", table, &source.to_string());
         merge_tables(&mut self.merged, table);
         self
@@ -296,6 +295,7 @@ impl Layers {
         name: &str,
     ) -> Result<&mut Self, ConfigError> {
         let (source, text) = presets.find(kind, name)?;
+        self.presets.push(source.to_string());
         let mut table = parse_table(&source, &text)?;
         if kind == PresetKind::Experiment {
             table.remove(SWEEP_TABLE);
@@ -332,15 +332,21 @@ impl Layers {
         }
     }
 
-    /// Whether layer `a` was added before layer `b` (a layer not added comes first: the
-    /// defaults).
+    /// Whether layer `a` was last added before layer `b` was (a layer not added comes
+    /// first: the defaults).
     pub fn before(&self, a: &str, b: &str) -> bool {
-        let at = |name: &str| self.order.iter().position(|n| n == name);
+        let at = |name: &str| self.order.iter().rposition(|n| n == name);
         match (at(a), at(b)) {
             (_, None) => false,
             (None, Some(_)) => true,
             (Some(i), Some(j)) => i < j,
         }
+    }
+
+    /// Whether layer `name` is a preset (of an env family, an env, an algorithm or an
+    /// experiment, [`Layers::push_preset`]), not a layer the user gave.
+    pub fn is_preset(&self, name: &str) -> bool {
+        self.presets.iter().any(|p| p == name)
     }
 
     /// Deserialise the merged configuration strictly into `T`. A float the type cannot hold

@@ -584,6 +584,19 @@ impl SweepPlan {
                 key.join(".")
             )));
         }
+        // A key no algorithm of the sweep reads (a typo, or a section of none of them)
+        // would vary or set nothing.
+        let trained: Vec<String> = spec.algos.iter().map(|a| preset_algo(a)).collect();
+        let read_by_none =
+            |key: &str| !trained.iter().any(|a| crate::train::config::algo_reads(a, key));
+        let grid_keys = flatten(&spec.grid).into_iter().map(|(k, _)| ("grid", k.join(".")));
+        let set_keys = flat.iter().map(|(k, _)| ("set", k.join(".")));
+        if let Some((table, key)) = set_keys.chain(grid_keys).find(|(_, k)| read_by_none(k)) {
+            return Err(invalid(format!(
+                "sweep.{table}.{key}: no algorithm of the sweep reads it (algos: {})",
+                spec.algos.join(", ")
+            )));
+        }
         let mut jobs = Vec::new();
         for algo in &spec.algos {
             // A key of another algorithm's section (`grdc.kappa` for `mappo`) is neither set
@@ -882,6 +895,16 @@ max_parallel = 3
         let mappo = command_line(&plan.jobs[4]);
         assert!(!mappo.contains("grdc."), "{mappo}");
         assert!(command_line(&plan.jobs[0]).contains("--set grdc.prototypes=6"));
+        // A key none of the algorithms reads is refused.
+        let file = "[sweep]\nalgos = [\"mappo\", \"tarmac\"]\nenvs = [\"cn\"]\nseeds = \"0\"\n\
+                    [sweep.grid]\n\"comm.heads\" = [1, 4]\n";
+        let e = SweepPlan::from_str(Path::new("g.toml"), file, "grdc").unwrap_err().to_string();
+        assert!(
+            e.contains(
+                "sweep.grid.comm.heads: no algorithm of the sweep reads it (algos: mappo, tarmac)"
+            ),
+            "{e}"
+        );
     }
 
     #[test]

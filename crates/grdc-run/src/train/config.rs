@@ -325,15 +325,15 @@ fn set_at(table: &mut toml::Table, key: &str, value: toml::Value) {
 /// A new configuration holds no value of its own for a key the run does not read: a
 /// `--set grdc.prototypes=5` under `--algo mappo`, or `ppo.huber_delta` set with
 /// `value_loss = "mse"`, would be ignored without a word. Such a key is refused, naming it,
-/// the layer that set it and the default to leave it at, unless the value is moot: set by
-/// a layer before the one that made it inert (a preset's `advantage_norm_scope` where a
-/// `--set ppo.advantage_norm=false` follows), or another algorithm's options in the
-/// experiment file `file`, which configures every method of its grid. A moot value is
-/// left at its default.
+/// the layer that set it and the default to leave it at, unless the value is moot: a
+/// preset's, made inert by a later layer (the `jaxmarl_mpe` preset's
+/// `advantage_norm_scope` where a `--set ppo.advantage_norm=false` follows), or the grid
+/// file `grid`'s (an experiment file with a `[sweep]`, which configures every method of its
+/// grid) where another layer made it inert. A moot value is left at its default.
 fn settle_unread(
     cfg: &mut TrainConfig,
     layers: &Layers,
-    file: Option<&std::path::Path>,
+    grid: Option<&std::path::Path>,
 ) -> Result<(), ConfigError> {
     // As `config.toml` writes them: floats read as they were given (0.01, not 0.0099…).
     let table = |c: &TrainConfig| -> Result<toml::Table, ConfigError> {
@@ -342,7 +342,7 @@ fn settle_unread(
             .map_err(|e: toml::de::Error| ConfigError::Serialize(e.to_string()))
     };
     let (mut given, defaults) = (table(cfg)?, table(&TrainConfig::default())?);
-    let file = file.map(|f| Source::File(f.to_path_buf()).to_string());
+    let grid = grid.map(|f| Source::File(f.to_path_buf()).to_string());
     let mut moot = false;
     for u in unread(cfg, &defaults) {
         let (Some(v), Some(d)) = (value_at(&given, &u.key), value_at(&defaults, &u.key)) else {
@@ -353,8 +353,9 @@ fn settle_unread(
         }
         let source_name = layers.source_of(&u.key).unwrap_or("defaults").to_string();
         let switched = layers.source_of(&u.switch).unwrap_or("defaults");
-        let from_file = u.switch == "algo" && file.as_ref() == Some(&source_name);
-        if from_file || layers.before(&source_name, switched) {
+        let of_grid = grid.as_deref() == Some(source_name.as_str()) && switched != source_name;
+        let of_preset = layers.is_preset(&source_name) && layers.before(&source_name, switched);
+        if of_grid || of_preset {
             let d = d.clone();
             set_at(&mut given, &u.key, d);
             moot = true;
@@ -449,7 +450,10 @@ pub fn load(src: &ConfigSources) -> Result<(TrainConfig, String), ConfigError> {
     let mut cfg: TrainConfig = validated(built, &layers)?;
     check_flags_hold(&cfg, src, &layers)?;
     cfg.check_new().map_err(|e| in_layer(e, &layers))?;
-    settle_unread(&mut cfg, &layers, src.file.as_deref())?;
+    let grid = src.file.as_deref().filter(|f| {
+        crate::config::read_config_text(f).is_ok_and(|t| crate::sweep::has_sweep_table(&t))
+    });
+    settle_unread(&mut cfg, &layers, grid)?;
     if cfg.method.is_empty() {
         cfg.method = src.algo.clone().unwrap_or_else(|| cfg.algo.clone());
     }
@@ -850,7 +854,8 @@ mod tests {
     fn an_experiment_files_section_of_another_algorithm_is_left_to_that_algorithm() {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("exp.toml");
-        std::fs::write(&file, "[grdc]\nprototypes = 6\n").unwrap();
+        let sweep = "[sweep]\nalgos = [\"grdc\", \"mappo\"]\nenvs = [\"pp\"]\nseeds = \"0\"\n";
+        std::fs::write(&file, format!("[grdc]\nprototypes = 6\n{sweep}")).unwrap();
         let with = |algo: &str, sets: &[&str]| ConfigSources {
             algo: Some(algo.into()),
             file: Some(file.clone()),
@@ -865,6 +870,40 @@ mod tests {
         // A --set of it is still refused.
         let (key, source, _) = invalid(load(&with("mappo", &["grdc.kappa=0.5"])).unwrap_err());
         assert_eq!((key.as_str(), source.as_str()), ("grdc.kappa", "--set grdc.kappa=0.5"));
+        // A file of one run (no [sweep]) configures that run: a forgotten --algo is refused.
+        std::fs::write(&file, "[grdc]\nprototypes = 6\n").unwrap();
+        let one = ConfigSources { file: Some(file.clone()), ..Default::default() };
+        let (key, _, message) = invalid(load(&one).unwrap_err());
+        assert_eq!(key, "grdc.prototypes");
+        assert!(message.contains("this run trains `mappo`"), "{message}");
+        // So is a grid file that makes its own key inert.
+        std::fs::write(&file, format!("[ppo]\ncritic_target = \"gae\"\ntd_n = 3\n{sweep}"))
+            .unwrap();
+        let (key, _, _) = invalid(load(&with("grdc", &[])).unwrap_err());
+        assert_eq!(key, "ppo.td_n");
+        // A grid file's [ppo] key that a preset makes inert (grdc_gae's critic) is moot.
+        std::fs::write(&file, format!("[ppo]\ntd_n = 3\n{sweep}")).unwrap();
+        assert_eq!(load(&with("grdc", &[])).unwrap().0.ppo.td_n, 3);
+        assert_eq!(load(&with("grdc_gae", &[])).unwrap().0.ppo.td_n, 5);
+    }
+
+    /// Two keys given on the command line are both the user's: the key a later `--set`
+    /// makes inert is refused in either order, and a repeated `--set` counts where it last
+    /// stands.
+    #[test]
+    fn a_key_the_command_line_makes_inert_is_refused_in_either_order() {
+        for sets in [
+            &["ppo.td_n=3", "ppo.critic_target=\"gae\""][..],
+            &["ppo.critic_target=\"gae\"", "ppo.td_n=3"],
+            &["ppo.td_n=3", "ppo.advantage_norm=true", "ppo.td_n=3"],
+        ] {
+            let (key, _, _) = invalid(load(&sources(sets)).unwrap_err());
+            assert_eq!(key, "ppo.td_n", "{sets:?}");
+        }
+        let scope = "ppo.advantage_norm_scope=\"minibatch\"";
+        let (key, _, _) =
+            invalid(load(&sources(&[scope, "ppo.advantage_norm=false", scope])).unwrap_err());
+        assert_eq!(key, "ppo.advantage_norm_scope");
     }
 
     #[test]

@@ -644,9 +644,6 @@ fn train_inner(
     let env =
         registry::make(&cfg.env, &cfg.env_params, cfg.ppo.num_envs, cfg.seed, rng::domain::ENV)?;
     let spec = env.spec().clone();
-    if opts.resume.is_none() && cfg.algo == "rode" {
-        cfg.rode.check_clusters(spec.n_actions)?;
-    }
     let policy = build_policy(cfg, &spec)?;
     let trainer = Trainer::new(cfg.ppo.clone(), policy, env.as_ref(), cfg.seed, cfg.total_steps)?;
     let dir = match &opts.resume {
@@ -662,20 +659,25 @@ fn train_inner(
         cfg.total_steps,
     );
     manifest.env_version = entry.version;
-    if opts.resume.is_some() {
-        let done = check_resume(&dir, cfg, opts.stop_at)?;
-        if let Some((done, completed)) = done.filter(|&(d, _)| opts.stop_at.is_some_and(|s| s <= d))
-        {
-            // Nothing to do and nothing touched (a re-run of a grid with `--stop-at`).
-            return Ok(TrainOutcome {
-                run_dir: dir,
-                env_step: done,
-                completed,
-                final_eval: None,
-                sps: 0.0,
-                trained: 0,
-            });
-        }
+    let done = match opts.resume {
+        Some(_) => check_resume(&dir, cfg, opts.stop_at)?,
+        None => None,
+    };
+    // A new run, or one that starts over (stopped before its first checkpoint), is a new
+    // configuration: RODE's clusters must fit the actions.
+    if done.is_none() && cfg.algo == "rode" {
+        cfg.rode.check_clusters(spec.n_actions)?;
+    }
+    // A resume with nothing to do touches nothing (a re-run of a grid with `--stop-at`).
+    if let Some((done, completed)) = done.filter(|&(d, _)| opts.stop_at.is_some_and(|s| s <= d)) {
+        return Ok(TrainOutcome {
+            run_dir: dir,
+            env_step: done,
+            completed,
+            final_eval: None,
+            sps: 0.0,
+            trained: 0,
+        });
     }
     let mode = if opts.resume.is_some() { OpenMode::Resume } else { OpenMode::New };
     let mut run = RunDir::open(&dir, manifest, mode)?;
