@@ -63,16 +63,6 @@ pub enum AdvantageNormScope {
     Minibatch,
 }
 
-impl AdvantageNormScope {
-    /// The option's value as a configuration spells it, quoted (`"rollout"`).
-    pub fn quoted(self) -> &'static str {
-        match self {
-            Self::Rollout => "\"rollout\"",
-            Self::Minibatch => "\"minibatch\"",
-        }
-    }
-}
-
 /// Value loss shape.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -92,14 +92,18 @@ fn a_completed_run_that_resumes_drops_its_end_of_run_evaluations() {
     let dir = tmp.path().join("run");
     let manifest = || RunManifest::new("x", "mappo", "pp", "mpe", 0, 1000);
     let rd = RunDir::open(&dir, manifest(), OpenMode::New).unwrap();
-    let eps = [Episode { episode_return: -30.0, length: 25, won: None }; 2];
-    for kind in [EvalKind::Final, EvalKind::Absolute] {
-        EvalFile::from_episodes(kind, 1000, 1000, true, 0, &eps)
-            .unwrap()
-            .write(&rd.eval_dir())
-            .unwrap();
-    }
-    std::fs::write(rd.eval_dir().join("roles.jsonl"), "{}\n").unwrap();
+    // The end-of-run files, as a run's end writes them.
+    let write_end = |rd: &RunDir| {
+        let eps = [Episode { episode_return: -30.0, length: 25, won: None }; 2];
+        for kind in [EvalKind::Final, EvalKind::Absolute] {
+            EvalFile::from_episodes(kind, 1000, 1000, true, 0, &eps)
+                .unwrap()
+                .write(&rd.eval_dir())
+                .unwrap();
+        }
+        std::fs::write(rd.eval_dir().join("roles.jsonl"), "{}\n").unwrap();
+    };
+    write_end(&rd);
     let keep = rd.eval_dir().join("notes.txt");
     std::fs::write(&keep, "mine").unwrap();
     // A running run with end-of-run files was killed during its final evaluations: a
@@ -111,13 +115,7 @@ fn a_completed_run_that_resumes_drops_its_end_of_run_evaluations() {
     for f in END_OF_RUN_FILES {
         assert!(!rd.eval_dir().join(f).exists(), "{f} of an end cut short");
     }
-    for kind in [EvalKind::Final, EvalKind::Absolute] {
-        EvalFile::from_episodes(kind, 1000, 1000, true, 0, &eps)
-            .unwrap()
-            .write(&rd.eval_dir())
-            .unwrap();
-    }
-    std::fs::write(rd.eval_dir().join("roles.jsonl"), "{}\n").unwrap();
+    write_end(&rd);
     rd.mark_completed(1000).unwrap();
     drop(rd);
     let mut rd = RunDir::open(&dir, manifest(), OpenMode::Resume).unwrap();
