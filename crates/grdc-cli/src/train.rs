@@ -105,8 +105,9 @@ struct JobLine {
 
 /// Load the configuration of every (algo, env) cell of a sweep from its first job's command
 /// line (`argv` without the program and `train`; the seeds of a cell differ in nothing else)
-/// and build its env once, before any job starts, so that one cell with a bad key, value or
-/// env stops the whole grid with that cell's error instead of failing inside a scheduler.
+/// and build its env and policy once ([`train::check_new_run`]), before any job starts, so
+/// that one cell with a bad key, value or env stops the whole grid with that cell's error
+/// instead of failing inside a scheduler.
 pub fn check_jobs<'a>(
     jobs: impl IntoIterator<Item = (&'a sweep::Job, &'a [String])>,
 ) -> Result<()> {
@@ -120,14 +121,6 @@ pub fn check_jobs<'a>(
         };
         let line = <JobLine as clap::Parser>::try_parse_from(argv).with_context(what)?;
         let (cfg, _) = train::config::load(&sources(&line.args)).with_context(what)?;
-        grdc_envs::registry::make(
-            &cfg.env,
-            &cfg.env_params,
-            1,
-            cfg.seed,
-            grdc_envs::rng::domain::ENV,
-        )
-        .with_context(what)?;
         train::check_new_run(&cfg).with_context(what)?;
     }
     Ok(())

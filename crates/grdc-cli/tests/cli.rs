@@ -169,6 +169,16 @@ fn sweep_emits_scheduler_scripts() {
             "[sweep]\nalgos = [\"mappo\"]\nenvs = [\"pp\"]\nseeds = \"0\"\nset = { \"eval.episodes\" = 0 }\n",
             "key `eval.episodes`",
         ),
+        // What only the policy checks against the env: SMAC's action rules on a particle
+        // task, more k-means clusters than its actions.
+        (
+            "[rode]\naction_rules = \"smac\"\n[sweep]\nalgos = [\"rode\"]\nenvs = [\"cn\"]\nseeds = \"0\"\n",
+            "sweep job 0 (rode on cn, seed 0): rode.action_rules",
+        ),
+        (
+            "[sweep]\nalgos = [\"rode\"]\nenvs = [\"cn\"]\nseeds = \"0\"\nset = { \"rode.n_role_clusters\" = 8 }\n",
+            "8 clusters of 5 actions",
+        ),
     ];
     for (body, needle) in bad {
         std::fs::write(&file, body).unwrap();

@@ -286,14 +286,17 @@ pub fn check_registered(cfg: &TrainConfig) -> Result<(), RunError> {
 }
 
 /// The checks of a new run's configuration that need its env (a run's saved configuration
-/// from a build before them still loads, as it trained): [`check_registered`], and RODE's
-/// k-means clusters at most the env's actions ([`grdc_algos::rode::RodeConfig::check_clusters`]).
+/// from a build before them still loads, as it trained): [`check_registered`], RODE's
+/// k-means clusters at most the env's actions ([`grdc_algos::rode::RodeConfig::check_clusters`]),
+/// and the policy builds for the env (what an algorithm checks against the env's sizes),
+/// so that a sweep refuses a cell before any job starts.
 pub fn check_new_run(cfg: &TrainConfig) -> Result<(), RunError> {
     check_registered(cfg)?;
+    let env = registry::make(&cfg.env, &cfg.env_params, 1, cfg.seed, rng::domain::ENV)?;
     if cfg.algo == "rode" {
-        let env = registry::make(&cfg.env, &cfg.env_params, 1, cfg.seed, rng::domain::ENV)?;
         cfg.rode.check_clusters(env.spec().n_actions)?;
     }
+    build_policy(cfg, env.spec())?;
     Ok(())
 }
 
