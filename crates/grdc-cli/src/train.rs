@@ -134,11 +134,9 @@ fn check_same_training(
     run: &train::TrainConfig,
     command: &train::TrainConfig,
 ) -> Result<()> {
-    let table = |c: &train::TrainConfig| -> Result<toml::Table> {
-        Ok(grdc_run::config::resolved_toml(c)?.parse()?)
-    };
+    let table = grdc_run::config::resolved_table::<train::TrainConfig>;
     let changed =
-        grdc_run::config::changed_keys(&table(run)?, &table(command)?, &["total_steps", "threads"]);
+        grdc_run::config::changed_keys(&table(run)?, &table(command)?, &train::RESUMABLE_KEYS);
     if !changed.is_empty() {
         anyhow::bail!(
             "{}: the existing run was configured differently than this command ({}); \

@@ -673,6 +673,24 @@ pub fn resolved_toml<T: Serialize>(config: &T) -> Result<String, ConfigError> {
     toml::to_string_pretty(config).map_err(|e| ConfigError::Serialize(e.to_string()))
 }
 
+/// [`resolved_toml`] read back as a table: the values as `config.toml` holds them (floats
+/// as they were given, `0.01`, not an `f32` widened to `0.0099…`).
+pub fn resolved_table<T: Serialize>(config: &T) -> Result<toml::Table, ConfigError> {
+    resolved_toml(config)?
+        .parse()
+        .map_err(|e: toml::de::Error| ConfigError::Serialize(e.to_string()))
+}
+
+/// The value of dotted `key` in `table`.
+pub fn value_at<'t>(table: &'t toml::Table, key: &str) -> Option<&'t toml::Value> {
+    let mut parts = key.split('.');
+    let mut v = table.get(parts.next()?)?;
+    for part in parts {
+        v = v.as_table()?.get(part)?;
+    }
+    Some(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

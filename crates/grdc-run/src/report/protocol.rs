@@ -202,12 +202,7 @@ fn values_of(runs: &[&RunRecord], key: &str) -> String {
 
 /// The value of dotted `key` in `run`'s configuration.
 fn config_value(run: &RunRecord, key: &str) -> Option<String> {
-    let mut parts = key.split('.');
-    let mut v = run.config.as_ref()?.get(parts.next()?)?;
-    for part in parts {
-        v = v.as_table()?.get(part)?;
-    }
-    Some(format_value(v))
+    crate::config::value_at(run.config.as_ref()?, key).map(format_value)
 }
 
 /// The protocol of every (task, method) of `report` as a Markdown table: seeds, budget,

@@ -302,16 +302,6 @@ fn unread(cfg: &TrainConfig, defaults: &toml::Table) -> Vec<Unread> {
     out
 }
 
-/// The value of dotted `key` in `table`.
-fn value_at<'t>(table: &'t toml::Table, key: &str) -> Option<&'t toml::Value> {
-    let mut parts = key.split('.');
-    let mut v = table.get(parts.next()?)?;
-    for part in parts {
-        v = v.as_table()?.get(part)?;
-    }
-    Some(v)
-}
-
 /// Set dotted `key` of `table` (its tables exist) to `value`.
 fn set_at(table: &mut toml::Table, key: &str, value: toml::Value) {
     let (path, last) = key.rsplit_once('.').map_or(("", key), |(p, l)| (p, l));
@@ -335,13 +325,8 @@ fn settle_unread(
     layers: &Layers,
     grid: Option<&std::path::Path>,
 ) -> Result<(), ConfigError> {
-    // As `config.toml` writes them: floats read as they were given (0.01, not 0.0099…).
-    let table = |c: &TrainConfig| -> Result<toml::Table, ConfigError> {
-        crate::config::resolved_toml(c)?
-            .parse()
-            .map_err(|e: toml::de::Error| ConfigError::Serialize(e.to_string()))
-    };
-    let (mut given, defaults) = (table(cfg)?, table(&TrainConfig::default())?);
+    use crate::config::{resolved_table, value_at};
+    let (mut given, defaults) = (resolved_table(cfg)?, resolved_table(&TrainConfig::default())?);
     let grid = grid.map(|f| Source::File(f.to_path_buf()).to_string());
     let mut moot = false;
     for u in unread(cfg, &defaults) {

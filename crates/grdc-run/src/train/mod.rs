@@ -396,16 +396,13 @@ struct CheckpointMeta {
 
 /// The keys a resume may change: the budget (`--steps`) and the thread count (results do
 /// not depend on it).
-const RESUMABLE_KEYS: [&str; 2] = ["total_steps", "threads"];
+pub const RESUMABLE_KEYS: [&str; 2] = ["total_steps", "threads"];
 
 /// The `config` of a checkpoint of `cfg`: its resolved configuration without
 /// [`RESUMABLE_KEYS`], so that one seed writes the same checkpoint for any thread count and
 /// across a resume to a larger budget.
 fn trained_config(cfg: &TrainConfig) -> Result<String, RunError> {
-    let text = crate::config::resolved_toml(cfg)?;
-    let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-        RunError::Config(crate::config::ConfigError::Serialize(e.to_string()))
-    })?;
+    let mut table = crate::config::resolved_table(cfg)?;
     for key in RESUMABLE_KEYS {
         table.remove(key);
     }
@@ -426,10 +423,8 @@ fn check_same_run(meta: &CheckpointMeta, cfg: &TrainConfig, path: &Path) -> Resu
     }
     let Some(text) = &meta.config else { return Ok(()) };
     let trained: toml::Table = text.parse().map_err(|e| bad(format!("`config`: {e}")))?;
-    // Both sides as a checkpoint writes them (the same float formatting).
-    let now: toml::Table =
-        trained_config(cfg)?.parse().map_err(|e: toml::de::Error| bad(e.to_string()))?;
-    let changed = crate::config::changed_keys(&trained, &now, &[]);
+    let now = crate::config::resolved_table(cfg)?;
+    let changed = crate::config::changed_keys(&trained, &now, &RESUMABLE_KEYS);
     if changed.is_empty() {
         return Ok(());
     }
