@@ -353,6 +353,13 @@ struct Buffer {
     /// All ones `[B]`: the team masks of a bootstrap from final states.
     ones: Vec<f32>,
     target_values: Vec<f32>,
+    /// What a truncation ended on: the final `[T, B, N, O]` observations, `[T, B, S]`
+    /// states and `[T, B, N]` alive flags, and the target critic's values of them
+    /// (denormalised); empty unless the target critic bootstraps truncations.
+    final_obs: Vec<f32>,
+    final_state: Vec<f32>,
+    final_alive: Vec<f32>,
+    target_final: Vec<f32>,
     /// The macro choice's `[T, B]` flags, `[T, B, N]` log-probabilities, `[T + 1, B]`
     /// values (critic output space), `[T, B]` final-state values (denormalised),
     /// advantages and returns; empty without a macro critic.
@@ -372,6 +379,8 @@ struct Sizes {
     d: PolicyDims,
     /// The policy has a macro critic.
     macro_critic: bool,
+    /// A target critic bootstraps truncations: the buffer keeps the final inputs.
+    final_inputs: bool,
 }
 
 impl Sizes {
@@ -409,6 +418,10 @@ impl Buffer {
             scratch_h: vec![0.0; bn * d.critic_hidden],
             ones: vec![1.0; b],
             target_values: vec![0.0; (t + 1) * bn],
+            final_obs: vec![0.0; if z.final_inputs { t * bn * d.obs_dim } else { 0 }],
+            final_state: vec![0.0; if z.final_inputs { t * b * d.state_dim } else { 0 }],
+            final_alive: vec![0.0; if z.final_inputs { t * bn } else { 0 }],
+            target_final: vec![0.0; if z.final_inputs { t * bn } else { 0 }],
             macro_flags: vec![0.0; if z.macro_critic { t * b } else { 0 }],
             macro_log_probs: vec![0.0; if z.macro_critic { t * bn } else { 0 }],
             macro_values: vec![0.0; if z.macro_critic { (t + 1) * b } else { 0 }],
@@ -639,8 +652,13 @@ impl Trainer {
                 message: "policy sizes do not match the env".into(),
             });
         }
-        let z =
-            Sizes { t: cfg.rollout_len, b: cfg.num_envs, d, macro_critic: policy.macro_critic() };
+        let z = Sizes {
+            t: cfg.rollout_len,
+            b: cfg.num_envs,
+            d,
+            macro_critic: policy.macro_critic(),
+            final_inputs: cfg.critic_target == CriticTarget::TdTarget && cfg.bootstrap_truncated,
+        };
         let mut buf = Buffer::new(z);
         buf.store_obs(z, 0, env);
         let actor_opt = optimiser(policy.actor_params(), cfg.lr, cfg.adam_eps);
@@ -840,6 +858,11 @@ impl Trainer {
                 vn.denormalize(&mut buf.scratch_values);
             }
             buf.final_values[t * bn..(t + 1) * bn].copy_from_slice(&buf.scratch_values);
+            if z.final_inputs {
+                copy_slot(&mut buf.final_obs, t, bn * d.obs_dim, o.final_obs);
+                copy_slot(&mut buf.final_state, t, b * d.state_dim, o.final_state);
+                copy_slot(&mut buf.final_alive, t, bn, o.final_alive);
+            }
             if z.macro_critic {
                 let finals = &mut buf.macro_final[t * b..(t + 1) * b];
                 self.policy.macro_values(None, o.final_state, finals);
@@ -901,10 +924,31 @@ impl Trainer {
                 self.policy.critic_values(Some(target), &input, &mut v, &mut h_next);
                 std::mem::swap(&mut h, &mut h_next);
                 buf.target_values[t * bn..(t + 1) * bn].copy_from_slice(&v);
+                let truncated = t < t_len && buf.truncated[t * b..(t + 1) * b].contains(&1.0);
+                if z.final_inputs && truncated {
+                    // The ended episode's final inputs with its carried target state.
+                    let input = StepInput {
+                        num_envs: b,
+                        obs: slot(&buf.final_obs, t, bn * d.obs_dim),
+                        state: slot(&buf.final_state, t, b * d.state_dim),
+                        avail: slot(&buf.avail, t + 1, bn * d.n_actions),
+                        visible: slot(&buf.visible, t + 1, bn * n),
+                        alive: slot(&buf.final_alive, t, bn),
+                        masks: &buf.ones[..b],
+                        h_actor: slot(&buf.h_actor, t + 1, bn * d.actor_hidden),
+                        h_critic: &h,
+                    };
+                    self.policy.critic_values(Some(target), &input, &mut v, &mut h_next);
+                    buf.target_final[t * bn..(t + 1) * bn].copy_from_slice(&v);
+                }
             }
             if let Some(vn) = &self.value_norm {
                 vn.denormalize(&mut buf.target_values);
+                vn.denormalize(&mut buf.target_final);
             }
+            // Eq. (9): truncations bootstrap from the target critic too.
+            let x =
+                if z.final_inputs { GaeInputs { final_values: &buf.target_final, ..x } } else { x };
             compute_nstep_targets(
                 &x,
                 &buf.target_values,
@@ -1810,6 +1854,90 @@ mod tests {
         assert!(a.buf.done.iter().any(|&d| d > 0.5), "the rollout should cross an episode end");
         for (i, (x, y)) in rollout.iter().zip(&a.buf.target_values).enumerate() {
             assert!((x - y).abs() <= 1e-5 * (1.0 + x.abs()), "value {i}: rollout {x}, target {y}");
+        }
+    }
+
+    /// The target critic follows the critic by a hard copy at every `target_interval`-th
+    /// update, or else by Polyak averaging after each: `θ' ← (1 − τ)·θ' + τ·θ`.
+    #[test]
+    fn the_target_critic_follows_by_hard_copy_or_polyak_averaging() {
+        let td = PpoConfig { critic_target: CriticTarget::TdTarget, ..cn3_cfg(1) };
+        let (mut env, policy) = cn3_setup();
+        let hard = PpoConfig { target_interval: 2, ..td.clone() };
+        let mut a = Trainer::new(hard, policy, env.as_ref(), 7, 1000).unwrap();
+        let start = a.target_critic.clone().unwrap();
+        assert_eq!(max_diff(&start, a.policy.critic_params()), 0.0, "starts as the critic");
+        a.iterate(env.as_mut()).unwrap();
+        let target = a.target_critic.as_ref().unwrap();
+        assert_eq!(max_diff(target, &start), 0.0, "no copy after the first update");
+        assert!(max_diff(target, a.policy.critic_params()) > 0.0, "the critic learned");
+        a.iterate(env.as_mut()).unwrap();
+        let target = a.target_critic.as_ref().unwrap();
+        assert_eq!(max_diff(target, a.policy.critic_params()), 0.0, "copied after the second");
+
+        let (mut env, policy) = cn3_setup();
+        let tau = 0.25;
+        let polyak = PpoConfig { target_interval: 0, target_tau: tau, ..td };
+        let mut a = Trainer::new(polyak, policy, env.as_ref(), 7, 1000).unwrap();
+        for _ in 0..2 {
+            let before = a.target_critic.clone().unwrap();
+            a.iterate(env.as_mut()).unwrap();
+            let (target, critic) = (a.target_critic.as_ref().unwrap(), a.policy.critic_params());
+            assert!(max_diff(target, critic) > 0.0, "the target lags the critic");
+            for id in target.ids() {
+                let (t, b, c) =
+                    (target.get(id).data(), before.get(id).data(), critic.get(id).data());
+                for ((&t, &b), &c) in t.iter().zip(b).zip(c) {
+                    let want = (1.0 - tau) * b + tau * c;
+                    assert!((t - want).abs() <= 1e-6 * (1.0 + want.abs()), "{t} vs {want}");
+                }
+            }
+        }
+    }
+
+    /// Eq. (9) with `bootstrap_truncated`: a window that ends at a truncation bootstraps from
+    /// the target critic's value of the final state, as every other window does. A target
+    /// critic of zeros makes every target the window's discounted rewards alone, which a
+    /// bootstrap from the (non-zero) online critic would not be.
+    #[test]
+    fn truncations_bootstrap_from_the_target_critic() {
+        let cfg = PpoConfig {
+            rollout_len: 40,
+            critic_target: CriticTarget::TdTarget,
+            td_n: 5,
+            value_norm: false,
+            ..cn3_cfg(1)
+        };
+        let (gamma, n_step) = (cfg.gamma, cfg.td_n);
+        let (mut env, policy) = cn3_setup();
+        let mut a = Trainer::new(cfg, policy, env.as_ref(), 7, 1000).unwrap();
+        let target = a.target_critic.as_mut().unwrap();
+        let ids: Vec<_> = target.ids().collect();
+        ids.into_iter().for_each(|id| target.get_mut(id).data_mut().fill(0.0));
+        a.collect(env.as_mut()).unwrap();
+        a.compute_targets();
+        let (t_len, b, n) = (a.z.t, a.z.b, a.z.n());
+        let buf = &a.buf;
+        assert!(buf.truncated.contains(&1.0), "the rollout crosses a time limit");
+        assert!(buf.final_values.iter().any(|&v| v != 0.0), "the online critic is not zero");
+        for t in 0..t_len {
+            for e in 0..b {
+                let (mut want, mut disc) = (0.0f32, 1.0f32);
+                for k in t..(t + n_step).min(t_len) {
+                    want += disc * buf.rewards[k * b + e];
+                    disc *= gamma;
+                    if buf.done[k * b + e] > 0.5 {
+                        break;
+                    }
+                }
+                for i in 0..n {
+                    let got = buf.returns[(t * b + e) * n + i];
+                    assert!(
+                        (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                        "t {t} env {e}: {got} vs {want}"
+                    );
+                }
+            }
         }
     }
 
