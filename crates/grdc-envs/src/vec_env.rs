@@ -531,6 +531,16 @@ impl<E: Env> VecEnvApi for VecEnv<E> {
                 ),
             });
         }
+        if snap.slots.len() != snap.num_envs {
+            return Err(EnvError::Snapshot {
+                env: self.spec.name.clone(),
+                message: format!(
+                    "snapshot holds {} env states for its {} envs",
+                    snap.slots.len(),
+                    snap.num_envs
+                ),
+            });
+        }
         let k = self.spec.stat_names.len();
         if let Some(b) = snap.slots.iter().position(|slot| slot.done_stats.len() != k) {
             return Err(EnvError::Snapshot {

@@ -18,6 +18,9 @@ use serde::{Deserialize, Serialize};
 
 /// Simulation time step `dt`.
 pub const DT: f64 = 0.1;
+/// The largest coordinate or velocity a restored state may hold: the tasks' `f32`
+/// observations of differences of such values stay finite.
+pub const MAX_COORD: f64 = 1e18;
 /// Velocity damping `d` (velocity is multiplied by `1 − d` every step).
 pub const DAMPING: f64 = 0.25;
 /// Contact force constant `K_c`.
@@ -179,6 +182,9 @@ impl World {
 
     /// Check buffer sizes and finiteness of a deserialised state.
     pub fn validate_state(&self, st: &WorldState) -> Result<(), String> {
+        fn in_bounds(x: f64) -> bool {
+            x.abs() <= MAX_COORD
+        }
         if st.pos.len() != self.n_entities() || st.vel.len() != self.n_movable {
             return Err(format!(
                 "expected {} positions and {} velocities, got {} and {}",
@@ -188,8 +194,11 @@ impl World {
                 st.vel.len()
             ));
         }
-        if st.pos.iter().chain(&st.vel).flatten().any(|x| !x.is_finite()) {
-            return Err("non-finite position or velocity".to_string());
+        if let Some(x) = st.pos.iter().chain(&st.vel).flatten().find(|x| !in_bounds(**x)) {
+            return Err(format!(
+                "position or velocity {x} is not finite or exceeds {MAX_COORD:e} in magnitude \
+                 (the f32 observations of differences would overflow)"
+            ));
         }
         Ok(())
     }
@@ -387,6 +396,23 @@ mod tests {
 
     fn single(max_speed: f64) -> World {
         World::new(vec![0.15], &[true], vec![max_speed], Integration::Explicit, Contacts::Exact)
+    }
+
+    /// A restored state must keep the tasks' `f32` observations finite: `1e39` is a finite
+    /// `f64` but not an `f32`; the bound `1e18` leaves differences and squares finite.
+    #[test]
+    fn restored_states_keep_observations_finite() {
+        let w = single(f64::INFINITY);
+        let mut s = w.blank_state();
+        assert_eq!(w.validate_state(&s), Ok(()));
+        for bad in [f64::NAN, f64::INFINITY, 1e39, -1e19] {
+            s.pos[0] = [0.0, bad];
+            let err = w.validate_state(&s).unwrap_err();
+            assert!(err.contains("exceeds 1e18"), "{bad}: {err}");
+        }
+        s.pos[0] = [MAX_COORD, -MAX_COORD];
+        s.vel[0] = [0.0, MAX_COORD];
+        assert_eq!(w.validate_state(&s), Ok(()), "the bound itself is accepted");
     }
 
     #[test]

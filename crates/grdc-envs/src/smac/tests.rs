@@ -780,34 +780,35 @@ mod properties {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(24))]
-        /// Under random play from any seed of any scenario, every ally has an available
+        #![proptest_config(ProptestConfig::with_cases(8))]
+        /// Under random play from any seed, on every scenario, every ally has an available
         /// action at every step: a living one at least stop, a dead one the no-op alone.
         #[test]
-        fn every_ally_has_an_action_and_the_dead_only_the_no_op(
-            scenario in 0usize..15,
-            seed in any::<u64>(),
-        ) {
+        fn every_ally_has_an_action_and_the_dead_only_the_no_op(seed in any::<u64>()) {
             let names: Vec<&str> = entries().iter().map(|e| e.name).collect();
             prop_assert_eq!(names.len(), 15);
-            let env = make_env(names[scenario], &toml::Table::new()).unwrap();
-            let (n, k) = (env.spec().n_agents, env.spec().n_actions);
-            let (mut st, mut r, mut pick) = (env.blank_state(), stream(seed, 0, 0), stream(seed, 1, 0));
-            env.reset(&mut st, &mut r);
-            let (mut row, mut acts) = (vec![0.0; k], vec![0u32; n]);
-            for _ in 0..150 {
-                for (a, act) in acts.iter_mut().enumerate() {
-                    env.write_avail(&st, a, &mut row);
-                    if st.alive[a] {
-                        prop_assert_eq!(row[1], 1.0, "agent {} can always stop", a);
-                    } else {
-                        prop_assert!(row[0] == 1.0 && row[1..].iter().all(|&x| x == 0.0), "dead agent {}: {:?}", a, row);
+            for name in names {
+                let env = make_env(name, &toml::Table::new()).unwrap();
+                let (n, k) = (env.spec().n_agents, env.spec().n_actions);
+                let (mut st, mut r) = (env.blank_state(), stream(seed, 0, 0));
+                let mut pick = stream(seed, 1, 0);
+                env.reset(&mut st, &mut r);
+                let (mut row, mut acts) = (vec![0.0; k], vec![0u32; n]);
+                for _ in 0..150 {
+                    for (a, act) in acts.iter_mut().enumerate() {
+                        env.write_avail(&st, a, &mut row);
+                        if st.alive[a] {
+                            prop_assert_eq!(row[1], 1.0, "{} agent {} can always stop", name, a);
+                        } else {
+                            let only_noop = row[0] == 1.0 && row[1..].iter().all(|&x| x == 0.0);
+                            prop_assert!(only_noop, "{} dead agent {}: {:?}", name, a, row);
+                        }
+                        let ok: Vec<u32> = (0..k as u32).filter(|&j| row[j as usize] > 0.0).collect();
+                        *act = ok[engine::below(&mut pick, ok.len())];
                     }
-                    let ok: Vec<u32> = (0..k as u32).filter(|&j| row[j as usize] > 0.0).collect();
-                    *act = ok[engine::below(&mut pick, ok.len())];
-                }
-                if env.step(&mut st, &acts, &mut r).done() {
-                    env.reset(&mut st, &mut r);
+                    if env.step(&mut st, &acts, &mut r).done() {
+                        env.reset(&mut st, &mut r);
+                    }
                 }
             }
         }

@@ -136,7 +136,23 @@ fn outputs_are_well_formed_through_episodes() {
             random_step(v.as_mut(), &mut rng, &mut actions);
             check_outputs(v.as_ref(), &format!("step {t}"));
         }
-        assert!(!v.replay_frame(0).is_null() || e.family != "mpe", "{}: replay frame", e.name);
+        check_replay_frame(v.as_ref(), e.family);
+    }
+}
+
+/// A replay frame of every env is an object listing each agent's entity (the particle
+/// tasks' `entities`, the SMAC units) with finite positions.
+fn check_replay_frame(v: &dyn VecEnvApi, family: &str) {
+    let name = &v.spec().name;
+    let frame = v.replay_frame(0);
+    let key = if family == "mpe" { "entities" } else { "units" };
+    let items = frame[key].as_array().unwrap_or_else(|| panic!("{name}: frame has no {key}"));
+    assert!(items.len() >= v.spec().n_agents, "{name}: {} {key}", items.len());
+    for item in items {
+        for axis in ["x", "y"] {
+            let x = item[axis].as_f64().unwrap_or(f64::NAN);
+            assert!(x.is_finite(), "{name}: {axis} of {item}");
+        }
     }
 }
 
@@ -240,14 +256,22 @@ fn reset_mid_episode_starts_fresh_episodes() {
         assert!(v.finished().is_empty(), "{}", e.name);
         assert!(v.outputs().reward.iter().all(|&r| r == 0.0), "{}", e.name);
         check_outputs(v.as_ref(), "after reset_all");
-        // Episode counters restarted: no episode can now run past the limit.
+        // Episode counters restarted: each env's first episode after the reset is as long
+        // as the steps taken since it.
         let limit = v.spec().episode_limit;
         let mut rng = rng::stream(2, rng::domain::ACTION, 0);
         let mut actions = vec![0; 2 * v.spec().n_agents];
-        for _ in 0..limit.min(40) {
+        let mut first = [true; 2];
+        for t in 1..=limit {
             random_step(v.as_mut(), &mut rng, &mut actions);
-            assert!(v.finished().iter().all(|i| i.length as usize <= limit), "{}", e.name);
+            for info in v.finished() {
+                let env = info.env_index;
+                if std::mem::take(&mut first[env]) {
+                    assert_eq!(info.length as usize, t, "{} env {env}", e.name);
+                }
+            }
         }
+        assert_eq!(first, [false; 2], "{}: an episode ended by the limit", e.name);
     }
 }
 
@@ -299,6 +323,21 @@ fn snapshot_restore_round_trip() {
         assert_eq!(trajectory(b.as_mut(), 8, 2), expected, "{}: continuation", e.name);
         let mut c = build(&e, 3, 17);
         assert!(c.restore(&snap).is_err(), "{}: size mismatch accepted", e.name);
+        // A snapshot whose states disagree with its own env count is refused, and the
+        // vector is left as it was.
+        let before = fingerprint(b.as_ref());
+        for extra in [true, false] {
+            let mut v: serde_json::Value = serde_json::from_slice(&snap).unwrap();
+            let slots = v["slots"].as_array_mut().unwrap();
+            if extra {
+                slots.push(slots[0].clone());
+            } else {
+                slots.pop();
+            }
+            let err = b.restore(&serde_json::to_vec(&v).unwrap()).unwrap_err().to_string();
+            assert!(err.contains("env states for its 2 envs"), "{}: {err}", e.name);
+            assert_eq!(fingerprint(b.as_ref()), before, "{}: a refused restore", e.name);
+        }
     }
 }
 
@@ -416,11 +455,17 @@ fn the_timestep_feature_appends_the_episode_fraction() {
     timed_params.insert("state_timestep_number".into(), true.into());
     let none = toml::Table::new();
     assert!(registry::same_episodes("cn", &timed_params, &none).unwrap());
+    // A limit inside the horizon, so that every env reaches it (the SMAC tasks' is 200).
+    let mut plain_params = toml::Table::new();
+    plain_params.insert("episode_limit".into(), 20.into());
+    timed_params.insert("episode_limit".into(), 20.into());
     for e in registry::registered() {
         let name = e.name;
-        let mut plain = build(&e, 2, 11);
-        let mut timed = (e.build)(&timed_params, 2, 11, rng::domain::ENV)
-            .unwrap_or_else(|err| panic!("{name}: build failed: {err}"));
+        let make = |params: &toml::Table| {
+            (e.build)(params, 2, 11, rng::domain::ENV)
+                .unwrap_or_else(|err| panic!("{name}: build failed: {err}"))
+        };
+        let (mut plain, mut timed) = (make(&plain_params), make(&timed_params));
         let (s, limit) = (plain.spec().state_dim, plain.spec().episode_limit);
         assert_eq!(timed.spec().state_dim, s + 1, "{name}: state size");
         assert_eq!(timed.spec().obs_dim, plain.spec().obs_dim, "{name}: obs size");
@@ -428,7 +473,7 @@ fn the_timestep_feature_appends_the_episode_fraction() {
         let mut t = [0usize; 2];
         let mut rng = rng::stream(3, rng::domain::ACTION, 0);
         let mut actions = vec![0; 2 * plain.spec().n_agents];
-        let mut ends = 0;
+        let (mut ends, mut limits) = (0, 0);
         for step in 0..horizon(plain.as_ref()) {
             let (p, q) = (plain.outputs(), timed.outputs());
             assert_eq!(p.obs, q.obs, "{name} step {step}: obs");
@@ -454,12 +499,13 @@ fn the_timestep_feature_appends_the_episode_fraction() {
                     assert_eq!(last, fraction(*tb), "{name} env {b}: final timestep");
                     if q.truncated[b] {
                         assert_eq!(last, 1.0, "{name} env {b}: truncated before the limit");
+                        limits += 1;
                     }
                     *tb = 0;
                     ends += 1;
                 }
             }
         }
-        assert!(ends > 0 || limit > horizon(plain.as_ref()), "{name}: no episode ended");
+        assert!(ends > 0 && limits > 0, "{name}: {ends} episodes ended, {limits} by the limit");
     }
 }

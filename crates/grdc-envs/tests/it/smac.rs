@@ -11,8 +11,11 @@ fn table(text: &str) -> toml::Table {
 }
 
 #[test]
-fn sizes_match_smacv2_for_all_nine_scenarios() {
-    // (name, n_actions, obs, state) from SMACv2's size functions (spec §1.4).
+fn sizes_match_smacv2_for_every_scenario() {
+    // (name, n_actions, obs, state) from SMACv2's size functions (spec §1.4) for the nine
+    // maps; the extra team sizes worked out by hand from the same formulas: actions 6 + m;
+    // obs 4 + m·e + (n − 1)·e + own (e = 9, own = 7 with shields, else 8 and 6); state
+    // n·(8 | 7) + m·(7 | 6) + n·actions.
     let expected = [
         ("protoss_5_vs_5", 5, 11, 92, 130),
         ("protoss_10_vs_10", 10, 16, 182, 310),
@@ -23,6 +26,12 @@ fn sizes_match_smacv2_for_all_nine_scenarios() {
         ("zerg_5_vs_5", 5, 11, 82, 120),
         ("zerg_10_vs_10", 10, 16, 162, 290),
         ("zerg_20_vs_23", 20, 29, 346, 858),
+        ("protoss_20_vs_20", 20, 26, 362, 820),
+        ("terran_20_vs_20", 20, 26, 322, 780),
+        ("zerg_20_vs_20", 20, 26, 322, 780),
+        ("protoss_10_vs_11", 10, 17, 191, 327),
+        ("terran_10_vs_11", 10, 17, 170, 306),
+        ("zerg_10_vs_11", 10, 17, 170, 306),
     ];
     for (name, n, a, o, s) in expected {
         let env = make(name, &toml::Table::new(), 1, 0, domain::ENV).unwrap();
@@ -35,11 +44,12 @@ fn sizes_match_smacv2_for_all_nine_scenarios() {
         assert!(spec.has_win);
         assert_eq!(spec.episode_limit, 200);
     }
-    // The extra team sizes follow the same formulas.
-    let spec = make("terran_10_vs_11", &toml::Table::new(), 1, 0, domain::ENV).unwrap();
-    assert_eq!(spec.spec().n_actions, 17);
-    assert_eq!(spec.spec().obs_dim, 4 + 11 * 8 + 9 * 8 + 6);
-    assert_eq!(spec.spec().state_dim, 10 * 7 + 11 * 6 + 10 * 17);
+    assert_eq!(expected.len(), smac_names().len(), "every registered scenario is listed");
+}
+
+/// The registered SMAC scenarios.
+fn smac_names() -> Vec<&'static str> {
+    grdc_envs::registered().iter().filter(|e| e.family == "smac").map(|e| e.name).collect()
 }
 
 #[test]
@@ -158,7 +168,7 @@ fn replay_frames_carry_units_orders_and_attacks() {
 
 #[test]
 fn invariants_under_random_play() {
-    for name in ["protoss_5_vs_5", "terran_10_vs_10", "zerg_20_vs_23", "terran_20_vs_23"] {
+    for name in smac_names() {
         let mut env = make(name, &toml::Table::new(), 8, 21, domain::ENV).unwrap();
         let spec = env.spec().clone();
         let (n, a, o) = (spec.n_agents, spec.n_actions, spec.obs_dim);
