@@ -519,6 +519,12 @@ class MultiAgentEnvTest(unittest.TestCase):
         with self.assertRaises(RuntimeError):
             env.step([0] * 5)
         env.reset()
+        # One action per agent, as a flat sequence: other shapes are refused as given.
+        for bad, shown in (([1] * 4, r"\(4,\)"), (np.ones((5, 1), np.int64), r"\(5, 1\)"),
+                           (np.ones((1, 5), np.int64), r"\(1, 5\)"), (1, r"\(\)")):
+            with self.assertRaisesRegex(ValueError, rf"actions: shape {shown}, expected \(5,\)"):
+                env.step(bad)
+        env.step([1] * 5)
 
     def test_actions_numpy_cannot_take_whole_are_read_one_by_one(self):
         class DeviceTensor:
@@ -850,6 +856,9 @@ class PettingZooTest(unittest.TestCase):
         self.assertEqual(str(pz), "grdc_protoss_5_vs_5_v0")
         with self.assertRaisesRegex(ValueError, "agent_0: action 10 is not available"):
             pz.step({**noop, "agent_0": 10})
+        for bad in (11, -1):
+            with self.assertRaisesRegex(ValueError, rf"agent_3: action {bad} is out of range 0\.\.10"):
+                pz.step({**noop, "agent_3": bad})
         with self.assertRaisesRegex(ValueError, r"agent_1: action 1\.0 is not an integer"):
             pz.step({**noop, "agent_1": 1.0})
         with self.assertRaisesRegex(ValueError, "agent_2: action True is not an integer"):

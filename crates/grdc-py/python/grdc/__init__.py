@@ -85,8 +85,9 @@ class MultiAgentEnv:
 
     def step(self, actions):
         """Apply one action per agent (a list, numpy array or tensor of `n_agents` integers,
-        every one available); returns `(reward, terminated, info)`. A value that is no
-        integer (`1.7`, `True`) or an unavailable action raises `ValueError`; a step before
+        every one available); returns `(reward, terminated, info)`. Another shape than
+        `(n_agents,)`, a value that is no integer (`1.7`, `True`) or an unavailable action
+        raises `ValueError`; a step before
         `reset()` or after the episode ended raises `RuntimeError`."""
         env = self._vec()
         if self._out is None:
@@ -101,6 +102,9 @@ class MultiAgentEnv:
             acts = np.asarray([_integer_action(a) for a in actions], dtype=np.int64)
         if acts.dtype.kind not in "iu":
             raise ValueError(f"actions: integers expected, got an array of {acts.dtype}")
+        n = env.n_agents
+        if acts.shape != (n,):
+            raise ValueError(f"actions: shape {acts.shape}, expected ({n},): one per agent")
         # `VecEnv.step` takes every integer dtype, byte order and alignment, and names a value
         # out of range (a cast to int64 would wrap a large uint64).
         self._out = env.step(acts.reshape(1, -1))

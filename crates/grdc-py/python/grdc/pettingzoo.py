@@ -180,7 +180,9 @@ class GrdcParallelEnv(ParallelEnv):
         avail = self._out["avail"][0]
         for agent in live:  # the actions of agents that have left are not read
             a, i = _action_value(agent, actions[agent]), self._index[agent]
-            if not 0 <= a < avail.shape[1] or avail[i, a] == 0:
+            if not 0 <= a < avail.shape[1]:
+                raise ValueError(f"{agent}: action {a} is out of range 0..{avail.shape[1] - 1}")
+            if avail[i, a] == 0:
                 raise ValueError(f"{agent}: action {a} is not available (action_mask is 0)")
             self._actions[0, i] = a
         out = env.step(self._actions)
