@@ -58,6 +58,20 @@ fn write_run(root: &Path, algo: &str, seed: u64, level: f64, finished: bool) {
             .unwrap()
             .write(&rd.eval_dir())
             .unwrap();
+        // The absolute metric of GRDC's runs: half a point above its final score.
+        if algo == "grdc" {
+            EvalFile::from_episodes(
+                EvalKind::Absolute,
+                2000,
+                2000,
+                true,
+                2,
+                &episodes(level + 0.5),
+            )
+            .unwrap()
+            .write(&rd.eval_dir())
+            .unwrap();
+        }
         rd.mark_completed(3000).unwrap();
     }
 }
@@ -93,6 +107,31 @@ fn report_writes_tables_and_names_missing_seeds() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
+
+    // `--score absolute` scores GRDC by its absolute metric and names the runs without one.
+    let csv = || std::fs::read_to_string(out.join("table.csv")).unwrap();
+    assert!(csv().contains("grdc,pp,mpe,mean_step_reward,2,2,-1.315"), "{}", csv());
+    let o = grdc(&[&common[..], &["--score", "absolute", "--no-plots"]].concat());
+    let stdout = text(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", text(&o.stderr));
+    assert!(stdout.contains("absolute-metric (`eval/absolute.json`)"), "{stdout}");
+    assert!(stdout.contains("absolute.json: missing (needed for --score absolute)"), "{stdout}");
+    assert!(csv().contains("grdc,pp,mpe,mean_step_reward,2,2,-0.815"), "{}", csv());
+    assert!(csv().contains("mappo,pp,mpe,mean_step_reward,0,2,,,,0 1,ours"), "{}", csv());
+    // `--seeds 0` leaves seed 1 out as a note: MAPPO's one finished seed is then complete.
+    let o = grdc(&[&common[..], &["--seeds", "0", "--no-plots"]].concat());
+    let stdout = text(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", text(&o.stderr));
+    assert!(stdout.contains("mappo_pp/1: seed 1 is not among --seeds"), "{stdout}");
+    assert!(!stdout.contains("no score for seed"), "{stdout}");
+    assert!(csv().contains("mappo,pp,mpe,mean_step_reward,1,1,-1.96"), "{}", csv());
+    // The bootstrap is a function of its seed.
+    let aggregates = || std::fs::read(out.join("aggregates.csv")).unwrap();
+    let seeded = [&common[..], &["--bootstrap-seed", "7", "--no-plots"]].concat();
+    assert!(grdc(&seeded).status.success());
+    let first = aggregates();
+    assert!(grdc(&seeded).status.success());
+    assert_eq!(aggregates(), first, "same bootstrap seed, same intervals");
 
     let mut strict = common.to_vec();
     strict.push("--strict");

@@ -221,9 +221,9 @@ fn gemm_path(m: usize, k: usize, n: usize, alpha: f32, ta: bool, tb: bool) -> Ge
 
 /// matrixmultiply (with its `threading` feature) spreads one product over its own threads
 /// when `m·k + k·n ≥ 2^15`. The engine parallelises at a coarser grain, so products are cut
-/// into blocks below that size, always the same way: the blocks fix the summation order of
-/// the depth, so results do not depend on `MATMUL_NUM_THREADS` either. Returns `(rows,
-/// depth)` of a block.
+/// into blocks below that size (for up to 2^14 columns `n`; wider products keep whole rows
+/// of `B`), always the same way: the blocks fix the summation order of the depth, so results
+/// do not depend on `MATMUL_NUM_THREADS` either. Returns `(rows, depth)` of a block.
 fn gemm_blocks(m: usize, k: usize, n: usize) -> (usize, usize) {
     const LIMIT: usize = 1 << 15;
     if m * k + k * n < LIMIT {
@@ -845,6 +845,20 @@ simd_fn! {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        /// Every block of a product with `n ≤ 2^14` columns stays below matrixmultiply's
+        /// threading threshold (`m·k + k·n < 2^15`), so that no product spreads over
+        /// matrixmultiply's threads and `MATMUL_NUM_THREADS` cannot change a result.
+        #[test]
+        fn gemm_blocks_stay_below_the_threading_threshold(
+            m in 1usize..5000, k in 1usize..5000, n in 1usize..=(1 << 14),
+        ) {
+            let (mb, kb) = gemm_blocks(m, k, n);
+            proptest::prop_assert!((1..=m).contains(&mb) && (1..=k).contains(&kb), "{mb} {kb}");
+            proptest::prop_assert!(mb * kb + kb * n < 1 << 15, "{m}x{k}x{n}: block {mb}x{kb}");
+        }
+    }
 
     /// Uniform values in `[-0.5, 0.5)` from a linear congruential stream.
     fn uniform_stream(mut seed: u32) -> impl FnMut() -> f32 {

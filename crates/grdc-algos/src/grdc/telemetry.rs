@@ -9,8 +9,9 @@
 //! {"episode": 3, "step": 0, "env": 1,
 //!  "roles": [4, 4, 1, null, 9],          // role per agent, null when dead
 //!  "active": [1, 4, 6, 9],               // active prototypes at this step
-//!  "graph": [[0, 1], [1, 0], [2, 4]],    // interaction edges i → j (j ∈ G_i)
-//!  "groups": [{"role": 1, "members": [2]}, {"role": 4, "members": [0, 1]}]}
+//!  "graph": [[0, 1], [1, 0], [2, 4], [4, 2]],  // interaction edges i → j (j ∈ G_i)
+//!  "groups": [{"role": 1, "members": [2]}, {"role": 4, "members": [0, 1]},
+//!             {"role": 9, "members": [4]}]}
 //! ```
 //! `episode` is the evaluation's episode id (`k · B + env` for the `k`-th episode of an env,
 //! the order of the evaluation's episode list), `step` is the step within the episode
@@ -161,6 +162,32 @@ pub fn read_role_records(path: impl AsRef<Path>) -> std::io::Result<Vec<RoleReco
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The record shown in docs/algorithms/grdc.md is the one a step writes: agent 3 dead,
+    /// role 9 alone, the graph symmetric.
+    #[test]
+    fn the_documented_record_is_what_a_step_writes() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/algorithms/grdc.md");
+        let doc = std::fs::read_to_string(path).unwrap();
+        let start = doc.find("```json\n{\"episode\":3").expect("the example") + "```json\n".len();
+        let block = &doc[start..start + doc[start..].find("```").unwrap()];
+        let shown: String = block.lines().map(str::trim).collect();
+        let mut active = [false; 10];
+        [1, 4, 6, 9].iter().for_each(|&k| active[k] = true);
+        let edges = |i: usize| match i {
+            0 => vec![1],
+            1 => vec![0],
+            2 => vec![4],
+            4 => vec![2],
+            _ => vec![],
+        };
+        let step = RoleStep::new(&[4, 4, 1, 3, 9], &[1.0, 1.0, 1.0, 0.0, 1.0], &active, edges);
+        let mut record = serde_json::json!({"episode": 3, "step": 0, "env": 1});
+        let fields = serde_json::to_value(&step).unwrap();
+        record.as_object_mut().unwrap().extend(fields.as_object().unwrap().clone());
+        let parsed: serde_json::Value = serde_json::from_str(&shown).expect("valid JSON");
+        assert_eq!(parsed, record);
+    }
 
     #[test]
     fn groups_and_round_trip() {

@@ -1408,8 +1408,18 @@ fn eval_list_and_bench() {
     let o = grdc_in(tmp.path(), &["list"]);
     ok(&o);
     let s = String::from_utf8_lossy(&o.stdout);
-    for name in ["mappo", "onpolicy_mpe", "onpolicy_smac", "jaxmarl_mpe", "protoss_5_vs_5", "pp"] {
-        assert!(s.contains(name), "list lacks {name}");
+    // Every algorithm, registered env and shipped preset has a line of its own.
+    let listed = |name: &str| s.lines().any(|l| l.split_whitespace().next() == Some(name));
+    let algos = grdc_run::train::algorithms().into_iter().map(|(name, _)| name.to_string());
+    let envs = grdc_envs::registered().into_iter().map(|e| e.name.to_string());
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/algo");
+    let presets = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|f| f.unwrap().path().file_stem().unwrap().to_string_lossy().into_owned());
+    let names: Vec<String> = algos.chain(envs).chain(presets).collect();
+    assert!(names.len() > 12 + 22, "{names:?}");
+    for name in names {
+        assert!(listed(&name), "list lacks {name}:\n{s}");
     }
     let o = grdc_in(
         tmp.path(),

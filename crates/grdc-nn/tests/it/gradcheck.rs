@@ -220,6 +220,13 @@ fn shape_ops() {
     });
     check("transpose 0,2", &[x.clone()], |t, v| t.transpose(v[0], 0, 2));
     check("transpose 1,2", &[x.clone()], |t, v| t.transpose(v[0], 1, 2));
+    check("transpose 0,1 with a trailing axis", &[x.clone()], |t, v| t.transpose(v[0], 0, 1));
+    check("transpose 0,2 of 4-D", &[sym(&[2, 3, 2, 2], 65)], |t, v| t.transpose(v[0], 2, 0));
+    check("narrow of a reshaped view", &[x.clone()], |t, v| {
+        let r = t.reshape(v[0], [6, 4]);
+        let n = t.narrow(r, 0, 2, 3);
+        t.square(n)
+    });
     let m = sym(&[4, 5], 63);
     check("gather_last", &[m.clone()], |t, v| t.gather_last(v[0], &[0, 4, 2, 2]));
     check("index_select", &[m.clone()], |t, v| t.index_select(v[0], &[3, 0, 3]));
@@ -355,6 +362,18 @@ fn agent_state_linear() {
             Activation::Tanh,
         )
     });
+    // Each option alone: ids without the norm, the norm without ids, no death mask, ReLU.
+    let ids_only = [sym(&[5, 7], 91), sym(&[5], 92)];
+    check("agent_state_linear ids, no norm", &ids_only, |t, v| {
+        let (s, a) = (t.constant(&state), t.constant(&alive));
+        t.agent_state_linear(s, Some(a), opts, None, v[0], Some(v[1]), Activation::Relu)
+    });
+    let norm_only = grdc_nn::AgentRows { agent_id: false, death_mask: false, ..opts };
+    let inputs = [sym(&[5, 4], 93), pos(&[4], 97), sym(&[4], 98)];
+    check("agent_state_linear norm, no ids, no death mask", &inputs, |t, v| {
+        let s = t.constant(&state);
+        t.agent_state_linear(s, None, norm_only, Some((v[1], v[2])), v[0], None, Activation::Tanh)
+    });
     let plain = grdc_nn::AgentRows { agent_id: false, ..opts };
     check("agent_state_linear plain", &[sym(&[5, 4], 99), sym(&[5], 96)], |t, v| {
         let (s, a) = (t.constant(&state), t.constant(&alive));
@@ -403,8 +422,18 @@ fn attention() {
         t.attention_weights(v[0], v[1], Some(m), 0.5)
     });
     let m3 = m2.clone();
-    check("masked_attention", &[q, k, vv], move |t, v| {
+    check("masked_attention", &[q.clone(), k, vv], move |t, v| {
         let m = t.constant(&m2);
+        t.masked_attention(v[0], v[1], v[2], Some(m), 0.5).0
+    });
+    // No mask, and more keys than queries (M = 4, N = 3).
+    let (k4, v4) = (sym(&[2, 4, 4], 115), sym(&[2, 4, 5], 116));
+    check("attention_weights unmasked, M != N", &[q.clone(), k4.clone()], |t, v| {
+        t.attention_weights(v[0], v[1], None, 0.5)
+    });
+    let mask4 = Tensor::from_vec([2, 3, 4], (0..24).map(|i| f32::from(i % 5 != 1)).collect());
+    check("masked_attention, M != N", &[q.clone(), k4, v4], move |t, v| {
+        let m = t.constant(&mask4);
         t.masked_attention(v[0], v[1], v[2], Some(m), 0.5).0
     });
     let qkv = sym(&[2, 3, 12], 114);
