@@ -1098,7 +1098,11 @@ impl Trainer {
                 if let Some(aux) = ev.aux_loss {
                     loss = tape.add(loss, aux);
                 }
-                let mut stats = ev.stats;
+                // The policy's diagnostics are means over the shard's rows: weighted by the
+                // shard's share, their average over the shards is the minibatch's mean.
+                let weight = if pw_total > 0.0 { share * n_shards } else { 1.0 };
+                let mut stats: Vec<_> =
+                    ev.stats.into_iter().map(|(k, v)| (k, v * weight)).collect();
                 if let Some(logp) = ev.macro_log_probs {
                     let w = &mw[shard.index];
                     let (m_share, m_scale) = shard_share(w.iter().sum(), mw_total, shard.weight());
@@ -1667,6 +1671,31 @@ mod tests {
         // And the update did move the parameters.
         let (fresh, _) = trainer(1, CriticTarget::Gae);
         assert!(max_diff(a.policy.actor_params(), fresh.policy.actor_params()) > 1e-6);
+    }
+
+    /// A policy's per-row diagnostics are the minibatch's means whatever the shard count:
+    /// GRDC's greedy agreement over shards of unequal weight (16 chunks of 6, 6, 6 and 2
+    /// steps in 3 shards) equals the one-shard value.
+    #[test]
+    fn policy_diagnostics_are_minibatch_means_for_any_shard_count() {
+        let agreement = |shards: usize| {
+            let cfg = PpoConfig { chunk_len: 6, ..cn3_cfg(shards) };
+            let (mut t, mut env) = cn3_trainer(cfg, |s| {
+                let rng = &mut ChaCha8Rng::seed_from_u64(3);
+                let (n, o, st, a) = (s.n_agents, s.obs_dim, s.state_dim, s.n_actions);
+                let (m, cfg) = (ModelConfig::default(), crate::grdc::GrdcConfig::default());
+                Box::new(crate::grdc::GrdcPolicy::new(n, o, st, a, m, cfg, 5, rng).unwrap())
+            });
+            let stats = t.iterate(env.as_mut()).unwrap();
+            let weights: Vec<f32> =
+                t.batches[..shards].iter().map(|b| b.active.iter().sum()).collect();
+            let value = stats.update.extra.iter().find(|(k, _)| k == "roles/greedy_agreement");
+            (value.expect("logged").1, weights)
+        };
+        let (one, _) = agreement(1);
+        let (three, weights) = agreement(3);
+        assert!(weights.iter().any(|&w| w != weights[0]), "unequal shards: {weights:?}");
+        assert!((one - three).abs() < 1e-6, "one shard {one}, three {three}");
     }
 
     /// TGCNet with the coarsened critic on four `cn3` envs, in `shards` shards.
