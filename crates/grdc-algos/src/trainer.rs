@@ -940,6 +940,9 @@ impl Trainer {
                     };
                     self.policy.critic_values(Some(target), &input, &mut v, &mut h_next);
                     buf.target_final[t * bn..(t + 1) * bn].copy_from_slice(&v);
+                } else if z.final_inputs && t < t_len {
+                    // Not read; zero, so that no stale row is denormalised twice.
+                    buf.target_final[t * bn..(t + 1) * bn].fill(0.0);
                 }
             }
             if let Some(vn) = &self.value_norm {
@@ -1884,6 +1887,19 @@ mod tests {
         for (i, (x, y)) in rollout.iter().zip(&a.buf.target_values).enumerate() {
             assert!((x - y).abs() <= 1e-5 * (1.0 + x.abs()), "value {i}: rollout {x}, target {y}");
         }
+        // So are its values of the final states at the time limit, which it evaluates from
+        // its own carried state (the rollout's come from the online critic's).
+        let (b, n) = (a.z.b, a.z.n());
+        let mut truncations = 0;
+        for (tb, _) in a.buf.truncated.iter().enumerate().filter(|(_, x)| **x > 0.5) {
+            for r in tb * n..(tb + 1) * n {
+                let (x, y) = (a.buf.final_values[r], a.buf.target_final[r]);
+                assert!(x.abs() > 1e-3, "row {r}: a final value far from 0");
+                assert!((x - y).abs() <= 1e-5 * (1.0 + x.abs()), "row {r}: online {x}, target {y}");
+                truncations += 1;
+            }
+        }
+        assert_eq!(truncations, b * n, "each env's episode hit the limit once");
     }
 
     /// The target critic follows the critic by a hard copy at every `target_interval`-th

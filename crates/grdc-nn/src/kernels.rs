@@ -234,7 +234,9 @@ fn gemm_blocks(m: usize, k: usize, n: usize) -> (usize, usize) {
     if kb_full_rows >= 32 {
         return (m, kb_full_rows.min(k));
     }
+    // At most (LIMIT − 1)/(n + 1) deep, so that one row of A with its B block stays below.
     let kb = if k * n < LIMIT / 2 { k } else { ((LIMIT / 2) / n.max(1)).max(1) };
+    let kb = kb.min(((LIMIT - 1) / (n + 1)).max(1));
     let mb = ((LIMIT - 1).saturating_sub(kb * n) / kb).max(1);
     let mb = if mb >= 16 { mb / 8 * 8 } else { mb };
     (mb.min(m), kb.min(k))
@@ -852,11 +854,21 @@ mod tests {
         /// matrixmultiply's threads and `MATMUL_NUM_THREADS` cannot change a result.
         #[test]
         fn gemm_blocks_stay_below_the_threading_threshold(
-            m in 1usize..5000, k in 1usize..5000, n in 1usize..=(1 << 14),
+            m in 1usize..5000, k in 1usize..40_000, n in 1usize..=(1 << 14),
         ) {
             let (mb, kb) = gemm_blocks(m, k, n);
             proptest::prop_assert!((1..=m).contains(&mb) && (1..=k).contains(&kb), "{mb} {kb}");
             proptest::prop_assert!(mb * kb + kb * n < 1 << 15, "{m}x{k}x{n}: block {mb}x{kb}");
+        }
+    }
+
+    /// The edge a random draw rarely hits: one column, a deep product, many rows (a value
+    /// head's weight gradient over a large minibatch).
+    #[test]
+    fn a_deep_one_column_product_is_blocked_below_the_threshold() {
+        for (m, k, n) in [(1023, 16384, 1), (4096, 40_000, 1), (2000, 20_000, 2)] {
+            let (mb, kb) = gemm_blocks(m, k, n);
+            assert!(mb * kb + kb * n < 1 << 15, "{m}x{k}x{n}: block {mb}x{kb}");
         }
     }
 

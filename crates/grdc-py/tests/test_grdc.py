@@ -556,6 +556,15 @@ class MultiAgentEnvTest(unittest.TestCase):
         # A big-endian array (read from a buffer) is an integer array too.
         big = np.array([1, 2, 3], dtype=">i8")
         self.assertEqual(env.step(big), twin.step([1, 2, 3]))
+        # A device tensor's shape is checked before its elements are read: (3, 1) would
+        # read as three actions, (1, 3) not at all.
+        for shape in ((3, 1), (1, 3)):
+            column = DeviceTensor([[0]] * 3)
+            column.shape = shape
+            with self.assertRaisesRegex(ValueError, rf"actions: shape \({shape[0]}, {shape[1]}\), expected \(3,\)"):
+                env.step(column)
+        with self.assertRaisesRegex(ValueError, r"actions: shape \(0,\), expected \(3,\)"):
+            env.step([])
 
     def test_the_observations_are_copies(self):
         env = grdc.MultiAgentEnv("protoss_5_vs_5", seed=0)

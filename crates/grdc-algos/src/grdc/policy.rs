@@ -263,9 +263,10 @@ impl Policy for GrdcPolicy {
         let logits = tape.reshape(fwd.logits, [rows, a]);
         let avail = tape.constant_slice([rows, a], &batch.avail);
         let dist = tape.masked_categorical(logits, Some(avail), &batch.actions);
-        // Regularisers (R1)–(R4) and usage (P1) over this shard's living agent-steps: a dead
-        // agent has no role, so they ignore `ppo.policy_active_masks`, which may let the PPO
-        // term weigh the rows of the dead.
+        // The role entropy (R1)–(R2) and usage (P1) over this shard's living agent-steps (the
+        // decorrelation (R3)–(R4) is over the active prototypes): a dead agent has no role,
+        // so they ignore `ppo.policy_active_masks`, which may let the PPO term weigh the
+        // rows of the dead.
         let q = match (self.cfg.role_distribution, fwd.soft) {
             (RoleDistribution::GumbelSoft, Some(soft)) => soft,
             _ => {

@@ -87,24 +87,27 @@ class MultiAgentEnv:
         """Apply one action per agent (a list, numpy array or tensor of `n_agents` integers,
         every one available); returns `(reward, terminated, info)`. Another shape than
         `(n_agents,)`, a value that is no integer (`1.7`, `True`) or an unavailable action
-        raises `ValueError`; a step before
-        `reset()` or after the episode ended raises `RuntimeError`."""
+        raises `ValueError`; a step before `reset()` or after the episode ended raises
+        `RuntimeError`."""
         env = self._vec()
         if self._out is None:
             raise RuntimeError("call reset() before step()")
         if self._ended:
             raise RuntimeError("the episode has ended: call reset()")
+        n = env.n_agents
+        shape = getattr(actions, "shape", None)  # a tensor's, before it is read
+        if shape is not None and tuple(shape) != (n,):
+            raise ValueError(f"actions: shape {tuple(shape)}, expected ({n},): one per agent")
         try:
             acts = np.asarray(actions)
         except (TypeError, RuntimeError):
             # A sequence numpy cannot take whole, e.g. a CUDA tensor (PyMARL's runner passes
             # `actions[0]` on the learner's device): one element per agent, each an integer.
             acts = np.asarray([_integer_action(a) for a in actions], dtype=np.int64)
-        if acts.dtype.kind not in "iu":
-            raise ValueError(f"actions: integers expected, got an array of {acts.dtype}")
-        n = env.n_agents
         if acts.shape != (n,):
             raise ValueError(f"actions: shape {acts.shape}, expected ({n},): one per agent")
+        if acts.dtype.kind not in "iu":
+            raise ValueError(f"actions: integers expected, got an array of {acts.dtype}")
         # `VecEnv.step` takes every integer dtype, byte order and alignment, and names a value
         # out of range (a cast to int64 would wrap a large uint64).
         self._out = env.step(acts.reshape(1, -1))
