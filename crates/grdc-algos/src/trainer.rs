@@ -1101,11 +1101,7 @@ impl Trainer {
                 if let Some(aux) = ev.aux_loss {
                     loss = tape.add(loss, aux);
                 }
-                // The policy's diagnostics are means over the shard's rows: weighted by the
-                // shard's share, their average over the shards is the minibatch's mean.
-                let weight = if pw_total > 0.0 { share * n_shards } else { 1.0 };
-                let mut stats: Vec<_> =
-                    ev.stats.into_iter().map(|(k, v)| (k, v * weight)).collect();
+                let mut stats = ev.stats;
                 if let Some(logp) = ev.macro_log_probs {
                     let w = &mw[shard.index];
                     let (m_share, m_scale) = shard_share(w.iter().sum(), mw_total, shard.weight());
@@ -1136,19 +1132,22 @@ impl Trainer {
                 (tape.add(loss, part), (share, pg, ent, ppo, st, cache))
             },
         );
-        let mut shard_extra: Vec<(String, f64)> = Vec::new();
+        let mut shard_stats: Vec<(&str, Vec<(f64, f64)>)> = Vec::new();
         for (share, pg, ent, ppo, st, _) in &stats {
             let share = f64::from(*share);
             acc.policy_loss += share * f64::from(*pg);
             acc.entropy += share * f64::from(*ent);
             acc.approx_kl += share * f64::from(ppo.approx_kl);
             acc.clip_frac += share * f64::from(ppo.clipfrac);
-            for (k, v) in st {
-                add_named(&mut shard_extra, k, f64::from(*v) / stats.len() as f64);
+            for &(k, v) in st {
+                match shard_stats.iter_mut().find(|(name, _)| *name == k) {
+                    Some((_, values)) => values.push((share, f64::from(v))),
+                    None => shard_stats.push((k, vec![(share, f64::from(v))])),
+                }
             }
         }
-        for (k, v) in shard_extra {
-            add_named(extra, &k, v);
+        for (k, values) in shard_stats {
+            add_named(extra, k, shard_mean(k, &values));
         }
         // What the actor's forward of each shard left for the critic's (before the step).
         for (b, (.., cache)) in self.batches.iter_mut().zip(stats) {
@@ -1370,6 +1369,22 @@ impl Trainer {
 /// A shard's share `part / total` of a minibatch-wide weight, and the factor that turns the
 /// shard's masked mean into its part of the minibatch's masked mean (a shard's loss is
 /// back-propagated with seed `shard_weight`); both 0 for empty weights.
+/// One diagnostic of the shards, `(share, value)` each, as the minibatch's value: the value
+/// itself where every shard reports the same (a count, a whole-minibatch term); the plain
+/// mean for the macro keys, which come weighted by their own shares times the shard count;
+/// else the shards' per-row means weighted by their shares.
+fn shard_mean(key: &str, values: &[(f64, f64)]) -> f64 {
+    let first = values.first().map_or(0.0, |&(_, v)| v);
+    let total: f64 = values.iter().map(|&(w, _)| w).sum();
+    if values.iter().all(|&(_, v)| v == first) {
+        first
+    } else if MACRO_KEYS.contains(&key) || total <= 0.0 {
+        values.iter().map(|&(_, v)| v).sum::<f64>() / values.len() as f64
+    } else {
+        values.iter().map(|&(w, v)| w * v).sum::<f64>() / total
+    }
+}
+
 fn shard_share(part: f32, total: f32, shard_weight: f32) -> (f32, f32) {
     let share = if total > 0.0 { part / total } else { 0.0 };
     (share, if shard_weight > 0.0 { share / shard_weight } else { 0.0 })
@@ -1674,6 +1689,19 @@ mod tests {
         // And the update did move the parameters.
         let (fresh, _) = trainer(1, CriticTarget::Gae);
         assert!(max_diff(a.policy.actor_params(), fresh.policy.actor_params()) > 1e-6);
+    }
+
+    /// A count every shard reports stays exact (three roles, not 2.9999999 after weights
+    /// that sum to 1 only up to rounding); per-row means are weighted by the shares; the
+    /// pre-weighted macro keys are averaged plainly.
+    #[test]
+    fn shard_diagnostics_combine_by_kind() {
+        let shares = [0.1f32, 0.2, 0.3, 0.4].map(f64::from);
+        let same: Vec<_> = shares.iter().map(|&w| (w, 3.0)).collect();
+        assert_eq!(shard_mean("rode/roles", &same), 3.0);
+        let means = [(0.25, 1.0), (0.75, 0.0)];
+        assert_eq!(shard_mean("roles/greedy_agreement", &means), 0.25);
+        assert_eq!(shard_mean(MACRO_KEYS[0], &means), 0.5);
     }
 
     /// A policy's per-row diagnostics are the minibatch's means whatever the shard count:

@@ -35,7 +35,7 @@ pub enum Rules {
     /// MPE2 (PettingZoo) definitions: full observability, MPE2 layouts and rewards.
     Mpe2,
     /// The GRDC variants: vision radius, zero-filled unseen slots with a visibility bit, team
-    /// rewards of `DESIGN.md` §5, unmasked world as the critic's state.
+    /// rewards of `../shared/DESIGN.md` §5, unmasked world as the critic's state.
     Grdc,
 }
 

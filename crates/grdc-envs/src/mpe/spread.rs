@@ -434,6 +434,8 @@ impl Env for Spread {
         st.t = 0;
         st.collisions = 0;
         st.sum_mean_min_dist = 0.0;
+        // No step of this episode yet: no distance term for `agent_rewards` to read.
+        st.last_sum_min = 0.0;
     }
 
     fn step(&self, st: &mut SpreadState, actions: &[u32], _rng: &mut EnvRng) -> StepResult {

@@ -957,3 +957,20 @@ mod properties {
         }
     }
 }
+
+/// A reset leaves no distance term of the previous episode behind: per-agent rewards read
+/// before the first step of an episode hold only the local (collision) part.
+#[test]
+fn a_reset_clears_the_distance_term_of_agent_rewards() {
+    let env = Spread::new("simple_spread", SpreadParams::mpe2()).unwrap();
+    let (mut st, mut rng) = (env.blank_state(), rng::stream(5, rng::domain::ENV, 0));
+    env.reset(&mut st, &mut rng);
+    env.step(&mut st, &[1, 2, 3], &mut rng);
+    let mut stepped = [0.0f32; 3];
+    Env::agent_rewards(&env, &st, 0.0, &mut stepped);
+    assert!(stepped.iter().all(|&r| r < -0.1), "a distance term after a step: {stepped:?}");
+    env.reset(&mut st, &mut rng);
+    let mut fresh = [1.0f32; 3];
+    Env::agent_rewards(&env, &st, 0.0, &mut fresh);
+    assert!(fresh.iter().all(|&r| r > -0.1), "none after the reset: {fresh:?}");
+}

@@ -143,11 +143,38 @@ pub fn write_role_heatmap(path: &Path, m: &RoleMatrix) -> Result<(), AnalyseErro
 }
 
 /// The PCA figure's title: what the marks mean and, when the fit is not on the active
-/// prototypes alone, what it is on.
-fn pca_title(fit: PcaFit) -> String {
-    match fit.note() {
-        None => "Prototype PCA (filled: active, cross: pruned)".into(),
+/// prototypes alone, what it is on; a warning when the drawn axes explain near-equal shares.
+fn pca_title(fit: PcaFit, p: &Pca) -> String {
+    let mut title = match fit.note() {
+        None => "Prototype PCA (filled: active, cross: pruned)".to_string(),
         Some(note) => format!("Prototype PCA, {note} (filled: active, cross: pruned)"),
+    };
+    if near_equal_shares(p) {
+        title.push_str(" · near-equal variance: the axis directions are arbitrary");
+    }
+    title
+}
+
+/// Components with variance, at most three: the axes a figure can draw.
+fn drawn_components(p: &Pca) -> usize {
+    p.variance.iter().take(3).filter(|&&v| v > 0.0).count()
+}
+
+/// Whether the drawn components explain shares within 5 % of each other (orthogonal
+/// prototypes of equal norm, e.g. the initialisation, give every direction the same
+/// variance, and then any rotation of the axes is as good as the one drawn).
+fn near_equal_shares(p: &Pca) -> bool {
+    let r = drawn_components(p);
+    r >= 2 && p.variance[r - 1] >= 0.95 * p.variance[0]
+}
+
+/// The panels: score pairs `(x, y)`; `y = None` is a strip of one component against the
+/// prototype index.
+fn pca_pairs(p: &Pca) -> Vec<(usize, Option<usize>)> {
+    match drawn_components(p) {
+        0 | 1 => vec![(0, None)],
+        2 => vec![(0, Some(1))],
+        _ => vec![(0, Some(1)), (0, Some(2)), (1, Some(2))],
     }
 }
 
@@ -164,7 +191,7 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE)?;
-    let root = root.titled(&pca_title(fit), ("sans-serif", 20))?;
+    let root = root.titled(&pca_title(fit, p), ("sans-serif", 20))?;
     if p.variance.iter().all(|&v| v <= 0.0) {
         let (w, h) = root.dim_in_pixel();
         let at = (w as i32 / 2, h as i32 / 2);
@@ -174,46 +201,45 @@ where
         return Ok(());
     }
     let c = p.components;
-    let pairs: Vec<(usize, usize)> = match c {
-        0 | 1 => vec![(0, 0)],
-        2 => vec![(0, 1)],
-        _ => vec![(0, 1), (0, 2), (1, 2)],
-    };
+    let pairs = pca_pairs(p);
     let panels = root.split_evenly((1, pairs.len()));
     let k = active.len();
     let score = |i: usize, j: usize| if j < c { p.scores[i * c + j] } else { 0.0 };
+    let span = |j: usize| {
+        let (lo, hi) = (0..k)
+            .map(|i| score(i, j))
+            .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(v), h.max(v)));
+        let pad = ((hi - lo) * 0.1).max(1e-3);
+        (lo - pad)..(hi + pad)
+    };
     for (area, &(a, b)) in panels.iter().zip(&pairs) {
-        let span = |j: usize| {
-            let (lo, hi) = (0..k)
-                .map(|i| score(i, j))
-                .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(v), h.max(v)));
-            let pad = ((hi - lo) * 0.1).max(1e-3);
-            (lo - pad)..(hi + pad)
-        };
+        let y_span = b.map_or(-0.5..k as f64 - 0.5, span);
         let mut chart = ChartBuilder::on(area)
             .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(44)
-            .build_cartesian_2d(span(a), span(b))?;
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(span(a), y_span)?;
+        let y_desc = b.map_or_else(|| "prototype".to_string(), |b| axis_label(p, b));
         chart
             .configure_mesh()
             .x_desc(axis_label(p, a))
-            .y_desc(axis_label(p, b))
-            .label_style(("sans-serif", 12))
+            .y_desc(y_desc)
+            .x_labels(6)
+            .label_style(("sans-serif", 13))
+            .axis_desc_style(("sans-serif", 15))
             .draw()?;
         for (i, &is_active) in active.iter().enumerate() {
-            let pt = (score(i, a), score(i, b));
+            let pt = (score(i, a), b.map_or(i as f64, |b| score(i, b)));
             let colour = role_colour(i as u32);
+            // The number beside its mark, not on it.
+            let label = Text::new(format!("{i}"), (8, -16), ("sans-serif", 13).into_font());
             if is_active {
-                chart.draw_series(std::iter::once(Circle::new(pt, 6, colour.filled())))?;
+                let mark = EmptyElement::at(pt) + Circle::new((0, 0), 6, colour.filled()) + label;
+                chart.draw_series(std::iter::once(mark))?;
             } else {
-                chart.draw_series(std::iter::once(Cross::new(pt, 5, colour.stroke_width(2))))?;
+                let cross = Cross::new((0, 0), 5, colour.stroke_width(2));
+                chart.draw_series(std::iter::once(EmptyElement::at(pt) + cross + label))?;
             }
-            chart.draw_series(std::iter::once(Text::new(
-                format!("{i}"),
-                pt,
-                ("sans-serif", 12).into_font(),
-            )))?;
         }
     }
     Ok(())
@@ -227,8 +253,9 @@ fn axis_label(p: &Pca, j: usize) -> String {
 }
 
 /// Scatter panels of the prototype scores (PC1–PC2, PC1–PC3, PC2–PC3) of a PCA fitted as
-/// `fit` says (the title names a fit on all prototypes); a note instead of the panels when
-/// the fitted prototypes have no variance.
+/// `fit` says (the title names a fit on all prototypes): the pairs of the components with
+/// variance only (one panel for two, PC1 against the prototype index for one); a note
+/// instead of the panels when the fitted prototypes have no variance.
 pub fn write_pca(path: &Path, p: &Pca, active: &[bool], fit: PcaFit) -> Result<(), AnalyseError> {
     render(path, (1200, 420), |r| pca_panels(r, p, active, fit), |r| pca_panels(r, p, active, fit))
 }
@@ -268,7 +295,11 @@ where
             .draw()?;
         chart.draw_series(counts.iter().enumerate().map(|(a, &n)| {
             let top = (SegmentValue::Exact(a + 1), n as f64 / total);
-            Rectangle::new([(SegmentValue::Exact(a), 0.0), top], role_colour(role).filled())
+            let mut bar =
+                Rectangle::new([(SegmentValue::Exact(a), 0.0), top], role_colour(role).filled());
+            // A gap between neighbouring actions' bars.
+            bar.set_margin(0, 0, 3, 3);
+            bar
         }))?;
     }
     Ok(())
@@ -464,6 +495,50 @@ mod tests {
         assert_eq!(action_labels("cn", &over, 5), openai);
         let smac = action_labels("protoss_5_vs_5", &none, 11);
         assert_eq!(smac[..7], ["no-op", "stop", "N", "S", "E", "W", "e0"]);
+    }
+
+    fn pca_svg(x: &[f32], k: usize, d: usize, active: &[bool]) -> String {
+        let (rows, fit) = super::super::pca_fit(active);
+        let pca = super::super::principal_components_of(x, k, d, 3, &rows);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("p.svg");
+        write_pca(&p, &pca, active, fit).unwrap();
+        std::fs::read_to_string(p).unwrap()
+    }
+
+    /// Only components with variance get an axis: two active prototypes (one direction
+    /// between them) give one strip of PC1 against the prototype index, not three panels
+    /// of which two are flat.
+    #[test]
+    fn a_pca_draws_the_components_that_have_variance() {
+        let (k, d) = (4, 3);
+        let x = [1.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.3, 0.3, 0.3, 0.0, 0.0, 0.5];
+        let svg = pca_svg(&x, k, d, &[true, true, false, false]);
+        let all = texts(&svg);
+        let has = |want: &str| all.iter().any(|(_, t)| t.starts_with(want));
+        assert!(has("PC1 (100.0 %)") && has("prototype"), "{all:?}");
+        assert!(!has("PC2") && !has("PC3"), "{all:?}");
+        // Four active prototypes span three axes: three panels.
+        let svg = pca_svg(&x, k, d, &[true; 4]);
+        let all = texts(&svg);
+        let count = |want: &str| all.iter().filter(|(_, t)| t.starts_with(want)).count();
+        assert_eq!((count("PC1"), count("PC2"), count("PC3")), (2, 2, 2), "{all:?}");
+        assert!(!all.iter().any(|(_, t)| t.contains("arbitrary")), "{all:?}");
+    }
+
+    /// Orthogonal prototypes of equal norm (the initialisation) explain equal shares along
+    /// every axis: the title says the directions are arbitrary.
+    #[test]
+    fn a_pca_of_equal_variance_says_its_axes_are_arbitrary() {
+        let (k, d) = (4, 4);
+        let mut x = vec![0.0f32; k * d];
+        (0..k).for_each(|i| x[i * d + i] = 4.0);
+        let svg = pca_svg(&x, k, d, &[true; 4]);
+        let all = texts(&svg);
+        assert!(
+            all.iter().any(|(_, t)| t.contains("the axis directions are arbitrary")),
+            "{all:?}"
+        );
     }
 
     #[test]

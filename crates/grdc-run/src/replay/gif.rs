@@ -14,6 +14,7 @@
 //! ([`super::style::place_labels`]). Frames last [`FRAME_MS`] (the page's speed 1); the
 //! animation loops.
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use plotters::prelude::*;
@@ -311,19 +312,25 @@ fn draw_smac(
 }
 
 /// The caption of frame `t`.
+/// The caption of frame `t`: env, policy, step, and the return so far (the rewards of the
+/// actions up to this frame's) where the rewards are recorded, else the episode's return
+/// labelled as such; the outcome only on the last frame, so the animation does not tell it
+/// at its start.
 fn caption(ep: &ReplayEpisode, t: usize) -> String {
+    let last = t + 1 == ep.frames.len();
     let outcome = match ep.won {
-        Some(true) => " (won)",
-        Some(false) => " (lost)",
-        None => "",
+        Some(true) if last => " (won)",
+        Some(false) if last => " (lost)",
+        _ => "",
     };
-    format!(
-        "{} · {} · step {t}/{} · return {:.2}{outcome}",
-        ep.env,
-        ep.policy,
-        ep.frames.len() - 1,
-        ep.episode_return
-    )
+    let ret = match &ep.reward {
+        Some(r) => {
+            let so_far: f64 = r.iter().take(t + 1).map(|&x| f64::from(x)).sum();
+            format!("return {so_far:.2}")
+        }
+        None => format!("episode return {:.2}", ep.episode_return),
+    };
+    format!("{} · {} · step {t}/{} · {ret}{outcome}", ep.env, ep.policy, ep.frames.len() - 1)
 }
 
 /// Width of a legend swatch and the gaps around it, pixels.
@@ -448,19 +455,56 @@ pub fn replay_gif(ep: &ReplayEpisode) -> Result<Vec<u8>, String> {
     let (Ok(w), Ok(h)) = (u16::try_from(size.0), u16::try_from(size.1)) else {
         return Err(format!("a GIF of {} × {} pixels is larger than GIF allows", size.0, size.1));
     };
+    // Two passes: the colours of every frame first, then the frames in one palette, so that
+    // a colour (a role's, a side's) is the same pixel value in every frame.
+    let mut rgb = vec![0u8; 3 * usize::from(w) * usize::from(h)];
+    let mut counts: HashMap<[u8; 3], u64> = HashMap::new();
+    for (t, f) in frames.iter().enumerate() {
+        render_frame(&scene, t, f, &mut rgb)?;
+        for px in rgb.chunks_exact(3) {
+            *counts.entry([px[0], px[1], px[2]]).or_default() += 1;
+        }
+    }
+    let (palette, index) = global_palette(&counts);
+    let flat: Vec<u8> = palette.iter().flatten().copied().collect();
     let mut out = Vec::new();
     {
-        let mut encoder = ::gif::Encoder::new(&mut out, w, h, &[]).map_err(|e| e.to_string())?;
+        let mut encoder = ::gif::Encoder::new(&mut out, w, h, &flat).map_err(|e| e.to_string())?;
         encoder.set_repeat(::gif::Repeat::Infinite).map_err(|e| e.to_string())?;
-        let mut rgb = vec![0u8; 3 * usize::from(w) * usize::from(h)];
+        let mut pixels = vec![0u8; usize::from(w) * usize::from(h)];
         for (t, f) in frames.iter().enumerate() {
             render_frame(&scene, t, f, &mut rgb)?;
-            let mut frame = ::gif::Frame::from_rgb_speed(w, h, &rgb, 10);
+            for (p, px) in pixels.iter_mut().zip(rgb.chunks_exact(3)) {
+                *p = index[&[px[0], px[1], px[2]]];
+            }
+            let mut frame = ::gif::Frame::from_indexed_pixels(w, h, pixels.clone(), None);
             frame.delay = FRAME_MS / 10;
             encoder.write_frame(&frame).map_err(|e| e.to_string())?;
         }
     }
     Ok(out)
+}
+
+/// One palette for the whole animation from the colour counts of its frames: every colour
+/// when there are at most 256, else the 256 most frequent (the fills, lines and text the
+/// style draws; the rarer blends of anti-aliased edges take their nearest). Returns the
+/// palette and each counted colour's index in it.
+fn global_palette(counts: &HashMap<[u8; 3], u64>) -> (Vec<[u8; 3]>, HashMap<[u8; 3], u8>) {
+    let mut by_count: Vec<([u8; 3], u64)> = counts.iter().map(|(&c, &n)| (c, n)).collect();
+    // Most frequent first; equal counts by colour, so that the palette is reproducible.
+    by_count.sort_unstable_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    let palette: Vec<[u8; 3]> = by_count.iter().take(256).map(|&(c, _)| c).collect();
+    let distance = |a: [u8; 3], b: [u8; 3]| -> i32 {
+        (0..3).map(|i| (i32::from(a[i]) - i32::from(b[i])).pow(2)).sum()
+    };
+    let index = by_count
+        .iter()
+        .map(|&(c, _)| {
+            let nearest = (0..palette.len()).min_by_key(|&i| distance(c, palette[i])).unwrap_or(0);
+            (c, nearest as u8)
+        })
+        .collect();
+    (palette, index)
 }
 
 /// Validate `ep` and write its animated GIF to `path` atomically (the parent directory is
@@ -547,6 +591,40 @@ mod tests {
         let (frames, (w, _)) = decode(&replay_gif(&ep).unwrap());
         let p = pixel(&frames[0], w, entity_pixel(&ep, 0, 0));
         assert!(near(p, crate::analyse::role_rgb(7).into()), "agent 0 is {p:?}");
+    }
+
+    /// The caption counts the return so far and tells the outcome on the last frame only.
+    #[test]
+    fn the_caption_counts_the_return_so_far_and_keeps_the_outcome_to_the_end() {
+        let ep = episode("protoss_5_vs_5", "random");
+        let last = ep.frames.len() - 1;
+        let r = ep.reward.as_ref().expect("recorded rewards");
+        let first = caption(&ep, 0);
+        assert!(first.contains(&format!("return {:.2}", r[0])), "{first}");
+        assert!(!first.contains("(won)") && !first.contains("(lost)"), "{first}");
+        let end = caption(&ep, last);
+        assert!(end.contains(&format!("return {:.2}", ep.episode_return)), "{end}");
+        assert!(end.ends_with(if ep.won == Some(true) { "(won)" } else { "(lost)" }), "{end}");
+        let mut bare = ep.clone();
+        bare.reward = None;
+        assert!(caption(&bare, 0).contains("episode return"), "{}", caption(&bare, 0));
+    }
+
+    /// One palette for the whole animation: a role's colour is the same pixel value in
+    /// every frame (a palette per frame shifted role 8's olive towards role 1's orange).
+    #[test]
+    fn a_role_keeps_its_exact_colour_in_every_frame() {
+        let mut ep = episode("pp3", "random");
+        let t = ep.frames.len();
+        ep.roles = Some(vec![vec![Some(8), Some(0), Some(3)]; t]);
+        let (frames, (w, _)) = decode(&replay_gif(&ep).unwrap());
+        for (step, frame) in frames.iter().enumerate() {
+            for (agent, role) in [(0, 8), (1, 0), (2, 3)] {
+                let p = pixel(frame, w, entity_pixel(&ep, step, agent));
+                let (r, g, b) = crate::analyse::role_rgb(role);
+                assert_eq!(p, [r, g, b], "frame {step}, agent {agent} of role {role}");
+            }
+        }
     }
 
     #[test]

@@ -119,6 +119,14 @@ impl MetricKind {
         }
     }
 
+    /// The values the metric cannot leave, in display scale (a win rate's 0–100 %).
+    pub fn bounds(self) -> Option<(f64, f64)> {
+        match self {
+            MetricKind::MeanStepReward => None,
+            MetricKind::WinRate => Some((0.0, 100.0)),
+        }
+    }
+
     /// Axis / column label.
     pub fn label(self) -> &'static str {
         match self {
@@ -705,6 +713,10 @@ impl Report {
                     (!c.scores.is_empty()).then(|| (stats::mean(&c.scores), a))
                 })
                 .collect();
+            // A method alone in its column is not "best" of anything.
+            if means.len() < 2 {
+                continue;
+            }
             let top = means.iter().map(|&(m, _)| m).fold(f64::NEG_INFINITY, f64::max);
             let tied: BTreeSet<String> =
                 means.into_iter().filter(|&(m, _)| m == top).map(|(_, a)| a.clone()).collect();
@@ -818,7 +830,7 @@ impl Report {
         let _ = writeln!(
             s,
             "Mean ± standard deviation over {} of the {} evaluation; particle tasks: mean step reward, \
-             combat tasks: win rate in %. Bold: best of our methods per task. A score without `±` comes from a \
+             combat tasks: win rate in %. Bold: best mean of our methods per task (of two or more with a score). A score without `±` comes from a \
              single seed. `(n/N)`: only n of the task's N seeds have a score (see Missing data).",
             self.seeds_phrase(),
             match self.score {
@@ -829,7 +841,8 @@ impl Report {
         if let Some(p) = &self.paper {
             let _ = writeln!(
                 s,
-                "Rows marked (paper) are the published values of {}: mean (std) over {} seeds, not our runs.",
+                "Rows marked (paper) are the published values of {}: mean (std) over {} seeds after the paper's own \
+                 training budget, not our runs; compare them with ours only at a like budget (ours: the Protocol table).",
                 p.source, p.seeds
             );
             for t in &self.tasks {
@@ -1027,7 +1040,21 @@ impl Report {
         for a in &self.algos {
             for t in &self.tasks {
                 let c = self.cell(a, t);
-                if !c.missing.is_empty() {
+                let ran = self.runs.iter().any(|r| {
+                    r.manifest.algo == *a
+                        && r.manifest.env == t.env
+                        && r.manifest.env_family == t.family
+                });
+                if !c.missing.is_empty() && !ran {
+                    any = true;
+                    let _ = writeln!(
+                        s,
+                        "- {} on {}: no runs (0 of {} seeds)",
+                        display_algo(a),
+                        t.env,
+                        self.expected_seeds[t].len()
+                    );
+                } else if !c.missing.is_empty() {
                     any = true;
                     let seeds: Vec<String> = c.missing.iter().map(u64::to_string).collect();
                     let _ = writeln!(
@@ -1168,6 +1195,13 @@ impl Report {
                 let _ = writeln!(s, "- {}: no figure (no evaluation to plot)", t.env);
             } else {
                 let _ = writeln!(s, "- {}: `curves/{stem}.svg`, `curves/{stem}.png`", t.env);
+                if curves.iter().all(|c| c.steps.len() == 1) {
+                    let _ = writeln!(
+                        s,
+                        "  - one evaluation step only (an `eval.interval` as long as the budget): \
+                         points, not curves"
+                    );
+                }
             }
             for gap in gaps {
                 let _ = writeln!(s, "  - {gap}");
@@ -1176,7 +1210,8 @@ impl Report {
         s.push_str(
             "\nx: env steps; y: the task's evaluation metric (`eval/*` of `metrics.jsonl`). Line: mean over \
              the seeds of the method's table cell (the runs with a score) at every env step that all of them \
-             evaluated; band: 95% Student-t CI of that mean (none for one seed; win rates cut to [0, 100] %). \
+             evaluated, a mark at each; band: 95% Student-t CI of that mean (none for one seed or one step; win \
+             rates cut to [0, 100] %). \
              A method has the same colour and line pattern in every figure and every report.\n",
         );
         s
@@ -1242,10 +1277,11 @@ impl Report {
                 let stem = t.env.replace('/', "-");
                 let title = format!("{} ({})", t.env, t.family);
                 let svg = dir.join(format!("{stem}.svg"));
-                plot::write_svg(&svg, &title, t.kind().label(), &curves)?;
+                let y = plot::YAxis { label: t.kind().label(), bounds: t.kind().bounds() };
+                plot::write_svg(&svg, &title, y, &curves)?;
                 written.push(svg);
                 let png = dir.join(format!("{stem}.png"));
-                plot::write_png(&png, &title, t.kind().label(), &curves)?;
+                plot::write_png(&png, &title, y, &curves)?;
                 written.push(png);
             }
         }

@@ -265,24 +265,53 @@ fn legend_label(algo: &str, seeds: usize) -> String {
 /// tick labels at the first and last evaluation are not clipped at the plot's edge.
 const X_PAD: f64 = 0.03;
 
-/// The axis ranges of `curves`: every step, mean and band end inside, padded by [`X_PAD`]
-/// left and right and by 5 % of the span below and above.
-fn ranges(curves: &[Curve]) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+/// Whether a curve's confidence band is drawn: over two seeds or more and two evaluations
+/// or more (one seed has no interval, one evaluation no area).
+fn has_band(c: &Curve) -> bool {
+    c.seeds >= 2 && c.steps.len() >= 2
+}
+
+/// The axis ranges of `curves`: every step, mean and drawn band end inside, padded by
+/// [`X_PAD`] left and right and by 5 % of the span below and above, the latter kept inside
+/// `bounds` (a win rate's 0–100 %). A single evaluation step is shown from 0 to twice the
+/// step (a one-step span would tick the same label throughout).
+fn ranges(
+    curves: &[Curve],
+    bounds: Option<(f64, f64)>,
+) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
     let xs = curves.iter().flat_map(|c| c.steps.iter().map(|&s| s as f64));
     let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    fn band(c: &Curve) -> (&[f64], &[f64]) {
+        if has_band(c) { (&c.lo, &c.hi) } else { (&[], &[]) }
+    }
     let ys = curves
         .iter()
-        .flat_map(|c| c.lo.iter().chain(&c.hi).chain(&c.mean).copied())
+        .flat_map(|c| {
+            let (lo, hi) = band(c);
+            lo.iter().chain(hi).chain(&c.mean).copied()
+        })
         .filter(|v| v.is_finite());
     let (y0, y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-    let (x0, x1) =
-        if x0.is_finite() { (x0, if x1 > x0 { x1 } else { x0 + 1.0 }) } else { (0.0, 1.0) };
+    let (x0, x1) = match (x0.is_finite(), x1 > x0) {
+        (false, _) => (0.0, 1.0),
+        (true, true) => (x0, x1),
+        (true, false) => (0.0, (2.0 * x0).max(1.0)),
+    };
     let x_pad = (x1 - x0) * X_PAD;
     let (y0, y1) = if y0.is_finite() {
         let pad = ((y1 - y0) * 0.05).max(1e-3);
-        (y0 - pad, y1 + pad)
+        match bounds {
+            // A flat curve at a bound still gets a span: 10 % of the bounds' range.
+            Some((lo, hi)) if y1 - y0 < 1e-9 => {
+                let span = 0.1 * (hi - lo);
+                let top = ((y0 - span / 2.0).max(lo) + span).min(hi);
+                ((top - span).max(lo), top)
+            }
+            Some((lo, hi)) => ((y0 - pad).max(lo), (y1 + pad).min(hi)),
+            None => (y0 - pad, y1 + pad),
+        }
     } else {
-        (0.0, 1.0)
+        bounds.unwrap_or((0.0, 1.0))
     };
     (x0 - x_pad..x1 + x_pad, y0..y1)
 }
@@ -308,9 +337,10 @@ fn draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     scale: f64,
     title: &str,
-    y_label: &str,
+    y: YAxis<'_>,
     curves: &[Curve],
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let y_label = y.label;
     let px = |v: f64| (v * scale).round() as i32;
     let font = |size: f64| ("sans-serif", size * scale);
     root.fill(&WHITE)?;
@@ -318,7 +348,7 @@ fn draw<DB: DrawingBackend>(
     let (w, _) = root.dim_in_pixel();
     let legend_w = px(f64::from(legend_width(&labels))) as u32;
     let (plot_area, legend_area) = root.split_horizontally(w.saturating_sub(legend_w));
-    let (xr, yr) = ranges(curves);
+    let (xr, yr) = ranges(curves, y.bounds);
     let y_span = yr.end - yr.start;
     let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, font(24.0))
@@ -339,7 +369,7 @@ fn draw<DB: DrawingBackend>(
         .max_light_lines(2)
         .draw()?;
     // Every band first, then every line: a band never veils another method's line.
-    for c in curves {
+    for c in curves.iter().filter(|c| has_band(c)) {
         let color = method_style(c.style).colour;
         let xs = c.steps.iter().map(|&s| s as f64);
         let mut band: Vec<(f64, f64)> = xs.clone().zip(c.hi.iter().copied()).collect();
@@ -364,9 +394,8 @@ fn draw<DB: DrawingBackend>(
                 chart.draw_series(LineSeries::new(line.clone(), style))?;
             }
         }
-        if line.len() == 1 {
-            chart.draw_series(line.iter().map(|&p| Circle::new(p, px(4.0), color.filled())))?;
-        }
+        // A mark at every evaluation: where one is missing, the line visibly skips it.
+        chart.draw_series(line.iter().map(|&p| Circle::new(p, px(3.0), color.filled())))?;
     }
     draw_legend(&legend_area, scale, curves, &labels)?;
     root.present()
@@ -404,7 +433,9 @@ fn draw_legend<DB: DrawingBackend>(
     }
     let note = ("sans-serif", 13.0 * scale).into_font().color(&RGBColor(90, 90, 90));
     y += px(8.0);
-    for line in [BAND_NOTE, BAND_NOTE_2] {
+    let notes: &[&str] =
+        if curves.iter().any(has_band) { &[BAND_NOTE, BAND_NOTE_2] } else { &[BAND_NOTE] };
+    for &line in notes {
         area.draw(&Text::new(line, (px(4.0), y - px(8.0)), note.clone()))?;
         y += px(18.0);
     }
@@ -415,14 +446,24 @@ fn draw_legend<DB: DrawingBackend>(
 /// 300 dpi, for print.
 pub const PNG_SCALE: u32 = 2;
 
+/// The value axis of a figure: its label and the bounds of the metric, if it has any (a
+/// win rate's 0–100 %).
+#[derive(Debug, Clone, Copy)]
+pub struct YAxis<'a> {
+    /// Axis label.
+    pub label: &'a str,
+    /// Values the metric cannot leave; the axis stays inside them.
+    pub bounds: Option<(f64, f64)>,
+}
+
 /// Write the curves of one task as SVG ([`SIZE`], vector).
 pub fn write_svg(
     path: &Path,
     title: &str,
-    y_label: &str,
+    y: YAxis<'_>,
     curves: &[Curve],
 ) -> Result<(), ReportError> {
-    save_svg(path, SIZE, |root| Ok(draw(root, 1.0, title, y_label, curves)?))
+    save_svg(path, SIZE, |root| Ok(draw(root, 1.0, title, y, curves)?))
         .map_err(|e| ReportError::Plot { path: path.to_path_buf(), message: e.to_string() })
 }
 
@@ -430,11 +471,11 @@ pub fn write_svg(
 pub fn write_png(
     path: &Path,
     title: &str,
-    y_label: &str,
+    y: YAxis<'_>,
     curves: &[Curve],
 ) -> Result<(), ReportError> {
     let size = (SIZE.0 * PNG_SCALE, SIZE.1 * PNG_SCALE);
-    save_png(path, size, |root| Ok(draw(root, f64::from(PNG_SCALE), title, y_label, curves)?))
+    save_png(path, size, |root| Ok(draw(root, f64::from(PNG_SCALE), title, y, curves)?))
         .map_err(|e| ReportError::Plot { path: path.to_path_buf(), message: e.to_string() })
 }
 
@@ -602,8 +643,53 @@ mod tests {
             seeds: 1,
             style: 0,
         };
-        let (x, _) = ranges(&[c]);
+        let (x, _) = ranges(&[c], None);
         assert!(x.start < 100_000.0 - 20_000.0 && x.end > 1_000_000.0 + 20_000.0, "{x:?}");
+    }
+
+    fn curve(steps: Vec<u64>, mean: Vec<f64>, seeds: usize) -> Curve {
+        let (lo, hi) =
+            (mean.iter().map(|m| m - 30.0).collect(), mean.iter().map(|m| m + 30.0).collect());
+        Curve { algo: "grdc".into(), steps, mean, lo, hi, seeds, style: 0 }
+    }
+
+    /// One evaluation: the step axis runs from 0 to twice the step, and an undrawn band
+    /// (one seed, or one step) sets no range.
+    #[test]
+    fn a_single_evaluation_gets_a_readable_axis() {
+        let (x, y) = ranges(&[curve(vec![20_000], vec![-1.0], 2)], None);
+        assert!(x.start < 0.0 && x.end > 40_000.0 && x.end < 42_000.0, "{x:?}");
+        assert!(y.start > -1.1 && y.end < -0.9, "the band of one step is not drawn: {y:?}");
+        let (_, y) = ranges(&[curve(vec![1, 2], vec![-1.0, -0.5], 1)], None);
+        assert!(y.start > -1.1 && y.end < -0.4, "one seed has no band: {y:?}");
+        let (_, y) = ranges(&[curve(vec![1, 2], vec![-1.0, -0.5], 2)], None);
+        assert!(y.start < -30.0 && y.end > 29.0, "two seeds' band counts: {y:?}");
+    }
+
+    /// A win rate's axis stays inside 0–100 %, and a flat one at a bound spans 10 points.
+    #[test]
+    fn a_bounded_metric_stays_inside_its_bounds() {
+        let pct = Some((0.0, 100.0));
+        let (_, y) = ranges(&[curve(vec![1, 2], vec![0.0, 0.0], 1)], pct);
+        assert_eq!((y.start, y.end), (0.0, 10.0));
+        let (_, y) = ranges(&[curve(vec![1, 2], vec![100.0, 100.0], 1)], pct);
+        assert_eq!((y.start, y.end), (90.0, 100.0));
+        let (_, y) = ranges(&[curve(vec![1, 2], vec![10.0, 90.0], 3)], pct);
+        assert_eq!((y.start, y.end), (0.0, 100.0), "the band is clipped to the bounds");
+    }
+
+    /// The legend names a band only where one is drawn; every evaluation has a mark.
+    #[test]
+    fn the_legend_names_only_drawn_bands_and_each_evaluation_is_marked() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.svg");
+        let y = YAxis { label: "mean step reward", bounds: None };
+        write_svg(&p, "t", y, &[curve(vec![1, 2, 4], vec![-1.0, -0.8, -0.6], 1)]).unwrap();
+        let svg = std::fs::read_to_string(&p).unwrap();
+        assert!(svg.contains(BAND_NOTE) && !svg.contains(BAND_NOTE_2), "one seed: no band");
+        assert_eq!(svg.matches("<circle").count(), 3, "a mark per evaluation");
+        write_svg(&p, "t", y, &[curve(vec![1, 2, 4], vec![-1.0, -0.8, -0.6], 2)]).unwrap();
+        assert!(std::fs::read_to_string(&p).unwrap().contains(BAND_NOTE_2));
     }
 
     #[test]

@@ -33,11 +33,18 @@ fn table_groups_and_flags_missing_seeds() {
     // A single seed's score stands without a spread.
     let one = build_report(&[tmp.path().join("grdc_pp/0")], &opts()).table_markdown();
     let row = one.lines().find(|l| l.starts_with("| GRDC |")).unwrap();
-    assert!(!row.contains('±') && row.contains("**-1."), "{one}");
+    // Alone in its column it is no "best": not bold.
+    assert!(!row.contains('±') && row.contains("| -1.") && !row.contains("**"), "{one}");
     assert!(md.contains("protoss_5_vs_5 (%)"), "{md}");
 
     let problems = r.problems_markdown();
     assert!(problems.contains("MAPPO on pp: no score for seed(s) 2"), "{problems}");
+    // A method never run on a task is said to have no runs there, not missing seeds.
+    let dirs = [tmp.path().join("grdc_pp"), tmp.path().join("mappo_protoss_5_vs_5")];
+    let split = build_report(&dirs, &opts()).problems_markdown();
+    assert!(split.contains("- GRDC on protoss_5_vs_5: no runs (0 of 3 seeds)"), "{split}");
+    assert!(split.contains("- MAPPO on pp: no runs (0 of 3 seeds)"), "{split}");
+    assert!(!split.contains("no score for seed"), "{split}");
     assert!(problems.contains("status running"), "{problems}");
     // The running run's absolute metric is of an end a crash cut short: not scored.
     assert!(
@@ -993,4 +1000,23 @@ fn a_torn_last_line_is_expected_of_a_running_run_only() {
     assert!(note.message.contains("partial write of a run still running"), "{note:?}");
     // The run itself is still unfinished: that stays a problem.
     assert!(r.problems.iter().any(|p| p.message.contains("status running")));
+}
+
+/// Runs evaluated once (an `eval.interval` as long as the budget) get points, and the
+/// report says so rather than showing them as curves.
+#[test]
+fn a_single_evaluation_is_named_as_points() {
+    let tmp = tempfile::tempdir().unwrap();
+    for seed in 0..2 {
+        synth::write_run(tmp.path(), &synth::Spec::completed("grdc", "pp", "mpe", seed, -1.0, 1));
+    }
+    let r = build_report(&[tmp.path().to_path_buf()], &opts());
+    let pp = TaskId { family: "mpe".into(), env: "pp".into() };
+    assert!(r.curves(&pp).iter().all(|c| c.steps.len() == 1), "one step each");
+    let md = r.to_markdown();
+    assert!(md.contains("one evaluation step only"), "{md}");
+    let many = tempfile::tempdir().unwrap();
+    synth::table_tree(many.path());
+    let md = build_report(&[many.path().join("mappo_pp")], &opts()).to_markdown();
+    assert!(!md.contains("one evaluation step only"), "{md}");
 }
