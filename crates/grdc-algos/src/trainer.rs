@@ -1366,13 +1366,12 @@ impl Trainer {
     }
 }
 
-/// A shard's share `part / total` of a minibatch-wide weight, and the factor that turns the
-/// shard's masked mean into its part of the minibatch's masked mean (a shard's loss is
-/// back-propagated with seed `shard_weight`); both 0 for empty weights.
 /// One diagnostic of the shards, `(share, value)` each, as the minibatch's value: the value
 /// itself where every shard reports the same (a count, a whole-minibatch term); the plain
 /// mean for the macro keys, which come weighted by their own shares times the shard count;
-/// else the shards' per-row means weighted by their shares.
+/// else the shards' values weighted by their shares of the policy rows (exact for means
+/// over those rows, such as GRDC's greedy agreement; close for means over other rows, such
+/// as team-steps or decision steps). Empty shards (share 0) count for nothing.
 fn shard_mean(key: &str, values: &[(f64, f64)]) -> f64 {
     let first = values.first().map_or(0.0, |&(_, v)| v);
     let total: f64 = values.iter().map(|&(w, _)| w).sum();
@@ -1381,10 +1380,13 @@ fn shard_mean(key: &str, values: &[(f64, f64)]) -> f64 {
     } else if MACRO_KEYS.contains(&key) || total <= 0.0 {
         values.iter().map(|&(_, v)| v).sum::<f64>() / values.len() as f64
     } else {
-        values.iter().map(|&(w, v)| w * v).sum::<f64>() / total
+        values.iter().filter(|&&(w, _)| w > 0.0).map(|&(w, v)| w * v).sum::<f64>() / total
     }
 }
 
+/// A shard's share `part / total` of a minibatch-wide weight, and the factor that turns the
+/// shard's masked mean into its part of the minibatch's masked mean (a shard's loss is
+/// back-propagated with seed `shard_weight`); both 0 for empty weights.
 fn shard_share(part: f32, total: f32, shard_weight: f32) -> (f32, f32) {
     let share = if total > 0.0 { part / total } else { 0.0 };
     (share, if shard_weight > 0.0 { share / shard_weight } else { 0.0 })
@@ -1701,6 +1703,8 @@ mod tests {
         assert_eq!(shard_mean("rode/roles", &same), 3.0);
         let means = [(0.25, 1.0), (0.75, 0.0)];
         assert_eq!(shard_mean("roles/greedy_agreement", &means), 0.25);
+        let empty = [(0.25, 1.0), (0.75, 0.0), (0.0, f64::NAN)];
+        assert_eq!(shard_mean("roles/greedy_agreement", &empty), 0.25, "an empty shard's 0/0");
         assert_eq!(shard_mean(MACRO_KEYS[0], &means), 0.5);
     }
 

@@ -160,12 +160,12 @@ fn drawn_components(p: &Pca) -> usize {
     p.variance.iter().take(3).filter(|&&v| v > 0.0).count()
 }
 
-/// Whether the drawn components explain shares within 5 % of each other (orthogonal
-/// prototypes of equal norm, e.g. the initialisation, give every direction the same
-/// variance, and then any rotation of the axes is as good as the one drawn).
+/// Whether two neighbouring drawn components explain shares within 5 % of each other:
+/// then any rotation of their plane is as good as the axes drawn (orthogonal prototypes of
+/// equal norm, e.g. the initialisation, give every direction the same variance).
 fn near_equal_shares(p: &Pca) -> bool {
     let r = drawn_components(p);
-    r >= 2 && p.variance[r - 1] >= 0.95 * p.variance[0]
+    (1..r).any(|j| p.variance[j] >= 0.95 * p.variance[j - 1])
 }
 
 /// The panels: score pairs `(x, y)`; `y = None` is a strip of one component against the
@@ -214,16 +214,25 @@ where
     };
     for (area, &(a, b)) in panels.iter().zip(&pairs) {
         let y_span = b.map_or(-0.5..k as f64 - 0.5, span);
+        let y_width = y_span.end - y_span.start;
         let mut chart = ChartBuilder::on(area)
             .margin(10)
             .x_label_area_size(40)
             .y_label_area_size(56)
             .build_cartesian_2d(span(a), y_span)?;
         let y_desc = b.map_or_else(|| "prototype".to_string(), |b| axis_label(p, b));
+        // The strip's y axis counts prototypes: whole numbers only.
+        let y_tick = |v: &f64| match b {
+            None if (v - v.round()).abs() > 1e-9 || *v < 0.0 => String::new(),
+            None => format!("{}", v.round()),
+            Some(_) => crate::report::plot::value_tick(*v, y_width),
+        };
         chart
             .configure_mesh()
             .x_desc(axis_label(p, a))
             .y_desc(y_desc)
+            .y_label_formatter(&y_tick)
+            .y_labels(if b.is_none() { k + 1 } else { 10 })
             .x_labels(6)
             .label_style(("sans-serif", 13))
             .axis_desc_style(("sans-serif", 15))

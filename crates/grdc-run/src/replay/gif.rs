@@ -311,7 +311,6 @@ fn draw_smac(
     draw_labels(area, &marks)
 }
 
-/// The caption of frame `t`.
 /// The caption of frame `t`: env, policy, step, and the return so far (the rewards of the
 /// actions up to this frame's) where the rewards are recorded, else the episode's return
 /// labelled as such; the outcome only on the last frame, so the animation does not tell it
@@ -475,7 +474,10 @@ pub fn replay_gif(ep: &ReplayEpisode) -> Result<Vec<u8>, String> {
         for (t, f) in frames.iter().enumerate() {
             render_frame(&scene, t, f, &mut rgb)?;
             for (p, px) in pixels.iter_mut().zip(rgb.chunks_exact(3)) {
-                *p = index[&[px[0], px[1], px[2]]];
+                let c = [px[0], px[1], px[2]];
+                // Both passes draw the same pixels; a colour the first did not count would
+                // take its nearest.
+                *p = index.get(&c).copied().unwrap_or_else(|| nearest(&palette, c));
             }
             let mut frame = ::gif::Frame::from_indexed_pixels(w, h, pixels.clone(), None);
             frame.delay = FRAME_MS / 10;
@@ -486,25 +488,34 @@ pub fn replay_gif(ep: &ReplayEpisode) -> Result<Vec<u8>, String> {
 }
 
 /// One palette for the whole animation from the colour counts of its frames: every colour
-/// when there are at most 256, else the 256 most frequent (the fills, lines and text the
-/// style draws; the rarer blends of anti-aliased edges take their nearest). Returns the
-/// palette and each counted colour's index in it.
+/// when there are at most 256, else the style's flat colours that occur
+/// ([`style::style_colours`]: roles, kinds, inks, black, white) and then the most frequent
+/// others up to 256 (the rarer blends of anti-aliased edges take their nearest). Returns
+/// the palette and each counted colour's index in it.
 fn global_palette(counts: &HashMap<[u8; 3], u64>) -> (Vec<[u8; 3]>, HashMap<[u8; 3], u8>) {
     let mut by_count: Vec<([u8; 3], u64)> = counts.iter().map(|(&c, &n)| (c, n)).collect();
     // Most frequent first; equal counts by colour, so that the palette is reproducible.
     by_count.sort_unstable_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-    let palette: Vec<[u8; 3]> = by_count.iter().take(256).map(|&(c, _)| c).collect();
-    let distance = |a: [u8; 3], b: [u8; 3]| -> i32 {
-        (0..3).map(|i| (i32::from(a[i]) - i32::from(b[i])).pow(2)).sum()
-    };
-    let index = by_count
-        .iter()
-        .map(|&(c, _)| {
-            let nearest = (0..palette.len()).min_by_key(|&i| distance(c, palette[i])).unwrap_or(0);
-            (c, nearest as u8)
-        })
-        .collect();
+    let mut palette: Vec<[u8; 3]> =
+        style::style_colours().into_iter().filter(|c| counts.contains_key(c)).collect();
+    for &(c, _) in &by_count {
+        if palette.len() == 256 {
+            break;
+        }
+        if !palette.contains(&c) {
+            palette.push(c);
+        }
+    }
+    let index = by_count.iter().map(|&(c, _)| (c, nearest(&palette, c))).collect();
     (palette, index)
+}
+
+/// The index of the palette colour nearest to `c` (squared RGB distance; the first of
+/// equals).
+fn nearest(palette: &[[u8; 3]], c: [u8; 3]) -> u8 {
+    let distance =
+        |p: &[u8; 3]| -> i32 { (0..3).map(|i| (i32::from(c[i]) - i32::from(p[i])).pow(2)).sum() };
+    (0..palette.len()).min_by_key(|&i| distance(&palette[i])).unwrap_or(0) as u8
 }
 
 /// Validate `ep` and write its animated GIF to `path` atomically (the parent directory is
@@ -608,6 +619,23 @@ mod tests {
         let mut bare = ep.clone();
         bare.reward = None;
         assert!(caption(&bare, 0).contains("episode return"), "{}", caption(&bare, 0));
+    }
+
+    /// The style's flat colours stay exact however rare: a role painted on a few pixels of
+    /// one frame keeps its colour among 400 more frequent anti-aliasing blends.
+    #[test]
+    fn the_palette_keeps_the_style_colours_whatever_else_is_drawn() {
+        let (r, g, b) = crate::analyse::role_rgb(8);
+        let mut counts: HashMap<[u8; 3], u64> = HashMap::new();
+        counts.insert([r, g, b], 1);
+        for i in 0..400u32 {
+            counts.insert([(i % 200) as u8 + 20, (i / 200) as u8 * 7 + 1, 3], 1000 + u64::from(i));
+        }
+        let (palette, index) = global_palette(&counts);
+        assert_eq!(palette.len(), 256);
+        let k = usize::from(index[&[r, g, b]]);
+        assert_eq!(palette[k], [r, g, b], "role 8 keeps its exact colour");
+        assert!(counts.keys().all(|c| usize::from(index[c]) < palette.len()));
     }
 
     /// One palette for the whole animation: a role's colour is the same pixel value in

@@ -162,6 +162,26 @@ pub(crate) mod ink {
     ];
 }
 
+/// Every colour the style paints flat: the role palette, the kinds' fills and outlines,
+/// each ink over the white ground, black and white. The GIF keeps these exact in its one
+/// palette whatever else an episode draws.
+pub(crate) fn style_colours() -> Vec<[u8; 3]> {
+    let mut out: Vec<[u8; 3]> = ROLE_PALETTE.iter().map(|&(r, g, b)| [r, g, b]).collect();
+    for kind in KINDS.into_iter().chain(["other"]) {
+        let k = kind_style(kind);
+        out.extend([k.fill].into_iter().chain(k.outline).map(|Rgb(r, g, b)| [r, g, b]));
+    }
+    for (_, Ink { rgb: Rgb(r, g, b), alpha }) in ink::NAMED {
+        let over_white = |c: u8| (f64::from(c) * alpha + 255.0 * (1.0 - alpha)).round() as u8;
+        out.push([over_white(r), over_white(g), over_white(b)]);
+    }
+    let (r, g, b) = crate::analyse::DEAD_RGB;
+    out.extend([[r, g, b], [0, 0, 0], [255, 255, 255]]);
+    out.sort_unstable();
+    out.dedup();
+    out
+}
+
 /// The legend labels of combat events, in legend order.
 const EVENTS: [&str; 3] = ["ally attack", "enemy attack", "heal"];
 

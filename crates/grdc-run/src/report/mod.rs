@@ -119,14 +119,6 @@ impl MetricKind {
         }
     }
 
-    /// The values the metric cannot leave, in display scale (a win rate's 0–100 %).
-    pub fn bounds(self) -> Option<(f64, f64)> {
-        match self {
-            MetricKind::MeanStepReward => None,
-            MetricKind::WinRate => Some((0.0, 100.0)),
-        }
-    }
-
     /// Axis / column label.
     pub fn label(self) -> &'static str {
         match self {
@@ -1198,8 +1190,8 @@ impl Report {
                 if curves.iter().all(|c| c.steps.len() == 1) {
                     let _ = writeln!(
                         s,
-                        "  - one evaluation step only (an `eval.interval` as long as the budget): \
-                         points, not curves"
+                        "  - one evaluation step only (e.g. an `eval.interval` not shorter than the \
+                         budget): points, not curves"
                     );
                 }
             }
@@ -1277,7 +1269,7 @@ impl Report {
                 let stem = t.env.replace('/', "-");
                 let title = format!("{} ({})", t.env, t.family);
                 let svg = dir.join(format!("{stem}.svg"));
-                let y = plot::YAxis { label: t.kind().label(), bounds: t.kind().bounds() };
+                let y = plot::YAxis { label: t.kind().label(), bounds: t.kind().display_bounds() };
                 plot::write_svg(&svg, &title, y, &curves)?;
                 written.push(svg);
                 let png = dir.join(format!("{stem}.png"));
