@@ -479,8 +479,14 @@ pub fn replay_gif(ep: &ReplayEpisode) -> Result<Vec<u8>, String> {
                 // take its nearest.
                 *p = index.get(&c).copied().unwrap_or_else(|| nearest(&palette, c));
             }
-            let mut frame = ::gif::Frame::from_indexed_pixels(w, h, pixels.clone(), None);
-            frame.delay = FRAME_MS / 10;
+            // The frame borrows the pixels: no copy per frame.
+            let frame = ::gif::Frame {
+                width: w,
+                height: h,
+                buffer: std::borrow::Cow::Borrowed(&pixels),
+                delay: FRAME_MS / 10,
+                ..::gif::Frame::default()
+            };
             encoder.write_frame(&frame).map_err(|e| e.to_string())?;
         }
     }

@@ -145,6 +145,11 @@ pub struct TaskId {
 }
 
 impl TaskId {
+    /// Whether run `r` is of this task (its env and family).
+    pub fn holds(&self, r: &RunRecord) -> bool {
+        r.manifest.env == self.env && r.manifest.env_family == self.family
+    }
+
     /// Its metric.
     pub fn kind(&self) -> MetricKind {
         MetricKind::of(&self.family, &self.env)
@@ -838,11 +843,7 @@ impl Report {
                 p.source, p.seeds
             );
             for t in &self.tasks {
-                let runs: Vec<&RunRecord> = self
-                    .runs
-                    .iter()
-                    .filter(|r| r.manifest.env == t.env && r.manifest.env_family == t.family)
-                    .collect();
+                let runs: Vec<&RunRecord> = self.runs.iter().filter(|r| t.holds(r)).collect();
                 let set = protocol::task_changes(&runs);
                 let published = p.rows.iter().any(|(m, _)| p.value(m, &t.env).is_some());
                 if !set.is_empty() && published {
@@ -1032,11 +1033,7 @@ impl Report {
         for a in &self.algos {
             for t in &self.tasks {
                 let c = self.cell(a, t);
-                let ran = self.runs.iter().any(|r| {
-                    r.manifest.algo == *a
-                        && r.manifest.env == t.env
-                        && r.manifest.env_family == t.family
-                });
+                let ran = self.runs.iter().any(|r| r.manifest.algo == *a && t.holds(r));
                 if !c.missing.is_empty() && !ran {
                     any = true;
                     let _ = writeln!(

@@ -215,15 +215,8 @@ pub fn markdown(report: &Report) -> String {
     );
     for t in &report.tasks {
         for a in &report.algos {
-            let runs: Vec<&RunRecord> = report
-                .runs
-                .iter()
-                .filter(|r| {
-                    r.manifest.algo == *a
-                        && r.manifest.env == t.env
-                        && r.manifest.env_family == t.family
-                })
-                .collect();
+            let runs: Vec<&RunRecord> =
+                report.runs.iter().filter(|r| r.manifest.algo == *a && t.holds(r)).collect();
             if runs.is_empty() {
                 continue;
             }
